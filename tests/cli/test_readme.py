@@ -1,0 +1,59 @@
+"""The README's Quickstart is what CI and new users run: check it and run its main job."""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def quickstart_lines() -> list[str]:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"## Quickstart\s*\n+```(?:bash|sh)?\n(.*?)```", text, re.S)
+    assert m, "README.md has no Quickstart code block"
+    return [ln for ln in m.group(1).splitlines() if ln.strip()]
+
+
+def test_quickstart_has_exactly_two_lines():
+    assert len(quickstart_lines()) == 2
+
+
+def test_ci_runs_the_readme_test_line_verbatim():
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    assert quickstart_lines()[1] in ci.splitlines()
+
+
+def _phshape_commands(line: str) -> list[list[str]]:
+    """The `phshape ...` commands of a shell line joined with &&."""
+    cmds = []
+    for part in line.split("&&"):
+        argv = shlex.split(part.strip())
+        if argv and argv[0] == "phshape":
+            cmds.append(argv)
+    return cmds
+
+
+@pytest.mark.slow
+def test_quickstart_main_job_runs_and_writes_a_report(tmp_path):
+    cmds = _phshape_commands(quickstart_lines()[0])
+    assert cmds, "the first Quickstart line must run phshape"
+    for argv in cmds:
+        # Run from a copy-free temp cwd with paths relative to the repo root made absolute.
+        fixed = [str(ROOT / a) if (ROOT / a).exists() and not a.startswith("-") else a for a in argv[1:]]
+        if "--out" in fixed:
+            i = fixed.index("--out")
+            fixed[i + 1] = str(tmp_path / fixed[i + 1])
+        proc = subprocess.run([sys.executable, "-m", "phshape", *fixed], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+    if "--out" in cmds[-1]:
+        out = tmp_path / cmds[-1][cmds[-1].index("--out") + 1]
+        assert (out / "report.md").exists() and (out / "report.html").exists()
+        assert (out / "summary.csv").exists()
+        assert list((out / "figures").glob("*.png"))
