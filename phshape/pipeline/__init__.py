@@ -150,6 +150,7 @@ class FrameCurves:
     status: np.ndarray       # (n,) str, for every frame of the take
     reason: np.ndarray       # (n,) str
     seconds: float           # wall time to build the curves (Table 3.4)
+    selection: str = ""      # free-parameter selection (quintic-ph families)
 
     @property
     def time_per_posture_us(self) -> float:
@@ -222,7 +223,7 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
         for j, s in zip(idx, cs):
             if s != "ok":
                 reason[j] = f"{family}: {s}"
-    return FrameCurves(family, idx, curve, status, reason, seconds)
+    return FrameCurves(family, idx, curve, status, reason, seconds, kw.get("selection", ""))
 
 
 def _sample_backbones(fc: FrameCurves, n: int, samples: int) -> tuple[np.ndarray, np.ndarray]:

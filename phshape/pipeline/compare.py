@@ -95,8 +95,9 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     level_missing = ~np.all(np.isfinite(take.level_points), axis=2)  # (n, m)
     for fam in curves:
         fc = built[fam]
-        status = np.where(fc.status == "ok", np.where(level_missing, "level-missing", "ok"),
-                          np.repeat(fc.status[:, None], m, axis=1) if m else fc.status[:, None])
+        curve_ok = (fc.status == "ok")[:, None]
+        status = np.where(curve_ok, np.where(level_missing, "level-missing", "ok"),
+                          np.repeat(fc.status.astype(str)[:, None], m, axis=1))
         fr.append(np.repeat(frames, m))
         cu.append(np.full(n * m, fam))
         lv.append(np.tile(np.asarray(take.level_names), n))
@@ -153,7 +154,11 @@ def _figures(figdir: Path, take, curves, built, dists, means, wins, common, opts
         winner = np.where(common, np.argmax(wins, axis=0), -1)
         # A posture where the reference curve loses, if any (thesis Fig. 3.27).
         loses = np.flatnonzero(common & ~wins[curves.index(ref)])
-        pick = [best, worst] + ([int(loses[np.argmax(mm[loses] - np.nanmin(np.stack([means[c] for c in curves]), axis=0)[loses])])] if loses.size else [])
+        pick = [best, worst]
+        if loses.size:
+            # the posture where the reference loses by the largest margin
+            others = np.stack([means[c] for c in curves])[:, loses]
+            pick.append(int(loses[np.argmax(mm[loses] - others.min(axis=0))]))
         samples = {}
         for fam in curves:
             _, samples[fam] = _sample_backbones(built[fam], n, 80)

@@ -34,6 +34,7 @@ def _shape_columns(fc, take, n: int) -> dict:
         "status": fc.status.astype(str),
         "reason": fc.reason.astype(str),
         "family": np.full(n, fc.family),
+        "selection": np.full(n, fc.selection),
     }
     if fc.curve is None:
         for k in ("length_mm", "bending_energy", "total_energy"):

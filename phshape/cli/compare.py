@@ -1,0 +1,51 @@
+"""``phshape compare-curves``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from phshape.cli import run_command
+from phshape.cli._common import (
+    TAKES_HELP, ConfigOpt, EnergyOpt, JobsOpt, OutOpt, OverwriteOpt, QuietOpt, SamplesOpt,
+    SelectionOpt, TangentOpt, TracebackOpt, curve_options, load_calibration, progress_bar,
+    report_paths,
+)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("compare-curves")
+    def compare_curves(
+        takes: list[str] = typer.Argument(..., help=TAKES_HELP),
+        config: Path = ConfigOpt,
+        curves: str = typer.Option(None, "--curves", help=(
+            "Comma-separated curves to compare (default: hermite,bezier,cubic-ph,quintic-ph,arc; "
+            "quintic-ph-cal is added by --calibration).")),
+        out: Path = OutOpt,
+        selection: str = SelectionOpt,
+        energy: str = EnergyOpt,
+        tangent_scale: str = TangentOpt,
+        samples: int = SamplesOpt,
+        calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
+                                         help="calibration.json: adds the curve quintic-ph-cal."),
+        jobs: int = JobsOpt,
+        overwrite: bool = OverwriteOpt,
+        quiet: bool = QuietOpt,
+        traceback: bool = TracebackOpt,
+    ) -> None:
+        """Compare curve families by the distance of the tracked levels to each curve.
+
+        The thesis's chapter 3 for your robot: errors.parquet/.csv (frame, curve, level,
+        distance_mm), summary.csv (Table 3.3 with best counts and Table 3.4 time per posture),
+        summary_levels.csv, figures/ and report.md/.html with the headline first.
+        """
+        from phshape.pipeline.compare import compare_curves as run
+
+        opts = curve_options(selection, energy, tangent_scale, samples)
+        cal = load_calibration(calibration)
+        with progress_bar(quiet, "compare-curves") as prog:
+            res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
+                              overwrite=overwrite, calibration=cal, progress=prog,
+                              traceback=traceback)
+        report_paths(out, quiet, res.headline)
