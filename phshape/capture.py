@@ -12,6 +12,7 @@ Shapes: ``frame`` and ``time`` ``(n_frames,)``; positions ``(n_frames, 3)`` in m
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -39,7 +40,7 @@ class ColumnKey:
         return (self.type, self.name)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Capture:
     """A take read from a Motive CSV export or a phshape Parquet file.
 
@@ -75,6 +76,20 @@ class Capture:
     timecode: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        frame = np.asarray(self.frame)
+        data = np.asarray(self.data)
+        if frame.ndim != 1:
+            raise InputError(f"`frame` must have shape (n_frames,), got {frame.shape}.")
+        if data.ndim != 2 or data.shape != (frame.shape[0], len(self.columns)):
+            raise InputError(
+                f"`data` must have shape ({frame.shape[0]}, {len(self.columns)}), got {data.shape}."
+            )
+        if np.shape(self.time) != frame.shape:
+            raise InputError(f"`time` must have shape {frame.shape}, got {np.shape(self.time)}.")
+        if self.length_units is not None and self.length_units not in MM_PER_UNIT:
+            raise InputError(f"length unit must be one of m, cm, mm; got {self.length_units!r}")
+
     # ---- basic facts -------------------------------------------------------------------
     @property
     def n_frames(self) -> int:
@@ -101,6 +116,35 @@ class Capture:
         value = self.metadata.get("Capture Frame Rate")
         try:
             return float(value) if value not in (None, "") else None
+        except ValueError:
+            return None
+
+    @property
+    def capture_start_time(self):
+        """``Capture Start Time`` as a :class:`datetime.datetime`, or None if absent/unparsable.
+
+        Motive writes ``2020-08-03 11.05.00.387 AM`` (dotted time) with a localised or missing
+        AM/PM marker (``P.M.``, ``下午``, ``""``); the raw text stays in ``metadata``.
+        """
+        import datetime as dt
+        import re
+
+        text = str(self.metadata.get("Capture Start Time", "")).strip()
+        m = re.fullmatch(r"(\d{4})-(\d{2})-(\d{2})[ T](\d{1,2})[.:](\d{2})[.:](\d{2})"
+                         r"(?:[.:](\d{1,6}))?\s*(.*)", text)
+        if not m:
+            return None
+        year, month, day, hour, minute, sec = (int(v) for v in m.groups()[:6])
+        micro = int((m.group(7) or "0").ljust(6, "0"))
+        marker = m.group(8).replace(".", "").replace(" ", "").upper()
+        if marker in ("PM", "下午", "오후") and hour < 12:
+            hour += 12
+        elif marker in ("AM", "上午", "오전") and hour == 12:
+            hour = 0
+        elif marker not in ("", "AM", "PM", "上午", "下午", "오전", "오후"):
+            return None
+        try:
+            return dt.datetime(year, month, day, hour, minute, sec, micro)
         except ValueError:
             return None
 
@@ -133,11 +177,18 @@ class Capture:
         return MM_PER_UNIT[self.length_units]
 
     # ---- column access -----------------------------------------------------------------
+    @cached_property
+    def _index(self) -> dict[tuple[str, str, str, str], int]:
+        index: dict[tuple[str, str, str, str], int] = {}
+        for i, key in enumerate(self.columns):
+            index.setdefault((key.type, key.name, key.property, key.axis), i)
+        return index
+
     def column_index(self, type: str, name: str, property: str, axis: str) -> int:
         """Index of one column; raises InputError listing what exists for that entity."""
-        for i, key in enumerate(self.columns):
-            if (key.type, key.name, key.property, key.axis) == (type, name, property, axis):
-                return i
+        i = self._index.get((type, name, property, axis))
+        if i is not None:
+            return i
         have = sorted({f"{k.property}/{k.axis}" for k in self.columns if k.entity == (type, name)})
         if not have:
             known = ", ".join(self.names(type)) or "none"
@@ -165,6 +216,9 @@ class Capture:
         from scipy.spatial.transform import Rotation
 
         n = self.n_frames
+        if not self.has_entity(type, name):
+            known = ", ".join(self.names(type)) or "none"
+            raise InputError(f"{self.source}: no {type} named {name!r} (the take has: {known}).")
         if self.rotation_type.lower() == "quaternion" or any(
             k.entity == (type, name) and k.property == "Rotation" and k.axis == "W"
             for k in self.columns
@@ -184,6 +238,96 @@ class Capture:
             if ok.any():
                 q[ok] = Rotation.from_euler(order, angles[ok], degrees=True).as_quat()
         return continuous_quaternions(q)
+
+    def entity_columns(self, type: str, name: str) -> list[int]:
+        """Indices of every column of one entity, in file order."""
+        return [i for i, key in enumerate(self.columns) if key.entity == (type, name)]
+
+    def entity_missing(self, type: str, name: str) -> np.ndarray:
+        """Per-frame mask ``(n_frames,)``: True where any position/rotation cell is empty.
+
+        Quality columns (empty axis) are not considered. Raises InputError if the entity is
+        not in the take.
+        """
+        idx = [
+            i for i in self.entity_columns(type, name)
+            if self.columns[i].axis != "" and self.columns[i].property in ("Position", "Rotation")
+        ]
+        if not idx:
+            idx = self.entity_columns(type, name)
+        if not idx:
+            known = ", ".join(self.names(type)) or "none"
+            raise InputError(f"{self.source}: no {type} named {name!r} (the take has: {known}).")
+        return np.any(np.isnan(self.data[:, idx]), axis=1)
+
+    def missing_fraction(self, type: str, name: str) -> float:
+        """Fraction of frames in which the entity is not tracked (0.0 for an empty take)."""
+        if self.n_frames == 0:
+            return 0.0
+        return float(np.mean(self.entity_missing(type, name)))
+
+    def frame_gaps(self) -> list[tuple[int, int]]:
+        """Pairs ``(frame, next_frame)`` of consecutive rows whose frame numbers jump by > 1."""
+        frame = np.asarray(self.frame)
+        if frame.size < 2:
+            return []
+        jump = np.flatnonzero(np.diff(frame) > 1)
+        return [(int(frame[i]), int(frame[i + 1])) for i in jump]
+
+    def duplicate_frames(self) -> np.ndarray:
+        """Frame numbers that occur more than once (sorted)."""
+        values, counts = np.unique(np.asarray(self.frame), return_counts=True)
+        return values[counts > 1]
+
+    def describe(self) -> dict:
+        """A JSON-ready summary of the take (what ``phshape inspect`` prints).
+
+        Keys: ``file``, ``format_version``, ``take_name``, ``n_frames``, ``first_frame``,
+        ``last_frame``, ``frame_gaps`` (list of ``{after, next, missing}``), ``duplicate_frames``,
+        ``capture_frame_rate``, ``export_frame_rate``, ``frame_rate`` (the export rate: the rate
+        of the rows), ``length_units`` (``m``/``cm``/``mm`` or None), ``length_units_source``,
+        ``rotation_type``, ``rotation_type_assumed``, ``coordinate_space``,
+        ``capture_start_time``, ``has_timecode``, ``rigid_bodies``, ``markers`` (both measured
+        ``Marker`` and fitted ``Rigid Body Marker``, each with ``type``), ``other_entities``.
+        Each entity is ``{type, name, n_columns, missing_fraction}``.
+        """
+        import os
+
+        frame = np.asarray(self.frame)
+        gaps = [{"after": a, "next": b, "missing": b - a - 1} for a, b in self.frame_gaps()]
+        has_rotation = any(k.property == "Rotation" for k in self.columns)
+        entities = []
+        for typ, name in self.entities():
+            entities.append({
+                "type": typ, "name": name, "n_columns": len(self.entity_columns(typ, name)),
+                "missing_fraction": round(self.missing_fraction(typ, name), 6),
+                "unlabeled": typ == "Marker" and name.lower().startswith("unlabeled"),
+            })
+        return {
+            "file": os.path.basename(self.source),
+            "format_version": self.format_version,
+            "take_name": self.take_name,
+            "n_frames": self.n_frames,
+            "first_frame": int(frame[0]) if frame.size else None,
+            "last_frame": int(frame[-1]) if frame.size else None,
+            "frame_gaps": gaps,
+            "missing_frames_in_gaps": int(sum(g["missing"] for g in gaps)),
+            "duplicate_frames": [int(f) for f in self.duplicate_frames()],
+            "capture_frame_rate": self.capture_frame_rate,
+            "export_frame_rate": self.export_frame_rate,
+            "frame_rate": self.export_frame_rate,
+            "length_units": self.length_units,
+            "length_units_source": self.extra.get("length_units_source"),
+            "rotation_type": self.rotation_type if has_rotation else None,
+            "rotation_type_assumed": bool(self.extra.get("rotation_type_assumed", False)),
+            "coordinate_space": self.metadata.get("Coordinate Space") or None,
+            "capture_start_time": self.metadata.get("Capture Start Time") or None,
+            "has_timecode": self.timecode is not None,
+            "rigid_bodies": [e for e in entities if e["type"] == "Rigid Body"],
+            "markers": [e for e in entities if e["type"] in ("Marker", "Rigid Body Marker")],
+            "other_entities": [e for e in entities
+                               if e["type"] not in ("Rigid Body", "Marker", "Rigid Body Marker")],
+        }
 
     def quality(self, type: str, name: str) -> np.ndarray | None:
         """The entity's quality column (Mean Marker Error in mm, or Marker Quality), if any."""
@@ -205,6 +349,7 @@ def continuous_quaternions(q: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(q, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         q = q / norm
+    q[~np.all(np.isfinite(q), axis=1)] = np.nan  # zero-norm rows are not orientations
     ok = np.flatnonzero(np.all(np.isfinite(q), axis=1))
     if ok.size > 1:
         dots = np.einsum("ij,ij->i", q[ok[1:]], q[ok[:-1]])

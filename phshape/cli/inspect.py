@@ -1,0 +1,137 @@
+"""``phshape inspect TAKE [--json]``: what is in a take, before writing a config."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phshape.cli import run_command
+
+_UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
+
+
+def _plural(kind: str, n: int) -> str:
+    word = kind.lower()
+    if n == 1:
+        return word
+    return word[:-1] + "ies" if word.endswith("body") else word + "s"
+
+
+def _rate(value) -> str:
+    return "unknown" if value is None else f"{value:g} Hz"
+
+
+def _pct(fraction: float) -> str:
+    if fraction == 0:
+        return "0 %"
+    if fraction == 1:
+        return "100 % (never tracked)"
+    return f"{100 * fraction:.1f} %"
+
+
+def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
+    """The human-readable report: aligned key/value lines, then one table row per entity.
+
+    Unlabeled markers (Motive starts a new one at every re-acquisition, so there can be
+    thousands) are summarised in one line unless ``show_unlabeled``.
+    """
+    gaps = info["frame_gaps"]
+    if gaps:
+        shown = ", ".join(f"{g['after']}->{g['next']}" for g in gaps[:5])
+        more = f" (+{len(gaps) - 5} more)" if len(gaps) > 5 else ""
+        gap_text = f"{len(gaps)} ({info['missing_frames_in_gaps']} frames missing: {shown}{more})"
+    else:
+        gap_text = "none (contiguous)"
+    if info["length_units"]:
+        src = {"file": "from the file", "override": "from the command line"}.get(
+            info["length_units_source"] or "", "")
+        units = f"{_UNIT_NAMES[info['length_units']]} ({info['length_units']}) {src}".rstrip()
+    else:
+        units = ("not in the file: set [capture] length_units = \"m\", \"cm\" or \"mm\" in the "
+                 "config (or --length-units)")
+    rot = info["rotation_type"] or "none (no rotation columns)"
+    if info["rotation_type"] and info["rotation_type"] != "Quaternion":
+        rot += " Euler, degrees, intrinsic"
+    if info["rotation_type_assumed"]:
+        rot += " (not in the file; Motive's default assumed)"
+    rows = [
+        ("File", info["file"]),
+        ("Format version", info["format_version"]),
+        ("Take name", info["take_name"] or "-"),
+        ("Frames", f"{info['n_frames']} (first {info['first_frame']}, last {info['last_frame']})"),
+        ("Frame gaps", gap_text),
+    ]
+    if info["duplicate_frames"]:
+        rows.append(("Duplicate frames", ", ".join(map(str, info["duplicate_frames"][:10]))))
+    rows += [
+        ("Capture rate", _rate(info["capture_frame_rate"])),
+        ("Export rate", _rate(info["export_frame_rate"])),
+        ("Length units", units),
+        ("Rotation type", rot),
+        ("Coordinate space", info["coordinate_space"] or "not in the file"),
+    ]
+    if info["has_timecode"]:
+        rows.append(("TimeCode", "yes"))
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    entities = info["rigid_bodies"] + info["markers"] + info["other_entities"]
+    unlabeled = [e for e in entities if e.get("unlabeled")]
+    if not show_unlabeled:
+        entities = [e for e in entities if not e.get("unlabeled")]
+    lines.append("")
+    if not entities and not unlabeled:
+        lines.append("No rigid bodies or markers.")
+        return "\n".join(lines)
+    header = ("Type", "Name", "Columns", "Missing")
+    table = [(e["type"], e["name"], str(e["n_columns"]), _pct(e["missing_fraction"]))
+             for e in entities]
+    widths = [max(len(r[i]) for r in [header, *table]) for i in range(4)]
+    fmt = f"{{:<{widths[0]}}}  {{:<{widths[1]}}}  {{:>{widths[2]}}}  {{}}"
+    if table:
+        lines.append(fmt.format(*header))
+        lines.append(fmt.format(*("-" * w for w in widths[:3]), "-" * len(header[3])))
+        lines += [fmt.format(*r) for r in table]
+    counts: dict[str, int] = {}
+    for e in entities:
+        if not e.get("unlabeled"):
+            counts[e["type"]] = counts.get(e["type"], 0) + 1
+    summary = [f"{n} {_plural(t, n)}" for t, n in counts.items()]
+    if unlabeled:
+        never = sum(e["missing_fraction"] == 1.0 for e in unlabeled)
+        mean = sum(1 - e["missing_fraction"] for e in unlabeled) / len(unlabeled)
+        summary.append(f"{len(unlabeled)} unlabeled marker{'s' if len(unlabeled) != 1 else ''} "
+                       f"(tracked {100 * mean:.1f} % of frames on average, {never} never"
+                       + ("" if show_unlabeled else "; --all lists them") + ")")
+    lines.append("")
+    lines.append(", ".join(summary))
+    return "\n".join(lines)
+
+
+def _inspect(path: Path, as_json: bool, length_units: str | None, show_all: bool) -> None:
+    from phshape.io import read_take
+
+    cap = read_take(path, length_units=length_units)
+    info = cap.describe()
+    if as_json:
+        typer.echo(json.dumps(info, indent=2, ensure_ascii=False))
+    else:
+        typer.echo(format_report(info, show_unlabeled=show_all))
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("inspect")
+    def inspect_cmd(
+        take: Annotated[Path, typer.Argument(help="Motive CSV export or phshape Parquet file.")],
+        as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+        length_units: Annotated[str | None, typer.Option(
+            "--length-units", help="Unit of the file when it does not say (m, cm, mm).")] = None,
+        show_all: Annotated[bool, typer.Option(
+            "--all", help="List every unlabeled marker too.")] = False,
+        traceback: Annotated[bool, typer.Option(
+            "--traceback", help="Show the full traceback.")] = False,
+    ) -> None:
+        """Show what is in a take: version, frames, gaps, rates, units, rigid bodies, markers."""
+        run_command(_inspect, take, as_json, length_units, show_all, traceback=traceback)

@@ -1,0 +1,472 @@
+"""Robot and take configuration: a TOML file (read with :mod:`tomllib`) -> frozen dataclasses.
+
+``load_config(path)`` validates every key once; unknown keys (or sections) raise
+:class:`~phshape.errors.ConfigError` listing the valid ones. Relative file paths are resolved
+against the config file's folder. Lengths are millimetres, angles degrees (as written by users).
+The reference config is ``configs/cbha.toml``; docs/config.md has the same reference as here.
+
+Sections and keys
+-----------------
+``[capture]``
+    ``length_units`` = ``"auto"`` (default: the file's ``Length Units``) | ``"m"`` | ``"cm"`` |
+    ``"mm"`` (overrides or supplies the unit; export *Scale* is not recorded by Motive).
+    ``up_axis`` = ``"y"`` (default; Motive exports Y-up) | ``"z"``: informational, for figures.
+    ``rotation_type`` = ``"auto"`` (default: from the file; Motive's XYZ when the file has Euler
+    columns but no ``Rotation Type``) | ``"Quaternion"`` | an Euler order ``"XYZ"`` ...
+``[robot]`` (required)
+    ``name`` (str); ``sections`` (int >= 1); ``section_lengths_mm`` (one positive length per
+    section, base to tip); ``tube_radius_mm`` = [base, tip] (tube offset from the backbone, linear
+    in between); ``tube_angles_deg`` (angle of each tube around the backbone in the base x-y
+    plane, e.g. [90, 210, 330]).
+``[base]`` and ``[tip]`` (required): exactly one source
+    * ``rigid_body = "Name"``: a Motive rigid body. ``tangent_axis`` (default ``"+z"``): the body
+      axis along the backbone, base to tip; ``x_axis`` (default ``"+x"``): the body axis that
+      gives x (orthogonalised against the tangent); ``offset_mm`` (default [0, 0, 0]): the
+      backbone point in the body's local frame (Motive positions are the pivot, not the centroid).
+    * ``markers = ["a", "b", "c"]``: a virtual body from three tube markers: the centroid is the
+      point, the triangle normal oriented from base to tip is the tangent, the direction to the
+      first marker is x. ``marker_type`` (default ``"Marker"``, the measured markers; or
+      ``"Rigid Body Marker"``, model-fitted) and ``offset_mm`` (in the virtual body's frame).
+    * ``position_mm = [x, y, z]`` with ``tangent = [..]`` and ``x = [..]``: a fixed pose in world
+      coordinates (mm and unit-free direction vectors).
+``[[levels]]`` (optional, ordered base -> tip)
+    ``name`` (unique); ``markers = [three tube markers]`` (the centroid is the backbone point,
+    with ``marker_type`` as above) or ``rigid_body = "Name"`` (with optional ``offset_mm``);
+    ``role = "junction"`` on the level where sections meet (at most one).
+``[lengths]`` (optional potentiometer table)
+    ``file`` (CSV or Parquet, relative to the config); ``frame_column`` (default ``"frame"``);
+    ``total`` = [3 column names] (tube lengths, mm); ``section1`` = [3 column names] (optional).
+``[take]`` (optional)
+    ``mass_g``: payload mass at the tip in grams (>= 0), for calibration and reports.
+``[simulator]`` (optional)
+    Settings of ``phshape simulate``; kept as a raw table (``cfg.simulator``) and validated by
+    :mod:`phshape.sim`, not here.
+``[reference]`` (optional)
+    ``frame = N`` or ``frames = [first, last]`` (inclusive): frames where the arm is straight;
+    ``estimate`` (default ``["base", "tip"]``): rigid-body ends whose ``offset_mm`` is estimated
+    from those frames (least squares: the backbone points lie on the base tangent line; the
+    offset component along each body's tangent is not observable and keeps its configured value).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10 (pyproject installs tomli there)
+    import tomli as tomllib
+
+from phshape.errors import ConfigError
+
+LENGTH_UNITS = ("auto", "m", "cm", "mm")
+UP_AXES = ("y", "z")
+AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+MARKER_TYPES = ("Marker", "Rigid Body Marker")
+EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """``[capture]``: how to read the take."""
+
+    length_units: str = "auto"
+    up_axis: str = "y"
+    rotation_type: str = "auto"
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """``[robot]``: the arm's geometry (mm, degrees)."""
+
+    name: str
+    sections: int
+    section_lengths_mm: tuple[float, ...]
+    tube_radius_mm: tuple[float, float]
+    tube_angles_deg: tuple[float, ...]
+
+    @property
+    def nominal_length_mm(self) -> float:
+        """Sum of the section lengths."""
+        return float(sum(self.section_lengths_mm))
+
+
+@dataclass(frozen=True)
+class BodyConfig:
+    """``[base]`` / ``[tip]``: where an end's pose comes from.
+
+    ``source`` is ``"rigid_body"``, ``"markers"`` or ``"fixed"``.
+    """
+
+    end: str
+    source: str
+    rigid_body: str | None = None
+    markers: tuple[str, ...] | None = None
+    marker_type: str = "Marker"
+    tangent_axis: str = "+z"
+    x_axis: str = "+x"
+    offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_mm: tuple[float, float, float] | None = None
+    tangent: tuple[float, float, float] | None = None
+    x: tuple[float, float, float] | None = None
+
+    @property
+    def label(self) -> str:
+        """How the end is named in messages (``rigid body 'Tip'``, ...)."""
+        if self.source == "rigid_body":
+            return f"rigid body {self.rigid_body!r}"
+        if self.source == "markers":
+            return f"markers {', '.join(repr(m) for m in self.markers or ())}"
+        return "fixed pose"
+
+
+@dataclass(frozen=True)
+class LevelConfig:
+    """One ``[[levels]]`` entry: a tracked backbone point between base and tip."""
+
+    name: str
+    markers: tuple[str, ...] | None = None
+    rigid_body: str | None = None
+    marker_type: str = "Marker"
+    offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    role: str = ""
+
+
+@dataclass(frozen=True)
+class LengthsConfig:
+    """``[lengths]``: potentiometer table joined on the frame number."""
+
+    file: Path
+    total: tuple[str, ...]
+    section1: tuple[str, ...] | None = None
+    frame_column: str = "frame"
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """``[reference]``: frames where the arm is straight, for pivot-offset estimation."""
+
+    first_frame: int
+    last_frame: int
+    estimate: tuple[str, ...] = ("base", "tip")
+
+
+@dataclass(frozen=True)
+class TakeConfig:
+    """``[take]``: facts about the recording that are not in the file."""
+
+    mass_g: float | None = None
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated robot/take configuration."""
+
+    path: Path | None
+    capture: CaptureConfig
+    robot: RobotConfig
+    base: BodyConfig
+    tip: BodyConfig
+    levels: tuple[LevelConfig, ...] = ()
+    lengths: LengthsConfig | None = None
+    reference: ReferenceConfig | None = None
+    take: TakeConfig = TakeConfig()
+    simulator: dict | None = None
+
+    @property
+    def junction_level(self) -> str | None:
+        """Name of the level with ``role = "junction"``, or None."""
+        for level in self.levels:
+            if level.role == "junction":
+                return level.name
+        return None
+
+    @property
+    def level_names(self) -> tuple[str, ...]:
+        return tuple(level.name for level in self.levels)
+
+
+# ---- validation helpers --------------------------------------------------------------------
+
+_SECTIONS = ("capture", "robot", "base", "tip", "levels", "lengths", "reference", "take",
+             "simulator")
+_TAKE_KEYS = ("mass_g",)
+_CAPTURE_KEYS = ("length_units", "up_axis", "rotation_type")
+_ROBOT_KEYS = ("name", "sections", "section_lengths_mm", "tube_radius_mm", "tube_angles_deg")
+_BODY_KEYS = ("rigid_body", "markers", "marker_type", "tangent_axis", "x_axis", "offset_mm",
+              "position_mm", "tangent", "x")
+_LEVEL_KEYS = ("name", "markers", "rigid_body", "marker_type", "offset_mm", "role")
+_LENGTHS_KEYS = ("file", "frame_column", "total", "section1")
+_REFERENCE_KEYS = ("frame", "frames", "estimate")
+
+
+class _Ctx:
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self.name = path.name if path else "config"
+
+    def err(self, where: str, message: str) -> ConfigError:
+        return ConfigError(f"{self.name}: {where}: {message}")
+
+    def keys(self, table, valid, where: str) -> dict:
+        if not isinstance(table, dict):
+            raise self.err(where, f"must be a table, got {type(table).__name__}")
+        unknown = [k for k in table if k not in valid]
+        if unknown:
+            raise self.err(where, f"unknown key(s) {', '.join(map(repr, unknown))}; valid keys: "
+                           f"{', '.join(valid)}")
+        return table
+
+    def string(self, value, where: str, choices=None) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.err(where, f"must be a non-empty string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise self.err(where, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+
+    def numbers(self, value, where: str, n: int | None = None, positive=False) -> tuple:
+        if not isinstance(value, list) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+        ):
+            raise self.err(where, f"must be a list of numbers, got {value!r}")
+        if n is not None and len(value) != n:
+            raise self.err(where, f"must have {n} values, got {len(value)}")
+        if not all(np.isfinite(v) for v in value):
+            raise self.err(where, "must be finite")
+        if positive and not all(v > 0 for v in value):
+            raise self.err(where, f"must be positive, got {value!r}")
+        return tuple(float(v) for v in value)
+
+    def names(self, value, where: str, n: int | None = None) -> tuple[str, ...]:
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise self.err(where, f"must be a list of names, got {value!r}")
+        if n is not None and len(value) != n:
+            raise self.err(where, f"must list {n} names, got {len(value)}")
+        if len(set(value)) != len(value):
+            raise self.err(where, f"repeats a name: {value!r}")
+        return tuple(value)
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    """Unit vector (3,) of ``"+x"``, ``"-z"``, ...."""
+    v = np.zeros(3)
+    v["xyz".index(axis[1])] = -1.0 if axis[0] == "-" else 1.0
+    return v
+
+
+def _axis(ctx: _Ctx, value, where: str) -> str:
+    if isinstance(value, str) and value in ("x", "y", "z"):
+        value = "+" + value
+    return ctx.string(value, where, AXES)
+
+
+def _body(ctx: _Ctx, table, end: str) -> BodyConfig:
+    t = ctx.keys(table, _BODY_KEYS, f"[{end}]")
+    sources = [k for k in ("rigid_body", "markers", "position_mm") if k in t]
+    if len(sources) != 1:
+        raise ctx.err(f"[{end}]", "needs exactly one source: rigid_body = \"Name\", markers = "
+                      "[three markers], or position_mm + tangent + x (a fixed world pose); got "
+                      + (", ".join(sources) or "none"))
+    src = sources[0]
+    offset = ctx.numbers(t.get("offset_mm", [0.0, 0.0, 0.0]), f"[{end}] offset_mm", 3)
+    if src == "rigid_body":
+        extra = [k for k in ("marker_type", "tangent", "x") if k in t]
+        if extra:
+            raise ctx.err(f"[{end}]", f"{', '.join(extra)} do not apply to a rigid_body source")
+        tangent_axis = _axis(ctx, t.get("tangent_axis", "+z"), f"[{end}] tangent_axis")
+        x_axis = _axis(ctx, t.get("x_axis", "+x"), f"[{end}] x_axis")
+        if tangent_axis[1] == x_axis[1]:
+            raise ctx.err(f"[{end}]", f"x_axis {x_axis!r} is parallel to tangent_axis "
+                          f"{tangent_axis!r}")
+        return BodyConfig(end, "rigid_body",
+                          rigid_body=ctx.string(t["rigid_body"], f"[{end}] rigid_body"),
+                          tangent_axis=tangent_axis, x_axis=x_axis, offset_mm=offset)
+    if src == "markers":
+        extra = [k for k in ("tangent_axis", "x_axis", "tangent", "x") if k in t]
+        if extra:
+            raise ctx.err(f"[{end}]", f"{', '.join(extra)} do not apply to a markers source (the "
+                          "tangent is the triangle normal, x points to the first marker)")
+        return BodyConfig(end, "markers", markers=ctx.names(t["markers"], f"[{end}] markers", 3),
+                          marker_type=ctx.string(t.get("marker_type", "Marker"),
+                                                 f"[{end}] marker_type", MARKER_TYPES),
+                          offset_mm=offset)
+    extra = [k for k in ("tangent_axis", "x_axis", "offset_mm", "marker_type") if k in t]
+    if extra:
+        raise ctx.err(f"[{end}]", f"{', '.join(extra)} do not apply to a fixed pose")
+    for k in ("tangent", "x"):
+        if k not in t:
+            raise ctx.err(f"[{end}]", f"a fixed pose (position_mm) also needs {k} = [x, y, z]")
+    tangent = ctx.numbers(t["tangent"], f"[{end}] tangent", 3)
+    x = ctx.numbers(t["x"], f"[{end}] x", 3)
+    tn = np.linalg.norm(tangent)
+    if tn == 0 or np.linalg.norm(np.cross(tangent, x)) < 1e-9 * tn * max(np.linalg.norm(x), 1e-300):
+        raise ctx.err(f"[{end}]", "tangent must be non-zero and x not parallel to it")
+    return BodyConfig(end, "fixed", position_mm=ctx.numbers(t["position_mm"],
+                                                            f"[{end}] position_mm", 3),
+                      tangent=tangent, x=x)
+
+
+def _level(ctx: _Ctx, table, i: int) -> LevelConfig:
+    where = f"[[levels]] #{i + 1}"
+    t = ctx.keys(table, _LEVEL_KEYS, where)
+    if "name" not in t:
+        raise ctx.err(where, "needs a name")
+    name = ctx.string(t["name"], f"{where} name")
+    where = f"[[levels]] {name!r}"
+    if ("markers" in t) == ("rigid_body" in t):
+        raise ctx.err(where, "needs exactly one of markers = [three tube markers] or rigid_body")
+    role = t.get("role", "")
+    if role != "":
+        ctx.string(role, f"{where} role", ("junction",))
+    offset = ctx.numbers(t.get("offset_mm", [0.0, 0.0, 0.0]), f"{where} offset_mm", 3)
+    if "markers" in t:
+        if "offset_mm" in t:
+            raise ctx.err(where, "offset_mm applies to a rigid_body level only")
+        return LevelConfig(name, markers=ctx.names(t["markers"], f"{where} markers", 3),
+                           marker_type=ctx.string(t.get("marker_type", "Marker"),
+                                                  f"{where} marker_type", MARKER_TYPES),
+                           role=role)
+    if "marker_type" in t:
+        raise ctx.err(where, "marker_type applies to a markers level only")
+    return LevelConfig(name, rigid_body=ctx.string(t["rigid_body"], f"{where} rigid_body"),
+                       offset_mm=offset, role=role)
+
+
+def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
+    """Validate a parsed TOML document. ``path`` (the file) anchors relative paths."""
+    path = Path(path).resolve() if path is not None else None
+    ctx = _Ctx(path)
+    root = path.parent if path else Path.cwd()
+    ctx.keys(data, _SECTIONS, "top level")
+    for need in ("robot", "base", "tip"):
+        if need not in data:
+            raise ctx.err(f"[{need}]", "section is required")
+
+    c = ctx.keys(data.get("capture", {}), _CAPTURE_KEYS, "[capture]")
+    rot = c.get("rotation_type", "auto")
+    if isinstance(rot, str) and rot.upper() in EULER_ORDERS:
+        rot = rot.upper()
+    capture = CaptureConfig(
+        length_units=ctx.string(c.get("length_units", "auto"), "[capture] length_units",
+                                LENGTH_UNITS),
+        up_axis=ctx.string(c.get("up_axis", "y"), "[capture] up_axis", UP_AXES),
+        rotation_type=ctx.string(rot, "[capture] rotation_type",
+                                 ("auto", "Quaternion", *EULER_ORDERS)),
+    )
+
+    r = ctx.keys(data["robot"], _ROBOT_KEYS, "[robot]")
+    for need in ("sections", "section_lengths_mm", "tube_radius_mm"):
+        if need not in r:
+            raise ctx.err("[robot]", f"{need} is required")
+    sections = r["sections"]
+    if not isinstance(sections, int) or isinstance(sections, bool) or sections < 1:
+        raise ctx.err("[robot] sections", f"must be a positive integer, got {sections!r}")
+    robot = RobotConfig(
+        name=ctx.string(r.get("name", "robot"), "[robot] name"),
+        sections=sections,
+        section_lengths_mm=ctx.numbers(r["section_lengths_mm"], "[robot] section_lengths_mm",
+                                       sections, positive=True),
+        tube_radius_mm=ctx.numbers(r["tube_radius_mm"], "[robot] tube_radius_mm", 2,
+                                   positive=True),
+        tube_angles_deg=ctx.numbers(r.get("tube_angles_deg", [90.0, 210.0, 330.0]),
+                                    "[robot] tube_angles_deg"),
+    )
+    if len(robot.tube_angles_deg) < 3:
+        raise ctx.err("[robot] tube_angles_deg", "needs at least 3 angles")
+
+    base = _body(ctx, data["base"], "base")
+    tip = _body(ctx, data["tip"], "tip")
+
+    raw_levels = data.get("levels", [])
+    if not isinstance(raw_levels, list):
+        raise ctx.err("[[levels]]", "must be an array of tables ([[levels]])")
+    levels = tuple(_level(ctx, t, i) for i, t in enumerate(raw_levels))
+    names = [lv.name for lv in levels]
+    if len(set(names)) != len(names):
+        raise ctx.err("[[levels]]", f"level names must be unique, got {names}")
+    if sum(lv.role == "junction" for lv in levels) > 1:
+        raise ctx.err("[[levels]]", "at most one level can have role = \"junction\"")
+
+    lengths = None
+    if "lengths" in data:
+        t = ctx.keys(data["lengths"], _LENGTHS_KEYS, "[lengths]")
+        for need in ("file", "total"):
+            if need not in t:
+                raise ctx.err("[lengths]", f"{need} is required")
+        file = Path(ctx.string(t["file"], "[lengths] file")).expanduser()
+        if not file.is_absolute():
+            file = root / file
+        lengths = LengthsConfig(
+            file=file,
+            total=ctx.names(t["total"], "[lengths] total", 3),
+            section1=ctx.names(t["section1"], "[lengths] section1", 3) if "section1" in t else None,
+            frame_column=ctx.string(t.get("frame_column", "frame"), "[lengths] frame_column"),
+        )
+
+    reference = None
+    if "reference" in data:
+        t = ctx.keys(data["reference"], _REFERENCE_KEYS, "[reference]")
+        if ("frame" in t) == ("frames" in t):
+            raise ctx.err("[reference]", "needs exactly one of frame = N or frames = [first, last]")
+        if "frame" in t:
+            f = t["frame"]
+            if not isinstance(f, int) or isinstance(f, bool):
+                raise ctx.err("[reference] frame", f"must be an integer frame number, got {f!r}")
+            first = last = f
+        else:
+            fr = t["frames"]
+            if (not isinstance(fr, list) or len(fr) != 2
+                    or not all(isinstance(v, int) and not isinstance(v, bool) for v in fr)
+                    or fr[0] > fr[1]):
+                raise ctx.err("[reference] frames", f"must be [first, last] frame numbers with "
+                              f"first <= last, got {fr!r}")
+            first, last = fr
+        est = t.get("estimate", ["base", "tip"])
+        if not isinstance(est, list) or not est or not all(e in ("base", "tip") for e in est):
+            raise ctx.err("[reference] estimate", f"must list 'base' and/or 'tip', got {est!r}")
+        for e in est:
+            body = base if e == "base" else tip
+            if body.source != "rigid_body":
+                raise ctx.err("[reference] estimate", f"{e!r}: offsets are estimated for a "
+                              f"rigid_body source only ([{e}] uses {body.source})")
+        reference = ReferenceConfig(first, last, tuple(dict.fromkeys(est)))
+
+    t = ctx.keys(data.get("take", {}), _TAKE_KEYS, "[take]")
+    mass = t.get("mass_g")
+    if mass is not None and (not isinstance(mass, (int, float)) or isinstance(mass, bool)
+                             or not np.isfinite(mass) or mass < 0):
+        raise ctx.err("[take] mass_g", f"must be a number >= 0 (grams), got {mass!r}")
+    take = TakeConfig(mass_g=None if mass is None else float(mass))
+    simulator = data.get("simulator")
+    if simulator is not None and not isinstance(simulator, dict):
+        raise ctx.err("[simulator]", "must be a table")
+
+    return Config(path=path, capture=capture, robot=robot, base=base, tip=tip, levels=levels,
+                  lengths=lengths, reference=reference, take=take,
+                  simulator=dict(simulator) if simulator is not None else None)
+
+
+def load_config(path) -> Config:
+    """Read and validate a TOML config file.
+
+    Raises
+    ------
+    ConfigError
+        For a missing file, TOML syntax errors (with line and column), unknown keys (listing the
+        valid ones) and invalid values.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the config: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path.name}: invalid TOML: {exc}") from None
+    return config_from_dict(data, path)

@@ -1,0 +1,581 @@
+"""Reader for OptiTrack Motive CSV exports (Format Version 1.2 / 1.21 to 1.25).
+
+The header block is parsed with :mod:`csv` and found by content, not by line numbers:
+
+* line 1 is ``Format Version,<v>,key,value,...`` (trailing empty pairs ignored);
+* blank lines (truly empty or all commas) are skipped;
+* the descriptor rows ``Type``, ``Name``, ``ID`` and, in 1.25, ``Parent`` are identified by their
+  column-1 label where present (1.23+) and otherwise by position (1.21/1.22);
+* the row just above the axis row is the property row (``Rotation``, ``Position``,
+  ``Mean Marker Error``, ...); the axis row starts with ``Frame``; a ``TimeCode`` column may follow
+  ``Time (Seconds)`` (1.24+).
+
+Each data column is identified by (Type, Name, property, axis) (:class:`phshape.capture.ColumnKey`).
+The data block is parsed by ``pyarrow.csv`` with explicit column names and types; empty cells and
+``NaN``/``NAN`` become NaN (never 0). Lines whose cells are all empty are padding and skipped; a row
+with a frame number but no data is a frame in which nothing was tracked and is kept. If the fast
+engine rejects the data, a line-by-line pass finds the first bad cell and reports its line and
+column. Files that are not Motive take exports are rejected with a message saying what they look
+like and what to do.
+"""
+
+from __future__ import annotations
+
+import codecs
+import csv
+import io
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from phshape.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
+from phshape.errors import CaptureFormatError
+
+log = logging.getLogger(__name__)
+
+#: Format versions this reader was written and tested for.
+SUPPORTED_VERSIONS = ("1.2", "1.21", "1.22", "1.23", "1.24", "1.25")
+_DESCRIPTOR_LABELS = ("Type", "Name", "ID", "Parent")
+_NULLS = ["", "NaN", "NAN", "nan", "-nan", "-NaN"]
+_MAX_HEADER_LINES = 64
+_EULER_ORDERS = {"XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}
+
+_REEXPORT = (
+    "export the take from Motive (File > Export Tracking Data, CSV) with the header "
+    "information enabled"
+)
+
+
+def _name(path) -> str:
+    return Path(path).name
+
+
+def _split(text: str) -> list[str]:
+    return next(csv.reader([text]), [])
+
+
+def _iter_lines(raw: bytes, start: int = 0):
+    """Yield (line_number, byte_offset_after_line, text) for physical lines from ``start``."""
+    pos = start
+    lineno = 0
+    n = len(raw)
+    while pos < n:
+        nl = raw.find(b"\n", pos)
+        end = n if nl < 0 else nl + 1
+        line = raw[pos: end if nl < 0 else nl]
+        if line.endswith(b"\r"):
+            line = line[:-1]
+        lineno += 1
+        yield lineno, end, line.decode("utf-8", errors="replace")
+        pos = end
+
+
+def _is_blank(cells: list[str]) -> bool:
+    return all(c.strip() == "" for c in cells)
+
+
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _reject_first_line(path, text: str, cells: list[str], raw: bytes) -> None:
+    """Raise a CaptureFormatError explaining what a non-Motive-take file looks like."""
+    name = _name(path)
+    first = cells[0].strip() if cells else ""
+    low = text.lower()
+    if "format version;" in low or (";" in text and "format version" in low):
+        raise CaptureFormatError(
+            "this file uses ';' as the separator (a spreadsheet re-save in a decimal-comma "
+            "locale); phshape reads Motive's own CSV, with ',' between cells and '.' as the "
+            "decimal point: use the original export, or " + _REEXPORT + ".",
+            path=name, line=1,
+        )
+    if "format version\t" in low:
+        raise CaptureFormatError(
+            "this file is tab-separated (a spreadsheet re-save); use the original "
+            "comma-separated Motive export.",
+            path=name, line=1,
+        )
+    head = raw[:4096].decode("utf-8", errors="replace").lower()
+    if first.lower() in ("comment", "info") or "info,version" in head.replace(" ", ""):
+        raise CaptureFormatError(
+            "this is a legacy 'OptiTrack Export Data' file (format 1.1, typed 'comment/info/"
+            "frame' records); phshape reads Motive CSV format 1.21-1.25: " + _REEXPORT
+            + " in Motive 1.7 or later.",
+            path=name, line=1,
+        )
+    if first in ("Frame", "Type", "Name") or (len(cells) > 1 and cells[1].strip() in _DESCRIPTOR_LABELS) \
+            or _looks_numeric(first):
+        raise CaptureFormatError(
+            "the file has no Motive header (line 1 is not 'Format Version,...'): it was exported "
+            "with the header switched off, so its columns cannot be identified; "
+            + _REEXPORT + ".",
+            path=name, line=1,
+        )
+    if "datadescription" in name.lower().replace("_", "").replace(" ", "") or "description" in first.lower():
+        raise CaptureFormatError(
+            "this is a Motive DataDescriptions CSV (asset and camera descriptions), not a take "
+            "export; pass the take's own CSV (the file without the _DataDescriptions suffix).",
+            path=name, line=1,
+        )
+    raise CaptureFormatError(
+        f"not a Motive take export: line 1 starts with {first[:40]!r}, not 'Format Version'. "
+        "It may be a device CSV (force plate, NI-DAQ) or a DataDescriptions CSV written beside "
+        "the take; pass the take's CSV, or " + _REEXPORT + ".",
+        path=name, line=1,
+    )
+
+
+def _check_version(path, version: str) -> None:
+    name = _name(path)
+    if not re.fullmatch(r"\d+(\.\d+)?", version):
+        raise CaptureFormatError(f"unreadable Format Version {version!r}", path=name, line=1,
+                                 column=2)
+    major, _, minor = version.partition(".")
+    if version in ("1.1", "1.0", "1", "1.10"):
+        raise CaptureFormatError(
+            f"Format Version {version} is the legacy OptiTrack export; phshape reads Motive CSV "
+            "format 1.21-1.25: " + _REEXPORT + ".",
+            path=name, line=1, column=2,
+        )
+    if version in SUPPORTED_VERSIONS:
+        return
+    if int(major) == 1 and minor and float("0." + minor) > 0.25:
+        log.warning("%s: Format Version %s is newer than 1.25; reading it as 1.25", name, version)
+        return
+    raise CaptureFormatError(
+        f"unsupported Format Version {version}; phshape reads Motive CSV format 1.21-1.25.",
+        path=name, line=1, column=2,
+    )
+
+
+def parse_metadata(cells: list[str]) -> dict[str, str]:
+    """Line-1 ``key,value,...`` pairs; empty trailing pairs are dropped, values kept as text."""
+    meta: dict[str, str] = {}
+    for i in range(0, len(cells), 2):
+        key = cells[i].strip()
+        value = cells[i + 1].strip() if i + 1 < len(cells) else ""
+        if key and key not in meta:
+            meta[key] = value
+    return meta
+
+
+class _Header:
+    """Parsed header block."""
+
+    def __init__(self) -> None:
+        self.metadata: dict[str, str] = {}
+        self.columns: list[ColumnKey] = []
+        self.data_start = 2
+        self.has_timecode = False
+        self.offset = 0          # byte offset of the first data line
+        self.n_lines = 0         # physical lines before the data
+        self.n_cells = 0         # expected cells per data row
+
+
+def read_header(path, raw: bytes) -> _Header:
+    """Parse the header block of a Motive CSV held in ``raw`` (bytes)."""
+    name = _name(path)
+    start = len(codecs.BOM_UTF8) if raw.startswith(codecs.BOM_UTF8) else 0
+    if b"\x00" in raw[:4096]:
+        raise CaptureFormatError(
+            "binary file, not a CSV (a Motive .tak take or another binary format?); "
+            + _REEXPORT + ".",
+            path=name,
+        )
+    lines = _iter_lines(raw, start)
+    try:
+        lineno, end, text = next(lines)
+    except StopIteration:
+        raise CaptureFormatError("the file is empty", path=name) from None
+    cells = _split(text)
+    if not cells or cells[0].strip() != "Format Version":
+        _reject_first_line(path, text, cells, raw)
+    if len(cells) < 2:
+        raise CaptureFormatError("line 1 has no Format Version value", path=name, line=1)
+    head = _Header()
+    head.metadata = parse_metadata(cells)
+    _check_version(path, head.metadata.get("Format Version", ""))
+
+    rows: list[tuple[int, list[str]]] = []
+    axis_row: list[str] | None = None
+    axis_line = 0
+    for lineno, end, text in lines:
+        if lineno > _MAX_HEADER_LINES:
+            break
+        cells = _split(text)
+        if _is_blank(cells):
+            continue
+        if cells[0].strip() == "Frame":
+            axis_row, axis_line, head.offset, head.n_lines = cells, lineno, end, lineno
+            break
+        if _looks_numeric(cells[0].strip()):
+            break
+        rows.append((lineno, cells))
+    if axis_row is None:
+        raise CaptureFormatError(
+            "no 'Frame,Time,...' axis row found in the header; the header block is incomplete "
+            "or was switched off at export; " + _REEXPORT + ".",
+            path=name,
+        )
+    if len(axis_row) < 2 or not axis_row[1].strip().startswith("Time"):
+        raise CaptureFormatError(
+            f"expected 'Time' or 'Time (Seconds)' after 'Frame', got {axis_row[1] if len(axis_row) > 1 else ''!r}",
+            path=name, line=axis_line, column=2,
+        )
+    head.has_timecode = len(axis_row) > 2 and axis_row[2].strip() == "TimeCode"
+    ds = head.data_start = 3 if head.has_timecode else 2
+    if not rows:
+        raise CaptureFormatError("no descriptor rows (Type, Name, ...) above the axis row",
+                                 path=name, line=axis_line)
+    prop_line, prop_row = rows[-1]
+    desc = rows[:-1]
+    labels = [(r[1].strip() if len(r) > 1 else "") for _, r in desc]
+    by_label: dict[str, tuple[int, list[str]]] = {}
+    if desc and all(lab in _DESCRIPTOR_LABELS for lab in labels):
+        for (ln, r), lab in zip(desc, labels, strict=True):
+            by_label[lab] = (ln, r)
+    elif desc and not any(lab in _DESCRIPTOR_LABELS for lab in labels):
+        if len(desc) > len(_DESCRIPTOR_LABELS):
+            raise CaptureFormatError(
+                f"{len(desc)} descriptor rows above the property row; expected Type, Name, ID "
+                "and optionally Parent", path=name, line=desc[0][0],
+            )
+        for (ln, r), lab in zip(desc, _DESCRIPTOR_LABELS, strict=False):
+            by_label[lab] = (ln, r)
+    else:
+        bad = next(ln for (ln, _), lab in zip(desc, labels, strict=True)
+                   if lab not in _DESCRIPTOR_LABELS) if desc else prop_line
+        raise CaptureFormatError(
+            "the descriptor rows are mixed (some labelled Type/Name/ID/Parent, some not)",
+            path=name, line=bad, column=2,
+        )
+    for need in ("Type", "Name"):
+        if need not in by_label:
+            raise CaptureFormatError(f"the header has no {need} row", path=name, line=prop_line)
+    type_line, type_row = by_label["Type"]
+    last = max((j for j, c in enumerate(type_row) if c.strip()), default=-1)
+    n = last + 1 - ds
+    if n <= 0:
+        raise CaptureFormatError("the header lists no data columns", path=name, line=type_line)
+
+    def cell(row: list[str], j: int) -> str:
+        return row[j].strip() if j < len(row) else ""
+
+    def row_of(label: str) -> list[str]:
+        return by_label[label][1] if label in by_label else []
+
+    seen: dict[tuple[str, str, str, str], int] = {}
+    for j in range(ds, ds + n):
+        typ = cell(type_row, j)
+        if not typ:
+            raise CaptureFormatError("empty Type cell inside the data columns",
+                                     path=name, line=type_line, column=j + 1)
+        nm = cell(row_of("Name"), j)
+        prop = cell(prop_row, j)
+        if not prop:
+            raise CaptureFormatError(f"empty property cell for {typ} {nm!r}",
+                                     path=name, line=prop_line, column=j + 1)
+        key = ColumnKey(typ, nm, prop, cell(axis_row, j), cell(row_of("ID"), j),
+                        cell(row_of("Parent"), j))
+        ident = (key.type, key.name, key.property, key.axis)
+        if ident in seen:
+            raise CaptureFormatError(
+                f"columns {seen[ident] + 1} and {j + 1} are both {typ} {nm!r} {prop} "
+                f"{key.axis or '(no axis)'}; a column must be unique by (Type, Name, property, axis)",
+                path=name, line=axis_line, column=j + 1,
+            )
+        seen[ident] = j
+        head.columns.append(key)
+    head.n_cells = ds + n
+    return head
+
+
+def _parse_python(path, raw: bytes, head: _Header):
+    """Slow, exact pass over the data lines; raises on the first bad cell (line, column)."""
+    name = _name(path)
+    ncells = head.n_cells
+    frames: list[float] = []
+    times: list[float] = []
+    codes: list[str] = []
+    values: list[list[float]] = []
+    for k, _, text in _iter_lines(raw, head.offset):
+        lineno = head.n_lines + k
+        cells = next(csv.reader([text]), [])
+        if _is_blank(cells):
+            continue
+        if len(cells) > ncells:
+            extra = cells[ncells:]
+            if not _is_blank(extra):
+                raise CaptureFormatError(
+                    f"{len(cells)} cells, but the header describes {ncells} columns",
+                    path=name, line=lineno, column=ncells + 1,
+                )
+            cells = cells[:ncells]
+        if len(cells) < ncells:
+            raise CaptureFormatError(
+                f"{len(cells)} cells, but the header describes {ncells} columns (is the file "
+                "truncated?)",
+                path=name, line=lineno, column=len(cells) + 1,
+            )
+        row = []
+        for j, c in enumerate(cells):
+            if head.has_timecode and j == 2:
+                continue
+            c = c.strip()
+            if c in _NULLS:
+                if j == 0:
+                    raise CaptureFormatError("the Frame cell is empty", path=name, line=lineno,
+                                             column=1)
+                if j == 1:
+                    raise CaptureFormatError("the Time cell is empty", path=name, line=lineno,
+                                             column=2)
+                row.append(np.nan)
+                continue
+            try:
+                row.append(float(c))
+            except ValueError:
+                hint = ""
+                if re.fullmatch(r"-?\d+,\d+", c) or ";" in c:
+                    hint = " (decimal commas or ';' separators: a spreadsheet re-save?)"
+                raise CaptureFormatError(f"expected a number, got {c!r}{hint}",
+                                         path=name, line=lineno, column=j + 1) from None
+        if row[0] != int(row[0]):
+            raise CaptureFormatError(f"frame number {cells[0]!r} is not an integer",
+                                     path=name, line=lineno, column=1)
+        frames.append(row[0])
+        times.append(row[1])
+        values.append(row[2:])
+        if head.has_timecode:
+            codes.append(cells[2].strip())
+    n = len(head.columns)
+    data = np.array(values, dtype=np.float64).reshape(len(values), n)
+    frame = np.array(frames, dtype=np.int64)
+    time = np.array(times, dtype=np.float64)
+    timecode = np.array(codes, dtype=object) if head.has_timecode else None
+    return frame, time, timecode, data
+
+
+def _parse_arrow(path, raw: bytes, head: _Header):
+    """Fast vectorised parse with pyarrow.csv; returns None if a slow pass is needed."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    n = len(head.columns)
+    names = ["frame", "time"] + (["timecode"] if head.has_timecode else []) + [
+        f"c{j}" for j in range(n)
+    ]
+    types = {nm: pa.float64() for nm in names}
+    if head.has_timecode:
+        types["timecode"] = pa.string()
+    body = memoryview(raw)[head.offset:]
+    try:
+        table = pacsv.read_csv(
+            io.BytesIO(body),
+            read_options=pacsv.ReadOptions(column_names=names, use_threads=True,
+                                           block_size=1 << 22),
+            parse_options=pacsv.ParseOptions(delimiter=",", quote_char='"',
+                                             ignore_empty_lines=True),
+            convert_options=pacsv.ConvertOptions(
+                column_types=types, null_values=_NULLS, strings_can_be_null=True,
+                quoted_strings_can_be_null=True, include_columns=names,
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+
+    def col(nm: str) -> np.ndarray:
+        return table.column(nm).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+
+    frame_f = col("frame")
+    time = col("time")
+    data = np.empty((table.num_rows, n), dtype=np.float64)
+    for j in range(n):
+        data[:, j] = col(f"c{j}")
+    bad_frame = np.isnan(frame_f)
+    if bad_frame.any():
+        # Comma-padded blank lines are rows with nothing in them; anything else is an error.
+        padding = bad_frame & np.isnan(time) & np.all(np.isnan(data), axis=1)
+        if head.has_timecode:
+            padding &= np.asarray(table.column("timecode").is_null())
+        if not np.array_equal(padding, bad_frame):
+            return None
+        keep = ~padding
+        frame_f, time, data = frame_f[keep], time[keep], data[keep]
+        table = table.filter(pa.array(keep))
+    if np.isnan(time).any() or np.any(frame_f != np.round(frame_f)):
+        return None
+    timecode = None
+    if head.has_timecode:
+        timecode = np.array(table.column("timecode").to_pylist(), dtype=object)
+        timecode[timecode == None] = ""  # noqa: E711 - elementwise comparison
+    return frame_f.astype(np.int64), time, timecode, data
+
+
+def _rotation_type(path, meta: dict[str, str], columns: list[ColumnKey]) -> tuple[str, bool]:
+    """(rotation type, assumed?) from ``Rotation Type`` or, if absent, from the columns."""
+    value = meta.get("Rotation Type", "").strip()
+    if value:
+        if value.lower() == "quaternion":
+            return "Quaternion", False
+        order = value.upper()
+        if order in _EULER_ORDERS:
+            return order, False
+        raise CaptureFormatError(
+            f"unknown Rotation Type {value!r} (expected Quaternion or an Euler order such as XYZ)",
+            path=_name(path), line=1,
+        )
+    rot_axes = {k.axis for k in columns if k.property == "Rotation"}
+    if "W" in rot_axes or not rot_axes:
+        return "Quaternion", bool(rot_axes)
+    # Motive's default since 1.6: relative (intrinsic) XYZ, in degrees.
+    return "XYZ", True
+
+
+def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None) -> Capture:
+    """Read a Motive CSV export.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    length_units : {"m", "cm", "mm"} or None
+        Overrides (or supplies, when the file has no ``Length Units``) the file's length unit.
+        None or ``"auto"`` uses the file's.
+    raw : bytes, optional
+        The file's content if already read.
+
+    Returns
+    -------
+    Capture
+
+    Raises
+    ------
+    CaptureFormatError
+        With the file name, line and column of the problem.
+    """
+    path = Path(path)
+    if raw is None:
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
+    head = read_header(path, raw)
+    parsed = _parse_arrow(path, raw, head)
+    engine = "pyarrow"
+    if parsed is None:
+        # Only for files the fast engine rejects: exact line/column errors, ragged padding lines.
+        parsed = _parse_python(path, raw, head)
+        engine = "python"
+    frame, time, timecode, data = parsed
+    meta = head.metadata
+    name = _name(path)
+
+    units_file = meta.get("Length Units", "").strip()
+    file_units = None
+    if units_file:
+        lookup = {k.lower(): v for k, v in MOTIVE_UNIT_NAMES.items()}
+        file_units = lookup.get(units_file.lower())
+        if file_units is None:
+            raise CaptureFormatError(
+                f"unknown Length Units {units_file!r} (expected Meters, Centimeters or "
+                "Millimeters)", path=name, line=1,
+            )
+    units = file_units
+    source = "file" if file_units else None
+    if length_units not in (None, "", "auto"):
+        from phshape.capture import MM_PER_UNIT
+
+        if length_units not in MM_PER_UNIT:
+            raise CaptureFormatError(
+                f"length unit must be one of m, cm, mm, got {length_units!r}", path=name)
+        if file_units and file_units != length_units:
+            log.info("%s: file says %s; using %s as requested", name, units_file, length_units)
+        units, source = length_units, "override"
+
+    rotation_type, assumed = _rotation_type(path, meta, head.columns)
+    if meta.get("Coordinate Space", "").lower() == "local":
+        log.warning("%s: Coordinate Space is Local: bone positions are relative to their "
+                    "parents, not the world", name)
+    if frame.size > 1 and np.any(np.diff(frame) <= 0):
+        log.warning("%s: frame numbers are not strictly increasing (duplicates or re-ordered "
+                    "rows); they are kept as written", name)
+    extra = {
+        "reader": "motive-csv",
+        "engine": engine,
+        "has_timecode": head.has_timecode,
+        "header_lines": head.n_lines,
+        "rotation_type_assumed": assumed,
+        "length_units_source": source,
+        "file_length_units": file_units,
+    }
+    return Capture(
+        source=str(path), metadata=meta, frame=frame, time=time, columns=tuple(head.columns),
+        data=data, length_units=units, rotation_type=rotation_type, timecode=timecode,
+        extra=extra,
+    )
+
+
+def write_motive_csv(capture: Capture, path, *, format_version: str | None = None,
+                     float_format: str = "%.6f") -> Path:
+    """Write ``capture`` as a Motive CSV export (for tests, benchmarks and simulated takes).
+
+    The header follows ``format_version`` (default: the capture's own, else 1.23): unlabelled
+    descriptor rows for 1.21/1.22, ``Type``/``Name``/``ID`` labels from 1.23, a ``Parent`` row in
+    1.25, and the ``TimeCode`` column when ``capture.timecode`` is set. NaN is written as an empty
+    cell. The file is written to a temporary sibling and renamed.
+    """
+    import os
+    import tempfile
+
+    import pandas as pd
+
+    path = Path(path)
+    version = format_version or capture.format_version or "1.23"
+    meta = dict(capture.metadata)
+    meta["Format Version"] = version
+    meta = {"Format Version": version, **{k: v for k, v in meta.items() if k != "Format Version"}}
+    line1 = ",".join(f"{k},{v}" for k, v in meta.items())
+    tc = capture.timecode is not None
+    lead = ["", ""] + ([""] if tc else [])
+    labelled = version not in ("1.2", "1.21", "1.22")
+    rows = []
+    specs = [("Type", "type"), ("Name", "name"), ("ID", "id")]
+    if version == "1.25":
+        specs.append(("Parent", "parent"))
+    for label, attr in specs:
+        first = ["", label] + ([""] if tc else []) if labelled else list(lead)
+        rows.append(first + [getattr(k, attr) for k in capture.columns])
+    rows.append(list(lead) + [k.property for k in capture.columns])
+    time_label = "Time (Seconds)" if version not in ("1.2", "1.21") else "Time"
+    rows.append(["Frame", time_label] + (["TimeCode"] if tc else []) + [k.axis for k in capture.columns])
+    buf = io.StringIO()
+    buf.write(line1 + "\n\n")
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerows(rows)
+    cols = {"frame": np.asarray(capture.frame, dtype=np.int64),
+            "time": np.asarray(capture.time, dtype=float)}
+    if tc:
+        cols["timecode"] = np.asarray(capture.timecode, dtype=object)
+    frame = pd.DataFrame(cols)
+    values = pd.DataFrame(np.asarray(capture.data, dtype=float),
+                          columns=[f"c{j}" for j in range(len(capture.columns))])
+    table = pd.concat([frame, values], axis=1)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    os.close(fd)
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(buf.getvalue())
+            table.to_csv(fh, header=False, index=False, na_rep="", float_format=float_format,
+                         lineterminator="\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

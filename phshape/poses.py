@@ -1,0 +1,456 @@
+"""Per-frame boundary conditions and tracked points in the robot's base frame.
+
+:func:`compute_poses` turns a :class:`~phshape.capture.Capture` and a :class:`~phshape.config.Config`
+into a :class:`Poses`, vectorised over frames.
+
+Base frame: the origin is the base backbone point Ps (body position + R @ offset_mm, or the
+marker centroid, or the fixed position), z is the base tangent ds, x is the base body's x axis
+orthogonalised against z, y = z x x. All positions are in millimetres in that frame, so results do
+not depend on Motive's up axis. Shapes: per-frame points ``(n_frames, 3)``, transforms
+``(n_frames, 4, 4)``, masks and reasons ``(n_frames,)``. Frames without a base or tip pose are
+kept (NaN, ``valid`` False, a ``reason``), counted and reported; never dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from phshape.capture import Capture
+from phshape.config import BodyConfig, Config, axis_vector
+from phshape.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: |time - (frame / export rate + offset)| allowed before the file's time is kept as is (s).
+TIME_TOLERANCE_S = 1.5e-3
+
+
+@dataclass(frozen=True, eq=False)
+class Poses:
+    """Per-frame poses in the base frame (mm). See the module docstring for the conventions.
+
+    Attributes
+    ----------
+    frame : ndarray, shape (n_frames,), int64
+    time : ndarray, shape (n_frames,)
+        Seconds: frame / export rate (+ the file's constant offset) when the file's time agrees
+        with it within ``TIME_TOLERANCE_S`` (Motive rounds it), else the file's time.
+    time_file : ndarray, shape (n_frames,)
+        ``Time (Seconds)`` as written.
+    base, base_tangent : ndarray, shape (n_frames, 3)
+        Ps (zeros) and ds ((0, 0, 1)) where the base pose exists, NaN elsewhere.
+    tip, tip_tangent, tip_x : ndarray, shape (n_frames, 3)
+        Pf (mm), unit df, and the tip body's unit x axis (orthogonal to df).
+    levels : dict of str -> ndarray, shape (n_frames, 3)
+        Intermediate backbone points, NaN where the level is missing.
+    level_names : tuple of str
+        Configured intermediate levels, base -> tip.
+    level_missing : dict of str -> ndarray, shape (n_frames,), bool
+    valid : ndarray, shape (n_frames,), bool
+        Base and tip pose available.
+    reason : ndarray, shape (n_frames,), str
+        ``""`` where valid, else why not (``"tip rigid body 'Tip' not tracked"``).
+    lengths_total, lengths_section1 : ndarray, shape (n_frames, 3), or None
+        Potentiometer lengths (mm) joined on frame; NaN where the table has no row.
+    world_to_base : ndarray, shape (n_frames, 4, 4)
+        Homogeneous transform from world mm to base-frame mm (NaN where no base pose).
+    offsets_mm : dict of str -> ndarray, shape (3,)
+        Backbone offsets used for rigid-body ends (configured or estimated from [reference]).
+    reference_residual_mm : float or None
+        RMS distance of the reference frames' backbone points from the base tangent line.
+    """
+
+    frame: np.ndarray
+    time: np.ndarray
+    time_file: np.ndarray
+    base: np.ndarray
+    base_tangent: np.ndarray
+    tip: np.ndarray
+    tip_tangent: np.ndarray
+    tip_x: np.ndarray
+    levels: dict
+    level_names: tuple
+    level_missing: dict
+    valid: np.ndarray
+    reason: np.ndarray
+    world_to_base: np.ndarray
+    lengths_total: np.ndarray | None = None
+    lengths_section1: np.ndarray | None = None
+    offsets_mm: dict = field(default_factory=dict)
+    reference_residual_mm: float | None = None
+    time_recomputed: bool = False
+    up_axis: str = "y"
+    source: str = ""
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame.shape[0])
+
+    @property
+    def n_valid(self) -> int:
+        return int(np.count_nonzero(self.valid))
+
+    @property
+    def n_invalid(self) -> int:
+        return self.n_frames - self.n_valid
+
+    def invalid_reasons(self) -> dict[str, int]:
+        """Count of frames per reason (only frames without a pose)."""
+        reasons, counts = np.unique(self.reason[~self.valid], return_counts=True)
+        return {str(r): int(c) for r, c in zip(reasons, counts, strict=True)}
+
+    def summary(self) -> str:
+        """One paragraph for reports: valid frames, why the others are not, missing levels."""
+        lines = [f"{self.n_valid} of {self.n_frames} frames have a base and tip pose"]
+        for r, c in self.invalid_reasons().items():
+            lines.append(f"  {c} frames: {r}")
+        for name in self.level_names:
+            miss = int(np.count_nonzero(self.level_missing[name] & self.valid))
+            if miss:
+                lines.append(f"  level {name!r} missing in {miss} valid frames")
+        return "\n".join(lines)
+
+
+# ---- rotation helpers ------------------------------------------------------------------------
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(n, 3, 3)`` (body -> world) from ``(n, 4)`` (x, y, z, w); NaN kept."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    r = np.empty((q.shape[0], 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - z * w)
+    r[:, 0, 2] = 2 * (x * z + y * w)
+    r[:, 1, 0] = 2 * (x * y + z * w)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - x * w)
+    r[:, 2, 0] = 2 * (x * z - y * w)
+    r[:, 2, 1] = 2 * (y * z + x * w)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _orthogonal_x(tangent: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return _unit(x - np.einsum("ni,ni->n", x, tangent)[:, None] * tangent)
+
+
+@dataclass
+class _End:
+    point: np.ndarray        # (n, 3) world mm
+    tangent: np.ndarray      # (n, 3) unit
+    x: np.ndarray            # (n, 3)
+    missing: np.ndarray      # (n,) bool
+    why: np.ndarray          # (n,) object: reason where missing
+    needs_orientation: bool = False   # markers: orient the normal base -> tip later
+    marker_offset: np.ndarray | None = None
+    rotation: np.ndarray | None = None
+    body_position: np.ndarray | None = None
+
+
+def _marker_points(cap: Capture, names, marker_type: str) -> np.ndarray:
+    return np.stack([cap.position(marker_type, m) for m in names], axis=0)   # (3, n, 3)
+
+
+def _end_pose(cap: Capture, body: BodyConfig) -> _End:
+    n = cap.n_frames
+    why = np.full(n, "", dtype=object)
+    if body.source == "fixed":
+        point = np.broadcast_to(np.asarray(body.position_mm, float), (n, 3)).copy()
+        tangent = np.broadcast_to(_unit(np.asarray(body.tangent, float)), (n, 3)).copy()
+        x = _orthogonal_x(tangent, np.broadcast_to(np.asarray(body.x, float), (n, 3)))
+        return _End(point, tangent, x, np.zeros(n, bool), why)
+    if body.source == "rigid_body":
+        p = cap.position("Rigid Body", body.rigid_body)
+        rot = quat_to_matrix(cap.quaternion("Rigid Body", body.rigid_body))
+        point = p + rot @ np.asarray(body.offset_mm, float)
+        tangent = _unit(rot @ axis_vector(body.tangent_axis))
+        x = _orthogonal_x(tangent, rot @ axis_vector(body.x_axis))
+        missing = ~np.all(np.isfinite(point) & np.isfinite(tangent), axis=1)
+        why[missing] = f"{body.end} rigid body {body.rigid_body!r} not tracked"
+        return _End(point, tangent, x, missing, why, rotation=rot, body_position=p)
+    m = _marker_points(cap, body.markers, body.marker_type)
+    centroid = m.mean(axis=0)
+    normal = np.cross(m[1] - m[0], m[2] - m[0])
+    scale = np.max(np.linalg.norm(m - centroid, axis=2), axis=0)
+    nn = np.linalg.norm(normal, axis=1)
+    absent = ~np.all(np.isfinite(m), axis=(0, 2))
+    with np.errstate(invalid="ignore"):
+        degenerate = ~absent & ~(nn > 1e-6 * scale * scale)
+    for i, name in enumerate(body.markers):
+        lost = ~np.all(np.isfinite(m[i]), axis=1) & (why == "")
+        why[lost] = f"{body.end} marker {name!r} not tracked"
+    why[degenerate] = f"{body.end} markers are collinear"
+    tangent = _unit(normal)
+    x = _orthogonal_x(tangent, m[0] - centroid)
+    missing = absent | degenerate
+    tangent[missing] = np.nan
+    offset = np.asarray(body.offset_mm, float) if any(body.offset_mm) else None
+    return _End(centroid, tangent, x, missing, why, needs_orientation=True, marker_offset=offset)
+
+
+def _orient_marker_normals(base: _End, tip: _End, level_points: list[np.ndarray]) -> None:
+    """Flip triangle normals so they point from base to tip (x is unchanged by a flip).
+
+    The direction base -> tip is taken locally: from the base to the nearest tracked level (for
+    the base) and from the last tracked level to the tip (for the tip), falling back to the
+    base-tip chord. The chord alone fails for arms bent by more than 180 degrees.
+    """
+    def first_finite(points_list, default):
+        out = default.copy()
+        for pts in reversed(points_list):
+            ok = np.all(np.isfinite(pts), axis=1)
+            out[ok] = pts[ok]
+        return out
+
+    if base.needs_orientation:
+        ahead = first_finite(level_points, tip.point)
+        flip = np.einsum("ni,ni->n", base.tangent, ahead - base.point) < 0
+        base.tangent[flip] *= -1.0
+    if tip.needs_orientation:
+        behind = first_finite(level_points[::-1], base.point)
+        flip = np.einsum("ni,ni->n", tip.tangent, tip.point - behind) < 0
+        tip.tangent[flip] *= -1.0
+    for end in (base, tip):
+        if end.marker_offset is not None:
+            # offset_mm in the virtual body's frame (x, y = t x x, t), once t is oriented
+            rot = np.stack([end.x, np.cross(end.tangent, end.x), end.tangent], axis=2)
+            end.point = end.point + rot @ end.marker_offset
+
+
+def _level_points(cap: Capture, level) -> np.ndarray:
+    if level.markers is not None:
+        return _marker_points(cap, level.markers, level.marker_type).mean(axis=0)
+    p = cap.position("Rigid Body", level.rigid_body)
+    rot = quat_to_matrix(cap.quaternion("Rigid Body", level.rigid_body))
+    return p + rot @ np.asarray(level.offset_mm, float)
+
+
+def frame_time(cap: Capture) -> tuple[np.ndarray, bool]:
+    """Time (s) from frame / export rate when the file's rounded time agrees with it."""
+    t_file = np.asarray(cap.time, dtype=float)
+    rate = cap.export_frame_rate
+    if not rate or rate <= 0 or cap.n_frames == 0:
+        return t_file.copy(), False
+    t_rate = cap.frame / rate
+    offset = float(np.median(t_file - t_rate))
+    if abs(offset) <= TIME_TOLERANCE_S:
+        offset = 0.0
+    resid = np.abs(t_file - (t_rate + offset))
+    if np.max(resid) <= TIME_TOLERANCE_S:
+        return t_rate + offset, True
+    log.warning("%s: Time (Seconds) differs from Frame / Export Frame Rate by up to %.4f s; "
+                "using the file's time", cap.source, float(np.max(resid)))
+    return t_file.copy(), False
+
+
+def prepare_capture(cap: Capture, cfg: Config) -> Capture:
+    """Apply the config's [capture] settings (units, rotation type); error if the unit is unknown."""
+    if cfg.capture.length_units != "auto":
+        cap = cap.with_length_units(cfg.capture.length_units)
+    if cap.length_units is None:
+        raise ConfigError(
+            f"{cap.source}: the take does not say its length unit (no 'Length Units' in line 1) "
+            "and the config has [capture] length_units = \"auto\"; set it to \"m\", \"cm\" or "
+            "\"mm\" (the unit the take was exported in)."
+        )
+    if cfg.capture.rotation_type != "auto":
+        cap = replace(cap, rotation_type=cfg.capture.rotation_type)
+    return cap
+
+
+def estimate_offsets(cap: Capture, cfg: Config) -> tuple[dict[str, np.ndarray], float, int]:
+    """Rigid-body backbone offsets from the ``[reference]`` frames (arm straight).
+
+    Least squares over the reference frames: the tip point and the level points lie on the base
+    tangent line, ``(I - ds ds^T)(P - Ps) = 0``. Only the offset components perpendicular to each
+    body's tangent axis are estimated (the along-axis component slides along the line and keeps
+    its configured value).
+
+    Returns
+    -------
+    offsets : dict ``"base"``/``"tip"`` -> ndarray (3,), in the body's local frame (mm)
+    residual_mm : float, RMS distance from the line after the fit
+    n_frames : int, reference frames used
+    """
+    ref = cfg.reference
+    if ref is None:
+        raise ConfigError("no [reference] in the config")
+    cap = prepare_capture(cap, cfg)
+    sel = (cap.frame >= ref.first_frame) & (cap.frame <= ref.last_frame)
+    if not sel.any():
+        raise ConfigError(f"[reference] frames {ref.first_frame}-{ref.last_frame} are not in "
+                          f"{cap.source} (it has frames {cap.frame.min()}-{cap.frame.max()})")
+    base = _end_pose(cap, cfg.base)
+    tip = _end_pose(cap, cfg.tip)
+    est = set(ref.estimate)
+    unknowns: list[tuple[str, np.ndarray]] = []   # (end, basis (3, 2)) in body coordinates
+    for name, body in (("base", cfg.base), ("tip", cfg.tip)):
+        if name in est:
+            t = axis_vector(body.tangent_axis)
+            basis = np.eye(3)[:, [i for i in range(3) if t[i] == 0]]
+            unknowns.append((name, basis))
+    col = {name: 2 * i for i, (name, _) in enumerate(unknowns)}
+    n_unk = 2 * len(unknowns)
+    # Base point without the estimated part: pb + Rb ob0 (the configured offset).
+    rows_a, rows_b = [], []
+    ok_base = sel & ~base.missing
+    d = base.tangent
+    proj = np.eye(3)[None] - d[:, :, None] * d[:, None, :]        # (n, 3, 3)
+
+    def add(mask, point_other, other_end):
+        # proj @ (P_other - Ps) = 0, linear in the unknown offset parts.
+        k = np.flatnonzero(mask)
+        if k.size == 0:
+            return
+        a = np.zeros((k.size, 3, n_unk))
+        if "base" in col:
+            a[:, :, col["base"]:col["base"] + 2] = -proj[k] @ base.rotation[k] @ dict(unknowns)["base"]
+        if other_end == "tip" and "tip" in col:
+            a[:, :, col["tip"]:col["tip"] + 2] = proj[k] @ tip.rotation[k] @ dict(unknowns)["tip"]
+        b = -np.einsum("nij,nj->ni", proj[k], point_other[k] - base.point[k])
+        rows_a.append(a.reshape(-1, n_unk))
+        rows_b.append(b.reshape(-1))
+
+    add(ok_base & ~tip.missing, tip.point, "tip")
+    for level in cfg.levels:
+        pts = _level_points(cap, level)
+        add(ok_base & np.all(np.isfinite(pts), axis=1), pts, "level")
+    if not rows_a:
+        raise ConfigError("[reference]: no reference frame has both the base and a tip or level "
+                          "point tracked")
+    a = np.concatenate(rows_a)
+    b = np.concatenate(rows_b)
+    sol, _, rank, sv = np.linalg.lstsq(a, b, rcond=None)
+    if rank < n_unk or (sv.size and sv[-1] < 1e-6 * sv[0]):
+        raise ConfigError(
+            "[reference]: the reference frames do not determine the offsets of "
+            + " and ".join(name for name, _ in unknowns)
+            + " (add marker levels, or estimate one end only)"
+        )
+    offsets = {}
+    for name, basis in unknowns:
+        body = cfg.base if name == "base" else cfg.tip
+        offsets[name] = np.asarray(body.offset_mm, float) + basis @ sol[col[name]:col[name] + 2]
+    resid = a @ sol - b
+    rms = float(np.sqrt(np.mean(resid.reshape(-1, 3) ** 2 * 3))) if resid.size else 0.0
+    return offsets, rms, int(np.count_nonzero(ok_base))
+
+
+def compute_poses(cap: Capture, cfg: Config) -> Poses:
+    """Base frame, Ps, ds, Pf, df, level points and lengths for every frame (vectorised).
+
+    Raises
+    ------
+    ConfigError
+        If the take has no length unit and the config does not supply one.
+    InputError
+        If a configured rigid body or marker is not in the take (the message lists what is).
+    """
+    cap = prepare_capture(cap, cfg)
+    n = cap.n_frames
+    offsets: dict[str, np.ndarray] = {}
+    residual = None
+    base_cfg, tip_cfg = cfg.base, cfg.tip
+    if cfg.reference is not None:
+        est, residual, used = estimate_offsets(cap, cfg)
+        if "base" in est:
+            base_cfg = replace(base_cfg, offset_mm=tuple(float(v) for v in est["base"]))
+        if "tip" in est:
+            tip_cfg = replace(tip_cfg, offset_mm=tuple(float(v) for v in est["tip"]))
+        log.info("offsets from %d reference frames: %s (residual %.3f mm)", used,
+                 {k: np.round(v, 3).tolist() for k, v in est.items()}, residual)
+    for name, body in (("base", base_cfg), ("tip", tip_cfg)):
+        if body.source == "rigid_body":
+            offsets[name] = np.asarray(body.offset_mm, float)
+
+    base = _end_pose(cap, base_cfg)
+    tip = _end_pose(cap, tip_cfg)
+    world_levels = [_level_points(cap, level) for level in cfg.levels]
+    _orient_marker_normals(base, tip, world_levels)
+
+    # Base frame: columns x, y, z of base-to-world rotation.
+    z = base.tangent
+    x = _orthogonal_x(z, base.x)
+    y = np.cross(z, x)
+    r_bw = np.stack([x, y, z], axis=2)                                # (n, 3, 3)
+    r_wb = np.transpose(r_bw, (0, 2, 1))
+    origin = base.point
+
+    def to_base(points):
+        return np.einsum("nij,nj->ni", r_wb, points - origin)
+
+    def dir_to_base(v):
+        return np.einsum("nij,nj->ni", r_wb, v)
+
+    base_ok = ~base.missing
+    tip_ok = ~tip.missing
+    valid = base_ok & tip_ok
+    reason = np.where(base.missing & tip.missing, base.why + "; " + tip.why,
+                      np.where(base.missing, base.why, tip.why))
+    reason = np.where(valid, "", reason).astype(str)
+
+    nan3 = np.full((n, 3), np.nan)
+    base_pt = np.where(base_ok[:, None], 0.0, np.nan) * np.ones((n, 3))
+    base_tan = np.where(base_ok[:, None], np.array([0.0, 0.0, 1.0]), nan3)
+    tip_pt = np.where(valid[:, None], to_base(tip.point), nan3)
+    tip_tan = np.where(valid[:, None], _unit(dir_to_base(tip.tangent)), nan3)
+    tip_x = np.where(valid[:, None], _orthogonal_x(tip_tan, dir_to_base(tip.x)), nan3)
+
+    levels, level_missing = {}, {}
+    for level, world in zip(cfg.levels, world_levels, strict=True):
+        pts = to_base(world)
+        miss = ~np.all(np.isfinite(pts), axis=1)
+        pts[miss] = np.nan
+        levels[level.name] = pts
+        level_missing[level.name] = miss
+
+    w2b = np.zeros((n, 4, 4))
+    w2b[:, :3, :3] = r_wb
+    w2b[:, :3, 3] = -np.einsum("nij,nj->ni", r_wb, origin)
+    w2b[:, 3, 3] = 1.0
+    w2b[base.missing] = np.nan
+
+    lengths_total = lengths_s1 = None
+    if cfg.lengths is not None:
+        from phshape.io.tables import read_lengths_table
+
+        spec = cfg.lengths
+        cols = list(spec.total) + list(spec.section1 or ())
+        tframe, values = read_lengths_table(spec.file, spec.frame_column, cols)
+        order = np.argsort(tframe)
+        tframe, values = tframe[order], values[order]
+        pos = np.clip(np.searchsorted(tframe, cap.frame), 0, max(tframe.size - 1, 0))
+        hit = (tframe.size > 0) & (tframe[pos] == cap.frame) if tframe.size else np.zeros(n, bool)
+        joined = np.full((n, len(cols)), np.nan)
+        joined[hit] = values[pos[hit]]
+        lengths_total = joined[:, :3]
+        if spec.section1 is not None:
+            lengths_s1 = joined[:, 3:6]
+        if not hit.all():
+            log.warning("%s: %d frames have no row in the lengths table %s", cap.source,
+                        int(np.count_nonzero(~hit)), spec.file.name)
+
+    time, recomputed = frame_time(cap)
+    poses = Poses(
+        frame=np.asarray(cap.frame, dtype=np.int64).copy(), time=time,
+        time_file=np.asarray(cap.time, float).copy(),
+        base=base_pt, base_tangent=base_tan, tip=tip_pt, tip_tangent=tip_tan, tip_x=tip_x,
+        levels=levels, level_names=tuple(lv.name for lv in cfg.levels),
+        level_missing=level_missing, valid=valid, reason=reason, world_to_base=w2b,
+        lengths_total=lengths_total, lengths_section1=lengths_s1, offsets_mm=offsets,
+        reference_residual_mm=residual, time_recomputed=recomputed,
+        up_axis=cfg.capture.up_axis, source=cap.source,
+    )
+    if poses.n_invalid:
+        log.warning("%s: %d of %d frames have no base/tip pose: %s", cap.source,
+                    poses.n_invalid, n,
+                    " | ".join(f"{c} x {r}" for r, c in poses.invalid_reasons().items()))
+    return poses
