@@ -59,6 +59,7 @@ class TakeData:
     poses: object
     level_points: np.ndarray              # (n, m, 3) mm, NaN where missing
     level_names: list
+    cfg: object = None                    # the config the poses were computed with
 
 
 def resolve_takes(takes: Sequence[str | Path]) -> list[Path]:
@@ -134,7 +135,7 @@ def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     n = len(poses.frame)
     lv = (np.stack([poses.levels[k] for k in names], axis=1) if names
           else np.zeros((n, 0, 3)))
-    return TakeData(Path(path), name or Path(path).stem, capture, poses, lv, names)
+    return TakeData(Path(path), name or Path(path).stem, capture, poses, lv, names, cfg)
 
 
 # ---------------------------------------------------------------------------------------------

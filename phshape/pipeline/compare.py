@@ -208,6 +208,14 @@ def _report(out, name, headline, rows, lrows, counts, lm, no_pose, n_common, n, 
     rep.table(["curve", "level", "n", "mean (mm)", "max (mm)"],
               [[r["curve"], r["level"], r["n"], r["mean_mm"], r["max_mm"]] for r in lrows],
               digits=[0, 0, 0, 3, 3])
+    if "quintic-ph" in curves and "quintic-ph-cal" in curves:
+        by = {(r["curve"], r["level"]): r["mean_mm"] for r in lrows}
+        levels = [r["level"] for r in lrows if r["curve"] == "quintic-ph"]
+        rep.heading("Calibration before/after (cf. thesis Table 3.5)")
+        rep.table(["distance", "PH based shape (mm)", "corrected shape (mm)"],
+                  [[lv, by["quintic-ph", lv], by["quintic-ph-cal", lv]] for lv in levels])
+        rep.paragraph("Valid as a test only if this take was not used to train the calibration. "
+                      "The corrected curve is not PH (length and energy by quadrature).")
     rep.heading("Figures")
     caps = {"per_posture": ("error_per_posture.png", "Mean marker distance per posture (cf. Fig. 3.26)"),
             "wins": ("best_share.png", "Share of postures where each curve is closest"),
