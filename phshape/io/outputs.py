@@ -102,7 +102,7 @@ def write_table(columns: Mapping[str, np.ndarray] | pd.DataFrame, parquet: Path 
         df.to_parquet(tmp, index=False)
         os.replace(tmp, parquet)
     if csv is not None:
-        atomic_write_text(Path(csv), df.to_csv(index=False, float_format="%.6g"))
+        atomic_write_text(Path(csv), df.to_csv(index=False))
     return df
 
 

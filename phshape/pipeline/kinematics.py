@@ -1,0 +1,424 @@
+"""``phshape ik`` and ``phshape fk``: PH kinematics against the classical models (thesis ch. 4).
+
+IK: tube lengths L1..L3 (base -> tip) and l1..l3 (base -> junction) from each frame's tip pose,
+compared with the measured potentiometer lengths (thesis Tables 4.1, 4.2; Figs. 4.7-4.9). FK: tip
+positions from the measured lengths, compared with the tracked tip (Table 4.3, Fig. 4.14). When
+the take was made by ``phshape simulate``, the simulator's true lengths (``truth_frames.parquet``
+beside the take) are used as a second reference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from phshape.errors import InputError
+from phshape.pipeline import (
+    CurveOptions,
+    Progress,
+    RunResult,
+    _manifest,
+    _noop,
+    load_config_for,
+    load_take,
+    resolve_takes,
+    run_over_takes,
+    take_names,
+)
+
+TUBES = ("L1", "L2", "L3", "l1", "l2", "l3")
+IK_SUMMARY = ["method", "tube", "min_err_mm", "max_err_mm", "mean_err_mm", "time_per_sample_us"]
+FK_SUMMARY = ["method", "mean_err_mm", "std_err_mm", "max_err_mm", "time_per_sample_us"]
+
+#: The thesis's published rows (another robot: for orientation only). Table 4.1: mean |error| of
+#: L1, L2, L3 (mm); Table 4.2: time per sample (ms); Table 4.3: FK mean/std position error (mm).
+THESIS_IK = {"ph": (1.9904, 1.9227, 1.9893, 0.27), "pcc-nr": (6.1716, 9.4906, 5.7737, 233.51),
+             "hybrid": (1.3250, 9.6253, 4.9394, 12.08), "rod (thesis: FEM)": (3.6400, 3.0150, 3.7750, 50.0)}
+THESIS_FK = {"ph": (1.027, 0.6559), "arc": (11.7686, 9.3256), "hybrid": (4.5558, 2.0990)}
+
+
+def parse_methods(spec: str | None, kind: str) -> list[str]:
+    from phshape.kinematics import FK_METHODS, IK_METHODS
+
+    registry = IK_METHODS if kind == "ik" else FK_METHODS
+    default = ["ph", "pcc-nr"] if kind == "ik" else ["ph", "arc"]
+    names = default if not spec else [s.strip() for s in spec.split(",") if s.strip()]
+    for nm in names:
+        if nm not in registry:
+            raise InputError(f"--methods: unknown {kind.upper()} method {nm!r}; valid: "
+                             f"{', '.join(registry)}.")
+    return names
+
+
+def _with_lengths_file(cfg, lengths_file):
+    if lengths_file is None:
+        return cfg
+    from phshape.config import LengthsConfig
+
+    spec = cfg.lengths or LengthsConfig(file=Path(lengths_file), total=("L1", "L2", "L3"),
+                                        section1=("l1", "l2", "l3"))
+    return dataclasses.replace(cfg, lengths=dataclasses.replace(spec, file=Path(lengths_file)))
+
+
+def _truth(path: Path, frames: np.ndarray) -> dict | None:
+    """The simulator's true tube lengths and tip, joined on frame (None for real takes)."""
+    tf = Path(path).parent / "truth_frames.parquet"
+    if not tf.exists():
+        return None
+    from phshape.io.outputs import read_table
+
+    df = read_table(tf)
+    if not set(TUBES) <= set(df.columns) or "frame" not in df.columns:
+        return None
+    pos = {int(f): i for i, f in enumerate(df["frame"].to_numpy())}
+    rows = np.array([pos.get(int(f), -1) for f in frames])
+    def col(names):
+        v = df[list(names)].to_numpy(dtype=float)[np.maximum(rows, 0)]
+        v[rows < 0] = np.nan
+        return v
+    out = {"total": col(TUBES[:3]), "section1": col(TUBES[3:])}
+    if {"tip_x", "tip_y", "tip_z"} <= set(df.columns):
+        out["tip"] = col(("tip_x", "tip_y", "tip_z"))
+    return out
+
+
+def _robot(cfg):
+    from phshape.kinematics import as_robot
+
+    return as_robot(cfg.robot)
+
+
+def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> list[dict]:
+    rows = []
+    for k, tube in enumerate(TUBES):
+        e = np.abs(est[:, k] - ref[:, k])
+        e = e[np.isfinite(e)]
+        rows.append({"method": method, "tube": tube,
+                     "min_err_mm": float(e.min()) if e.size else np.nan,
+                     "max_err_mm": float(e.max()) if e.size else np.nan,
+                     "mean_err_mm": float(e.mean()) if e.size else np.nan,
+                     "time_per_sample_us": t_us})
+    return rows
+
+
+def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
+            lengths_file=None, pcc_options: dict | None = None) -> dict:
+    """IK on one take: lengths.parquet, summary.csv, figures, report."""
+    from phshape.io.outputs import write_json, write_table
+    from phshape.kinematics import get_ik_method
+    from phshape.plot import kinematics as pk
+
+    t0 = time.perf_counter()
+    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
+    take = load_take(path, cfg, name)
+    p = take.poses
+    n = len(p.frame)
+    frames = np.asarray(p.frame, dtype=np.int64)
+    if p.lengths_total is None:
+        raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
+                         "or pass --lengths FILE (columns frame, L1..L3, l1..l3).")
+    measured = np.concatenate([p.lengths_total, p.lengths_section1 if p.lengths_section1 is not None
+                               else np.full((n, 3), np.nan)], axis=1)
+    robot = _robot(cfg)
+    idx = np.flatnonzero(np.asarray(p.valid, bool))
+    junction = None
+    if cfg.junction_level is not None and cfg.junction_level in take.level_names:
+        junction = take.level_points[idx, take.level_names.index(cfg.junction_level)]
+    est, status, times, extra = {}, {}, {}, {}
+    for m in methods:
+        meth = get_ik_method(m)
+        kw: dict = {}
+        if m == "ph":
+            kw = {"junction": junction, "selection": opts.selection or "min-energy",
+                  "energy": opts.energy, "tangent_scale": opts.tangent_scale}
+            if opts.tangent_scale == "length":
+                # the nominal length: the potentiometers are what IK is compared with
+                kw["length"] = np.full(idx.size, float(np.sum(cfg.robot.section_lengths_mm)))
+        elif m == "pcc-nr":
+            kw = dict(pcc_options or {})
+        s0 = time.perf_counter()
+        sol = meth.solve(p.base[idx], p.base_tangent[idx], p.tip[idx], p.tip_tangent[idx], robot, **kw)
+        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
+        e = np.full((n, 6), np.nan)
+        e[idx] = np.concatenate([sol.total, sol.section1], axis=1)
+        st = np.full(n, "no-pose", dtype=object)
+        st[idx] = np.asarray(sol.status, dtype=object)
+        est[m], status[m] = e, st.astype(str)
+        r = sol.result
+        x: dict = {}
+        if hasattr(r, "junction_source"):
+            js = np.full(n, "", dtype=object)
+            js[idx] = np.asarray(r.junction_source, dtype=object)
+            x["junction_source"] = js.astype(str)
+        if hasattr(r, "iterations"):
+            it = np.full(n, -1, dtype=np.int64)
+            it[idx] = np.asarray(r.iterations)
+            x["iterations"] = it
+        if hasattr(r, "converged"):
+            cv = np.zeros(n, dtype=bool)
+            cv[idx] = np.asarray(r.converged)
+            x["converged"] = cv
+        extra[m] = x
+    # lengths.parquet (long: one row per frame and method, plus the measurement)
+    cols: dict = {k: [] for k in ("frame", "method", *TUBES, "status", "time_us")}
+    for m in methods:
+        cols["frame"].append(frames)
+        cols["method"].append(np.full(n, m))
+        for k, tube in enumerate(TUBES):
+            cols[tube].append(est[m][:, k])
+        cols["status"].append(status[m])
+        cols["time_us"].append(np.full(n, times[m]))
+    cols["frame"].append(frames)
+    cols["method"].append(np.full(n, "measured"))
+    for k, tube in enumerate(TUBES):
+        cols[tube].append(measured[:, k])
+    cols["status"].append(np.where(np.all(np.isfinite(measured[:, :3]), axis=1), "ok", "missing"))
+    cols["time_us"].append(np.full(n, np.nan))
+    table = {k: np.concatenate(v) for k, v in cols.items()}
+    for key in ("junction_source", "iterations", "converged"):
+        if any(key in extra[m] for m in methods):
+            parts = []
+            for m in methods + ["measured"]:
+                x = extra.get(m, {})
+                if key in x:
+                    parts.append(x[key].astype(object))
+                else:
+                    parts.append(np.full(n, None, dtype=object))
+            table[key] = np.concatenate(parts)
+            if key == "junction_source":
+                table[key] = np.where(table[key] == None, "", table[key]).astype(str)  # noqa: E711
+            elif key == "iterations":
+                table[key] = np.array([-1 if v is None else v for v in table[key]], dtype=np.int64)
+            else:
+                table[key] = np.array([bool(v) if v is not None else False for v in table[key]])
+    write_table(table, parquet=out / "lengths.parquet")
+    rows = []
+    for m in methods:
+        rows += _err_rows(m, est[m], measured, times[m])
+    write_table({k: [r[k] for r in rows] for k in IK_SUMMARY}, csv=out / "summary.csv")
+    truth = _truth(path, frames)
+    truth_rows = []
+    if truth is not None:
+        ref = np.concatenate([truth["total"], truth["section1"]], axis=1)
+        for m in methods:
+            truth_rows += _err_rows(m, est[m], ref, times[m])
+        write_table({k: [r[k] for r in truth_rows] for k in IK_SUMMARY}, csv=out / "summary_truth.csv")
+    time_s = np.asarray(p.time, dtype=float)
+    figs = {"total": pk.lengths_over_take(out / "figures" / "lengths_L.png", time_s, est, measured,
+                                          [0, 1, 2], "total tube lengths (base to tip)"),
+            "section1": pk.lengths_over_take(out / "figures" / "lengths_l.png", time_s, est, measured,
+                                             [3, 4, 5], "section-1 tube lengths (base to junction)"),
+            "errors": pk.ik_errors(out / "figures" / "ik_errors.png", est, measured)}
+    counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
+              for m in methods}
+    js = extra.get("ph", {}).get("junction_source")
+    junction_note = ""
+    if js is not None:
+        nt, nn_ = int(np.sum(js == "tracked")), int(np.sum(js == "nominal"))
+        junction_note = (f"PH-IKM section-1 lengths end at the tracked junction in {nt} frames and "
+                         f"at the nominal section ratio in {nn_} (column `junction_source`).")
+    headline = _ik_headline(rows)
+    _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n)
+    write_json(out / "manifest.json", _manifest(
+        "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times},
+        {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {}}))
+    return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
+            "rows": rows}
+
+
+def _mean_L(rows, method):
+    v = [r["mean_err_mm"] for r in rows if r["method"] == method and r["tube"].startswith("L")]
+    return float(np.nanmean(v)) if v else np.nan
+
+
+def _ik_headline(rows) -> str:
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    means = {m: _mean_L(rows, m) for m in methods}
+    best = min(means, key=lambda m: (np.inf if np.isnan(means[m]) else means[m]))
+    others = ", ".join(f"{means[m]:.2f} mm for {m}" for m in methods if m != best)
+    return (f"{best} reproduces the measured tube lengths L1..L3 best: mean |error| "
+            f"{means[best]:.2f} mm" + (f" vs {others}" if others else "") + ".")
+
+
+def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n):
+    from phshape.io.outputs import atomic_write_text
+    from phshape.report import Report
+
+    rep = Report(f"phshape ik: {name}")
+    rep.paragraph(f"**{headline}**")
+    rep.paragraph(f"{n} frames. Errors are absolute differences from the measured potentiometer "
+                  "lengths. " + junction_note)
+    rep.heading("Absolute length errors (cf. thesis Table 4.1) and time per sample (Table 4.2)")
+    rep.table(["method", "tube", "min (mm)", "max (mm)", "mean (mm)", "µs / sample"],
+              [[r["method"], r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"],
+                r["time_per_sample_us"]] for r in rows], digits=[0, 0, 4, 3, 3, 1])
+    if truth_rows:
+        rep.heading("Against the simulator's true tube lengths")
+        rep.paragraph("This take was made by `phshape simulate`: `truth_frames.parquet` beside it "
+                      "holds the exact tube lengths (the potentiometers add 0.2 mm noise).")
+        rep.table(["method", "tube", "min (mm)", "max (mm)", "mean (mm)"],
+                  [[r["method"], r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"]]
+                   for r in truth_rows], digits=[0, 0, 4, 3, 3])
+    rep.heading("The thesis's published rows (another robot: for orientation only)")
+    rep.table(["method", "mean |err| L1 (mm)", "L2", "L3", "ms / sample"],
+              [[k, *v] for k, v in THESIS_IK.items()], digits=[0, 4, 4, 4, 2])
+    rep.paragraph("Failed frames per method: " + ", ".join(
+        f"`{m}` {c['failed']}" for m, c in counts.items()) + ".")
+    rep.heading("Figures")
+    rep.figure(figs["total"], "figures/lengths_L.png", "L1..L3 over the take (cf. Figs. 4.7-4.9)")
+    rep.figure(figs["section1"], "figures/lengths_l.png", "l1..l3 over the take")
+    rep.figure(figs["errors"], "figures/ik_errors.png", "Distribution of the length errors")
+    rep.heading("Methods")
+    rep.bullets([
+        "`ph`: min-energy quintic PH backbone from the base pose to the tip pose; each tube is "
+        "offset from it at the tube radius (linear from base to tip) and tube angle, carried by a "
+        "rotation-minimising frame anchored to the base frame; lengths by Gauss-Legendre quadrature.",
+        "`pcc-nr`: two constant-curvature sections (no-twist chaining), six lengths solved for the "
+        "tip position by damped Newton; the solution nearest the straight pose.",
+    ])
+    atomic_write_text(out / "report.md", rep.to_markdown())
+    atomic_write_text(out / "report.html", rep.to_html())
+
+
+def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
+            lengths_file=None) -> dict:
+    """FK on one take: tips.parquet, summary.csv, figures, report."""
+    from phshape.io.outputs import write_json, write_table
+    from phshape.kinematics import get_fk_method
+    from phshape.plot import kinematics as pk
+
+    t0 = time.perf_counter()
+    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
+    take = load_take(path, cfg, name)
+    p = take.poses
+    n = len(p.frame)
+    frames = np.asarray(p.frame, dtype=np.int64)
+    if p.lengths_total is None:
+        raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
+                         "or pass --lengths FILE.")
+    robot = _robot(cfg)
+    have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
+    idx = np.flatnonzero(have)
+    tips, status, times = {}, {}, {}
+    for m in methods:
+        meth = get_fk_method(m)
+        kw: dict = {"section1": None if p.lengths_section1 is None else p.lengths_section1[idx]}
+        if m == "ph":
+            kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
+                      tangent_scale=opts.tangent_scale)
+        if m == "arc" and (p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx]))):
+            raise InputError(f"{path}: the arc FKM needs the section-1 lengths l1..l3 (a `section1` "
+                             "entry in [lengths]).")
+        s0 = time.perf_counter()
+        sol = meth.solve(p.lengths_total[idx], p.tip_tangent[idx], robot, **kw)
+        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
+        t = np.full((n, 3), np.nan)
+        t[idx] = sol.tip
+        st = np.full(n, "no-input", dtype=object)
+        st[idx] = np.asarray(sol.status, dtype=object)
+        tips[m], status[m] = t, st.astype(str)
+    ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
+    cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
+    rows = []
+    for m in methods:
+        err = np.linalg.norm(tips[m] - ref, axis=1)
+        cols["frame"].append(frames)
+        cols["method"].append(np.full(n, m))
+        for a, ax in enumerate("xyz"):
+            cols[ax].append(tips[m][:, a])
+        cols["status"].append(status[m])
+        cols["err_mm"].append(err)
+        cols["time_us"].append(np.full(n, times[m]))
+        e = err[np.isfinite(err)]
+        rows.append({"method": m, "mean_err_mm": float(e.mean()) if e.size else np.nan,
+                     "std_err_mm": float(e.std()) if e.size else np.nan,
+                     "max_err_mm": float(e.max()) if e.size else np.nan,
+                     "time_per_sample_us": times[m]})
+    cols["frame"].append(frames)
+    cols["method"].append(np.full(n, "tracked"))
+    for a, ax in enumerate("xyz"):
+        cols[ax].append(ref[:, a])
+    cols["status"].append(np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing"))
+    cols["err_mm"].append(np.zeros(n))
+    cols["time_us"].append(np.full(n, np.nan))
+    write_table({k: np.concatenate(v) for k, v in cols.items()}, parquet=out / "tips.parquet")
+    write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
+    figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
+            "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float), ref, tips)}
+    best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
+    others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows if r is not best)
+    headline = (f"{best['method']} reproduces the tracked tip best: mean error "
+                f"{best['mean_err_mm']:.2f} mm" + (f" vs {others}" if others else "") + ".")
+    counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
+              for m in methods}
+    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size))
+    write_json(out / "manifest.json", _manifest(
+        "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times},
+        {"methods": methods, **dataclasses.asdict(opts)}))
+    return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
+
+
+def _fk_report(out, name, headline, rows, counts, figs, n, n_in):
+    from phshape.io.outputs import atomic_write_text
+    from phshape.report import Report
+
+    rep = Report(f"phshape fk: {name}")
+    rep.paragraph(f"**{headline}**")
+    rep.paragraph(
+        f"{n_in} of {n} frames have a tracked pose and measured lengths. **PH-FKM needs the tip "
+        "direction**, which is imposed from the take (the thesis's stated limitation): it solves "
+        "for the tip position whose PH-IKM reproduces L1..L3 with that direction. The arc FKM uses "
+        "the six lengths only.")
+    rep.heading("Tip position error (cf. thesis Table 4.3)")
+    rep.table(["method", "mean (mm)", "std (mm)", "max (mm)", "µs / sample", "failed"],
+              [[r["method"], r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"],
+                r["time_per_sample_us"], counts[r["method"]]["failed"]] for r in rows],
+              digits=[0, 3, 3, 3, 1, 0])
+    rep.heading("The thesis's published rows (another robot: for orientation only)")
+    rep.table(["method", "mean (mm)", "std (mm)"], [[k, *v] for k, v in THESIS_FK.items()],
+              digits=[0, 4, 4])
+    rep.figure(figs["trajectory"], "figures/fk_trajectory.png", "Tip trajectory: tracked and each FKM (cf. Fig. 4.14)")
+    rep.figure(figs["errors"], "figures/fk_errors.png", "Tip error over the take")
+    atomic_write_text(out / "report.md", rep.to_markdown())
+    atomic_write_text(out / "report.html", rep.to_html())
+
+
+def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
+         progress, pcc_options=None) -> RunResult:
+    from phshape.io.outputs import atomic_dir
+
+    names_m = parse_methods(methods, kind)
+    paths = resolve_takes(takes)
+    if lengths_file is not None and len(paths) > 1:
+        raise InputError("--lengths FILE applies to one take; give one take, or put [lengths] in the config.")
+    names = take_names(paths)
+    out = Path(out)
+    with atomic_dir(out, overwrite) as tmp:
+        args = []
+        for pth, nm in zip(paths, names):
+            d = tmp if len(paths) == 1 else tmp / nm
+            d.mkdir(parents=True, exist_ok=True)
+            a = (pth, nm, config, names_m, opts, d, lengths_file)
+            args.append(a + ((pcc_options,) if kind == "ik" else ()))
+        worker = ik_take if kind == "ik" else fk_take
+        results = run_over_takes(worker, args, jobs, progress)
+    return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
+                     headline=results[0]["headline"] if len(results) == 1 else
+                     f"{len(results)} takes; see {out}/<take>/report.md")
+
+
+def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
+       pcc_options=None, progress: Progress = _noop) -> RunResult:
+    return _run("ik", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
+                lengths_file=lengths_file, progress=progress, pcc_options=pcc_options)
+
+
+def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
+       progress: Progress = _noop) -> RunResult:
+    return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
+                lengths_file=lengths_file, progress=progress)

@@ -1,0 +1,75 @@
+"""`phshape ik` and `phshape fk` end to end on a cut of the bundled trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from phshape.cli import app
+
+runner = CliRunner()
+
+
+def test_ik_outputs_and_summary_recomputed_from_lengths(small_take, tmp_path):
+    out = tmp_path / "ik"
+    res = runner.invoke(app, ["ik", str(small_take), "--out", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    lengths = pd.read_parquet(out / "lengths.parquet")
+    for col in ("frame", "method", "L1", "L2", "L3", "l1", "l2", "l3", "status", "time_us"):
+        assert col in lengths.columns, col
+    assert set(lengths.method) == {"ph", "pcc-nr", "measured"}
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary.columns) == ["method", "tube", "min_err_mm", "max_err_mm",
+                                     "mean_err_mm", "time_per_sample_us"]
+    meas = lengths[lengths.method == "measured"].set_index("frame")
+    for method in ("ph", "pcc-nr"):
+        est = lengths[lengths.method == method].set_index("frame")
+        for tube in ("L1", "l3"):
+            err = (est[tube] - meas[tube]).abs().dropna()
+            row = summary[(summary.method == method) & (summary.tube == tube)].iloc[0]
+            assert row.mean_err_mm == pytest.approx(err.mean(), rel=1e-6)
+            assert row.max_err_mm == pytest.approx(err.max(), rel=1e-6)
+    # PH lengths follow the measured ones closely on this simulated arm (a few mm at most)
+    ph = summary[(summary.method == "ph") & summary.tube.str.startswith("L")]
+    assert (ph.max_err_mm < 10).all()
+    js = lengths[lengths.method == "ph"].junction_source
+    assert set(js) <= {"tracked", "nominal"} and (js == "tracked").any()
+    assert (out / "figures" / "lengths_L.png").exists()
+    assert "Table 4.1" in (out / "report.md").read_text()
+
+
+def test_fk_outputs(small_take, tmp_path):
+    out = tmp_path / "fk"
+    res = runner.invoke(app, ["fk", str(small_take), "--out", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary.columns) == ["method", "mean_err_mm", "std_err_mm", "max_err_mm",
+                                     "time_per_sample_us"]
+    assert summary.method.tolist() == ["ph", "arc"]
+    tips = pd.read_parquet(out / "tips.parquet")
+    tracked = tips[tips.method == "tracked"].set_index("frame")[["x", "y", "z"]]
+    for method in ("ph", "arc"):
+        est = tips[tips.method == method].set_index("frame")[["x", "y", "z"]]
+        err = np.linalg.norm((est - tracked).to_numpy(), axis=1)
+        row = summary[summary.method == method].iloc[0]
+        assert row.mean_err_mm == pytest.approx(np.nanmean(err), rel=1e-6)
+        assert row.mean_err_mm < 30.0
+    assert "needs the tip direction" in (out / "report.md").read_text()
+
+
+def test_unknown_method_and_missing_lengths(small_take, tmp_path):
+    res = runner.invoke(app, ["ik", str(small_take), "--out", str(tmp_path / "a"), "--methods", "ph,fem"])
+    assert res.exit_code == 3 and "fem" in res.output
+    cfg = (small_take / "config.toml").read_text().split("[lengths]")[0]
+    bare = tmp_path / "bare.toml"
+    bare.write_text(cfg)
+    res = runner.invoke(app, ["fk", str(small_take / "take.csv"), "--config", str(bare),
+                              "--out", str(tmp_path / "b")])
+    assert res.exit_code == 3 and "lengths" in res.output
+    # --lengths supplies the table instead
+    res = runner.invoke(app, ["fk", str(small_take / "take.csv"), "--config", str(bare),
+                              "--lengths", str(small_take / "lengths.csv"), "--methods", "arc",
+                              "--out", str(tmp_path / "c"), "--quiet"])
+    assert res.exit_code == 0, res.output
