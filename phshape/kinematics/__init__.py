@@ -1,1 +1,215 @@
-"""phshape.kinematics."""
+"""phshape.kinematics: PH inverse/forward kinematics and the constant-curvature comparators.
+
+Registries (the keys are the CLI names; ``get_ik_method`` / ``get_fk_method`` reject unknown
+names with the valid list)::
+
+    IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2)
+        pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2)
+    FK  ph       PH-FKM: tip whose PH-IKM reproduces L1..L3, tip direction imposed (thesis §4.4)
+        arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3)
+
+Every method object has ``name``, ``description`` and ``solve(...)`` with one signature per kind:
+
+* IK: ``solve(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
+  **options) -> IKSolution`` (``total``, ``section1`` (n_frames, 3) mm, ``status``, ``result``
+  = the method's own result object);
+* FK: ``solve(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+  normal0=None, **options) -> FKSolution`` (``tip`` (n_frames, 3) mm, ``status``, ``result``).
+
+Poses may be given in any frame: the base frame is (``normal0`` = base x, default (1, 0, 0);
+``base_tangent`` = base z). Modules: :mod:`.cc` (constant curvature), :mod:`.tubes` (robot layout,
+tube lengths on an RMF), :mod:`.ph` (PH-IKM, PH-FKM).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from phshape._array import as_points
+from phshape.errors import InputError
+from phshape.kinematics.cc import (
+    PCCIKResult,
+    arc_transform,
+    lengths_from_arc,
+    lengths_from_q,
+    pcc_fk,
+    pcc_ik_nr,
+    q_from_lengths,
+    section_arc_from_lengths,
+    straight_q,
+)
+from phshape.kinematics.ph import PHFKResult, PHIKResult, h_at_arc_fraction, ph_fk, ph_ik
+from phshape.kinematics.tubes import FramedCurve, RobotGeometry, as_robot, tube_lengths
+
+__all__ = [
+    "FK_METHODS",
+    "IK_METHODS",
+    "FKMethod",
+    "FKSolution",
+    "FramedCurve",
+    "IKMethod",
+    "IKSolution",
+    "PCCIKResult",
+    "PHFKResult",
+    "PHIKResult",
+    "RobotGeometry",
+    "arc_transform",
+    "as_robot",
+    "get_fk_method",
+    "get_ik_method",
+    "h_at_arc_fraction",
+    "lengths_from_arc",
+    "lengths_from_q",
+    "pcc_fk",
+    "pcc_ik_nr",
+    "ph_fk",
+    "ph_ik",
+    "q_from_lengths",
+    "section_arc_from_lengths",
+    "straight_q",
+    "tube_lengths",
+]
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """Uniform IK output.
+
+    ``total`` L1..L3 and ``section1`` l1..l3 (n_frames, 3) mm, ``status`` (n_frames,) str, and
+    ``result`` (the method's own result: ``PHIKResult`` / ``PCCIKResult``).
+    """
+
+    total: np.ndarray
+    section1: np.ndarray
+    status: np.ndarray
+    result: object
+
+
+@dataclass(frozen=True)
+class FKSolution:
+    """Uniform FK output.
+
+    ``tip`` (n_frames, 3) mm in the input frame, ``status`` (n_frames,) str, and ``result``
+    (``PHFKResult``, or the arc FKM's tip rotation/junction as a dict).
+    """
+
+    tip: np.ndarray
+    status: np.ndarray
+    result: object
+
+
+@dataclass(frozen=True)
+class IKMethod:
+    """A registered inverse-kinematics method (see the module docstring for ``solve``)."""
+
+    name: str
+    description: str
+    solve: Callable[..., IKSolution]
+
+
+@dataclass(frozen=True)
+class FKMethod:
+    """A registered forward-kinematics method (see the module docstring for ``solve``)."""
+
+    name: str
+    description: str
+    solve: Callable[..., FKSolution]
+
+
+def _frame(n, base, base_tangent, normal0):
+    from phshape.kinematics.ph import _base_frame
+
+    base = np.zeros((n, 3)) if base is None else as_points(base, "base", n_frames=n)
+    bt = np.tile([0.0, 0.0, 1.0], (n, 1)) if base_tangent is None else as_points(
+        base_tangent, "base_tangent", n_frames=n)
+    n0 = np.tile([1.0, 0.0, 0.0], (n, 1)) if normal0 is None else as_points(
+        normal0, "normal0", n_frames=n)
+    return base, _base_frame(bt, n0)
+
+
+def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
+           **options) -> IKSolution:
+    r = ph_ik(base, base_tangent, tip, tip_tangent, robot, junction_h, normal0=normal0, **options)
+    return IKSolution(r.total, r.section1, r.status, r)
+
+
+def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
+            use_tangent: bool = False, **options) -> IKSolution:
+    """Run PCC-NR in the base frame.
+
+    ``use_tangent`` adds the tip direction (default: position only, as the thesis's NR);
+    ``junction_h`` is not used (the model has its own junction).
+    """
+    tip = as_points(tip, "tip", allow_nan=True)
+    n = tip.shape[0]
+    b, frame = _frame(n, base, base_tangent, normal0)
+    local = np.einsum("nji,nj->ni", frame, tip - b)
+    tangent = None
+    if use_tangent:
+        t = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+        tangent = np.einsum("nji,nj->ni", frame, t)
+    r = pcc_ik_nr(local, tangent, robot=robot, **options)
+    return IKSolution(r.total, r.section1, r.status, r)
+
+
+def _ph_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+           normal0=None, **options) -> FKSolution:
+    r = ph_fk(total, tip_tangent, robot, base=base, base_tangent=base_tangent, normal0=normal0,
+              **options)
+    return FKSolution(r.tip, r.status, r)
+
+
+def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+            normal0=None) -> FKSolution:
+    """Arc FKM from the six lengths (needs ``section1``); ``tip_tangent`` is not used."""
+    if section1 is None:
+        raise InputError("the arc FKM needs the section-1 tube lengths l1..l3 (`section1`).")
+    total = as_points(total, "total", allow_nan=True)
+    n = total.shape[0]
+    section1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
+    valid = np.all(np.isfinite(total), axis=1) & np.all(np.isfinite(section1), axis=1)
+    q = np.concatenate([section1, total - section1], axis=1)
+    q = np.where(valid[:, None], q, straight_q(robot))
+    tip, rot, junction = pcc_fk(q, robot)
+    b, frame = _frame(n, base, base_tangent, normal0)
+    tip = b + np.einsum("nij,nj->ni", frame, tip)
+    junction = b + np.einsum("nij,nj->ni", frame, junction)
+    rot = frame @ rot
+    nan = ~valid
+    tip[nan], junction[nan], rot[nan] = np.nan, np.nan, np.nan
+    status = np.where(valid, "ok", "invalid-input").astype(str)
+    return FKSolution(tip, status, {"rotation": rot, "junction": junction})
+
+
+IK_METHODS: dict[str, IKMethod] = {
+    "ph": IKMethod("ph", "PH-IKM: min-energy quintic PH backbone, tubes on its RMF", _ph_ik),
+    "pcc-nr": IKMethod("pcc-nr", "two constant-curvature sections, damped Newton", _pcc_ik),
+}
+
+FK_METHODS: dict[str, FKMethod] = {
+    "ph": FKMethod("ph", "PH-FKM: tip reproducing L1..L3 with the tip direction imposed", _ph_fk),
+    "arc": FKMethod("arc", "arc-geometry FKM of two constant-curvature sections", _arc_fk),
+}
+
+
+def get_ik_method(name: str) -> IKMethod:
+    """IK method registered under ``name``; an unknown name raises ``InputError`` listing the valid ones."""
+    try:
+        return IK_METHODS[name]
+    except (KeyError, TypeError):
+        raise InputError(
+            f"unknown IK method {name!r}; valid methods: {', '.join(IK_METHODS)}."
+        ) from None
+
+
+def get_fk_method(name: str) -> FKMethod:
+    """FK method registered under ``name``; an unknown name raises ``InputError`` listing the valid ones."""
+    try:
+        return FK_METHODS[name]
+    except (KeyError, TypeError):
+        raise InputError(
+            f"unknown FK method {name!r}; valid methods: {', '.join(FK_METHODS)}."
+        ) from None

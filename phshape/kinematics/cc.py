@@ -1,0 +1,607 @@
+"""Piecewise-constant-curvature (PCC) model of a two-section, three-tube arm (the CBHA).
+
+This is the thesis's arc-geometry FKM (eqs. 2.1-2.3, after Escande 2015) written in the
+convention-free vector form of KINEMATICS.md §2.2-2.4, plus its Newton inversion (the thesis's
+"Newton-Raphson" IKM comparator, Singh 2017).
+
+Conventions
+-----------
+* Millimetres and radians; arrays batch first: ``(n_frames, 3)``, ``(n_frames, 6)``,
+  ``(n_frames, 3, 3)``, per-frame scalars ``(n_frames,)``.
+* Section base frame: z = backbone tangent at the section's base; tube ``i`` runs parallel to the
+  backbone at radius ``d`` and angle ``psi_i`` in the base x-y plane, from x toward y
+  (``tube_angles_deg`` of the config; the CBHA's 90°, 210°, 330° is the Webster-Jones row of the
+  KINEMATICS.md table). Arc parameters: centre-line length ``ell``, curvature ``kappa >= 0``,
+  bending angle ``theta = kappa ell``, bending-plane angle ``phi`` = the direction in the base
+  x-y plane **toward which** the section bends (its centre of curvature). ``phi = 0`` when straight.
+* Tube lengths (KINEMATICS.md eq. 1): ``l_i = ell - theta d cos(psi_i - phi)``. With the bending
+  vector ``u = theta (cos phi, sin phi)`` this is linear, ``l = M (ell, u_x, u_y)`` with rows
+  ``M_i = (1, -d cos psi_i, -d sin psi_i)``; the inverse is ``M⁻¹`` for any non-degenerate
+  layout (for three tubes 120° apart it is the vector form of §2.2,
+  ``u = (2/(3d)) Σ (ell - l_i)(cos psi_i, sin psi_i)``, ``ell = mean(l)``).
+* Section transform (§2.4, no-twist form (ii), ``R = Rz(phi) Ry(theta) Rz(-phi)``): rotation
+  vector ``omega = (-u_y, u_x, 0)``, ``R = exp([omega]x)``, tip
+  ``p = ell ((1 - cos theta)/theta² u_x, (1 - cos theta)/theta² u_y, sin theta/theta)``, with
+  series for small ``theta`` (smooth in the lengths, no singularity at the straight pose).
+* Sections are chained ``T = T1 T2`` with (ii), so section 2's tube angles are measured in the
+  junction frame carried without twist (the CBHA's tubes are glued to the body). The thesis's
+  eq. 2.2 rotation is form (ii) up to a sign typo in its (3,1) entry (it must be ``-cos phi
+  sin theta``), and its eq. 2.1 ``phi = atan(√3 (l3 - l2) / (2 l1 - l2 - l3))`` is the vector
+  form for the layout ψ = 180°, 60°, 300° (the table's 0°/120°/240° row mirrored in x) and, being
+  an ``atan``, loses the quadrant; we use the configured layout and ``atan2`` instead.
+* Six tube lengths ``q = (l1, l2, l3, l1', l2', l3')``: ``l_i`` is tube ``i``'s section-1 length
+  (base -> junction), ``l_i'`` its section-2 length (junction -> tip). The potentiometers'
+  **total** lengths ``L_i`` run base -> tip, so ``L_i = l_i + l_i'`` (:func:`q_from_lengths`,
+  :func:`lengths_from_q`).
+* Each section uses one radius ``d`` (``RobotGeometry.section_radii``): by default the mean of the
+  linear base-to-tip taper over the section's nominal arc-length span.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from phshape._array import as_params, as_points
+from phshape.errors import ConvergenceWarning, InputError
+from phshape.kinematics.tubes import RobotGeometry, _layout_matrix, as_robot
+
+__all__ = [
+    "section_arc_from_lengths",
+    "lengths_from_arc",
+    "arc_transform",
+    "pcc_fk",
+    "pcc_ik_nr",
+    "PCCIKResult",
+    "q_from_lengths",
+    "lengths_from_q",
+    "straight_q",
+]
+
+_SMALL_THETA2 = 1e-2  # theta < 0.1 rad: 4-term series, truncation < 1e-13 relative
+
+
+def _angles(angles) -> np.ndarray:
+    a = np.atleast_1d(np.asarray(angles, dtype=float))
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise InputError(f"`angles` must have shape (3,), got {a.shape}.")
+    return a
+
+
+def _ell_u(lengths: np.ndarray, radius: float, angles: np.ndarray):
+    """Invert KINEMATICS.md eq. (1) linearly: ``(ell, u)`` from the three tube lengths."""
+    sol = lengths @ np.linalg.inv(_layout_matrix(float(radius), angles)).T
+    return sol[..., 0], sol[..., 1:]
+
+
+def section_arc_from_lengths(lengths, radius, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc parameters of one constant-curvature section from its three tube lengths.
+
+    Inverse of KINEMATICS.md eq. (1) (§2.2; thesis eq. 2.1 up to its layout): ``ell`` and the
+    bending vector ``u = theta (cos phi, sin phi)`` solve ``l = M (ell, u)`` exactly.
+
+    Parameters
+    ----------
+    lengths : array_like, shape (n_frames, 3)
+        Tube lengths ``l_i`` of the section (mm).
+    radius : float
+        Tube offset ``d`` from the backbone (mm).
+    angles : array_like, shape (3,)
+        Tube angles ``psi_i`` (rad) in the section's base x-y plane.
+
+    Returns
+    -------
+    ell : ndarray, shape (n_frames,)
+        Centre-line length (mm).
+    kappa : ndarray, shape (n_frames,)
+        Curvature (1/mm), ``>= 0``.
+    phi : ndarray, shape (n_frames,)
+        Bending-plane angle (rad, toward the centre of curvature), in (-pi, pi]; 0 when straight.
+    """
+    lengths = as_points(lengths, "lengths")
+    ell, u = _ell_u(lengths, _radius(radius), _angles(angles))
+    theta = np.hypot(u[:, 0], u[:, 1])
+    # a straight section has no bending plane: report 0 rather than the angle of round-off
+    phi = np.where(theta > 1e-13, np.arctan2(u[:, 1], u[:, 0]), 0.0)
+    return ell, theta / ell, phi
+
+
+def lengths_from_arc(ell, kappa, phi, radius, angles) -> np.ndarray:
+    """Tube lengths of one constant-curvature section, KINEMATICS.md eq. (1) (§2.3).
+
+    Parameters
+    ----------
+    ell, kappa, phi : array_like, shape (n_frames,)
+        Centre-line length (mm), curvature (1/mm), bending-plane angle (rad).
+    radius : float
+        Tube offset ``d`` (mm).
+    angles : array_like, shape (3,)
+        Tube angles ``psi_i`` (rad).
+
+    Returns
+    -------
+    l : ndarray, shape (n_frames, 3)
+        ``l_i = ell - kappa ell d cos(psi_i - phi)``.
+    """
+    ell = as_params(ell, "ell")
+    kappa = as_params(kappa, "kappa", n_frames=ell.shape[0])
+    phi = as_params(phi, "phi", n_frames=ell.shape[0])
+    a = _angles(angles)
+    theta = kappa * ell
+    return ell[:, None] - _radius(radius) * theta[:, None] * np.cos(a[None, :] - phi[:, None])
+
+
+def _radius(radius) -> float:
+    r = float(radius)
+    if not np.isfinite(r) or r <= 0:
+        raise InputError(f"`radius` must be a positive length (mm), got {radius!r}.")
+    return r
+
+
+def _series(theta2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``a = sin(theta)/theta`` and ``b = (1 - cos theta)/theta²``, smooth at 0."""
+    small = theta2 < _SMALL_THETA2
+    x = np.where(small, theta2, 0.0)
+    a_s = 1.0 - x / 6.0 * (1.0 - x / 20.0 * (1.0 - x / 42.0 * (1.0 - x / 72.0)))
+    b_s = 0.5 * (1.0 - x / 12.0 * (1.0 - x / 30.0 * (1.0 - x / 56.0 * (1.0 - x / 90.0))))
+    th2 = np.where(small, 1.0, theta2)
+    th = np.sqrt(th2)
+    a = np.where(small, a_s, np.sin(th) / th)
+    b = np.where(small, b_s, (1.0 - np.cos(th)) / th2)
+    return a, b
+
+
+def _transform_u(ell: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Section tip position and rotation (KINEMATICS.md §2.4, form (ii)) from ``ell`` and ``u``."""
+    ux, uy = u[..., 0], u[..., 1]
+    a, b = _series(ux * ux + uy * uy)
+    p = np.stack([ell * b * ux, ell * b * uy, ell * a], axis=-1)
+    # R = I + a K + b K², K = [omega]x, omega = (-u_y, u_x, 0) (Rodrigues)
+    zero = np.zeros_like(ux)
+    k = np.stack(
+        [
+            np.stack([zero, zero, ux], axis=-1),
+            np.stack([zero, zero, uy], axis=-1),
+            np.stack([-ux, -uy, zero], axis=-1),
+        ],
+        axis=-2,
+    )
+    eye = np.broadcast_to(np.eye(3), k.shape)
+    r = eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
+    return p, r
+
+
+def arc_transform(ell, kappa, phi) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-independent map of one constant-curvature arc (KINEMATICS.md §2.4; thesis eq. 2.2).
+
+    Parameters
+    ----------
+    ell, kappa, phi : array_like, shape (n_frames,)
+
+    Returns
+    -------
+    p : ndarray, shape (n_frames, 3)
+        ``[cos phi (1 - cos theta)/kappa, sin phi (1 - cos theta)/kappa, sin theta/kappa]``.
+    R : ndarray, shape (n_frames, 3, 3)
+        No-twist rotation ``Rz(phi) Ry(theta) Rz(-phi)``, form (ii).
+    """
+    ell = as_params(ell, "ell")
+    kappa = as_params(kappa, "kappa", n_frames=ell.shape[0])
+    phi = as_params(phi, "phi", n_frames=ell.shape[0])
+    theta = kappa * ell
+    u = np.stack([theta * np.cos(phi), theta * np.sin(phi)], axis=-1)
+    return _transform_u(ell, u)
+
+
+def q_from_lengths(total, section1) -> np.ndarray:
+    """Six section lengths ``q`` from potentiometer totals ``L`` (base->tip) and ``l`` (base->junction).
+
+    Parameters
+    ----------
+    total, section1 : array_like, shape (n_frames, 3)
+
+    Returns
+    -------
+    q : ndarray, shape (n_frames, 6)
+        ``(l1, l2, l3, L1 - l1, L2 - l2, L3 - l3)``.
+    """
+    total = as_points(total, "total")
+    section1 = as_points(section1, "section1", n_frames=total.shape[0])
+    return np.concatenate([section1, total - section1], axis=1)
+
+
+def lengths_from_q(q) -> tuple[np.ndarray, np.ndarray]:
+    """Potentiometer totals ``L`` (n_frames, 3) and section-1 lengths ``l`` (n_frames, 3) from ``q``."""
+    q = _as_q(q, "q")
+    return q[:, :3] + q[:, 3:], q[:, :3].copy()
+
+
+def straight_q(robot) -> np.ndarray:
+    """Return the straight pose at nominal section lengths, shape (6,)."""
+    robot = as_robot(robot)
+    s1, s2 = robot.section_lengths
+    return np.array([s1, s1, s1, s2, s2, s2])
+
+
+def _as_q(q, name: str, n_frames: int | None = None, allow_nan: bool = False) -> np.ndarray:
+    try:
+        arr = np.asarray(q, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"`{name}` must be numeric, got {q!r}") from exc
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 6:
+        raise InputError(f"`{name}` must have shape (n_frames, 6), got {np.shape(q)}.")
+    if n_frames is not None and arr.shape[0] != n_frames:
+        if arr.shape[0] != 1:
+            raise InputError(f"`{name}` must have shape ({n_frames}, 6), got {arr.shape}.")
+        arr = np.broadcast_to(arr, (n_frames, 6))
+    if not allow_nan and not np.all(np.isfinite(arr)):
+        raise InputError(f"`{name}` contains NaN or infinite values.")
+    return np.ascontiguousarray(arr)
+
+
+class _PCC:
+    """Precomputed two-section map ``q -> (tip, R, junction)`` for one robot (no validation)."""
+
+    def __init__(self, robot: RobotGeometry) -> None:
+        d1, d2 = robot.section_radii
+        a = robot.angles
+        self.inv1 = np.linalg.inv(_layout_matrix(d1, a)).T
+        self.inv2 = np.linalg.inv(_layout_matrix(d2, a)).T
+
+    def __call__(self, q: np.ndarray):
+        s1 = q[..., :3] @ self.inv1
+        s2 = q[..., 3:] @ self.inv2
+        p1, r1 = _transform_u(s1[..., 0], s1[..., 1:])
+        p2, r2 = _transform_u(s2[..., 0], s2[..., 1:])
+        tip = p1 + np.einsum("...ij,...j->...i", r1, p2)
+        return tip, r1 @ r2, p1
+
+
+def pcc_fk(q, robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc-geometry FKM of the two-section arm (thesis eqs. 2.1-2.3, Escande 2015).
+
+    ``T = T1(q[:, :3]) T2(q[:, 3:])`` with each section's transform from its lengths
+    (module docstring; KINEMATICS.md §2.2-2.4).
+
+    Parameters
+    ----------
+    q : array_like, shape (n_frames, 6)
+        Section lengths ``(l1, l2, l3, l1', l2', l3')`` (mm); see :func:`q_from_lengths`.
+    robot : RobotGeometry or config mapping
+        Tube angles and section radii.
+
+    Returns
+    -------
+    tip : ndarray, shape (n_frames, 3)
+        Tip backbone point in the base frame (mm).
+    rotation : ndarray, shape (n_frames, 3, 3)
+        Tip frame in the base frame (third column = tip tangent).
+    junction : ndarray, shape (n_frames, 3)
+        Junction backbone point (end of section 1).
+    """
+    q = _as_q(q, "q")
+    return _PCC(as_robot(robot))(q)
+
+
+@dataclass(frozen=True)
+class PCCIKResult:
+    """Per-frame result of :func:`pcc_ik_nr` (all arrays have the batch axis first).
+
+    Attributes
+    ----------
+    q : ndarray, shape (n_frames, 6)
+        Section lengths ``(l1, l2, l3, l1', l2', l3')`` (NaN for invalid frames).
+    tip : ndarray, shape (n_frames, 3)
+        FK tip of ``q``.
+    position_error : ndarray, shape (n_frames,)
+        ``|tip - target|`` (mm).
+    residual : ndarray, shape (n_frames,)
+        Norm of the full residual (position mm, plus ``direction_weight`` × direction terms).
+    iterations : ndarray of int, shape (n_frames,)
+    converged : ndarray of bool, shape (n_frames,)
+        Residual below ``tol``.
+    status : ndarray of str, shape (n_frames,)
+        ``"ok"``, ``"not-converged"`` or ``"invalid-input"``.
+    """
+
+    q: np.ndarray
+    tip: np.ndarray
+    position_error: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    status: np.ndarray
+
+    @property
+    def total(self) -> np.ndarray:
+        """Total tube lengths ``L_i = l_i + l_i'`` (base -> tip), shape (n_frames, 3)."""
+        return self.q[:, :3] + self.q[:, 3:]
+
+    @property
+    def section1(self) -> np.ndarray:
+        """Section-1 tube lengths ``l_i`` (base -> junction), shape (n_frames, 3)."""
+        return self.q[:, :3]
+
+    @property
+    def success(self) -> np.ndarray:
+        """Alias of ``converged``."""
+        return self.converged
+
+
+def _orthonormal_pair(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing unit ``t`` (n, 3) to an orthonormal basis."""
+    helper = np.where(
+        (np.abs(t[:, 0]) < 0.9)[:, None], np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    )
+    a = np.cross(t, helper)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    return a, np.cross(t, a)
+
+
+class _Residual:
+    """Stacked residual ``e(q)``: tip position (3), then 2 weighted tangent terms if given."""
+
+    def __init__(self, fk: _PCC, tip, tangent, weight: float) -> None:
+        self.fk, self.tip, self.weight = fk, tip, weight
+        self.mode = "position" if tangent is None else "tangent"
+        if tangent is not None:
+            self.a, self.b = _orthonormal_pair(tangent)
+            self.t = tangent
+        self.m = 3 if tangent is None else 5
+
+    def subset(self, idx: np.ndarray) -> _Residual:
+        new = object.__new__(_Residual)
+        new.__dict__.update(self.__dict__)
+        new.tip = self.tip[idx]
+        if self.mode == "tangent":
+            new.a, new.b, new.t = self.a[idx], self.b[idx], self.t[idx]
+        return new
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """``q`` shape (..., n, 6) -> residual (..., n, m)."""
+        tip, rot, _ = self.fk(q)
+        e = tip - self.tip
+        if self.mode == "position":
+            return e
+        t = rot[..., :, 2]
+        # 2 tan(alpha/2) times the error direction, in the plane normal to the target tangent
+        # (alpha = angle to t*): ≈ alpha near t*, zero only at t = t* (the plain projection
+        # (t·a, t·b) also vanishes at t = -t*, a spurious root Newton finds from far poses).
+        cos = np.einsum("...i,...i->...", t, self.t)
+        scale = 2.0 / np.maximum(1.0 + cos, 1e-6)
+        extra = scale[..., None] * np.stack(
+            [np.einsum("...i,...i->...", t, self.a), np.einsum("...i,...i->...", t, self.b)],
+            axis=-1,
+        )
+        return np.concatenate([e, self.weight * extra], axis=-1)
+
+
+def _solve_batch(res: _Residual, q0, q_ref, *, tol, step_tol, max_iter, damping, max_step, fd_step):
+    """Null-space SQP for ``min ½|q - q_ref|²`` subject to ``e(q) = 0``, all frames at once.
+
+    Per iteration (Nocedal & Wright, *Numerical Optimization*, §18.1 null-space method):
+
+    * ``J = U S Vᵀ`` (batched SVD, central-difference Jacobian: 12 FK evaluations in one call);
+      range basis ``Y`` = first ``m`` columns of ``V``, null basis ``Z`` = the other ``6 - m``.
+    * normal step ``dn = -J⁺ e`` with the damped pseudo-inverse ``s / (s² + mu)``
+      (``mu = damping * max(s)²``; Levenberg-Marquardt style, safe near singular poses);
+    * multipliers ``lam = -(JJᵀ)⁻¹ J (q - q_ref)``; reduced Hessian
+      ``W = I + Σ_i lam_i Zᵀ ∇²e_i Z`` from second differences of ``e`` along ``Z``
+      (eigenvalues floored at 0.05 so the step always descends);
+    * tangent step ``dt = -Z W⁻¹ Zᵀ (q - q_ref + dn)``; the step ``dn + dt`` is capped at
+      ``max_step`` and halved until the exact-penalty merit ``½|q - q_ref|² + rho |e|``
+      (``rho = 2|lam| + 1``) decreases.
+
+    The fixed point solves ``e = 0`` with ``q - q_ref`` normal to the solution set: the solution
+    locally nearest ``q_ref``. Without the reduced Hessian (a plain projected pull) the iteration
+    stalls on the curved solution set, which is why the curvature term is there.
+    """
+    n = q0.shape[0]
+    m = res.m
+    k = 6 - m
+    q = q0.copy()
+    iters = np.zeros(n, dtype=int)
+    e = res(q[None])[0]
+    enorm = np.linalg.norm(e, axis=1)
+    active = np.ones(n, dtype=bool)
+    eye6 = np.eye(6)
+    alphas = 0.5 ** np.arange(8)
+    h2 = 1e-3  # second-difference step (mm): truncation ~h², round-off ~eps |e| / h²
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        sub = res.subset(idx)
+        qa, ea, ref = q[idx], e[idx], q_ref[idx]
+        pert = fd_step * eye6[:, None, :]
+        f = sub(np.concatenate([qa[None] + pert, qa[None] - pert], axis=0))  # (12, K, m)
+        jac = np.moveaxis((f[:6] - f[6:]) / (2.0 * fd_step), 0, -1)  # (K, m, 6)
+        u, s, vt = np.linalg.svd(jac)  # u (K, m, m), s (K, m), vt (K, 6, 6)
+        mu = damping * s[:, :1] ** 2 + 1e-300
+        ue = np.einsum("kji,kj->ki", u, ea)  # Uᵀ e
+        dn = -np.einsum("kji,kj->ki", vt[:, :m, :], ue * s / (s * s + mu))
+        z = qa - ref
+        # multipliers from stationarity (q - q_ref) + Jᵀ lam = 0 (least squares)
+        vz = np.einsum("kji,ki->kj", vt[:, :m, :], z)
+        lam = -np.einsum("kij,kj->ki", u, vz * s / (s * s + mu))
+        dq = dn
+        if k > 0:
+            zb = np.swapaxes(vt[:, m:, :], 1, 2)  # (K, 6, k) null basis
+            # second differences of e along the null basis: W = I + Σ lam_i Zᵀ ∇²e_i Z
+            dirs = []
+            pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
+            for i in range(k):
+                dirs += [zb[:, :, i], -zb[:, :, i]]
+            for i, j in pairs:
+                a_, b_ = zb[:, :, i], zb[:, :, j]
+                dirs += [a_ + b_, a_ - b_, -a_ + b_, -a_ - b_]
+            fe = sub(qa[None] + h2 * np.stack(dirs))  # (n_dirs, K, m)
+            hess = np.empty((idx.size, k, k, m))
+            for i in range(k):
+                hess[:, i, i] = (fe[2 * i] - 2.0 * ea + fe[2 * i + 1]) / h2**2
+            base = 2 * k
+            for p, (i, j) in enumerate(pairs):
+                g = fe[base + 4 * p: base + 4 * p + 4]
+                hess[:, i, j] = hess[:, j, i] = (g[0] - g[1] - g[2] + g[3]) / (4.0 * h2**2)
+            w = np.eye(k) + np.einsum("kabm,km->kab", hess, lam)
+            wv, wq = np.linalg.eigh(w)
+            wv = np.maximum(wv, 0.05)
+            grad = np.einsum("kia,ki->ka", zb, z + dn)
+            p_t = -np.einsum("kab,kb->ka", wq, np.einsum("kba,kb->ka", wq, grad) / wv)
+            dq = dn + np.einsum("kia,ka->ki", zb, p_t)
+        norm = np.linalg.norm(dq, axis=1)
+        dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
+        trial = qa[None] + alphas[:, None, None] * dq[None]
+        et = sub(trial)  # (n_alpha, K, m)
+        tn = np.linalg.norm(et, axis=2)
+        rho = 2.0 * np.linalg.norm(lam, axis=1) + 1.0
+        merit0 = 0.5 * np.sum(z * z, axis=1) + rho * enorm[idx]
+        dev = trial - ref[None]
+        merit = 0.5 * np.sum(dev * dev, axis=2) + rho[None] * tn
+        ok = merit <= merit0[None] - 1e-12 * np.abs(merit0[None])
+        first = np.where(ok.any(axis=0), ok.argmax(axis=0), np.argmin(merit, axis=0))
+        cols = np.arange(idx.size)
+        q[idx] = trial[first, cols]
+        e[idx] = et[first, cols]
+        enorm[idx] = tn[first, cols]
+        iters[idx] += 1
+        moved = alphas[first] * np.linalg.norm(dq, axis=1)
+        done = (enorm[idx] <= tol) & (moved <= step_tol)
+        active[idx[done]] = False
+    return q, e, enorm, iters
+
+
+def pcc_ik_nr(
+    tip,
+    tip_tangent=None,
+    q0=None,
+    *,
+    robot,
+    warm_start: str = "straight",
+    q_ref="straight",
+    direction_weight: float = 100.0,
+    tol: float = 1e-9,
+    step_tol: float = 1e-7,
+    max_iter: int = 60,
+    damping: float = 1e-9,
+    max_step: float = 30.0,
+    fd_step: float = 1e-5,
+) -> PCCIKResult:
+    """Six tube lengths reaching a tip position (optionally + tip direction), PCC model.
+
+    The PCC-NR comparator (thesis §2.4.2: Newton inversion of eqs. 2.1-2.3; KINEMATICS.md §2.5),
+    solved over all frames at once by a damped Gauss-Newton / null-space SQP iteration with
+    central-difference Jacobians (see ``_solve_batch``).
+
+    Regularisation: 6 unknowns against 3 (position) or 5 (+ tangent) equations. The returned
+    ``q`` is the solution locally nearest ``q_ref`` (Euclidean in mm): ``min |q - q_ref|²``
+    subject to the tip equations, solved exactly (KKT to round-off), so the answer depends on the
+    target and ``q_ref`` only, not on the initial guess. ``q_ref="straight"`` (default) is the
+    equal-length straight pose at nominal section lengths; ``"initial"`` is each frame's initial
+    guess (with ``warm_start="sequential"``: the previous frame's solution).
+
+    Note: the Jacobian of the full tip pose (position + rotation) of the two-section no-twist
+    PCC model has rank 5 in ``q`` (observed numerically: smallest singular value ~1e-10 against
+    ~1 at random poses), i.e. the tip's twist about its tangent follows from position and
+    tangent; so a full tip rotation is not offered, and with the tangent one redundant direction
+    remains, resolved by ``q_ref``. "Nearest" is local: on 2 x 6,314 random CBHA-like poses
+    (±20 mm per tube) the solution from the straight start was never farther from ``q_ref``
+    than the generating ``q``, but a far-away target may have several KKT points.
+
+    Parameters
+    ----------
+    tip : array_like, shape (n_frames, 3)
+        Target tip position in the base frame (mm). Non-finite frames get status
+        ``"invalid-input"`` (and NaN lengths).
+    tip_tangent : array_like, shape (n_frames, 3), optional
+        Target tip tangent (normalised here); adds 2 equations.
+    q0 : array_like, shape (n_frames, 6) or (6,), optional
+        Initial guess; default the straight pose (sequentially: for the first frame only).
+    robot : RobotGeometry or config mapping
+    warm_start : {"straight", "sequential"}
+        Start every frame from ``q0`` (one vectorised solve), or each frame from the previous
+        frame's solution (a per-frame loop: serial, slower).
+    q_ref : {"straight", "initial"} or array_like, shape (n_frames, 6) or (6,)
+        Regularisation reference (see above).
+    direction_weight : float
+        mm per unit of tangent error in the residual.
+    tol : float
+        Convergence threshold on the residual norm (mm).
+    step_tol, max_iter, damping, max_step, fd_step : float, int
+        Stop when converged and the step is below ``step_tol`` (mm); damping
+        ``mu = damping * s_max²`` of the pseudo-inverse; steps capped at ``max_step`` mm;
+        central-difference step (mm).
+
+    Returns
+    -------
+    PCCIKResult
+    """
+    robot = as_robot(robot)
+    if warm_start not in ("straight", "sequential"):
+        raise InputError(f"`warm_start` must be 'straight' or 'sequential', got {warm_start!r}.")
+    tip = as_points(tip, "tip", allow_nan=True)
+    n = tip.shape[0]
+    valid = np.all(np.isfinite(tip), axis=1)
+    tangent = None
+    if tip_tangent is not None:
+        tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+        norm = np.linalg.norm(tangent, axis=1)
+        valid &= np.isfinite(norm) & (norm > 1e-12)
+        safe = np.where(valid, norm, 1.0)[:, None]
+        tangent = np.where(valid[:, None], tangent / safe, np.array([0.0, 0.0, 1.0]))
+    straight = straight_q(robot)
+    q_init = np.repeat(straight[None], n, 0) if q0 is None else _as_q(q0, "q0", n).copy()
+    if isinstance(q_ref, str):
+        if q_ref not in ("straight", "initial"):
+            raise InputError(f"`q_ref` must be 'straight', 'initial' or an array, got {q_ref!r}.")
+        ref = np.repeat(straight[None], n, 0) if q_ref == "straight" else None
+    else:
+        ref = _as_q(q_ref, "q_ref", n).copy()
+    target = np.where(valid[:, None], tip, 0.0)
+    res = _Residual(_PCC(robot), target, tangent, float(direction_weight))
+    opts = dict(tol=tol, step_tol=step_tol, max_iter=max_iter, damping=damping,
+                max_step=max_step, fd_step=fd_step)
+
+    if warm_start == "straight":
+        q, e, enorm, iters = _solve_batch(res, q_init, q_init if ref is None else ref, **opts)
+    else:
+        q = np.full((n, 6), np.nan)
+        enorm = np.full(n, np.nan)
+        iters = np.zeros(n, dtype=int)
+        guess = q_init[0]
+        for k in range(n):  # a sequential warm start is inherently serial
+            if not valid[k]:
+                continue
+            sub = res.subset(np.array([k]))
+            start = guess[None]
+            qk, _, nk, ik = _solve_batch(
+                sub, start, start if ref is None else ref[k:k + 1], **opts
+            )
+            q[k], enorm[k], iters[k] = qk[0], nk[0], ik[0]
+            if nk[0] <= tol:
+                guess = qk[0]
+
+    converged = valid & (enorm <= tol)
+    q = np.where(valid[:, None], q, np.nan)
+    tip_fk = res.fk(q)[0]
+    status = np.where(~valid, "invalid-input", np.where(converged, "ok", "not-converged"))
+    n_bad = int(np.count_nonzero(valid & ~converged))
+    if n_bad:
+        warnings.warn(
+            f"pcc_ik_nr: {n_bad} of {n} frames did not converge (status 'not-converged').",
+            ConvergenceWarning,
+            stacklevel=2,
+        )
+    return PCCIKResult(
+        q=q,
+        tip=tip_fk,
+        position_error=np.where(valid, np.linalg.norm(tip_fk - tip, axis=1), np.nan),
+        residual=np.where(valid, enorm, np.nan),
+        iterations=iters,
+        converged=converged,
+        status=status.astype(str),
+    )

@@ -1,0 +1,518 @@
+"""Tube geometry of a multi-tube continuum arm: the robot layout and tube lengths along a backbone.
+
+Conventions
+-----------
+* Millimetres and radians. Arrays are batch first: points ``(n_frames, 3)``, sampled curves
+  ``(n_frames, n_h, 3)``, per-frame scalars ``(n_frames,)``.
+* Base frame: z along the backbone tangent at the base, x the base frame's x axis, y = z × x.
+* Tube ``i`` sits at angle ``psi_i`` in the base x-y plane, measured from base x toward base y
+  (the ``tube_angles_deg`` of the config, e.g. the CBHA's 90°, 210°, 330°: tube 1 on +y,
+  counter-clockwise; the Webster-Jones layout of KINEMATICS.md §2.2).
+* Along the backbone ``r(h)`` a tube is the offset curve (thesis §4.2, Fig. 4.2)
+
+      T_i(h) = r(h) + rho(h) (cos psi_i n1(h) + sin psi_i n2(h)),
+
+  where ``(t, n1, n2)`` is the rotation-minimising frame (RMF) of the backbone anchored at the
+  base with ``n1(0)`` = base x (the CBHA cannot twist: its vertebrae carry the tubes with the
+  backbone's orientation), ``n2 = t × n1``, and ``rho`` varies linearly in the **arc-length
+  fraction** ``s(h)/S`` from the base radius ``R1`` to the tip radius ``R2`` (thesis §4.2: "linear
+  variation of the radius from R1 to R2 along the backbone length"; ``radius_profile="parameter"``
+  uses ``h`` instead).
+* The tube's speed follows from the RMF derivative ``n' = -(r''·n / |r'|²) r'`` for any normal
+  ``n`` carried by the RMF (PH_MATH.md §5): with the unit normal ``m = cos psi n1 + sin psi n2``,
+
+      |T'| = sqrt( (sigma - rho (r''·m) / sigma)² + rho'² ),   sigma = |r'|,
+      rho' = (R2 - R1) sigma / S   (arc-length profile),
+
+  which on a circular arc of curvature kappa with constant radius reduces to KINEMATICS.md eq. (1),
+  ``l_i = ell (1 - kappa d cos(psi_i - phi))``.
+* Lengths are integrated with composite Gauss-Legendre quadrature on ``[0, 1]``; lengths up to a
+  per-frame ``h_end`` integrate the Legendre interpolant of the integrand on the last panel, so the
+  same nodes serve every frame (exact for polynomial integrands of degree < ``order``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from phshape._array import as_params, as_points
+from phshape.errors import ConfigError, InputError
+
+__all__ = ["FramedCurve", "RobotGeometry", "as_robot", "tube_lengths", "arc_length_at"]
+
+
+@runtime_checkable
+class FramedCurve(Protocol):
+    """What :func:`tube_lengths` needs from a backbone curve (any family, or a test curve).
+
+    ``evaluate(h, nu)`` returns the ``nu``-th parametric derivative, shape (n_frames, n_h, 3),
+    for ``nu`` in 0, 1, 2; ``rmf(h, normal0)`` returns ``(t, n1, n2)``, each (n_frames, n_h, 3),
+    the rotation-minimising frame anchored at ``h = 0`` with ``n1(0) = normal0`` (n_frames, 3).
+    """
+
+    def evaluate(self, h, nu: int = 0) -> np.ndarray:
+        """Points or parametric derivatives at ``h``, shape (n_frames, n_h, 3)."""
+        ...
+
+    def rmf(self, h, normal0=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rotation-minimising frame ``(t, n1, n2)`` at ``h``, each (n_frames, n_h, 3)."""
+        ...
+
+
+# --------------------------------------------------------------------------------------------
+# Robot layout
+# --------------------------------------------------------------------------------------------
+
+SECTION_RADIUS_MODES = ("mean", "base")
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """Tube layout of a two-section, three-tube arm (the CBHA), in mm and radians.
+
+    Parameters
+    ----------
+    section_lengths : tuple of 2 floats
+        Nominal backbone length of section 1 (base -> junction) and section 2 (junction -> tip).
+    radius_base, radius_tip : float
+        Tube offset from the backbone at the base (``R1``) and at the tip (``R2``); linear in arc
+        length in between (thesis §4.2).
+    tube_angles : tuple of 3 floats
+        Tube angles ``psi_i`` (rad) in the base x-y plane from base x (see module docstring).
+    section_radius : {"mean", "base"}
+        Radius ``d`` each constant-curvature section uses (KINEMATICS.md eq. 1): ``"mean"`` (default)
+        is the taper's mean over the section's nominal arc-length span, which is exact for
+        ``∫(1 - kappa d(s) cos) ds`` on an arc (eq. 1 is linear in ``d``); it neglects only the
+        taper's slope, a relative ``(dR/ds)²/2`` ≈ 7e-4 (≈0.1 mm per CBHA section). ``"base"`` uses
+        the radius at the section's base.
+    """
+
+    section_lengths: tuple[float, float] = (140.0, 120.0)
+    radius_base: float = 28.0
+    radius_tip: float = 18.0
+    tube_angles: tuple[float, float, float] = tuple(np.deg2rad([90.0, 210.0, 330.0]).tolist())
+    section_radius: str = "mean"
+
+    def __post_init__(self) -> None:
+        """Normalise to floats and validate (``ConfigError`` on bad values)."""
+        lengths = tuple(float(v) for v in self.section_lengths)
+        angles = tuple(float(v) for v in self.tube_angles)
+        object.__setattr__(self, "section_lengths", lengths)
+        object.__setattr__(self, "tube_angles", angles)
+        object.__setattr__(self, "radius_base", float(self.radius_base))
+        object.__setattr__(self, "radius_tip", float(self.radius_tip))
+        if len(lengths) != 2 or not all(np.isfinite(lengths)) or min(lengths) <= 0:
+            raise ConfigError(
+                f"`section_lengths` must be two positive lengths (mm), got {self.section_lengths}."
+            )
+        if len(angles) != 3 or not all(np.isfinite(angles)):
+            raise ConfigError(f"`tube_angles` must be three angles, got {self.tube_angles}.")
+        for name in ("radius_base", "radius_tip"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ConfigError(f"`{name}` must be a positive length (mm), got {value}.")
+        if self.section_radius not in SECTION_RADIUS_MODES:
+            raise ConfigError(
+                f"`section_radius` must be one of {SECTION_RADIUS_MODES}, got {self.section_radius!r}."
+            )
+        m = _layout_matrix(1.0, np.asarray(angles))
+        if abs(np.linalg.det(m)) < 1e-6:
+            raise ConfigError(
+                f"`tube_angles` {np.rad2deg(angles).tolist()} deg do not determine a bend "
+                "(two tubes at the same angle: the three tube points are collinear)."
+            )
+
+    @classmethod
+    def from_config(cls, robot) -> RobotGeometry:
+        """Build from a config ``[robot]`` table (mapping) or an object with the same attributes.
+
+        Reads ``section_lengths_mm`` (2), ``tube_radius_mm`` ([base, tip]) and
+        ``tube_angles_deg`` (3), as in ``configs/cbha.toml``; ``section_radius`` is optional.
+        """
+        if isinstance(robot, RobotGeometry):
+            return robot
+
+        def get(key, default=None):
+            if isinstance(robot, Mapping):
+                return robot.get(key, default)
+            return getattr(robot, key, default)
+
+        try:
+            lengths = get("section_lengths_mm")
+            radii = get("tube_radius_mm")
+            angles = get("tube_angles_deg")
+            if lengths is None or radii is None or angles is None:
+                raise ConfigError(
+                    "robot config needs `section_lengths_mm`, `tube_radius_mm` and "
+                    "`tube_angles_deg`."
+                )
+            radii = np.atleast_1d(np.asarray(radii, dtype=float))
+            if radii.shape not in ((1,), (2,)):
+                raise ConfigError(
+                    f"`tube_radius_mm` must be [base, tip] or one radius, got {radii.tolist()}."
+                )
+            return cls(
+                section_lengths=tuple(np.asarray(lengths, dtype=float).tolist()),
+                radius_base=float(radii[0]),
+                radius_tip=float(radii[-1]),
+                tube_angles=tuple(np.deg2rad(np.asarray(angles, dtype=float)).tolist()),
+                section_radius=get("section_radius", "mean"),
+            )
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ConfigError(f"invalid robot config: {exc}") from exc
+
+    @property
+    def total_length(self) -> float:
+        """Nominal backbone length base -> tip (mm)."""
+        return self.section_lengths[0] + self.section_lengths[1]
+
+    @property
+    def junction_fraction(self) -> float:
+        """Nominal arc-length fraction of the junction, ``section1 / (section1 + section2)``."""
+        return self.section_lengths[0] / self.total_length
+
+    def radius_at(self, fraction) -> np.ndarray:
+        """Tube radius (mm) at arc-length fraction(s) ``fraction`` of the backbone."""
+        f = np.asarray(fraction, dtype=float)
+        return self.radius_base + (self.radius_tip - self.radius_base) * f
+
+    @property
+    def section_radii(self) -> np.ndarray:
+        """Radius ``d`` of each constant-curvature section, shape (2,), per ``section_radius``."""
+        c = self.junction_fraction
+        if self.section_radius == "mean":
+            return self.radius_at([c / 2.0, (1.0 + c) / 2.0])
+        return self.radius_at([0.0, c])
+
+    @property
+    def angles(self) -> np.ndarray:
+        """Tube angles as an array, shape (3,), radians."""
+        return np.asarray(self.tube_angles, dtype=float)
+
+
+def as_robot(robot) -> RobotGeometry:
+    """Coerce ``robot`` (a :class:`RobotGeometry`, a config mapping or object) at the boundary."""
+    if robot is None:
+        raise InputError("`robot` is required (a RobotGeometry or the config's [robot] table).")
+    return RobotGeometry.from_config(robot)
+
+
+def _layout_matrix(radius, angles: np.ndarray) -> np.ndarray:
+    """Matrix ``M`` with ``l = M @ (ell, u_x, u_y)``: KINEMATICS.md eq. (1) with u = theta(cos, sin)(phi).
+
+    ``l_i = ell - d (u_x cos psi_i + u_y sin psi_i)``; shape (3, 3).
+    """
+    return np.stack(
+        [np.ones_like(angles), -radius * np.cos(angles), -radius * np.sin(angles)], axis=-1
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Quadrature
+# --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=16)
+def _panels(n_panels: int, order: int):
+    """Composite Gauss-Legendre rule on [0, 1] and the Legendre partial-integration table.
+
+    Returns ``h`` (n_h,), ``w`` (n_h,) and ``leg`` (order, order) with
+    ``leg[m, k] = (2m + 1)/2 w_k P_m(x_k)`` (node values -> Legendre coefficients on a panel).
+    """
+    x, w = np.polynomial.legendre.leggauss(order)
+    edges = np.linspace(0.0, 1.0, n_panels + 1)
+    half = 0.5 * np.diff(edges)
+    h = (edges[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
+    weights = (half[:, None] * w[None, :]).ravel()
+    vander = np.polynomial.legendre.legvander(x, order - 1)  # (order nodes, m)
+    leg = (2.0 * np.arange(order)[:, None] + 1.0) / 2.0 * (w[None, :] * vander.T)
+    for arr in (h, weights, leg):
+        arr.setflags(write=False)
+    return h, weights, leg
+
+
+def _partial_weights(x_end: np.ndarray, n_panels: int, order: int) -> np.ndarray:
+    """Weights ``W`` (n, n_h) with ``∫_0^{x_end} f dh ≈ W @ f`` on the composite GL nodes.
+
+    Full panels before ``x_end`` use the GL weights; on the panel containing ``x_end`` the Legendre
+    interpolant of the node values is integrated exactly, using
+    ``∫_{-1}^{X} P_0 = X + 1`` and ``∫_{-1}^{X} P_m = (P_{m+1}(X) - P_{m-1}(X)) / (2m + 1)``.
+    """
+    h, w, leg = _panels(n_panels, order)
+    x_end = np.clip(np.asarray(x_end, dtype=float), 0.0, 1.0)
+    n = x_end.shape[0]
+    panel = np.minimum((x_end * n_panels).astype(int), n_panels - 1)
+    a = panel / n_panels
+    half = 0.5 / n_panels
+    xi = (x_end - a) / half - 1.0  # local coordinate in [-1, 1]
+    p = np.polynomial.legendre.legvander(xi, order)  # (n, order + 1): P_0..P_order at xi
+    integ = np.empty((n, order))
+    integ[:, 0] = xi + 1.0
+    m = np.arange(1, order)
+    integ[:, 1:] = (p[:, 2:] - p[:, :-2]) / (2.0 * m + 1.0)
+    local = half * integ @ leg  # (n, order): weights on the panel's nodes
+    node_panel = np.repeat(np.arange(n_panels), order)
+    weights = np.where(node_panel[None, :] < panel[:, None], w[None, :], 0.0)
+    rows = np.arange(n)[:, None]
+    cols = panel[:, None] * order + np.arange(order)[None, :]
+    weights[rows, cols] = local
+    return weights
+
+
+def _check_sampled(arr, name: str, n_frames: int | None, n_h: int) -> np.ndarray:
+    arr = np.asarray(arr, dtype=float)
+    if arr.ndim != 3 or arr.shape[1:] != (n_h, 3) or (n_frames is not None and arr.shape[0] != n_frames):
+        expected = f"({n_frames if n_frames is not None else 'n_frames'}, {n_h}, 3)"
+        raise InputError(f"curve {name} must have shape {expected}, got {arr.shape}.")
+    return arr
+
+
+def arc_length_at(curve: FramedCurve, h_end, *, n_nodes: int = 64, order: int = 16) -> np.ndarray:
+    """Arc length of ``curve`` from ``h = 0`` to a per-frame ``h_end``.
+
+    Parameters
+    ----------
+    curve : FramedCurve
+        Needs ``evaluate(h, nu=1)``.
+    h_end : array_like, shape (n_frames,)
+        Upper parameter per frame, clipped to [0, 1].
+    n_nodes, order : int
+        Composite Gauss-Legendre nodes on [0, 1] and nodes per panel.
+
+    Returns
+    -------
+    s : ndarray, shape (n_frames,)
+    """
+    n_panels = _n_panels(n_nodes, order)
+    h, _, _ = _panels(n_panels, order)
+    d1 = np.asarray(curve.evaluate(h, nu=1), dtype=float)
+    d1 = _check_sampled(d1, "evaluate(h, nu=1)", None, h.size)
+    sigma = np.linalg.norm(d1, axis=-1)
+    h_end = as_params(h_end, "h_end", n_frames=sigma.shape[0])
+    weights = _partial_weights(h_end, n_panels, order)
+    return np.einsum("nj,nj->n", weights, sigma)
+
+
+def _n_panels(n_nodes: int, order: int) -> int:
+    if order < 2 or n_nodes < order or n_nodes % order:
+        raise InputError(
+            f"`n_nodes` must be a positive multiple of `order` ({order}), got {n_nodes}."
+        )
+    return n_nodes // order
+
+
+def _ph_rmf_normal(preimage: np.ndarray, h: np.ndarray, normal0: np.ndarray,
+                   n_panels: int, order: int) -> np.ndarray:
+    """First RMF normal of a PH curve ``r' = A i A*`` at the quadrature nodes, closed form.
+
+    PH_MATH.md §5: the Euler-Rodrigues frame ``e_k = A (i, j, k) A* / sigma`` rotated about
+    ``e1`` by ``theta(h) = -∫_0^h chi1``, ``chi1 = 2 (u0 v' - u0' v - p q' + p' q) / sigma``,
+    plus the anchor angle that puts ``n1(0)`` on ``normal0``. ``chi1`` is smooth, so the
+    cumulative Legendre quadrature gives the angle to round-off (no step-size error, unlike
+    double reflection). ``preimage`` is (n, 3, 4) scalar-first ``A0, A1, A2`` (quadratic
+    Bernstein); returns (n, n_h, 3).
+    """
+    b = np.stack([(1 - h) ** 2, 2 * h * (1 - h), h**2], axis=-1)  # (n_h, 3) quadratic basis
+    db = np.stack([-2 * (1 - h), 2 - 4 * h, 2 * h], axis=-1)
+
+    def erf23(a):
+        w, x, y, z = (a[..., i] for i in range(4))
+        sig = w * w + x * x + y * y + z * z
+        e2 = np.stack([2 * (x * y - w * z), w * w - x * x + y * y - z * z, 2 * (y * z + w * x)], -1)
+        e3 = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), w * w - x * x - y * y + z * z], -1)
+        return e2 / sig[..., None], e3 / sig[..., None], sig
+
+    a = b @ preimage  # (n, n_h, 4)
+    da = db @ preimage
+    e2, e3, sig = erf23(a)
+    w, x, y, z = (a[..., i] for i in range(4))
+    dw, dx, dy, dz = (da[..., i] for i in range(4))
+    chi1 = 2.0 * (w * dx - dw * x - y * dz + dy * z) / sig
+    theta = -(chi1 @ _partial_weights(h, n_panels, order).T)  # (n, n_h)
+    e2_0, e3_0, _ = erf23(preimage[:, :1])  # A(0) = A0
+    theta0 = np.arctan2(np.einsum("ni,ni->n", normal0, e3_0[:, 0]),
+                        np.einsum("ni,ni->n", normal0, e2_0[:, 0]))
+    ang = theta + theta0[:, None]
+    return np.cos(ang)[..., None] * e2 + np.sin(ang)[..., None] * e3
+
+
+# --------------------------------------------------------------------------------------------
+# Tube lengths
+# --------------------------------------------------------------------------------------------
+
+
+def tube_lengths(
+    curve: FramedCurve,
+    radius_base,
+    radius_tip,
+    angles_rad,
+    h_end=None,
+    normal0=None,
+    *,
+    n_nodes: int = 32,
+    order: int = 16,
+    radius_profile: str = "arc-length",
+    frame: str = "auto",
+) -> np.ndarray:
+    """Lengths of the tubes offset from a backbone and carried by its base-anchored RMF.
+
+    Each tube is ``T_i(h) = r(h) + rho(h)(cos psi_i n1(h) + sin psi_i n2(h))`` (module docstring;
+    thesis §4.2), and its length is ``∫_0^{h_end} |T_i'(h)| dh`` by composite Gauss-Legendre
+    quadrature.
+
+    Parameters
+    ----------
+    curve : FramedCurve
+        Backbone with ``evaluate(h, nu)`` for ``nu`` = 1, 2 and ``rmf(h, normal0)``; every method
+        returns shape (n_frames, n_h, 3).
+    radius_base, radius_tip : float or array_like, shape (n_frames,)
+        Tube offset at the base (``h = 0``) and at the tip (``h = 1``), mm.
+    angles_rad : array_like, shape (n_tubes,)
+        Tube angles ``psi_i`` in the base frame, from ``n1(0)`` toward ``n2(0)``.
+    h_end : array_like, shape (n_frames,), optional
+        Upper parameter per frame (e.g. the junction's ``h`` for section-1 lengths); default 1.
+        The radius still follows the *whole* backbone's arc-length fraction.
+    normal0 : array_like, shape (n_frames, 3), optional
+        Base frame x; projected onto the plane normal to the base tangent. Default (1, 0, 0).
+    n_nodes, order : int
+        Total quadrature nodes on [0, 1] and nodes per panel (``n_nodes`` a multiple of
+        ``order``). The default 32 (two 16-node panels) agrees with 128 nodes to 1e-12 mm
+        on CBHA-size PH quintic backbones (tests/unit/test_kinematics_tubes.py).
+    radius_profile : {"arc-length", "parameter"}
+        Radius linear in the arc-length fraction ``s(h)/S`` (default) or in ``h``.
+    frame : {"auto", "curve"}
+        ``"auto"``: for a PH curve exposing ``preimage`` (n_frames, 3, 4) (``r' = A i A*``,
+        e.g. ``QuinticPHCurve``) the RMF comes from the closed-form Euler-Rodrigues frame and
+        its twist integral (PH_MATH.md §5; exact to round-off and ~100x faster than double
+        reflection); otherwise, and with ``"curve"``, from ``curve.rmf``.
+
+    Returns
+    -------
+    lengths : ndarray, shape (n_frames, n_tubes)
+    """
+    return _tube_lengths(curve, radius_base, radius_tip, angles_rad, [h_end], normal0,
+                         n_nodes=n_nodes, order=order, radius_profile=radius_profile,
+                         frame=frame)[0]
+
+
+@lru_cache(maxsize=32)
+def _bernstein_nodes(n_panels: int, order: int, degree: int) -> np.ndarray:
+    """Bernstein basis of ``degree`` at the composite nodes, shape (n_h, degree + 1)."""
+    from math import comb
+
+    h, _, _ = _panels(n_panels, order)
+    k = np.arange(degree + 1)
+    binom = np.array([comb(degree, int(i)) for i in k], dtype=float)
+    out = binom * h[:, None] ** k * (1.0 - h[:, None]) ** (degree - k)
+    out.setflags(write=False)
+    return out
+
+
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dot product over a last axis of length 3 (faster than einsum for large batches)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def _derivatives(curve, h, n_panels, order):
+    """Return ``r'`` and ``r''`` at the nodes, shape (n, n_h, 3) each.
+
+    From the control points for polynomial Bezier curves (cached basis, one matmul), else from
+    ``curve.evaluate``.
+    """
+    try:
+        from phshape.curves.base import BezierCurve
+    except ImportError:  # pragma: no cover - the curve core is a sibling layer
+        BezierCurve = ()  # noqa: N806
+    cp = getattr(curve, "control_points", None)
+    if isinstance(curve, BezierCurve) and isinstance(cp, np.ndarray) and cp.shape[1] >= 3:
+        k = cp.shape[1] - 1
+        d1 = k * np.diff(cp, axis=1)
+        d2 = (k - 1) * np.diff(d1, axis=1)
+        b1 = _bernstein_nodes(n_panels, order, k - 1)
+        b2 = _bernstein_nodes(n_panels, order, k - 2)
+        return b1 @ d1, b2 @ d2
+    d1 = _check_sampled(curve.evaluate(h, nu=1), "evaluate(h, nu=1)", None, h.size)
+    d2 = _check_sampled(curve.evaluate(h, nu=2), "evaluate(h, nu=2)", d1.shape[0], h.size)
+    return d1, d2
+
+
+def _tube_lengths(curve, radius_base, radius_tip, angles_rad, h_ends, normal0=None, *,
+                  n_nodes=32, order=16, radius_profile="arc-length", frame="auto"):
+    """:func:`tube_lengths` for several upper limits at once (one integrand, several weights)."""
+    if frame not in ("auto", "curve"):
+        raise InputError(f"`frame` must be 'auto' or 'curve', got {frame!r}.")
+    if radius_profile not in ("arc-length", "parameter"):
+        raise InputError(
+            f"`radius_profile` must be 'arc-length' or 'parameter', got {radius_profile!r}."
+        )
+    angles = np.atleast_1d(np.asarray(angles_rad, dtype=float))
+    if angles.ndim != 1 or not np.all(np.isfinite(angles)):
+        raise InputError(f"`angles_rad` must be a 1-D array of angles, got shape {angles.shape}.")
+    n_panels = _n_panels(n_nodes, order)
+    h, w, _ = _panels(n_panels, order)
+
+    d1, d2 = _derivatives(curve, h, n_panels, order)
+    n = d1.shape[0]
+    r_base = as_params(radius_base, "radius_base", n_frames=n)
+    r_tip = as_params(radius_tip, "radius_tip", n_frames=n)
+    checked = []
+    for h_end in h_ends:
+        if h_end is not None:
+            h_end = as_params(h_end, "h_end", n_frames=n)
+            if not np.all(np.isfinite(h_end)) or np.any((h_end < 0) | (h_end > 1)):
+                raise InputError("`h_end` must lie in [0, 1].")
+        checked.append(h_end)
+
+    # Anchor: base x projected on the plane normal to the base tangent (Gram-Schmidt).
+    t0 = np.asarray(curve.evaluate(np.array([0.0]), nu=1), dtype=float)[:, 0, :]
+    t0 = t0 / np.linalg.norm(t0, axis=-1, keepdims=True)
+    if normal0 is None:
+        normal0 = np.broadcast_to(np.array([1.0, 0.0, 0.0]), (n, 3))
+    normal0 = as_points(normal0, "normal0", n_frames=n)
+    normal0 = normal0 - np.einsum("ni,ni->n", normal0, t0)[:, None] * t0
+    norm0 = np.linalg.norm(normal0, axis=-1)
+    if np.any(norm0 < 1e-9):
+        raise InputError("`normal0` must not be parallel to the base tangent.")
+    normal0 = normal0 / norm0[:, None]
+
+    preimage = getattr(curve, "preimage", None) if frame == "auto" else None
+    if isinstance(preimage, np.ndarray) and preimage.shape == (n, 3, 4):
+        n1 = _ph_rmf_normal(preimage, h, normal0, n_panels, order)
+    else:
+        _, n1, _ = curve.rmf(h, normal0=normal0)
+        n1 = _check_sampled(n1, "rmf(h)[1]", n, h.size)
+    sigma = np.sqrt(_dot3(d1, d1))  # (n, n_h)
+    n2 = np.cross(d1, n1) / sigma[..., None]  # right-handed (t, n1, n2): n2(0) = base y
+
+    total = sigma @ w  # S, (n,)
+    if radius_profile == "arc-length":
+        # s at every node: integrate sigma's Legendre interpolant up to each node.
+        cumul = _partial_weights(h, n_panels, order)  # (n_h, n_h)
+        frac = (sigma @ cumul.T) / total[:, None]
+        drho = (r_tip - r_base)[:, None] * sigma / total[:, None]
+    else:
+        frac = np.broadcast_to(h, sigma.shape)
+        drho = np.broadcast_to((r_tip - r_base)[:, None], sigma.shape)
+    rho = r_base[:, None] + (r_tip - r_base)[:, None] * frac
+
+    a1 = _dot3(d2, n1)  # r''·n1
+    a2 = _dot3(d2, n2)  # r''·n2
+    c, s = np.cos(angles), np.sin(angles)
+    k_over = rho / sigma
+    r2m = a1[..., None] * c + a2[..., None] * s  # (n, n_h, n_tubes): r''·m_i
+    speed = np.sqrt((sigma[..., None] - k_over[..., None] * r2m) ** 2 + drho[..., None] ** 2)
+    out = []
+    for h_end in checked:
+        if h_end is None:
+            out.append(w @ speed)
+        else:
+            weights = _partial_weights(h_end, n_panels, order)
+            out.append((weights[:, None, :] @ speed)[:, 0, :])
+    return out
