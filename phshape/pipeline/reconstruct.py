@@ -62,14 +62,25 @@ def _shape_columns(fc, take, n: int) -> dict:
 
 
 def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOptions,
-                     out: Path, calibration=None) -> dict:
-    """Reconstruct one take into ``out`` (a folder that exists). Returns the take's counts."""
+                     out: Path, calibration=None, load=None) -> dict:
+    """Reconstruct one take into ``out`` (a folder that exists). Returns the take's counts.
+
+    ``load``: a :class:`phshape.pipeline.load_model.LoadOptions`; the take's tip pose is then
+    the free-load pose and the curves are built from the load model's predicted loaded pose.
+    """
     from phshape.io.outputs import write_json, write_table
     from phshape.plot import shapes as pshapes
 
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
     take = load_take(path, cfg, name)
+    # --- load model (thesis 4.3): predicted loaded tip pose replaces the free-load one -------
+    load_ctx = None
+    if load is not None:
+        from phshape.pipeline.load_model import apply_load
+
+        take, load_ctx = apply_load(take, cfg, load, config)
+    # --- end load model ------------------------------------------------------------------------
     t_read = time.perf_counter() - t0
     n = len(take.poses.frame)
     fc = build_curves(family, take, cfg, opts, calibration)
@@ -104,6 +115,13 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     fig_paths["length_energy"] = pshapes.length_energy(
         figs / "length_energy.png", np.asarray(p.time), cols["length_mm"], cols["bending_energy"],
         family, measured, float(np.sum(cfg.robot.section_lengths_mm)))
+    # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
+    load_info = None
+    if load_ctx is not None:
+        from phshape.pipeline.load_model import load_outputs
+
+        load_info = load_outputs(out, load_ctx, fc, take, cfg, opts, family)
+    # --- end load model ------------------------------------------------------------------------
     t_total = time.perf_counter() - t0
 
     counts = _count_reasons(fc.status, fc.reason)
@@ -115,16 +133,40 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
          "time_per_posture_us": fc.time_per_posture_us},
         {"family": family, **asdict(opts)},
     )
+    # --- load model: provenance in the manifest -----------------------------------------------
+    if load_ctx is not None:
+        from phshape.io.outputs import file_sha256
+
+        manifest["inputs"].append({"path": str(load.model_path),
+                                   "sha256": file_sha256(load.model_path)})
+        manifest["options"]["load_model"] = {
+            "path": str(load.model_path), "mass_g": load_ctx.mass_g,
+            "compare_take": None if load.compare_take is None else str(load.compare_take)}
+        if load.compare_take is not None:
+            from phshape.pipeline import resolve_takes
+
+            manifest["inputs"] += [{"path": str(c), "sha256": file_sha256(c)}
+                                   for c in resolve_takes([load.compare_take])]
+        manifest["load_model"] = {k: v for k, v in load_info.items() if k != "figures"}
+    # --- end load model ------------------------------------------------------------------------
     write_json(out / "manifest.json", manifest)
-    _write_report(out, take, cfg, fc, cols, counts, level_missing, fig_paths, opts, t_total)
+    _write_report(out, take, cfg, fc, cols, counts, level_missing, fig_paths, opts, t_total,
+                  load_ctx, load_info)
     return {"name": name, "path": str(path), **counts}
 
 
-def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, seconds) -> None:
+def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, seconds,
+                  load_ctx=None, load_info=None) -> None:
     from phshape.io.outputs import atomic_write_text
     from phshape.report import Report
 
     rep = Report(f"phshape reconstruct: {take.name}")
+    # --- load model ----------------------------------------------------------------------------
+    if load_ctx is not None:
+        rep.paragraph(f"**Loaded manipulation:** shapes from the load model's predicted tip pose "
+                      f"for {load_ctx.mass_g:g} g (see the section below), not from the tracked "
+                      f"tip pose of this take.")
+    # --- end load model ------------------------------------------------------------------------
     ok = cols["status"] == "ok"
     n = counts["total"]
     sel = f", selection `{opts.selection or 'min-energy'}`" if fc.family.startswith("quintic") else ""
@@ -156,18 +198,34 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
     rep.figure(figs["shapes"], "figures/shapes_3d.png", "Shapes along the take, with tracked levels")
     rep.figure(figs["workspace"], "figures/workspace.png", "Workspace covered by the take")
     rep.figure(figs["length_energy"], "figures/length_energy.png", "Backbone length and energy over time")
+    # --- load model ----------------------------------------------------------------------------
+    if load_ctx is not None:
+        from phshape.pipeline.load_model import load_report
+
+        load_report(rep, load_info, load_ctx)
+    # --- end load model ------------------------------------------------------------------------
     rep.heading("Files")
-    rep.bullets(["`shapes.parquet`: one row per frame (status, length, energies, control points)",
-                 f"`backbone.parquet`: {opts.samples} samples per frame (frame, h, x, y, z; mm, base frame)",
-                 "`manifest.json`: version, resolved config, input hashes, counts, timings"])
+    files = ["`shapes.parquet`: one row per frame (status, length, energies, control points)",
+             f"`backbone.parquet`: {opts.samples} samples per frame (frame, h, x, y, z; mm, base frame)",
+             "`manifest.json`: version, resolved config, input hashes, counts, timings"]
+    # --- load model ----------------------------------------------------------------------------
+    if load_ctx is not None:
+        files.append("`load_pose.parquet`: per frame: free-load, predicted (and tracked) tip "
+                     "pose, errors and marker distances")
+    # --- end load model ------------------------------------------------------------------------
+    rep.bullets(files)
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
 
 def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
                 overwrite: bool = False, calibration=None,
-                progress: Progress = _noop) -> RunResult:
-    """Reconstruct every take; per-take folders when several takes are given."""
+                progress: Progress = _noop, load=None) -> RunResult:
+    """Reconstruct every take; per-take folders when several takes are given.
+
+    ``load``: :class:`phshape.pipeline.load_model.LoadOptions` (``--load-model``); the takes are
+    free-load takes and the shapes are built from the predicted loaded tip pose.
+    """
     from phshape.curves import get_family
     from phshape.io.outputs import atomic_dir
 
@@ -175,6 +233,16 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
         get_family(family)  # unknown family -> InputError before any work
     paths = resolve_takes(takes)
     names = take_names(paths)
+    # --- load model ----------------------------------------------------------------------------
+    if load is not None:
+        from phshape.errors import InputError
+
+        if family == "quintic-ph-cal":
+            raise InputError("--load-model cannot be combined with --calibration.")
+        if load.compare_take is not None and len(paths) != 1:
+            raise InputError(f"--compare-take compares one free-load take with one loaded take; "
+                             f"{len(paths)} takes given.")
+    # --- end load model ------------------------------------------------------------------------
     out = Path(out)
     with atomic_dir(out, overwrite) as tmp:
         single = len(paths) == 1
@@ -182,9 +250,14 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            jobs_args.append((pth, nm, config, family, opts, d, calibration))
+            jobs_args.append((pth, nm, config, family, opts, d, calibration, load))
         results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
     total = sum(r["total"] for r in results)
     ok = sum(r["ok"] for r in results)
+    headline = f"{ok} of {total} frames reconstructed with {family}"
+    # --- load model ----------------------------------------------------------------------------
+    if load is not None:
+        headline += " from the load model's predicted loaded tip pose"
+    # --- end load model ------------------------------------------------------------------------
     return RunResult(out=out, takes=results, counts={"total": total, "ok": ok},
-                     headline=f"{ok} of {total} frames reconstructed with {family}")
+                     headline=headline)

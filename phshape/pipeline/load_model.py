@@ -1,0 +1,723 @@
+"""``phshape load-model`` and the ``--load-model`` part of ``phshape reconstruct`` (thesis 4.3).
+
+Training (:func:`train_load_model`)
+    Takes of the same inputs at several payload masses -> training pairs (free-load tip pose of
+    frame f in the 0 g take, mass M) -> (tip pose of frame f in the M take), paired by frame
+    number (:func:`phshape.loadmodel.pair_by_frame`); a 70/15/15 random split, Levenberg-Marquardt
+    with validation early stopping (:func:`phshape.nn.fit`); ``load_model.json`` and a fit report.
+
+    The mass of a take is, in this order: the ``masses`` argument (CLI ``--masses``, one per take
+    in the order given); ``[take] mass_g`` of the ``config.toml`` beside the take (what ``phshape
+    simulate --mass-g`` writes); ``[take] mass_g`` of ``--config``. Each mass may appear once and
+    one take must carry 0 g.
+
+Applying (:func:`apply_load`, :func:`load_outputs`, :func:`load_report`)
+    Used by :mod:`phshape.pipeline.reconstruct`: the take's tip pose is the free-load pose; the
+    model predicts the loaded pose for ``mass_g`` and the curves are built from the base pose and
+    that predicted tip pose. With a loaded comparison take (same inputs, frames matched by
+    number) the report compares the shapes from the predicted and the tracked poses (thesis
+    Fig. 4.13): tip error (mm, deg) and the marker distances of both shapes to the loaded take's
+    tracked levels.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from phshape.errors import InputError, ModelFileError
+from phshape.loadmodel import (
+    INPUT_NAMES,
+    LoadModel,
+    Pairs,
+    TipPoses,
+    check_config,
+    config_signature,
+    features,
+    pair_by_frame,
+    pose_errors,
+)
+from phshape.pipeline import (
+    Progress,
+    RunResult,
+    TakeData,
+    _manifest,
+    _noop,
+    load_config_for,
+    load_take,
+    resolve_takes,
+    take_names,
+)
+
+log = logging.getLogger(__name__)
+
+SETS = ("train", "val", "test")
+
+
+# ---------------------------------------------------------------------------------------------
+# Masses and takes
+# ---------------------------------------------------------------------------------------------
+def declared_mass(path: Path, cfg) -> float | None:
+    """``[take] mass_g`` of the config.toml beside ``path``, else of ``cfg``; None if neither."""
+    from phshape.config import load_config
+
+    local = Path(path).parent / "config.toml"
+    if local.exists():
+        lc = cfg if getattr(cfg, "path", None) and Path(cfg.path).resolve() == local.resolve() \
+            else load_config(local)
+        if lc.take.mass_g is not None:
+            return float(lc.take.mass_g)
+    return None if cfg.take.mass_g is None else float(cfg.take.mass_g)
+
+
+def read_tip_poses(path: Path, name: str, config, mass_g: float | None = None):
+    """Read a take; returns ``(TipPoses, TakeData, cfg)``. ``mass_g`` overrides the config's."""
+    from phshape.io.outputs import file_sha256
+
+    cfg = load_config_for(config, path)
+    mass = mass_g if mass_g is not None else declared_mass(path, cfg)
+    if mass is None:
+        raise InputError(
+            f"{path}: no payload mass: set `[take] mass_g` in its config.toml (or --config), or "
+            f"give --masses (one per take)."
+        )
+    take = load_take(path, cfg, name)
+    p = take.poses
+    tp = TipPoses(name=name, mass_g=float(mass), frame=np.asarray(p.frame), tip=p.tip,
+                  tip_tangent=p.tip_tangent, valid=np.asarray(p.valid, dtype=bool),
+                  sha256=file_sha256(path), path=str(path))
+    return tp, take, cfg
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LoadModelOptions:
+    """Options of :func:`train_load_model` (CLI flags of ``phshape load-model``)."""
+
+    hidden: tuple = (11, 11)              # thesis: two hidden layers of 11 neurons
+    seed: int = 0
+    holdout_masses: tuple = ()
+    masses: tuple | None = None           # one per take, overrides the configs
+    max_epochs: int = 1000                # MATLAB trainlm default
+    n_init: int = 1
+
+
+def _summ(v: np.ndarray) -> tuple[float, float, float, float]:
+    v = np.asarray(v, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return (np.nan,) * 4
+    return float(v.mean()), float(np.median(v)), float(np.sqrt(np.mean(v**2))), float(v.max())
+
+
+def evaluate(model: LoadModel, pairs: Pairs) -> dict:
+    """Errors of the model and of the free-load baseline on some pairs (per-pair arrays)."""
+    pt, pd_ = model.predict_features(pairs.X)
+    ep, ea = pose_errors(pt, pd_, pairs.Y[:, :3], pairs.Y[:, 3:])
+    bp, ba = pose_errors(pairs.X[:, :3], pairs.X[:, 3:6], pairs.Y[:, :3], pairs.Y[:, 3:])
+    return {"pred_tip": pt, "pred_dir": pd_, "pos_mm": ep, "dir_deg": np.degrees(ea),
+            "base_pos_mm": bp, "base_dir_deg": np.degrees(ba)}
+
+
+def _error_row(label: str, mass, ev: dict, idx) -> dict:
+    m_mean, m_med, m_rms, m_max = _summ(ev["pos_mm"][idx])
+    b_mean, _, b_rms, b_max = _summ(ev["base_pos_mm"][idx])
+    a_mean, _, _, a_max = _summ(ev["dir_deg"][idx])
+    ba_mean, _, _, _ = _summ(ev["base_dir_deg"][idx])
+    return {"set": label, "mass_g": mass, "n": int(np.sum(np.isfinite(ev["pos_mm"][idx]))),
+            "tip_mean_mm": m_mean, "tip_median_mm": m_med, "tip_rms_mm": m_rms,
+            "tip_max_mm": m_max, "dir_mean_deg": a_mean, "dir_max_deg": a_max,
+            "baseline_tip_mean_mm": b_mean, "baseline_tip_rms_mm": b_rms,
+            "baseline_tip_max_mm": b_max, "baseline_dir_mean_deg": ba_mean}
+
+
+def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadModelOptions(), *,
+                     overwrite: bool = False, progress: Progress = _noop) -> RunResult:
+    """Fit the load model of thesis Fig. 4.10 on takes of the same inputs at several masses.
+
+    Parameters
+    ----------
+    takes : sequence of path-like
+        Take files/folders/globs (:func:`phshape.pipeline.resolve_takes`), one per mass, one at
+        0 g (the free-load take whose poses are the inputs).
+    config : path-like or None
+        Config used to read every take (default: the config.toml beside each take).
+    out : Path
+        Model folder: ``load_model.json``, ``pairs.parquet``, ``errors.csv``,
+        ``learning_curve.csv``, ``figures/``, ``report.md``, ``report.html``, ``manifest.json``.
+    opts : LoadModelOptions
+
+    Returns
+    -------
+    RunResult
+        ``counts`` holds the pair counts and the headline errors.
+    """
+    from phshape.io.outputs import atomic_dir, write_json, write_table
+    from phshape.nn import fit
+    from phshape.plot import load as pload
+
+    t0 = time.perf_counter()
+    paths = resolve_takes(takes)
+    names = take_names(paths)
+    if opts.masses is not None and len(opts.masses) != len(paths):
+        raise InputError(f"--masses gives {len(opts.masses)} mass(es) for {len(paths)} take(s); "
+                         f"give one per take, in the order of the takes.")
+    if len(paths) < 2:
+        raise InputError("the load model needs at least two takes: the free-load (0 g) take and "
+                         "one or more takes of the same inputs under a payload.")
+    tps, cfgs = [], []
+    for i, (pth, nm) in enumerate(zip(paths, names, strict=True)):
+        tp, _, cfg = read_tip_poses(pth, nm, config,
+                                    None if opts.masses is None else float(opts.masses[i]))
+        tps.append(tp)
+        cfgs.append(cfg)
+        progress("read", i + 1, len(paths))
+    by_mass: dict = {}
+    for tp in tps:
+        if tp.mass_g in by_mass:
+            raise InputError(f"takes {by_mass[tp.mass_g].name} and {tp.name} both carry "
+                             f"{tp.mass_g:g} g; give each mass once.")
+        by_mass[tp.mass_g] = tp
+    if 0.0 not in by_mass:
+        raise InputError(
+            "no free-load take: none of the takes carries 0 g ("
+            + ", ".join(f"{t.name}: {t.mass_g:g} g" for t in tps)
+            + "). The inputs of the load model are the 0 g poses (thesis eq. 4.7)."
+        )
+    sig = config_signature(cfgs[0])
+    for tp, cfg in zip(tps[1:], cfgs[1:], strict=True):
+        if config_signature(cfg) != sig:
+            raise InputError(f"take {tp.name}: its config describes other robot/base/tip "
+                             f"geometry than the first take's; read every take with one config "
+                             f"(--config).")
+    holdout = tuple(sorted(float(m) for m in opts.holdout_masses))
+    for m in holdout:
+        if m == 0.0:
+            raise InputError("--holdout-mass 0: the 0 g take is the model's input and cannot be "
+                             "held out.")
+        if m not in by_mass:
+            raise InputError(f"--holdout-mass {m:g}: no take carries {m:g} g (masses: "
+                             + ", ".join(f"{k:g}" for k in sorted(by_mass)) + ").")
+    free = by_mass[0.0]
+    ordered = [by_mass[m] for m in sorted(by_mass)]
+    pairs = pair_by_frame(free, ordered)
+    is_hold = np.isin(pairs.mass_g, holdout)
+    fitp, holdp = pairs.subset(~is_hold), pairs.subset(is_hold)
+    fit_masses = sorted(set(fitp.mass_g.tolist()))
+    if len(fit_masses) < 2:
+        raise InputError("after the held-out masses, the fit needs at least two masses (the 0 g "
+                         "take and one loaded take).")
+    t_read = time.perf_counter() - t0
+
+    res = fit(fitp.X, fitp.Y, hidden=opts.hidden, seed=opts.seed, max_epochs=opts.max_epochs,
+              n_init=opts.n_init,
+              metadata={"inputs": list(INPUT_NAMES), "thesis": "section 4.3, Fig. 4.10"})
+    progress("fit", 1, 1)
+    t_fit = time.perf_counter() - t0 - t_read
+
+    set_of = np.empty(len(fitp), dtype=object)
+    for name, idx in zip(SETS, res.split, strict=True):
+        set_of[idx] = name
+    takes_info = []
+    for tp in ordered:
+        takes_info.append({"name": tp.name, "path": tp.path, "sha256": tp.sha256,
+                           "mass_g": tp.mass_g, "frames": int(tp.frame.size),
+                           "pairs": int(np.sum(pairs.mass_g == tp.mass_g))})
+    lo = fitp.X[res.split[0]].min(axis=0)
+    hi = fitp.X[res.split[0]].max(axis=0)
+    model = LoadModel(network=res.model, masses_g=tuple(fit_masses), holdout_masses_g=holdout,
+                      takes=tuple(takes_info), config=sig,
+                      input_range={"min": tuple(lo.tolist()), "max": tuple(hi.tolist())})
+    ev = evaluate(model, fitp)
+    evh = evaluate(model, holdp) if len(holdp) else None
+
+    rows = [_error_row(s, "all", ev, set_of == s) for s in SETS]
+    for m in fit_masses:
+        rows.append(_error_row("test", m, ev, (set_of == "test") & (fitp.mass_g == m)))
+    for m in holdout:
+        rows.append(_error_row("holdout", m, evh, holdp.mass_g == m))
+    summary = res.summary()
+    summary["errors"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                          for k, v in r.items()} for r in rows]
+    summary["seed"] = int(opts.seed)
+    model = replace(model, fit=summary)
+
+    out = Path(out)
+    with atomic_dir(out, overwrite) as tmp:
+        model.save(tmp / "load_model.json")
+        _write_pairs(tmp / "pairs.parquet", fitp, set_of, ev, holdp, evh, ordered)
+        write_table({k: [r[k] for r in rows] for k in rows[0]}, csv=tmp / "errors.csv")
+        lc = res.learning_curve
+        write_table({"epoch": np.arange(len(lc)), "train_mse": lc[:, 0], "val_mse": lc[:, 1]},
+                    csv=tmp / "learning_curve.csv")
+        figs = tmp / "figures"
+        te = set_of == "test"
+        fig_paths = {
+            "learning": pload.learning_curve(figs / "learning_curve.png", lc, res.best_epoch,
+                                             res.stop_reason),
+            "pvt": pload.predicted_vs_tracked(
+                figs / "predicted_vs_tracked.png", fitp.X[te, :3], fitp.Y[te, :3],
+                ev["pred_tip"][te], fitp.mass_g[te], "test set"),
+            "by_mass": pload.error_by_mass(figs / "error_by_mass.png", rows),
+        }
+        if evh is not None:
+            fig_paths["pvt_hold"] = pload.predicted_vs_tracked(
+                figs / "predicted_vs_tracked_holdout.png", holdp.X[:, :3], holdp.Y[:, :3],
+                evh["pred_tip"], holdp.mass_g,
+                "held-out mass " + ", ".join(f"{m:g} g" for m in holdout))
+        t_total = time.perf_counter() - t0
+        counts = {"pairs": len(pairs), "fit_pairs": len(fitp), "holdout_pairs": len(holdp),
+                  "dropped_frames": pairs.dropped,
+                  "sets": {s: int(np.sum(set_of == s)) for s in SETS}}
+        manifest = _manifest("load-model", cfgs[0], paths, counts,
+                             {"read": t_read, "fit": t_fit, "total": t_total},
+                             {"hidden": list(opts.hidden), "seed": opts.seed,
+                              "holdout_masses_g": list(holdout), "max_epochs": opts.max_epochs,
+                              "n_init": opts.n_init,
+                              "masses_g": {t.name: t.mass_g for t in tps}})
+        write_json(tmp / "manifest.json", manifest)
+        _write_fit_report(tmp, model, res, rows, fig_paths, counts, free, ordered, t_total)
+    test_row = rows[2]
+    head = (f"load model {opts.hidden} on {len(fitp)} pairs ({', '.join(f'{m:g}' for m in fit_masses)} g): "
+            f"test tip error {test_row['tip_mean_mm']:.2f} mm (free-load pose "
+            f"{test_row['baseline_tip_mean_mm']:.2f} mm)")
+    hold_rows = [r for r in rows if r["set"] == "holdout"]
+    for r in hold_rows:
+        head += (f"; held-out {r['mass_g']:g} g: {r['tip_mean_mm']:.2f} mm (free-load pose "
+                 f"{r['baseline_tip_mean_mm']:.2f} mm)")
+    return RunResult(out=out, counts={"rows": rows, **counts}, headline=head)
+
+
+def _write_pairs(path, fitp, set_of, ev, holdp, evh, ordered) -> None:
+    from phshape.io.outputs import write_table
+
+    parts = [(fitp, set_of.astype(str), ev)]
+    if evh is not None:
+        parts.append((holdp, np.full(len(holdp), "holdout"), evh))
+    cols: dict = {k: [] for k in ("frame", "mass_g", "take", "set")}
+    names = [t.name for t in ordered]
+    for p, s, e in parts:
+        cols["frame"].append(p.frame)
+        cols["mass_g"].append(p.mass_g)
+        cols["take"].append(np.array([names[i] for i in p.take], dtype=object))
+        cols["set"].append(s)
+        for j, a in enumerate("xyz"):
+            cols.setdefault(f"free_tip_{a}", []).append(p.X[:, j])
+        for j, a in enumerate("xyz"):
+            cols.setdefault(f"free_dir_{a}", []).append(p.X[:, 3 + j])
+        for j, a in enumerate("xyz"):
+            cols.setdefault(f"tracked_tip_{a}", []).append(p.Y[:, j])
+        for j, a in enumerate("xyz"):
+            cols.setdefault(f"tracked_dir_{a}", []).append(p.Y[:, 3 + j])
+        for j, a in enumerate("xyz"):
+            cols.setdefault(f"pred_tip_{a}", []).append(e["pred_tip"][:, j])
+        for j, a in enumerate("xyz"):
+            cols.setdefault(f"pred_dir_{a}", []).append(e["pred_dir"][:, j])
+        for k in ("pos_mm", "dir_deg", "base_pos_mm", "base_dir_deg"):
+            cols.setdefault({"pos_mm": "tip_error_mm", "dir_deg": "dir_error_deg",
+                             "base_pos_mm": "baseline_tip_error_mm",
+                             "base_dir_deg": "baseline_dir_error_deg"}[k], []).append(e[k])
+    write_table({k: np.concatenate(v) for k, v in cols.items()}, parquet=path)
+
+
+def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, seconds) -> None:
+    from phshape.io.outputs import atomic_write_text
+    from phshape.report import Report
+
+    rep = Report("phshape load-model: loaded tip pose from the free-load pose and the mass")
+    hidden = ", ".join(str(h) for h in model.network.hidden)
+    rep.paragraph(
+        f"Feed-forward network (thesis section 4.3, eq. 4.7, Fig. 4.10): inputs the free-load tip "
+        f"position P_fl (mm), direction d_fl and the mass m (g); outputs the loaded tip position "
+        f"P_f and direction d_f (renormalised). Hidden layers ({hidden}), tanh, linear output, "
+        f"mapminmax scaling; Levenberg-Marquardt (`trainlm`) with validation early stopping "
+        f"(the thesis used gradient descent with momentum on 98,304 samples). "
+        f"{counts['fit_pairs']} pairs fitted, random split 70/15/15 "
+        f"(train {counts['sets']['train']}, validation {counts['sets']['val']}, test "
+        f"{counts['sets']['test']}), seed {model.fit.get('seed')}; stopped by "
+        f"`{res.stop_reason}` after {len(res.learning_curve) - 1} epochs, weights of epoch "
+        f"{res.best_epoch} kept; {seconds:.1f} s."
+    )
+    rep.heading("Training takes")
+    rep.paragraph(
+        f"Pairs: frame f of the free-load take `{free.name}` (0 g) with frame f of each take, "
+        f"matched by frame number (same inputs, same frame numbers in every take). Frames where "
+        f"either take has no tip pose are left out."
+    )
+    rep.table(["take", "mass (g)", "frames", "pairs", "frames left out", "use"],
+              [[t["name"], t["mass_g"], t["frames"], t["pairs"],
+                counts["dropped_frames"].get(t["name"], 0),
+                "held out" if t["mass_g"] in model.holdout_masses_g else "fit"]
+               for t in model.takes], digits=[0, 0, 0, 0, 0, 0])
+    rep.heading("Mean squared error per set")
+    mse = res.mse
+    rep.table(["set", "MSE (output units)"], [[k, mse[k]] for k in ("train", "val", "test")],
+              caption="Mean over samples and the six outputs (mm² for positions, direction "
+                      "components unitless; positions dominate).", digits=[0, 5])
+    rep.heading("Tip errors: model vs. the free-load pose unchanged")
+    hdr = ["set", "mass (g)", "n", "tip mean (mm)", "tip max (mm)", "dir mean (°)",
+           "dir max (°)", "free-load tip mean (mm)", "free-load tip max (mm)",
+           "free-load dir mean (°)"]
+    table_rows = [[r["set"], r["mass_g"], r["n"], r["tip_mean_mm"], r["tip_max_mm"],
+                   r["dir_mean_deg"], r["dir_max_deg"], r["baseline_tip_mean_mm"],
+                   r["baseline_tip_max_mm"], r["baseline_dir_mean_deg"]] for r in rows]
+    rep.table(hdr, table_rows, digits=[0, 0, 0, 2, 2, 2, 2, 2, 2, 2],
+              caption="Distances from the tracked loaded tip pose. The baseline is the free-load "
+                      "pose used as is (what the free-load model would give).")
+    te = rows[2]
+    rep.paragraph(
+        f"**Test set: {te['tip_mean_mm']:.2f} mm mean tip error ({te['dir_mean_deg']:.2f}°) "
+        f"vs. {te['baseline_tip_mean_mm']:.2f} mm ({te['baseline_dir_mean_deg']:.2f}°) with the "
+        f"free-load pose.** The test pairs share their frames (inputs) with training pairs at "
+        f"other masses; a held-out mass (`--holdout-mass`) is the stricter check."
+    )
+    for r in rows:
+        if r["set"] == "holdout":
+            rep.paragraph(
+                f"**Held-out {r['mass_g']:g} g (not used in the fit): {r['tip_mean_mm']:.2f} mm "
+                f"mean tip error ({r['dir_mean_deg']:.2f}°) vs. {r['baseline_tip_mean_mm']:.2f} "
+                f"mm ({r['baseline_dir_mean_deg']:.2f}°) with the free-load pose.**"
+            )
+    rep.paragraph(
+        "Simulated takes of `phshape simulate` share one marker-noise realisation across "
+        "masses, so the noise of the free-load and loaded tip poses is correlated and errors can "
+        "fall below the marker noise; on real recordings expect at least the tracking noise."
+    )
+    rep.heading("Figures")
+    rep.figure(figs["learning"], "figures/learning_curve.png",
+               "Learning curves (train and validation MSE per epoch; early stopping)")
+    rep.figure(figs["pvt"], "figures/predicted_vs_tracked.png",
+               "Predicted vs. tracked loaded tip (test set), with the free-load tip")
+    if "pvt_hold" in figs:
+        rep.figure(figs["pvt_hold"], "figures/predicted_vs_tracked_holdout.png",
+                   "Predicted vs. tracked loaded tip for the held-out mass")
+    rep.figure(figs["by_mass"], "figures/error_by_mass.png",
+               "Mean tip error per mass: model vs. the free-load pose")
+    rep.heading("Files")
+    rep.bullets([
+        "`load_model.json`: the network (weights, scaling), inputs/outputs, training takes "
+        "(hashes, masses), per-set MSE and errors, the config geometry it expects (no pickle)",
+        "`pairs.parquet`: one row per pair: frame, mass, set, free/tracked/predicted pose, errors",
+        "`errors.csv`: the error table above; `learning_curve.csv`: MSE per epoch",
+        "`manifest.json`: version, resolved config, input hashes, counts, timings",
+        "Use: `phshape reconstruct FREE_TAKE --load-model load_model.json --mass-g M --out DIR`",
+    ])
+    atomic_write_text(out / "report.md", rep.to_markdown())
+    atomic_write_text(out / "report.html", rep.to_html())
+
+
+# ---------------------------------------------------------------------------------------------
+# Applying the model in `phshape reconstruct`
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LoadOptions:
+    """``phshape reconstruct --load-model FILE --mass-g M [--compare-take LOADED]``."""
+
+    model: LoadModel
+    model_path: Path
+    mass_g: float | None = None
+    compare_take: Path | None = None
+
+
+def read_load_model(path) -> LoadModel:
+    """Read ``load_model.json`` (ModelFileError with the path if it is corrupt or mismatched)."""
+    return LoadModel.load(Path(path))
+
+
+@dataclass
+class LoadContext:
+    """What :func:`apply_load` computed for one take (used for outputs and the report)."""
+
+    options: LoadOptions
+    mass_g: float
+    frame: np.ndarray
+    free_tip: np.ndarray
+    free_dir: np.ndarray
+    pred_tip: np.ndarray
+    pred_dir: np.ndarray
+    out_of_range: np.ndarray
+    extrapolated_mass: bool
+    free_take: TakeData
+    tracked: TakeData | None = None      # the loaded take, rows aligned to the free take's
+    tracked_name: str = ""
+    tracked_mass: float | None = None
+    tracked_missing: int = 0
+
+
+def _align(poses, frames: np.ndarray):
+    """Rows of ``poses`` matching ``frames`` (index array, -1 where the frame is absent)."""
+    f = np.asarray(poses.frame)
+    order = np.argsort(f)
+    pos = np.searchsorted(f[order], frames)
+    pos = np.clip(pos, 0, max(len(f) - 1, 0))
+    hit = f[order][pos] == frames if len(f) else np.zeros(frames.shape, dtype=bool)
+    return np.where(hit, order[pos], -1)
+
+
+def _take_rows(take: TakeData, rows: np.ndarray, frames: np.ndarray) -> TakeData:
+    """A TakeData with its per-frame arrays re-indexed to ``rows`` (-1 -> missing frame)."""
+    p = take.poses
+    ok = rows >= 0
+    r = np.where(ok, rows, 0)
+
+    def pick(a, fill=np.nan):
+        a = np.asarray(a)
+        out = a[r].astype(float) if a.dtype.kind == "f" else a[r].copy()
+        if a.dtype.kind == "f":
+            out[~ok] = fill
+        return out
+
+    valid = np.asarray(p.valid, dtype=bool)[r] & ok
+    reason = np.where(ok, np.asarray(p.reason, dtype=object)[r], "frame not in the loaded take")
+    new = replace(
+        p, frame=np.asarray(frames, dtype=np.int64), time=pick(p.time), time_file=pick(p.time_file),
+        base=pick(p.base), base_tangent=pick(p.base_tangent), tip=pick(p.tip),
+        tip_tangent=pick(p.tip_tangent), tip_x=pick(p.tip_x),
+        levels={k: pick(v) for k, v in p.levels.items()},
+        level_missing={k: np.where(ok, np.asarray(v, dtype=bool)[r], True)
+                       for k, v in p.level_missing.items()},
+        valid=valid, reason=reason, world_to_base=pick(p.world_to_base),
+        lengths_total=None if p.lengths_total is None else pick(p.lengths_total),
+        lengths_section1=(None if getattr(p, "lengths_section1", None) is None
+                          else pick(p.lengths_section1)),
+    )
+    lv = take.level_points[r].astype(float)
+    lv[~ok] = np.nan
+    return TakeData(take.path, take.name, take.capture, new, lv, list(take.level_names))
+
+
+def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData, LoadContext]:
+    """Replace the take's (free-load) tip pose by the model's loaded pose for ``mass_g``.
+
+    The returned take has the predicted tip pose (``valid`` where a free-load pose exists) and,
+    when a comparison take is given, the *loaded* take's tracked levels (rows matched by frame
+    number), so that marker distances and figures refer to the loaded arm; without a comparison
+    take it has no tracked levels (the free-load markers do not lie on the loaded shape).
+
+    Raises
+    ------
+    ModelFileError
+        The config's geometry differs from the one the model was trained with.
+    InputError
+        No mass; the take declares a payload (it is not a free-load take); ``--mass-g``
+        disagrees with the comparison take's declared mass; no common frame.
+    """
+    model = load.model
+    check_config(model.config, cfg, str(load.model_path))
+    own = declared_mass(take.path, cfg)
+    if own not in (None, 0.0):
+        raise InputError(
+            f"{take.path}: its config declares a {own:g} g payload, but --load-model predicts the "
+            f"loaded pose from the *free-load* pose: give the 0 g take as TAKE and the loaded "
+            f"take as --compare-take."
+        )
+    tracked = None
+    tracked_mass = None
+    tracked_name = ""
+    if load.compare_take is not None:
+        cpath = resolve_takes([load.compare_take])
+        if len(cpath) != 1:
+            raise InputError(f"--compare-take {load.compare_take}: expected one take, got "
+                             f"{len(cpath)}.")
+        ccfg = load_config_for(config, cpath[0])
+        tracked_mass = declared_mass(cpath[0], ccfg)
+        tracked_name = take_names(cpath)[0]
+        tracked = load_take(cpath[0], ccfg, tracked_name)
+    mass = load.mass_g
+    if mass is None:
+        if tracked_mass is None:
+            raise InputError("--load-model needs --mass-g M (or a --compare-take whose config "
+                             "declares `[take] mass_g`).")
+        mass = tracked_mass
+    if tracked_mass is not None and not np.isclose(tracked_mass, mass):
+        raise InputError(f"--mass-g {mass:g} but the --compare-take config declares "
+                         f"{tracked_mass:g} g.")
+    lo, hi = model.mass_range_g
+    extrap = not (lo - 1e-9 <= mass <= hi + 1e-9)
+    if extrap:
+        log.warning("--mass-g %g is outside the masses the load model was trained on "
+                    "(%g-%g g): the prediction is an extrapolation", mass, lo, hi)
+    p = take.poses
+    X = features(p.tip, p.tip_tangent, mass)
+    X[~np.asarray(p.valid, dtype=bool)] = np.nan
+    pt, pdir = model.predict_features(X)
+    oor = model.out_of_range(X, pose_only=True) & np.all(np.isfinite(X), axis=1)
+    frames = np.asarray(p.frame, dtype=np.int64)
+    ok = np.all(np.isfinite(pt), axis=1) & np.all(np.isfinite(pdir), axis=1)
+    reason = np.where(ok, "", np.where(np.asarray(p.valid, dtype=bool), "load model: no prediction",
+                                       np.asarray(p.reason, dtype=object)))
+    aligned = None
+    missing = 0
+    if tracked is not None:
+        rows = _align(tracked.poses, frames)
+        if not np.any(rows >= 0):
+            raise InputError(f"--compare-take {load.compare_take}: no frame number in common with "
+                             f"{take.path}.")
+        missing = int(np.sum(rows < 0))
+        aligned = _take_rows(tracked, rows, frames)
+        levels, names = aligned.poses.levels, aligned.poses.level_names
+        lmiss = aligned.poses.level_missing
+        lpts = aligned.level_points
+        lnames = list(aligned.level_names)
+    else:
+        levels, names, lmiss = {}, (), {}
+        lpts = np.zeros((frames.size, 0, 3))
+        lnames = []
+    new_p = replace(p, tip=pt, tip_tangent=pdir, tip_x=np.full_like(pt, np.nan),
+                    valid=np.asarray(p.valid, dtype=bool) & ok, reason=reason,
+                    levels=levels, level_names=tuple(names), level_missing=lmiss)
+    pred_take = TakeData(take.path, take.name, take.capture, new_p, lpts, lnames)
+    ctx = LoadContext(options=load, mass_g=float(mass), frame=frames, free_tip=p.tip,
+                      free_dir=p.tip_tangent, pred_tip=pt, pred_dir=pdir, out_of_range=oor,
+                      extrapolated_mass=extrap, free_take=take, tracked=aligned,
+                      tracked_name=tracked_name, tracked_mass=tracked_mass,
+                      tracked_missing=missing)
+    return pred_take, ctx
+
+
+def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts,
+                 family: str) -> dict:
+    """Write ``load_pose.parquet`` (+ the comparison figures); return the report's numbers."""
+    from phshape.io.outputs import write_table
+    from phshape.metrics import posture_means
+    from phshape.pipeline import _level_distances, _sample_backbones, build_curves
+    from phshape.plot import load as pload
+
+    n = ctx.frame.size
+    cols: dict = {"frame": ctx.frame, "mass_g": np.full(n, ctx.mass_g)}
+    for name, arr in (("free_tip", ctx.free_tip), ("free_dir", ctx.free_dir),
+                      ("pred_tip", ctx.pred_tip), ("pred_dir", ctx.pred_dir)):
+        for j, a in enumerate("xyz"):
+            cols[f"{name}_{a}"] = arr[:, j]
+    cols["input_out_of_range"] = ctx.out_of_range
+    info: dict = {"mass_g": ctx.mass_g, "n_predicted": int(np.sum(take_pred.poses.valid)),
+                  "n_out_of_range": int(ctx.out_of_range.sum()),
+                  "extrapolated_mass": ctx.extrapolated_mass, "figures": {}}
+    h, pred_bb = _sample_backbones(fc, n, opts.samples)
+    figs = out / "figures"
+    if ctx.tracked is not None:
+        tp = ctx.tracked.poses
+        fc_t = build_curves(family, ctx.tracked, cfg, opts)
+        _, trk_bb = _sample_backbones(fc_t, n, opts.samples)
+        fc_f = build_curves(family, ctx.free_take, cfg, opts)
+        _, free_bb = _sample_backbones(fc_f, n, opts.samples)
+        d_pred = _level_distances(fc, take_pred)
+        d_trk = _level_distances(fc_t, ctx.tracked)
+        # The free-load shape against the loaded markers: what ignoring the load would give.
+        d_free = _level_distances(fc_f, replace(ctx.free_take,
+                                                level_points=ctx.tracked.level_points))
+        e_mm, e_rad = pose_errors(ctx.pred_tip, ctx.pred_dir, tp.tip, tp.tip_tangent)
+        b_mm, b_rad = pose_errors(ctx.free_tip, ctx.free_dir, tp.tip, tp.tip_tangent)
+        shape_dev = np.max(np.linalg.norm(pred_bb - trk_bb, axis=2), axis=1)
+        for j, a in enumerate("xyz"):
+            cols[f"tracked_tip_{a}"] = tp.tip[:, j]
+        for j, a in enumerate("xyz"):
+            cols[f"tracked_dir_{a}"] = tp.tip_tangent[:, j]
+        cols["tip_error_mm"] = e_mm
+        cols["dir_error_deg"] = np.degrees(e_rad)
+        cols["free_tip_error_mm"] = b_mm
+        cols["free_dir_error_deg"] = np.degrees(b_rad)
+        cols["shape_deviation_mm"] = shape_dev
+        for j, lvl in enumerate(ctx.tracked.level_names):
+            cols[f"dist_pred_{lvl}_mm"] = d_pred[:, j]
+            cols[f"dist_tracked_{lvl}_mm"] = d_trk[:, j]
+        mp, mt, mf = posture_means(d_pred), posture_means(d_trk), posture_means(d_free)
+        cols["dist_pred_mean_mm"] = mp
+        cols["dist_tracked_mean_mm"] = mt
+        cols["dist_free_mean_mm"] = mf
+        info.update({
+            "compare_take": ctx.tracked_name, "compare_path": str(ctx.options.compare_take),
+            "n_compared": int(np.sum(np.isfinite(e_mm))), "frames_missing": ctx.tracked_missing,
+            "tip": _summ(e_mm), "dir": _summ(np.degrees(e_rad)),
+            "free_tip": _summ(b_mm), "free_dir": _summ(np.degrees(b_rad)),
+            "shape_dev": _summ(shape_dev),
+            "levels": [[lvl, *_summ(d_pred[:, j])[:1], _summ(d_pred[:, j])[3],
+                        *_summ(d_trk[:, j])[:1], _summ(d_trk[:, j])[3]]
+                       for j, lvl in enumerate(ctx.tracked.level_names)],
+            "dist_pred": _summ(mp), "dist_tracked": _summ(mt), "dist_free": _summ(mf),
+        })
+        info["figures"]["shapes"] = pload.loaded_shapes(
+            figs / "loaded_shapes.png", pred_bb, trk_bb, free_bb, ctx.tracked.level_points,
+            ctx.frame, ctx.mass_g)
+        info["figures"]["tip_error"] = pload.tip_error_over_frames(
+            figs / "tip_error.png", ctx.frame, e_mm, b_mm, mp, mt, mf)
+    write_table(cols, parquet=out / "load_pose.parquet")
+    return info
+
+
+def load_report(rep, info: dict, ctx: LoadContext) -> None:
+    """Add the load-model section to a reconstruct :class:`~phshape.report.Report`."""
+    m = ctx.options.model
+    lo, hi = m.mass_range_g
+    rep.heading("Loaded manipulation (load model, thesis 4.3)")
+    rep.paragraph(
+        f"The take's tip pose is taken as the **free-load** pose; the load model "
+        f"`{ctx.options.model_path}` (trained on {', '.join(f'{x:g}' for x in m.masses_g)} g) "
+        f"predicts the tip pose under **{ctx.mass_g:g} g** (thesis Fig. 4.10) and the shapes "
+        f"above are built from the base pose and that predicted tip pose. "
+        f"{info['n_predicted']} frames predicted."
+    )
+    if ctx.extrapolated_mass:
+        rep.paragraph(f"**Warning: {ctx.mass_g:g} g is outside the trained masses ({lo:g}-{hi:g} "
+                      f"g); the prediction is an extrapolation.**")
+    if info["n_out_of_range"]:
+        rep.paragraph(f"{info['n_out_of_range']} frames have a free-load pose outside the range "
+                      f"of the training inputs (extrapolation; flagged in `load_pose.parquet`).")
+    if "compare_take" not in info:
+        rep.paragraph("No loaded take to compare with (`--compare-take`): no tracked levels are "
+                      "shown, since the free-load take's markers do not lie on the loaded arm.")
+        return
+    rep.paragraph(
+        f"Compared with the tracked loaded take `{info['compare_take']}` "
+        f"({info['n_compared']} frames matched by frame number"
+        + (f", {info['frames_missing']} frames absent from it" if info["frames_missing"] else "")
+        + "): the same curve family is built from its tracked tip pose (thesis Fig. 4.13)."
+    )
+    t, f = info["tip"], info["free_tip"]
+    rep.table(
+        ["quantity", "mean", "median", "max"],
+        [["tip position error, predicted pose (mm)", t[0], t[1], t[3]],
+         ["tip position error, free-load pose (mm)", f[0], f[1], f[3]],
+         ["tip direction error, predicted pose (°)", info["dir"][0], info["dir"][1],
+          info["dir"][3]],
+         ["tip direction error, free-load pose (°)", info["free_dir"][0], info["free_dir"][1],
+          info["free_dir"][3]],
+         ["max distance between the two shapes (mm)", info["shape_dev"][0],
+          info["shape_dev"][1], info["shape_dev"][3]],
+         ["marker distance, shape from predicted pose (mm)", info["dist_pred"][0],
+          info["dist_pred"][1], info["dist_pred"][3]],
+         ["marker distance, shape from tracked pose (mm)", info["dist_tracked"][0],
+          info["dist_tracked"][1], info["dist_tracked"][3]],
+         ["marker distance, free-load shape (mm)", info["dist_free"][0],
+          info["dist_free"][1], info["dist_free"][3]]],
+        caption="Errors against the tracked loaded take; marker distances are per-posture means "
+                "over the loaded take's tracked levels.", digits=[0, 2, 2, 2])
+    rep.table(["level", "predicted: mean (mm)", "predicted: max (mm)", "tracked: mean (mm)",
+               "tracked: max (mm)"], info["levels"], digits=[0, 2, 2, 2, 2],
+              caption="Marker distances per tracked level of the loaded take")
+    rep.paragraph(f"**Tip error {t[0]:.2f} mm mean (free-load pose: {f[0]:.2f} mm); marker "
+                  f"distances {info['dist_pred'][0]:.2f} mm (predicted pose) vs. "
+                  f"{info['dist_tracked'][0]:.2f} mm (tracked pose) and "
+                  f"{info['dist_free'][0]:.2f} mm (free-load shape).**")
+    figs = info["figures"]
+    rep.figure(figs["shapes"], "figures/loaded_shapes.png",
+               "Shapes from the predicted and the tracked loaded pose, with the free-load shape "
+               "and the loaded take's markers (thesis Fig. 4.13)")
+    rep.figure(figs["tip_error"], "figures/tip_error.png",
+               "Tip error and marker distances over the take")
+
+
+def ensure_model_path(path) -> Path:
+    """``--load-model`` accepts the model folder too (its load_model.json)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "load_model.json"
+    if not p.exists():
+        raise ModelFileError(f"{p}: file not found.")
+    return p
