@@ -78,7 +78,7 @@ def test_distances_are_true_closest_point_distances(compared, small_take):
     h = np.linspace(0, 1, 200001)
     for frame in (0, 17, 39):
         row = int(np.flatnonzero(poses.frame == frame)[0])
-        dense = curve.evaluate(h)[row]
+        dense = curve.take([row]).evaluate(h)[0]
         for level in poses.level_names:
             rec = q[(q.frame == frame) & (q.level == level)]
             if rec.empty:
