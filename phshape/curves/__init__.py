@@ -1,1 +1,66 @@
-"""phshape.curves."""
+"""phshape.curves: curve families built from Hermite data, batch-first over frames.
+
+Registry (the keys are the CLI names)::
+
+    hermite     HermiteCurve       cubic Hermite (thesis eq. 3.20)
+    bezier      CubicBezierCurve   the same cubic in Bezier form (thesis 3.64/3.73/3.74);
+                                   the thesis's "cubic PH", which is not PH in general
+    cubic-ph    CubicPHCurve       genuine spatial PH cubic, G1 (PH_MATH §4.2)
+    quintic-ph  QuinticPHCurve     spatial PH quintic C1 Hermite (PH_MATH §2), selections
+                                   min-energy (default), cc, zero
+    arc         ArcCurve           constant-curvature arc through the tip
+
+Every family: ``cls.from_hermite(base, base_tangent, tip, tip_tangent, *, tangent_scale="raw",
+length=None, **options)``; every curve: ``status``, ``control_points``, ``evaluate(h, nu)``,
+``length()``, ``curvature(h)``, ``torsion(h)``, ``bending_energy()``, ``total_energy()``,
+``closest_point(points)``, ``rmf(h, normal0)``, ``take(indices)``. ``BezierCurve(control_points)``
+is the generic polynomial Bezier curve (family ``"bezier<k>"``).
+"""
+
+from __future__ import annotations
+
+from phshape.curves.arc import ArcCurve
+from phshape.curves.base import STRAIGHT_TOL, BezierCurve, ClosestPoint, CurveBase
+from phshape.curves.cubic_ph import CubicPHCurve
+from phshape.curves.hermite import CubicBezierCurve, HermiteCurve
+from phshape.curves.quintic_ph import QuinticPHCurve
+from phshape.errors import InputError
+
+CURVE_FAMILIES = {
+    "hermite": HermiteCurve,
+    "bezier": CubicBezierCurve,
+    "cubic-ph": CubicPHCurve,
+    "quintic-ph": QuinticPHCurve,
+    "arc": ArcCurve,
+}
+
+
+def get_family(name: str):
+    """Curve class registered under ``name``.
+
+    Raises
+    ------
+    InputError
+        Unknown name; the message lists the valid ones.
+    """
+    try:
+        return CURVE_FAMILIES[name]
+    except (KeyError, TypeError):
+        raise InputError(
+            f"unknown curve family {name!r}; valid families: {', '.join(CURVE_FAMILIES)}."
+        ) from None
+
+
+__all__ = [
+    "CURVE_FAMILIES",
+    "STRAIGHT_TOL",
+    "ArcCurve",
+    "BezierCurve",
+    "ClosestPoint",
+    "CubicBezierCurve",
+    "CubicPHCurve",
+    "CurveBase",
+    "HermiteCurve",
+    "QuinticPHCurve",
+    "get_family",
+]

@@ -1,0 +1,154 @@
+"""Speed and optimality of the curve families on random CBHA-like poses (issue 2).
+
+Run: ``python benchmarks/curves.py [--n 10000] [--oracle 300] [--naive 50]``. Prints a markdown
+table. Poses: base at the origin, base tangent +z, tip 120-220 mm away, tip tangent within 60 deg
+of +z, ``tangent_scale="chord"``. Times are the best of ``--repeat`` runs in one process.
+
+The min-energy oracle runs on a subsample: a dense 64 x 64 grid over (phi0, phi2) (32-node rule)
+then scipy.optimize.minimize (Nelder-Mead, tight tolerances, 64-node rule) from the 4 best grid
+points, per pose. The naive baseline is a per-frame loop of scipy.optimize.minimize (BFGS from CC
+and from 8 coarse starts) on the per-pose energy, as a thesis-style implementation would do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.optimize import minimize
+
+from phshape.curves import QuinticPHCurve, get_family
+from phshape.curves.quintic_ph import _Problem
+from phshape.geometry.frames import rotation_to_x
+
+
+def cbha_poses(n, seed=0):
+    """Random CBHA-like poses (base at origin, base tangent +z)."""
+    rng = np.random.default_rng(seed)
+    ang = np.arccos(rng.uniform(np.cos(np.pi / 3), 1.0, n))
+    az = rng.uniform(0, 2 * np.pi, n)
+    tt = np.stack([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), np.cos(ang)], axis=1)
+    # tip direction between the base and tip tangent (a bending arm), with scatter
+    d = 0.5 * (tt + [0, 0, 1]) + 0.2 * rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tip = d * rng.uniform(120, 220, n)[:, None]
+    return np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), tip, tt
+
+
+def _timeit(fn, repeat):
+    """Best wall-clock and best process (CPU) time of ``repeat`` runs."""
+    best, best_cpu = np.inf, np.inf
+    out = None
+    for _ in range(repeat):
+        t, c = time.perf_counter(), time.process_time()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+        best_cpu = min(best_cpu, time.process_time() - c)
+    return best, best_cpu, out
+
+
+def _single_problem(pose, i):
+    ps, ds, pf, df = (x[i:i + 1] for x in pose)
+    chord = np.linalg.norm(pf - ps)
+    ds = ds / np.linalg.norm(ds) * chord
+    df = df / np.linalg.norm(df) * chord
+    rot = rotation_to_x(ds + df)
+    tr = lambda v: np.einsum("nij,nj->ni", rot, v)  # noqa: E731
+    return _Problem(tr(ds), tr(df), tr(pf - ps), "bending", np.array([-np.inf]),
+                    np.array([np.inf]))
+
+
+def oracle_energy(pose, i):
+    """Dense grid plus Nelder-Mead polish, one pose."""
+    prob = _single_problem(pose, i)
+    g = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    a, b = np.meshgrid(g, g, indexing="ij")
+    e = prob(a.reshape(1, -1), b.reshape(1, -1), 32)[0]
+    f = lambda x: prob(np.array([[x[0]]]), np.array([[x[1]]]), 64)[0, 0]  # noqa: E731
+    best = np.inf
+    for k in np.argsort(e)[:4]:
+        r = minimize(f, [a.ravel()[k], b.ravel()[k]], method="Nelder-Mead",
+                     options={"xatol": 1e-10, "fatol": 1e-16, "maxiter": 4000})
+        best = min(best, r.fun)
+    return best
+
+
+def naive_energy(pose, i):
+    """Per-frame scipy BFGS loop from CC and 8 starts (the baseline)."""
+    prob = _single_problem(pose, i)
+    f = lambda x: prob(np.array([[x[0]]]), np.array([[x[1]]]), 64)[0, 0]  # noqa: E731
+    cc0, cc2 = prob.cc_angles()
+    starts = [[cc0[0], cc2[0]]] + [[a, b] for a in (0.5, 2.0, 3.5, 5.0) for b in (1.0, 4.0)]
+    return min(minimize(f, s, method="BFGS").fun for s in starts)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--oracle", type=int, default=300)
+    ap.add_argument("--naive", type=int, default=30)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args(argv)
+    pose = cbha_poses(args.n)
+    QuinticPHCurve.from_hermite(*(x[:4] for x in pose), tangent_scale="chord")  # warm-up
+    rows = []
+    results = {}
+    runs = [("hermite", {}), ("bezier", {}), ("arc", {}), ("cubic-ph", {}),
+            ("quintic-ph", {"selection": "zero"}), ("quintic-ph", {"selection": "cc"}),
+            ("quintic-ph", {"selection": "min-energy"}),
+            ("quintic-ph", {"selection": "min-energy", "energy": "total"})]
+    for family, opts in runs:
+        cls = get_family(family)
+        n = args.n if opts.get("energy") != "total" else min(args.n, 2000)
+        sub = tuple(x[:n] for x in pose)
+        dt, dcpu, curve = _timeit(lambda cls=cls, sub=sub, opts=opts: cls.from_hermite(
+            *sub, tangent_scale="chord", **opts), args.repeat)
+        label = family + (f" {opts['selection']}" if "selection" in opts else "")
+        label += f" ({opts['energy']})" if "energy" in opts else ""
+        results[label] = curve
+        ok = float(np.mean(curve.status == "ok"))
+        rows.append((label, n, 1e6 * dt / n, 1e6 * dcpu / n, ok))
+    print(f"## Curve families, {args.n} CBHA-like poses (tangent_scale=chord), best of "
+          f"{args.repeat}\n")
+    print("| family / selection | poses | us per posture (wall) | us per posture (CPU) | status ok |")
+    print("|---|---:|---:|---:|---:|")
+    for label, n, us, cpu, ok in rows:
+        print(f"| {label} | {n} | {us:.2f} | {cpu:.2f} | {100 * ok:.1f} % |")
+
+    me = results["quintic-ph min-energy"].bending_energy()
+    cc = results["quintic-ph cc"].bending_energy()
+    m = min(args.oracle, args.n)
+    t = time.perf_counter()
+    ref = np.array([oracle_energy(pose, i) for i in range(m)])
+    t_oracle = (time.perf_counter() - t) / m
+    rel = (me[:m] - ref) / ref
+    print(f"\n## quintic-ph min-energy optimality (oracle on the first {m} poses: dense 64x64 "
+          "grid + Nelder-Mead polish from the 4 best grid points)\n")
+    print("| measure | value |")
+    print("|---|---:|")
+    print(f"| within 1e-6 relative of the oracle | {100 * np.mean(rel <= 1e-6):.2f} % |")
+    print(f"| worst relative excess over the oracle | {rel.max():.2e} |")
+    print(f"| lower than the oracle by > 1e-9 (relative) | {100 * np.mean(rel < -1e-9):.2f} % |")
+    print(f"| poses above cc (all {args.n}) | {int(np.sum(me > cc * (1 + 1e-12)))} |")
+    print(f"| mean cc excess over min-energy | {100 * np.mean(cc / me - 1):.3f} % |")
+    print(f"| max cc excess over min-energy | {100 * np.max(cc / me - 1):.2f} % |")
+    k = min(args.naive, args.n)
+    t = time.perf_counter()
+    naive = np.array([naive_energy(pose, i) for i in range(k)])
+    t_naive = (time.perf_counter() - t) / k
+    us_me = [r[3] for r in rows if r[0] == "quintic-ph min-energy"][0]
+    print(f"\n## Against a naive per-frame scipy.optimize loop (first {k} poses)\n")
+    print("| method | us per posture (CPU for the vectorised row) | ratio |")
+    print("|---|---:|---:|")
+    print(f"| vectorised min-energy | {us_me:.1f} | 1 |")
+    print(f"| naive per-frame BFGS loop (9 starts) | {1e6 * t_naive:.0f} | "
+          f"{1e6 * t_naive / us_me:.0f} |")
+    print(f"| oracle (dense grid + Nelder-Mead) | {1e6 * t_oracle:.0f} | "
+          f"{1e6 * t_oracle / us_me:.0f} |")
+    print(f"\nnaive loop energy within 1e-6 of the oracle: "
+          f"{100 * np.mean((naive - ref[:k]) / ref[:k] <= 1e-6):.1f} % of {k} poses")
+
+
+if __name__ == "__main__":
+    main()
