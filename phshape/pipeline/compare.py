@@ -169,7 +169,9 @@ def _figures(figdir: Path, take, curves, built, dists, means, wins, common, opts
         figs["postures"] = pc.best_worst_postures(
             figdir / "best_worst_postures.png", [int(frames[i]) for i in pick], titles,
             [{fam: samples[fam][i] for fam in curves} for i in pick],
-            [take.level_points[i] for i in pick], [take.poses.tip[i] for i in pick])
+            [take.level_points[i] for i in pick], [take.poses.tip[i] for i in pick],
+            level_names=take.level_names,
+            distances=[{fam: dists[fam][i] for fam in curves} for i in pick])
         figs["winner_map"] = pc.winner_map(figdir / "winner_map.png", np.where(common[:, None], take.poses.tip, np.nan),
                                            winner, curves)
     return figs

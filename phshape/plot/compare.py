@@ -66,12 +66,19 @@ def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndar
 
 def best_worst_postures(path: Path, frame_ids: list[int], titles: list[str],
                         curves: list[dict[str, np.ndarray]], levels: list[np.ndarray],
-                        tips: list[np.ndarray]) -> Path:
-    """Selected postures in 3-D with tracked points and every curve (thesis Figs. 3.19, 3.27)."""
+                        tips: list[np.ndarray], level_names: list[str] | None = None,
+                        distances: list[dict[str, np.ndarray]] | None = None) -> Path:
+    """Selected postures in 3-D with tracked points and every curve (thesis Figs. 3.19, 3.27).
+
+    With ``distances`` a second row shows each curve's distance to each tracked level, since the
+    curves of one posture are usually too close to tell apart at the scale of the arm.
+    """
     k = len(frame_ids)
-    fig = new_figure(5.2 * k, 5.2)
+    rows = 2 if distances is not None else 1
+    fig = new_figure(5.2 * k, 5.2 + 3.0 * (rows - 1))
+    gs = fig.add_gridspec(rows, k, height_ratios=[5.2, 3.0][:rows])
     for j in range(k):
-        ax = fig.add_subplot(1, k, j + 1, projection="3d")
+        ax = fig.add_subplot(gs[0, j], projection="3d")
         pts = [levels[j], tips[j][None, :], np.zeros((1, 3))]
         for i, (name, b) in enumerate(curves[j].items()):
             if np.all(np.isfinite(b)):
@@ -86,6 +93,18 @@ def best_worst_postures(path: Path, frame_ids: list[int], titles: list[str],
         ax.set_title(titles[j], fontsize=9)
         if j == 0:
             ax.legend(fontsize=7, loc="upper left", frameon=False)
+        if distances is not None:
+            axb = fig.add_subplot(gs[1, j])
+            names = list(distances[j])
+            m = len(level_names or [])
+            width = 0.8 / max(len(names), 1)
+            x = np.arange(m)
+            for i, name in enumerate(names):
+                axb.bar(x + (i - (len(names) - 1) / 2) * width, distances[j][name], width,
+                        color=color(name, i), edgecolor="k", lw=0.3, label=name)
+            axb.set_xticks(x, level_names or [])
+            axb.set_ylabel("distance (mm)")
+            style_axes(axb)
     return save(fig, path)
 
 
