@@ -8,8 +8,18 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
-    TAKES_HELP, ConfigOpt, EnergyOpt, OverwriteOpt, QuietOpt, SelectionOpt, TangentOpt,
-    TracebackOpt, check_choice, curve_options, progress_bar, report_paths,
+    TAKES_HELP,
+    ConfigOpt,
+    EnergyOpt,
+    OverwriteOpt,
+    QuietOpt,
+    SelectionOpt,
+    TangentOpt,
+    TracebackOpt,
+    check_choice,
+    curve_options,
+    progress_bar,
+    report_paths,
 )
 
 

@@ -8,8 +8,20 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
-    TAKES_HELP, ConfigOpt, EnergyOpt, JobsOpt, OutOpt, OverwriteOpt, QuietOpt, SamplesOpt,
-    SelectionOpt, TangentOpt, TracebackOpt, curve_options, load_calibration, progress_bar,
+    TAKES_HELP,
+    ConfigOpt,
+    EnergyOpt,
+    JobsOpt,
+    OutOpt,
+    OverwriteOpt,
+    QuietOpt,
+    SamplesOpt,
+    SelectionOpt,
+    TangentOpt,
+    TracebackOpt,
+    curve_options,
+    load_calibration,
+    progress_bar,
     report_paths,
 )
 

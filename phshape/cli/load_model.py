@@ -8,7 +8,13 @@ import typer
 
 from phshape.cli import ExitStatus, fail, run_command
 from phshape.cli._common import (
-    TAKES_HELP, ConfigOpt, OutOpt, OverwriteOpt, QuietOpt, TracebackOpt, progress_bar,
+    TAKES_HELP,
+    ConfigOpt,
+    OutOpt,
+    OverwriteOpt,
+    QuietOpt,
+    TracebackOpt,
+    progress_bar,
     report_paths,
 )
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -10,8 +11,6 @@ import pytest
 from typer.testing import CliRunner
 
 from phshape.cli import app
-
-from pathlib import Path
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 
