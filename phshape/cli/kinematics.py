@@ -17,6 +17,13 @@ LengthsOpt = typer.Option(None, "--lengths", exists=True, dir_okay=False, help=(
     "[lengths] table."))
 
 
+HybridModelOpt = typer.Option(None, "--hybrid-model", exists=True, dir_okay=False, help=(
+    "hybrid: the model file (JSON) written by `phshape train-hybrid TAKE... --out DIR` "
+    "(DIR/hybrid_model.json). Needed with --methods hybrid."))
+RodSolverOpt = typer.Option(30, "--rod-max-iter", min=1, help=(
+    "rod: maximum Levenberg-Marquardt iterations over the six inputs per frame."))
+
+
 def register(app: typer.Typer) -> None:
     from phshape.kinematics import FK_METHODS, IK_METHODS
 
@@ -36,6 +43,18 @@ def register(app: typer.Typer) -> None:
         pcc_start: str = typer.Option("straight", "--pcc-start", help=(
             "pcc-nr initial guess: straight (every frame from the straight pose) or sequential "
             "(from the previous frame's solution).")),
+        rod_target: str = typer.Option("pose", "--rod-target", help=(
+            "rod: what the equilibrium tip must match: position, pose (position + direction, "
+            "default) or full (+ the tip body's x axis; ill-conditioned on noisy data).")),
+        rod_start: str = typer.Option("trajectory", "--rod-start", help=(
+            "rod initial guess: trajectory (every 8th frame from the constant-curvature "
+            "predictor, the frames between from their solved neighbours) or predictor.")),
+        rod_max_iter: int = RodSolverOpt,
+        rod_junction: bool = typer.Option(True, "--rod-junction/--no-rod-junction", help=(
+            "rod: also match the tracked junction point where it is tracked (as PH-IKM uses "
+            "it); without it a pose target leaves the split of the bending between the "
+            "sections to the warm start.")),
+        hybrid_model: Path = HybridModelOpt,
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
@@ -50,12 +69,16 @@ def register(app: typer.Typer) -> None:
         from phshape.pipeline.kinematics import ik as run
 
         check_choice(pcc_start, "--pcc-start", ["straight", "sequential"])
+        check_choice(rod_target, "--rod-target", ["position", "pose", "full"])
+        check_choice(rod_start, "--rod-start", ["trajectory", "predictor"])
         opts = curve_options(selection, energy, tangent_scale, 50)
         pcc = {"use_tangent": pcc_tangent, "warm_start": pcc_start}
+        rod = {"target": rod_target, "warm_start": rod_start, "max_iter": rod_max_iter,
+               "use_junction": rod_junction}
         with progress_bar(quiet, "ik") as prog:
             res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                              lengths_file=lengths, pcc_options=pcc, progress=prog,
-                              traceback=traceback)
+                              lengths_file=lengths, pcc_options=pcc, rod_options=rod,
+                              hybrid_model=hybrid_model, progress=prog, traceback=traceback)
         report_paths(out, quiet, res.headline)
 
     @app.command("fk")
@@ -69,6 +92,8 @@ def register(app: typer.Typer) -> None:
         selection: str = SelectionOpt,
         energy: str = EnergyOpt,
         tangent_scale: str = TangentOpt,
+        rod_max_iter: int = RodSolverOpt,
+        hybrid_model: Path = HybridModelOpt,
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
@@ -76,8 +101,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Forward kinematics: tip positions from the measured tube lengths, against the tracked tip.
 
-        `ph` imposes the tracked tip direction (PH-FKM cannot be solved without it); `arc` uses the
-        six lengths. Writes tips.parquet, summary.csv (method, mean/std/max error, time per
+        `ph` imposes the tracked tip direction (PH-FKM cannot be solved without it); `arc`, `rod`
+        (phshape's rod-statics model, not FEM) and `hybrid` (needs --hybrid-model) use the six
+        lengths. Writes tips.parquet, summary.csv (method, mean/std/max error, time per
         sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and report.md/.html.
         """
         from phshape.pipeline.kinematics import fk as run
@@ -85,5 +111,6 @@ def register(app: typer.Typer) -> None:
         opts = curve_options(selection, energy, tangent_scale, 50)
         with progress_bar(quiet, "fk") as prog:
             res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                              lengths_file=lengths, progress=prog, traceback=traceback)
+                              lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
+                              hybrid_model=hybrid_model, progress=prog, traceback=traceback)
         report_paths(out, quiet, res.headline)

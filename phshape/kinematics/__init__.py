@@ -5,8 +5,14 @@ names with the valid list)::
 
     IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2)
         pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2)
+        rod      phshape's rod-statics model (the simulator's) inverted for the six inputs
+                 (the thesis's row is an FEM model, Bieze 2018; :mod:`.rod`)
+        hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
+                 §2.4.3; needs ``model=`` a file of ``phshape train-hybrid``; :mod:`.hybrid`)
     FK  ph       PH-FKM: tip whose PH-IKM reproduces L1..L3, tip direction imposed (thesis §4.4)
         arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3)
+        rod      equilibrium tip of the inputs that reproduce the six lengths (:mod:`.rod`)
+        hybrid   learned module inverse composed through eq. 2.10 (Fig. 2.21; :mod:`.hybrid`)
 
 Every method object has ``name``, ``description`` and ``solve(...)`` with one signature per kind:
 
@@ -184,14 +190,60 @@ def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
     return FKSolution(tip, status, {"rotation": rot, "junction": junction})
 
 
+def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
+            **options) -> IKSolution:
+    """Rod-statics IK (:func:`phshape.kinematics.rod.rod_ik`); ``junction_h`` is not used."""
+    from phshape.kinematics.rod import rod_ik
+
+    r = rod_ik(base, base_tangent, tip, tip_tangent, robot, normal0=normal0, **options)
+    return IKSolution(r.total, r.section1, r.status, r)
+
+
+def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+            normal0=None, **options) -> FKSolution:
+    """Rod-statics FK (:func:`phshape.kinematics.rod.rod_fk`); ``tip_tangent`` is not used."""
+    from phshape.kinematics.rod import rod_fk
+
+    r = rod_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
+               **options)
+    return FKSolution(r.tip, r.status, r)
+
+
+def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
+               **options) -> IKSolution:
+    """Hybrid IK (:func:`phshape.kinematics.hybrid.hybrid_ik`); needs ``model=``."""
+    from phshape.kinematics.hybrid import hybrid_ik
+
+    r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
+    return IKSolution(r.total, r.section1, r.status, r)
+
+
+def _hybrid_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+               normal0=None, **options) -> FKSolution:
+    """Hybrid FK (:func:`phshape.kinematics.hybrid.hybrid_fk`); needs ``model=``."""
+    from phshape.kinematics.hybrid import hybrid_fk
+
+    r = hybrid_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
+                  **options)
+    return FKSolution(r.tip, r.status, r)
+
+
 IK_METHODS: dict[str, IKMethod] = {
     "ph": IKMethod("ph", "PH-IKM: min-energy quintic PH backbone, tubes on its RMF", _ph_ik),
     "pcc-nr": IKMethod("pcc-nr", "two constant-curvature sections, damped Newton", _pcc_ik),
+    "rod": IKMethod("rod", "phshape's rod-statics model inverted for the six inputs (not FEM)",
+                    _rod_ik),
+    "hybrid": IKMethod("hybrid", "vertebra chain of 3UPS-1UP modules with learned parts "
+                       "(Lakhal 2016)", _hybrid_ik),
 }
 
 FK_METHODS: dict[str, FKMethod] = {
     "ph": FKMethod("ph", "PH-FKM: tip reproducing L1..L3 with the tip direction imposed", _ph_fk),
     "arc": FKMethod("arc", "arc-geometry FKM of two constant-curvature sections", _arc_fk),
+    "rod": FKMethod("rod", "equilibrium tip of the rod-statics inputs reproducing the lengths",
+                    _rod_fk),
+    "hybrid": FKMethod("hybrid", "learned vertebra-module inverse composed through eq. 2.10",
+                       _hybrid_fk),
 }
 
 

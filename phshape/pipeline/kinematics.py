@@ -91,6 +91,44 @@ def _robot(cfg):
     return as_robot(cfg.robot)
 
 
+#: Report label of the rod rows (the thesis's row of that kind is an FEM model).
+ROD_LABEL = "rod (phshape's rod-statics model, not the thesis's FEM (Bieze 2018))"
+ROD_NOTE = (
+    "`rod` is phshape's own rod-statics model (the Kirchhoff rod that `phshape simulate` uses, "
+    "phshape/sim/rod.py), not the FEM model of the thesis (Bieze 2018). It finds the six "
+    "tube inputs (pressures) whose static equilibrium {what}, then reports {out}. Because the "
+    "bundled takes were made by that same model, its errors on them are a consistency check of "
+    "the inversion (measurement noise, redundancy of the inputs), not a fair comparison with the "
+    "geometric models.")
+
+
+def _label(m: str) -> str:
+    return ROD_LABEL if m == "rod" else m
+
+
+def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str) -> dict:
+    """Per-method options of the rod and hybrid comparators."""
+    if m == "rod":
+        from phshape.kinematics.rod import settings_for
+
+        kw = {"settings": settings_for(cfg.robot, cfg.simulator),
+              "mass_g": float(cfg.take.mass_g or 0.0), **(rod_options or {})}
+        if kind == "ik":
+            kw["tip_x"] = p.tip_x[idx]
+        else:
+            for key in ("target", "warm_start", "use_junction"):
+                kw.pop(key, None)
+        return kw
+    if m == "hybrid":
+        if hybrid_model is None:
+            raise InputError("--methods hybrid needs --hybrid-model FILE (a model written by "
+                             "`phshape train-hybrid`).")
+        from phshape.kinematics.hybrid import load_hybrid
+
+        return {"model": load_hybrid(hybrid_model)}
+    return {}
+
+
 def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> list[dict]:
     rows = []
     for k, tube in enumerate(TUBES):
@@ -105,7 +143,8 @@ def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> lis
 
 
 def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
-            lengths_file=None, pcc_options: dict | None = None) -> dict:
+            lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
+            hybrid_model=None) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report."""
     from phshape.io.outputs import write_json, write_table
     from phshape.kinematics import get_ik_method
@@ -139,6 +178,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                 kw["length"] = np.full(idx.size, float(np.sum(cfg.robot.section_lengths_mm)))
         elif m == "pcc-nr":
             kw = dict(pcc_options or {})
+        else:
+            kw = _method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "ik")
+            if m == "rod" and kw.pop("use_junction", True):
+                kw["junction"] = junction
         s0 = time.perf_counter()
         sol = meth.solve(p.base[idx], p.base_tangent[idx], p.tip[idx], p.tip_tangent[idx], robot, **kw)
         times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
@@ -222,10 +265,14 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                          f"at the nominal section ratio in {nn_} (column `junction_source`).")
     headline = _ik_headline(rows)
     _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n)
+    params = {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {}}
+    if "rod" in methods:
+        params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
+    if "hybrid" in methods:
+        params["hybrid_model"] = str(hybrid_model)
     write_json(out / "manifest.json", _manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
-        {"total": time.perf_counter() - t0, "time_per_sample_us": times},
-        {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {}}))
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
             "rows": rows}
 
@@ -241,7 +288,12 @@ def _ik_headline(rows) -> str:
     best = min(means, key=lambda m: (np.inf if np.isnan(means[m]) else means[m]))
     others = ", ".join(f"{means[m]:.2f} mm for {m}" for m in methods if m != best)
     return (f"{best} reproduces the measured tube lengths L1..L3 best: mean |error| "
-            f"{means[best]:.2f} mm" + (f" vs {others}" if others else "") + ".")
+            f"{means[best]:.2f} mm" + (f" vs {others}" if others else "") + "." + _rod_caveat(best))
+
+
+def _rod_caveat(best: str) -> str:
+    return (" (rod is phshape's rod-statics model, the one that simulates the bundled takes: "
+            "on them it is a consistency check.)" if best == "rod" else "")
 
 
 def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n):
@@ -254,18 +306,27 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
                   "lengths. " + junction_note)
     rep.heading("Absolute length errors (cf. thesis Table 4.1) and time per sample (Table 4.2)")
     rep.table(["method", "tube", "min (mm)", "max (mm)", "mean (mm)", "µs / sample"],
-              [[r["method"], r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"],
+              [[_label(r["method"]), r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"],
                 r["time_per_sample_us"]] for r in rows], digits=[0, 0, 4, 3, 3, 1])
     if truth_rows:
         rep.heading("Against the simulator's true tube lengths")
         rep.paragraph("This take was made by `phshape simulate`: `truth_frames.parquet` beside it "
                       "holds the exact tube lengths (the potentiometers add 0.2 mm noise).")
         rep.table(["method", "tube", "min (mm)", "max (mm)", "mean (mm)"],
-                  [[r["method"], r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"]]
-                   for r in truth_rows], digits=[0, 0, 4, 3, 3])
+                  [[_label(r["method"]), r["tube"], r["min_err_mm"], r["max_err_mm"],
+                    r["mean_err_mm"]] for r in truth_rows], digits=[0, 0, 4, 3, 3])
     rep.heading("The thesis's published rows (another robot: for orientation only)")
-    rep.table(["method", "mean |err| L1 (mm)", "L2", "L3", "ms / sample"],
+    rep.paragraph("Thesis Tables 4.1-4.2 were measured on the real CBHA of the thesis (another "
+                  "robot, another trajectory); they are shown for orientation, not as a target. "
+                  "Their 'rod' row is the FEM model of Bieze 2018.")
+    rep.table(["method", "mean abs. error L1 (mm)", "L2", "L3", "ms / sample"],
               [[k, *v] for k, v in THESIS_IK.items()], digits=[0, 4, 4, 4, 2])
+    if "rod" in methods:
+        rep.paragraph(ROD_NOTE.format(
+            what="puts the tip at the tracked pose and the section-1 end at the "
+                  "tracked junction where it is tracked (least squares with bounds, warm-started "
+                  "along the trajectory)",
+            out="the tube lengths the simulator computes for that equilibrium"))
     rep.paragraph("Failed frames per method: " + ", ".join(
         f"`{m}` {c['failed']}" for m, c in counts.items()) + ".")
     rep.heading("Figures")
@@ -279,13 +340,18 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
         "rotation-minimising frame anchored to the base frame; lengths by Gauss-Legendre quadrature.",
         "`pcc-nr`: two constant-curvature sections (no-twist chaining), six lengths solved for the "
         "tip position by damped Newton; the solution nearest the straight pose.",
-    ])
+    ] + (["`rod`: phshape's rod-statics model (not FEM), six inputs by bounded least squares "
+          "on the tip pose; lengths of its equilibrium."] if "rod" in methods else [])
+      + (["`hybrid`: chain of 3UPS-1UP vertebra modules (Lakhal 2016, thesis §2.4.3): a network "
+          "from the tip to the junction, networks for each section's module parameters "
+          "(Z_k, theta_k, psi_k), leg lengths summed into tube lengths (docs/hybrid.md)."]
+         if "hybrid" in methods else []))
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
 
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
-            lengths_file=None) -> dict:
+            lengths_file=None, rod_options: dict | None = None, hybrid_model=None) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
     from phshape.io.outputs import write_json, write_table
     from phshape.kinematics import get_fk_method
@@ -310,6 +376,11 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         if m == "ph":
             kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
                       tangent_scale=opts.tangent_scale)
+        elif m in ("rod", "hybrid"):
+            if p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx])):
+                raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
+                                 "`section1` entry in [lengths]).")
+            kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk"))
         if m == "arc" and (p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx]))):
             raise InputError(f"{path}: the arc FKM needs the section-1 lengths l1..l3 (a `section1` "
                              "entry in [lengths]).")
@@ -352,18 +423,23 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
     others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows if r is not best)
     headline = (f"{best['method']} reproduces the tracked tip best: mean error "
-                f"{best['mean_err_mm']:.2f} mm" + (f" vs {others}" if others else "") + ".")
+                f"{best['mean_err_mm']:.2f} mm" + (f" vs {others}" if others else "") + "."
+                + _rod_caveat(best["method"]))
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
-    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size))
+    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods)
+    params = {"methods": methods, **dataclasses.asdict(opts)}
+    if "rod" in methods:
+        params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
+    if "hybrid" in methods:
+        params["hybrid_model"] = str(hybrid_model)
     write_json(out / "manifest.json", _manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
-        {"total": time.perf_counter() - t0, "time_per_sample_us": times},
-        {"methods": methods, **dataclasses.asdict(opts)}))
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
-def _fk_report(out, name, headline, rows, counts, figs, n, n_in):
+def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
     from phshape.io.outputs import atomic_write_text
     from phshape.report import Report
 
@@ -376,12 +452,22 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in):
         "the six lengths only.")
     rep.heading("Tip position error (cf. thesis Table 4.3)")
     rep.table(["method", "mean (mm)", "std (mm)", "max (mm)", "µs / sample", "failed"],
-              [[r["method"], r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"],
+              [[_label(r["method"]), r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"],
                 r["time_per_sample_us"], counts[r["method"]]["failed"]] for r in rows],
               digits=[0, 3, 3, 3, 1, 0])
     rep.heading("The thesis's published rows (another robot: for orientation only)")
+    rep.paragraph("Thesis Table 4.3 was measured on the real CBHA of the thesis (another robot, "
+                  "another trajectory): for orientation, not as a target.")
     rep.table(["method", "mean (mm)", "std (mm)"], [[k, *v] for k, v in THESIS_FK.items()],
               digits=[0, 4, 4])
+    if "rod" in methods:
+        rep.paragraph(ROD_NOTE.format(
+            what="reproduces the six measured tube lengths (bounded least squares)",
+            out="the tip of that equilibrium"))
+    if "hybrid" in methods:
+        rep.paragraph("`hybrid`: per section, a network from the section's three tube lengths to "
+                      "its vertebra modules' (Z_k, theta_k, psi_k), composed through eq. 2.10 "
+                      "(Lakhal 2016, thesis Fig. 2.21; docs/hybrid.md).")
     rep.figure(figs["trajectory"], "figures/fk_trajectory.png", "Tip trajectory: tracked and each FKM (cf. Fig. 4.14)")
     rep.figure(figs["errors"], "figures/fk_errors.png", "Tip error over the take")
     atomic_write_text(out / "report.md", rep.to_markdown())
@@ -389,7 +475,7 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in):
 
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
-         progress, pcc_options=None) -> RunResult:
+         progress, pcc_options=None, rod_options=None, hybrid_model=None) -> RunResult:
     from phshape.io.outputs import atomic_dir
 
     names_m = parse_methods(methods, kind)
@@ -404,7 +490,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
             d = tmp if len(paths) == 1 else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
             a = (pth, nm, config, names_m, opts, d, lengths_file)
-            args.append(a + ((pcc_options,) if kind == "ik" else ()))
+            args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model))
         worker = ik_take if kind == "ik" else fk_take
         results = run_over_takes(worker, args, jobs, progress)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
@@ -413,12 +499,17 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
 
 
 def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
-       pcc_options=None, progress: Progress = _noop) -> RunResult:
+       pcc_options=None, rod_options=None, hybrid_model=None,
+       progress: Progress = _noop) -> RunResult:
+    """IK use case; ``rod_options`` go to the rod IK, ``hybrid_model`` is the hybrid model file."""
     return _run("ik", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                lengths_file=lengths_file, progress=progress, pcc_options=pcc_options)
+                lengths_file=lengths_file, progress=progress, pcc_options=pcc_options,
+                rod_options=rod_options, hybrid_model=hybrid_model)
 
 
 def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
-       progress: Progress = _noop) -> RunResult:
+       rod_options=None, hybrid_model=None, progress: Progress = _noop) -> RunResult:
+    """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file."""
     return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                lengths_file=lengths_file, progress=progress)
+                lengths_file=lengths_file, progress=progress, rod_options=rod_options,
+                hybrid_model=hybrid_model)

@@ -1,0 +1,217 @@
+"""``phshape train-hybrid``: train the hybrid vertebra-chain model on simulated takes.
+
+Thesis §2.4.3 (Lakhal 2016). For every training take (made by ``phshape simulate``: the true
+backbone ``truth.parquet`` and ``truth_frames.parquet`` beside it) the module parameters
+``(Z_k, theta_k, psi_k)`` of the vertebra chain are fitted to the true backbone
+(:func:`phshape.kinematics.hybrid.fit_modules`), and the five networks of the model are trained
+on them (:mod:`phshape.nn`, Levenberg-Marquardt, 70/15/15 split, early stopping):
+
+* ``junction``: true tip → true junction (section-1 end);
+* ``ik_section1``: junction → section-1 module parameters;
+* ``ik_section2``: tip in the fitted section-1 end frame → section-2 module parameters;
+* ``fk_section1`` / ``fk_section2``: true section tube lengths (``l``, ``L - l``) → the
+  section's module parameters.
+
+Writes ``OUT/hybrid_model.json`` (the model, JSON), ``training.csv`` (one row per network),
+``report.md`` / ``report.html`` and ``manifest.json``. Use the model with ``phshape ik`` /
+``phshape fk --methods hybrid --hybrid-model OUT/hybrid_model.json``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from phshape.errors import InputError
+from phshape.pipeline import (
+    Progress,
+    RunResult,
+    _manifest,
+    _noop,
+    load_config_for,
+    resolve_takes,
+    take_names,
+)
+
+MODEL_FILE = "hybrid_model.json"
+
+
+def read_truth(path: Path):
+    """True backbones of a simulated take: ``s`` (n_s,), points (n, n_s, 3), frames table.
+
+    Raises ``InputError`` when the take has no simulator truth beside it.
+    """
+    import pandas as pd
+
+    folder = Path(path).parent
+    tf, tb = folder / "truth_frames.parquet", folder / "truth.parquet"
+    if not (tf.exists() and tb.exists()):
+        raise InputError(f"{path}: the hybrid model is trained on takes made by `phshape "
+                         f"simulate` (truth.parquet and truth_frames.parquet beside the take).")
+    frames = pd.read_parquet(tf)
+    back = pd.read_parquet(tb, columns=["frame", "s", "x", "y", "z"])
+    need = {"frame", "L1", "L2", "L3", "l1", "l2", "l3", "tip_x", "tip_y", "tip_z", "tip_qx",
+            "tip_qy", "tip_qz", "tip_qw", "junction_x", "junction_y", "junction_z"}
+    if not need <= set(frames.columns):
+        raise InputError(f"{tf}: missing columns {sorted(need - set(frames.columns))}.")
+    if "converged" in frames.columns:
+        frames = frames[frames["converged"].to_numpy(bool)]
+    back = back[back["frame"].isin(frames["frame"])].sort_values(["frame", "s"])
+    counts = back.groupby("frame").size()
+    if counts.nunique() != 1 or len(counts) != len(frames):
+        raise InputError(f"{tb}: every frame must have the same backbone samples.")
+    n_s = int(counts.iloc[0])
+    frames = frames.set_index("frame").loc[counts.index].reset_index()
+    pts = back[["x", "y", "z"]].to_numpy(float).reshape(len(frames), n_s, 3)
+    s = back["s"].to_numpy(float)[:n_s]
+    return s, pts, frames
+
+
+def _blocks(params):
+    """(n, m, 3) module parameters -> (n, 3 m) network targets: Z block, theta block, psi block."""
+    return np.concatenate([params[..., 0], params[..., 1], params[..., 2]], axis=1)
+
+
+def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int = 0,
+                 max_epochs: int = 300, overwrite: bool = False,
+                 progress: Progress = _noop) -> RunResult:
+    """Fit the module parameters to the true backbones and train the five networks.
+
+    Parameters
+    ----------
+    takes : list of str or Path
+        Simulated takes (folders or take files with the simulator truth beside them).
+    config : Path, optional
+        Robot config (default: the config.toml beside the first take); every take must have
+        the same robot geometry.
+    out : Path
+        Model folder.
+    modules : (int, int)
+        Vertebra modules per section (default 8 + 8: 16 modules, thesis §4.2.1).
+    hidden : tuple of int
+        Hidden layer sizes of every network.
+    seed, max_epochs : int
+        Split / initial-weight seed and LM epoch limit of :func:`phshape.nn.fit`.
+
+    Returns
+    -------
+    RunResult
+    """
+    from scipy.spatial.transform import Rotation
+
+    from phshape.io.outputs import atomic_dir, atomic_write_text, write_json, write_table
+    from phshape.kinematics.hybrid import (
+        HybridModel,
+        chain_frames,
+        fit_modules,
+        hybrid_fk,
+        hybrid_ik,
+        tube_lengths_from_modules,
+        vertebra_layout,
+    )
+    from phshape.kinematics.tubes import as_robot
+    from phshape.nn import fit
+    from phshape.report import Report
+
+    t0 = time.perf_counter()
+    paths = resolve_takes(takes)
+    names = take_names(paths)
+    cfg = load_config_for(config, paths[0])
+    robot = as_robot(cfg.robot)
+    lay = vertebra_layout(robot, modules)
+    m1, m2 = lay.modules
+    parts = {k: [] for k in ("tip", "junction", "params", "total", "section1")}
+    for i, pth in enumerate(paths):
+        c = load_config_for(config, pth)
+        g = as_robot(c.robot)
+        if g != robot:
+            raise InputError(f"{pth}: robot geometry differs from {paths[0]}'s; train one model "
+                             "per robot.")
+        s, pts, frames = read_truth(pth)
+        quat = frames[["tip_qx", "tip_qy", "tip_qz", "tip_qw"]].to_numpy(float)
+        tangent = Rotation.from_quat(quat).as_matrix()[:, :, 2]
+        parts["params"].append(fit_modules(s, pts, tangent, lay))
+        parts["tip"].append(frames[["tip_x", "tip_y", "tip_z"]].to_numpy(float))
+        parts["junction"].append(frames[["junction_x", "junction_y", "junction_z"]].to_numpy(float))
+        parts["total"].append(frames[["L1", "L2", "L3"]].to_numpy(float))
+        parts["section1"].append(frames[["l1", "l2", "l3"]].to_numpy(float))
+        progress("truth", i + 1, len(paths))
+    data = {k: np.concatenate(v) for k, v in parts.items()}
+    n = data["tip"].shape[0]
+    if n < 20:
+        raise InputError(f"only {n} training frames; the hybrid model needs at least 20.")
+    params = data["params"]
+    f1 = chain_frames(params[:, :m1])[:, -1]
+    tip_rel = np.einsum("nji,nj->ni", f1[:, :3, :3], data["tip"] - f1[:, :3, 3])
+    chain_total, chain_sec1 = tube_lengths_from_modules(params, lay)
+    sets = {
+        "junction": (data["tip"], data["junction"]),
+        "ik_section1": (data["junction"], _blocks(params[:, :m1])),
+        "ik_section2": (tip_rel, _blocks(params[:, m1:])),
+        "fk_section1": (data["section1"], _blocks(params[:, :m1])),
+        "fk_section2": (data["total"] - data["section1"], _blocks(params[:, m1:])),
+    }
+    nets, fits = {}, {}
+    for i, (key, (x, y)) in enumerate(sets.items()):
+        r = fit(x, y, hidden=tuple(hidden), seed=seed, max_epochs=max_epochs)
+        nets[key], fits[key] = r.model, r.summary()
+        progress("train", i + 1, len(sets))
+    chain_err_l = np.abs(np.concatenate([chain_total - data["total"],
+                                         chain_sec1 - data["section1"]], axis=1))
+    training = {
+        "takes": [str(p) for p in paths], "n_frames": int(n), "seed": int(seed),
+        "hidden": list(hidden), "modules_per_section": [m1, m2],
+        "networks": fits,
+        "chain_fit": {"mean_abs_length_error_mm": float(chain_err_l.mean()),
+                      "max_abs_length_error_mm": float(chain_err_l.max())},
+    }
+    model = HybridModel(
+        robot={"section_lengths_mm": list(robot.section_lengths),
+               "tube_radius_mm": [robot.radius_base, robot.radius_tip],
+               "tube_angles_deg": np.rad2deg(robot.angles).tolist()},
+        modules=(m1, m2), networks=nets, training=training)
+    # whole-model errors on the training frames (in-sample)
+    z = np.zeros((n, 3))
+    e3 = np.tile([0.0, 0.0, 1.0], (n, 1))
+    ik = hybrid_ik(z, e3, data["tip"], robot, model=model)
+    fk = hybrid_fk(data["total"], data["section1"], robot, model=model)
+    ik_err = np.abs(np.concatenate([ik.total - data["total"], ik.section1 - data["section1"]], 1))
+    fk_err = np.linalg.norm(fk.tip - data["tip"], axis=1)
+    training["in_sample"] = {"ik_mean_abs_length_error_mm": float(ik_err.mean()),
+                             "ik_max_abs_length_error_mm": float(ik_err.max()),
+                             "fk_mean_tip_error_mm": float(fk_err.mean()),
+                             "fk_max_tip_error_mm": float(fk_err.max())}
+    out = Path(out)
+    with atomic_dir(out, overwrite) as tmp:
+        model.save(tmp / MODEL_FILE)
+        rows = [{"network": k, "inputs": v[0].shape[1], "outputs": v[1].shape[1],
+                 "mse_train": fits[k]["mse"]["train"], "mse_val": fits[k]["mse"]["val"],
+                 "mse_test": fits[k]["mse"]["test"], "epochs": fits[k]["n_epochs"],
+                 "stop_reason": fits[k]["stop_reason"]} for k, v in sets.items()]
+        write_table({k: [r[k] for r in rows] for k in rows[0]}, csv=tmp / "training.csv")
+        headline = (f"hybrid model on {n} frames ({m1}+{m2} modules): in-sample IK mean |length "
+                    f"error| {ik_err.mean():.2f} mm, FK mean tip error {fk_err.mean():.2f} mm.")
+        rep = Report("phshape train-hybrid")
+        rep.paragraph(f"**{headline}**")
+        rep.paragraph(
+            f"Takes: {', '.join(names)}. The arm is a chain of {m1}+{m2} 3UPS-1UP vertebra modules "
+            "(Lakhal 2016, thesis §2.4.3, eqs. 2.9-2.10); the module parameters were fitted to "
+            "the simulator's true backbones, and the networks trained on them (docs/hybrid.md). "
+            "The chain itself (fitted modules, leg lengths summed) reproduces the true tube "
+            f"lengths to {chain_err_l.mean():.3f} mm mean, {chain_err_l.max():.3f} mm max.")
+        rep.table(["network", "in", "out", "MSE train", "MSE val", "MSE test", "epochs", "stop"],
+                  [[r["network"], r["inputs"], r["outputs"], r["mse_train"], r["mse_val"],
+                    r["mse_test"], r["epochs"], r["stop_reason"]] for r in rows],
+                  digits=[0, 0, 0, 5, 5, 5, 0, 0])
+        rep.paragraph("Use it with `phshape ik --methods hybrid --hybrid-model "
+                      f"{out / MODEL_FILE}` (and the same for `phshape fk`).")
+        atomic_write_text(tmp / "report.md", rep.to_markdown())
+        atomic_write_text(tmp / "report.html", rep.to_html())
+        write_json(tmp / "manifest.json", _manifest(
+            "train-hybrid", cfg, paths, {"total": int(n)}, {"total": time.perf_counter() - t0},
+            {"modules": [m1, m2], "hidden": list(hidden), "seed": seed,
+             "max_epochs": max_epochs}))
+    return RunResult(out=out, takes=[{"name": nm, "total": None, "headline": headline}
+                                     for nm in names], headline=headline)
