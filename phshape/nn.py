@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from phshape._atomic import publish_mode
 from phshape.errors import InputError, ModelFileError
 
 __all__ = [
@@ -315,6 +316,7 @@ def write_json_atomic(path, obj: Any) -> None:
     path = Path(path)
     text = json.dumps(obj, indent=1, allow_nan=False)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    publish_mode(tmp)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)

@@ -8,8 +8,20 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
-    TAKES_HELP, ConfigOpt, EnergyOpt, JobsOpt, OutOpt, OverwriteOpt, QuietOpt, SelectionOpt,
-    TangentOpt, TracebackOpt, check_choice, curve_options, progress_bar, report_paths,
+    TAKES_HELP,
+    ConfigOpt,
+    EnergyOpt,
+    JobsOpt,
+    OutOpt,
+    OverwriteOpt,
+    QuietOpt,
+    SelectionOpt,
+    TangentOpt,
+    TracebackOpt,
+    check_choice,
+    curve_options,
+    progress_bar,
+    report_paths,
 )
 
 LengthsOpt = typer.Option(None, "--lengths", exists=True, dir_okay=False, help=(

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape._atomic import publish_mode
 from phshape.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
 from phshape.errors import CaptureFormatError
 
@@ -568,6 +569,7 @@ def write_motive_csv(capture: Capture, path, *, format_version: str | None = Non
                           columns=[f"c{j}" for j in range(len(capture.columns))])
     table = pd.concat([frame, values], axis=1)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    publish_mode(tmp)
     os.close(fd)
     try:
         with open(tmp, "w", encoding="utf-8", newline="") as fh:

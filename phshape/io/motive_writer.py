@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape._atomic import publish_mode
+
 RIGID_BODY_COLUMNS = (("Rotation", "X"), ("Rotation", "Y"), ("Rotation", "Z"), ("Rotation", "W"),
                       ("Position", "X"), ("Position", "Y"), ("Position", "Z"),
                       ("Mean Marker Error", ""))
@@ -156,6 +158,7 @@ def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to a temporary file next to ``path`` and rename it into place."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    publish_mode(tmp)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)

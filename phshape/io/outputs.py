@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from phshape._atomic import publish_mode
 from phshape.errors import InputError
 
 
@@ -40,6 +41,7 @@ def atomic_dir(out: Path, overwrite: bool = False) -> Iterator[Path]:
     check_output_dir(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    publish_mode(tmp, is_dir=True)
     try:
         yield tmp
     except BaseException:
@@ -59,6 +61,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    publish_mode(tmp)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

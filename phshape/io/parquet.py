@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape._atomic import publish_mode
 from phshape.capture import MM_PER_UNIT, Capture, ColumnKey
 from phshape.errors import CaptureFormatError
 
@@ -117,6 +118,7 @@ def write_take_parquet(capture: Capture, path, *, compression: str = "snappy") -
         {k.encode(): v.encode("utf-8") for k, v in meta.items()}
     )
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    publish_mode(tmp)
     os.close(fd)
     try:
         # Dictionary encoding only for the text column: float columns decode faster plain.

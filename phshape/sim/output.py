@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape._atomic import publish_mode
 from phshape.errors import InputError
 from phshape.io.motive_writer import (
     MARKER_COLUMNS,
@@ -195,6 +196,7 @@ def write_take(take: SimulatedTake, out_dir, *, overwrite: bool = False,
         raise InputError(f"{out}: output folder exists and is not empty (use --overwrite)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    publish_mode(tmp, is_dir=True)
     os.chmod(tmp, 0o755)  # mkdtemp makes it private; the result is an ordinary folder
     try:
         start = _dt.datetime(2026, 12, 13, 16, 25, 0) + _dt.timedelta(minutes=take.seed % 60)
