@@ -63,6 +63,16 @@ def _with_lengths_file(cfg, lengths_file):
     return dataclasses.replace(cfg, lengths=dataclasses.replace(spec, file=Path(lengths_file)))
 
 
+def _load_with_lengths(path: Path, name: str, config, lengths_file):
+    """Config (with ``--lengths`` applied) and the take; refuses a take without tube lengths."""
+    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
+    take = load_take(path, cfg, name)
+    if take.poses.lengths_total is None:
+        raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
+                         "or pass --lengths FILE (columns frame, L1..L3, l1..l3).")
+    return cfg, take
+
+
 def _truth(path: Path, frames: np.ndarray) -> dict | None:
     """The simulator's true tube lengths and tip, joined on frame (None for real takes)."""
     tf = Path(path).parent / "truth_frames.parquet"
@@ -151,14 +161,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     from phshape.plot import kinematics as pk
 
     t0 = time.perf_counter()
-    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
-    take = load_take(path, cfg, name)
+    cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
     n = len(p.frame)
     frames = np.asarray(p.frame, dtype=np.int64)
-    if p.lengths_total is None:
-        raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
-                         "or pass --lengths FILE (columns frame, L1..L3, l1..l3).")
     measured = np.concatenate([p.lengths_total, p.lengths_section1 if p.lengths_section1 is not None
                                else np.full((n, 3), np.nan)], axis=1)
     robot = _robot(cfg)
@@ -358,14 +364,10 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     from phshape.plot import kinematics as pk
 
     t0 = time.perf_counter()
-    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
-    take = load_take(path, cfg, name)
+    cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
     n = len(p.frame)
     frames = np.asarray(p.frame, dtype=np.int64)
-    if p.lengths_total is None:
-        raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
-                         "or pass --lengths FILE.")
     robot = _robot(cfg)
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
