@@ -57,3 +57,32 @@ def test_quickstart_main_job_runs_and_writes_a_report(tmp_path):
         assert (out / "report.md").exists() and (out / "report.html").exists()
         assert (out / "summary.csv").exists()
         assert list((out / "figures").glob("*.png"))
+
+
+def documented_commands() -> list[str]:
+    """`phshape ...` lines of the README's bash blocks other than the Quickstart."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```bash\n(.*?)```", text, re.S)
+    quick = set(quickstart_lines())
+    return [ln.strip() for b in blocks for ln in b.splitlines()
+            if ln.strip().startswith("phshape ") and ln.strip() not in quick]
+
+
+def test_readme_examples_run_on_a_cut_of_the_bundled_take(tmp_path):
+    """Every other documented command runs (on 12 frames, so the suite stays fast)."""
+    from conftest import cut_take  # tests/cli/conftest.py
+
+    cmds = documented_commands()
+    assert cmds, "README documents no further commands"
+    small = cut_take(ROOT / "data" / "cbha_trajectory", tmp_path / "cbha12", 12)
+    for line in cmds:
+        argv = shlex.split(line)[1:]
+        argv = [str(small) if a == "data/cbha_trajectory" else
+                str(ROOT / a) if (ROOT / a).exists() and not a.startswith("-") else a
+                for a in argv]
+        if "--out" in argv:
+            i = argv.index("--out")
+            argv[i + 1] = str(tmp_path / argv[i + 1])
+        proc = subprocess.run([sys.executable, "-m", "phshape", *argv], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, f"{line}\n{proc.stderr}"
