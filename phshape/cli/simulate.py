@@ -21,6 +21,9 @@ def register(app: typer.Typer) -> None:
         config: Path = typer.Option(..., "--config", "-c", help="Robot config (configs/cbha.toml format)."),
         out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; must be empty)."),
         mode: str = typer.Option("trajectory", "--mode", help=f"Inputs: {' | '.join(MODES)}."),
+        scene: str = typer.Option("arm", "--scene", help=(
+            "arm (one CBHA) | chain (thesis 5.4: two CBHA arms holding a rope; trajectory "
+            "mode, default 100 frames; writes chain.toml for `phshape chain`).")),
         frames: int | None = typer.Option(None, "--frames", "-n", min=1,
                                           help=f"Number of frames (default: {defaults})."),
         mass_g: float = typer.Option(0.0, "--mass-g", min=0.0, help="Tip payload, g."),
@@ -48,6 +51,12 @@ def register(app: typer.Typer) -> None:
 
         if mode not in MODES:
             fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}", ExitStatus.USAGE)
+        if scene not in ("arm", "chain"):
+            fail(f"--scene must be arm or chain, got {scene!r}", ExitStatus.USAGE)
+        if scene == "chain":
+            _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion,
+                            sim_config, overwrite, traceback)
+            return
 
         def work():
             settings = SimulatorSettings.from_toml(config, sim_config)
@@ -76,3 +85,32 @@ def register(app: typer.Typer) -> None:
                    + (f", {bad} frames did not converge" if bad else "") + ")")
         if bad:
             raise typer.Exit(int(ExitStatus.PARTIAL))
+
+
+def _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion, sim_config,
+                    overwrite, traceback) -> None:
+    """``phshape simulate --scene chain``: the two-arm-rope closed loop (phshape.sim.chain)."""
+    from phshape.sim.cbha import SimulatorSettings
+    from phshape.sim.chain import simulate_chain, write_chain_take
+
+    if mode != "trajectory":
+        fail("--scene chain supports --mode trajectory only.", ExitStatus.USAGE)
+    if mass_g:
+        fail("--scene chain has no payload (the rope is the load); drop --mass-g.", ExitStatus.USAGE)
+
+    def work():
+        from phshape.io.outputs import check_output_dir
+
+        settings = SimulatorSettings.from_toml(config, sim_config)
+        check_output_dir(out, overwrite)
+        take = simulate_chain(settings, frames or 100, seed=seed, noise_mm=noise_mm,
+                              occlusion=occlusion)
+        write_chain_take(take, out, overwrite=overwrite)
+        return take
+
+    take = run_command(work, traceback=traceback)
+    bad = int((~take.success).sum())
+    typer.echo(f"wrote {out} ({take.n_frames} frames, scene chain: two arms and a rope"
+               + (f", {bad} frames did not converge" if bad else "") + ")")
+    if bad:
+        raise typer.Exit(int(ExitStatus.PARTIAL))
