@@ -11,6 +11,12 @@ phshape.io            Motive CSV and phshape Parquet readers/writers, run folder
 phshape.config        robot/take configuration (TOML)
 phshape.poses         capture + config -> per-frame boundary conditions in the base frame
 phshape.sim           rod-mechanics simulator that makes sample takes
+phshape.metrics       marker-distance errors and their summaries (thesis Tables 3.3, 3.5)
+phshape.calibration   junction-point calibration (thesis 3.8) and its learned mappings
+phshape.nn            small feed-forward networks (Levenberg-Marquardt, JSON storage)
+phshape.loadmodel     loaded tip pose from the free-load pose and the mass (thesis 4.3)
+phshape.chain         multi-link chains with C1/C0 joints (thesis ch. 5)
+phshape.report        Markdown + self-contained HTML reports
 phshape.pipeline      use cases behind the CLI commands
 
 Conventions: lengths in millimetres, angles in radians inside the library; arrays are batch
