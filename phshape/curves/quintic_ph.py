@@ -14,13 +14,20 @@ The curve depends on the two free angles ``(phi0, phi2)`` (a torus); they are re
 standard frame. The preimage (``A0, A1, A2``) is rotated back to the original frame (``u = i``
 there too). Selections:
 
-``min-energy``  global minimum of the chosen energy over the torus: the best point of a
-                coarse ``GRID x GRID`` grid (``GRID_NODES``-point rule) and the CC choice as
-                seeds, then a vectorised modified-Newton trust-region iteration (7-point
-                finite-difference gradient and Hessian, eigenvalues floored) on both seeds for
-                all frames at once (``SEARCH_NODES``-point rule); the winner's energy is
-                re-evaluated with 64 nodes and compared with CC's, and CC is kept when it is
-                lower, so the result is never above CC.
+``min-energy``  global minimum of the chosen energy over the torus. Bending energy
+                (``_min_energy_bending``): a coarse ``GRID x GRID`` grid (``GRID_NODES``-point
+                rule, evaluated through the (alpha, beta) structure of the preimage) and the CC
+                choice as seeds; a vectorised trust-region Newton iteration with the exact
+                gradient and Hessian (``_bending_jets``, ``BENDING_SEARCH_NODES``-point rule)
+                from CC, and from the best grid point unless it lies next to the minimum found
+                from CC; frames with a peaked integrand (search energy off by more than
+                ``QUAD_CHECK`` from the ``POLISH_NODES`` rule) repeat the search with more nodes
+                and more grid seeds; the winner is polished with the ``POLISH_NODES``-point rule
+                to a Newton step below ``POLISH_TOL`` (so the angles are smooth functions of the
+                data). Total energy: the same grid-plus-CC seeds refined by a modified Newton
+                iteration with 7-point finite differences (``SEARCH_NODES``-point rule). In both
+                cases the winner's energy is re-evaluated with 64 nodes and compared with CC's,
+                and CC is kept when it is lower, so the result is never above CC.
 ``cc``          the closed-form near-optimal choice of [1] eqs. (87)-(88) with the factor-2
                 correction of ``w_h`` (PH_MATH §2.4), then the HC rule for ``alpha``.
 ``zero``        ``phi0 = phi2 = 0`` in standard form (STD-ZERO; rotation invariant).
@@ -51,12 +58,26 @@ TWO_PI = 2.0 * np.pi
 GRID = 8           # coarse grid GRID x GRID over (phi0, phi2)
 GRID_NODES = 6     # Gauss-Legendre nodes on the coarse grid
 SEARCH_NODES = 12  # Gauss-Legendre nodes during the Newton refinement
-POLISH_ITERS = 0   # extra Newton iterations with FINAL_NODES on the winner
+FD_POLISH_ITERS = 0  # extra finite-difference Newton iterations with FINAL_NODES (total energy)
 N_SEEDS = 2        # 1: refine only the better of (grid best, CC); 2: refine both
 FINAL_NODES = 64   # nodes for the reported energies
-NEWTON_ITERS = 8
+NEWTON_ITERS = 8   # finite-difference Newton iterations (total energy)
+# bending energy: Newton with exact gradient and Hessian (``_bending_jets``)
+BENDING_SEARCH_NODES = 8   # Gauss-Legendre nodes of the search
+SEARCH_ITERS = 12          # iteration cap of the search (per pair; converged pairs drop out)
+SEARCH_TOL = 1e-4          # search stops after an accepted Newton step shorter than this (rad)
+POLISH_NODES = 20          # nodes of the final polish of the winner
+POLISH_ITERS = 10          # iteration cap of the polish
+QUAD_CHECK = 1e-4          # search energy vs POLISH_NODES energy: redo the search more accurately
+ACCURATE_SEARCH_NODES = 20  # nodes of the repeated search (and grid below) for such frames
+ACCURATE_GRID_NODES = 12
+ACCURATE_GRID_SEEDS = 4    # best grid points refined (besides CC) in the repeated search
+POLISH_TOL = 1e-12         # polish stops after an accepted Newton step shorter than this (rad)
+SAME_BASIN = 0.75          # grid best within this many grid spacings of the CC minimum: same basin
 FD_STEP = 1e-4
-CHUNK = 512        # frames per block (keeps temporaries in cache)
+CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
+FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
+GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 
 
 def _rot_i(a, phi):
@@ -255,6 +276,10 @@ class _Problem:
         self.q0 = tuple(self.a0[..., k] for k in range(4))
         self.q2 = tuple(self.a2[..., k] for k in range(4))
         self.cq = tuple(self.c[..., k] for k in range(3))
+        # component-first copies for the analytic search
+        self.q0c = np.ascontiguousarray(self.a0[:, 0].T)
+        self.q2c = np.ascontiguousarray(self.a2[:, 0].T)
+        self.cc = np.ascontiguousarray(self.c[:, 0].T)
         self.lmin = lmin[:, None]
         self.lmax = lmax[:, None]
         self.bounded = bool(np.any(np.isfinite(lmin)) or np.any(np.isfinite(lmax)))
@@ -267,6 +292,8 @@ class _Problem:
             setattr(new, name, getattr(self, name)[idx])
         for name in ("q0", "q2", "cq"):
             setattr(new, name, tuple(v[idx] for v in getattr(self, name)))
+        for name in ("q0c", "q2c", "cc"):
+            setattr(new, name, getattr(self, name)[:, idx])
         return new
 
     def preimage(self, phi0, phi2):
@@ -510,8 +537,516 @@ def _boundary_search(prob, n_beta=256, n_alpha=24, n_iter=6):
     return a - b / 2, a + b / 2, ef[rows, k]
 
 
+# -- analytic search for the bending energy ----------------------------------------------------
+# Quaternions below are stored component-first, shape (4, ...), so that every component is a
+# contiguous array. Jets are [f, f_0, f_2, f_00, f_02, f_22] (derivatives in phi0, phi2).
+
+def _cm(x, y):
+    """``conj(x) y`` for component-first quaternions."""
+    x0, x1, x2, x3 = x
+    y0, y1, y2, y3 = y
+    return np.stack([x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3,
+                     x0 * y1 - x1 * y0 - x2 * y3 + x3 * y2,
+                     x0 * y2 + x1 * y3 - x2 * y0 - x3 * y1,
+                     x0 * y3 - x1 * y2 + x2 * y1 - x3 * y0])
+
+
+def _muli(a):
+    """``a i`` (component-first)."""
+    return np.stack([-a[1], a[0], a[3], -a[2]])
+
+
+def _rot_c(q, phi):
+    """``q exp(phi i)`` (component-first q, angles phi broadcast against q[0])."""
+    c, s = np.cos(phi), np.sin(phi)
+    return np.stack([q[0] * c - q[1] * s, q[0] * s + q[1] * c,
+                     q[2] * c + q[3] * s, q[3] * c - q[2] * s])
+
+
+def _sym_c(a, b):
+    """``vect(a i b* + b i a*)`` (component-first) -> (3, ...)."""
+    x0, x1, x2, x3 = -a[1], a[0], a[3], -a[2]
+    y0, y1, y2, y3 = -b[1], b[0], b[3], -b[2]
+    b0, b1, b2, b3 = b
+    e0, e1, e2, e3 = a
+    return np.stack([
+        (-x0 * b1 + x1 * b0 - x2 * b3 + x3 * b2) + (-y0 * e1 + y1 * e0 - y2 * e3 + y3 * e2),
+        (-x0 * b2 + x1 * b3 + x2 * b0 - x3 * b1) + (-y0 * e2 + y1 * e3 + y2 * e0 - y3 * e1),
+        (-x0 * b3 - x1 * b2 + x2 * b1 + x3 * b0) + (-y0 * e3 - y1 * e2 + y2 * e1 + y3 * e0)])
+
+
+def _hopf_c(d):
+    """``B = sqrt|d| n_d`` (phi1 = 0) component-first, and |d|; same formula as ``_fast_bending``."""
+    dx, dy, dz = d
+    nd = np.sqrt(dx * dx + dy * dy + dz * dz)
+    npx = np.where(dx >= 0.0, nd + dx, (dy * dy + dz * dz) / np.where(dx >= 0.0, 1.0, nd - dx))
+    sb = np.sqrt(0.5 * npx)
+    inv = 0.5 / sb
+    return np.stack([np.zeros_like(sb), sb, dy * inv, dz * inv]), nd
+
+
+def _hopf_jets(d, d1, d2):
+    """``B = hopf(d)`` (phi1 = 0) with its first two derivatives along ``d(t)``, and ``|d|``.
+
+    d, d1, d2 : (3, ...) value, first and second derivative of d. ``|d| + d_x`` is evaluated as
+    ``(d_y^2 + d_z^2)/(|d| - d_x)`` when ``d_x < 0`` (no cancellation), derivatives included.
+    """
+    dx, dy, dz = d
+    nd = np.sqrt(dx * dx + dy * dy + dz * dz)
+    nd1 = (dx * d1[0] + dy * d1[1] + dz * d1[2]) / nd
+    nd2 = (d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+           + dx * d2[0] + dy * d2[1] + dz * d2[2] - nd1 * nd1) / nd
+    neg = dx < 0.0
+    pp = dy * dy + dz * dz
+    pp1 = 2.0 * (dy * d1[1] + dz * d1[2])
+    pp2 = 2.0 * (d1[1] * d1[1] + d1[2] * d1[2] + dy * d2[1] + dz * d2[2])
+    qq = np.where(neg, nd - dx, 1.0)
+    qq1 = nd1 - d1[0]
+    qq2 = nd2 - d2[0]
+    rq = pp / qq
+    rq1 = (pp1 - rq * qq1) / qq
+    rq2 = (pp2 - 2.0 * rq1 * qq1 - rq * qq2) / qq
+    r = np.where(neg, rq, nd + dx)          # 2 sb^2
+    r1 = np.where(neg, rq1, nd1 + d1[0])
+    r2 = np.where(neg, rq2, nd2 + d2[0])
+    sb = np.sqrt(0.5 * r)
+    sb1 = 0.25 * r1 / sb
+    sb2 = (0.5 * r2 - 2.0 * sb1 * sb1) / (2.0 * sb)
+    u = 0.5 / sb
+    u1 = -u * sb1 / sb
+    u2 = u * (2.0 * sb1 * sb1 / (sb * sb) - sb2 / sb)
+    zero = np.zeros_like(sb)
+    b = np.stack([zero, sb, dy * u, dz * u])
+    b1 = np.stack([zero, sb1, d1[1] * u + dy * u1, d1[2] * u + dz * u1])
+    b2 = np.stack([zero, sb2, d2[1] * u + 2.0 * d1[1] * u1 + dy * u2,
+                   d2[2] * u + 2.0 * d1[2] * u1 + dz * u2])
+    return b, b1, b2, nd, nd1, nd2
+
+
+class _JetRule:
+    """Gauss-Legendre rule laid out for :func:`_bending_jets` (node-major)."""
+
+    def __init__(self, n):
+        r = _rule(n)
+        self.bsT = np.ascontiguousarray(r.bs.T)  # (nt, 5)
+        self.bwT = np.ascontiguousarray(r.bw.T)  # (nt, 3)
+        self.w4 = 4.0 * r.w
+        self.n = n
+
+
+_JET_RULES: dict[int, _JetRule] = {}
+
+
+def _jet_rule(n):
+    if n not in _JET_RULES:
+        _JET_RULES[n] = _JetRule(n)
+    return _JET_RULES[n]
+
+
+def _bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
+    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
+
+    q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
+    phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point
+    Gauss-Legendre rule, the same quadrature as ``_fast_bending``) and the arc length (N,).
+
+    A0 depends on phi0 only (d/dphi0 A0 = A0 i), A2 on phi2 only, B on beta = phi2 - phi0 only
+    (through d(beta), d' = 5 sym(A0, A2 i), d'' = -5 sym(A0, A2)), A1 = B/4 - 3(A0 + A2)/4. The
+    coefficients of sigma and of w = vect(A* A') are bilinear in (A0, B, A2), so their jets follow
+    from the seven products conj(X) Y below by the product rule.
+    """
+    jr = _jet_rule(n_nodes)
+    a0 = _rot_c(q0, phi0)
+    a2 = _rot_c(q2, phi2)
+    sym = _sym_c(a0, a2)
+    d = c + 5.0 * sym
+    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * _sym_c(a0, _muli(a2)), -5.0 * sym)
+    p = _cm(a0, a2)
+    u, u1, u2 = _cm(a0, b), _cm(a0, b1), _cm(a0, b2)
+    w, w1, w2 = _cm(b, a2), _cm(b1, a2), _cm(b2, a2)
+    shp = phi0.shape
+    # (dot, j, k) of conj(X) Y for X, Y in {x, x i}: from P = conj(x) y,
+    # conj(x i) y = -i P, conj(x) y i = P i, conj(x i) y i = -i P i.
+    t = lambda q: q[[0, 2, 3]]  # noqa: E731
+    ti = lambda q: np.stack([q[1], q[3], -q[2]])  # noqa: E731
+    to = lambda q: np.stack([-q[1], q[3], -q[2]])  # noqa: E731
+    p02 = np.empty((6, 3) + shp)     # jets of F(A0, A2)
+    p02[0] = t(p)
+    p02[1] = ti(p)
+    p02[2] = to(p)
+    p02[3] = -p02[0]
+    p02[4] = np.stack([p[0], -p[2], -p[3]])
+    p02[5] = p02[3]
+    tu1, tu2, tiu1 = t(u1), t(u2), ti(u1)
+    p0b = np.empty((6, 3) + shp)     # jets of F(A0, B), B' = (-b1, b1), B'' = (b2, -b2, b2)
+    p0b[0] = t(u)
+    p0b[1] = ti(u) - tu1
+    p0b[2] = tu1
+    p0b[3] = tu2 - p0b[0] - 2.0 * tiu1
+    p0b[4] = tiu1 - tu2
+    p0b[5] = tu2
+    tw1, tw2, tow1 = t(w1), t(w2), to(w1)
+    pb2 = np.empty((6, 3) + shp)     # jets of F(B, A2)
+    pb2[0] = t(w)
+    pb2[1] = -tw1
+    pb2[2] = tw1 + to(w)
+    pb2[3] = tw2
+    pb2[4] = -tw2 - tow1
+    pb2[5] = tw2 + 2.0 * tow1 - pb2[0]
+    d02, d0b, db2 = p02[:, 0], p0b[:, 0], pb2[:, 0]
+    sig = np.zeros((6, 5) + shp)     # sigma Bernstein coefficients ([1] eq. 24)
+    sig[0, 0] = ndi
+    sig[0, 4] = ndf
+    sig[:, 1] = 0.25 * d0b - 0.75 * d02
+    sig[0, 1] -= 0.75 * ndi
+    sig[:, 3] = 0.25 * db2 - 0.75 * d02
+    sig[0, 3] -= 0.75 * ndf
+    a11 = 1.125 * d02 - 0.375 * (d0b + db2)           # |A1|^2
+    a11[0] += nd / 16.0 + 0.5625 * (ndi + ndf)
+    a11[1] -= nd1 / 16.0
+    a11[2] += nd1 / 16.0
+    a11[3] += nd2 / 16.0
+    a11[4] -= nd2 / 16.0
+    a11[5] += nd2 / 16.0
+    sig[:, 2] = (2.0 * d02 + 4.0 * a11) / 6.0
+    mj = np.empty((6, 3) + shp)      # (j, k) of M01, M02, M12 = vect(Ai* Aj)
+    mk = np.empty((6, 3) + shp)
+    mj[:, 1], mk[:, 1] = p02[:, 1], p02[:, 2]
+    mj[:, 0] = 0.25 * p0b[:, 1] - 0.75 * p02[:, 1]
+    mk[:, 0] = 0.25 * p0b[:, 2] - 0.75 * p02[:, 2]
+    mj[:, 2] = 0.25 * pb2[:, 1] - 0.75 * p02[:, 1]
+    mk[:, 2] = 0.25 * pb2[:, 2] - 0.75 * p02[:, 2]
+    s = jr.bsT @ sig.reshape(6, 5, -1)   # (6, nt, N)
+    wj = jr.bwT @ mj.reshape(6, 3, -1)
+    wk = jr.bwT @ mk.reshape(6, 3, -1)
+    j0, ja, jb, jaa, jab, jbb = wj
+    k0, ka, kb, kaa, kab, kbb = wk
+    nv = j0 * j0 + k0 * k0
+    na = 2.0 * (j0 * ja + k0 * ka)
+    nb = 2.0 * (j0 * jb + k0 * kb)
+    naa = 2.0 * (ja * ja + j0 * jaa + ka * ka + k0 * kaa)
+    nab = 2.0 * (ja * jb + j0 * jab + ka * kb + k0 * kab)
+    nbb = 2.0 * (jb * jb + j0 * jbb + kb * kb + k0 * kbb)
+    inv = 1.0 / s[0]
+    g = inv * inv * inv
+    pa, pb = s[1] * inv, s[2] * inv
+    w4 = jr.w4
+    out = np.empty((6, s.shape[2]))
+    nvg = nv * g
+    out[0] = w4 @ nvg
+    out[1] = w4 @ ((na - 3.0 * nv * pa) * g)
+    out[2] = w4 @ ((nb - 3.0 * nv * pb) * g)
+    out[3] = w4 @ ((naa - 6.0 * na * pa) * g + 3.0 * nvg * (4.0 * pa * pa - s[3] * inv))
+    out[4] = w4 @ ((nab - 3.0 * (na * pb + nb * pa)) * g
+                   + 3.0 * nvg * (4.0 * pa * pb - s[4] * inv))
+    out[5] = w4 @ ((nbb - 6.0 * nb * pb) * g + 3.0 * nvg * (4.0 * pb * pb - s[5] * inv))
+    length = (15.0 * (ndi + ndf) + nd - 10.0 * p[0]) / 120.0
+    return out.reshape((6,) + shp), length
+
+
+def _newton_step(jet, radius):
+    """Modified Newton step from jets (|eigenvalues|, floored) clipped to the trust radius.
+
+    Returns the step (p0, p2), its length, and whether it is a plain Newton step (convex, inside
+    the trust region).
+    """
+    g1, g2, h11, h12, h22 = jet[1], jet[2], jet[3], jet[4], jet[5]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        m = 0.5 * (h11 + h22)
+        r = np.hypot(0.5 * (h11 - h22), h12)
+        lam1, lam2 = m + r, m - r
+        va0, va1 = h12, lam1 - h11
+        vb0, vb1 = lam1 - h22, h12
+        na, nb = np.hypot(va0, va1), np.hypot(vb0, vb1)
+        usea = na >= nb
+        v0 = np.where(usea, va0 / na, vb0 / nb)
+        v1 = np.where(usea, va1 / na, vb1 / nb)
+        bad = ~(np.isfinite(v0) & np.isfinite(v1))
+        v0 = np.where(bad, 1.0, v0)
+        v1 = np.where(bad, 0.0, v1)
+        floor = 1e-8 * np.maximum(np.abs(lam1), np.abs(lam2)) + 1e-300
+        c1 = -(g1 * v0 + g2 * v1) / np.maximum(np.abs(lam1), floor)
+        c2 = -(g2 * v0 - g1 * v1) / np.maximum(np.abs(lam2), floor)
+        p1 = c1 * v0 - c2 * v1
+        p2 = c1 * v1 + c2 * v0
+        norm = np.hypot(p1, p2)
+        inside = norm <= radius
+        scale = np.where(inside, 1.0, radius / norm)
+        p1, p2 = p1 * scale, p2 * scale
+        ok = np.isfinite(p1) & np.isfinite(p2)
+        p1, p2 = np.where(ok, p1, 0.0), np.where(ok, p2, 0.0)
+        newton = (lam2 > 0.0) & inside & ok
+    return p1, p2, np.where(ok, np.minimum(norm, radius), 0.0), newton
+
+
+class _Pairs:
+    """Component-first data of independent (frame, seed) pairs for the analytic Newton."""
+
+    def __init__(self, prob, idx):
+        self.q0 = prob.q0c[:, idx]
+        self.q2 = prob.q2c[:, idx]
+        self.c = prob.cc[:, idx]
+        self.ndi = prob.ndi[idx, 0]
+        self.ndf = prob.ndf[idx, 0]
+        self.bounded = prob.bounded
+        self.lmin = prob.lmin[idx, 0]
+        self.lmax = prob.lmax[idx, 0]
+
+    def jets(self, phi0, phi2, n_nodes, sel=None):
+        if sel is None:
+            q0, q2, c, ndi, ndf, lmin, lmax = (self.q0, self.q2, self.c, self.ndi, self.ndf,
+                                               self.lmin, self.lmax)
+        else:
+            q0, q2, c = self.q0[:, sel], self.q2[:, sel], self.c[:, sel]
+            ndi, ndf, lmin, lmax = self.ndi[sel], self.ndf[sel], self.lmin[sel], self.lmax[sel]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            jet, ln = _bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+            ok = np.isfinite(jet[0])
+            if self.bounded:
+                slack = 1e-12 * ln
+                ok &= (ln >= lmin - slack) & (ln <= lmax + slack)
+        jet[0] = np.where(ok, jet[0], np.inf)
+        return jet
+
+
+def _newton_jets(pairs, phi0, phi2, n_nodes, n_iter, tol, radius=0.5, jet=None):
+    """Vectorised trust-region Newton with exact derivatives, one row per independent pair.
+
+    A pair is done once its plain Newton step is shorter than ``tol``: that step is taken
+    without a further evaluation (the error after it is ~tol^2, quadratic convergence), so the
+    returned jets are those of the last evaluated point. A pair whose trust region has
+    collapsed is done too. Returns the angles and the jets.
+    """
+    phi0 = np.array(phi0, dtype=float)
+    phi2 = np.array(phi2, dtype=float)
+    n = phi0.shape[0]
+    if jet is None:
+        jet = pairs.jets(phi0, phi2, n_nodes)
+    radius = np.full(n, radius)
+    active = np.arange(n)
+    for _ in range(n_iter):
+        if active.size == 0:
+            break
+        ja = jet[:, active]
+        ra = radius[active]
+        p1, p2, norm, newton = _newton_step(ja, ra)
+        y0, y2 = phi0[active] + p1, phi2[active] + p2
+        # a plain Newton step shorter than tol is taken without checking (quadratic
+        # convergence: the error after it is ~tol^2), and the pair is done
+        last = newton & (norm <= tol)
+        if np.any(last):
+            il = active[last]
+            phi0[il], phi2[il] = y0[last], y2[last]
+            keep = ~last
+            active, ja, ra = active[keep], ja[:, keep], ra[keep]
+            y0, y2, norm, newton = y0[keep], y2[keep], norm[keep], newton[keep]
+            if active.size == 0:
+                break
+        jn = pairs.jets(y0, y2, n_nodes, None if active.size == n else active)
+        fa, fn = ja[0], jn[0]
+        with np.errstate(invalid="ignore"):
+            # near the minimum the energy change is below rounding: take the Newton step anyway
+            acc = (fn < fa) | (newton & (norm < 1e-6) & (fn <= fa + 1e-13 * np.abs(fa)))
+        acc &= np.isfinite(fn)
+        ia = active[acc]
+        phi0[ia], phi2[ia] = y0[acc], y2[acc]
+        jet[:, ia] = jn[:, acc]
+        radius[active] = np.where(acc, np.minimum(np.maximum(ra, 2.0 * norm), 1.0), 0.25 * ra)
+        done = (~acc & (ra < 1e-12)) | ~np.isfinite(fa)
+        active = active[~done]
+    return phi0, phi2, jet
+
+
+def _grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES):
+    """Bending energy on a coarse grid of the torus, using its structure in (alpha, beta).
+
+    With alpha = (phi0 + phi2)/2, beta = phi2 - phi0 and the gauge factor exp(-alpha i), the
+    preimage is A0 = q0 exp(-beta/2 i), A2 = q2 exp(beta/2 i), A1 = B exp(-alpha i)/4 - 3(A0+A2)/4
+    with B = B(beta): at fixed beta, sigma(t) and w(t) are affine in (cos alpha, sin alpha), so
+    B is solved once per beta and every alpha costs a few operations per node. The square
+    [0, 2 pi)^2 in (alpha, beta) is a fundamental domain of the (phi0, phi2) torus. Arrays are
+    laid out frames-last so that every elementwise loop runs over the frames.
+    Returns phi0, phi2, E (n, n_beta * n_alpha); E = inf outside the length bounds.
+    """
+    r = _rule(n_nodes)
+    n = prob.di.shape[0]
+    beta = np.arange(n_beta) * (TWO_PI / n_beta)                              # (K,)
+    alpha = (np.arange(n_alpha)[None, :] + 0.5 + 0.5 * (np.arange(n_beta)[:, None] % 2)) * (
+        TWO_PI / n_alpha)                                                      # (K, M)
+    a0 = _rot_c(prob.q0c[:, None, :], -0.5 * beta[:, None])                   # (4, K, n)
+    a2 = _rot_c(prob.q2c[:, None, :], 0.5 * beta[:, None])
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        b, nd = _hopf_c(prob.cc[:, None, :] + 5.0 * _sym_c(a0, a2))
+        p = _cm(a0, a2)
+        u = _cm(a0, b)
+        w = _cm(b, a2)
+        ndi, ndf = prob.ndi[:, 0], prob.ndf[:, 0]                              # (n,)
+        p0 = p[0]                                                              # (K, n)
+        zero = np.zeros_like(p0)
+        bsT = r.bs.T                                                           # (nt, 5)
+        bwT = r.bw.T                                                           # (nt, 3)
+        # sigma(t) = s0 + cos(alpha) sc + sin(alpha) ss, each (K, nt, n)
+        s0 = bsT @ np.stack([ndi + zero, -0.75 * (ndi + p0),
+                             (2.0 * p0 + 4.0 * (nd / 16.0 + 0.5625 * (ndi + ndf + 2.0 * p0)))
+                             / 6.0, -0.75 * (p0 + ndf), ndf + zero], axis=1)
+        sc = bsT[:, 1:4] @ np.stack([0.25 * u[0], -0.25 * (u[0] + w[0]), 0.25 * w[0]], axis=1)
+        ss = bsT[:, 1:4] @ np.stack([0.25 * u[1], -0.25 * (u[1] - w[1]), -0.25 * w[1]], axis=1)
+        # w = (wj, wk): wj = wj0 + C wc + S ws, wk = wk0 - C ws + S wc
+        lin = (r.bw[1] - 0.75 * (r.bw[0] + r.bw[2]))[:, None]                 # (nt, 1)
+        wj0 = p[2][:, None, :] * lin
+        wk0 = p[3][:, None, :] * lin
+        wc = 0.25 * (bwT[:, 0:1] * u[2][:, None, :] + bwT[:, 2:3] * w[2][:, None, :])
+        ws = -0.25 * (bwT[:, 0:1] * u[3][:, None, :] + bwT[:, 2:3] * w[3][:, None, :])
+        n0 = wj0 * wj0 + wk0 * wk0 + wc * wc + ws * ws
+        nc = 2.0 * (wj0 * wc - wk0 * ws)
+        ns = 2.0 * (wj0 * ws + wk0 * wc)
+        ca = np.cos(alpha)[:, :, None, None]
+        sa = np.sin(alpha)[:, :, None, None]
+        sig = ca * sc[:, None]                                                 # (K, M, nt, n)
+        sig += s0[:, None]
+        sig += sa * ss[:, None]
+        num = ca * nc[:, None]
+        num += n0[:, None]
+        num += sa * ns[:, None]
+        den = sig * sig
+        den *= sig
+        num /= den
+        e = np.einsum("t,kmtn->nkm", 4.0 * r.w, num)                           # (n, K, M)
+        e = np.where(np.isnan(e), np.inf, e)
+        if prob.bounded:
+            ln = ((15.0 * (ndi + ndf) + nd - 10.0 * p0) / 120.0).T                # (n, K)
+            slack = 1e-12 * ln
+            ok = (ln >= prob.lmin - slack) & (ln <= prob.lmax + slack)
+            e = np.where(ok[:, :, None], e, np.inf)
+    bb = np.broadcast_to(beta[:, None], alpha.shape)
+    phi0 = np.broadcast_to((alpha - 0.5 * bb).ravel(), (n, alpha.size))
+    phi2 = np.broadcast_to((alpha + 0.5 * bb).ravel(), (n, alpha.size))
+    return phi0, phi2, e.reshape(n, -1)
+
+
+def _torus_dist(a0, a2, b0, b2):
+    d0 = np.mod(a0 - b0 + np.pi, TWO_PI) - np.pi
+    d2 = np.mod(a2 - b2 + np.pi, TWO_PI) - np.pi
+    return np.hypot(d0, d2)
+
+
+def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
+    """Steps 1-3 of :func:`_min_energy_bending`: returns the angles, their search energies and
+    the CC angles. With ``n_grid_seeds > 1`` the best ``n_grid_seeds`` grid points are all
+    refined (no same-basin shortcut)."""
+    n = prob.di.shape[0]
+    rows = np.arange(n)
+    if n > GRID_BLOCK:
+        parts = [_grid_bending(prob.subset(np.arange(lo, min(n, lo + GRID_BLOCK))),
+                               n_nodes=grid_nodes) for lo in range(0, n, GRID_BLOCK)]
+        g0 = np.concatenate([q[0] for q in parts])
+        g2 = np.concatenate([q[1] for q in parts])
+        e_grid = np.concatenate([q[2] for q in parts])
+    else:
+        g0, g2, e_grid = _grid_bending(prob, n_nodes=grid_nodes)
+    best = np.argmin(e_grid, axis=1)
+    gb0, gb2 = g0[rows, best], g2[rows, best]
+    cc0, cc2 = prob.cc_angles()
+    if prob.bounded:
+        beta = gb2 - gb0
+        alpha = prob.hc_alpha(beta)
+        s0, s2 = alpha - beta / 2, alpha + beta / 2
+    else:
+        s0, s2 = cc0, cc2
+    x0, x2, jet = _newton_jets(_Pairs(prob, rows), s0, s2, search_nodes, SEARCH_ITERS,
+                               SEARCH_TOL)
+    f = jet[0]
+    if n_grid_seeds > 1:
+        top = np.argsort(e_grid, axis=1)[:, :n_grid_seeds]
+        idx = np.repeat(rows, n_grid_seeds)
+        sel = top.ravel()
+        z0, z2 = g0[idx, sel], g2[idx, sel]
+        ok = np.isfinite(e_grid[idx, sel])
+        idx, z0, z2 = idx[ok], z0[ok], z2[ok]
+    else:
+        need = (~(_torus_dist(x0, x2, gb0, gb2) <= SAME_BASIN * TWO_PI / GRID)
+                | ~np.isfinite(f) | prob.bounded)
+        idx = np.nonzero(need & np.isfinite(e_grid[rows, best]))[0]
+        z0, z2 = gb0[idx], gb2[idx]
+    if idx.size:
+        y0, y2, jy = _newton_jets(_Pairs(prob, idx), z0, z2, search_nodes, SEARCH_ITERS,
+                                  SEARCH_TOL)
+        for s_ in range(max(1, n_grid_seeds)):
+            # one seed per frame at a time (idx is frame-major, frames may repeat)
+            first = np.ones(idx.size, dtype=bool) if n_grid_seeds == 1 else (
+                np.arange(idx.size) == np.searchsorted(idx, idx) + s_)
+            fy = np.where(first, jy[0], np.inf)
+            better = fy < f[idx]
+            k = idx[better]
+            x0[k], x2[k], f[k] = y0[better], y2[better], fy[better]
+    return x0, x2, f, cc0, cc2
+
+
+def _min_energy_bending(prob):
+    """Global minimum of the bending energy for a block of frames (analytic derivatives).
+
+    1. coarse grid (``_grid_bending``, ``GRID_NODES`` rule) and the CC choice (HC alpha at the
+       best grid beta when length bounds are given);
+    2. Newton from that seed (``BENDING_SEARCH_NODES`` rule, exact gradient and Hessian);
+    3. Newton from the best grid point too, for every frame whose best grid point is not next to
+       the minimum found in 2 (farther than ``SAME_BASIN`` grid spacings; always when bounded);
+       the lower of the two wins;
+    4. frames whose search energy is off by more than ``QUAD_CHECK`` (relative) from the
+       ``POLISH_NODES`` rule (peaked integrands: very unequal end speeds) repeat 1-3 with the
+       ``ACCURATE_SEARCH_NODES`` / ``ACCURATE_GRID_NODES`` rules, refining the best
+       ``ACCURATE_GRID_SEEDS`` grid points;
+    5. the winner is polished with the ``POLISH_NODES`` rule until the Newton step is below
+       ``POLISH_TOL``; the result is compared with CC at ``FINAL_NODES`` as before.
+    """
+    n = prob.di.shape[0]
+    rows = np.arange(n)
+    x0, x2, f, cc0, cc2 = _search_bending(prob, BENDING_SEARCH_NODES, GRID_NODES)
+    pairs = _Pairs(prob, rows)
+    jet = pairs.jets(x0, x2, POLISH_NODES)
+    with np.errstate(invalid="ignore"):
+        redo = ~(np.abs(jet[0] - f) <= QUAD_CHECK * np.abs(jet[0]))
+    idx = np.nonzero(redo)[0]
+    if idx.size:
+        y0, y2, _, _, _ = _search_bending(prob.subset(idx), ACCURATE_SEARCH_NODES,
+                                          ACCURATE_GRID_NODES, ACCURATE_GRID_SEEDS)
+        x0[idx], x2[idx] = y0, y2
+        jet[:, idx] = pairs.jets(y0, y2, POLISH_NODES, idx)
+    x0, x2, jet = _newton_jets(pairs, x0, x2, POLISH_NODES, POLISH_ITERS, POLISH_TOL, jet=jet)
+    fw = prob(x0[:, None], x2[:, None], FINAL_NODES)
+    return _finish(prob, x0, x2, fw[:, 0], cc0, cc2)
+
+
+def _finish(prob, phi0, phi2, e_best, cc0, cc2):
+    """Bounds (boundary search) or the never-worse-than-CC rule, then wrap the angles."""
+    if prob.bounded:
+        # a bound-active optimum lies on L(beta) = bound; compare with the interior result
+        b0, b2, eb = _boundary_search(prob)
+        use_b = eb < e_best
+        phi0 = np.where(use_b, b0, phi0)
+        phi2 = np.where(use_b, b2, phi2)
+        e_best = np.where(use_b, eb, e_best)
+        # the boundary point itself must respect the other bound
+        ln = prob.length(phi0[:, None], phi2[:, None])[:, 0]
+        e_best = np.where((ln >= prob.lmin[:, 0] - 1e-9 * ln)
+                          & (ln <= prob.lmax[:, 0] + 1e-9 * ln), e_best, np.inf)
+    else:
+        # never worse than CC
+        e_cc = prob(cc0[:, None], cc2[:, None], FINAL_NODES)[:, 0]
+        use_cc = e_cc < e_best
+        phi0 = np.where(use_cc, cc0, phi0)
+        phi2 = np.where(use_cc, cc2, phi2)
+    feasible = np.isfinite(e_best)
+    return np.mod(phi0, TWO_PI), np.mod(phi2, TWO_PI), feasible
+
+
 def _min_energy(prob, n_iter=NEWTON_ITERS):
-    """Global search over the torus for a block of frames; returns phi0, phi2 (n,)."""
+    """Global search over the torus for a block of frames; returns phi0, phi2 (n,), feasible.
+
+    The bending energy uses the analytic search (``_min_energy_bending``); the total energy the
+    finite-difference one below.
+    """
+    if prob.energy == "bending":
+        return _min_energy_bending(prob)
     n = prob.di.shape[0]
     g = (np.arange(GRID) + 0.5) * (TWO_PI / GRID)
     p0, p2 = np.meshgrid(g, g, indexing="ij")
@@ -541,30 +1076,12 @@ def _min_energy(prob, n_iter=NEWTON_ITERS):
     x, fx = xp.reshape(n, ns, 2), fp.reshape(n, ns)
     win = np.argmin(fx, axis=1)
     xw = x[rows, win][:, None, :]
-    if POLISH_ITERS:
-        xw, _ = _newton(prob, xw, FINAL_NODES, POLISH_ITERS)
+    if FD_POLISH_ITERS:
+        xw, _ = _newton(prob, xw, FINAL_NODES, FD_POLISH_ITERS)
     fw = prob(xw[..., 0], xw[..., 1], FINAL_NODES)
     phi0, phi2 = xw[:, 0, 0], xw[:, 0, 1]
     e_best = fw[:, 0]
-    if prob.bounded:
-        # a bound-active optimum lies on L(beta) = bound; compare with the interior result
-        b0, b2, eb = _boundary_search(prob)
-        use_b = eb < e_best
-        phi0 = np.where(use_b, b0, phi0)
-        phi2 = np.where(use_b, b2, phi2)
-        e_best = np.where(use_b, eb, e_best)
-        # the boundary point itself must respect the other bound
-        ln = prob.length(phi0[:, None], phi2[:, None])[:, 0]
-        e_best = np.where((ln >= prob.lmin[:, 0] - 1e-9 * ln)
-                          & (ln <= prob.lmax[:, 0] + 1e-9 * ln), e_best, np.inf)
-    else:
-        # never worse than CC
-        e_cc = prob(cc0[:, None], cc2[:, None], FINAL_NODES)[:, 0]
-        use_cc = e_cc < e_best
-        phi0 = np.where(use_cc, cc0, phi0)
-        phi2 = np.where(use_cc, cc2, phi2)
-    feasible = np.isfinite(e_best)
-    return np.mod(phi0, TWO_PI), np.mod(phi2, TWO_PI), feasible
+    return _finish(prob, phi0, phi2, e_best, cc0, cc2)
 
 
 class QuinticPHCurve(BezierCurve):
@@ -656,8 +1173,9 @@ class QuinticPHCurve(BezierCurve):
             p0[:] = 0.0 if phi0 is None else phi0
             p2[:] = 0.0 if phi2 is None else phi2
         elif selection in ("cc", "min-energy"):
-            for lo in range(0, n, CHUNK):
-                sl = slice(lo, lo + CHUNK)
+            step = FD_CHUNK if (selection == "min-energy" and energy == "total") else CHUNK
+            for lo in range(0, n, step):
+                sl = slice(lo, lo + step)
                 prob = _Problem(di[sl], dfs[sl], dp[sl], energy, lmin[sl], lmax[sl])
                 if selection == "cc":
                     p0[sl], p2[sl] = prob.cc_angles()
