@@ -36,6 +36,7 @@ def register(app: typer.Typer) -> None:
                                                help="TOML with a [simulator] table overriding the mechanics (e.g. configs/cbha_sim.toml)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty output folder."),
         traceback: bool = typer.Option(False, "--traceback", help="Show the full traceback on errors."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary line."),
     ) -> None:
         """Simulate a CBHA take: Motive CSV, potentiometer lengths, dense truth and a config.
 
@@ -55,7 +56,7 @@ def register(app: typer.Typer) -> None:
             fail(f"--scene must be arm or chain, got {scene!r}", ExitStatus.USAGE)
         if scene == "chain":
             _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion,
-                            sim_config, overwrite, traceback)
+                            sim_config, overwrite, traceback, quiet)
             return
 
         def work():
@@ -63,7 +64,7 @@ def register(app: typer.Typer) -> None:
             if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
                 raise InputError(f"{out}: output folder exists and is not empty (use --overwrite)")
             n = frames if frames is not None else DEFAULT_FRAMES[mode]
-            if sys.stderr.isatty():
+            if sys.stderr.isatty() and not quiet:
                 with typer.progressbar(length=n, label="solving equilibria", file=sys.stderr) as bar:
                     state = {"done": 0}
 
@@ -81,14 +82,15 @@ def register(app: typer.Typer) -> None:
 
         take = run_command(work, traceback=traceback)
         bad = int((~take.eq.success).sum())
-        typer.echo(f"wrote {out} ({take.n_frames} frames, mode {mode}, payload {mass_g:g} g"
-                   + (f", {bad} frames did not converge" if bad else "") + ")")
+        if not quiet:
+            typer.echo(f"wrote {out} ({take.n_frames} frames, mode {mode}, payload {mass_g:g} g"
+                       + (f", {bad} frames did not converge" if bad else "") + ")")
         if bad:
             raise typer.Exit(int(ExitStatus.PARTIAL))
 
 
 def _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion, sim_config,
-                    overwrite, traceback) -> None:
+                    overwrite, traceback, quiet=False) -> None:
     """``phshape simulate --scene chain``: the two-arm-rope closed loop (phshape.sim.chain)."""
     from phshape.sim.cbha import SimulatorSettings
     from phshape.sim.chain import simulate_chain, write_chain_take
@@ -110,7 +112,8 @@ def _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion
 
     take = run_command(work, traceback=traceback)
     bad = int((~take.success).sum())
-    typer.echo(f"wrote {out} ({take.n_frames} frames, scene chain: two arms and a rope"
-               + (f", {bad} frames did not converge" if bad else "") + ")")
+    if not quiet:
+        typer.echo(f"wrote {out} ({take.n_frames} frames, scene chain: two arms and a rope"
+                   + (f", {bad} frames did not converge" if bad else "") + ")")
     if bad:
         raise typer.Exit(int(ExitStatus.PARTIAL))

@@ -67,9 +67,7 @@ from phshape.sim.take import (
     LEVELS,
     TIP_PLATE_MM,
     _concat,
-    continuous_quat,
-    fit_rigid_body,
-    occlusion_mask,
+    measure,
     tube_points,
 )
 
@@ -502,32 +500,7 @@ def simulate_chain(settings: SimulatorSettings, n_frames: int = 100, *,
             true_pts[f"Rope:{nm}_t{i + 1}"] = p + scene.collar_radius_mm * (
                 np.cos(a) * e1 + np.sin(a) * e2)
 
-    marker_names = list(true_pts)
-    miss = occlusion_mask(rng, n, len(marker_names), occlusion)
-    measured = {}
-    for j, name in enumerate(marker_names):
-        noisy = true_pts[name] + (rng.normal(0.0, noise_mm, size=(n, 3)) if noise_mm > 0 else 0.0)
-        noisy = np.array(noisy, dtype=float)
-        noisy[miss[:, j]] = np.nan
-        noisy[~np.all(np.isfinite(true_pts[name]), axis=1)] = np.nan
-        measured[name] = noisy
-    rigid = {}
-    for name, (_, _, plate) in bodies_true.items():
-        k = plate.shape[0]
-        meas = np.stack([measured[f"{name}:Marker{i + 1}"] for i in range(k)], axis=1)
-        vis = ~np.isnan(meas[..., 0])
-        rot, pos, tracked = fit_rigid_body(plate, meas, vis)
-        solved = np.einsum("fij,kj->fki", rot, plate) + pos[:, None]
-        resid = np.linalg.norm(np.where(vis[..., None], meas - solved, 0.0), axis=2)
-        err = resid.sum(axis=1) / np.maximum(vis.sum(axis=1), 1)
-        quat = np.full((n, 4), np.nan)
-        if tracked.any():
-            quat[tracked] = Rotation.from_matrix(rot[tracked]).as_quat()
-        quality = np.where(vis, np.clip(1.0 - resid / (10.0 * max(noise_mm, 1e-3)), 0.0, 1.0), 0.0)
-        quality[~tracked] = np.nan
-        err[~tracked] = np.nan
-        rigid[name] = dict(quat=continuous_quat(quat), position=pos, error=err,
-                           markers=solved, quality=quality, tracked=tracked)
+    measured, rigid = measure(rng, true_pts, bodies_true, n, noise_mm, occlusion)
     return SimulatedChain(
         settings=settings, scene=scene, seed=seed, noise_mm=float(noise_mm),
         occlusion=float(occlusion), frame=np.arange(n), pressures=np.stack(inputs, axis=1),

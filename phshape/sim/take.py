@@ -291,15 +291,41 @@ def simulate_take(
         for k in range(plate.shape[0]):
             true_pts[f"{name}:Marker{k + 1}"] = pts[:, k]
 
+    measured, rigid = measure(rng, true_pts, bodies_true, n, noise_mm, occlusion)
+
+    lengths_true = np.concatenate([eq.tube_lengths[:, 1], eq.tube_lengths[:, 0]], axis=1)
+    sig = settings.potentiometer_noise_mm
+    lengths_meas = lengths_true + (rng.normal(0.0, sig, lengths_true.shape) if sig > 0 else 0.0)
+    return SimulatedTake(
+        settings=settings, mode=mode, seed=seed, mass_g=float(mass_g), noise_mm=float(noise_mm),
+        occlusion=float(occlusion), frame=np.arange(n), pressures=pressures, eq=eq,
+        level_s=level_s, markers_true=true_pts, markers_measured=measured, rigid_bodies=rigid,
+        lengths_true=lengths_true, lengths_measured=lengths_meas,
+    )
+
+
+__all__ = ["G0", "LEVELS", "SimulatedTake", "simulate_take", "solve_shapes"]
+
+
+def measure(rng, true_pts: dict, bodies_true: dict, n: int, noise_mm: float, occlusion: float):
+    """What the cameras see: noisy, occluded markers and the rigid bodies fitted to them.
+
+    ``true_pts`` maps marker names to true world positions (n, 3) mm (NaN where a marker has no
+    defined position); ``bodies_true`` maps rigid-body names to (rotation, position, plate) with
+    plate markers named ``<body>:Marker<k>`` in ``true_pts``. Returns ``(measured, rigid)``: the
+    measured markers (NaN while occluded) and, per body, its fitted pose, Mean Marker Error, solved
+    plate markers, Marker Quality and tracked mask (blank when fewer than 3 markers are seen).
+    """
     names = list(true_pts)
     miss = occlusion_mask(rng, n, len(names), occlusion)
     measured = {}
     for j, name in enumerate(names):
         noisy = true_pts[name] + rng.normal(0.0, noise_mm, size=(n, 3)) if noise_mm > 0 \
             else true_pts[name].copy()
+        noisy = np.array(noisy, dtype=float)
         noisy[miss[:, j]] = np.nan
+        noisy[~np.all(np.isfinite(true_pts[name]), axis=1)] = np.nan
         measured[name] = noisy
-
     rigid = {}
     for name, (_, _, plate) in bodies_true.items():
         k = plate.shape[0]
@@ -317,16 +343,4 @@ def simulate_take(
         err[~tracked] = np.nan
         rigid[name] = dict(quat=continuous_quat(quat), position=pos, error=err,
                            markers=solved, quality=quality, tracked=tracked)
-
-    lengths_true = np.concatenate([eq.tube_lengths[:, 1], eq.tube_lengths[:, 0]], axis=1)
-    sig = settings.potentiometer_noise_mm
-    lengths_meas = lengths_true + (rng.normal(0.0, sig, lengths_true.shape) if sig > 0 else 0.0)
-    return SimulatedTake(
-        settings=settings, mode=mode, seed=seed, mass_g=float(mass_g), noise_mm=float(noise_mm),
-        occlusion=float(occlusion), frame=np.arange(n), pressures=pressures, eq=eq,
-        level_s=level_s, markers_true=true_pts, markers_measured=measured, rigid_bodies=rigid,
-        lengths_true=lengths_true, lengths_measured=lengths_meas,
-    )
-
-
-__all__ = ["G0", "LEVELS", "SimulatedTake", "simulate_take", "solve_shapes"]
+    return measured, rigid
