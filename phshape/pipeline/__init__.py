@@ -307,10 +307,14 @@ class RunResult:
 
 def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -> list:
     """Run ``worker(*args)`` for every take, in processes when ``n_jobs > 1``."""
+    import inspect
+
     results = []
     if n_jobs <= 1 or len(jobs) <= 1:
+        # in-process, a worker that takes `progress` reports its own stages (curves, figures)
+        kw = {"progress": progress} if "progress" in inspect.signature(worker).parameters else {}
         for i, args in enumerate(jobs):
-            results.append(worker(*args))
+            results.append(worker(*args, **kw))
             progress("takes", i + 1, len(jobs))
         return results
     n_jobs = min(n_jobs, len(jobs), os.cpu_count() or 1)

@@ -66,7 +66,7 @@ def _headline(rows: list[dict], n_common: int) -> str:
 
 
 def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
-                 out: Path, calibration=None) -> dict:
+                 out: Path, calibration=None, progress: Progress = _noop) -> dict:
     """Compare the curves on one take, writing tables, figures and a report into ``out``."""
     from phshape.io.outputs import write_json, write_table
 
@@ -80,12 +80,14 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
         raise InputError(f"{path}: the config has no [[levels]]; compare-curves needs tracked "
                          "levels between base and tip to measure distances.")
     built, dists, means, times = {}, {}, {}, {}
-    for fam in curves:
+    for i, fam in enumerate(curves):
+        progress("curves and distances", i, len(curves))
         fc = build_curves(fam, take, cfg, opts, calibration)
         built[fam] = fc
         dists[fam] = _level_distances(fc, take)
         means[fam] = posture_means(dists[fam])
         times[fam] = fc.time_per_posture_us
+    progress("curves and distances", len(curves), len(curves))
     t_curves = time.perf_counter() - t0 - t_read
 
     frames = np.asarray(p.frame, dtype=np.int64)

@@ -154,7 +154,7 @@ def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> lis
 
 def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
-            hybrid_model=None) -> dict:
+            hybrid_model=None, progress: Progress = _noop) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report."""
     from phshape.io.outputs import write_json, write_table
     from phshape.kinematics import get_ik_method
@@ -173,7 +173,8 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     if cfg.junction_level is not None and cfg.junction_level in take.level_names:
         junction = take.level_points[idx, take.level_names.index(cfg.junction_level)]
     est, status, times, extra = {}, {}, {}, {}
-    for m in methods:
+    for i_m, m in enumerate(methods):
+        progress("IK methods", i_m, len(methods))
         meth = get_ik_method(m)
         kw: dict = {}
         if m == "ph":
@@ -211,6 +212,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             cv[idx] = np.asarray(r.converged)
             x["converged"] = cv
         extra[m] = x
+    progress("IK methods", len(methods), len(methods))
     # lengths.parquet (long: one row per frame and method, plus the measurement)
     cols: dict = {k: [] for k in ("frame", "method", *TUBES, "status", "time_us")}
     for m in methods:
@@ -357,7 +359,8 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
 
 
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
-            lengths_file=None, rod_options: dict | None = None, hybrid_model=None) -> dict:
+            lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
+            progress: Progress = _noop) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
     from phshape.io.outputs import write_json, write_table
     from phshape.kinematics import get_fk_method
@@ -372,7 +375,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
     tips, status, times = {}, {}, {}
-    for m in methods:
+    for i_m, m in enumerate(methods):
+        progress("FK methods", i_m, len(methods))
         meth = get_fk_method(m)
         kw: dict = {"section1": None if p.lengths_section1 is None else p.lengths_section1[idx]}
         if m == "ph":
@@ -394,6 +398,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         st = np.full(n, "no-input", dtype=object)
         st[idx] = np.asarray(sol.status, dtype=object)
         tips[m], status[m] = t, st.astype(str)
+    progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
     rows = []
