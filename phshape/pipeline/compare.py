@@ -52,7 +52,11 @@ def parse_curves(spec: str | None, calibration=None) -> list[str]:
 
 def _headline(rows: list[dict], n_common: int) -> str:
     if not rows or n_common == 0:
-        return "No posture could be compared (no frame where every curve and a tracked level exist)."
+        never = [r["curve"] for r in rows if r["n_postures"] == 0]
+        hint = (f" {', '.join(never)} has no solution in any frame: compare without it "
+                f"(--curves)." if never else "")
+        return ("No posture could be compared (no frame where every curve and a tracked level "
+                "exist)." + hint)
     by_wins = sorted(rows, key=lambda r: (-r["best_count"], r["mean_mm"]))
     best = by_wins[0]
     ref = next((r for r in rows if r["curve"] == "hermite" and r["curve"] != best["curve"]), None)
