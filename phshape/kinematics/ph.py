@@ -305,6 +305,7 @@ def ph_fk(
     selection: str = "min-energy",
     energy: str = "bending",
     tangent_scale: str = "chord",
+    length=None,
     tol: float = 1e-9,
     xtol: float = 1e-9,
     max_iter: int = 40,
@@ -340,6 +341,10 @@ def ph_fk(
         Base pose; default origin, +z, base x = (1, 0, 0).
     selection, energy, tangent_scale : str
         As in :func:`ph_ik`.
+    length : array_like, shape (n_frames,), optional
+        End-derivative magnitude for ``tangent_scale="length"`` (mm); default the mean of the
+        three measured tube lengths (for tubes 120 degrees apart, the centre-line length of an
+        arc, KINEMATICS.md eq. 1).
     tol, xtol : float
         Converged when ``max_i |F_i| <= tol`` (mm), or at the noise floor (the Newton step is
         below ``xtol`` mm, or no step length decreases the residual) with
@@ -374,9 +379,17 @@ def ph_fk(
 
     common = dict(selection=selection, energy=energy, tangent_scale=tangent_scale,
                   n_nodes=n_nodes, with_section1=False)
+    ell = None
+    if tangent_scale == "length":
+        ell = np.nanmean(lengths, axis=1) if length is None else as_params(
+            length, "length", n_frames=n)
+
+    def scale(ix):
+        return {} if ell is None else {"length": ell[ix]}
 
     def lengths_at(idx, pts, **extra):
-        r = ph_ik(base[idx], bt[idx], pts, tangent[idx], robot, normal0=n0[idx], **common, **extra)
+        r = ph_ik(base[idx], bt[idx], pts, tangent[idx], robot, normal0=n0[idx], **common,
+                  **scale(idx), **extra)
         return r
 
     iters = np.zeros(n, dtype=int)
@@ -402,7 +415,8 @@ def ph_fk(
         pts = (p[idx][None] + fd_step * np.concatenate([eye, -eye])[:, None, :]).reshape(-1, 3)
         rep = np.tile(idx, 6)
         rj = ph_ik(base[rep], bt[rep], pts, tangent[rep], robot, normal0=n0[rep],
-                   phi0=np.tile(phi[idx, 0], 6), phi2=np.tile(phi[idx, 1], 6), **common)
+                   phi0=np.tile(phi[idx, 0], 6), phi2=np.tile(phi[idx, 1], 6), **common,
+                   **scale(rep))
         lj = rj.total.reshape(6, k, 3)
         jac = np.moveaxis((lj[:3] - lj[3:]) / (2.0 * fd_step), 0, -1)  # (k, 3 lengths, 3 coords)
         with np.errstate(invalid="ignore"):
@@ -426,7 +440,8 @@ def ph_fk(
             ids = idx[rows]
             trial = (p[ids][None] + scales[:, None, None] * dp[rows][None]).reshape(-1, 3)
             rep = np.tile(ids, ns)
-            rt = ph_ik(base[rep], bt[rep], trial, tangent[rep], robot, normal0=n0[rep], **common)
+            rt = ph_ik(base[rep], bt[rep], trial, tangent[rep], robot, normal0=n0[rep], **common,
+                       **scale(rep))
             ft = (rt.total - lengths[rep]).reshape(ns, kr, 3)
             rn = np.max(np.abs(ft), axis=2)
             rn = np.where(np.isfinite(rn), rn, np.inf)

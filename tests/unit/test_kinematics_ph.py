@@ -90,6 +90,20 @@ def test_ph_fk_of_ph_ik_returns_the_tip():
     np.testing.assert_allclose(fk2.tip, tip, atol=1e-6)
 
 
+def test_ph_fk_with_length_tangent_scale_inverts_ph_ik():
+    base, bt, tip, tangent, _ = _poses(12, 21)
+    length = np.linspace(250.0, 290.0, 12)
+    ik = ph_ik(base, bt, tip, tangent, ROBOT, tangent_scale="length", length=length)
+    assert ik.success.all()
+    fk = ph_fk(ik.total, tangent, ROBOT, tangent_scale="length", length=length)
+    assert fk.converged.all()
+    np.testing.assert_allclose(fk.tip, tip, atol=1e-6)
+    # the default magnitude is the mean measured tube length, a different (valid) model
+    fk_default = ph_fk(ik.total, tangent, ROBOT, tangent_scale="length")
+    assert fk_default.converged.all()
+    assert np.max(np.linalg.norm(fk_default.tip - tip, axis=1)) > 1e-3
+
+
 def test_ph_fk_in_a_moved_base_frame_and_invalid_rows():
     base, bt, tip, tangent, _ = _poses(6, 12)
     rot = Rotation.from_euler("xyz", [0.4, -0.3, 0.8]).as_matrix()
