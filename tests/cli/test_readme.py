@@ -39,16 +39,31 @@ def _phshape_commands(line: str) -> list[list[str]]:
     return cmds
 
 
+def _localise(args: list[str], tmp_path: Path, substitute: dict | None = None) -> list[str]:
+    """Run from a temp cwd: --out goes under ``tmp_path``, other repo paths become absolute.
+
+    The --out value is never resolved against the repo: after a user has run the Quickstart,
+    `results/...` exists there, and the test must not write into (or read from) it.
+    """
+    out = []
+    for i, a in enumerate(args):
+        if i > 0 and args[i - 1] == "--out":
+            out.append(str(tmp_path / a))
+        elif substitute and a in substitute:
+            out.append(substitute[a])
+        elif not a.startswith("-") and (ROOT / a).exists():
+            out.append(str(ROOT / a))
+        else:
+            out.append(a)
+    return out
+
+
 @pytest.mark.slow
 def test_quickstart_main_job_runs_and_writes_a_report(tmp_path):
     cmds = _phshape_commands(quickstart_lines()[0])
     assert cmds, "the first Quickstart line must run phshape"
     for argv in cmds:
-        # Run from a copy-free temp cwd with paths relative to the repo root made absolute.
-        fixed = [str(ROOT / a) if (ROOT / a).exists() and not a.startswith("-") else a for a in argv[1:]]
-        if "--out" in fixed:
-            i = fixed.index("--out")
-            fixed[i + 1] = str(tmp_path / fixed[i + 1])
+        fixed = _localise(argv[1:], tmp_path)
         proc = subprocess.run([sys.executable, "-m", "phshape", *fixed], cwd=tmp_path,
                               capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
@@ -83,13 +98,7 @@ def test_readme_examples_run_on_a_cut_of_the_bundled_take(tmp_path):
     assert cmds, "README documents no further commands"
     small = cut_take(ROOT / "data" / "cbha_trajectory", tmp_path / "cbha12", 12)
     for line in cmds:
-        argv = shlex.split(line)[1:]
-        argv = [str(small) if a == "data/cbha_trajectory" else
-                str(ROOT / a) if (ROOT / a).exists() and not a.startswith("-") else a
-                for a in argv]
-        if "--out" in argv:
-            i = argv.index("--out")
-            argv[i + 1] = str(tmp_path / argv[i + 1])
+        argv = _localise(shlex.split(line)[1:], tmp_path, {"data/cbha_trajectory": str(small)})
         proc = subprocess.run([sys.executable, "-m", "phshape", *argv], cwd=tmp_path,
                               capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, f"{line}\n{proc.stderr}"
