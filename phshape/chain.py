@@ -56,11 +56,6 @@ from pathlib import Path
 
 import numpy as np
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from phshape.config import (
     EULER_ORDERS,
     LENGTH_UNITS,
@@ -71,8 +66,9 @@ from phshape.config import (
     _body,
     _Ctx,
     _level,
+    read_toml,
 )
-from phshape.errors import ConfigError, InputError
+from phshape.errors import InputError
 
 CONTINUITIES = ("C1", "C0")
 JOINT_POINTS = ("previous", "next", "mean")
@@ -259,17 +255,7 @@ def load_chain_config(path) -> ChainConfig:
         match the links, or ends without the pose source a joint needs.
     """
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: chain config file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the chain config: {exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path.name}: invalid TOML: {exc}") from None
-    return chain_config_from_dict(data, path)
+    return chain_config_from_dict(read_toml(path, "chain config"), path)
 
 
 # ---- geometry --------------------------------------------------------------------------------

@@ -459,14 +459,19 @@ def load_config(path) -> Config:
         valid ones) and invalid values.
     """
     path = Path(path)
+    return config_from_dict(read_toml(path, "config"), path)
+
+
+def read_toml(path: Path, what: str = "config") -> dict:
+    """Parse a TOML file (UTF-8, BOM allowed); ``ConfigError`` naming the file on any failure."""
+    path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8-sig")
     except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
+        raise ConfigError(f"{path}: {what} file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the config: {exc}") from None
+        raise ConfigError(f"{path}: cannot read the {what}: {exc}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path.name}: invalid TOML: {exc}") from None
-    return config_from_dict(data, path)
