@@ -229,22 +229,11 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     cols["status"].append(np.where(np.all(np.isfinite(measured[:, :3]), axis=1), "ok", "missing"))
     cols["time_us"].append(np.full(n, np.nan))
     table = {k: np.concatenate(v) for k, v in cols.items()}
-    for key in ("junction_source", "iterations", "converged"):
+    # per-method extras; rows of methods (and the measurement) without them get the fill value
+    for key, fill in (("junction_source", ""), ("iterations", -1), ("converged", False)):
         if any(key in extra[m] for m in methods):
-            parts = []
-            for m in methods + ["measured"]:
-                x = extra.get(m, {})
-                if key in x:
-                    parts.append(x[key].astype(object))
-                else:
-                    parts.append(np.full(n, None, dtype=object))
-            table[key] = np.concatenate(parts)
-            if key == "junction_source":
-                table[key] = np.where(table[key] == None, "", table[key]).astype(str)  # noqa: E711
-            elif key == "iterations":
-                table[key] = np.array([-1 if v is None else v for v in table[key]], dtype=np.int64)
-            else:
-                table[key] = np.array([bool(v) if v is not None else False for v in table[key]])
+            table[key] = np.concatenate([extra.get(m, {}).get(key, np.full(n, fill))
+                                         for m in methods + ["measured"]])
     write_table(table, parquet=out / "lengths.parquet")
     rows = []
     for m in methods:
