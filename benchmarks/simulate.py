@@ -22,8 +22,8 @@ if importlib.util.find_spec("phshape") is None:  # run from a checkout without `
     sys.path.insert(0, str(ROOT))
 
 from phshape.sim import scenes  # noqa: E402
-from phshape.sim.cbha import SimulatorSettings  # noqa: E402
-from phshape.sim.rod import solve_equilibrium  # noqa: E402
+from phshape.kinematics.actuation import SimulatorSettings  # noqa: E402
+from phshape.kinematics.rod_statics import solve_equilibrium  # noqa: E402
 from phshape.sim.take import solve_shapes  # noqa: E402
 
 

@@ -18,7 +18,7 @@ from typing import Any
 
 import typer
 
-from phshape import __version__
+from phshape.version import __version__
 from phshape.errors import PhshapeError
 
 

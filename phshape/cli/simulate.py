@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
         truth_frames.parquet and config.toml to OUT.
         """
         from phshape.errors import InputError
-        from phshape.sim.cbha import SimulatorSettings
+        from phshape.kinematics.actuation import SimulatorSettings
         from phshape.sim.output import write_take
         from phshape.sim.take import simulate_take
 
@@ -92,7 +92,7 @@ def register(app: typer.Typer) -> None:
 def _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion, sim_config,
                     overwrite, traceback, quiet=False) -> None:
     """``phshape simulate --scene chain``: the two-arm-rope closed loop (phshape.sim.chain)."""
-    from phshape.sim.cbha import SimulatorSettings
+    from phshape.kinematics.actuation import SimulatorSettings
     from phshape.sim.chain import simulate_chain, write_chain_take
 
     if mode != "trajectory":

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from phshape._array import as_params, as_points
+from phshape.arrays import as_params, as_points
 from phshape.errors import InputError
 
 TANGENT_SCALES = ("raw", "chord", "length")

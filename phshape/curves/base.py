@@ -13,12 +13,12 @@ derivative is below ``STRAIGHT_TOL = 1e-8``), including ``r'' = 0``.
 from __future__ import annotations
 
 from collections import namedtuple
-from math import comb
 
 import numpy as np
 
-from phshape._array import as_h
+from phshape.arrays import as_h
 from phshape.errors import InputError
+from phshape.geometry.bezier import bezier_evaluate, derivative_control_points
 from phshape.geometry.frames import any_perpendicular, double_reflection
 from phshape.geometry.quadrature import gauss_legendre
 
@@ -281,14 +281,6 @@ class CurveBase:
         return f"<{type(self).__name__} family={self.family!r} n_frames={self.n_frames} ok={n_ok}>"
 
 
-def _bernstein(hh: np.ndarray, m: int) -> np.ndarray:
-    """Bernstein basis of degree ``m`` at ``hh`` (...) -> (..., m + 1)."""
-    k = np.arange(m + 1)
-    binom = np.array([comb(m, int(i)) for i in k], dtype=float)
-    hh = hh[..., None]
-    return binom * hh**k * (1.0 - hh) ** (m - k)
-
-
 class BezierCurve(CurveBase):
     """Polynomial Bezier curves of any degree, one per frame.
 
@@ -338,16 +330,7 @@ class BezierCurve(CurveBase):
 
     def derivative_control_points(self, nu: int = 1) -> np.ndarray:
         """Control points of the ``nu``-th derivative, shape (n_frames, k + 1 - nu, 3)."""
-        cp = self.control_points
-        k = self.degree
-        for j in range(nu):
-            cp = (k - j) * np.diff(cp, axis=1)
-        return cp
+        return derivative_control_points(self.control_points, nu)
 
     def _eval_at(self, hh, nu):
-        k = self.degree
-        if nu > k:
-            return np.zeros((*hh.shape, 3))
-        cp = self.derivative_control_points(nu)
-        basis = _bernstein(np.asarray(hh, dtype=float), k - nu)  # (n, m, k-nu+1)
-        return np.einsum("nmi,nic->nmc", basis, cp)
+        return bezier_evaluate(self.control_points, hh, nu)

@@ -44,6 +44,7 @@ import numpy as np
 from phshape.curves._hermite import prepare_hermite, status_from_reason
 from phshape.curves.base import BezierCurve
 from phshape.errors import InputError
+from phshape.geometry.bezier import bernstein
 from phshape.geometry.frames import any_perpendicular, rotation_to_x
 from phshape.geometry.quadrature import gauss_legendre
 from phshape.geometry.quaternion import hopf_preimage, qmul, quat_from_matrix, sandwich
@@ -1222,10 +1223,9 @@ class QuinticPHCurve(BezierCurve):
 
     def speed(self, h) -> np.ndarray:
         """``sigma(h) = |A(h)|^2`` (exact polynomial speed), shape (n_frames, n_h), mm."""
-        from phshape.curves.base import _bernstein
 
         h = np.atleast_1d(np.asarray(h, dtype=float))
-        return self.sigma_coefficients() @ _bernstein(h, 4).T
+        return self.sigma_coefficients() @ bernstein(h, 4).T
 
     def length(self, n_nodes: int = 64) -> np.ndarray:
         """Exact arc length ``(sigma_0 + ... + sigma_4)/5`` (PH_MATH §2.2), shape (n_frames,)."""

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from phshape.capture import Capture
 from phshape.errors import CaptureFormatError
 from phshape.io.motive import read_motive_csv
 from phshape.io.parquet import PARQUET_MAGIC, read_take_parquet, write_take_parquet
 from phshape.io.tables import read_lengths_table
+from phshape.take.capture import Capture
 
 __all__ = [
     "read_take",

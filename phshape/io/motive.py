@@ -10,7 +10,7 @@ The header block is parsed with :mod:`csv` and found by content, not by line num
   ``Mean Marker Error``, ...); the axis row starts with ``Frame``; a ``TimeCode`` column may follow
   ``Time (Seconds)`` (1.24+).
 
-Each data column is identified by (Type, Name, property, axis) (:class:`phshape.capture.ColumnKey`).
+Each data column is identified by (Type, Name, property, axis) (:class:`phshape.take.capture.ColumnKey`).
 The data block is parsed by ``pyarrow.csv`` with explicit column names and types; empty cells and
 ``NaN``/``NAN`` become NaN (never 0). Lines whose cells are all empty are padding and skipped; a row
 with a frame number but no data is a frame in which nothing was tracked and is kept. If the fast
@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape._atomic import publish_mode
-from phshape.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
 from phshape.errors import CaptureFormatError
+from phshape.io.atomic import publish_mode
+from phshape.take.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
 
 log = logging.getLogger(__name__)
 
@@ -491,7 +491,7 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     units = file_units
     source = "file" if file_units else None
     if length_units not in (None, "", "auto"):
-        from phshape.capture import MM_PER_UNIT
+        from phshape.take.capture import MM_PER_UNIT
 
         if length_units not in MM_PER_UNIT:
             raise CaptureFormatError(

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape._atomic import publish_mode
+from phshape.io.atomic import publish_mode
 
 RIGID_BODY_COLUMNS = (("Rotation", "X"), ("Rotation", "Y"), ("Rotation", "Z"), ("Rotation", "W"),
                       ("Position", "X"), ("Position", "Y"), ("Position", "Z"),

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from phshape._atomic import publish_mode
 from phshape.errors import InputError
+from phshape.io.atomic import publish_mode
 
 
 def check_output_dir(out: Path, overwrite: bool) -> None:

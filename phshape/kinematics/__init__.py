@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phshape._array import as_points
+from phshape.arrays import as_points
 from phshape.errors import InputError
 from phshape.kinematics.cc import (
     PCCIKResult,

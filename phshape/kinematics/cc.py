@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phshape._array import as_params, as_points
+from phshape.arrays import as_params, as_points
 from phshape.errors import ConvergenceWarning, InputError
 from phshape.kinematics.tubes import RobotGeometry, _layout_matrix, as_robot
 

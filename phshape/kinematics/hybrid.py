@@ -29,7 +29,7 @@ vertebra to ``b_m = r_k (cos psi_m, sin psi_m, 0)`` on the upper one, so their l
 (:func:`leg_lengths`). The tube lengths are the sums of the leg lengths: ``l_m`` over the
 section-1 modules, ``L_m`` over all modules.
 
-Learned parts (networks of :mod:`phshape.nn`)
+Learned parts (networks of :mod:`phshape.learn.nn`)
 ---------------------------------------------
 IK (Fig. 2.22): ``junction``: tip position (base frame) → section-1 end point; ``ik_section1``:
 section-1 end point → ``(Z_k, theta_k, psi_k)`` of the section-1 modules; ``ik_section2``: the tip
@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape._array import as_points
+from phshape.arrays import as_points
 from phshape.errors import InputError, ModelFileError
 
 __all__ = [
@@ -306,7 +306,7 @@ class HybridModel:
     @classmethod
     def from_dict(cls, d, *, where: str = "hybrid model") -> HybridModel:
         """Validate and build (``ModelFileError`` on anything malformed)."""
-        from phshape.nn import MLP
+        from phshape.learn.nn import MLP
 
         if not isinstance(d, dict):
             raise ModelFileError(f"{where}: expected a JSON object, got {type(d).__name__}.")
@@ -348,14 +348,14 @@ class HybridModel:
         return cls(dict(robot), (int(mods[0]), int(mods[1])), built, dict(d["training"]))
 
     def save(self, path) -> None:
-        from phshape.nn import write_json_atomic
+        from phshape.learn.nn import write_json_atomic
 
         write_json_atomic(path, self.to_dict())
 
 
 def load_hybrid(path) -> HybridModel:
     """Read a hybrid model file (strict JSON; ``ModelFileError`` on a corrupt file)."""
-    from phshape.nn import read_json
+    from phshape.learn.nn import read_json
 
     path = Path(path)
     return HybridModel.from_dict(read_json(path), where=str(path))

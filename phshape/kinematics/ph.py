@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phshape._array import as_params, as_points
+from phshape.arrays import as_params, as_points
 from phshape.errors import ConvergenceWarning, InputError
 from phshape.kinematics.cc import arc_transform
 from phshape.kinematics.tubes import _tube_lengths, as_robot

@@ -3,7 +3,7 @@
 This is phshape's mechanics comparator for thesis Tables 4.1-4.3. The thesis compares with a
 finite-element model of the CBHA (Bieze 2018, "FEM" rows); no FEM model of the CBHA is available,
 so phshape uses **its own rod-statics model**, the one ``phshape simulate`` uses
-(:mod:`phshape.sim.rod`, :mod:`phshape.sim.cbha`): a two-section Kirchhoff rod, clamped at the
+(:mod:`phshape.kinematics.rod_statics`, :mod:`phshape.kinematics.actuation`): a two-section Kirchhoff rod, clamped at the
 base, loaded by its own weight and a tip payload, whose six inputs are the tube pressures (bar).
 The bundled takes were made by that same model, so its errors on them are a **consistency check**
 of the inversion, not a fair comparison with the geometric models.
@@ -13,7 +13,7 @@ Forward map
 ``forward(settings, pressures)`` → tip position and rotation (base frame) and the tube lengths
 ``L1..L3`` (base → tip) and ``l1..l3`` (base → junction), exactly as the simulator computes them
 (``Equilibrium.tube_lengths``). The equilibrium is solved by the simulator's batched shooting
-(:func:`phshape.sim.rod.solve_equilibrium`); frames that do not converge are retried with the
+(:func:`phshape.kinematics.rod_statics.solve_equilibrium`); frames that do not converge are retried with the
 simulator's load continuation (half the load first).
 
 Inverse kinematics (``rod_ik``)
@@ -38,7 +38,7 @@ inputs.
 Warm start (``warm_start``): ``"predictor"`` starts every frame from the pressures whose
 *unloaded* shape has the tube lengths of the two-section constant-curvature IK (PCC-NR) of the
 target: a tube at its free length in the natural shape has length ``rest_k (1 + strain_per_bar
-p_i)`` (phshape.sim.cbha), so ``p_i = (l_i / rest_k - 1) / strain_per_bar``. ``"trajectory"``
+p_i)`` (phshape.kinematics.actuation), so ``p_i = (l_i / rest_k - 1) / strain_per_bar``. ``"trajectory"``
 (default) solves every ``stride``-th frame from that predictor first, then starts the frames in
 between from the linear interpolation, in frame order, of their solved neighbours (the frames
 are assumed to be in trajectory order).
@@ -57,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phshape._array import as_points
+from phshape.arrays import as_points
 from phshape.errors import InputError
 
 logger = logging.getLogger(__name__)
@@ -112,15 +112,15 @@ def settings_for(robot=None, simulator: dict | None = None):
     robot : RobotGeometry or mapping, optional
         Section lengths, tube radii and angles (a config ``[robot]`` table or a RobotGeometry).
     simulator : dict, optional
-        ``[simulator]`` overrides (keys of :data:`phshape.sim.cbha.SIMULATOR_KEYS`).
+        ``[simulator]`` overrides (keys of :data:`phshape.kinematics.actuation.SIMULATOR_KEYS`).
 
     Returns
     -------
     SimulatorSettings
     """
     from phshape.errors import ConfigError
+    from phshape.kinematics.actuation import SIMULATOR_KEYS, SimulatorSettings
     from phshape.kinematics.tubes import as_robot
-    from phshape.sim.cbha import SIMULATOR_KEYS, SimulatorSettings
 
     kw: dict = {}
     if robot is not None:
@@ -140,7 +140,7 @@ def settings_for(robot=None, simulator: dict | None = None):
 
 
 def _as_settings(settings, robot):
-    from phshape.sim.cbha import SimulatorSettings
+    from phshape.kinematics.actuation import SimulatorSettings
 
     if isinstance(settings, SimulatorSettings):
         return settings
@@ -183,7 +183,7 @@ def forward(settings, pressures, *, mass_g: float = 0.0, m0_guess=None,
     junction : ndarray, shape (n, 3)
         Backbone point at the end of section 1, mm.
     """
-    from phshape.sim.rod import solve_equilibrium
+    from phshape.kinematics.rod_statics import solve_equilibrium
 
     p = np.atleast_2d(np.asarray(pressures, dtype=float))
     rod = settings.rod
@@ -218,7 +218,7 @@ def free_length_pressures(settings, total, section1) -> np.ndarray:
     """Pressures whose unloaded natural shape has the given tube lengths (clipped to the range).
 
     In the natural shape every tube has its free length ``rest_k (1 + strain_per_bar p_i)``
-    (phshape.sim.cbha; the taper adds a relative ``(dr/ds)²/2`` ≈ 7e-4), so
+    (phshape.kinematics.actuation; the taper adds a relative ``(dr/ds)²/2`` ≈ 7e-4), so
     ``p_i = (l_i / rest_k - 1) / strain_per_bar`` per section.
 
     Parameters

@@ -40,7 +40,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from phshape._array import as_params, as_points
+from phshape.arrays import as_params, as_points
 from phshape.errors import ConfigError, InputError
 
 __all__ = ["FramedCurve", "RobotGeometry", "as_robot", "tube_lengths", "arc_length_at"]

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape import __version__
+from phshape.version import __version__
 from phshape.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -113,7 +113,7 @@ def take_names(paths: Sequence[Path]) -> list[str]:
 
 def load_config_for(config: str | Path | None, take: Path):
     """The config given, or the take folder's config.toml (what ``phshape simulate`` writes)."""
-    from phshape.config import load_config
+    from phshape.take.config import load_config
 
     if config is not None:
         return load_config(Path(config))
@@ -126,7 +126,7 @@ def load_config_for(config: str | Path | None, take: Path):
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     """Read a take and compute its poses in the base frame."""
     from phshape.io import read_take
-    from phshape.poses import compute_poses
+    from phshape.take.poses import compute_poses
 
     units = cfg.capture.length_units
     capture = read_take(path, length_units=None if units in (None, "auto") else units)
@@ -239,7 +239,7 @@ def _sample_backbones(fc: FrameCurves, n: int, samples: int) -> tuple[np.ndarray
 
 
 def _level_distances(fc: FrameCurves, take: TakeData) -> np.ndarray:
-    from phshape.metrics import level_distances
+    from phshape.take.metrics import level_distances
 
     n, m = take.level_points.shape[:2]
     d = np.full((n, m), np.nan)

@@ -2,7 +2,7 @@
 
 Training: for every frame of the training takes with a pose and a tracked junction, the
 min-energy quintic PH curve is built, the junction correction computed (eqs. 3.114-3.118, and the
-least-squares variant over every level), and the networks of :class:`phshape.calibration.
+least-squares variant over every level), and the networks of :class:`phshape.learn.calibration.
 Calibration` fitted. The report gives the MSE per set, learning curves and, on held-out takes,
 the before/after table of thesis Table 3.5.
 """
@@ -33,7 +33,7 @@ METHODS = ("thesis", "least-squares")
 
 
 def _summary_for(cfg, take, use_lengths: bool) -> dict:
-    from phshape.calibration import config_summary
+    from phshape.learn.calibration import config_summary
 
     return config_summary(cfg.robot.name, cfg.robot.section_lengths_mm, take.level_names,
                           junction_level=cfg.junction_level, section1_lengths=use_lengths)
@@ -61,7 +61,7 @@ class AppliedCalibration:
         return {"path": self.path, "mode": self.mode}
 
     def __setstate__(self, state):
-        from phshape.calibration import Calibration
+        from phshape.learn.calibration import Calibration
 
         self.path = state["path"]
         self.mode = state["mode"]
@@ -95,7 +95,7 @@ class AppliedCalibration:
 
 
 def load_calibration_for_apply(path: Path, mode: str | None = None) -> AppliedCalibration:
-    from phshape.calibration import Calibration
+    from phshape.learn.calibration import Calibration
 
     return AppliedCalibration(Path(path), Calibration.from_json(Path(path)), mode)
 
@@ -134,7 +134,7 @@ def _concat(parts: list[dict]) -> dict:
 def evaluate_on_take(cal: AppliedCalibration, take, cfg, opts: CurveOptions) -> dict:
     """Mean distance per tracked level: PH shape vs each correction (thesis Table 3.5)."""
     from phshape.curves import BezierCurve
-    from phshape.metrics import level_distances
+    from phshape.take.metrics import level_distances
 
     fc = build_curves("quintic-ph", take, cfg, opts)
     ok = fc.status[fc.index] == "ok"
@@ -158,7 +158,7 @@ def evaluate_on_take(cal: AppliedCalibration, take, cfg, opts: CurveOptions) -> 
         cc = BezierCurve(np.where(np.isfinite(new), new, np.asarray(curve.control_points)))
         rows[label] = level_distances(cc, levels)
     # the exact correction with the tracked junction (what the networks learn), for reference
-    from phshape.calibration import junction_correction
+    from phshape.learn.calibration import junction_correction
 
     exact, _ = junction_correction(np.asarray(curve.control_points), hj, levels[:, j])
     rows["exact thesis correction (tracked junction)"] = level_distances(
@@ -171,8 +171,8 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               opts: CurveOptions | None = None, overwrite: bool = False,
               progress: Progress = _noop) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``."""
-    from phshape.calibration import fit_calibration, sha256_file
     from phshape.io.outputs import atomic_dir, write_json
+    from phshape.learn.calibration import fit_calibration, sha256_file
 
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
@@ -256,7 +256,7 @@ def _table_rows(ev: dict) -> tuple[list[str], list[list]]:
 
 def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, figs, method):
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report("phshape calibrate: junction-point calibration of the quintic PH shape")
     n = data["cp"].shape[0]

@@ -1,6 +1,6 @@
 """``phshape chain``: shapes of a multi-link soft continuum chain (thesis chapter 5).
 
-Reads a take and a chain config (:mod:`phshape.chain`), measures every link's end poses and
+Reads a take and a chain config (:mod:`phshape.take.chain`), measures every link's end poses and
 tracked levels in the capture's world frame (mm), applies the joints (C1: shared point and tangent,
 thesis 5.3.1; C0: shared point, each side's own tangent, 5.3.2), builds one minimum-energy quintic
 PH curve per link (vectorised over frames) and writes the shapes, the per-link marker-distance
@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.chain import (
+from phshape.errors import InputError
+from phshape.pipeline import Progress, RunResult, _manifest, _noop, resolve_takes
+from phshape.take.chain import (
     ChainConfig,
     LinkEnds,
     build_chain,
@@ -28,8 +30,6 @@ from phshape.chain import (
     load_chain_config,
     resolve_joints,
 )
-from phshape.errors import InputError
-from phshape.pipeline import Progress, RunResult, _manifest, _noop, resolve_takes
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +71,7 @@ def measure_chain(capture, cfg: ChainConfig) -> ChainData:
     normal toward its first tracked level (else its tip), its tip normal from its last tracked level
     (else its base), as the single-arm poses do.
     """
-    from phshape.poses import _end_pose, _level_points, frame_time, prepare_capture
+    from phshape.take.poses import _end_pose, _level_points, frame_time, prepare_capture
 
     cap = prepare_capture(capture, cfg)
     n = cap.n_frames
@@ -145,8 +145,8 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
     """Reconstruct one chain take into ``out`` (an existing folder); returns its summary."""
     from phshape.io import read_take
     from phshape.io.outputs import write_json, write_table
-    from phshape.metrics import level_distances
     from phshape.plot import chain as pchain
+    from phshape.take.metrics import level_distances
 
     t0 = time.perf_counter()
     units = cfg.capture.length_units
@@ -251,7 +251,7 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
 def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle, status, figs,
                   not_applied, seconds) -> None:
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report(f"phshape chain: {cfg.name}")
     rep.paragraph(

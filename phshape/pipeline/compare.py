@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.metrics import best_curves, level_rows, posture_means, summary_rows
 from phshape.pipeline import (
     DEFAULT_COMPARE,
     CurveOptions,
@@ -26,6 +25,7 @@ from phshape.pipeline import (
     run_over_takes,
     take_names,
 )
+from phshape.take.metrics import best_curves, level_rows, posture_means, summary_rows
 
 SUMMARY_COLUMNS = ["curve", "n_postures", "min_mm", "max_mm", "mean_mm", "best_count",
                    "best_pct", "time_per_posture_us", "n_no_solution"]
@@ -185,7 +185,7 @@ def _figures(figdir: Path, take, curves, built, dists, means, wins, common, opts
 
 def _report(out, name, headline, rows, lrows, counts, lm, no_pose, n_common, n, figs, curves, opts):
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report(f"phshape compare-curves: {name}")
     rep.paragraph(f"**{headline}**")
@@ -246,7 +246,7 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
                    progress: Progress = _noop) -> RunResult:
     """Compare curve families on every take; a combined summary when several takes are given."""
     from phshape.io.outputs import atomic_dir, atomic_write_text, write_table
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     names_curves = parse_curves(curves, calibration)
     paths = resolve_takes(takes)

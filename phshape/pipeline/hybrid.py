@@ -4,7 +4,7 @@ Thesis §2.4.3 (Lakhal 2016). For every training take (made by ``phshape simulat
 backbone ``truth.parquet`` and ``truth_frames.parquet`` beside it) the module parameters
 ``(Z_k, theta_k, psi_k)`` of the vertebra chain are fitted to the true backbone
 (:func:`phshape.kinematics.hybrid.fit_modules`), and the five networks of the model are trained
-on them (:mod:`phshape.nn`, Levenberg-Marquardt, 70/15/15 split, early stopping):
+on them (:mod:`phshape.learn.nn`, Levenberg-Marquardt, 70/15/15 split, early stopping):
 
 * ``junction``: true tip → true junction (section-1 end);
 * ``ik_section1``: junction → section-1 module parameters;
@@ -93,7 +93,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
     hidden : tuple of int
         Hidden layer sizes of every network.
     seed, max_epochs : int
-        Split / initial-weight seed and LM epoch limit of :func:`phshape.nn.fit`.
+        Split / initial-weight seed and LM epoch limit of :func:`phshape.learn.nn.fit`.
 
     Returns
     -------
@@ -102,6 +102,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
     from scipy.spatial.transform import Rotation
 
     from phshape.io.outputs import atomic_dir, atomic_write_text, write_json, write_table
+    from phshape.io.report import Report
     from phshape.kinematics.hybrid import (
         HybridModel,
         chain_frames,
@@ -112,8 +113,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
         vertebra_layout,
     )
     from phshape.kinematics.tubes import as_robot
-    from phshape.nn import fit
-    from phshape.report import Report
+    from phshape.learn.nn import fit
 
     t0 = time.perf_counter()
     paths = resolve_takes(takes)

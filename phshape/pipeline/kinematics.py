@@ -56,7 +56,7 @@ def parse_methods(spec: str | None, kind: str) -> list[str]:
 def _with_lengths_file(cfg, lengths_file):
     if lengths_file is None:
         return cfg
-    from phshape.config import LengthsConfig
+    from phshape.take.config import LengthsConfig
 
     spec = cfg.lengths or LengthsConfig(file=Path(lengths_file), total=("L1", "L2", "L3"),
                                         section1=("l1", "l2", "l3"))
@@ -105,7 +105,7 @@ def _robot(cfg):
 ROD_LABEL = "rod (phshape's rod-statics model, not the thesis's FEM (Bieze 2018))"
 ROD_NOTE = (
     "`rod` is phshape's own rod-statics model (the Kirchhoff rod that `phshape simulate` uses, "
-    "phshape/sim/rod.py), not the FEM model of the thesis (Bieze 2018). It finds the six "
+    "phshape/kinematics/rod_statics.py), not the FEM model of the thesis (Bieze 2018). It finds the six "
     "tube inputs (pressures) whose static equilibrium {what}, then reports {out}. Because the "
     "bundled takes were made by that same model, its errors on them are a consistency check of "
     "the inversion (measurement noise, redundancy of the inputs), not a fair comparison with the "
@@ -295,7 +295,7 @@ def _rod_caveat(best: str) -> str:
 
 def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n):
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report(f"phshape ik: {name}")
     rep.paragraph(f"**{headline}**")
@@ -437,7 +437,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
 
 def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")

@@ -3,8 +3,8 @@
 Training (:func:`train_load_model`)
     Takes of the same inputs at several payload masses -> training pairs (free-load tip pose of
     frame f in the 0 g take, mass M) -> (tip pose of frame f in the M take), paired by frame
-    number (:func:`phshape.loadmodel.pair_by_frame`); a 70/15/15 random split, Levenberg-Marquardt
-    with validation early stopping (:func:`phshape.nn.fit`); ``load_model.json`` and a fit report.
+    number (:func:`phshape.learn.load_model.pair_by_frame`); a 70/15/15 random split, Levenberg-Marquardt
+    with validation early stopping (:func:`phshape.learn.nn.fit`); ``load_model.json`` and a fit report.
 
     The mass of a take is, in this order: the ``masses`` argument (CLI ``--masses``, one per take
     in the order given); ``[take] mass_g`` of the ``config.toml`` beside the take (what ``phshape
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError, ModelFileError
-from phshape.loadmodel import (
+from phshape.learn.load_model import (
     INPUT_NAMES,
     LoadModel,
     Pairs,
@@ -63,7 +63,7 @@ SETS = ("train", "val", "test")
 # ---------------------------------------------------------------------------------------------
 def declared_mass(path: Path, cfg) -> float | None:
     """``[take] mass_g`` of the config.toml beside ``path``, else of ``cfg``; None if neither."""
-    from phshape.config import load_config
+    from phshape.take.config import load_config
 
     local = Path(path).parent / "config.toml"
     if local.exists():
@@ -159,7 +159,7 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
         ``counts`` holds the pair counts and the headline errors.
     """
     from phshape.io.outputs import atomic_dir, write_json, write_table
-    from phshape.nn import fit
+    from phshape.learn.nn import fit
     from phshape.plot import load as pload
 
     t0 = time.perf_counter()
@@ -328,7 +328,7 @@ def _write_pairs(path, fitp, set_of, ev, holdp, evh, ordered) -> None:
 
 def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, seconds) -> None:
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report("phshape load-model: loaded tip pose from the free-load pose and the mass")
     hidden = ", ".join(str(h) for h in model.network.hidden)
@@ -585,9 +585,9 @@ def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts
                  family: str) -> dict:
     """Write ``load_pose.parquet`` (+ the comparison figures); return the report's numbers."""
     from phshape.io.outputs import write_table
-    from phshape.metrics import posture_means
     from phshape.pipeline import _level_distances, _sample_backbones, build_curves
     from phshape.plot import load as pload
+    from phshape.take.metrics import posture_means
 
     n = ctx.frame.size
     cols: dict = {"frame": ctx.frame, "mass_g": np.full(n, ctx.mass_g)}
@@ -652,7 +652,7 @@ def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts
 
 
 def load_report(rep, info: dict, ctx: LoadContext) -> None:
-    """Add the load-model section to a reconstruct :class:`~phshape.report.Report`."""
+    """Add the load-model section to a reconstruct :class:`~phshape.io.report.Report`."""
     m = ctx.options.model
     lo, hi = m.mass_range_g
     rep.heading("Loaded manipulation (load model, thesis 4.3)")

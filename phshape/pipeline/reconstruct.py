@@ -158,7 +158,7 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
 def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, seconds,
                   load_ctx=None, load_info=None) -> None:
     from phshape.io.outputs import atomic_write_text
-    from phshape.report import Report
+    from phshape.io.report import Report
 
     rep = Report(f"phshape reconstruct: {take.name}")
     # --- load model ----------------------------------------------------------------------------

@@ -11,7 +11,7 @@ joint the rope's tangent differs from the arm's tip tangent: the joints are C0 (
 
 Mechanics (no curve model is used to make any shape)
 ----------------------------------------------------
-- Arms: :func:`phshape.sim.take.solve_shapes`-like Kirchhoff rod equilibria (phshape.sim.rod),
+- Arms: :func:`phshape.sim.take.solve_shapes`-like Kirchhoff rod equilibria (phshape.kinematics.rod_statics),
   driven by their own smooth pressure trajectories (phshape.sim.scenes.trajectory, one seed each),
   with gravity and the rope's pull as a tip point force.
 - Rope: an isotropic, inextensible Kirchhoff rod of very low bending stiffness ``EI`` clamped at
@@ -58,9 +58,9 @@ from scipy.integrate import solve_bvp
 from scipy.spatial.transform import Rotation
 
 from phshape.errors import ConfigError
+from phshape.kinematics.actuation import SimulatorSettings
+from phshape.kinematics.rod_statics import G0, Equilibrium, solve_equilibrium
 from phshape.sim import scenes
-from phshape.sim.cbha import SimulatorSettings
-from phshape.sim.rod import G0, Equilibrium, solve_equilibrium
 from phshape.sim.take import (
     BASE_PLATE_MM,
     CHUNK,

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape._atomic import publish_mode
 from phshape.errors import InputError
+from phshape.io.atomic import publish_mode
 from phshape.io.motive_writer import (
     MARKER_COLUMNS,
     RIGID_BODY_COLUMNS,

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from phshape.kinematics.actuation import SimulatorSettings
+from phshape.kinematics.rod_statics import G0, Equilibrium, solve_equilibrium
 from phshape.sim import scenes
-from phshape.sim.cbha import SimulatorSettings
-from phshape.sim.rod import G0, Equilibrium, solve_equilibrium
 
 logger = logging.getLogger(__name__)
 

@@ -64,10 +64,10 @@ def test_summary_agrees_with_an_independent_recomputation_from_errors(compared):
 
 def test_distances_are_true_closest_point_distances(compared, small_take):
     """Each reported distance is within 1e-4 mm of a dense-sampling oracle, and never above it."""
-    from phshape.config import load_config
     from phshape.curves import get_family
     from phshape.io import read_take
-    from phshape.poses import compute_poses
+    from phshape.take.config import load_config
+    from phshape.take.poses import compute_poses
 
     cfg = load_config(small_take / "config.toml")
     poses = compute_poses(read_take(small_take / "take.csv"), cfg)

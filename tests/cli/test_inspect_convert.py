@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.motive_text import V125
 from typer.testing import CliRunner
 
 from phshape.cli import app
@@ -56,11 +57,8 @@ def test_inspect_human_table_for_122():
 
 
 def test_inspect_reports_gaps_and_override(tmp_path):
-    text = (DATA.parent / "test_motive_synthetic.py").read_text()
-    start = text.index('V125 = """\\\n') + len('V125 = """\\\n')
-    v125 = text[start:text.index('"""', start)]
     p = tmp_path / "v125.csv"
-    p.write_text(v125)
+    p.write_text(V125)
     result = runner.invoke(app, ["inspect", str(p), "--json", "--length-units", "cm"])
     info = json.loads(result.stdout)
     assert info["frame_gaps"] == [{"after": 72211, "next": 75773, "missing": 3561}]

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from support.takes import cut_take
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -85,15 +86,6 @@ def documented_commands() -> list[str]:
 
 def test_readme_examples_run_on_a_cut_of_the_bundled_take(tmp_path):
     """Every other documented command runs (on 12 frames, so the suite stays fast)."""
-    import importlib.util
-
-    # by path: a plain `import conftest` can pick another folder's conftest in a full run
-    spec = importlib.util.spec_from_file_location("phshape_cli_conftest",
-                                                  Path(__file__).with_name("conftest.py"))
-    helpers = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(helpers)
-    cut_take = helpers.cut_take
-
     cmds = documented_commands()
     assert cmds, "README documents no further commands"
     small = cut_take(ROOT / "data" / "cbha_trajectory", tmp_path / "cbha12", 12)

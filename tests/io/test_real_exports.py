@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.motive_text import V124, write
 
-from phshape.capture import ColumnKey
 from phshape.errors import CaptureFormatError
 from phshape.io import read_take, write_take_parquet
 from phshape.io.parquet import flat_name
+from phshape.take.capture import ColumnKey
 
 DATA = Path(__file__).parent / "data"
 CMU = DATA / "cmuphyscomp_hmv-s16_sample_optitrack_take.csv"
@@ -51,7 +52,7 @@ def test_real_files_use_the_vectorised_engine(path):
 
 
 def test_export_rate_below_capture_rate_gives_time_from_export_rate():
-    from phshape.poses import frame_time
+    from phshape.take.poses import frame_time
 
     cap = read_take(RBM)
     time, recomputed = frame_time(cap)
@@ -110,7 +111,7 @@ def test_parquet_schema_is_self_describing(tmp_path):
     assert table.column_names[2] == "Rigid Body|Rigid Body 1|Rotation|X"
     assert "Rigid Body|Rigid Body 1|Error Per Marker|" in table.column_names
     meta = {k.decode(): v.decode() for k, v in table.schema.metadata.items()}
-    assert meta["phshape.schema"] == "phshape.capture"
+    assert meta["phshape.schema"] == "phshape.take.capture"
     assert meta["phshape.schema_version"] == "1"
     assert json.loads(meta["phshape.motive"])[0] == ["Format Version", "1.21"]
     cols = json.loads(meta["phshape.columns"])
@@ -134,7 +135,7 @@ def test_foreign_parquet_rejected(tmp_path):
     with pytest.raises(CaptureFormatError, match="without phshape metadata"):
         read_take(p)
     t = pa.table({"frame": [0], "time": [0.0]}).replace_schema_metadata(
-        {"phshape.schema": "phshape.capture", "phshape.schema_version": "2",
+        {"phshape.schema": "phshape.take.capture", "phshape.schema_version": "2",
          "phshape.columns": "[]"})
     pq.write_table(t, p)
     with pytest.raises(CaptureFormatError, match="schema version '2'"):
@@ -142,13 +143,7 @@ def test_foreign_parquet_rejected(tmp_path):
 
 
 def test_timecode_survives_parquet(tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("_synth", Path(__file__).with_name(
-        "test_motive_synthetic.py"))
-    synth = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(synth)
-    cap = read_take(synth.write(tmp_path, synth.V124))
+    cap = read_take(write(tmp_path, V124))
     back = read_take(write_take_parquet(cap, tmp_path / "t.parquet"))
     assert list(back.timecode) == list(cap.timecode)
     np.testing.assert_array_equal(back.data, cap.data)

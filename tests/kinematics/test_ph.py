@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-if importlib.util.find_spec("phshape.curves.quintic_ph") is None:  # the curve core not landed yet
-    pytest.skip("phshape.curves (quintic PH) is not available yet", allow_module_level=True)
-
-from phshape.curves import get_family  # noqa: E402
-from phshape.kinematics import (  # noqa: E402
+from phshape.curves import get_family
+from phshape.kinematics import (
     RobotGeometry,
     get_fk_method,
     get_ik_method,
@@ -24,7 +19,7 @@ from phshape.kinematics import (  # noqa: E402
     straight_q,
     tube_lengths,
 )
-from phshape.kinematics.tubes import arc_length_at  # noqa: E402
+from phshape.kinematics.tubes import arc_length_at
 
 ROBOT = RobotGeometry()  # CBHA: 140 + 120 mm, radius 28 -> 18 mm, tubes at 90/210/330 deg
 CONST = RobotGeometry(radius_base=22.0, radius_tip=22.0)

@@ -1,12 +1,12 @@
-"""phshape.nn: the small LM-trained feed-forward network."""
+"""phshape.learn.nn: the small LM-trained feed-forward network."""
 
 import json
 
 import numpy as np
 import pytest
 
-from phshape import nn
 from phshape.errors import InputError, ModelFileError
+from phshape.learn import nn
 
 
 def _smooth_data(n, seed):

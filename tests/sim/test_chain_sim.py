@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from phshape.chain import chain_config_from_dict
-from phshape.sim.cbha import SimulatorSettings
+from phshape.kinematics.actuation import SimulatorSettings
+from phshape.kinematics.rod_statics import G0
 from phshape.sim.chain import ChainSceneSettings, chain_config_text, simulate_chain, solve_rope
-from phshape.sim.rod import G0
+from phshape.take.chain import chain_config_from_dict
 
 try:
     import tomllib

@@ -1,4 +1,4 @@
-"""phshape.calibration: thesis eqs. 3.114-3.118, the least-squares variant, the calibration file."""
+"""phshape.learn.calibration: thesis eqs. 3.114-3.118, the least-squares variant, the calibration file."""
 
 import json
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from phshape import calibration as cal
 from phshape.errors import InputError, ModelFileError
+from phshape.learn import calibration as cal
 
 try:
     from phshape.curves import BezierCurve, get_family
@@ -473,7 +473,7 @@ def test_calibration_module_does_not_import_heavy_packages():
     import sys
 
     code = (
-        "import sys, phshape.calibration, phshape.nn\n"
+        "import sys, phshape.learn.calibration, phshape.learn.nn\n"
         "print(','.join(m for m in ('pandas', 'matplotlib', 'typer', 'torch', 'sklearn') "
         "if m in sys.modules))\n"
     )

@@ -34,7 +34,7 @@ import tomllib
 from scipy.spatial.transform import Rotation
 
 from phshape.errors import ConfigError
-from phshape.sim.rod import G0, RodParams
+from phshape.kinematics.rod_statics import G0, RodParams
 
 #: Keys of the ``[simulator]`` table (name -> meaning); documented in configs/cbha_sim.toml.
 SIMULATOR_KEYS = {

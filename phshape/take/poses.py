@@ -1,6 +1,6 @@
 """Per-frame boundary conditions and tracked points in the robot's base frame.
 
-:func:`compute_poses` turns a :class:`~phshape.capture.Capture` and a :class:`~phshape.config.Config`
+:func:`compute_poses` turns a :class:`~phshape.take.capture.Capture` and a :class:`~phshape.take.config.Config`
 into a :class:`Poses`, vectorised over frames.
 
 Base frame: the origin is the base backbone point Ps (body position + R @ offset_mm, or the
@@ -18,9 +18,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from phshape.capture import Capture
-from phshape.config import BodyConfig, Config, axis_vector
 from phshape.errors import ConfigError
+from phshape.take.capture import Capture
+from phshape.take.config import BodyConfig, Config, axis_vector
 
 log = logging.getLogger(__name__)
 

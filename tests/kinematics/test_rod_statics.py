@@ -1,4 +1,4 @@
-"""Rod solver (phshape.sim.rod) against analytic cases and independent oracles."""
+"""Rod solver (phshape.kinematics.rod_statics) against analytic cases and independent oracles."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad, solve_bvp
 
-from phshape.sim.rod import G0, RodParams, predict_base_moment, solve_equilibrium
+from phshape.kinematics.rod_statics import G0, RodParams, predict_base_moment, solve_equilibrium
 
 
 def uniform_rod(length=200.0, ei=1.0e6, radius=20.0, density=0.0, sections=1):

@@ -30,7 +30,7 @@ shape (``u = u*``), a first-order predictor that needs no sequential warm start;
 
 The intrinsic curvature of section ``k`` is ``u*_xy(s) = b[k] / r(s)``, ``u*_z = 0``, with
 ``r(s)`` the tube radius (linear from base to tip): equal differential tube strains give more
-curvature where the tubes sit closer to the backbone (see :mod:`phshape.sim.cbha`). The arc
+curvature where the tubes sit closer to the backbone (see :mod:`phshape.kinematics.actuation`). The arc
 length of each tube curve ``p + r(s) (cos psi d1 + sin psi d2)`` is integrated alongside as
 extra quadrature states of the same high-order integration.
 """

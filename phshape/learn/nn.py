@@ -59,8 +59,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from phshape._atomic import publish_mode
 from phshape.errors import InputError, ModelFileError
+from phshape.io.atomic import publish_mode
 
 __all__ = [
     "MLP",
@@ -304,7 +304,7 @@ def load_json(path) -> MLP:
 
 
 # --------------------------------------------------------------------------------------------
-# JSON helpers (shared with phshape.calibration)
+# JSON helpers (shared with phshape.learn.calibration)
 # --------------------------------------------------------------------------------------------
 
 

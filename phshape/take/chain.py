@@ -56,7 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.config import (
+from phshape.errors import InputError
+from phshape.take.config import (
     EULER_ORDERS,
     LENGTH_UNITS,
     UP_AXES,
@@ -68,7 +69,6 @@ from phshape.config import (
     _level,
     read_toml,
 )
-from phshape.errors import InputError
 
 CONTINUITIES = ("C1", "C0")
 JOINT_POINTS = ("previous", "next", "mean")

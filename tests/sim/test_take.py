@@ -13,8 +13,8 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 from phshape.errors import ConfigError, InputError
+from phshape.kinematics.actuation import SimulatorSettings
 from phshape.sim import scenes
-from phshape.sim.cbha import SimulatorSettings
 from phshape.sim.output import write_take
 from phshape.sim.take import fit_rigid_body, occlusion_mask, simulate_take, solve_shapes
 
@@ -225,7 +225,7 @@ def test_written_config_has_the_reference_structure(noisy_take):
                                "section1": ["l1", "l2", "l3"]}
     assert ours["take"] == {"mass_g": 0.0}
     try:
-        from phshape.config import load_config
+        from phshape.take.config import load_config
     except ImportError:  # the team's config loader is not there yet
         return
     cfg = load_config(out / "config.toml")

@@ -1,4 +1,4 @@
-"""phshape.config: the reference config loads; bad configs fail with a useful message."""
+"""phshape.take.config: the reference config loads; bad configs fail with a useful message."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from phshape.config import axis_vector, config_from_dict, load_config
 from phshape.errors import ConfigError
+from phshape.take.config import axis_vector, config_from_dict, load_config
 
 ROOT = Path(__file__).parents[2]
 

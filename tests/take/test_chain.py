@@ -1,11 +1,12 @@
-"""Chain geometry and chain config (phshape.chain; thesis 5.3.1 C1 and 5.3.2 C0 joints)."""
+"""Chain geometry and chain config (phshape.take.chain; thesis 5.3.1 C1 and 5.3.2 C0 joints)."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from phshape.chain import (
+from phshape.errors import ConfigError, InputError
+from phshape.take.chain import (
     JointConfig,
     LinkEnds,
     build_chain,
@@ -14,7 +15,6 @@ from phshape.chain import (
     load_chain_config,
     resolve_joints,
 )
-from phshape.errors import ConfigError, InputError
 
 ROOT = Path(__file__).resolve().parents[2]
 

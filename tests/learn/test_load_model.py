@@ -1,4 +1,4 @@
-"""phshape.loadmodel: pairing, features, the load model and its JSON (thesis 4.3, Fig. 4.10)."""
+"""phshape.learn.load_model: pairing, features, the load model and its JSON (thesis 4.3, Fig. 4.10)."""
 
 import json
 from pathlib import Path
@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from phshape import loadmodel as lm
 from phshape.errors import InputError, ModelFileError
-from phshape.nn import fit
+from phshape.learn import load_model as lm
+from phshape.learn.nn import fit
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "cbha_loaded"
 N_FRAMES = 40
@@ -198,7 +198,7 @@ def test_corrupt_files_are_rejected_with_the_path(tmp_path, trained):
 
 
 def test_config_mismatch_is_refused():
-    from phshape.config import load_config
+    from phshape.take.config import load_config
 
     cfg = load_config(DATA / "mass_0g" / "config.toml")
     sig = lm.config_signature(cfg)
@@ -223,7 +223,7 @@ def test_loadmodel_imports_no_pandas_matplotlib_or_typer():
     import subprocess
     import sys
 
-    code = ("import sys, phshape.loadmodel\n"
+    code = ("import sys, phshape.learn.load_model\n"
             "print(','.join(m for m in ('pandas', 'matplotlib', 'typer') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""

@@ -23,7 +23,7 @@ Shapes: per-frame tip positions and directions ``(n_frames, 3)`` in the base fra
 ``(n_frames,)`` in grams; network inputs ``(n_samples, 7)``, outputs ``(n_samples, 6)``.
 Millimetres and grams, angles in radians inside (degrees only in reports).
 
-The network is :class:`phshape.nn.MLP` (MATLAB ``fitnet`` + ``trainlm`` style, mapminmax
+The network is :class:`phshape.learn.nn.MLP` (MATLAB ``fitnet`` + ``trainlm`` style, mapminmax
 scaling, validation early stopping). The thesis trained with gradient descent plus momentum on
 98,304 samples; Levenberg-Marquardt suits the few hundred pairs of a lab session better.
 
@@ -48,9 +48,9 @@ from typing import Any
 
 import numpy as np
 
-from phshape import __version__
+from phshape.version import __version__
 from phshape.errors import InputError, ModelFileError
-from phshape.nn import MLP, _expect_keys, read_json, write_json_atomic
+from phshape.learn.nn import MLP, _expect_keys, read_json, write_json_atomic
 
 __all__ = [
     "INPUT_NAMES",
@@ -314,7 +314,7 @@ def pose_errors(tip, tip_tangent, ref_tip, ref_tangent) -> tuple[np.ndarray, np.
 
 
 def config_signature(cfg) -> dict:
-    """The parts of a :class:`phshape.config.Config` that define the tip pose.
+    """The parts of a :class:`phshape.take.config.Config` that define the tip pose.
 
     Robot name, number and lengths of the sections, and for the base and the tip: the pose
     source, tangent axis, x axis and backbone offset. A model trained with one signature is
@@ -372,7 +372,7 @@ class LoadModel:
     takes : tuple of dict
         ``{"name", "path", "sha256", "mass_g", "frames", "pairs"}`` per take.
     fit : dict
-        Fit summary (:meth:`phshape.nn.FitResult.summary`, errors per set).
+        Fit summary (:meth:`phshape.learn.nn.FitResult.summary`, errors per set).
     config : dict
         :func:`config_signature` of the config the poses were computed with.
     input_range : dict

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from phshape.capture import Capture, ColumnKey
-from phshape.config import config_from_dict
 from phshape.errors import ConfigError, InputError
-from phshape.poses import compute_poses, estimate_offsets, quat_to_matrix
+from phshape.take.capture import Capture, ColumnKey
+from phshape.take.config import config_from_dict
+from phshape.take.poses import compute_poses, estimate_offsets, quat_to_matrix
 
 L1, L2 = 140.0, 120.0
 L = L1 + L2
@@ -188,7 +188,7 @@ def test_missing_tip_and_level_are_recorded_not_dropped(caplog):
     from dataclasses import replace
 
     cap = replace(cap, data=data)
-    with caplog.at_level(logging.WARNING, logger="phshape.poses"):
+    with caplog.at_level(logging.WARNING, logger="phshape.take.poses"):
         poses = compute_poses(cap, cfg_with())
     assert poses.n_frames == 25 and poses.n_invalid == 3
     np.testing.assert_array_equal(np.flatnonzero(~poses.valid), [3, 4, 9])
@@ -322,7 +322,7 @@ def test_unknown_rigid_body_is_a_clear_error():
         compute_poses(cap, cfg_with(tip={"rigid_body": "End"}))
 
 
-@pytest.mark.parametrize("module", ["phshape.poses", "phshape.config"])
+@pytest.mark.parametrize("module", ["phshape.take.poses", "phshape.take.config"])
 def test_poses_and_config_do_not_import_pandas(module):
     import subprocess
     import sys

@@ -4,7 +4,7 @@ The minimum-energy quintic PH curve misses the tracked junction of the two secti
 millimetres (thesis Table 3.5). The calibration moves a free control point so that the curve
 passes through the junction (:func:`junction_correction`, thesis eqs. 3.114-3.118), or moves both
 free points to fit every tracked level (:func:`least_squares_correction`), and learns the
-correction with small networks (:mod:`phshape.nn`) so it can be applied where nothing but the tip
+correction with small networks (:mod:`phshape.learn.nn`) so it can be applied where nothing but the tip
 pose is known (:class:`Calibration`).
 
 Everything works on plain control-point arrays; a corrected curve is a generic quintic Bezier
@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from phshape.errors import InputError, ModelFileError
-from phshape.nn import MLP, _expect_keys, read_json, write_json_atomic
+from phshape.learn.nn import MLP, _expect_keys, read_json, write_json_atomic
 
 __all__ = [
     "CALIBRATION_SCHEMA",
@@ -78,7 +78,7 @@ __all__ = [
     "fit_calibration",
 ]
 
-CALIBRATION_SCHEMA = "phshape.calibration"
+CALIBRATION_SCHEMA = "phshape.learn.calibration"
 CALIBRATION_VERSION = 1
 
 #: Smallest Bernstein weight ``C(5, c) (1 - h)^(5 - c) h^c`` of the moved point accepted by
@@ -604,7 +604,7 @@ def runtime_features(tip, tip_tangent, section1_lengths=None) -> np.ndarray:
     """Inputs of the predictive (run-time) model: only what a user has without the junction.
 
     ``[tip (3), unit tip tangent (3)]`` plus, when given, the section-1 tube lengths
-    ``[l1, l2, l3]``. Everything in the base frame (as ``phshape.poses`` gives the boundary
+    ``[l1, l2, l3]``. Everything in the base frame (as ``phshape.take.poses`` gives the boundary
     conditions), so the base pose, fixed there, needs no input. The tangent is normalised so
     that its length convention does not matter.
 
@@ -971,7 +971,7 @@ class Calibration:
 
     # -- JSON --------------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """JSON-compatible dict (schema ``phshape.calibration``)."""
+        """JSON-compatible dict (schema ``phshape.learn.calibration``)."""
         return {
             "schema": CALIBRATION_SCHEMA,
             "version": self.version,
@@ -1093,7 +1093,7 @@ def fit_calibration(control_points, tip, tip_tangent, config: dict, *, p_mid, h=
     training_takes : sequence of dict
         ``{"name": ..., "sha256": ...}`` (see :func:`sha256_file`).
     hidden, seed, fractions, n_init, **fit_options
-        Passed to :func:`phshape.nn.fit` for every network (the same seed, so the same split
+        Passed to :func:`phshape.learn.nn.fit` for every network (the same seed, so the same split
         for the run-time models).
     min_weight : float
         :func:`junction_correction` threshold.
@@ -1107,13 +1107,13 @@ def fit_calibration(control_points, tip, tip_tangent, config: dict, *, p_mid, h=
     Returns
     -------
     calibration : Calibration
-    fits : dict of str to phshape.nn.FitResult
+    fits : dict of str to phshape.learn.nn.FitResult
         Per fitted network (learning curves for the report).
     corrections : dict
         ``"junction"``: (corrected, moved_index, status) of the thesis rule; ``"least_squares"``:
         the :class:`LeastSquaresCorrection` or None.
     """
-    from phshape import nn
+    from phshape.learn import nn
 
     if method not in _METHODS:
         raise InputError(f"`method` must be one of {list(_METHODS)}, got {method!r}.")
