@@ -18,8 +18,8 @@ from typing import Any
 
 import typer
 
-from phshape.version import __version__
 from phshape.errors import PhshapeError
+from phshape.version import __version__
 
 
 class ExitStatus(enum.IntEnum):

@@ -348,14 +348,14 @@ class HybridModel:
         return cls(dict(robot), (int(mods[0]), int(mods[1])), built, dict(d["training"]))
 
     def save(self, path) -> None:
-        from phshape.learn.nn import write_json_atomic
+        from phshape.io.models import write_json_atomic
 
         write_json_atomic(path, self.to_dict())
 
 
 def load_hybrid(path) -> HybridModel:
     """Read a hybrid model file (strict JSON; ``ModelFileError`` on a corrupt file)."""
-    from phshape.learn.nn import read_json
+    from phshape.io.models import read_json
 
     path = Path(path)
     return HybridModel.from_dict(read_json(path), where=str(path))

@@ -52,7 +52,8 @@ from typing import Any
 import numpy as np
 
 from phshape.errors import InputError, ModelFileError
-from phshape.learn.nn import MLP, _expect_keys, read_json, write_json_atomic
+from phshape.io.models import read_json, write_json_atomic
+from phshape.learn.nn import MLP, expect_keys
 
 __all__ = [
     "CALIBRATION_SCHEMA",
@@ -747,7 +748,7 @@ def sha256_file(path) -> str:
 
 
 def _check_config_dict(d: Any, where: str) -> dict:
-    _expect_keys(d, required=set(_CONFIG_KEYS), optional=set(), where=where)
+    expect_keys(d, required=set(_CONFIG_KEYS), optional=set(), where=where)
     if not isinstance(d["robot"], str):
         raise ModelFileError(f"{where}.robot: expected a string, got {d['robot']!r}.")
     lengths = d["section_lengths_mm"]
@@ -988,7 +989,7 @@ class Calibration:
     @classmethod
     def from_dict(cls, d: Any, *, where: str = "calibration") -> Calibration:
         """Validate and build (raises ModelFileError naming the offending entry)."""
-        _expect_keys(d, required={"schema", "version", "method", "config", "networks",
+        expect_keys(d, required={"schema", "version", "method", "config", "networks",
                                   "training_takes", "mse", "info", "min_weight"},
                      optional=set(), where=where)
         if d["schema"] != CALIBRATION_SCHEMA:
@@ -1007,7 +1008,7 @@ class Calibration:
             )
         config = _check_config_dict(d["config"], f"{where}.config")
         nets_d = d["networks"]
-        _expect_keys(nets_d, required=set(_NETWORKS), optional=set(), where=f"{where}.networks")
+        expect_keys(nets_d, required=set(_NETWORKS), optional=set(), where=f"{where}.networks")
         nets = {name: (None if nets_d[name] is None
                        else MLP.from_dict(nets_d[name], where=f"{where}.networks.{name}"))
                 for name in _NETWORKS}
@@ -1015,7 +1016,7 @@ class Calibration:
         if not isinstance(takes, list):
             raise ModelFileError(f"{where}.training_takes: expected a list, got {takes!r:.60}.")
         for i, t in enumerate(takes):
-            _expect_keys(t, required={"name", "sha256"}, optional=set(),
+            expect_keys(t, required={"name", "sha256"}, optional=set(),
                          where=f"{where}.training_takes[{i}]")
             if (not isinstance(t["name"], str) or not isinstance(t["sha256"], str)
                     or len(t["sha256"]) != 64
@@ -1029,7 +1030,7 @@ class Calibration:
             raise ModelFileError(f"{where}.mse: expected an object, got {mse!r:.60}.")
         for name, sets in mse.items():
             lw = f"{where}.mse.{name}"
-            _expect_keys(sets, required={"train", "val", "test"}, optional=set(), where=lw)
+            expect_keys(sets, required={"train", "val", "test"}, optional=set(), where=lw)
             for k, v in sets.items():
                 if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
                                       or not math.isfinite(v) or v < 0):

@@ -48,9 +48,10 @@ from typing import Any
 
 import numpy as np
 
-from phshape.version import __version__
 from phshape.errors import InputError, ModelFileError
-from phshape.learn.nn import MLP, _expect_keys, read_json, write_json_atomic
+from phshape.io.models import read_json, write_json_atomic
+from phshape.learn.nn import MLP, expect_keys
+from phshape.version import __version__
 
 __all__ = [
     "INPUT_NAMES",
@@ -479,7 +480,7 @@ class LoadModel:
             input/output names that are not :data:`INPUT_NAMES` / :data:`OUTPUT_NAMES`,
             non-finite numbers, malformed training information.
         """
-        _expect_keys(d, required={"schema", "version", "inputs", "outputs", "network",
+        expect_keys(d, required={"schema", "version", "inputs", "outputs", "network",
                                   "training", "config"},
                      optional={"phshape_version", "description", "fit"}, where=where)
         if d["schema"] != LOAD_MODEL_SCHEMA:
@@ -503,7 +504,7 @@ class LoadModel:
             )
         tr = d["training"]
         w = f"{where}, training"
-        _expect_keys(tr, required={"pairing", "masses_g", "holdout_masses_g", "takes",
+        expect_keys(tr, required={"pairing", "masses_g", "holdout_masses_g", "takes",
                                    "input_range"}, optional=set(), where=w)
         if tr["pairing"] != "frame":
             raise ModelFileError(f"{w}.pairing: expected 'frame', got {tr['pairing']!r}.")
@@ -514,16 +515,16 @@ class LoadModel:
         if not isinstance(tr["takes"], list) or not all(isinstance(t, dict) for t in tr["takes"]):
             raise ModelFileError(f"{w}.takes: expected a list of objects.")
         for i, t in enumerate(tr["takes"]):
-            _expect_keys(t, required={"name", "path", "sha256", "mass_g", "frames", "pairs"},
+            expect_keys(t, required={"name", "path", "sha256", "mass_g", "frames", "pairs"},
                          optional=set(), where=f"{w}.takes[{i}]")
         ir = tr["input_range"]
-        _expect_keys(ir, required={"min", "max"}, optional=set(), where=f"{w}.input_range")
+        expect_keys(ir, required={"min", "max"}, optional=set(), where=f"{w}.input_range")
         rng = {}
         for k in ("min", "max"):
             arr = _numbers(ir[k], (len(INPUT_NAMES),), f"{w}.input_range.{k}")
             rng[k] = tuple(float(v) for v in arr)
         cfg = d["config"]
-        _expect_keys(cfg, required={"robot", "base", "tip"}, optional=set(),
+        expect_keys(cfg, required={"robot", "base", "tip"}, optional=set(),
                      where=f"{where}, config")
         for sec in ("robot", "base", "tip"):
             if not isinstance(cfg[sec], dict):

@@ -46,21 +46,16 @@ precision), with a schema name and version; anything malformed raises
 
 from __future__ import annotations
 
-import contextlib
-import json
 import logging
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from phshape.errors import InputError, ModelFileError
-from phshape.io.atomic import publish_mode
+from phshape.io.models import read_json, write_json_atomic
 
 __all__ = [
     "MLP",
@@ -217,7 +212,7 @@ class MLP:
             Wrong schema or version, missing or unknown keys, inconsistent shapes, non-finite
             numbers.
         """
-        _expect_keys(
+        expect_keys(
             d,
             required={"schema", "version", "activation", "output_activation", "layer_sizes",
                       "input_scaling", "output_scaling", "layers"},
@@ -247,7 +242,7 @@ class MLP:
         scal = {}
         for key, n in (("input_scaling", sizes[0]), ("output_scaling", sizes[-1])):
             sd = d[key]
-            _expect_keys(sd, required={"method", "offset", "gain"}, optional=set(),
+            expect_keys(sd, required={"method", "offset", "gain"}, optional=set(),
                          where=f"{where}.{key}")
             if sd["method"] != "mapminmax":
                 raise ModelFileError(
@@ -269,7 +264,7 @@ class MLP:
         ws, bs = [], []
         for i, layer in enumerate(layers):
             lw = f"{where}.layers[{i}]"
-            _expect_keys(layer, required={"weight", "bias"}, optional=set(), where=lw)
+            expect_keys(layer, required={"weight", "bias"}, optional=set(), where=lw)
             ws.append(_finite_array(layer["weight"], (sizes[i + 1], sizes[i]), f"{lw}.weight"))
             bs.append(_finite_array(layer["bias"], (sizes[i + 1],), f"{lw}.bias"))
         metadata = d.get("metadata", {})
@@ -303,57 +298,7 @@ def load_json(path) -> MLP:
     return MLP.load_json(path)
 
 
-# --------------------------------------------------------------------------------------------
-# JSON helpers (shared with phshape.learn.calibration)
-# --------------------------------------------------------------------------------------------
-
-
-def write_json_atomic(path, obj: Any) -> None:
-    """Write ``obj`` as JSON to ``path`` via a temporary sibling file and ``os.replace``.
-
-    NaN/inf are refused (``allow_nan=False``): they are not JSON and would not round-trip.
-    """
-    path = Path(path)
-    text = json.dumps(obj, indent=1, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    publish_mode(tmp)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def read_json(path) -> Any:
-    """Read a JSON file, mapping every failure to :class:`ModelFileError` naming the path."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise ModelFileError(f"{path}: file not found.") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{path}: cannot read the file ({exc}).") from exc
-
-    def _no_constants(name):
-        raise ValueError(f"non-finite number {name} is not allowed")
-
-    try:
-        return json.loads(text, parse_constant=_no_constants)
-    except json.JSONDecodeError as exc:
-        raise ModelFileError(
-            f"{path}, line {exc.lineno}, column {exc.colno}: not valid JSON ({exc.msg})."
-        ) from exc
-    except ValueError as exc:
-        raise ModelFileError(f"{path}: {exc}.") from exc
-
-
-def _expect_keys(d: Any, *, required: set, optional: set, where: str) -> None:
+def expect_keys(d: Any, *, required: set, optional: set, where: str) -> None:
     if not isinstance(d, dict):
         raise ModelFileError(f"{where}: expected a JSON object, got {type(d).__name__}.")
     missing = sorted(required - d.keys())

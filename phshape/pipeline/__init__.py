@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.version import __version__
 from phshape.errors import InputError
+from phshape.version import __version__
 
 log = logging.getLogger(__name__)
 
