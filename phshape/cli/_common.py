@@ -59,7 +59,7 @@ def check_choice(value: str | None, name: str, valid: list[str]) -> None:
 
 
 def curve_options(selection, energy, tangent_scale, samples, min_length=None, max_length=None):
-    from phshape.pipeline import CurveOptions
+    from phshape.pipeline.common import CurveOptions
 
     check_choice(selection, "--selection", ["min-energy", "cc", "zero"])
     check_choice(energy, "--energy", ["bending", "total"])

@@ -16,15 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.pipeline import (
+from phshape.pipeline.common import (
     CurveOptions,
     Progress,
     RunResult,
-    _manifest,
-    _noop,
     build_curves,
     load_config_for,
     load_take,
+    make_manifest,
+    no_progress,
     resolve_takes,
     take_names,
 )
@@ -169,7 +169,7 @@ def evaluate_on_take(cal: AppliedCalibration, take, cfg, opts: CurveOptions) -> 
 def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               hidden: int = 10, seed: int = 0, use_lengths: bool | None = None,
               opts: CurveOptions | None = None, overwrite: bool = False,
-              progress: Progress = _noop) -> RunResult:
+              progress: Progress = no_progress) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``."""
     from phshape.io.outputs import atomic_dir, write_json
     from phshape.learn.calibration import fit_calibration, sha256_file
@@ -218,7 +218,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         train_eval = evaluate_on_take(applied, take0, cfg0, opts)
         figs = _figures(tmp / "figures", fits, corrections, data)
         _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method)
-        write_json(tmp / "manifest.json", _manifest(
+        write_json(tmp / "manifest.json", make_manifest(
             "calibrate", cfg0, paths + hold_paths,
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
             {"total": time.perf_counter() - t0},

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.pipeline import Progress, RunResult, _manifest, _noop, resolve_takes
+from phshape.pipeline.common import Progress, RunResult, make_manifest, no_progress, resolve_takes
 from phshape.take.chain import (
     ChainConfig,
     LinkEnds,
@@ -141,7 +141,7 @@ def link_tangent_scales(cfg: ChainConfig, opts: ChainOptions) -> list[str]:
 
 
 def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
-               progress: Progress = _noop) -> dict:
+               progress: Progress = no_progress) -> dict:
     """Reconstruct one chain take into ``out`` (an existing folder); returns its summary."""
     from phshape.io import read_take
     from phshape.io.outputs import write_json, write_table
@@ -236,7 +236,7 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
     counts = {"total": int(n), "ok": int(ok_all.sum()), "failed": int(n - ok_all.sum()),
               "per_link_ok": {nm: int(np.sum(st == "ok")) for nm, st in zip(names, status)}}
     not_applied = [link.name for link in cfg.links if link.calibration is not None]
-    manifest = _manifest(
+    manifest = make_manifest(
         "chain", cfg, [path], counts,
         {"read": t_read, "curves": t_curves, "total": t_total},
         {**opts.__dict__, "tangent_scales": dict(zip(names, scales, strict=True)),
@@ -307,7 +307,7 @@ def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle
 
 
 def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
-          overwrite: bool = False, progress: Progress = _noop) -> RunResult:
+          overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
     """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder."""
     from phshape.curves.quintic_ph import ENERGIES, SELECTIONS
     from phshape.io.outputs import atomic_dir

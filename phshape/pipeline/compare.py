@@ -9,20 +9,20 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.pipeline import (
+from phshape.pipeline.common import (
     DEFAULT_COMPARE,
     CurveOptions,
     Progress,
     RunResult,
-    _level_distances,
-    _manifest,
-    _noop,
-    _sample_backbones,
     build_curves,
+    level_distances,
     load_config_for,
     load_take,
+    make_manifest,
+    no_progress,
     resolve_takes,
     run_over_takes,
+    sample_backbones,
     take_names,
 )
 from phshape.take.metrics import best_curves, level_rows, posture_means, summary_rows
@@ -70,7 +70,7 @@ def _headline(rows: list[dict], n_common: int) -> str:
 
 
 def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
-                 out: Path, calibration=None, progress: Progress = _noop) -> dict:
+                 out: Path, calibration=None, progress: Progress = no_progress) -> dict:
     """Compare the curves on one take, writing tables, figures and a report into ``out``."""
     from phshape.io.outputs import write_json, write_table
 
@@ -88,7 +88,7 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
         progress("curves and distances", i, len(curves))
         fc = build_curves(fam, take, cfg, opts, calibration)
         built[fam] = fc
-        dists[fam] = _level_distances(fc, take)
+        dists[fam] = level_distances(fc, take)
         means[fam] = posture_means(dists[fam])
         times[fam] = fc.time_per_posture_us
     progress("curves and distances", len(curves), len(curves))
@@ -127,7 +127,7 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     lm = {k: int(v) for k, v in zip(take.level_names, level_missing.sum(axis=0))}
     no_pose = {str(r): int(c) for r, c in zip(*np.unique(
         np.asarray(p.reason)[~np.asarray(p.valid, bool)].astype(str), return_counts=True))}
-    manifest = _manifest("compare-curves", cfg, [path],
+    manifest = make_manifest("compare-curves", cfg, [path],
                          {"total": n, "with_pose": int(np.sum(p.valid)), "no_pose_reasons": no_pose,
                           "per_curve": counts, "levels_missing": lm,
                           "common_postures": int(common.sum())},
@@ -167,7 +167,7 @@ def _figures(figdir: Path, take, curves, built, dists, means, wins, common, opts
             pick.append(int(loses[np.argmax(mm[loses] - others.min(axis=0))]))
         samples = {}
         for fam in curves:
-            _, samples[fam] = _sample_backbones(built[fam], n, 80)
+            _, samples[fam] = sample_backbones(built[fam], n, 80)
         titles = [f"best {ref} posture: frame {frames[best]} ({mm[best]:.2f} mm)",
                   f"worst {ref} posture: frame {frames[worst]} ({mm[worst]:.2f} mm)"]
         if len(pick) == 3:
@@ -243,7 +243,7 @@ def _report(out, name, headline, rows, lrows, counts, lm, no_pose, n_common, n, 
 
 def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: Path, *,
                    jobs: int = 1, overwrite: bool = False, calibration=None,
-                   progress: Progress = _noop) -> RunResult:
+                   progress: Progress = no_progress) -> RunResult:
     """Compare curve families on every take; a combined summary when several takes are given."""
     from phshape.io.outputs import atomic_dir, atomic_write_text, write_table
     from phshape.io.report import Report

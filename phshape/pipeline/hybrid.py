@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.pipeline import (
+from phshape.pipeline.common import (
     Progress,
     RunResult,
-    _manifest,
-    _noop,
     load_config_for,
+    make_manifest,
+    no_progress,
     resolve_takes,
     take_names,
 )
@@ -76,7 +76,7 @@ def _blocks(params):
 
 def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int = 0,
                  max_epochs: int = 300, overwrite: bool = False,
-                 progress: Progress = _noop) -> RunResult:
+                 progress: Progress = no_progress) -> RunResult:
     """Fit the module parameters to the true backbones and train the five networks.
 
     Parameters
@@ -209,7 +209,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
                       f"{out / MODEL_FILE}` (and the same for `phshape fk`).")
         atomic_write_text(tmp / "report.md", rep.to_markdown())
         atomic_write_text(tmp / "report.html", rep.to_html())
-        write_json(tmp / "manifest.json", _manifest(
+        write_json(tmp / "manifest.json", make_manifest(
             "train-hybrid", cfg, paths, {"total": int(n)}, {"total": time.perf_counter() - t0},
             {"modules": [m1, m2], "hidden": list(hidden), "seed": seed,
              "max_epochs": max_epochs}))

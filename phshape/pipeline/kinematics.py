@@ -16,14 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.pipeline import (
+from phshape.pipeline.common import (
     CurveOptions,
     Progress,
     RunResult,
-    _manifest,
-    _noop,
     load_config_for,
     load_take,
+    make_manifest,
+    no_progress,
     resolve_takes,
     run_over_takes,
     take_names,
@@ -154,7 +154,7 @@ def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> lis
 
 def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
-            hybrid_model=None, progress: Progress = _noop) -> dict:
+            hybrid_model=None, progress: Progress = no_progress) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report."""
     from phshape.io.outputs import write_json, write_table
     from phshape.kinematics import get_ik_method
@@ -267,7 +267,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
     if "hybrid" in methods:
         params["hybrid_model"] = str(hybrid_model)
-    write_json(out / "manifest.json", _manifest(
+    write_json(out / "manifest.json", make_manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
@@ -349,7 +349,7 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
 
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
-            progress: Progress = _noop) -> dict:
+            progress: Progress = no_progress) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
     from phshape.io.outputs import write_json, write_table
     from phshape.kinematics import get_fk_method
@@ -429,7 +429,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
     if "hybrid" in methods:
         params["hybrid_model"] = str(hybrid_model)
-    write_json(out / "manifest.json", _manifest(
+    write_json(out / "manifest.json", make_manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
@@ -496,7 +496,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
 
 def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
        pcc_options=None, rod_options=None, hybrid_model=None,
-       progress: Progress = _noop) -> RunResult:
+       progress: Progress = no_progress) -> RunResult:
     """IK use case; ``rod_options`` go to the rod IK, ``hybrid_model`` is the hybrid model file."""
     return _run("ik", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, pcc_options=pcc_options,
@@ -504,7 +504,7 @@ def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_fi
 
 
 def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
-       rod_options=None, hybrid_model=None, progress: Progress = _noop) -> RunResult:
+       rod_options=None, hybrid_model=None, progress: Progress = no_progress) -> RunResult:
     """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file."""
     return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, rod_options=rod_options,

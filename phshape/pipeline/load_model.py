@@ -41,14 +41,14 @@ from phshape.learn.load_model import (
     pair_by_frame,
     pose_errors,
 )
-from phshape.pipeline import (
+from phshape.pipeline.common import (
     Progress,
     RunResult,
     TakeData,
-    _manifest,
-    _noop,
     load_config_for,
     load_take,
+    make_manifest,
+    no_progress,
     resolve_takes,
     take_names,
 )
@@ -138,13 +138,13 @@ def _error_row(label: str, mass, ev: dict, idx) -> dict:
 
 
 def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadModelOptions(), *,
-                     overwrite: bool = False, progress: Progress = _noop) -> RunResult:
+                     overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
     """Fit the load model of thesis Fig. 4.10 on takes of the same inputs at several masses.
 
     Parameters
     ----------
     takes : sequence of path-like
-        Take files/folders/globs (:func:`phshape.pipeline.resolve_takes`), one per mass, one at
+        Take files/folders/globs (:func:`phshape.pipeline.common.resolve_takes`), one per mass, one at
         0 g (the free-load take whose poses are the inputs).
     config : path-like or None
         Config used to read every take (default: the config.toml beside each take).
@@ -275,7 +275,7 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
         counts = {"pairs": len(pairs), "fit_pairs": len(fitp), "holdout_pairs": len(holdp),
                   "dropped_frames": pairs.dropped,
                   "sets": {s: int(np.sum(set_of == s)) for s in SETS}}
-        manifest = _manifest("load-model", cfgs[0], paths, counts,
+        manifest = make_manifest("load-model", cfgs[0], paths, counts,
                              {"read": t_read, "fit": t_fit, "total": t_total},
                              {"hidden": list(opts.hidden), "seed": opts.seed,
                               "holdout_masses_g": list(holdout), "max_epochs": opts.max_epochs,
@@ -585,7 +585,7 @@ def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts
                  family: str) -> dict:
     """Write ``load_pose.parquet`` (+ the comparison figures); return the report's numbers."""
     from phshape.io.outputs import write_table
-    from phshape.pipeline import _level_distances, _sample_backbones, build_curves
+    from phshape.pipeline.common import build_curves, level_distances, sample_backbones
     from phshape.plot import load as pload
     from phshape.take.metrics import posture_means
 
@@ -599,18 +599,18 @@ def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts
     info: dict = {"mass_g": ctx.mass_g, "n_predicted": int(np.sum(take_pred.poses.valid)),
                   "n_out_of_range": int(ctx.out_of_range.sum()),
                   "extrapolated_mass": ctx.extrapolated_mass, "figures": {}}
-    h, pred_bb = _sample_backbones(fc, n, opts.samples)
+    h, pred_bb = sample_backbones(fc, n, opts.samples)
     figs = out / "figures"
     if ctx.tracked is not None:
         tp = ctx.tracked.poses
         fc_t = build_curves(family, ctx.tracked, cfg, opts)
-        _, trk_bb = _sample_backbones(fc_t, n, opts.samples)
+        _, trk_bb = sample_backbones(fc_t, n, opts.samples)
         fc_f = build_curves(family, ctx.free_take, cfg, opts)
-        _, free_bb = _sample_backbones(fc_f, n, opts.samples)
-        d_pred = _level_distances(fc, take_pred)
-        d_trk = _level_distances(fc_t, ctx.tracked)
+        _, free_bb = sample_backbones(fc_f, n, opts.samples)
+        d_pred = level_distances(fc, take_pred)
+        d_trk = level_distances(fc_t, ctx.tracked)
         # The free-load shape against the loaded markers: what ignoring the load would give.
-        d_free = _level_distances(fc_f, replace(ctx.free_take,
+        d_free = level_distances(fc_f, replace(ctx.free_take,
                                                 level_points=ctx.tracked.level_points))
         e_mm, e_rad = pose_errors(ctx.pred_tip, ctx.pred_dir, tp.tip, tp.tip_tangent)
         b_mm, b_rad = pose_errors(ctx.free_tip, ctx.free_dir, tp.tip, tp.tip_tangent)

@@ -8,19 +8,19 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.pipeline import (
+from phshape.pipeline.common import (
     CurveOptions,
     Progress,
     RunResult,
-    _count_reasons,
-    _manifest,
-    _noop,
-    _sample_backbones,
     build_curves,
+    count_reasons,
     load_config_for,
     load_take,
+    make_manifest,
+    no_progress,
     resolve_takes,
     run_over_takes,
+    sample_backbones,
     take_names,
 )
 
@@ -84,7 +84,7 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     t_read = time.perf_counter() - t0
     n = len(take.poses.frame)
     fc = build_curves(family, take, cfg, opts, calibration)
-    h, backbones = _sample_backbones(fc, n, opts.samples)
+    h, backbones = sample_backbones(fc, n, opts.samples)
     t_curves = time.perf_counter() - t0 - t_read
 
     cols = _shape_columns(fc, take, n)
@@ -124,9 +124,9 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     # --- end load model ------------------------------------------------------------------------
     t_total = time.perf_counter() - t0
 
-    counts = _count_reasons(fc.status, fc.reason)
+    counts = count_reasons(fc.status, fc.reason)
     level_missing = {k: int(np.sum(v)) for k, v in getattr(p, "level_missing", {}).items()}
-    manifest = _manifest(
+    manifest = make_manifest(
         "reconstruct", cfg, [path],
         {**counts, "levels_missing": level_missing},
         {"read": t_read, "curves": t_curves, "total": t_total,
@@ -143,7 +143,7 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
             "path": str(load.model_path), "mass_g": load_ctx.mass_g,
             "compare_take": None if load.compare_take is None else str(load.compare_take)}
         if load.compare_take is not None:
-            from phshape.pipeline import resolve_takes
+            from phshape.pipeline.common import resolve_takes
 
             manifest["inputs"] += [{"path": str(c), "sha256": file_sha256(c)}
                                    for c in resolve_takes([load.compare_take])]
@@ -220,7 +220,7 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
 
 def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
                 overwrite: bool = False, calibration=None,
-                progress: Progress = _noop, load=None) -> RunResult:
+                progress: Progress = no_progress, load=None) -> RunResult:
     """Reconstruct every take; per-take folders when several takes are given.
 
     ``load``: :class:`phshape.pipeline.load_model.LoadOptions` (``--load-model``); the takes are
