@@ -23,7 +23,7 @@ column ambiguous). Key/value metadata (all values UTF-8 text):
 =========================  =====================================================================
 key                        value
 =========================  =====================================================================
-``phshape.schema``         ``"phshape.take.capture"``
+``phshape.schema``         ``"phshape.capture"``
 ``phshape.schema_version`` ``"1"`` (readers refuse a newer major version)
 ``phshape.columns``        JSON list of ``[type, name, property, axis, id, parent]``
 ``phshape.motive``         JSON list of ``[key, value]`` pairs: the Motive line-1 metadata, in order
@@ -50,7 +50,7 @@ from phshape.errors import CaptureFormatError
 from phshape.io.atomic import publish_mode
 from phshape.take.capture import MM_PER_UNIT, Capture, ColumnKey
 
-SCHEMA = "phshape.take.capture"
+SCHEMA = "phshape.capture"
 SCHEMA_VERSION = "1"
 PARQUET_MAGIC = b"PAR1"
 

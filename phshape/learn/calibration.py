@@ -79,7 +79,7 @@ __all__ = [
     "fit_calibration",
 ]
 
-CALIBRATION_SCHEMA = "phshape.learn.calibration"
+CALIBRATION_SCHEMA = "phshape.calibration"
 CALIBRATION_VERSION = 1
 
 #: Smallest Bernstein weight ``C(5, c) (1 - h)^(5 - c) h^c`` of the moved point accepted by
@@ -972,7 +972,7 @@ class Calibration:
 
     # -- JSON --------------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """JSON-compatible dict (schema ``phshape.learn.calibration``)."""
+        """JSON-compatible dict (schema ``phshape.calibration``)."""
         return {
             "schema": CALIBRATION_SCHEMA,
             "version": self.version,

@@ -111,7 +111,7 @@ def test_parquet_schema_is_self_describing(tmp_path):
     assert table.column_names[2] == "Rigid Body|Rigid Body 1|Rotation|X"
     assert "Rigid Body|Rigid Body 1|Error Per Marker|" in table.column_names
     meta = {k.decode(): v.decode() for k, v in table.schema.metadata.items()}
-    assert meta["phshape.schema"] == "phshape.take.capture"
+    assert meta["phshape.schema"] == "phshape.capture"
     assert meta["phshape.schema_version"] == "1"
     assert json.loads(meta["phshape.motive"])[0] == ["Format Version", "1.21"]
     cols = json.loads(meta["phshape.columns"])
@@ -135,7 +135,7 @@ def test_foreign_parquet_rejected(tmp_path):
     with pytest.raises(CaptureFormatError, match="without phshape metadata"):
         read_take(p)
     t = pa.table({"frame": [0], "time": [0.0]}).replace_schema_metadata(
-        {"phshape.schema": "phshape.take.capture", "phshape.schema_version": "2",
+        {"phshape.schema": "phshape.capture", "phshape.schema_version": "2",
          "phshape.columns": "[]"})
     pq.write_table(t, p)
     with pytest.raises(CaptureFormatError, match="schema version '2'"):

@@ -141,7 +141,7 @@ def test_json_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("corrupt, match", [
-    (lambda d: d.update(schema="phshape.learn.calibration"), "schema"),
+    (lambda d: d.update(schema="phshape.calibration"), "schema"),
     (lambda d: d.update(version=99), "version"),
     (lambda d: d.pop("networks"), "missing"),
     (lambda d: d.update(modules_per_section=[2]), "modules_per_section"),
