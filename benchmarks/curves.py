@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from phshape.curves import QuinticPHCurve, get_family
-from phshape.curves.quintic_ph import _Problem
+from phshape.curves.quintic_energy import EnergyProblem
 from phshape.geometry.frames import rotation_to_x
 
 
@@ -55,7 +55,7 @@ def _single_problem(pose, i):
     df = df / np.linalg.norm(df) * chord
     rot = rotation_to_x(ds + df)
     tr = lambda v: np.einsum("nij,nj->ni", rot, v)  # noqa: E731
-    return _Problem(tr(ds), tr(df), tr(pf - ps), "bending", np.array([-np.inf]),
+    return EnergyProblem(tr(ds), tr(df), tr(pf - ps), "bending", np.array([-np.inf]),
                     np.array([np.inf]))
 
 

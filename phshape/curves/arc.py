@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from phshape.curves._hermite import prepare_hermite, status_from_reason
-from phshape.curves.base import CurveBase, _readonly
+from phshape.curves.base import CurveBase, readonly
 from phshape.geometry.frames import any_perpendicular
 
 __all__ = ["ArcCurve"]
@@ -98,19 +98,19 @@ class ArcCurve(CurveBase):
         reason[nosol] = "`tip` lies straight behind `base` along `base_tangent`: no arc"
         bad = status != "ok"
         obj = object.__new__(cls)
-        obj.status = _readonly(status.astype(str))
-        obj.reason = _readonly(reason.astype(str))
+        obj.status = readonly(status.astype(str))
+        obj.reason = readonly(reason.astype(str))
         cp = np.stack([ps, p1, pf], axis=1)
         cp[bad] = np.nan
         weights[bad] = np.nan
         for name, val in (("control_points", cp), ("weights", weights)):
-            setattr(obj, name, _readonly(val))
+            setattr(obj, name, readonly(val))
         for name, val in (("kappa", kappa), ("theta", theta), ("arc_length", arc_len),
                           ("radius", radius), ("tip_tangent_miss_rad", miss)):
-            setattr(obj, name, _readonly(np.where(bad, np.nan, val)))
-        obj._ps = _readonly(np.where(bad[:, None], np.nan, ps))
-        obj._t0 = _readonly(np.where(bad[:, None], np.nan, t0))
-        obj._n = _readonly(np.where(bad[:, None], np.nan, nvec))
+            setattr(obj, name, readonly(np.where(bad, np.nan, val)))
+        obj._ps = readonly(np.where(bad[:, None], np.nan, ps))
+        obj._t0 = readonly(np.where(bad[:, None], np.nan, t0))
+        obj._n = readonly(np.where(bad[:, None], np.nan, nvec))
         return obj
 
     def _eval_at(self, hh, nu):

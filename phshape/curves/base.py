@@ -22,7 +22,7 @@ from phshape.geometry.bezier import bezier_evaluate, derivative_control_points
 from phshape.geometry.frames import any_perpendicular, double_reflection
 from phshape.geometry.quadrature import gauss_legendre
 
-__all__ = ["CurveBase", "BezierCurve", "ClosestPoint", "STRAIGHT_TOL"]
+__all__ = ["CurveBase", "BezierCurve", "ClosestPoint", "STRAIGHT_TOL", "readonly"]
 
 STRAIGHT_TOL = 1e-8
 
@@ -35,7 +35,8 @@ distance : ndarray, shape (n_frames, m)  Euclidean distance, mm
 """
 
 
-def _readonly(arr):
+def readonly(arr):
+    """A contiguous, read-only copy (or view) of ``arr``: curves are frozen value objects."""
     arr = np.ascontiguousarray(arr)
     arr.setflags(write=False)
     return arr
@@ -269,7 +270,7 @@ class CurveBase:
         for name in self._frame_attrs:
             val = getattr(self, name)
             if val is not None:
-                setattr(new, name, _readonly(np.asarray(val)[idx]))
+                setattr(new, name, readonly(np.asarray(val)[idx]))
         return new
 
     def with_frames(self, mask) -> CurveBase:
@@ -317,9 +318,9 @@ class BezierCurve(CurveBase):
         status = np.asarray(status, dtype=object).astype(str)
         if reason is None:
             reason = np.where(status == "ok", "", "non-finite control points")
-        self.control_points = _readonly(cp)
-        self.status = _readonly(np.asarray(status, dtype=str))
-        self.reason = _readonly(np.asarray(reason, dtype=str))
+        self.control_points = readonly(cp)
+        self.status = readonly(np.asarray(status, dtype=str))
+        self.reason = readonly(np.asarray(reason, dtype=str))
         if type(self) is BezierCurve:
             self.family = f"bezier{self.degree}"
 

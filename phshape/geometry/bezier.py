@@ -18,6 +18,8 @@ def bernstein(h, degree: int) -> np.ndarray:
     Parameters
     ----------
     h : array_like, any shape
+        Real, or complex (the analytic continuation, used to evaluate PH polynomials at their
+        complex roots).
     degree : int
         ``K >= 0``.
 
@@ -27,7 +29,8 @@ def bernstein(h, degree: int) -> np.ndarray:
     """
     k = np.arange(degree + 1)
     binom = np.array([comb(degree, int(i)) for i in k], dtype=float)
-    hh = np.asarray(h, dtype=float)[..., None]
+    hh = np.asarray(h)
+    hh = hh.astype(np.result_type(hh.dtype, float), copy=False)[..., None]
     return binom * hh**k * (1.0 - hh) ** (degree - k)
 
 

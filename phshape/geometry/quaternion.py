@@ -4,11 +4,16 @@ Conventions (PH_MATH §1): ``A = (a, a_vec)``, ``AB = (ab - a.b, a b_vec + b a_v
 ``A* = (a, -a_vec)``. Vectors are pure quaternions. All functions work on leading axes: an
 array of shape ``(..., 4)`` is a stack of quaternions, ``(..., 3)`` a stack of vectors.
 These are *not* orientations (use ``scipy.spatial.transform.Rotation``, which is x, y, z, w).
+
+The ``cf_*`` kernels are the same algebra on *component-first* arrays, shape ``(4, ...)`` for
+quaternions and ``(3, ...)`` for vectors, so that every component is a contiguous array (the hot
+loops of the quintic PH energy search use them).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "qmul",
@@ -18,7 +23,14 @@ __all__ = [
     "sym_sandwich",
     "hopf_preimage",
     "exp_i",
+    "rot_i",
+    "conj_mul",
     "quat_from_matrix",
+    "cf_conj_mul",
+    "cf_mul_i",
+    "cf_rot_i",
+    "cf_sym_sandwich",
+    "cf_hopf",
 ]
 
 
@@ -92,6 +104,22 @@ def exp_i(phi: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(phi), np.sin(phi), z, z], axis=-1)
 
 
+def rot_i(a: np.ndarray, phi) -> np.ndarray:
+    """``a exp(phi i)`` (the gauge rotation of a preimage), shape (..., 4).
+
+    Same as ``qmul(a, exp_i(phi))`` without forming ``exp_i``.
+    """
+    c, s = np.cos(phi), np.sin(phi)
+    a0, a1, a2, a3 = np.moveaxis(np.asarray(a), -1, 0)
+    return np.stack([a0 * c - a1 * s, a0 * s + a1 * c, a2 * c + a3 * s, a3 * c - a2 * s], axis=-1)
+
+
+def conj_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a* b``, shape (..., 4) (its vector part is ``vect(a* b)`` of PH_MATH §5)."""
+    return np.moveaxis(cf_conj_mul(np.moveaxis(np.asarray(a), -1, 0),
+                                   np.moveaxis(np.asarray(b), -1, 0)), 0, -1)
+
+
 def hopf_preimage(d: np.ndarray, phi) -> np.ndarray:
     """Solve ``A i A* = d`` for ``A`` (one member of the gauge circle, angle ``phi``).
 
@@ -154,9 +182,57 @@ def quat_from_matrix(rot: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., 4)
     """
-    from scipy.spatial.transform import Rotation
-
     rot = np.asarray(rot, dtype=float)
     shape = rot.shape[:-2]
     xyzw = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat()  # scipy stores (x, y, z, w)
     return xyzw[:, [3, 0, 1, 2]].reshape(*shape, 4)
+
+
+# -- component-first kernels (shape (4, ...) / (3, ...)) -------------------------------------------
+
+def cf_conj_mul(x, y):
+    """``x* y`` for component-first quaternions, shape (4, ...)."""
+    x0, x1, x2, x3 = x
+    y0, y1, y2, y3 = y
+    return np.stack([x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3,
+                     x0 * y1 - x1 * y0 - x2 * y3 + x3 * y2,
+                     x0 * y2 + x1 * y3 - x2 * y0 - x3 * y1,
+                     x0 * y3 - x1 * y2 + x2 * y1 - x3 * y0])
+
+
+def cf_mul_i(a):
+    """``a i`` for component-first quaternions, shape (4, ...)."""
+    return np.stack([-a[1], a[0], a[3], -a[2]])
+
+
+def cf_rot_i(q, phi):
+    """``q exp(phi i)`` for component-first ``q`` (angles broadcast against ``q[0]``)."""
+    c, s = np.cos(phi), np.sin(phi)
+    return np.stack([q[0] * c - q[1] * s, q[0] * s + q[1] * c,
+                     q[2] * c + q[3] * s, q[3] * c - q[2] * s])
+
+
+def cf_sym_sandwich(a, b):
+    """``vect(a i b* + b i a*)`` for component-first quaternions, shape (3, ...)."""
+    x0, x1, x2, x3 = -a[1], a[0], a[3], -a[2]
+    y0, y1, y2, y3 = -b[1], b[0], b[3], -b[2]
+    b0, b1, b2, b3 = b
+    e0, e1, e2, e3 = a
+    return np.stack([
+        (-x0 * b1 + x1 * b0 - x2 * b3 + x3 * b2) + (-y0 * e1 + y1 * e0 - y2 * e3 + y3 * e2),
+        (-x0 * b2 + x1 * b3 + x2 * b0 - x3 * b1) + (-y0 * e2 + y1 * e3 + y2 * e0 - y3 * e1),
+        (-x0 * b3 - x1 * b2 + x2 * b1 + x3 * b0) + (-y0 * e3 - y1 * e2 + y2 * e1 + y3 * e0)])
+
+
+def cf_hopf(d):
+    """``B = sqrt|d| n_d`` (``hopf_preimage`` at ``phi = 0``) component-first, and ``|d|``.
+
+    d : (3, ...). ``|d| + d_x`` is evaluated as ``(d_y^2 + d_z^2)/(|d| - d_x)`` when ``d_x < 0``.
+    Returns B (4, ...) and |d| (...).
+    """
+    dx, dy, dz = d
+    nd = np.sqrt(dx * dx + dy * dy + dz * dz)
+    npx = np.where(dx >= 0.0, nd + dx, (dy * dy + dz * dz) / np.where(dx >= 0.0, 1.0, nd - dx))
+    sb = np.sqrt(0.5 * npx)
+    inv = 0.5 / sb
+    return np.stack([np.zeros_like(sb), sb, dy * inv, dz * inv]), nd

@@ -12,7 +12,7 @@ import pytest
 from scipy.optimize import minimize
 
 from phshape.curves import QuinticPHCurve
-from phshape.curves import quintic_ph as qp
+from phshape.curves import quintic_energy as qp
 from phshape.geometry.frames import rotation_to_x
 
 
@@ -44,7 +44,7 @@ def _problem(ps, ds, pf, df, lmin=None, lmax=None):
     n = ps.shape[0]
     lmin = np.full(n, -np.inf) if lmin is None else lmin
     lmax = np.full(n, np.inf) if lmax is None else lmax
-    return qp._Problem(tr(ds), tr(df), tr(pf - ps), "bending", lmin, lmax)
+    return qp.EnergyProblem(tr(ds), tr(df), tr(pf - ps), "bending", lmin, lmax)
 
 
 def _chord(ps, ds, pf, df):
@@ -57,7 +57,7 @@ def test_jets_match_energy_and_central_differences(n_nodes):
     prob = _problem(*_chord(*_poses(40)))
     rng = np.random.default_rng(3)
     p0, p2 = rng.uniform(0, 2 * np.pi, 40), rng.uniform(0, 2 * np.pi, 40)
-    jet = qp._Pairs(prob, np.arange(40)).jets(p0, p2, n_nodes)
+    jet = qp.Pairs(prob, np.arange(40)).jets(p0, p2, n_nodes)
     f = lambda a, b: prob(a[:, None], b[:, None], n_nodes)[:, 0]  # noqa: E731
     np.testing.assert_allclose(jet[0], f(p0, p2), rtol=1e-12)
     h = 1e-5
@@ -80,7 +80,7 @@ def test_jets_match_energy_and_central_differences(n_nodes):
 
 def test_structured_grid_equals_plain_evaluation():
     prob = _problem(*_chord(*_poses(30)))
-    g0, g2, e = qp._grid_bending(prob, n_nodes=6)
+    g0, g2, e = qp.grid_bending(prob, n_nodes=6)
     np.testing.assert_allclose(e, prob(g0, g2, 6), rtol=1e-11)
     # the grid is the usual GRID x GRID grid of (phi0, phi2) at half-integer steps
     h = 2 * np.pi / qp.GRID
@@ -93,11 +93,11 @@ def test_structured_grid_equals_plain_evaluation():
 def test_structured_grid_bounds():
     data = _chord(*_poses(20))
     prob0 = _problem(*data)
-    g0, g2, _ = qp._grid_bending(prob0)
+    g0, g2, _ = qp.grid_bending(prob0)
     ln = prob0.length(g0, g2)
     lmax = np.median(ln, axis=1)
     prob = _problem(*data, lmax=lmax)
-    _, _, e = qp._grid_bending(prob)
+    _, _, e = qp.grid_bending(prob)
     assert np.all(np.isinf(e) == (ln > lmax[:, None] * (1 + 1e-12)))
 
 
@@ -109,7 +109,7 @@ def test_min_energy_is_a_polished_minimum(kind):
     ok = curve.status == "ok"
     assert np.all(curve.bending_energy()[ok] <= cc.bending_energy()[ok] * (1 + 1e-12))
     prob = _problem(*data)
-    jet = qp._Pairs(prob, np.arange(200)).jets(curve.phi0, curve.phi2, qp.POLISH_NODES)
+    jet = qp.Pairs(prob, np.arange(200)).jets(curve.phi0, curve.phi2, qp.POLISH_NODES)
     use = ok & (curve.bending_energy() < cc.bending_energy())  # not replaced by CC
     g = np.hypot(jet[1], jet[2])[use] / jet[0][use]
     assert np.all(g < 1e-7)

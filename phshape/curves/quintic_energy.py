@@ -1,0 +1,996 @@
+"""Energies of the spatial PH quintic and the min-energy search over its free angles.
+
+Energies (PH_MATH §5), as functions of the preimage ``A0, A1, A2`` (shape (..., 4)):
+
+``bending_energy``  ERMF = int kappa^2 sigma dt = int rho / sigma^3 dt, Gauss-Legendre (the
+                    integrand is smooth wherever the speed sigma stays away from zero).
+``total_energy``    E = int (kappa^2 + tau^2) sigma dt. The torsion term N^2 / (sigma^3 rho^2),
+                    N = (r' x r'') . r''', has double poles at the four roots of
+                    rho = 4 |z|^2 (z = w_j + i w_k, a complex quadratic): they approach [0, 1]
+                    where the curve nearly inflects, and there the integrand spikes between the
+                    nodes of any fixed rule. Their principal parts are subtracted and integrated
+                    in closed form, and the smooth remainder is integrated by Gauss-Legendre.
+
+Search (``min_energy_angles``): for the bending energy a coarse grid (``GRID x GRID``, evaluated
+through the (alpha, beta) structure of the preimage) and the CC choice as seeds; a vectorised
+trust-region Newton iteration with the exact gradient and Hessian (``bending_jets``,
+``BENDING_SEARCH_NODES``-point rule) from CC, and from the best grid point unless it lies next to
+the minimum found from CC; frames with a peaked integrand (search energy off by more than
+``QUAD_CHECK`` from the ``POLISH_NODES`` rule) repeat the search with more nodes and more grid
+seeds; the winner is polished with the ``POLISH_NODES``-point rule to a Newton step below
+``POLISH_TOL``. For the total energy see :func:`min_energy_total`. In both cases the winner's
+energy is compared with CC's at ``FINAL_NODES`` and CC is kept when lower (never above CC).
+
+Length bounds (thesis eq. 3.107) restrict ``beta = phi2 - phi0`` through the closed-form arc
+length [1] eq. (62); seeds outside the bounds are discarded, Newton steps leaving them are
+rejected, and a bound-active optimum is found on the boundary lines (``_boundary_search``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from phshape.curves.base import STRAIGHT_TOL
+from phshape.curves.quintic_closed_forms import (
+    TWO_PI,
+    arc_length,
+    cc_beta,
+    hc_alpha,
+    hodograph_coefficients,
+    preimage,
+    sigma_coefficients,
+    vect_jk,
+)
+from phshape.geometry.bezier import bernstein, derivative_control_points
+from phshape.geometry.quadrature import gauss_legendre
+from phshape.geometry.quaternion import (
+    cf_conj_mul,
+    cf_hopf,
+    cf_mul_i,
+    cf_rot_i,
+    cf_sym_sandwich,
+    hopf_preimage,
+)
+
+__all__ = [
+    "EnergyProblem",
+    "Pairs",
+    "bending_energy",
+    "bending_jets",
+    "grid_bending",
+    "min_energy_angles",
+    "total_energy",
+    "CHUNK",
+    "FD_CHUNK",
+]
+
+
+# search settings (module constants so tests and benchmarks can see them)
+GRID = 8           # coarse grid GRID x GRID over (phi0, phi2)
+GRID_NODES = 6     # Gauss-Legendre nodes on the coarse grid
+SEARCH_NODES = 12  # Gauss-Legendre nodes during the Newton refinement
+FD_POLISH_ITERS = 0  # extra finite-difference Newton iterations with FINAL_NODES (total energy)
+N_SEEDS = 2        # 1: refine only the better of (grid best, CC); 2: refine both
+FINAL_NODES = 64   # nodes for the reported energies
+NEWTON_ITERS = 8   # finite-difference Newton iterations (total energy)
+# bending energy: Newton with exact gradient and Hessian (``bending_jets``)
+BENDING_SEARCH_NODES = 8   # Gauss-Legendre nodes of the search
+SEARCH_ITERS = 12          # iteration cap of the search (per pair; converged pairs drop out)
+SEARCH_TOL = 1e-4          # search stops after an accepted Newton step shorter than this (rad)
+POLISH_NODES = 20          # nodes of the final polish of the winner
+POLISH_ITERS = 10          # iteration cap of the polish
+QUAD_CHECK = 1e-4          # search energy vs POLISH_NODES energy: redo the search more accurately
+ACCURATE_SEARCH_NODES = 20  # nodes of the repeated search (and grid below) for such frames
+ACCURATE_GRID_NODES = 12
+ACCURATE_GRID_SEEDS = 4    # best grid points refined (besides CC) in the repeated search
+POLISH_TOL = 1e-12         # polish stops after an accepted Newton step shorter than this (rad)
+SAME_BASIN = 0.75          # grid best within this many grid spacings of the CC minimum: same basin
+FD_STEP = 1e-4
+CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
+FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
+GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
+
+
+class _Rule:
+    """Gauss-Legendre rule with the Bernstein matrices the bending energy needs."""
+
+    def __init__(self, n):
+        t, w = gauss_legendre(n)
+        self.w = np.asarray(w)
+        # w(t) = 2 [(1-t)^2 M01 + t(1-t) M02 + t^2 M12]  (vect(A* A') of the quadratic preimage)
+        self.bw = np.ascontiguousarray((bernstein(t, 2) * [2.0, 1.0, 2.0]).T)
+        # sigma(t) quartic Bernstein (PH_MATH §2.2, [1] eq. 24)
+        self.bs = np.ascontiguousarray(bernstein(t, 4).T)
+
+
+_RULES: dict[int, _Rule] = {}
+
+
+def _rule(n):
+    if n not in _RULES:
+        _RULES[n] = _Rule(n)
+    return _RULES[n]
+
+
+def bending_energy(a0, a1, a2, n_nodes):
+    """ERMF = int rho / sigma^3 dt with rho = 4 (w_j^2 + w_k^2), w = vect(A* A') (PH_MATH §5)."""
+    r = _rule(n_nodes)
+    j01, k01 = vect_jk(a0, a1)
+    j02, k02 = vect_jk(a0, a2)
+    j12, k12 = vect_jk(a1, a2)
+    wj = np.stack([j01, j02, j12], axis=-1) @ r.bw
+    wk = np.stack([k01, k02, k12], axis=-1) @ r.bw
+    sig = sigma_coefficients(a0, a1, a2) @ r.bs
+    return (4.0 * (wj * wj + wk * wk) / (sig * sig * sig)) @ r.w
+
+
+def _z_roots(a0, a1, a2):
+    """Roots r1, r2 of z(t) = w_j(t) + i w_k(t) (w = vect(A* A')), and the leading coefficient.
+
+    rho = 4 |z|^2 = |r' x r''|^2 / sigma^2 (PH_MATH §5), so the analytic continuation of rho
+    vanishes at r1, r2 and at their conjugates. Shapes (...).
+    """
+    j01, k01 = vect_jk(a0, a1)
+    j02, k02 = vect_jk(a0, a2)
+    j12, k12 = vect_jk(a1, a2)
+    m01, m02, m12 = j01 + 1j * k01, j02 + 1j * k02, j12 + 1j * k12
+    # z = 2 [(1-t)^2 M01 + t(1-t) M02 + t^2 M12] = z0 + z1 t + z2 t^2
+    z0 = 2.0 * m01
+    z1 = 2.0 * (m02 - 2.0 * m01)
+    z2 = 2.0 * (m01 - m02 + m12)
+    disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
+    sgn = np.where((np.conj(z1) * disc).real >= 0.0, 1.0, -1.0)
+    q = -0.5 * (z1 + sgn * disc)  # no cancellation
+    return q / z2, z0 / q, z2
+
+
+def _principal_parts(p, others, lead, hod, d1, d2, d3, sc, sd):
+    """H(p), H'(p) of the torsion term N^2 / (sigma^3 rho^2) = H(t) / (t - p)^2 at a root p.
+
+    ``others`` are the other three roots of rho, ``lead`` the leading coefficient of rho^2.
+    """
+    b4, b3 = bernstein(p, 4), bernstein(p, 3)
+    xp = np.einsum("...k,...kc->...c", b4, hod)
+    xpp = np.einsum("...k,...kc->...c", b3, d1)
+    x3 = np.einsum("...k,...kc->...c", bernstein(p, 2), d2)
+    x4 = np.einsum("...k,...kc->...c", bernstein(p, 1), d3)
+    cr = np.cross(xp, xpp)
+    nn = np.sum(cr * x3, axis=-1)          # N(p) = (r' x r'') . r'''
+    nn1 = np.sum(cr * x4, axis=-1)         # N'(p) = (r' x r'') . r''''
+    s = np.sum(b4 * sc, axis=-1)
+    s1 = np.sum(b3 * sd, axis=-1)
+    prod = 1.0
+    dlog = 0.0
+    for q in others:
+        prod = prod * (p - q) ** 2
+        dlog = dlog + 1.0 / (p - q)
+    k = 1.0 / (s**3 * lead * prod)
+    h = nn * nn * k
+    h1 = k * (2.0 * nn * nn1 - nn * nn * (3.0 * s1 / s + 2.0 * dlog))
+    ok = np.isfinite(h) & np.isfinite(h1)
+    return np.where(ok, h, 0.0), np.where(ok, h1, 0.0)
+
+
+def total_energy(a0, a1, a2, n_nodes):
+    """``E = int (kappa^2 + tau^2) sigma dt`` (PH_MATH §5) for preimages of shape (..., 4).
+
+    kappa^2 sigma = rho / sigma^3 and tau^2 sigma = N^2 / (sigma^3 rho^2) with
+    N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of z) and
+    their conjugates, so the torsion term has double poles there; near an inflection one of them
+    approaches [0, 1] and the integrand spikes. The principal part
+    ``H(p)/(t-p)^2 + H'(p)/(t-p)`` of every pole (a conjugate pole contributes the conjugate) is
+    subtracted and integrated exactly (``-1/(1-p) - 1/p`` and ``log(1-p) - log(-p)``), and the
+    remainder, analytic near [0, 1] except for the (far) roots of sigma, by the ``n_nodes``-point
+    Gauss-Legendre rule. Torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
+    Returns shape (...); NaN where the data are NaN.
+    """
+    hod = hodograph_coefficients(a0, a1, a2)
+    d1 = derivative_control_points(hod, 1)
+    d2 = derivative_control_points(hod, 2)
+    d3 = derivative_control_points(hod, 3)
+    sc = sigma_coefficients(a0, a1, a2)
+    sd = 4.0 * np.diff(sc, axis=-1)
+    t, w = gauss_legendre(n_nodes)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        r1, r2, z2 = _z_roots(a0, a1, a2)
+        lead = 16.0 * (z2 * np.conj(z2)) ** 2
+        rp = np.einsum("tk,...kc->...tc", bernstein(t, 4), hod)
+        rpp = np.einsum("tk,...kc->...tc", bernstein(t, 3), d1)
+        r3 = np.einsum("tk,...kc->...tc", bernstein(t, 2), d2)
+        cr = np.cross(rp, rpp)
+        cr2 = np.sum(cr * cr, axis=-1)
+        sig = sc @ bernstein(t, 4).T
+        nn = np.sum(cr * r3, axis=-1)
+        straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * np.sum(rpp * rpp, axis=-1)
+        f = cr2 / sig**5 + np.where(straight, 0.0, nn * nn * sig / np.where(straight, 1.0, cr2)
+                                    ** 2)
+        exact = 0.0
+        for p, others in ((r1, (r2, np.conj(r1), np.conj(r2))),
+                          (r2, (r1, np.conj(r1), np.conj(r2)))):
+            h, h1 = _principal_parts(p, others, lead, hod, d1, d2, d3, sc, sd)
+            # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
+            # contribute nothing
+            use = np.isfinite(p) & ((h != 0.0) | (h1 != 0.0))
+            p = np.where(use, p, 2.0 + 2.0j)
+            h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
+            x = t - p[..., None]
+            f = f - 2.0 * (h[..., None] / (x * x) + h1[..., None] / x).real
+            part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p)
+                          + h1 * (np.log(1.0 - p) - np.log(-p))).real
+            # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
+            on = (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0) & (h != 0.0)
+            exact = exact + np.where(on, np.inf, part)
+        return f @ w + exact
+
+
+def fast_bending(q0, q2, c, phi0, phi2, rule):
+    """Bending energy from the angles (the hot loop of the grid and the bounded search).
+
+    q0, q2 : (4, n, 1) component-first preimages at angle 0; c : (3, n, 1); phi0, phi2 : (n, G).
+    Same mathematics as ``preimage`` + ``bending_energy``.
+    """
+    a0 = cf_rot_i(q0, phi0)
+    a2 = cf_rot_i(q2, phi2)
+    # d = c + 5 (A0 i A2* + A2 i A0*), [1] eq. (51); B = sqrt|d| n_d with phi1 = 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        b, _ = cf_hopf(c + 5.0 * cf_sym_sandwich(a0, a2))
+    a1 = 0.25 * b - 0.75 * (a0 + a2)
+    m01 = cf_conj_mul(a0, a1)
+    m02 = cf_conj_mul(a0, a2)
+    m12 = cf_conj_mul(a1, a2)
+    sh = phi0.shape
+    jk = np.stack([m01[2], m02[2], m12[2], m01[3], m02[3], m12[3]], axis=-1).reshape(-1, 3)
+    w = (jk @ rule.bw).reshape(-1, 2, rule.w.shape[0])  # (N, 2, n_t): w_j, w_k at the nodes
+    sc = np.stack([np.sum(a0 * a0, axis=0), m01[0],
+                   (2.0 * m02[0] + 4.0 * np.sum(a1 * a1, axis=0)) / 6.0,
+                   m12[0], np.sum(a2 * a2, axis=0)], axis=-1).reshape(-1, 5)
+    sig = sc @ rule.bs  # (N, n_t)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        w *= w
+        num = w[:, 0] + w[:, 1]
+        den = sig * sig
+        den *= sig
+        num /= den
+        return (num @ (4.0 * rule.w)).reshape(sh)
+
+
+class EnergyProblem:
+    """Standard-frame data of a block of frames, with vectorised energy evaluation."""
+
+    def __init__(self, di, df, dp, energy, lmin, lmax):
+        self.di, self.df = di, df
+        self.ndi = np.linalg.norm(di, axis=-1)[:, None]
+        self.ndf = np.linalg.norm(df, axis=-1)[:, None]
+        self.a0 = hopf_preimage(di, 0.0)[:, None, :]
+        self.a2 = hopf_preimage(df, 0.0)[:, None, :]
+        self.c = (120.0 * dp - 15.0 * (di + df))[:, None, :]  # [1] eq. (50)
+        self.energy = energy
+        # component-first (4, n, 1) / (3, n, 1) for the grid and bounded evaluation
+        self.q0 = np.moveaxis(self.a0, -1, 0)
+        self.q2 = np.moveaxis(self.a2, -1, 0)
+        self.cq = np.moveaxis(self.c, -1, 0)
+        # component-first copies for the analytic search
+        self.q0c = np.ascontiguousarray(self.a0[:, 0].T)
+        self.q2c = np.ascontiguousarray(self.a2[:, 0].T)
+        self.cc = np.ascontiguousarray(self.c[:, 0].T)
+        self.lmin = lmin[:, None]
+        self.lmax = lmax[:, None]
+        self.bounded = bool(np.any(np.isfinite(lmin)) or np.any(np.isfinite(lmax)))
+
+    def subset(self, idx):
+        """The same problem restricted to frames ``idx`` (used to drop converged frames)."""
+        new = object.__new__(EnergyProblem)
+        new.__dict__.update(self.__dict__)
+        for name in ("di", "df", "ndi", "ndf", "a0", "a2", "c", "lmin", "lmax"):
+            setattr(new, name, getattr(self, name)[idx])
+        for name in ("q0", "q2", "cq", "q0c", "q2c", "cc"):
+            setattr(new, name, getattr(self, name)[:, idx])
+        return new
+
+    def preimage(self, phi0, phi2):
+        return preimage(self.a0, self.a2, self.c, phi0, phi2)
+
+    def length(self, phi0, phi2):
+        a0, _, a2, d = self.preimage(phi0, phi2)
+        return arc_length(a0, a2, d, self.ndi, self.ndf)
+
+    def raw(self, phi0, phi2, n_nodes):
+        """Energy at angles (n, G) -> (n, G), ignoring the length bounds."""
+        if self.energy == "bending":
+            e = fast_bending(self.q0, self.q2, self.cq, phi0, phi2, _rule(n_nodes))
+        else:
+            a0, a1, a2, _ = self.preimage(phi0, phi2)
+            e = total_energy(a0, a1, a2, n_nodes)
+        return np.where(np.isnan(e), np.inf, e)
+
+    def __call__(self, phi0, phi2, n_nodes):
+        """Energy at angles (n, G) -> (n, G); +inf outside the length bounds."""
+        if self.energy == "bending" and not self.bounded:
+            e = fast_bending(self.q0, self.q2, self.cq, phi0, phi2, _rule(n_nodes))
+            return np.where(np.isnan(e), np.inf, e)
+        a0, a1, a2, d = self.preimage(phi0, phi2)
+        if self.energy == "bending":
+            e = bending_energy(a0, a1, a2, n_nodes)
+        else:
+            e = total_energy(a0, a1, a2, n_nodes)
+        if self.bounded:
+            ln = arc_length(a0, a2, d, self.ndi, self.ndf)
+            slack = 1e-12 * ln
+            e = np.where((ln >= self.lmin - slack) & (ln <= self.lmax + slack), e, np.inf)
+        return np.where(np.isnan(e), np.inf, e)
+
+    # -- CC ([1] §7, eqs. 85-88 with the factor-2 correction, PH_MATH §2.4) --------------------
+    def cc_beta(self):
+        """``beta`` of the CC choice (:func:`phshape.curves.quintic_closed_forms.cc_beta`)."""
+        return cc_beta(self.di, self.df, self.c[:, 0], self.a0[:, 0], self.a2[:, 0])
+
+    def hc_alpha(self, beta):
+        """The HC ``alpha`` at fixed ``beta`` ([1] eq. 86)."""
+        return hc_alpha(self.a0[:, 0], self.a2[:, 0], self.c[:, 0], beta)
+
+    def cc_angles(self):
+        beta = self.cc_beta()
+        alpha = self.hc_alpha(beta)
+        return np.mod(alpha - beta / 2.0, TWO_PI), np.mod(alpha + beta / 2.0, TWO_PI)
+
+
+_OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, -1]], dtype=float)
+
+
+def _newton_active(prob, x, n_nodes, n_iter):
+    """:func:`_newton` one iteration at a time, dropping (frame, seed) pairs once converged.
+
+    x : (n, 2) angles of independent pairs (prob has one row per pair) -> (n, 2), (n,).
+    """
+    n = x.shape[0]
+    fx = np.full(n, np.inf)
+    radius = np.full(n, 0.5)
+    active = np.arange(n)
+    sub = prob
+    for _ in range(n_iter):
+        if active.size == 0:
+            break
+        xa, fa, ra, step = _newton(sub, x[active][:, None, :], n_nodes, 1,
+                                   radius=radius[active][:, None], return_state=True)
+        x[active] = xa[:, 0]
+        fx[active] = fa[:, 0]
+        radius[active] = ra[:, 0]
+        # converged once the step changes the energy by < 1e-13 (relative)
+        keep = ~(step[:, 0] < 1e-13) & np.isfinite(fa[:, 0])
+        active = active[keep]
+        sub = sub.subset(keep)
+    return x, fx
+
+
+def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False):
+    """Vectorised trust-region Newton on the torus for all frames and seeds at once.
+
+    x : (n, S, 2) seeds -> refined angles (n, S, 2) and energies (n, S).
+    """
+    n, ns, _ = x.shape
+    h = FD_STEP
+    if radius is None:
+        radius = np.full((n, ns), 0.5)
+    fx = None
+    pred = np.full((n, ns), np.inf)
+    for _ in range(n_iter):
+        pts = x[:, :, None, :] + h * _OFFSETS  # (n, S, 6, 2)
+        f = prob(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1), n_nodes)
+        f = f.reshape(n, ns, 7)
+        f0 = f[..., 0]
+        fx = f0
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            g1 = (f[..., 1] - f[..., 2]) / (2 * h)
+            g2 = (f[..., 3] - f[..., 4]) / (2 * h)
+            h11 = (f[..., 1] - 2 * f0 + f[..., 2]) / h**2
+            h22 = (f[..., 3] - 2 * f0 + f[..., 4]) / h**2
+            # second-order mixed difference from the 7-point stencil
+            h12 = (f[..., 5] + f[..., 6] - f[..., 1] - f[..., 2] - f[..., 3] - f[..., 4]
+                   + 2 * f0) / (2 * h**2)
+            # modified Newton: eigen-decompose the 2x2 Hessian and use |lambda| (floored), so
+            # flat or slightly indefinite valleys are followed instead of stalling
+            m = 0.5 * (h11 + h22)
+            r = np.hypot(0.5 * (h11 - h22), h12)
+            lam1, lam2 = m + r, m - r
+            va = np.stack([h12, lam1 - h11], axis=-1)
+            vb = np.stack([lam1 - h22, h12], axis=-1)
+            na, nb = np.hypot(va[..., 0], va[..., 1]), np.hypot(vb[..., 0], vb[..., 1])
+            v1 = np.where((na >= nb)[..., None], va / na[..., None], vb / nb[..., None])
+            v1 = np.where(np.isfinite(v1), v1, np.array([1.0, 0.0]))
+            v2 = np.stack([-v1[..., 1], v1[..., 0]], axis=-1)
+            floor = 1e-8 * np.maximum(np.abs(lam1), np.abs(lam2)) + 1e-300
+            c1 = -(g1 * v1[..., 0] + g2 * v1[..., 1]) / np.maximum(np.abs(lam1), floor)
+            c2 = -(g1 * v2[..., 0] + g2 * v2[..., 1]) / np.maximum(np.abs(lam2), floor)
+            p1 = c1 * v1[..., 0] + c2 * v2[..., 0]
+            p2 = c1 * v1[..., 1] + c2 * v2[..., 1]
+            norm = np.hypot(p1, p2)
+            scale = np.where(norm > radius, radius / norm, 1.0)
+            p1, p2 = p1 * scale, p2 * scale
+            norm = np.minimum(norm, radius)
+            ok = np.isfinite(p1) & np.isfinite(p2)
+            p1, p2 = np.where(ok, p1, 0.0), np.where(ok, p2, 0.0)
+        xn = x + np.stack([p1, p2], axis=-1)
+        fn = prob(xn[..., 0], xn[..., 1], n_nodes)
+        with np.errstate(invalid="ignore"):
+            accept = fn < f0
+        x = np.where(accept[..., None], xn, x)
+        fx = np.where(accept, fn, f0)
+        # predicted relative decrease of the step; a rejected step is not converged
+        with np.errstate(invalid="ignore", divide="ignore"):
+            pred = np.where(accept, np.abs(g1 * p1 + g2 * p2) / np.abs(fn), np.inf)
+        radius = np.where(accept, np.minimum(np.maximum(radius, 2.0 * norm), 1.0), 0.25 * radius)
+        # converged everywhere (steps at the finite-difference resolution): stop early
+        if not np.any(np.where(np.isfinite(fx), norm, 0.0) > 1e-7):
+            break
+    if return_state:
+        return x, fx, radius, pred
+    return x, fx
+
+
+def _boundary_search(prob, n_beta=256, n_alpha=24, n_iter=6):
+    """Best point on the length bounds L(beta) = L_min or L_max (thesis eq. 3.107).
+
+    L depends on beta only ([1] eq. 62), so the boundary is a few lines beta = const on the
+    torus: find the roots by a sampled sign change plus bisection, then minimise over alpha on
+    each (grid plus 1-D Newton). Returns phi0, phi2, energy (n,), energy inf where no root.
+    """
+    n = prob.di.shape[0]
+    rows = np.arange(n)
+    betas = np.linspace(-np.pi, np.pi, n_beta + 1)[:-1]
+    step = betas[1] - betas[0]
+
+    def length(beta):
+        return prob.length(-beta / 2.0, beta / 2.0)
+
+    lb = length(np.broadcast_to(betas, (n, n_beta)))
+    roots = []
+    for bound in (prob.lmin, prob.lmax):
+        f = lb - bound
+        with np.errstate(invalid="ignore"):
+            change = (np.sign(f) != np.sign(np.roll(f, -1, axis=1))) & np.isfinite(f)
+        idx = np.argsort(~change, axis=1, kind="stable")[:, :2]
+        valid = change[rows[:, None], idx]
+        lo = betas[idx]
+        hi = lo + step
+        flo = f[rows[:, None], idx]
+        for _ in range(45):
+            mid = 0.5 * (lo + hi)
+            fm = length(mid) - bound
+            same = np.sign(fm) == np.sign(flo)
+            lo = np.where(same, mid, lo)
+            flo = np.where(same, fm, flo)
+            hi = np.where(same, hi, mid)
+        roots.append(np.where(valid, 0.5 * (lo + hi), np.nan))
+    beta = np.concatenate(roots, axis=1)  # (n, 4)
+    nb = beta.shape[1]
+    alphas = (np.arange(n_alpha) + 0.5) * (TWO_PI / n_alpha)
+    bb = np.repeat(beta, n_alpha, axis=1)
+    aa = np.tile(alphas, nb)[None, :] + 0.0 * bb
+    e = prob.raw(aa - bb / 2, aa + bb / 2, GRID_NODES).reshape(n, nb, n_alpha)
+    e = np.where(np.isnan(e), np.inf, e)
+    alpha = alphas[np.argmin(e, axis=2)]  # (n, nb)
+    h = FD_STEP
+    rad = np.full(alpha.shape, 0.3)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for _ in range(n_iter):
+            a3 = alpha[..., None] + h * np.array([0.0, 1.0, -1.0])
+            b3 = np.broadcast_to(beta[..., None], a3.shape)
+            f = prob.raw((a3 - b3 / 2).reshape(n, -1), (a3 + b3 / 2).reshape(n, -1),
+                         SEARCH_NODES).reshape(n, nb, 3)
+            g = (f[..., 1] - f[..., 2]) / (2 * h)
+            hh = (f[..., 1] - 2 * f[..., 0] + f[..., 2]) / h**2
+            p = np.where(hh > 0, -g / hh, -np.sign(g) * rad)
+            p = np.clip(p, -rad, rad)
+            p = np.where(np.isfinite(p), p, 0.0)
+            fn = prob.raw(alpha - beta / 2 + p, alpha + beta / 2 + p, SEARCH_NODES)
+            acc = fn < f[..., 0]
+            alpha = np.where(acc, alpha + p, alpha)
+            rad = np.where(acc, rad, 0.25 * rad)
+    ef = prob.raw(alpha - beta / 2, alpha + beta / 2, FINAL_NODES)
+    ef = np.where(np.isfinite(beta), ef, np.inf)
+    k = np.argmin(ef, axis=1)
+    a, b = alpha[rows, k], beta[rows, k]
+    return a - b / 2, a + b / 2, ef[rows, k]
+
+
+# -- analytic search for the bending energy ----------------------------------------------------
+# Quaternions below are stored component-first, shape (4, ...), so that every component is a
+# contiguous array. Jets are [f, f_0, f_2, f_00, f_02, f_22] (derivatives in phi0, phi2).
+
+def _hopf_jets(d, d1, d2):
+    """``B = hopf(d)`` (phi1 = 0) with its first two derivatives along ``d(t)``, and ``|d|``.
+
+    d, d1, d2 : (3, ...) value, first and second derivative of d. ``|d| + d_x`` is evaluated as
+    ``(d_y^2 + d_z^2)/(|d| - d_x)`` when ``d_x < 0`` (no cancellation), derivatives included.
+    """
+    dx, dy, dz = d
+    nd = np.sqrt(dx * dx + dy * dy + dz * dz)
+    nd1 = (dx * d1[0] + dy * d1[1] + dz * d1[2]) / nd
+    nd2 = (d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+           + dx * d2[0] + dy * d2[1] + dz * d2[2] - nd1 * nd1) / nd
+    neg = dx < 0.0
+    pp = dy * dy + dz * dz
+    pp1 = 2.0 * (dy * d1[1] + dz * d1[2])
+    pp2 = 2.0 * (d1[1] * d1[1] + d1[2] * d1[2] + dy * d2[1] + dz * d2[2])
+    qq = np.where(neg, nd - dx, 1.0)
+    qq1 = nd1 - d1[0]
+    qq2 = nd2 - d2[0]
+    rq = pp / qq
+    rq1 = (pp1 - rq * qq1) / qq
+    rq2 = (pp2 - 2.0 * rq1 * qq1 - rq * qq2) / qq
+    r = np.where(neg, rq, nd + dx)          # 2 sb^2
+    r1 = np.where(neg, rq1, nd1 + d1[0])
+    r2 = np.where(neg, rq2, nd2 + d2[0])
+    sb = np.sqrt(0.5 * r)
+    sb1 = 0.25 * r1 / sb
+    sb2 = (0.5 * r2 - 2.0 * sb1 * sb1) / (2.0 * sb)
+    u = 0.5 / sb
+    u1 = -u * sb1 / sb
+    u2 = u * (2.0 * sb1 * sb1 / (sb * sb) - sb2 / sb)
+    zero = np.zeros_like(sb)
+    b = np.stack([zero, sb, dy * u, dz * u])
+    b1 = np.stack([zero, sb1, d1[1] * u + dy * u1, d1[2] * u + dz * u1])
+    b2 = np.stack([zero, sb2, d2[1] * u + 2.0 * d1[1] * u1 + dy * u2,
+                   d2[2] * u + 2.0 * d1[2] * u1 + dz * u2])
+    return b, b1, b2, nd, nd1, nd2
+
+
+class _JetRule:
+    """Gauss-Legendre rule laid out for :func:`bending_jets` (node-major)."""
+
+    def __init__(self, n):
+        r = _rule(n)
+        self.bsT = np.ascontiguousarray(r.bs.T)  # (nt, 5)
+        self.bwT = np.ascontiguousarray(r.bw.T)  # (nt, 3)
+        self.w4 = 4.0 * r.w
+        self.n = n
+
+
+_JET_RULES: dict[int, _JetRule] = {}
+
+
+def _jet_rule(n):
+    if n not in _JET_RULES:
+        _JET_RULES[n] = _JetRule(n)
+    return _JET_RULES[n]
+
+
+def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
+    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
+
+    q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
+    phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point
+    Gauss-Legendre rule, the same quadrature as ``fast_bending``) and the arc length (N,).
+
+    A0 depends on phi0 only (d/dphi0 A0 = A0 i), A2 on phi2 only, B on beta = phi2 - phi0 only
+    (through d(beta), d' = 5 sym(A0, A2 i), d'' = -5 sym(A0, A2)), A1 = B/4 - 3(A0 + A2)/4. The
+    coefficients of sigma and of w = vect(A* A') are bilinear in (A0, B, A2), so their jets follow
+    from the seven products conj(X) Y below by the product rule.
+    """
+    jr = _jet_rule(n_nodes)
+    a0 = cf_rot_i(q0, phi0)
+    a2 = cf_rot_i(q2, phi2)
+    sym = cf_sym_sandwich(a0, a2)
+    d = c + 5.0 * sym
+    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * cf_sym_sandwich(a0, cf_mul_i(a2)), -5.0 * sym)
+    p = cf_conj_mul(a0, a2)
+    u, u1, u2 = cf_conj_mul(a0, b), cf_conj_mul(a0, b1), cf_conj_mul(a0, b2)
+    w, w1, w2 = cf_conj_mul(b, a2), cf_conj_mul(b1, a2), cf_conj_mul(b2, a2)
+    shp = phi0.shape
+    # (dot, j, k) of conj(X) Y for X, Y in {x, x i}: from P = conj(x) y,
+    # conj(x i) y = -i P, conj(x) y i = P i, conj(x i) y i = -i P i.
+    t = lambda q: q[[0, 2, 3]]  # noqa: E731
+    ti = lambda q: np.stack([q[1], q[3], -q[2]])  # noqa: E731
+    to = lambda q: np.stack([-q[1], q[3], -q[2]])  # noqa: E731
+    p02 = np.empty((6, 3) + shp)     # jets of F(A0, A2)
+    p02[0] = t(p)
+    p02[1] = ti(p)
+    p02[2] = to(p)
+    p02[3] = -p02[0]
+    p02[4] = np.stack([p[0], -p[2], -p[3]])
+    p02[5] = p02[3]
+    tu1, tu2, tiu1 = t(u1), t(u2), ti(u1)
+    p0b = np.empty((6, 3) + shp)     # jets of F(A0, B), B' = (-b1, b1), B'' = (b2, -b2, b2)
+    p0b[0] = t(u)
+    p0b[1] = ti(u) - tu1
+    p0b[2] = tu1
+    p0b[3] = tu2 - p0b[0] - 2.0 * tiu1
+    p0b[4] = tiu1 - tu2
+    p0b[5] = tu2
+    tw1, tw2, tow1 = t(w1), t(w2), to(w1)
+    pb2 = np.empty((6, 3) + shp)     # jets of F(B, A2)
+    pb2[0] = t(w)
+    pb2[1] = -tw1
+    pb2[2] = tw1 + to(w)
+    pb2[3] = tw2
+    pb2[4] = -tw2 - tow1
+    pb2[5] = tw2 + 2.0 * tow1 - pb2[0]
+    d02, d0b, db2 = p02[:, 0], p0b[:, 0], pb2[:, 0]
+    sig = np.zeros((6, 5) + shp)     # sigma Bernstein coefficients ([1] eq. 24)
+    sig[0, 0] = ndi
+    sig[0, 4] = ndf
+    sig[:, 1] = 0.25 * d0b - 0.75 * d02
+    sig[0, 1] -= 0.75 * ndi
+    sig[:, 3] = 0.25 * db2 - 0.75 * d02
+    sig[0, 3] -= 0.75 * ndf
+    a11 = 1.125 * d02 - 0.375 * (d0b + db2)           # |A1|^2
+    a11[0] += nd / 16.0 + 0.5625 * (ndi + ndf)
+    a11[1] -= nd1 / 16.0
+    a11[2] += nd1 / 16.0
+    a11[3] += nd2 / 16.0
+    a11[4] -= nd2 / 16.0
+    a11[5] += nd2 / 16.0
+    sig[:, 2] = (2.0 * d02 + 4.0 * a11) / 6.0
+    mj = np.empty((6, 3) + shp)      # (j, k) of M01, M02, M12 = vect(Ai* Aj)
+    mk = np.empty((6, 3) + shp)
+    mj[:, 1], mk[:, 1] = p02[:, 1], p02[:, 2]
+    mj[:, 0] = 0.25 * p0b[:, 1] - 0.75 * p02[:, 1]
+    mk[:, 0] = 0.25 * p0b[:, 2] - 0.75 * p02[:, 2]
+    mj[:, 2] = 0.25 * pb2[:, 1] - 0.75 * p02[:, 1]
+    mk[:, 2] = 0.25 * pb2[:, 2] - 0.75 * p02[:, 2]
+    s = jr.bsT @ sig.reshape(6, 5, -1)   # (6, nt, N)
+    wj = jr.bwT @ mj.reshape(6, 3, -1)
+    wk = jr.bwT @ mk.reshape(6, 3, -1)
+    j0, ja, jb, jaa, jab, jbb = wj
+    k0, ka, kb, kaa, kab, kbb = wk
+    nv = j0 * j0 + k0 * k0
+    na = 2.0 * (j0 * ja + k0 * ka)
+    nb = 2.0 * (j0 * jb + k0 * kb)
+    naa = 2.0 * (ja * ja + j0 * jaa + ka * ka + k0 * kaa)
+    nab = 2.0 * (ja * jb + j0 * jab + ka * kb + k0 * kab)
+    nbb = 2.0 * (jb * jb + j0 * jbb + kb * kb + k0 * kbb)
+    inv = 1.0 / s[0]
+    g = inv * inv * inv
+    pa, pb = s[1] * inv, s[2] * inv
+    w4 = jr.w4
+    out = np.empty((6, s.shape[2]))
+    nvg = nv * g
+    out[0] = w4 @ nvg
+    out[1] = w4 @ ((na - 3.0 * nv * pa) * g)
+    out[2] = w4 @ ((nb - 3.0 * nv * pb) * g)
+    out[3] = w4 @ ((naa - 6.0 * na * pa) * g + 3.0 * nvg * (4.0 * pa * pa - s[3] * inv))
+    out[4] = w4 @ ((nab - 3.0 * (na * pb + nb * pa)) * g
+                   + 3.0 * nvg * (4.0 * pa * pb - s[4] * inv))
+    out[5] = w4 @ ((nbb - 6.0 * nb * pb) * g + 3.0 * nvg * (4.0 * pb * pb - s[5] * inv))
+    length = (15.0 * (ndi + ndf) + nd - 10.0 * p[0]) / 120.0
+    return out.reshape((6,) + shp), length
+
+
+def _newton_step(jet, radius):
+    """Modified Newton step from jets (|eigenvalues|, floored) clipped to the trust radius.
+
+    Returns the step (p0, p2), its length, and whether it is a plain Newton step (convex, inside
+    the trust region).
+    """
+    g1, g2, h11, h12, h22 = jet[1], jet[2], jet[3], jet[4], jet[5]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        m = 0.5 * (h11 + h22)
+        r = np.hypot(0.5 * (h11 - h22), h12)
+        lam1, lam2 = m + r, m - r
+        va0, va1 = h12, lam1 - h11
+        vb0, vb1 = lam1 - h22, h12
+        na, nb = np.hypot(va0, va1), np.hypot(vb0, vb1)
+        usea = na >= nb
+        v0 = np.where(usea, va0 / na, vb0 / nb)
+        v1 = np.where(usea, va1 / na, vb1 / nb)
+        bad = ~(np.isfinite(v0) & np.isfinite(v1))
+        v0 = np.where(bad, 1.0, v0)
+        v1 = np.where(bad, 0.0, v1)
+        floor = 1e-8 * np.maximum(np.abs(lam1), np.abs(lam2)) + 1e-300
+        c1 = -(g1 * v0 + g2 * v1) / np.maximum(np.abs(lam1), floor)
+        c2 = -(g2 * v0 - g1 * v1) / np.maximum(np.abs(lam2), floor)
+        p1 = c1 * v0 - c2 * v1
+        p2 = c1 * v1 + c2 * v0
+        norm = np.hypot(p1, p2)
+        inside = norm <= radius
+        scale = np.where(inside, 1.0, radius / norm)
+        p1, p2 = p1 * scale, p2 * scale
+        ok = np.isfinite(p1) & np.isfinite(p2)
+        p1, p2 = np.where(ok, p1, 0.0), np.where(ok, p2, 0.0)
+        newton = (lam2 > 0.0) & inside & ok
+    return p1, p2, np.where(ok, np.minimum(norm, radius), 0.0), newton
+
+
+class Pairs:
+    """Component-first data of independent (frame, seed) pairs for the analytic Newton."""
+
+    def __init__(self, prob, idx):
+        self.q0 = prob.q0c[:, idx]
+        self.q2 = prob.q2c[:, idx]
+        self.c = prob.cc[:, idx]
+        self.ndi = prob.ndi[idx, 0]
+        self.ndf = prob.ndf[idx, 0]
+        self.bounded = prob.bounded
+        self.lmin = prob.lmin[idx, 0]
+        self.lmax = prob.lmax[idx, 0]
+
+    def jets(self, phi0, phi2, n_nodes, sel=None):
+        if sel is None:
+            q0, q2, c, ndi, ndf, lmin, lmax = (self.q0, self.q2, self.c, self.ndi, self.ndf,
+                                               self.lmin, self.lmax)
+        else:
+            q0, q2, c = self.q0[:, sel], self.q2[:, sel], self.c[:, sel]
+            ndi, ndf, lmin, lmax = self.ndi[sel], self.ndf[sel], self.lmin[sel], self.lmax[sel]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            jet, ln = bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+            ok = np.isfinite(jet[0])
+            if self.bounded:
+                slack = 1e-12 * ln
+                ok &= (ln >= lmin - slack) & (ln <= lmax + slack)
+        jet[0] = np.where(ok, jet[0], np.inf)
+        return jet
+
+
+def _newton_jets(pairs, phi0, phi2, n_nodes, n_iter, tol, radius=0.5, jet=None):
+    """Vectorised trust-region Newton with exact derivatives, one row per independent pair.
+
+    A pair is done once its plain Newton step is shorter than ``tol``: that step is taken
+    without a further evaluation (the error after it is ~tol^2, quadratic convergence), so the
+    returned jets are those of the last evaluated point. A pair whose trust region has
+    collapsed is done too. Returns the angles and the jets.
+    """
+    phi0 = np.array(phi0, dtype=float)
+    phi2 = np.array(phi2, dtype=float)
+    n = phi0.shape[0]
+    if jet is None:
+        jet = pairs.jets(phi0, phi2, n_nodes)
+    radius = np.full(n, radius)
+    active = np.arange(n)
+    for _ in range(n_iter):
+        if active.size == 0:
+            break
+        ja = jet[:, active]
+        ra = radius[active]
+        p1, p2, norm, newton = _newton_step(ja, ra)
+        y0, y2 = phi0[active] + p1, phi2[active] + p2
+        # a plain Newton step shorter than tol is taken without checking (quadratic
+        # convergence: the error after it is ~tol^2), and the pair is done
+        last = newton & (norm <= tol)
+        if np.any(last):
+            il = active[last]
+            phi0[il], phi2[il] = y0[last], y2[last]
+            keep = ~last
+            active, ja, ra = active[keep], ja[:, keep], ra[keep]
+            y0, y2, norm, newton = y0[keep], y2[keep], norm[keep], newton[keep]
+            if active.size == 0:
+                break
+        jn = pairs.jets(y0, y2, n_nodes, None if active.size == n else active)
+        fa, fn = ja[0], jn[0]
+        with np.errstate(invalid="ignore"):
+            # near the minimum the energy change is below rounding: take the Newton step anyway
+            acc = (fn < fa) | (newton & (norm < 1e-6) & (fn <= fa + 1e-13 * np.abs(fa)))
+        acc &= np.isfinite(fn)
+        ia = active[acc]
+        phi0[ia], phi2[ia] = y0[acc], y2[acc]
+        jet[:, ia] = jn[:, acc]
+        radius[active] = np.where(acc, np.minimum(np.maximum(ra, 2.0 * norm), 1.0), 0.25 * ra)
+        done = (~acc & (ra < 1e-12)) | ~np.isfinite(fa)
+        active = active[~done]
+    return phi0, phi2, jet
+
+
+def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES):
+    """Bending energy on a coarse grid of the torus, using its structure in (alpha, beta).
+
+    With alpha = (phi0 + phi2)/2, beta = phi2 - phi0 and the gauge factor exp(-alpha i), the
+    preimage is A0 = q0 exp(-beta/2 i), A2 = q2 exp(beta/2 i), A1 = B exp(-alpha i)/4 - 3(A0+A2)/4
+    with B = B(beta): at fixed beta, sigma(t) and w(t) are affine in (cos alpha, sin alpha), so
+    B is solved once per beta and every alpha costs a few operations per node. The square
+    [0, 2 pi)^2 in (alpha, beta) is a fundamental domain of the (phi0, phi2) torus. Arrays are
+    laid out frames-last so that every elementwise loop runs over the frames.
+    Returns phi0, phi2, E (n, n_beta * n_alpha); E = inf outside the length bounds.
+    """
+    r = _rule(n_nodes)
+    n = prob.di.shape[0]
+    beta = np.arange(n_beta) * (TWO_PI / n_beta)                              # (K,)
+    alpha = (np.arange(n_alpha)[None, :] + 0.5 + 0.5 * (np.arange(n_beta)[:, None] % 2)) * (
+        TWO_PI / n_alpha)                                                      # (K, M)
+    a0 = cf_rot_i(prob.q0c[:, None, :], -0.5 * beta[:, None])                   # (4, K, n)
+    a2 = cf_rot_i(prob.q2c[:, None, :], 0.5 * beta[:, None])
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        b, nd = cf_hopf(prob.cc[:, None, :] + 5.0 * cf_sym_sandwich(a0, a2))
+        p = cf_conj_mul(a0, a2)
+        u = cf_conj_mul(a0, b)
+        w = cf_conj_mul(b, a2)
+        ndi, ndf = prob.ndi[:, 0], prob.ndf[:, 0]                              # (n,)
+        p0 = p[0]                                                              # (K, n)
+        zero = np.zeros_like(p0)
+        bsT = r.bs.T                                                           # (nt, 5)
+        bwT = r.bw.T                                                           # (nt, 3)
+        # sigma(t) = s0 + cos(alpha) sc + sin(alpha) ss, each (K, nt, n)
+        s0 = bsT @ np.stack([ndi + zero, -0.75 * (ndi + p0),
+                             (2.0 * p0 + 4.0 * (nd / 16.0 + 0.5625 * (ndi + ndf + 2.0 * p0)))
+                             / 6.0, -0.75 * (p0 + ndf), ndf + zero], axis=1)
+        sc = bsT[:, 1:4] @ np.stack([0.25 * u[0], -0.25 * (u[0] + w[0]), 0.25 * w[0]], axis=1)
+        ss = bsT[:, 1:4] @ np.stack([0.25 * u[1], -0.25 * (u[1] - w[1]), -0.25 * w[1]], axis=1)
+        # w = (wj, wk): wj = wj0 + C wc + S ws, wk = wk0 - C ws + S wc
+        lin = (r.bw[1] - 0.75 * (r.bw[0] + r.bw[2]))[:, None]                 # (nt, 1)
+        wj0 = p[2][:, None, :] * lin
+        wk0 = p[3][:, None, :] * lin
+        wc = 0.25 * (bwT[:, 0:1] * u[2][:, None, :] + bwT[:, 2:3] * w[2][:, None, :])
+        ws = -0.25 * (bwT[:, 0:1] * u[3][:, None, :] + bwT[:, 2:3] * w[3][:, None, :])
+        n0 = wj0 * wj0 + wk0 * wk0 + wc * wc + ws * ws
+        nc = 2.0 * (wj0 * wc - wk0 * ws)
+        ns = 2.0 * (wj0 * ws + wk0 * wc)
+        ca = np.cos(alpha)[:, :, None, None]
+        sa = np.sin(alpha)[:, :, None, None]
+        sig = ca * sc[:, None]                                                 # (K, M, nt, n)
+        sig += s0[:, None]
+        sig += sa * ss[:, None]
+        num = ca * nc[:, None]
+        num += n0[:, None]
+        num += sa * ns[:, None]
+        den = sig * sig
+        den *= sig
+        num /= den
+        e = np.einsum("t,kmtn->nkm", 4.0 * r.w, num)                           # (n, K, M)
+        e = np.where(np.isnan(e), np.inf, e)
+        if prob.bounded:
+            ln = ((15.0 * (ndi + ndf) + nd - 10.0 * p0) / 120.0).T                # (n, K)
+            slack = 1e-12 * ln
+            ok = (ln >= prob.lmin - slack) & (ln <= prob.lmax + slack)
+            e = np.where(ok[:, :, None], e, np.inf)
+    bb = np.broadcast_to(beta[:, None], alpha.shape)
+    phi0 = np.broadcast_to((alpha - 0.5 * bb).ravel(), (n, alpha.size))
+    phi2 = np.broadcast_to((alpha + 0.5 * bb).ravel(), (n, alpha.size))
+    return phi0, phi2, e.reshape(n, -1)
+
+
+def _torus_dist(a0, a2, b0, b2):
+    d0 = np.mod(a0 - b0 + np.pi, TWO_PI) - np.pi
+    d2 = np.mod(a2 - b2 + np.pi, TWO_PI) - np.pi
+    return np.hypot(d0, d2)
+
+
+def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
+    """Steps 1-3 of :func:`_min_energy_bending`: returns the angles, their search energies and
+    the CC angles. With ``n_grid_seeds > 1`` the best ``n_grid_seeds`` grid points are all
+    refined (no same-basin shortcut)."""
+    n = prob.di.shape[0]
+    rows = np.arange(n)
+    if n > GRID_BLOCK:
+        parts = [grid_bending(prob.subset(np.arange(lo, min(n, lo + GRID_BLOCK))),
+                               n_nodes=grid_nodes) for lo in range(0, n, GRID_BLOCK)]
+        g0 = np.concatenate([q[0] for q in parts])
+        g2 = np.concatenate([q[1] for q in parts])
+        e_grid = np.concatenate([q[2] for q in parts])
+    else:
+        g0, g2, e_grid = grid_bending(prob, n_nodes=grid_nodes)
+    best = np.argmin(e_grid, axis=1)
+    gb0, gb2 = g0[rows, best], g2[rows, best]
+    cc0, cc2 = prob.cc_angles()
+    if prob.bounded:
+        beta = gb2 - gb0
+        alpha = prob.hc_alpha(beta)
+        s0, s2 = alpha - beta / 2, alpha + beta / 2
+    else:
+        s0, s2 = cc0, cc2
+    x0, x2, jet = _newton_jets(Pairs(prob, rows), s0, s2, search_nodes, SEARCH_ITERS,
+                               SEARCH_TOL)
+    f = jet[0]
+    if n_grid_seeds > 1:
+        top = np.argsort(e_grid, axis=1)[:, :n_grid_seeds]
+        idx = np.repeat(rows, n_grid_seeds)
+        sel = top.ravel()
+        z0, z2 = g0[idx, sel], g2[idx, sel]
+        ok = np.isfinite(e_grid[idx, sel])
+        idx, z0, z2 = idx[ok], z0[ok], z2[ok]
+    else:
+        need = (~(_torus_dist(x0, x2, gb0, gb2) <= SAME_BASIN * TWO_PI / GRID)
+                | ~np.isfinite(f) | prob.bounded)
+        idx = np.nonzero(need & np.isfinite(e_grid[rows, best]))[0]
+        z0, z2 = gb0[idx], gb2[idx]
+    if idx.size:
+        y0, y2, jy = _newton_jets(Pairs(prob, idx), z0, z2, search_nodes, SEARCH_ITERS,
+                                  SEARCH_TOL)
+        for s_ in range(max(1, n_grid_seeds)):
+            # one seed per frame at a time (idx is frame-major, frames may repeat)
+            first = np.ones(idx.size, dtype=bool) if n_grid_seeds == 1 else (
+                np.arange(idx.size) == np.searchsorted(idx, idx) + s_)
+            fy = np.where(first, jy[0], np.inf)
+            better = fy < f[idx]
+            k = idx[better]
+            x0[k], x2[k], f[k] = y0[better], y2[better], fy[better]
+    return x0, x2, f, cc0, cc2
+
+
+def _min_energy_bending(prob):
+    """Global minimum of the bending energy for a block of frames (analytic derivatives).
+
+    1. coarse grid (``grid_bending``, ``GRID_NODES`` rule) and the CC choice (HC alpha at the
+       best grid beta when length bounds are given);
+    2. Newton from that seed (``BENDING_SEARCH_NODES`` rule, exact gradient and Hessian);
+    3. Newton from the best grid point too, for every frame whose best grid point is not next to
+       the minimum found in 2 (farther than ``SAME_BASIN`` grid spacings; always when bounded);
+       the lower of the two wins;
+    4. frames whose search energy is off by more than ``QUAD_CHECK`` (relative) from the
+       ``POLISH_NODES`` rule (peaked integrands: very unequal end speeds) repeat 1-3 with the
+       ``ACCURATE_SEARCH_NODES`` / ``ACCURATE_GRID_NODES`` rules, refining the best
+       ``ACCURATE_GRID_SEEDS`` grid points;
+    5. the winner is polished with the ``POLISH_NODES`` rule until the Newton step is below
+       ``POLISH_TOL``; the result is compared with CC at ``FINAL_NODES`` as before.
+    """
+    n = prob.di.shape[0]
+    rows = np.arange(n)
+    x0, x2, f, cc0, cc2 = _search_bending(prob, BENDING_SEARCH_NODES, GRID_NODES)
+    pairs = Pairs(prob, rows)
+    jet = pairs.jets(x0, x2, POLISH_NODES)
+    with np.errstate(invalid="ignore"):
+        redo = ~(np.abs(jet[0] - f) <= QUAD_CHECK * np.abs(jet[0]))
+    idx = np.nonzero(redo)[0]
+    if idx.size:
+        y0, y2, _, _, _ = _search_bending(prob.subset(idx), ACCURATE_SEARCH_NODES,
+                                          ACCURATE_GRID_NODES, ACCURATE_GRID_SEEDS)
+        x0[idx], x2[idx] = y0, y2
+        jet[:, idx] = pairs.jets(y0, y2, POLISH_NODES, idx)
+    x0, x2, jet = _newton_jets(pairs, x0, x2, POLISH_NODES, POLISH_ITERS, POLISH_TOL, jet=jet)
+    fw = prob(x0[:, None], x2[:, None], FINAL_NODES)
+    return _finish(prob, x0, x2, fw[:, 0], cc0, cc2)
+
+
+def _finish(prob, phi0, phi2, e_best, cc0, cc2):
+    """Bounds (boundary search) or the never-worse-than-CC rule, then wrap the angles."""
+    if prob.bounded:
+        # a bound-active optimum lies on L(beta) = bound; compare with the interior result
+        b0, b2, eb = _boundary_search(prob)
+        use_b = eb < e_best
+        phi0 = np.where(use_b, b0, phi0)
+        phi2 = np.where(use_b, b2, phi2)
+        e_best = np.where(use_b, eb, e_best)
+        # the boundary point itself must respect the other bound
+        ln = prob.length(phi0[:, None], phi2[:, None])[:, 0]
+        e_best = np.where((ln >= prob.lmin[:, 0] - 1e-9 * ln)
+                          & (ln <= prob.lmax[:, 0] + 1e-9 * ln), e_best, np.inf)
+    else:
+        # never worse than CC
+        e_cc = prob(cc0[:, None], cc2[:, None], FINAL_NODES)[:, 0]
+        use_cc = e_cc < e_best
+        phi0 = np.where(use_cc, cc0, phi0)
+        phi2 = np.where(use_cc, cc2, phi2)
+    feasible = np.isfinite(e_best)
+    return np.mod(phi0, TWO_PI), np.mod(phi2, TWO_PI), feasible
+
+
+def min_energy_angles(prob, n_iter=NEWTON_ITERS):
+    """Global search over the torus for a block of frames; returns phi0, phi2 (n,), feasible.
+
+    The bending energy uses the analytic search (``_min_energy_bending``); the total energy the
+    finite-difference one below.
+    """
+    if prob.energy == "bending":
+        return _min_energy_bending(prob)
+    n = prob.di.shape[0]
+    g = (np.arange(GRID) + 0.5) * (TWO_PI / GRID)
+    p0, p2 = np.meshgrid(g, g, indexing="ij")
+    p0 = np.broadcast_to(p0.ravel(), (n, GRID * GRID))
+    p2 = np.broadcast_to(p2.ravel(), (n, GRID * GRID))
+    e_grid = prob(p0, p2, GRID_NODES)
+    best = np.argmin(e_grid, axis=1)
+    rows = np.arange(n)
+    cc0, cc2 = prob.cc_angles()
+    seeds = [np.stack([p0[rows, best], p2[rows, best]], axis=-1)]
+    if prob.bounded:
+        # CC may violate the bounds: use the best grid beta with the HC alpha as second seed
+        beta = p2[rows, best] - p0[rows, best]
+        alpha = prob.hc_alpha(beta)
+        seeds.append(np.stack([alpha - beta / 2, alpha + beta / 2], axis=-1))
+    else:
+        seeds.append(np.stack([cc0, cc2], axis=-1))
+    x = np.stack(seeds, axis=1)  # (n, 2, 2)
+    if N_SEEDS == 1:
+        e_seed2 = prob(x[:, 1, 0:1], x[:, 1, 1:2], GRID_NODES)[:, 0]
+        pick = np.where(e_seed2 < e_grid[rows, best], 1, 0)
+        x = x[rows, pick][:, None, :]
+    ns = x.shape[1]
+    pair_frame = np.repeat(rows, ns)
+    xp, fp = _newton_active(prob.subset(pair_frame), x.reshape(-1, 2).copy(), SEARCH_NODES,
+                            n_iter)
+    x, fx = xp.reshape(n, ns, 2), fp.reshape(n, ns)
+    win = np.argmin(fx, axis=1)
+    xw = x[rows, win][:, None, :]
+    if FD_POLISH_ITERS:
+        xw, _ = _newton(prob, xw, FINAL_NODES, FD_POLISH_ITERS)
+    fw = prob(xw[..., 0], xw[..., 1], FINAL_NODES)
+    phi0, phi2 = xw[:, 0, 0], xw[:, 0, 1]
+    e_best = fw[:, 0]
+    return _finish(prob, phi0, phi2, e_best, cc0, cc2)
