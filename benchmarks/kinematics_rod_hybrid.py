@@ -28,10 +28,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     args = ap.parse_args()
 
-    from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik, load_hybrid
+    from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
     from phshape.kinematics.rod import rod_fk, rod_ik, settings_for
     from phshape.kinematics.tubes import RobotGeometry
-    from phshape.pipeline.hybrid import MODEL_FILE, train_hybrid
+    from phshape.pipeline.hybrid import MODEL_FILE, load_hybrid, train_hybrid
 
     tf = pd.read_parquet(ROOT / "data" / "cbha_trajectory" / "truth_frames.parquet")
     tf = tf.iloc[: args.frames]

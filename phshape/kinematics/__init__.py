@@ -47,8 +47,16 @@ from phshape.kinematics.cc import (
     section_arc_from_lengths,
     straight_q,
 )
+from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
 from phshape.kinematics.ph import PHFKResult, PHIKResult, h_at_arc_fraction, ph_fk, ph_ik
-from phshape.kinematics.tubes import FramedCurve, RobotGeometry, as_robot, tube_lengths
+from phshape.kinematics.rod import rod_fk, rod_ik
+from phshape.kinematics.tubes import (
+    FramedCurve,
+    RobotGeometry,
+    as_robot,
+    base_pose_frame,
+    tube_lengths,
+)
 
 __all__ = [
     "FK_METHODS",
@@ -125,17 +133,6 @@ class FKMethod:
     solve: Callable[..., FKSolution]
 
 
-def _frame(n, base, base_tangent, normal0):
-    from phshape.kinematics.ph import _base_frame
-
-    base = np.zeros((n, 3)) if base is None else as_points(base, "base", n_frames=n)
-    bt = np.tile([0.0, 0.0, 1.0], (n, 1)) if base_tangent is None else as_points(
-        base_tangent, "base_tangent", n_frames=n)
-    n0 = np.tile([1.0, 0.0, 0.0], (n, 1)) if normal0 is None else as_points(
-        normal0, "normal0", n_frames=n)
-    return base, _base_frame(bt, n0)
-
-
 def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
            **options) -> IKSolution:
     r = ph_ik(base, base_tangent, tip, tip_tangent, robot, junction_h, normal0=normal0, **options)
@@ -151,7 +148,7 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
     """
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
-    b, frame = _frame(n, base, base_tangent, normal0)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
     local = np.einsum("nji,nj->ni", frame, tip - b)
     tangent = None
     if use_tangent:
@@ -180,7 +177,7 @@ def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
     q = np.concatenate([section1, total - section1], axis=1)
     q = np.where(valid[:, None], q, straight_q(robot))
     tip, rot, junction = pcc_fk(q, robot)
-    b, frame = _frame(n, base, base_tangent, normal0)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
     tip = b + np.einsum("nij,nj->ni", frame, tip)
     junction = b + np.einsum("nij,nj->ni", frame, junction)
     rot = frame @ rot
@@ -193,8 +190,6 @@ def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
             **options) -> IKSolution:
     """Rod-statics IK (:func:`phshape.kinematics.rod.rod_ik`); ``junction_h`` is not used."""
-    from phshape.kinematics.rod import rod_ik
-
     r = rod_ik(base, base_tangent, tip, tip_tangent, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -202,8 +197,6 @@ def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
 def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
             normal0=None, **options) -> FKSolution:
     """Rod-statics FK (:func:`phshape.kinematics.rod.rod_fk`); ``tip_tangent`` is not used."""
-    from phshape.kinematics.rod import rod_fk
-
     r = rod_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
                **options)
     return FKSolution(r.tip, r.status, r)
@@ -212,8 +205,6 @@ def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
                **options) -> IKSolution:
     """Hybrid IK (:func:`phshape.kinematics.hybrid.hybrid_ik`); needs ``model=``."""
-    from phshape.kinematics.hybrid import hybrid_ik
-
     r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -221,8 +212,6 @@ def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, 
 def _hybrid_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                normal0=None, **options) -> FKSolution:
     """Hybrid FK (:func:`phshape.kinematics.hybrid.hybrid_fk`); needs ``model=``."""
-    from phshape.kinematics.hybrid import hybrid_fk
-
     r = hybrid_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
                   **options)
     return FKSolution(r.tip, r.status, r)

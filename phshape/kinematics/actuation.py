@@ -30,11 +30,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
-import tomllib
 from scipy.spatial.transform import Rotation
 
 from phshape.errors import ConfigError
 from phshape.kinematics.rod_statics import G0, RodParams
+from phshape.take.config import read_toml
 
 #: Keys of the ``[simulator]`` table (name -> meaning); documented in configs/cbha_sim.toml.
 SIMULATOR_KEYS = {
@@ -79,8 +79,24 @@ class SimulatorSettings:
     # ---- construction ------------------------------------------------------------------
     @classmethod
     def from_toml(cls, config_path, sim_path=None) -> SimulatorSettings:
-        """Read ``[robot]`` (and ``[simulator]``, if any) from a config, then ``sim_path``."""
-        cfg = _load(config_path)
+        """Settings of a config file's ``[robot]`` (and ``[simulator]``), then ``sim_path``'s.
+
+        The files are parsed by the config reader (:func:`phshape.take.config.read_toml`); the
+        tables go to :meth:`from_tables`, which is what code holding parsed tables should call.
+        """
+        cfg = read_toml(Path(config_path))
+        sim = None if sim_path is None else read_toml(Path(sim_path)).get("simulator", {})
+        return cls.from_tables(cfg, sim, where=str(config_path))
+
+    @classmethod
+    def from_tables(cls, cfg: dict, simulator: dict | None = None, *,
+                    where: str = "config") -> SimulatorSettings:
+        """Build from a parsed config (``[robot]``, optional ``[simulator]``, ``[base]``, ``[tip]``).
+
+        ``simulator`` (a ``[simulator]`` table, e.g. of a separate simulator file) overrides the
+        config's own ``[simulator]`` keys; ``where`` names the source in error messages.
+        """
+        config_path = where
         robot = cfg.get("robot")
         if not isinstance(robot, dict):
             raise ConfigError(f"{config_path}: missing [robot] table")
@@ -95,8 +111,7 @@ class SimulatorSettings:
         if len(kw.get("tube_radius_mm", (1, 1))) != 2:
             raise ConfigError(f"{config_path}: [robot] tube_radius_mm must be [base, tip]")
         sim = dict(cfg.get("simulator", {}))
-        if sim_path is not None:
-            sim.update(_load(sim_path).get("simulator", {}))
+        sim.update(simulator or {})
         valid = {f.name for f in fields(cls)} & set(SIMULATOR_KEYS)
         for key, value in sim.items():
             if key not in valid:
@@ -202,17 +217,6 @@ class SimulatorSettings:
         """The ``[simulator]`` values as a plain dict (for provenance records)."""
         return {k: (list(v) if isinstance(v, tuple) else v)
                 for k, v in ((k, getattr(self, k)) for k in SIMULATOR_KEYS)}
-
-
-def _load(path) -> dict:
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
 
 
 def _floats(value, what: str) -> tuple:

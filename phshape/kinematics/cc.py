@@ -46,7 +46,7 @@ import numpy as np
 
 from phshape.arrays import as_params, as_points
 from phshape.errors import ConvergenceWarning, InputError
-from phshape.kinematics.tubes import RobotGeometry, _layout_matrix, as_robot
+from phshape.kinematics.tubes import RobotGeometry, as_robot, layout_matrix
 
 __all__ = [
     "section_arc_from_lengths",
@@ -72,7 +72,7 @@ def _angles(angles) -> np.ndarray:
 
 def _ell_u(lengths: np.ndarray, radius: float, angles: np.ndarray):
     """Invert KINEMATICS.md eq. (1) linearly: ``(ell, u)`` from the three tube lengths."""
-    sol = lengths @ np.linalg.inv(_layout_matrix(float(radius), angles)).T
+    sol = lengths @ np.linalg.inv(layout_matrix(float(radius), angles)).T
     return sol[..., 0], sol[..., 1:]
 
 
@@ -249,8 +249,8 @@ class _PCC:
     def __init__(self, robot: RobotGeometry) -> None:
         d1, d2 = robot.section_radii
         a = robot.angles
-        self.inv1 = np.linalg.inv(_layout_matrix(d1, a)).T
-        self.inv2 = np.linalg.inv(_layout_matrix(d2, a)).T
+        self.inv1 = np.linalg.inv(layout_matrix(d1, a)).T
+        self.inv2 = np.linalg.inv(layout_matrix(d2, a)).T
 
     def __call__(self, q: np.ndarray):
         s1 = q[..., :3] @ self.inv1

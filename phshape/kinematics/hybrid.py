@@ -41,18 +41,21 @@ from the tube lengths), composed through eq. 2.10 to the tip.
 
 The module parameters the networks are trained on are fitted to a true backbone by
 :func:`fit_modules`; training is :mod:`phshape.pipeline.hybrid` (``phshape train-hybrid``).
-Model files are JSON (:func:`load_hybrid`, :meth:`HybridModel.to_dict`), never pickles.
+Model files are JSON, never pickles: this module converts (:meth:`HybridModel.to_dict` /
+:meth:`HybridModel.from_dict`); the file reading and writing live in :mod:`phshape.pipeline.hybrid`
+(``load_hybrid``, ``save_hybrid``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from phshape.arrays import as_points
 from phshape.errors import InputError, ModelFileError
+from phshape.kinematics.tubes import as_robot, base_pose_frame
+from phshape.learn.nn import MLP
 
 __all__ = [
     "HYBRID_SCHEMA",
@@ -63,7 +66,6 @@ __all__ = [
     "hybrid_fk",
     "hybrid_ik",
     "leg_lengths",
-    "load_hybrid",
     "module_rotation",
     "module_transform",
     "tube_lengths_from_modules",
@@ -173,8 +175,6 @@ def vertebra_layout(robot, modules=(8, 8)) -> VertebraLayout:
     modules : (int, int)
         Modules per section.
     """
-    from phshape.kinematics.tubes import as_robot
-
     g = as_robot(robot)
     m = tuple(int(v) for v in modules)
     if len(m) != 2 or min(m) < 1:
@@ -284,8 +284,6 @@ class HybridModel:
 
     def check_robot(self, robot) -> None:
         """Raise ``InputError`` if ``robot``'s geometry is not the one the model was trained on."""
-        from phshape.kinematics.tubes import as_robot
-
         if robot is None:
             return
         g, m = as_robot(robot), as_robot(self.robot)
@@ -306,8 +304,6 @@ class HybridModel:
     @classmethod
     def from_dict(cls, d, *, where: str = "hybrid model") -> HybridModel:
         """Validate and build (``ModelFileError`` on anything malformed)."""
-        from phshape.learn.nn import MLP
-
         if not isinstance(d, dict):
             raise ModelFileError(f"{where}: expected a JSON object, got {type(d).__name__}.")
         need = {"schema", "version", "robot", "modules_per_section", "networks", "training"}
@@ -347,26 +343,16 @@ class HybridModel:
             raise ModelFileError(f"{where}: training must be an object.")
         return cls(dict(robot), (int(mods[0]), int(mods[1])), built, dict(d["training"]))
 
-    def save(self, path) -> None:
-        from phshape.io.models import write_json_atomic
-
-        write_json_atomic(path, self.to_dict())
-
-
-def load_hybrid(path) -> HybridModel:
-    """Read a hybrid model file (strict JSON; ``ModelFileError`` on a corrupt file)."""
-    from phshape.io.models import read_json
-
-    path = Path(path)
-    return HybridModel.from_dict(read_json(path), where=str(path))
 
 
 def _as_model(model) -> HybridModel:
     if model is None:
-        raise InputError("the hybrid method needs `model` (a file of `phshape train-hybrid`).")
+        raise InputError("the hybrid method needs `model` (a HybridModel; read a file of "
+                         "`phshape train-hybrid` with phshape.pipeline.hybrid.load_hybrid).")
     if isinstance(model, HybridModel):
         return model
-    return load_hybrid(model)
+    raise InputError(f"`model` must be a HybridModel, got {type(model).__name__} (read a model "
+                     "file with phshape.pipeline.hybrid.load_hybrid).")
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,13 +399,11 @@ def hybrid_ik(base, base_tangent, tip, robot=None, *, model, normal0=None) -> Hy
     -------
     HybridResult
     """
-    from phshape.kinematics import _frame
-
     mdl = _as_model(model)
     mdl.check_robot(robot)
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
-    b, frame = _frame(n, base, base_tangent, normal0)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
     local = np.einsum("nji,nj->ni", frame, tip - b)
     valid = np.all(np.isfinite(local), axis=1)
     lay = mdl.layout
@@ -460,8 +444,6 @@ def hybrid_fk(total, section1, robot=None, *, model, base=None, base_tangent=Non
         ``total`` / ``section1`` are the leg sums of the predicted modules (how well the learned
         inverse reproduces its input).
     """
-    from phshape.kinematics import _frame
-
     mdl = _as_model(model)
     mdl.check_robot(robot)
     if section1 is None:
@@ -469,7 +451,7 @@ def hybrid_fk(total, section1, robot=None, *, model, base=None, base_tangent=Non
     total = as_points(total, "total", allow_nan=True)
     n = total.shape[0]
     section1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
-    b, frame = _frame(n, base, base_tangent, normal0)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
     valid = np.all(np.isfinite(total), axis=1) & np.all(np.isfinite(section1), axis=1)
     lay = mdl.layout
     m1, m2 = lay.modules

@@ -28,17 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from phshape.arrays import as_params, as_points
+from phshape.curves import get_family
 from phshape.errors import ConvergenceWarning, InputError
+from phshape.geometry.bezier import bernstein
 from phshape.kinematics.cc import arc_transform
-from phshape.kinematics.tubes import _tube_lengths, as_robot
+from phshape.kinematics.tubes import as_robot, base_frame, tube_lengths_many
 
 __all__ = ["PHIKResult", "PHFKResult", "ph_ik", "ph_fk", "h_at_arc_fraction"]
-
-
-def _quintic_family():
-    from phshape.curves import get_family  # imported late: the curve core is a sibling layer
-
-    return get_family("quintic-ph")
 
 
 @dataclass(frozen=True)
@@ -77,15 +73,6 @@ class PHIKResult:
         return self.status == "ok"
 
 
-def _bernstein(h: np.ndarray, m: int) -> np.ndarray:
-    """Bernstein basis of degree ``m`` at per-frame ``h`` (n,), shape (n, m + 1)."""
-    from math import comb
-
-    k = np.arange(m + 1)
-    binom = np.array([comb(m, int(i)) for i in k], dtype=float)
-    return binom * h[:, None] ** k * (1.0 - h[:, None]) ** (m - k)
-
-
 def h_at_arc_fraction(curve, fraction, *, tol: float = 1e-14, max_iter: int = 60) -> np.ndarray:
     """Parameter ``h`` where the arc length is ``fraction`` of a PH quintic's total length.
 
@@ -112,8 +99,8 @@ def h_at_arc_fraction(curve, fraction, *, tol: float = 1e-14, max_iter: int = 60
     lo, hi = np.zeros(n), np.ones(n)
     h = frac.copy()
     for _ in range(max_iter):
-        s = np.einsum("nk,nk->n", _bernstein(h, 5), s_k)
-        ds = np.einsum("nk,nk->n", _bernstein(h, 4), sig)
+        s = np.einsum("nk,nk->n", bernstein(h, 5), s_k)
+        ds = np.einsum("nk,nk->n", bernstein(h, 4), sig)
         f = s - target
         lo = np.where(f < 0, h, lo)
         hi = np.where(f >= 0, h, hi)
@@ -191,7 +178,7 @@ def ph_ik(
     options = {}
     if phi0 is not None or phi2 is not None:
         options = {"phi0": phi0, "phi2": phi2}
-    curve = _quintic_family().from_hermite(
+    curve = get_family("quintic-ph").from_hermite(
         base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale, length=length,
         selection=selection, energy=energy, **options,
     )
@@ -223,7 +210,7 @@ def ph_ik(
         if with_section1 and not np.all(use):
             hj = np.where(use, tracked, h_at_arc_fraction(good, robot.junction_fraction))
         ends = [None, hj] if with_section1 else [None]
-        out = _tube_lengths(good, robot.radius_base, robot.radius_tip, robot.angles, ends,
+        out = tube_lengths_many(good, robot.radius_base, robot.radius_tip, robot.angles, ends,
                             normal0=n0, n_nodes=n_nodes)
         total[idx], h_j[idx] = out[0], hj
         if with_section1:
@@ -268,14 +255,6 @@ class PHFKResult:
     def success(self) -> np.ndarray:
         """Alias of ``converged``."""
         return self.converged
-
-
-def _base_frame(base_tangent: np.ndarray, normal0: np.ndarray) -> np.ndarray:
-    """Columns (x, y, z) of the base frame, shape (n, 3, 3)."""
-    z = base_tangent / np.linalg.norm(base_tangent, axis=1, keepdims=True)
-    x = normal0 - np.einsum("ni,ni->n", normal0, z)[:, None] * z
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:
@@ -368,7 +347,7 @@ def ph_fk(
         normal0, "normal0", n_frames=n)
     valid = np.all(np.isfinite(lengths), axis=1) & np.all(np.isfinite(tangent), axis=1)
     valid &= np.linalg.norm(np.where(valid[:, None], tangent, 1.0), axis=1) > 1e-12
-    frame = _base_frame(bt, n0)
+    frame = base_frame(bt, n0)
     if tip0 is None:
         p = np.full((n, 3), np.nan)
         if np.any(valid):

@@ -58,7 +58,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from phshape.arrays import as_points
-from phshape.errors import InputError
+from phshape.errors import ConfigError, InputError
+from phshape.kinematics.actuation import SIMULATOR_KEYS, SimulatorSettings
+from phshape.kinematics.cc import pcc_ik_nr
+from phshape.kinematics.rod_statics import solve_equilibrium
+from phshape.kinematics.tubes import RobotGeometry, as_robot, base_pose_frame
 
 logger = logging.getLogger(__name__)
 
@@ -118,9 +122,6 @@ def settings_for(robot=None, simulator: dict | None = None):
     -------
     SimulatorSettings
     """
-    from phshape.errors import ConfigError
-    from phshape.kinematics.actuation import SIMULATOR_KEYS, SimulatorSettings
-    from phshape.kinematics.tubes import as_robot
 
     kw: dict = {}
     if robot is not None:
@@ -140,8 +141,6 @@ def settings_for(robot=None, simulator: dict | None = None):
 
 
 def _as_settings(settings, robot):
-    from phshape.kinematics.actuation import SimulatorSettings
-
     if isinstance(settings, SimulatorSettings):
         return settings
     if settings is None or isinstance(settings, dict):
@@ -183,7 +182,6 @@ def forward(settings, pressures, *, mass_g: float = 0.0, m0_guess=None,
     junction : ndarray, shape (n, 3)
         Backbone point at the end of section 1, mm.
     """
-    from phshape.kinematics.rod_statics import solve_equilibrium
 
     p = np.atleast_2d(np.asarray(pressures, dtype=float))
     rod = settings.rod
@@ -335,12 +333,6 @@ def _lm(settings, x0, residual_fn, *, mass_g, tol, xtol, max_iter, fd_step):
 # --------------------------------------------------------------------------------------------
 
 
-def _frame(n, base, base_tangent, normal0):
-    from phshape.kinematics import _frame as frame_of
-
-    return frame_of(n, base, base_tangent, normal0)
-
-
 def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=None, tip_x=None,
            junction=None, junction_weight: float = 1.0, settings=None, mass_g: float = 0.0, target: str = "pose",
            direction_weight: float = 1.0, warm_start: str = "trajectory", stride: int = 8,
@@ -389,7 +381,6 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
     -------
     RodResult
     """
-    from phshape.kinematics.cc import pcc_ik_nr
 
     if target not in ("position", "pose", "full"):
         raise InputError(f"`target` must be 'position', 'pose' or 'full', got {target!r}.")
@@ -400,7 +391,7 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
     s = _as_settings(settings, robot)
-    b, frame = _frame(n, base, base_tangent, normal0)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
     local = np.einsum("nji,nj->ni", frame, tip - b)
     need = [local]
     t_loc = x_loc = None
@@ -486,7 +477,7 @@ def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0
         raise InputError("the rod FKM needs the section-1 tube lengths l1..l3 (`section1`).")
     section1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
     s = _as_settings(settings, robot)
-    b, frame = _frame(n, base, base_tangent, normal0)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
     valid = np.all(np.isfinite(total), axis=1) & np.all(np.isfinite(section1), axis=1)
     vidx = np.flatnonzero(valid)
     meas = np.concatenate([total, section1], axis=1)
@@ -505,7 +496,6 @@ def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0
 
 
 def _robot_of(settings):
-    from phshape.kinematics.tubes import RobotGeometry
 
     return RobotGeometry(section_lengths=tuple(settings.section_lengths_mm),
                          radius_base=settings.tube_radius_mm[0],

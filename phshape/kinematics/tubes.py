@@ -41,9 +41,21 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from phshape.arrays import as_params, as_points
+from phshape.curves.base import BezierCurve
 from phshape.errors import ConfigError, InputError
+from phshape.geometry.bezier import bernstein
 
-__all__ = ["FramedCurve", "RobotGeometry", "as_robot", "tube_lengths", "arc_length_at"]
+__all__ = [
+    "FramedCurve",
+    "RobotGeometry",
+    "arc_length_at",
+    "as_robot",
+    "base_frame",
+    "base_pose_frame",
+    "layout_matrix",
+    "tube_lengths",
+    "tube_lengths_many",
+]
 
 
 @runtime_checkable
@@ -120,7 +132,7 @@ class RobotGeometry:
             raise ConfigError(
                 f"`section_radius` must be one of {SECTION_RADIUS_MODES}, got {self.section_radius!r}."
             )
-        m = _layout_matrix(1.0, np.asarray(angles))
+        m = layout_matrix(1.0, np.asarray(angles))
         if abs(np.linalg.det(m)) < 1e-6:
             raise ConfigError(
                 f"`tube_angles` {np.rad2deg(angles).tolist()} deg do not determine a bend "
@@ -204,7 +216,32 @@ def as_robot(robot) -> RobotGeometry:
     return RobotGeometry.from_config(robot)
 
 
-def _layout_matrix(radius, angles: np.ndarray) -> np.ndarray:
+def base_frame(base_tangent: np.ndarray, normal0: np.ndarray) -> np.ndarray:
+    """Columns (x, y, z) of the base frame, shape (n, 3, 3).
+
+    ``z`` is the unit base tangent, ``x`` the base x axis ``normal0`` made orthogonal to ``z``
+    (Gram-Schmidt), ``y = z × x``; both inputs (n, 3).
+    """
+    z = base_tangent / np.linalg.norm(base_tangent, axis=1, keepdims=True)
+    x = normal0 - np.einsum("ni,ni->n", normal0, z)[:, None] * z
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=-1)
+
+
+def base_pose_frame(n: int, base=None, base_tangent=None, normal0=None):
+    """Base point (n, 3) and frame (n, 3, 3) with the defaults origin, +z and base x = (1, 0, 0).
+
+    The common boundary of every kinematics method that takes poses in any frame.
+    """
+    base = np.zeros((n, 3)) if base is None else as_points(base, "base", n_frames=n)
+    bt = np.tile([0.0, 0.0, 1.0], (n, 1)) if base_tangent is None else as_points(
+        base_tangent, "base_tangent", n_frames=n)
+    n0 = np.tile([1.0, 0.0, 0.0], (n, 1)) if normal0 is None else as_points(
+        normal0, "normal0", n_frames=n)
+    return base, base_frame(bt, n0)
+
+
+def layout_matrix(radius, angles: np.ndarray) -> np.ndarray:
     """Matrix ``M`` with ``l = M @ (ell, u_x, u_y)``: KINEMATICS.md eq. (1) with u = theta(cos, sin)(phi).
 
     ``l_i = ell - d (u_x cos psi_i + u_y sin psi_i)``; shape (3, 3).
@@ -397,7 +434,7 @@ def tube_lengths(
     -------
     lengths : ndarray, shape (n_frames, n_tubes)
     """
-    return _tube_lengths(curve, radius_base, radius_tip, angles_rad, [h_end], normal0,
+    return tube_lengths_many(curve, radius_base, radius_tip, angles_rad, [h_end], normal0,
                          n_nodes=n_nodes, order=order, radius_profile=radius_profile,
                          frame=frame)[0]
 
@@ -405,12 +442,8 @@ def tube_lengths(
 @lru_cache(maxsize=32)
 def _bernstein_nodes(n_panels: int, order: int, degree: int) -> np.ndarray:
     """Bernstein basis of ``degree`` at the composite nodes, shape (n_h, degree + 1)."""
-    from math import comb
-
     h, _, _ = _panels(n_panels, order)
-    k = np.arange(degree + 1)
-    binom = np.array([comb(degree, int(i)) for i in k], dtype=float)
-    out = binom * h[:, None] ** k * (1.0 - h[:, None]) ** (degree - k)
+    out = bernstein(h, degree)
     out.setflags(write=False)
     return out
 
@@ -426,10 +459,6 @@ def _derivatives(curve, h, n_panels, order):
     From the control points for polynomial Bezier curves (cached basis, one matmul), else from
     ``curve.evaluate``.
     """
-    try:
-        from phshape.curves.base import BezierCurve
-    except ImportError:  # pragma: no cover - the curve core is a sibling layer
-        BezierCurve = ()  # noqa: N806
     cp = getattr(curve, "control_points", None)
     if isinstance(curve, BezierCurve) and isinstance(cp, np.ndarray) and cp.shape[1] >= 3:
         k = cp.shape[1] - 1
@@ -443,9 +472,14 @@ def _derivatives(curve, h, n_panels, order):
     return d1, d2
 
 
-def _tube_lengths(curve, radius_base, radius_tip, angles_rad, h_ends, normal0=None, *,
-                  n_nodes=32, order=16, radius_profile="arc-length", frame="auto"):
-    """:func:`tube_lengths` for several upper limits at once (one integrand, several weights)."""
+def tube_lengths_many(curve, radius_base, radius_tip, angles_rad, h_ends, normal0=None, *,
+                      n_nodes=32, order=16, radius_profile="arc-length", frame="auto"):
+    """:func:`tube_lengths` for several upper limits at once (one integrand, several weights).
+
+    ``h_ends`` is a list of per-frame upper parameters (each (n_frames,) or ``None`` for 1);
+    returns a list of (n_frames, n_tubes) length arrays, one per entry (same options as
+    :func:`tube_lengths`).
+    """
     if frame not in ("auto", "curve"):
         raise InputError(f"`frame` must be 'auto' or 'curve', got {frame!r}.")
     if radius_profile not in ("arc-length", "parameter"):

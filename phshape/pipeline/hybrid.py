@@ -23,8 +23,24 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
 
 from phshape.errors import InputError
+from phshape.io.models import read_json, write_json_atomic
+from phshape.io.outputs import atomic_dir, atomic_write_text, write_json, write_table
+from phshape.io.report import Report
+from phshape.kinematics.hybrid import (
+    HybridModel,
+    chain_frames,
+    fit_modules,
+    hybrid_fk,
+    hybrid_ik,
+    tube_lengths_from_modules,
+    vertebra_layout,
+)
+from phshape.kinematics.tubes import as_robot
+from phshape.learn.nn import fit
 from phshape.pipeline.common import (
     Progress,
     RunResult,
@@ -38,13 +54,22 @@ from phshape.pipeline.common import (
 MODEL_FILE = "hybrid_model.json"
 
 
+def load_hybrid(path) -> HybridModel:
+    """Read a hybrid model file (strict JSON; ``ModelFileError`` naming the file if corrupt)."""
+    path = Path(path)
+    return HybridModel.from_dict(read_json(path), where=str(path))
+
+
+def save_hybrid(model: HybridModel, path) -> None:
+    """Write ``model`` as JSON, atomically (:func:`phshape.io.models.write_json_atomic`)."""
+    write_json_atomic(path, model.to_dict())
+
+
 def read_truth(path: Path):
     """True backbones of a simulated take: ``s`` (n_s,), points (n, n_s, 3), frames table.
 
     Raises ``InputError`` when the take has no simulator truth beside it.
     """
-    import pandas as pd
-
     folder = Path(path).parent
     tf, tb = folder / "truth_frames.parquet", folder / "truth.parquet"
     if not (tf.exists() and tb.exists()):
@@ -99,22 +124,6 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
     -------
     RunResult
     """
-    from scipy.spatial.transform import Rotation
-
-    from phshape.io.outputs import atomic_dir, atomic_write_text, write_json, write_table
-    from phshape.io.report import Report
-    from phshape.kinematics.hybrid import (
-        HybridModel,
-        chain_frames,
-        fit_modules,
-        hybrid_fk,
-        hybrid_ik,
-        tube_lengths_from_modules,
-        vertebra_layout,
-    )
-    from phshape.kinematics.tubes import as_robot
-    from phshape.learn.nn import fit
-
     t0 = time.perf_counter()
     paths = resolve_takes(takes)
     names = take_names(paths)
@@ -185,7 +194,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
                              "fk_max_tip_error_mm": float(fk_err.max())}
     out = Path(out)
     with atomic_dir(out, overwrite) as tmp:
-        model.save(tmp / MODEL_FILE)
+        save_hybrid(model, tmp / MODEL_FILE)
         rows = [{"network": k, "inputs": v[0].shape[1], "outputs": v[1].shape[1],
                  "mse_train": fits[k]["mse"]["train"], "mse_val": fits[k]["mse"]["val"],
                  "mse_test": fits[k]["mse"]["test"], "epochs": fits[k]["n_epochs"],

@@ -16,6 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
+from phshape.io.outputs import atomic_dir, atomic_write_text, read_table, write_json, write_table
+from phshape.io.report import Report
+from phshape.kinematics import FK_METHODS, IK_METHODS, as_robot, get_fk_method, get_ik_method
+from phshape.kinematics.rod import settings_for
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -28,6 +32,9 @@ from phshape.pipeline.common import (
     run_over_takes,
     take_names,
 )
+from phshape.pipeline.hybrid import load_hybrid
+from phshape.plot import kinematics as pk
+from phshape.take.config import LengthsConfig
 
 TUBES = ("L1", "L2", "L3", "l1", "l2", "l3")
 IK_SUMMARY = ["method", "tube", "min_err_mm", "max_err_mm", "mean_err_mm", "time_per_sample_us"]
@@ -41,8 +48,6 @@ THESIS_FK = {"ph": (1.027, 0.6559), "arc": (11.7686, 9.3256), "hybrid": (4.5558,
 
 
 def parse_methods(spec: str | None, kind: str) -> list[str]:
-    from phshape.kinematics import FK_METHODS, IK_METHODS
-
     registry = IK_METHODS if kind == "ik" else FK_METHODS
     default = ["ph", "pcc-nr"] if kind == "ik" else ["ph", "arc"]
     names = default if not spec else [s.strip() for s in spec.split(",") if s.strip()]
@@ -56,8 +61,6 @@ def parse_methods(spec: str | None, kind: str) -> list[str]:
 def _with_lengths_file(cfg, lengths_file):
     if lengths_file is None:
         return cfg
-    from phshape.take.config import LengthsConfig
-
     spec = cfg.lengths or LengthsConfig(file=Path(lengths_file), total=("L1", "L2", "L3"),
                                         section1=("l1", "l2", "l3"))
     return dataclasses.replace(cfg, lengths=dataclasses.replace(spec, file=Path(lengths_file)))
@@ -78,8 +81,6 @@ def _truth(path: Path, frames: np.ndarray) -> dict | None:
     tf = Path(path).parent / "truth_frames.parquet"
     if not tf.exists():
         return None
-    from phshape.io.outputs import read_table
-
     df = read_table(tf)
     if not set(TUBES) <= set(df.columns) or "frame" not in df.columns:
         return None
@@ -96,8 +97,6 @@ def _truth(path: Path, frames: np.ndarray) -> dict | None:
 
 
 def _robot(cfg):
-    from phshape.kinematics import as_robot
-
     return as_robot(cfg.robot)
 
 
@@ -119,8 +118,6 @@ def _label(m: str) -> str:
 def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str) -> dict:
     """Per-method options of the rod and hybrid comparators."""
     if m == "rod":
-        from phshape.kinematics.rod import settings_for
-
         kw = {"settings": settings_for(cfg.robot, cfg.simulator),
               "mass_g": float(cfg.take.mass_g or 0.0), **(rod_options or {})}
         if kind == "ik":
@@ -133,8 +130,6 @@ def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str) ->
         if hybrid_model is None:
             raise InputError("--methods hybrid needs --hybrid-model FILE (a model written by "
                              "`phshape train-hybrid`).")
-        from phshape.kinematics.hybrid import load_hybrid
-
         return {"model": load_hybrid(hybrid_model)}
     return {}
 
@@ -156,10 +151,6 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
             hybrid_model=None, progress: Progress = no_progress) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report."""
-    from phshape.io.outputs import write_json, write_table
-    from phshape.kinematics import get_ik_method
-    from phshape.plot import kinematics as pk
-
     t0 = time.perf_counter()
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -294,8 +285,6 @@ def _rod_caveat(best: str) -> str:
 
 
 def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n):
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
 
     rep = Report(f"phshape ik: {name}")
     rep.paragraph(f"**{headline}**")
@@ -351,10 +340,6 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
             progress: Progress = no_progress) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
-    from phshape.io.outputs import write_json, write_table
-    from phshape.kinematics import get_fk_method
-    from phshape.plot import kinematics as pk
-
     t0 = time.perf_counter()
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -436,8 +421,6 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
 
 
 def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -472,8 +455,6 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
          progress, pcc_options=None, rod_options=None, hybrid_model=None) -> RunResult:
-    from phshape.io.outputs import atomic_dir
-
     names_m = parse_methods(methods, kind)
     paths = resolve_takes(takes)
     if lengths_file is not None and len(paths) > 1:

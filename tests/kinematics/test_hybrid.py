@@ -19,7 +19,6 @@ from phshape.kinematics.hybrid import (
     hybrid_fk,
     hybrid_ik,
     leg_lengths,
-    load_hybrid,
     module_rotation,
     module_transform,
     tube_lengths_from_modules,
@@ -27,6 +26,7 @@ from phshape.kinematics.hybrid import (
 )
 from phshape.kinematics.tubes import RobotGeometry
 from phshape.learn.nn import fit
+from phshape.pipeline.hybrid import load_hybrid, save_hybrid
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "cbha_workspace"
 ROBOT = RobotGeometry()
@@ -126,14 +126,16 @@ def _tiny_model(seed=0):
 def test_json_round_trip(tmp_path):
     model = _tiny_model()
     path = tmp_path / "m.json"
-    model.save(path)
+    save_hybrid(model, path)
     back = load_hybrid(path)
     assert back.modules == (2, 2) and back.training == {"note": "t"}
     x = np.random.default_rng(2).normal(size=(4, 3)) * 10 + [0, 0, 200]
     z, e3 = np.zeros((4, 3)), np.tile([0.0, 0.0, 1.0], (4, 1))
     a = hybrid_ik(z, e3, x, ROBOT, model=model)
-    b = hybrid_ik(z, e3, x, ROBOT, model=path)
+    b = hybrid_ik(z, e3, x, ROBOT, model=back)
     np.testing.assert_array_equal(a.total, b.total)
+    with pytest.raises(InputError, match="HybridModel"):
+        hybrid_ik(z, e3, x, ROBOT, model=path)  # kinematics reads no files
     lengths = np.full((4, 3), 280.0), np.full((4, 3), 150.0)
     np.testing.assert_array_equal(hybrid_fk(*lengths, ROBOT, model=model).tip,
                                   hybrid_fk(*lengths, ROBOT, model=back).tip)
