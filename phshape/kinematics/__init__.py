@@ -10,6 +10,9 @@ names with the valid list)::
         hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
                  §2.4.3; needs ``model=`` a file of ``phshape train-hybrid``; :mod:`.hybrid`)
     FK  ph       PH-FKM: tip whose PH-IKM reproduces L1..L3, tip direction imposed (thesis §4.4)
+        ph6      PH-FKM on all six lengths (L1..L3, l1..l3) by least squares (:mod:`.ph_forward`)
+        ph-traj  ``ph`` over the whole trajectory with a stated smoothness prior (needs ``time``)
+        ph6-traj ``ph6`` over the whole trajectory with the same prior
         arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3)
         rod      equilibrium tip of the inputs that reproduce the six lengths (:mod:`.rod`)
         hybrid   learned module inverse composed through eq. 2.10 (Fig. 2.21; :mod:`.hybrid`)
@@ -24,7 +27,7 @@ Every method object has ``name``, ``description`` and ``solve(...)`` with one si
 
 Poses may be given in any frame: the base frame is (``normal0`` = base x, default (1, 0, 0);
 ``base_tangent`` = base z). Modules: :mod:`.cc` (constant curvature), :mod:`.tubes` (robot layout,
-tube lengths on an RMF), :mod:`.ph` (PH-IKM, PH-FKM).
+tube lengths on an RMF), :mod:`.ph` (PH-IKM), :mod:`.ph_forward` (PH-FKM).
 """
 
 from __future__ import annotations
@@ -48,7 +51,8 @@ from phshape.kinematics.cc import (
     straight_q,
 )
 from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
-from phshape.kinematics.ph import PHFKResult, PHIKResult, h_at_arc_fraction, ph_fk, ph_ik
+from phshape.kinematics.ph import PHIKResult, h_at_arc_fraction, ph_ik
+from phshape.kinematics.ph_forward import PHFKResult, ph_fk
 from phshape.kinematics.rod import rod_fk, rod_ik
 from phshape.kinematics.tubes import (
     FramedCurve,
@@ -160,8 +164,35 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
 
 def _ph_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
            normal0=None, **options) -> FKSolution:
-    r = ph_fk(total, tip_tangent, robot, base=base, base_tangent=base_tangent, normal0=normal0,
-              **options)
+    """Thesis PH-FKM on L1..L3 (``section1``, when given, only starts the iteration)."""
+    options.pop("time", None)
+    r = ph_fk(total, tip_tangent, robot, section1=section1, base=base, base_tangent=base_tangent,
+              normal0=normal0, **options)
+    return FKSolution(r.tip, r.status, r)
+
+
+def _ph6_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+            normal0=None, **options) -> FKSolution:
+    """Six-length PH-FKM, frame by frame (``time`` is not used)."""
+    options.pop("time", None)
+    r = ph_fk(total, tip_tangent, robot, section1=section1, lengths="six", base=base,
+              base_tangent=base_tangent, normal0=normal0, **options)
+    return FKSolution(r.tip, r.status, r)
+
+
+def _ph6_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+                 normal0=None, time=None, **options) -> FKSolution:
+    """Six-length PH-FKM over the trajectory (rows in time order, ``time`` in s)."""
+    r = ph_fk(total, tip_tangent, robot, section1=section1, lengths="six", trajectory=True,
+              time=time, base=base, base_tangent=base_tangent, normal0=normal0, **options)
+    return FKSolution(r.tip, r.status, r)
+
+
+def _ph_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
+                normal0=None, time=None, **options) -> FKSolution:
+    """Thesis PH-FKM (L1..L3) over the trajectory with the smoothness prior."""
+    r = ph_fk(total, tip_tangent, robot, section1=section1, trajectory=True, time=time,
+              base=base, base_tangent=base_tangent, normal0=normal0, **options)
     return FKSolution(r.tip, r.status, r)
 
 
@@ -229,6 +260,12 @@ IK_METHODS: dict[str, IKMethod] = {
 FK_METHODS: dict[str, FKMethod] = {
     "ph": FKMethod("ph", "PH-FKM: tip reproducing L1..L3 with the tip direction imposed", _ph_fk),
     "arc": FKMethod("arc", "arc-geometry FKM of two constant-curvature sections", _arc_fk),
+    "ph6": FKMethod("ph6", "PH-FKM on all six lengths (least squares), tip direction imposed",
+                    _ph6_fk),
+    "ph-traj": FKMethod("ph-traj", "PH-FKM on L1..L3 over the trajectory (smoothness prior)",
+                        _ph_traj_fk),
+    "ph6-traj": FKMethod("ph6-traj", "six-length PH-FKM over the trajectory (smoothness prior)",
+                         _ph6_traj_fk),
     "rod": FKMethod("rod", "equilibrium tip of the rod-statics inputs reproducing the lengths",
                     _rod_fk),
     "hybrid": FKMethod("hybrid", "learned vertebra-module inverse composed through eq. 2.10",

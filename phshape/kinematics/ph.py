@@ -15,26 +15,22 @@ Conventions
   junction's when given (``junction_source = "tracked"``), else the ``h`` where the arc length is
   the nominal fraction ``section1 / (section1 + section2)`` of the backbone length (``"nominal"``,
   from the exact PH arc-length polynomial [1] §2.2).
-* **PH-FKM** (thesis §4.4, eqs. 4.10-4.22): with the tip direction imposed (the thesis's stated
-  limitation: the PH construction needs it), find the tip position whose PH-IKM reproduces the three
-  total lengths: 3 equations, 3 unknowns, vectorised Newton over all frames (see :func:`ph_fk`).
+* **PH-FKM** (thesis §4.4, eqs. 4.10-4.22) inverts this model: :mod:`phshape.kinematics.ph_forward`.
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from phshape.arrays import as_params, as_points
 from phshape.curves import get_family
-from phshape.errors import ConvergenceWarning, InputError
+from phshape.errors import InputError
 from phshape.geometry.bezier import bernstein
-from phshape.kinematics.cc import arc_transform
-from phshape.kinematics.tubes import as_robot, base_frame, tube_lengths_many
+from phshape.kinematics.tubes import as_robot, tube_lengths_many
 
-__all__ = ["PHIKResult", "PHFKResult", "ph_ik", "ph_fk", "h_at_arc_fraction"]
+__all__ = ["PHIKResult", "ph_ik", "h_at_arc_fraction"]
 
 
 @dataclass(frozen=True)
@@ -226,230 +222,4 @@ def ph_ik(
         junction_source=source.astype(str),
         status=status,
         curve=curve,
-    )
-
-
-@dataclass(frozen=True)
-class PHFKResult:
-    """Per-frame result of :func:`ph_fk`.
-
-    Attributes
-    ----------
-    tip : ndarray, shape (n_frames, 3)
-        Tip position (mm); NaN for invalid frames.
-    residual : ndarray, shape (n_frames,)
-        ``max_i |L_i(PH-IKM(tip)) - L_i|`` (mm).
-    iterations : ndarray of int, shape (n_frames,)
-    converged : ndarray of bool, shape (n_frames,)
-    status : ndarray of str, shape (n_frames,)
-        ``"ok"``, ``"not-converged"`` or ``"invalid-input"``.
-    """
-
-    tip: np.ndarray
-    residual: np.ndarray
-    iterations: np.ndarray
-    converged: np.ndarray
-    status: np.ndarray
-
-    @property
-    def success(self) -> np.ndarray:
-        """Alias of ``converged``."""
-        return self.converged
-
-
-def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:
-    """Tip of one constant-curvature arc with the mean tube length and the imposed tangent.
-
-    For tubes 120° apart the mean tube length is the centre-line length (KINEMATICS.md eq. 1);
-    the tangent gives ``theta = acos(t_z)``, ``phi = atan2(t_y, t_x)`` in the base frame (§2.4).
-    """
-    t = np.einsum("nji,nj->ni", frame, tip_tangent)  # base-frame components
-    t /= np.linalg.norm(t, axis=1, keepdims=True)
-    ell = lengths.mean(axis=1)
-    theta = np.arccos(np.clip(t[:, 2], -1.0, 1.0))
-    phi = np.arctan2(t[:, 1], t[:, 0])
-    p, _ = arc_transform(ell, theta / ell, phi)
-    return base + np.einsum("nij,nj->ni", frame, p)
-
-
-def ph_fk(
-    lengths_total,
-    tip_tangent,
-    robot,
-    tip0=None,
-    *,
-    base=None,
-    base_tangent=None,
-    normal0=None,
-    selection: str = "min-energy",
-    energy: str = "bending",
-    tangent_scale: str = "chord",
-    length=None,
-    tol: float = 1e-9,
-    xtol: float = 1e-9,
-    max_iter: int = 40,
-    fd_step: float = 1e-4,
-    max_step: float = 20.0,
-    n_nodes: int = 32,
-) -> PHFKResult:
-    """PH-FKM: the tip position whose PH-IKM reproduces three total tube lengths (thesis §4.4).
-
-    Newton on ``F(p) = L(PH-IKM(base, p, tip_tangent)) - lengths_total`` (3 equations, 3 unknowns)
-    for all frames at once, started from ``tip0`` (e.g. the previous frame's tip) or from one
-    constant-curvature arc with the mean tube length and the imposed tangent.
-
-    Basin fixing: the min-energy free angles ``(phi0, phi2)`` of the quintic can jump between
-    local minima between nearby evaluations, which would wreck a finite-difference Jacobian. So
-    ``F`` itself always uses the full selection (global min-energy search), but each iteration's
-    central-difference Jacobian is taken with the angles **frozen** at the current point's optimum
-    (explicit ``phi0, phi2``). The frozen-angle Jacobian omits ``∂L/∂phi · dphi/dp``, so
-    convergence is linear (measured: ~3-4 digits per iteration on CBHA-like poses), but the fixed
-    point is the exact root of ``F``. Steps are capped at ``max_step`` mm and halved while the
-    residual does not decrease.
-
-    Parameters
-    ----------
-    lengths_total : array_like, shape (n_frames, 3)
-        Measured total tube lengths ``L1..L3`` (base -> tip, mm). Non-finite rows: invalid.
-    tip_tangent : array_like, shape (n_frames, 3)
-        Imposed tip direction (from the take).
-    robot : RobotGeometry or config mapping / RobotConfig
-    tip0 : array_like, shape (n_frames, 3), optional
-        Initial tip guess; default the constant-curvature estimate.
-    base, base_tangent, normal0 : array_like, shape (n_frames, 3), optional
-        Base pose; default origin, +z, base x = (1, 0, 0).
-    selection, energy, tangent_scale : str
-        As in :func:`ph_ik`.
-    length : array_like, shape (n_frames,), optional
-        End-derivative magnitude for ``tangent_scale="length"`` (mm); default the mean of the
-        three measured tube lengths (for tubes 120 degrees apart, the centre-line length of an
-        arc, KINEMATICS.md eq. 1).
-    tol, xtol : float
-        Converged when ``max_i |F_i| <= tol`` (mm), or at the noise floor (the Newton step is
-        below ``xtol`` mm, or no step length decreases the residual) with
-        ``max_i |F_i| <= 1000 tol``: the min-energy angle search makes ``F`` noisy at ~1e-9 to
-        1e-8 mm, so most frames stop at the floor; tips agree to ~1e-7 mm.
-    max_iter, fd_step, max_step, n_nodes : int, float
-        Newton iterations, FD step (mm), step cap (mm), quadrature nodes.
-
-    Returns
-    -------
-    PHFKResult
-    """
-    robot = as_robot(robot)
-    lengths = as_points(lengths_total, "lengths_total", allow_nan=True)
-    n = lengths.shape[0]
-    tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
-    base = np.zeros((n, 3)) if base is None else as_points(base, "base", n_frames=n)
-    bt = np.tile([0.0, 0.0, 1.0], (n, 1)) if base_tangent is None else as_points(
-        base_tangent, "base_tangent", n_frames=n)
-    n0 = np.tile([1.0, 0.0, 0.0], (n, 1)) if normal0 is None else as_points(
-        normal0, "normal0", n_frames=n)
-    valid = np.all(np.isfinite(lengths), axis=1) & np.all(np.isfinite(tangent), axis=1)
-    valid &= np.linalg.norm(np.where(valid[:, None], tangent, 1.0), axis=1) > 1e-12
-    frame = base_frame(bt, n0)
-    if tip0 is None:
-        p = np.full((n, 3), np.nan)
-        if np.any(valid):
-            p[valid] = _cc_guess(lengths[valid], tangent[valid], base[valid], frame[valid])
-    else:
-        p = as_points(tip0, "tip0", n_frames=n, allow_nan=True).copy()
-        valid &= np.all(np.isfinite(p), axis=1)
-
-    common = dict(selection=selection, energy=energy, tangent_scale=tangent_scale,
-                  n_nodes=n_nodes, with_section1=False)
-    ell = None
-    if tangent_scale == "length":
-        ell = np.nanmean(lengths, axis=1) if length is None else as_params(
-            length, "length", n_frames=n)
-
-    def scale(ix):
-        return {} if ell is None else {"length": ell[ix]}
-
-    def lengths_at(idx, pts, **extra):
-        r = ph_ik(base[idx], bt[idx], pts, tangent[idx], robot, normal0=n0[idx], **common,
-                  **scale(idx), **extra)
-        return r
-
-    iters = np.zeros(n, dtype=int)
-    resid = np.full(n, np.nan)
-    active = valid.copy()
-    r0 = lengths_at(np.flatnonzero(valid), p[valid]) if np.any(valid) else None
-    f = np.full((n, 3), np.nan)
-    phi = np.full((n, 2), np.nan)
-    if r0 is not None:
-        f[valid] = r0.total - lengths[valid]
-        phi[valid] = np.stack([r0.curve.phi0, r0.curve.phi2], axis=1)
-    resid = np.max(np.abs(f), axis=1)
-    eye = np.eye(3)
-    halvings = 0.5 ** np.arange(6)
-    xconv = np.zeros(n, dtype=bool)
-    for _ in range(max_iter):
-        active &= np.isfinite(resid) & (resid > tol) & ~xconv
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        k = idx.size
-        # frozen-angle central differences: 6 evaluations stacked in one batch
-        pts = (p[idx][None] + fd_step * np.concatenate([eye, -eye])[:, None, :]).reshape(-1, 3)
-        rep = np.tile(idx, 6)
-        rj = ph_ik(base[rep], bt[rep], pts, tangent[rep], robot, normal0=n0[rep],
-                   phi0=np.tile(phi[idx, 0], 6), phi2=np.tile(phi[idx, 1], 6), **common,
-                   **scale(rep))
-        lj = rj.total.reshape(6, k, 3)
-        jac = np.moveaxis((lj[:3] - lj[3:]) / (2.0 * fd_step), 0, -1)  # (k, 3 lengths, 3 coords)
-        with np.errstate(invalid="ignore"):
-            try:
-                dp = -np.linalg.solve(jac, f[idx][..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                dp = -np.einsum("kij,kj->ki", np.linalg.pinv(jac), f[idx])
-        dp = np.where(np.isfinite(dp), dp, 0.0)
-        norm = np.linalg.norm(dp, axis=1)
-        small = norm <= xtol  # the tip is pinned to ~xtol: accept (the residual is noise)
-        xconv[idx[small]] = True
-        dp *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
-        # full step first; backtracking (all halvings in one batch) only where it fails
-        moved = np.zeros(k, dtype=bool)
-        for scales, rows in ((halvings[:1], np.arange(k)), (halvings[1:], None)):
-            if rows is None:
-                rows = np.flatnonzero(~moved)
-                if rows.size == 0:
-                    break
-            ns, kr = scales.size, rows.size
-            ids = idx[rows]
-            trial = (p[ids][None] + scales[:, None, None] * dp[rows][None]).reshape(-1, 3)
-            rep = np.tile(ids, ns)
-            rt = ph_ik(base[rep], bt[rep], trial, tangent[rep], robot, normal0=n0[rep], **common,
-                       **scale(rep))
-            ft = (rt.total - lengths[rep]).reshape(ns, kr, 3)
-            rn = np.max(np.abs(ft), axis=2)
-            rn = np.where(np.isfinite(rn), rn, np.inf)
-            better = rn < resid[ids][None]
-            ok = better.any(axis=0)
-            sel = better.argmax(axis=0)[ok]
-            cols = np.flatnonzero(ok)
-            upd = ids[ok]
-            phis = np.stack([rt.curve.phi0, rt.curve.phi2], axis=1).reshape(ns, kr, 2)
-            p[upd] = trial.reshape(ns, kr, 3)[sel, cols]
-            f[upd] = ft[sel, cols]
-            phi[upd] = phis[sel, cols]
-            resid[upd] = rn[sel, cols]
-            moved[rows[ok]] = True
-        iters[idx] += 1
-        xconv[idx[~moved]] = True  # no decrease possible: at the evaluation noise floor
-    converged = valid & ((resid <= tol) | (xconv & (resid <= 1e3 * tol)))
-    status = np.where(~valid, "invalid-input", np.where(converged, "ok", "not-converged"))
-    n_bad = int(np.count_nonzero(valid & ~converged))
-    if n_bad:
-        warnings.warn(
-            f"ph_fk: {n_bad} of {n} frames did not converge (status 'not-converged').",
-            ConvergenceWarning,
-            stacklevel=2,
-        )
-    return PHFKResult(
-        tip=np.where(valid[:, None], p, np.nan),
-        residual=np.where(valid, resid, np.nan),
-        iterations=iters,
-        converged=converged,
-        status=status.astype(str),
     )

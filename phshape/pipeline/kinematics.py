@@ -348,14 +348,20 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     robot = _robot(cfg)
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
-    tips, status, times = {}, {}, {}
+    tips, status, times, diag = {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
         meth = get_fk_method(m)
         kw: dict = {"section1": None if p.lengths_section1 is None else p.lengths_section1[idx]}
-        if m == "ph":
+        if m in PH_FK:
             kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
                       tangent_scale=opts.tangent_scale)
+            if m.endswith("-traj"):
+                kw["time"] = np.asarray(p.time, dtype=float)[idx]
+            if m.startswith("ph6") and (p.lengths_section1 is None
+                                        or not np.all(np.isfinite(p.lengths_section1[idx]))):
+                raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
+                                 "`section1` entry in [lengths]).")
         elif m in ("rod", "hybrid"):
             if p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx])):
                 raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
@@ -372,6 +378,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         st = np.full(n, "no-input", dtype=object)
         st[idx] = np.asarray(sol.status, dtype=object)
         tips[m], status[m] = t, st.astype(str)
+        diag[m] = _fk_diagnostics(sol.result, idx, n)
     progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
@@ -397,7 +404,13 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     cols["status"].append(np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing"))
     cols["err_mm"].append(np.zeros(n))
     cols["time_us"].append(np.full(n, np.nan))
-    write_table({k: np.concatenate(v) for k, v in cols.items()}, parquet=out / "tips.parquet")
+    table = {k: np.concatenate(v) for k, v in cols.items()}
+    # PH-FKM diagnostics (NaN for the other methods and the tracked rows)
+    if any(diag[m] for m in methods):
+        for key in FK_DIAGNOSTICS:
+            table[key] = np.concatenate([diag[m].get(key, np.full(n, np.nan))
+                                         for m in methods] + [np.full(n, np.nan)])
+    write_table(table, parquet=out / "tips.parquet")
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
     figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
             "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float), ref, tips)}
@@ -408,7 +421,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                 + _rod_caveat(best["method"]))
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
-    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods)
+    cond_rows = _conditioning_rows(methods, diag, tips, ref)
+    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows)
     params = {"methods": methods, **dataclasses.asdict(opts)}
     if "rod" in methods:
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
@@ -420,7 +434,54 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
-def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
+#: FK methods that are PH-FKM variants (they take the curve options and report diagnostics).
+PH_FK = ("ph", "ph6", "ph-traj", "ph6-traj")
+#: Per-frame PH-FKM diagnostics in tips.parquet: the smallest singular value of the length
+#: Jacobian (mm/mm), the largest |model - measured| length (mm), and each tube's residual.
+FK_DIAGNOSTICS = ("cond_sv_min", "residual_mm", *(f"res_{t}" for t in TUBES))
+#: cond_sv_min below this (mm/mm) is reported as ill-conditioned: 0.2 mm of length noise can
+#: move the tip by more than 4 mm.
+ILL_CONDITIONED = 0.05
+
+
+def _fk_diagnostics(result, idx, n) -> dict:
+    """Per-frame diagnostics of a PH-FKM result, expanded to all n frames (empty otherwise)."""
+    sv = getattr(result, "cond_sv_min", None)
+    if sv is None:
+        return {}
+    out = {"cond_sv_min": np.full(n, np.nan), "residual_mm": np.full(n, np.nan)}
+    out["cond_sv_min"][idx] = sv
+    out["residual_mm"][idx] = result.residual
+    res = np.asarray(result.residuals)
+    for k, tube in enumerate(TUBES):
+        out[f"res_{tube}"] = np.full(n, np.nan)
+        if k < res.shape[1]:
+            out[f"res_{tube}"][idx] = res[:, k]
+    return out
+
+
+def _conditioning_rows(methods, diag, tips, ref) -> list[list]:
+    """Report rows: per PH-FKM method, the conditioning and the error where it is poor."""
+    rows = []
+    for m in methods:
+        sv = diag[m].get("cond_sv_min")
+        if sv is None:
+            continue
+        ok = np.isfinite(sv)
+        if not np.any(ok):
+            continue
+        err = np.linalg.norm(tips[m] - ref, axis=1)
+        bad = ok & (sv < ILL_CONDITIONED)
+        rows.append([m, float(np.median(sv[ok])), float(np.min(sv[ok])),
+                     float(np.mean(bad[ok])),
+                     float(np.nanmean(err[bad])) if np.any(bad & np.isfinite(err)) else np.nan,
+                     float(np.nanmean(err[ok & ~bad])) if np.any(ok & ~bad & np.isfinite(err))
+                     else np.nan,
+                     float(np.nanmedian(diag[m]["residual_mm"][ok]))])
+    return rows
+
+
+def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=()):
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -434,6 +495,26 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
               [[_label(r["method"]), r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"],
                 r["time_per_sample_us"], counts[r["method"]]["failed"]] for r in rows],
               digits=[0, 3, 3, 3, 1, 0])
+    if cond_rows:
+        rep.heading("PH-FKM conditioning")
+        rep.paragraph(
+            "`cond_sv_min` (tips.parquet) is the smallest singular value of the length Jacobian "
+            "at the solution, in mm of tube length per mm of tip: a length error e can move the "
+            f"tip by up to e / cond_sv_min. Frames below {ILL_CONDITIONED} mm/mm are counted as "
+            "ill-conditioned. With the tip direction imposed, a lateral tip displacement barely "
+            "changes L1..L3 (the two end tangents fix the total turning), so `ph` is "
+            "ill-conditioned on most poses; the section-1 lengths of `ph6` see how the bend is "
+            "split between the sections. `residual` is the median of max |model - measured| "
+            "length.")
+        rep.table(["method", "median (mm/mm)", "min (mm/mm)", "ill-conditioned frames",
+                   "mean error there (mm)", "mean error elsewhere (mm)", "residual (mm)"],
+                  cond_rows, digits=[0, 4, 4, 3, 3, 3, 4])
+    if any(m.endswith("-traj") for m in methods):
+        rep.paragraph(
+            "`-traj` methods solve all frames at once with a white-noise-acceleration prior: "
+            "the lengths weighted by the potentiometer noise (0.2 mm) and the finite-difference "
+            "tip acceleration by 2000 mm/s^2 (phshape.kinematics.ph_forward; stated defaults, "
+            "not fitted to this take).")
     rep.heading("The thesis's published rows (another robot: for orientation only)")
     rep.paragraph("Thesis Table 4.3 was measured on the real CBHA of the thesis (another robot, "
                   "another trajectory): for orientation, not as a target.")

@@ -1,0 +1,608 @@
+"""PH forward kinematics (thesis §4.4): tip positions whose PH-IKM reproduces measured tube lengths.
+
+Conventions
+-----------
+* Millimetres and radians; arrays batch first (lengths ``(n_frames, 3)``, points
+  ``(n_frames, 3)``, per-frame scalars ``(n_frames,)``); the base pose defaults to the origin,
+  +z, base x = (1, 0, 0) (:func:`phshape.kinematics.tubes.base_pose_frame`).
+* The model ``L(p)``: the PH-IKM of :func:`phshape.kinematics.ph.ph_ik` for the tip position
+  ``p`` with the tip direction imposed (the thesis's stated limitation), i.e. the quintic PH
+  backbone whose free angles ``phi = (phi0, phi2)`` minimise the energy ``E(p, phi)``, and the
+  tube lengths on its base-anchored RMF.
+* Methods (``lengths``):
+
+  - ``"total"`` (``ph``, the thesis's PH-FKM): ``L1..L3(p) = L_measured``, 3 equations,
+    3 unknowns, Newton.
+  - ``"six"`` (``ph6``): all six potentiometers, ``L1..L3`` base -> tip and ``l1..l3`` base ->
+    junction, by Gauss-Newton least squares; the section-1 lengths end where the backbone's arc
+    length is the fraction ``mean(l) / mean(L)`` of its length (for tubes 120 degrees apart the
+    mean tube length is the centre-line length to first order in ``d kappa``, KINEMATICS.md
+    eq. 1, so the measured lengths give the junction's arc-length fraction). The six residuals
+    are reported per frame.
+
+* The Jacobian is the total derivative of the lengths with respect to the tip, the free angles'
+  implicit derivative included (issue 16). The min-energy angles satisfy ``g = dE/dphi = 0``,
+  so ``dphi/dp = -H^-1 M`` with ``H = d2E/dphi2`` (2 x 2) and ``M = d2E/dphi dp`` (2 x 3), and
+  ``dL/dp = dL/dp|phi + dL/dphi dphi/dp``. ``H`` and ``M`` come from central differences of the
+  energy of explicit-angle curves (no angle search), and the columns of ``dL/dp`` from one
+  forward difference each along ``(e_k, dphi/dp_k)``: the derivative of the model itself, so
+  Newton converges quadratically (measured: residuals ~1e-1, 1e-4, 1e-9 mm). It is a
+  finite-difference evaluation of the analytic implicit-function formula, not a closed form.
+  Frames where ``H`` is not positive definite use the frozen-angle derivative.
+* Conditioning: ``cond_sv_min``, the smallest singular value of the length Jacobian (mm of
+  length per mm of tip), is reported per frame. A measurement error ``e`` can move the tip by up
+  to ``|e| / cond_sv_min``. With the tip direction imposed, a lateral tip displacement barely
+  changes ``L1..L3`` (the total turning is fixed by the two end tangents), so ``ph`` has
+  ``cond_sv_min`` ~ 0.04 on CBHA poses; the section-1 lengths see the split of the bend between
+  the sections (``ph6``: ~ 0.17).
+* Trajectory option (``trajectory=True``): the frames are one time series (rows in time order,
+  ``time`` in seconds) and the tips minimise, over all frames at once,
+  ``sum_f |r_f(p_f)|^2 / noise_mm^2 + sum_f |a_f|^2 dt^4 / (accel_mm_s2 dt^2)^2`` -- a
+  white-noise-acceleration prior: ``a_f`` is the finite-difference tip acceleration at frame
+  ``f`` (non-uniform steps allowed), ``dt`` the median frame step. The weight follows from two
+  stated quantities, not from the take: the potentiometer noise ``noise_mm`` (default 0.2 mm,
+  the CBHA's) and the tip acceleration scale ``accel_mm_s2`` (default 2000 mm/s^2, about 0.2 g;
+  an acceleration of that size costs as much as one noise standard deviation). It starts from
+  the per-frame solutions (from the arc FKM's tips when ``l1..l3`` are given, else warm-started
+  along the take: each block of 64 frames from the previous block's last tip) and takes up to
+  three Gauss-Newton steps of the joint (banded, sparse) problem. The rows must be one
+  continuous time series (not a set of postures such as the workspace take).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import spsolve
+
+from phshape.arrays import as_params, as_points
+from phshape.curves import get_family
+from phshape.errors import ConvergenceWarning, InputError
+from phshape.kinematics.cc import arc_transform, pcc_fk
+from phshape.kinematics.ph import h_at_arc_fraction, ph_ik
+from phshape.kinematics.tubes import as_robot, base_pose_frame, tube_lengths_many
+
+__all__ = ["PHFKResult", "ph_fk", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
+
+LENGTH_SETS = ("total", "six")
+#: Potentiometer noise (mm, one standard deviation) of the CBHA's string potentiometers.
+DEFAULT_NOISE_MM = 0.2
+#: Tip acceleration scale of the trajectory prior (mm/s^2), about 0.2 g.
+DEFAULT_ACCEL_MM_S2 = 2000.0
+
+_EPS_PHI = 1e-3   # rad, energy differences in the free angles
+_EPS_P = 1e-2     # mm, energy differences in the tip
+_EPS_J = 1e-4     # mm, forward difference of the lengths along the total derivative
+_ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
+_NEAR = 0.1       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
+_FAST = 0.2       # a step that cut the residual by this factor keeps the Jacobian (Broyden)
+
+
+@dataclass(frozen=True)
+class PHFKResult:
+    """Per-frame result of :func:`ph_fk`.
+
+    Attributes
+    ----------
+    tip : ndarray, shape (n_frames, 3)
+        Tip position (mm); NaN for invalid frames.
+    residual : ndarray, shape (n_frames,)
+        ``max_i |L_i(PH-IKM(tip)) - L_i|`` over the lengths used (mm).
+    residuals : ndarray, shape (n_frames, 3) or (n_frames, 6)
+        Model minus measured length per tube (``L1..L3`` then ``l1..l3``), mm.
+    cond_sv_min : ndarray, shape (n_frames,)
+        Smallest singular value of the length Jacobian at the solution (mm/mm).
+    iterations : ndarray of int, shape (n_frames,)
+    converged : ndarray of bool, shape (n_frames,)
+    status : ndarray of str, shape (n_frames,)
+        ``"ok"``, ``"not-converged"`` or ``"invalid-input"``.
+    """
+
+    tip: np.ndarray
+    residual: np.ndarray
+    residuals: np.ndarray
+    cond_sv_min: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    status: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        """Alias of ``converged``."""
+        return self.converged
+
+
+# --------------------------------------------------------------------------------------------
+# The length model and its Jacobian
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Model:
+    """``L(p)`` for a set of frames: fixed base pose, imposed tip direction, model options."""
+
+    robot: object
+    base: np.ndarray       # (n, 3)
+    bt: np.ndarray         # (n, 3)
+    n0: np.ndarray         # (n, 3)
+    tangent: np.ndarray    # (n, 3)
+    ell: np.ndarray | None  # (n,) end-derivative magnitude for tangent_scale="length"
+    frac: np.ndarray | None  # (n,) junction arc-length fraction (None: L1..L3 only)
+    selection: str
+    energy: str
+    tangent_scale: str
+    n_nodes: int
+
+    @property
+    def n_rows(self) -> int:
+        return 3 if self.frac is None else 6
+
+    def _curves(self, rep, pts, phi):
+        kw = {} if self.ell is None else {"length": self.ell[rep]}
+        return get_family("quintic-ph").from_hermite(
+            self.base[rep], self.bt[rep], pts, self.tangent[rep], tangent_scale=self.tangent_scale,
+            selection=self.selection, energy=self.energy, phi0=phi[:, 0], phi2=phi[:, 1], **kw)
+
+    def _energy(self, curve):
+        # only differences of it enter (H, M): a 16-node rule is smooth and consistent enough
+        if self.energy == "total":
+            return np.asarray(curve.total_energy(n_nodes=_ENERGY_NODES), dtype=float)
+        return np.asarray(curve.bending_energy(n_nodes=_ENERGY_NODES), dtype=float)
+
+    def _lengths(self, rep, curve):
+        ends = [None] if self.frac is None else [None, h_at_arc_fraction(curve, self.frac[rep])]
+        out = tube_lengths_many(curve, self.robot.radius_base, self.robot.radius_tip,
+                                self.robot.angles, ends, normal0=self.n0[rep], n_nodes=self.n_nodes)
+        return np.concatenate(out, axis=1)
+
+    def evaluate(self, idx, pts):
+        """Lengths (k, n_rows) and selected angles (k, 2) with the full angle selection."""
+        kw = {} if self.ell is None else {"length": self.ell[idx]}
+        r = ph_ik(self.base[idx], self.bt[idx], pts, self.tangent[idx], self.robot,
+                  normal0=self.n0[idx], selection=self.selection, energy=self.energy,
+                  tangent_scale=self.tangent_scale, n_nodes=self.n_nodes, with_section1=False,
+                  **kw)
+        phi = np.stack([r.curve.phi0, r.curve.phi2], axis=1)
+        if self.frac is None:
+            return r.total, phi
+        ok = r.success
+        out = np.full((idx.size, 6), np.nan)
+        if np.any(ok):
+            sub = np.flatnonzero(ok)
+            out[sub] = self._lengths(idx[sub], r.curve.take(sub) if not np.all(ok) else r.curve)
+        return out, phi
+
+    def angle_derivative(self, idx, pts, phi):
+        """``dphi/dp = -H^-1 M`` (k, 2, 3); zero where ``H`` is not positive definite.
+
+        One batch of explicit-angle energies (15 per frame): forward second differences for
+        ``H`` (step ``_EPS_PHI``), and ``M`` from the forward-difference gradient at the tip
+        moved by ``_EPS_P`` along each axis (the gradient's O(eps) bias cancels in the
+        difference).
+        """
+        k = idx.size
+        e, d = _EPS_PHI, _EPS_P
+        centre = np.array([[0, 0], [e, 0], [0, e], [2 * e, 0], [0, 2 * e], [e, e]])
+        grad_only = centre[:3]
+        blocks = [(np.zeros(3), centre)] + [(d * v, grad_only) for v in np.eye(3)]
+        pts_all = np.concatenate([np.concatenate([pts + dp] * len(da)) for dp, da in blocks])
+        phi_all = np.concatenate([np.concatenate([phi + a for a in da]) for _, da in blocks])
+        rep = np.tile(idx, sum(len(da) for _, da in blocks))
+        en = self._energy(self._curves(rep, pts_all, phi_all))
+        c = en[: 6 * k].reshape(6, k)
+        h00 = (c[3] - 2 * c[1] + c[0]) / e**2
+        h22 = (c[4] - 2 * c[2] + c[0]) / e**2
+        h02 = (c[5] - c[1] - c[2] + c[0]) / e**2
+        hess = np.stack([np.stack([h00, h02], -1), np.stack([h02, h22], -1)], -2)  # (k, 2, 2)
+        g0 = np.stack([c[1] - c[0], c[2] - c[0]], -1) / e
+        m = np.empty((k, 2, 3))
+        for j in range(3):
+            b = en[6 * k + 3 * k * j: 6 * k + 3 * k * (j + 1)].reshape(3, k)
+            m[:, :, j] = (np.stack([b[1] - b[0], b[2] - b[0]], -1) / e - g0) / d
+        det = h00 * h22 - h02**2
+        pd = np.isfinite(det) & (det > 0) & (h00 > 0) & np.all(np.isfinite(m), axis=(1, 2))
+        out = np.zeros((k, 2, 3))
+        if np.any(pd):
+            out[pd] = -np.linalg.solve(hess[pd], m[pd])
+        return out
+
+    def jacobian(self, idx, pts, phi, centre):
+        """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi``.
+
+        ``centre`` (k, n_rows) are the model lengths at ``(pts, phi)``.
+        """
+        k = idx.size
+        dphi = self.angle_derivative(idx, pts, phi)  # (k, 2, 3)
+        h = _EPS_J
+        pts_all = np.concatenate([pts + h * v for v in np.eye(3)])
+        phi_all = np.concatenate([phi + h * dphi[:, :, j] for j in range(3)])
+        rep = np.tile(idx, 3)
+        lj = self._lengths(rep, self._curves(rep, pts_all, phi_all)).reshape(3, k, -1)
+        return np.moveaxis((lj - centre[None]) / h, 0, -1)
+
+
+def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:
+    """Tip of one constant-curvature arc with the mean tube length and the imposed tangent.
+
+    For tubes 120° apart the mean tube length is the centre-line length (KINEMATICS.md eq. 1);
+    the tangent gives ``theta = acos(t_z)``, ``phi = atan2(t_y, t_x)`` in the base frame (§2.4).
+    """
+    t = np.einsum("nji,nj->ni", frame, tip_tangent)  # base-frame components
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    ell = lengths.mean(axis=1)
+    theta = np.arccos(np.clip(t[:, 2], -1.0, 1.0))
+    phi = np.arctan2(t[:, 1], t[:, 0])
+    p, _ = arc_transform(ell, theta / ell, phi)
+    return base + np.einsum("nij,nj->ni", frame, p)
+
+
+# --------------------------------------------------------------------------------------------
+# Per-frame Newton / Gauss-Newton
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _State:
+    """Mutable per-frame iterate of :func:`_solve_frames`."""
+
+    p: np.ndarray       # (n, 3)
+    f: np.ndarray       # (n, m) model - measured
+    phi: np.ndarray     # (n, 2)
+    cost: np.ndarray    # (n,) 0.5 |f|^2
+    jac: np.ndarray     # (n, m, 3), last Jacobian (evaluated or Broyden-updated)
+    jac_eval: np.ndarray  # (n, m, 3), last evaluated Jacobian
+    p_eval: np.ndarray  # (n, 3), where it was evaluated
+    iters: np.ndarray
+    done: np.ndarray    # converged (tolerance or noise floor)
+
+
+def _gn_step(jac, f):
+    """Gauss-Newton / Newton step ``-J^+ f`` per frame (least squares for 6 rows)."""
+    with np.errstate(invalid="ignore"):
+        jt = np.transpose(jac, (0, 2, 1))
+        a = jt @ jac
+        b = (jt @ f[..., None])[..., 0]
+        try:
+            dp = -np.linalg.solve(a, b[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            dp = -np.einsum("kij,kj->ki", np.linalg.pinv(jac), f)
+    return np.where(np.isfinite(dp), dp, 0.0)
+
+
+def _line_search(model, meas, st, idx, dp, max_step):
+    """Full step, else the first of 5 halvings that lowers the cost; updates ``st`` in place."""
+    norm = np.linalg.norm(dp, axis=1)
+    dp = dp * np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
+    moved = np.zeros(idx.size, dtype=bool)
+    for scales, rows in ((np.array([1.0]), np.arange(idx.size)), (0.5 ** np.arange(1, 6), None)):
+        rows = np.flatnonzero(~moved) if rows is None else rows
+        if rows.size == 0:
+            break
+        ns, ids = scales.size, idx[rows]
+        trial = (st.p[ids][None] + scales[:, None, None] * dp[rows][None]).reshape(-1, 3)
+        rep = np.tile(ids, ns)
+        ft, phit = model.evaluate(rep, trial)
+        ft = (ft - meas[rep]).reshape(ns, rows.size, -1)
+        cost = 0.5 * np.sum(ft**2, axis=2)
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        better = cost < st.cost[ids][None]
+        ok = better.any(axis=0)
+        sel, cols, upd = better.argmax(axis=0)[ok], np.flatnonzero(ok), ids[ok]
+        st.p[upd] = trial.reshape(ns, rows.size, 3)[sel, cols]
+        st.f[upd] = ft[sel, cols]
+        st.phi[upd] = phit.reshape(ns, rows.size, 2)[sel, cols]
+        st.cost[upd] = cost[sel, cols]
+        moved[rows[ok]] = True
+    return moved, norm
+
+
+def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
+    """Newton (3 lengths) or Gauss-Newton (6) from ``p0`` for all valid frames at once."""
+    n, m = meas.shape
+    st = _State(p=p0.copy(), f=np.full((n, m), np.nan), phi=np.full((n, 2), np.nan),
+                cost=np.full(n, np.inf), jac=np.full((n, m, 3), np.nan),
+                jac_eval=np.full((n, m, 3), np.nan), p_eval=np.full((n, 3), np.nan),
+                iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool))
+    vi = np.flatnonzero(valid)
+    if vi.size:
+        f, phi = model.evaluate(vi, st.p[vi])
+        st.f[vi], st.phi[vi] = f - meas[vi], phi
+        st.cost[vi] = 0.5 * np.sum(st.f[vi] ** 2, axis=1)
+    active = valid.copy()
+    fresh = np.zeros(n, dtype=bool)  # the Jacobian was evaluated at the current iterate
+    refresh = np.ones(n, dtype=bool)
+    for _ in range(max_iter):
+        resid = np.max(np.abs(st.f), axis=1)
+        if m == 3:
+            active &= np.isfinite(resid) & (resid > tol) & ~st.done
+        else:
+            active &= np.isfinite(resid) & ~st.done
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        ev = idx[refresh[idx]]
+        if ev.size:
+            st.jac[ev] = model.jacobian(ev, st.p[ev], st.phi[ev], st.f[ev] + meas[ev])
+            st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
+            fresh[ev] = True
+        p_old, f_old, r_old = st.p[idx].copy(), st.f[idx].copy(), resid[idx]
+        dp = _gn_step(st.jac[idx], st.f[idx])
+        moved, norm = _line_search(model, meas, st, idx, dp, max_step)
+        st.iters[idx] += 1
+        # Broyden's rank-one update where the step converged fast; else a new Jacobian
+        step, df = st.p[idx] - p_old, st.f[idx] - f_old
+        ss = np.einsum("ki,ki->k", step, step)
+        ok = moved & (ss > 0)
+        upd = (df - np.einsum("kmi,ki->km", st.jac[idx], step)) / np.where(ok, ss, 1.0)[:, None]
+        st.jac[idx[ok]] += np.einsum("km,ki->kmi", upd[ok], step[ok])
+        fresh[idx[ok]] = False
+        r_new = np.max(np.abs(st.f[idx]), axis=1)
+        refresh[idx] = ~(moved & (r_new <= _FAST * r_old))
+        # the tip is pinned to ~xtol, or no step lowers the residual even with a fresh
+        # Jacobian: at the noise floor of the angle search (or the least-squares optimum)
+        stuck = ~moved & fresh[idx]
+        st.done[idx[(norm <= xtol) | stuck]] = True
+    # conditioning from an evaluated Jacobian within _NEAR mm of the final tip (the Jacobian
+    # varies on the scale of the arm: relative change ~1e-3 per mm)
+    far = np.linalg.norm(st.p_eval - st.p, axis=1)
+    need = np.flatnonzero(valid & ~(far <= _NEAR))
+    if need.size:
+        st.jac_eval[need] = model.jacobian(need, st.p[need], st.phi[need], st.f[need] + meas[need])
+        st.p_eval[need] = st.p[need]
+    return st
+
+
+# --------------------------------------------------------------------------------------------
+# Trajectory smoothing
+# --------------------------------------------------------------------------------------------
+
+
+def _acceleration_operator(time: np.ndarray) -> sp.csr_matrix:
+    """Sparse ``A`` (3 (n-2), 3 n) with ``(A p)_f`` the tip acceleration (mm/s^2) at frame f.
+
+    Non-uniform steps: ``a_f = 2 ((p_{f+1} - p_f)/dt2 - (p_f - p_{f-1})/dt1) / (dt1 + dt2)``.
+    """
+    n = time.size
+    dt1, dt2 = np.diff(time)[:-1], np.diff(time)[1:]
+    c_prev = 2.0 / (dt1 * (dt1 + dt2))
+    c_next = 2.0 / (dt2 * (dt1 + dt2))
+    c_mid = -(c_prev + c_next)
+    rows = np.repeat(np.arange(n - 2), 3)
+    cols = (np.arange(n - 2)[:, None] + np.arange(3)[None, :]).ravel()
+    vals = np.stack([c_prev, c_mid, c_next], axis=1).ravel()
+    a1 = sp.csr_matrix((vals, (rows, cols)), shape=(n - 2, n))
+    return sp.kron(a1, sp.identity(3), format="csr")
+
+
+def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
+    """Gauss-Newton on the joint trajectory problem for the frames ``rows`` (in time order)."""
+    if rows.size < 3:
+        return
+    t = as_params(time, "time")[rows]
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise InputError("trajectory PH-FKM needs strictly increasing finite `time` (s).")
+    acc = _acceleration_operator(t)
+    # whiten: lengths by the noise, accelerations by the prior scale
+    w_acc = 1.0 / accel_mm_s2
+    for _ in range(n_outer):
+        jac = st.jac[rows]
+        jtj = np.einsum("kmi,kmj->kij", jac, jac) / noise_mm**2
+        jtf = np.einsum("kmi,km->ki", jac, st.f[rows]) / noise_mm**2
+        blocks = sp.block_diag(list(jtj), format="csr")
+        a = (blocks + w_acc**2 * (acc.T @ acc)).tocsc()
+        p = st.p[rows].ravel()
+        b = -(jtf.ravel() + w_acc**2 * (acc.T @ (acc @ p)))
+        dp = spsolve(a, b).reshape(-1, 3)
+        if not np.all(np.isfinite(dp)):
+            break
+        new = st.p[rows] + dp
+        f, phi = model.evaluate(rows, new)
+        st.p[rows], st.f[rows], st.phi[rows] = new, f - meas[rows], phi
+        st.cost[rows] = 0.5 * np.sum(st.f[rows] ** 2, axis=1)
+        st.jac[rows] = st.jac_eval[rows] = model.jacobian(rows, new, phi, f)
+        st.p_eval[rows] = new
+        if np.max(np.abs(dp)) < 1e-6:
+            break
+
+
+def _sequential_start(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
+    """Per-frame solutions along the time series, warm-started: each block of 64 frames starts
+    from the last solved tip of the previous block (the first block from ``p0``)."""
+    st = None
+    chunk = 64
+    vi = np.flatnonzero(valid)
+    p = p0.copy()
+    # solve the first frame, then blocks of frames started from the last solved tip
+    out_p = p.copy()
+    for lo in range(0, vi.size, chunk):
+        rows = vi[lo: lo + chunk]
+        if lo:
+            p[rows] = out_p[vi[lo - 1]]
+        mask = np.zeros_like(valid)
+        mask[rows] = True
+        s = _solve_frames(model, meas, p, mask, tol=tol, xtol=xtol, max_iter=max_iter,
+                          max_step=max_step)
+        out_p[rows] = s.p[rows]
+        if st is None:
+            st = s
+        else:
+            for name in ("p", "f", "phi", "cost", "jac", "jac_eval", "p_eval", "iters", "done"):
+                getattr(st, name)[rows] = getattr(s, name)[rows]
+    return st
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry point
+# --------------------------------------------------------------------------------------------
+
+
+def _prepare(lengths_total, section1, tip_tangent, tip0, base, base_tangent, normal0, lengths,
+             robot):
+    """Validated arrays, the per-frame measured lengths (n, 3 or 6) and the valid mask."""
+    total = as_points(lengths_total, "lengths_total", allow_nan=True)
+    n = total.shape[0]
+    tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
+    meas = total
+    if lengths == "six":
+        if section1 is None:
+            raise InputError("the six-length PH-FKM (`ph6`) needs the section-1 lengths l1..l3.")
+        meas = np.concatenate([total, as_points(section1, "section1", n_frames=n,
+                                                allow_nan=True)], axis=1)
+    valid = np.all(np.isfinite(meas), axis=1) & np.all(np.isfinite(tangent), axis=1)
+    valid &= np.linalg.norm(np.where(valid[:, None], tangent, 1.0), axis=1) > 1e-12
+    if tip0 is None:
+        p0 = np.full((n, 3), np.nan)
+        if np.any(valid):
+            p0[valid] = _cc_guess(total[valid], tangent[valid], b[valid], frame[valid])
+        if section1 is not None:
+            # the arc FKM of the six lengths: ~2 mm from the PH solution on CBHA takes, where
+            # the single arc can be ~100 mm off laterally (the three L barely see that)
+            s1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
+            arc = valid & np.all(np.isfinite(s1), axis=1)
+            if np.any(arc):
+                q = np.concatenate([s1[arc], total[arc] - s1[arc]], axis=1)
+                local, _, _ = pcc_fk(q, robot)
+                p0[arc] = b[arc] + np.einsum("nij,nj->ni", frame[arc], local)
+    else:
+        p0 = as_points(tip0, "tip0", n_frames=n, allow_nan=True).copy()
+        valid &= np.all(np.isfinite(p0), axis=1)
+    return meas, tangent, b, frame, p0, valid
+
+
+def ph_fk(
+    lengths_total,
+    tip_tangent,
+    robot,
+    tip0=None,
+    *,
+    section1=None,
+    lengths: str = "total",
+    junction_fraction=None,
+    trajectory: bool = False,
+    time=None,
+    noise_mm: float = DEFAULT_NOISE_MM,
+    accel_mm_s2: float = DEFAULT_ACCEL_MM_S2,
+    base=None,
+    base_tangent=None,
+    normal0=None,
+    selection: str = "min-energy",
+    energy: str = "bending",
+    tangent_scale: str = "chord",
+    length=None,
+    tol: float = 1e-9,
+    xtol: float = 1e-7,
+    max_iter: int = 20,
+    max_step: float = 150.0,
+    n_nodes: int = 32,
+) -> PHFKResult:
+    """PH-FKM: tip positions whose PH-IKM reproduces the measured lengths (module docstring).
+
+    Parameters
+    ----------
+    lengths_total : array_like, shape (n_frames, 3)
+        Measured total tube lengths ``L1..L3`` (base -> tip, mm). Non-finite rows: invalid.
+    tip_tangent : array_like, shape (n_frames, 3)
+        Imposed tip direction (from the take).
+    robot : RobotGeometry or config mapping / RobotConfig
+    tip0 : array_like, shape (n_frames, 3), optional
+        Initial tip guess; default the arc FKM's tip of the six lengths when ``section1`` is
+        given (also for ``lengths="total"``, where they only start the iteration), else one
+        constant-curvature arc with the mean tube length and the imposed tangent.
+    section1 : array_like, shape (n_frames, 3), optional
+        Measured ``l1..l3`` (base -> junction, mm); required by ``lengths="six"``.
+    lengths : {"total", "six"}
+        ``"total"``: the thesis's 3 x 3 solve on ``L1..L3``; ``"six"``: least squares on all six.
+    junction_fraction : float or array_like, shape (n_frames,), optional
+        Arc-length fraction of the junction for ``"six"``; default ``mean(l) / mean(L)`` of the
+        measured lengths (module docstring).
+    trajectory : bool
+        Treat the rows as one time series (``time`` required) with the smoothness prior of the
+        module docstring.
+    time : array_like, shape (n_frames,), optional
+        Seconds, strictly increasing over the valid rows (``trajectory=True``).
+    noise_mm, accel_mm_s2 : float
+        Potentiometer noise (mm) and tip acceleration scale (mm/s^2) of the trajectory prior.
+    base, base_tangent, normal0 : array_like, shape (n_frames, 3), optional
+        Base pose; default origin, +z, base x = (1, 0, 0).
+    selection, energy, tangent_scale : str
+        As in :func:`phshape.kinematics.ph.ph_ik`.
+    length : array_like, shape (n_frames,), optional
+        End-derivative magnitude for ``tangent_scale="length"`` (mm); default the mean of the
+        three measured total lengths.
+    tol, xtol : float
+        Converged when ``max_i |F_i| <= tol`` (mm; ``"total"``), or when the step is below
+        ``xtol`` mm or no step lowers the residual (the noise floor of the angle search, or the
+        least-squares optimum for ``"six"``); for ``"total"`` the residual must then be below
+        ``1000 tol``.
+    max_iter, max_step, n_nodes : int, float, int
+        Iterations, step cap (mm), quadrature nodes of the tube lengths.
+
+    Returns
+    -------
+    PHFKResult
+    """
+    if lengths not in LENGTH_SETS:
+        raise InputError(f"`lengths` must be one of {', '.join(LENGTH_SETS)}, got {lengths!r}.")
+    robot = as_robot(robot)
+    meas, tangent, b, frame, p0, valid = _prepare(lengths_total, section1, tip_tangent, tip0,
+                                                  base, base_tangent, normal0, lengths, robot)
+    n = meas.shape[0]
+    ell = None
+    if tangent_scale == "length":
+        ell = np.nanmean(meas[:, :3], axis=1) if length is None else as_params(
+            length, "length", n_frames=n)
+    frac = None
+    if lengths == "six":
+        if junction_fraction is not None:
+            frac = as_params(junction_fraction, "junction_fraction", n_frames=n)
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.mean(meas[:, 3:], axis=1) / np.mean(meas[:, :3], axis=1)
+        frac = np.where(valid & np.isfinite(frac), np.clip(frac, 0.0, 1.0),
+                        robot.junction_fraction)
+    model = _Model(robot, b, frame[:, :, 2], frame[:, :, 0], tangent, ell, frac, selection,
+                   energy, tangent_scale, n_nodes)
+    opts = dict(tol=tol, xtol=xtol, max_iter=max_iter, max_step=max_step)
+    if trajectory:
+        if time is None:
+            raise InputError("trajectory PH-FKM needs `time` (s) per row.")
+        if tip0 is None and section1 is None:
+            st = _sequential_start(model, meas, p0, valid, **opts)
+        else:  # the arc FKM's (or the caller's) starts are better than the previous frame's
+            st = _solve_frames(model, meas, p0, valid, **opts)
+        _smooth(model, meas, st, np.flatnonzero(valid), np.asarray(time, dtype=float), noise_mm,
+                accel_mm_s2)
+    else:
+        st = _solve_frames(model, meas, p0, valid, **opts)
+    return _result(st, valid, lengths, trajectory, tol, n)
+
+
+def _result(st: _State, valid, lengths, trajectory, tol, n) -> PHFKResult:
+    resid = np.max(np.abs(st.f), axis=1)
+    finite = valid & np.isfinite(resid)
+    if lengths == "total" and not trajectory:
+        converged = finite & ((resid <= tol) | (st.done & (resid <= 1e3 * tol)))
+    else:
+        converged = finite  # least squares: the optimum, whatever its residual (reported)
+    sv = np.full(n, np.nan)
+    good = valid & np.all(np.isfinite(st.jac_eval), axis=(1, 2))
+    if np.any(good):
+        sv[good] = np.linalg.svd(st.jac_eval[good], compute_uv=False)[:, -1]
+    status = np.where(~valid, "invalid-input", np.where(converged, "ok", "not-converged"))
+    n_bad = int(np.count_nonzero(valid & ~converged))
+    if n_bad:
+        warnings.warn(f"ph_fk: {n_bad} of {n} frames did not converge (status 'not-converged').",
+                      ConvergenceWarning, stacklevel=3)
+    return PHFKResult(
+        tip=np.where(valid[:, None], st.p, np.nan),
+        residual=np.where(valid, resid, np.nan),
+        residuals=np.where(valid[:, None], st.f, np.nan),
+        cond_sv_min=sv,
+        iterations=st.iters,
+        converged=converged,
+        status=status.astype(str),
+    )

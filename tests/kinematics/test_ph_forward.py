@@ -1,0 +1,161 @@
+"""PH-FKM (phshape.kinematics.ph_forward): six lengths, the implicit-derivative Jacobian,
+the conditioning column and the trajectory prior, checked against independent oracles."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from phshape.errors import InputError
+from phshape.kinematics import RobotGeometry, get_fk_method, pcc_fk, ph_fk, ph_ik, straight_q
+from phshape.kinematics.ph import h_at_arc_fraction
+from phshape.kinematics.ph_forward import _Model
+from phshape.kinematics.tubes import tube_lengths_many
+
+ROBOT = RobotGeometry()
+
+
+def _poses(n, seed, spread=20.0):
+    rng = np.random.default_rng(seed)
+    q = straight_q(ROBOT) + rng.uniform(-spread, spread, (n, 6))
+    tip, rot, _ = pcc_fk(q, ROBOT)
+    return np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), tip, rot[:, :, 2]
+
+
+def _six_lengths(base, bt, tip, tangent, fraction):
+    """PH-IKM lengths L1..L3 and l1..l3 with the junction at an arc-length fraction."""
+    ik = ph_ik(base, bt, tip, tangent, ROBOT, with_section1=False)
+    hj = h_at_arc_fraction(ik.curve, fraction)
+    total, sec1 = tube_lengths_many(ik.curve, ROBOT.radius_base, ROBOT.radius_tip, ROBOT.angles,
+                                    [None, hj])
+    return total, sec1
+
+
+def test_ph6_inverts_the_six_length_ph_ikm():
+    base, bt, tip, tangent = _poses(16, 3)
+    frac = np.full(16, 0.55)
+    total, sec1 = _six_lengths(base, bt, tip, tangent, frac)
+    fk = ph_fk(total, tangent, ROBOT, section1=sec1, lengths="six", junction_fraction=frac)
+    assert fk.converged.all()
+    np.testing.assert_allclose(fk.tip, tip, atol=1e-5)
+    assert fk.residuals.shape == (16, 6) and np.max(np.abs(fk.residuals)) < 1e-6
+    # from a 10 mm offset start as well
+    fk2 = ph_fk(total, tangent, ROBOT, tip + 10.0, section1=sec1, lengths="six",
+                junction_fraction=frac)
+    np.testing.assert_allclose(fk2.tip, tip, atol=1e-5)
+
+
+def test_default_junction_fraction_is_the_measured_mean_length_ratio():
+    base, bt, tip, tangent = _poses(8, 4)
+    total, sec1 = _six_lengths(base, bt, tip, tangent, np.full(8, 0.55))
+    ratio = sec1.mean(axis=1) / total.mean(axis=1)
+    a = ph_fk(total, tangent, ROBOT, section1=sec1, lengths="six")
+    b = ph_fk(total, tangent, ROBOT, section1=sec1, lengths="six", junction_fraction=ratio)
+    np.testing.assert_allclose(a.tip, b.tip, atol=1e-9)
+    assert abs(ratio - 0.55).max() < 5e-3  # mean tube length ~ centre line (KINEMATICS eq. 1)
+
+
+def test_implicit_jacobian_matches_central_differences_of_the_full_model():
+    # oracle: central differences of the full min-energy model (global angle search at every
+    # point), which shares no code with the implicit-function formula dphi/dp = -H^-1 M
+    base, bt, tip, tangent = _poses(6, 5)
+    n0 = np.tile([1.0, 0.0, 0.0], (6, 1))
+    for frac in (None, np.full(6, 0.54)):
+        model = _Model(ROBOT, base, bt, n0, tangent, None, frac, "min-energy", "bending",
+                       "chord", 32)
+        idx = np.arange(6)
+        f0, phi = model.evaluate(idx, tip)
+        jac = model.jacobian(idx, tip, phi, f0)
+        d = 1e-3
+        fd = np.stack([(model.evaluate(idx, tip + d * e)[0] - model.evaluate(idx, tip - d * e)[0])
+                       / (2 * d) for e in np.eye(3)], axis=-1)
+        assert np.max(np.abs(jac - fd)) <= 1e-3 * np.max(np.abs(fd))
+        # the frozen-angle derivative alone is measurably different (the implicit term matters)
+        frozen = np.stack([(model._lengths(idx, model._curves(idx, tip + d * e, phi))
+                            - model._lengths(idx, model._curves(idx, tip - d * e, phi))) / (2 * d)
+                           for e in np.eye(3)], axis=-1)
+        assert np.max(np.abs(frozen - fd)) > 10 * np.max(np.abs(jac - fd))
+
+
+def test_newton_converges_in_few_iterations_and_reports_conditioning():
+    base, bt, tip, tangent = _poses(20, 6)
+    ik = ph_ik(base, bt, tip, tangent, ROBOT)
+    fk = ph_fk(ik.total, tangent, ROBOT, section1=ik.section1)
+    assert fk.converged.all()
+    np.testing.assert_allclose(fk.tip, tip, atol=1e-6)
+    assert np.max(fk.iterations) <= 8
+    # cond_sv_min = smallest singular value of the FD Jacobian of the full model at the tip
+    model = _Model(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (20, 1)), tangent, None, None,
+                   "min-energy", "bending", "chord", 32)
+    idx, d = np.arange(20), 1e-3
+    fd = np.stack([(model.evaluate(idx, tip + d * e)[0] - model.evaluate(idx, tip - d * e)[0])
+                   / (2 * d) for e in np.eye(3)], axis=-1)
+    sv = np.linalg.svd(fd, compute_uv=False)[:, -1]
+    np.testing.assert_allclose(fk.cond_sv_min, sv, rtol=2e-2)
+    assert np.median(fk.cond_sv_min) < 0.2  # three lengths + imposed direction: ill-conditioned
+
+
+def test_ph6_is_better_conditioned_than_ph():
+    base, bt, tip, tangent = _poses(12, 7)
+    total, sec1 = _six_lengths(base, bt, tip, tangent, np.full(12, 0.54))
+    a = ph_fk(total, tangent, ROBOT, section1=sec1)
+    b = ph_fk(total, tangent, ROBOT, section1=sec1, lengths="six", junction_fraction=0.54)
+    assert np.all(b.cond_sv_min > a.cond_sv_min)
+
+
+def _smooth_take(n=80, rate=120.0):
+    t = np.arange(n) / rate
+    q = straight_q(ROBOT) + 15.0 * np.sin(2 * np.pi * np.outer(t, [0.5, 0.7, 0.3, 0.6, 0.4, 0.8])
+                                          + np.arange(6))
+    tip, rot, _ = pcc_fk(q, ROBOT)
+    return t, tip, rot[:, :, 2]
+
+
+def test_trajectory_prior_reduces_the_noise_on_a_smooth_take():
+    t, tip, tangent = _smooth_take()
+    n = t.size
+    base, bt = np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1))
+    ik = ph_ik(base, bt, tip, tangent, ROBOT)
+    rng = np.random.default_rng(0)
+    noisy = ik.total + rng.normal(0.0, 0.2, ik.total.shape)
+    sec1 = ik.section1 + rng.normal(0.0, 0.2, ik.total.shape)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        frame = ph_fk(noisy, tangent, ROBOT, section1=sec1)
+        traj = ph_fk(noisy, tangent, ROBOT, section1=sec1, trajectory=True, time=t)
+        exact = ph_fk(ik.total, tangent, ROBOT, section1=ik.section1, trajectory=True, time=t)
+    e_frame = np.linalg.norm(frame.tip - tip, axis=1).mean()
+    e_traj = np.linalg.norm(traj.tip - tip, axis=1).mean()
+    assert e_traj < 0.5 * e_frame
+    # second differences (zig-zag) shrink
+    zz = lambda p: np.linalg.norm(np.diff(p, 2, axis=0), axis=1).mean()  # noqa: E731
+    assert zz(traj.tip) < 0.2 * zz(frame.tip)
+    # on exact lengths the prior's bias (2000 mm/s^2 against 0.2 mm) is well below what the
+    # noise does to the per-frame solutions (measured: ~0.6 mm mean vs ~4 mm)
+    e_exact = np.linalg.norm(exact.tip - tip, axis=1).mean()
+    assert e_exact < 0.3 * e_frame, (e_exact, e_traj, e_frame)
+
+
+def test_trajectory_needs_increasing_time_and_ph6_needs_section1():
+    t, tip, tangent = _smooth_take(10)
+    n = t.size
+    ik = ph_ik(np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), tip, tangent, ROBOT)
+    with pytest.raises(InputError, match="time"):
+        ph_fk(ik.total, tangent, ROBOT, trajectory=True)
+    with pytest.raises(InputError, match="increasing"):
+        ph_fk(ik.total, tangent, ROBOT, section1=ik.section1, trajectory=True, time=t[::-1])
+    with pytest.raises(InputError, match="section-1"):
+        ph_fk(ik.total, tangent, ROBOT, lengths="six")
+    with pytest.raises(InputError, match="lengths"):
+        ph_fk(ik.total, tangent, ROBOT, lengths="seven")
+
+
+def test_registry_variants():
+    t, tip, tangent = _smooth_take(12)
+    n = t.size
+    ik = ph_ik(np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), tip, tangent, ROBOT)
+    for name in ("ph", "ph6", "ph-traj", "ph6-traj"):
+        sol = get_fk_method(name).solve(ik.total, tangent, ROBOT, section1=ik.section1, time=t)
+        assert sol.tip.shape == (n, 3) and sol.result.cond_sv_min.shape == (n,)
