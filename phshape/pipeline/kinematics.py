@@ -16,6 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
+from phshape.io.outputs import atomic_dir, atomic_write_text, read_table, write_json, write_table
+from phshape.io.report import Report
+from phshape.kinematics import FK_METHODS, IK_METHODS, as_robot, get_fk_method, get_ik_method
+from phshape.kinematics.rod import settings_for
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -28,6 +32,9 @@ from phshape.pipeline.common import (
     run_over_takes,
     take_names,
 )
+from phshape.pipeline.hybrid import load_hybrid
+from phshape.plot import kinematics as pk
+from phshape.take.config import LengthsConfig
 
 TUBES = ("L1", "L2", "L3", "l1", "l2", "l3")
 IK_SUMMARY = ["method", "tube", "min_err_mm", "max_err_mm", "mean_err_mm", "time_per_sample_us"]
@@ -41,8 +48,6 @@ THESIS_FK = {"ph": (1.027, 0.6559), "arc": (11.7686, 9.3256), "hybrid": (4.5558,
 
 
 def parse_methods(spec: str | None, kind: str) -> list[str]:
-    from phshape.kinematics import FK_METHODS, IK_METHODS
-
     registry = IK_METHODS if kind == "ik" else FK_METHODS
     default = ["ph", "pcc-nr"] if kind == "ik" else ["ph", "arc"]
     names = default if not spec else [s.strip() for s in spec.split(",") if s.strip()]
@@ -56,8 +61,6 @@ def parse_methods(spec: str | None, kind: str) -> list[str]:
 def _with_lengths_file(cfg, lengths_file):
     if lengths_file is None:
         return cfg
-    from phshape.take.config import LengthsConfig
-
     spec = cfg.lengths or LengthsConfig(file=Path(lengths_file), total=("L1", "L2", "L3"),
                                         section1=("l1", "l2", "l3"))
     return dataclasses.replace(cfg, lengths=dataclasses.replace(spec, file=Path(lengths_file)))
@@ -78,8 +81,6 @@ def _truth(path: Path, frames: np.ndarray) -> dict | None:
     tf = Path(path).parent / "truth_frames.parquet"
     if not tf.exists():
         return None
-    from phshape.io.outputs import read_table
-
     df = read_table(tf)
     if not set(TUBES) <= set(df.columns) or "frame" not in df.columns:
         return None
@@ -96,8 +97,6 @@ def _truth(path: Path, frames: np.ndarray) -> dict | None:
 
 
 def _robot(cfg):
-    from phshape.kinematics import as_robot
-
     return as_robot(cfg.robot)
 
 
@@ -119,8 +118,6 @@ def _label(m: str) -> str:
 def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str) -> dict:
     """Per-method options of the rod and hybrid comparators."""
     if m == "rod":
-        from phshape.kinematics.rod import settings_for
-
         kw = {"settings": settings_for(cfg.robot, cfg.simulator),
               "mass_g": float(cfg.take.mass_g or 0.0), **(rod_options or {})}
         if kind == "ik":
@@ -133,8 +130,6 @@ def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str) ->
         if hybrid_model is None:
             raise InputError("--methods hybrid needs --hybrid-model FILE (a model written by "
                              "`phshape train-hybrid`).")
-        from phshape.kinematics.hybrid import load_hybrid
-
         return {"model": load_hybrid(hybrid_model)}
     return {}
 
@@ -156,10 +151,6 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
             hybrid_model=None, progress: Progress = no_progress) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report."""
-    from phshape.io.outputs import write_json, write_table
-    from phshape.kinematics import get_ik_method
-    from phshape.plot import kinematics as pk
-
     t0 = time.perf_counter()
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -294,8 +285,6 @@ def _rod_caveat(best: str) -> str:
 
 
 def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n):
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
 
     rep = Report(f"phshape ik: {name}")
     rep.paragraph(f"**{headline}**")
@@ -351,10 +340,6 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
             progress: Progress = no_progress) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
-    from phshape.io.outputs import write_json, write_table
-    from phshape.kinematics import get_fk_method
-    from phshape.plot import kinematics as pk
-
     t0 = time.perf_counter()
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -363,14 +348,20 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     robot = _robot(cfg)
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
-    tips, status, times = {}, {}, {}
+    tips, status, times, diag = {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
         meth = get_fk_method(m)
         kw: dict = {"section1": None if p.lengths_section1 is None else p.lengths_section1[idx]}
-        if m == "ph":
+        if m in PH_FK:
             kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
                       tangent_scale=opts.tangent_scale)
+            if m.endswith("-traj"):
+                kw["time"] = np.asarray(p.time, dtype=float)[idx]
+            if m.startswith("ph6") and (p.lengths_section1 is None
+                                        or not np.all(np.isfinite(p.lengths_section1[idx]))):
+                raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
+                                 "`section1` entry in [lengths]).")
         elif m in ("rod", "hybrid"):
             if p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx])):
                 raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
@@ -387,6 +378,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         st = np.full(n, "no-input", dtype=object)
         st[idx] = np.asarray(sol.status, dtype=object)
         tips[m], status[m] = t, st.astype(str)
+        diag[m] = _fk_diagnostics(sol.result, idx, n)
     progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
@@ -412,7 +404,13 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     cols["status"].append(np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing"))
     cols["err_mm"].append(np.zeros(n))
     cols["time_us"].append(np.full(n, np.nan))
-    write_table({k: np.concatenate(v) for k, v in cols.items()}, parquet=out / "tips.parquet")
+    table = {k: np.concatenate(v) for k, v in cols.items()}
+    # PH-FKM diagnostics (NaN for the other methods and the tracked rows)
+    if any(diag[m] for m in methods):
+        for key in FK_DIAGNOSTICS:
+            table[key] = np.concatenate([diag[m].get(key, np.full(n, np.nan))
+                                         for m in methods] + [np.full(n, np.nan)])
+    write_table(table, parquet=out / "tips.parquet")
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
     figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
             "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float), ref, tips)}
@@ -423,7 +421,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                 + _rod_caveat(best["method"]))
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
-    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods)
+    cond_rows = _conditioning_rows(methods, diag, tips, ref)
+    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows)
     params = {"methods": methods, **dataclasses.asdict(opts)}
     if "rod" in methods:
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
@@ -435,9 +434,54 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
-def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
+#: FK methods that are PH-FKM variants (they take the curve options and report diagnostics).
+PH_FK = ("ph", "ph6", "ph-traj", "ph6-traj")
+#: Per-frame PH-FKM diagnostics in tips.parquet: the smallest singular value of the length
+#: Jacobian (mm/mm), the largest |model - measured| length (mm), and each tube's residual.
+FK_DIAGNOSTICS = ("cond_sv_min", "residual_mm", *(f"res_{t}" for t in TUBES))
+#: cond_sv_min below this (mm/mm) is reported as ill-conditioned: 0.2 mm of length noise can
+#: move the tip by more than 4 mm.
+ILL_CONDITIONED = 0.05
+
+
+def _fk_diagnostics(result, idx, n) -> dict:
+    """Per-frame diagnostics of a PH-FKM result, expanded to all n frames (empty otherwise)."""
+    sv = getattr(result, "cond_sv_min", None)
+    if sv is None:
+        return {}
+    out = {"cond_sv_min": np.full(n, np.nan), "residual_mm": np.full(n, np.nan)}
+    out["cond_sv_min"][idx] = sv
+    out["residual_mm"][idx] = result.residual
+    res = np.asarray(result.residuals)
+    for k, tube in enumerate(TUBES):
+        out[f"res_{tube}"] = np.full(n, np.nan)
+        if k < res.shape[1]:
+            out[f"res_{tube}"][idx] = res[:, k]
+    return out
+
+
+def _conditioning_rows(methods, diag, tips, ref) -> list[list]:
+    """Report rows: per PH-FKM method, the conditioning and the error where it is poor."""
+    rows = []
+    for m in methods:
+        sv = diag[m].get("cond_sv_min")
+        if sv is None:
+            continue
+        ok = np.isfinite(sv)
+        if not np.any(ok):
+            continue
+        err = np.linalg.norm(tips[m] - ref, axis=1)
+        bad = ok & (sv < ILL_CONDITIONED)
+        rows.append([m, float(np.median(sv[ok])), float(np.min(sv[ok])),
+                     float(np.mean(bad[ok])),
+                     float(np.nanmean(err[bad])) if np.any(bad & np.isfinite(err)) else np.nan,
+                     float(np.nanmean(err[ok & ~bad])) if np.any(ok & ~bad & np.isfinite(err))
+                     else np.nan,
+                     float(np.nanmedian(diag[m]["residual_mm"][ok]))])
+    return rows
+
+
+def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=()):
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -451,6 +495,26 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
               [[_label(r["method"]), r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"],
                 r["time_per_sample_us"], counts[r["method"]]["failed"]] for r in rows],
               digits=[0, 3, 3, 3, 1, 0])
+    if cond_rows:
+        rep.heading("PH-FKM conditioning")
+        rep.paragraph(
+            "`cond_sv_min` (tips.parquet) is the smallest singular value of the length Jacobian "
+            "at the solution, in mm of tube length per mm of tip: a length error e can move the "
+            f"tip by up to e / cond_sv_min. Frames below {ILL_CONDITIONED} mm/mm are counted as "
+            "ill-conditioned. With the tip direction imposed, a lateral tip displacement barely "
+            "changes L1..L3 (the two end tangents fix the total turning), so `ph` is "
+            "ill-conditioned on most poses; the section-1 lengths of `ph6` see how the bend is "
+            "split between the sections. `residual` is the median of max |model - measured| "
+            "length.")
+        rep.table(["method", "median (mm/mm)", "min (mm/mm)", "ill-conditioned frames",
+                   "mean error there (mm)", "mean error elsewhere (mm)", "residual (mm)"],
+                  cond_rows, digits=[0, 4, 4, 3, 3, 3, 4])
+    if any(m.endswith("-traj") for m in methods):
+        rep.paragraph(
+            "`-traj` methods solve all frames at once with a white-noise-acceleration prior: "
+            "the lengths weighted by the potentiometer noise (0.2 mm) and the finite-difference "
+            "tip acceleration by 2000 mm/s^2 (phshape.kinematics.ph_forward; stated defaults, "
+            "not fitted to this take).")
     rep.heading("The thesis's published rows (another robot: for orientation only)")
     rep.paragraph("Thesis Table 4.3 was measured on the real CBHA of the thesis (another robot, "
                   "another trajectory): for orientation, not as a target.")
@@ -472,8 +536,6 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
          progress, pcc_options=None, rod_options=None, hybrid_model=None) -> RunResult:
-    from phshape.io.outputs import atomic_dir
-
     names_m = parse_methods(methods, kind)
     paths = resolve_takes(takes)
     if lengths_file is not None and len(paths) > 1:
