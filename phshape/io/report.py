@@ -8,14 +8,37 @@ can be mailed or archived on its own. No third-party Markdown renderer is needed
 from __future__ import annotations
 
 import base64
+import hashlib
 import html
+import json
 import math
+import platform
+import shlex
+import sys
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 
+from phshape.io.latex import booktabs_table
 
-def fmt(value, digits: int = 3) -> str:
-    """Format a table cell: floats with ``digits`` decimals, NaN as an en dash."""
+#: References named in every report's method paragraph.
+THESIS = ("I. Singh, *Curve based approach for shape reconstruction of continuum manipulators*, "
+          "PhD thesis, Université de Lille, 2018")
+FAROUKI_2008 = ("R.T. Farouki, C. Giannelli, C. Manni, A. Sestini, \"Identification of spatial PH "
+                "quintic Hermite interpolants with near-optimal shape measures\", *Computer Aided "
+                "Geometric Design* 25 (2008) 274-297")
+_MIME = {".png": "image/png", ".svg": "image/svg+xml", ".gif": "image/gif", ".jpg": "image/jpeg"}
+
+
+def fmt(value, digits: int | str = 3) -> str:
+    """Format a table cell: floats with ``digits`` decimals, NaN as an en dash.
+
+    ``digits`` may also be ``"s<k>"`` (e.g. ``"s3"``): ``k`` significant digits, in fixed
+    notation between 0.001 and 10^6 and in scientific notation outside (energies of 1e-4 1/mm
+    do not print as 0.000).
+    """
+    if isinstance(digits, str):
+        return fmt_sig(value, int(digits[1:]))
     if value is None:
         return "–"
     if isinstance(value, float) or hasattr(value, "dtype"):
@@ -31,6 +54,47 @@ def fmt(value, digits: int = 3) -> str:
             return f"{int(v)}"
         return f"{v:.{digits}f}"
     return str(value)
+
+
+def fmt_sig(value, sig: int = 3) -> str:
+    """``sig`` significant digits (see :func:`fmt`); integers and text unchanged."""
+    if value is None:
+        return "–"
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if math.isnan(v):
+        return "–"
+    if v == 0:
+        return "0"
+    mag = math.floor(math.log10(abs(v)))
+    if mag < -3 or mag >= 6:
+        return f"{v:.{max(sig - 1, 0)}e}"
+    return f"{v:.{max(sig - 1 - mag, 0)}f}"
+
+
+def format_rows(rows: list[list], digits: int | str | list = 3) -> list[list[str]]:
+    """Format table cells the way the report shows them (also used for the LaTeX tables)."""
+    out = []
+    for row in rows:
+        d = digits if isinstance(digits, list) else [digits] * len(row)
+        out.append([fmt(v, k) for v, k in zip(row, d)])
+    return out
+
+
+def config_hash(resolved: dict) -> str:
+    """SHA-256 of the resolved config as canonical JSON (sorted keys)."""
+    text = json.dumps(resolved, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def command_line() -> str:
+    """The command line of this process, shell-quoted (``phshape ...`` when run as the CLI)."""
+    argv = list(sys.argv)
+    if argv and Path(argv[0]).name in ("phshape", "__main__.py"):
+        argv[0] = "phshape"
+    return shlex.join(argv)
 
 
 @dataclass
@@ -57,9 +121,9 @@ class Report:
 
     def table(self, header: list[str], rows: list[list], caption: str | None = None,
               digits: int | list[int] = 3) -> None:
-        if isinstance(digits, int):
+        if not isinstance(digits, list):
             digits = [digits] * len(header)
-        cells = [[fmt(v, d) for v, d in zip(row, digits)] for row in rows]
+        cells = format_rows(rows, digits)
         self.blocks.append(_Block("table", (list(header), cells, caption)))
 
     def figure(self, path: Path, relpath: str, caption: str) -> None:
@@ -67,6 +131,36 @@ class Report:
 
     def code(self, text: str) -> None:
         self.blocks.append(_Block("code", text))
+
+    def latex(self, header: list[str], rows: list[list], digits: int | str | list = 3,
+              caption: str | None = None) -> str:
+        """The booktabs LaTeX of a table, formatted exactly as :meth:`table` shows it."""
+        return booktabs_table(list(header), format_rows(rows, digits), caption)
+
+    def method(self, text: str) -> None:
+        """The "Method" section: what was computed, with the references to cite."""
+        self.heading("Method")
+        self.paragraph(text)
+        self.bullets([THESIS + ".", FAROUKI_2008 + "."])
+
+    def provenance(self, manifest: dict) -> None:
+        """The closing provenance block: version, command line, config + hash, inputs, date, machine."""
+        resolved = manifest.get("config", {}).get("resolved", {})
+        created = manifest.get("created_unix")
+        when = (datetime.fromtimestamp(created, timezone.utc) if created is not None
+                else datetime.now(timezone.utc))
+        self.heading("Provenance")
+        items = [f"phshape {manifest.get('phshape_version', '?')}, command `{manifest.get('command', '')}`",
+                 f"command line: `{manifest.get('command_line') or command_line()}`",
+                 f"config: `{manifest.get('config', {}).get('path', '')}`, resolved config "
+                 f"SHA-256 `{config_hash(resolved)}`"]
+        items += [f"input `{i['path']}` SHA-256 `{i['sha256']}`" for i in manifest.get("inputs", [])]
+        items += [f"date: {when.strftime('%Y-%m-%d %H:%M:%S')} UTC",
+                  f"machine: {platform.node()} ({platform.platform()}), Python "
+                  f"{manifest.get('python', platform.python_version())}"]
+        self.bullets(items)
+        self.paragraph("Resolved config (JSON):")
+        self.code(json.dumps(resolved, indent=1, sort_keys=True, default=str))
 
     # ---- rendering ------------------------------------------------------------------
     def to_markdown(self) -> str:
@@ -116,8 +210,9 @@ class Report:
             elif b.kind == "figure":
                 path, _, caption = b.payload
                 data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+                mime = _MIME.get(Path(path).suffix.lower(), "image/png")
                 body.append(
-                    f'<figure><img alt="{esc(caption)}" src="data:image/png;base64,{data}">'
+                    f'<figure><img alt="{esc(caption)}" src="data:{mime};base64,{data}">'
                     f"<figcaption>{esc(caption)}</figcaption></figure>"
                 )
             elif b.kind == "code":

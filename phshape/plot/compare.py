@@ -6,44 +6,71 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.plot import color, equal_3d, new_figure, save, style_axes
+from phshape.plot import REFERENCE, equal_3d, new_figure, save, style, style_axes
+
+#: Marker colours of tie groups in the winner map (greys: no curve family uses them).
+TIE_COLORS = ["#BBBBBB", "#777777", "#DDDDDD", "#444444"]
 
 
-def error_per_posture(path: Path, frames: np.ndarray, means: dict[str, np.ndarray]) -> Path:
-    """Per-posture mean marker distance for each curve (thesis Fig. 3.26)."""
+def _line_kw(name: str, i: int) -> dict:
+    kw = style(name, i)
+    if name == "bezier":       # the same curve as hermite: thinner, dashed, on top
+        kw.update(lw=1.0, zorder=3)
+    else:
+        kw.update(lw=1.4)
+    return kw
+
+
+def error_per_posture(path: Path, frames: np.ndarray, means: dict[str, np.ndarray],
+                      no_solution: dict[str, np.ndarray] | None = None) -> Path:
+    """Per-posture mean marker distance for each curve (thesis Fig. 3.26).
+
+    ``no_solution[c]`` (n,) bool: postures with a pose where curve c has no solution; they are
+    marked with crosses on the axis in that curve's colour instead of leaving silent gaps.
+    """
     fig = new_figure(11, 4.6)
     ax = fig.add_subplot(1, 1, 1)
     x = np.arange(frames.size)
     for i, (name, m) in enumerate(means.items()):
-        ls = "--" if name == "bezier" else "-"
-        ax.plot(x, m, ls, color=color(name, i), lw=1.3 if name != "bezier" else 1.0,
-                label=f"{name} (mean {np.nanmean(m):.2f} mm)" if np.any(np.isfinite(m)) else name)
+        kw = _line_kw(name, i)
+        fin = np.isfinite(m)
+        lab = f"{name} (mean {np.nanmean(m):.3g} mm over {int(fin.sum())})" if fin.any() else name
+        ns = no_solution.get(name) if no_solution else None
+        if ns is not None and ns.any():
+            lab += f"; × no solution: {int(ns.sum())}"
+            ax.plot(x[ns], np.zeros(int(ns.sum())), "x", color=kw["color"], ms=4, mew=0.9,
+                    clip_on=False, zorder=6, label="_nolegend_")
+        ax.plot(x, m, label=lab, **kw)
     ax.set_xlabel("posture (index along the take)")
     ax.set_ylabel("mean distance of tracked levels (mm)")
+    ax.set_ylim(bottom=0)
     ax.set_title("marker distance per posture")
-    ax.legend(fontsize=8, frameon=False, ncol=3)
+    ax.legend(fontsize=8, frameon=False, ncol=2)
     style_axes(ax)
     return save(fig, path)
 
 
-def win_share(path: Path, names: list[str], counts: list[int], n_common: int) -> Path:
-    """Share of postures each curve is closest (ties share the win)."""
-    fig = new_figure(7, 4)
+def win_share(path: Path, names: list[str], counts: list[float], n_common: int) -> Path:
+    """Share of postures each curve is closest (a tie between k curves gives each 1/k)."""
+    fig = new_figure(7.5, 4.2)
     ax = fig.add_subplot(1, 1, 1)
     pct = [100.0 * c / n_common if n_common else 0.0 for c in counts]
-    bars = ax.bar(names, pct, color=[color(n, i) for i, n in enumerate(names)], edgecolor="k", lw=0.5)
+    bars = ax.bar(names, pct, color=[style(n, i)["color"] for i, n in enumerate(names)],
+                  edgecolor="k", lw=0.5)
     for b, c, p in zip(bars, counts, pct):
-        ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{c}\n({p:.1f} %)",
+        cs = f"{int(c)}" if float(c).is_integer() else f"{c:.1f}"
+        ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 1, f"{cs}\n({p:.1f} %)",
                 ha="center", va="bottom", fontsize=8)
     ax.set_ylabel("postures where the curve is closest (%)")
     ax.set_ylim(0, max(pct + [1]) * 1.25 + 5)
-    ax.set_title(f"best curve per posture ({n_common} postures where every curve exists)")
+    ax.set_title(f"best curve per posture ({n_common} postures where every curve exists;\n"
+                 "ties split equally)", fontsize=10)
     style_axes(ax)
     return save(fig, path)
 
 
 def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndarray]) -> Path:
-    """Mean distance per tracked level and curve (grouped bars, max as a whisker)."""
+    """Mean distance per tracked level and curve (grouped bars)."""
     fig = new_figure(8, 4.4)
     ax = fig.add_subplot(1, 1, 1)
     names = list(dists)
@@ -51,10 +78,9 @@ def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndar
     x = np.arange(len(level_names))
     for i, name in enumerate(names):
         d = dists[name]
-        with np.errstate(invalid="ignore"):
-            mean = np.array([np.nanmean(d[:, j]) if np.any(np.isfinite(d[:, j])) else np.nan
-                             for j in range(len(level_names))])
-        ax.bar(x + (i - (len(names) - 1) / 2) * width, mean, width, color=color(name, i),
+        mean = np.array([np.nanmean(d[:, j]) if np.any(np.isfinite(d[:, j])) else np.nan
+                         for j in range(len(level_names))])
+        ax.bar(x + (i - (len(names) - 1) / 2) * width, mean, width, color=style(name, i)["color"],
                edgecolor="k", lw=0.4, label=name)
     ax.set_xticks(x, level_names)
     ax.set_ylabel("mean distance (mm)")
@@ -67,61 +93,114 @@ def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndar
 def best_worst_postures(path: Path, frame_ids: list[int], titles: list[str],
                         curves: list[dict[str, np.ndarray]], levels: list[np.ndarray],
                         tips: list[np.ndarray], level_names: list[str] | None = None,
-                        distances: list[dict[str, np.ndarray]] | None = None) -> Path:
+                        deviations: list[dict] | None = None, suptitle: str = "") -> Path:
     """Selected postures in 3-D with tracked points and every curve (thesis Figs. 3.19, 3.27).
 
-    With ``distances`` a second row shows each curve's distance to each tracked level, since the
-    curves of one posture are usually too close to tell apart at the scale of the arm.
+    Below each 3-D view a deviation view: each curve's distance to the reference against h
+    along the backbone, since 1-5 mm differences are invisible at the scale of the arm.
+    ``deviations[j][curve]`` is ``(h, d, kind)``: ``kind`` "truth" (a line over the true
+    samples, tracked levels as markers added by the caller) or "levels".
     """
     k = len(frame_ids)
-    rows = 2 if distances is not None else 1
-    fig = new_figure(5.2 * k, 5.2 + 3.0 * (rows - 1))
-    gs = fig.add_gridspec(rows, k, height_ratios=[5.2, 3.0][:rows])
+    rows = 2 if deviations is not None else 1
+    fig = new_figure(5.0 * k + 0.4, 5.4 + 3.2 * (rows - 1))
+    gs = fig.add_gridspec(rows, k, height_ratios=[5.4, 3.2][:rows])
     for j in range(k):
         ax = fig.add_subplot(gs[0, j], projection="3d")
         pts = [levels[j], tips[j][None, :], np.zeros((1, 3))]
         for i, (name, b) in enumerate(curves[j].items()):
             if np.all(np.isfinite(b)):
-                ls = "--" if name == "bezier" else "-"
-                ax.plot(b[:, 0], b[:, 1], b[:, 2], ls, color=color(name, i), lw=1.6, label=name)
+                ax.plot(b[:, 0], b[:, 1], b[:, 2], label=name, **_line_kw(name, i))
                 pts.append(b)
         lv = levels[j]
-        ax.scatter(lv[:, 0], lv[:, 1], lv[:, 2], color="k", s=28, depthshade=False,
-                   label="tracked levels")
-        ax.scatter(*tips[j], color="k", marker="^", s=30, depthshade=False)
+        ax.scatter(lv[:, 0], lv[:, 1], lv[:, 2], color=REFERENCE["color"], s=26, marker="o",
+                   depthshade=False, label="tracked levels", zorder=10)
+        ax.scatter(*tips[j], color=REFERENCE["color"], marker="^", s=30, depthshade=False,
+                   label="tracked tip", zorder=10)
         equal_3d(ax, np.concatenate([p for p in pts if p.size]))
         ax.set_title(titles[j], fontsize=9)
         if j == 0:
             ax.legend(fontsize=7, loc="upper left", frameon=False)
-        if distances is not None:
-            axb = fig.add_subplot(gs[1, j])
-            names = list(distances[j])
-            m = len(level_names or [])
-            width = 0.8 / max(len(names), 1)
-            x = np.arange(m)
-            for i, name in enumerate(names):
-                axb.bar(x + (i - (len(names) - 1) / 2) * width, distances[j][name], width,
-                        color=color(name, i), edgecolor="k", lw=0.3, label=name)
-            axb.set_xticks(x, level_names or [])
-            axb.set_ylabel("distance (mm)")
-            style_axes(axb)
+        if deviations is not None:
+            _deviation(fig.add_subplot(gs[1, j]), deviations[j], j == 0)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
     return save(fig, path)
 
 
-def winner_map(path: Path, tips: np.ndarray, winner: np.ndarray, names: list[str]) -> Path:
-    """Tip positions coloured by the closest curve: where in the workspace each curve wins."""
-    fig = new_figure(11, 4.6)
+def _deviation(ax, dev: dict, legend: bool) -> None:
+    for i, (name, (h, d, kind)) in enumerate(dev.items()):
+        kw = _line_kw(name, i)
+        if kind == "truth":
+            ax.plot(h, d, label=name, **kw)
+        else:
+            ax.plot(h, d, marker="o", ms=3.5, label=name, **kw)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("h along the backbone (0 base, 1 tip)")
+    kinds = {v[2] for v in dev.values()}
+    ax.set_ylabel("distance to truth (mm)" if kinds == {"truth"} else
+                  "distance to tracked level (mm)", fontsize=9)
+    if legend:
+        ax.legend(fontsize=7, frameon=False, ncol=2)
+    style_axes(ax)
+
+
+def winner_map(path: Path, tips: np.ndarray, winners: list[tuple[str, ...]],
+               names: list[str]) -> Path:
+    """Tip positions coloured by the closest curve; postures where curves tie are shown as ties.
+
+    ``winners[f]``: the tuple of curves tied for closest in posture f (empty: not compared).
+    """
+    fig = new_figure(11, 4.8)
     axs = [fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)]
+    groups = sorted({w for w in winners if w},
+                    key=lambda w: (len(w) > 1, [names.index(c) for c in w]))
+    ties = [w for w in groups if len(w) > 1]
     for ax, (a, b), lab in zip(axs, [(0, 1), (0, 2)], [("x", "y"), ("x", "z")]):
-        for i, name in enumerate(names):
-            sel = winner == i
-            if sel.any():
-                ax.scatter(tips[sel, a], tips[sel, b], s=12, color=color(name, i),
-                           edgecolor="k", lw=0.2, label=f"{name} ({int(sel.sum())})")
+        for w in groups:
+            sel = np.array([x == w for x in winners], dtype=bool)
+            if len(w) == 1:
+                c, mk, label = style(w[0], names.index(w[0]))["color"], "o", w[0]
+            else:
+                c, mk = TIE_COLORS[ties.index(w) % len(TIE_COLORS)], "s"
+                label = "tie: " + " = ".join(w)
+            ax.scatter(tips[sel, a], tips[sel, b], s=14, color=c, marker=mk, edgecolor="k",
+                       lw=0.25, label=f"{label} ({int(sel.sum())})")
         ax.set_xlabel(f"tip {lab[0]} (mm)")
         ax.set_ylabel(f"tip {lab[1]} (mm)")
         ax.set_aspect("equal", adjustable="datalim")
         style_axes(ax)
     axs[0].legend(fontsize=8, frameon=False)
-    fig.suptitle("where in the workspace each curve is closest (first of tied curves)")
+    fig.suptitle("where in the workspace each curve is closest (common postures; ties shown as ties)")
+    return save(fig, path)
+
+
+def truth_error_vs_h(path: Path, h: np.ndarray, dists: dict[str, np.ndarray]) -> Path:
+    """Distance of the true backbone to each curve against h: median and 90 % band over postures.
+
+    ``h`` (n, k) and ``dists[c]`` (n, k), NaN for padding / frames without truth or solution.
+    """
+    fig = new_figure(9, 4.4)
+    ax = fig.add_subplot(1, 1, 1)
+    grid = np.linspace(0.0, 1.0, 101)
+    for i, (name, d) in enumerate(dists.items()):
+        rows = [np.interp(grid, hh[np.isfinite(hh) & np.isfinite(dd)],
+                          dd[np.isfinite(hh) & np.isfinite(dd)])
+                for hh, dd in zip(h, d) if np.sum(np.isfinite(hh) & np.isfinite(dd)) >= 2]
+        if not rows:
+            continue
+        r = np.asarray(rows)
+        kw = _line_kw(name, i)
+        med = np.median(r, axis=0)
+        ax.plot(grid, med, label=f"{name} (median over {len(rows)} postures)", **kw)
+        ax.fill_between(grid, np.percentile(r, 5, axis=0), np.percentile(r, 95, axis=0),
+                        color=kw["color"], alpha=0.12, lw=0, label="_nolegend_")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("h along the true backbone (0 base, 1 tip)")
+    ax.set_ylabel("distance to the curve (mm)")
+    ax.set_title("error against the ground truth along the backbone (band: 5-95 % of postures)")
+    ax.legend(fontsize=8, frameon=False)
+    style_axes(ax)
     return save(fig, path)

@@ -8,6 +8,7 @@ in a frame; distances ``(n_frames, n_levels)``; per-posture means ``(n_frames,)`
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 
 def level_distances(curve, level_points: np.ndarray) -> np.ndarray:
@@ -63,32 +64,6 @@ def best_curves(means: dict[str, np.ndarray], tie_mm: float = 1e-9) -> tuple[np.
     return wins, common
 
 
-def summary_rows(means: dict[str, np.ndarray], times_us: dict[str, float],
-                 tie_mm: float = 1e-9) -> list[dict]:
-    """Rows of ``summary.csv``: Table 3.3 (min/max/mean of per-posture means) with win counts.
-
-    ``best_pct`` is relative to the postures where every compared curve exists.
-    """
-    wins, common = best_curves(means, tie_mm)
-    n_common = int(common.sum())
-    rows = []
-    for i, name in enumerate(means):
-        m = np.asarray(means[name], dtype=float)
-        fin = m[np.isfinite(m)]
-        rows.append({
-            "curve": name,
-            "n_postures": int(fin.size),
-            "min_mm": float(fin.min()) if fin.size else np.nan,
-            "max_mm": float(fin.max()) if fin.size else np.nan,
-            "mean_mm": float(fin.mean()) if fin.size else np.nan,
-            "best_count": int(wins[i].sum()),
-            "best_pct": 100.0 * wins[i].sum() / n_common if n_common else np.nan,
-            "time_per_posture_us": float(times_us.get(name, np.nan)),
-            "n_no_solution": int(np.sum(~np.isfinite(m))),
-        })
-    return rows
-
-
 def level_rows(dists: dict[str, np.ndarray], level_names: list[str]) -> list[dict]:
     """Rows of ``summary_levels.csv``: mean and max distance per curve and level."""
     rows = []
@@ -104,3 +79,149 @@ def level_rows(dists: dict[str, np.ndarray], level_names: list[str]) -> list[dic
                 "max_mm": float(fin.max()) if fin.size else np.nan,
             })
     return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Statistics a reviewer accepts (issue 12 item 7): common-posture set, tie splitting, pairs
+# ---------------------------------------------------------------------------------------------
+def win_shares(means: dict[str, np.ndarray], tie_mm: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Per-posture win shares: a tie between k curves gives each 1/k of that posture.
+
+    Returns ``(shares, common)``: ``shares`` (n_curves, n_frames) float, summing to 1 over the
+    curves in every common posture and to 0 elsewhere; ``common`` as in :func:`best_curves`.
+    """
+    wins, common = best_curves(means, tie_mm)
+    k = wins.sum(axis=0)
+    shares = np.where(wins, 1.0 / np.maximum(k, 1), 0.0)
+    return shares, common
+
+
+def _stats(values: np.ndarray) -> dict:
+    """min, max, mean, median, std (ddof 1), p95 of the finite ``values`` (NaN when none)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {k: np.nan for k in ("min", "max", "mean", "median", "std", "p95")}
+    return {"min": float(v.min()), "max": float(v.max()), "mean": float(v.mean()),
+            "median": float(np.median(v)),
+            "std": float(np.std(v, ddof=1)) if v.size > 1 else np.nan,
+            "p95": float(np.percentile(v, 95))}
+
+
+def summary_rows(means: dict[str, np.ndarray], times_us: dict[str, float],
+                 tie_mm: float = 1e-9) -> list[dict]:
+    """Rows of ``summary.csv`` (thesis Table 3.3 with win counts and fair statistics).
+
+    ``min_mm``, ``max_mm``, ``mean_mm``, ``median_mm``, ``std_mm`` (sample, ddof 1), ``p95_mm``
+    are over the postures where that curve exists (``n_postures``). The ``*_common_mm`` columns
+    are over the ``n_common`` postures where every compared curve exists, the set the best
+    counts use. ``best_count``: a posture where k curves tie (within ``tie_mm``) gives each 1/k,
+    so ``best_count`` sums to ``n_common`` and ``best_pct`` to 100 over the compared curves.
+    """
+    shares, common = win_shares(means, tie_mm)
+    n_common = int(common.sum())
+    rows = []
+    for i, name in enumerate(means):
+        m = np.asarray(means[name], dtype=float)
+        own, com = _stats(m), _stats(np.where(common, m, np.nan))
+        best = float(shares[i].sum())
+        rows.append({
+            "curve": name,
+            "n_postures": int(np.isfinite(m).sum()),
+            "min_mm": own["min"], "max_mm": own["max"], "mean_mm": own["mean"],
+            "best_count": best,
+            "best_pct": 100.0 * best / n_common if n_common else np.nan,
+            "time_per_posture_us": float(times_us.get(name, np.nan)),
+            "n_no_solution": int(np.sum(~np.isfinite(m))),
+            "n_common": n_common,
+            "mean_common_mm": com["mean"],
+            "median_mm": own["median"], "std_mm": own["std"], "p95_mm": own["p95"],
+            "min_common_mm": com["min"], "max_common_mm": com["max"],
+            "median_common_mm": com["median"], "std_common_mm": com["std"],
+            "p95_common_mm": com["p95"],
+        })
+    return rows
+
+
+def identical_curves(means: dict[str, np.ndarray], tol_mm: float = 1e-9) -> list[set[str]]:
+    """Groups of curves that are numerically the same curve on this data.
+
+    Two curves are identical when they exist in the same postures and their per-posture mean
+    distances agree within ``tol_mm`` in every one of them (hermite and bezier are the same
+    cubic). Decided from the numbers, never from the names.
+    """
+    names = list(means)
+    groups: list[set[str]] = []
+    for nm in names:
+        a = np.asarray(means[nm], dtype=float)
+        for g in groups:
+            b = np.asarray(means[next(iter(g))], dtype=float)
+            fa, fb = np.isfinite(a), np.isfinite(b)
+            if fa.any() and np.array_equal(fa, fb) and np.all(np.abs(a[fa] - b[fa]) <= tol_mm):
+                g.add(nm)
+                break
+        else:
+            groups.append({nm})
+    return groups
+
+
+PAIRED_COLUMNS = ["curve_a", "curve_b", "n", "mean_diff_mm", "median_diff_mm", "wins_a",
+                  "wins_b", "ties", "wilcoxon_p"]
+
+
+def paired_rows(means: dict[str, np.ndarray], tie_mm: float = 1e-9) -> list[dict]:
+    """Rows of ``paired.csv``: every pair of curves on the postures where both exist.
+
+    ``mean_diff_mm``/``median_diff_mm`` are of ``a - b`` (negative: ``a`` is closer);
+    ``wins_a``/``wins_b`` count postures where one is closer by more than ``tie_mm``, ``ties`` the
+    others. ``wilcoxon_p`` is the two-sided Wilcoxon signed-rank p-value
+    (:func:`scipy.stats.wilcoxon`) of the per-posture differences, ties left out (Wilcoxon's own
+    treatment of zero differences); it is 1 when every difference is a tie (identical curves,
+    e.g. hermite and bezier) and NaN when the pair has no common posture.
+    """
+    names = list(means)
+    rows = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            ma, mb = np.asarray(means[a], dtype=float), np.asarray(means[b], dtype=float)
+            both = np.isfinite(ma) & np.isfinite(mb)
+            d = ma[both] - mb[both]
+            tie = np.abs(d) <= tie_mm
+            nz = d[~tie]
+            if d.size == 0:
+                p = np.nan
+            elif nz.size == 0:
+                p = 1.0
+            else:
+                p = float(stats.wilcoxon(nz, alternative="two-sided").pvalue)
+            rows.append({
+                "curve_a": a, "curve_b": b, "n": int(d.size),
+                "mean_diff_mm": float(d.mean()) if d.size else np.nan,
+                "median_diff_mm": float(np.median(d)) if d.size else np.nan,
+                "wins_a": int(np.sum(nz < 0)), "wins_b": int(np.sum(nz > 0)),
+                "ties": int(tie.sum()), "wilcoxon_p": p,
+            })
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Ground truth (a dense true backbone per frame)
+# ---------------------------------------------------------------------------------------------
+def truth_distances(curve, truth_points: np.ndarray) -> np.ndarray:
+    """Distance (mm) from each true backbone sample to the closest point of the frame's curve.
+
+    ``truth_points`` (n_frames, k, 3), NaN rows for padding or frames without truth. NaN where the
+    sample is missing or the curve has no solution. Same rule as :func:`level_distances`.
+    """
+    return level_distances(curve, truth_points)
+
+
+def truth_frame_errors(dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: mean and max over the true samples of their distance to the curve (NaN if none)."""
+    d = np.asarray(dist, dtype=float)
+    have = np.isfinite(d).any(axis=1)
+    mean = posture_means(d)
+    mx = np.full(d.shape[0], np.nan)
+    if have.any():
+        mx[have] = np.nanmax(d[have], axis=1)
+    return mean, mx
