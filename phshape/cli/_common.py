@@ -31,6 +31,13 @@ SelectionOpt = typer.Option(None, "--selection", help=(
 EnergyOpt = typer.Option("bending", "--energy", help=(
     "Energy minimised by min-energy: bending (∫κ² ds) or total (∫(κ²+τ²) ds, thesis eq. 3.109)."))
 SamplesOpt = typer.Option(50, "--samples", min=2, help="Backbone samples per frame in the outputs.")
+FigureFormatOpt = typer.Option("png", "--figure-format", help=(
+    "Figure files: png, svg, pdf or a comma-separated subset (e.g. png,pdf). SVG and PDF are "
+    "vector files with the text kept as text."))
+DpiOpt = typer.Option(200, "--dpi", min=20, max=1200, help="Resolution of the PNG figures (dots per inch).")
+AnimateOpt = typer.Option(False, "--animate", help=(
+    "Also write figures/animation.gif: the backbone(s) and tracked points over the take (at "
+    "most 300 frames, frame number and time on each), embedded in the report."))
 
 
 @contextlib.contextmanager
@@ -66,6 +73,26 @@ def curve_options(selection, energy, tangent_scale, samples, min_length=None, ma
     check_choice(tangent_scale, "--tangent-scale", ["chord", "length", "raw"])
     return CurveOptions(selection=selection, energy=energy, tangent_scale=tangent_scale,
                         samples=samples, min_length=min_length, max_length=max_length)
+
+
+def figure_options(figure_format: str, dpi: int):
+    """--figure-format and --dpi as a FigureOptions (exit 3 on a bad format)."""
+    from phshape.errors import InputError
+    from phshape.pipeline.figures import FigureOptions, parse_formats
+
+    try:
+        return FigureOptions(parse_formats(figure_format), dpi)
+    except InputError as exc:
+        fail(str(exc), ExitStatus.BAD_INPUT)
+
+
+@contextlib.contextmanager
+def drawing(figure_format: str, dpi: int) -> Iterator:
+    """Every figure saved inside the block uses --figure-format and --dpi."""
+    from phshape.pipeline.figures import figure_output
+
+    with figure_output(figure_options(figure_format, dpi)) as opts:
+        yield opts
 
 
 def load_calibration(path: Path | None):

@@ -10,7 +10,9 @@ from phshape.cli import run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
+    DpiOpt,
     EnergyOpt,
+    FigureFormatOpt,
     OverwriteOpt,
     QuietOpt,
     SelectionOpt,
@@ -18,6 +20,7 @@ from phshape.cli._common import (
     TracebackOpt,
     check_choice,
     curve_options,
+    drawing,
     progress_bar,
     report_paths,
 )
@@ -44,6 +47,8 @@ def register(app: typer.Typer) -> None:
         selection: str = SelectionOpt,
         energy: str = EnergyOpt,
         tangent_scale: str = TangentOpt,
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
         traceback: bool = TracebackOpt,
@@ -59,7 +64,7 @@ def register(app: typer.Typer) -> None:
 
         check_choice(method, "--method", ["thesis", "least-squares"])
         opts = curve_options(selection, energy, tangent_scale, 50)
-        with progress_bar(quiet, "calibrate") as prog:
+        with drawing(figure_format, dpi), progress_bar(quiet, "calibrate") as prog:
             res = run_command(run, takes, config, out, method=method, holdout=holdout,
                               hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
                               overwrite=overwrite, progress=prog, traceback=traceback)

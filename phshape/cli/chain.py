@@ -8,13 +8,16 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
+    DpiOpt,
     EnergyOpt,
+    FigureFormatOpt,
     OutOpt,
     OverwriteOpt,
     QuietOpt,
     SamplesOpt,
     TracebackOpt,
     check_choice,
+    drawing,
     progress_bar,
     report_paths,
 )
@@ -37,6 +40,8 @@ def register(app: typer.Typer) -> None:
             "Quintic PH free angles: min-energy (default), cc or zero.")),
         energy: str = EnergyOpt,
         samples: int = SamplesOpt,
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
         traceback: bool = TracebackOpt,
@@ -54,7 +59,7 @@ def register(app: typer.Typer) -> None:
         check_choice(energy, "--energy", ["bending", "total"])
         opts = ChainOptions(tangent_scale=tangent_scale, selection=selection, energy=energy,
                             samples=samples)
-        with progress_bar(quiet, "chain") as prog:
+        with drawing(figure_format, dpi), progress_bar(quiet, "chain") as prog:
             res = run_command(run, take, config, out, opts, overwrite=overwrite, progress=prog,
                               traceback=traceback)
         report_paths(out, quiet, res.headline)

@@ -9,8 +9,11 @@ import typer
 from phshape.cli import run_command
 from phshape.cli._common import (
     TAKES_HELP,
+    AnimateOpt,
     ConfigOpt,
+    DpiOpt,
     EnergyOpt,
+    FigureFormatOpt,
     JobsOpt,
     OutOpt,
     OverwriteOpt,
@@ -20,6 +23,7 @@ from phshape.cli._common import (
     TangentOpt,
     TracebackOpt,
     curve_options,
+    figure_options,
     load_calibration,
     progress_bar,
     report_paths,
@@ -41,6 +45,9 @@ def register(app: typer.Typer) -> None:
         samples: int = SamplesOpt,
         calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
                                          help="calibration.json: adds the curve quintic-ph-cal."),
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
+        animate: bool = AnimateOpt,
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
@@ -56,8 +63,9 @@ def register(app: typer.Typer) -> None:
 
         opts = curve_options(selection, energy, tangent_scale, samples)
         cal = load_calibration(calibration)
+        figs = figure_options(figure_format, dpi)
         with progress_bar(quiet, "compare-curves") as prog:
             res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
                               overwrite=overwrite, calibration=cal, progress=prog,
-                              traceback=traceback)
+                              figures=figs, animate=animate, traceback=traceback)
         report_paths(out, quiet, res.headline)

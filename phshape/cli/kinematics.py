@@ -10,7 +10,9 @@ from phshape.cli import run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
+    DpiOpt,
     EnergyOpt,
+    FigureFormatOpt,
     JobsOpt,
     OutOpt,
     OverwriteOpt,
@@ -20,6 +22,7 @@ from phshape.cli._common import (
     TracebackOpt,
     check_choice,
     curve_options,
+    drawing,
     progress_bar,
     report_paths,
 )
@@ -68,6 +71,8 @@ def register(app: typer.Typer) -> None:
             "sections to the warm start.")),
         hybrid_model: Path = HybridModelOpt,
         jobs: int = JobsOpt,
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
         traceback: bool = TracebackOpt,
@@ -87,7 +92,7 @@ def register(app: typer.Typer) -> None:
         pcc = {"use_tangent": pcc_tangent, "warm_start": pcc_start}
         rod = {"target": rod_target, "warm_start": rod_start, "max_iter": rod_max_iter,
                "use_junction": rod_junction}
-        with progress_bar(quiet, "ik") as prog:
+        with drawing(figure_format, dpi), progress_bar(quiet, "ik") as prog:
             res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                               lengths_file=lengths, pcc_options=pcc, rod_options=rod,
                               hybrid_model=hybrid_model, progress=prog, traceback=traceback)
@@ -107,6 +112,8 @@ def register(app: typer.Typer) -> None:
         rod_max_iter: int = RodSolverOpt,
         hybrid_model: Path = HybridModelOpt,
         jobs: int = JobsOpt,
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
         traceback: bool = TracebackOpt,
@@ -121,7 +128,7 @@ def register(app: typer.Typer) -> None:
         from phshape.pipeline.kinematics import fk as run
 
         opts = curve_options(selection, energy, tangent_scale, 50)
-        with progress_bar(quiet, "fk") as prog:
+        with drawing(figure_format, dpi), progress_bar(quiet, "fk") as prog:
             res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                               lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                               hybrid_model=hybrid_model, progress=prog, traceback=traceback)

@@ -10,10 +10,13 @@ from phshape.cli import ExitStatus, fail, run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
+    DpiOpt,
+    FigureFormatOpt,
     OutOpt,
     OverwriteOpt,
     QuietOpt,
     TracebackOpt,
+    drawing,
     progress_bar,
     report_paths,
 )
@@ -55,6 +58,8 @@ def register(app: typer.Typer) -> None:
                                        help="Upper bound on training epochs (MATLAB default 1000)."),
         restarts: int = typer.Option(1, "--restarts", min=1,
                                      help="Independent initial weights; the best validation MSE wins."),
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
         traceback: bool = TracebackOpt,
@@ -81,7 +86,7 @@ def register(app: typer.Typer) -> None:
         opts = LoadModelOptions(hidden=hid, seed=seed, holdout_masses=tuple(holdout_mass or ()),
                                 masses=_numbers(masses, "--masses"), max_epochs=max_epochs,
                                 n_init=restarts)
-        with progress_bar(quiet, "load-model") as prog:
+        with drawing(figure_format, dpi), progress_bar(quiet, "load-model") as prog:
             res = run_command(train_load_model, takes, config, out, opts, overwrite=overwrite,
                               progress=prog, traceback=traceback)
         report_paths(out, quiet, res.headline)

@@ -9,8 +9,11 @@ import typer
 from phshape.cli import run_command
 from phshape.cli._common import (
     TAKES_HELP,
+    AnimateOpt,
     ConfigOpt,
+    DpiOpt,
     EnergyOpt,
+    FigureFormatOpt,
     JobsOpt,
     OutOpt,
     OverwriteOpt,
@@ -20,6 +23,7 @@ from phshape.cli._common import (
     TangentOpt,
     TracebackOpt,
     curve_options,
+    figure_options,
     load_calibration,
     progress_bar,
     report_paths,
@@ -62,6 +66,9 @@ def register(app: typer.Typer) -> None:
                  "loaded pose (thesis Fig. 4.13): tip error (mm, deg) and the marker distances "
                  "of both to its tracked levels."),
         # --- end load model -----------------------------------------------------------------
+        figure_format: str = FigureFormatOpt,
+        dpi: int = DpiOpt,
+        animate: bool = AnimateOpt,
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
@@ -84,6 +91,7 @@ def register(app: typer.Typer) -> None:
 
         opts = curve_options(selection, energy, tangent_scale, samples, min_length, max_length)
         cal = load_calibration(calibration)
+        figs = figure_options(figure_format, dpi)
         family = "quintic-ph-cal" if cal is not None else curve
         if cal is not None and curve != "quintic-ph":
             from phshape.cli import fail
@@ -103,5 +111,5 @@ def register(app: typer.Typer) -> None:
         with progress_bar(quiet, "reconstruct") as prog:
             res = run_command(run, takes, config, family, opts, out, jobs=jobs,
                               overwrite=overwrite, calibration=cal, progress=prog,
-                              traceback=traceback, load=load)
+                              traceback=traceback, load=load, figures=figs, animate=animate)
         report_paths(out, quiet, res.headline)

@@ -260,6 +260,14 @@ def summary_sections(rep: Report, rows: list[dict], prows: list[dict] | None,
                      title_suffix: str = "") -> None:
     """The summary tables of a report: common-posture (main), own postures, paired, truth."""
     n_common = rows[0]["n_common"] if rows else 0
+    if len(rows) == 1:
+        rep.heading(f"Marker distance of the tracked levels{title_suffix}")
+        rep.table(OWN_HEADER, _own(rows), digits=OWN_DIGITS,
+                  caption="Per-posture error = mean over the tracked levels; std is the sample "
+                          "standard deviation over postures.")
+        if "truth_mean_mm" in rows[0]:
+            truth_section(rep, rows)
+        return
     rep.heading(f"Marker distance on the {n_common} common postures{title_suffix} "
                 "(cf. thesis Table 3.3)")
     rep.table(MAIN_HEADER, _main(rows), digits=MAIN_DIGITS,
@@ -294,9 +302,10 @@ def write_latex(out: Path, rep: Report, rows: list[dict], prows: list[dict] | No
                 level_rows: list[dict] | None = None) -> None:
     """``summary.tex`` (and ``paired.tex``, ``summary_levels.tex``): booktabs, for ``\\input``."""
     n_common = rows[0]["n_common"] if rows else 0
-    tex = rep.latex(MAIN_HEADER, _main(rows), MAIN_DIGITS,
-                    caption=f"Marker distance on the {n_common} common postures")
-    tex += "\n" + rep.latex(OWN_HEADER, _own(rows), OWN_DIGITS,
+    tex = "" if len(rows) == 1 else rep.latex(
+        MAIN_HEADER, _main(rows), MAIN_DIGITS,
+        caption=f"Marker distance on the {n_common} common postures") + "\n"
+    tex += rep.latex(OWN_HEADER, _own(rows), OWN_DIGITS,
                             caption="Each curve on all its postures")
     if rows and "truth_mean_mm" in rows[0]:
         tex += "\n" + rep.latex(TRUTH_HEADER, _truth(rows), TRUTH_DIGITS,

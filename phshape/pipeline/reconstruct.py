@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from phshape.io.outputs import atomic_write_text, file_sha256, write_json, write_table
+from phshape.io.report import Report, command_line, fmt_sig
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -23,6 +25,32 @@ from phshape.pipeline.common import (
     sample_backbones,
     take_names,
 )
+from phshape.pipeline.measures import (
+    load_truth,
+    marker_distances,
+    measure_truth,
+    summary_sections,
+    summary_table,
+    truth_section,
+    write_errors,
+    write_latex,
+    write_summary,
+    write_truth_errors,
+)
+from phshape.plot import FigureOptions, current_output, figure_output
+from phshape.plot import shapes as pshapes
+from phshape.plot.animation import animate_take
+from phshape.plot.compare import truth_error_vs_h
+from phshape.version import __version__
+
+METHOD = (
+    "Each frame's base and tip poses (base frame: origin at the base backbone point, z along "
+    "the base tangent) give G1 Hermite data, and the backbone is the `{family}` curve "
+    "interpolating them (thesis ch. 3){sel}. Marker distances are from each tracked level to "
+    "the closest point of the curve (safeguarded Newton on a sampled bracket); a posture's error "
+    "is the mean over its tracked levels. The PH quintic Hermite interpolants and their free "
+    "angles follow Farouki et al. (2008); lengths and energies of PH curves are exact "
+    "polynomial integrals (the calibrated curve is not PH: Gauss-Legendre quadrature).")
 
 
 def _shape_columns(fc, take, n: int) -> dict:
@@ -62,15 +90,18 @@ def _shape_columns(fc, take, n: int) -> dict:
 
 
 def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOptions,
-                     out: Path, calibration=None, load=None) -> dict:
+                     out: Path, calibration=None, load=None, figures: FigureOptions | None = None,
+                     animate: bool = False) -> dict:
     """Reconstruct one take into ``out`` (a folder that exists). Returns the take's counts.
 
     ``load``: a :class:`phshape.pipeline.load_model.LoadOptions`; the take's tip pose is then
     the free-load pose and the curves are built from the load model's predicted loaded pose.
     """
-    from phshape.io.outputs import write_json, write_table
-    from phshape.plot import shapes as pshapes
+    with figure_output(figures):
+        return _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate)
 
+
+def _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
     take = load_take(path, cfg, name)
@@ -98,6 +129,23 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
         "x": bb[:, :, 0].ravel(), "y": bb[:, :, 1].ravel(), "z": bb[:, :, 2].ravel(),
     }, parquet=out / "backbone.parquet")
 
+    # --- marker distances and ground truth of the chosen curve (as compare-curves) -----------
+    built = {family: fc}
+    md = marker_distances(built, take) if take.level_names else None
+    truth = None if load_ctx is not None else load_truth(
+        take, float(np.sum(cfg.robot.section_lengths_mm)))
+    tm = measure_truth(built, take, truth) if truth is not None else None
+    rows = None
+    if md is not None:
+        write_errors(out, built, take, md)
+    if md is not None or tm is not None:
+        means = md.means if md is not None else {family: np.full(n, np.nan)}
+        rows = summary_table(means, {family: fc.time_per_posture_us},
+                             *((tm.mean, tm.max) if tm is not None else ()))
+        write_summary(out, rows)
+    if tm is not None:
+        write_truth_errors(out, take, built, tm)
+
     figs = out / "figures"
     p = take.poses
     fig_paths = {
@@ -115,6 +163,13 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     fig_paths["length_energy"] = pshapes.length_energy(
         figs / "length_energy.png", np.asarray(p.time), cols["length_mm"], cols["bending_energy"],
         family, measured, float(np.sum(cfg.robot.section_lengths_mm)))
+    if tm is not None:
+        fig_paths["truth_h"] = truth_error_vs_h(figs / "truth_error_vs_h.png", tm.h, tm.dists)
+    if animate:
+        fig_paths["animation"] = animate_take(
+            figs / "animation.gif", frames, np.asarray(p.time, float),
+            {family: sample_backbones(fc, n, min(opts.samples, 40))[1]},
+            take.level_points if take.level_names else None, np.asarray(p.tip, float))
     # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
     load_info = None
     if load_ctx is not None:
@@ -131,12 +186,14 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
         {**counts, "levels_missing": level_missing},
         {"read": t_read, "curves": t_curves, "total": t_total,
          "time_per_posture_us": fc.time_per_posture_us},
-        {"family": family, **asdict(opts)},
+        {"family": family, **asdict(opts), "figure_formats": list(current_output().formats),
+         "dpi": current_output().dpi, "animate": animate},
     )
+    if truth is not None:
+        manifest["inputs"].append({"path": str(truth.path), "sha256": file_sha256(truth.path)})
+    manifest["command_line"] = command_line()
     # --- load model: provenance in the manifest -----------------------------------------------
     if load_ctx is not None:
-        from phshape.io.outputs import file_sha256
-
         manifest["inputs"].append({"path": str(load.model_path),
                                    "sha256": file_sha256(load.model_path)})
         manifest["options"]["load_model"] = {
@@ -151,15 +208,24 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     # --- end load model ------------------------------------------------------------------------
     write_json(out / "manifest.json", manifest)
     _write_report(out, take, cfg, fc, cols, counts, level_missing, fig_paths, opts, t_total,
-                  load_ctx, load_info)
-    return {"name": name, "path": str(path), **counts}
+                  load_ctx, load_info, Measured(rows, tm, manifest))
+    return {"name": name, "path": str(path), **counts,
+            "_means": md.means if md is not None else None,
+            "_truth": (tm.mean, tm.max) if tm is not None else None,
+            "_time": fc.time_per_posture_us}
+
+
+@dataclass(frozen=True)
+class Measured:
+    """What the report needs beyond the shapes: summary rows, truth measure, manifest."""
+
+    rows: list | None
+    truth: object
+    manifest: dict
 
 
 def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, seconds,
-                  load_ctx=None, load_info=None) -> None:
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
-
+                  load_ctx=None, load_info=None, measured: Measured | None = None) -> None:
     rep = Report(f"phshape reconstruct: {take.name}")
     # --- load model ----------------------------------------------------------------------------
     if load_ctx is not None:
@@ -173,7 +239,8 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
     rep.paragraph(
         f"**{counts['ok']} of {n} frames reconstructed** with `{fc.family}`{sel}, tangents scaled "
         f"by `{opts.tangent_scale}`, in {seconds:.2f} s "
-        f"({fc.time_per_posture_us:.1f} µs per posture for the curves)."
+        f"({fc.time_per_posture_us:.1f} µs per posture for the curves)" + _distance_sentence(measured)
+        + "."
     )
     if counts["failed"]:
         rep.heading("Frames not reconstructed")
@@ -189,15 +256,34 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
         v = np.asarray(cols[key], dtype=float)[ok]
         v = v[np.isfinite(v)]
         if v.size:
-            rows.append([label, v.min(), v.mean(), v.max()])
-    rep.table(["quantity", "min", "mean", "max"], rows)
+            vals = [v.min(), v.mean(), float(np.median(v)),
+                    float(np.std(v, ddof=1)) if v.size > 1 else np.nan, v.max()]
+            # energies (1e-3 .. 1e1 1/mm) in scientific notation, lengths with 4 digits
+            rows.append([label] + ([f"{x:.3e}" for x in vals] if "energy" in key
+                                   else [fmt_sig(x, 4) for x in vals]))
+    rep.table(["quantity", "min", "mean", "median", "std", "max"], rows, digits=0)
+    if measured is not None and measured.rows and take.level_names:
+        summary_sections(rep, measured.rows, None)
+    elif measured is not None and measured.truth is not None:
+        truth_section(rep, measured.rows)
+    if measured is not None and measured.truth is not None:
+        tm = measured.truth
+        rep.paragraph(f"Ground truth: `{tm.path}`, {int(tm.has.sum())} of {n} frames "
+                      "(`truth_errors.parquet`).")
+    elif load_ctx is not None:
+        rep.paragraph("A truth.parquet beside the take is not used with --load-model: it is the "
+                      "free-load shape, not the loaded one.")
     if fc.family == "quintic-ph-cal":
         rep.paragraph("The calibrated curve is not PH: its length and energy are computed by "
                       "Gauss-Legendre quadrature, not the PH closed form.")
     rep.heading("Figures")
-    rep.figure(figs["shapes"], "figures/shapes_3d.png", "Shapes along the take, with tracked levels")
-    rep.figure(figs["workspace"], "figures/workspace.png", "Workspace covered by the take")
-    rep.figure(figs["length_energy"], "figures/length_energy.png", "Backbone length and energy over time")
+    for key, cap in (("shapes", "Shapes along the take, with tracked levels"),
+                     ("workspace", "Workspace covered by the take"),
+                     ("length_energy", "Backbone length and energy over time"),
+                     ("truth_h", "Distance of the true backbone to the curve against h"),
+                     ("animation", "The take animated: the backbone and the tracked points")):
+        if key in figs:
+            rep.figure(figs[key], f"figures/{Path(figs[key]).name}", cap)
     # --- load model ----------------------------------------------------------------------------
     if load_ctx is not None:
         from phshape.pipeline.load_model import load_report
@@ -213,14 +299,37 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
         files.append("`load_pose.parquet`: per frame: free-load, predicted (and tracked) tip "
                      "pose, errors and marker distances")
     # --- end load model ------------------------------------------------------------------------
+    if measured is not None and measured.rows:
+        files += ["`errors.parquet`, `errors.csv`: frame, curve, level, distance_mm, status",
+                  "`summary.csv`, `summary.tex`: the compare-curves columns for this curve"]
+    if measured is not None and measured.truth is not None:
+        files.append("`truth_errors.parquet`: frame, curve, mean_mm, max_mm (distance of the "
+                     "true backbone samples to the curve), status")
     rep.bullets(files)
+    rep.method(METHOD.format(family=fc.family, sel=sel))
+    if measured is not None:
+        rep.provenance(measured.manifest)
+        if measured.rows:
+            write_latex(out, rep, measured.rows, None)
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
 
+def _distance_sentence(measured: Measured | None) -> str:
+    if measured is None or not measured.rows or not np.isfinite(measured.rows[0]["mean_mm"]):
+        return ""
+    r = measured.rows[0]
+    s = (f"; mean marker distance {fmt_sig(r['mean_mm'])} mm (median {fmt_sig(r['median_mm'])}, "
+         f"p95 {fmt_sig(r['p95_mm'])} mm) over {r['n_postures']} postures")
+    if "truth_mean_mm" in r:
+        s += f"; mean distance to the ground truth {fmt_sig(r['truth_mean_mm'])} mm"
+    return s
+
+
 def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
                 overwrite: bool = False, calibration=None,
-                progress: Progress = no_progress, load=None) -> RunResult:
+                progress: Progress = no_progress, load=None,
+                figures: FigureOptions | None = None, animate: bool = False) -> RunResult:
     """Reconstruct every take; per-take folders when several takes are given.
 
     ``load``: :class:`phshape.pipeline.load_model.LoadOptions` (``--load-model``); the takes are
@@ -250,8 +359,13 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            jobs_args.append((pth, nm, config, family, opts, d, calibration, load))
+            jobs_args.append((pth, nm, config, family, opts, d, calibration, load, figures,
+                              animate))
         results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
+        if not single:
+            _combined(tmp, results, family, paths)
+    extras = [{k: r.pop(k) for k in ("_means", "_truth", "_time")} for r in results]
+    del extras
     total = sum(r["total"] for r in results)
     ok = sum(r["ok"] for r in results)
     headline = f"{ok} of {total} frames reconstructed with {family}"
@@ -261,3 +375,40 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     # --- end load model ------------------------------------------------------------------------
     return RunResult(out=out, takes=results, counts={"total": total, "ok": ok},
                      headline=headline)
+
+
+def _combined(tmp: Path, results: list[dict], family: str, paths) -> None:
+    """Several takes: a combined summary.csv/.tex and index.html/report.md linking each take."""
+    rep = Report(f"phshape reconstruct: {len(results)} takes with {family}")
+    total = sum(r["total"] for r in results)
+    ok = sum(r["ok"] for r in results)
+    rep.paragraph(f"**{ok} of {total} frames reconstructed with {family} over {len(results)} "
+                  "takes.**")
+    rows = None
+    if all(r["_means"] is not None for r in results):
+        means = {family: np.concatenate([r["_means"][family] for r in results])}
+        tr = ()
+        if all(r["_truth"] is not None for r in results):
+            tr = ({family: np.concatenate([r["_truth"][0][family] for r in results])},
+                  {family: np.concatenate([r["_truth"][1][family] for r in results])})
+        rows = summary_table(means, {family: float(np.mean([r["_time"] for r in results]))}, *tr)
+        write_summary(tmp, rows)
+        summary_sections(rep, rows, None, " of all takes (pooled)")
+    rep.heading("Takes")
+    rep.table(["take", "frames", "reconstructed", "report"],
+              [[r["name"], r["total"], r["ok"], f"{r['name']}/report.html"] for r in results],
+              digits=0)
+    rep.bullets([f"[{r['name']}]({r['name']}/report.md): {r['ok']} of {r['total']} frames"
+                 for r in results])
+    rep.method(METHOD.format(family=family, sel="") + " Per-posture values of all takes are "
+               "pooled before the statistics.")
+    rep.provenance({"phshape_version": __version__, "command": "reconstruct",
+                    "command_line": command_line(),
+                    "config": {"path": "per take (see each take's report)", "resolved": {}},
+                    "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in paths]})
+    if rows:
+        write_latex(tmp, rep, rows, None)
+    html = rep.to_html()
+    atomic_write_text(tmp / "report.md", rep.to_markdown())
+    atomic_write_text(tmp / "report.html", html)
+    atomic_write_text(tmp / "index.html", html)

@@ -10,9 +10,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.animation import PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
-from phshape.plot import REFERENCE, equal_3d, new_figure, style, style_axes
+from phshape.plot import REFERENCE, style, style_axes
 
 MAX_FRAMES = 300
 MAX_BYTES = 5_000_000
@@ -28,60 +30,62 @@ def decimate(n: int, max_frames: int = MAX_FRAMES) -> np.ndarray:
 def animate_take(path: Path, frames: np.ndarray, times: np.ndarray,
                  backbones: dict[str, np.ndarray], levels: np.ndarray | None,
                  tips: np.ndarray, *, max_frames: int = MAX_FRAMES, fps: int = 12,
-                 dpi: int = 60) -> Path:
+                 dpi: int = 72) -> Path:
     """Write the GIF. ``backbones[c]`` (n, S, 3) NaN where no curve; levels (n, m, 3); tips (n, 3)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     idx = decimate(len(frames), max_frames)
-    fig = new_figure(9.0, 4.4)
-    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
-    ax2 = fig.add_subplot(1, 2, 2)
+    # two side views (z, the base tangent, up) with a fixed layout: a 3-D view or a
+    # constrained layout re-computed on each of 300 frames is minutes instead of seconds
+    fig = Figure(figsize=(8.0, 4.4), dpi=100)
+    FigureCanvasAgg(fig)
+    axs = [fig.add_axes((0.08, 0.12, 0.38, 0.74)), fig.add_axes((0.58, 0.12, 0.38, 0.74))]
     allpts = [b[idx].reshape(-1, 3) for b in backbones.values()] + [tips[idx], np.zeros((1, 3))]
     if levels is not None and levels.size:
         allpts.append(levels[idx].reshape(-1, 3))
     allpts = np.concatenate(allpts)
-    equal_3d(ax3, allpts)
     fin = allpts[np.all(np.isfinite(allpts), axis=1)]
-    if fin.size:
-        pad = 0.05 * max(float(np.ptp(fin[:, 0])), float(np.ptp(fin[:, 2])), 1.0)
-        ax2.set_xlim(fin[:, 0].min() - pad, fin[:, 0].max() + pad)
-        ax2.set_ylim(fin[:, 2].min() - pad, fin[:, 2].max() + pad)
-    ax2.set_aspect("equal", adjustable="datalim")
-    ax2.set_xlabel("x (mm)")
-    ax2.set_ylabel("z (mm, base tangent)")
-    style_axes(ax2)
+    lo, hi = (fin.min(axis=0), fin.max(axis=0)) if fin.size else (np.zeros(3), np.ones(3))
+    half = 0.55 * max(float(np.max(hi - lo)), 1.0)
+    mid = (lo + hi) / 2
+    for ax, a, name in zip(axs, (0, 1), ("x", "y")):
+        ax.set_xlim(mid[a] - half, mid[a] + half)
+        ax.set_ylim(mid[2] - half, mid[2] + half)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel(f"{name} (mm)")
+        ax.set_ylabel("z (mm, base tangent)")
+        ax.set_title(f"side view {name}-z", fontsize=9)
+        style_axes(ax)
     lines = {}
     for i, name in enumerate(backbones):
         kw = style(name, i)
-        lines[name] = (ax3.plot([], [], [], lw=1.6, label=name, **kw)[0],
-                       ax2.plot([], [], lw=1.6, label=name, **kw)[0])
+        lines[name] = [ax.plot([], [], lw=1.6, label=name, **kw)[0] for ax in axs]
     ref = {"color": REFERENCE["color"], "ls": "none", "zorder": 10}
-    lv3 = ax3.plot([], [], [], marker="o", ms=4, label="tracked levels", **ref)[0]
-    lv2 = ax2.plot([], [], marker="o", ms=4, label="tracked levels", **ref)[0]
-    tp3 = ax3.plot([], [], [], marker="^", ms=5, label="tracked tip", **ref)[0]
-    tp2 = ax2.plot([], [], marker="^", ms=5, label="tracked tip", **ref)[0]
-    ax2.legend(fontsize=7, frameon=False, loc="best")
+    lvs = [ax.plot([], [], marker="o", ms=4, label="tracked levels", **ref)[0] for ax in axs]
+    tps = [ax.plot([], [], marker="^", ms=5, label="tracked tip", **ref)[0] for ax in axs]
+    axs[0].legend(fontsize=7, frameon=False, loc="upper left")
     label = fig.suptitle("", fontsize=10)
 
     def update(j):
         i = idx[j]
-        for name, (l3, l2) in lines.items():
+        for name, ls in lines.items():
             b = backbones[name][i]
-            l3.set_data_3d(b[:, 0], b[:, 1], b[:, 2])
-            l2.set_data(b[:, 0], b[:, 2])
+            for ln, a in zip(ls, (0, 1)):
+                ln.set_data(b[:, a], b[:, 2])
         if levels is not None and levels.size:
-            lv = levels[i]
-            lv3.set_data_3d(lv[:, 0], lv[:, 1], lv[:, 2])
-            lv2.set_data(lv[:, 0], lv[:, 2])
-        t = tips[i]
-        tp3.set_data_3d([t[0]], [t[1]], [t[2]])
-        tp2.set_data([t[0]], [t[2]])
+            for ln, a in zip(lvs, (0, 1)):
+                ln.set_data(levels[i][:, a], levels[i][:, 2])
+        for ln, a in zip(tps, (0, 1)):
+            ln.set_data([tips[i][a]], [tips[i][2]])
         label.set_text(f"frame {int(frames[i])}   t = {float(times[i]):.2f} s   "
                        f"({j + 1}/{idx.size})")
-        return []
 
-    anim = FuncAnimation(fig, update, frames=idx.size, blit=False)
     tmp = path.with_name(f".{path.name}.tmp.gif")
-    anim.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi)
+    writer = PillowWriter(fps=fps)
+    # the writer directly (one draw per frame; FuncAnimation.save draws each frame twice)
+    with writer.saving(fig, str(tmp), dpi):
+        for j in range(idx.size):
+            update(j)
+            writer.grab_frame()
     tmp.replace(path)
     return path
