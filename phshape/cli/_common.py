@@ -11,7 +11,7 @@ import typer
 
 from phshape.cli import ExitStatus, fail, run_command
 
-TAKES_HELP = ("Take files (Motive CSV or phshape Parquet), folders holding a take.csv, or glob "
+TAKES_HELP = ("Take files (Motive CSV, C3D or phshape Parquet), folders holding a take.csv (or take.c3d), or glob "
               "patterns (quote them).")
 
 ConfigOpt = typer.Option(None, "--config", "-c", help=(

@@ -11,6 +11,7 @@ import typer
 from phshape.cli import run_command
 
 _UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
+_FORMAT_NAMES = {"motive-csv": "Motive CSV", "c3d": "C3D", "parquet": "phshape Parquet"}
 
 
 def _plural(kind: str, n: int) -> str:
@@ -59,7 +60,11 @@ def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
         rot += " (not in the file; Motive's default assumed)"
     rows = [
         ("File", info["file"]),
-        ("Format version", info["format_version"]),
+        ("Format", _FORMAT_NAMES.get(info.get("format", ""), info.get("format", ""))),
+    ]
+    if info["format_version"]:
+        rows.append(("Format version", info["format_version"]))
+    rows += [
         ("Take name", info["take_name"] or "-"),
         ("Frames", f"{info['n_frames']} (first {info['first_frame']}, last {info['last_frame']})"),
         ("Frame gaps", gap_text),
@@ -75,6 +80,11 @@ def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
     ]
     if info["has_timecode"]:
         rows.append(("TimeCode", "yes"))
+    analog = info.get("analog_channels") or 0
+    if analog:
+        rate = info.get("analog_rate")
+        rows.append(("Analog channels", f"{analog}" + (f" at {rate:g} Hz" if rate else "")
+                     + " (not read: phshape uses the markers)"))
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     entities = info["rigid_bodies"] + info["markers"] + info["other_entities"]
@@ -111,10 +121,13 @@ def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
 
 
 def _inspect(path: Path, as_json: bool, length_units: str | None, show_all: bool) -> None:
-    from phshape.io import read_take
+    from phshape.io import detect_format, read_take
 
     cap = read_take(path, length_units=length_units)
     info = cap.describe()
+    info["format"] = detect_format(path)
+    info["analog_channels"] = int(cap.extra.get("analog_channels") or 0)
+    info["analog_rate"] = cap.extra.get("analog_rate")
     if as_json:
         typer.echo(json.dumps(info, indent=2, ensure_ascii=False))
     else:
@@ -124,7 +137,7 @@ def _inspect(path: Path, as_json: bool, length_units: str | None, show_all: bool
 def register(app: typer.Typer) -> None:
     @app.command("inspect")
     def inspect_cmd(
-        take: Annotated[Path, typer.Argument(help="Motive CSV export or phshape Parquet file.")],
+        take: Annotated[Path, typer.Argument(help="Motive CSV export, C3D file or phshape Parquet file.")],
         as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
         length_units: Annotated[str | None, typer.Option(
             "--length-units", help="Unit of the file when it does not say (m, cm, mm).")] = None,
@@ -133,5 +146,5 @@ def register(app: typer.Typer) -> None:
         traceback: Annotated[bool, typer.Option(
             "--traceback", help="Show the full traceback.")] = False,
     ) -> None:
-        """Show what is in a take: version, frames, gaps, rates, units, rigid bodies, markers."""
+        """Show what is in a take: format, version, frames, gaps, rates, units, rigid bodies, markers."""
         run_command(_inspect, take, as_json, length_units, show_all, traceback=traceback)

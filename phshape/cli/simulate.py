@@ -8,112 +8,97 @@ from pathlib import Path
 import typer
 
 from phshape.cli import ExitStatus, fail, run_command
+from phshape.pipeline.simulate import (
+    DEFAULT_FRAMES,
+    MODES,
+    SCENES,
+    TAKE_FORMATS,
+    SimulateOptions,
+    simulate,
+)
+
+
+def simulate_cmd(
+    config: Path = typer.Option(..., "--config", "-c", help="Robot config (configs/cbha.toml format)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; must be empty)."),
+    mode: str = typer.Option("trajectory", "--mode", help=f"Inputs: {' | '.join(MODES)}."),
+    scene: str = typer.Option("arm", "--scene", help=(
+        "arm (one CBHA) | chain (thesis 5.4: two CBHA arms holding a rope; trajectory "
+        "mode, default 100 frames; writes chain.toml for `phshape chain`).")),
+    frames: int | None = typer.Option(None, "--frames", "-n", min=1, help=(
+        "Number of frames (default: " + ", ".join(f"{m} {n}" for m, n in DEFAULT_FRAMES.items())
+        + ").")),
+    mass_g: float = typer.Option(0.0, "--mass-g", min=0.0, help="Tip payload, g."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the inputs (and of the noise unless --noise-seed)."),
+    noise_seed: int | None = typer.Option(None, "--noise-seed", help=(
+        "Seed of the marker noise, occlusions and potentiometer noise (default: --seed). Same "
+        "--seed with different --noise-seed: same inputs, independent noise.")),
+    noise_mm: float = typer.Option(0.3, "--noise-mm", min=0.0,
+                                   help="Marker noise, standard deviation per axis, mm."),
+    occlusion: float = typer.Option(0.0, "--occlusion", min=0.0, max=0.9,
+                                    help="Expected fraction of missing marker samples (gaps of 2-8 frames)."),
+    take_format: str = typer.Option("csv", "--format", help=(
+        "Take file: csv (Motive 1.23 export take.csv) | c3d (take.c3d: markers only, mm, frames "
+        "from 1; config.toml reads the ends as marker clusters).")),
+    sim_config: Path | None = typer.Option(None, "--sim-config",
+                                           help="TOML with a [simulator] table overriding the mechanics (e.g. configs/cbha_sim.toml)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty output folder."),
+    traceback: bool = typer.Option(False, "--traceback", help="Show the full traceback on errors."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary line."),
+) -> None:
+    """Simulate a CBHA take: Motive CSV (or C3D), potentiometer lengths, dense truth and a config.
+
+    Shapes are static equilibria of a two-section Kirchhoff rod (clamped base, payload at the
+    free tip, gravity, tapered stiffness, pressure-driven extension and intrinsic curvature);
+    no curve model is used to make them. Writes take.csv (or take.c3d), lengths.csv,
+    truth.parquet, truth_frames.parquet and config.toml to OUT.
+    """
+    if mode not in MODES:
+        fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}", ExitStatus.USAGE)
+    if scene not in SCENES:
+        fail(f"--scene must be one of {', '.join(SCENES)}, got {scene!r}", ExitStatus.USAGE)
+    if take_format not in TAKE_FORMATS:
+        fail(f"--format must be one of {', '.join(TAKE_FORMATS)}, got {take_format!r}",
+             ExitStatus.USAGE)
+    if scene == "chain":
+        if mode != "trajectory":
+            fail("--scene chain supports --mode trajectory only.", ExitStatus.USAGE)
+        if mass_g:
+            fail("--scene chain has no payload (the rope is the load); drop --mass-g.",
+                 ExitStatus.USAGE)
+        if take_format != "csv":
+            fail("--scene chain writes Motive CSV only (its arms are rigid bodies).",
+                 ExitStatus.USAGE)
+        if noise_seed is not None:
+            fail("--scene chain does not take --noise-seed.", ExitStatus.USAGE)
+    opts = SimulateOptions(config=config, out=out, mode=mode, scene=scene, frames=frames,
+                           mass_g=mass_g, seed=seed, noise_seed=noise_seed, noise_mm=noise_mm,
+                           occlusion=occlusion, sim_config=sim_config, overwrite=overwrite,
+                           take_format=take_format)
+
+    def work():
+        n = frames if frames is not None else DEFAULT_FRAMES[mode]
+        if sys.stderr.isatty() and not quiet and scene == "arm":
+            with typer.progressbar(length=n, label="solving equilibria", file=sys.stderr) as bar:
+                state = {"done": 0}
+
+                def progress(done: int, total: int) -> None:
+                    bar.update(done - state["done"])
+                    state["done"] = done
+
+                return simulate(opts, progress)
+        return simulate(opts)
+
+    res = run_command(work, traceback=traceback)
+    if not quiet:
+        what = (f"mode {mode}, payload {mass_g:g} g" if res.scene == "arm"
+                else "scene chain: two arms and a rope")
+        typer.echo(f"wrote {res.out} ({res.n_frames} frames, {what}"
+                   + (f", {res.n_failed} frames did not converge" if res.n_failed else "") + ")")
+    if res.n_failed:
+        raise typer.Exit(int(ExitStatus.PARTIAL))
 
 
 def register(app: typer.Typer) -> None:
     """Add the ``simulate`` command to ``app``."""
-    from phshape.sim.scenes import DEFAULT_FRAMES, MODES
-
-    defaults = ", ".join(f"{m} {n}" for m, n in DEFAULT_FRAMES.items())
-
-    @app.command("simulate")
-    def simulate(
-        config: Path = typer.Option(..., "--config", "-c", help="Robot config (configs/cbha.toml format)."),
-        out: Path = typer.Option(..., "--out", "-o", help="Output folder (created; must be empty)."),
-        mode: str = typer.Option("trajectory", "--mode", help=f"Inputs: {' | '.join(MODES)}."),
-        scene: str = typer.Option("arm", "--scene", help=(
-            "arm (one CBHA) | chain (thesis 5.4: two CBHA arms holding a rope; trajectory "
-            "mode, default 100 frames; writes chain.toml for `phshape chain`).")),
-        frames: int | None = typer.Option(None, "--frames", "-n", min=1,
-                                          help=f"Number of frames (default: {defaults})."),
-        mass_g: float = typer.Option(0.0, "--mass-g", min=0.0, help="Tip payload, g."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the inputs, noise and occlusions."),
-        noise_mm: float = typer.Option(0.3, "--noise-mm", min=0.0,
-                                       help="Marker noise, standard deviation per axis, mm."),
-        occlusion: float = typer.Option(0.0, "--occlusion", min=0.0, max=0.9,
-                                        help="Expected fraction of missing marker samples (gaps of 2-8 frames)."),
-        sim_config: Path | None = typer.Option(None, "--sim-config",
-                                               help="TOML with a [simulator] table overriding the mechanics (e.g. configs/cbha_sim.toml)."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty output folder."),
-        traceback: bool = typer.Option(False, "--traceback", help="Show the full traceback on errors."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary line."),
-    ) -> None:
-        """Simulate a CBHA take: Motive CSV, potentiometer lengths, dense truth and a config.
-
-        Shapes are static equilibria of a two-section Kirchhoff rod (clamped base, payload at the
-        free tip, gravity, tapered stiffness, pressure-driven extension and intrinsic curvature);
-        no curve model is used to make them. Writes take.csv, lengths.csv, truth.parquet,
-        truth_frames.parquet and config.toml to OUT.
-        """
-        from phshape.errors import InputError
-        from phshape.kinematics.actuation import SimulatorSettings
-        from phshape.sim.output import write_take
-        from phshape.sim.take import simulate_take
-
-        if mode not in MODES:
-            fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}", ExitStatus.USAGE)
-        if scene not in ("arm", "chain"):
-            fail(f"--scene must be arm or chain, got {scene!r}", ExitStatus.USAGE)
-        if scene == "chain":
-            _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion,
-                            sim_config, overwrite, traceback, quiet)
-            return
-
-        def work():
-            settings = SimulatorSettings.from_toml(config, sim_config)
-            if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-                raise InputError(f"{out}: output folder exists and is not empty (use --overwrite)")
-            n = frames if frames is not None else DEFAULT_FRAMES[mode]
-            if sys.stderr.isatty() and not quiet:
-                with typer.progressbar(length=n, label="solving equilibria", file=sys.stderr) as bar:
-                    state = {"done": 0}
-
-                    def progress(done: int, total: int) -> None:
-                        bar.update(done - state["done"])
-                        state["done"] = done
-
-                    take = simulate_take(settings, mode, n, mass_g=mass_g, seed=seed,
-                                         noise_mm=noise_mm, occlusion=occlusion, progress=progress)
-            else:
-                take = simulate_take(settings, mode, n, mass_g=mass_g, seed=seed,
-                                     noise_mm=noise_mm, occlusion=occlusion)
-            write_take(take, out, overwrite=overwrite)
-            return take
-
-        take = run_command(work, traceback=traceback)
-        bad = int((~take.eq.success).sum())
-        if not quiet:
-            typer.echo(f"wrote {out} ({take.n_frames} frames, mode {mode}, payload {mass_g:g} g"
-                       + (f", {bad} frames did not converge" if bad else "") + ")")
-        if bad:
-            raise typer.Exit(int(ExitStatus.PARTIAL))
-
-
-def _simulate_chain(config, out, mode, frames, mass_g, seed, noise_mm, occlusion, sim_config,
-                    overwrite, traceback, quiet=False) -> None:
-    """``phshape simulate --scene chain``: the two-arm-rope closed loop (phshape.sim.chain)."""
-    from phshape.kinematics.actuation import SimulatorSettings
-    from phshape.sim.chain import simulate_chain, write_chain_take
-
-    if mode != "trajectory":
-        fail("--scene chain supports --mode trajectory only.", ExitStatus.USAGE)
-    if mass_g:
-        fail("--scene chain has no payload (the rope is the load); drop --mass-g.", ExitStatus.USAGE)
-
-    def work():
-        from phshape.io.outputs import check_output_dir
-
-        settings = SimulatorSettings.from_toml(config, sim_config)
-        check_output_dir(out, overwrite)
-        take = simulate_chain(settings, frames or 100, seed=seed, noise_mm=noise_mm,
-                              occlusion=occlusion)
-        write_chain_take(take, out, overwrite=overwrite)
-        return take
-
-    take = run_command(work, traceback=traceback)
-    bad = int((~take.success).sum())
-    if not quiet:
-        typer.echo(f"wrote {out} ({take.n_frames} frames, scene chain: two arms and a rope"
-                   + (f", {bad} frames did not converge" if bad else "") + ")")
-    if bad:
-        raise typer.Exit(int(ExitStatus.PARTIAL))
+    app.command("simulate")(simulate_cmd)

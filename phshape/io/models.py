@@ -7,15 +7,12 @@ NaN and infinities are refused both ways (they are not JSON); every read failure
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from phshape.errors import ModelFileError
-from phshape.io.atomic import publish_mode
+from phshape.io.atomic import atomic_write_text
 
 
 def write_json_atomic(path, obj: Any) -> None:
@@ -23,21 +20,8 @@ def write_json_atomic(path, obj: Any) -> None:
 
     NaN/inf are refused (``allow_nan=False``): they are not JSON and would not round-trip.
     """
-    path = Path(path)
     text = json.dumps(obj, indent=1, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    publish_mode(tmp)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text + "\n")
 
 
 def read_json(path) -> Any:

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import CaptureFormatError
-from phshape.io.atomic import publish_mode
+from phshape.io.motive_writer import write_motive_csv  # noqa: F401 - the one writer, re-exported
 from phshape.take.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
 
 log = logging.getLogger(__name__)
@@ -521,63 +521,3 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         data=data, length_units=units, rotation_type=rotation_type, timecode=timecode,
         extra=extra,
     )
-
-
-def write_motive_csv(capture: Capture, path, *, format_version: str | None = None,
-                     float_format: str = "%.6f") -> Path:
-    """Write ``capture`` as a Motive CSV export (for tests, benchmarks and simulated takes).
-
-    The header follows ``format_version`` (default: the capture's own, else 1.23): unlabelled
-    descriptor rows for 1.21/1.22, ``Type``/``Name``/``ID`` labels from 1.23, a ``Parent`` row in
-    1.25, and the ``TimeCode`` column when ``capture.timecode`` is set. NaN is written as an empty
-    cell. The file is written to a temporary sibling and renamed.
-    """
-    import os
-    import tempfile
-
-    import pandas as pd
-
-    path = Path(path)
-    version = format_version or capture.format_version or "1.23"
-    meta = dict(capture.metadata)
-    meta["Format Version"] = version
-    meta = {"Format Version": version, **{k: v for k, v in meta.items() if k != "Format Version"}}
-    line1 = ",".join(f"{k},{v}" for k, v in meta.items())
-    tc = capture.timecode is not None
-    lead = ["", ""] + ([""] if tc else [])
-    labelled = version not in ("1.2", "1.21", "1.22")
-    rows = []
-    specs = [("Type", "type"), ("Name", "name"), ("ID", "id")]
-    if version == "1.25":
-        specs.append(("Parent", "parent"))
-    for label, attr in specs:
-        first = ["", label] + ([""] if tc else []) if labelled else list(lead)
-        rows.append(first + [getattr(k, attr) for k in capture.columns])
-    rows.append(list(lead) + [k.property for k in capture.columns])
-    time_label = "Time (Seconds)" if version not in ("1.2", "1.21") else "Time"
-    rows.append(["Frame", time_label] + (["TimeCode"] if tc else []) + [k.axis for k in capture.columns])
-    buf = io.StringIO()
-    buf.write(line1 + "\n\n")
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerows(rows)
-    cols = {"frame": np.asarray(capture.frame, dtype=np.int64),
-            "time": np.asarray(capture.time, dtype=float)}
-    if tc:
-        cols["timecode"] = np.asarray(capture.timecode, dtype=object)
-    frame = pd.DataFrame(cols)
-    values = pd.DataFrame(np.asarray(capture.data, dtype=float),
-                          columns=[f"c{j}" for j in range(len(capture.columns))])
-    table = pd.concat([frame, values], axis=1)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    publish_mode(tmp)
-    os.close(fd)
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            fh.write(buf.getvalue())
-            table.to_csv(fh, header=False, index=False, na_rep="", float_format=float_format,
-                         lineterminator="\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path

@@ -8,7 +8,6 @@ complete. A non-empty ``DIR`` is refused unless ``overwrite=True``.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import os
 import shutil
@@ -20,7 +19,13 @@ import numpy as np
 import pandas as pd
 
 from phshape.errors import InputError
-from phshape.io.atomic import publish_mode
+from phshape.io.atomic import (  # noqa: F401 - the run-folder API re-exports the file writers
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_text,
+    file_sha256,
+    publish_mode,
+)
 
 
 def check_output_dir(out: Path, overwrite: bool) -> None:
@@ -56,26 +61,6 @@ def atomic_dir(out: Path, overwrite: bool = False) -> Iterator[Path]:
         os.replace(tmp, out)
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    publish_mode(tmp)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
 
@@ -101,9 +86,8 @@ def write_table(columns: Mapping[str, np.ndarray] | pd.DataFrame, parquet: Path 
     df = columns if isinstance(columns, pd.DataFrame) else frame_table(columns)
     if parquet is not None:
         parquet = Path(parquet)
-        tmp = parquet.with_name(f".{parquet.name}.tmp")
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, parquet)
+        with atomic_path(parquet) as tmp:
+            df.to_parquet(tmp, index=False)
     if csv is not None:
         atomic_write_text(Path(csv), df.to_csv(index=False))
     return df
@@ -119,12 +103,3 @@ def read_table(path: Path) -> pd.DataFrame:
     if magic == b"PAR1":
         return pd.read_parquet(path)
     return pd.read_csv(path)
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes (recorded in manifests for provenance)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()

@@ -40,14 +40,12 @@ bit-exact. Writes are atomic (temporary sibling file, then rename).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from phshape.errors import CaptureFormatError
-from phshape.io.atomic import publish_mode
+from phshape.io.atomic import atomic_path
 from phshape.take.capture import MM_PER_UNIT, Capture, ColumnKey
 
 SCHEMA = "phshape.capture"
@@ -117,17 +115,10 @@ def write_take_parquet(capture: Capture, path, *, compression: str = "snappy") -
     table = pa.Table.from_arrays(arrays, names=names).replace_schema_metadata(
         {k.encode(): v.encode("utf-8") for k, v in meta.items()}
     )
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    publish_mode(tmp)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         # Dictionary encoding only for the text column: float columns decode faster plain.
         pq.write_table(table, tmp, compression=None if compression == "none" else compression,
                        use_dictionary=["timecode"] if capture.timecode is not None else False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

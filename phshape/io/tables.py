@@ -1,12 +1,24 @@
-"""Side tables joined to a take on the frame number (potentiometer tube lengths)."""
+"""Side tables joined to a take on the frame number (potentiometer tube lengths).
+
+API
+---
+read_lengths_table(path, frame_column, columns) -> (frame, values)
+write_lengths_csv(path, frame, values, columns, decimals=3)
+    ``frame,<columns>`` with fixed decimals (what ``phshape simulate`` writes as lengths.csv).
+
+pandas is imported when a table is read, not with this module: :mod:`phshape.take.poses` still
+imports it (a pending layering violation), and the learn/take parts must stay free of pandas.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from phshape.errors import CaptureFormatError
+from phshape.io.atomic import atomic_write_text
 
 
 def read_lengths_table(path, frame_column: str, columns) -> tuple[np.ndarray, np.ndarray]:
@@ -25,7 +37,7 @@ def read_lengths_table(path, frame_column: str, columns) -> tuple[np.ndarray, np
     frame : ndarray, shape (n_rows,), int64
     values : ndarray, shape (n_rows, len(columns)), float64; NaN for empty cells.
     """
-    import pandas as pd
+    import pandas as pd  # measured: keeps pandas out of `import phshape.take` (see above)
 
     path = Path(path)
     name = path.name
@@ -68,3 +80,23 @@ def read_lengths_table(path, frame_column: str, columns) -> tuple[np.ndarray, np
     if np.unique(frame).size != frame.size:
         raise CaptureFormatError(f"column {frame_column!r} repeats frame numbers", path=name)
     return frame, np.stack(out[1:], axis=1) if columns else np.empty((frame.size, 0))
+
+
+def write_lengths_csv(path, frame, values, columns: Sequence[str], *, decimals: int = 3) -> Path:
+    """Write ``frame,<columns>`` rows (LF line ends, ``decimals`` fixed decimals), atomically.
+
+    Parameters
+    ----------
+    frame : array_like of int, shape (n_rows,)
+    values : array_like, shape (n_rows, len(columns)); NaN is written as an empty cell.
+    """
+    frame = np.asarray(frame, dtype=np.int64)
+    values = np.asarray(values, dtype=float)
+    if values.shape != (frame.size, len(columns)):
+        raise ValueError(f"`values` must have shape ({frame.size}, {len(columns)}), "
+                         f"got {values.shape}.")
+    cells = np.char.mod(f"%.{decimals}f", np.nan_to_num(values, nan=0.0)).astype(object)
+    cells[np.isnan(values)] = ""
+    rows = ["frame," + ",".join(columns)]
+    rows += [f"{f}," + ",".join(r) for f, r in zip(frame.tolist(), cells, strict=True)]
+    return atomic_write_text(path, "\n".join(rows) + "\n")

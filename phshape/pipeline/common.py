@@ -63,7 +63,7 @@ class TakeData:
 
 
 def resolve_takes(takes: Sequence[str | Path]) -> list[Path]:
-    """Expand globs and folders (a folder means its take.csv / *.csv / *.parquet)."""
+    """Expand globs and folders (a folder means its take.csv / take.c3d / *.csv / *.c3d / *.parquet)."""
     import glob
 
     out: list[Path] = []
@@ -77,12 +77,11 @@ def resolve_takes(takes: Sequence[str | Path]) -> list[Path]:
             continue
         p = Path(s)
         if p.is_dir():
-            cand = [p / "take.csv"] if (p / "take.csv").exists() else sorted(
-                [*p.glob("*.csv"), *p.glob("*.parquet")]
-            )
+            named = [p / f"take.{ext}" for ext in ("csv", "c3d") if (p / f"take.{ext}").exists()]
+            cand = named[:1] or sorted([*p.glob("*.csv"), *p.glob("*.c3d"), *p.glob("*.parquet")])
             cand = [c for c in cand if c.name not in ("lengths.csv",)]
             if not cand:
-                raise InputError(f"{p}: folder has no take (.csv or .parquet).")
+                raise InputError(f"{p}: folder has no take (.csv, .c3d or .parquet).")
             out += cand
         elif p.exists():
             out.append(p)

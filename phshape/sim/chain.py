@@ -48,10 +48,8 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from pathlib import Path
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from scipy.integrate import solve_bvp
@@ -66,7 +64,7 @@ from phshape.sim.take import (
     CHUNK,
     LEVELS,
     TIP_PLATE_MM,
-    _concat,
+    concat_equilibria,
     measure,
     tube_points,
 )
@@ -391,7 +389,7 @@ def _solve_arm(settings, stretch, bstar, stiff, tip_force_base, gravity_base, m0
             settings.rod, stretch[sl], bstar[sl], stiffening=stiff[sl],
             tip_force=tip_force_base[sl], gravity=gravity_base,
             m0_guess=None if m0 is None else m0[sl], step_mm=settings.sample_step_mm))
-    return _concat(parts)
+    return concat_equilibria(parts)
 
 
 def simulate_chain(settings: SimulatorSettings, n_frames: int = 100, *,
@@ -509,9 +507,9 @@ def simulate_chain(settings: SimulatorSettings, n_frames: int = 100, *,
         level_s=level_s, coupling_change_mm=changes)
 
 
-# ---- outputs ---------------------------------------------------------------------------------
+# ---- configs and metadata (text and dicts; the files are written by phshape.pipeline) ---------------------------------------------------------------------------------
 
-def _rope_level_names(scene: ChainSceneSettings) -> list[str]:
+def rope_level_names(scene: ChainSceneSettings) -> list[str]:
     return ["endA"] + [f"r{j + 1}" for j in range(scene.n_rope_levels)] + ["endB"]
 
 
@@ -551,7 +549,7 @@ tangent_scale = "length"       # a hanging rope is longer than its chord
 base = {{ markers = {ring("endA")} }}
 tip = {{ markers = {ring("endB")} }}
 """)
-            for nm in _rope_level_names(take.scene)[1:-1]:
+            for nm in rope_level_names(take.scene)[1:-1]:
                 out.append(f'[[links.levels]]\nname = "{nm}"\nmarkers = {ring(nm)}\n')
             out.append('[[joints]]\nlinks = ["rope", "arm2"]\ncontinuity = "C0"\n'
                        'point = "next"             # the arm\'s tip is the joint point\n')
@@ -581,78 +579,8 @@ tip = {{ rigid_body = "Base2", tangent_axis = "-z" }}
     return "\n".join(out)
 
 
-def _entities(take: SimulatedChain):
-    from phshape.io.motive_writer import (
-        MARKER_COLUMNS,
-        RIGID_BODY_COLUMNS,
-        RIGID_BODY_MARKER_COLUMNS,
-        MotiveEntity,
-    )
-    from phshape.sim.output import _hex_id
-
-    ents = []
-    for name, rb in take.rigid_bodies.items():
-        vals = np.column_stack([rb["quat"], rb["position"] / 1000.0, rb["error"] / 1000.0])
-        ents.append(MotiveEntity("Rigid Body", name, _hex_id(name, 32), RIGID_BODY_COLUMNS, vals))
-    for name, rb in take.rigid_bodies.items():
-        for k in range(rb["markers"].shape[1]):
-            vals = np.column_stack([rb["markers"][:, k] / 1000.0, rb["quality"][:, k]])
-            ents.append(MotiveEntity("Rigid Body Marker", f"{name}:Marker{k + 1}",
-                                     _hex_id(name, 32), RIGID_BODY_MARKER_COLUMNS, vals))
-    for name, pts in take.markers_measured.items():
-        ents.append(MotiveEntity("Marker", name, _hex_id(name, 5), MARKER_COLUMNS, pts / 1000.0))
-    return ents
-
-
-def truth_tables(take: SimulatedChain):
-    """(backbone, frames) pandas DataFrames of the truth (world frame, mm)."""
-    import pandas as pd
-
-    cols: dict[str, list] = {k: [] for k in ("frame", "link", "s", "h", "x", "y", "z")}
-    step = take.scene.arm_truth_step_mm
-    for k, eq in enumerate(take.arms):
-        every = max(1, int(round(step / take.settings.sample_step_mm)))
-        idx = np.unique(np.r_[np.arange(0, eq.s.size, every), eq.s.size - 1])
-        pts = take.arm_world(k, eq.positions[:, idx])
-        s_k = eq.s[idx]
-        _append(cols, take.frame, ARMS[k], s_k, s_k / eq.s[-1], pts)
-    r = take.rope
-    _append(cols, take.frame, "rope", r.s, r.s / r.s[-1], r.positions)
-    backbone = pd.DataFrame({
-        "frame": np.concatenate(cols["frame"]).astype(np.int32),
-        "link": pd.Categorical(np.concatenate(cols["link"]), categories=["arm1", "rope", "arm2"]),
-        **{k: np.concatenate(cols[k]).astype(np.float32) for k in ("s", "h", "x", "y", "z")},
-    })
-    frames: dict = {"frame": take.frame.astype(np.int32),
-                    "time": take.frame / take.settings.frame_rate_hz}
-    for k in range(2):
-        for j in range(take.pressures.shape[2]):
-            frames[f"arm{k + 1}_p{j + 1}"] = take.pressures[:, k, j]
-    for k, eq in enumerate(take.arms):
-        tip = take.arm_world(k, eq.positions[:, -1])
-        for j, ax in enumerate("xyz"):
-            frames[f"arm{k + 1}_tip_{ax}"] = tip[:, j]
-        frames[f"arm{k + 1}_converged"] = eq.success
-    for e, end in enumerate(("A", "B")):
-        for j, ax in enumerate("xyz"):
-            frames[f"rope_force{end}_{ax}_N"] = r.end_forces[:, e, j]
-    frames["rope_converged"] = r.success
-    return backbone, pd.DataFrame(frames)
-
-
-def _append(cols, frame, link, s, h, pts):
-    n, m = pts.shape[:2]
-    cols["frame"].append(np.repeat(frame, m))
-    cols["link"].append(np.full(n * m, link))
-    cols["s"].append(np.tile(s, n))
-    cols["h"].append(np.tile(h, n))
-    for j, ax in enumerate("xyz"):
-        cols[ax].append(pts[..., j].reshape(-1))
-
-
-def _metadata(take: SimulatedChain) -> dict:
-    from dataclasses import asdict
-
+def chain_metadata(take: SimulatedChain) -> dict:
+    """JSON-ready settings and layout of the scene (stored with the truth tables)."""
     return {
         "scene": "chain", "seed": take.seed, "noise_mm": take.noise_mm,
         "occlusion": take.occlusion, "simulator": take.settings.toml_table,
@@ -662,42 +590,12 @@ def _metadata(take: SimulatedChain) -> dict:
                                "translation_mm": t.tolist()} for rot, t in take.placements],
         "arm_level_s_mm": take.level_s.tolist(), "arm_levels": list(LEVELS),
         "rope_level_s_mm": take.rope_level_s.tolist(),
-        "rope_levels": _rope_level_names(take.scene),
+        "rope_levels": rope_level_names(take.scene),
         "coupling_tip_change_mm": take.coupling_change_mm,
         "units": "mm, N, bar; Motive world frame (Y up)",
     }
 
 
-def write_chain_take(take: SimulatedChain, out_dir, *, overwrite: bool = False) -> Path:
-    """Write take.csv (Motive 1.23), truth.parquet, truth_frames.parquet and chain.toml atomically."""
-    import datetime as _dt
-    import json
-
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from phshape.io.motive_writer import atomic_write_text, write_motive_csv
-    from phshape.io.outputs import atomic_dir
-
-    out = Path(out_dir)
-    with atomic_dir(out, overwrite) as tmp:
-        os.chmod(tmp, 0o755)
-        start = _dt.datetime(2026, 12, 13, 17, 0, 0) + _dt.timedelta(minutes=take.seed % 60)
-        write_motive_csv(tmp / "take.csv", take.frame, _entities(take),
-                         frame_rate=take.settings.frame_rate_hz,
-                         take_name="Two CBHA arms and a rope", start_time=start,
-                         length_units="m")
-        backbone, frames = truth_tables(take)
-        meta = json.dumps(_metadata(take)).encode()
-        for df, name in ((backbone, "truth.parquet"), (frames, "truth_frames.parquet")):
-            table = pa.Table.from_pandas(df, preserve_index=False)
-            md = dict(table.schema.metadata or {})
-            md[b"phshape"] = meta
-            pq.write_table(table.replace_schema_metadata(md), tmp / name, compression="zstd")
-        atomic_write_text(tmp / "chain.toml", chain_config_text(take))
-    return out
-
-
-__all__ = ["ChainSceneSettings", "RopeSolution", "SimulatedChain", "arm_placements",
-           "chain_config_text", "simulate_chain", "solve_rope", "truth_tables",
-           "write_chain_take"]
+__all__ = ["ARMS", "ChainSceneSettings", "RopeSolution", "SimulatedChain", "arm_placements",
+           "chain_config_text", "chain_metadata", "rope_level_names", "simulate_chain",
+           "solve_rope"]

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from phshape.geometry.rigid import fit_rigid_body
 from phshape.kinematics.actuation import SimulatorSettings
 from phshape.kinematics.rod_statics import G0, Equilibrium, solve_equilibrium
 from phshape.sim import scenes
@@ -76,6 +77,8 @@ class SimulatedTake:
         where the body is not tracked. World frame.
     lengths_true, lengths_measured : ndarray, shape (n_frames, 6)
         L1, L2, L3 (base to tip) and l1, l2, l3 (base to junction), mm.
+    noise_seed : int or None
+        Seed of the measurement noise and occlusions when it is not ``seed``.
     """
 
     settings: SimulatorSettings
@@ -93,6 +96,7 @@ class SimulatedTake:
     rigid_bodies: dict
     lengths_true: np.ndarray
     lengths_measured: np.ndarray
+    noise_seed: int | None = None
 
     @property
     def n_frames(self) -> int:
@@ -132,7 +136,7 @@ def solve_shapes(settings: SimulatorSettings, pressures, mass_g: float = 0.0,
         parts.append(eq)
         if progress is not None:
             progress(sl.stop, n)
-    return _concat(parts)
+    return concat_equilibria(parts)
 
 
 def _merge(eq: Equilibrium, other: Equilibrium, idx) -> Equilibrium:
@@ -148,7 +152,8 @@ def _merge(eq: Equilibrium, other: Equilibrium, idx) -> Equilibrium:
     return Equilibrium(**out)
 
 
-def _concat(parts) -> Equilibrium:
+def concat_equilibria(parts) -> Equilibrium:
+    """Equilibria of consecutive frame chunks as one (the grid ``s`` is shared)."""
     first = parts[0]
     return Equilibrium(**{
         name: getattr(first, name) if name in ("s", "section_index")
@@ -183,43 +188,6 @@ def occlusion_mask(rng, n_frames: int, n_entities: int, fraction: float,
     return mask
 
 
-def fit_rigid_body(local, measured, visible):
-    """Weighted Kabsch fit of a marker layout to measured points (vectorised over frames).
-
-    Parameters
-    ----------
-    local : ndarray, shape (k, 3)
-        Marker layout in the body frame.
-    measured : ndarray, shape (n_frames, k, 3)
-    visible : ndarray of bool, shape (n_frames, k)
-
-    Returns
-    -------
-    rot : ndarray, shape (n_frames, 3, 3)
-    pos : ndarray, shape (n_frames, 3)
-    tracked : ndarray of bool, shape (n_frames,)
-        At least 3 markers seen (elsewhere rot/pos are NaN).
-    """
-    w = visible.astype(float)
-    tracked = visible.sum(axis=1) >= 3
-    wsum = np.maximum(w.sum(axis=1), 1.0)
-    meas = np.where(visible[..., None], measured, 0.0)
-    cl = np.einsum("fk,kj->fj", w, local) / wsum[:, None]
-    cm = np.einsum("fk,fkj->fj", w, meas) / wsum[:, None]
-    a = local[None] - cl[:, None]
-    b = meas - cm[:, None]
-    h = np.einsum("fk,fki,fkj->fij", w, a, b)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("fji,fkj->fik", vt, u)))
-    dm = np.ones((len(d), 3))
-    dm[:, 2] = d
-    rot = np.einsum("fji,fj,fkj->fik", vt, dm, u)  # V diag(1,1,d) U^T
-    pos = cm - np.einsum("fij,fj->fi", rot, cl)
-    rot[~tracked] = np.nan
-    pos[~tracked] = np.nan
-    return rot, pos, tracked
-
-
 def continuous_quat(q):
     """Flip quaternion signs so consecutive tracked frames are in the same hemisphere."""
     q = q.copy()
@@ -242,6 +210,7 @@ def simulate_take(
     seed: int = 0,
     noise_mm: float = 0.3,
     occlusion: float = 0.0,
+    noise_seed: int | None = None,
     pressures=None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulatedTake:
@@ -249,7 +218,9 @@ def simulate_take(
 
     ``pressures`` (n_frames, 6) in bar overrides ``mode``; otherwise the inputs come from
     :func:`phshape.sim.scenes.make_inputs` with ``seed``. Measurement noise and occlusions use a
-    separate stream seeded from ``seed``, so the same seed gives the same inputs at every mass.
+    separate stream seeded from ``noise_seed`` (default: ``seed``), so the same seed gives the same
+    inputs at every mass, and a different ``noise_seed`` draws an independent noise realisation
+    (marker noise, occlusions, potentiometer noise) for the same inputs.
     """
     if pressures is None:
         if mode not in scenes.MODES:
@@ -270,7 +241,7 @@ def simulate_take(
         raise RuntimeError("level arc lengths are not grid samples")
     tubes = tube_points(settings, eq, idx)  # (n, 5, n_tubes, 3)
 
-    rng = np.random.default_rng([seed, 7919])
+    rng = np.random.default_rng([seed if noise_seed is None else int(noise_seed), 7919])
     to_world = settings.base_rotation
     t_wb = settings.base_position_mm
     r_wb = to_world.as_matrix()
@@ -301,10 +272,11 @@ def simulate_take(
         occlusion=float(occlusion), frame=np.arange(n), pressures=pressures, eq=eq,
         level_s=level_s, markers_true=true_pts, markers_measured=measured, rigid_bodies=rigid,
         lengths_true=lengths_true, lengths_measured=lengths_meas,
+        noise_seed=None if noise_seed is None else int(noise_seed),
     )
 
 
-__all__ = ["G0", "LEVELS", "SimulatedTake", "simulate_take", "solve_shapes"]
+__all__ = ["G0", "LEVELS", "SimulatedTake", "concat_equilibria", "simulate_take", "solve_shapes"]
 
 
 def measure(rng, true_pts: dict, bodies_true: dict, n: int, noise_mm: float, occlusion: float):

@@ -29,9 +29,17 @@ Sections and keys
       ``"Rigid Body Marker"``, model-fitted) and ``offset_mm`` (in the virtual body's frame).
     * ``position_mm = [x, y, z]`` with ``tangent = [..]`` and ``x = [..]``: a fixed pose in world
       coordinates (mm and unit-free direction vectors).
+    * ``cluster = ["m1", "m2", "m3", ...]``: a rigid body fitted (SVD / Kabsch, every frame with at
+      least 3 of them seen) to 3 or more markers, for takes without rigid bodies (C3D). Optional
+      ``cluster_layout_mm = [[x, y, z], ...]``: the markers in the body frame (one per marker);
+      without it the body frame is the world's axes at the first frame where every cluster marker
+      is seen, with the origin at their centroid. ``tangent_axis``, ``x_axis``, ``offset_mm`` and
+      ``marker_type`` as above; the fit's mean marker distance is kept as its error.
 ``[[levels]]`` (optional, ordered base -> tip)
     ``name`` (unique); ``markers = [three tube markers]`` (the centroid is the backbone point,
     with ``marker_type`` as above) or ``rigid_body = "Name"`` (with optional ``offset_mm``);
+    ``cluster = [3+ markers]`` (with optional ``cluster_layout_mm`` and ``offset_mm``, as for
+    an end: the point is the fitted body's origin plus the offset);
     ``role = "junction"`` on the level where sections meet (at most one).
 ``[lengths]`` (optional potentiometer table)
     ``file`` (CSV or Parquet, relative to the config); ``frame_column`` (default ``"frame"``);
@@ -98,7 +106,7 @@ class RobotConfig:
 class BodyConfig:
     """``[base]`` / ``[tip]``: where an end's pose comes from.
 
-    ``source`` is ``"rigid_body"``, ``"markers"`` or ``"fixed"``.
+    ``source`` is ``"rigid_body"``, ``"markers"``, ``"cluster"`` or ``"fixed"``.
     """
 
     end: str
@@ -112,12 +120,16 @@ class BodyConfig:
     position_mm: tuple[float, float, float] | None = None
     tangent: tuple[float, float, float] | None = None
     x: tuple[float, float, float] | None = None
+    cluster: tuple[str, ...] | None = None
+    cluster_layout_mm: tuple[tuple[float, float, float], ...] | None = None
 
     @property
     def label(self) -> str:
         """How the end is named in messages (``rigid body 'Tip'``, ...)."""
         if self.source == "rigid_body":
             return f"rigid body {self.rigid_body!r}"
+        if self.source == "cluster":
+            return f"marker cluster {', '.join(repr(m) for m in self.cluster or ())}"
         if self.source == "markers":
             return f"markers {', '.join(repr(m) for m in self.markers or ())}"
         return "fixed pose"
@@ -133,6 +145,8 @@ class LevelConfig:
     marker_type: str = "Marker"
     offset_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     role: str = ""
+    cluster: tuple[str, ...] | None = None
+    cluster_layout_mm: tuple[tuple[float, float, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -197,8 +211,9 @@ _TAKE_KEYS = ("mass_g",)
 _CAPTURE_KEYS = ("length_units", "up_axis", "rotation_type")
 _ROBOT_KEYS = ("name", "sections", "section_lengths_mm", "tube_radius_mm", "tube_angles_deg")
 _BODY_KEYS = ("rigid_body", "markers", "marker_type", "tangent_axis", "x_axis", "offset_mm",
-              "position_mm", "tangent", "x")
-_LEVEL_KEYS = ("name", "markers", "rigid_body", "marker_type", "offset_mm", "role")
+              "position_mm", "tangent", "x", "cluster", "cluster_layout_mm")
+_LEVEL_KEYS = ("name", "markers", "rigid_body", "marker_type", "offset_mm", "role", "cluster",
+               "cluster_layout_mm")
 _LENGTHS_KEYS = ("file", "frame_column", "total", "section1")
 _REFERENCE_KEYS = ("frame", "frames", "estimate")
 
@@ -240,11 +255,14 @@ class _Ctx:
             raise self.err(where, f"must be positive, got {value!r}")
         return tuple(float(v) for v in value)
 
-    def names(self, value, where: str, n: int | None = None) -> tuple[str, ...]:
+    def names(self, value, where: str, n: int | None = None,
+              at_least: int | None = None) -> tuple[str, ...]:
         if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
             raise self.err(where, f"must be a list of names, got {value!r}")
         if n is not None and len(value) != n:
             raise self.err(where, f"must list {n} names, got {len(value)}")
+        if at_least is not None and len(value) < at_least:
+            raise self.err(where, f"must list at least {at_least} names, got {len(value)}")
         if len(set(value)) != len(value):
             raise self.err(where, f"repeats a name: {value!r}")
         return tuple(value)
@@ -263,15 +281,53 @@ def _axis(ctx: _Ctx, value, where: str) -> str:
     return ctx.string(value, where, AXES)
 
 
+def _cluster(ctx: _Ctx, t: dict, where: str):
+    """(names, layout or None) of a ``cluster`` source."""
+    names = ctx.names(t["cluster"], f"{where} cluster", at_least=3)
+    layout = None
+    if "cluster_layout_mm" in t:
+        rows = t["cluster_layout_mm"]
+        if not isinstance(rows, list) or len(rows) != len(names):
+            raise ctx.err(f"{where} cluster_layout_mm", f"must list one [x, y, z] per cluster "
+                          f"marker ({len(names)}), got {rows!r}")
+        layout = tuple(ctx.numbers(r, f"{where} cluster_layout_mm", 3) for r in rows)
+        centred = np.asarray(layout) - np.mean(layout, axis=0)
+        if np.linalg.matrix_rank(centred, tol=1e-6 * max(np.abs(centred).max(), 1e-300)) < 2:
+            raise ctx.err(f"{where} cluster_layout_mm", "the markers are collinear: a rigid body "
+                          "needs 3 markers not on one line")
+    return names, layout
+
+
+def _axes(ctx: _Ctx, t: dict, end: str) -> tuple[str, str]:
+    tangent_axis = _axis(ctx, t.get("tangent_axis", "+z"), f"[{end}] tangent_axis")
+    x_axis = _axis(ctx, t.get("x_axis", "+x"), f"[{end}] x_axis")
+    if tangent_axis[1] == x_axis[1]:
+        raise ctx.err(f"[{end}]", f"x_axis {x_axis!r} is parallel to tangent_axis "
+                      f"{tangent_axis!r}")
+    return tangent_axis, x_axis
+
+
 def _body(ctx: _Ctx, table, end: str) -> BodyConfig:
     t = ctx.keys(table, _BODY_KEYS, f"[{end}]")
-    sources = [k for k in ("rigid_body", "markers", "position_mm") if k in t]
+    sources = [k for k in ("rigid_body", "markers", "position_mm", "cluster") if k in t]
     if len(sources) != 1:
         raise ctx.err(f"[{end}]", "needs exactly one source: rigid_body = \"Name\", markers = "
-                      "[three markers], or position_mm + tangent + x (a fixed world pose); got "
-                      + (", ".join(sources) or "none"))
+                      "[three markers], cluster = [3 or more markers], or position_mm + tangent "
+                      "+ x (a fixed world pose); got " + (", ".join(sources) or "none"))
     src = sources[0]
     offset = ctx.numbers(t.get("offset_mm", [0.0, 0.0, 0.0]), f"[{end}] offset_mm", 3)
+    if src != "cluster" and "cluster_layout_mm" in t:
+        raise ctx.err(f"[{end}]", "cluster_layout_mm applies to a cluster source only")
+    if src == "cluster":
+        extra = [k for k in ("tangent", "x") if k in t]
+        if extra:
+            raise ctx.err(f"[{end}]", f"{', '.join(extra)} do not apply to a cluster source")
+        names, layout = _cluster(ctx, t, f"[{end}]")
+        tangent_axis, x_axis = _axes(ctx, t, end)
+        return BodyConfig(end, "cluster", cluster=names, cluster_layout_mm=layout,
+                          marker_type=ctx.string(t.get("marker_type", "Marker"),
+                                                 f"[{end}] marker_type", MARKER_TYPES),
+                          tangent_axis=tangent_axis, x_axis=x_axis, offset_mm=offset)
     if src == "rigid_body":
         extra = [k for k in ("marker_type", "tangent", "x") if k in t]
         if extra:
@@ -316,8 +372,11 @@ def _level(ctx: _Ctx, table, i: int) -> LevelConfig:
         raise ctx.err(where, "needs a name")
     name = ctx.string(t["name"], f"{where} name")
     where = f"[[levels]] {name!r}"
-    if ("markers" in t) == ("rigid_body" in t):
-        raise ctx.err(where, "needs exactly one of markers = [three tube markers] or rigid_body")
+    if sum(k in t for k in ("markers", "rigid_body", "cluster")) != 1:
+        raise ctx.err(where, "needs exactly one of markers = [three tube markers], rigid_body or "
+                      "cluster = [3 or more markers]")
+    if "cluster_layout_mm" in t and "cluster" not in t:
+        raise ctx.err(where, "cluster_layout_mm applies to a cluster level only")
     role = t.get("role", "")
     if role != "":
         ctx.string(role, f"{where} role", ("junction",))
@@ -329,8 +388,14 @@ def _level(ctx: _Ctx, table, i: int) -> LevelConfig:
                            marker_type=ctx.string(t.get("marker_type", "Marker"),
                                                   f"{where} marker_type", MARKER_TYPES),
                            role=role)
+    if "cluster" in t:
+        names, layout = _cluster(ctx, t, where)
+        return LevelConfig(name, cluster=names, cluster_layout_mm=layout,
+                           marker_type=ctx.string(t.get("marker_type", "Marker"),
+                                                  f"{where} marker_type", MARKER_TYPES),
+                           offset_mm=offset, role=role)
     if "marker_type" in t:
-        raise ctx.err(where, "marker_type applies to a markers level only")
+        raise ctx.err(where, "marker_type applies to a markers or cluster level only")
     return LevelConfig(name, rigid_body=ctx.string(t["rigid_body"], f"{where} rigid_body"),
                        offset_mm=offset, role=role)
 
@@ -429,9 +494,9 @@ def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
             raise ctx.err("[reference] estimate", f"must list 'base' and/or 'tip', got {est!r}")
         for e in est:
             body = base if e == "base" else tip
-            if body.source != "rigid_body":
+            if body.source not in ("rigid_body", "cluster"):
                 raise ctx.err("[reference] estimate", f"{e!r}: offsets are estimated for a "
-                              f"rigid_body source only ([{e}] uses {body.source})")
+                              f"cluster or a rigid_body source only ([{e}] uses {body.source})")
         reference = ReferenceConfig(first, last, tuple(dict.fromkeys(est)))
 
     t = ctx.keys(data.get("take", {}), _TAKE_KEYS, "[take]")

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from phshape.errors import ConfigError
+from phshape.errors import ConfigError, InputError
+from phshape.geometry.rigid import RigidFit, fit_cluster, layout_from_frames
 from phshape.take.capture import Capture
 from phshape.take.config import BodyConfig, Config, axis_vector
 
@@ -61,6 +62,10 @@ class Poses:
         Backbone offsets used for rigid-body ends (configured or estimated from [reference]).
     reference_residual_mm : float or None
         RMS distance of the reference frames' backbone points from the base tangent line.
+    fit_error_mm : dict of str -> ndarray, shape (n_frames,)
+        For ends and levels read from a marker cluster (``"base"``, ``"tip"`` or the level
+        name): the rigid fit's mean marker distance per frame, mm (Motive's Mean Marker Error);
+        NaN where the cluster is not tracked.
     """
 
     frame: np.ndarray
@@ -84,6 +89,7 @@ class Poses:
     time_recomputed: bool = False
     up_axis: str = "y"
     source: str = ""
+    fit_error_mm: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -153,15 +159,49 @@ class _End:
     marker_offset: np.ndarray | None = None
     rotation: np.ndarray | None = None
     body_position: np.ndarray | None = None
+    fit_error: np.ndarray | None = None
 
 
 def _marker_points(cap: Capture, names, marker_type: str) -> np.ndarray:
     return np.stack([cap.position(marker_type, m) for m in names], axis=0)   # (3, n, 3)
 
 
+def cluster_fit(cap: Capture, names, marker_type: str, layout=None, where: str = "") -> RigidFit:
+    """Rigid-body fit of a marker cluster (see ``cluster`` in :mod:`phshape.take.config`).
+
+    Raises
+    ------
+    InputError
+        If ``layout`` is None and no frame has every cluster marker (no layout to fit).
+    """
+    measured = np.stack([cap.position(marker_type, m) for m in names], axis=1)   # (n, k, 3)
+    if layout is None:
+        try:
+            layout = layout_from_frames(measured)
+        except ValueError:
+            raise InputError(f"{cap.source}: {where}: no frame has every marker of the cluster "
+                             "tracked, so its layout is unknown; give cluster_layout_mm") from None
+    return fit_cluster(layout, measured)
+
+
+def _cluster_end(cap: Capture, body: BodyConfig, why: np.ndarray) -> _End:
+    fit = cluster_fit(cap, body.cluster, body.marker_type, body.cluster_layout_mm,
+                      f"[{body.end}] cluster")
+    rot, p = fit.rotation, fit.position
+    point = p + rot @ np.asarray(body.offset_mm, float)
+    tangent = _unit(rot @ axis_vector(body.tangent_axis))
+    x = _orthogonal_x(tangent, rot @ axis_vector(body.x_axis))
+    missing = ~fit.tracked
+    why[missing] = f"{body.end} marker cluster has fewer than 3 markers tracked"
+    return _End(point, tangent, x, missing, why, rotation=rot, body_position=p,
+                fit_error=fit.mean_error)
+
+
 def _end_pose(cap: Capture, body: BodyConfig) -> _End:
     n = cap.n_frames
     why = np.full(n, "", dtype=object)
+    if body.source == "cluster":
+        return _cluster_end(cap, body, why)
     if body.source == "fixed":
         point = np.broadcast_to(np.asarray(body.position_mm, float), (n, 3)).copy()
         tangent = np.broadcast_to(_unit(np.asarray(body.tangent, float)), (n, 3)).copy()
@@ -226,6 +266,10 @@ def _orient_marker_normals(base: _End, tip: _End, level_points: list[np.ndarray]
 
 
 def _level_points(cap: Capture, level) -> np.ndarray:
+    if getattr(level, "cluster", None) is not None:
+        fit = cluster_fit(cap, level.cluster, level.marker_type, level.cluster_layout_mm,
+                          f"level {level.name!r} cluster")
+        return fit.position + fit.rotation @ np.asarray(level.offset_mm, float)
     if level.markers is not None:
         return _marker_points(cap, level.markers, level.marker_type).mean(axis=0)
     p = cap.position("Rigid Body", level.rigid_body)
@@ -368,7 +412,7 @@ def compute_poses(cap: Capture, cfg: Config) -> Poses:
         log.info("offsets from %d reference frames: %s (residual %.3f mm)", used,
                  {k: np.round(v, 3).tolist() for k, v in est.items()}, residual)
     for name, body in (("base", base_cfg), ("tip", tip_cfg)):
-        if body.source == "rigid_body":
+        if body.source in ("rigid_body", "cluster"):
             offsets[name] = np.asarray(body.offset_mm, float)
 
     base = _end_pose(cap, base_cfg)
@@ -438,6 +482,16 @@ def compute_poses(cap: Capture, cfg: Config) -> Poses:
             log.warning("%s: %d frames have no row in the lengths table %s", cap.source,
                         int(np.count_nonzero(~hit)), spec.file.name)
 
+    fit_error = {name: end.fit_error for name, end in (("base", base), ("tip", tip))
+                 if end.fit_error is not None}
+    for level in cfg.levels:
+        if getattr(level, "cluster", None) is not None:
+            fit_error[level.name] = cluster_fit(cap, level.cluster, level.marker_type,
+                                                level.cluster_layout_mm).mean_error
+    for name, err in fit_error.items():
+        if np.isfinite(err).any():
+            log.info("%s: %s marker-cluster fit: mean marker error %.3f mm (max %.3f)",
+                     cap.source, name, float(np.nanmean(err)), float(np.nanmax(err)))
     time, recomputed = frame_time(cap)
     poses = Poses(
         frame=np.asarray(cap.frame, dtype=np.int64).copy(), time=time,
@@ -447,7 +501,7 @@ def compute_poses(cap: Capture, cfg: Config) -> Poses:
         level_missing=level_missing, valid=valid, reason=reason, world_to_base=w2b,
         lengths_total=lengths_total, lengths_section1=lengths_s1, offsets_mm=offsets,
         reference_residual_mm=residual, time_recomputed=recomputed,
-        up_axis=cfg.capture.up_axis, source=cap.source,
+        up_axis=cfg.capture.up_axis, source=cap.source, fit_error_mm=fit_error,
     )
     if poses.n_invalid:
         log.warning("%s: %d of %d frames have no base/tip pose: %s", cap.source,

@@ -89,6 +89,7 @@ def test_convert_writes_lossless_parquet(tmp_path):
     j_csv = json.loads(runner.invoke(app, ["inspect", str(CMU), "--json"]).stdout)
     j_pq = json.loads(runner.invoke(app, ["inspect", str(out), "--json"]).stdout)
     j_csv.pop("file"), j_pq.pop("file")
+    assert (j_csv.pop("format"), j_pq.pop("format")) == ("motive-csv", "parquet")
     assert j_csv == j_pq
 
 

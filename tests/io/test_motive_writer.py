@@ -11,6 +11,7 @@ from phshape.io.motive_writer import (
     RIGID_BODY_COLUMNS,
     RIGID_BODY_MARKER_COLUMNS,
     MotiveEntity,
+    motive_capture,
     write_motive_csv,
 )
 
@@ -32,7 +33,8 @@ def small_take(tmp_path, n=5):
                      RIGID_BODY_MARKER_COLUMNS, rbm),
         MotiveEntity("Marker", "Tip:Marker1", "CCF60", MARKER_COLUMNS, mk),
     ]
-    path = write_motive_csv(tmp_path / "take.csv", np.arange(10, 10 + n), ents, take_name="T 1")
+    path = write_motive_csv(motive_capture(np.arange(10, 10 + n), ents, take_name="T 1"),
+                            tmp_path / "take.csv", line_end="\r\n")
     return path, ents
 
 
@@ -102,8 +104,8 @@ def test_layout_matches_a_real_export_apart_from_version_differences(tmp_path):
 def test_bad_shapes_and_cells_are_rejected(tmp_path):
     bad = MotiveEntity("Marker", "M", "1", MARKER_COLUMNS, np.zeros((4, 3)))
     with pytest.raises(ValueError, match="shape"):
-        write_motive_csv(tmp_path / "a.csv", np.arange(5), [bad])
+        write_motive_csv(motive_capture(np.arange(5), [bad]), tmp_path / "a.csv")
     comma = MotiveEntity("Marker", "M,1", "1", MARKER_COLUMNS, np.zeros((5, 3)))
     with pytest.raises(ValueError, match="comma"):
-        write_motive_csv(tmp_path / "a.csv", np.arange(5), [comma])
+        write_motive_csv(motive_capture(np.arange(5), [comma]), tmp_path / "a.csv")
     assert list(tmp_path.iterdir()) == []  # nothing half-written

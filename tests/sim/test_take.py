@@ -13,10 +13,13 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 from phshape.errors import ConfigError, InputError
+from phshape.geometry.rigid import fit_rigid_body
+from phshape.io import read_take
 from phshape.kinematics.actuation import SimulatorSettings
+from phshape.pipeline.simulate import write_simulated_take as write_take
 from phshape.sim import scenes
-from phshape.sim.output import write_take
-from phshape.sim.take import fit_rigid_body, occlusion_mask, simulate_take, solve_shapes
+from phshape.sim.take import occlusion_mask, simulate_take, solve_shapes
+from phshape.take.config import load_config
 
 ROOT = Path(__file__).resolve().parents[2]
 CBHA = ROOT / "configs" / "cbha.toml"
@@ -224,12 +227,9 @@ def test_written_config_has_the_reference_structure(noisy_take):
     assert ours["lengths"] == {"file": "lengths.csv", "total": ["L1", "L2", "L3"],
                                "section1": ["l1", "l2", "l3"]}
     assert ours["take"] == {"mass_g": 0.0}
-    try:
-        from phshape.take.config import load_config
-    except ImportError:  # the team's config loader is not there yet
-        return
     cfg = load_config(out / "config.toml")
-    assert cfg is not None
+    assert cfg.base.source == cfg.tip.source == "rigid_body"
+    assert cfg.junction_level == "junction" and cfg.level_names == ("mid1", "junction", "mid2")
 
 
 def test_output_folder_is_refused_when_not_empty(noisy_take, tmp_path):
@@ -244,12 +244,7 @@ def test_output_folder_is_refused_when_not_empty(noisy_take, tmp_path):
 
 
 def test_read_back_with_the_phshape_reader(noisy_take):
-    """The team's reader recovers the truth (skips only until phshape.io.read_take exists)."""
-    import phshape.io
-
-    read_take = getattr(phshape.io, "read_take", None)
-    if read_take is None:
-        pytest.skip("phshape.io.read_take does not exist yet")
+    """The phshape reader recovers the truth from the written take."""
     take, out = noisy_take
     cap = read_take(out / "take.csv")
     cap = cap.with_length_units("m") if cap.length_units is None else cap
