@@ -18,17 +18,25 @@ Other columns (``s``, ``section``, ...) are allowed and ignored. Within a frame 
 ordered by ``h``; frames may have different numbers of samples; frames of the take without truth
 are simply not measured. Reading refuses missing columns and non-finite values with the file,
 row and column named.
+
+The simulator writes its truth tables with :func:`write_parquet_with_metadata` (the simulator's
+settings as JSON under the Parquet schema key ``phshape``); :func:`read_parquet_metadata` reads
+that JSON back.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from phshape.errors import InputError
+from phshape.io.atomic import atomic_path
 
 TRUTH_COLUMNS = ("frame", "h", "x", "y", "z")
 TRUTH_FILE = "truth.parquet"
@@ -107,3 +115,21 @@ def read_truth(path: Path) -> TruthBackbones:
     hh[row, idx] = h
     pts[row, idx] = xyz
     return TruthBackbones(path=path, frames=frames, h=hh, points=pts)
+
+
+def write_parquet_with_metadata(df: pd.DataFrame, path, metadata: dict, *,
+                                compression: str = "zstd") -> Path:
+    """Write ``df`` as Parquet with ``metadata`` (JSON) under the schema key ``phshape``."""
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    md = dict(table.schema.metadata or {})
+    md[b"phshape"] = json.dumps(metadata).encode()
+    with atomic_path(path) as tmp:
+        pq.write_table(table.replace_schema_metadata(md), tmp, compression=compression)
+    return Path(path)
+
+
+def read_parquet_metadata(path) -> dict:
+    """The ``phshape`` JSON metadata of a Parquet file (``{}`` when it has none)."""
+    md = pq.read_schema(path).metadata or {}
+    raw = md.get(b"phshape")
+    return json.loads(raw) if raw else {}
