@@ -1,48 +1,88 @@
-"""Options and helpers shared by the capture-based commands."""
+"""Options and helpers shared by the commands: each shared option is declared once, here.
+
+Choice lists come from the registries through :mod:`phshape.pipeline.curve` (never retyped).
+Every command's help ends with :func:`epilog`: one runnable example and the exit codes.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import typer
 
 from phshape.cli import ExitStatus, fail, run_command
+from phshape.pipeline.common import CurveOptions, guard_output
+from phshape.pipeline.curve import ENERGIES, SELECTIONS, TANGENT_SCALES
+
+EXIT_CODES = ("Exit codes: 0 done; 1 internal error; 2 usage; 3 bad input, nothing written (also "
+              "what the operating system refused); 4 partial: some takes failed (manifest.json "
+              "failed_takes); 130 interrupted.")
+
+
+def epilog(example: str) -> str:
+    """The end of every command's help: one runnable example (kept on one line) and exit codes."""
+    return f"\b\nExample:\n  {example}\n\n{EXIT_CODES}"
+
+
+def _or_list(values: Sequence[str]) -> str:
+    values = list(values)
+    return ", ".join(values[:-1]) + " or " + values[-1] if len(values) > 1 else values[0]
+
 
 TAKES_HELP = ("Take files (Motive CSV or phshape Parquet), folders holding a take.csv, or glob "
-              "patterns (quote them).")
+              "patterns matching either (quote them; ** recurses).")
+TakesArg = typer.Argument(..., help=TAKES_HELP, metavar="TAKE...", show_default=False)
 
-ConfigOpt = typer.Option(None, "--config", "-c", help=(
+ConfigOpt = typer.Option(None, "--config", "-c", metavar="FILE", help=(
     "Robot/take config (TOML, see configs/cbha.toml). Default: the config.toml beside each take."),
     exists=True, dir_okay=False)
-OutOpt = typer.Option(..., "--out", "-o", help="Output folder (refused if not empty, unless --overwrite).")
-JobsOpt = typer.Option(1, "--jobs", "-j", min=1, help="Worker processes (one take per process).")
-OverwriteOpt = typer.Option(False, "--overwrite", help="Replace a non-empty output folder.")
+OutOpt = typer.Option(..., "--out", "-o", metavar="DIR", help=(
+    "Output folder. Refused when it is an input or holds one, and when not empty unless "
+    "--overwrite and phshape wrote it."))
+JobsOpt = typer.Option(1, "--jobs", "-j", min=1, metavar="N",
+                       help="Worker processes (one take per process).")
+OverwriteOpt = typer.Option(False, "--overwrite", help=(
+    "Replace the output folder of an earlier phshape run (never a folder phshape did not write)."))
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary on stdout.")
-TracebackOpt = typer.Option(False, "--traceback", help="Show the Python traceback on errors.")
-TangentOpt = typer.Option("chord", "--tangent-scale", help=(
-    "Tangent magnitudes: chord (|Pf-Ps|), length (potentiometer mean, else the config's nominal "
-    "length) or raw (as given, unit)."))
-SelectionOpt = typer.Option(None, "--selection", help=(
-    "quintic-ph free angles: min-energy (default; global minimum of the energy), cc (Farouki et al. "
-    "2008 closed form) or zero (all angles zero in standard form)."))
-EnergyOpt = typer.Option("bending", "--energy", help=(
-    "Energy minimised by min-energy: bending (∫κ² ds) or total (∫(κ²+τ²) ds, thesis eq. 3.109)."))
-SamplesOpt = typer.Option(50, "--samples", min=2, help="Backbone samples per frame in the outputs.")
+TracebackOpt = typer.Option(False, "--traceback", help=(
+    "Show the Python traceback of any error instead of the one-line message."))
+StrictOpt = typer.Option(False, "--strict", help=(
+    "Treat warnings (cut export, frame gaps, library warnings) as errors: exit 3."))
+TangentOpt = typer.Option("chord", "--tangent-scale", metavar="NAME", help=(
+    f"Tangent magnitudes, {_or_list(TANGENT_SCALES)}: chord is |Pf-Ps|, length the "
+    "potentiometer mean (else the config's nominal length), raw the tangents as given."))
+SelectionOpt = typer.Option(None, "--selection", metavar="NAME", help=(
+    f"quintic-ph free angles, {_or_list(SELECTIONS)}: min-energy is the global minimum of the "
+    "energy (default), cc the Farouki et al. 2008 closed form, zero all angles zero in standard "
+    "form."))
+EnergyOpt = typer.Option("bending", "--energy", metavar="NAME", help=(
+    f"Energy minimised by min-energy, {_or_list(ENERGIES)}: bending is the integral of "
+    "curvature squared, total adds torsion squared (thesis eq. 3.109)."))
+SamplesOpt = typer.Option(50, "--samples", min=2, metavar="N",
+                          help="Backbone samples per frame in the outputs.")
 
 
 @contextlib.contextmanager
 def progress_bar(quiet: bool, label: str) -> Iterator:
-    """A rich progress bar on a terminal; a no-op callback otherwise."""
+    """Progress with an ETA per stage: a rich bar on a terminal, a no-op callback otherwise."""
     if quiet or not sys.stderr.isatty():
         yield lambda stage, done, total: None
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     with Progress(TextColumn(f"[bold]{label}[/] {{task.description}}"), BarColumn(),
-                  MofNCompleteColumn(), TimeElapsedColumn(), transient=True) as prog:
+                  MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
+                  TimeRemainingColumn(), transient=True) as prog:
         tasks: dict = {}
 
         def update(stage: str, done: int, total: int) -> None:
@@ -53,19 +93,24 @@ def progress_bar(quiet: bool, label: str) -> Iterator:
         yield update
 
 
-def check_choice(value: str | None, name: str, valid: list[str]) -> None:
+def check_choice(value: str | None, name: str, valid: Sequence[str]) -> None:
     if value is not None and value not in valid:
         fail(f"{name}: {value!r} is not one of {', '.join(valid)}.", ExitStatus.BAD_INPUT)
 
 
 def curve_options(selection, energy, tangent_scale, samples, min_length=None, max_length=None):
-    from phshape.pipeline.common import CurveOptions
-
-    check_choice(selection, "--selection", ["min-energy", "cc", "zero"])
-    check_choice(energy, "--energy", ["bending", "total"])
-    check_choice(tangent_scale, "--tangent-scale", ["chord", "length", "raw"])
+    check_choice(selection, "--selection", SELECTIONS)
+    check_choice(energy, "--energy", ENERGIES)
+    check_choice(tangent_scale, "--tangent-scale", TANGENT_SCALES)
     return CurveOptions(selection=selection, energy=energy, tangent_scale=tangent_scale,
                         samples=samples, min_length=min_length, max_length=max_length)
+
+
+def guard_out(out: Path, takes, config=None, files=(), *, overwrite: bool,
+              traceback: bool = False) -> None:
+    """Before anything is written: refuse an --out that is (or holds) an input, or is not ours."""
+    run_command(guard_output, out, takes, config, list(files), overwrite, traceback=traceback,
+                quiet=True)
 
 
 def load_calibration(path: Path | None):

@@ -14,19 +14,23 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SelectionOpt,
+    StrictOpt,
     TangentOpt,
     TracebackOpt,
     check_choice,
     curve_options,
+    epilog,
+    guard_out,
     progress_bar,
     report_paths,
 )
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("calibrate")
+    @app.command("calibrate", epilog=epilog(
+        "phshape calibrate data/cbha_workspace --holdout data/cbha_trajectory --out results/calibration"))
     def calibrate(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP + " Used for training."),
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP + " Used for training."),
         config: Path = ConfigOpt,
         out: Path = typer.Option(..., "--out", "-o", help="Model folder: calibration.json, report, figures."),
         method: str = typer.Option("thesis", "--method", help=(
@@ -46,6 +50,7 @@ def register(app: typer.Typer) -> None:
         tangent_scale: str = TangentOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Fit the junction-point calibration of the quintic PH shape (thesis section 3.8).
@@ -59,8 +64,9 @@ def register(app: typer.Typer) -> None:
 
         check_choice(method, "--method", ["thesis", "least-squares"])
         opts = curve_options(selection, energy, tangent_scale, 50)
+        guard_out(out, [*takes, *holdout], config, overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "calibrate") as prog:
             res = run_command(run, takes, config, out, method=method, holdout=holdout,
                               hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
-                              overwrite=overwrite, progress=prog, traceback=traceback)
+                              overwrite=overwrite, progress=prog, traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)

@@ -13,8 +13,11 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SamplesOpt,
+    StrictOpt,
     TracebackOpt,
     check_choice,
+    epilog,
+    guard_out,
     progress_bar,
     report_paths,
 )
@@ -23,7 +26,8 @@ from phshape.cli._common import (
 def register(app: typer.Typer) -> None:
     """Add the ``chain`` command to ``app``."""
 
-    @app.command("chain")
+    @app.command("chain", epilog=epilog(
+        "phshape chain data/two_arm_rope --config data/two_arm_rope/chain.toml --out results/chain"))
     def chain(
         take: str = typer.Argument(..., help="Take file (Motive CSV or phshape Parquet) or a "
                                              "folder holding a take.csv."),
@@ -39,6 +43,7 @@ def register(app: typer.Typer) -> None:
         samples: int = SamplesOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Reconstruct a chain of soft links, one quintic PH curve per link (C1 or C0 joints).
@@ -54,7 +59,8 @@ def register(app: typer.Typer) -> None:
         check_choice(energy, "--energy", ["bending", "total"])
         opts = ChainOptions(tangent_scale=tangent_scale, selection=selection, energy=energy,
                             samples=samples)
+        guard_out(out, [take], None, [config], overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "chain") as prog:
             res = run_command(run, take, config, out, opts, overwrite=overwrite, progress=prog,
-                              traceback=traceback)
+                              traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)

@@ -17,9 +17,12 @@ from phshape.cli._common import (
     QuietOpt,
     SamplesOpt,
     SelectionOpt,
+    StrictOpt,
     TangentOpt,
     TracebackOpt,
     curve_options,
+    epilog,
+    guard_out,
     load_calibration,
     progress_bar,
     report_paths,
@@ -27,9 +30,10 @@ from phshape.cli._common import (
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("compare-curves")
+    @app.command("compare-curves", epilog=epilog(
+        "phshape compare-curves data/cbha_trajectory --out results/compare"))
     def compare_curves(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP),
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
         config: Path = ConfigOpt,
         curves: str = typer.Option(None, "--curves", help=(
             "Comma-separated curves to compare (default: hermite,bezier,cubic-ph,quintic-ph,arc; "
@@ -44,6 +48,7 @@ def register(app: typer.Typer) -> None:
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Compare curve families by the distance of the tracked levels to each curve.
@@ -56,8 +61,9 @@ def register(app: typer.Typer) -> None:
 
         opts = curve_options(selection, energy, tangent_scale, samples)
         cal = load_calibration(calibration)
+        guard_out(out, takes, config, [calibration], overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "compare-curves") as prog:
             res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
                               overwrite=overwrite, calibration=cal, progress=prog,
-                              traceback=traceback)
+                              traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)

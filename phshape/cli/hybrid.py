@@ -12,16 +12,20 @@ from phshape.cli._common import (
     ConfigOpt,
     OverwriteOpt,
     QuietOpt,
+    StrictOpt,
     TracebackOpt,
+    epilog,
+    guard_out,
     progress_bar,
     report_paths,
 )
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("train-hybrid")
+    @app.command("train-hybrid", epilog=epilog(
+        "phshape train-hybrid data/cbha_workspace --out results/hybrid"))
     def train_hybrid(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP + (
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP + (
             " Simulated takes (truth.parquet and truth_frames.parquet beside them), e.g. "
             "data/cbha_workspace.")),
         config: Path = ConfigOpt,
@@ -35,6 +39,7 @@ def register(app: typer.Typer) -> None:
         max_epochs: int = typer.Option(300, "--max-epochs", min=1, help="Levenberg-Marquardt epoch limit."),
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Train the hybrid model of Lakhal 2016 (thesis §2.4.3) on simulated takes.
@@ -55,8 +60,9 @@ def register(app: typer.Typer) -> None:
         if len(mods) != 2 or min(mods) < 1:
             fail(f"--modules: expected two positive counts 'M1,M2', got {modules!r}.",
                  ExitStatus.BAD_INPUT)
+        guard_out(out, takes, config, overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "train-hybrid") as prog:
             res = run_command(run, takes, config, out, modules=mods, hidden=(hidden,), seed=seed,
                               max_epochs=max_epochs, overwrite=overwrite, progress=prog,
-                              traceback=traceback)
+                              traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)

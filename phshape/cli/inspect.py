@@ -9,6 +9,8 @@ from typing import Annotated
 import typer
 
 from phshape.cli import run_command
+from phshape.cli._common import StrictOpt, TracebackOpt, epilog
+from phshape.pipeline.inspect import inspect_take
 
 _UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
 
@@ -57,11 +59,15 @@ def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
         rot += " Euler, degrees, intrinsic"
     if info["rotation_type_assumed"]:
         rot += " (not in the file; Motive's default assumed)"
+    expected = info.get("expected_frames")
+    frames = f"{info['n_frames']} (first {info['first_frame']}, last {info['last_frame']})"
+    if expected is not None and expected != info["n_frames"]:
+        frames += f"; the header says {expected} exported"
     rows = [
         ("File", info["file"]),
         ("Format version", info["format_version"]),
         ("Take name", info["take_name"] or "-"),
-        ("Frames", f"{info['n_frames']} (first {info['first_frame']}, last {info['last_frame']})"),
+        ("Frames", frames),
         ("Frame gaps", gap_text),
     ]
     if info["duplicate_frames"]:
@@ -75,6 +81,15 @@ def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
     ]
     if info["has_timecode"]:
         rows.append(("TimeCode", "yes"))
+    reach = info.get("reach")
+    if reach:
+        verdict = "plausible" if reach["plausible"] else (
+            f"NOT plausible (outside a factor {reach['allowed_factor']:g}): check the units")
+        rows.append(("Base to tip", f"median {reach['median_base_tip_mm']:.1f} mm over "
+                     f"{reach['frames_with_pose']} frames; configured arm "
+                     f"{reach['configured_length_mm']:.1f} mm; {verdict}"))
+    for w in info.get("warnings", []):
+        rows.append(("Warning", w))
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     entities = info["rigid_bodies"] + info["markers"] + info["other_entities"]
@@ -110,28 +125,37 @@ def format_report(info: dict, *, show_unlabeled: bool = False) -> str:
     return "\n".join(lines)
 
 
-def _inspect(path: Path, as_json: bool, length_units: str | None, show_all: bool) -> None:
-    from phshape.io import read_take
-
-    cap = read_take(path, length_units=length_units)
-    info = cap.describe()
+def _inspect(path: Path, as_json: bool, length_units: str | None, show_all: bool,
+             config: Path | None) -> None:
+    info = inspect_take(path, length_units, config)
     if as_json:
         typer.echo(json.dumps(info, indent=2, ensure_ascii=False))
     else:
         typer.echo(format_report(info, show_unlabeled=show_all))
 
 
+def inspect_cmd(
+    take: Annotated[Path, typer.Argument(help="Motive CSV export or phshape Parquet file.",
+                                         metavar="TAKE")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    length_units: Annotated[str | None, typer.Option(
+        "--length-units", metavar="UNIT",
+        help="Unit of the file when it does not say (m, cm, mm).")] = None,
+    config: Annotated[Path | None, typer.Option(
+        "--config", "-c", metavar="FILE", exists=True, dir_okay=False,
+        help="Read the take as the commands do with this config and print the median "
+             "base-to-tip distance against the configured arm length.")] = None,
+    show_all: Annotated[bool, typer.Option(
+        "--all", help="List every unlabeled marker too.")] = False,
+    strict: bool = StrictOpt,
+    traceback: bool = TracebackOpt,
+) -> None:
+    """Show what is in a take: version, frames, gaps, rates, units, rigid bodies, markers."""
+    run_command(_inspect, take, as_json, length_units, show_all, config, traceback=traceback,
+                strict=strict, quiet=as_json)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("inspect")
-    def inspect_cmd(
-        take: Annotated[Path, typer.Argument(help="Motive CSV export or phshape Parquet file.")],
-        as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-        length_units: Annotated[str | None, typer.Option(
-            "--length-units", help="Unit of the file when it does not say (m, cm, mm).")] = None,
-        show_all: Annotated[bool, typer.Option(
-            "--all", help="List every unlabeled marker too.")] = False,
-        traceback: Annotated[bool, typer.Option(
-            "--traceback", help="Show the full traceback.")] = False,
-    ) -> None:
-        """Show what is in a take: version, frames, gaps, rates, units, rigid bodies, markers."""
-        run_command(_inspect, take, as_json, length_units, show_all, traceback=traceback)
+    app.command("inspect", epilog=epilog(
+        "phshape inspect data/cbha_trajectory/take.csv --config data/cbha_trajectory/config.toml"
+    ))(inspect_cmd)

@@ -16,13 +16,17 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SelectionOpt,
+    StrictOpt,
     TangentOpt,
     TracebackOpt,
     check_choice,
     curve_options,
+    epilog,
+    guard_out,
     progress_bar,
     report_paths,
 )
+from phshape.pipeline.common import FK_METHODS, IK_METHODS
 
 LengthsOpt = typer.Option(None, "--lengths", exists=True, dir_okay=False, help=(
     "Potentiometer table (CSV/Parquet: frame, L1..L3, l1..l3 in mm) instead of the config's "
@@ -37,11 +41,10 @@ RodSolverOpt = typer.Option(30, "--rod-max-iter", min=1, help=(
 
 
 def register(app: typer.Typer) -> None:
-    from phshape.kinematics import FK_METHODS, IK_METHODS
-
-    @app.command("ik")
+    @app.command("ik", epilog=epilog(
+        "phshape ik data/cbha_trajectory --methods ph,pcc-nr --out results/ik"))
     def ik(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP),
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
         config: Path = ConfigOpt,
         lengths: Path = LengthsOpt,
         methods: str = typer.Option("ph,pcc-nr", "--methods", help=(
@@ -70,6 +73,7 @@ def register(app: typer.Typer) -> None:
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Inverse kinematics: tube lengths from each frame's tip pose, against the potentiometers.
@@ -87,15 +91,17 @@ def register(app: typer.Typer) -> None:
         pcc = {"use_tangent": pcc_tangent, "warm_start": pcc_start}
         rod = {"target": rod_target, "warm_start": rod_start, "max_iter": rod_max_iter,
                "use_junction": rod_junction}
+        guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "ik") as prog:
             res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                               lengths_file=lengths, pcc_options=pcc, rod_options=rod,
-                              hybrid_model=hybrid_model, progress=prog, traceback=traceback)
+                              hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)
 
-    @app.command("fk")
+    @app.command("fk", epilog=epilog(
+        "phshape fk data/cbha_trajectory --methods ph,arc --out results/fk"))
     def fk(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP),
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
         config: Path = ConfigOpt,
         lengths: Path = LengthsOpt,
         methods: str = typer.Option("ph,arc", "--methods", help=(
@@ -109,6 +115,7 @@ def register(app: typer.Typer) -> None:
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Forward kinematics: tip positions from the measured tube lengths, against the tracked tip.
@@ -121,8 +128,9 @@ def register(app: typer.Typer) -> None:
         from phshape.pipeline.kinematics import fk as run
 
         opts = curve_options(selection, energy, tangent_scale, 50)
+        guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "fk") as prog:
             res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                               lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
-                              hybrid_model=hybrid_model, progress=prog, traceback=traceback)
+                              hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)

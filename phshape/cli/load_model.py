@@ -13,7 +13,10 @@ from phshape.cli._common import (
     OutOpt,
     OverwriteOpt,
     QuietOpt,
+    StrictOpt,
     TracebackOpt,
+    epilog,
+    guard_out,
     progress_bar,
     report_paths,
 )
@@ -32,9 +35,10 @@ def _numbers(text: str | None, name: str, kind=float) -> tuple | None:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("load-model")
+    @app.command("load-model", epilog=epilog(
+        "phshape load-model 'data/cbha_loaded/mass_*g' --out results/load_model"))
     def load_model(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP + " One take per payload mass, "
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP + " One take per payload mass, "
                                           "all recordings of the same inputs; one at 0 g."),
         config: Path = ConfigOpt,
         out: Path = OutOpt,
@@ -57,6 +61,7 @@ def register(app: typer.Typer) -> None:
                                      help="Independent initial weights; the best validation MSE wins."),
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Fit the loaded-manipulation model of thesis section 4.3 (eq. 4.7, Fig. 4.10).
@@ -81,7 +86,8 @@ def register(app: typer.Typer) -> None:
         opts = LoadModelOptions(hidden=hid, seed=seed, holdout_masses=tuple(holdout_mass or ()),
                                 masses=_numbers(masses, "--masses"), max_epochs=max_epochs,
                                 n_init=restarts)
+        guard_out(out, takes, config, overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "load-model") as prog:
             res = run_command(train_load_model, takes, config, out, opts, overwrite=overwrite,
-                              progress=prog, traceback=traceback)
+                              progress=prog, traceback=traceback, strict=strict)
         report_paths(out, quiet, res.headline)

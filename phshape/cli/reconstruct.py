@@ -17,23 +17,26 @@ from phshape.cli._common import (
     QuietOpt,
     SamplesOpt,
     SelectionOpt,
+    StrictOpt,
     TangentOpt,
     TracebackOpt,
     curve_options,
+    epilog,
+    guard_out,
     load_calibration,
     progress_bar,
     report_paths,
 )
+from phshape.pipeline.curve import FAMILIES
 
 
 def register(app: typer.Typer) -> None:
-    from phshape.curves import CURVE_FAMILIES
+    families = ", ".join(FAMILIES)
 
-    families = ", ".join(CURVE_FAMILIES)
-
-    @app.command("reconstruct")
+    @app.command("reconstruct", epilog=epilog(
+        "phshape reconstruct data/cbha_trajectory --curve quintic-ph --out results/shapes"))
     def reconstruct(
-        takes: list[str] = typer.Argument(..., help=TAKES_HELP),
+        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
         config: Path = ConfigOpt,
         curve: str = typer.Option("quintic-ph", "--curve", help=f"Curve family: {families}."),
         out: Path = OutOpt,
@@ -65,6 +68,7 @@ def register(app: typer.Typer) -> None:
         jobs: int = JobsOpt,
         overwrite: bool = OverwriteOpt,
         quiet: bool = QuietOpt,
+        strict: bool = StrictOpt,
         traceback: bool = TracebackOpt,
     ) -> None:
         """Reconstruct the backbone of every frame of one or more takes with one curve family.
@@ -96,10 +100,11 @@ def register(app: typer.Typer) -> None:
         if load_model is not None:
             from phshape.pipeline.load_model import LoadOptions, ensure_model_path, read_load_model
 
-            model_path = run_command(ensure_model_path, load_model, traceback=traceback)
-            load = LoadOptions(model=run_command(read_load_model, model_path, traceback=traceback),
+            model_path = run_command(ensure_model_path, load_model, traceback=traceback, strict=strict)
+            load = LoadOptions(model=run_command(read_load_model, model_path, traceback=traceback, strict=strict),
                                model_path=model_path, mass_g=mass_g, compare_take=compare_take)
         # --- end load model -------------------------------------------------------------------
+        guard_out(out, takes, config, [calibration, load_model, compare_take], overwrite=overwrite, traceback=traceback)
         with progress_bar(quiet, "reconstruct") as prog:
             res = run_command(run, takes, config, family, opts, out, jobs=jobs,
                               overwrite=overwrite, calibration=cal, progress=prog,

@@ -19,6 +19,7 @@ is the generic polynomial Bezier curve (family ``"bezier<k>"``).
 
 from __future__ import annotations
 
+from phshape.curves._hermite import TANGENT_SCALES
 from phshape.curves.arc import ArcCurve
 from phshape.curves.base import STRAIGHT_TOL, BezierCurve, ClosestPoint, CurveBase
 from phshape.curves.cubic_ph import CubicPHCurve
@@ -54,6 +55,7 @@ def get_family(name: str):
 __all__ = [
     "CURVE_FAMILIES",
     "STRAIGHT_TOL",
+    "TANGENT_SCALES",
     "ArcCurve",
     "BezierCurve",
     "ClosestPoint",

@@ -50,7 +50,41 @@ _REEXPORT = (
 
 
 def _name(path) -> str:
-    return Path(path).name
+    """The path as the user gave it (never a bare basename: several takes are often take.csv)."""
+    return str(path)
+
+
+def _header_int(meta: dict[str, str], key: str) -> int | None:
+    text = meta.get(key, "").strip()
+    try:
+        value = int(float(text))
+    except ValueError:
+        return None
+    return value if value >= 0 else None
+
+
+def export_warnings(capture: Capture) -> tuple[int | None, list[str]]:
+    """The header's exported frame count and what does not add up about the rows read.
+
+    Motive writes ``Total Exported Frames`` in line 1; fewer rows means a cut (or truncated)
+    export, more means a file edited by hand. Frame-number gaps mean dropped rows. Returns
+    ``(expected_frames or None, warnings)``, each warning one line naming the file.
+    """
+    src = capture.source
+    expected = _header_int(capture.metadata, "Total Exported Frames")
+    out: list[str] = []
+    n = int(capture.n_frames)
+    if expected is not None and expected != n:
+        what = "cut or truncated export?" if n < expected else "rows added after export?"
+        out.append(f"{src}: the header says {expected} exported frames but {n} rows were read "
+                   f"({what})")
+    gaps = capture.frame_gaps()
+    if gaps:
+        missing = sum(int(b - a - 1) for a, b in gaps)
+        shown = ", ".join(f"{a}->{b}" for a, b in gaps[:3]) + (" ..." if len(gaps) > 3 else "")
+        out.append(f"{src}: {len(gaps)} frame-number gap{'s' if len(gaps) != 1 else ''} "
+                   f"({missing} frames missing: {shown})")
+    return expected, out
 
 
 def _split(text: str) -> list[str]:
@@ -516,11 +550,13 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         "length_units_source": source,
         "file_length_units": file_units,
     }
-    return Capture(
+    cap = Capture(
         source=str(path), metadata=meta, frame=frame, time=time, columns=tuple(head.columns),
         data=data, length_units=units, rotation_type=rotation_type, timecode=timecode,
         extra=extra,
     )
+    extra["expected_frames"], extra["warnings"] = export_warnings(cap)
+    return cap
 
 
 def write_motive_csv(capture: Capture, path, *, format_version: str | None = None,

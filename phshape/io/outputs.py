@@ -2,7 +2,8 @@
 
 A run writes into a temporary sibling folder (``.DIR.tmp-XXXX``) and renames it to ``DIR`` only
 when everything succeeded, so an interrupted run never leaves a half-written report that looks
-complete. A non-empty ``DIR`` is refused unless ``overwrite=True``.
+complete. A non-empty ``DIR`` is refused unless ``overwrite=True`` and phshape wrote it (its
+``manifest.json`` says so); a ``DIR`` that is or holds one of the run's inputs is always refused.
 """
 
 from __future__ import annotations
@@ -22,38 +23,103 @@ import pandas as pd
 from phshape.errors import InputError
 from phshape.io.atomic import publish_mode
 
+#: The file that marks a folder as written by phshape (``--overwrite`` replaces only those).
+MANIFEST = "manifest.json"
+
+
+def written_by_phshape(folder: Path) -> bool:
+    """True when ``folder/manifest.json`` is a phshape manifest (JSON with ``phshape_version``)."""
+    try:
+        data = json.loads((Path(folder) / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "phshape_version" in data
+
+
+def _listing(folder: Path, limit: int = 4) -> str:
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in folder.iterdir())
+    more = f", ... ({len(names)} entries)" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
+def _is_within(inner: Path, outer: Path) -> bool:
+    return inner == outer or outer in inner.parents
+
+
+def check_not_input(out: Path, inputs) -> None:
+    """Refuse an output folder that is an input or holds one (at any depth)."""
+    ro = Path(os.path.abspath(out)).resolve()
+    for p in inputs:
+        if p is None:
+            continue
+        rp = Path(os.path.abspath(p)).resolve()
+        if rp == ro:
+            raise InputError(f"--out {out}: is the input {p}; choose another output folder.")
+        if ro in rp.parents:
+            raise InputError(f"--out {out}: holds the input {p}; phshape never replaces its "
+                             "inputs, choose another output folder.")
+
 
 def check_output_dir(out: Path, overwrite: bool) -> None:
-    """Refuse a non-empty output folder unless ``overwrite``; refuse a file in its place."""
+    """Refuse a file in place of ``out``, the current folder, and a non-empty folder.
+
+    ``overwrite`` allows replacing a non-empty folder only when phshape wrote it (its
+    ``manifest.json`` says so); anything else is refused with what is in it.
+    """
     out = Path(out)
+    ab = Path(os.path.abspath(out))
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder.")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        raise InputError(
-            f"--out {out}: folder is not empty; pass --overwrite to replace it."
-        )
+    if _is_within(Path.cwd().resolve(), ab.resolve() if ab.exists() else ab):
+        raise InputError(f"--out {out}: is the current folder (or holds it); name a new folder, "
+                         "e.g. --out results.")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise InputError(f"--out {out}: folder is not empty ({_listing(out)}); pass --overwrite "
+                         "to replace an earlier phshape run, or choose another folder.")
+    if not written_by_phshape(out):
+        raise InputError(f"--out {out}: holds files phshape did not write ({_listing(out)}; no "
+                         "phshape manifest.json); refusing to replace it even with --overwrite.")
 
 
 @contextlib.contextmanager
-def atomic_dir(out: Path, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a temporary folder that replaces ``out`` on success and is removed on failure."""
+def atomic_dir(out: Path, overwrite: bool = False, inputs=()) -> Iterator[Path]:
+    """Yield a temporary folder that replaces ``out`` on success and is removed on failure.
+
+    ``inputs``: paths the run reads; ``out`` may be none of them nor a folder holding one. No
+    ``.tmp-*`` or ``.old-*`` folder survives any exit (success, error, Ctrl-C).
+    """
     out = Path(out)
+    check_not_input(out, inputs)
     check_output_dir(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    publish_mode(tmp, is_dir=True)
+    parent = Path(os.path.abspath(out)).parent
+    parent.mkdir(parents=True, exist_ok=True)
+    name = Path(os.path.abspath(out)).name
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.tmp-", dir=parent))
     try:
+        publish_mode(tmp, is_dir=True)
         yield tmp
-    except BaseException:
+        _publish(tmp, Path(os.path.abspath(out)))
+    finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+
+
+def _publish(tmp: Path, out: Path) -> None:
+    """Move ``tmp`` to ``out``, replacing an existing ``out`` (checked before) in two renames."""
+    if not out.exists():
+        os.replace(tmp, out)
+        return
+    trash = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+    try:
         os.replace(out, trash / out.name)
-        os.replace(tmp, out)
+        try:
+            os.replace(tmp, out)
+        except BaseException:
+            os.replace(trash / out.name, out)  # put the old run back
+            raise
+    finally:
         shutil.rmtree(trash, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -101,9 +167,17 @@ def write_table(columns: Mapping[str, np.ndarray] | pd.DataFrame, parquet: Path 
     df = columns if isinstance(columns, pd.DataFrame) else frame_table(columns)
     if parquet is not None:
         parquet = Path(parquet)
-        tmp = parquet.with_name(f".{parquet.name}.tmp")
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, parquet)
+        parquet.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{parquet.name}.", dir=parquet.parent)
+        os.close(fd)
+        try:
+            publish_mode(tmp)
+            df.to_parquet(tmp, index=False)
+            os.replace(tmp, parquet)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
     if csv is not None:
         atomic_write_text(Path(csv), df.to_csv(index=False))
     return df

@@ -10,8 +10,21 @@ from __future__ import annotations
 import base64
 import html
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+
+#: Returns the run's warning lines for the report being rendered (set by phshape.pipeline.common).
+_notes_provider: list[Callable[[], list[str]]] = []
+
+
+def set_notes_provider(provider: Callable[[], list[str]]) -> None:
+    """Install the function whose lines every report shows under "Warnings" (after the headline)."""
+    _notes_provider[:] = [provider]
+
+
+def _notes() -> list[str]:
+    return list(_notes_provider[0]()) if _notes_provider else []
 
 
 def fmt(value, digits: int = 3) -> str:
@@ -69,9 +82,18 @@ class Report:
         self.blocks.append(_Block("code", text))
 
     # ---- rendering ------------------------------------------------------------------
+    def _rendered_blocks(self) -> list:
+        """The blocks, with the run's warnings (if any) after the first paragraph (the headline)."""
+        notes = _notes()
+        if not notes:
+            return list(self.blocks)
+        extra = [_Block("heading", (2, "Warnings")), _Block("bullets", notes)]
+        first = next((i for i, b in enumerate(self.blocks) if b.kind == "paragraph"), -1)
+        return self.blocks[:first + 1] + extra + self.blocks[first + 1:]
+
     def to_markdown(self) -> str:
         out = [f"# {self.title}", ""]
-        for b in self.blocks:
+        for b in self._rendered_blocks():
             if b.kind == "heading":
                 level, text = b.payload
                 out += [f"{'#' * level} {text}", ""]
@@ -97,7 +119,7 @@ class Report:
     def to_html(self) -> str:
         esc = html.escape
         body = [f"<h1>{esc(self.title)}</h1>"]
-        for b in self.blocks:
+        for b in self._rendered_blocks():
             if b.kind == "heading":
                 level, text = b.payload
                 body.append(f"<h{level}>{esc(text)}</h{level}>")

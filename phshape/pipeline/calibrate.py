@@ -26,6 +26,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     take_names,
 )
 
@@ -171,7 +172,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               opts: CurveOptions | None = None, overwrite: bool = False,
               progress: Progress = no_progress) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``."""
-    from phshape.io.outputs import atomic_dir, write_json
+    from phshape.io.outputs import write_json
     from phshape.learn.calibration import fit_calibration, sha256_file
 
     if method not in METHODS:
@@ -207,7 +208,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         training_takes=hashes, hidden=(hidden,), seed=seed)
     progress("fit", 1, 1)
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         cal.to_json(tmp / "calibration.json")
         applied = AppliedCalibration(tmp / "calibration.json", cal)
         evals = []

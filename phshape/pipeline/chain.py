@@ -21,7 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.pipeline.common import Progress, RunResult, make_manifest, no_progress, resolve_takes
+from phshape.pipeline.common import (
+    Progress,
+    RunResult,
+    make_manifest,
+    no_progress,
+    read_capture,
+    resolve_takes,
+    run_folder,
+)
 from phshape.take.chain import (
     ChainConfig,
     LinkEnds,
@@ -71,16 +79,16 @@ def measure_chain(capture, cfg: ChainConfig) -> ChainData:
     normal toward its first tracked level (else its tip), its tip normal from its last tracked level
     (else its base), as the single-arm poses do.
     """
-    from phshape.take.poses import _end_pose, _level_points, frame_time, prepare_capture
+    from phshape.take.poses import end_pose, frame_time, level_points, prepare_capture
 
     cap = prepare_capture(capture, cfg)
     n = cap.n_frames
     ends, levels = [], []
     raw = []
     for link in cfg.links:
-        b = _end_pose(cap, link.base) if link.base is not None else None
-        t = _end_pose(cap, link.tip) if link.tip is not None else None
-        lv = [_level_points(cap, level) for level in link.levels]
+        b = end_pose(cap, link.base) if link.base is not None else None
+        t = end_pose(cap, link.tip) if link.tip is not None else None
+        lv = [level_points(cap, level) for level in link.levels]
         raw.append((b, t, lv))
         levels.append(np.stack(lv, axis=1) if lv else np.zeros((n, 0, 3)))
 
@@ -143,14 +151,12 @@ def link_tangent_scales(cfg: ChainConfig, opts: ChainOptions) -> list[str]:
 def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
                progress: Progress = no_progress) -> dict:
     """Reconstruct one chain take into ``out`` (an existing folder); returns its summary."""
-    from phshape.io import read_take
     from phshape.io.outputs import write_json, write_table
     from phshape.plot import chain as pchain
     from phshape.take.metrics import level_distances
 
     t0 = time.perf_counter()
-    units = cfg.capture.length_units
-    capture = read_take(path, length_units=None if units in (None, "auto") else units)
+    capture = read_capture(path, cfg)
     data = measure_chain(capture, cfg)
     n = data.frame.size
     t_read = time.perf_counter() - t0
@@ -310,7 +316,6 @@ def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
           overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
     """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder."""
     from phshape.curves.quintic_ph import ENERGIES, SELECTIONS
-    from phshape.io.outputs import atomic_dir
 
     if opts.selection not in SELECTIONS:
         raise InputError(f"--selection must be one of {', '.join(SELECTIONS)}, got "
@@ -324,7 +329,7 @@ def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
     cfg = _chain_config_for(config, path)
     link_tangent_scales(cfg, opts)
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         res = chain_take(path, cfg, opts, tmp, progress)
     per = ", ".join(f"{r['link']} {r['mean_mm']:.2f} mm" for r in res["summary"])
     return RunResult(out=out, takes=[res], counts={"total": res["total"], "ok": res["ok"]},

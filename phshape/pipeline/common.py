@@ -7,24 +7,52 @@ reconstructed is recorded with its reason and the rest of the batch goes on.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import dataclasses
+import glob
+import inspect
+import json
 import logging
 import os
 import platform
+import shutil
 import time
+import warnings
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from phshape.errors import InputError
+from phshape.curves import get_family
+from phshape.errors import InputError, PhshapeError
+from phshape.io import read_take
+from phshape.io.motive import export_warnings
+from phshape.io.outputs import (
+    MANIFEST,
+    atomic_dir,
+    check_not_input,
+    check_output_dir,
+    file_sha256,
+    write_json,
+)
+from phshape.io.report import set_notes_provider
+from phshape.io.tables import read_lengths_table
+from phshape.kinematics import FK_METHODS, IK_METHODS
+from phshape.take import metrics
+from phshape.take.config import load_config
+from phshape.take.poses import LengthsRows, compute_poses
 from phshape.version import __version__
 
 log = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int], None]
+
+#: The IK and FK method registries (re-exported for the CLI's choice lists).
+KINEMATICS_REGISTRIES = {"ik": IK_METHODS, "fk": FK_METHODS}
 
 #: Families compared by default by ``compare-curves`` (the thesis's four plus the classical arc).
 DEFAULT_COMPARE = ("hermite", "bezier", "cubic-ph", "quintic-ph", "arc")
@@ -62,32 +90,65 @@ class TakeData:
     cfg: object = None                    # the config the poses were computed with
 
 
-def resolve_takes(takes: Sequence[str | Path]) -> list[Path]:
-    """Expand globs and folders (a folder means its take.csv / *.csv / *.parquet)."""
-    import glob
+#: File names in a take folder that are never the take itself.
+_NOT_TAKES = ("lengths.csv", "truth.parquet", "truth_frames.parquet", "summary.csv",
+              "summary_levels.csv", "errors.csv", "errors.parquet")
+_TAKE_SUFFIXES = (".csv", ".parquet")
 
+
+def _folder_takes(folder: Path) -> list[Path]:
+    """The take(s) a folder holds: its take.csv / take.parquet, else its other CSV/Parquet files."""
+    for nm in ("take.csv", "take.parquet"):
+        if (folder / nm).is_file():
+            return [folder / nm]
+    return sorted(c for c in folder.iterdir() if c.is_file() and c.suffix.lower() in
+                  _TAKE_SUFFIXES and c.name not in _NOT_TAKES and not c.name.startswith("."))
+
+
+def resolve_takes(takes: Sequence[str | Path]) -> list[Path]:
+    """The one resolver of takes for every command.
+
+    Each item is a take file, a folder holding a take (its ``take.csv``), or a glob pattern
+    (quoted, so the shell leaves it alone; ``**`` recurses) matching files or folders. Paths
+    keep the spelling the user gave (a glob's matches are relative when the pattern was).
+    Duplicates are dropped; nothing given, a pattern matching no take or a missing path is an
+    :class:`InputError`.
+    """
     out: list[Path] = []
+    seen: set[Path] = set()
+
+    def add(paths: list[Path]) -> None:
+        for q in paths:
+            key = Path(os.path.abspath(q))
+            if key not in seen:
+                seen.add(key)
+                out.append(q)
+
     for t in takes:
         s = str(t)
-        if any(ch in s for ch in "*?["):
-            matches = sorted(glob.glob(s))
-            if not matches:
-                raise InputError(f"{s}: the pattern matches no file.")
-            out += [Path(m) for m in matches]
+        if glob.has_magic(s):
+            found: list[Path] = []
+            for m in sorted(glob.glob(s, recursive=True)):
+                mp = Path(m)
+                if mp.is_dir():
+                    found += _folder_takes(mp)
+                elif mp.suffix.lower() in _TAKE_SUFFIXES and mp.name not in _NOT_TAKES:
+                    found.append(mp)
+            if not found:
+                raise InputError(f"{s}: the pattern matches no take (a .csv/.parquet file or a "
+                                 "folder holding take.csv).")
+            add(found)
             continue
         p = Path(s)
         if p.is_dir():
-            cand = [p / "take.csv"] if (p / "take.csv").exists() else sorted(
-                [*p.glob("*.csv"), *p.glob("*.parquet")]
-            )
-            cand = [c for c in cand if c.name not in ("lengths.csv",)]
+            cand = _folder_takes(p)
             if not cand:
-                raise InputError(f"{p}: folder has no take (.csv or .parquet).")
-            out += cand
+                raise InputError(f"{p}: folder has no take (take.csv, or a .csv/.parquet file).")
+            add(cand)
         elif p.exists():
-            out.append(p)
+            add([p])
         else:
-            raise InputError(f"{p}: no such file.")
+            raise InputError(f"{p}: no such file or folder.")
     if not out:
         raise InputError("no take given.")
     return out
@@ -111,26 +172,119 @@ def take_names(paths: Sequence[Path]) -> list[str]:
     return out
 
 
+def config_path_for(config: str | Path | None, take: Path) -> Path | None:
+    """The config a take is read with: the one given, else the take folder's config.toml."""
+    if config is not None:
+        return Path(config)
+    local = Path(take).parent / "config.toml"
+    return local if local.exists() else None
+
+
 def load_config_for(config: str | Path | None, take: Path):
     """The config given, or the take folder's config.toml (what ``phshape simulate`` writes)."""
-    from phshape.take.config import load_config
+    path = config_path_for(config, take)
+    if path is None:
+        raise InputError(f"{take}: no --config given and no config.toml beside the take.")
+    return load_config(path)
 
-    if config is not None:
-        return load_config(Path(config))
-    local = take.parent / "config.toml"
-    if local.exists():
-        return load_config(local)
-    raise InputError(f"{take}: no --config given and no config.toml beside the take.")
+
+#: The median base-to-tip distance must lie in [L / PLAUSIBLE_FACTOR, L * PLAUSIBLE_FACTOR],
+#: L = sum(section_lengths_mm). A unit mistake is a factor 10 (cm/mm) or 1000 (m/mm); a real arm's
+#: chord is at most about L plus the end offsets and above L/4 unless it curls past 300 degrees.
+PLAUSIBLE_FACTOR = 4.0
+
+_UNIT_WORDS = {"m": "Meters", "cm": "Centimeters", "mm": "Millimeters"}
+
+
+def read_capture(path: Path, cfg):
+    """Read a take in the unit the file and the config agree on.
+
+    The config's ``[capture] length_units`` supplies a unit the file does not state; when the
+    file states another one it is an error naming both, unless ``force_length_units = true``.
+    The header's frame counts and frame-number gaps become warnings (:func:`note_warning`).
+    """
+    units = cfg.capture.length_units
+    want = None if units in (None, "auto") else units
+    capture = read_take(path, length_units=want)
+    extra = getattr(capture, "extra", None) or {}
+    file_units = extra.get("file_length_units")
+    if file_units is None and want is None:
+        file_units = capture.length_units
+    if want is not None and file_units is not None and file_units != want:
+        if not cfg.capture.force_length_units:
+            raise InputError(
+                f"{path}: the file says Length Units {_UNIT_WORDS.get(file_units, file_units)} "
+                f"({file_units}) but the config {getattr(cfg, 'path', '') or ''} says "
+                f"length_units = \"{want}\"; fix one of them, or set [capture] "
+                "force_length_units = true to use the config's unit.")
+        note_warning(f"{path}: the file says {file_units}; using the config's {want} "
+                     "(force_length_units = true)")
+    expected, found = (extra.get("expected_frames"), extra.get("warnings"))
+    if found is None:
+        expected, found = export_warnings(capture)
+    for w in found:
+        note_warning(w)
+    return capture
+
+
+def read_lengths(cfg) -> LengthsRows | None:
+    """The config's potentiometer lengths table as arrays (None without ``[lengths]``)."""
+    spec = getattr(cfg, "lengths", None)
+    if spec is None:
+        return None
+    cols = list(spec.total) + list(spec.section1 or ())
+    frame, values = read_lengths_table(spec.file, spec.frame_column, cols)
+    return LengthsRows(frame, values, 3 if spec.section1 else 0, str(spec.file))
+
+
+@dataclass(frozen=True)
+class ReachCheck:
+    """Median base-to-tip distance of a take against the configured arm length."""
+
+    median_mm: float          # NaN without a frame with a pose
+    configured_mm: float      # sum(section_lengths_mm)
+    units: str | None         # the unit the positions were read in
+    n_frames: int             # frames with a pose
+
+    @property
+    def ratio(self) -> float:
+        return self.median_mm / self.configured_mm if self.configured_mm > 0 else float("nan")
+
+    @property
+    def plausible(self) -> bool:
+        r = self.ratio
+        return not np.isfinite(r) or 1 / PLAUSIBLE_FACTOR <= r <= PLAUSIBLE_FACTOR
+
+
+def reach_check(poses, cfg, units: str | None) -> ReachCheck:
+    valid = np.asarray(poses.valid, bool)
+    d = np.linalg.norm(np.asarray(poses.tip)[valid] - np.asarray(poses.base)[valid], axis=1)
+    d = d[np.isfinite(d)]
+    med = float(np.median(d)) if d.size else float("nan")
+    return ReachCheck(med, float(np.sum(cfg.robot.section_lengths_mm)), units, int(d.size))
+
+
+def check_reach(path: Path, rc: ReachCheck) -> None:
+    """Exit-3 error when the take's scale does not fit the robot (a unit mistake, usually)."""
+    if rc.plausible:
+        return
+    r = rc.ratio
+    fix = ("positions look about 1000x too large: the file is probably in mm while it (or the "
+           "config) says m" if r > 100 else
+           "positions look about 1000x too small: the file is probably in m while the config "
+           "says mm" if r < 0.01 else
+           "check [capture] length_units (cm vs mm?) and [robot] section_lengths_mm")
+    raise InputError(
+        f"{path}: median base-to-tip distance {rc.median_mm:.4g} mm, but the configured arm is "
+        f"{rc.configured_mm:.4g} mm long (sum of section_lengths_mm; allowed factor "
+        f"{PLAUSIBLE_FACTOR:g}); positions read in {rc.units or 'unknown units'}: {fix}.")
 
 
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
-    """Read a take and compute its poses in the base frame."""
-    from phshape.io import read_take
-    from phshape.take.poses import compute_poses
-
-    units = cfg.capture.length_units
-    capture = read_take(path, length_units=None if units in (None, "auto") else units)
-    poses = compute_poses(capture, cfg)
+    """Read a take, compute its poses in the base frame and check their scale against the robot."""
+    capture = read_capture(path, cfg)
+    poses = compute_poses(capture, cfg, read_lengths(cfg))
+    check_reach(path, reach_check(poses, cfg, capture.length_units))
     names = list(poses.level_names)
     n = len(poses.frame)
     lv = (np.stack([poses.levels[k] for k in names], axis=1) if names
@@ -194,8 +348,6 @@ def tangent_length(take: TakeData, cfg, opts: CurveOptions) -> np.ndarray | None
 def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
                  calibration=None) -> FrameCurves:
     """Build ``family`` on every frame with a pose; others get status ``no-pose``."""
-    from phshape.curves import get_family
-
     p = take.poses
     n = len(p.frame)
     valid = np.asarray(p.valid, dtype=bool)
@@ -239,19 +391,15 @@ def sample_backbones(fc: FrameCurves, n: int, samples: int) -> tuple[np.ndarray,
 
 
 def level_distances(fc: FrameCurves, take: TakeData) -> np.ndarray:
-    from phshape.take.metrics import level_distances
-
     n, m = take.level_points.shape[:2]
     d = np.full((n, m), np.nan)
     if fc.curve is not None and fc.index.size and m:
-        d[fc.index] = level_distances(fc.curve, take.level_points[fc.index])
+        d[fc.index] = metrics.level_distances(fc.curve, take.level_points[fc.index])
     return d
 
 
 def make_manifest(command: str, cfg, inputs: list[Path], counts: dict, timings: dict,
               options: dict) -> dict:
-    from phshape.io.outputs import file_sha256
-
     return {
         "phshape_version": __version__,
         "command": command,
@@ -262,12 +410,11 @@ def make_manifest(command: str, cfg, inputs: list[Path], counts: dict, timings: 
         "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs],
         "frames": counts,
         "timings_s": timings,
+        "warnings": current_warnings(),
     }
 
 
 def config_dict(cfg) -> dict:
-    import dataclasses
-
     def conv(v):
         if dataclasses.is_dataclass(v):
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
@@ -305,22 +452,261 @@ class RunResult:
     warnings: list = field(default_factory=list)
 
 
-def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -> list:
-    """Run ``worker(*args)`` for every take, in processes when ``n_jobs > 1``."""
-    import inspect
+# ---------------------------------------------------------------------------------------------
+# The run log: warnings and failed takes of one command, whatever pipeline runs it
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class FailedTake:
+    """A take that could not be processed: the path as given and the one-line message."""
 
-    results = []
+    path: str
+    message: str
+
+
+@dataclass
+class RunLog:
+    """Warnings and failures of one run (:func:`run_log`), read by manifests and reports.
+
+    ``strict``: a warning is an error (exit 3) instead of a line in the manifest and report.
+    """
+
+    command: str = ""
+    strict: bool = False
+    warnings: list = field(default_factory=list)       # "path: message", run-wide
+    failed: list = field(default_factory=list)         # FailedTake
+    n_takes: int = 0                                   # takes attempted in a batch
+    tmp_root: Path | None = None                       # the run folder being written
+
+
+@dataclass
+class _TakeScope:
+    notes: list = field(default_factory=list)
+    caught: list = field(default_factory=list)        # warnings.WarningMessage
+
+    def messages(self) -> list[str]:
+        counts = Counter(f"{w.category.__name__}: {w.message}" for w in self.caught)
+        lib = [f"{text} ({c} time{'s' if c != 1 else ''})" for text, c in counts.items()]
+        return list(self.notes) + lib
+
+
+_RUN: contextvars.ContextVar[RunLog | None] = contextvars.ContextVar("phshape_run", default=None)
+_TAKE: contextvars.ContextVar[_TakeScope | None] = contextvars.ContextVar("phshape_take",
+                                                                          default=None)
+
+
+def current_run() -> RunLog:
+    """The active run log (a throw-away one outside :func:`run_log`)."""
+    log_ = _RUN.get()
+    return log_ if log_ is not None else RunLog()
+
+
+@contextlib.contextmanager
+def run_log(command: str = "", strict: bool = False) -> Iterator[RunLog]:
+    """Collect the warnings and failed takes of one command (the CLI opens one per command)."""
+    rl = RunLog(command=command, strict=strict)
+    token = _RUN.set(rl)
+    try:
+        with _capture_library_warnings(rl):
+            yield rl
+    finally:
+        _RUN.reset(token)
+
+
+@contextlib.contextmanager
+def _capture_library_warnings(rl: RunLog) -> Iterator[None]:
+    """Library warnings (scipy, numpy, ...) go to the run log, never raw to the terminal."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    scope = _TakeScope(caught=list(caught))
+    for msg in scope.messages():
+        if msg not in rl.warnings:
+            rl.warnings.append(msg)
+
+
+def note_warning(message: str) -> None:
+    """Record a warning on the current take and run; under ``--strict`` raise it as an error."""
+    rl = current_run()
+    if rl.strict:
+        raise InputError(f"{message} (--strict makes warnings errors)")
+    scope = _TAKE.get()
+    if scope is not None:
+        scope.notes.append(message)
+    if message not in rl.warnings:
+        rl.warnings.append(message)
+
+
+def current_warnings() -> list[str]:
+    """Warnings of the current take (inside :func:`take_scope`), else of the whole run."""
+    scope = _TAKE.get()
+    if scope is not None:
+        return scope.messages()
+    return list(current_run().warnings)
+
+
+@contextlib.contextmanager
+def take_scope() -> Iterator[_TakeScope]:
+    """Warnings raised while one take is processed (library warnings counted, not printed)."""
+    scope = _TakeScope()
+    token = _TAKE.set(scope)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            scope.caught = caught
+            yield scope
+    finally:
+        _TAKE.reset(token)
+    rl = current_run()
+    lib = scope.messages()[len(scope.notes):]
+    if rl.strict and lib:
+        raise InputError(f"{lib[0]} (--strict makes warnings errors)")
+    for msg in lib:
+        if msg not in rl.warnings:
+            rl.warnings.append(msg)
+
+
+def report_notes() -> list[str]:
+    """Lines for the report's "Warnings" section: this take's, or the batch's in a combined report."""
+    scope = _TAKE.get()
+    if scope is not None:
+        return scope.messages()
+    rl = _RUN.get()
+    if rl is None:
+        return []
+    lines = []
+    if rl.n_takes > 1:
+        ok = rl.n_takes - len(rl.failed)
+        lines.append(f"{ok} of {rl.n_takes} takes processed"
+                     + (f"; failed: {len(rl.failed)}" if rl.failed else "") + ".")
+        lines += [f"failed: {f.message}" for f in rl.failed]
+    return lines + list(rl.warnings)
+
+
+set_notes_provider(report_notes)
+
+
+def output_inputs(takes: Sequence[str | Path], config: str | Path | None = None,
+                  files: Sequence[str | Path | None] = ()) -> list[Path]:
+    """Every path a command reads: the takes, their configs and lengths tables, other files."""
+    found: list[Path] = [Path(f) for f in files if f is not None]
+    paths = resolve_takes(takes) if takes else []
+    for t in paths:
+        found.append(t)
+        cpath = config_path_for(config, t)
+        if cpath is None:
+            continue
+        found.append(cpath)
+        with contextlib.suppress(PhshapeError, OSError):
+            spec = getattr(load_config(cpath), "lengths", None)
+            if spec is not None:
+                found.append(Path(spec.file))
+    if config is not None:
+        found.append(Path(config))
+    return found
+
+
+def guard_output(out: Path, takes: Sequence[str | Path] = (), config: str | Path | None = None,
+                 files: Sequence[str | Path | None] = (), overwrite: bool = False) -> None:
+    """Refuse ``out`` before anything is written: an input, a folder holding one, or not ours."""
+    check_not_input(out, output_inputs(takes, config, files))
+    check_output_dir(out, overwrite)
+
+
+@contextlib.contextmanager
+def run_folder(out: Path, overwrite: bool = False, inputs: Sequence[Path] = ()) -> Iterator[Path]:
+    """The run's output folder, written atomically (:func:`phshape.io.outputs.atomic_dir`).
+
+    Before publishing, the top-level ``manifest.json`` gets the run's ``warnings`` and
+    ``failed_takes`` (a multi-take run without one gets a short one listing the takes), so every
+    folder phshape writes says so and ``--overwrite`` may replace it later.
+    """
+    rl = current_run()
+    with atomic_dir(out, overwrite, inputs) as tmp:
+        rl.tmp_root = tmp
+        try:
+            yield tmp
+            _finish_manifest(tmp, rl)
+        finally:
+            rl.tmp_root = None
+
+
+def _finish_manifest(tmp: Path, rl: RunLog) -> None:
+    path = tmp / MANIFEST
+    data: dict = {}
+    if path.exists():
+        with contextlib.suppress(OSError, ValueError):
+            data = json.loads(path.read_text(encoding="utf-8"))
+    if not data:
+        data = {"phshape_version": __version__, "command": rl.command,
+                "created_unix": time.time(), "python": platform.python_version(),
+                "takes": sorted(p.name for p in tmp.iterdir() if (p / MANIFEST).exists())}
+    merged = list(data.get("warnings", []))
+    merged += [w for w in rl.warnings if w not in merged]
+    data["warnings"] = merged
+    data["failed_takes"] = [dataclasses.asdict(f) for f in rl.failed]
+    if rl.n_takes:
+        data["n_takes"] = rl.n_takes
+        data["n_takes_ok"] = rl.n_takes - len(rl.failed)
+    write_json(path, data)
+
+
+def _scoped_call(worker, args: tuple, kw: dict, strict: bool, in_process: bool):
+    """Run one take's worker inside a take scope; a bad take comes back as its message."""
+    ctx = contextlib.nullcontext(current_run()) if in_process else run_log(strict=strict)
+    with ctx:
+        try:
+            with take_scope() as scope:
+                result = worker(*args, **kw)
+            return True, result, scope.messages()
+        except PhshapeError as exc:
+            return False, str(exc), []
+
+
+def _drop_take_outputs(args: tuple, root: Path | None) -> None:
+    """Remove a failed take's folder (an argument inside the run folder, not the run folder)."""
+    if root is None:
+        return
+    for a in args:
+        if isinstance(a, Path) and a.is_dir() and a != root and root in a.parents:
+            shutil.rmtree(a, ignore_errors=True)
+
+
+def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -> list:
+    """Run ``worker(*args)`` for every take (``args[0]`` is its path), in processes if ``n_jobs > 1``.
+
+    A take whose worker raises a phshape error is recorded in the run log (``failed_takes``),
+    its folder removed, and the others go on; only when every take fails is it an error. The
+    results of the takes that worked are returned in order.
+    """
+    rl = current_run()
+    rl.n_takes = len(jobs)
+    outcomes = []
     if n_jobs <= 1 or len(jobs) <= 1:
         # in-process, a worker that takes `progress` reports its own stages (curves, figures)
         kw = {"progress": progress} if "progress" in inspect.signature(worker).parameters else {}
         for i, args in enumerate(jobs):
-            results.append(worker(*args, **kw))
+            outcomes.append(_scoped_call(worker, args, kw, rl.strict, True))
             progress("takes", i + 1, len(jobs))
-        return results
-    n_jobs = min(n_jobs, len(jobs), os.cpu_count() or 1)
-    with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-        futures = [pool.submit(worker, *args) for args in jobs]
-        for i, fut in enumerate(futures):
-            results.append(fut.result())
-            progress("takes", i + 1, len(jobs))
+    else:
+        n_jobs = min(n_jobs, len(jobs), os.cpu_count() or 1)
+        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+            futures = [pool.submit(_scoped_call, worker, args, {}, rl.strict, False)
+                       for args in jobs]
+            for i, fut in enumerate(futures):
+                outcomes.append(fut.result())
+                progress("takes", i + 1, len(jobs))
+    results = []
+    for args, (ok, value, notes) in zip(jobs, outcomes):
+        if ok:
+            results.append(value)
+            rl.warnings += [w for w in notes if w not in rl.warnings]
+            continue
+        msg = value if str(args[0]) in value else f"{args[0]}: {value}"
+        rl.failed.append(FailedTake(str(args[0]), msg))
+        _drop_take_outputs(args, rl.tmp_root)
+    if not results:
+        if len(jobs) == 1:
+            raise InputError(rl.failed[0].message)
+        raise InputError(f"none of the {len(jobs)} takes could be processed; first: "
+                         f"{rl.failed[0].message}")
     return results

@@ -21,6 +21,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     run_over_takes,
     sample_backbones,
     take_names,
@@ -245,14 +246,14 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
                    jobs: int = 1, overwrite: bool = False, calibration=None,
                    progress: Progress = no_progress) -> RunResult:
     """Compare curve families on every take; a combined summary when several takes are given."""
-    from phshape.io.outputs import atomic_dir, atomic_write_text, write_table
+    from phshape.io.outputs import atomic_write_text, write_table
     from phshape.io.report import Report
 
     names_curves = parse_curves(curves, calibration)
     paths = resolve_takes(takes)
     names = take_names(paths)
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         single = len(paths) == 1
         args = []
         for pth, nm in zip(paths, names):

@@ -32,6 +32,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     take_names,
 )
 
@@ -101,7 +102,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
     """
     from scipy.spatial.transform import Rotation
 
-    from phshape.io.outputs import atomic_dir, atomic_write_text, write_json, write_table
+    from phshape.io.outputs import atomic_write_text, write_json, write_table
     from phshape.io.report import Report
     from phshape.kinematics.hybrid import (
         HybridModel,
@@ -184,7 +185,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
                              "fk_mean_tip_error_mm": float(fk_err.mean()),
                              "fk_max_tip_error_mm": float(fk_err.max())}
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         model.save(tmp / MODEL_FILE)
         rows = [{"network": k, "inputs": v[0].shape[1], "outputs": v[1].shape[1],
                  "mse_train": fits[k]["mse"]["train"], "mse_val": fits[k]["mse"]["val"],

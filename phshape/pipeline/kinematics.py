@@ -25,6 +25,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     run_over_takes,
     take_names,
 )
@@ -472,7 +473,6 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
          progress, pcc_options=None, rod_options=None, hybrid_model=None) -> RunResult:
-    from phshape.io.outputs import atomic_dir
 
     names_m = parse_methods(methods, kind)
     paths = resolve_takes(takes)
@@ -480,7 +480,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
         raise InputError("--lengths FILE applies to one take; give one take, or put [lengths] in the config.")
     names = take_names(paths)
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         args = []
         for pth, nm in zip(paths, names):
             d = tmp if len(paths) == 1 else tmp / nm

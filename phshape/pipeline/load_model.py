@@ -50,6 +50,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     take_names,
 )
 
@@ -158,7 +159,7 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     RunResult
         ``counts`` holds the pair counts and the headline errors.
     """
-    from phshape.io.outputs import atomic_dir, write_json, write_table
+    from phshape.io.outputs import write_json, write_table
     from phshape.learn.nn import fit
     from phshape.plot import load as pload
 
@@ -249,7 +250,7 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     model = replace(model, fit=summary)
 
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         model.save(tmp / "load_model.json")
         _write_pairs(tmp / "pairs.parquet", fitp, set_of, ev, holdp, evh, ordered)
         write_table({k: [r[k] for r in rows] for k in rows[0]}, csv=tmp / "errors.csv")

@@ -19,6 +19,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     run_over_takes,
     sample_backbones,
     take_names,
@@ -227,7 +228,6 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     free-load takes and the shapes are built from the predicted loaded tip pose.
     """
     from phshape.curves import get_family
-    from phshape.io.outputs import atomic_dir
 
     if family != "quintic-ph-cal":
         get_family(family)  # unknown family -> InputError before any work
@@ -244,7 +244,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
                              f"{len(paths)} takes given.")
     # --- end load model ------------------------------------------------------------------------
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         single = len(paths) == 1
         jobs_args = []
         for pth, nm in zip(paths, names):

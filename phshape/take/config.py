@@ -9,7 +9,9 @@ Sections and keys
 -----------------
 ``[capture]``
     ``length_units`` = ``"auto"`` (default: the file's ``Length Units``) | ``"m"`` | ``"cm"`` |
-    ``"mm"`` (overrides or supplies the unit; export *Scale* is not recorded by Motive).
+    ``"mm"`` (supplies the unit when the file has none; a file stating a different unit is an
+    error unless ``force_length_units = true``, which makes the config's unit win; export *Scale*
+    is not recorded by Motive).
     ``up_axis`` = ``"y"`` (default; Motive exports Y-up) | ``"z"``: informational, for figures.
     ``rotation_type`` = ``"auto"`` (default: from the file; Motive's XYZ when the file has Euler
     columns but no ``Rotation Type``) | ``"Quaternion"`` | an Euler order ``"XYZ"`` ...
@@ -76,6 +78,8 @@ class CaptureConfig:
     length_units: str = "auto"
     up_axis: str = "y"
     rotation_type: str = "auto"
+    #: ``length_units`` wins over a different ``Length Units`` in the file (else: an error).
+    force_length_units: bool = False
 
 
 @dataclass(frozen=True)
@@ -194,7 +198,7 @@ class Config:
 _SECTIONS = ("capture", "robot", "base", "tip", "levels", "lengths", "reference", "take",
              "simulator")
 _TAKE_KEYS = ("mass_g",)
-_CAPTURE_KEYS = ("length_units", "up_axis", "rotation_type")
+_CAPTURE_KEYS = ("length_units", "up_axis", "rotation_type", "force_length_units")
 _ROBOT_KEYS = ("name", "sections", "section_lengths_mm", "tube_radius_mm", "tube_angles_deg")
 _BODY_KEYS = ("rigid_body", "markers", "marker_type", "tangent_axis", "x_axis", "offset_mm",
               "position_mm", "tangent", "x")
@@ -248,6 +252,12 @@ class _Ctx:
         if len(set(value)) != len(value):
             raise self.err(where, f"repeats a name: {value!r}")
         return tuple(value)
+
+
+def _flag(ctx: _Ctx, value, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ctx.err(where, f"must be true or false, got {value!r}")
+    return value
 
 
 def axis_vector(axis: str) -> np.ndarray:
@@ -355,6 +365,8 @@ def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
         up_axis=ctx.string(c.get("up_axis", "y"), "[capture] up_axis", UP_AXES),
         rotation_type=ctx.string(rot, "[capture] rotation_type",
                                  ("auto", "Quaternion", *EULER_ORDERS)),
+        force_length_units=_flag(ctx, c.get("force_length_units", False),
+                                 "[capture] force_length_units"),
     )
 
     r = ctx.keys(data["robot"], _ROBOT_KEYS, "[robot]")

@@ -116,6 +116,33 @@ class Poses:
 
 # ---- rotation helpers ------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class LengthsRows:
+    """Rows of a potentiometer lengths table (arrays in: :func:`compute_poses` reads no file).
+
+    ``values`` holds the ``[lengths] total`` columns, then the ``section1`` ones if any.
+    """
+
+    frame: np.ndarray            # (r,) int64 frame numbers
+    values: np.ndarray           # (r, 3) or (r, 6) mm
+    n_section1: int = 0          # 0 or 3
+    source: str = ""             # the table's path, for messages
+
+    def join(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values on ``frames`` (NaN where the table has no row) and which frames had one."""
+        frames = np.asarray(frames)
+        order = np.argsort(self.frame)
+        tframe, values = self.frame[order], self.values[order]
+        n = frames.size
+        joined = np.full((n, values.shape[1]), np.nan)
+        if tframe.size == 0:
+            return joined, np.zeros(n, bool)
+        pos = np.clip(np.searchsorted(tframe, frames), 0, tframe.size - 1)
+        hit = tframe[pos] == frames
+        joined[hit] = values[pos[hit]]
+        return joined, hit
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(n, 3, 3)`` (body -> world) from ``(n, 4)`` (x, y, z, w); NaN kept."""
     q = np.asarray(q, dtype=float)
@@ -159,7 +186,7 @@ def _marker_points(cap: Capture, names, marker_type: str) -> np.ndarray:
     return np.stack([cap.position(marker_type, m) for m in names], axis=0)   # (3, n, 3)
 
 
-def _end_pose(cap: Capture, body: BodyConfig) -> _End:
+def end_pose(cap: Capture, body: BodyConfig) -> _End:
     n = cap.n_frames
     why = np.full(n, "", dtype=object)
     if body.source == "fixed":
@@ -225,7 +252,7 @@ def _orient_marker_normals(base: _End, tip: _End, level_points: list[np.ndarray]
             end.point = end.point + rot @ end.marker_offset
 
 
-def _level_points(cap: Capture, level) -> np.ndarray:
+def level_points(cap: Capture, level) -> np.ndarray:
     if level.markers is not None:
         return _marker_points(cap, level.markers, level.marker_type).mean(axis=0)
     p = cap.position("Rigid Body", level.rigid_body)
@@ -288,8 +315,8 @@ def estimate_offsets(cap: Capture, cfg: Config) -> tuple[dict[str, np.ndarray], 
     if not sel.any():
         raise ConfigError(f"[reference] frames {ref.first_frame}-{ref.last_frame} are not in "
                           f"{cap.source} (it has frames {cap.frame.min()}-{cap.frame.max()})")
-    base = _end_pose(cap, cfg.base)
-    tip = _end_pose(cap, cfg.tip)
+    base = end_pose(cap, cfg.base)
+    tip = end_pose(cap, cfg.tip)
     est = set(ref.estimate)
     unknowns: list[tuple[str, np.ndarray]] = []   # (end, basis (3, 2)) in body coordinates
     for name, body in (("base", cfg.base), ("tip", cfg.tip)):
@@ -321,7 +348,7 @@ def estimate_offsets(cap: Capture, cfg: Config) -> tuple[dict[str, np.ndarray], 
 
     add(ok_base & ~tip.missing, tip.point, "tip")
     for level in cfg.levels:
-        pts = _level_points(cap, level)
+        pts = level_points(cap, level)
         add(ok_base & np.all(np.isfinite(pts), axis=1), pts, "level")
     if not rows_a:
         raise ConfigError("[reference]: no reference frame has both the base and a tip or level "
@@ -344,7 +371,7 @@ def estimate_offsets(cap: Capture, cfg: Config) -> tuple[dict[str, np.ndarray], 
     return offsets, rms, int(np.count_nonzero(ok_base))
 
 
-def compute_poses(cap: Capture, cfg: Config) -> Poses:
+def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None) -> Poses:
     """Base frame, Ps, ds, Pf, df, level points and lengths for every frame (vectorised).
 
     Raises
@@ -371,9 +398,9 @@ def compute_poses(cap: Capture, cfg: Config) -> Poses:
         if body.source == "rigid_body":
             offsets[name] = np.asarray(body.offset_mm, float)
 
-    base = _end_pose(cap, base_cfg)
-    tip = _end_pose(cap, tip_cfg)
-    world_levels = [_level_points(cap, level) for level in cfg.levels]
+    base = end_pose(cap, base_cfg)
+    tip = end_pose(cap, tip_cfg)
+    world_levels = [level_points(cap, level) for level in cfg.levels]
     _orient_marker_normals(base, tip, world_levels)
 
     # Base frame: columns x, y, z of base-to-world rotation.
@@ -419,24 +446,17 @@ def compute_poses(cap: Capture, cfg: Config) -> Poses:
     w2b[base.missing] = np.nan
 
     lengths_total = lengths_s1 = None
-    if cfg.lengths is not None:
-        from phshape.io.tables import read_lengths_table
-
-        spec = cfg.lengths
-        cols = list(spec.total) + list(spec.section1 or ())
-        tframe, values = read_lengths_table(spec.file, spec.frame_column, cols)
-        order = np.argsort(tframe)
-        tframe, values = tframe[order], values[order]
-        pos = np.clip(np.searchsorted(tframe, cap.frame), 0, max(tframe.size - 1, 0))
-        hit = (tframe.size > 0) & (tframe[pos] == cap.frame) if tframe.size else np.zeros(n, bool)
-        joined = np.full((n, len(cols)), np.nan)
-        joined[hit] = values[pos[hit]]
+    if cfg.lengths is not None and lengths is None:
+        raise ConfigError(f"{cfg.lengths.file}: the config has a [lengths] table; pass its rows "
+                          "(phshape.pipeline.common.read_lengths reads them).")
+    if lengths is not None:
+        joined, hit = lengths.join(cap.frame)
         lengths_total = joined[:, :3]
-        if spec.section1 is not None:
+        if lengths.n_section1:
             lengths_s1 = joined[:, 3:6]
         if not hit.all():
             log.warning("%s: %d frames have no row in the lengths table %s", cap.source,
-                        int(np.count_nonzero(~hit)), spec.file.name)
+                        int(np.count_nonzero(~hit)), lengths.source)
 
     time, recomputed = frame_time(cap)
     poses = Poses(

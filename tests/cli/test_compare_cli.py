@@ -66,11 +66,12 @@ def test_distances_are_true_closest_point_distances(compared, small_take):
     """Each reported distance is within 1e-4 mm of a dense-sampling oracle, and never above it."""
     from phshape.curves import get_family
     from phshape.io import read_take
+    from phshape.pipeline.common import read_lengths
     from phshape.take.config import load_config
     from phshape.take.poses import compute_poses
 
     cfg = load_config(small_take / "config.toml")
-    poses = compute_poses(read_take(small_take / "take.csv"), cfg)
+    poses = compute_poses(read_take(small_take / "take.csv"), cfg, read_lengths(cfg))
     errors = pd.read_parquet(compared / "errors.parquet")
     q = errors[(errors.curve == "quintic-ph") & (errors.status == "ok")]
     curve = get_family("quintic-ph").from_hermite(poses.base, poses.base_tangent, poses.tip,

@@ -18,7 +18,9 @@ def _run(*args):
 
 
 def test_issue_example_json():
-    res = _run("--family", "quintic-ph", "--selection", "min-energy", *POSE, "--json")
+    # PH_MATH §8 states its cases with the tangents as given: ask for raw explicitly
+    res = _run("--family", "quintic-ph", "--selection", "min-energy", *POSE, "--json",
+               "--tangent-scale", "raw")
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     for key in ("family", "selection", "status", "control_points", "length", "bending_energy",
@@ -30,6 +32,14 @@ def test_issue_example_json():
     assert out["bending_energy"] == pytest.approx(1.26222841, abs=1e-7)
     assert out["control_points"][2] == pytest.approx([0.53604542, 0.12402952, 0.39744746],
                                                      abs=1e-6)
+
+
+def test_default_tangent_scale_is_chord_as_every_command():
+    default = json.loads(_run(*POSE, "--json").stdout)
+    chord = json.loads(_run(*POSE, "--json", "--tangent-scale", "chord").stdout)
+    raw = json.loads(_run(*POSE, "--json", "--tangent-scale", "raw").stdout)
+    assert default["control_points"] == chord["control_points"]
+    assert default["control_points"] != raw["control_points"]
 
 
 @pytest.mark.parametrize("family", ["hermite", "bezier", "cubic-ph", "arc"])

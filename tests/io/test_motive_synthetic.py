@@ -162,9 +162,11 @@ def test_rejected_files_say_what_they_are(tmp_path, text, name, match):
 
 def test_bad_number_names_line_and_column(tmp_path):
     text = V123.replace("0.120000,0.220000,0.320000", "0.120000,abc,0.320000")
+    path = write(tmp_path, text, "take.csv")
     with pytest.raises(CaptureFormatError) as err:
-        read_take(write(tmp_path, text, "take.csv"))
-    assert str(err.value) == "take.csv, line 9, column 12: expected a number, got 'abc'"
+        read_take(path)
+    # the path as given, never a bare basename (several takes are often all take.csv)
+    assert str(err.value) == f"{path}, line 9, column 12: expected a number, got 'abc'"
     assert (err.value.line, err.value.column) == (9, 12)
 
 

@@ -32,6 +32,7 @@ def test_failure_keeps_the_previous_output(tmp_path):
     out = tmp_path / "run"
     with atomic_dir(out) as tmp:
         atomic_write_text(tmp / "a.txt", "first")
+        atomic_write_text(tmp / "manifest.json", '{"phshape_version": "test"}')
     with pytest.raises(RuntimeError), atomic_dir(out, overwrite=True) as tmp:
         atomic_write_text(tmp / "a.txt", "second")
         raise RuntimeError("crash")

@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from phshape.errors import ConfigError, InputError
+from phshape.pipeline.common import read_lengths
 from phshape.take.capture import Capture, ColumnKey
 from phshape.take.config import config_from_dict
 from phshape.take.poses import compute_poses, estimate_offsets, quat_to_matrix
@@ -292,7 +293,9 @@ def test_lengths_table_joined_on_frame(tmp_path):
     data = {**CFG, "lengths": {"file": "lengths.csv", "total": ["L1", "L2", "L3"],
                                "section1": ["l1", "l2", "l3"]}}
     cfg = config_from_dict(data, tmp_path / "robot.toml")
-    poses = compute_poses(cap, cfg)
+    with pytest.raises(ConfigError, match=r"lengths.csv: the config has a \[lengths\] table"):
+        compute_poses(cap, cfg)  # arrays in: poses never read the table themselves
+    poses = compute_poses(cap, cfg, read_lengths(cfg))
     np.testing.assert_array_equal(poses.lengths_total[0], [260, 261, 262])
     np.testing.assert_array_equal(poses.lengths_section1[5], [145, 146, 147])
     assert np.isnan(poses.lengths_total[2, 0]) and poses.lengths_total[2, 1] == 263
@@ -307,13 +310,13 @@ def test_lengths_table_errors(tmp_path):
     cfg = config_from_dict(data, tmp_path / "robot.toml")
     (tmp_path / "lengths.csv").write_text("frame,L1,L2\n0,1,2\n")
     with pytest.raises(CaptureFormatError, match=r"lengths.csv: lengths table has no column\(s\) L3"):
-        compute_poses(cap, cfg)
+        read_lengths(cfg)
     (tmp_path / "lengths.csv").write_text("frame,L1,L2,L3\n0,1,2,3\n1,1,x,3\n")
     with pytest.raises(CaptureFormatError, match="line 3, column 3: column 'L2': expected a number"):
-        compute_poses(cap, cfg)
+        read_lengths(cfg)
     (tmp_path / "lengths.csv").write_text("frame,L1,L2,L3\n0,1,2,3\n0,1,2,3\n")
     with pytest.raises(CaptureFormatError, match="repeats frame numbers"):
-        compute_poses(cap, cfg)
+        read_lengths(cfg)
 
 
 def test_unknown_rigid_body_is_a_clear_error():

@@ -1,0 +1,42 @@
+"""``phshape inspect``: what is in a take (and, with a config, whether its scale fits the robot)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from phshape.io import read_take
+from phshape.io.motive import export_warnings
+from phshape.pipeline.common import (
+    PLAUSIBLE_FACTOR,
+    reach_check,
+    read_capture,
+    read_lengths,
+)
+from phshape.take.config import load_config
+from phshape.take.poses import compute_poses
+
+__all__ = ["inspect_take"]
+
+
+def inspect_take(path: Path, length_units: str | None = None, config: Path | None = None) -> dict:
+    """``Capture.describe()`` plus ``expected_frames`` and ``warnings`` (list of str).
+
+    With ``config``: the take is read as the commands read it (unit check included) and the
+    result gains ``reach`` (median base-to-tip distance, configured length, unit, factor).
+    """
+    if config is None:
+        cap = read_take(path, length_units=length_units)
+    else:
+        cap = read_capture(path, load_config(config))
+    expected, warns = export_warnings(cap)
+    info = cap.describe()
+    info["expected_frames"] = expected
+    info["warnings"] = warns
+    if config is not None:
+        cfg = load_config(config)
+        poses = compute_poses(cap, cfg, read_lengths(cfg))
+        rc = reach_check(poses, cfg, cap.length_units)
+        info["reach"] = {"median_base_tip_mm": rc.median_mm, "configured_length_mm": rc.configured_mm,
+                         "length_units": rc.units, "frames_with_pose": rc.n_frames,
+                         "allowed_factor": PLAUSIBLE_FACTOR, "plausible": rc.plausible}
+    return info

@@ -1,0 +1,279 @@
+"""Issue 12: outputs never destroy inputs, units checked, cut takes reported, batches survive."""
+
+from __future__ import annotations
+
+import errno
+import json
+import re
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+from support.takes import DATA
+from typer.testing import CliRunner
+
+from phshape.cli import app
+from phshape.errors import InputError
+from phshape.pipeline.common import PLAUSIBLE_FACTOR, ReachCheck, check_reach, resolve_takes
+
+runner = CliRunner()
+FAST = ["--curves", "hermite,arc", "--quiet"]
+
+
+def _compare(*args):
+    return runner.invoke(app, ["compare-curves", *map(str, args), *FAST])
+
+
+def _tree(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def _one_line(result):
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
+    return lines
+
+
+@pytest.fixture()
+def take_copy(small_take, tmp_path):
+    dst = tmp_path / "x"
+    shutil.copytree(small_take, dst)
+    return dst
+
+
+# ---- 1. outputs never destroy inputs ------------------------------------------------------------
+@pytest.mark.parametrize("where", ["same", "parent"])
+def test_out_that_is_or_holds_an_input_is_refused_even_with_overwrite(take_copy, where):
+    before = {p: p.read_bytes() for p in take_copy.iterdir()}
+    out = take_copy if where == "same" else take_copy.parent
+    res = _compare(take_copy, "--out", out, "--overwrite")
+    assert res.exit_code == 3
+    lines = _one_line(res)
+    assert len(lines) == 1 and str(out) in lines[0] and str(take_copy) in lines[0]
+    assert {p: p.read_bytes() for p in take_copy.iterdir()} == before
+    assert not [p for p in take_copy.parent.iterdir() if ".tmp-" in p.name or ".old-" in p.name]
+
+
+def test_overwrite_replaces_only_a_phshape_run(small_take, tmp_path):
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep")
+    res = _compare(small_take, "--out", foreign, "--overwrite")
+    assert res.exit_code == 3 and "notes.txt" in res.stderr
+    assert (foreign / "notes.txt").read_text() == "keep"
+    run = tmp_path / "run"
+    assert _compare(small_take, "--out", run).exit_code == 0
+    (run / "summary.csv").write_text("old")
+    assert _compare(small_take, "--out", run, "--overwrite").exit_code == 0
+    assert (run / "summary.csv").read_text() != "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "run"]
+
+
+def test_out_dot_is_refused_with_one_line(small_take, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = _compare(small_take, "--out", ".")
+    assert res.exit_code == 3 and len(_one_line(res)) == 1 and "current folder" in res.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---- 6. what the operating system says -------------------------------------------------------
+@pytest.mark.parametrize("out", ["/proc/phshape-x", "/sys/phshape-x"])
+def test_os_refusal_is_one_line_exit_3(small_take, out):
+    res = _compare(small_take, "--out", out)
+    assert res.exit_code == 3, res.output
+    assert len(_one_line(res)) == 1 and "phshape: error:" in res.stderr
+
+
+def test_full_disk_leaves_nothing_behind(small_take, tmp_path, monkeypatch):
+    import phshape.io.outputs as outputs
+
+    def full(*_a, **_k):
+        raise OSError(errno.ENOSPC, "No space left on device", "errors.parquet")
+
+    monkeypatch.setattr(outputs, "write_table", full)
+    res = _compare(small_take, "--out", tmp_path / "o")
+    assert res.exit_code == 3
+    assert _one_line(res) == ["phshape: error: errors.parquet: No space left on device"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_traceback_option_shows_every_error_class(take_copy):
+    res = _compare(take_copy, "--out", take_copy, "--traceback")
+    assert isinstance(res.exception, InputError)
+
+
+def test_library_warnings_are_counted_into_the_manifest_not_printed_raw(small_take, tmp_path,
+                                                                        monkeypatch):
+    import phshape.pipeline.compare as compare
+
+    orig = compare.build_curves
+
+    def noisy(*a, **k):
+        warnings.warn("solver did not converge", RuntimeWarning, stacklevel=1)
+        return orig(*a, **k)
+
+    monkeypatch.setattr(compare, "build_curves", noisy)
+    res = runner.invoke(app, ["compare-curves", str(small_take), "--out", str(tmp_path / "o"),
+                              "--curves", "hermite,arc"])
+    assert res.exit_code == 0, res.output
+    manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert "RuntimeWarning: solver did not converge (2 times)" in manifest["warnings"]
+    assert "Warnings" in (tmp_path / "o" / "report.md").read_text()
+    assert not re.search(r"\.py:\d+: RuntimeWarning", res.stderr)
+
+
+# ---- 2. units ------------------------------------------------------------------------------
+def _set_units(folder, line):
+    cfg = (folder / "config.toml").read_text()
+    (folder / "config.toml").write_text(cfg.replace('length_units = "auto"', line))
+
+
+def test_file_and_config_units_disagree_is_exit_3_naming_both(take_copy, tmp_path):
+    _set_units(take_copy, 'length_units = "mm"')
+    res = _compare(take_copy, "--out", tmp_path / "o")
+    assert res.exit_code == 3
+    assert "Meters" in res.stderr and '"mm"' in res.stderr and "force_length_units" in res.stderr
+    # the documented override forces the config's unit; the scale check then catches it
+    cfg = (take_copy / "config.toml").read_text()
+    (take_copy / "config.toml").write_text(cfg.replace(
+        'length_units = "mm"', 'length_units = "mm"\nforce_length_units = true'))
+    res = _compare(take_copy, "--out", tmp_path / "o")
+    assert res.exit_code == 3, res.output
+    assert "median base-to-tip distance" in res.stderr and "260 mm" in res.stderr
+    assert "1000x too small" in res.stderr and "in mm" in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_reach_check_factor_and_messages():
+    ok = ReachCheck(291.0, 260.0, "m", 300)
+    assert ok.plausible
+    check_reach("t.csv", ok)
+    edge = ReachCheck(260.0 * PLAUSIBLE_FACTOR * 1.01, 260.0, "m", 3)
+    assert not edge.plausible
+    with pytest.raises(InputError, match=r"t.csv: median base-to-tip distance 2\.288e\+05 mm.*"
+                                         r"260 mm.*read in m: .*1000x too large"):
+        check_reach("t.csv", ReachCheck(228800.0, 260.0, "m", 300))
+
+
+def test_inspect_with_config_prints_the_median(small_take):
+    res = runner.invoke(app, ["inspect", str(small_take / "take.csv"), "--config",
+                              str(small_take / "config.toml")])
+    assert res.exit_code == 0, res.output
+    assert re.search(r"median \d+\.\d mm .*configured arm 260\.0 mm; plausible", res.stdout)
+
+
+# ---- 3. cut exports -------------------------------------------------------------------------
+def test_cut_export_is_reported_everywhere_and_strict_fails(small_take, tmp_path):
+    res = runner.invoke(app, ["inspect", str(small_take / "take.csv"), "--json"])
+    info = json.loads(res.stdout)
+    assert info["expected_frames"] == 300 and info["n_frames"] == 40
+    assert any("300 exported frames but 40 rows" in w for w in info["warnings"])
+    out = tmp_path / "o"
+    assert _compare(small_take, "--out", out).exit_code == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert any("40 rows" in w for w in manifest["warnings"])
+    assert "40 rows were read" in (out / "report.md").read_text()
+    res = _compare(small_take, "--out", tmp_path / "s", "--strict")
+    assert res.exit_code == 3 and "--strict" in res.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_frame_gaps_are_warnings(take_copy):
+    lines = (take_copy / "take.csv").read_text().splitlines(keepends=True)
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("Frame,")) + 1
+    del lines[start + 10:start + 13]
+    (take_copy / "take.csv").write_text("".join(lines))
+    info = json.loads(runner.invoke(app, ["inspect", str(take_copy / "take.csv"),
+                                          "--json"]).stdout)
+    assert any("1 frame-number gap (3 frames missing: 9->13)" in w for w in info["warnings"])
+
+
+# ---- 4. one resolver ------------------------------------------------------------------------
+def test_resolver_expands_globs_matching_folders_and_double_star():
+    masses = resolve_takes([str(DATA / "cbha_loaded" / "mass_*g")])
+    assert len(masses) == 8 and all(p.name == "take.csv" for p in masses)
+    deep = resolve_takes([str(DATA / "**" / "take.csv")])
+    assert set(masses) <= set(deep) and len(deep) == len(set(deep))
+    both = resolve_takes([str(DATA / "cbha_*")])
+    assert DATA / "cbha_trajectory" / "take.csv" in both
+    assert not [p for p in both if p.name in ("lengths.csv", "truth.parquet")]
+    with pytest.raises(InputError, match="matches no take"):
+        resolve_takes([str(DATA / "nothing_*")])
+
+
+# ---- 5. a bad take never sinks the batch ----------------------------------------------------
+def test_bad_take_is_recorded_and_the_others_written(small_take, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    shutil.copy(small_take / "config.toml", bad / "config.toml")
+    shutil.copy(small_take / "lengths.csv", bad / "lengths.csv")
+    (bad / "take.csv").write_text("Format Version,1.23\nnot a take\n")
+    takes = tmp_path / "takes"
+    shutil.copytree(small_take, takes / "good")
+    shutil.move(bad, takes / "bad")
+    out = tmp_path / "o"
+    res = _compare(takes / "good", takes / "bad" / "take.csv", "--out", out)
+    assert res.exit_code == 4, res.output
+    assert str(takes / "bad" / "take.csv") in res.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [f["path"] for f in manifest["failed_takes"]] == [str(takes / "bad" / "take.csv")]
+    assert str(takes / "bad" / "take.csv") in manifest["failed_takes"][0]["message"]
+    assert (out / "good" / "summary.csv").exists() and not (out / "bad").exists()
+    assert "1 of 2 takes" in (out / "report.md").read_text()
+    # nothing could be done: exit 3 and nothing written
+    res = _compare(takes / "bad" / "take.csv", "--out", tmp_path / "none")
+    assert res.exit_code == 3 and not (tmp_path / "none").exists()
+
+
+# ---- 8. help ------------------------------------------------------------------------------
+COMMANDS = ["curve", "inspect", "convert", "reconstruct", "compare-curves", "calibrate", "ik",
+            "fk", "load-model", "chain", "train-hybrid"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_reads_well(command):
+    res = runner.invoke(app, [command, "--help"], terminal_width=100)
+    assert res.exit_code == 0
+    text = res.stdout
+    assert "<bool>" not in text
+    for bracket in ("[]", "()", "<>", "``"):
+        assert bracket not in text, (command, bracket)
+    section = ""
+    for line in text.splitlines():
+        if line and not line.startswith(" "):
+            section = line.strip()
+        prose = line.strip()
+        if section in ("Arguments:", "Options:") and re.match(r"^  \S", line):
+            prose = re.sub(r"^\S.*?\s{2,}", "", prose, count=1)  # the name column
+        prose = prose.replace("  [", " [")  # the [default: ...] / [required] column
+        assert "  " not in prose, (command, line)
+    tail = text.rstrip().splitlines()
+    assert any(ln.strip() == "Example:" for ln in tail[-8:])
+    assert "Exit codes:" in text.rsplit("Example:", 1)[1]
+    example = text.rsplit("Example:", 1)[1].strip().splitlines()[0]
+    assert example.startswith(f"phshape {command} ")
+
+
+def test_one_wording_of_traceback():
+    wordings = set()
+    for command in COMMANDS:
+        text = runner.invoke(app, [command, "--help"], terminal_width=200).stdout
+        wordings |= {ln.split("--traceback", 1)[1].strip() for ln in text.splitlines()
+                     if ln.strip().startswith("--traceback")}
+    assert len(wordings) == 1
+
+
+# ---- 10. small traps ---------------------------------------------------------------------
+def test_convert_creates_the_output_folder(small_take, tmp_path):
+    out = tmp_path / "new" / "deeper" / "take.parquet"
+    res = runner.invoke(app, ["convert", str(small_take / "take.csv"), str(out)])
+    assert res.exit_code == 0, res.output
+    assert out.exists()
+
+
+def test_cut_take_helper_keeps_header_counts(small_take):
+    # the fixture is a cut export (40 of 300 frames): what the warnings above rely on
+    first = (small_take / "take.csv").read_text().splitlines()[0]
+    assert "Total Exported Frames,300" in first
+    assert np.isfinite(40.0)
