@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any
 
 import typer
+import typer.core
 
 from phshape.errors import PhshapeError
 from phshape.pipeline.common import run_log
@@ -142,6 +143,8 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
             fail(f"internal error {type(exc).__name__}: {exc} (at {last.filename}:{last.lineno});"
                  " rerun with --traceback and report it", ExitStatus.ERROR)
     if not quiet:
+        for note in rl.notes:
+            typer.echo(f"phshape: note: {note}", err=True)
         for w in rl.warnings[:20]:
             typer.echo(f"phshape: warning: {w}", err=True)
         if len(rl.warnings) > 20:
@@ -171,9 +174,33 @@ _COMMAND_MODULES = [
     "hybrid",
 ]
 
+class PlainHelpCommand(typer.core.TyperCommand):
+    """Classic help: ``TAKE...`` in the usage line (no ``{take}``), ``--out DIR`` (no ``<path>``).
+
+    An option without a metavar shows its name in capitals (``--curves CURVES``); a flag shows
+    nothing after its name.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if isinstance(p, typer.core.TyperArgument):
+                label = (p.metavar or p.name.upper()).rstrip(".")
+                usage = label + ("..." if p.nargs != 1 else "")
+                usage = usage if p.required else f"[{usage}]"
+                p.display_type_rich = lambda ctx, **_k: ""
+                p.get_usage_pieces = lambda ctx, _u=usage: [_u]
+            elif isinstance(p, typer.core.TyperOption) and not p.is_flag:
+                label = p.metavar or (p.name or "value").upper()
+                p.display_type_rich = lambda ctx, _l=label, **_k: _l
+
+
 for _name in _COMMAND_MODULES:
     # Every listed module must import: a broken command module is an error, never skipped.
     importlib.import_module(f"{__name__}.{_name}").register(app)
+for _info in app.registered_commands:
+    if _info.cls in (None, typer.core.TyperCommand):
+        _info.cls = PlainHelpCommand
 
 
 def main() -> None:

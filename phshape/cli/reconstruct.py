@@ -74,7 +74,7 @@ def register(app: typer.Typer) -> None:
         """Reconstruct the backbone of every frame of one or more takes with one curve family.
 
         Writes shapes.parquet (one row per frame), backbone.parquet (N samples per frame),
-        figures/, report.md, report.html and manifest.json (per take under OUT/<take>/ when
+        figures/, report.md, report.html and manifest.json (per take under OUT/TAKE_NAME/ when
         several takes are given).
 
         Loaded manipulation (--load-model FILE --mass-g M): each TAKE must be a free-load take

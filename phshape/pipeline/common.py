@@ -360,11 +360,10 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
     kw = family_options(base_family, opts)
     t0 = time.perf_counter()
     if idx.size:
-        curve = cls.from_hermite(
-            p.base[idx], p.base_tangent[idx], p.tip[idx], p.tip_tangent[idx],
-            tangent_scale=opts.tangent_scale,
-            length=None if length is None else length[idx], **kw,
-        )
+        lens = None if length is None else length[idx]
+        curve = from_hermite_chunked(family, cls, (p.base[idx], p.base_tangent[idx], p.tip[idx],
+                                                   p.tip_tangent[idx], lens),
+                                     opts.tangent_scale, kw)
         if family == "quintic-ph-cal":
             curve = calibration.apply_to_curve(curve, take, idx)
     else:
@@ -377,6 +376,70 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
             if s != "ok":
                 reason[j] = f"{family}: {s}"
     return FrameCurves(family, idx, curve, status, reason, seconds, kw.get("selection", ""))
+
+
+#: Curves are built in chunks of this many frames, whatever ``--jobs`` is: some families' searches
+#: are vectorised over the batch (round-off depends on its size), so fixed chunks make ``--jobs N``
+#: give the same bits as ``--jobs 1``; the chunks are also the unit of progress.
+CHUNK_FRAMES = 64
+
+_FRAME_JOBS: contextvars.ContextVar[int] = contextvars.ContextVar("phshape_frame_jobs", default=1)
+_FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
+    "phshape_frame_progress", default=None)
+
+
+def _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_scale, kw):
+    return cls.from_hermite(base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale,
+                            length=length, **kw)
+
+
+def concat_curves(parts: list):
+    """One curve object over the frames of ``parts`` (same family and options), in order.
+
+    Per-frame attributes are the arrays whose first axis is each part's ``n_frames``; the rest
+    (family, options) is taken from the first part.
+    """
+    if len(parts) == 1:
+        return parts[0]
+    first = parts[0]
+    sizes = [int(c.n_frames) for c in parts]
+    new = object.__new__(type(first))
+    for name, val in first.__dict__.items():
+        vals = [c.__dict__.get(name) for c in parts]
+        if all(isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == k
+               for v, k in zip(vals, sizes)):
+            val = np.concatenate(vals, axis=0)
+            val.setflags(write=False)
+        new.__dict__[name] = val
+    return new
+
+
+def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: dict):
+    """``cls.from_hermite`` over fixed chunks of :data:`CHUNK_FRAMES` frames, in processes when
+    a single take runs with ``--jobs N``; the result is the same either way, frame by frame.
+
+    Progress is reported per chunk (stage ``curves: FAMILY``).
+    """
+    n = int(data[0].shape[0])
+    bounds = [np.arange(i, min(i + CHUNK_FRAMES, n)) for i in range(0, n, CHUNK_FRAMES)]
+    chunks = [tuple(None if a is None else a[b] for a in data) for b in bounds]
+    if len(chunks) == 1:
+        return _from_hermite(cls, *chunks[0], tangent_scale, kw)
+    jobs = min(_FRAME_JOBS.get(), os.cpu_count() or 1, len(chunks))
+    progress = _FRAME_PROGRESS.get() or no_progress
+    stage = f"curves: {family}"
+    parts = []
+    if jobs <= 1:
+        for i, c in enumerate(chunks):
+            parts.append(_from_hermite(cls, *c, tangent_scale, kw))
+            progress(stage, i + 1, len(chunks))
+        return concat_curves(parts)
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(_from_hermite, cls, *c, tangent_scale, kw) for c in chunks]
+        for i, fut in enumerate(futures):
+            parts.append(fut.result())
+            progress(stage, i + 1, len(futures))
+    return concat_curves(parts)
 
 
 def sample_backbones(fc: FrameCurves, n: int, samples: int) -> tuple[np.ndarray, np.ndarray]:
@@ -475,6 +538,7 @@ class RunLog:
     warnings: list = field(default_factory=list)       # "path: message", run-wide
     failed: list = field(default_factory=list)         # FailedTake
     n_takes: int = 0                                   # takes attempted in a batch
+    notes: list = field(default_factory=list)          # informational lines (not warnings)
     tmp_root: Path | None = None                       # the run folder being written
 
 
@@ -671,6 +735,11 @@ def _drop_take_outputs(args: tuple, root: Path | None) -> None:
             shutil.rmtree(a, ignore_errors=True)
 
 
+FRAME_SPLIT_NOTE = ("--jobs {n} on one take: curve building is split into frame chunks across "
+                    "processes; the other stages (tables, figures, IK/FK solvers) run in one "
+                    "process")
+
+
 def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -> list:
     """Run ``worker(*args)`` for every take (``args[0]`` is its path), in processes if ``n_jobs > 1``.
 
@@ -682,11 +751,21 @@ def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -
     rl.n_takes = len(jobs)
     outcomes = []
     if n_jobs <= 1 or len(jobs) <= 1:
-        # in-process, a worker that takes `progress` reports its own stages (curves, figures)
+        # in-process, a worker that takes `progress` reports its own stages (curves, figures);
+        # one take with --jobs N splits its curve building into frame chunks (the rest of the
+        # take's stages run in this process: see FRAME_SPLIT_NOTE)
         kw = {"progress": progress} if "progress" in inspect.signature(worker).parameters else {}
-        for i, args in enumerate(jobs):
-            outcomes.append(_scoped_call(worker, args, kw, rl.strict, True))
-            progress("takes", i + 1, len(jobs))
+        t_jobs = _FRAME_JOBS.set(max(int(n_jobs), 1))
+        t_prog = _FRAME_PROGRESS.set(progress)
+        try:
+            if n_jobs > 1:
+                rl.notes.append(FRAME_SPLIT_NOTE.format(n=n_jobs))
+            for i, args in enumerate(jobs):
+                outcomes.append(_scoped_call(worker, args, kw, rl.strict, True))
+                progress("takes", i + 1, len(jobs))
+        finally:
+            _FRAME_JOBS.reset(t_jobs)
+            _FRAME_PROGRESS.reset(t_prog)
     else:
         n_jobs = min(n_jobs, len(jobs), os.cpu_count() or 1)
         with ProcessPoolExecutor(max_workers=n_jobs) as pool:

@@ -10,7 +10,7 @@ import warnings
 
 import numpy as np
 import pytest
-from support.takes import DATA
+from support.takes import DATA, cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
@@ -236,7 +236,8 @@ def test_help_reads_well(command):
     res = runner.invoke(app, [command, "--help"], terminal_width=100)
     assert res.exit_code == 0
     text = res.stdout
-    assert "<bool>" not in text
+    assert "<bool>" not in text and "{" not in text and "}" not in text
+    assert not re.search(r"<[a-z\[\] ]+>", text), command  # no <path>, <str>, <list[str]>
     for bracket in ("[]", "()", "<>", "``"):
         assert bracket not in text, (command, bracket)
     section = ""
@@ -277,3 +278,55 @@ def test_cut_take_helper_keeps_header_counts(small_take):
     first = (small_take / "take.csv").read_text().splitlines()[0]
     assert "Total Exported Frames,300" in first
     assert np.isfinite(40.0)
+
+
+# ---- 9. --jobs on one take ----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def take_130(tmp_path_factory):
+    return cut_take(DATA / "cbha_trajectory", tmp_path_factory.mktemp("t130") / "t", 130)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["reconstruct", "compare-curves"])
+def test_jobs_split_frames_with_identical_outputs(take_130, tmp_path, command):
+    import pandas as pd
+
+    extra = ["--curve", "quintic-ph"] if command == "reconstruct" else [
+        "--curves", "hermite,quintic-ph"]
+    outs = []
+    for jobs in (1, 2):
+        out = tmp_path / f"j{jobs}"
+        res = runner.invoke(app, [command, str(take_130), "--out", str(out), "--jobs", str(jobs),
+                                  "--quiet", *extra])
+        assert res.exit_code == 0, res.output
+        outs.append(out)
+    if command == "reconstruct":
+        assert "split into frame chunks" in res.stderr
+    tables = ["shapes.parquet", "backbone.parquet"] if command == "reconstruct" else [
+        "errors.parquet", "summary_levels.csv"]
+    for name in tables:
+        rd = pd.read_parquet if name.endswith(".parquet") else pd.read_csv
+        a, b = rd(outs[0] / name), rd(outs[1] / name)
+        pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_concat_of_chunks_is_the_whole_batch_per_frame():
+    from phshape.curves import get_family
+    from phshape.pipeline.common import concat_curves
+
+    rng = np.random.default_rng(3)
+    n = 10
+    base = np.zeros((n, 3))
+    bt = np.tile([0.0, 0.0, 1.0], (n, 1))
+    tip = np.column_stack([rng.uniform(-80, 80, n), rng.uniform(-80, 80, n),
+                           rng.uniform(150, 240, n)])
+    tt = tip / np.linalg.norm(tip, axis=1)[:, None]
+    cls = get_family("arc")
+    whole = cls.from_hermite(base, bt, tip, tt, tangent_scale="chord")
+    parts = [cls.from_hermite(base[s], bt[s], tip[s], tt[s], tangent_scale="chord")
+             for s in (slice(0, 4), slice(4, 10))]
+    joined = concat_curves(parts)
+    assert joined.n_frames == n
+    np.testing.assert_allclose(joined.control_points, whole.control_points, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(joined.length(), whole.length(), rtol=1e-12)
+    assert list(joined.status) == list(whole.status)
