@@ -26,47 +26,50 @@ from phshape.cli._common import (
 )
 
 
+def calibrate(
+    takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP + " Used for training."),
+    config: Path = ConfigOpt,
+    out: Path = typer.Option(..., "--out", "-o", help="Model folder: calibration.json, report, figures."),
+    method: str = typer.Option("thesis", "--method", help=(
+        "thesis: move P2 (h <= 0.5) or P3 so the curve passes through the tracked junction "
+        "(eqs. 3.114-3.118); least-squares: move P2 and P3 to fit every tracked level. Both "
+        "run-time models are fitted; this chooses the default applied.")),
+    holdout: list[str] = typer.Option([], "--holdout", help=(
+        "Take(s) not used for training, for the before/after table (thesis Table 3.5). "
+        "Repeat the option for several.")),
+    hidden: int = typer.Option(10, "--hidden", min=1, help="Neurons in the hidden layer (thesis: 10)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the 70/15/15 split and the initial weights."),
+    use_lengths: bool = typer.Option(None, "--use-lengths/--no-lengths", help=(
+        "Give the run-time model the section-1 potentiometer lengths (default: when the "
+        "config has a [lengths] table).")),
+    selection: str = SelectionOpt,
+    energy: str = EnergyOpt,
+    tangent_scale: str = TangentOpt,
+    overwrite: bool = OverwriteOpt,
+    quiet: bool = QuietOpt,
+    strict: bool = StrictOpt,
+    traceback: bool = TracebackOpt,
+) -> None:
+    """Fit the junction-point calibration of the quintic PH shape (thesis section 3.8).
+
+    Writes OUT/calibration.json (networks, scaling, training hashes, MSE per set, the config
+    it expects; JSON, never a pickle), report.md/.html with learning curves and, with
+    --holdout, the before/after table of Table 3.5. Apply it with `phshape reconstruct
+    --calibration` or `phshape compare-curves --calibration` (adds quintic-ph-cal).
+    """
+    from phshape.pipeline.calibrate import calibrate as run
+
+    check_choice(method, "--method", ["thesis", "least-squares"])
+    opts = curve_options(selection, energy, tangent_scale, 50)
+    guard_out(out, [*takes, *holdout], config, overwrite=overwrite, traceback=traceback)
+    with progress_bar(quiet, "calibrate") as prog:
+        res = run_command(run, takes, config, out, method=method, holdout=holdout,
+                          hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
+                          overwrite=overwrite, progress=prog, traceback=traceback, strict=strict)
+    report_paths(out, quiet, res.headline)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("calibrate", epilog=epilog(
-        "phshape calibrate data/cbha_workspace --holdout data/cbha_trajectory --out results/calibration"))
-    def calibrate(
-        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP + " Used for training."),
-        config: Path = ConfigOpt,
-        out: Path = typer.Option(..., "--out", "-o", help="Model folder: calibration.json, report, figures."),
-        method: str = typer.Option("thesis", "--method", help=(
-            "thesis: move P2 (h <= 0.5) or P3 so the curve passes through the tracked junction "
-            "(eqs. 3.114-3.118); least-squares: move P2 and P3 to fit every tracked level. Both "
-            "run-time models are fitted; this chooses the default applied.")),
-        holdout: list[str] = typer.Option([], "--holdout", help=(
-            "Take(s) not used for training, for the before/after table (thesis Table 3.5). "
-            "Repeat the option for several.")),
-        hidden: int = typer.Option(10, "--hidden", min=1, help="Neurons in the hidden layer (thesis: 10)."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the 70/15/15 split and the initial weights."),
-        use_lengths: bool = typer.Option(None, "--use-lengths/--no-lengths", help=(
-            "Give the run-time model the section-1 potentiometer lengths (default: when the "
-            "config has a [lengths] table).")),
-        selection: str = SelectionOpt,
-        energy: str = EnergyOpt,
-        tangent_scale: str = TangentOpt,
-        overwrite: bool = OverwriteOpt,
-        quiet: bool = QuietOpt,
-        strict: bool = StrictOpt,
-        traceback: bool = TracebackOpt,
-    ) -> None:
-        """Fit the junction-point calibration of the quintic PH shape (thesis section 3.8).
-
-        Writes OUT/calibration.json (networks, scaling, training hashes, MSE per set, the config
-        it expects; JSON, never a pickle), report.md/.html with learning curves and, with
-        --holdout, the before/after table of Table 3.5. Apply it with `phshape reconstruct
-        --calibration` or `phshape compare-curves --calibration` (adds quintic-ph-cal).
-        """
-        from phshape.pipeline.calibrate import calibrate as run
-
-        check_choice(method, "--method", ["thesis", "least-squares"])
-        opts = curve_options(selection, energy, tangent_scale, 50)
-        guard_out(out, [*takes, *holdout], config, overwrite=overwrite, traceback=traceback)
-        with progress_bar(quiet, "calibrate") as prog:
-            res = run_command(run, takes, config, out, method=method, holdout=holdout,
-                              hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
-                              overwrite=overwrite, progress=prog, traceback=traceback, strict=strict)
-        report_paths(out, quiet, res.headline)
+    """Add this module's command(s) to ``app``."""
+    app.command("calibrate", epilog=epilog(
+        "phshape calibrate data/cbha_workspace --holdout data/cbha_trajectory --out results/calibration"))(calibrate)

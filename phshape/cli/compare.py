@@ -8,7 +8,6 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
-    TAKES_HELP,
     ConfigOpt,
     EnergyOpt,
     JobsOpt,
@@ -18,6 +17,7 @@ from phshape.cli._common import (
     SamplesOpt,
     SelectionOpt,
     StrictOpt,
+    TakesArg,
     TangentOpt,
     TracebackOpt,
     curve_options,
@@ -29,41 +29,44 @@ from phshape.cli._common import (
 )
 
 
+def compare_curves(
+    takes: list[str] = TakesArg,
+    config: Path = ConfigOpt,
+    curves: str = typer.Option(None, "--curves", help=(
+        "Comma-separated curves to compare (default: hermite,bezier,cubic-ph,quintic-ph,arc; "
+        "quintic-ph-cal is added by --calibration).")),
+    out: Path = OutOpt,
+    selection: str = SelectionOpt,
+    energy: str = EnergyOpt,
+    tangent_scale: str = TangentOpt,
+    samples: int = SamplesOpt,
+    calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
+                                     help="calibration.json: adds the curve quintic-ph-cal."),
+    jobs: int = JobsOpt,
+    overwrite: bool = OverwriteOpt,
+    quiet: bool = QuietOpt,
+    strict: bool = StrictOpt,
+    traceback: bool = TracebackOpt,
+) -> None:
+    """Compare curve families by the distance of the tracked levels to each curve.
+
+    The thesis's chapter 3 for your robot: errors.parquet/.csv (frame, curve, level,
+    distance_mm), summary.csv (Table 3.3 with best counts and Table 3.4 time per posture),
+    summary_levels.csv, figures/ and report.md/.html with the headline first.
+    """
+    from phshape.pipeline.compare import compare_curves as run
+
+    opts = curve_options(selection, energy, tangent_scale, samples)
+    cal = load_calibration(calibration)
+    guard_out(out, takes, config, [calibration], overwrite=overwrite, traceback=traceback)
+    with progress_bar(quiet, "compare-curves") as prog:
+        res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
+                          overwrite=overwrite, calibration=cal, progress=prog,
+                          traceback=traceback, strict=strict)
+    report_paths(out, quiet, res.headline)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("compare-curves", epilog=epilog(
-        "phshape compare-curves data/cbha_trajectory --out results/compare"))
-    def compare_curves(
-        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
-        config: Path = ConfigOpt,
-        curves: str = typer.Option(None, "--curves", help=(
-            "Comma-separated curves to compare (default: hermite,bezier,cubic-ph,quintic-ph,arc; "
-            "quintic-ph-cal is added by --calibration).")),
-        out: Path = OutOpt,
-        selection: str = SelectionOpt,
-        energy: str = EnergyOpt,
-        tangent_scale: str = TangentOpt,
-        samples: int = SamplesOpt,
-        calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
-                                         help="calibration.json: adds the curve quintic-ph-cal."),
-        jobs: int = JobsOpt,
-        overwrite: bool = OverwriteOpt,
-        quiet: bool = QuietOpt,
-        strict: bool = StrictOpt,
-        traceback: bool = TracebackOpt,
-    ) -> None:
-        """Compare curve families by the distance of the tracked levels to each curve.
-
-        The thesis's chapter 3 for your robot: errors.parquet/.csv (frame, curve, level,
-        distance_mm), summary.csv (Table 3.3 with best counts and Table 3.4 time per posture),
-        summary_levels.csv, figures/ and report.md/.html with the headline first.
-        """
-        from phshape.pipeline.compare import compare_curves as run
-
-        opts = curve_options(selection, energy, tangent_scale, samples)
-        cal = load_calibration(calibration)
-        guard_out(out, takes, config, [calibration], overwrite=overwrite, traceback=traceback)
-        with progress_bar(quiet, "compare-curves") as prog:
-            res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
-                              overwrite=overwrite, calibration=cal, progress=prog,
-                              traceback=traceback, strict=strict)
-        report_paths(out, quiet, res.headline)
+    """Add this module's command(s) to ``app``."""
+    app.command("compare-curves", epilog=epilog(
+        "phshape compare-curves data/cbha_trajectory --out results/compare"))(compare_curves)

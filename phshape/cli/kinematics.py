@@ -8,7 +8,6 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
-    TAKES_HELP,
     ConfigOpt,
     EnergyOpt,
     JobsOpt,
@@ -17,6 +16,7 @@ from phshape.cli._common import (
     QuietOpt,
     SelectionOpt,
     StrictOpt,
+    TakesArg,
     TangentOpt,
     TracebackOpt,
     check_choice,
@@ -40,97 +40,100 @@ RodSolverOpt = typer.Option(30, "--rod-max-iter", min=1, help=(
     "rod: maximum Levenberg-Marquardt iterations over the six inputs per frame."))
 
 
+def ik(
+    takes: list[str] = TakesArg,
+    config: Path = ConfigOpt,
+    lengths: Path = LengthsOpt,
+    methods: str = typer.Option("ph,pcc-nr", "--methods", help=(
+        f"Comma-separated IK methods: {', '.join(IK_METHODS)}.")),
+    out: Path = OutOpt,
+    selection: str = SelectionOpt,
+    energy: str = EnergyOpt,
+    tangent_scale: str = TangentOpt,
+    pcc_tangent: bool = typer.Option(False, "--pcc-tangent", help=(
+        "pcc-nr: solve for the tip direction too (default: position only, as the thesis).")),
+    pcc_start: str = typer.Option("straight", "--pcc-start", help=(
+        "pcc-nr initial guess: straight (every frame from the straight pose) or sequential "
+        "(from the previous frame's solution).")),
+    rod_target: str = typer.Option("pose", "--rod-target", help=(
+        "rod: what the equilibrium tip must match: position, pose (position + direction, "
+        "default) or full (+ the tip body's x axis; ill-conditioned on noisy data).")),
+    rod_start: str = typer.Option("trajectory", "--rod-start", help=(
+        "rod initial guess: trajectory (every 8th frame from the constant-curvature "
+        "predictor, the frames between from their solved neighbours) or predictor.")),
+    rod_max_iter: int = RodSolverOpt,
+    rod_junction: bool = typer.Option(True, "--rod-junction/--no-rod-junction", help=(
+        "rod: also match the tracked junction point where it is tracked (as PH-IKM uses "
+        "it); without it a pose target leaves the split of the bending between the "
+        "sections to the warm start.")),
+    hybrid_model: Path = HybridModelOpt,
+    jobs: int = JobsOpt,
+    overwrite: bool = OverwriteOpt,
+    quiet: bool = QuietOpt,
+    strict: bool = StrictOpt,
+    traceback: bool = TracebackOpt,
+) -> None:
+    """Inverse kinematics: tube lengths from each frame's tip pose, against the potentiometers.
+
+    Writes lengths.parquet (frame, method, L1..L3, l1..l3, status, time_us), summary.csv
+    (method, tube, min/max/mean error, time per sample: thesis Tables 4.1 and 4.2), figures
+    of every length over the take (Figs. 4.7-4.9) and report.md/.html.
+    """
+    from phshape.pipeline.kinematics import ik as run
+
+    check_choice(pcc_start, "--pcc-start", ["straight", "sequential"])
+    check_choice(rod_target, "--rod-target", ["position", "pose", "full"])
+    check_choice(rod_start, "--rod-start", ["trajectory", "predictor"])
+    opts = curve_options(selection, energy, tangent_scale, 50)
+    pcc = {"use_tangent": pcc_tangent, "warm_start": pcc_start}
+    rod = {"target": rod_target, "warm_start": rod_start, "max_iter": rod_max_iter,
+           "use_junction": rod_junction}
+    guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
+    with progress_bar(quiet, "ik") as prog:
+        res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
+                          lengths_file=lengths, pcc_options=pcc, rod_options=rod,
+                          hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
+    report_paths(out, quiet, res.headline)
+
+def fk(
+    takes: list[str] = TakesArg,
+    config: Path = ConfigOpt,
+    lengths: Path = LengthsOpt,
+    methods: str = typer.Option("ph,arc", "--methods", help=(
+        f"Comma-separated FK methods: {', '.join(FK_METHODS)}.")),
+    out: Path = OutOpt,
+    selection: str = SelectionOpt,
+    energy: str = EnergyOpt,
+    tangent_scale: str = TangentOpt,
+    rod_max_iter: int = RodSolverOpt,
+    hybrid_model: Path = HybridModelOpt,
+    jobs: int = JobsOpt,
+    overwrite: bool = OverwriteOpt,
+    quiet: bool = QuietOpt,
+    strict: bool = StrictOpt,
+    traceback: bool = TracebackOpt,
+) -> None:
+    """Forward kinematics: tip positions from the measured tube lengths, against the tracked tip.
+
+    `ph` imposes the tracked tip direction (PH-FKM cannot be solved without it); `arc`, `rod`
+    (phshape's rod-statics model, not FEM) and `hybrid` (needs --hybrid-model) use the six
+    lengths. Writes tips.parquet, summary.csv (method, mean/std/max error, time per
+    sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and report.md/.html.
+    """
+    from phshape.pipeline.kinematics import fk as run
+
+    opts = curve_options(selection, energy, tangent_scale, 50)
+    guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
+    with progress_bar(quiet, "fk") as prog:
+        res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
+                          lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
+                          hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
+    report_paths(out, quiet, res.headline)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("ik", epilog=epilog(
-        "phshape ik data/cbha_trajectory --methods ph,pcc-nr --out results/ik"))
-    def ik(
-        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
-        config: Path = ConfigOpt,
-        lengths: Path = LengthsOpt,
-        methods: str = typer.Option("ph,pcc-nr", "--methods", help=(
-            f"Comma-separated IK methods: {', '.join(IK_METHODS)}.")),
-        out: Path = OutOpt,
-        selection: str = SelectionOpt,
-        energy: str = EnergyOpt,
-        tangent_scale: str = TangentOpt,
-        pcc_tangent: bool = typer.Option(False, "--pcc-tangent", help=(
-            "pcc-nr: solve for the tip direction too (default: position only, as the thesis).")),
-        pcc_start: str = typer.Option("straight", "--pcc-start", help=(
-            "pcc-nr initial guess: straight (every frame from the straight pose) or sequential "
-            "(from the previous frame's solution).")),
-        rod_target: str = typer.Option("pose", "--rod-target", help=(
-            "rod: what the equilibrium tip must match: position, pose (position + direction, "
-            "default) or full (+ the tip body's x axis; ill-conditioned on noisy data).")),
-        rod_start: str = typer.Option("trajectory", "--rod-start", help=(
-            "rod initial guess: trajectory (every 8th frame from the constant-curvature "
-            "predictor, the frames between from their solved neighbours) or predictor.")),
-        rod_max_iter: int = RodSolverOpt,
-        rod_junction: bool = typer.Option(True, "--rod-junction/--no-rod-junction", help=(
-            "rod: also match the tracked junction point where it is tracked (as PH-IKM uses "
-            "it); without it a pose target leaves the split of the bending between the "
-            "sections to the warm start.")),
-        hybrid_model: Path = HybridModelOpt,
-        jobs: int = JobsOpt,
-        overwrite: bool = OverwriteOpt,
-        quiet: bool = QuietOpt,
-        strict: bool = StrictOpt,
-        traceback: bool = TracebackOpt,
-    ) -> None:
-        """Inverse kinematics: tube lengths from each frame's tip pose, against the potentiometers.
-
-        Writes lengths.parquet (frame, method, L1..L3, l1..l3, status, time_us), summary.csv
-        (method, tube, min/max/mean error, time per sample: thesis Tables 4.1 and 4.2), figures
-        of every length over the take (Figs. 4.7-4.9) and report.md/.html.
-        """
-        from phshape.pipeline.kinematics import ik as run
-
-        check_choice(pcc_start, "--pcc-start", ["straight", "sequential"])
-        check_choice(rod_target, "--rod-target", ["position", "pose", "full"])
-        check_choice(rod_start, "--rod-start", ["trajectory", "predictor"])
-        opts = curve_options(selection, energy, tangent_scale, 50)
-        pcc = {"use_tangent": pcc_tangent, "warm_start": pcc_start}
-        rod = {"target": rod_target, "warm_start": rod_start, "max_iter": rod_max_iter,
-               "use_junction": rod_junction}
-        guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
-        with progress_bar(quiet, "ik") as prog:
-            res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                              lengths_file=lengths, pcc_options=pcc, rod_options=rod,
-                              hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
-        report_paths(out, quiet, res.headline)
-
-    @app.command("fk", epilog=epilog(
-        "phshape fk data/cbha_trajectory --methods ph,arc --out results/fk"))
-    def fk(
-        takes: list[str] = typer.Argument(..., metavar="TAKE...", help=TAKES_HELP),
-        config: Path = ConfigOpt,
-        lengths: Path = LengthsOpt,
-        methods: str = typer.Option("ph,arc", "--methods", help=(
-            f"Comma-separated FK methods: {', '.join(FK_METHODS)}.")),
-        out: Path = OutOpt,
-        selection: str = SelectionOpt,
-        energy: str = EnergyOpt,
-        tangent_scale: str = TangentOpt,
-        rod_max_iter: int = RodSolverOpt,
-        hybrid_model: Path = HybridModelOpt,
-        jobs: int = JobsOpt,
-        overwrite: bool = OverwriteOpt,
-        quiet: bool = QuietOpt,
-        strict: bool = StrictOpt,
-        traceback: bool = TracebackOpt,
-    ) -> None:
-        """Forward kinematics: tip positions from the measured tube lengths, against the tracked tip.
-
-        `ph` imposes the tracked tip direction (PH-FKM cannot be solved without it); `arc`, `rod`
-        (phshape's rod-statics model, not FEM) and `hybrid` (needs --hybrid-model) use the six
-        lengths. Writes tips.parquet, summary.csv (method, mean/std/max error, time per
-        sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and report.md/.html.
-        """
-        from phshape.pipeline.kinematics import fk as run
-
-        opts = curve_options(selection, energy, tangent_scale, 50)
-        guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
-        with progress_bar(quiet, "fk") as prog:
-            res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                              lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
-                              hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
-        report_paths(out, quiet, res.headline)
+    """Add this module's command(s) to ``app``."""
+    app.command("ik", epilog=epilog(
+        "phshape ik data/cbha_trajectory --methods ph,pcc-nr --out results/ik"))(ik)
+    app.command("fk", epilog=epilog(
+        "phshape fk data/cbha_trajectory --methods ph,arc --out results/fk"))(fk)

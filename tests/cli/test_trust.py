@@ -330,3 +330,44 @@ def test_concat_of_chunks_is_the_whole_batch_per_frame():
     np.testing.assert_allclose(joined.control_points, whole.control_points, rtol=0, atol=1e-12)
     np.testing.assert_allclose(joined.length(), whole.length(), rtol=1e-12)
     assert list(joined.status) == list(whole.status)
+
+
+def test_a_command_module_that_fails_to_import_fails_loudly():
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['phshape.cli.chain'] = None\n"
+            "import phshape.cli\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode != 0
+    assert "phshape.cli.chain" in res.stderr and "Error" in res.stderr
+
+
+TAKE_COMMANDS = [["compare-curves"], ["reconstruct"], ["calibrate"], ["ik"], ["fk"],
+                 ["load-model"], ["train-hybrid"]]
+
+
+@pytest.mark.parametrize("command", TAKE_COMMANDS, ids=lambda c: c[0])
+def test_every_command_resolves_a_folder_glob_and_guards_its_inputs(small_take, tmp_path,
+                                                                    command):
+    for name in ("mass_0g", "mass_50g"):
+        shutil.copytree(small_take, tmp_path / "loaded" / name)
+    pattern = str(tmp_path / "loaded" / "mass_*g")
+    res = runner.invoke(app, [*command, pattern, "--out", str(tmp_path / "loaded"),
+                              "--overwrite", "--quiet"])
+    assert res.exit_code == 3, res.output
+    assert "holds the input" in res.stderr
+    assert str(tmp_path / "loaded" / "mass_0g" / "take.csv") in res.stderr
+    assert "no config" not in res.stderr
+
+
+def test_compare_curves_on_a_quoted_folder_glob_writes_every_take(small_take, tmp_path):
+    for name in ("cbha_a", "cbha_b"):
+        shutil.copytree(small_take, tmp_path / "data" / name)
+    out = tmp_path / "o"
+    res = _compare(str(tmp_path / "data" / "cbha_*"), "--out", out)
+    assert res.exit_code == 0, res.output
+    assert (out / "cbha_a" / "summary.csv").exists() and (out / "cbha_b" / "summary.csv").exists()
+    top = json.loads((out / "manifest.json").read_text())
+    assert top["n_takes"] == 2 and top["failed_takes"] == [] and "phshape_version" in top
+    assert "2 of 2 takes processed" in (out / "report.md").read_text()
