@@ -381,7 +381,7 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
 #: Curves are built in chunks of this many frames, whatever ``--jobs`` is: some families' searches
 #: are vectorised over the batch (round-off depends on its size), so fixed chunks make ``--jobs N``
 #: give the same bits as ``--jobs 1``; the chunks are also the unit of progress.
-CHUNK_FRAMES = 64
+CHUNK_FRAMES = 256
 
 _FRAME_JOBS: contextvars.ContextVar[int] = contextvars.ContextVar("phshape_frame_jobs", default=1)
 _FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(

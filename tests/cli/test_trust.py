@@ -282,13 +282,14 @@ def test_cut_take_helper_keeps_header_counts(small_take):
 
 # ---- 9. --jobs on one take ----------------------------------------------------------------
 @pytest.fixture(scope="module")
-def take_130(tmp_path_factory):
-    return cut_take(DATA / "cbha_trajectory", tmp_path_factory.mktemp("t130") / "t", 130)
+def take_300(tmp_path_factory):
+    # more frames than one chunk (CHUNK_FRAMES), so --jobs 2 really splits the take
+    return cut_take(DATA / "cbha_trajectory", tmp_path_factory.mktemp("t300") / "t", 300)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", ["reconstruct", "compare-curves"])
-def test_jobs_split_frames_with_identical_outputs(take_130, tmp_path, command):
+def test_jobs_split_frames_with_identical_outputs(take_300, tmp_path, command):
     import pandas as pd
 
     extra = ["--curve", "quintic-ph"] if command == "reconstruct" else [
@@ -296,12 +297,11 @@ def test_jobs_split_frames_with_identical_outputs(take_130, tmp_path, command):
     outs = []
     for jobs in (1, 2):
         out = tmp_path / f"j{jobs}"
-        res = runner.invoke(app, [command, str(take_130), "--out", str(out), "--jobs", str(jobs),
+        res = runner.invoke(app, [command, str(take_300), "--out", str(out), "--jobs", str(jobs),
                                   "--quiet", *extra])
         assert res.exit_code == 0, res.output
         outs.append(out)
-    if command == "reconstruct":
-        assert "split into frame chunks" in res.stderr
+    assert "split into frame chunks" in res.stderr  # the stage really ran in processes
     tables = ["shapes.parquet", "backbone.parquet"] if command == "reconstruct" else [
         "errors.parquet", "summary_levels.csv"]
     for name in tables:
