@@ -17,7 +17,6 @@ import numpy as np
 from phshape.curves import CURVE_FAMILIES
 from phshape.errors import InputError
 from phshape.io.outputs import (
-    atomic_dir,
     atomic_write_text,
     file_sha256,
     write_json,
@@ -35,6 +34,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     run_over_takes,
     sample_backbones,
     take_names,
@@ -345,7 +345,7 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
     paths = resolve_takes(takes)
     names = take_names(paths)
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         single = len(paths) == 1
         args = []
         for pth, nm in zip(paths, names):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_dir, atomic_write_text, read_table, write_json, write_table
+from phshape.io.outputs import atomic_write_text, read_table, write_json, write_table
 from phshape.io.report import Report
 from phshape.kinematics import FK_METHODS, IK_METHODS, as_robot, get_fk_method, get_ik_method
 from phshape.kinematics.rod import settings_for
@@ -29,6 +29,7 @@ from phshape.pipeline.common import (
     make_manifest,
     no_progress,
     resolve_takes,
+    run_folder,
     run_over_takes,
     take_names,
 )
@@ -542,7 +543,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
         raise InputError("--lengths FILE applies to one take; give one take, or put [lengths] in the config.")
     names = take_names(paths)
     out = Path(out)
-    with atomic_dir(out, overwrite) as tmp:
+    with run_folder(out, overwrite) as tmp:
         args = []
         for pth, nm in zip(paths, names):
             d = tmp if len(paths) == 1 else tmp / nm
