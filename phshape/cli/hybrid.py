@@ -30,7 +30,9 @@ def register(app: typer.Typer) -> None:
         modules: str = typer.Option("8,8", "--modules", help=(
             "Vertebra modules per section, 'M1,M2' (default 8,8: the CBHA's 16 inter-vertebra "
             "modules, thesis §4.2.1).")),
-        hidden: int = typer.Option(15, "--hidden", min=1, help="Neurons in each network's hidden layer."),
+        hidden: int = typer.Option(None, "--hidden", min=1, help=(
+            "Neurons in each network's hidden layer; default: chosen per network by the "
+            "validation error among 5, 10, 20, 40.")),
         seed: int = typer.Option(0, "--seed", help="Seed of the 70/15/15 split and the initial weights."),
         max_epochs: int = typer.Option(300, "--max-epochs", min=1, help="Levenberg-Marquardt epoch limit."),
         overwrite: bool = OverwriteOpt,
@@ -56,7 +58,7 @@ def register(app: typer.Typer) -> None:
             fail(f"--modules: expected two positive counts 'M1,M2', got {modules!r}.",
                  ExitStatus.BAD_INPUT)
         with progress_bar(quiet, "train-hybrid") as prog:
-            res = run_command(run, takes, config, out, modules=mods, hidden=(hidden,), seed=seed,
+            res = run_command(run, takes, config, out, modules=mods, hidden=None if hidden is None else (hidden,), seed=seed,
                               max_epochs=max_epochs, overwrite=overwrite, progress=prog,
                               traceback=traceback)
         report_paths(out, quiet, res.headline)

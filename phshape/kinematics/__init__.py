@@ -8,7 +8,9 @@ names with the valid list)::
         rod      phshape's rod-statics model (the simulator's) inverted for the six inputs
                  (the thesis's row is an FEM model, Bieze 2018; :mod:`.rod`)
         hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
-                 §2.4.3; needs ``model=`` a file of ``phshape train-hybrid``; :mod:`.hybrid`)
+                 §2.4.3; needs ``model=`` a HybridModel, see phshape.pipeline.hybrid.load_hybrid;
+                 :mod:`.hybrid`); uses the tracked junction (``junction=``) where given
+        hybrid-lj  the same with the learned tip -> junction network everywhere
     FK  ph       PH-FKM: tip whose PH-IKM reproduces L1..L3, tip direction imposed (thesis §4.4)
         ph6      PH-FKM on all six lengths (L1..L3, l1..l3) by least squares (:mod:`.ph_forward`)
         ph-traj  ``ph`` over the whole trajectory with a stated smoothness prior (needs ``time``)
@@ -240,6 +242,13 @@ def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, 
     return IKSolution(r.total, r.section1, r.status, r)
 
 
+def _hybrid_lj_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
+                  junction=None, **options) -> IKSolution:
+    """Hybrid IK with the learned tip -> junction network only (a tracked junction is ignored)."""
+    r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
+    return IKSolution(r.total, r.section1, r.status, r)
+
+
 def _hybrid_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                normal0=None, **options) -> FKSolution:
     """Hybrid FK (:func:`phshape.kinematics.hybrid.hybrid_fk`); needs ``model=``."""
@@ -254,7 +263,9 @@ IK_METHODS: dict[str, IKMethod] = {
     "rod": IKMethod("rod", "phshape's rod-statics model inverted for the six inputs (not FEM)",
                     _rod_ik),
     "hybrid": IKMethod("hybrid", "vertebra chain of 3UPS-1UP modules with learned parts "
-                       "(Lakhal 2016)", _hybrid_ik),
+                       "(Lakhal 2016); the tracked junction where given", _hybrid_ik),
+    "hybrid-lj": IKMethod("hybrid-lj", "hybrid with the learned tip -> junction network only",
+                          _hybrid_lj_ik),
 }
 
 FK_METHODS: dict[str, FKMethod] = {

@@ -366,7 +366,8 @@ class HybridResult:
 
     ``total``, ``section1`` (n, 3) mm; ``tip`` (n, 3) (FK: the model's tip; IK: the tip of the
     predicted chain, input frame); ``junction`` (n, 3) (IK: the junction network's estimate;
-    FK: the chain's section-1 end); ``params`` (n, K, 3) module parameters; ``status`` (n,).
+    FK: the chain's section-1 end); ``params`` (n, K, 3) module parameters; ``status`` (n,);
+    ``junction_source`` (IK only, n,): ``"tracked"`` or ``"learned"`` (``""`` for invalid rows).
     """
 
     total: np.ndarray
@@ -375,6 +376,7 @@ class HybridResult:
     junction: np.ndarray
     params: np.ndarray
     status: np.ndarray
+    junction_source: np.ndarray | None = None
 
 
 def _split(y, m):
@@ -382,8 +384,14 @@ def _split(y, m):
     return np.stack([y[:, :m], y[:, m:2 * m], y[:, 2 * m:]], axis=-1)
 
 
-def hybrid_ik(base, base_tangent, tip, robot=None, *, model, normal0=None) -> HybridResult:
+def hybrid_ik(base, base_tangent, tip, robot=None, *, model, normal0=None,
+              junction=None) -> HybridResult:
     """Tube lengths of the hybrid model for tip positions (thesis Fig. 2.22).
+
+    The tip alone does not determine the junction (a pose's bend can be split between the
+    sections in many ways), so the learned tip -> junction network dominates the model's error.
+    Where the take tracks the junction, give it as ``junction``: those frames use the tracked
+    point instead of the network (``junction_source`` ``"tracked"``; the others ``"learned"``).
 
     Parameters
     ----------
@@ -392,8 +400,10 @@ def hybrid_ik(base, base_tangent, tip, robot=None, *, model, normal0=None) -> Hy
         position is used (as in the thesis).
     robot : RobotGeometry or mapping, optional
         Checked against the model's geometry.
-    model : HybridModel or path
+    model : HybridModel
     normal0 : array_like, shape (n, 3), optional
+    junction : array_like, shape (n, 3), optional
+        Tracked junction points in the same frame as ``tip`` (NaN rows: the network's).
 
     Returns
     -------
@@ -410,9 +420,19 @@ def hybrid_ik(base, base_tangent, tip, robot=None, *, model, normal0=None) -> Hy
     m1, m2 = lay.modules
     out = _empty(n, lay.n_modules)
     v = np.flatnonzero(valid)
+    source = np.full(n, "", dtype="<U8")
+    tracked = None
+    if junction is not None:
+        jw = as_points(junction, "junction", n_frames=n, allow_nan=True)
+        tracked = np.einsum("nji,nj->ni", frame, jw - b)
     if v.size:
         x = local[v]
         junction = mdl.networks["junction"].predict(x)
+        use = np.zeros(v.size, dtype=bool)
+        if tracked is not None:
+            use = np.all(np.isfinite(tracked[v]), axis=1)
+            junction[use] = tracked[v][use]
+        source[v] = np.where(use, "tracked", "learned")
         p1 = _split(mdl.networks["ik_section1"].predict(junction), m1)
         f1 = chain_frames(p1)[:, -1]
         rel = np.einsum("nji,nj->ni", f1[:, :3, :3], x - f1[:, :3, 3])
@@ -421,7 +441,7 @@ def hybrid_ik(base, base_tangent, tip, robot=None, *, model, normal0=None) -> Hy
         total, sec1 = tube_lengths_from_modules(params, lay)
         tip_m = chain_frames(params)[:, -1, :3, 3]
         _fill(out, v, total, sec1, tip_m, junction, params, b, frame)
-    return HybridResult(**out)
+    return HybridResult(**out, junction_source=source)
 
 
 def hybrid_fk(total, section1, robot=None, *, model, base=None, base_tangent=None,

@@ -337,7 +337,7 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
            junction=None, junction_weight: float = 1.0, settings=None, mass_g: float = 0.0, target: str = "pose",
            direction_weight: float = 1.0, warm_start: str = "trajectory", stride: int = 8,
            tol: float = 1e-6, xtol: float = 1e-9, max_iter: int = 30,
-           fd_step: float = 1e-6) -> RodResult:
+           fd_step: float = 1e-6, progress=None) -> RodResult:
     """Six tube inputs whose rod equilibrium puts the tip at the target pose; their tube lengths.
 
     Parameters
@@ -376,6 +376,10 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
     max_iter : int
     fd_step : float
         Forward-difference step of the Jacobian, bar.
+    progress : callable, optional
+        ``progress(stage, done, total)`` after each block of :data:`PROGRESS_BLOCK` frames
+        (the frames are solved block by block; each frame's iteration is independent of the
+        others, so the blocks give the same answers as one batch).
 
     Returns
     -------
@@ -445,22 +449,48 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
             xc = _lm(s, x0[coarse], sub_residual, **kw)[0]
             x0 = np.stack([np.interp(np.arange(vidx.size), coarse, xc[:, j])
                            for j in range(x0.shape[1])], axis=1)
-        x, tp, rot, lengths, iters, conv, ok = _lm(s, x0, residual, **kw)
+        x, tp, rot, lengths, iters, conv, ok = _lm_blocks(s, x0, residual, kw, progress,
+                                                          "rod IK frames")
         _fill(out, vidx, x, tp, rot, lengths, iters, conv, ok, b, frame)
         out["position_error"][vidx] = np.linalg.norm(tp - local[vidx], axis=1)
     return RodResult(**out)
 
 
+#: Frames per block of the rod solvers' progress reports.
+PROGRESS_BLOCK = 24
+
+
+def _lm_blocks(settings, x0, residual_fn, kw, progress, stage):
+    """:func:`_lm` over blocks of frames, reporting ``progress(stage, done, total)``."""
+    n = x0.shape[0]
+    if progress is None or n <= PROGRESS_BLOCK:
+        out = _lm(settings, x0, residual_fn, **kw)
+        if progress is not None:
+            progress(stage, n, n)
+        return out
+    parts = []
+    progress(stage, 0, n)
+    for lo in range(0, n, PROGRESS_BLOCK):
+        rows = np.arange(lo, min(n, lo + PROGRESS_BLOCK))
+
+        def block_residual(tp, rot, lengths, jn, r, _rows=rows):
+            return residual_fn(tp, rot, lengths, jn, _rows[r])
+
+        parts.append(_lm(settings, x0[rows], block_residual, **kw))
+        progress(stage, int(rows[-1]) + 1, n)
+    return tuple(np.concatenate([p[i] for p in parts]) for i in range(len(parts[0])))
+
+
 def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0=None,
            settings=None, mass_g: float = 0.0, tol: float = 1e-6, xtol: float = 1e-9,
-           max_iter: int = 30, fd_step: float = 1e-6) -> RodResult:
+           max_iter: int = 30, fd_step: float = 1e-6, progress=None) -> RodResult:
     """Equilibrium tip for measured tube lengths: the six inputs reproducing them, then the tip.
 
     Parameters
     ----------
     total, section1 : array_like, shape (n, 3)
         Measured ``L1..L3`` and ``l1..l3``, mm (frames with NaN are ``"invalid-input"``).
-    robot, settings, mass_g, tol, xtol, max_iter, fd_step
+    robot, settings, mass_g, tol, xtol, max_iter, fd_step, progress
         As :func:`rod_ik`.
     base, base_tangent, normal0 : array_like, shape (n, 3), optional
         Frame of the returned tip (default: the base frame).
@@ -488,8 +518,9 @@ def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0
     out = _empty(n)
     if vidx.size:
         x0 = free_length_pressures(s, total[vidx], section1[vidx])
-        x, tp, rot, lengths, iters, conv, ok = _lm(
-            s, x0, residual, mass_g=mass_g, tol=tol, xtol=xtol, max_iter=max_iter, fd_step=fd_step)
+        kw = dict(mass_g=mass_g, tol=tol, xtol=xtol, max_iter=max_iter, fd_step=fd_step)
+        x, tp, rot, lengths, iters, conv, ok = _lm_blocks(s, x0, residual, kw, progress,
+                                                          "rod FK frames")
         _fill(out, vidx, x, tp, rot, lengths, iters, conv, ok, b, frame)
         out["length_error"][vidx] = np.abs(lengths - meas[vidx]).max(axis=1)
     return RodResult(**out)

@@ -52,6 +52,9 @@ from phshape.pipeline.common import (
 )
 
 MODEL_FILE = "hybrid_model.json"
+#: Hidden-layer sizes searched per network when ``hidden`` is None: the one with the lowest
+#: validation MSE (postures held out from training, the 15 % validation split) is kept.
+HIDDEN_SEARCH = (5, 10, 20, 40)
 
 
 def load_hybrid(path) -> HybridModel:
@@ -99,7 +102,7 @@ def _blocks(params):
     return np.concatenate([params[..., 0], params[..., 1], params[..., 2]], axis=1)
 
 
-def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int = 0,
+def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int = 0,
                  max_epochs: int = 300, overwrite: bool = False,
                  progress: Progress = no_progress) -> RunResult:
     """Fit the module parameters to the true backbones and train the five networks.
@@ -115,8 +118,10 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
         Model folder.
     modules : (int, int)
         Vertebra modules per section (default 8 + 8: 16 modules, thesis §4.2.1).
-    hidden : tuple of int
-        Hidden layer sizes of every network.
+    hidden : tuple of int, optional
+        Hidden-layer sizes of every network; default None: chosen per network by validation
+        error among :data:`HIDDEN_SEARCH` (one hidden layer; table in the report and
+        ``hidden_search.csv``).
     seed, max_epochs : int
         Split / initial-weight seed and LM epoch limit of :func:`phshape.learn.nn.fit`.
 
@@ -162,16 +167,28 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
         "fk_section1": (data["section1"], _blocks(params[:, :m1])),
         "fk_section2": (data["total"] - data["section1"], _blocks(params[:, m1:])),
     }
-    nets, fits = {}, {}
+    nets, fits, search = {}, {}, []
+    sizes = [tuple(hidden)] if hidden is not None else [(h,) for h in HIDDEN_SEARCH]
     for i, (key, (x, y)) in enumerate(sets.items()):
-        r = fit(x, y, hidden=tuple(hidden), seed=seed, max_epochs=max_epochs)
-        nets[key], fits[key] = r.model, r.summary()
+        best = None
+        for size in sizes:
+            r = fit(x, y, hidden=size, seed=seed, max_epochs=max_epochs)
+            val = r.mse["val"]
+            search.append({"network": key, "hidden": ",".join(map(str, size)),
+                           "mse_train": r.mse["train"], "mse_val": val, "mse_test": r.mse["test"]})
+            if best is None or (np.isfinite(val) and val < best.mse["val"]):
+                best = r
+        nets[key], fits[key] = best.model, best.summary()
+        for row in search[-len(sizes):]:
+            row["chosen"] = row["hidden"] == ",".join(map(str, best.model.hidden))
         progress("train", i + 1, len(sets))
     chain_err_l = np.abs(np.concatenate([chain_total - data["total"],
                                          chain_sec1 - data["section1"]], axis=1))
     training = {
         "takes": [str(p) for p in paths], "n_frames": int(n), "seed": int(seed),
-        "hidden": list(hidden), "modules_per_section": [m1, m2],
+        "hidden": None if hidden is None else list(hidden),
+        "hidden_search": None if hidden is not None else list(HIDDEN_SEARCH),
+        "modules_per_section": [m1, m2],
         "networks": fits,
         "chain_fit": {"mean_abs_length_error_mm": float(chain_err_l.mean()),
                       "max_abs_length_error_mm": float(chain_err_l.max())},
@@ -214,13 +231,27 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=(15,), seed: int 
                   [[r["network"], r["inputs"], r["outputs"], r["mse_train"], r["mse_val"],
                     r["mse_test"], r["epochs"], r["stop_reason"]] for r in rows],
                   digits=[0, 0, 0, 5, 5, 5, 0, 0])
+        if hidden is None:
+            write_table({k: [r[k] for r in search] for k in search[0]},
+                        csv=tmp / "hidden_search.csv")
+            rep.heading("Hidden-layer size chosen by validation error")
+            rep.paragraph(
+                f"Each network was trained with {', '.join(map(str, HIDDEN_SEARCH))} hidden "
+                "neurons; the size with the lowest MSE on the validation postures (15 %, held "
+                "out from training) is kept; the test postures (15 %) were used by neither "
+                "choice nor training (hidden_search.csv). Pass --hidden N to fix the size.")
+            rep.table(["network", "hidden", "MSE train", "MSE val", "MSE test", "chosen"],
+                      [[r["network"], r["hidden"], r["mse_train"], r["mse_val"], r["mse_test"],
+                        "yes" if r["chosen"] else ""] for r in search],
+                      digits=[0, 0, 5, 5, 5, 0])
         rep.paragraph("Use it with `phshape ik --methods hybrid --hybrid-model "
                       f"{out / MODEL_FILE}` (and the same for `phshape fk`).")
         atomic_write_text(tmp / "report.md", rep.to_markdown())
         atomic_write_text(tmp / "report.html", rep.to_html())
         write_json(tmp / "manifest.json", make_manifest(
             "train-hybrid", cfg, paths, {"total": int(n)}, {"total": time.perf_counter() - t0},
-            {"modules": [m1, m2], "hidden": list(hidden), "seed": seed,
+            {"modules": [m1, m2], "hidden": None if hidden is None else list(hidden),
+             "hidden_search": list(HIDDEN_SEARCH) if hidden is None else None, "seed": seed,
              "max_epochs": max_epochs}))
     return RunResult(out=out, takes=[{"name": nm, "total": None, "headline": headline}
                                      for nm in names], headline=headline)

@@ -115,18 +115,21 @@ def _label(m: str) -> str:
     return ROD_LABEL if m == "rod" else m
 
 
-def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str) -> dict:
+def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str,
+                   progress=None) -> dict:
     """Per-method options of the rod and hybrid comparators."""
     if m == "rod":
         kw = {"settings": settings_for(cfg.robot, cfg.simulator),
               "mass_g": float(cfg.take.mass_g or 0.0), **(rod_options or {})}
+        if progress is not None:
+            kw["progress"] = progress
         if kind == "ik":
             kw["tip_x"] = p.tip_x[idx]
         else:
             for key in ("target", "warm_start", "use_junction"):
                 kw.pop(key, None)
         return kw
-    if m == "hybrid":
+    if m in ("hybrid", "hybrid-lj"):
         if hybrid_model is None:
             raise InputError("--methods hybrid needs --hybrid-model FILE (a model written by "
                              "`phshape train-hybrid`).")
@@ -163,6 +166,9 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     junction = None
     if cfg.junction_level is not None and cfg.junction_level in take.level_names:
         junction = take.level_points[idx, take.level_names.index(cfg.junction_level)]
+    if "hybrid" in methods and "hybrid-lj" not in methods and junction is not None:
+        # report both hybrid variants: tracked junction and the learned tip -> junction network
+        methods = [*methods, "hybrid-lj"]
     est, status, times, extra = {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("IK methods", i_m, len(methods))
@@ -177,8 +183,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         elif m == "pcc-nr":
             kw = dict(pcc_options or {})
         else:
-            kw = _method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "ik")
+            kw = _method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "ik", progress)
             if m == "rod" and kw.pop("use_junction", True):
+                kw["junction"] = junction
+            if m == "hybrid":
                 kw["junction"] = junction
         s0 = time.perf_counter()
         sol = meth.solve(p.base[idx], p.base_tangent[idx], p.tip[idx], p.tip_tangent[idx], robot, **kw)
@@ -190,7 +198,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         est[m], status[m] = e, st.astype(str)
         r = sol.result
         x: dict = {}
-        if hasattr(r, "junction_source"):
+        if getattr(r, "junction_source", None) is not None:
             js = np.full(n, "", dtype=object)
             js[idx] = np.asarray(r.junction_source, dtype=object)
             x["junction_source"] = js.astype(str)
@@ -328,10 +336,13 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
         "tip position by damped Newton; the solution nearest the straight pose.",
     ] + (["`rod`: phshape's rod-statics model (not FEM), six inputs by bounded least squares "
           "on the tip pose; lengths of its equilibrium."] if "rod" in methods else [])
-      + (["`hybrid`: chain of 3UPS-1UP vertebra modules (Lakhal 2016, thesis §2.4.3): a network "
-          "from the tip to the junction, networks for each section's module parameters "
-          "(Z_k, theta_k, psi_k), leg lengths summed into tube lengths (docs/hybrid.md)."]
-         if "hybrid" in methods else []))
+      + (["`hybrid`: chain of 3UPS-1UP vertebra modules (Lakhal 2016, thesis §2.4.3): the "
+          "junction (the tracked one where the take has it, else a network from the tip), "
+          "networks for each section's module parameters (Z_k, theta_k, psi_k), leg lengths "
+          "summed into tube lengths (docs/hybrid.md)."] if "hybrid" in methods else [])
+      + (["`hybrid-lj`: the same model with the learned tip -> junction network in every frame "
+          "(the thesis's variant; the tip does not determine the junction, so this network "
+          "dominates its error)."] if "hybrid-lj" in methods else []))
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
@@ -366,7 +377,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             if p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx])):
                 raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
                                  "`section1` entry in [lengths]).")
-            kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk"))
+            kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk", progress))
         if m == "arc" and (p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx]))):
             raise InputError(f"{path}: the arc FKM needs the section-1 lengths l1..l3 (a `section1` "
                              "entry in [lengths]).")

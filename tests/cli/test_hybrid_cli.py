@@ -75,16 +75,20 @@ def test_full_comparison_tables_4_1_to_4_3(model, traj, tmp_path):
                               "--hybrid-model", str(mfile), "--out", str(out), "--quiet"])
     assert res.exit_code == 0, res.output
     summary = pd.read_csv(out / "summary.csv")
-    assert list(dict.fromkeys(summary.method)) == ["ph", "pcc-nr", "hybrid", "rod"]
-    assert len(summary) == 4 * 6 and summary.time_per_sample_us.gt(0).all()
+    # the take tracks the junction: both hybrid variants are reported (issue 16)
+    assert list(dict.fromkeys(summary.method)) == ["ph", "pcc-nr", "hybrid", "rod", "hybrid-lj"]
+    assert len(summary) == 5 * 6 and summary.time_per_sample_us.gt(0).all()
     assert summary.mean_err_mm.notna().all()
     # rod is the model that made the take: a consistency check, sub-millimetre here
     rod = summary[summary.method == "rod"]
     assert rod.mean_err_mm.max() < 1.0
     truth = pd.read_csv(out / "summary_truth.csv")
-    assert set(truth.method) == {"ph", "pcc-nr", "hybrid", "rod"}
+    assert set(truth.method) == {"ph", "pcc-nr", "hybrid", "rod", "hybrid-lj"}
     lengths = pd.read_parquet(out / "lengths.parquet")
-    assert set(lengths.method) == {"ph", "pcc-nr", "hybrid", "rod", "measured"}
+    assert set(lengths.method) == {"ph", "pcc-nr", "hybrid", "rod", "hybrid-lj", "measured"}
+    src = lengths.set_index("method").junction_source
+    assert set(src["hybrid"]) <= {"tracked", "learned"} and "tracked" in set(src["hybrid"])
+    assert set(src["hybrid-lj"]) == {"learned"}
     report = (out / "report.md").read_text()
     for text in ("Table 4.1", "Table 4.2", "another robot",
                  "rod (phshape's rod-statics model, not the thesis's FEM (Bieze 2018))",
@@ -103,6 +107,23 @@ def test_full_comparison_tables_4_1_to_4_3(model, traj, tmp_path):
     for text in ("Table 4.3", "another robot", "| hybrid | 4.5558", "| arc | 11.7686",
                  "not the thesis's FEM (Bieze 2018)", "consistency check"):
         assert text in report, text
+
+
+@pytest.mark.slow
+def test_train_hybrid_sizes_networks_by_validation(tmp_path):
+    ws = _cut(DATA / "cbha_workspace", tmp_path / "ws", 60)
+    out = tmp_path / "m"
+    res = runner.invoke(app, ["train-hybrid", str(ws), "--out", str(out), "--max-epochs", "5",
+                              "--quiet"])
+    assert res.exit_code == 0, res.output
+    search = pd.read_csv(out / "hidden_search.csv")
+    assert set(search.hidden) == {5, 10, 20, 40}
+    for net, rows in search.groupby("network"):
+        chosen = rows[rows.chosen]
+        assert len(chosen) == 1 and chosen.mse_val.iloc[0] == rows.mse_val.min(), net
+    d = json.loads((out / "hybrid_model.json").read_text())
+    assert d["training"]["hidden_search"] == [5, 10, 20, 40]
+    assert "validation" in (out / "report.md").read_text()
 
 
 def test_hybrid_needs_a_model_file(traj, tmp_path):

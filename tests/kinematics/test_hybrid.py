@@ -184,3 +184,23 @@ def test_robot_mismatch_and_invalid_frames():
     r = hybrid_ik(z, e3, tip, ROBOT, model=model)
     assert list(r.status) == ["ok", "invalid-input"] and np.isnan(r.total[1]).all()
     assert "hybrid" in IK_METHODS and "hybrid" in FK_METHODS
+
+
+def test_tracked_junction_replaces_the_junction_network():
+    model = _tiny_model()
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(6, 3)) * 10 + [0, 0, 200]
+    z, e3 = np.zeros((6, 3)), np.tile([0.0, 0.0, 1.0], (6, 1))
+    learned = hybrid_ik(z, e3, x, ROBOT, model=model)
+    assert set(learned.junction_source) == {"learned"}
+    # the network's own junction given as "tracked": the same lengths
+    same = hybrid_ik(z, e3, x, ROBOT, model=model, junction=learned.junction)
+    np.testing.assert_allclose(same.total, learned.total, atol=1e-12)
+    junction = learned.junction + [3.0, -2.0, 1.0]
+    junction[2] = np.nan  # not tracked in that frame: the network's
+    r = hybrid_ik(z, e3, x, ROBOT, model=model, junction=junction)
+    assert list(r.junction_source) == ["tracked", "tracked", "learned", "tracked", "tracked",
+                                       "tracked"]
+    np.testing.assert_allclose(r.junction[[0, 1, 3]], junction[[0, 1, 3]], atol=1e-12)
+    np.testing.assert_allclose(r.total[2], learned.total[2], atol=1e-12)
+    assert np.abs(r.total[0] - learned.total[0]).max() > 1e-6
