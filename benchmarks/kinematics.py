@@ -1,7 +1,10 @@
 """Kinematics speed benchmark (issue 7): PH-IKM on 6,314 CBHA-like frames, PH-FKM and PCC-NR.
 
-Run ``python benchmarks/kinematics.py [--frames 6314] [--fk-frames 300] [--seq-frames 200]``;
-prints a markdown table. The frames are a smooth synthetic CBHA trajectory: six tube lengths
+Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/kinematics.py [--frames 6314] [--fk-frames 300]
+[--seq-frames 200] [--before REV] [--repeat 3]``; prints a markdown table. ``--before REV``
+exports the git revision REV to a temporary folder and runs *its* copy of this script there
+first, then this tree's, one after the other in one run (each in its own process, one BLAS
+thread), and prints both tables: before and after on the same machine load. The frames are a smooth synthetic CBHA trajectory: six tube lengths
 moving on sinusoids (±25 mm per section) through the two-section PCC model, giving tip positions
 and tangents in the base frame; the thesis's target is 0.27 ms per sample for PH-IKM (NR: 233 ms).
 """
@@ -9,8 +12,14 @@ and tangents in the base frame; the thesis's target is 0.27 ms per sample for PH
 from __future__ import annotations
 
 import argparse
+import inspect
+import os
+import subprocess
+import sys
+import tempfile
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -43,12 +52,66 @@ def timed(fn, repeat=1):
     return best, out
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_tree(tree: Path, argv: list[str]) -> str:
+    """Output of ``tree``'s copy of this script, run with ``tree`` first on the import path."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, str(tree / "benchmarks" / "kinematics.py"), *argv],
+                         env=env, check=True, capture_output=True, text=True, cwd=tree)
+    return out.stdout
+
+
+def best_rows(outputs: list[str]) -> list[str]:
+    """Per table row (step name), the row of the run with the smallest wall time."""
+    best: dict[str, tuple[float, str]] = {}
+    for text in outputs:
+        for line in text.splitlines():
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if len(cells) < 4 or cells[0] in ("step", "---"):
+                continue
+            try:
+                wall = float(cells[2])
+            except ValueError:
+                continue
+            if cells[0] not in best or wall < best[cells[0]][0]:
+                best[cells[0]] = (wall, line)
+    return [line for _, line in best.values()]
+
+
+def compare(rev: str, argv: list[str], rounds: int) -> None:
+    """Before (git revision ``rev``) and after (this tree), alternating, in one run."""
+    head = ["| step | frames | wall (s) | per sample (us) | result | note |",
+            "|---|---:|---:|---:|---|---|"]
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        runs: dict[str, list[str]] = {"before": [], "after": []}
+        for _ in range(rounds):
+            runs["before"].append(run_tree(Path(tmp), argv))
+            runs["after"].append(run_tree(ROOT, argv))
+    for label, name in (("before", f"before ({rev})"), ("after", "after (this tree)")):
+        print(f"### {name}: best of {rounds} runs per row\n")
+        print("\n".join(head + best_rows(runs[label])) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=6314)
     ap.add_argument("--fk-frames", type=int, default=300)
     ap.add_argument("--seq-frames", type=int, default=200)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="with --before: rounds (before, after alternating); best per row")
+    ap.add_argument("--before", default=None, help="git revision to benchmark first")
     args = ap.parse_args()
+    if args.before:
+        argv = ["--frames", str(args.frames), "--fk-frames", str(args.fk_frames),
+                "--seq-frames", str(args.seq_frames)]
+        compare(args.before, argv, max(1, args.repeat))
+        return
+    rep = 1
     robot = RobotGeometry()
     n = args.frames
     q, tip, tangent = trajectory(n, robot)
@@ -77,11 +140,28 @@ def main() -> None:
     sel = np.linspace(0, n - 1, m).astype(int)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        wall, fk = timed(lambda: ph_fk(ik.total[sel], tangent[sel], robot))
+        wall, fk = timed(lambda: ph_fk(ik.total[sel], tangent[sel], robot), repeat=rep)
     err = np.nanmax(np.linalg.norm(fk.tip - tip[sel], axis=1))
     rows.append(("**PH-FKM** (`ph_fk`, CC initial guess)", m, wall,
                  f"{fk.converged.mean():.1%} conv., max tip err {err:.1e} mm",
                  f"median {np.median(fk.iterations):.0f} iterations"))
+    if "section1" in inspect.signature(ph_fk).parameters:
+        s1 = ik.section1[sel]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            wall, fk = timed(lambda: ph_fk(ik.total[sel], tangent[sel], robot, section1=s1),
+                             repeat=rep)
+        err = np.nanmax(np.linalg.norm(fk.tip - tip[sel], axis=1))
+        rows.append(("**PH-FKM** `ph` (arc-FKM initial guess from l1..l3)", m, wall,
+                     f"{fk.converged.mean():.1%} conv., max tip err {err:.1e} mm",
+                     f"median {np.median(fk.iterations):.0f} iterations"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            wall, fk = timed(lambda: ph_fk(ik.total[sel], tangent[sel], robot, section1=s1,
+                                           lengths="six"), repeat=rep)
+        rows.append(("PH-FKM `ph6` (six lengths, least squares)", m, wall,
+                     f"median cond_sv_min {np.nanmedian(fk.cond_sv_min):.3f} mm/mm",
+                     f"median {np.median(fk.iterations):.0f} iterations"))
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

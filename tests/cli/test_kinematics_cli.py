@@ -59,6 +59,34 @@ def test_fk_outputs(small_take, tmp_path):
     assert "needs the tip direction" in (out / "report.md").read_text()
 
 
+def test_fk_ph_variants_report_conditioning(small_take, gappy_take, tmp_path):
+    out = tmp_path / "fk6"
+    res = runner.invoke(app, ["fk", str(small_take), "--out", str(out), "--quiet",
+                              "--methods", "ph,ph6,ph6-traj,arc"])
+    assert res.exit_code == 0, res.output
+    tips = pd.read_parquet(out / "tips.parquet")
+    for col in ("cond_sv_min", "residual_mm", "res_L1", "res_l3"):
+        assert col in tips.columns, col
+    by = {m: g for m, g in tips.groupby("method")}
+    assert by["arc"].cond_sv_min.isna().all() and by["tracked"].cond_sv_min.isna().all()
+    # ph: three lengths with the direction imposed: ill-conditioned; ph6 sees the bend split
+    assert by["ph"].cond_sv_min.median() < 0.1 < by["ph6"].cond_sv_min.median()
+    assert by["ph"].res_l1.isna().all() and by["ph6"].res_l1.notna().all()
+    # ph solves its 3 x 3 system: residual at the angle-search noise floor
+    assert by["ph"].residual_mm.max() < 1e-5
+    np.testing.assert_allclose(by["ph6"].residual_mm,
+                               by["ph6"][[f"res_{t}" for t in ("L1", "L2", "L3", "l1", "l2",
+                                                               "l3")]].abs().max(axis=1))
+    report = (out / "report.md").read_text()
+    assert "PH-FKM conditioning" in report and "white-noise-acceleration" in report
+    # a take with blank tip rows: the trajectory variant uses the frames' own times
+    res = runner.invoke(app, ["fk", str(gappy_take), "--out", str(tmp_path / "gap"), "--quiet",
+                              "--methods", "ph-traj"])
+    assert res.exit_code == 0, res.output
+    gap = pd.read_parquet(tmp_path / "gap" / "tips.parquet")
+    assert gap[gap.method == "ph-traj"].x.notna().sum() == 27
+
+
 def test_unknown_method_and_missing_lengths(small_take, tmp_path):
     res = runner.invoke(app, ["ik", str(small_take), "--out", str(tmp_path / "a"), "--methods", "ph,fem"])
     assert res.exit_code == 3 and "fem" in res.output
