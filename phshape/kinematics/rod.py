@@ -457,7 +457,7 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
 
 
 #: Frames per block of the rod solvers' progress reports.
-PROGRESS_BLOCK = 24
+PROGRESS_BLOCK = CHUNK  # the batch size of the equilibrium solves
 
 
 def _lm_blocks(settings, x0, residual_fn, kw, progress, stage):
