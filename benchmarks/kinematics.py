@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape.curves import get_family
 from phshape.kinematics import (
     RobotGeometry,
     pcc_fk,
@@ -118,8 +119,6 @@ def main() -> None:
     base = np.zeros((n, 3))
     bt = np.tile([0.0, 0.0, 1.0], (n, 1))
     rows = []
-
-    from phshape.curves import get_family
 
     wall, curve = timed(lambda: get_family("quintic-ph").from_hermite(
         base, bt, tip, tangent, tangent_scale="chord"), repeat=2)

@@ -20,6 +20,11 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation
 
+from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
+from phshape.kinematics.rod import rod_fk, rod_ik, settings_for
+from phshape.kinematics.tubes import RobotGeometry
+from phshape.pipeline.hybrid import MODEL_FILE, load_hybrid, train_hybrid
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -27,11 +32,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=100)
     args = ap.parse_args()
-
-    from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
-    from phshape.kinematics.rod import rod_fk, rod_ik, settings_for
-    from phshape.kinematics.tubes import RobotGeometry
-    from phshape.pipeline.hybrid import MODEL_FILE, load_hybrid, train_hybrid
 
     tf = pd.read_parquet(ROOT / "data" / "cbha_trajectory" / "truth_frames.parquet")
     tf = tf.iloc[: args.frames]
