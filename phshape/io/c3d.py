@@ -28,6 +28,7 @@ file (:mod:`phshape.io.atomic`).
 from __future__ import annotations
 
 import logging
+import struct
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -120,6 +121,31 @@ def _first_frame(params: dict, header_first0: int) -> int:
     return first
 
 
+def check_c3d_size(path, head: bytes, size: int) -> None:
+    """Refuse a file shorter than its header says (ezc3d would crash or read past the end).
+
+    ``head`` is the first 512 bytes (the header block), ``size`` the file's length in bytes.
+    The check assumes little-endian words (Intel, and DEC's integers); a header that does not
+    parse that way is left to ezc3d.
+    """
+    if len(head) < 512:
+        raise CaptureFormatError(f"truncated C3D file: {size} bytes, shorter than its 512-byte "
+                                 "header", path=Path(path).name)
+    param_block = head[0]
+    n_points, analog, first, last = struct.unpack("<4H", head[2:10])
+    scale = struct.unpack("<f", head[12:16])[0]
+    data_start = struct.unpack("<H", head[16:18])[0]
+    if not (np.isfinite(scale) and 0 < data_start < 65535 and first <= last + 1):
+        return
+    n_frames = last - first + 1
+    word = 4 if scale < 0 else 2
+    need = max(param_block * 512, (data_start - 1) * 512 + n_frames * (4 * n_points + analog) * word)
+    if size < need:
+        raise CaptureFormatError(
+            f"truncated C3D file: its header announces {n_frames} frames of {n_points} points "
+            f"(at least {need} bytes), the file has {size} bytes", path=Path(path).name)
+
+
 def read_c3d(path, length_units: str | None = None) -> Capture:
     """Read a C3D file's markers into a :class:`Capture` (see the module docstring).
 
@@ -136,6 +162,13 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
     """
     path = Path(path)
     name = path.name
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=name) from None
+    check_c3d_size(path, head, size)
     try:
         c3d = ezc3d.c3d(str(path))
     except (RuntimeError, OSError, ValueError, IndexError) as exc:
