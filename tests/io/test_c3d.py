@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from support.c3d_bytes import parse, write_int_c3d
 
 from phshape.errors import CaptureFormatError
 from phshape.geometry.rigid import fit_cluster, layout_from_frames
 from phshape.io import detect_format, read_c3d, read_take, write_c3d, write_take_parquet
-from support.c3d_bytes import parse, write_int_c3d
 
 VICON = Path("/work/shared/c3d-samples/ezc3d_Vicon.c3d")
 needs_vicon = pytest.mark.skipif(not VICON.exists(), reason="shared C3D sample not mounted")
