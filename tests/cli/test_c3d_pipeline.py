@@ -13,10 +13,10 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from support.takes import DATA
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from support.takes import DATA
 
 CBHA = DATA.parent / "configs" / "cbha.toml"
 runner = CliRunner()
