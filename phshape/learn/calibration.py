@@ -42,7 +42,6 @@ code   meaning
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -74,7 +73,6 @@ __all__ = [
     "runtime_targets",
     "junction_targets",
     "config_summary",
-    "sha256_file",
     "Calibration",
     "fit_calibration",
 ]
@@ -738,15 +736,6 @@ _METHODS = ("thesis", "least-squares")
 _MODES = ("runtime", "thesis", "least-squares")
 
 
-def sha256_file(path) -> str:
-    """Hex SHA-256 of a file (for the training takes' hashes)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def _check_config_dict(d: Any, where: str) -> dict:
     expect_keys(d, required=set(_CONFIG_KEYS), optional=set(), where=where)
     if not isinstance(d["robot"], str):
@@ -1092,7 +1081,7 @@ def fit_calibration(control_points, tip, tip_tangent, config: dict, *, p_mid, h=
         Required iff ``config["section1_lengths"]``.
     method : {"thesis", "least-squares"}
     training_takes : sequence of dict
-        ``{"name": ..., "sha256": ...}`` (see :func:`sha256_file`).
+        ``{"name": ..., "sha256": ...}`` (see :func:`phshape.io.atomic.file_sha256`).
     hidden, seed, fractions, n_init, **fit_options
         Passed to :func:`phshape.learn.nn.fit` for every network (the same seed, so the same split
         for the run-time models).

@@ -171,8 +171,9 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               opts: CurveOptions | None = None, overwrite: bool = False,
               progress: Progress = no_progress) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``."""
+    from phshape.io.atomic import file_sha256
     from phshape.io.outputs import atomic_dir, write_json
-    from phshape.learn.calibration import fit_calibration, sha256_file
+    from phshape.learn.calibration import fit_calibration
 
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
@@ -192,7 +193,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         if cfg0 is None:
             cfg0, take0 = cfg, take
         parts.append(_training_arrays(take, cfg, opts, use_lengths))
-        hashes.append({"name": nm, "sha256": sha256_file(pth)})
+        hashes.append({"name": nm, "sha256": file_sha256(pth)})
         progress("read takes", i + 1, len(paths))
     data = _concat(parts)
     n = data["cp"].shape[0]

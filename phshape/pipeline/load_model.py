@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError, ModelFileError
+from phshape.io.truth import read_parquet_metadata
 from phshape.learn.load_model import (
     INPUT_NAMES,
     LoadModel,
@@ -326,6 +327,39 @@ def _write_pairs(path, fitp, set_of, ev, holdp, evh, ordered) -> None:
     write_table({k: np.concatenate(v) for k, v in cols.items()}, parquet=path)
 
 
+def noise_note(takes) -> str:
+    """The report's statement of the noise assumptions, from the takes' simulator metadata.
+
+    A take made by ``phshape simulate`` has ``truth_frames.parquet`` beside it with its seeds and
+    marker noise; takes that share a noise seed share one noise realisation, so the free-load and
+    loaded poses' noise cancels in the pairs and errors can fall below the marker noise.
+    """
+    metas = []
+    for t in takes:
+        truth = Path(t["path"]).parent / "truth_frames.parquet"
+        metas.append(read_parquet_metadata(truth) if truth.exists() else {})
+    if not all(metas):
+        return ("Noise: the takes are (at least partly) real recordings; their tracking noise is "
+                "in the errors above, whatever it is. No noise model is assumed.")
+    seeds = [m.get("noise_seed", m.get("seed")) for m in metas]
+    noise = sorted({float(m.get("noise_mm", float("nan"))) for m in metas})
+    pot = sorted({float((m.get("simulator") or {}).get("potentiometer_noise_mm", 0.2))
+                  for m in metas})
+    text = (f"Noise (simulated takes): i.i.d. Gaussian marker noise of "
+            f"{', '.join(f'{v:g}' for v in noise)} mm per axis on every marker (the rigid bodies "
+            f"are fitted to their noisy plate markers, as Motive does), "
+            f"{100 * float(metas[0].get('occlusion', 0)):g} % of marker samples occluded, "
+            f"potentiometer noise {', '.join(f'{v:g}' for v in pot)} mm (not used here). ")
+    if len(set(seeds)) == len(seeds):
+        return text + ("Every take has its own noise realisation (noise seeds "
+                       f"{', '.join(map(str, seeds))}; same pressure inputs), so a pair's free-load "
+                       "and loaded poses carry independent noise and the errors cannot fall below "
+                       "the tracking noise.")
+    return text + ("Some takes share one noise realisation (the same noise seed), so the noise of "
+                   "the free-load and loaded tip poses is correlated and errors can fall below the "
+                   "marker noise; on real recordings expect at least the tracking noise.")
+
+
 def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, seconds) -> None:
     from phshape.io.outputs import atomic_write_text
     from phshape.io.report import Report
@@ -384,11 +418,7 @@ def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, second
                 f"mean tip error ({r['dir_mean_deg']:.2f}°) vs. {r['baseline_tip_mean_mm']:.2f} "
                 f"mm ({r['baseline_dir_mean_deg']:.2f}°) with the free-load pose.**"
             )
-    rep.paragraph(
-        "Simulated takes of `phshape simulate` share one marker-noise realisation across "
-        "masses, so the noise of the free-load and loaded tip poses is correlated and errors can "
-        "fall below the marker noise; on real recordings expect at least the tracking noise."
-    )
+    rep.paragraph(noise_note(model.takes))
     rep.heading("Figures")
     rep.figure(figs["learning"], "figures/learning_curve.png",
                "Learning curves (train and validation MSE per epoch; early stopping)")

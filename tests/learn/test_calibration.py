@@ -451,12 +451,6 @@ def test_apply_validates_its_inputs(trained):
     assert np.all(np.isnan(out[1, 2:4])) and np.all(np.isfinite(out[[0, 2, 3, 4]]))
 
 
-def test_sha256_file(tmp_path):
-    p = tmp_path / "t.csv"
-    p.write_bytes(b"abc")
-    assert cal.sha256_file(p) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
-
-
 def test_runtime_apply_marks_frames_without_a_tip_pose(trained):
     calib = trained[0]
     cp, tip, tan, _ = synthetic_arm(4, seed=13)
