@@ -89,3 +89,15 @@ def test_calibrate_ik_fk_run_on_the_c3d_take(takes, tmp_path):
         col = "mean_err_mm"
         assert np.isfinite(a[col]).all()
         np.testing.assert_allclose(a[col], b[col], atol=5e-3)
+
+
+def test_convert_c3d_to_parquet_is_lossless(takes, tmp_path):
+    c3d, _ = takes
+    out = tmp_path / "take.parquet"
+    res = runner.invoke(app, ["convert", str(c3d / "take.c3d"), str(out)])
+    assert res.exit_code == 0, res.output
+    a = json.loads(run("inspect", c3d / "take.c3d", "--json").stdout)
+    b = json.loads(run("inspect", out, "--json").stdout)
+    assert (a.pop("format"), b.pop("format")) == ("c3d", "parquet")
+    a.pop("file"), b.pop("file")
+    assert a == b
