@@ -5,10 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.patches import Patch
 
-from phshape.plot import color, equal_3d, new_figure, save, style_axes
+from phshape.plot import REFERENCE, equal_3d, new_figure, save, style, style_axes
 
-_NAMES = ("L1", "L2", "L3", "l1", "l2", "l3")
+#: Tube names as mathtext: total lengths L_i and section-1 lengths ell_i (``l1`` reads as ``I1``).
+_NAMES = ("$L_1$", "$L_2$", "$L_3$", r"$\ell_1$", r"$\ell_2$", r"$\ell_3$")
 
 
 def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndarray,
@@ -17,9 +19,11 @@ def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndar
     fig = new_figure(11, 2.5 * len(tubes) + 0.6)
     axs = fig.subplots(len(tubes), 1, sharex=True)
     for ax, k in zip(np.atleast_1d(axs), tubes):
-        ax.plot(time, measured[:, k], color="k", lw=2.2, alpha=0.35, label="measured")
         for i, (m, e) in enumerate(est.items()):
-            ax.plot(time, e[:, k], color=color(m, i), lw=1.2, label=m)
+            ax.plot(time, e[:, k], lw=1.3, label=m, **style(m, i))
+        # the reference on top, black dashed, so no estimate hides it
+        ax.plot(time, measured[:, k], color=REFERENCE["color"], ls="--", lw=1.0,
+                zorder=REFERENCE["zorder"], label="measured")
         ax.set_ylabel(f"{_NAMES[k]} (mm)")
         style_axes(ax)
     np.atleast_1d(axs)[0].legend(fontsize=8, frameon=False, ncol=len(est) + 1, loc="upper right")
@@ -34,6 +38,7 @@ def ik_errors(path: Path, est: dict, measured: np.ndarray) -> Path:
     ax = fig.add_subplot(1, 1, 1)
     methods = list(est)
     width = 0.8 / max(len(methods), 1)
+    handles = []
     for i, m in enumerate(methods):
         data = []
         for k in range(6):
@@ -42,14 +47,17 @@ def ik_errors(path: Path, est: dict, measured: np.ndarray) -> Path:
         pos = np.arange(6) + (i - (len(methods) - 1) / 2) * width
         bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True,
                         showfliers=False, manage_ticks=False)
+        c = style(m, i)["color"]
         for box in bp["boxes"]:
-            box.set_facecolor(color(m, i))
-            box.set_alpha(0.8)
-        ax.plot([], [], color=color(m, i), lw=6, label=m)
+            box.set_facecolor(c)
+            box.set_edgecolor("k")
+        for med in bp["medians"]:
+            med.set_color("k" if c not in ("#332288", "#117733") else "white")
+        handles.append(Patch(facecolor=c, edgecolor="k", label=m))
     ax.set_xticks(np.arange(6), _NAMES)
     ax.set_ylabel("|estimated - measured| (mm)")
     ax.set_title("tube-length errors (boxes: quartiles, whiskers: 1.5 IQR)")
-    ax.legend(fontsize=8, frameon=False)
+    ax.legend(handles=handles, fontsize=8, frameon=False)
     style_axes(ax)
     return save(fig, path)
 
@@ -59,16 +67,17 @@ def fk_trajectory(path: Path, ref: np.ndarray, tips: dict) -> Path:
     fig = new_figure(11, 5)
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2)
-    ax3.plot(ref[:, 0], ref[:, 1], ref[:, 2], color="k", lw=2.5, alpha=0.4, label="tracked")
-    ax2.plot(ref[:, 0], ref[:, 2], color="k", lw=2.5, alpha=0.4, label="tracked")
     pts = [ref]
     for i, (m, t) in enumerate(tips.items()):
-        ax3.plot(t[:, 0], t[:, 1], t[:, 2], color=color(m, i), lw=1.2, label=m)
-        ax2.plot(t[:, 0], t[:, 2], color=color(m, i), lw=1.2, label=m)
+        ax3.plot(t[:, 0], t[:, 1], t[:, 2], lw=1.3, label=m, **style(m, i))
+        ax2.plot(t[:, 0], t[:, 2], lw=1.3, label=m, **style(m, i))
         pts.append(t)
+    ref_kw = {"color": REFERENCE["color"], "ls": "--", "lw": 1.0, "zorder": REFERENCE["zorder"]}
+    ax3.plot(ref[:, 0], ref[:, 1], ref[:, 2], label="tracked", **ref_kw)
+    ax2.plot(ref[:, 0], ref[:, 2], label="tracked", **ref_kw)
     equal_3d(ax3, np.concatenate(pts))
     ax2.set_xlabel("x (mm)")
-    ax2.set_ylabel("z (mm)")
+    ax2.set_ylabel("z (mm, base tangent)")
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.legend(fontsize=8, frameon=False)
     style_axes(ax2)
@@ -80,9 +89,10 @@ def fk_errors(path: Path, time: np.ndarray, ref: np.ndarray, tips: dict) -> Path
     fig = new_figure(10, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     for i, (m, t) in enumerate(tips.items()):
-        ax.plot(time, np.linalg.norm(t - ref, axis=1), color=color(m, i), lw=1.2, label=m)
+        ax.plot(time, np.linalg.norm(t - ref, axis=1), lw=1.3, label=m, **style(m, i))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("tip position error (mm)")
+    ax.set_title("tip position error against the tracked tip")
     ax.set_yscale("log")
     ax.legend(fontsize=8, frameon=False)
     style_axes(ax)

@@ -7,7 +7,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib import cm
 
-from phshape.plot import color, equal_3d, new_figure, save, style_axes
+from phshape.plot import REFERENCE, color, equal_3d, new_figure, save, style_axes
+
+#: Tracked levels (Paul Tol colours not used by any curve family or method; no red/green pair).
+LEVEL_COLORS = ["#AA4499", "#44AA99", "#DDAA33", "#661100", "#88CCEE"]
 
 
 def shapes_along_take(path: Path, backbones: np.ndarray, frames: np.ndarray,
@@ -41,7 +44,7 @@ def shapes_along_take(path: Path, backbones: np.ndarray, frames: np.ndarray,
     ax3.set_title(f"{family} shapes along the take (colour = time)")
     ax2.set_title("side view (x-z); dots = tracked levels")
     ax2.set_xlabel("x (mm)")
-    ax2.set_ylabel("z (mm)")
+    ax2.set_ylabel("z (mm, base tangent)")
     style_axes(ax2)
     return save(fig, path)
 
@@ -59,19 +62,22 @@ def workspace(path: Path, tips: np.ndarray, levels: np.ndarray | None,
         for j, name in enumerate(level_names):
             lv = levels[:, j]
             g = np.all(np.isfinite(lv), axis=1)
-            ax3.scatter(lv[g, 0], lv[g, 1], lv[g, 2], s=3, alpha=0.35, color=f"C{j + 1}", label=name)
+            c = LEVEL_COLORS[j % len(LEVEL_COLORS)]
+            ax3.scatter(lv[g, 0], lv[g, 1], lv[g, 2], s=3, alpha=0.5, color=c, label=name)
             for ax, (a, b) in zip(axs, [(0, 1), (0, 2)]):
-                ax.scatter(lv[g, a], lv[g, b], s=3, alpha=0.35, color=f"C{j + 1}", label=name)
+                ax.scatter(lv[g, a], lv[g, b], s=3, alpha=0.5, color=c, label=name)
             pts.append(lv[g])
     for ax, (a, b), lab in zip(axs, [(0, 1), (0, 2)], [("x", "y"), ("x", "z")]):
         ax.scatter(tips[ok, a], tips[ok, b], c=time[ok], cmap="viridis", s=6, label="tip")
         ax.set_xlabel(f"{lab[0]} (mm)")
-        ax.set_ylabel(f"{lab[1]} (mm)")
+        ax.set_ylabel(f"{lab[1]} (mm{', base tangent' if lab[1] == 'z' else ''})")
         ax.set_aspect("equal", adjustable="datalim")
         style_axes(ax)
     axs[0].legend(fontsize=7, markerscale=3, frameon=False)
+    axs[0].set_title("top view (x-y)", fontsize=10)
+    axs[1].set_title("side view (x-z)", fontsize=10)
     equal_3d(ax3, np.concatenate(pts))
-    ax3.set_title("workspace: tip (colour = time) and levels")
+    ax3.set_title("workspace: tip (colour = time), levels", fontsize=10)
     fig.colorbar(sc, ax=axs[1], label="time (s)", shrink=0.8)
     return save(fig, path)
 
@@ -84,14 +90,15 @@ def length_energy(path: Path, time: np.ndarray, length: np.ndarray, energy: np.n
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     ax1.plot(time, length, color=color(family), lw=1.4, label=f"{family} backbone length")
     if measured_length is not None and np.any(np.isfinite(measured_length)):
-        ax1.plot(time, measured_length, color="k", lw=1.0, ls="--",
-                 label="mean potentiometer length")
+        ax1.plot(time, measured_length, color=REFERENCE["color"], lw=1.0, ls="--",
+                 zorder=REFERENCE["zorder"], label="measured: mean potentiometer length")
     if nominal_length is not None:
         ax1.axhline(nominal_length, color="#888888", lw=0.8, ls=":", label="nominal length")
     ax1.set_ylabel("length (mm)")
     ax1.legend(fontsize=8, frameon=False)
     ax2.plot(time, energy, color=color(family), lw=1.4)
     ax2.set_ylabel("bending energy ∫κ² ds (1/mm)")
+    ax2.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
     ax2.set_xlabel("time (s)")
     for ax in (ax1, ax2):
         style_axes(ax)
