@@ -35,7 +35,7 @@ STYLES = {
     # IK / FK methods (Paul Tol)
     "ph": ("#332288", "-"),
     "pcc-nr": ("#D55E00", "--"),
-    "rod": ("#117733", "--"),
+    "rod": ("#117733", "-"),
     "hybrid": ("#999933", "-."),
 }
 #: Colours for anything not in STYLES (never used by a listed family or method).
@@ -148,11 +148,16 @@ def style_axes(ax) -> None:
             ax.spines[side].set_visible(False)
 
 
-def equal_3d(ax, points: np.ndarray) -> None:
+BASE_LABELS = ("x (mm)", "y (mm)", "z (mm, base tangent)")
+
+
+def equal_3d(ax, points: np.ndarray, labels: tuple[str, str, str] = BASE_LABELS) -> None:
     """Equal aspect for a 3-D axes around the finite ``points`` (k, 3), base-frame convention.
 
-    Every 3-D view of phshape uses the same convention: z (along the base tangent) is up, the
-    axes are labelled in mm, and the labels are padded so they are not clipped.
+    Every 3-D view of phshape uses the same convention: the plot's vertical axis is up (z along
+    the base tangent for one arm in its base frame; a chain in the world frame passes its own
+    ``labels`` naming the capture's up axis), the axes are labelled in mm and the box is zoomed
+    out so the labels are not clipped.
     """
     pts = points[np.all(np.isfinite(points), axis=1)]
     if pts.size == 0:
@@ -164,7 +169,7 @@ def equal_3d(ax, points: np.ndarray) -> None:
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)
     ax.set_box_aspect((1, 1, 1), zoom=0.85)
-    ax.set_xlabel("x (mm)", labelpad=2)
-    ax.set_ylabel("y (mm)", labelpad=2)
-    ax.set_zlabel("z (mm, base tangent)", labelpad=2)
+    ax.set_xlabel(labels[0], labelpad=2)
+    ax.set_ylabel(labels[1], labelpad=2)
+    ax.set_zlabel(labels[2], labelpad=2)
     ax.tick_params(labelsize=7, pad=0)

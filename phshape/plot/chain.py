@@ -78,7 +78,8 @@ def chain_frames(path: Path, names: list[str], backbones: list[np.ndarray],
         ends = np.array([bb_p[0][f][0], bb_p[-1][f][-1]])
         ax.scatter(ends[:, 0], ends[:, 1], ends[:, 2], s=80, marker="s", color="#777777",
                    depthshade=False)
-        equal_3d(ax, allpts)
+        equal_3d(ax, allpts, ("x (mm)", "-z (mm, depth)", "y (mm, up)") if up_axis == "y"
+                 else ("x (mm)", "y (mm)", "z (mm, up)"))
         ax.view_init(elev=16, azim=-58)
         ax.set_title(f"frame {frames[f]}", fontsize=10)
         for lab in (ax.xaxis.label, ax.yaxis.label, ax.zaxis.label):
@@ -92,7 +93,7 @@ def chain_frames(path: Path, names: list[str], backbones: list[np.ndarray],
     half = max(ncol - 1, 1)   # front view wide, side view narrow
     views = [(fig.add_subplot(gs[1, :half]), 0, "x (mm)", "front view"),
              (fig.add_subplot(gs[1, half:] if ncol > 1 else gs[1, :]), 1,
-              "depth (mm)" if up_axis == "y" else "y (mm)", "side view")]
+              "-z (mm, depth)" if up_axis == "y" else "y (mm)", "side view")]
     up_label = f"{'y' if up_axis == 'y' else 'z'} (mm, up)"
     for ax2, a, xlabel, title in views:
         for jj, f in enumerate(pick):
@@ -104,7 +105,7 @@ def chain_frames(path: Path, names: list[str], backbones: list[np.ndarray],
                 v = lv_p[i][f]
                 ax2.scatter(v[:, a], v[:, 2], s=16, color="white", edgecolor="k", lw=0.7,
                             zorder=4, alpha=alpha)
-        ax2.set_aspect("equal", adjustable="box")
+        ax2.set_aspect("equal", adjustable="datalim")  # fill the panel (no empty quarter)
         ax2.set_xlabel(xlabel)
         ax2.set_ylabel(up_label)
         ax2.set_title(f"{title}, same frames (light = early; white dots: tracked levels)"

@@ -82,6 +82,7 @@ def fk_trajectory(path: Path, ref: np.ndarray, tips: dict) -> Path:
     ax2.legend(fontsize=8, frameon=False)
     style_axes(ax2)
     ax3.set_title("tip trajectory (base frame)")
+    ax2.set_title("side view (x-z)")
     return save(fig, path)
 
 
