@@ -143,6 +143,12 @@ class Report:
         self.paragraph(text)
         self.bullets([THESIS + ".", FAROUKI_2008 + "."])
 
+    def provenance_file(self, manifest_path: Path) -> None:
+        """:meth:`provenance` from a run folder's ``manifest.json`` (nothing if it is missing)."""
+        p = Path(manifest_path)
+        if p.is_file():
+            self.provenance(json.loads(p.read_text(encoding="utf-8")))
+
     def provenance(self, manifest: dict) -> None:
         """The closing provenance block: version, command line, config + hash, inputs, date, machine."""
         resolved = manifest.get("config", {}).get("resolved", {})

@@ -217,13 +217,13 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             evals.append((nm, evaluate_on_take(applied, take, cfg, opts)))
         train_eval = evaluate_on_take(applied, take0, cfg0, opts)
         figs = _figures(tmp / "figures", fits, corrections, data)
-        _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method)
         write_json(tmp / "manifest.json", make_manifest(
             "calibrate", cfg0, paths + hold_paths,
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
             {"total": time.perf_counter() - t0},
             {"method": method, "hidden": hidden, "seed": seed, "use_lengths": bool(use_lengths),
              **asdict(opts)}))
+        _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method)
     head = f"calibration fitted on {n} frames ({method}); wrote {out / 'calibration.json'}"
     if evals:
         nm, ev = evals[0]
@@ -299,6 +299,7 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
     rep.heading("Using it")
     rep.code("phshape reconstruct TAKE --config C --calibration calibration.json --out DIR\n"
              "phshape compare-curves TAKE --config C --calibration calibration.json --out DIR")
+    rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 

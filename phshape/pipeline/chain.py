@@ -302,6 +302,7 @@ def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle
         "`summary.csv`: link, n, mean_mm, max_mm",
         "`manifest.json`: version, resolved config, input hash, counts, timings",
     ])
+    rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 

@@ -261,7 +261,6 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         junction_note = (f"PH-IKM section-1 lengths end at the tracked junction in {nt} frames and "
                          f"at the nominal section ratio in {nn_} (column `junction_source`).")
     headline = _ik_headline(rows)
-    _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n)
     params = {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {}}
     if "rod" in methods:
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
@@ -270,6 +269,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     write_json(out / "manifest.json", make_manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+    _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
             "rows": rows}
 
@@ -343,6 +343,7 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
           "from the tip to the junction, networks for each section's module parameters "
           "(Z_k, theta_k, psi_k), leg lengths summed into tube lengths (docs/hybrid.md)."]
          if "hybrid" in methods else []))
+    rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
@@ -423,7 +424,6 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                 + _rod_caveat(best["method"]))
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
-    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods)
     params = {"methods": methods, **dataclasses.asdict(opts)}
     if "rod" in methods:
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
@@ -432,6 +432,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     write_json(out / "manifest.json", make_manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
@@ -466,6 +467,7 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=()):
                       "(Lakhal 2016, thesis Fig. 2.21; docs/hybrid.md).")
     rep.figure(figs["trajectory"], "figures/fk_trajectory.png", "Tip trajectory: tracked and each FKM (cf. Fig. 4.14)")
     rep.figure(figs["errors"], "figures/fk_errors.png", "Tip error over the take")
+    rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 

@@ -408,6 +408,7 @@ def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, second
         "`manifest.json`: version, resolved config, input hashes, counts, timings",
         "Use: `phshape reconstruct FREE_TAKE --load-model load_model.json --mass-g M --out DIR`",
     ])
+    rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
