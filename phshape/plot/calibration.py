@@ -19,12 +19,13 @@ def learning_curves(path: Path, fits: dict) -> Path:
         ep = np.arange(lc.shape[0])
         ax.semilogy(ep, lc[:, 0], color="#0072B2", label="train")
         ax.semilogy(ep, lc[:, 1], color="#D55E00", label="validation")
-        ax.axvline(fit.best_epoch, color="#888888", ls=":", lw=1, label="kept")
+        ax.axvline(fit.best_epoch, color="#888888", ls=":", lw=1,
+                   label=f"kept: epoch {fit.best_epoch}")
         ax.set_title(name, fontsize=10)
         ax.set_xlabel("epoch")
         if i == 0:
             ax.set_ylabel("MSE (output units²)")
-            ax.legend(fontsize=8, frameon=False)
+        ax.legend(fontsize=7, frameon=False)  # every panel readable on its own
         style_axes(ax)
     return save(fig, path)
 
