@@ -36,12 +36,11 @@ from phshape.curves.quintic_closed_forms import (
     arc_length,
     cc_beta,
     hc_alpha,
-    hodograph_coefficients,
     preimage,
     sigma_coefficients,
     vect_jk,
 )
-from phshape.geometry.bezier import bernstein, derivative_control_points
+from phshape.geometry.bezier import bernstein
 from phshape.geometry.quadrature import gauss_legendre
 from phshape.geometry.quaternion import (
     cf_conj_mul,
@@ -59,6 +58,7 @@ __all__ = [
     "bending_jets",
     "grid_bending",
     "min_energy_angles",
+    "min_energy_total",
     "total_energy",
     "CHUNK",
     "FD_CHUNK",
@@ -68,11 +68,12 @@ __all__ = [
 # search settings (module constants so tests and benchmarks can see them)
 GRID = 8           # coarse grid GRID x GRID over (phi0, phi2)
 GRID_NODES = 6     # Gauss-Legendre nodes on the coarse grid
-SEARCH_NODES = 12  # Gauss-Legendre nodes during the Newton refinement
-FD_POLISH_ITERS = 0  # extra finite-difference Newton iterations with FINAL_NODES (total energy)
-N_SEEDS = 2        # 1: refine only the better of (grid best, CC); 2: refine both
+SEARCH_NODES = 12  # Gauss-Legendre nodes of the 1-D Newton on the length-bound lines
+TOTAL_NODES = 6    # nodes of the remainder rule of the exact total energy (search and result)
+TOTAL_GRID = 12    # grid TOTAL_GRID x TOTAL_GRID of the total-energy search
+TOTAL_GRID_SEEDS = 3  # best grid points refined (besides CC) by the total-energy search
 FINAL_NODES = 64   # nodes for the reported energies
-NEWTON_ITERS = 8   # finite-difference Newton iterations (total energy)
+NEWTON_ITERS = 12  # finite-difference Newton iterations (total energy)
 # bending energy: Newton with exact gradient and Hessian (``bending_jets``)
 BENDING_SEARCH_NODES = 8   # Gauss-Legendre nodes of the search
 SEARCH_ITERS = 12          # iteration cap of the search (per pair; converged pairs drop out)
@@ -86,8 +87,13 @@ ACCURATE_GRID_SEEDS = 4    # best grid points refined (besides CC) in the repeat
 POLISH_TOL = 1e-12         # polish stops after an accepted Newton step shorter than this (rad)
 SAME_BASIN = 0.75          # grid best within this many grid spacings of the CC minimum: same basin
 FD_STEP = 1e-4
+PRUNE_AFTER = 3    # total-energy search: iterations before seeds far above their frame's best
+PRUNE_RATIO = 1.5  # ... (this factor) are dropped
+FD_TINY = 1e-7     # a step shorter than this (rad) is at the finite-difference resolution
+FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which a pair is done
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
+SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 
 
@@ -124,103 +130,243 @@ def bending_energy(a0, a1, a2, n_nodes):
     return (4.0 * (wj * wj + wk * wk) / (sig * sig * sig)) @ r.w
 
 
-def _z_roots(a0, a1, a2):
-    """Roots r1, r2 of z(t) = w_j(t) + i w_k(t) (w = vect(A* A')), and the leading coefficient.
+# Bernstein -> power basis: p = M @ b for the coefficients of a degree-4 polynomial
+_B2P4 = np.array([[1, 0, 0, 0, 0], [-4, 4, 0, 0, 0], [6, -12, 6, 0, 0], [-4, 12, -12, 4, 0],
+                  [1, -4, 6, -4, 1]], dtype=float)
 
-    rho = 4 |z|^2 = |r' x r''|^2 / sigma^2 (PH_MATH §5), so the analytic continuation of rho
-    vanishes at r1, r2 and at their conjugates. Shapes (...).
+
+class _TotalRule:
+    """Gauss-Legendre rule laid out for :func:`_total_cf` (node-major Bernstein matrices)."""
+
+    def __init__(self, n):
+        self.t, self.w = gauss_legendre(n)
+        self.b4 = np.ascontiguousarray(bernstein(self.t, 4))  # (nt, 5)
+        self.b3 = np.ascontiguousarray(bernstein(self.t, 3))
+        self.b2 = np.ascontiguousarray(bernstein(self.t, 2))
+
+
+_TOTAL_RULES: dict[int, _TotalRule] = {}
+
+
+def _total_rule(n):
+    if n not in _TOTAL_RULES:
+        _TOTAL_RULES[n] = _TotalRule(n)
+    return _TOTAL_RULES[n]
+
+
+def _horner(coef, p):
+    """Power-basis polynomials ``coef`` (K+1, C, N) at complex points ``p`` (R, N) -> (R, C, N),
+    with the first derivative."""
+    val = coef[-1] * np.ones_like(p)[:, None]
+    der = np.zeros_like(val)
+    for c in coef[-2::-1]:
+        der = der * p[:, None] + val
+        val = val * p[:, None] + c
+    return val, der
+
+
+def _cross(a, b):
+    """Cross product of component-first vectors (3, ...) (or (R, 3, ...))."""
+    ax, ay, az = a[..., 0, :], a[..., 1, :], a[..., 2, :]
+    bx, by, bz = b[..., 0, :], b[..., 1, :], b[..., 2, :]
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+def _sigma_roots(sp, t_min):
+    """Two roots (one of each conjugate pair) of the speed quartic ``sigma``, shape (2, N).
+
+    sp : (5, N) power coefficients. sigma = |A|^2 > 0 on the real line, so its roots are two
+    conjugate pairs. The pair nearest to [0, 1] is found by Newton's method in the complex plane
+    from the local quadratic model at ``t_min`` (N,) (the node of least speed), the other pair by
+    deflation (exact division of sigma by the real quadratic of the first pair).
     """
-    j01, k01 = vect_jk(a0, a1)
-    j02, k02 = vect_jk(a0, a2)
-    j12, k12 = vect_jk(a1, a2)
-    m01, m02, m12 = j01 + 1j * k01, j02 + 1j * k02, j12 + 1j * k12
-    # z = 2 [(1-t)^2 M01 + t(1-t) M02 + t^2 M12] = z0 + z1 t + z2 t^2
-    z0 = 2.0 * m01
-    z1 = 2.0 * (m02 - 2.0 * m01)
-    z2 = 2.0 * (m01 - m02 + m12)
+    s0 = sp[0] + t_min * (sp[1] + t_min * (sp[2] + t_min * (sp[3] + t_min * sp[4])))
+    s1 = sp[1] + t_min * (2.0 * sp[2] + t_min * (3.0 * sp[3] + t_min * 4.0 * sp[4]))
+    s2 = 2.0 * sp[2] + t_min * (6.0 * sp[3] + t_min * 12.0 * sp[4])
+    # start off the real axis (Newton started on it would stay there)
+    im = np.maximum(np.sqrt(np.abs(2.0 * s0 * s2 - s1 * s1)) / np.abs(s2), 1e-3)
+    s = t_min - s1 / s2 + 1j * im
+    s = np.where(np.isfinite(s), s, t_min + 0.5j)
+    for _ in range(SIGMA_NEWTON):
+        v = sp[4] * s + sp[3]
+        dv = sp[4] * np.ones_like(s)
+        for c in (sp[2], sp[1], sp[0]):
+            dv = dv * s + v
+            v = v * s + c
+        s = s - v / dv
+    # deflate: sigma = (t^2 + u t + v)(a t^2 + b t + c)
+    u, v = -2.0 * s.real, (s * np.conj(s)).real
+    a = sp[4]
+    b = sp[3] - u * a
+    c = sp[2] - u * b - v * a
+    s_2 = (-b + np.sqrt((b * b - 4.0 * a * c).astype(complex))) / (2.0 * a)
+    roots = np.stack([s, s_2])
+    return np.where(roots.imag < 0.0, np.conj(roots), roots)
+
+
+def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
+    """Subtract the triple-pole principal parts of the integrand at the roots of sigma.
+
+    F = (rho^3 + N^2) / (sigma^3 rho^2); at a root s, F = H(t)/(t-s)^3 with
+    H = P G, P = rho^3 + N^2, G = 1 / (ls^3 prod_{q != s} (t-q)^3 rho^2). Updates ``f`` (the
+    integrand at the nodes ``t``) in place and returns ``exact`` plus the closed-form integrals.
+    """
+    z0, z1, z2 = z
+    cz0, cz1, cz2 = np.conj(z0), np.conj(z1), np.conj(z2)
+    others_all = (sr[1], np.conj(sr[0]), np.conj(sr[1])), (sr[0], np.conj(sr[0]), np.conj(sr[1]))
+    for k in range(2):
+        s = sr[k]
+        zz = z0 + s * (z1 + s * z2)
+        zd = z1 + 2.0 * s * z2
+        wz = cz0 + s * (cz1 + s * cz2)
+        wd = cz1 + 2.0 * s * cz2
+        rho = 4.0 * zz * wz
+        rho1 = 4.0 * (zd * wz + zz * wd)
+        rho2 = 4.0 * (2.0 * z2 * wz + 2.0 * zd * wd + 2.0 * zz * cz2)
+        sv = s[None, :]
+        rp = hp[0] + sv * (hp[1] + sv * (hp[2] + sv * (hp[3] + sv * hp[4])))
+        rpp = hp[1] + sv * (2.0 * hp[2] + sv * (3.0 * hp[3] + sv * 4.0 * hp[4]))
+        r3 = 2.0 * hp[2] + sv * (6.0 * hp[3] + sv * 12.0 * hp[4])
+        r4 = 6.0 * hp[3] + sv * 24.0 * hp[4]
+        r5 = 24.0 * hp[4]
+        c12 = _cross(rp, rpp)
+        c13 = _cross(rp, r3)
+        nn = sum(c12[i] * r3[i] for i in range(3))
+        nn1 = sum(c12[i] * r4[i] for i in range(3))
+        nn2 = sum(c13[i] * r4[i] + c12[i] * r5[i] for i in range(3))
+        pp = rho * rho * rho + nn * nn
+        pp1 = 3.0 * rho * rho * rho1 + 2.0 * nn * nn1
+        pp2 = 6.0 * rho * rho1 * rho1 + 3.0 * rho * rho * rho2 + 2.0 * nn1 * nn1 + 2.0 * nn * nn2
+        prod = 1.0
+        inv1 = 0.0
+        inv2 = 0.0
+        for o in others_all[k]:
+            r = 1.0 / (s - o)
+            prod = prod * (r * r * r)
+            inv1 = inv1 + r
+            inv2 = inv2 + r * r
+        lr1 = rho1 / rho
+        g = prod / (ls * ls * ls * rho * rho)
+        g1 = -3.0 * inv1 - 2.0 * lr1
+        g2 = 3.0 * inv2 - 2.0 * (rho2 / rho - lr1 * lr1)
+        h = pp * g
+        h1 = (pp1 + pp * g1) * g
+        h2 = 0.5 * (pp2 + 2.0 * pp1 * g1 + pp * (g1 * g1 + g2)) * g
+        use = np.isfinite(s) & np.isfinite(h) & np.isfinite(h1) & np.isfinite(h2)
+        h, h1, h2 = np.where(use, h, 0.0), np.where(use, h1, 0.0), np.where(use, h2, 0.0)
+        s = np.where(use, s, 2.0 + 2.0j)
+        x = t[:, None] - s
+        f -= 2.0 * (((h / x + h1) / x + h2) / x).real
+        u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
+        exact = exact + 2.0 * (h * 0.5 * (u0 * u0 - u1 * u1)
+                               - h1 * (u0 + u1)
+                               + h2 * (np.log(1.0 - s) - np.log(-s))).real
+    return exact
+
+
+def _total_cf(a0, a1, a2, n_nodes):
+    """:func:`total_energy` for component-first preimages (4, N) -> (N,)."""
+    rule = _total_rule(n_nodes)
+    npt = a0.shape[1]
+    half = 0.5
+    hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
+                    (cf_sym_sandwich(a0, a2) + 2.0 * cf_sym_sandwich(a1, a1)) / 6.0,
+                    half * cf_sym_sandwich(a1, a2), half * cf_sym_sandwich(a2, a2)])  # (5,3,N)
+    d1 = 4.0 * np.diff(hod, axis=0)
+    d2 = 3.0 * np.diff(d1, axis=0)
+    m01 = cf_conj_mul(a0, a1)
+    m02 = cf_conj_mul(a0, a2)
+    m12 = cf_conj_mul(a1, a2)
+    sc = np.stack([np.sum(a0 * a0, axis=0), m01[0],
+                   (2.0 * m02[0] + 4.0 * np.sum(a1 * a1, axis=0)) / 6.0, m12[0],
+                   np.sum(a2 * a2, axis=0)])                                   # (5, N)
+    # the integrand at the nodes
+    rp = (rule.b4 @ hod.reshape(5, -1)).reshape(-1, 3, npt)
+    rpp = (rule.b3 @ d1.reshape(4, -1)).reshape(-1, 3, npt)
+    r3 = (rule.b2 @ d2.reshape(3, -1)).reshape(-1, 3, npt)
+    cx, cy, cz = _cross(rp, rpp)
+    cr2 = cx * cx + cy * cy + cz * cz
+    nn = cx * r3[:, 0] + cy * r3[:, 1] + cz * r3[:, 2]
+    sig = rule.b4 @ sc
+    rpp2 = np.sum(rpp * rpp, axis=1)
+    straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
+    cr2s = np.where(straight, 1.0, cr2)
+    f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
+    # roots of z = w_j + i w_k (rho = 4 z z*): z = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12]
+    z01, z02, z12 = m01[2] + 1j * m01[3], m02[2] + 1j * m02[3], m12[2] + 1j * m12[3]
+    z0 = 2.0 * z01
+    z1 = 2.0 * (z02 - 2.0 * z01)
+    z2 = 2.0 * (z01 - z02 + z12)
     disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
     sgn = np.where((np.conj(z1) * disc).real >= 0.0, 1.0, -1.0)
-    q = -0.5 * (z1 + sgn * disc)  # no cancellation
-    return q / z2, z0 / q, z2
-
-
-def _principal_parts(p, others, lead, hod, d1, d2, d3, sc, sd):
-    """H(p), H'(p) of the torsion term N^2 / (sigma^3 rho^2) = H(t) / (t - p)^2 at a root p.
-
-    ``others`` are the other three roots of rho, ``lead`` the leading coefficient of rho^2.
-    """
-    b4, b3 = bernstein(p, 4), bernstein(p, 3)
-    xp = np.einsum("...k,...kc->...c", b4, hod)
-    xpp = np.einsum("...k,...kc->...c", b3, d1)
-    x3 = np.einsum("...k,...kc->...c", bernstein(p, 2), d2)
-    x4 = np.einsum("...k,...kc->...c", bernstein(p, 1), d3)
-    cr = np.cross(xp, xpp)
-    nn = np.sum(cr * x3, axis=-1)          # N(p) = (r' x r'') . r'''
-    nn1 = np.sum(cr * x4, axis=-1)         # N'(p) = (r' x r'') . r''''
-    s = np.sum(b4 * sc, axis=-1)
-    s1 = np.sum(b3 * sd, axis=-1)
-    prod = 1.0
-    dlog = 0.0
-    for q in others:
-        prod = prod * (p - q) ** 2
-        dlog = dlog + 1.0 / (p - q)
-    k = 1.0 / (s**3 * lead * prod)
-    h = nn * nn * k
-    h1 = k * (2.0 * nn * nn1 - nn * nn * (3.0 * s1 / s + 2.0 * dlog))
-    ok = np.isfinite(h) & np.isfinite(h1)
-    return np.where(ok, h, 0.0), np.where(ok, h1, 0.0)
+    q = -0.5 * (z1 + sgn * disc)                                               # no cancellation
+    r1, r2 = q / z2, z0 / q
+    roots = np.stack([r1, r2])                                                 # (2, N)
+    fin = np.isfinite(roots)
+    pr = np.where(fin, roots, 2.0 + 2.0j)
+    # r', r'', r''', r'''' and sigma, sigma' at the roots (power basis, Horner)
+    hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
+    rp_, rpp_ = _horner(hp, pr)
+    r3_, r4_ = _horner(np.stack([2.0 * hp[2], 6.0 * hp[3], 12.0 * hp[4]]), pr)
+    cr_ = _cross(rp_, rpp_)
+    nn0 = cr_[0] * r3_[:, 0] + cr_[1] * r3_[:, 1] + cr_[2] * r3_[:, 2]         # N(p)
+    nn1 = cr_[0] * r4_[:, 0] + cr_[1] * r4_[:, 1] + cr_[2] * r4_[:, 2]         # N'(p)
+    s0, s1 = _horner((_B2P4 @ sc)[:, None, :], pr)
+    s0, s1 = s0[:, 0], s1[:, 0]
+    # H(t) = N^2 / (sigma^3 lead prod_{q != p} (t - q)^2), lead = 16 |z2|^4
+    c1, c2 = np.conj(r1), np.conj(r2)
+    others = ((r2, c1, c2), (r1, c1, c2))
+    lead = 16.0 * (z2 * np.conj(z2)) ** 2
+    exact = np.zeros(npt)
+    for k in range(2):
+        p = pr[k]
+        prod = 1.0
+        dlog = 0.0
+        for o in others[k]:
+            r = 1.0 / (p - o)
+            prod = prod * (r * r)
+            dlog = dlog + r
+        kk = prod / (s0[k] * s0[k] * s0[k] * lead)
+        h = nn0[k] * nn0[k] * kk
+        h1 = kk * (2.0 * nn0[k] * nn1[k] - nn0[k] * nn0[k] * (3.0 * s1[k] / s0[k] + 2.0 * dlog))
+        # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
+        # contribute nothing
+        use = fin[k] & np.isfinite(h) & np.isfinite(h1) & ((h != 0.0) | (h1 != 0.0))
+        h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
+        x = rule.t[:, None] - p
+        f -= 2.0 * (h / (x * x) + h1 / x).real
+        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p)
+                      + h1 * (np.log(1.0 - p) - np.log(-p))).real
+        # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
+        on = use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
+        exact += np.where(on, np.inf, part)
+    # the roots of sigma: triple poles of the whole integrand
+    sp = _B2P4 @ sc
+    sr = _sigma_roots(sp, rule.t[np.argmin(sig, axis=0)])
+    exact = _sigma_parts(sr, sp, sp[4], (z0, z1, z2), hp, exact, f, rule.t)
+    return rule.w @ f + exact
 
 
 def total_energy(a0, a1, a2, n_nodes):
     """``E = int (kappa^2 + tau^2) sigma dt`` (PH_MATH §5) for preimages of shape (..., 4).
 
     kappa^2 sigma = rho / sigma^3 and tau^2 sigma = N^2 / (sigma^3 rho^2) with
-    N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of z) and
-    their conjugates, so the torsion term has double poles there; near an inflection one of them
-    approaches [0, 1] and the integrand spikes. The principal part
-    ``H(p)/(t-p)^2 + H'(p)/(t-p)`` of every pole (a conjugate pole contributes the conjugate) is
-    subtracted and integrated exactly (``-1/(1-p) - 1/p`` and ``log(1-p) - log(-p)``), and the
-    remainder, analytic near [0, 1] except for the (far) roots of sigma, by the ``n_nodes``-point
+    N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of the
+    complex quadratic z = w_j + i w_k) and their conjugates, so the torsion term has double
+    poles there; near an inflection one of them approaches [0, 1] and the integrand spikes. The
+    principal part ``H(p)/(t-p)^2 + H'(p)/(t-p)`` of every pole (a conjugate pole contributes the
+    conjugate) is subtracted and integrated exactly (``-1/(1-p) - 1/p`` and
+    ``log(1-p) - log(-p)``), and the remainder, analytic near [0, 1] except for the roots of
+    sigma (far from [0, 1] unless the curve nearly stops), by the ``n_nodes``-point
     Gauss-Legendre rule. Torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
-    Returns shape (...); NaN where the data are NaN.
+    Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
-    hod = hodograph_coefficients(a0, a1, a2)
-    d1 = derivative_control_points(hod, 1)
-    d2 = derivative_control_points(hod, 2)
-    d3 = derivative_control_points(hod, 3)
-    sc = sigma_coefficients(a0, a1, a2)
-    sd = 4.0 * np.diff(sc, axis=-1)
-    t, w = gauss_legendre(n_nodes)
+    a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
+    shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
+    cf = [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
+          for a in (a0, a1, a2)]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        r1, r2, z2 = _z_roots(a0, a1, a2)
-        lead = 16.0 * (z2 * np.conj(z2)) ** 2
-        rp = np.einsum("tk,...kc->...tc", bernstein(t, 4), hod)
-        rpp = np.einsum("tk,...kc->...tc", bernstein(t, 3), d1)
-        r3 = np.einsum("tk,...kc->...tc", bernstein(t, 2), d2)
-        cr = np.cross(rp, rpp)
-        cr2 = np.sum(cr * cr, axis=-1)
-        sig = sc @ bernstein(t, 4).T
-        nn = np.sum(cr * r3, axis=-1)
-        straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * np.sum(rpp * rpp, axis=-1)
-        f = cr2 / sig**5 + np.where(straight, 0.0, nn * nn * sig / np.where(straight, 1.0, cr2)
-                                    ** 2)
-        exact = 0.0
-        for p, others in ((r1, (r2, np.conj(r1), np.conj(r2))),
-                          (r2, (r1, np.conj(r1), np.conj(r2)))):
-            h, h1 = _principal_parts(p, others, lead, hod, d1, d2, d3, sc, sd)
-            # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
-            # contribute nothing
-            use = np.isfinite(p) & ((h != 0.0) | (h1 != 0.0))
-            p = np.where(use, p, 2.0 + 2.0j)
-            h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
-            x = t - p[..., None]
-            f = f - 2.0 * (h[..., None] / (x * x) + h1[..., None] / x).real
-            part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p)
-                          + h1 * (np.log(1.0 - p) - np.log(-p))).real
-            # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
-            on = (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0) & (h != 0.0)
-            exact = exact + np.where(on, np.inf, part)
-        return f @ w + exact
+        return _total_cf(*cf, n_nodes).reshape(shape)
 
 
 def fast_bending(q0, q2, c, phi0, phi2, rule):
@@ -337,26 +483,36 @@ class EnergyProblem:
 _OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, -1]], dtype=float)
 
 
-def _newton_active(prob, x, n_nodes, n_iter):
+def _newton_active(prob, x, n_nodes, n_iter, frame=None):
     """:func:`_newton` one iteration at a time, dropping (frame, seed) pairs once converged.
 
     x : (n, 2) angles of independent pairs (prob has one row per pair) -> (n, 2), (n,).
+    With ``frame`` (n,) (the frame of each pair), a pair is also dropped after ``PRUNE_AFTER``
+    iterations while its energy is above ``PRUNE_RATIO`` times the best of its frame's pairs
+    (it cannot win: steps only lower the energy, and it is then close to its local minimum).
     """
     n = x.shape[0]
     fx = np.full(n, np.inf)
     radius = np.full(n, 0.5)
     active = np.arange(n)
     sub = prob
-    for _ in range(n_iter):
+    for it in range(n_iter):
+        if frame is not None and it >= PRUNE_AFTER and active.size:
+            best = np.full(frame.max() + 1, np.inf)
+            np.minimum.at(best, frame, fx)
+            keep = ~(fx[active] > PRUNE_RATIO * best[frame[active]])
+            active = active[keep]
+            sub = sub.subset(keep)
         if active.size == 0:
             break
-        xa, fa, ra, step = _newton(sub, x[active][:, None, :], n_nodes, 1,
-                                   radius=radius[active][:, None], return_state=True)
+        xa, fa, ra, step, norm = _newton(sub, x[active][:, None, :], n_nodes, 1,
+                                         radius=radius[active][:, None], return_state=True)
         x[active] = xa[:, 0]
         fx[active] = fa[:, 0]
         radius[active] = ra[:, 0]
-        # converged once the step changes the energy by < 1e-13 (relative)
-        keep = ~(step[:, 0] < 1e-13) & np.isfinite(fa[:, 0])
+        # converged once the step changes the energy by < FD_CONVERGED (relative)
+        # or once a step at the finite-difference resolution no longer lowers it (rounding)
+        keep = ~(step[:, 0] < FD_CONVERGED) & np.isfinite(fa[:, 0]) & ~(norm[:, 0] < FD_TINY)
         active = active[keep]
         sub = sub.subset(keep)
     return x, fx
@@ -423,7 +579,7 @@ def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False):
         if not np.any(np.where(np.isfinite(fx), norm, 0.0) > 1e-7):
             break
     if return_state:
-        return x, fx, radius, pred
+        return x, fx, radius, pred, norm
     return x, fx
 
 
@@ -951,46 +1107,55 @@ def _finish(prob, phi0, phi2, e_best, cc0, cc2):
     return np.mod(phi0, TWO_PI), np.mod(phi2, TWO_PI), feasible
 
 
-def min_energy_angles(prob, n_iter=NEWTON_ITERS):
+def min_energy_angles(prob):
     """Global search over the torus for a block of frames; returns phi0, phi2 (n,), feasible.
 
-    The bending energy uses the analytic search (``_min_energy_bending``); the total energy the
-    finite-difference one below.
+    The bending energy uses the analytic search (``_min_energy_bending``), the total energy
+    :func:`min_energy_total`.
     """
     if prob.energy == "bending":
         return _min_energy_bending(prob)
+    return min_energy_total(prob)
+
+
+def min_energy_total(prob):
+    """Global minimum of the total energy for a block of frames (exact energies).
+
+    The landscape has walls: where the curve has an inflection inside [0, 1] the energy is
+    infinite, so the torus splits into cells and a local method stays in its cell. Every energy
+    below is the closed-form :func:`total_energy` (right on every curve, spikes included), so
+    the grid ranks the cells correctly:
+
+    1. a ``TOTAL_GRID x TOTAL_GRID`` grid of the torus;
+    2. seeds: CC (with length bounds: the HC alpha at the best grid beta) and the best
+       ``TOTAL_GRID_SEEDS`` grid points;
+    3. a trust-region modified Newton iteration (7-point finite differences, steps that raise the
+       energy are rejected, so a seed never crosses a wall) from every seed;
+    4. the lowest wins; it is compared with CC as in the bending search.
+    """
     n = prob.di.shape[0]
-    g = (np.arange(GRID) + 0.5) * (TWO_PI / GRID)
-    p0, p2 = np.meshgrid(g, g, indexing="ij")
-    p0 = np.broadcast_to(p0.ravel(), (n, GRID * GRID))
-    p2 = np.broadcast_to(p2.ravel(), (n, GRID * GRID))
-    e_grid = prob(p0, p2, GRID_NODES)
-    best = np.argmin(e_grid, axis=1)
     rows = np.arange(n)
+    g = (np.arange(TOTAL_GRID) + 0.5) * (TWO_PI / TOTAL_GRID)
+    p0, p2 = np.meshgrid(g, g, indexing="ij")
+    p0 = np.broadcast_to(p0.ravel(), (n, TOTAL_GRID * TOTAL_GRID))
+    p2 = np.broadcast_to(p2.ravel(), (n, TOTAL_GRID * TOTAL_GRID))
+    e_grid = prob(p0, p2, TOTAL_NODES)
+    top = np.argsort(e_grid, axis=1)[:, :TOTAL_GRID_SEEDS]
     cc0, cc2 = prob.cc_angles()
-    seeds = [np.stack([p0[rows, best], p2[rows, best]], axis=-1)]
     if prob.bounded:
-        # CC may violate the bounds: use the best grid beta with the HC alpha as second seed
-        beta = p2[rows, best] - p0[rows, best]
+        # CC may violate the bounds: use the best grid beta with the HC alpha
+        beta = p2[rows, top[:, 0]] - p0[rows, top[:, 0]]
         alpha = prob.hc_alpha(beta)
-        seeds.append(np.stack([alpha - beta / 2, alpha + beta / 2], axis=-1))
+        s0, s2 = alpha - beta / 2, alpha + beta / 2
     else:
-        seeds.append(np.stack([cc0, cc2], axis=-1))
-    x = np.stack(seeds, axis=1)  # (n, 2, 2)
-    if N_SEEDS == 1:
-        e_seed2 = prob(x[:, 1, 0:1], x[:, 1, 1:2], GRID_NODES)[:, 0]
-        pick = np.where(e_seed2 < e_grid[rows, best], 1, 0)
-        x = x[rows, pick][:, None, :]
+        s0, s2 = cc0, cc2
+    x = np.concatenate([np.stack([s0, s2], axis=-1)[:, None],
+                        np.stack([p0[rows[:, None], top], p2[rows[:, None], top]], axis=-1)],
+                       axis=1)  # (n, S, 2)
     ns = x.shape[1]
-    pair_frame = np.repeat(rows, ns)
-    xp, fp = _newton_active(prob.subset(pair_frame), x.reshape(-1, 2).copy(), SEARCH_NODES,
-                            n_iter)
+    frame = np.repeat(rows, ns)
+    xp, fp = _newton_active(prob.subset(frame), x.reshape(-1, 2).copy(), TOTAL_NODES,
+                            NEWTON_ITERS, frame=frame)
     x, fx = xp.reshape(n, ns, 2), fp.reshape(n, ns)
     win = np.argmin(fx, axis=1)
-    xw = x[rows, win][:, None, :]
-    if FD_POLISH_ITERS:
-        xw, _ = _newton(prob, xw, FINAL_NODES, FD_POLISH_ITERS)
-    fw = prob(xw[..., 0], xw[..., 1], FINAL_NODES)
-    phi0, phi2 = xw[:, 0, 0], xw[:, 0, 1]
-    e_best = fw[:, 0]
-    return _finish(prob, phi0, phi2, e_best, cc0, cc2)
+    return _finish(prob, x[rows, win, 0], x[rows, win, 1], fx[rows, win], cc0, cc2)

@@ -1,0 +1,109 @@
+"""The total energy of the quintic PH and its min-energy search, against an independent oracle.
+
+The oracle (``support.quintic_oracle``) is scipy's adaptive quadrature of the textbook integrand
+with ``points=`` at the near-roots of |r' x r''|^2 and |r'|^2, and a grid-and-polish search on
+it; it shares no numerics with ``quintic_energy.total_energy`` (closed-form pole parts).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from support.quintic_oracle import oracle_min_total, quad_total_energy
+
+from phshape.curves import BezierCurve, QuinticPHCurve
+from phshape.curves import quintic_energy as qe
+from phshape.curves.quintic_closed_forms import hodograph_coefficients
+from phshape.geometry.frames import rotation_to_x
+
+
+def _poses(n, seed=0):
+    """CBHA-like poses (as benchmarks/curves.py): base +z, tip 120-220 mm away, tip tangent
+    within 60 degrees of +z, tip direction within about 45 degrees; chord-scaled tangents."""
+    rng = np.random.default_rng(seed)
+    ang = np.arccos(rng.uniform(np.cos(np.pi / 3), 1.0, n))
+    az = rng.uniform(0, 2 * np.pi, n)
+    tt = np.stack([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), np.cos(ang)], axis=1)
+    d = 0.5 * (tt + [0, 0, 1]) + 0.2 * rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tip = d * rng.uniform(120, 220, n)[:, None]
+    chord = np.linalg.norm(tip, axis=1, keepdims=True)
+    base_t = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return np.zeros((n, 3)), base_t * chord, tip, tt * chord
+
+
+def _problem(ps, ds, pf, df):
+    rot = rotation_to_x(ds + df)
+    tr = lambda v: np.einsum("nij,nj->ni", rot, v)  # noqa: E731
+    n = ps.shape[0]
+    return qe.EnergyProblem(tr(ds), tr(df), tr(pf - ps), "total", np.full(n, -np.inf),
+                            np.full(n, np.inf))
+
+
+def _random_curves(n, seed):
+    """Preimages at random angles on the torus (what a search visits), shape (n, 4) each."""
+    prob = _problem(*_poses(n, seed=seed))
+    rng = np.random.default_rng(seed + 100)
+    p0, p2 = rng.uniform(0, 2 * np.pi, (n, 1)), rng.uniform(0, 2 * np.pi, (n, 1))
+    a0, a1, a2, _ = prob.preimage(p0, p2)
+    return a0[:, 0], a1[:, 0], a2[:, 0]
+
+
+@pytest.fixture(scope="module")
+def visited():
+    """80 curves at random angles with their quad energies."""
+    a0, a1, a2 = _random_curves(80, seed=3)
+    ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
+    return a0, a1, a2, ref
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_nodes", [qe.TOTAL_NODES, 20, 64])
+def test_total_energy_matches_adaptive_quadrature_on_every_visited_curve(visited, n_nodes):
+    a0, a1, a2, ref = visited
+    got = qe.total_energy(a0, a1, a2, n_nodes)
+    assert np.all(np.isfinite(ref))
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_a_fixed_rule_misses_the_spikes_the_exact_energy_sees(visited):
+    """The test has teeth: on the same curves a plain 64-node Gauss rule is off by far more than
+    1 % somewhere (torsion spikes, slow curves)."""
+    a0, a1, a2, ref = visited
+    hod = hodograph_coefficients(a0, a1, a2)
+    cps = np.concatenate([np.zeros((a0.shape[0], 1, 3)), np.cumsum(hod / 5.0, axis=1)], axis=1)
+    plain = BezierCurve(cps).total_energy(64)
+    assert np.max(np.abs(plain / ref - 1)) > 0.05
+
+
+def test_reported_total_energy_is_exact():
+    data = _poses(8, seed=7)
+    for energy in ("bending", "total"):
+        curve = QuinticPHCurve.from_hermite(*data, energy=energy)
+        ref = np.array([quad_total_energy(*curve.preimage[i]) for i in range(8)])
+        np.testing.assert_allclose(curve.total_energy(), ref, rtol=1e-9)
+
+
+def test_total_energy_of_a_plane_curve_is_the_bending_energy():
+    # planar data: no torsion anywhere, poles with vanishing parts must contribute nothing
+    curve = QuinticPHCurve.from_hermite([0, 0, 0], [0, 0, 1.5], [0.5, 0.5, 2], [0, 0, 1.5],
+                                        selection="cc")
+    assert curve.total_energy()[0] == pytest.approx(curve.bending_energy()[0], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_total_min_energy_is_the_global_minimum_of_the_oracle():
+    """20+ CBHA-like poses: the returned curve, re-evaluated by adaptive quadrature, is within
+    1 % of the oracle's grid-and-polish minimum everywhere and within 1e-6 on nearly all."""
+    n = 20
+    data = _poses(n, seed=11)
+    curve = QuinticPHCurve.from_hermite(*data, energy="total")
+    cc = QuinticPHCurve.from_hermite(*data, selection="cc")
+    ours = np.array([quad_total_energy(*curve.preimage[i]) for i in range(n)])
+    oracle = np.array([oracle_min_total(_problem(*(x[i:i + 1] for x in data)))[0]
+                       for i in range(n)])
+    rel = ours / oracle - 1
+    assert np.all(rel <= 0.01), rel
+    assert np.mean(rel <= 1e-6) >= 0.95, rel
+    assert np.all(curve.total_energy() <= cc.total_energy() * (1 + 1e-12))
