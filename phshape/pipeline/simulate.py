@@ -39,7 +39,7 @@ from phshape.io.motive_writer import (
     motive_capture,
     write_motive_csv,
 )
-from phshape.io.outputs import atomic_dir, check_output_dir
+from phshape.io.outputs import atomic_dir, check_output_dir, write_json
 from phshape.io.tables import write_lengths_csv
 from phshape.io.truth import write_parquet_with_metadata
 from phshape.kinematics.actuation import SimulatorSettings
@@ -53,6 +53,7 @@ from phshape.sim.chain import (
 from phshape.sim.describe import LENGTH_COLUMNS, TAKE_FORMATS, config_text, take_metadata
 from phshape.sim.scenes import DEFAULT_FRAMES, MODES
 from phshape.sim.take import SimulatedTake, simulate_take
+from phshape.version import __version__
 
 SCENES = ("arm", "chain")
 
@@ -228,7 +229,15 @@ def write_simulated_take(take: SimulatedTake, out, *, overwrite: bool = False,
         write_parquet_with_metadata(backbone, tmp / "truth.parquet", meta)
         write_parquet_with_metadata(frames, tmp / "truth_frames.parquet", meta)
         atomic_write_text(tmp / "config.toml", config_text(take, take_format))
+        _write_manifest(tmp, meta)
     return out
+
+
+def _write_manifest(folder: Path, metadata: dict) -> None:
+    """manifest.json: what phshape wrote here (so ``--overwrite`` may replace it later)."""
+    files = sorted(p.name for p in folder.iterdir() if p.is_file())
+    write_json(folder / "manifest.json", {"phshape_version": __version__, "command": "simulate",
+                                          "files": files, "simulation": metadata})
 
 
 def write_simulated_chain(take: SimulatedChain, out, *, overwrite: bool = False) -> Path:
@@ -246,6 +255,7 @@ def write_simulated_chain(take: SimulatedChain, out, *, overwrite: bool = False)
         write_parquet_with_metadata(backbone, tmp / "truth.parquet", meta)
         write_parquet_with_metadata(frames, tmp / "truth_frames.parquet", meta)
         atomic_write_text(tmp / "chain.toml", chain_config_text(take))
+        _write_manifest(tmp, meta)
     return out
 
 

@@ -274,7 +274,7 @@ def test_cli_simulate_writes_a_run_folder_and_maps_errors(tmp_path):
                               "workspace", "--frames", "5", "--mass-g", "100", "--seed", "2"])
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in out.iterdir()) == [
-        "config.toml", "lengths.csv", "take.csv", "truth.parquet", "truth_frames.parquet"]
+        "config.toml", "lengths.csv", "manifest.json", "take.csv", "truth.parquet", "truth_frames.parquet"]
     frames = pd.read_parquet(out / "truth_frames.parquet")
     assert set(np.unique(frames[[f"p{i}" for i in range(1, 7)]])) <= {0.0, 0.5, 1.0, 1.5}
     res = runner.invoke(app, ["simulate", "--config", str(CBHA), "--out", str(out), "-n", "2"])
