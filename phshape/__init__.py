@@ -1,23 +1,27 @@
 """phshape: backbone shapes and kinematics of soft continuum arms from motion-capture takes.
 
-API map
--------
-phshape.curves        curve families built from Hermite data (hermite, bezier, cubic-ph,
-                      quintic-ph, arc); ``get_family(name)``, ``CURVE_FAMILIES``
-phshape.geometry      quaternion algebra for PH preimages, frames (RMF), quadrature
-phshape.kinematics    PH inverse/forward kinematics and the constant-curvature comparators
-phshape.take.capture       the in-memory take (frames, rigid bodies, markers) in millimetres
-phshape.io            Motive CSV and phshape Parquet readers/writers, run folders
-phshape.take.config        robot/take configuration (TOML)
-phshape.take.poses         capture + config -> per-frame boundary conditions in the base frame
-phshape.sim           rod-mechanics simulator that makes sample takes
-phshape.take.metrics       marker-distance errors and their summaries (thesis Tables 3.3, 3.5)
-phshape.learn.calibration   junction-point calibration (thesis 3.8) and its learned mappings
-phshape.learn.nn            small feed-forward networks (Levenberg-Marquardt, JSON storage)
-phshape.learn.load_model     loaded tip pose from the free-load pose and the mass (thesis 4.3)
-phshape.take.chain         multi-link chains with C1/C0 joints (thesis ch. 5)
-phshape.io.report        Markdown + self-contained HTML reports
-phshape.pipeline      use cases behind the CLI commands
+Python API (docs/api.md has a worked example)
+---------------------------------------------
+read_take(path)                     a take (Motive CSV, C3D, phshape Parquet) in memory, mm
+load_config(path)                   the robot/take config (TOML)
+compute_poses(take, cfg)            per-frame base/tip poses and tracked levels, base frame
+reconstruct(poses, cfg, family=)    a Shapes object: .sample(n), .length(), .to_dataframe()
+compare_curves(take)                the tables of ``phshape compare-curves`` as DataFrames
+ik(take, methods=), fk(take, ...)   the tables of ``phshape ik`` / ``phshape fk``
+plot_backbones(shapes, poses)       a matplotlib Figure of some frames' backbones
+
+Package map (docs/architecture.md: the parts, the arrows, the rules)
+--------------------------------------------------------------------
+phshape.geometry      quaternions, frames (RMF), quadrature, the Bernstein/Bezier kernels
+phshape.curves        curve families built from Hermite data; ``get_family(name)``
+phshape.take          the take in memory, the config, poses, chains, marker-distance metrics
+phshape.learn         small networks, the junction calibration, the load model
+phshape.kinematics    PH IK/FK, constant curvature, tubes, hybrid, rod statics
+phshape.sim           the rod-mechanics simulator (in memory)
+phshape.io            readers and writers (Motive CSV, C3D, Parquet, JSON models), reports
+phshape.plot          figures
+phshape.pipeline      the use cases behind the commands
+phshape.cli           the commands
 
 Conventions: lengths in millimetres, angles in radians inside the library; arrays are batch
 first ``(n_frames, ...)`` with components last.
@@ -25,4 +29,27 @@ first ``(n_frames, ...)`` with components last.
 
 from phshape.version import __version__
 
-__all__ = ["__version__"]
+__all__ = [
+    "__version__",
+    "compare_curves",
+    "compute_poses",
+    "fk",
+    "ik",
+    "load_config",
+    "plot_backbones",
+    "read_take",
+    "reconstruct",
+]
+
+_API = set(__all__) - {"__version__"}
+
+
+def __getattr__(name: str):
+    # The API is loaded on first use (PEP 562): importing it eagerly costs every command
+    # ~0.65 s of CPU at start-up (pandas, matplotlib and the pipeline), measured with
+    # `python -X importtime -c "import phshape.api"` against `import phshape.cli`.
+    if name in _API:
+        from phshape import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'phshape' has no attribute {name!r}")

@@ -90,6 +90,9 @@ def imports(path: Path) -> list[tuple[int, str, list[str]]]:
     me = module_name(path).split(".")
     pkg = me if path.name == "__init__.py" else me[:-1]
     out = []
+    typing_only = {id(n) for n in ast.walk(tree) if isinstance(n, ast.If)
+                   and ast.unparse(n.test) in ("TYPE_CHECKING", "typing.TYPE_CHECKING")
+                   for n in ast.walk(n) if isinstance(n, (ast.Import, ast.ImportFrom))}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
@@ -111,6 +114,10 @@ def imports(path: Path) -> list[tuple[int, str, list[str]]]:
                     out.append((node.lineno, mod, names))
             else:
                 out.append((node.lineno, mod, names))
+        if id(node) in typing_only and out and out[-1][0] == node.lineno:
+            line, mod, names = out[-1]
+            if not mod.startswith("phshape"):
+                out[-1] = (line, mod, ["<typing>"])
     return out
 
 
@@ -142,7 +149,7 @@ def violations() -> list[str]:
                     for n in names:
                         if n.startswith("_") and not n.startswith("__"):
                             found.append((rel, line, f"imports the private name {n} from {mod}"))
-            elif top in bounds and mine not in bounds[top]:
+            elif top in bounds and mine not in bounds[top] and names != ["<typing>"]:
                 found.append((rel, line, f"{top} is imported in {mine}; only in "
                                          f"{', '.join(sorted(bounds[top]))}"))
     return found

@@ -54,7 +54,7 @@ METHOD = (
     "polynomial integrals (the calibrated curve is not PH: Gauss-Legendre quadrature).")
 
 
-def _shape_columns(fc, take, n: int) -> dict:
+def shape_columns(fc, take, n: int) -> dict:
     """Columns of shapes.parquet for one family over all frames of a take."""
     p = take.poses
     cols: dict = {
@@ -119,7 +119,7 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     h, backbones = sample_backbones(fc, n, opts.samples)
     t_curves = time.perf_counter() - t0 - t_read
 
-    cols = _shape_columns(fc, take, n)
+    cols = shape_columns(fc, take, n)
     write_table(cols, parquet=out / "shapes.parquet")
     frames = np.asarray(take.poses.frame, dtype=np.int64)
     ok_rows = np.all(np.isfinite(backbones[:, :, 0]), axis=1)

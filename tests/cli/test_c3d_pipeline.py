@@ -41,7 +41,7 @@ def takes(tmp_path_factory):
 def test_simulate_writes_a_c3d_folder(takes):
     c3d, _ = takes
     assert sorted(p.name for p in c3d.iterdir()) == [
-        "config.toml", "lengths.csv", "take.c3d", "truth.parquet", "truth_frames.parquet"]
+        "config.toml", "lengths.csv", "manifest.json", "take.c3d", "truth.parquet", "truth_frames.parquet"]
     assert c3d.joinpath("take.c3d").read_bytes()[1] == 0x50
     lengths = pd.read_csv(c3d / "lengths.csv")
     assert lengths["frame"].tolist() == list(range(1, 33))   # C3D frames count from 1

@@ -11,6 +11,7 @@ import pytest
 from phshape.errors import ConfigError
 from phshape.io import read_take
 from phshape.kinematics.actuation import SimulatorSettings
+from phshape.pipeline.common import read_lengths
 from phshape.pipeline.simulate import write_simulated_take
 from phshape.sim.take import simulate_take
 from phshape.take.config import config_from_dict, load_config
@@ -31,8 +32,9 @@ def twin(tmp_path_factory):
 
 def test_cluster_poses_equal_the_rigid_body_poses(twin):
     csv, c3d = twin
-    pc = compute_poses(read_take(csv / "take.csv"), load_config(csv / "config.toml"))
-    p3 = compute_poses(read_take(c3d / "take.c3d"), load_config(c3d / "config.toml"))
+    cfg_csv, cfg_c3d = load_config(csv / "config.toml"), load_config(c3d / "config.toml")
+    pc = compute_poses(read_take(csv / "take.csv"), cfg_csv, read_lengths(cfg_csv))
+    p3 = compute_poses(read_take(c3d / "take.c3d"), cfg_c3d, read_lengths(cfg_c3d))
     np.testing.assert_array_equal(p3.frame, pc.frame + 1)          # C3D counts from 1
     np.testing.assert_array_equal(p3.valid, pc.valid)
     ok = pc.valid
@@ -59,7 +61,7 @@ def test_cluster_without_layout_uses_the_first_full_frame(twin):
     (c3d / "no_layout.toml").write_text(text)
     cfg = load_config(c3d / "no_layout.toml")
     assert cfg.tip.cluster_layout_mm is None
-    p = compute_poses(cap, cfg)
+    p = compute_poses(cap, cfg, read_lengths(cfg))
     names = cfg.tip.cluster
     pts = np.stack([cap.position("Marker", m) for m in names], axis=1)
     full = int(np.flatnonzero(np.isfinite(pts).all(axis=(1, 2)))[0])
