@@ -10,6 +10,11 @@ Registry (the keys are the CLI names)::
                                    min-energy (default), cc, zero
     arc         ArcCurve           constant-curvature arc through the tip
 
+Derived (``DERIVED_FAMILIES``, also found by ``get_family``; not built from Hermite data)::
+
+    quintic-ph-cal  CalibratedQuinticCurve  quintic-ph with P2, P3 moved by a junction
+                                            calibration (not PH; ``needs_calibration``)
+
 Every family: ``cls.from_hermite(base, base_tangent, tip, tip_tangent, *, tangent_scale="raw",
 length=None, **options)``; every curve: ``status``, ``control_points``, ``evaluate(h, nu)``,
 ``length()``, ``curvature(h)``, ``torsion(h)``, ``bending_energy()``, ``total_energy()``,
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 from phshape.curves.arc import ArcCurve
 from phshape.curves.base import STRAIGHT_TOL, BezierCurve, ClosestPoint, CurveBase
+from phshape.curves.calibrated import CalibratedQuinticCurve
 from phshape.curves.cubic_ph import CubicPHCurve
 from phshape.curves.hermite import CubicBezierCurve, HermiteCurve
 from phshape.curves.quintic_ph import QuinticPHCurve
@@ -32,6 +38,12 @@ CURVE_FAMILIES = {
     "cubic-ph": CubicPHCurve,
     "quintic-ph": QuinticPHCurve,
     "arc": ArcCurve,
+}
+
+#: Families derived from a registered one by a learned model, not built from Hermite data
+#: (their ``from_hermite`` raises; ``base_family`` and ``needs_calibration`` say how to get one).
+DERIVED_FAMILIES = {
+    "quintic-ph-cal": CalibratedQuinticCurve,
 }
 
 
@@ -46,6 +58,10 @@ def get_family(name: str):
     try:
         return CURVE_FAMILIES[name]
     except (KeyError, TypeError):
+        pass
+    try:
+        return DERIVED_FAMILIES[name]
+    except (KeyError, TypeError):
         raise InputError(
             f"unknown curve family {name!r}; valid families: {', '.join(CURVE_FAMILIES)}."
         ) from None
@@ -53,9 +69,11 @@ def get_family(name: str):
 
 __all__ = [
     "CURVE_FAMILIES",
+    "DERIVED_FAMILIES",
     "STRAIGHT_TOL",
     "ArcCurve",
     "BezierCurve",
+    "CalibratedQuinticCurve",
     "ClosestPoint",
     "CubicBezierCurve",
     "CubicPHCurve",

@@ -43,14 +43,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from phshape.errors import InputError, ModelFileError
-from phshape.io.models import read_json, write_json_atomic
-from phshape.learn.nn import MLP, expect_keys
+from phshape.learn.mlp import MLP, expect_keys
 from phshape.version import __version__
 
 __all__ = [
@@ -536,15 +534,6 @@ class LoadModel:
                    takes=tuple(tr["takes"]), fit=fit, config=cfg, input_range=rng,
                    phshape_version=str(d.get("phshape_version", "")))
 
-    def save(self, path) -> Path:
-        """Write ``load_model.json`` atomically; returns the path."""
-        write_json_atomic(path, self.to_dict())
-        return Path(path)
-
-    @classmethod
-    def load(cls, path) -> LoadModel:
-        """Read a ``load_model.json`` (ModelFileError if it is corrupt or not a load model)."""
-        return cls.from_dict(read_json(path), where=str(path))
 
 
 def _numbers(value: Any, shape: tuple, where: str) -> np.ndarray:

@@ -15,7 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.errors import InputError
+from phshape.curves import BezierCurve
+from phshape.errors import InputError, ModelFileError
+from phshape.io.models import read_json, write_json_atomic
+from phshape.io.outputs import atomic_dir, atomic_write_text, file_sha256, write_json
+from phshape.io.report import Report
+from phshape.learn.calibration import (
+    Calibration,
+    CalibrationData,
+    CalibrationOptions,
+    config_summary,
+    fit_calibration,
+)
+from phshape.learn.correction import junction_correction
+from phshape.learn.sizing import learning_curve
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -28,13 +41,38 @@ from phshape.pipeline.common import (
     resolve_takes,
     take_names,
 )
+from phshape.pipeline.sizing import sizing_report, write_sizing
+from phshape.plot import calibration as pcal
+from phshape.take import metrics
 
 METHODS = ("thesis", "least-squares")
+#: The thesis's hidden size (section 3.8.2), always in the learning curve for comparison.
+THESIS_HIDDEN = (10,)
+
+
+def read_calibration(path, config_summary: dict | None = None) -> Calibration:
+    """Read and validate ``calibration.json``; optionally check it against a run's config.
+
+    Raises
+    ------
+    ModelFileError
+        Naming the file (and the entry, or every config difference).
+    """
+    cal = Calibration.from_dict(read_json(path), where=str(Path(path)))
+    if config_summary is not None:
+        try:
+            cal.check_compatible(config_summary)
+        except ModelFileError as exc:
+            raise ModelFileError(f"{path}: {exc}") from exc
+    return cal
+
+
+def write_calibration(path, calibration: Calibration) -> None:
+    """Write ``calibration.json`` atomically (temporary sibling file + rename)."""
+    write_json_atomic(path, calibration.to_dict())
 
 
 def _summary_for(cfg, take, use_lengths: bool) -> dict:
-    from phshape.learn.calibration import config_summary
-
     return config_summary(cfg.robot.name, cfg.robot.section_lengths_mm, take.level_names,
                           junction_level=cfg.junction_level, section1_lengths=use_lengths)
 
@@ -61,43 +99,32 @@ class AppliedCalibration:
         return {"path": self.path, "mode": self.mode}
 
     def __setstate__(self, state):
-        from phshape.learn.calibration import Calibration
-
         self.path = state["path"]
         self.mode = state["mode"]
-        self.calibration = Calibration.from_json(self.path)
+        self.calibration = read_calibration(self.path)
 
     @property
     def uses_lengths(self) -> bool:
         return bool(self.calibration.config.get("section1_lengths"))
 
     def apply_to_curve(self, curve, take, idx):
-        """The corrected (non-PH) quintic for the frames ``idx`` of ``take``."""
-        from phshape.curves import BezierCurve
-
+        """The corrected (non-PH) quintic (``quintic-ph-cal``) for the frames ``idx`` of ``take``."""
         cfg_summary = _summary_for(take.cfg, take, self.uses_lengths)
         self.calibration.check_compatible(cfg_summary)
         p = take.poses
-        cp = np.asarray(curve.control_points)
         h = None
         if self.mode == "thesis":
             j = take.level_names.index(take.cfg.junction_level)
             res = curve.closest_point(take.level_points[idx][:, j:j + 1])
             h = np.asarray(res.h)[:, 0]
-        new = self.calibration.apply(cp, p.tip[idx], p.tip_tangent[idx],
-                                     _section1(take, self.uses_lengths, idx), mode=self.mode, h=h)
-        ok = np.asarray(curve.status) == "ok"
-        status = np.where(ok & np.all(np.isfinite(new), axis=(1, 2)), "ok",
-                          np.where(ok, "calibration-failed", np.asarray(curve.status)))
-        out = BezierCurve(np.where(np.isfinite(new), new, cp), status=status)
-        out.family = "quintic-ph-cal"
-        return out
+        return self.calibration.apply_curve(curve, p.tip[idx], p.tip_tangent[idx],
+                                            _section1(take, self.uses_lengths, idx),
+                                            mode=self.mode, h=h)
 
 
 def load_calibration_for_apply(path: Path, mode: str | None = None) -> AppliedCalibration:
-    from phshape.learn.calibration import Calibration
-
-    return AppliedCalibration(Path(path), Calibration.from_json(Path(path)), mode)
+    """Read ``calibration.json`` for ``reconstruct`` / ``compare-curves --calibration``."""
+    return AppliedCalibration(Path(path), read_calibration(Path(path)), mode)
 
 
 def _training_arrays(take, cfg, opts: CurveOptions, use_lengths: bool):
@@ -133,15 +160,12 @@ def _concat(parts: list[dict]) -> dict:
 
 def evaluate_on_take(cal: AppliedCalibration, take, cfg, opts: CurveOptions) -> dict:
     """Mean distance per tracked level: PH shape vs each correction (thesis Table 3.5)."""
-    from phshape.curves import BezierCurve
-    from phshape.take.metrics import level_distances
-
     fc = build_curves("quintic-ph", take, cfg, opts)
     ok = fc.status[fc.index] == "ok"
     idx = fc.index[ok]
     curve = fc.curve.take(np.flatnonzero(ok))
     levels = take.level_points[idx]
-    rows = {"PH based shape": level_distances(curve, levels)}
+    rows = {"PH based shape": metrics.level_distances(curve, levels)}
     c = cal.calibration
     l1 = _section1(take, cal.uses_lengths, idx)
     p = take.poses
@@ -156,24 +180,25 @@ def evaluate_on_take(cal: AppliedCalibration, take, cfg, opts: CurveOptions) -> 
         new = c.apply(np.asarray(curve.control_points), p.tip[idx], p.tip_tangent[idx], l1,
                       mode=mode, h=hj if mode == "thesis" else None)
         cc = BezierCurve(np.where(np.isfinite(new), new, np.asarray(curve.control_points)))
-        rows[label] = level_distances(cc, levels)
+        rows[label] = metrics.level_distances(cc, levels)
     # the exact correction with the tracked junction (what the networks learn), for reference
-    from phshape.learn.calibration import junction_correction
-
     exact, _ = junction_correction(np.asarray(curve.control_points), hj, levels[:, j])
-    rows["exact thesis correction (tracked junction)"] = level_distances(
+    rows["exact thesis correction (tracked junction)"] = metrics.level_distances(
         BezierCurve(np.where(np.isfinite(exact), exact, np.asarray(curve.control_points))), levels)
     return {"levels": take.level_names, "rows": rows, "n": int(idx.size)}
 
 
 def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
-              hidden: int = 10, seed: int = 0, use_lengths: bool | None = None,
+              hidden: int | None = None, seed: int = 0, use_lengths: bool | None = None,
               opts: CurveOptions | None = None, overwrite: bool = False,
-              progress: Progress = no_progress) -> RunResult:
-    """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``."""
-    from phshape.io.outputs import atomic_dir, write_json
-    from phshape.learn.calibration import fit_calibration, sha256_file
+              learning: bool = True, progress: Progress = no_progress) -> RunResult:
+    """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``.
 
+    ``hidden``: neurons of every network's hidden layer (10 is the thesis's); None chooses each
+    network's size by validation error (:func:`phshape.learn.sizing.fit_sized`). ``learning``:
+    also refit the default run-time network on growing shares of the training postures
+    (``learning_curve.csv``, ``figures/learning_vs_postures.png``).
+    """
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
     opts = opts or CurveOptions()
@@ -192,7 +217,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         if cfg0 is None:
             cfg0, take0 = cfg, take
         parts.append(_training_arrays(take, cfg, opts, use_lengths))
-        hashes.append({"name": nm, "sha256": sha256_file(pth)})
+        hashes.append({"name": nm, "sha256": file_sha256(pth)})
         progress("read takes", i + 1, len(paths))
     data = _concat(parts)
     n = data["cp"].shape[0]
@@ -201,14 +226,20 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
                          "calibration needs at least 30 (70/15/15 split).")
     summary = _summary_for(cfg0, take0, bool(use_lengths))
     progress("fit", 0, 1)
-    cal, fits, corrections = fit_calibration(
-        data["cp"], data["tip"], data["tip_tangent"], summary, p_mid=data["p_mid"],
-        level_points=data["levels"], section1_lengths=data["l1"], method=method,
-        training_takes=hashes, hidden=(hidden,), seed=seed)
+    result = fit_calibration(
+        CalibrationData(data["cp"], data["tip"], data["tip_tangent"], data["p_mid"],
+                        level_points=data["levels"], section1_lengths=data["l1"]),
+        summary, options=CalibrationOptions(
+            method=method, hidden=None if hidden is None else (int(hidden),), seed=seed),
+        training_takes=hashes)
+    cal, fits = result.calibration, result.fits
+    corrections = {"junction": result.junction, "least_squares": result.least_squares}
     progress("fit", 1, 1)
+    t_fit = time.perf_counter() - t0
+    curves = _learning_curves(result, method, seed) if learning else None
     out = Path(out)
     with atomic_dir(out, overwrite) as tmp:
-        cal.to_json(tmp / "calibration.json")
+        write_calibration(tmp / "calibration.json", cal)
         applied = AppliedCalibration(tmp / "calibration.json", cal)
         evals = []
         for pth, nm in zip(hold_paths, take_names(hold_paths)):
@@ -217,12 +248,16 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             evals.append((nm, evaluate_on_take(applied, take, cfg, opts)))
         train_eval = evaluate_on_take(applied, take0, cfg0, opts)
         figs = _figures(tmp / "figures", fits, corrections, data)
-        _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method)
+        name = _default_network(method)
+        sizing = write_sizing(tmp, name, result.size_searches, curves,
+                              f"{name}: held-out (validation) error vs training postures")
+        _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method,
+                sizing)
         write_json(tmp / "manifest.json", make_manifest(
             "calibrate", cfg0, paths + hold_paths,
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
-            {"total": time.perf_counter() - t0},
-            {"method": method, "hidden": hidden, "seed": seed, "use_lengths": bool(use_lengths),
+            {"fit": t_fit, "total": time.perf_counter() - t0},
+            {"method": method, "hidden": "validation" if hidden is None else hidden, "seed": seed, "use_lengths": bool(use_lengths),
              **asdict(opts)}))
     head = f"calibration fitted on {n} frames ({method}); wrote {out / 'calibration.json'}"
     if evals:
@@ -234,9 +269,26 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     return RunResult(out=out, headline=head)
 
 
-def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:
-    from phshape.plot import calibration as pcal
+def _default_network(method: str) -> str:
+    return "runtime_least_squares" if method == "least-squares" else "runtime"
 
+
+def _learning_curves(result, method: str, seed: int) -> list:
+    """Learning curves of the default run-time network: its size, and the thesis's if other."""
+    name = _default_network(method)
+    if name not in result.fits:
+        return []
+    x, y = result.samples[name]
+    fitted = result.fits[name]
+    known = dict(result.size_searches[name].fits) if name in result.size_searches else {}
+    known[tuple(fitted.model.hidden)] = fitted
+    sizes = [tuple(fitted.model.hidden)]
+    if THESIS_HIDDEN not in sizes:
+        sizes.append(THESIS_HIDDEN)
+    return [learning_curve(x, y, h, seed=seed, full=known.get(h)) for h in sizes]
+
+
+def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:
     figs = {"learning": pcal.learning_curves(figdir / "learning_curves.png", fits)}
     corrected, moved, status = corrections["junction"]
     figs["moves"] = pcal.correction_sizes(figdir / "corrections.png", data["cp"], corrected,
@@ -254,10 +306,8 @@ def _table_rows(ev: dict) -> tuple[list[str], list[list]]:
     return header, rows
 
 
-def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, figs, method):
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
-
+def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, figs, method,
+            sizing):
     rep = Report("phshape calibrate: junction-point calibration of the quintic PH shape")
     n = data["cp"].shape[0]
     corrected, moved, status = corrections["junction"]
@@ -295,6 +345,7 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
         "models (the default when applying) need only the tip pose"
         + (" and the section-1 potentiometer lengths." if cal.config.get("section1_lengths") else "."))
     rep.figure(figs["learning"], "figures/learning_curves.png", "Learning curves (MSE per epoch)")
+    sizing_report(rep, sizing, "`--hidden N`")
     rep.figure(figs["moves"], "figures/corrections.png", "Size of the corrections of P2 and P3")
     rep.heading("Using it")
     rep.code("phshape reconstruct TAKE --config C --calibration calibration.json --out DIR\n"

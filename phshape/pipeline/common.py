@@ -202,8 +202,13 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
     idx = np.flatnonzero(valid)
     status = np.full(n, "no-pose", dtype=object)
     reason = np.array([str(r) if not v else "" for r, v in zip(p.reason, valid)], dtype=object)
-    base_family = "quintic-ph" if family == "quintic-ph-cal" else family
-    cls = get_family(base_family)
+    cls = get_family(family)
+    calibrated = getattr(cls, "needs_calibration", False) and calibration is not None
+    # a calibrated family corrects curves of its base family (without a calibration its
+    # from_hermite raises, naming --calibration)
+    base_family = cls.base_family if calibrated else family
+    if calibrated:
+        cls = get_family(base_family)
     length = tangent_length(take, cfg, opts)
     kw = family_options(base_family, opts)
     t0 = time.perf_counter()
@@ -213,7 +218,7 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
             tangent_scale=opts.tangent_scale,
             length=None if length is None else length[idx], **kw,
         )
-        if family == "quintic-ph-cal":
+        if calibrated:
             curve = calibration.apply_to_curve(curve, take, idx)
     else:
         curve = None

@@ -34,17 +34,19 @@ LEVEL_COLUMNS = ["curve", "level", "n", "mean_mm", "max_mm"]
 
 def parse_curves(spec: str | None, calibration=None) -> list[str]:
     """``hermite,bezier,...`` -> validated list (``quintic-ph-cal`` needs a calibration)."""
-    from phshape.curves import CURVE_FAMILIES
+    from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES
 
     names = list(DEFAULT_COMPARE) if not spec else [s.strip() for s in spec.split(",") if s.strip()]
-    valid = list(CURVE_FAMILIES) + ["quintic-ph-cal"]
+    valid = list(CURVE_FAMILIES) + list(DERIVED_FAMILIES)
     for nm in names:
         if nm not in valid:
             raise InputError(f"--curves: unknown curve {nm!r}; valid: {', '.join(valid)}.")
-    if calibration is not None and "quintic-ph-cal" not in names:
-        names.append("quintic-ph-cal")
-    if "quintic-ph-cal" in names and calibration is None:
-        raise InputError("--curves quintic-ph-cal needs --calibration FILE.")
+    calibrated = [nm for nm, cls in DERIVED_FAMILIES.items() if cls.needs_calibration]
+    if calibration is not None:
+        names += [nm for nm in calibrated if nm not in names]
+    for nm in names:
+        if nm in calibrated and calibration is None:
+            raise InputError(f"--curves {nm} needs --calibration FILE.")
     if len(set(names)) != len(names):
         raise InputError(f"--curves: a curve is listed twice: {spec}.")
     return names

@@ -30,6 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError, ModelFileError
+from phshape.io.models import read_json, write_json_atomic
+from phshape.io.outputs import atomic_dir, atomic_write_text, file_sha256, write_json, write_table
+from phshape.io.report import Report
 from phshape.learn.load_model import (
     INPUT_NAMES,
     LoadModel,
@@ -41,21 +44,32 @@ from phshape.learn.load_model import (
     pair_by_frame,
     pose_errors,
 )
+from phshape.learn.nn import FitResult
+from phshape.learn.sizing import LOAD_MODEL_CANDIDATES, SizeSearch, fit_sized, learning_curve
 from phshape.pipeline.common import (
     Progress,
     RunResult,
     TakeData,
+    build_curves,
+    level_distances,
     load_config_for,
     load_take,
     make_manifest,
     no_progress,
     resolve_takes,
+    sample_backbones,
     take_names,
 )
+from phshape.pipeline.sizing import sizing_report, write_sizing
+from phshape.plot import load as pload
+from phshape.take.config import load_config
+from phshape.take.metrics import posture_means
 
 log = logging.getLogger(__name__)
 
 SETS = ("train", "val", "test")
+#: The thesis's hidden sizes (section 4.3), always in the learning curve for comparison.
+THESIS_HIDDEN = (11, 11)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -63,8 +77,6 @@ SETS = ("train", "val", "test")
 # ---------------------------------------------------------------------------------------------
 def declared_mass(path: Path, cfg) -> float | None:
     """``[take] mass_g`` of the config.toml beside ``path``, else of ``cfg``; None if neither."""
-    from phshape.take.config import load_config
-
     local = Path(path).parent / "config.toml"
     if local.exists():
         lc = cfg if getattr(cfg, "path", None) and Path(cfg.path).resolve() == local.resolve() \
@@ -76,8 +88,6 @@ def declared_mass(path: Path, cfg) -> float | None:
 
 def read_tip_poses(path: Path, name: str, config, mass_g: float | None = None):
     """Read a take; returns ``(TipPoses, TakeData, cfg)``. ``mass_g`` overrides the config's."""
-    from phshape.io.outputs import file_sha256
-
     cfg = load_config_for(config, path)
     mass = mass_g if mass_g is not None else declared_mass(path, cfg)
     if mass is None:
@@ -100,12 +110,13 @@ def read_tip_poses(path: Path, name: str, config, mass_g: float | None = None):
 class LoadModelOptions:
     """Options of :func:`train_load_model` (CLI flags of ``phshape load-model``)."""
 
-    hidden: tuple = (11, 11)              # thesis: two hidden layers of 11 neurons
+    hidden: tuple | None = (11, 11)       # thesis: two hidden layers of 11; None: by validation
     seed: int = 0
     holdout_masses: tuple = ()
     masses: tuple | None = None           # one per take, overrides the configs
     max_epochs: int = 1000                # MATLAB trainlm default
     n_init: int = 1
+    learning: bool = True                 # learning curve against the number of pairs
 
 
 def _summ(v: np.ndarray) -> tuple[float, float, float, float]:
@@ -137,6 +148,188 @@ def _error_row(label: str, mass, ev: dict, idx) -> dict:
             "baseline_tip_max_mm": b_max, "baseline_dir_mean_deg": ba_mean}
 
 
+@dataclass(frozen=True, eq=False)
+class MassTakes:
+    """The takes of a load-model fit, one per mass, validated (:func:`read_mass_takes`)."""
+
+    paths: list
+    takes: list            # TipPoses, in the order given
+    cfgs: list
+    by_mass: dict          # mass (g) -> TipPoses
+    signature: dict        # config_signature shared by every take
+    holdout: tuple         # held-out masses (g), sorted
+
+    @property
+    def free(self) -> TipPoses:
+        """The 0 g take (the model's inputs)."""
+        return self.by_mass[0.0]
+
+    @property
+    def ordered(self) -> list:
+        """The takes sorted by mass."""
+        return [self.by_mass[m] for m in sorted(self.by_mass)]
+
+
+def _check_masses(tps: list, holdout: tuple) -> dict:
+    by_mass: dict = {}
+    for tp in tps:
+        if tp.mass_g in by_mass:
+            raise InputError(f"takes {by_mass[tp.mass_g].name} and {tp.name} both carry "
+                             f"{tp.mass_g:g} g; give each mass once.")
+        by_mass[tp.mass_g] = tp
+    if 0.0 not in by_mass:
+        raise InputError(
+            "no free-load take: none of the takes carries 0 g ("
+            + ", ".join(f"{t.name}: {t.mass_g:g} g" for t in tps)
+            + "). The inputs of the load model are the 0 g poses (thesis eq. 4.7)."
+        )
+    for m in holdout:
+        if m == 0.0:
+            raise InputError("--holdout-mass 0: the 0 g take is the model's input and cannot be "
+                             "held out.")
+        if m not in by_mass:
+            raise InputError(f"--holdout-mass {m:g}: no take carries {m:g} g (masses: "
+                             + ", ".join(f"{k:g}" for k in sorted(by_mass)) + ").")
+    return by_mass
+
+
+def read_mass_takes(takes, config, opts: LoadModelOptions,
+                    progress: Progress = no_progress) -> MassTakes:
+    """Read and check the takes of a load-model fit (one per mass, one at 0 g, one geometry)."""
+    paths = resolve_takes(takes)
+    names = take_names(paths)
+    if opts.masses is not None and len(opts.masses) != len(paths):
+        raise InputError(f"--masses gives {len(opts.masses)} mass(es) for {len(paths)} take(s); "
+                         f"give one per take, in the order of the takes.")
+    if len(paths) < 2:
+        raise InputError("the load model needs at least two takes: the free-load (0 g) take and "
+                         "one or more takes of the same inputs under a payload.")
+    tps, cfgs = [], []
+    for i, (pth, nm) in enumerate(zip(paths, names, strict=True)):
+        tp, _, cfg = read_tip_poses(pth, nm, config,
+                                    None if opts.masses is None else float(opts.masses[i]))
+        tps.append(tp)
+        cfgs.append(cfg)
+        progress("read", i + 1, len(paths))
+    holdout = tuple(sorted(float(m) for m in opts.holdout_masses))
+    by_mass = _check_masses(tps, holdout)
+    sig = config_signature(cfgs[0])
+    for tp, cfg in zip(tps[1:], cfgs[1:], strict=True):
+        if config_signature(cfg) != sig:
+            raise InputError(f"take {tp.name}: its config describes other robot/base/tip "
+                             f"geometry than the first take's; read every take with one config "
+                             f"(--config).")
+    return MassTakes(paths, tps, cfgs, by_mass, sig, holdout)
+
+
+@dataclass(frozen=True, eq=False)
+class LoadFit:
+    """A fitted load model and what the report and files need (:func:`fit_load_model`)."""
+
+    model: LoadModel
+    result: FitResult
+    search: SizeSearch | None
+    pairs: Pairs
+    fit_pairs: Pairs
+    holdout_pairs: Pairs
+    fit_masses: list
+    set_of: np.ndarray     # "train" / "val" / "test" per fit pair
+    rows: list             # error rows (see _error_row)
+    ev: dict
+    ev_holdout: dict | None
+
+
+def fit_load_model(mt: MassTakes, opts: LoadModelOptions) -> LoadFit:
+    """Pair the takes by frame, fit the network (size fixed or chosen), evaluate every set."""
+    pairs = pair_by_frame(mt.free, mt.ordered)
+    is_hold = np.isin(pairs.mass_g, mt.holdout)
+    fitp, holdp = pairs.subset(~is_hold), pairs.subset(is_hold)
+    fit_masses = sorted(set(fitp.mass_g.tolist()))
+    if len(fit_masses) < 2:
+        raise InputError("after the held-out masses, the fit needs at least two masses (the 0 g "
+                         "take and one loaded take).")
+    res, search = fit_sized(
+        fitp.X, fitp.Y, opts.hidden, candidates=LOAD_MODEL_CANDIDATES, grow=0, seed=opts.seed,
+        max_epochs=opts.max_epochs, n_init=opts.n_init,
+        metadata={"inputs": list(INPUT_NAMES), "thesis": "section 4.3, Fig. 4.10"})
+    set_of = np.empty(len(fitp), dtype=object)
+    for name, idx in zip(SETS, res.split, strict=True):
+        set_of[idx] = name
+    takes_info = [{"name": tp.name, "path": tp.path, "sha256": tp.sha256, "mass_g": tp.mass_g,
+                   "frames": int(tp.frame.size), "pairs": int(np.sum(pairs.mass_g == tp.mass_g))}
+                  for tp in mt.ordered]
+    lo = fitp.X[res.split[0]].min(axis=0)
+    hi = fitp.X[res.split[0]].max(axis=0)
+    model = LoadModel(network=res.model, masses_g=tuple(fit_masses), holdout_masses_g=mt.holdout,
+                      takes=tuple(takes_info), config=mt.signature,
+                      input_range={"min": tuple(lo.tolist()), "max": tuple(hi.tolist())})
+    ev = evaluate(model, fitp)
+    evh = evaluate(model, holdp) if len(holdp) else None
+    rows = [_error_row(s, "all", ev, set_of == s) for s in SETS]
+    for m in fit_masses:
+        rows.append(_error_row("test", m, ev, (set_of == "test") & (fitp.mass_g == m)))
+    for m in mt.holdout:
+        rows.append(_error_row("holdout", m, evh, holdp.mass_g == m))
+    summary = res.summary()
+    summary["errors"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                          for k, v in r.items()} for r in rows]
+    summary["seed"] = int(opts.seed)
+    if search is not None:
+        summary["size_search"] = search.to_dict()
+    model = replace(model, fit=summary)
+    return LoadFit(model, res, search, pairs, fitp, holdp, fit_masses, set_of, rows, ev, evh)
+
+
+def _learning_curves(lf: LoadFit, opts: LoadModelOptions) -> list:
+    """Learning curves of the fitted size, and of the thesis's 11-11 if that is other."""
+    known = dict(lf.search.fits) if lf.search is not None else {}
+    known[tuple(lf.model.network.hidden)] = lf.result
+    sizes = [tuple(lf.model.network.hidden)]
+    if THESIS_HIDDEN not in sizes:
+        sizes.append(THESIS_HIDDEN)
+    return [learning_curve(lf.fit_pairs.X, lf.fit_pairs.Y, h, seed=opts.seed, full=known.get(h),
+                           max_epochs=opts.max_epochs, n_init=opts.n_init) for h in sizes]
+
+
+def write_load_model(path, model: LoadModel) -> None:
+    """Write ``load_model.json`` atomically (temporary sibling file + rename)."""
+    write_json_atomic(path, model.to_dict())
+
+
+def _figures(figs: Path, lf: LoadFit) -> dict:
+    res, fitp, holdp, ev = lf.result, lf.fit_pairs, lf.holdout_pairs, lf.ev
+    te = lf.set_of == "test"
+    fig_paths = {
+        "learning": pload.learning_curve(figs / "learning_curve.png", res.learning_curve,
+                                         res.best_epoch, res.stop_reason),
+        "pvt": pload.predicted_vs_tracked(
+            figs / "predicted_vs_tracked.png", fitp.X[te, :3], fitp.Y[te, :3],
+            ev["pred_tip"][te], fitp.mass_g[te], "test set"),
+        "by_mass": pload.error_by_mass(figs / "error_by_mass.png", lf.rows),
+    }
+    if lf.ev_holdout is not None:
+        fig_paths["pvt_hold"] = pload.predicted_vs_tracked(
+            figs / "predicted_vs_tracked_holdout.png", holdp.X[:, :3], holdp.Y[:, :3],
+            lf.ev_holdout["pred_tip"], holdp.mass_g,
+            "held-out mass " + ", ".join(f"{m:g} g" for m in lf.model.holdout_masses_g))
+    return fig_paths
+
+
+def _headline(opts: LoadModelOptions, lf: LoadFit) -> str:
+    test_row = lf.rows[2]
+    hidden = lf.model.network.hidden
+    how = "" if lf.search is None else " (chosen by validation)"
+    head = (f"load model {hidden}{how} on {len(lf.fit_pairs)} pairs "
+            f"({', '.join(f'{m:g}' for m in lf.fit_masses)} g): "
+            f"test tip error {test_row['tip_mean_mm']:.2f} mm (free-load pose "
+            f"{test_row['baseline_tip_mean_mm']:.2f} mm)")
+    for r in lf.rows:
+        if r["set"] == "holdout":
+            head += (f"; held-out {r['mass_g']:g} g: {r['tip_mean_mm']:.2f} mm (free-load pose "
+                     f"{r['baseline_tip_mean_mm']:.2f} mm)")
+    return head
+
+
 def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadModelOptions(), *,
                      overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
     """Fit the load model of thesis Fig. 4.10 on takes of the same inputs at several masses.
@@ -158,145 +351,46 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     RunResult
         ``counts`` holds the pair counts and the headline errors.
     """
-    from phshape.io.outputs import atomic_dir, write_json, write_table
-    from phshape.learn.nn import fit
-    from phshape.plot import load as pload
-
     t0 = time.perf_counter()
-    paths = resolve_takes(takes)
-    names = take_names(paths)
-    if opts.masses is not None and len(opts.masses) != len(paths):
-        raise InputError(f"--masses gives {len(opts.masses)} mass(es) for {len(paths)} take(s); "
-                         f"give one per take, in the order of the takes.")
-    if len(paths) < 2:
-        raise InputError("the load model needs at least two takes: the free-load (0 g) take and "
-                         "one or more takes of the same inputs under a payload.")
-    tps, cfgs = [], []
-    for i, (pth, nm) in enumerate(zip(paths, names, strict=True)):
-        tp, _, cfg = read_tip_poses(pth, nm, config,
-                                    None if opts.masses is None else float(opts.masses[i]))
-        tps.append(tp)
-        cfgs.append(cfg)
-        progress("read", i + 1, len(paths))
-    by_mass: dict = {}
-    for tp in tps:
-        if tp.mass_g in by_mass:
-            raise InputError(f"takes {by_mass[tp.mass_g].name} and {tp.name} both carry "
-                             f"{tp.mass_g:g} g; give each mass once.")
-        by_mass[tp.mass_g] = tp
-    if 0.0 not in by_mass:
-        raise InputError(
-            "no free-load take: none of the takes carries 0 g ("
-            + ", ".join(f"{t.name}: {t.mass_g:g} g" for t in tps)
-            + "). The inputs of the load model are the 0 g poses (thesis eq. 4.7)."
-        )
-    sig = config_signature(cfgs[0])
-    for tp, cfg in zip(tps[1:], cfgs[1:], strict=True):
-        if config_signature(cfg) != sig:
-            raise InputError(f"take {tp.name}: its config describes other robot/base/tip "
-                             f"geometry than the first take's; read every take with one config "
-                             f"(--config).")
-    holdout = tuple(sorted(float(m) for m in opts.holdout_masses))
-    for m in holdout:
-        if m == 0.0:
-            raise InputError("--holdout-mass 0: the 0 g take is the model's input and cannot be "
-                             "held out.")
-        if m not in by_mass:
-            raise InputError(f"--holdout-mass {m:g}: no take carries {m:g} g (masses: "
-                             + ", ".join(f"{k:g}" for k in sorted(by_mass)) + ").")
-    free = by_mass[0.0]
-    ordered = [by_mass[m] for m in sorted(by_mass)]
-    pairs = pair_by_frame(free, ordered)
-    is_hold = np.isin(pairs.mass_g, holdout)
-    fitp, holdp = pairs.subset(~is_hold), pairs.subset(is_hold)
-    fit_masses = sorted(set(fitp.mass_g.tolist()))
-    if len(fit_masses) < 2:
-        raise InputError("after the held-out masses, the fit needs at least two masses (the 0 g "
-                         "take and one loaded take).")
+    mt = read_mass_takes(takes, config, opts, progress)
     t_read = time.perf_counter() - t0
-
-    res = fit(fitp.X, fitp.Y, hidden=opts.hidden, seed=opts.seed, max_epochs=opts.max_epochs,
-              n_init=opts.n_init,
-              metadata={"inputs": list(INPUT_NAMES), "thesis": "section 4.3, Fig. 4.10"})
+    lf = fit_load_model(mt, opts)
     progress("fit", 1, 1)
     t_fit = time.perf_counter() - t0 - t_read
-
-    set_of = np.empty(len(fitp), dtype=object)
-    for name, idx in zip(SETS, res.split, strict=True):
-        set_of[idx] = name
-    takes_info = []
-    for tp in ordered:
-        takes_info.append({"name": tp.name, "path": tp.path, "sha256": tp.sha256,
-                           "mass_g": tp.mass_g, "frames": int(tp.frame.size),
-                           "pairs": int(np.sum(pairs.mass_g == tp.mass_g))})
-    lo = fitp.X[res.split[0]].min(axis=0)
-    hi = fitp.X[res.split[0]].max(axis=0)
-    model = LoadModel(network=res.model, masses_g=tuple(fit_masses), holdout_masses_g=holdout,
-                      takes=tuple(takes_info), config=sig,
-                      input_range={"min": tuple(lo.tolist()), "max": tuple(hi.tolist())})
-    ev = evaluate(model, fitp)
-    evh = evaluate(model, holdp) if len(holdp) else None
-
-    rows = [_error_row(s, "all", ev, set_of == s) for s in SETS]
-    for m in fit_masses:
-        rows.append(_error_row("test", m, ev, (set_of == "test") & (fitp.mass_g == m)))
-    for m in holdout:
-        rows.append(_error_row("holdout", m, evh, holdp.mass_g == m))
-    summary = res.summary()
-    summary["errors"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                          for k, v in r.items()} for r in rows]
-    summary["seed"] = int(opts.seed)
-    model = replace(model, fit=summary)
+    curves = _learning_curves(lf, opts) if opts.learning else []
 
     out = Path(out)
     with atomic_dir(out, overwrite) as tmp:
-        model.save(tmp / "load_model.json")
-        _write_pairs(tmp / "pairs.parquet", fitp, set_of, ev, holdp, evh, ordered)
-        write_table({k: [r[k] for r in rows] for k in rows[0]}, csv=tmp / "errors.csv")
-        lc = res.learning_curve
+        write_load_model(tmp / "load_model.json", lf.model)
+        _write_pairs(tmp / "pairs.parquet", lf.fit_pairs, lf.set_of, lf.ev, lf.holdout_pairs,
+                     lf.ev_holdout, mt.ordered)
+        write_table({k: [r[k] for r in lf.rows] for k in lf.rows[0]}, csv=tmp / "errors.csv")
+        lc = lf.result.learning_curve
         write_table({"epoch": np.arange(len(lc)), "train_mse": lc[:, 0], "val_mse": lc[:, 1]},
                     csv=tmp / "learning_curve.csv")
-        figs = tmp / "figures"
-        te = set_of == "test"
-        fig_paths = {
-            "learning": pload.learning_curve(figs / "learning_curve.png", lc, res.best_epoch,
-                                             res.stop_reason),
-            "pvt": pload.predicted_vs_tracked(
-                figs / "predicted_vs_tracked.png", fitp.X[te, :3], fitp.Y[te, :3],
-                ev["pred_tip"][te], fitp.mass_g[te], "test set"),
-            "by_mass": pload.error_by_mass(figs / "error_by_mass.png", rows),
-        }
-        if evh is not None:
-            fig_paths["pvt_hold"] = pload.predicted_vs_tracked(
-                figs / "predicted_vs_tracked_holdout.png", holdp.X[:, :3], holdp.Y[:, :3],
-                evh["pred_tip"], holdp.mass_g,
-                "held-out mass " + ", ".join(f"{m:g} g" for m in holdout))
+        fig_paths = _figures(tmp / "figures", lf)
+        sizing = write_sizing(tmp, "load model", {} if lf.search is None
+                              else {"load model": lf.search}, curves,
+                              "load model: held-out (validation) error vs training pairs")
         t_total = time.perf_counter() - t0
-        counts = {"pairs": len(pairs), "fit_pairs": len(fitp), "holdout_pairs": len(holdp),
-                  "dropped_frames": pairs.dropped,
-                  "sets": {s: int(np.sum(set_of == s)) for s in SETS}}
-        manifest = make_manifest("load-model", cfgs[0], paths, counts,
-                             {"read": t_read, "fit": t_fit, "total": t_total},
-                             {"hidden": list(opts.hidden), "seed": opts.seed,
-                              "holdout_masses_g": list(holdout), "max_epochs": opts.max_epochs,
-                              "n_init": opts.n_init,
-                              "masses_g": {t.name: t.mass_g for t in tps}})
+        counts = {"pairs": len(lf.pairs), "fit_pairs": len(lf.fit_pairs),
+                  "holdout_pairs": len(lf.holdout_pairs), "dropped_frames": lf.pairs.dropped,
+                  "sets": {s: int(np.sum(lf.set_of == s)) for s in SETS}}
+        manifest = make_manifest("load-model", mt.cfgs[0], mt.paths, counts,
+                                 {"read": t_read, "fit": t_fit, "total": t_total},
+                                 {"hidden": "validation" if opts.hidden is None
+                                  else list(opts.hidden),
+                                  "seed": opts.seed,
+                                  "holdout_masses_g": list(mt.holdout),
+                                  "max_epochs": opts.max_epochs, "n_init": opts.n_init,
+                                  "masses_g": {t.name: t.mass_g for t in mt.takes}})
         write_json(tmp / "manifest.json", manifest)
-        _write_fit_report(tmp, model, res, rows, fig_paths, counts, free, ordered, t_total)
-    test_row = rows[2]
-    head = (f"load model {opts.hidden} on {len(fitp)} pairs ({', '.join(f'{m:g}' for m in fit_masses)} g): "
-            f"test tip error {test_row['tip_mean_mm']:.2f} mm (free-load pose "
-            f"{test_row['baseline_tip_mean_mm']:.2f} mm)")
-    hold_rows = [r for r in rows if r["set"] == "holdout"]
-    for r in hold_rows:
-        head += (f"; held-out {r['mass_g']:g} g: {r['tip_mean_mm']:.2f} mm (free-load pose "
-                 f"{r['baseline_tip_mean_mm']:.2f} mm)")
-    return RunResult(out=out, counts={"rows": rows, **counts}, headline=head)
+        _write_fit_report(tmp, lf.model, lf.result, lf.rows, fig_paths, counts, mt.free,
+                          mt.ordered, t_total, sizing)
+    return RunResult(out=out, counts={"rows": lf.rows, **counts}, headline=_headline(opts, lf))
 
 
 def _write_pairs(path, fitp, set_of, ev, holdp, evh, ordered) -> None:
-    from phshape.io.outputs import write_table
-
     parts = [(fitp, set_of.astype(str), ev)]
     if evh is not None:
         parts.append((holdp, np.full(len(holdp), "holdout"), evh))
@@ -326,10 +420,8 @@ def _write_pairs(path, fitp, set_of, ev, holdp, evh, ordered) -> None:
     write_table({k: np.concatenate(v) for k, v in cols.items()}, parquet=path)
 
 
-def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, seconds) -> None:
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
-
+def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, seconds,
+                      sizing) -> None:
     rep = Report("phshape load-model: loaded tip pose from the free-load pose and the mass")
     hidden = ", ".join(str(h) for h in model.network.hidden)
     rep.paragraph(
@@ -399,6 +491,7 @@ def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, second
                    "Predicted vs. tracked loaded tip for the held-out mass")
     rep.figure(figs["by_mass"], "figures/error_by_mass.png",
                "Mean tip error per mass: model vs. the free-load pose")
+    sizing_report(rep, sizing, "`--hidden 11,11`")
     rep.heading("Files")
     rep.bullets([
         "`load_model.json`: the network (weights, scaling), inputs/outputs, training takes "
@@ -427,7 +520,7 @@ class LoadOptions:
 
 def read_load_model(path) -> LoadModel:
     """Read ``load_model.json`` (ModelFileError with the path if it is corrupt or mismatched)."""
-    return LoadModel.load(Path(path))
+    return LoadModel.from_dict(read_json(path), where=str(path))
 
 
 @dataclass
@@ -584,11 +677,6 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
 def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts,
                  family: str) -> dict:
     """Write ``load_pose.parquet`` (+ the comparison figures); return the report's numbers."""
-    from phshape.io.outputs import write_table
-    from phshape.pipeline.common import build_curves, level_distances, sample_backbones
-    from phshape.plot import load as pload
-    from phshape.take.metrics import posture_means
-
     n = ctx.frame.size
     cols: dict = {"frame": ctx.frame, "mass_g": np.full(n, ctx.mass_g)}
     for name, arr in (("free_tip", ctx.free_tip), ("free_dir", ctx.free_dir),

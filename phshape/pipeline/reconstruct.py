@@ -191,7 +191,7 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
         if v.size:
             rows.append([label, v.min(), v.mean(), v.max()])
     rep.table(["quantity", "min", "mean", "max"], rows)
-    if fc.family == "quintic-ph-cal":
+    if not getattr(fc.curve, "is_ph", True):
         rep.paragraph("The calibrated curve is not PH: its length and energy are computed by "
                       "Gauss-Legendre quadrature, not the PH closed form.")
     rep.heading("Figures")
@@ -229,15 +229,14 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     from phshape.curves import get_family
     from phshape.io.outputs import atomic_dir
 
-    if family != "quintic-ph-cal":
-        get_family(family)  # unknown family -> InputError before any work
+    get_family(family)  # unknown family -> InputError before any work
     paths = resolve_takes(takes)
     names = take_names(paths)
     # --- load model ----------------------------------------------------------------------------
     if load is not None:
         from phshape.errors import InputError
 
-        if family == "quintic-ph-cal":
+        if calibration is not None:
             raise InputError("--load-model cannot be combined with --calibration.")
         if load.compare_take is not None and len(paths) != 1:
             raise InputError(f"--compare-take compares one free-load take with one loaded take; "

@@ -1,4 +1,5 @@
-"""phshape.learn.calibration: thesis eqs. 3.114-3.118, the least-squares variant, the calibration file."""
+"""phshape.learn calibration modules: thesis eqs. 3.114-3.118 (correction), the least-squares
+variant, the features and the calibration dict / file."""
 
 import json
 import math
@@ -6,16 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from phshape.curves import CalibratedQuinticCurve, QuinticPHCurve, get_family
 from phshape.errors import InputError, ModelFileError
+from phshape.geometry.bezier import bernstein, bezier_evaluate
+from phshape.io.models import read_json, write_json_atomic
 from phshape.learn import calibration as cal
-
-try:
-    from phshape.curves import BezierCurve, get_family
-except ImportError:  # the curve core is written in parallel; the array tests do not need it
-    BezierCurve = get_family = None
-
-needs_curves = pytest.mark.skipif(get_family is None, reason="phshape.curves is not available")
-
+from phshape.learn import correction, features, least_squares
+from phshape.learn.correction import closest_parameters, sq_distance
 
 # -- slow, obviously correct oracles ---------------------------------------------------------
 
@@ -75,14 +73,12 @@ def true_junction(cp, ab):
     a, b = ab[:, 0], ab[:, 1]
     h = 0.5 + 0.12 * a - 0.05 * b
     miss = np.c_[3.0 * np.sin(2.0 * a), 2.5 * b, 1.5 + a * b]
-    return cal.bezier_evaluate(cp, h[:, None])[:, 0] + miss
+    return bezier_evaluate(cp, h[:, None])[:, 0] + miss
 
 
 @pytest.fixture(scope="module")
 def quintics():
-    """Min-energy quintic PH control points when the curve core exists, else synthetic ones."""
-    if get_family is None:
-        return synthetic_arm(6, seed=11)[0]
+    """Min-energy quintic PH control points of six CBHA-like poses."""
     base = np.zeros((6, 3))
     base_t = np.tile([0.0, 0.0, 1.0], (6, 1))
     tip = np.array([[60, 10, 230], [-40, 30, 220], [20, -70, 210], [0, 0, 258],
@@ -106,10 +102,10 @@ def test_junction_correction_passes_through_p_mid_on_both_sides_of_half(quintics
     h = H_BOTH_SIDES[:n]
     on_curve = np.array([de_casteljau(quintics[i], h[i]) for i in range(n)])
     p_mid = on_curve + rng.normal(0.0, 3.0, (n, 3))  # a few mm off, as in Table 3.5
-    corrected, moved, status = cal.junction_correction(quintics, h, p_mid, return_status=True)
+    corrected, moved, status = correction.junction_correction(quintics, h, p_mid, return_status=True)
     assert corrected.shape == (n, 6, 3)
     assert np.array_equal(moved, np.where(h <= 0.5, 2, 3))
-    assert np.all(status == cal.STATUS_OK)
+    assert np.all(status == correction.STATUS_OK)
     for i in range(n):
         miss = np.linalg.norm(de_casteljau(corrected[i], h[i]) - p_mid[i])
         assert miss < 1e-9, (i, h[i], miss)
@@ -125,7 +121,7 @@ def test_junction_correction_equals_eq_3_118_per_frame(quintics):
     n = quintics.shape[0]
     h = rng.uniform(0.2, 0.8, n)
     p_mid = rng.normal(0.0, 50.0, (n, 3)) + [0, 0, 120]
-    corrected, moved = cal.junction_correction(quintics, h, p_mid)
+    corrected, moved = correction.junction_correction(quintics, h, p_mid)
     for i in range(n):
         c = 2 if h[i] <= 0.5 else 3
         w = [math.comb(5, k) * (1 - h[i]) ** (5 - k) * h[i] ** k for k in range(6)]
@@ -138,34 +134,34 @@ def test_junction_correction_guards_vanishing_weight_and_missing_data(quintics):
     cp = quintics[:5]
     # B2(h) = 10 (1 - h)^3 h^2 < 0.05 for h < 0.0826; B3 symmetric
     h = np.array([0.01, 0.99, 0.5, 0.09, np.nan])
-    p_mid = cal.bezier_evaluate(cp, np.nan_to_num(h, nan=0.5)[:, None])[:, 0] + 2.0
+    p_mid = bezier_evaluate(cp, np.nan_to_num(h, nan=0.5)[:, None])[:, 0] + 2.0
     p_mid[2] = np.nan
-    corrected, moved, status = cal.junction_correction(cp, h, p_mid, return_status=True)
-    assert status.tolist() == [cal.STATUS_SMALL_WEIGHT, cal.STATUS_SMALL_WEIGHT,
-                               cal.STATUS_MISSING, cal.STATUS_OK, cal.STATUS_MISSING]
+    corrected, moved, status = correction.junction_correction(cp, h, p_mid, return_status=True)
+    assert status.tolist() == [correction.STATUS_SMALL_WEIGHT, correction.STATUS_SMALL_WEIGHT,
+                               correction.STATUS_MISSING, correction.STATUS_OK, correction.STATUS_MISSING]
     assert np.all(np.isnan(corrected[0, 2])) and np.all(np.isnan(corrected[1, 3]))
     assert np.all(np.isfinite(corrected[3]))
     # frames that are not corrected keep every other control point
     assert np.array_equal(corrected[0, [0, 1, 3, 4, 5]], cp[0, [0, 1, 3, 4, 5]])
     # a looser threshold corrects h = 0.01 (and the result is then huge)
-    big, _ = cal.junction_correction(cp[:1], h[:1], p_mid[:1], min_weight=1e-4)
+    big, _ = correction.junction_correction(cp[:1], h[:1], p_mid[:1], min_weight=1e-4)
     assert np.linalg.norm(big[0, 2] - cp[0, 2]) > 1000.0
     with pytest.raises(InputError, match=r"`h` must lie in \[0, 1\]"):
-        cal.junction_correction(cp[:1], [1.2], p_mid[:1])
+        correction.junction_correction(cp[:1], [1.2], p_mid[:1])
     with pytest.raises(InputError, match=r"`control_points` must have shape \(n_frames, 6, 3\)"):
-        cal.junction_correction(np.zeros((2, 4, 3)), [0.5, 0.5], np.zeros((2, 3)))
+        correction.junction_correction(np.zeros((2, 4, 3)), [0.5, 0.5], np.zeros((2, 3)))
 
 
 # -- closest point ---------------------------------------------------------------------------
 
 
-def test_fallback_closest_point_matches_oracle(quintics):
+def test_closest_parameters_match_a_dense_sampling_oracle(quintics):
     rng = np.random.default_rng(2)
     n = quintics.shape[0]
-    q = cal.bezier_evaluate(quintics, rng.uniform(0, 1, (n, 3))) + rng.normal(0, 5.0, (n, 3, 3))
+    q = bezier_evaluate(quintics, rng.uniform(0, 1, (n, 3))) + rng.normal(0, 5.0, (n, 3, 3))
     q[0, 1] = quintics[0, 0] - [0, 0, 30.0]  # beyond the base: the closest point is h = 0
     q[1, 2] = np.nan
-    h = cal.bezier_closest_h(quintics, q)
+    h = closest_parameters(quintics, q)
     assert np.isnan(h[1, 2])
     assert h[0, 1] == 0.0
     for i in range(n):
@@ -178,15 +174,6 @@ def test_fallback_closest_point_matches_oracle(quintics):
             assert d_fast <= d_ref + 1e-9
 
 
-@needs_curves
-def test_default_closest_point_uses_the_curve_core(quintics):
-    q = cal.bezier_evaluate(quintics, np.full((quintics.shape[0], 2), 0.4)) + 1.0
-    q[0, 0] = np.nan
-    h_core = cal._default_closest_h()(quintics, q)
-    h_fall = cal.bezier_closest_h(quintics, q)
-    assert np.isnan(h_core[0, 0])
-    np.testing.assert_allclose(h_core, h_fall, atol=1e-8)
-
 
 # -- least-squares correction ----------------------------------------------------------------
 
@@ -198,18 +185,14 @@ def _levels_on_modified_curve(cp, seed):
     target = cp.copy()
     target[:, 2:4] += rng.normal(0.0, 4.0, (n, 2, 3))
     h_true = np.array([0.25, 0.5, 0.75]) + rng.uniform(-0.04, 0.04, (n, 3))
-    return target, cal.bezier_evaluate(target, h_true)
+    return target, bezier_evaluate(target, h_true)
 
 
-@pytest.mark.parametrize("which", ["fallback", "default"])
-def test_least_squares_recovers_a_curve_through_three_levels(quintics, which):
-    if which == "default" and get_family is None:
-        pytest.skip("phshape.curves is not available")
-    closest = cal.bezier_closest_h if which == "fallback" else None
+def test_least_squares_recovers_a_curve_through_three_levels(quintics):
     target, q = _levels_on_modified_curve(quintics, seed=3)
     lam = 1e-12  # exact data: (almost) no pull toward the original points
-    res = cal.least_squares_correction(quintics, q, iterations=40, regularization=lam,
-                                       closest_h=closest)
+    res = least_squares.least_squares_correction(quintics, q, iterations=40,
+                                                 regularization=lam)
     assert res.distance.shape == (quintics.shape[0], 3)
     assert np.max(res.distance) < 1e-6
     # the distances are measured independently on the returned curve
@@ -230,10 +213,10 @@ def test_least_squares_recovers_a_curve_through_three_levels(quintics, which):
 def test_least_squares_history_is_monotone_on_many_random_frames():
     cp, *_ = synthetic_arm(60, seed=4)
     rng = np.random.default_rng(5)
-    q = cal.bezier_evaluate(cp, np.array([0.3, 0.5, 0.7]) + np.zeros((60, 3)))
+    q = bezier_evaluate(cp, np.array([0.3, 0.5, 0.7]) + np.zeros((60, 3)))
     q = q + rng.normal(0.0, 3.0, q.shape)  # noisy: no exact solution
     q[::7, 1] = np.nan
-    res = cal.least_squares_correction(cp, q, iterations=15, closest_h=cal.bezier_closest_h)
+    res = least_squares.least_squares_correction(cp, q, iterations=15, closest_h=closest_parameters)
     assert np.all(np.diff(res.objective, axis=0) <= 0.0)
     assert np.all(res.objective[-1] < 0.9 * res.objective[0])
     assert np.array_equal(res.objective[0], res.sq_distance[0])  # starts at the original curve
@@ -244,23 +227,23 @@ def test_least_squares_with_one_level_uses_the_minimum_norm_change(quintics):
     rng = np.random.default_rng(6)
     n = quintics.shape[0]
     h0 = np.full((n, 1), 0.45)
-    p = cal.bezier_evaluate(quintics, h0)[:, 0] + rng.normal(0.0, 3.0, (n, 3))
+    p = bezier_evaluate(quintics, h0)[:, 0] + rng.normal(0.0, 3.0, (n, 3))
     # h held at 0.45: the problem is linear and its minimum-norm solution is known in closed
     # form, dP2 = b2 v, dP3 = b3 v with v = miss / (b2^2 + b3^2)
-    res = cal.least_squares_correction(quintics, p[:, None], h_levels=h0, regularization=1e-12,
+    res = least_squares.least_squares_correction(quintics, p[:, None], h_levels=h0, regularization=1e-12,
                                        closest_h=lambda cp, q: h0)
-    w = cal.bernstein(0.45)
-    miss = p - cal.bezier_evaluate(quintics, h0)[:, 0]
+    w = bernstein(0.45, 5)
+    miss = p - bezier_evaluate(quintics, h0)[:, 0]
     v = miss / (w[2] ** 2 + w[3] ** 2)
     np.testing.assert_allclose(res.control_points[:, 2], quintics[:, 2] + w[2] * v, atol=1e-6)
     np.testing.assert_allclose(res.control_points[:, 3], quintics[:, 3] + w[3] * v, atol=1e-6)
     # with free h the curve still passes through the level, moving both points by less in
     # total than the one-point thesis move
-    free = cal.least_squares_correction(quintics, p[:, None], regularization=1e-12,
-                                        closest_h=cal.bezier_closest_h)
+    free = least_squares.least_squares_correction(quintics, p[:, None], regularization=1e-12,
+                                        closest_h=closest_parameters)
     assert np.max(free.distance) < 1e-6
     d_ls = free.control_points[:, 2:4] - quintics[:, 2:4]
-    thesis, _ = cal.junction_correction(quintics, free.h[:, 0], p)
+    thesis, _ = correction.junction_correction(quintics, free.h[:, 0], p)
     d_thesis = thesis[:, 2:4] - quintics[:, 2:4]
     for i in range(n):
         assert np.linalg.norm(d_ls[i, 0]) > 0.1 and np.linalg.norm(d_ls[i, 1]) > 0.1
@@ -269,9 +252,9 @@ def test_least_squares_with_one_level_uses_the_minimum_norm_change(quintics):
 
 def test_least_squares_without_levels_leaves_the_frame_unchanged(quintics):
     q = np.full((quintics.shape[0], 2, 3), np.nan)
-    q[1:, 0] = cal.bezier_evaluate(quintics[1:], np.full((quintics.shape[0] - 1, 1), 0.5))[:, 0] + 2
-    res = cal.least_squares_correction(quintics, q, closest_h=cal.bezier_closest_h)
-    assert res.status[0] == cal.STATUS_MISSING and np.all(res.status[1:] == cal.STATUS_OK)
+    q[1:, 0] = bezier_evaluate(quintics[1:], np.full((quintics.shape[0] - 1, 1), 0.5))[:, 0] + 2
+    res = least_squares.least_squares_correction(quintics, q, closest_h=closest_parameters)
+    assert res.status[0] == correction.STATUS_MISSING and np.all(res.status[1:] == correction.STATUS_OK)
     assert np.array_equal(res.control_points[0], quintics[0])
     assert res.n_levels.tolist() == [0] + [1] * (quintics.shape[0] - 1)
 
@@ -282,10 +265,10 @@ def test_least_squares_without_levels_leaves_the_frame_unchanged(quintics):
 def test_feature_builders():
     cp, tip, tan, ab = synthetic_arm(40, seed=7)
     p_mid = true_junction(cp, ab)
-    h = cal.bezier_closest_h(cp, p_mid[:, None])[:, 0]
+    h = closest_parameters(cp, p_mid[:, None])[:, 0]
     p_mid[3] = np.nan
-    corrected, moved = cal.junction_correction(cp, h, p_mid)
-    feats = cal.thesis_features(cp, h, moved, corrected)
+    corrected, moved = correction.junction_correction(cp, h, p_mid)
+    feats = features.thesis_features(cp, h, moved, corrected)
     assert set(feats) == {2, 3}
     assert len(feats[2].frames) + len(feats[3].frames) == 39  # frame 3 has no junction
     assert 3 not in feats[2].frames and 3 not in feats[3].frames
@@ -296,15 +279,15 @@ def test_feature_builders():
         assert np.array_equal(fs.inputs[:, 3], h[fs.frames])
         assert np.array_equal(fs.targets, corrected[fs.frames, c])
         assert np.all((h[fs.frames] <= 0.5) == (c == 2))
-    x = cal.runtime_features(tip, 7.0 * tan)
+    x = features.runtime_features(tip, 7.0 * tan)
     assert x.shape == (40, 6)
     np.testing.assert_allclose(x[:, 3:], tan, rtol=1e-14)
-    assert cal.runtime_features(tip, tan, np.ones((40, 3))).shape == (40, 9)
-    y = cal.junction_targets(cp, h, p_mid)
+    assert features.runtime_features(tip, tan, np.ones((40, 3))).shape == (40, 9)
+    y = features.junction_targets(cp, h, p_mid)
     assert y.shape == (40, 4) and np.all(np.isnan(y[3]))
-    back = cal.bezier_evaluate(cp, y[:, :1])[:, 0] + y[:, 1:]
+    back = bezier_evaluate(cp, y[:, :1])[:, 0] + y[:, 1:]
     np.testing.assert_allclose(np.delete(back, 3, 0), np.delete(p_mid, 3, 0), atol=1e-12)
-    off = cal.runtime_targets(cp, corrected)
+    off = features.runtime_targets(cp, corrected)
     assert off.shape == (40, 6)
     # the thesis rule moves one point: one half of the offsets is zero
     assert np.all((np.abs(off[:, :3]).sum(1) == 0) | (np.abs(off[:, 3:]).sum(1) == 0))
@@ -319,9 +302,9 @@ HASH = "ab" * 32
 def _levels(cp, ab):
     a, b = ab[:, 0], ab[:, 1]
     lv = np.empty((cp.shape[0], 3, 3))
-    lv[:, 0] = cal.bezier_evaluate(cp, np.full((len(a), 1), 0.27))[:, 0] + np.c_[1.0 * a, 0.5 + 0 * a, b]
+    lv[:, 0] = bezier_evaluate(cp, np.full((len(a), 1), 0.27))[:, 0] + np.c_[1.0 * a, 0.5 + 0 * a, b]
     lv[:, 1] = true_junction(cp, ab)
-    lv[:, 2] = cal.bezier_evaluate(cp, np.full((len(a), 1), 0.76))[:, 0] + np.c_[2.0 * b, -2.0 * a, 1.0 + 0 * a]
+    lv[:, 2] = bezier_evaluate(cp, np.full((len(a), 1), 0.76))[:, 0] + np.c_[2.0 * b, -2.0 * a, 1.0 + 0 * a]
     return lv
 
 
@@ -330,15 +313,16 @@ def trained():
     cp, tip, tan, ab = synthetic_arm(200, seed=8)
     levels = _levels(cp, ab)
     result = cal.fit_calibration(
-        cp, tip, tan, CONFIG, p_mid=levels[:, 1], level_points=levels, method="thesis",
-        training_takes=[{"name": "take1.csv", "sha256": HASH}], hidden=(10,), seed=0,
-        max_epochs=60, ls_iterations=10, closest_h=cal.bezier_closest_h)
-    return result
+        cal.CalibrationData(cp, tip, tan, levels[:, 1], level_points=levels), CONFIG,
+        options=cal.CalibrationOptions(method="thesis", hidden=(10,), seed=0, max_epochs=60,
+                                       ls_iterations=10),
+        training_takes=[{"name": "take1.csv", "sha256": HASH}])
+    return result.calibration, result.fits, result
 
 
 def _junction_distance(cp, p_mid):
-    h = cal.bezier_closest_h(cp, p_mid[:, None])
-    return np.sqrt(cal._sq_dist(cp, h, p_mid[:, None]))[:, 0]
+    h = closest_parameters(cp, p_mid[:, None])
+    return np.sqrt(sq_distance(cp, h, p_mid[:, None]))[:, 0]
 
 
 def test_trained_calibration_reduces_the_error_on_new_frames(trained):
@@ -352,22 +336,23 @@ def test_trained_calibration_reduces_the_error_on_new_frames(trained):
     assert np.array_equal(runtime[:, [0, 1, 4, 5]], cp[:, [0, 1, 4, 5]])
     after = _junction_distance(runtime, levels[:, 1])
     assert np.mean(after) < 0.2 * np.mean(before)
-    h = cal.bezier_closest_h(cp, levels[:, 1:2])[:, 0]
+    h = closest_parameters(cp, levels[:, 1:2])[:, 0]
     thesis = calib.apply(cp, mode="thesis", h=h)
     assert np.mean(_junction_distance(thesis, levels[:, 1])) < 0.2 * np.mean(before)
     # the least-squares model reduces the mean error over all levels
     ls = calib.apply(cp, tip, tan, mode="least-squares")
-    h_all = cal.bezier_closest_h(cp, levels)
-    d_before = np.sqrt(cal._sq_dist(cp, h_all, levels)).mean()
-    h_ls = cal.bezier_closest_h(ls, levels)
-    assert np.sqrt(cal._sq_dist(ls, h_ls, levels)).mean() < 0.8 * d_before
+    h_all = closest_parameters(cp, levels)
+    d_before = np.sqrt(sq_distance(cp, h_all, levels)).mean()
+    h_ls = closest_parameters(ls, levels)
+    assert np.sqrt(sq_distance(ls, h_ls, levels)).mean() < 0.8 * d_before
 
 
 def test_calibration_json_round_trip(trained, tmp_path):
     calib = trained[0]
     path = tmp_path / "calibration.json"
-    calib.to_json(path)
-    again = cal.Calibration.from_json(path, config_summary=CONFIG)
+    write_json_atomic(path, calib.to_dict())
+    again = cal.Calibration.from_dict(read_json(path), where=str(path))
+    again.check_compatible(CONFIG)
     assert again.to_dict() == json.loads(path.read_text())
     cp, tip, tan, ab = synthetic_arm(20, seed=10)
     h = np.linspace(0.3, 0.7, 20)
@@ -388,10 +373,8 @@ def test_mismatched_config_is_rejected_with_what_differs(trained, tmp_path):
     assert "section_lengths_mm: calibration [140.0, 120.0], run [140.0, 125.0]" in msg
     assert "levels: calibration ['mid1', 'junction', 'mid2'], run ['mid1', 'junction']" in msg
     calib.check_compatible(dict(CONFIG))  # the same config passes
-    path = tmp_path / "calibration.json"
-    calib.to_json(path)
-    with pytest.raises(ModelFileError, match=r"calibration\.json: the calibration was trained for"):
-        cal.Calibration.from_json(path, config_summary=cal.config_summary(
+    with pytest.raises(ModelFileError, match=r"^the calibration was trained for.*section1_lengths"):
+        calib.check_compatible(cal.config_summary(
             "CBHA", [140.0, 120.0], ["mid1", "junction", "mid2"], section1_lengths=True))
 
 
@@ -424,18 +407,18 @@ def test_corrupt_calibration_is_rejected(trained, tmp_path, mutate, message):
     path = tmp_path / "calibration.json"
     path.write_text(json.dumps(d))
     with pytest.raises(ModelFileError) as err:
-        cal.Calibration.from_json(path)
+        cal.Calibration.from_dict(read_json(path), where=str(path))
     assert message in str(err.value)
     assert str(path) in str(err.value)
 
 
 def test_truncated_calibration_file_is_rejected(trained, tmp_path):
     path = tmp_path / "calibration.json"
-    trained[0].to_json(path)
+    write_json_atomic(path, trained[0].to_dict())
     text = path.read_text()
     path.write_text(text[: len(text) // 2])
     with pytest.raises(ModelFileError, match="not valid JSON"):
-        cal.Calibration.from_json(path)
+        cal.Calibration.from_dict(read_json(path), where=str(path))
 
 
 def test_apply_validates_its_inputs(trained):
@@ -449,12 +432,6 @@ def test_apply_validates_its_inputs(trained):
         calib.apply(cp, tip, tan, mode="fast")
     out = calib.apply(cp, mode="thesis", h=[0.4, np.nan, 0.6, 0.5, 0.55])
     assert np.all(np.isnan(out[1, 2:4])) and np.all(np.isfinite(out[[0, 2, 3, 4]]))
-
-
-def test_sha256_file(tmp_path):
-    p = tmp_path / "t.csv"
-    p.write_bytes(b"abc")
-    assert cal.sha256_file(p) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
 
 
 def test_runtime_apply_marks_frames_without_a_tip_pose(trained):
@@ -484,8 +461,26 @@ def test_calibration_module_does_not_import_heavy_packages():
 def test_least_squares_keeps_failed_frames_as_they_are(quintics):
     cp = quintics.copy()
     cp[1] = np.nan
-    q = cal.bezier_evaluate(np.nan_to_num(cp), np.full((cp.shape[0], 1), 0.5)) + 1.0
-    res = cal.least_squares_correction(cp, q, closest_h=cal.bezier_closest_h)
-    assert np.all(np.isnan(res.control_points[1])) and res.status[1] == cal.STATUS_MISSING
+    q = bezier_evaluate(np.nan_to_num(cp), np.full((cp.shape[0], 1), 0.5)) + 1.0
+    res = least_squares.least_squares_correction(cp, q, closest_h=closest_parameters)
+    assert np.all(np.isnan(res.control_points[1])) and res.status[1] == correction.STATUS_MISSING
     assert np.all(np.isfinite(np.delete(res.control_points, 1, axis=0)))
-    assert np.all(np.delete(res.status, 1) == cal.STATUS_OK)
+    assert np.all(np.delete(res.status, 1) == correction.STATUS_OK)
+
+
+def test_apply_curve_gives_a_registered_calibrated_quintic(trained, quintics):
+    calib = trained[0]
+    base = np.zeros((6, 3))
+    curve = QuinticPHCurve.from_hermite(base, np.tile([0.0, 0.0, 1.0], (6, 1)),
+                                        quintics[:, 5], quintics[:, 5] - quintics[:, 4],
+                                        tangent_scale="chord")
+    tip_t = np.asarray(curve.evaluate(np.array([1.0]), 1))[:, 0]
+    out = calib.apply_curve(curve, quintics[:, 5], tip_t)
+    assert isinstance(out, CalibratedQuinticCurve) and out.family == "quintic-ph-cal"
+    assert get_family("quintic-ph-cal") is CalibratedQuinticCurve
+    assert not out.is_ph and out.base_family == "quintic-ph"
+    expected = calib.apply(np.asarray(curve.control_points), quintics[:, 5], tip_t)
+    assert np.array_equal(out.control_points, expected)
+    assert list(out.status) == ["ok"] * 6
+    with pytest.raises(InputError, match="--calibration FILE"):
+        CalibratedQuinticCurve.from_hermite(base, base, base, base)

@@ -9,6 +9,7 @@ import pytest
 from phshape.errors import InputError, ModelFileError
 from phshape.learn import load_model as lm
 from phshape.learn.nn import fit
+from phshape.pipeline.load_model import read_load_model, write_load_model
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "cbha_loaded"
 N_FRAMES = 40
@@ -138,8 +139,9 @@ def test_json_round_trip_gives_identical_predictions(takes, trained, tmp_path):
     a = model.predict_features(pairs.X)
     b = again.predict_features(pairs.X)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
-    path = model.save(tmp_path / "load_model.json")
-    loaded = lm.LoadModel.load(path)
+    path = tmp_path / "load_model.json"
+    write_load_model(path, model)
+    loaded = read_load_model(path)
     c = loaded.predict(takes[0].tip, takes[0].tip_tangent, 200.0)
     d = model.predict(takes[0].tip, takes[0].tip_tangent, 200.0)
     assert np.array_equal(c[0], d[0]) and np.array_equal(c[1], d[1])
@@ -187,14 +189,14 @@ def test_corrupt_files_are_rejected_with_the_path(tmp_path, trained):
     bad = tmp_path / "load_model.json"
     bad.write_text('{"schema": "phshape.load_model", "version": 1,', encoding="utf-8")
     with pytest.raises(ModelFileError, match=r"load_model.json, line 1, column \d+: not valid JSON"):
-        lm.LoadModel.load(bad)
+        read_load_model(bad)
     model, _ = trained
     text = json.dumps(model.to_dict()).replace('"weight": [[', '"weight": [[NaN, ', 1)
     bad.write_text(text, encoding="utf-8")
     with pytest.raises(ModelFileError, match="non-finite"):
-        lm.LoadModel.load(bad)
+        read_load_model(bad)
     with pytest.raises(ModelFileError, match="file not found"):
-        lm.LoadModel.load(tmp_path / "missing.json")
+        read_load_model(tmp_path / "missing.json")
 
 
 def test_config_mismatch_is_refused():

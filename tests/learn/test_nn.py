@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from phshape.errors import InputError, ModelFileError
-from phshape.learn import nn
+from phshape.io.models import read_json, write_json_atomic
+from phshape.learn import mlp, nn
 
 
 def _smooth_data(n, seed):
@@ -46,10 +47,10 @@ def test_fit_smooth_function_beats_linear_baseline(smooth_fit):
 def test_analytic_jacobian_matches_finite_differences():
     rng = np.random.default_rng(3)
     sizes = (4, 7, 5, 3)
-    theta = rng.normal(0.0, 0.8, nn._n_params(sizes))
+    theta = rng.normal(0.0, 0.8, mlp.n_params(sizes))
     Xs = rng.uniform(-1.0, 1.0, (6, 4))
-    ws, bs = nn._unpack(theta, sizes)
-    J = nn._jacobian(ws, nn._forward(ws, bs, Xs))
+    ws, bs = mlp.unpack(theta, sizes)
+    J = mlp.jacobian(ws, mlp.forward(ws, bs, Xs))
     assert J.shape == (6 * 3, theta.size)
     eps = 1e-6
     J_fd = np.empty_like(J)
@@ -57,8 +58,8 @@ def test_analytic_jacobian_matches_finite_differences():
         tp, tm = theta.copy(), theta.copy()
         tp[k] += eps
         tm[k] -= eps
-        yp = nn._forward(*nn._unpack(tp, sizes), Xs)[-1].ravel()
-        ym = nn._forward(*nn._unpack(tm, sizes), Xs)[-1].ravel()
+        yp = mlp.forward(*mlp.unpack(tp, sizes), Xs)[-1].ravel()
+        ym = mlp.forward(*mlp.unpack(tm, sizes), Xs)[-1].ravel()
         J_fd[:, k] = (yp - ym) / (2 * eps)
     np.testing.assert_allclose(J, J_fd, rtol=1e-6, atol=1e-8)
 
@@ -69,8 +70,8 @@ def test_json_round_trip_is_bit_identical(smooth_fit, tmp_path):
     again = nn.MLP.from_dict(json.loads(json.dumps(model.to_dict())))
     assert np.array_equal(again.predict(X), model.predict(X))
     path = tmp_path / "model.json"
-    model.save_json(path)
-    loaded = nn.load_json(path)
+    write_json_atomic(path, model.to_dict())
+    loaded = nn.MLP.from_dict(read_json(path), where=str(path))
     assert np.array_equal(loaded.predict(X), model.predict(X))
     assert loaded.layer_sizes == (3, 10, 3)
     assert [p.name for p in tmp_path.iterdir()] == ["model.json"]  # no temp file left behind
@@ -105,25 +106,29 @@ def test_from_dict_rejects_bad_models(mutate, message):
     assert str(err.value).startswith("m.json")
 
 
-def test_load_json_rejects_corrupt_and_missing_files(tmp_path):
+def _load(path):
+    return nn.MLP.from_dict(read_json(path), where=str(path))
+
+
+def test_reading_rejects_corrupt_and_missing_files(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"schema": "phshape.mlp", "version": 1,\n  "layers": [1, 2')
     with pytest.raises(ModelFileError, match=r"bad\.json, line 2, column \d+: not valid JSON"):
-        nn.load_json(bad)
+        _load(bad)
     nan_file = tmp_path / "nan.json"
     nan_file.write_text('{"schema": NaN}')
     with pytest.raises(ModelFileError, match="non-finite number NaN"):
-        nn.load_json(nan_file)
+        _load(nan_file)
     with pytest.raises(ModelFileError, match="file not found"):
-        nn.load_json(tmp_path / "absent.json")
+        _load(tmp_path / "absent.json")
 
 
-def test_save_json_refuses_non_finite_weights(tmp_path):
+def test_writing_refuses_non_finite_weights(tmp_path):
     d = _good_dict()
     model = nn.MLP.from_dict(d)
     broken = model.with_params(np.full(model.n_params, np.inf))
     with pytest.raises(ValueError):
-        broken.save_json(tmp_path / "m.json")
+        write_json_atomic(tmp_path / "m.json", broken.to_dict())
     assert list(tmp_path.iterdir()) == []
 
 
