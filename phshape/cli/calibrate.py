@@ -36,7 +36,9 @@ def register(app: typer.Typer) -> None:
         holdout: list[str] = typer.Option([], "--holdout", help=(
             "Take(s) not used for training, for the before/after table (thesis Table 3.5). "
             "Repeat the option for several.")),
-        hidden: int = typer.Option(10, "--hidden", min=1, help="Neurons in the hidden layer (thesis: 10)."),
+        hidden: int = typer.Option(None, "--hidden", min=1, help=(
+            "Neurons in each network's hidden layer (the thesis's: 10). Default: chosen among "
+            "5, 10, 20, 40 by validation error.")),
         seed: int = typer.Option(0, "--seed", help="Seed of the 70/15/15 split and the initial weights."),
         use_lengths: bool = typer.Option(None, "--use-lengths/--no-lengths", help=(
             "Give the run-time model the section-1 potentiometer lengths (default: when the "

@@ -38,8 +38,9 @@ def register(app: typer.Typer) -> None:
                                           "all recordings of the same inputs; one at 0 g."),
         config: Path = ConfigOpt,
         out: Path = OutOpt,
-        hidden: str = typer.Option("11,11", "--hidden",
-                                   help="Hidden layer sizes (thesis: two layers of 11)."),
+        hidden: str = typer.Option("auto", "--hidden", help=(
+            "Hidden layer sizes, e.g. 11,11 (the thesis's); auto (default): chosen among "
+            "5-5, 11-11, 20-20 by validation error.")),
         seed: int = typer.Option(0, "--seed", help="Seeds the 70/15/15 split and the initial "
                                  "weights (same seed, same model)."),
         holdout_mass: list[float] = typer.Option(
@@ -75,8 +76,8 @@ def register(app: typer.Typer) -> None:
         """
         from phshape.pipeline.load_model import LoadModelOptions, train_load_model
 
-        hid = _numbers(hidden, "--hidden", int)
-        if any(h < 1 for h in hid):
+        hid = None if hidden.strip().lower() == "auto" else _numbers(hidden, "--hidden", int)
+        if hid is not None and any(h < 1 for h in hid):
             fail(f"--hidden: sizes must be positive, got {hidden!r}.", ExitStatus.USAGE)
         opts = LoadModelOptions(hidden=hid, seed=seed, holdout_masses=tuple(holdout_mass or ()),
                                 masses=_numbers(masses, "--masses"), max_epochs=max_epochs,

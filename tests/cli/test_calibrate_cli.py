@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from support.takes import cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
@@ -21,7 +22,7 @@ runner = CliRunner()
 def model(tmp_path_factory):
     out = tmp_path_factory.mktemp("cal") / "model"
     res = runner.invoke(app, ["calibrate", str(DATA / "cbha_workspace"), "--out", str(out),
-                              "--quiet"])
+                              "--hidden", "10", "--quiet"])
     assert res.exit_code == 0, res.output
     return out
 
@@ -80,3 +81,61 @@ def test_corrupt_or_mismatched_calibration_is_rejected(model, small_take, tmp_pa
                               "--calibration", str(other)])
     assert res.exit_code == 3 and "section" in res.output
     assert not (tmp_path / "o2").exists()
+
+
+@pytest.fixture(scope="module")
+def sized(tmp_path_factory):
+    """Default `calibrate` (hidden size chosen by validation) on 150 workspace postures."""
+    root = tmp_path_factory.mktemp("sized")
+    take = cut_take(DATA / "cbha_workspace", root / "ws150", 150)
+    out = root / "model"
+    res = runner.invoke(app, ["calibrate", str(take), "--out", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_default_chooses_the_hidden_size_by_validation(sized):
+    search = pd.read_csv(sized / "size_search.csv", dtype={"hidden": str})
+    assert set(search.network) >= {"runtime", "runtime_least_squares"}
+    cal = json.loads((sized / "calibration.json").read_text())
+    for net, rows in search.groupby("network"):
+        # the candidates 5, 10, 20, 40 that the training residuals can determine, in order
+        n_res = cal["info"]["n_samples"][net]["train"] * cal["networks"][net]["layer_sizes"][-1]
+        admissible = [h for h, w in zip(("5", "10", "20", "40"), rows.n_params) if w <= n_res]
+        if admissible:
+            assert list(rows.hidden[:len(admissible)]) == admissible
+            assert (rows.n_params <= n_res).all()
+        else:  # too few samples for any candidate (nn1/nn2 on few postures): the smallest
+            assert list(rows.hidden) == ["5"]
+        if net.startswith("runtime"):
+            assert len(admissible) >= 2
+        assert rows.chosen.sum() == 1
+        chosen = rows[rows.chosen].iloc[0]
+        # the stated rule: the smallest size within 2 % of the best validation MSE
+        ok = rows[rows.mse_val <= rows.mse_val.min() * 1.02]
+        assert chosen.hidden == ok.sort_values("n_params").hidden.iloc[0]
+        # and the network stored is the chosen one
+        assert cal["networks"][net]["layer_sizes"][1] == int(chosen.hidden)
+    assert cal["info"]["hidden"] == "validation"
+    manifest = json.loads((sized / "manifest.json").read_text())
+    assert manifest["options"]["hidden"] == "validation"
+
+
+def test_learning_curve_against_training_postures(sized):
+    lc = pd.read_csv(sized / "learning_vs_postures.csv")
+    assert set(lc.network) == {"runtime"}
+    for _, rows in lc.groupby("hidden"):
+        assert rows.n_train.is_monotonic_increasing and rows.n_train.nunique() == 3
+    assert "10" in set(lc.hidden.astype(str))  # the thesis size is always shown
+    assert (sized / "figures" / "learning_vs_postures.png").stat().st_size > 10_000
+    report = (sized / "report.md").read_text()
+    assert "Network size: chosen by validation error" in report
+    assert "training postures" in report
+
+
+def test_fixed_hidden_size_is_the_thesis_option(model):
+    cal = json.loads((model / "calibration.json").read_text())
+    assert all(cal["networks"][n]["layer_sizes"][1] == 10 for n in cal["networks"]
+               if cal["networks"][n] is not None)
+    assert cal["info"]["hidden"] == [10]
+    assert not (model / "size_search.csv").exists()

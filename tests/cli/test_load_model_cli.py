@@ -44,9 +44,32 @@ def loaded_takes(tmp_path_factory):
 def model_dir(loaded_takes, tmp_path_factory):
     out = tmp_path_factory.mktemp("lm") / "model"
     res = run("load-model", *loaded_takes.values(), "--out", out, "--holdout-mass", 200,
-              "--max-epochs", 150, "--quiet")
+              "--max-epochs", 150, "--hidden", "11,11", "--quiet")
     assert res.exit_code == 0, res.output
     return out
+
+
+def test_default_load_model_size_is_chosen_by_validation(loaded_takes, tmp_path):
+    out = tmp_path / "auto"
+    res = run("load-model", *loaded_takes.values(), "--out", out, "--holdout-mass", 200,
+              "--max-epochs", 60, "--quiet")
+    assert res.exit_code == 0, res.output
+    search = pd.read_csv(out / "size_search.csv")
+    model = json.loads((out / "load_model.json").read_text())
+    n_res = model["fit"]["n_samples"]["train"] * 6
+    # the candidates 5-5, 11-11, 20-20 (106, 292 and 706 weights) these pairs can determine
+    expected = [h for h, w in (("5-5", 106), ("11-11", 292), ("20-20", 706)) if w <= n_res]
+    assert list(search.hidden) == expected and len(expected) >= 2
+    assert (search.n_params <= n_res).all()
+    chosen = search[search.chosen].iloc[0]
+    ok = search[search.mse_val <= search.mse_val.min() * 1.02]
+    assert chosen.hidden == ok.sort_values("n_params").hidden.iloc[0]
+    assert "-".join(map(str, model["network"]["layer_sizes"][1:-1])) == chosen.hidden
+    assert model["fit"]["size_search"]["chosen"] == [int(h) for h in chosen.hidden.split("-")]
+    lc = pd.read_csv(out / "learning_vs_postures.csv")
+    assert "11-11" in set(lc.hidden) and (out / "figures" / "learning_vs_postures.png").exists()
+    assert pd.read_csv(out / "learning_curve.csv").columns.tolist() == ["epoch", "train_mse",
+                                                                       "val_mse"]
 
 
 def test_load_model_writes_the_model_and_the_fit_report(model_dir, loaded_takes):
