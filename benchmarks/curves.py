@@ -6,14 +6,19 @@ of +z, ``tangent_scale="chord"``. Times are the best of ``--repeat`` runs in one
 
 The min-energy oracle runs on a subsample: a dense 64 x 64 grid over (phi0, phi2) (32-node rule)
 then scipy.optimize.minimize (Nelder-Mead, tight tolerances, 64-node rule) from the 4 best grid
-points, per pose. The naive baseline is a per-frame loop of scipy.optimize.minimize (BFGS from CC
+points, per pose. The total-energy oracle (``--oracle-total`` poses, tests/support/quintic_oracle.py)
+shares no numerics with the library: scipy.integrate.quad of the textbook integrand with
+``points=`` at the near-roots of |r' x r''|^2, and a 32 x 32 grid (composite 768-node rule) plus
+Nelder-Mead polish verified by quad; the returned curves are re-evaluated by the same quad. The naive baseline is a per-frame loop of scipy.optimize.minimize (BFGS from CC
 and from 8 coarse starts) on the per-pose energy, as a thesis-style implementation would do.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
@@ -21,6 +26,9 @@ from scipy.optimize import minimize
 from phshape.curves import QuinticPHCurve, get_family
 from phshape.curves.quintic_energy import EnergyProblem
 from phshape.geometry.frames import rotation_to_x
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from support.quintic_oracle import oracle_min_total, quad_total_energy  # noqa: E402
 
 
 def cbha_poses(n, seed=0):
@@ -48,15 +56,15 @@ def _timeit(fn, repeat):
     return best, best_cpu, out
 
 
-def _single_problem(pose, i):
+def _single_problem(pose, i, energy="bending"):
     ps, ds, pf, df = (x[i:i + 1] for x in pose)
     chord = np.linalg.norm(pf - ps)
     ds = ds / np.linalg.norm(ds) * chord
     df = df / np.linalg.norm(df) * chord
     rot = rotation_to_x(ds + df)
     tr = lambda v: np.einsum("nij,nj->ni", rot, v)  # noqa: E731
-    return EnergyProblem(tr(ds), tr(df), tr(pf - ps), "bending", np.array([-np.inf]),
-                    np.array([np.inf]))
+    return EnergyProblem(tr(ds), tr(df), tr(pf - ps), energy, np.array([-np.inf]),
+                         np.array([np.inf]))
 
 
 def oracle_energy(pose, i):
@@ -88,6 +96,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=10_000)
     ap.add_argument("--oracle", type=int, default=300)
     ap.add_argument("--naive", type=int, default=30)
+    ap.add_argument("--oracle-total", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
     pose = cbha_poses(args.n)
@@ -133,6 +142,8 @@ def main(argv=None):
     print(f"| poses above cc (all {args.n}) | {int(np.sum(me > cc * (1 + 1e-12)))} |")
     print(f"| mean cc excess over min-energy | {100 * np.mean(cc / me - 1):.3f} % |")
     print(f"| max cc excess over min-energy | {100 * np.max(cc / me - 1):.2f} % |")
+    total_optimality(pose, results["quintic-ph min-energy (total)"],
+                     results["quintic-ph cc"], min(args.oracle_total, args.n))
     k = min(args.naive, args.n)
     t = time.perf_counter()
     naive = np.array([naive_energy(pose, i) for i in range(k)])
@@ -148,6 +159,29 @@ def main(argv=None):
           f"{1e6 * t_oracle / us_me:.0f} |")
     print(f"\nnaive loop energy within 1e-6 of the oracle: "
           f"{100 * np.mean((naive - ref[:k]) / ref[:k] <= 1e-6):.1f} % of {k} poses")
+
+
+def total_optimality(pose, curve, cc, m):
+    """Total-energy selection against the adaptive-quadrature oracle, first ``m`` poses."""
+    ours = np.array([quad_total_energy(*curve.preimage[i]) for i in range(m)])
+    reported = curve.total_energy()[:m]
+    t = time.perf_counter()
+    ref = np.array([oracle_min_total(_single_problem(pose, i, "total"))[0] for i in range(m)])
+    t_oracle = (time.perf_counter() - t) / m
+    rel = ours / ref - 1
+    e_cc = cc.total_energy()[:curve.n_frames]
+    print(f"\n## quintic-ph min-energy (total) optimality (first {m} poses; energies re-evaluated "
+          "by scipy quad; oracle: grid-and-polish on quad)\n")
+    print("| measure | value |")
+    print("|---|---:|")
+    print(f"| reported energy vs quad, worst relative error | "
+          f"{np.max(np.abs(reported / ours - 1)):.1e} |")
+    print(f"| within 1e-6 relative of the oracle | {100 * np.mean(rel <= 1e-6):.1f} % |")
+    print(f"| within 1 % of the oracle | {100 * np.mean(rel <= 1e-2):.1f} % |")
+    print(f"| worst relative excess over the oracle | {rel.max():.2e} |")
+    print(f"| poses above cc in total energy (all {curve.n_frames}) | "
+          f"{int(np.sum(curve.total_energy() > e_cc * (1 + 1e-12)))} |")
+    print(f"| oracle time per pose | {t_oracle:.1f} s |")
 
 
 if __name__ == "__main__":
