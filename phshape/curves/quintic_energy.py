@@ -412,9 +412,9 @@ class EnergyProblem:
         self.c = (120.0 * dp - 15.0 * (di + df))[:, None, :]  # [1] eq. (50)
         self.energy = energy
         # component-first (4, n, 1) / (3, n, 1) for the grid and bounded evaluation
-        self.q0 = np.moveaxis(self.a0, -1, 0)
-        self.q2 = np.moveaxis(self.a2, -1, 0)
-        self.cq = np.moveaxis(self.c, -1, 0)
+        self.q0 = np.ascontiguousarray(np.moveaxis(self.a0, -1, 0))
+        self.q2 = np.ascontiguousarray(np.moveaxis(self.a2, -1, 0))
+        self.cq = np.ascontiguousarray(np.moveaxis(self.c, -1, 0))
         # component-first copies for the analytic search
         self.q0c = np.ascontiguousarray(self.a0[:, 0].T)
         self.q2c = np.ascontiguousarray(self.a2[:, 0].T)
