@@ -1158,4 +1158,7 @@ def min_energy_total(prob):
                             NEWTON_ITERS, frame=frame)
     x, fx = xp.reshape(n, ns, 2), fp.reshape(n, ns)
     win = np.argmin(fx, axis=1)
-    return _finish(prob, x[rows, win, 0], x[rows, win, 1], fx[rows, win], cc0, cc2)
+    w0, w2 = x[rows, win, 0], x[rows, win, 1]
+    # the winner at the rule CC is compared with (ties within rounding must go one way)
+    fw = prob(w0[:, None], w2[:, None], FINAL_NODES)[:, 0]
+    return _finish(prob, w0, w2, fw, cc0, cc2)
