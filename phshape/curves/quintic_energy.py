@@ -412,9 +412,9 @@ class EnergyProblem:
         self.c = (120.0 * dp - 15.0 * (di + df))[:, None, :]  # [1] eq. (50)
         self.energy = energy
         # component-first (4, n, 1) / (3, n, 1) for the grid and bounded evaluation
-        self.q0 = np.moveaxis(self.a0, -1, 0)
-        self.q2 = np.moveaxis(self.a2, -1, 0)
-        self.cq = np.moveaxis(self.c, -1, 0)
+        self.q0 = np.ascontiguousarray(np.moveaxis(self.a0, -1, 0))
+        self.q2 = np.ascontiguousarray(np.moveaxis(self.a2, -1, 0))
+        self.cq = np.ascontiguousarray(np.moveaxis(self.c, -1, 0))
         # component-first copies for the analytic search
         self.q0c = np.ascontiguousarray(self.a0[:, 0].T)
         self.q2c = np.ascontiguousarray(self.a2[:, 0].T)
@@ -1158,4 +1158,7 @@ def min_energy_total(prob):
                             NEWTON_ITERS, frame=frame)
     x, fx = xp.reshape(n, ns, 2), fp.reshape(n, ns)
     win = np.argmin(fx, axis=1)
-    return _finish(prob, x[rows, win, 0], x[rows, win, 1], fx[rows, win], cc0, cc2)
+    w0, w2 = x[rows, win, 0], x[rows, win, 1]
+    # the winner at the rule CC is compared with (ties within rounding must go one way)
+    fw = prob(w0[:, None], w2[:, None], FINAL_NODES)[:, 0]
+    return _finish(prob, w0, w2, fw, cc0, cc2)
