@@ -380,8 +380,10 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
 
 #: Curves are built in chunks of this many frames, whatever ``--jobs`` is: some families' searches
 #: are vectorised over the batch (round-off depends on its size), so fixed chunks make ``--jobs N``
-#: give the same bits as ``--jobs 1``; the chunks are also the unit of progress.
-CHUNK_FRAMES = 256
+#: give the same bits as ``--jobs 1``; the chunks are also the unit of progress. Large enough that
+#: the per-call cost of the quintic search is negligible (64 frames cost 3x) and that the bundled
+#: takes (<= 668 frames) are one batch, as before chunking.
+CHUNK_FRAMES = 1024
 
 _FRAME_JOBS: contextvars.ContextVar[int] = contextvars.ContextVar("phshape_frame_jobs", default=1)
 _FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
@@ -735,9 +737,9 @@ def _drop_take_outputs(args: tuple, root: Path | None) -> None:
             shutil.rmtree(a, ignore_errors=True)
 
 
-FRAME_SPLIT_NOTE = ("--jobs {n} on one take: curve building is split into frame chunks across "
-                    "processes; the other stages (tables, figures, IK/FK solvers) run in one "
-                    "process")
+FRAME_SPLIT_NOTE = ("--jobs {n} on one take: curve building is split into frame chunks of "
+                    f"{CHUNK_FRAMES} across processes (a shorter take stays in one); the other "
+                    "stages (tables, figures, IK/FK solvers) run in one process")
 
 
 def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -> list:

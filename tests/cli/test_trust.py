@@ -282,14 +282,26 @@ def test_cut_take_helper_keeps_header_counts(small_take):
 
 # ---- 9. --jobs on one take ----------------------------------------------------------------
 @pytest.fixture(scope="module")
-def take_300(tmp_path_factory):
-    # more frames than one chunk (CHUNK_FRAMES), so --jobs 2 really splits the take
-    return cut_take(DATA / "cbha_trajectory", tmp_path_factory.mktemp("t300") / "t", 300)
+def take_long(tmp_path_factory):
+    """The bundled trajectory repeated to 1.2 chunks (CHUNK_FRAMES), so --jobs 2 really splits."""
+    from phshape.pipeline.common import CHUNK_FRAMES
+
+    dst = tmp_path_factory.mktemp("long") / "t"
+    src = cut_take(DATA / "cbha_trajectory", dst, 300)
+    lines = (src / "take.csv").read_text().splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame,")) + 1
+    rows, out = lines[k:], []
+    for i in range(int(CHUNK_FRAMES * 1.2)):
+        cells = rows[i % len(rows)].split(",")
+        cells[0], cells[1] = str(i), f"{i / 120:.6f}"
+        out.append(",".join(cells))
+    (src / "take.csv").write_text("\n".join(lines[:k] + out) + "\n")
+    return src
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("command", ["reconstruct", "compare-curves"])
-def test_jobs_split_frames_with_identical_outputs(take_300, tmp_path, command):
+def test_jobs_split_frames_with_identical_outputs(take_long, tmp_path, command):
     import pandas as pd
 
     extra = ["--curve", "quintic-ph"] if command == "reconstruct" else [
@@ -297,7 +309,7 @@ def test_jobs_split_frames_with_identical_outputs(take_300, tmp_path, command):
     outs = []
     for jobs in (1, 2):
         out = tmp_path / f"j{jobs}"
-        res = runner.invoke(app, [command, str(take_300), "--out", str(out), "--jobs", str(jobs),
+        res = runner.invoke(app, [command, str(take_long), "--out", str(out), "--jobs", str(jobs),
                                   "--quiet", *extra])
         assert res.exit_code == 0, res.output
         outs.append(out)
@@ -371,3 +383,31 @@ def test_compare_curves_on_a_quoted_folder_glob_writes_every_take(small_take, tm
     top = json.loads((out / "manifest.json").read_text())
     assert top["n_takes"] == 2 and top["failed_takes"] == [] and "phshape_version" in top
     assert "2 of 2 takes processed" in (out / "report.md").read_text()
+
+
+def test_ctrl_c_leaves_nothing_behind(small_take, tmp_path, monkeypatch):
+    import phshape.pipeline.compare as compare
+
+    def interrupted(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(compare, "build_curves", interrupted)
+    res = _compare(small_take, "--out", tmp_path / "o")
+    assert res.exit_code == 130 and "interrupted" in res.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_internal_error_is_one_line_exit_1_and_traceback_on_request(small_take, tmp_path,
+                                                                   monkeypatch):
+    import phshape.pipeline.compare as compare
+
+    def bug(*_a, **_k):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(compare, "build_curves", bug)
+    res = _compare(small_take, "--out", tmp_path / "o")
+    assert res.exit_code == 1
+    assert _one_line(res)[0].startswith("phshape: error: internal error ZeroDivisionError")
+    res = _compare(small_take, "--out", tmp_path / "o", "--traceback")
+    assert isinstance(res.exception, ZeroDivisionError)
+    assert list(tmp_path.iterdir()) == []
