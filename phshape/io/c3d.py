@@ -124,22 +124,33 @@ def _first_frame(params: dict, header_first0: int) -> int:
 def check_c3d_size(path, head: bytes, size: int) -> None:
     """Refuse a file shorter than its header says (ezc3d would crash or read past the end).
 
-    ``head`` is the first 512 bytes (the header block), ``size`` the file's length in bytes.
-    The check assumes little-endian words (Intel, and DEC's integers); a header that does not
-    parse that way is left to ezc3d.
+    ``head`` is the file's first bytes (the header block and the parameter section's first 4
+    bytes), ``size`` the file's length in bytes. Word order follows the processor type in the
+    parameter section (84 Intel and 85 DEC: little-endian; 86 MIPS: big-endian); a header that
+    does not parse is left to ezc3d.
     """
     if len(head) < 512:
         raise CaptureFormatError(f"truncated C3D file: {size} bytes, shorter than its 512-byte "
                                  "header", path=Path(path).name)
     param_block = head[0]
-    n_points, analog, first, last = struct.unpack("<4H", head[2:10])
-    scale = struct.unpack("<f", head[12:16])[0]
-    data_start = struct.unpack("<H", head[16:18])[0]
+    proc_at = (param_block - 1) * 512 + 3
+    if len(head) <= proc_at:
+        raise CaptureFormatError(f"truncated C3D file: {size} bytes, no parameter section at "
+                                 f"block {param_block}", path=Path(path).name)
+    order = {84: "<", 85: "<", 86: ">"}.get(head[proc_at])
+    if order is None:
+        return
+    n_points, analog, first, last = struct.unpack(f"{order}4H", head[2:10])
+    data_start = struct.unpack(f"{order}H", head[16:18])[0]
+    if head[proc_at] == 85:
+        scale = 1.0   # DEC float: not decoded here; 2-byte words keep the bound a lower bound
+    else:
+        scale = struct.unpack(f"{order}f", head[12:16])[0]
     if not (np.isfinite(scale) and 0 < data_start < 65535 and first <= last + 1):
         return
     n_frames = last - first + 1
     word = 4 if scale < 0 else 2
-    need = max(param_block * 512, (data_start - 1) * 512 + n_frames * (4 * n_points + analog) * word)
+    need = (data_start - 1) * 512 + n_frames * (4 * n_points + analog) * word
     if size < need:
         raise CaptureFormatError(
             f"truncated C3D file: its header announces {n_frames} frames of {n_points} points "
@@ -166,6 +177,10 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
         size = path.stat().st_size
         with open(path, "rb") as fh:
             head = fh.read(512)
+            if head[:1] and head[0] > 1:
+                head += fh.read((head[0] - 1) * 512 + 4 - len(head))
+            else:
+                head += fh.read(4)
     except OSError as exc:
         raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=name) from None
     check_c3d_size(path, head, size)
