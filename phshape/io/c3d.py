@@ -142,10 +142,8 @@ def check_c3d_size(path, head: bytes, size: int) -> None:
         return
     n_points, analog, first, last = struct.unpack(f"{order}4H", head[2:10])
     data_start = struct.unpack(f"{order}H", head[16:18])[0]
-    if head[proc_at] == 85:
-        scale = 1.0   # DEC float: not decoded here; 2-byte words keep the bound a lower bound
-    else:
-        scale = struct.unpack(f"{order}f", head[12:16])[0]
+    # A DEC float is not decoded here: assuming 2-byte words keeps the size a lower bound.
+    scale = 1.0 if head[proc_at] == 85 else struct.unpack(f"{order}f", head[12:16])[0]
     if not (np.isfinite(scale) and 0 < data_start < 65535 and first <= last + 1):
         return
     n_frames = last - first + 1
