@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from phshape.take.capture import Capture, ColumnKey  # noqa: E402
 from phshape.io import read_take, write_take_parquet  # noqa: E402
 from phshape.io.motive import write_motive_csv  # noqa: E402
+from phshape.take.capture import Capture, ColumnKey  # noqa: E402
 
 
 def synthetic_take(n_frames: int, seed: int = 0) -> Capture:

@@ -21,9 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if importlib.util.find_spec("phshape") is None:  # run from a checkout without `pip install -e .`
     sys.path.insert(0, str(ROOT))
 
-from phshape.sim import scenes  # noqa: E402
 from phshape.kinematics.actuation import SimulatorSettings  # noqa: E402
 from phshape.kinematics.rod_statics import solve_equilibrium  # noqa: E402
+from phshape.sim import scenes  # noqa: E402
 from phshape.sim.take import solve_shapes  # noqa: E402
 
 
