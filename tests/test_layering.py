@@ -17,19 +17,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "phshape"
 DOC = ROOT / "docs" / "architecture.md"
 
-# Transitional (issue 13): violations the redesign still has to remove, one "path: message" a
-# line. Each entry must still be a violation (test_pending_entries_are_still_violations), so the
-# list can only shrink; the redesign is done when the file is empty.
-PENDING_FILE = Path(__file__).with_name("layering_pending.txt")
-
-
-def pending() -> set[str]:
-    if not PENDING_FILE.exists():
-        return set()
-    return {ln.strip() for ln in PENDING_FILE.read_text(encoding="utf-8").splitlines()
-            if ln.strip() and not ln.startswith("#")}
-
-
 def _table(heading: str) -> list[list[str]]:
     text = DOC.read_text(encoding="utf-8")
     m = re.search(rf"^## {heading}\n(.*?)(?=^## |\Z)", text, re.S | re.M)
@@ -156,16 +143,8 @@ def violations() -> list[str]:
 
 
 def test_every_rule_holds():
-    allowed = pending()
-    bad = [f"{rel}:{line}: {msg}" for rel, line, msg in violations()
-           if f"{rel}: {msg}" not in allowed]
+    bad = [f"{rel}:{line}: {msg}" for rel, line, msg in violations()]
     assert not bad, "layering violations:\n" + "\n".join(bad)
-
-
-def test_pending_entries_are_still_violations():
-    found = {f"{rel}: {msg}" for rel, _line, msg in violations()}
-    stale = sorted(pending() - found)
-    assert not stale, "fixed, remove from tests/layering_pending.txt:\n" + "\n".join(stale)
 
 
 # ---- the checker itself catches what it claims to catch -----------------------------------

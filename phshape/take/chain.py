@@ -64,9 +64,9 @@ from phshape.take.config import (
     BodyConfig,
     CaptureConfig,
     LevelConfig,
-    _body,
-    _Ctx,
-    _level,
+    ParseContext,
+    parse_body,
+    parse_level,
     read_toml,
 )
 
@@ -130,7 +130,7 @@ class ChainConfig:
 
 # ---- parsing ---------------------------------------------------------------------------------
 
-def _capture(ctx: _Ctx, table) -> CaptureConfig:
+def _capture(ctx: ParseContext, table) -> CaptureConfig:
     c = ctx.keys(table, _CAPTURE_KEYS, "[capture]")
     rot = c.get("rotation_type", "auto")
     if isinstance(rot, str) and rot.upper() in EULER_ORDERS:
@@ -144,19 +144,19 @@ def _capture(ctx: _Ctx, table) -> CaptureConfig:
     )
 
 
-def _link(ctx: _Ctx, table, i: int, root: Path) -> LinkConfig:
+def _link(ctx: ParseContext, table, i: int, root: Path) -> LinkConfig:
     where = f"[[links]] #{i + 1}"
     t = ctx.keys(table, _LINK_KEYS, where)
     if "name" not in t:
         raise ctx.err(where, "needs a name")
     name = ctx.string(t["name"], f"{where} name")
     where = f"[[links]] {name!r}"
-    base = _body(ctx, t["base"], f"links.{name}.base") if "base" in t else None
-    tip = _body(ctx, t["tip"], f"links.{name}.tip") if "tip" in t else None
+    base = parse_body(ctx, t["base"], f"links.{name}.base") if "base" in t else None
+    tip = parse_body(ctx, t["tip"], f"links.{name}.tip") if "tip" in t else None
     raw = t.get("levels", [])
     if not isinstance(raw, list):
         raise ctx.err(f"{where} levels", "must be an array of tables ([[links.levels]])")
-    levels = tuple(_level(ctx, lv, j) for j, lv in enumerate(raw))
+    levels = tuple(parse_level(ctx, lv, j) for j, lv in enumerate(raw))
     names = [lv.name for lv in levels]
     if len(set(names)) != len(names):
         raise ctx.err(f"{where} levels", f"level names must be unique, got {names}")
@@ -178,7 +178,7 @@ def _link(ctx: _Ctx, table, i: int, root: Path) -> LinkConfig:
                       ts)
 
 
-def _joint(ctx: _Ctx, table, i: int, links: Sequence[LinkConfig]) -> JointConfig:
+def _joint(ctx: ParseContext, table, i: int, links: Sequence[LinkConfig]) -> JointConfig:
     prev, nxt = links[i].name, links[i + 1].name
     where = f"[[joints]] #{i + 1} ({prev} -> {nxt})"
     t = ctx.keys(table, _JOINT_KEYS, where)
@@ -217,7 +217,7 @@ def _joint(ctx: _Ctx, table, i: int, links: Sequence[LinkConfig]) -> JointConfig
 def chain_config_from_dict(data: dict, path: Path | str | None = None) -> ChainConfig:
     """Validate a parsed chain TOML document; ``path`` anchors relative file paths."""
     path = Path(path).resolve() if path is not None else None
-    ctx = _Ctx(path)
+    ctx = ParseContext(path)
     root = path.parent if path else Path.cwd()
     ctx.keys(data, _SECTIONS, "top level")
     capture = _capture(ctx, data.get("capture", {}))

@@ -222,7 +222,9 @@ _LENGTHS_KEYS = ("file", "frame_column", "total", "section1")
 _REFERENCE_KEYS = ("frame", "frames", "estimate")
 
 
-class _Ctx:
+class ParseContext:
+    """Where a config is being read (its file name), for messages that say where a key is wrong."""
+
     def __init__(self, path: Path | None) -> None:
         self.path = path
         self.name = path.name if path else "config"
@@ -272,7 +274,7 @@ class _Ctx:
         return tuple(value)
 
 
-def _flag(ctx: _Ctx, value, where: str) -> bool:
+def _flag(ctx: ParseContext, value, where: str) -> bool:
     if not isinstance(value, bool):
         raise ctx.err(where, f"must be true or false, got {value!r}")
     return value
@@ -285,13 +287,13 @@ def axis_vector(axis: str) -> np.ndarray:
     return v
 
 
-def _axis(ctx: _Ctx, value, where: str) -> str:
+def _axis(ctx: ParseContext, value, where: str) -> str:
     if isinstance(value, str) and value in ("x", "y", "z"):
         value = "+" + value
     return ctx.string(value, where, AXES)
 
 
-def _cluster(ctx: _Ctx, t: dict, where: str):
+def _cluster(ctx: ParseContext, t: dict, where: str):
     """(names, layout or None) of a ``cluster`` source."""
     names = ctx.names(t["cluster"], f"{where} cluster", at_least=3)
     layout = None
@@ -308,7 +310,7 @@ def _cluster(ctx: _Ctx, t: dict, where: str):
     return names, layout
 
 
-def _axes(ctx: _Ctx, t: dict, end: str) -> tuple[str, str]:
+def _axes(ctx: ParseContext, t: dict, end: str) -> tuple[str, str]:
     tangent_axis = _axis(ctx, t.get("tangent_axis", "+z"), f"[{end}] tangent_axis")
     x_axis = _axis(ctx, t.get("x_axis", "+x"), f"[{end}] x_axis")
     if tangent_axis[1] == x_axis[1]:
@@ -317,7 +319,8 @@ def _axes(ctx: _Ctx, t: dict, end: str) -> tuple[str, str]:
     return tangent_axis, x_axis
 
 
-def _body(ctx: _Ctx, table, end: str) -> BodyConfig:
+def parse_body(ctx: ParseContext, table, end: str) -> BodyConfig:
+    """The ``[base]``/``[tip]`` table (also a chain link's end) as a :class:`BodyConfig`."""
     t = ctx.keys(table, _BODY_KEYS, f"[{end}]")
     sources = [k for k in ("rigid_body", "markers", "position_mm", "cluster") if k in t]
     if len(sources) != 1:
@@ -375,7 +378,7 @@ def _body(ctx: _Ctx, table, end: str) -> BodyConfig:
                       tangent=tangent, x=x)
 
 
-def _level(ctx: _Ctx, table, i: int) -> LevelConfig:
+def parse_level(ctx: ParseContext, table, i: int) -> LevelConfig:
     where = f"[[levels]] #{i + 1}"
     t = ctx.keys(table, _LEVEL_KEYS, where)
     if "name" not in t:
@@ -413,7 +416,7 @@ def _level(ctx: _Ctx, table, i: int) -> LevelConfig:
 def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
     """Validate a parsed TOML document. ``path`` (the file) anchors relative paths."""
     path = Path(path).resolve() if path is not None else None
-    ctx = _Ctx(path)
+    ctx = ParseContext(path)
     root = path.parent if path else Path.cwd()
     ctx.keys(data, _SECTIONS, "top level")
     for need in ("robot", "base", "tip"):
@@ -454,13 +457,13 @@ def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
     if len(robot.tube_angles_deg) < 3:
         raise ctx.err("[robot] tube_angles_deg", "needs at least 3 angles")
 
-    base = _body(ctx, data["base"], "base")
-    tip = _body(ctx, data["tip"], "tip")
+    base = parse_body(ctx, data["base"], "base")
+    tip = parse_body(ctx, data["tip"], "tip")
 
     raw_levels = data.get("levels", [])
     if not isinstance(raw_levels, list):
         raise ctx.err("[[levels]]", "must be an array of tables ([[levels]])")
-    levels = tuple(_level(ctx, t, i) for i, t in enumerate(raw_levels))
+    levels = tuple(parse_level(ctx, t, i) for i, t in enumerate(raw_levels))
     names = [lv.name for lv in levels]
     if len(set(names)) != len(names):
         raise ctx.err("[[levels]]", f"level names must be unique, got {names}")
