@@ -72,3 +72,20 @@ def test_shapes_sample_matches_the_curve_object():
     np.testing.assert_allclose(tip, poses.tip[shapes.ok], atol=1e-9)
     with pytest.raises(InputError):
         shapes.sample(1)
+
+
+@pytest.mark.slow
+def test_the_readme_python_example_runs():
+    """README.md's Python API example is documented code too: it runs."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    code = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert code, "README.md has no Python example"
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        ns: dict = {}
+        for block in code:
+            exec(compile(block, "README.md", "exec"), ns)  # noqa: S102
+    finally:
+        os.chdir(cwd)
+    assert ns["shapes"].sample(5).shape == (300, 5, 3)
