@@ -9,6 +9,9 @@ from typer.testing import CliRunner
 
 from phshape.cli import app
 
+# End-to-end runs of the command (seconds each): part of the full suite, not the fast subset.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 TAKE = ROOT / "data" / "two_arm_rope"
 RUNNER = CliRunner()

@@ -27,6 +27,7 @@ def compared(small_take, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_compare_writes_the_contract_files(compared):
     for name in ("errors.parquet", "errors.csv", "summary.csv", "summary_levels.csv",
                  "report.md", "report.html", "manifest.json"):
@@ -101,6 +102,7 @@ def test_report_states_the_headline_first(compared):
     assert len(manifest["inputs"][0]["sha256"]) == 64
 
 
+@pytest.mark.slow
 def test_missing_tip_frames_are_reported_and_the_rest_goes_on(gappy_take, tmp_path):
     out = tmp_path / "gappy"
     res = run("compare-curves", gappy_take, "--config", gappy_take / "config.toml", "--out", out,
@@ -133,6 +135,7 @@ def test_bad_inputs_exit_3_with_one_line(small_take, tmp_path):
     assert (full / "keep.txt").read_text() == "user data"
 
 
+@pytest.mark.slow
 def test_several_takes_get_folders_and_a_combined_summary(small_take, gappy_take, tmp_path):
     out = tmp_path / "multi"
     res = run("compare-curves", small_take, gappy_take, "--out", out, "--quiet",
@@ -145,6 +148,7 @@ def test_several_takes_get_folders_and_a_combined_summary(small_take, gappy_take
     assert (combined.n_postures == a.n_postures + b.n_postures).all()
 
 
+@pytest.mark.slow
 def test_reconstruct_writes_shapes_and_backbones(small_take, tmp_path):
     out = tmp_path / "rec"
     res = run("reconstruct", small_take, "--config", small_take / "config.toml", "--curve",
@@ -169,6 +173,7 @@ def test_reconstruct_writes_shapes_and_backbones(small_take, tmp_path):
         assert (out / "figures" / fig).stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_leaves_no_output(small_take, tmp_path, monkeypatch):
     import phshape.pipeline.reconstruct as rec
 

@@ -12,6 +12,7 @@ from phshape.cli import app
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_ik_outputs_and_summary_recomputed_from_lengths(small_take, tmp_path):
     out = tmp_path / "ik"
     res = runner.invoke(app, ["ik", str(small_take), "--out", str(out), "--quiet"])
@@ -40,6 +41,7 @@ def test_ik_outputs_and_summary_recomputed_from_lengths(small_take, tmp_path):
     assert "Table 4.1" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_fk_outputs(small_take, tmp_path):
     out = tmp_path / "fk"
     res = runner.invoke(app, ["fk", str(small_take), "--out", str(out), "--quiet"])
@@ -59,6 +61,7 @@ def test_fk_outputs(small_take, tmp_path):
     assert "needs the tip direction" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_fk_ph_variants_report_conditioning(small_take, gappy_take, tmp_path):
     out = tmp_path / "fk6"
     res = runner.invoke(app, ["fk", str(small_take), "--out", str(out), "--quiet",
@@ -87,6 +90,7 @@ def test_fk_ph_variants_report_conditioning(small_take, gappy_take, tmp_path):
     assert gap[gap.method == "ph-traj"].x.notna().sum() == 27
 
 
+@pytest.mark.slow
 def test_unknown_method_and_missing_lengths(small_take, tmp_path):
     res = runner.invoke(app, ["ik", str(small_take), "--out", str(tmp_path / "a"), "--methods", "ph,fem"])
     assert res.exit_code == 3 and "fem" in res.output

@@ -13,6 +13,9 @@ from typer.testing import CliRunner
 
 from phshape.cli import app
 
+# End-to-end runs of the command (seconds each): part of the full suite, not the fast subset.
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 DATA = Path(__file__).resolve().parents[2] / "data" / "cbha_loaded"
 MASSES = (0, 100, 200, 300)

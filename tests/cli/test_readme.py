@@ -84,6 +84,7 @@ def documented_commands() -> list[str]:
             if ln.strip().startswith("phshape ") and ln.strip() not in quick]
 
 
+@pytest.mark.slow
 def test_readme_examples_run_on_a_cut_of_the_bundled_take(tmp_path):
     """Every other documented command runs (on 12 frames, so the suite stays fast)."""
     cmds = documented_commands()

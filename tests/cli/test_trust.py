@@ -55,6 +55,7 @@ def test_out_that_is_or_holds_an_input_is_refused_even_with_overwrite(take_copy,
     assert not [p for p in take_copy.parent.iterdir() if ".tmp-" in p.name or ".old-" in p.name]
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_only_a_phshape_run(small_take, tmp_path):
     foreign = tmp_path / "mine"
     foreign.mkdir()
@@ -104,6 +105,7 @@ def test_traceback_option_shows_every_error_class(take_copy):
     assert isinstance(res.exception, InputError)
 
 
+@pytest.mark.slow
 def test_library_warnings_are_counted_into_the_manifest_not_printed_raw(small_take, tmp_path,
                                                                         monkeypatch):
     import phshape.pipeline.compare as compare
@@ -165,6 +167,7 @@ def test_inspect_with_config_prints_the_median(small_take):
 
 
 # ---- 3. cut exports -------------------------------------------------------------------------
+@pytest.mark.slow
 def test_cut_export_is_reported_everywhere_and_strict_fails(small_take, tmp_path):
     res = runner.invoke(app, ["inspect", str(small_take / "take.csv"), "--json"])
     info = json.loads(res.stdout)
@@ -204,6 +207,7 @@ def test_resolver_expands_globs_matching_folders_and_double_star():
 
 
 # ---- 5. a bad take never sinks the batch ----------------------------------------------------
+@pytest.mark.slow
 def test_bad_take_is_recorded_and_the_others_written(small_take, tmp_path):
     bad = tmp_path / "bad"
     bad.mkdir()
@@ -345,6 +349,7 @@ def test_concat_of_chunks_is_the_whole_batch_per_frame():
     assert list(joined.status) == list(whole.status)
 
 
+@pytest.mark.slow
 def test_a_command_module_that_fails_to_import_fails_loudly():
     import subprocess
     import sys
@@ -374,6 +379,7 @@ def test_every_command_resolves_a_folder_glob_and_guards_its_inputs(small_take, 
     assert "no config" not in res.stderr
 
 
+@pytest.mark.slow
 def test_compare_curves_on_a_quoted_folder_glob_writes_every_take(small_take, tmp_path):
     for name in ("cbha_a", "cbha_b"):
         shutil.copytree(small_take, tmp_path / "data" / name)

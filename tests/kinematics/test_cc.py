@@ -157,6 +157,7 @@ def _targets(n, seed, spread=20.0):
     return q, tip, rot[:, :, 2]
 
 
+@pytest.mark.slow
 def test_pcc_ik_position_reaches_the_target_and_is_the_nearest_solution():
     q_true, tip, _ = _targets(60, 5)
     res = pcc_ik_nr(tip, robot=ROBOT)

@@ -8,6 +8,9 @@ from phshape.kinematics.rod_statics import G0
 from phshape.sim.chain import ChainSceneSettings, chain_config_text, simulate_chain, solve_rope
 from phshape.take.chain import chain_config_from_dict
 
+# End-to-end runs of the command (seconds each): part of the full suite, not the fast subset.
+pytestmark = pytest.mark.slow
+
 try:
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover
