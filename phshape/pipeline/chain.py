@@ -20,7 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape.curves.quintic_ph import ENERGIES, SELECTIONS
 from phshape.errors import InputError
+from phshape.io.outputs import atomic_write_text, write_json, write_table
+from phshape.io.report import Report
 from phshape.pipeline.common import (
     Progress,
     RunResult,
@@ -30,6 +33,7 @@ from phshape.pipeline.common import (
     resolve_takes,
     run_folder,
 )
+from phshape.plot import chain as pchain
 from phshape.take.chain import (
     ChainConfig,
     LinkEnds,
@@ -38,6 +42,8 @@ from phshape.take.chain import (
     load_chain_config,
     resolve_joints,
 )
+from phshape.take.metrics import level_distances
+from phshape.take.poses import end_pose, frame_time, level_points, prepare_capture
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +85,6 @@ def measure_chain(capture, cfg: ChainConfig) -> ChainData:
     normal toward its first tracked level (else its tip), its tip normal from its last tracked level
     (else its base), as the single-arm poses do.
     """
-    from phshape.take.poses import end_pose, frame_time, level_points, prepare_capture
 
     cap = prepare_capture(capture, cfg)
     n = cap.n_frames
@@ -151,9 +156,6 @@ def link_tangent_scales(cfg: ChainConfig, opts: ChainOptions) -> list[str]:
 def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
                progress: Progress = no_progress) -> dict:
     """Reconstruct one chain take into ``out`` (an existing folder); returns its summary."""
-    from phshape.io.outputs import write_json, write_table
-    from phshape.plot import chain as pchain
-    from phshape.take.metrics import level_distances
 
     t0 = time.perf_counter()
     capture = read_capture(path, cfg)
@@ -256,8 +258,6 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
 
 def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle, status, figs,
                   not_applied, seconds) -> None:
-    from phshape.io.outputs import atomic_write_text
-    from phshape.io.report import Report
 
     rep = Report(f"phshape chain: {cfg.name}")
     rep.paragraph(
@@ -316,7 +316,6 @@ def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle
 def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
           overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
     """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder."""
-    from phshape.curves.quintic_ph import ENERGIES, SELECTIONS
 
     if opts.selection not in SELECTIONS:
         raise InputError(f"--selection must be one of {', '.join(SELECTIONS)}, got "

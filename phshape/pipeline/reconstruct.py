@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape.curves import get_family
+from phshape.errors import InputError
 from phshape.io.outputs import atomic_write_text, file_sha256, write_json, write_table
 from phshape.io.report import Report, command_line, fmt_sig
 from phshape.pipeline.common import (
@@ -26,6 +28,7 @@ from phshape.pipeline.common import (
     sample_backbones,
     take_names,
 )
+from phshape.pipeline.load_model import apply_load, load_outputs, load_report
 from phshape.pipeline.measures import (
     load_truth,
     marker_distances,
@@ -109,7 +112,6 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     # --- load model (thesis 4.3): predicted loaded tip pose replaces the free-load one -------
     load_ctx = None
     if load is not None:
-        from phshape.pipeline.load_model import apply_load
 
         take, load_ctx = apply_load(take, cfg, load, config)
     # --- end load model ------------------------------------------------------------------------
@@ -174,7 +176,6 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
     load_info = None
     if load_ctx is not None:
-        from phshape.pipeline.load_model import load_outputs
 
         load_info = load_outputs(out, load_ctx, fc, take, cfg, opts, family)
     # --- end load model ------------------------------------------------------------------------
@@ -287,7 +288,6 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
             rep.figure(figs[key], f"figures/{Path(figs[key]).name}", cap)
     # --- load model ----------------------------------------------------------------------------
     if load_ctx is not None:
-        from phshape.pipeline.load_model import load_report
 
         load_report(rep, load_info, load_ctx)
     # --- end load model ------------------------------------------------------------------------
@@ -336,14 +336,12 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     ``load``: :class:`phshape.pipeline.load_model.LoadOptions` (``--load-model``); the takes are
     free-load takes and the shapes are built from the predicted loaded tip pose.
     """
-    from phshape.curves import get_family
 
     get_family(family)  # unknown family -> InputError before any work
     paths = resolve_takes(takes)
     names = take_names(paths)
     # --- load model ----------------------------------------------------------------------------
     if load is not None:
-        from phshape.errors import InputError
 
         if calibration is not None:
             raise InputError("--load-model cannot be combined with --calibration.")

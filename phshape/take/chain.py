@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phshape.curves import get_family
 from phshape.errors import InputError
 from phshape.take.config import (
     EULER_ORDERS,
@@ -406,7 +407,6 @@ def build_chain(hermite: Sequence[LinkHermite], *,
         One curve object per link over all frames; frames with missing poses have a status other
         than ``"ok"``.
     """
-    from phshape.curves import get_family
 
     cls = get_family("quintic-ph")
     curves = []
