@@ -2,7 +2,7 @@
 
 The oracle is ``support.c3d_bytes``: a parser of the C3D header, parameter section and point block
 written from the format reference, sharing no code with ezc3d or phshape.io.c3d. The real file is
-a Vicon Nexus export from the ezc3d repository (/work/shared/c3d-samples/SOURCES.md, MIT).
+a Vicon Nexus export from the ezc3d repository (tests/io/data/README.md, MIT).
 """
 
 from pathlib import Path
@@ -16,8 +16,7 @@ from phshape.errors import CaptureFormatError
 from phshape.geometry.rigid import fit_cluster, layout_from_frames
 from phshape.io import detect_format, read_c3d, read_take, write_c3d, write_take_parquet
 
-VICON = Path("/work/shared/c3d-samples/ezc3d_Vicon.c3d")
-needs_vicon = pytest.mark.skipif(not VICON.exists(), reason="shared C3D sample not mounted")
+VICON = Path(__file__).with_name("data") / "ezc3d_Vicon.c3d"
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +24,6 @@ def vicon():
     return read_c3d(VICON), parse(VICON.read_bytes())
 
 
-@needs_vicon
 def test_vicon_fingerprint_against_its_header_and_parameters(vicon):
     cap, raw = vicon
     # Header words (bytes 3-24) and POINT parameters as the oracle reads them ...
@@ -45,7 +43,6 @@ def test_vicon_fingerprint_against_its_header_and_parameters(vicon):
     assert cap.extra["analog_rate"] == 2000.0
 
 
-@needs_vicon
 def test_vicon_missing_samples_and_values_match_the_raw_point_block(vicon):
     cap, raw = vicon
     xyz = cap.data.reshape(cap.n_frames, -1, 3)
@@ -62,7 +59,6 @@ def test_vicon_missing_samples_and_values_match_the_raw_point_block(vicon):
     assert fractions["boite:droite_int"] == pytest.approx(10 / 580, abs=1e-6)
 
 
-@needs_vicon
 def test_vicon_box_is_a_rigid_cluster(vicon):
     """The box's 8 markers fitted as one rigid body (Kabsch) against scipy's align_vectors."""
     cap, _ = vicon

@@ -15,7 +15,7 @@ from phshape.io.motive_writer import (
     write_motive_csv,
 )
 
-SAMPLES = Path("/work/shared/optitrack-samples")
+SAMPLES = Path(__file__).with_name("data")
 SAMPLE_121 = SAMPLES / "cmuphyscomp_hmv-s16_sample_optitrack_take.csv"
 
 
@@ -83,8 +83,6 @@ def test_data_rows_times_and_blank_entities(tmp_path):
 
 def test_layout_matches_a_real_export_apart_from_version_differences(tmp_path):
     """Same row roles and per-entity column patterns as the real 1.21 export (OPTITRACK.md 1.2)."""
-    if not SAMPLE_121.exists():
-        pytest.skip("real Motive sample not available")
     real = rows_of(SAMPLE_121)
     ours = rows_of(small_take(tmp_path)[0])
     assert real[1] == ours[1] == []
