@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from phshape.cli import ExitStatus, fail, run_command
+from phshape.cli._common import OverwriteOpt, QuietOpt, TracebackOpt, epilog
 from phshape.pipeline.simulate import (
     DEFAULT_FRAMES,
     MODES,
@@ -42,9 +43,9 @@ def simulate_cmd(
         "from 1; config.toml reads the ends as marker clusters).")),
     sim_config: Path | None = typer.Option(None, "--sim-config",
                                            help="TOML with a [simulator] table overriding the mechanics (e.g. configs/cbha_sim.toml)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty output folder."),
-    traceback: bool = typer.Option(False, "--traceback", help="Show the full traceback on errors."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary line."),
+    overwrite: bool = OverwriteOpt,
+    traceback: bool = TracebackOpt,
+    quiet: bool = QuietOpt,
 ) -> None:
     """Simulate a CBHA take: Motive CSV (or C3D), potentiometer lengths, dense truth and a config.
 
@@ -101,4 +102,6 @@ def simulate_cmd(
 
 def register(app: typer.Typer) -> None:
     """Add the ``simulate`` command to ``app``."""
-    app.command("simulate")(simulate_cmd)
+    app.command("simulate", epilog=epilog(
+        "phshape simulate --config configs/cbha.toml --out results/sim --frames 50 --seed 1"
+    ))(simulate_cmd)
