@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.optimize import minimize
+from support.poses import cbha_poses
 
 from phshape.curves import QuinticPHCurve
 from phshape.curves import quintic_energy as qp
@@ -17,15 +18,7 @@ from phshape.geometry.frames import rotation_to_x
 
 
 def _poses(n, seed=0):
-    """CBHA-like poses as in benchmarks/curves.py (base at the origin, base tangent +z)."""
-    rng = np.random.default_rng(seed)
-    ang = np.arccos(rng.uniform(np.cos(np.pi / 3), 1.0, n))
-    az = rng.uniform(0, 2 * np.pi, n)
-    tt = np.stack([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), np.cos(ang)], axis=1)
-    d = 0.5 * (tt + [0, 0, 1]) + 0.2 * rng.normal(size=(n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    tip = d * rng.uniform(120, 220, n)[:, None]
-    return np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), tip, tt
+    return cbha_poses(n, seed)
 
 
 def _awkward(n, seed=1):

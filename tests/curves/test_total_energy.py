@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.poses import cbha_poses
 from support.quintic_oracle import oracle_min_total, quad_total_energy
 
 from phshape.curves import BezierCurve, QuinticPHCurve
@@ -18,18 +19,7 @@ from phshape.geometry.frames import rotation_to_x
 
 
 def _poses(n, seed=0):
-    """CBHA-like poses (as benchmarks/curves.py): base +z, tip 120-220 mm away, tip tangent
-    within 60 degrees of +z, tip direction within about 45 degrees; chord-scaled tangents."""
-    rng = np.random.default_rng(seed)
-    ang = np.arccos(rng.uniform(np.cos(np.pi / 3), 1.0, n))
-    az = rng.uniform(0, 2 * np.pi, n)
-    tt = np.stack([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), np.cos(ang)], axis=1)
-    d = 0.5 * (tt + [0, 0, 1]) + 0.2 * rng.normal(size=(n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    tip = d * rng.uniform(120, 220, n)[:, None]
-    chord = np.linalg.norm(tip, axis=1, keepdims=True)
-    base_t = np.tile([0.0, 0.0, 1.0], (n, 1))
-    return np.zeros((n, 3)), base_t * chord, tip, tt * chord
+    return cbha_poses(n, seed, chord_scaled=True)
 
 
 def _problem(ps, ds, pf, df):
