@@ -247,12 +247,14 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
                       digits=[0, 0, 5, 5, 5, 0])
         rep.paragraph("Use it with `phshape ik --methods hybrid --hybrid-model "
                       f"{out / MODEL_FILE}` (and the same for `phshape fk`).")
-        atomic_write_text(tmp / "report.md", rep.to_markdown())
-        atomic_write_text(tmp / "report.html", rep.to_html())
+        # the manifest first: the report's provenance block is read from it
         write_json(tmp / "manifest.json", make_manifest(
             "train-hybrid", cfg, paths, {"total": int(n)}, {"total": time.perf_counter() - t0},
             {"modules": [m1, m2], "hidden": None if hidden is None else list(hidden),
              "hidden_search": list(HIDDEN_SEARCH) if hidden is None else None, "seed": seed,
              "max_epochs": max_epochs}))
+        rep.provenance_file(tmp / "manifest.json")
+        atomic_write_text(tmp / "report.md", rep.to_markdown())
+        atomic_write_text(tmp / "report.html", rep.to_html())
     return RunResult(out=out, takes=[{"name": nm, "total": None, "headline": headline}
                                      for nm in names], headline=headline)

@@ -125,7 +125,8 @@ def link_errors(path: Path, names: list[str], dists: list[np.ndarray], time: np.
     present = [i for i, v in enumerate(data) if v.size]
     if present:
         bp = ax1.boxplot([data[i] for i in present], widths=0.55, patch_artist=True,
-                         showfliers=True, flierprops={"markersize": 2.5, "alpha": 0.5})
+                         showfliers=True, flierprops={"markersize": 2.5, "alpha": 0.5},
+                         medianprops={"color": "#000000", "lw": 1.4})
         ax1.set_xticks(range(1, len(present) + 1), [names[i] for i in present])
         for patch, i in zip(bp["boxes"], present, strict=True):
             patch.set_facecolor(link_color(i))

@@ -53,12 +53,15 @@ def predicted_vs_tracked(path: Path, free: np.ndarray, tracked: np.ndarray, pred
     for k, (a, b) in enumerate([(0, 2), (1, 2)]):
         ax = axs[k]
         ax.scatter(free[:, a], free[:, b], s=10, color=_FREE, label="free-load tip (input)")
+        # the tracked tips are the reference: black open circles, drawn on top of the
+        # predictions; each mass's predictions get their own colour (no two series share one)
+        ax.scatter(tracked[:, a], tracked[:, b], s=26, facecolor="none", edgecolor="#000000",
+                   lw=0.9, label="tracked loaded tip", zorder=5)
         for i, m in enumerate(masses):
             sel = mass == m
             c = cmap(i / max(len(masses) - 1, 1))
-            ax.scatter(tracked[sel, a], tracked[sel, b], s=26, facecolor="none", edgecolor=c,
-                       lw=1.0, label=f"tracked {m:g} g")
-            ax.scatter(pred[sel, a], pred[sel, b], s=8, marker="x", color=c, lw=0.9)
+            ax.scatter(pred[sel, a], pred[sel, b], s=10, marker="x", color=c, lw=1.0,
+                       label=f"predicted {m:g} g")
         seg = np.stack([free[:, [a, b]], pred[:, [a, b]]], axis=1)
         for s in seg[:: max(1, len(seg) // 60)]:
             ax.plot(s[:, 0], s[:, 1], color="#bbbbbb", lw=0.5, zorder=0)
@@ -66,7 +69,7 @@ def predicted_vs_tracked(path: Path, free: np.ndarray, tracked: np.ndarray, pred
         ax.set_ylabel(f"{'xyz'[b]} (mm)")
         ax.set_aspect("equal", adjustable="datalim")
         style_axes(ax)
-    axs[0].set_title(f"{label}: circles tracked, crosses predicted")
+    axs[0].set_title(f"{label}: circles tracked, crosses predicted (colour: mass)")
     axs[1].set_title("side view y-z")
     axs[0].legend(fontsize=7, frameon=False, loc="best")
     err = np.linalg.norm(pred - tracked, axis=1)
@@ -75,9 +78,9 @@ def predicted_vs_tracked(path: Path, free: np.ndarray, tracked: np.ndarray, pred
     hi = max(float(np.nanmax(base)) if base.size else 1.0, 1e-3)
     bins = np.linspace(0.0, hi * 1.05, 40)
     ax.hist(base[np.isfinite(base)], bins=bins, color=_FREE, alpha=0.8,
-            label=f"free-load pose: mean {np.nanmean(base):.2f} mm")
+            label=f"free-load tip (used unchanged: mean {np.nanmean(base):.2f} mm)")
     ax.hist(err[np.isfinite(err)], bins=bins, color=_PRED, alpha=0.9,
-            label=f"model: mean {np.nanmean(err):.2f} mm")
+            label=f"load model (all masses: mean {np.nanmean(err):.2f} mm)")
     ax.set_xlabel("tip position error vs. tracked loaded tip (mm)")
     ax.set_ylabel("pairs")
     ax.set_title("tip error")

@@ -55,6 +55,7 @@ def test_train_hybrid_writes_a_json_model(model):
     assert list(tr.network) == ["junction", "ik_section1", "ik_section2", "fk_section1",
                                 "fk_section2"]
     assert (model / "report.md").exists() and (model / "manifest.json").exists()
+    assert "## Provenance" in (model / "report.md").read_text()
 
 
 def test_train_hybrid_needs_simulated_takes(tmp_path):

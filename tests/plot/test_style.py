@@ -42,6 +42,9 @@ def _legend_entries(fig):
             elif hasattr(h, "get_facecolor"):
                 fc = h.get_facecolor()
                 c = fc[0] if np.ndim(fc) == 2 and len(fc) else fc
+                if np.size(c) == 0 or (np.size(c) == 4 and c[3] == 0):  # open marker: its edge
+                    ec = h.get_edgecolor()
+                    c = ec[0] if np.ndim(ec) == 2 and len(ec) else ec
                 paths = h.get_paths() if hasattr(h, "get_paths") else []
                 ls, mk = "", (f"path{len(paths[0].vertices)}" if paths else "patch")
             else:
@@ -162,3 +165,32 @@ def test_decimation_keeps_at_most_300_frames_with_both_ends():
     idx = decimate(1234)
     assert idx.size == 300 and idx[0] == 0 and idx[-1] == 1233
     assert np.array_equal(decimate(40), np.arange(40))
+
+
+def test_load_and_chain_figures_follow_the_palette_rule(monkeypatch):
+    """The load model's tip view (tracked = black reference, predictions one colour per mass)
+    and the chain's error boxes (a black median, not a link's colour)."""
+    from phshape.plot import chain as pch
+    from phshape.plot import load as pl
+
+    seen = []
+    for mod in (pl, pch):
+        monkeypatch.setattr(mod, "save", lambda fig, path: seen.append(fig) or path)
+    rng = np.random.default_rng(0)
+    n = 60
+    mass = np.repeat([0.0, 100.0, 200.0], n // 3)
+    free = rng.normal(size=(n, 3)) * 50 + [0, 0, 250]
+    tracked = free + [0, 0, -10] * (mass[:, None] / 100)
+    pl.predicted_vs_tracked(None, free, tracked, tracked + rng.normal(size=(n, 3)), mass, "test")
+    _check_palette(seen[-1])
+    labels = [e[0] for e in _legend_entries(seen[-1])]
+    assert "tracked loaded tip" in labels and "predicted 200 g" in labels
+
+    pch.link_errors(None, ["arm1", "rope", "arm2"],
+                    [rng.random((40, 3)) * s for s in (2, 20, 2)], np.arange(40) / 120)
+    ax = seen[-1].axes[0]
+    box_colours = {to_hex(p.get_facecolor()) for p in ax.patches}
+    medians = [ln for ln in ax.lines if len(ln.get_xdata()) == 2
+               and ln.get_ydata()[0] == ln.get_ydata()[1] and ln.get_linewidth() == 1.4]
+    assert medians and {to_hex(m.get_color()) for m in medians} == {BLACK}
+    assert BLACK not in box_colours
