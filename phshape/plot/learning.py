@@ -14,7 +14,10 @@ import numpy as np
 
 from phshape.plot import new_figure, save, style_axes
 
-_PALETTE = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00"]
+#: Colour-blind-safe (Okabe-Ito): (validation, training) pairs for up to two learning curves,
+#: then the size search's pair; every series of a figure has its own colour.
+_CURVE_PAIRS = [("#0072B2", "#56B4E9"), ("#D55E00", "#E69F00")]
+_SEARCH_PAIR = ("#009E73", "#CC79A7")
 
 
 def _label(hidden) -> str:
@@ -29,11 +32,11 @@ def learning_vs_postures(path: Path, curves, search=None, *, title: str = "",
     fig = new_figure(5.2 * k, 3.9)
     ax = fig.add_subplot(1, k, 1)
     for i, lc in enumerate(curves):
-        c = _PALETTE[i % len(_PALETTE)]
+        c_val, c_train = _CURVE_PAIRS[i % len(_CURVE_PAIRS)]
         n = np.asarray(lc.n_train, dtype=float)
-        ax.loglog(n, np.asarray(lc.mse_val, dtype=float), "o-", color=c,
+        ax.loglog(n, np.asarray(lc.mse_val, dtype=float), "o-", color=c_val,
                   label=f"hidden {_label(lc.hidden)}: validation")
-        ax.loglog(n, np.asarray(lc.mse_train, dtype=float), "s--", color=c, alpha=0.6,
+        ax.loglog(n, np.asarray(lc.mse_train, dtype=float), "s--", color=c_train,
                   label=f"hidden {_label(lc.hidden)}: training")
     ax.set_xlabel("training postures")
     ax.set_ylabel(f"MSE ({unit})")
@@ -44,9 +47,10 @@ def learning_vs_postures(path: Path, curves, search=None, *, title: str = "",
         ax2 = fig.add_subplot(1, k, 2)
         trials = list(search.trials)
         x = np.arange(len(trials))
-        ax2.semilogy(x, [t.mse_val for t in trials], "o-", color=_PALETTE[0], label="validation")
-        ax2.semilogy(x, [t.mse_train for t in trials], "s--", color=_PALETTE[1],
-                     label="training")
+        ax2.semilogy(x, [t.mse_val for t in trials], "o-", color=_SEARCH_PAIR[0],
+                     label="size search: validation")
+        ax2.semilogy(x, [t.mse_train for t in trials], "s--", color=_SEARCH_PAIR[1],
+                     label="size search: training")
         j = [tuple(t.hidden) for t in trials].index(tuple(search.chosen))
         ax2.semilogy([j], [trials[j].mse_val], "*", ms=14, color="#000000", label="chosen")
         ax2.set_xticks(x, [f"{_label(t.hidden)}\n({t.n_params} w)" for t in trials], fontsize=8)

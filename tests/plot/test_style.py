@@ -194,3 +194,20 @@ def test_load_and_chain_figures_follow_the_palette_rule(monkeypatch):
                and ln.get_ydata()[0] == ln.get_ydata()[1] and ln.get_linewidth() == 1.4]
     assert medians and {to_hex(m.get_color()) for m in medians} == {BLACK}
     assert BLACK not in box_colours
+
+
+def test_learning_figure_gives_every_series_its_own_colour(monkeypatch):
+    """Validation and training of each hidden size, and the size search, are distinct series."""
+    from types import SimpleNamespace as NS
+
+    from phshape.plot import learning as plg
+
+    seen = []
+    monkeypatch.setattr(plg, "save", lambda fig, path: seen.append(fig) or path)
+    curves = [NS(hidden=(h,), n_train=[100, 200, 400], mse_train=[0.1, 0.09, 0.08],
+                 mse_val=[0.3, 0.2, 0.15]) for h in (80, 10)]
+    trials = [NS(hidden=(h,), n_params=14 * h + 4, mse_train=1 / h, mse_val=2 / h)
+              for h in (5, 10, 20)]
+    plg.learning_vs_postures(None, curves, NS(trials=trials, chosen=(20,)), title="t")
+    _check_palette(seen[-1])
+    assert len(_legend_entries(seen[-1])) == 7
