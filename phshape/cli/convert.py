@@ -22,7 +22,7 @@ def convert_cmd(
         help="Record this unit (m, cm, mm) when the file does not say, or override it.",
     )] = None,
     overwrite: Annotated[bool, typer.Option(
-        "--overwrite", help="Replace an existing OUT.")] = False,
+        "--overwrite", help="Replace an existing OUT that phshape wrote (a phshape take Parquet).")] = False,
     traceback: bool = TracebackOpt,
 ) -> None:
     """Convert a take to the phshape Parquet schema (lossless; see docs/parquet.md)."""

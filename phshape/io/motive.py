@@ -75,7 +75,8 @@ def export_warnings(capture: Capture) -> tuple[int | None, list[str]]:
     out: list[str] = []
     n = int(capture.n_frames)
     if expected is not None and expected != n:
-        what = "cut or truncated export?" if n < expected else "rows added after export?"
+        what = ("cut or truncated export? export the take again from Motive" if n < expected
+                else "rows added after export?")
         out.append(f"{src}: the header says {expected} exported frames but {n} rows were read "
                    f"({what})")
     gaps = capture.frame_gaps()
@@ -356,7 +357,7 @@ def _parse_python(path, raw: bytes, head: _Header):
         if len(cells) < ncells:
             raise CaptureFormatError(
                 f"{len(cells)} cells, but the header describes {ncells} columns (is the file "
-                "truncated?)",
+                "truncated? export the take again from Motive)",
                 path=name, line=lineno, column=len(cells) + 1,
             )
         row = []

@@ -140,6 +140,18 @@ def _data_matrix(table, first: int, n_cols: int, n_rows: int) -> np.ndarray:
     return data
 
 
+def is_take_parquet(path) -> bool:
+    """True when ``path`` is a Parquet file with phshape's take schema (what ``convert`` writes)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (pa.ArrowInvalid, OSError):
+        return False
+    return meta.get(b"phshape.schema") == SCHEMA.encode()
+
+
 def read_take_parquet(path, length_units: str | None = None) -> Capture:
     """Read a phshape Parquet take (see the module docstring for the schema).
 

@@ -43,7 +43,7 @@ from phshape.take.chain import (
     resolve_joints,
 )
 from phshape.take.metrics import level_distances
-from phshape.take.poses import end_pose, frame_time, level_points, prepare_capture
+from phshape.take.poses import end_pose, first_finite, frame_time, level_points, prepare_capture
 
 log = logging.getLogger(__name__)
 
@@ -96,13 +96,6 @@ def measure_chain(capture, cfg: ChainConfig) -> ChainData:
         lv = [level_points(cap, level) for level in link.levels]
         raw.append((b, t, lv))
         levels.append(np.stack(lv, axis=1) if lv else np.zeros((n, 0, 3)))
-
-    def first_finite(points_list, default):
-        out = default.copy()
-        for pts in reversed(points_list):
-            ok = np.all(np.isfinite(pts), axis=1)
-            out[ok] = pts[ok]
-        return out
 
     # a link whose end comes from a joint takes the neighbour's point for the orientation
     points = []

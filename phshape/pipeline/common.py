@@ -270,10 +270,12 @@ def check_reach(path: Path, rc: ReachCheck) -> None:
     if rc.plausible:
         return
     r = rc.ratio
-    fix = ("positions look about 1000x too large: the file is probably in mm while it (or the "
-           "config) says m" if r > 100 else
-           "positions look about 1000x too small: the file is probably in m while the config "
-           "says mm" if r < 0.01 else
+    fix = ("positions look about 1000x too large: the data are probably mm while the file (or "
+           "the config) says m; set [capture] length_units = \"mm\" and force_length_units = "
+           "true in the config" if r > 100 else
+           "positions look about 1000x too small: the data are probably m while the file (or "
+           "the config) says mm; set [capture] length_units = \"m\" and force_length_units = "
+           "true in the config" if r < 0.01 else
            "check [capture] length_units (cm vs mm?) and [robot] section_lengths_mm")
     raise InputError(
         f"{path}: median base-to-tip distance {rc.median_mm:.4g} mm, but the configured arm is "

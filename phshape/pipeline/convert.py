@@ -8,6 +8,7 @@ from pathlib import Path
 
 from phshape.errors import InputError
 from phshape.io import read_take, write_take_parquet
+from phshape.io.parquet import is_take_parquet
 
 __all__ = ["Converted", "convert_take"]
 
@@ -32,6 +33,10 @@ def convert_take(take: Path, out: Path, length_units: str | None = None,
         raise InputError(f"{out}: exists; pass --overwrite to replace it.")
     if out.is_dir():
         raise InputError(f"{out}: is a folder.")
+    if out.exists() and not is_take_parquet(out):
+        # --overwrite replaces only what phshape wrote, as for output folders
+        raise InputError(f"{out}: exists and is not a phshape take Parquet; refusing to replace it "
+                         "even with --overwrite. Choose another output file.")
     cap = read_take(take, length_units=length_units)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_take_parquet(cap, out)

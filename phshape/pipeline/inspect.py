@@ -26,10 +26,8 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
     With ``config``: the take is read as the commands read it (unit check included) and the
     result gains ``reach`` (median base-to-tip distance, configured length, unit, factor).
     """
-    if config is None:
-        cap = read_take(path, length_units=length_units)
-    else:
-        cap = read_capture(path, load_config(config))
+    cfg = None if config is None else load_config(config)
+    cap = read_take(path, length_units=length_units) if cfg is None else read_capture(path, cfg)
     expected, warns = export_warnings(cap)
     info = cap.describe()
     info["format"] = detect_format(path)
@@ -37,8 +35,7 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
     info["warnings"] = warns
     info["analog_channels"] = int(cap.extra.get("analog_channels") or 0)
     info["analog_rate"] = cap.extra.get("analog_rate")
-    if config is not None:
-        cfg = load_config(config)
+    if cfg is not None:
         poses = compute_poses(cap, cfg, read_lengths(cfg))
         rc = reach_check(poses, cfg, cap.length_units)
         info["reach"] = {"median_base_tip_mm": rc.median_mm, "configured_length_mm": rc.configured_mm,

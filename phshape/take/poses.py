@@ -263,6 +263,15 @@ def end_pose(cap: Capture, body: BodyConfig) -> _End:
     return _End(centroid, tangent, x, missing, why, needs_orientation=True, marker_offset=offset)
 
 
+def first_finite(points_list: list[np.ndarray], default: np.ndarray) -> np.ndarray:
+    """Per frame, the first of ``points_list`` (each (n, 3)) that is tracked, else ``default``."""
+    out = default.copy()
+    for pts in reversed(points_list):
+        ok = np.all(np.isfinite(pts), axis=1)
+        out[ok] = pts[ok]
+    return out
+
+
 def _orient_marker_normals(base: _End, tip: _End, level_points: list[np.ndarray]) -> None:
     """Flip triangle normals so they point from base to tip (x is unchanged by a flip).
 
@@ -270,13 +279,6 @@ def _orient_marker_normals(base: _End, tip: _End, level_points: list[np.ndarray]
     the base) and from the last tracked level to the tip (for the tip), falling back to the
     base-tip chord. The chord alone fails for arms bent by more than 180 degrees.
     """
-    def first_finite(points_list, default):
-        out = default.copy()
-        for pts in reversed(points_list):
-            ok = np.all(np.isfinite(pts), axis=1)
-            out[ok] = pts[ok]
-        return out
-
     if base.needs_orientation:
         ahead = first_finite(level_points, tip.point)
         flip = np.einsum("ni,ni->n", base.tangent, ahead - base.point) < 0

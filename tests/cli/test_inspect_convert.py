@@ -99,10 +99,16 @@ def test_convert_refuses_existing_output_and_bad_suffix(tmp_path):
     result = runner.invoke(app, ["convert", str(RBM), str(out)])
     assert result.exit_code == 3 and "--overwrite" in result.stderr
     assert out.read_bytes() == b"keep"
-    result = runner.invoke(app, ["convert", str(RBM), str(out), "--overwrite",
+    # --overwrite replaces only a phshape take Parquet, never a file phshape did not write
+    result = runner.invoke(app, ["convert", str(RBM), str(out), "--overwrite"])
+    assert result.exit_code == 3 and "not a phshape take Parquet" in result.stderr
+    assert out.read_bytes() == b"keep"
+    ours = tmp_path / "ours.parquet"
+    assert runner.invoke(app, ["convert", str(RBM), str(ours), "--length-units", "m"]).exit_code == 0
+    result = runner.invoke(app, ["convert", str(RBM), str(ours), "--overwrite",
                                  "--length-units", "cm"])
     assert result.exit_code == 0
-    assert read_take(out).length_units == "cm"
+    assert read_take(ours).length_units == "cm"
     result = runner.invoke(app, ["convert", str(RBM), str(tmp_path / "x.csv")])
     assert result.exit_code == 2
 
