@@ -17,7 +17,11 @@ every platform, handles Intel/DEC/MIPS processor formats, integer and float stor
   A per-point ``UNITS`` list (one entry per point, as some systems write) that mixes units is
   converted to millimetres;
 * a sample is missing (NaN) when its residual is negative or a coordinate is NaN (ezc3d already
-  returns NaN coordinates for negative residuals; both are checked);
+  returns NaN coordinates for negative residuals; both are checked), and also when it is stored
+  as exactly (0, 0, 0): some writers (BTK-based tools, some exporters) store gaps as zeros, and
+  ezc3d's residual decoding of float-stored DEC/MIPS files is unreliable (ezc3d issue #386), so
+  the zeros are the only sign of a gap there. A real marker never sits at exactly the origin to
+  the last bit; the count is kept in ``extra["zero_samples_as_missing"]`` and ``inspect`` says so;
 * analog channels are not read as data; their count and rate are recorded in ``extra``
   (``analog_channels``, ``analog_rate``) so that ``phshape inspect`` can say they are there.
 
@@ -202,6 +206,11 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
     if residuals.size:
         bad = np.transpose(residuals[0], (1, 0)) < 0
         xyz[bad] = np.nan
+    zeros = np.all(xyz == 0.0, axis=2) & is_marker[None, :]
+    n_zero = int(zeros.sum())
+    if n_zero:
+        xyz[zeros] = np.nan
+        log.info("%s: %d marker samples stored as (0, 0, 0) are read as missing", name, n_zero)
     if factors is not None:
         xyz *= factors[None, :, None]
     source = "file" if units else None
@@ -243,6 +252,7 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
         "analog_channels": n_analog,
         "analog_rate": float(analog["frame_rate"]) if n_analog else None,
         "model_outputs": int((~is_marker).sum()),
+        "zero_samples_as_missing": n_zero,
         "first_frame": first,
     }
     return Capture(source=str(path), metadata=metadata, frame=frame, time=time,

@@ -33,6 +33,10 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
     info["format"] = detect_format(path)
     info["expected_frames"] = expected
     info["warnings"] = warns
+    n_zero = int(cap.extra.get("zero_samples_as_missing") or 0)
+    if n_zero:
+        warns.append(f"{n_zero} marker samples are stored as exactly (0, 0, 0); they are read as "
+                     "missing (a writer's way of marking gaps)")
     info["analog_channels"] = int(cap.extra.get("analog_channels") or 0)
     info["analog_rate"] = cap.extra.get("analog_rate")
     if cfg is not None:

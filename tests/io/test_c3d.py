@@ -15,6 +15,7 @@ from support.c3d_bytes import parse, write_int_c3d
 from phshape.errors import CaptureFormatError
 from phshape.geometry.rigid import fit_cluster, layout_from_frames
 from phshape.io import detect_format, read_c3d, read_take, write_c3d, write_take_parquet
+from phshape.pipeline.inspect import inspect_take
 
 VICON = Path(__file__).with_name("data") / "ezc3d_Vicon.c3d"
 
@@ -185,3 +186,24 @@ def test_a_truncated_file_is_a_clear_error(tmp_path):
     cut.write_bytes(c3d.read_bytes()[:700])
     with pytest.raises(CaptureFormatError, match=r"cut\.c3d"):
         read_take(cut)
+
+
+def test_samples_stored_as_zeros_are_missing_and_inspect_says_so(tmp_path):
+    """Gaps written as (0, 0, 0) with a valid residual (non-standard writers) read as missing."""
+    rng = np.random.default_rng(7)
+    xyz = np.round(rng.uniform(100, 300, (6, 2, 3)) * 10) / 10
+    xyz[2, 0] = 0.0                                   # a gap stored as zeros, residual 1
+    xyz[4, 1] = 0.0
+    xyz[5, 1, 0] = 0.0                                # one zero coordinate is a real sample
+    path = tmp_path / "zeros.c3d"
+    path.write_bytes(write_int_c3d(["a", "b"], xyz, scale=0.1, rate=100.0, first_frame=1,
+                                   units="mm"))
+    raw = parse(path.read_bytes())
+    assert (raw.residual_word >= 0).all()             # the file itself marks no gap
+    cap = read_take(path)
+    got = cap.data.reshape(6, 2, 3)
+    assert np.isnan(got[2, 0]).all() and np.isnan(got[4, 1]).all()
+    assert np.isfinite(got[5, 1]).all() and np.isfinite(got[[0, 1, 3]]).all()
+    assert cap.extra["zero_samples_as_missing"] == 2
+    info = inspect_take(path)
+    assert any("(0, 0, 0)" in w and w.startswith("2 marker samples") for w in info["warnings"])
