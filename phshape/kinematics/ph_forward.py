@@ -60,9 +60,17 @@ from scipy.sparse.linalg import spsolve
 
 from phshape.arrays import as_params, as_points
 from phshape.curves import get_family
+from phshape.curves.quintic_closed_forms import sigma_coefficients, standard_rotation
+from phshape.curves.quintic_energy import (
+    POLISH_NODES,
+    POLISH_TOL,
+    EnergyProblem,
+    bending_jets,
+)
 from phshape.errors import ConvergenceWarning, InputError
 from phshape.kinematics.cc import arc_transform, pcc_fk
 from phshape.kinematics.ph import h_at_arc_fraction, ph_ik
+from phshape.kinematics.ph_jacobian import angle_derivative, energy_jets, tube_length_derivatives
 from phshape.kinematics.tubes import as_robot, base_pose_frame, tube_lengths_many
 
 __all__ = ["PHFKResult", "ph_fk", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
@@ -78,7 +86,10 @@ _EPS_P = 1e-2     # mm, energy differences in the tip
 _EPS_J = 1e-4     # mm, forward difference of the lengths along the total derivative
 _ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
 _NEAR = 0.1       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
-_FAST = 0.2       # a step that cut the residual by this factor keeps the Jacobian (Broyden)
+_TRACK_ITERS = 8  # Newton iterations of the angle tracking
+_TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
+_SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
+_ROUNDS = 3       # solve / check against the global angle search rounds
 
 
 @dataclass(frozen=True)
@@ -140,6 +151,11 @@ class _Model:
     def n_rows(self) -> int:
         return 3 if self.frac is None else 6
 
+    @property
+    def analytic(self) -> bool:
+        """The min-energy bending model: analytic Jacobian and angle tracking."""
+        return self.selection == "min-energy" and self.energy == "bending"
+
     def _curves(self, rep, pts, phi):
         kw = {} if self.ell is None else {"length": self.ell[rep]}
         return get_family("quintic-ph").from_hermite(
@@ -175,14 +191,124 @@ class _Model:
             out[sub] = self._lengths(idx[sub], r.curve.take(sub) if not np.all(ok) else r.curve)
         return out, phi
 
-    def angle_derivative(self, idx, pts, phi):
-        """``dphi/dp = -H^-1 M`` (k, 2, 3); zero where ``H`` is not positive definite.
+    def evaluate_at(self, idx, pts, phi):
+        """Lengths (k, n_rows) of the curves with the given (explicit) angles."""
+        out = np.full((idx.size, self.n_rows), np.nan)
+        curve = self._curves(idx, pts, phi)
+        ok = np.asarray(curve.status) == "ok"
+        if np.any(ok):
+            sub = np.flatnonzero(ok)
+            out[sub] = self._lengths(idx[sub], curve if np.all(ok) else curve.take(sub))
+        return out
 
-        One batch of explicit-angle energies (15 per frame): forward second differences for
-        ``H`` (step ``_EPS_PHI``), and ``M`` from the forward-difference gradient at the tip
-        moved by ``_EPS_P`` along each axis (the gradient's O(eps) bias cancels in the
-        difference).
+    def standard(self, idx, pts) -> _Standard:
+        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3)."""
+        b = self.base[idx]
+        chord = pts - b
+        u0 = self.bt[idx] / np.linalg.norm(self.bt[idx], axis=1, keepdims=True)
+        u1 = self.tangent[idx] / np.linalg.norm(self.tangent[idx], axis=1, keepdims=True)
+        scale = np.linalg.norm(chord, axis=1) if self.ell is None else self.ell[idx]
+        good = np.isfinite(scale) & (scale > 0)
+        rot = standard_rotation(u0 * scale[:, None], u1 * scale[:, None], chord, good)
+        u0s = np.einsum("nij,nj->ni", rot, u0)
+        u1s = np.einsum("nij,nj->ni", rot, u1)
+        n0 = self.n0[idx] - np.einsum("ni,ni->n", self.n0[idx], u0)[:, None] * u0
+        n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+        return _Standard(rot, u0s, u1s, np.einsum("nij,nj->ni", rot, chord),
+                         None if self.ell is None else self.ell[idx],
+                         np.einsum("nij,nj->ni", rot, n0), scale)
+
+    def track(self, idx, pts, phi):
+        """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule).
+
+        Returns the angles (k, 2) and whether Newton converged to a minimum nearby (else the
+        caller falls back to the global search).
         """
+        std = self.standard(idx, pts)
+        s = std.scale[:, None]
+        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
+                             np.full(idx.size, np.inf))
+        if phi is None:  # from the closed-form CC choice (the global search's first seed)
+            phi = np.stack(prob.cc_angles(), axis=1)
+        x0, x2 = phi[:, 0].copy(), phi[:, 1].copy()
+        ok = np.zeros(idx.size, dtype=bool)
+        act = np.arange(idx.size)
+        moved = np.zeros(idx.size)
+        for _ in range(_TRACK_ITERS):
+            if act.size == 0:
+                break
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                jet, _ = bending_jets(prob.q0c[:, act], prob.q2c[:, act], prob.cc[:, act],
+                                      prob.ndi[act, 0], prob.ndf[act, 0], x0[act], x2[act],
+                                      POLISH_NODES)
+                g1, g2, h11, h12, h22 = jet[1], jet[2], jet[3], jet[4], jet[5]
+                det = h11 * h22 - h12 * h12
+                s0 = -(h22 * g1 - h12 * g2) / det
+                s2 = -(h11 * g2 - h12 * g1) / det
+            norm = np.hypot(s0, s2)
+            good = np.isfinite(norm) & (det > 0) & (h11 > 0)
+            moved[act] += np.where(good, norm, np.inf)
+            good &= moved[act] <= _TRACK_RADIUS
+            x0[act] = np.where(good, x0[act] + s0, x0[act])
+            x2[act] = np.where(good, x2[act] + s2, x2[act])
+            fin = good & (norm <= POLISH_TOL)
+            ok[act[fin]] = True
+            act = act[good & ~fin]
+        return np.stack([x0, x2], axis=1), ok
+
+    def angles(self, idx, pts, phi=None):
+        """Lengths and min-energy angles at ``pts`` tracked from ``phi`` (default: from CC);
+        the global search where the tracking fails, and always for other selections/energies."""
+        if not self.analytic:
+            return self.evaluate(idx, pts)
+        new, ok = self.track(idx, pts, phi)
+        out = np.full((idx.size, self.n_rows), np.nan)
+        if np.any(ok):
+            sub = np.flatnonzero(ok)
+            out[sub] = self.evaluate_at(idx[sub], pts[sub], new[sub])
+        if not np.all(ok):
+            sub = np.flatnonzero(~ok)
+            out[sub], new[sub] = self.evaluate(idx[sub], pts[sub])
+        return out, new
+
+    def jacobian(self, idx, pts, phi, centre):
+        """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi`` and the
+        angles' derivative ``dphi/dp`` (k, 2, 3).
+
+        Analytic for the min-energy bending model (:mod:`phshape.kinematics.ph_jacobian`),
+        else by differences (``centre`` (k, n_rows): the model lengths at ``(pts, phi)``).
+        """
+        if not self.analytic:
+            return self._fd_jacobian(idx, pts, phi, centre)
+        std = self.standard(idx, pts)
+        jets = energy_jets(std.u0, std.u1, std.dp, phi[:, 0], phi[:, 1], length=std.ell,
+                           n_nodes=POLISH_NODES)
+        dphi, _ = angle_derivative(jets)                      # (k, 2, 3), d/d(dp_std)
+        g = jets.preimage_grad                                 # (5, 3, 4, k)
+        dirs = g[2:] + np.einsum("aqck,kaj->jqck", g[:2], dphi)  # (3, 3, 4, k)
+        hj = None
+        if self.frac is not None:
+            sig = sigma_coefficients(*(np.moveaxis(jets.preimage[j], 0, -1) for j in range(3)))
+            hj = h_at_arc_fraction(_SigmaOnly(sig), self.frac[idx])
+        _, dl = tube_length_derivatives(
+            jets.preimage, dirs, std.n0, self.robot.radius_base, self.robot.radius_tip,
+            self.robot.angles, hj, None if self.frac is None else self.frac[idx],
+            n_nodes=self.n_nodes)
+        return dl @ std.rot, dphi @ std.rot
+
+    def _fd_jacobian(self, idx, pts, phi, centre):
+        """Differences of the energy (H, M) and of the lengths along the total derivative."""
+        k = idx.size
+        dphi = self._fd_angle_derivative(idx, pts, phi)  # (k, 2, 3)
+        h = _EPS_J
+        pts_all = np.concatenate([pts + h * v for v in np.eye(3)])
+        phi_all = np.concatenate([phi + h * dphi[:, :, j] for j in range(3)])
+        rep = np.tile(idx, 3)
+        lj = self._lengths(rep, self._curves(rep, pts_all, phi_all)).reshape(3, k, -1)
+        return np.moveaxis((lj - centre[None]) / h, 0, -1), dphi
+
+    def _fd_angle_derivative(self, idx, pts, phi):
+        """``dphi/dp = -H^-1 M`` (k, 2, 3) by differences of the energy (15 per frame)."""
         k = idx.size
         e, d = _EPS_PHI, _EPS_P
         centre = np.array([[0, 0], [e, 0], [0, e], [2 * e, 0], [0, 2 * e], [e, e]])
@@ -209,19 +335,28 @@ class _Model:
             out[pd] = -np.linalg.solve(hess[pd], m[pd])
         return out
 
-    def jacobian(self, idx, pts, phi, centre):
-        """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi``.
 
-        ``centre`` (k, n_rows) are the model lengths at ``(pts, phi)``.
-        """
-        k = idx.size
-        dphi = self.angle_derivative(idx, pts, phi)  # (k, 2, 3)
-        h = _EPS_J
-        pts_all = np.concatenate([pts + h * v for v in np.eye(3)])
-        phi_all = np.concatenate([phi + h * dphi[:, :, j] for j in range(3)])
-        rep = np.tile(idx, 3)
-        lj = self._lengths(rep, self._curves(rep, pts_all, phi_all)).reshape(3, k, -1)
-        return np.moveaxis((lj - centre[None]) / h, 0, -1)
+@dataclass(frozen=True)
+class _Standard:
+    """Standard-frame data of a batch of quintics (PH_MATH §3)."""
+
+    rot: np.ndarray    # (k, 3, 3) rows map original -> standard coordinates
+    u0: np.ndarray     # (k, 3) unit base tangent
+    u1: np.ndarray     # (k, 3) unit tip tangent
+    dp: np.ndarray     # (k, 3) tip - base
+    ell: np.ndarray | None  # (k,) fixed end-derivative magnitude, or None (chord)
+    n0: np.ndarray     # (k, 3) unit base x, normal to the base tangent
+    scale: np.ndarray  # (k,) end-derivative magnitude
+
+
+@dataclass(frozen=True)
+class _SigmaOnly:
+    """The speed coefficients of a quintic, as :func:`h_at_arc_fraction` reads them."""
+
+    coef: np.ndarray
+
+    def sigma_coefficients(self) -> np.ndarray:
+        return self.coef
 
 
 def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:
@@ -252,11 +387,13 @@ class _State:
     f: np.ndarray       # (n, m) model - measured
     phi: np.ndarray     # (n, 2)
     cost: np.ndarray    # (n,) 0.5 |f|^2
-    jac: np.ndarray     # (n, m, 3), last Jacobian (evaluated or Broyden-updated)
-    jac_eval: np.ndarray  # (n, m, 3), last evaluated Jacobian
+    jac: np.ndarray     # (n, m, 3), Jacobian at p_eval
+    jac_eval: np.ndarray  # (n, m, 3), the same (kept for the trajectory smoother)
     p_eval: np.ndarray  # (n, 3), where it was evaluated
     iters: np.ndarray
     done: np.ndarray    # converged (tolerance or noise floor)
+    searched: np.ndarray  # the angles at p come from the global search (not tracked)
+    dphi: np.ndarray    # (n, 2, 3), the angles' derivative at p_eval
 
 
 def _gn_step(jac, f):
@@ -272,85 +409,109 @@ def _gn_step(jac, f):
     return np.where(np.isfinite(dp), dp, 0.0)
 
 
-def _line_search(model, meas, st, idx, dp, max_step):
-    """Full step, else the first of 5 halvings that lowers the cost; updates ``st`` in place."""
+def _line_search(model, meas, st, idx, dp, dphi, max_step):
+    """Full step, else the first of 5 halvings (tried in turn) that lowers the cost; updates
+    ``st`` in place.
+
+    The angles at a trial tip are tracked from the first-order prediction ``phi + dphi dp``.
+    """
     norm = np.linalg.norm(dp, axis=1)
     dp = dp * np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
     moved = np.zeros(idx.size, dtype=bool)
-    for scales, rows in ((np.array([1.0]), np.arange(idx.size)), (0.5 ** np.arange(1, 6), None)):
-        rows = np.flatnonzero(~moved) if rows is None else rows
+    for scale in 0.5 ** np.arange(6):
+        rows = np.flatnonzero(~moved)
         if rows.size == 0:
             break
-        ns, ids = scales.size, idx[rows]
-        trial = (st.p[ids][None] + scales[:, None, None] * dp[rows][None]).reshape(-1, 3)
-        rep = np.tile(ids, ns)
-        ft, phit = model.evaluate(rep, trial)
-        ft = (ft - meas[rep]).reshape(ns, rows.size, -1)
-        cost = 0.5 * np.sum(ft**2, axis=2)
-        cost = np.where(np.isfinite(cost), cost, np.inf)
-        better = cost < st.cost[ids][None]
-        ok = better.any(axis=0)
-        sel, cols, upd = better.argmax(axis=0)[ok], np.flatnonzero(ok), ids[ok]
-        st.p[upd] = trial.reshape(ns, rows.size, 3)[sel, cols]
-        st.f[upd] = ft[sel, cols]
-        st.phi[upd] = phit.reshape(ns, rows.size, 2)[sel, cols]
-        st.cost[upd] = cost[sel, cols]
+        ids = idx[rows]
+        step = scale * dp[rows]
+        trial = st.p[ids] + step
+        ft, phit = model.angles(ids, trial, st.phi[ids] + np.einsum("kaj,kj->ka", dphi[rows], step))
+        ft = ft - meas[ids]
+        cost = 0.5 * np.sum(ft**2, axis=1)
+        ok = np.isfinite(cost) & (cost < st.cost[ids])
+        upd = ids[ok]
+        st.p[upd], st.f[upd], st.phi[upd], st.cost[upd] = trial[ok], ft[ok], phit[ok], cost[ok]
+        st.searched[upd] = not model.analytic
         moved[rows[ok]] = True
     return moved, norm
 
 
+def _torus_dist(a, b):
+    d = np.mod(a - b + np.pi, 2.0 * np.pi) - np.pi
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def _verify(model, meas, st, ids):
+    """Replace tracked angles by the global search's at the current tips; True where they agree
+    (the tracked minimum is the global one)."""
+    f, phi = model.evaluate(ids, st.p[ids])
+    same = _torus_dist(phi, st.phi[ids]) <= _SAME_ANGLES
+    st.f[ids], st.phi[ids] = f - meas[ids], phi
+    st.cost[ids] = 0.5 * np.sum(st.f[ids] ** 2, axis=1)
+    st.cost[ids] = np.where(np.isfinite(st.cost[ids]), st.cost[ids], np.inf)
+    st.searched[ids] = True
+    return same
+
+
 def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
-    """Newton (3 lengths) or Gauss-Newton (6) from ``p0`` for all valid frames at once."""
+    """Newton (3 lengths) or Gauss-Newton (6) from ``p0`` for all valid frames at once.
+
+    Each iteration evaluates the analytic Jacobian (the angles' implicit derivative included)
+    and tracks the min-energy angles along the step; a frame that meets the stopping rule on
+    tracked angles is checked against the global angle search at its tip, and continues from the
+    global angles where they differ (another basin became the minimum).
+    """
     n, m = meas.shape
     st = _State(p=p0.copy(), f=np.full((n, m), np.nan), phi=np.full((n, 2), np.nan),
                 cost=np.full(n, np.inf), jac=np.full((n, m, 3), np.nan),
                 jac_eval=np.full((n, m, 3), np.nan), p_eval=np.full((n, 3), np.nan),
-                iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool))
+                iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool),
+                searched=np.zeros(n, dtype=bool), dphi=np.zeros((n, 2, 3)))
     vi = np.flatnonzero(valid)
-    if vi.size:
-        f, phi = model.evaluate(vi, st.p[vi])
+    if vi.size:  # the local minimum from CC; the global search checks the final tips
+        f, phi = model.angles(vi, st.p[vi])
         st.f[vi], st.phi[vi] = f - meas[vi], phi
         st.cost[vi] = 0.5 * np.sum(st.f[vi] ** 2, axis=1)
+        st.cost[vi] = np.where(np.isfinite(st.cost[vi]), st.cost[vi], np.inf)
+        st.searched[vi] = not model.analytic
     active = valid.copy()
-    fresh = np.zeros(n, dtype=bool)  # the Jacobian was evaluated at the current iterate
-    refresh = np.ones(n, dtype=bool)
-    for _ in range(max_iter):
-        resid = np.max(np.abs(st.f), axis=1)
-        if m == 3:
-            active &= np.isfinite(resid) & (resid > tol) & ~st.done
-        else:
-            active &= np.isfinite(resid) & ~st.done
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
+    for _ in range(_ROUNDS):
+        for _ in range(max_iter):
+            resid = np.max(np.abs(st.f), axis=1)
+            stop = st.done | ((resid <= tol) if m == 3 else False)
+            active &= np.isfinite(resid) & ~stop
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            jac, dphi = model.jacobian(idx, st.p[idx], st.phi[idx], st.f[idx] + meas[idx])
+            st.jac[idx] = st.jac_eval[idx] = jac
+            st.p_eval[idx], st.dphi[idx] = st.p[idx], dphi
+            dp = _gn_step(jac, st.f[idx])
+            moved, norm = _line_search(model, meas, st, idx, dp, dphi, max_step)
+            st.iters[idx] += 1
+            # the tip is pinned to ~xtol, or no step lowers the residual with the exact
+            # Jacobian: at the noise floor of the angle search (or the least-squares optimum)
+            st.done[idx[(norm <= xtol) | ~moved]] = True
+        # the final tips' angles from the global search; frames where it finds another minimum
+        # (or the residual moved off the tolerance) go on from there
+        check = np.flatnonzero(valid & ~st.searched & np.all(np.isfinite(st.f), axis=1))
+        if check.size == 0:
             break
-        ev = idx[refresh[idx]]
-        if ev.size:
-            st.jac[ev] = model.jacobian(ev, st.p[ev], st.phi[ev], st.f[ev] + meas[ev])
-            st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
-            fresh[ev] = True
-        p_old, f_old, r_old = st.p[idx].copy(), st.f[idx].copy(), resid[idx]
-        dp = _gn_step(st.jac[idx], st.f[idx])
-        moved, norm = _line_search(model, meas, st, idx, dp, max_step)
-        st.iters[idx] += 1
-        # Broyden's rank-one update where the step converged fast; else a new Jacobian
-        step, df = st.p[idx] - p_old, st.f[idx] - f_old
-        ss = np.einsum("ki,ki->k", step, step)
-        ok = moved & (ss > 0)
-        upd = (df - np.einsum("kmi,ki->km", st.jac[idx], step)) / np.where(ok, ss, 1.0)[:, None]
-        st.jac[idx[ok]] += np.einsum("km,ki->kmi", upd[ok], step[ok])
-        fresh[idx[ok]] = False
-        r_new = np.max(np.abs(st.f[idx]), axis=1)
-        refresh[idx] = ~(moved & (r_new <= _FAST * r_old))
-        # the tip is pinned to ~xtol, or no step lowers the residual even with a fresh
-        # Jacobian: at the noise floor of the angle search (or the least-squares optimum)
-        stuck = ~moved & fresh[idx]
-        st.done[idx[(norm <= xtol) | stuck]] = True
-    # conditioning from an evaluated Jacobian within _NEAR mm of the final tip (the Jacobian
-    # varies on the scale of the arm: relative change ~1e-3 per mm)
+        same = _verify(model, meas, st, check)
+        resid = np.max(np.abs(st.f[check]), axis=1)
+        again = ~same | ((resid > tol) & ~st.done[check] if m == 3 else False)
+        st.done[check[~same]] = False
+        active[check[again]] = True
+        if not np.any(again):
+            break
+    # conditioning from a Jacobian within _NEAR mm of the final tip (the Jacobian varies on
+    # the scale of the arm: relative change ~1e-3 per mm)
     far = np.linalg.norm(st.p_eval - st.p, axis=1)
-    need = np.flatnonzero(valid & ~(far <= _NEAR))
+    need = np.flatnonzero(valid & ~(far <= _NEAR) & np.all(np.isfinite(st.f), axis=1))
     if need.size:
-        st.jac_eval[need] = model.jacobian(need, st.p[need], st.phi[need], st.f[need] + meas[need])
+        st.jac_eval[need], st.dphi[need] = model.jacobian(need, st.p[need], st.phi[need],
+                                                          st.f[need] + meas[need])
+        st.jac[need] = st.jac_eval[need]
         st.p_eval[need] = st.p[need]
     return st
 
@@ -387,7 +548,7 @@ def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
     acc = _acceleration_operator(t)
     # whiten: lengths by the noise, accelerations by the prior scale
     w_acc = 1.0 / accel_mm_s2
-    for _ in range(n_outer):
+    for it in range(n_outer):
         jac = st.jac[rows]
         jtj = np.einsum("kmi,kmj->kij", jac, jac) / noise_mm**2
         jtf = np.einsum("kmi,km->ki", jac, st.f[rows]) / noise_mm**2
@@ -399,12 +560,17 @@ def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
         if not np.all(np.isfinite(dp)):
             break
         new = st.p[rows] + dp
-        f, phi = model.evaluate(rows, new)
+        last = it == n_outer - 1 or np.max(np.abs(dp)) < 1e-6
+        if last:  # the result's angles come from the global search
+            f, phi = model.evaluate(rows, new)
+        else:     # tracked along the step from the first-order prediction
+            f, phi = model.angles(rows, new, st.phi[rows] + np.einsum("kaj,kj->ka",
+                                                                     st.dphi[rows], dp))
         st.p[rows], st.f[rows], st.phi[rows] = new, f - meas[rows], phi
         st.cost[rows] = 0.5 * np.sum(st.f[rows] ** 2, axis=1)
-        st.jac[rows] = st.jac_eval[rows] = model.jacobian(rows, new, phi, f)
-        st.p_eval[rows] = new
-        if np.max(np.abs(dp)) < 1e-6:
+        st.jac[rows], st.dphi[rows] = model.jacobian(rows, new, phi, f)
+        st.jac_eval[rows], st.p_eval[rows] = st.jac[rows], new
+        if last:
             break
 
 
@@ -429,7 +595,8 @@ def _sequential_start(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
         if st is None:
             st = s
         else:
-            for name in ("p", "f", "phi", "cost", "jac", "jac_eval", "p_eval", "iters", "done"):
+            for name in ("p", "f", "phi", "cost", "jac", "jac_eval", "p_eval", "iters", "done",
+                         "searched", "dphi"):
                 getattr(st, name)[rows] = getattr(s, name)[rows]
     return st
 

@@ -12,6 +12,7 @@ from phshape.errors import InputError
 from phshape.kinematics import RobotGeometry, get_fk_method, pcc_fk, ph_fk, ph_ik, straight_q
 from phshape.kinematics.ph import h_at_arc_fraction
 from phshape.kinematics.ph_forward import _Model
+from phshape.kinematics.ph_jacobian import energy_jets
 from phshape.kinematics.tubes import tube_lengths_many
 
 ROBOT = RobotGeometry()
@@ -57,9 +58,20 @@ def test_default_junction_fraction_is_the_measured_mean_length_ratio():
     assert abs(ratio - 0.55).max() < 5e-3  # mean tube length ~ centre line (KINEMATICS eq. 1)
 
 
-def test_implicit_jacobian_matches_central_differences_of_the_full_model():
-    # oracle: central differences of the full min-energy model (global angle search at every
-    # point), which shares no code with the implicit-function formula dphi/dp = -H^-1 M
+def _fd_full_model(model, idx, tip, d):
+    """Central differences of the full min-energy model (global angle search at every point)."""
+    return np.stack([(model.evaluate(idx, tip + d * e)[0] - model.evaluate(idx, tip - d * e)[0])
+                     / (2 * d) for e in np.eye(3)], axis=-1)
+
+
+def test_analytic_jacobian_matches_central_differences_of_the_full_model():
+    # oracle: central differences of the full model, which runs the global angle search at
+    # every point and shares no code with the forward-mode derivative (ph_jacobian).
+    # Tolerance from the step: the search polishes the angles to a Newton step < 1e-12 rad, so
+    # the model is noisy by ~1e-12 rad x |dL/dphi| (< 10 mm/rad) = 1e-11 mm, giving 1e-8 mm/mm
+    # at d = 1e-3 mm; the truncation d^2 |third derivative| / 6 is ~1e-11 (L varies on the
+    # 100 mm scale). 1e-7 is ten times that bound; the previous finite-difference Jacobian was
+    # off by ~1e-5.
     base, bt, tip, tangent = _poses(6, 5)
     n0 = np.tile([1.0, 0.0, 0.0], (6, 1))
     for frac in (None, np.full(6, 0.54)):
@@ -67,16 +79,67 @@ def test_implicit_jacobian_matches_central_differences_of_the_full_model():
                        "chord", 32)
         idx = np.arange(6)
         f0, phi = model.evaluate(idx, tip)
-        jac = model.jacobian(idx, tip, phi, f0)
-        d = 1e-3
-        fd = np.stack([(model.evaluate(idx, tip + d * e)[0] - model.evaluate(idx, tip - d * e)[0])
-                       / (2 * d) for e in np.eye(3)], axis=-1)
-        assert np.max(np.abs(jac - fd)) <= 1e-3 * np.max(np.abs(fd))
+        jac, _ = model.jacobian(idx, tip, phi, f0)
+        fd = _fd_full_model(model, idx, tip, 1e-3)
+        assert np.max(np.abs(jac - fd)) <= 1e-7
         # the frozen-angle derivative alone is measurably different (the implicit term matters)
+        d = 1e-3
         frozen = np.stack([(model._lengths(idx, model._curves(idx, tip + d * e, phi))
                             - model._lengths(idx, model._curves(idx, tip - d * e, phi))) / (2 * d)
                            for e in np.eye(3)], axis=-1)
-        assert np.max(np.abs(frozen - fd)) > 10 * np.max(np.abs(jac - fd))
+        assert np.max(np.abs(frozen - fd)) > 1e-3
+
+
+def test_energy_jets_match_differences_of_the_curve_energy():
+    # oracle: QuinticPHCurve.bending_energy (the curve core's rule, 20 nodes as the search's
+    # polish) of explicit-angle curves, by central differences; the jets share no code with it.
+    base, bt, tip, tangent = _poses(5, 8)
+    n0 = np.tile([1.0, 0.0, 0.0], (5, 1))
+    model = _Model(ROBOT, base, bt, n0, tangent, None, None, "min-energy", "bending", "chord", 32)
+    idx = np.arange(5)
+    _, phi = model.evaluate(idx, tip)
+    phi = phi + 0.1  # off the minimum: a nonzero gradient is checked too
+    std = model.standard(idx, tip)
+    jets = energy_jets(std.u0, std.u1, std.dp, phi[:, 0], phi[:, 1], n_nodes=20)
+
+    def energy(dphi, dp_std):
+        pts = tip + np.einsum("nji,nj->ni", std.rot, dp_std)  # standard -> original offset
+        return model._curves(idx, pts, phi + dphi).bending_energy(n_nodes=20)
+
+    z2, z3 = np.zeros((5, 2)), np.zeros((5, 3))
+    e, d = 1e-4, 1e-3  # rad, mm; rounding ~1e-16 E / e^2 ~ 1e-8 E, truncation ~e^2 ~ 1e-8
+    np.testing.assert_allclose(jets.energy, energy(z2, z3), rtol=1e-12)
+    for a in range(2):
+        ua = np.zeros((5, 2))
+        ua[:, a] = e
+        g = (energy(ua, z3) - energy(-ua, z3)) / (2 * e)
+        np.testing.assert_allclose(jets.grad[a], g, rtol=1e-6, atol=1e-9 * np.abs(g).max())
+        for b in range(2):
+            ub = np.zeros((5, 2))
+            ub[:, b] = e
+            h = (energy(ua + ub, z3) - energy(ua - ub, z3) - energy(ub - ua, z3)
+                 + energy(-ua - ub, z3)) / (4 * e * e)
+            np.testing.assert_allclose(jets.hess[a, b], h, rtol=1e-5)
+        for k in range(3):
+            vk = np.zeros((5, 3))
+            vk[:, k] = d
+            m = (energy(ua, vk) - energy(ua, -vk) - energy(-ua, vk) + energy(-ua, -vk)) / (4 * e * d)
+            np.testing.assert_allclose(jets.hess[a, 2 + k], m, rtol=1e-5,
+                                       atol=1e-5 * np.abs(m).max())
+
+
+def test_fk_round_trip_and_the_reported_residual_is_the_global_models():
+    # IK -> FK to < 1e-6 mm; the reported residual is that of the global-search model at the tip
+    base, bt, tip, tangent = _poses(24, 9, spread=25.0)
+    ik = ph_ik(base, bt, tip, tangent, ROBOT)
+    for s1 in (None, ik.section1):
+        fk = ph_fk(ik.total, tangent, ROBOT, section1=s1)
+        assert fk.converged.all()
+        assert np.max(np.linalg.norm(fk.tip - tip, axis=1)) < 1e-6
+        again = ph_ik(base, bt, fk.tip, tangent, ROBOT, with_section1=False)
+        np.testing.assert_allclose(np.max(np.abs(again.total - ik.total), axis=1), fk.residual,
+                                   atol=1e-12)
+        assert np.all(fk.residual <= 1e-9)
 
 
 def test_newton_converges_in_few_iterations_and_reports_conditioning():
@@ -89,9 +152,7 @@ def test_newton_converges_in_few_iterations_and_reports_conditioning():
     # cond_sv_min = smallest singular value of the FD Jacobian of the full model at the tip
     model = _Model(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (20, 1)), tangent, None, None,
                    "min-energy", "bending", "chord", 32)
-    idx, d = np.arange(20), 1e-3
-    fd = np.stack([(model.evaluate(idx, tip + d * e)[0] - model.evaluate(idx, tip - d * e)[0])
-                   / (2 * d) for e in np.eye(3)], axis=-1)
+    fd = _fd_full_model(model, np.arange(20), tip, 1e-3)
     sv = np.linalg.svd(fd, compute_uv=False)[:, -1]
     np.testing.assert_allclose(fk.cond_sv_min, sv, rtol=2e-2)
     assert np.median(fk.cond_sv_min) < 0.2  # three lengths + imposed direction: ill-conditioned
