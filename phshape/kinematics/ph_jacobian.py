@@ -117,6 +117,11 @@ class _Jet:
         c, s = np.cos(self.v), np.sin(self.v)
         return self._chain(s, c, -s)
 
+    def __getitem__(self, i):
+        """Component ``i`` of a component-first jet, keeping the axis: (1, n)."""
+        sl = slice(i, i + 1)
+        return _Jet(self.v[sl], self.g[:, sl], None if self.h is None else self.h[:, :, sl])
+
     def nodes(self, mat):
         """``sum_c self[c] mat[c]`` for a list-free jet of per-frame rows: (N,) -> (N, n_t)."""
         return _Jet(self.v[..., None] * mat, self.g[..., None] * mat,
@@ -132,38 +137,53 @@ def _where(mask, a: _Jet, b: _Jet) -> _Jet:
                 None if a.h is None else np.where(mask, a.h, b.h))
 
 
-def _combine(jets, mat) -> _Jet:
-    """``sum_c jets[c] (N,) * mat[c] (n_t,)`` -> jet of shape (N, n_t)."""
-    v = np.stack([j.v for j in jets], axis=-1) @ mat
-    g = np.stack([j.g for j in jets], axis=-1) @ mat
-    h = None if jets[0].h is None else np.stack([j.h for j in jets], axis=-1) @ mat
-    return _Jet(v, g, h)
-
-
 def _atan2(y: _Jet, x: _Jet) -> _Jet:
     """First-order jet of ``arctan2(y, x)``."""
     r2 = x.v * x.v + y.v * y.v
     return _Jet(np.arctan2(y.v, x.v), (x.v * y.g - y.v * x.g) / r2)
 
 
-# quaternion kernels on lists of 4 components (jets or arrays); same formulas as
-# phshape.geometry.quaternion (sandwich = vect(a i b*), conj_mul = a* b)
+def _bilinear(t, a: _Jet, b: _Jet) -> _Jet:
+    """Jet of ``out_m = sum_ij t[m, i, j] a_i b_j`` (component-first jets)."""
+    ta = np.einsum("mij,in->mjn", t, a.v)
+    tb = np.einsum("mij,jn->min", t, b.v)
+    v = np.einsum("min,in->mn", tb, a.v)
+    g = np.einsum("min,kin->kmn", tb, a.g) + np.einsum("mjn,kjn->kmn", ta, b.g)
+    h = None
+    if a.h is not None:
+        gg = np.einsum("xmjn,yjn->xymn", np.einsum("mij,xin->xmjn", t, a.g), b.g)
+        h = (np.einsum("min,xyin->xymn", tb, a.h) + np.einsum("mjn,xyjn->xymn", ta, b.h)
+             + gg + np.swapaxes(gg, 0, 1))
+    return _Jet(v, g, h)
 
-def _sandwich(a, b):
-    c0, c1, c2, c3 = -a[1], a[0], a[3], -a[2]
-    b0, b1, b2, b3 = b
-    return [-c0 * b1 + c1 * b0 - c2 * b3 + c3 * b2,
-            -c0 * b2 + c1 * b3 + c2 * b0 - c3 * b1,
-            -c0 * b3 - c1 * b2 + c2 * b1 + c3 * b0]
+
+def _cat(jets) -> _Jet:
+    """Stack component-first jets along the component axis."""
+    return _Jet(np.concatenate([j.v for j in jets]), np.concatenate([j.g for j in jets], axis=1),
+                None if jets[0].h is None else np.concatenate([j.h for j in jets], axis=2))
 
 
-def _conj_mul(x, y):
-    x0, x1, x2, x3 = x
-    y0, y1, y2, y3 = y
-    return [x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3,
-            x0 * y1 - x1 * y0 - x2 * y3 + x3 * y2,
-            x0 * y2 + x1 * y3 - x2 * y0 - x3 * y1,
-            x0 * y3 - x1 * y2 + x2 * y1 - x3 * y0]
+def _quat_tensor(kind):
+    """``t`` (m, 4, 4) of a bilinear quaternion product: ``"conj"`` = (j, k) parts of ``a* b``
+    ... rows 0, 2, 3 of ``a* b``; ``"sym"`` = ``vect(a i b* + b i a*)``; ``"dot"`` = ``a . b``."""
+    eye = np.eye(4)
+    if kind == "dot":
+        return eye[None]
+    out = np.empty((3, 4, 4))
+    for i in range(4):
+        for j in range(4):
+            if kind == "conj":
+                out[:, i, j] = qmul(qconj(eye[i]), eye[j])[[0, 2, 3]]
+            else:
+                out[:, i, j] = (qmul(qmul(eye[i], eye[1]), qconj(eye[j]))
+                                + qmul(qmul(eye[j], eye[1]), qconj(eye[i])))[1:]
+    return out
+
+
+_CONJ = _quat_tensor("conj")   # rows: a.b (scalar of a* b), then the j and k parts of a* b
+_SYM = _quat_tensor("sym")
+_DOT4 = _quat_tensor("dot")
+_DOT3 = np.eye(3)[None]
 
 
 def _dot(a, b):
@@ -240,58 +260,58 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
     """
     n = dp.shape[0]
     k = 5
+    # jets are component-first: a quaternion's value is (4, n), a scalar's (1, n)
 
-    def var(value, i):
-        g = np.zeros((k, n))
-        g[i] = 1.0
-        return _Jet(np.asarray(value, dtype=float), g, np.zeros((k, k, n)))
+    def var(value, first):
+        value = np.atleast_2d(np.asarray(value, dtype=float))
+        m = value.shape[0]
+        g = np.zeros((k, m, n))
+        g[first + np.arange(m), np.arange(m)] = 1.0
+        return _Jet(value, g, np.zeros((k, k, m, n)))
 
     p0, p2 = var(phi0, 0), var(phi2, 1)
-    x = [var(dp[:, i], 2 + i) for i in range(3)]
+    x = var(np.asarray(dp, dtype=float).T, 2)                  # (3, n)
     if length is None:
-        s = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
+        s = _bilinear(_DOT3, x, x).sqrt()
     else:
-        s = _Jet(np.asarray(length, dtype=float), np.zeros((k, n)), np.zeros((k, k, n)))
+        s = _Jet(np.asarray(length, dtype=float)[None], np.zeros((k, 1, n)),
+                 np.zeros((k, k, 1, n)))
     rs = s.sqrt()
 
     def end(u, phi):
-        q = hopf_preimage(u, 0.0)  # (n, 4)
-        c, si = phi.cos(), phi.sin()
-        return [rs * (c * q[:, 0] - si * q[:, 1]), rs * (si * q[:, 0] + c * q[:, 1]),
-                rs * (c * q[:, 2] + si * q[:, 3]), rs * (c * q[:, 3] - si * q[:, 2])]
+        q = hopf_preimage(u, 0.0).T                            # (4, n)
+        qi = np.stack([-q[1], q[0], q[3], -q[2]])              # q i
+        return rs * (phi.cos() * q + phi.sin() * qi)           # sqrt(s) q exp(phi i)
 
     a0, a2 = end(u0, p0), end(u1, p2)
-    s02, s20 = _sandwich(a0, a2), _sandwich(a2, a0)
-    d = [120.0 * x[i] - 15.0 * (u0[:, i] + u1[:, i]) * s + 5.0 * (s02[i] + s20[i])
-         for i in range(3)]
-    b = _hopf(d)
-    a1 = [0.25 * b[i] - 0.75 * (a0[i] + a2[i]) for i in range(4)]
-    m01, m02, m12 = _conj_mul(a0, a1), _conj_mul(a0, a2), _conj_mul(a1, a2)
-    sc = [_dot(a0, a0), m01[0], (2.0 * m02[0] + 4.0 * _dot(a1, a1)) / 6.0, m12[0], _dot(a2, a2)]
-    e, grad, hess = _integrate_energy([m01[2], m02[2], m12[2]], [m01[3], m02[3], m12[3]], sc,
-                                      n_nodes)
-    pre = np.array([[c.v for c in q] for q in (a0, a1, a2)])
-    pre_g = np.moveaxis(np.array([[c.g for c in q] for q in (a0, a1, a2)]), 2, 0)
+    d = 120.0 * x - s * (15.0 * (u0 + u1).T) + 5.0 * _bilinear(_SYM, a0, a2)
+    b = _cat(_hopf([d[i] for i in range(3)]))
+    a1 = 0.25 * b - 0.75 * (a0 + a2)
+    m01, m02, m12 = (_bilinear(_CONJ, p, q) for p, q in ((a0, a1), (a0, a2), (a1, a2)))
+    sq0, sq1, sq2 = (_bilinear(_DOT4, q, q) for q in (a0, a1, a2))
+    cs = _cat([sq0, m01[0], (2.0 * m02[0] + 4.0 * sq1) / 6.0, m12[0], sq2])
+    cj = _cat([m01[1], m02[1], m12[1]])
+    ck = _cat([m01[2], m02[2], m12[2]])
+    e, grad, hess = _integrate_energy(cj, ck, cs, n_nodes)
+    pre = np.stack([a0.v, a1.v, a2.v])                          # (3, 4, n)
+    pre_g = np.stack([a0.g, a1.g, a2.g], axis=1)                 # (5, 3, 4, n)
     return EnergyJets(e, grad, hess, pre, pre_g)
-
 
 
 def _integrate_energy(cj, ck, cs, n_nodes):
     """``E = int 4 (w_j^2 + w_k^2) / sigma^3`` and its derivatives from the coefficient jets.
 
     ``w_j, w_k`` (quadratic) and ``sigma`` (quartic) are Bernstein polynomials whose coefficient
-    jets (per frame) are ``cj, ck, cs``. With ``x = (w_j, w_k, sigma)`` at a node and
+    jets are ``cj, ck`` (3, n) and ``cs`` (5, n). With ``x = (w_j, w_k, sigma)`` at a node and
     ``f(x) = 4 (w_j^2 + w_k^2) / sigma^3``: ``E_a = sum w f_x . x_a`` and
     ``E_ab = sum w (f_x . x_ab + x_a^T f_xx x_b)``; ``x_ab`` is linear in the coefficients'
     Hessians, so the first term is contracted on the coefficients, not at the nodes.
     """
     w, bw, bs = _energy_rule(n_nodes)
-    wj = np.stack([c.v for c in cj], -1) @ bw
-    wk = np.stack([c.v for c in ck], -1) @ bw
-    sig = np.stack([c.v for c in cs], -1) @ bs
-    gj = np.stack([c.g for c in cj], -1) @ bw   # (K, n, n_t)
-    gk = np.stack([c.g for c in ck], -1) @ bw
-    gs = np.stack([c.g for c in cs], -1) @ bs
+    wj, wk, sig = cj.v.T @ bw, ck.v.T @ bw, cs.v.T @ bs          # (n, n_t)
+    gj = np.swapaxes(cj.g, 1, 2) @ bw                            # (K, n, n_t)
+    gk = np.swapaxes(ck.g, 1, 2) @ bw
+    gs = np.swapaxes(cs.g, 1, 2) @ bs
     i1 = 1.0 / sig
     i3 = i1 * i1 * i1
     i4 = i3 * i1
@@ -299,15 +319,15 @@ def _integrate_energy(cj, ck, cs, n_nodes):
     fj, fk, fs = 8.0 * wj * i3, 8.0 * wk * i3, -12.0 * p * i4
     energy = (4.0 * p * i3) @ w
     grad = (gj * fj + gk * fk + gs * fs) @ w
-    hess = (np.einsum("abnc,nc->abn", np.stack([c.h for c in cj], -1), (fj * w) @ bw.T)
-            + np.einsum("abnc,nc->abn", np.stack([c.h for c in ck], -1), (fk * w) @ bw.T)
-            + np.einsum("abnc,nc->abn", np.stack([c.h for c in cs], -1), (fs * w) @ bs.T))
+    hess = (np.einsum("abcn,nc->abn", cj.h, (fj * w) @ bw.T)
+            + np.einsum("abcn,nc->abn", ck.h, (fk * w) @ bw.T)
+            + np.einsum("abcn,nc->abn", cs.h, (fs * w) @ bs.T))
     yj = w * (8.0 * i3 * gj - 24.0 * i4 * wj * gs)
     yk = w * (8.0 * i3 * gk - 24.0 * i4 * wk * gs)
     ys = w * (-24.0 * i4 * (wj * gj + wk * gk) + 48.0 * p * i4 * i1 * gs)
-    x = np.concatenate([gj, gk, gs], axis=-1).transpose(1, 0, 2)   # (n, K, 3 n_t)
-    y = np.concatenate([yj, yk, ys], axis=-1).transpose(1, 2, 0)   # (n, 3 n_t, K)
-    hess = hess + np.moveaxis(x @ y, 0, -1)
+    xx = np.concatenate([gj, gk, gs], axis=-1).transpose(1, 0, 2)   # (n, K, 3 n_t)
+    yy = np.concatenate([yj, yk, ys], axis=-1).transpose(1, 2, 0)   # (n, 3 n_t, K)
+    hess = hess + np.moveaxis(xx @ yy, 0, -1)
     return energy, grad, hess
 
 
