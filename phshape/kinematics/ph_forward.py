@@ -23,12 +23,19 @@ Conventions
 * The Jacobian is the total derivative of the lengths with respect to the tip, the free angles'
   implicit derivative included (issue 16). The min-energy angles satisfy ``g = dE/dphi = 0``,
   so ``dphi/dp = -H^-1 M`` with ``H = d2E/dphi2`` (2 x 2) and ``M = d2E/dphi dp`` (2 x 3), and
-  ``dL/dp = dL/dp|phi + dL/dphi dphi/dp``. ``H`` and ``M`` come from central differences of the
-  energy of explicit-angle curves (no angle search), and the columns of ``dL/dp`` from one
-  forward difference each along ``(e_k, dphi/dp_k)``: the derivative of the model itself, so
-  Newton converges quadratically (measured: residuals ~1e-1, 1e-4, 1e-9 mm). It is a
-  finite-difference evaluation of the analytic implicit-function formula, not a closed form.
-  Frames where ``H`` is not positive definite use the frozen-angle derivative.
+  ``dL/dp = dL/dp|phi + dL/dphi dphi/dp``. For the min-energy bending model (the default) all
+  of it is analytic (:mod:`phshape.kinematics.ph_jacobian`): ``H`` and ``M`` by forward-mode
+  second derivatives of the search's polish rule (``POLISH_NODES`` Gauss-Legendre nodes), the
+  lengths' derivative by forward mode through the tube-length quadrature, so Newton converges
+  quadratically. Other selections/energies keep the finite-difference version (energy
+  differences for ``H`` and ``M``, one forward difference of the lengths per column). Frames
+  where ``H`` is not positive definite use the frozen-angle derivative.
+* Angles along the iteration: a trial tip's min-energy angles are *tracked* -- Newton on
+  ``dE/dphi = 0`` (exact ``H``, the polish rule, to the polish tolerance) from the first-order
+  prediction ``phi + dphi/dp dp`` -- instead of a global search per trial. A frame that meets the stopping rule on tracked angles is then
+  checked with the global search at its tip: where the global minimum is another one, it goes
+  on from there (up to ``_ROUNDS`` rounds). The reported tips, residuals and angles are the
+  global-search model's, as before.
 * Conditioning: ``cond_sv_min``, the smallest singular value of the length Jacobian (mm of
   length per mm of tip), is reported per frame. A measurement error ``e`` can move the tip by up
   to ``|e| / cond_sv_min``. With the tip direction imposed, a lateral tip displacement barely
@@ -60,10 +67,9 @@ from scipy.sparse.linalg import spsolve
 
 from phshape.arrays import as_params, as_points
 from phshape.curves import get_family
-from phshape.curves.quintic_closed_forms import sigma_coefficients, standard_rotation
+from phshape.curves.quintic_closed_forms import preimage, sigma_coefficients, standard_rotation
 from phshape.curves.quintic_energy import (
     POLISH_NODES,
-    POLISH_TOL,
     EnergyProblem,
     bending_jets,
 )
@@ -85,11 +91,13 @@ _EPS_PHI = 1e-3   # rad, energy differences in the free angles
 _EPS_P = 1e-2     # mm, energy differences in the tip
 _EPS_J = 1e-4     # mm, forward difference of the lengths along the total derivative
 _ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
-_NEAR = 0.1       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
+_NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
 _TRACK_ITERS = 8  # Newton iterations of the angle tracking
+_TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
 _ROUNDS = 3       # solve / check against the global angle search rounds
+_REUSE = 1e-2     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
 
 
 @dataclass(frozen=True)
@@ -191,16 +199,6 @@ class _Model:
             out[sub] = self._lengths(idx[sub], r.curve.take(sub) if not np.all(ok) else r.curve)
         return out, phi
 
-    def evaluate_at(self, idx, pts, phi):
-        """Lengths (k, n_rows) of the curves with the given (explicit) angles."""
-        out = np.full((idx.size, self.n_rows), np.nan)
-        curve = self._curves(idx, pts, phi)
-        ok = np.asarray(curve.status) == "ok"
-        if np.any(ok):
-            sub = np.flatnonzero(ok)
-            out[sub] = self._lengths(idx[sub], curve if np.all(ok) else curve.take(sub))
-        return out
-
     def standard(self, idx, pts) -> _Standard:
         """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3)."""
         b = self.base[idx]
@@ -221,15 +219,13 @@ class _Model:
     def track(self, idx, pts, phi):
         """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule).
 
-        Returns the angles (k, 2) and whether Newton converged to a minimum nearby (else the
-        caller falls back to the global search).
+        Returns the angles (k, 2), whether Newton converged to a minimum nearby (else the
+        caller falls back to the global search), and the standard-frame data and problem.
         """
         std = self.standard(idx, pts)
         s = std.scale[:, None]
         prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
                              np.full(idx.size, np.inf))
-        if phi is None:  # from the closed-form CC choice (the global search's first seed)
-            phi = np.stack(prob.cc_angles(), axis=1)
         x0, x2 = phi[:, 0].copy(), phi[:, 1].copy()
         ok = np.zeros(idx.size, dtype=bool)
         act = np.arange(idx.size)
@@ -251,21 +247,38 @@ class _Model:
             good &= moved[act] <= _TRACK_RADIUS
             x0[act] = np.where(good, x0[act] + s0, x0[act])
             x2[act] = np.where(good, x2[act] + s2, x2[act])
-            fin = good & (norm <= POLISH_TOL)
+            # quadratic convergence: after a step below _TRACK_LAST the error is ~1e-14 rad,
+            # as close as the search's own polish (steps below POLISH_TOL) gets
+            fin = good & (norm <= _TRACK_LAST)
             ok[act[fin]] = True
             act = act[good & ~fin]
-        return np.stack([x0, x2], axis=1), ok
+        return np.stack([x0, x2], axis=1), ok, std, prob
 
-    def angles(self, idx, pts, phi=None):
-        """Lengths and min-energy angles at ``pts`` tracked from ``phi`` (default: from CC);
-        the global search where the tracking fails, and always for other selections/energies."""
+    def lengths_standard(self, idx, std, prob, phi):
+        """Model lengths (k, n_rows) from the standard-frame preimage at the angles ``phi`` (the
+        same tube-length quadrature as :func:`tube_lengths_many`, without building the curves)."""
+        a0, a1, a2, _ = preimage(prob.a0, prob.a2, prob.c, phi[:, :1], phi[:, 1:])
+        a0, a1, a2 = a0[:, 0], a1[:, 0], a2[:, 0]
+        hj = None
+        if self.frac is not None:
+            hj = h_at_arc_fraction(_SigmaOnly(sigma_coefficients(a0, a1, a2)), self.frac[idx])
+        pre = np.stack([a0.T, a1.T, a2.T])                   # (3, 4, k)
+        out, _ = tube_length_derivatives(
+            pre, np.zeros((0,) + pre.shape), std.n0, self.robot.radius_base,
+            self.robot.radius_tip, self.robot.angles, hj,
+            None if self.frac is None else self.frac[idx], n_nodes=self.n_nodes)
+        return out
+
+    def angles(self, idx, pts, phi):
+        """Lengths and min-energy angles at ``pts`` tracked from ``phi``; the global search where
+        the tracking fails, and always for other selections/energies."""
         if not self.analytic:
             return self.evaluate(idx, pts)
-        new, ok = self.track(idx, pts, phi)
+        new, ok, std, prob = self.track(idx, pts, phi)
         out = np.full((idx.size, self.n_rows), np.nan)
         if np.any(ok):
             sub = np.flatnonzero(ok)
-            out[sub] = self.evaluate_at(idx[sub], pts[sub], new[sub])
+            out[sub] = self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), new[sub])
         if not np.all(ok):
             sub = np.flatnonzero(~ok)
             out[sub], new[sub] = self.evaluate(idx[sub], pts[sub])
@@ -347,6 +360,10 @@ class _Standard:
     ell: np.ndarray | None  # (k,) fixed end-derivative magnitude, or None (chord)
     n0: np.ndarray     # (k, 3) unit base x, normal to the base tangent
     scale: np.ndarray  # (k,) end-derivative magnitude
+
+    def take(self, sub) -> _Standard:
+        return _Standard(*(None if v is None else v[sub] for v in
+                           (self.rot, self.u0, self.u1, self.dp, self.ell, self.n0, self.scale)))
 
 
 @dataclass(frozen=True)
@@ -468,13 +485,10 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
                 iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool),
                 searched=np.zeros(n, dtype=bool), dphi=np.zeros((n, 2, 3)))
     vi = np.flatnonzero(valid)
-    if vi.size:  # the local minimum from CC; the global search checks the final tips
-        f, phi = model.angles(vi, st.p[vi])
-        st.f[vi], st.phi[vi] = f - meas[vi], phi
-        st.cost[vi] = 0.5 * np.sum(st.f[vi] ** 2, axis=1)
-        st.cost[vi] = np.where(np.isfinite(st.cost[vi]), st.cost[vi], np.inf)
-        st.searched[vi] = not model.analytic
+    if vi.size:
+        _verify(model, meas, st, vi)
     active = valid.copy()
+    keep = np.zeros(n, dtype=bool)  # the last step with the stored Jacobian lowered the cost
     for _ in range(_ROUNDS):
         for _ in range(max_iter):
             resid = np.max(np.abs(st.f), axis=1)
@@ -483,15 +497,21 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
             idx = np.flatnonzero(active)
             if idx.size == 0:
                 break
-            jac, dphi = model.jacobian(idx, st.p[idx], st.phi[idx], st.f[idx] + meas[idx])
-            st.jac[idx] = st.jac_eval[idx] = jac
-            st.p_eval[idx], st.dphi[idx] = st.p[idx], dphi
-            dp = _gn_step(jac, st.f[idx])
-            moved, norm = _line_search(model, meas, st, idx, dp, dphi, max_step)
+            # Newton on the 3 x 3 system keeps a Jacobian once the residual is below _REUSE
+            # (the root does not depend on it); least squares always takes a fresh one
+            ev = idx[~((resid[idx] <= _REUSE) & keep[idx])] if m == 3 else idx
+            if ev.size:
+                st.jac[ev], st.dphi[ev] = model.jacobian(ev, st.p[ev], st.phi[ev],
+                                                         st.f[ev] + meas[ev])
+                st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
+            fresh = np.isin(idx, ev)
+            dp = _gn_step(st.jac[idx], st.f[idx])
+            moved, norm = _line_search(model, meas, st, idx, dp, st.dphi[idx], max_step)
             st.iters[idx] += 1
+            keep[idx] = moved
             # the tip is pinned to ~xtol, or no step lowers the residual with the exact
             # Jacobian: at the noise floor of the angle search (or the least-squares optimum)
-            st.done[idx[(norm <= xtol) | ~moved]] = True
+            st.done[idx[(norm <= xtol) | (~moved & fresh)]] = True
         # the final tips' angles from the global search; frames where it finds another minimum
         # (or the residual moved off the tolerance) go on from there
         check = np.flatnonzero(valid & ~st.searched & np.all(np.isfinite(st.f), axis=1))

@@ -399,7 +399,9 @@ def _vect_sandwich_tensor(u):
 @lru_cache(maxsize=8)
 def _tube_tensors(n_nodes: int, order: int):
     """Constant maps from the preimage products ``P[k, l, i, j] = A_k,i A_l,j`` (144) to the
-    polynomials the tube lengths need at the nodes, shape (11, n_h, 144): ``r''`` (3),
+    quartic Bernstein coefficients (11 x 5, 144) of the polynomials the tube lengths need,
+    the quartic basis at the nodes (n_h, 5), ``A_0 (j, k) A_0*`` from ``P[0, 0]`` (6, 16) and
+    the cumulative weights (n_h, n_h). The polynomials: ``r''`` (3),
     ``A j A*`` (3), ``A k A*`` (3) (the Euler-Rodrigues frame times sigma), ``sigma`` and
     ``chi1 sigma`` (PH_MATH §5), with ``A(h) = sum_k A_k b_k(h)`` (quadratic Bernstein)."""
     h, _, _ = _panels(n_nodes // order, order)
@@ -416,9 +418,14 @@ def _tube_tensors(n_nodes: int, order: int):
             + [np.einsum("ij,klt->tklij", np.eye(4), bb)[None],
                np.einsum("ij,klt->tklij", omega, bdb)[None]])
     out = np.concatenate(rows, axis=0).reshape(11, h.size, 144)
+    # every row is a polynomial of degree <= 4 in h: factor it through the quartic Bernstein
+    # basis, (11, n_h, 144) = B4 (n_h, 5) x coef (11, 5, 144), exact up to rounding
+    b4 = bernstein(h, 4)
+    coef = np.linalg.lstsq(b4, np.moveaxis(out, 1, 0).reshape(h.size, -1), rcond=None)[0]
+    coef = np.moveaxis(coef.reshape(5, 11, 144), 0, 1).reshape(55, 144)
     start = np.concatenate([tj, tk], axis=0).reshape(6, 16)  # A_0 (j, k) A_0* from P[0, 0]
     cumul, _ = _partial(h, n_nodes // order, order)          # int_0^{h_node}
-    return np.ascontiguousarray(out), start, cumul
+    return np.ascontiguousarray(coef), np.ascontiguousarray(b4), start, cumul
 
 
 def _node_jet(q, row):
@@ -456,15 +463,14 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     """
     n_panels = n_nodes // order
     h, w, _ = _panels(n_panels, order)
-    tens, start, cumul = _tube_tensors(n_nodes, order)
+    coef, b4, start, cumul = _tube_tensors(n_nodes, order)
     k, n = preimage_dot.shape[0], preimage.shape[-1]
     # products P[k, l, i, j] = A_k,i A_l,j and their derivatives
     pv = (preimage[:, None, :, None] * preimage[None, :, None, :]).reshape(144, n)
     pg = preimage_dot[:, :, None, :, None] * preimage[None, None, :, None, :]
     pg = (pg + np.swapaxes(np.swapaxes(pg, 1, 2), 3, 4)).reshape(k, 144, n)
-    n_h = h.size
-    flat = tens.reshape(11 * n_h, 144)
-    q = ((flat @ pv).reshape(11, n_h, n), (flat @ pg).reshape(k, 11, n_h, n))
+    q = (np.einsum("tr,qrn->qtn", b4, (coef @ pv).reshape(11, 5, n)),
+         np.einsum("tr,kqrn->kqtn", b4, (coef @ pg).reshape(k, 11, 5, n)))
     d2 = [_node_jet(q, r) for r in range(3)]
     ej = [_node_jet(q, r) for r in range(3, 6)]
     ek = [_node_jet(q, r) for r in range(6, 9)]
