@@ -58,6 +58,7 @@ Conventions
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -75,11 +76,12 @@ from phshape.curves.quintic_energy import (
 )
 from phshape.errors import ConvergenceWarning, InputError
 from phshape.kinematics.cc import arc_transform, pcc_fk
+from phshape.kinematics.length_bias import LengthBias
 from phshape.kinematics.ph import h_at_arc_fraction, ph_ik
 from phshape.kinematics.ph_jacobian import angle_derivative, energy_jets, tube_length_derivatives
 from phshape.kinematics.tubes import as_robot, base_pose_frame, tube_lengths_many
 
-__all__ = ["PHFKResult", "ph_fk", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
+__all__ = ["PHFKResult", "ph_fk", "length_model_error", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
 
 LENGTH_SETS = ("total", "six")
 #: Potentiometer noise (mm, one standard deviation) of the CBHA's string potentiometers.
@@ -118,6 +120,8 @@ class PHFKResult:
     converged : ndarray of bool, shape (n_frames,)
     status : ndarray of str, shape (n_frames,)
         ``"ok"``, ``"not-converged"`` or ``"invalid-input"``.
+    bias_applied : ndarray of bool, shape (n_frames,), or None
+        With a length-bias calibration: where it was applied (inside its range).
     """
 
     tip: np.ndarray
@@ -127,6 +131,7 @@ class PHFKResult:
     iterations: np.ndarray
     converged: np.ndarray
     status: np.ndarray
+    bias_applied: np.ndarray | None = None
 
     @property
     def success(self) -> np.ndarray:
@@ -680,6 +685,7 @@ def ph_fk(
     energy: str = "bending",
     tangent_scale: str = "chord",
     length=None,
+    length_bias: LengthBias | None = None,
     tol: float = 1e-9,
     xtol: float = 1e-7,
     max_iter: int = 20,
@@ -720,6 +726,11 @@ def ph_fk(
     length : array_like, shape (n_frames,), optional
         End-derivative magnitude for ``tangent_scale="length"`` (mm); default the mean of the
         three measured total lengths.
+    length_bias : LengthBias, optional
+        A length-bias calibration (:mod:`phshape.kinematics.length_bias`, fitted on another
+        take): the solve uses ``L + e_hat`` (and ``l + e_hat``), ``e_hat`` predicted from the
+        measured lengths and the tip direction; needs ``section1``. The junction fraction and
+        the residuals refer to the raw and the corrected lengths respectively.
     tol, xtol : float
         Converged when ``max_i |F_i| <= tol`` (mm; ``"total"``), or when the step is below
         ``xtol`` mm or no step lowers the residual (the noise floor of the angle search, or the
@@ -751,6 +762,9 @@ def ph_fk(
                 frac = np.mean(meas[:, 3:], axis=1) / np.mean(meas[:, :3], axis=1)
         frac = np.where(valid & np.isfinite(frac), np.clip(frac, 0.0, 1.0),
                         robot.junction_fraction)
+    applied = None
+    if length_bias is not None:
+        meas, applied = _corrected(meas, section1, tangent, frame, valid, length_bias)
     model = _Model(robot, b, frame[:, :, 2], frame[:, :, 0], tangent, ell, frac, selection,
                    energy, tangent_scale, n_nodes)
     opts = dict(tol=tol, xtol=xtol, max_iter=max_iter, max_step=max_step)
@@ -765,7 +779,54 @@ def ph_fk(
                 accel_mm_s2)
     else:
         st = _solve_frames(model, meas, p0, valid, **opts)
-    return _result(st, valid, lengths, trajectory, tol, n)
+    return dataclasses.replace(_result(st, valid, lengths, trajectory, tol, n),
+                               bias_applied=applied)
+
+
+def _corrected(meas, section1, tangent, frame, valid, bias):
+    """``meas`` plus the predicted model bias (module :mod:`phshape.kinematics.length_bias`)
+    and where it was applied (inside the calibration range)."""
+    if section1 is None:
+        raise InputError("a length-bias calibration needs the section-1 lengths l1..l3.")
+    total = meas[:, :3]
+    sec1 = as_points(section1, "section1", n_frames=meas.shape[0], allow_nan=True)
+    out = meas.copy()
+    applied = np.zeros(meas.shape[0], dtype=bool)
+    ok = valid & np.all(np.isfinite(sec1), axis=1)
+    if np.any(ok):
+        t_base = np.einsum("nji,nj->ni", frame[ok], tangent[ok])
+        e_hat, inside = bias.predict(total[ok], sec1[ok], t_base)
+        out[ok] += e_hat[:, : meas.shape[1]]
+        applied[ok] = inside
+    return out, applied
+
+
+def length_model_error(tip, tip_tangent, lengths_total, section1, robot, *, base=None,
+                       base_tangent=None, normal0=None, n_nodes: int = 32) -> np.ndarray:
+    """``e`` (n, 6): the six-length PH-IKM model at the (tracked) tip minus the measured
+    ``L1..L3, l1..l3`` (mm), the junction at the measured fraction ``mean(l) / mean(L)`` as
+    ``ph6`` places it; the data of :func:`phshape.kinematics.length_bias.fit_length_bias`."""
+    robot = as_robot(robot)
+    total = as_points(lengths_total, "lengths_total", allow_nan=True)
+    n = total.shape[0]
+    sec1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
+    tips = as_points(tip, "tip", n_frames=n, allow_nan=True)
+    tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.mean(sec1, axis=1) / np.mean(total, axis=1)
+    meas = np.concatenate([total, sec1], axis=1)
+    ok = (np.all(np.isfinite(meas), axis=1) & np.all(np.isfinite(tips), axis=1)
+          & np.all(np.isfinite(tangent), axis=1) & np.isfinite(frac))
+    out = np.full((n, 6), np.nan)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        model = _Model(robot, b, frame[:, :, 2], frame[:, :, 0], tangent, None,
+                       np.clip(np.where(ok, frac, 0.5), 0.0, 1.0), "min-energy", "bending",
+                       "chord", n_nodes)
+        f, _ = model.evaluate(idx, tips[idx])
+        out[idx] = f - meas[idx]
+    return out
 
 
 def _result(st: _State, valid, lengths, trajectory, tol, n) -> PHFKResult:

@@ -1,0 +1,139 @@
+"""PH-FKM accuracy on the bundled simulated takes, and what limits it (issue 16).
+
+Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/fk_accuracy.py``; prints markdown tables.
+
+For each take (``data/cbha_trajectory``, ``data/cbha_workspace``) and each length source
+(the potentiometers, 0.2 mm noise; the simulator's exact lengths from ``truth_frames.parquet``):
+
+* the mean tip error of ``ph``, ``ph-traj`` (trajectory take only: the workspace is a set of
+  postures, not a time series) and the arc FKM against the tracked tip (as ``phshape fk``);
+* the **model error at the true tip**: ``e = L_PH-IKM(tracked tip, tracked direction) - L``
+  (mm, mean |e|), i.e. how far the min-energy quintic's tube lengths are from the arm's when the
+  tip is right, and its linearised effect on the tip, ``|J^+ e|`` with ``J`` the analytic length
+  Jacobian at the tracked tip (this is what ``ph`` turns the model error into; the smallest
+  singular value ``cond_sv_min`` shows the amplification);
+* ``ph6`` / ``ph6-traj`` / ``ph`` with a **length-bias calibration fitted on the other take**
+  (``+cal``, :mod:`phshape.kinematics.length_bias`): a ridge model of the six-length model
+  error in quadratic features of the measured lengths and the tip direction, its penalty chosen
+  by cross-validation on the calibration take; fitted on the workspace take's potentiometers
+  and tracked tips and applied to the trajectory, and the reverse. Nothing is tuned to the take
+  it is applied to.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from phshape.api import compute_poses, load_config, read_take
+from phshape.kinematics import RobotGeometry, get_fk_method, ph_fk, ph_ik
+from phshape.kinematics.length_bias import LengthBias, fit_length_bias
+from phshape.kinematics.ph_forward import (
+    _Model,  # the length model and its analytic Jacobian
+    length_model_error,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+TAKES = ("cbha_trajectory", "cbha_workspace")
+
+
+def load(name: str) -> dict:
+    folder = ROOT / "data" / name
+    cfg = load_config(folder / "config.toml")
+    p = compute_poses(read_take(folder / "take.csv", config=cfg), cfg)
+    idx = np.flatnonzero(np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1))
+    truth = pd.read_parquet(folder / "truth_frames.parquet").set_index("frame")
+    frames = np.asarray(p.frame)[idx]
+    exact = truth.loc[frames]
+    robot = RobotGeometry.from_config(cfg.robot)
+    return {
+        "robot": robot, "time": np.asarray(p.time, float)[idx], "tip": p.tip[idx],
+        "tangent": p.tip_tangent[idx],
+        "pot": (p.lengths_total[idx], p.lengths_section1[idx]),
+        "exact": (exact[["L1", "L2", "L3"]].to_numpy(float), exact[["l1", "l2", "l3"]].to_numpy(float)),
+    }
+
+
+def model_error(d, total):
+    """PH-IKM lengths at the tracked tip minus ``total`` (n, 3), and its tip effect |J^+ e|."""
+    n = len(total)
+    ik = ph_ik(np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), d["tip"], d["tangent"],
+               d["robot"], with_section1=False)
+    e = ik.total - total
+    model = _Model(d["robot"], np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)),
+                   np.tile([1.0, 0.0, 0.0], (n, 1)), d["tangent"], None, None, "min-energy",
+                   "bending", "chord", 32)
+    idx = np.arange(n)
+    phi = np.stack([ik.curve.phi0, ik.curve.phi2], axis=1)
+    jac, _ = model.jacobian(idx, d["tip"], phi, ik.total)
+    dp = np.einsum("nij,nj->ni", np.linalg.pinv(jac), e)
+    sv = np.linalg.svd(jac, compute_uv=False)[:, -1]
+    return e, np.linalg.norm(dp, axis=1), sv
+
+
+def err(tips, d):
+    return float(np.nanmean(np.linalg.norm(tips - d["tip"], axis=1)))
+
+
+def fit(d) -> LengthBias:
+    total, sec1 = d["pot"]
+    e = length_model_error(d["tip"], d["tangent"], total, sec1, d["robot"])
+    return fit_length_bias(e, total, sec1, d["tangent"])
+
+
+def main() -> None:
+    warnings.simplefilter("ignore")
+    data = {name: load(name) for name in TAKES}
+    bias = {name: fit(d) for name, d in data.items()}
+    rows, lim, cal = [], [], []
+    for name, b in bias.items():
+        cal.append(f"| {name} | {b.n_postures} | {b.raw_error_mm:.2f} | {b.ridge:g} | "
+                   f"{b.cv_error_mm:.2f} |")
+    for name, d in data.items():
+        other = [t for t in TAKES if t != name][0]
+        for source in ("pot", "exact"):
+            total, sec1 = d[source]
+            e, dtip, sv = model_error(d, total)
+            e6 = length_model_error(d["tip"], d["tangent"], total, sec1, d["robot"])
+            e_hat, inside = bias[other].predict(total, sec1, d["tangent"])
+            lim.append(f"| {name} | {source} | {np.abs(e).mean():.2f} | {np.abs(e).max():.2f} | "
+                       f"{dtip.mean():.2f} | {np.median(sv):.3f} | {np.abs(e6[:, 3:]).mean():.2f} | "
+                       f"{np.abs(e6 - e_hat).mean():.2f} | {inside.mean():.0%} |")
+            kw = dict(section1=sec1)
+            cells = [get_fk_method("arc").solve(total, d["tangent"], d["robot"], **kw).tip,
+                     ph_fk(total, d["tangent"], d["robot"], **kw).tip,
+                     ph_fk(total, d["tangent"], d["robot"], length_bias=bias[other], **kw).tip,
+                     ph_fk(total, d["tangent"], d["robot"], lengths="six", **kw).tip,
+                     ph_fk(total, d["tangent"], d["robot"], lengths="six",
+                           length_bias=bias[other], **kw).tip]
+            if name == "cbha_trajectory":
+                kw.update(trajectory=True, time=d["time"])
+                cells += [ph_fk(total, d["tangent"], d["robot"], **kw).tip,
+                          ph_fk(total, d["tangent"], d["robot"], lengths="six",
+                                length_bias=bias[other], **kw).tip]
+            errs = [err(c, d) for c in cells] + [np.nan] * (7 - len(cells))
+            rows.append(f"| {name} | {source} | {other} | "
+                        + " | ".join("-" if np.isnan(c) else f"{c:.2f}" for c in errs) + " |")
+    print("### Mean tip error (mm) against the tracked tip (+cal: calibration fitted on the "
+          "other take)\n")
+    print("| take | lengths | calibration take | arc | ph | ph+cal | ph6 | ph6+cal | ph-traj | "
+          "ph6-traj+cal |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("\n".join(rows))
+    print("\n### The min-energy backbone's length error at the tracked tip\n")
+    print("| take | lengths | mean abs e, L (mm) | max abs e, L (mm) | mean abs J^+ e (mm) | "
+          "median cond_sv_min (mm/mm) | mean abs e, l (mm) | mean abs (e - e_hat), six (mm) | "
+          "inside the calibration range |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("\n".join(lim))
+    print("\n### The calibrations (fitted on the take's potentiometers and tracked tips)\n")
+    print("| take | postures | mean abs e before (mm) | ridge (5-fold CV) | CV mean abs residual (mm) |")
+    print("|---|---:|---:|---:|---:|")
+    print("\n".join(cal))
+
+
+if __name__ == "__main__":
+    main()
