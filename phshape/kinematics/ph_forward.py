@@ -26,8 +26,9 @@ Conventions
   ``dL/dp = dL/dp|phi + dL/dphi dphi/dp``. For the min-energy bending model (the default) all
   of it is analytic (:mod:`phshape.kinematics.ph_jacobian`): ``H`` and ``M`` by forward-mode
   second derivatives of the search's polish rule (``POLISH_NODES`` Gauss-Legendre nodes), the
-  lengths' derivative by forward mode through the tube-length quadrature, so Newton converges
-  quadratically. Other selections/energies keep the finite-difference version (energy
+  lengths' derivative by forward mode through the tube-length quadrature (one 16-node panel:
+  it agrees with the 32-node rule's derivative to 5e-14 relative on the benchmark
+  trajectory, at half the cost), so Newton converges quadratically. Other selections/energies keep the finite-difference version (energy
   differences for ``H`` and ``M``, one forward difference of the lengths per column). Frames
   where ``H`` is not positive definite use the frozen-angle derivative.
 * Angles along the iteration: a trial tip's min-energy angles are *tracked* -- Newton on
@@ -96,6 +97,8 @@ _ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
 _NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
 _TRACK_ITERS = 8  # Newton iterations of the angle tracking
 _TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
+_JAC_NODES = 16   # one Gauss-Legendre panel for the lengths' derivative (module docstring)
+_DESCEND_ITERS = 30  # iterations of the descent from the CC angles
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
 _ROUNDS = 3       # solve / check against the global angle search rounds
@@ -259,6 +262,58 @@ class _Model:
             act = act[good & ~fin]
         return np.stack([x0, x2], axis=1), ok, std, prob
 
+    def descend(self, idx, pts):
+        """Local minimum of the energy from the CC angles (the global search's first seed) by a
+        trust-region modified Newton iteration (exact H, the polish rule; steps that raise the
+        energy are refused): the starting basin, checked by the global search at the end.
+
+        Returns lengths (k, n_rows), angles (k, 2) and where it converged (else NaN rows).
+        """
+        std = self.standard(idx, pts)
+        s = std.scale[:, None]
+        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
+                             np.full(idx.size, np.inf))
+        x = np.stack(prob.cc_angles(), axis=1)
+        k = idx.size
+        radius = np.full(k, 0.5)
+        ok = np.zeros(k, dtype=bool)
+        act = np.arange(k)
+        jet = self._jets(prob, act, x)
+        for _ in range(_DESCEND_ITERS):
+            if act.size == 0:
+                break
+            step, newton = _modified_newton(jet, radius[act])
+            norm = np.linalg.norm(step, axis=1)
+            fin = newton & (norm <= _TRACK_LAST)
+            x[act[fin]] += step[fin]
+            ok[act[fin]] = True
+            keep = ~fin
+            act, jet, step, norm = act[keep], jet[:, keep], step[keep], norm[keep]
+            if act.size == 0:
+                break
+            trial = x[act] + step
+            jn = self._jets(prob, act, trial)
+            acc = np.isfinite(jn[0]) & ((jn[0] < jet[0]) | (norm < 1e-9))
+            x[act[acc]] = trial[acc]
+            jet[:, acc] = jn[:, acc]
+            radius[act] = np.where(acc, np.minimum(np.maximum(radius[act], 2.0 * norm), 1.0),
+                                   0.25 * radius[act])
+            live = np.isfinite(jet[0]) & (radius[act] > 1e-12)
+            act, jet = act[live], jet[:, live]
+        out = np.full((k, self.n_rows), np.nan)
+        if np.any(ok):
+            sub = np.flatnonzero(ok)
+            out[sub] = self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), x[sub])
+        return out, x, ok
+
+    @staticmethod
+    def _jets(prob, rows, x):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            jet, _ = bending_jets(prob.q0c[:, rows], prob.q2c[:, rows], prob.cc[:, rows],
+                                  prob.ndi[rows, 0], prob.ndf[rows, 0], x[:, 0], x[:, 1],
+                                  POLISH_NODES)
+        return jet
+
     def lengths_standard(self, idx, std, prob, phi):
         """Model lengths (k, n_rows) from the standard-frame preimage at the angles ``phi`` (the
         same tube-length quadrature as :func:`tube_lengths_many`, without building the curves)."""
@@ -311,7 +366,7 @@ class _Model:
         _, dl = tube_length_derivatives(
             jets.preimage, dirs, std.n0, self.robot.radius_base, self.robot.radius_tip,
             self.robot.angles, hj, None if self.frac is None else self.frac[idx],
-            n_nodes=self.n_nodes)
+            n_nodes=_JAC_NODES, order=_JAC_NODES)
         return dl @ std.rot, dphi @ std.rot
 
     def _fd_jacobian(self, idx, pts, phi, centre):
@@ -418,6 +473,25 @@ class _State:
     dphi: np.ndarray    # (n, 2, 3), the angles' derivative at p_eval
 
 
+def _modified_newton(jet, radius):
+    """Step (k, 2) from energy jets ``[E, E_0, E_2, E_00, E_02, E_22]``: Newton with the
+    Hessian's eigenvalues replaced by their absolute values (floored), clipped to ``radius``;
+    and whether it is the plain Newton step (convex, inside the radius)."""
+    g = np.stack([jet[1], jet[2]], axis=1)
+    h = np.stack([np.stack([jet[3], jet[4]], -1), np.stack([jet[4], jet[5]], -1)], -2)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        good = np.all(np.isfinite(h), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
+        lam, vec = np.linalg.eigh(np.where(good[:, None, None], h, np.eye(2)))
+        floor = 1e-8 * np.max(np.abs(lam), axis=1, keepdims=True) + 1e-300
+        c = -np.einsum("kji,kj->ki", vec, np.where(good[:, None], g, 0.0)) / np.maximum(
+            np.abs(lam), floor)
+        step = np.einsum("kij,kj->ki", vec, c)
+        norm = np.linalg.norm(step, axis=1)
+        inside = norm <= radius
+        step *= np.where(inside, 1.0, radius / np.maximum(norm, 1e-300))[:, None]
+    return np.where(good[:, None], step, 0.0), good & inside & (lam[:, 0] > 0)
+
+
 def _gn_step(jac, f):
     """Gauss-Newton / Newton step ``-J^+ f`` per frame (least squares for 6 rows)."""
     with np.errstate(invalid="ignore"):
@@ -490,6 +564,11 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
                 iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool),
                 searched=np.zeros(n, dtype=bool), dphi=np.zeros((n, 2, 3)))
     vi = np.flatnonzero(valid)
+    if vi.size and model.analytic:  # the CC basin's minimum; the global search checks the end
+        f, phi, ok = model.descend(vi, st.p[vi])
+        st.f[vi], st.phi[vi] = f - meas[vi], phi
+        st.cost[vi] = np.where(ok, 0.5 * np.sum(st.f[vi] ** 2, axis=1), np.inf)
+        vi = vi[~ok]
     if vi.size:
         _verify(model, meas, st, vi)
     active = valid.copy()
