@@ -321,7 +321,7 @@ class _Model:
         a0, a1, a2 = a0[:, 0], a1[:, 0], a2[:, 0]
         hj = None
         if self.frac is not None:
-            hj = h_at_arc_fraction(_SigmaOnly(sigma_coefficients(a0, a1, a2)), self.frac[idx])
+            hj = _junction_h(sigma_coefficients(a0, a1, a2), self.frac[idx])
         pre = np.stack([a0.T, a1.T, a2.T])                   # (3, 4, k)
         out, _ = tube_length_derivatives(
             pre, np.zeros((0,) + pre.shape), std.n0, self.robot.radius_base,
@@ -362,7 +362,7 @@ class _Model:
         hj = None
         if self.frac is not None:
             sig = sigma_coefficients(*(np.moveaxis(jets.preimage[j], 0, -1) for j in range(3)))
-            hj = h_at_arc_fraction(_SigmaOnly(sig), self.frac[idx])
+            hj = _junction_h(sig, self.frac[idx])
         _, dl = tube_length_derivatives(
             jets.preimage, dirs, std.n0, self.robot.radius_base, self.robot.radius_tip,
             self.robot.angles, hj, None if self.frac is None else self.frac[idx],
@@ -426,14 +426,26 @@ class _Standard:
                            (self.rot, self.u0, self.u1, self.dp, self.ell, self.n0, self.scale)))
 
 
-@dataclass(frozen=True)
-class _SigmaOnly:
-    """The speed coefficients of a quintic, as :func:`h_at_arc_fraction` reads them."""
-
-    coef: np.ndarray
-
-    def sigma_coefficients(self) -> np.ndarray:
-        return self.coef
+def _junction_h(sig, frac, n_iter: int = 12):
+    """``h`` with arc length ``frac`` of the total (the quantity of :func:`h_at_arc_fraction`):
+    Newton on the exact quintic ``s(h) = sum s_k b5_k(h)`` (PH_MATH §2.2) from ``h = frac``, to
+    a step below 1e-15 (``s' = sigma > 0``; steps are kept in [0, 1])."""
+    n = sig.shape[0]
+    s_k = np.concatenate([np.zeros((n, 1)), np.cumsum(sig, axis=1) / 5.0], axis=1)  # (n, 6)
+    target = frac * s_k[:, -1]
+    h = np.clip(np.asarray(frac, dtype=float).copy(), 0.0, 1.0)
+    binom5, binom4 = np.array([1, 5, 10, 10, 5, 1.0]), np.array([1, 4, 6, 4, 1.0])
+    for _ in range(n_iter):
+        u = 1.0 - h
+        hp = h[:, None] ** np.arange(6)
+        up = u[:, None] ** np.arange(6)
+        s = np.sum(binom5 * hp * up[:, ::-1] * s_k, axis=1)
+        ds = np.sum(binom4 * hp[:, :5] * up[:, 4::-1] * sig, axis=1)
+        step = (s - target) / ds
+        h = np.clip(h - step, 0.0, 1.0)
+        if not np.any(np.abs(step) > 1e-15):
+            break
+    return h
 
 
 def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:

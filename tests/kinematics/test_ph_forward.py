@@ -7,11 +7,14 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.integrate import quad
+from scipy.optimize import brentq
 
 from phshape.errors import InputError
+from phshape.geometry.bezier import bernstein
 from phshape.kinematics import RobotGeometry, get_fk_method, pcc_fk, ph_fk, ph_ik, straight_q
 from phshape.kinematics.ph import h_at_arc_fraction
-from phshape.kinematics.ph_forward import _Model
+from phshape.kinematics.ph_forward import _junction_h, _Model
 from phshape.kinematics.ph_jacobian import energy_jets
 from phshape.kinematics.tubes import tube_lengths_many
 
@@ -220,3 +223,24 @@ def test_registry_variants():
     for name in ("ph", "ph6", "ph-traj", "ph6-traj"):
         sol = get_fk_method(name).solve(ik.total, tangent, ROBOT, section1=ik.section1, time=t)
         assert sol.tip.shape == (n, 3) and sol.result.cond_sv_min.shape == (n,)
+
+
+def _quad_junction(sig, frac):
+    """h where quad(speed) reaches ``frac`` of the total (brentq)."""
+    def speed(t):
+        return float(bernstein(np.array([t]), 4)[0] @ sig)
+
+    total = quad(speed, 0.0, 1.0, epsabs=1e-13)[0]
+    return brentq(lambda x: quad(speed, 0.0, x, epsabs=1e-13)[0] - frac * total, 0.0, 1.0,
+                  xtol=1e-15)
+
+
+def test_junction_parameter_matches_quadrature_of_the_speed():
+    # oracle: scipy quad of the quartic speed and brentq, independent of the Newton on the
+    # closed-form arc-length quintic
+    rng = np.random.default_rng(3)
+    sig = rng.uniform(150.0, 400.0, (12, 5))
+    frac = rng.uniform(0.3, 0.8, 12)
+    h = _junction_h(sig, frac)
+    for k in range(12):
+        assert abs(h[k] - _quad_junction(sig[k], frac[k])) < 1e-12
