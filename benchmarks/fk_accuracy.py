@@ -53,7 +53,8 @@ def load(name: str) -> dict:
         "robot": robot, "time": np.asarray(p.time, float)[idx], "tip": p.tip[idx],
         "tangent": p.tip_tangent[idx],
         "pot": (p.lengths_total[idx], p.lengths_section1[idx]),
-        "exact": (exact[["L1", "L2", "L3"]].to_numpy(float), exact[["l1", "l2", "l3"]].to_numpy(float)),
+        "exact": (exact[["L1", "L2", "L3"]].to_numpy(float),
+                  exact[["l1", "l2", "l3"]].to_numpy(float)),
     }
 
 
@@ -100,7 +101,8 @@ def main() -> None:
             e6 = length_model_error(d["tip"], d["tangent"], total, sec1, d["robot"])
             e_hat, inside = bias[other].predict(total, sec1, d["tangent"])
             lim.append(f"| {name} | {source} | {np.abs(e).mean():.2f} | {np.abs(e).max():.2f} | "
-                       f"{dtip.mean():.2f} | {np.median(sv):.3f} | {np.abs(e6[:, 3:]).mean():.2f} | "
+                       f"{dtip.mean():.2f} | {np.median(sv):.3f} | "
+                       f"{np.abs(e6[:, 3:]).mean():.2f} | "
                        f"{np.abs(e6 - e_hat).mean():.2f} | {inside.mean():.0%} |")
             kw = dict(section1=sec1)
             cells = [get_fk_method("arc").solve(total, d["tangent"], d["robot"], **kw).tip,
@@ -130,7 +132,8 @@ def main() -> None:
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     print("\n".join(lim))
     print("\n### The calibrations (fitted on the take's potentiometers and tracked tips)\n")
-    print("| take | postures | mean abs e before (mm) | ridge (5-fold CV) | CV mean abs residual (mm) |")
+    print("| take | postures | mean abs e before (mm) | ridge (5-fold CV) | "
+          "CV mean abs residual (mm) |")
     print("|---|---:|---:|---:|---:|")
     print("\n".join(cal))
 

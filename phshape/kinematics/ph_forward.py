@@ -27,16 +27,26 @@ Conventions
   of it is analytic (:mod:`phshape.kinematics.ph_jacobian`): ``H`` and ``M`` by forward-mode
   second derivatives of the search's polish rule (``POLISH_NODES`` Gauss-Legendre nodes), the
   lengths' derivative by forward mode through the tube-length quadrature (one 16-node panel:
-  it agrees with the 32-node rule's derivative to 5e-14 relative on the benchmark
-  trajectory, at half the cost), so Newton converges quadratically. Other selections/energies keep the finite-difference version (energy
-  differences for ``H`` and ``M``, one forward difference of the lengths per column). Frames
-  where ``H`` is not positive definite use the frozen-angle derivative.
-* Angles along the iteration: a trial tip's min-energy angles are *tracked* -- Newton on
-  ``dE/dphi = 0`` (exact ``H``, the polish rule, to the polish tolerance) from the first-order
-  prediction ``phi + dphi/dp dp`` -- instead of a global search per trial. A frame that meets the stopping rule on tracked angles is then
-  checked with the global search at its tip: where the global minimum is another one, it goes
-  on from there (up to ``_ROUNDS`` rounds). The reported tips, residuals and angles are the
-  global-search model's, as before.
+  it agrees with the 32-node rule's derivative to 5e-14 relative on the benchmark trajectory,
+  at half the cost), so Newton converges quadratically (measured from the arc start: median
+  residual 0.39, 1.2e-4, 2e-10 mm). Newton on ``L1..L3`` keeps its Jacobian once the residual
+  is below ``_REUSE`` (the root does not depend on it; one more cheap iteration instead of a
+  Jacobian); least squares (``"six"``) takes a fresh one every iteration. Other
+  selections/energies keep the finite-difference version (energy differences for ``H`` and
+  ``M``, one forward difference of the lengths per column). Frames where ``H`` is not positive
+  definite use the frozen-angle derivative.
+* Angles along the iteration. Start: the local minimum reached from the CC angles (the global
+  search's first seed) by a trust-region modified Newton iteration. Trial tips: the angles are
+  *tracked* -- Newton on ``dE/dphi = 0`` (exact ``H``, the search's polish rule) from the
+  first-order prediction ``phi + dphi/dp dp`` until a step below ``_TRACK_LAST`` -- instead of a
+  global search per trial. A frame that meets the stopping rule on tracked angles is then
+  checked with the global search at its tip: where that finds another minimum (or the residual
+  is off the tolerance), it goes on from the global angles (up to ``_ROUNDS`` rounds). The
+  reported tips, residuals and angles are the global-search model's, as before; the trajectory
+  smoother tracks its intermediate steps and takes its last one with the global search.
+* Length-bias calibration (``length_bias``, :mod:`phshape.kinematics.length_bias`): the solve
+  uses the measured lengths plus the model's expected bias at the true tip, fitted on another
+  take.
 * Conditioning: ``cond_sv_min``, the smallest singular value of the length Jacobian (mm of
   length per mm of tip), is reported per frame. A measurement error ``e`` can move the tip by up
   to ``|e| / cond_sv_min``. With the tip direction imposed, a lateral tip displacement barely

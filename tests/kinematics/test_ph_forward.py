@@ -126,7 +126,8 @@ def test_energy_jets_match_differences_of_the_curve_energy():
         for k in range(3):
             vk = np.zeros((5, 3))
             vk[:, k] = d
-            m = (energy(ua, vk) - energy(ua, -vk) - energy(-ua, vk) + energy(-ua, -vk)) / (4 * e * d)
+            m = (energy(ua, vk) - energy(ua, -vk) - energy(-ua, vk)
+                 + energy(-ua, -vk)) / (4 * e * d)
             np.testing.assert_allclose(jets.hess[a, 2 + k], m, rtol=1e-5,
                                        atol=1e-5 * np.abs(m).max())
 
