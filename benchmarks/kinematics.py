@@ -161,6 +161,15 @@ def main() -> None:
         rows.append(("PH-FKM `ph6` (six lengths, least squares)", m, wall,
                      f"median cond_sv_min {np.nanmedian(fk.cond_sv_min):.3f} mm/mm",
                      f"median {np.median(fk.iterations):.0f} iterations"))
+        if "trajectory" in inspect.signature(ph_fk).parameters:
+            t_s = sel / 120.0  # the frames as a 120 Hz time series (for the prior's weight)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                wall, fk = timed(lambda: ph_fk(ik.total[sel], tangent[sel], robot, section1=s1,
+                                               trajectory=True, time=t_s), repeat=rep)
+            err = np.nanmean(np.linalg.norm(fk.tip - tip[sel], axis=1))
+            rows.append(("PH-FKM `ph-traj` (trajectory prior, exact lengths)", m, wall,
+                         f"mean tip err {err:.1e} mm", "per-frame solve + 3 joint steps"))
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
