@@ -23,12 +23,30 @@ Conventions
 * The Jacobian is the total derivative of the lengths with respect to the tip, the free angles'
   implicit derivative included (issue 16). The min-energy angles satisfy ``g = dE/dphi = 0``,
   so ``dphi/dp = -H^-1 M`` with ``H = d2E/dphi2`` (2 x 2) and ``M = d2E/dphi dp`` (2 x 3), and
-  ``dL/dp = dL/dp|phi + dL/dphi dphi/dp``. ``H`` and ``M`` come from central differences of the
-  energy of explicit-angle curves (no angle search), and the columns of ``dL/dp`` from one
-  forward difference each along ``(e_k, dphi/dp_k)``: the derivative of the model itself, so
-  Newton converges quadratically (measured: residuals ~1e-1, 1e-4, 1e-9 mm). It is a
-  finite-difference evaluation of the analytic implicit-function formula, not a closed form.
-  Frames where ``H`` is not positive definite use the frozen-angle derivative.
+  ``dL/dp = dL/dp|phi + dL/dphi dphi/dp``. For the min-energy bending model (the default) all
+  of it is analytic (:mod:`phshape.kinematics.ph_jacobian`): ``H`` and ``M`` by forward-mode
+  second derivatives of the search's polish rule (``POLISH_NODES`` Gauss-Legendre nodes), the
+  lengths' derivative by forward mode through the tube-length quadrature (one 16-node panel:
+  it agrees with the 32-node rule's derivative to 5e-14 relative on the benchmark trajectory,
+  at half the cost), so Newton converges quadratically (measured from the arc start: median
+  residual 0.39, 1.2e-4, 2e-10 mm). Newton on ``L1..L3`` keeps its Jacobian once the residual
+  is below ``_REUSE`` (the root does not depend on it; one more cheap iteration instead of a
+  Jacobian); least squares (``"six"``) takes a fresh one every iteration. Other
+  selections/energies keep the finite-difference version (energy differences for ``H`` and
+  ``M``, one forward difference of the lengths per column). Frames where ``H`` is not positive
+  definite use the frozen-angle derivative.
+* Angles along the iteration. Start: the local minimum reached from the CC angles (the global
+  search's first seed) by a trust-region modified Newton iteration. Trial tips: the angles are
+  *tracked* -- Newton on ``dE/dphi = 0`` (exact ``H``, the search's polish rule) from the
+  first-order prediction ``phi + dphi/dp dp`` until a step below ``_TRACK_LAST`` -- instead of a
+  global search per trial. A frame that meets the stopping rule on tracked angles is then
+  checked with the global search at its tip: where that finds another minimum (or the residual
+  is off the tolerance), it goes on from the global angles (up to ``_ROUNDS`` rounds). The
+  reported tips, residuals and angles are the global-search model's, as before; the trajectory
+  smoother tracks its intermediate steps and takes its last one with the global search.
+* Length-bias calibration (``length_bias``, :mod:`phshape.kinematics.length_bias`): the solve
+  uses the measured lengths plus the model's expected bias at the true tip, fitted on another
+  take.
 * Conditioning: ``cond_sv_min``, the smallest singular value of the length Jacobian (mm of
   length per mm of tip), is reported per frame. A measurement error ``e`` can move the tip by up
   to ``|e| / cond_sv_min``. With the tip direction imposed, a lateral tip displacement barely
@@ -51,6 +69,7 @@ Conventions
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -60,12 +79,20 @@ from scipy.sparse.linalg import spsolve
 
 from phshape.arrays import as_params, as_points
 from phshape.curves import get_family
+from phshape.curves.quintic_closed_forms import preimage, sigma_coefficients, standard_rotation
+from phshape.curves.quintic_energy import (
+    POLISH_NODES,
+    EnergyProblem,
+    bending_jets,
+)
 from phshape.errors import ConvergenceWarning, InputError
 from phshape.kinematics.cc import arc_transform, pcc_fk
+from phshape.kinematics.length_bias import LengthBias
 from phshape.kinematics.ph import h_at_arc_fraction, ph_ik
+from phshape.kinematics.ph_jacobian import angle_derivative, energy_jets, tube_length_derivatives
 from phshape.kinematics.tubes import as_robot, base_pose_frame, tube_lengths_many
 
-__all__ = ["PHFKResult", "ph_fk", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
+__all__ = ["PHFKResult", "ph_fk", "length_model_error", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
 
 LENGTH_SETS = ("total", "six")
 #: Potentiometer noise (mm, one standard deviation) of the CBHA's string potentiometers.
@@ -77,8 +104,15 @@ _EPS_PHI = 1e-3   # rad, energy differences in the free angles
 _EPS_P = 1e-2     # mm, energy differences in the tip
 _EPS_J = 1e-4     # mm, forward difference of the lengths along the total derivative
 _ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
-_NEAR = 0.1       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
-_FAST = 0.2       # a step that cut the residual by this factor keeps the Jacobian (Broyden)
+_NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
+_TRACK_ITERS = 8  # Newton iterations of the angle tracking
+_TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
+_JAC_NODES = 16   # one Gauss-Legendre panel for the lengths' derivative (module docstring)
+_DESCEND_ITERS = 30  # iterations of the descent from the CC angles
+_TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
+_SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
+_ROUNDS = 3       # solve / check against the global angle search rounds
+_REUSE = 1e-2     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
 
 
 @dataclass(frozen=True)
@@ -99,6 +133,8 @@ class PHFKResult:
     converged : ndarray of bool, shape (n_frames,)
     status : ndarray of str, shape (n_frames,)
         ``"ok"``, ``"not-converged"`` or ``"invalid-input"``.
+    bias_applied : ndarray of bool, shape (n_frames,), or None
+        With a length-bias calibration: where it was applied (inside its range).
     """
 
     tip: np.ndarray
@@ -108,6 +144,7 @@ class PHFKResult:
     iterations: np.ndarray
     converged: np.ndarray
     status: np.ndarray
+    bias_applied: np.ndarray | None = None
 
     @property
     def success(self) -> np.ndarray:
@@ -139,6 +176,11 @@ class _Model:
     @property
     def n_rows(self) -> int:
         return 3 if self.frac is None else 6
+
+    @property
+    def analytic(self) -> bool:
+        """The min-energy bending model: analytic Jacobian and angle tracking."""
+        return self.selection == "min-energy" and self.energy == "bending"
 
     def _curves(self, rep, pts, phi):
         kw = {} if self.ell is None else {"length": self.ell[rep]}
@@ -175,14 +217,181 @@ class _Model:
             out[sub] = self._lengths(idx[sub], r.curve.take(sub) if not np.all(ok) else r.curve)
         return out, phi
 
-    def angle_derivative(self, idx, pts, phi):
-        """``dphi/dp = -H^-1 M`` (k, 2, 3); zero where ``H`` is not positive definite.
+    def standard(self, idx, pts) -> _Standard:
+        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3)."""
+        b = self.base[idx]
+        chord = pts - b
+        u0 = self.bt[idx] / np.linalg.norm(self.bt[idx], axis=1, keepdims=True)
+        u1 = self.tangent[idx] / np.linalg.norm(self.tangent[idx], axis=1, keepdims=True)
+        scale = np.linalg.norm(chord, axis=1) if self.ell is None else self.ell[idx]
+        good = np.isfinite(scale) & (scale > 0)
+        rot = standard_rotation(u0 * scale[:, None], u1 * scale[:, None], chord, good)
+        u0s = np.einsum("nij,nj->ni", rot, u0)
+        u1s = np.einsum("nij,nj->ni", rot, u1)
+        n0 = self.n0[idx] - np.einsum("ni,ni->n", self.n0[idx], u0)[:, None] * u0
+        n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+        return _Standard(rot, u0s, u1s, np.einsum("nij,nj->ni", rot, chord),
+                         None if self.ell is None else self.ell[idx],
+                         np.einsum("nij,nj->ni", rot, n0), scale)
 
-        One batch of explicit-angle energies (15 per frame): forward second differences for
-        ``H`` (step ``_EPS_PHI``), and ``M`` from the forward-difference gradient at the tip
-        moved by ``_EPS_P`` along each axis (the gradient's O(eps) bias cancels in the
-        difference).
+    def track(self, idx, pts, phi):
+        """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule).
+
+        Returns the angles (k, 2), whether Newton converged to a minimum nearby (else the
+        caller falls back to the global search), and the standard-frame data and problem.
         """
+        std = self.standard(idx, pts)
+        s = std.scale[:, None]
+        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
+                             np.full(idx.size, np.inf))
+        x0, x2 = phi[:, 0].copy(), phi[:, 1].copy()
+        ok = np.zeros(idx.size, dtype=bool)
+        act = np.arange(idx.size)
+        moved = np.zeros(idx.size)
+        for _ in range(_TRACK_ITERS):
+            if act.size == 0:
+                break
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                jet, _ = bending_jets(prob.q0c[:, act], prob.q2c[:, act], prob.cc[:, act],
+                                      prob.ndi[act, 0], prob.ndf[act, 0], x0[act], x2[act],
+                                      POLISH_NODES)
+                g1, g2, h11, h12, h22 = jet[1], jet[2], jet[3], jet[4], jet[5]
+                det = h11 * h22 - h12 * h12
+                s0 = -(h22 * g1 - h12 * g2) / det
+                s2 = -(h11 * g2 - h12 * g1) / det
+            norm = np.hypot(s0, s2)
+            good = np.isfinite(norm) & (det > 0) & (h11 > 0)
+            moved[act] += np.where(good, norm, np.inf)
+            good &= moved[act] <= _TRACK_RADIUS
+            x0[act] = np.where(good, x0[act] + s0, x0[act])
+            x2[act] = np.where(good, x2[act] + s2, x2[act])
+            # quadratic convergence: after a step below _TRACK_LAST the error is ~1e-14 rad,
+            # as close as the search's own polish (steps below POLISH_TOL) gets
+            fin = good & (norm <= _TRACK_LAST)
+            ok[act[fin]] = True
+            act = act[good & ~fin]
+        return np.stack([x0, x2], axis=1), ok, std, prob
+
+    def descend(self, idx, pts):
+        """Local minimum of the energy from the CC angles (the global search's first seed) by a
+        trust-region modified Newton iteration (exact H, the polish rule; steps that raise the
+        energy are refused): the starting basin, checked by the global search at the end.
+
+        Returns lengths (k, n_rows), angles (k, 2) and where it converged (else NaN rows).
+        """
+        std = self.standard(idx, pts)
+        s = std.scale[:, None]
+        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
+                             np.full(idx.size, np.inf))
+        x = np.stack(prob.cc_angles(), axis=1)
+        k = idx.size
+        radius = np.full(k, 0.5)
+        ok = np.zeros(k, dtype=bool)
+        act = np.arange(k)
+        jet = self._jets(prob, act, x)
+        for _ in range(_DESCEND_ITERS):
+            if act.size == 0:
+                break
+            step, newton = _modified_newton(jet, radius[act])
+            norm = np.linalg.norm(step, axis=1)
+            fin = newton & (norm <= _TRACK_LAST)
+            x[act[fin]] += step[fin]
+            ok[act[fin]] = True
+            keep = ~fin
+            act, jet, step, norm = act[keep], jet[:, keep], step[keep], norm[keep]
+            if act.size == 0:
+                break
+            trial = x[act] + step
+            jn = self._jets(prob, act, trial)
+            acc = np.isfinite(jn[0]) & ((jn[0] < jet[0]) | (norm < 1e-9))
+            x[act[acc]] = trial[acc]
+            jet[:, acc] = jn[:, acc]
+            radius[act] = np.where(acc, np.minimum(np.maximum(radius[act], 2.0 * norm), 1.0),
+                                   0.25 * radius[act])
+            live = np.isfinite(jet[0]) & (radius[act] > 1e-12)
+            act, jet = act[live], jet[:, live]
+        out = np.full((k, self.n_rows), np.nan)
+        if np.any(ok):
+            sub = np.flatnonzero(ok)
+            out[sub] = self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), x[sub])
+        return out, x, ok
+
+    @staticmethod
+    def _jets(prob, rows, x):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            jet, _ = bending_jets(prob.q0c[:, rows], prob.q2c[:, rows], prob.cc[:, rows],
+                                  prob.ndi[rows, 0], prob.ndf[rows, 0], x[:, 0], x[:, 1],
+                                  POLISH_NODES)
+        return jet
+
+    def lengths_standard(self, idx, std, prob, phi):
+        """Model lengths (k, n_rows) from the standard-frame preimage at the angles ``phi`` (the
+        same tube-length quadrature as :func:`tube_lengths_many`, without building the curves)."""
+        a0, a1, a2, _ = preimage(prob.a0, prob.a2, prob.c, phi[:, :1], phi[:, 1:])
+        a0, a1, a2 = a0[:, 0], a1[:, 0], a2[:, 0]
+        hj = None
+        if self.frac is not None:
+            hj = _junction_h(sigma_coefficients(a0, a1, a2), self.frac[idx])
+        pre = np.stack([a0.T, a1.T, a2.T])                   # (3, 4, k)
+        out, _ = tube_length_derivatives(
+            pre, np.zeros((0,) + pre.shape), std.n0, self.robot.radius_base,
+            self.robot.radius_tip, self.robot.angles, hj,
+            None if self.frac is None else self.frac[idx], n_nodes=self.n_nodes)
+        return out
+
+    def angles(self, idx, pts, phi):
+        """Lengths and min-energy angles at ``pts`` tracked from ``phi``; the global search where
+        the tracking fails, and always for other selections/energies."""
+        if not self.analytic:
+            return self.evaluate(idx, pts)
+        new, ok, std, prob = self.track(idx, pts, phi)
+        out = np.full((idx.size, self.n_rows), np.nan)
+        if np.any(ok):
+            sub = np.flatnonzero(ok)
+            out[sub] = self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), new[sub])
+        if not np.all(ok):
+            sub = np.flatnonzero(~ok)
+            out[sub], new[sub] = self.evaluate(idx[sub], pts[sub])
+        return out, new
+
+    def jacobian(self, idx, pts, phi, centre):
+        """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi`` and the
+        angles' derivative ``dphi/dp`` (k, 2, 3).
+
+        Analytic for the min-energy bending model (:mod:`phshape.kinematics.ph_jacobian`),
+        else by differences (``centre`` (k, n_rows): the model lengths at ``(pts, phi)``).
+        """
+        if not self.analytic:
+            return self._fd_jacobian(idx, pts, phi, centre)
+        std = self.standard(idx, pts)
+        jets = energy_jets(std.u0, std.u1, std.dp, phi[:, 0], phi[:, 1], length=std.ell,
+                           n_nodes=POLISH_NODES)
+        dphi, _ = angle_derivative(jets)                      # (k, 2, 3), d/d(dp_std)
+        g = jets.preimage_grad                                 # (5, 3, 4, k)
+        dirs = g[2:] + np.einsum("aqck,kaj->jqck", g[:2], dphi)  # (3, 3, 4, k)
+        hj = None
+        if self.frac is not None:
+            sig = sigma_coefficients(*(np.moveaxis(jets.preimage[j], 0, -1) for j in range(3)))
+            hj = _junction_h(sig, self.frac[idx])
+        _, dl = tube_length_derivatives(
+            jets.preimage, dirs, std.n0, self.robot.radius_base, self.robot.radius_tip,
+            self.robot.angles, hj, None if self.frac is None else self.frac[idx],
+            n_nodes=_JAC_NODES, order=_JAC_NODES)
+        return dl @ std.rot, dphi @ std.rot
+
+    def _fd_jacobian(self, idx, pts, phi, centre):
+        """Differences of the energy (H, M) and of the lengths along the total derivative."""
+        k = idx.size
+        dphi = self._fd_angle_derivative(idx, pts, phi)  # (k, 2, 3)
+        h = _EPS_J
+        pts_all = np.concatenate([pts + h * v for v in np.eye(3)])
+        phi_all = np.concatenate([phi + h * dphi[:, :, j] for j in range(3)])
+        rep = np.tile(idx, 3)
+        lj = self._lengths(rep, self._curves(rep, pts_all, phi_all)).reshape(3, k, -1)
+        return np.moveaxis((lj - centre[None]) / h, 0, -1), dphi
+
+    def _fd_angle_derivative(self, idx, pts, phi):
+        """``dphi/dp = -H^-1 M`` (k, 2, 3) by differences of the energy (15 per frame)."""
         k = idx.size
         e, d = _EPS_PHI, _EPS_P
         centre = np.array([[0, 0], [e, 0], [0, e], [2 * e, 0], [0, 2 * e], [e, e]])
@@ -209,19 +418,44 @@ class _Model:
             out[pd] = -np.linalg.solve(hess[pd], m[pd])
         return out
 
-    def jacobian(self, idx, pts, phi, centre):
-        """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi``.
 
-        ``centre`` (k, n_rows) are the model lengths at ``(pts, phi)``.
-        """
-        k = idx.size
-        dphi = self.angle_derivative(idx, pts, phi)  # (k, 2, 3)
-        h = _EPS_J
-        pts_all = np.concatenate([pts + h * v for v in np.eye(3)])
-        phi_all = np.concatenate([phi + h * dphi[:, :, j] for j in range(3)])
-        rep = np.tile(idx, 3)
-        lj = self._lengths(rep, self._curves(rep, pts_all, phi_all)).reshape(3, k, -1)
-        return np.moveaxis((lj - centre[None]) / h, 0, -1)
+@dataclass(frozen=True)
+class _Standard:
+    """Standard-frame data of a batch of quintics (PH_MATH §3)."""
+
+    rot: np.ndarray    # (k, 3, 3) rows map original -> standard coordinates
+    u0: np.ndarray     # (k, 3) unit base tangent
+    u1: np.ndarray     # (k, 3) unit tip tangent
+    dp: np.ndarray     # (k, 3) tip - base
+    ell: np.ndarray | None  # (k,) fixed end-derivative magnitude, or None (chord)
+    n0: np.ndarray     # (k, 3) unit base x, normal to the base tangent
+    scale: np.ndarray  # (k,) end-derivative magnitude
+
+    def take(self, sub) -> _Standard:
+        return _Standard(*(None if v is None else v[sub] for v in
+                           (self.rot, self.u0, self.u1, self.dp, self.ell, self.n0, self.scale)))
+
+
+def _junction_h(sig, frac, n_iter: int = 12):
+    """``h`` with arc length ``frac`` of the total (the quantity of :func:`h_at_arc_fraction`):
+    Newton on the exact quintic ``s(h) = sum s_k b5_k(h)`` (PH_MATH §2.2) from ``h = frac``, to
+    a step below 1e-15 (``s' = sigma > 0``; steps are kept in [0, 1])."""
+    n = sig.shape[0]
+    s_k = np.concatenate([np.zeros((n, 1)), np.cumsum(sig, axis=1) / 5.0], axis=1)  # (n, 6)
+    target = frac * s_k[:, -1]
+    h = np.clip(np.asarray(frac, dtype=float).copy(), 0.0, 1.0)
+    binom5, binom4 = np.array([1, 5, 10, 10, 5, 1.0]), np.array([1, 4, 6, 4, 1.0])
+    for _ in range(n_iter):
+        u = 1.0 - h
+        hp = h[:, None] ** np.arange(6)
+        up = u[:, None] ** np.arange(6)
+        s = np.sum(binom5 * hp * up[:, ::-1] * s_k, axis=1)
+        ds = np.sum(binom4 * hp[:, :5] * up[:, 4::-1] * sig, axis=1)
+        step = (s - target) / ds
+        h = np.clip(h - step, 0.0, 1.0)
+        if not np.any(np.abs(step) > 1e-15):
+            break
+    return h
 
 
 def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:
@@ -252,11 +486,32 @@ class _State:
     f: np.ndarray       # (n, m) model - measured
     phi: np.ndarray     # (n, 2)
     cost: np.ndarray    # (n,) 0.5 |f|^2
-    jac: np.ndarray     # (n, m, 3), last Jacobian (evaluated or Broyden-updated)
-    jac_eval: np.ndarray  # (n, m, 3), last evaluated Jacobian
+    jac: np.ndarray     # (n, m, 3), Jacobian at p_eval
+    jac_eval: np.ndarray  # (n, m, 3), the same (kept for the trajectory smoother)
     p_eval: np.ndarray  # (n, 3), where it was evaluated
     iters: np.ndarray
     done: np.ndarray    # converged (tolerance or noise floor)
+    searched: np.ndarray  # the angles at p come from the global search (not tracked)
+    dphi: np.ndarray    # (n, 2, 3), the angles' derivative at p_eval
+
+
+def _modified_newton(jet, radius):
+    """Step (k, 2) from energy jets ``[E, E_0, E_2, E_00, E_02, E_22]``: Newton with the
+    Hessian's eigenvalues replaced by their absolute values (floored), clipped to ``radius``;
+    and whether it is the plain Newton step (convex, inside the radius)."""
+    g = np.stack([jet[1], jet[2]], axis=1)
+    h = np.stack([np.stack([jet[3], jet[4]], -1), np.stack([jet[4], jet[5]], -1)], -2)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        good = np.all(np.isfinite(h), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
+        lam, vec = np.linalg.eigh(np.where(good[:, None, None], h, np.eye(2)))
+        floor = 1e-8 * np.max(np.abs(lam), axis=1, keepdims=True) + 1e-300
+        c = -np.einsum("kji,kj->ki", vec, np.where(good[:, None], g, 0.0)) / np.maximum(
+            np.abs(lam), floor)
+        step = np.einsum("kij,kj->ki", vec, c)
+        norm = np.linalg.norm(step, axis=1)
+        inside = norm <= radius
+        step *= np.where(inside, 1.0, radius / np.maximum(norm, 1e-300))[:, None]
+    return np.where(good[:, None], step, 0.0), good & inside & (lam[:, 0] > 0)
 
 
 def _gn_step(jac, f):
@@ -272,85 +527,117 @@ def _gn_step(jac, f):
     return np.where(np.isfinite(dp), dp, 0.0)
 
 
-def _line_search(model, meas, st, idx, dp, max_step):
-    """Full step, else the first of 5 halvings that lowers the cost; updates ``st`` in place."""
+def _line_search(model, meas, st, idx, dp, dphi, max_step):
+    """Full step, else the first of 5 halvings (tried in turn) that lowers the cost; updates
+    ``st`` in place.
+
+    The angles at a trial tip are tracked from the first-order prediction ``phi + dphi dp``.
+    """
     norm = np.linalg.norm(dp, axis=1)
     dp = dp * np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
     moved = np.zeros(idx.size, dtype=bool)
-    for scales, rows in ((np.array([1.0]), np.arange(idx.size)), (0.5 ** np.arange(1, 6), None)):
-        rows = np.flatnonzero(~moved) if rows is None else rows
+    for scale in 0.5 ** np.arange(6):
+        rows = np.flatnonzero(~moved)
         if rows.size == 0:
             break
-        ns, ids = scales.size, idx[rows]
-        trial = (st.p[ids][None] + scales[:, None, None] * dp[rows][None]).reshape(-1, 3)
-        rep = np.tile(ids, ns)
-        ft, phit = model.evaluate(rep, trial)
-        ft = (ft - meas[rep]).reshape(ns, rows.size, -1)
-        cost = 0.5 * np.sum(ft**2, axis=2)
-        cost = np.where(np.isfinite(cost), cost, np.inf)
-        better = cost < st.cost[ids][None]
-        ok = better.any(axis=0)
-        sel, cols, upd = better.argmax(axis=0)[ok], np.flatnonzero(ok), ids[ok]
-        st.p[upd] = trial.reshape(ns, rows.size, 3)[sel, cols]
-        st.f[upd] = ft[sel, cols]
-        st.phi[upd] = phit.reshape(ns, rows.size, 2)[sel, cols]
-        st.cost[upd] = cost[sel, cols]
+        ids = idx[rows]
+        step = scale * dp[rows]
+        trial = st.p[ids] + step
+        ft, phit = model.angles(ids, trial, st.phi[ids] + np.einsum("kaj,kj->ka", dphi[rows], step))
+        ft = ft - meas[ids]
+        cost = 0.5 * np.sum(ft**2, axis=1)
+        ok = np.isfinite(cost) & (cost < st.cost[ids])
+        upd = ids[ok]
+        st.p[upd], st.f[upd], st.phi[upd], st.cost[upd] = trial[ok], ft[ok], phit[ok], cost[ok]
+        st.searched[upd] = not model.analytic
         moved[rows[ok]] = True
     return moved, norm
 
 
+def _torus_dist(a, b):
+    d = np.mod(a - b + np.pi, 2.0 * np.pi) - np.pi
+    return np.hypot(d[:, 0], d[:, 1])
+
+
+def _verify(model, meas, st, ids):
+    """Replace tracked angles by the global search's at the current tips; True where they agree
+    (the tracked minimum is the global one)."""
+    f, phi = model.evaluate(ids, st.p[ids])
+    same = _torus_dist(phi, st.phi[ids]) <= _SAME_ANGLES
+    st.f[ids], st.phi[ids] = f - meas[ids], phi
+    st.cost[ids] = 0.5 * np.sum(st.f[ids] ** 2, axis=1)
+    st.cost[ids] = np.where(np.isfinite(st.cost[ids]), st.cost[ids], np.inf)
+    st.searched[ids] = True
+    return same
+
+
 def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
-    """Newton (3 lengths) or Gauss-Newton (6) from ``p0`` for all valid frames at once."""
+    """Newton (3 lengths) or Gauss-Newton (6) from ``p0`` for all valid frames at once.
+
+    Each iteration evaluates the analytic Jacobian (the angles' implicit derivative included)
+    and tracks the min-energy angles along the step; a frame that meets the stopping rule on
+    tracked angles is checked against the global angle search at its tip, and continues from the
+    global angles where they differ (another basin became the minimum).
+    """
     n, m = meas.shape
     st = _State(p=p0.copy(), f=np.full((n, m), np.nan), phi=np.full((n, 2), np.nan),
                 cost=np.full(n, np.inf), jac=np.full((n, m, 3), np.nan),
                 jac_eval=np.full((n, m, 3), np.nan), p_eval=np.full((n, 3), np.nan),
-                iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool))
+                iters=np.zeros(n, dtype=int), done=np.zeros(n, dtype=bool),
+                searched=np.zeros(n, dtype=bool), dphi=np.zeros((n, 2, 3)))
     vi = np.flatnonzero(valid)
-    if vi.size:
-        f, phi = model.evaluate(vi, st.p[vi])
+    if vi.size and model.analytic:  # the CC basin's minimum; the global search checks the end
+        f, phi, ok = model.descend(vi, st.p[vi])
         st.f[vi], st.phi[vi] = f - meas[vi], phi
-        st.cost[vi] = 0.5 * np.sum(st.f[vi] ** 2, axis=1)
+        st.cost[vi] = np.where(ok, 0.5 * np.sum(st.f[vi] ** 2, axis=1), np.inf)
+        vi = vi[~ok]
+    if vi.size:
+        _verify(model, meas, st, vi)
     active = valid.copy()
-    fresh = np.zeros(n, dtype=bool)  # the Jacobian was evaluated at the current iterate
-    refresh = np.ones(n, dtype=bool)
-    for _ in range(max_iter):
-        resid = np.max(np.abs(st.f), axis=1)
-        if m == 3:
-            active &= np.isfinite(resid) & (resid > tol) & ~st.done
-        else:
-            active &= np.isfinite(resid) & ~st.done
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
+    keep = np.zeros(n, dtype=bool)  # the last step with the stored Jacobian lowered the cost
+    for _ in range(_ROUNDS):
+        for _ in range(max_iter):
+            resid = np.max(np.abs(st.f), axis=1)
+            stop = st.done | ((resid <= tol) if m == 3 else False)
+            active &= np.isfinite(resid) & ~stop
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            # Newton on the 3 x 3 system keeps a Jacobian once the residual is below _REUSE
+            # (the root does not depend on it); least squares always takes a fresh one
+            ev = idx[~((resid[idx] <= _REUSE) & keep[idx])] if m == 3 else idx
+            if ev.size:
+                st.jac[ev], st.dphi[ev] = model.jacobian(ev, st.p[ev], st.phi[ev],
+                                                         st.f[ev] + meas[ev])
+                st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
+            fresh = np.isin(idx, ev)
+            dp = _gn_step(st.jac[idx], st.f[idx])
+            moved, norm = _line_search(model, meas, st, idx, dp, st.dphi[idx], max_step)
+            st.iters[idx] += 1
+            keep[idx] = moved
+            # the tip is pinned to ~xtol, or no step lowers the residual with the exact
+            # Jacobian: at the noise floor of the angle search (or the least-squares optimum)
+            st.done[idx[(norm <= xtol) | (~moved & fresh)]] = True
+        # the final tips' angles from the global search; frames where it finds another minimum
+        # (or the residual moved off the tolerance) go on from there
+        check = np.flatnonzero(valid & ~st.searched & np.all(np.isfinite(st.f), axis=1))
+        if check.size == 0:
             break
-        ev = idx[refresh[idx]]
-        if ev.size:
-            st.jac[ev] = model.jacobian(ev, st.p[ev], st.phi[ev], st.f[ev] + meas[ev])
-            st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
-            fresh[ev] = True
-        p_old, f_old, r_old = st.p[idx].copy(), st.f[idx].copy(), resid[idx]
-        dp = _gn_step(st.jac[idx], st.f[idx])
-        moved, norm = _line_search(model, meas, st, idx, dp, max_step)
-        st.iters[idx] += 1
-        # Broyden's rank-one update where the step converged fast; else a new Jacobian
-        step, df = st.p[idx] - p_old, st.f[idx] - f_old
-        ss = np.einsum("ki,ki->k", step, step)
-        ok = moved & (ss > 0)
-        upd = (df - np.einsum("kmi,ki->km", st.jac[idx], step)) / np.where(ok, ss, 1.0)[:, None]
-        st.jac[idx[ok]] += np.einsum("km,ki->kmi", upd[ok], step[ok])
-        fresh[idx[ok]] = False
-        r_new = np.max(np.abs(st.f[idx]), axis=1)
-        refresh[idx] = ~(moved & (r_new <= _FAST * r_old))
-        # the tip is pinned to ~xtol, or no step lowers the residual even with a fresh
-        # Jacobian: at the noise floor of the angle search (or the least-squares optimum)
-        stuck = ~moved & fresh[idx]
-        st.done[idx[(norm <= xtol) | stuck]] = True
-    # conditioning from an evaluated Jacobian within _NEAR mm of the final tip (the Jacobian
-    # varies on the scale of the arm: relative change ~1e-3 per mm)
+        same = _verify(model, meas, st, check)
+        resid = np.max(np.abs(st.f[check]), axis=1)
+        again = ~same | ((resid > tol) & ~st.done[check] if m == 3 else False)
+        st.done[check[~same]] = False
+        active[check[again]] = True
+        if not np.any(again):
+            break
+    # conditioning from a Jacobian within _NEAR mm of the final tip (the Jacobian varies on
+    # the scale of the arm: relative change ~1e-3 per mm)
     far = np.linalg.norm(st.p_eval - st.p, axis=1)
-    need = np.flatnonzero(valid & ~(far <= _NEAR))
+    need = np.flatnonzero(valid & ~(far <= _NEAR) & np.all(np.isfinite(st.f), axis=1))
     if need.size:
-        st.jac_eval[need] = model.jacobian(need, st.p[need], st.phi[need], st.f[need] + meas[need])
+        st.jac_eval[need], st.dphi[need] = model.jacobian(need, st.p[need], st.phi[need],
+                                                          st.f[need] + meas[need])
+        st.jac[need] = st.jac_eval[need]
         st.p_eval[need] = st.p[need]
     return st
 
@@ -387,7 +674,7 @@ def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
     acc = _acceleration_operator(t)
     # whiten: lengths by the noise, accelerations by the prior scale
     w_acc = 1.0 / accel_mm_s2
-    for _ in range(n_outer):
+    for it in range(n_outer):
         jac = st.jac[rows]
         jtj = np.einsum("kmi,kmj->kij", jac, jac) / noise_mm**2
         jtf = np.einsum("kmi,km->ki", jac, st.f[rows]) / noise_mm**2
@@ -399,12 +686,17 @@ def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
         if not np.all(np.isfinite(dp)):
             break
         new = st.p[rows] + dp
-        f, phi = model.evaluate(rows, new)
+        last = it == n_outer - 1 or np.max(np.abs(dp)) < 1e-6
+        if last:  # the result's angles come from the global search
+            f, phi = model.evaluate(rows, new)
+        else:     # tracked along the step from the first-order prediction
+            f, phi = model.angles(rows, new, st.phi[rows] + np.einsum("kaj,kj->ka",
+                                                                     st.dphi[rows], dp))
         st.p[rows], st.f[rows], st.phi[rows] = new, f - meas[rows], phi
         st.cost[rows] = 0.5 * np.sum(st.f[rows] ** 2, axis=1)
-        st.jac[rows] = st.jac_eval[rows] = model.jacobian(rows, new, phi, f)
-        st.p_eval[rows] = new
-        if np.max(np.abs(dp)) < 1e-6:
+        st.jac[rows], st.dphi[rows] = model.jacobian(rows, new, phi, f)
+        st.jac_eval[rows], st.p_eval[rows] = st.jac[rows], new
+        if last:
             break
 
 
@@ -429,7 +721,8 @@ def _sequential_start(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
         if st is None:
             st = s
         else:
-            for name in ("p", "f", "phi", "cost", "jac", "jac_eval", "p_eval", "iters", "done"):
+            for name in ("p", "f", "phi", "cost", "jac", "jac_eval", "p_eval", "iters", "done",
+                         "searched", "dphi"):
                 getattr(st, name)[rows] = getattr(s, name)[rows]
     return st
 
@@ -493,6 +786,7 @@ def ph_fk(
     energy: str = "bending",
     tangent_scale: str = "chord",
     length=None,
+    length_bias: LengthBias | None = None,
     tol: float = 1e-9,
     xtol: float = 1e-7,
     max_iter: int = 20,
@@ -533,6 +827,11 @@ def ph_fk(
     length : array_like, shape (n_frames,), optional
         End-derivative magnitude for ``tangent_scale="length"`` (mm); default the mean of the
         three measured total lengths.
+    length_bias : LengthBias, optional
+        A length-bias calibration (:mod:`phshape.kinematics.length_bias`, fitted on another
+        take): the solve uses ``L + e_hat`` (and ``l + e_hat``), ``e_hat`` predicted from the
+        measured lengths and the tip direction; needs ``section1``. The junction fraction and
+        the residuals refer to the raw and the corrected lengths respectively.
     tol, xtol : float
         Converged when ``max_i |F_i| <= tol`` (mm; ``"total"``), or when the step is below
         ``xtol`` mm or no step lowers the residual (the noise floor of the angle search, or the
@@ -564,6 +863,9 @@ def ph_fk(
                 frac = np.mean(meas[:, 3:], axis=1) / np.mean(meas[:, :3], axis=1)
         frac = np.where(valid & np.isfinite(frac), np.clip(frac, 0.0, 1.0),
                         robot.junction_fraction)
+    applied = None
+    if length_bias is not None:
+        meas, applied = _corrected(meas, section1, tangent, frame, valid, length_bias)
     model = _Model(robot, b, frame[:, :, 2], frame[:, :, 0], tangent, ell, frac, selection,
                    energy, tangent_scale, n_nodes)
     opts = dict(tol=tol, xtol=xtol, max_iter=max_iter, max_step=max_step)
@@ -578,7 +880,54 @@ def ph_fk(
                 accel_mm_s2)
     else:
         st = _solve_frames(model, meas, p0, valid, **opts)
-    return _result(st, valid, lengths, trajectory, tol, n)
+    return dataclasses.replace(_result(st, valid, lengths, trajectory, tol, n),
+                               bias_applied=applied)
+
+
+def _corrected(meas, section1, tangent, frame, valid, bias):
+    """``meas`` plus the predicted model bias (module :mod:`phshape.kinematics.length_bias`)
+    and where it was applied (inside the calibration range)."""
+    if section1 is None:
+        raise InputError("a length-bias calibration needs the section-1 lengths l1..l3.")
+    total = meas[:, :3]
+    sec1 = as_points(section1, "section1", n_frames=meas.shape[0], allow_nan=True)
+    out = meas.copy()
+    applied = np.zeros(meas.shape[0], dtype=bool)
+    ok = valid & np.all(np.isfinite(sec1), axis=1)
+    if np.any(ok):
+        t_base = np.einsum("nji,nj->ni", frame[ok], tangent[ok])
+        e_hat, inside = bias.predict(total[ok], sec1[ok], t_base)
+        out[ok] += e_hat[:, : meas.shape[1]]
+        applied[ok] = inside
+    return out, applied
+
+
+def length_model_error(tip, tip_tangent, lengths_total, section1, robot, *, base=None,
+                       base_tangent=None, normal0=None, n_nodes: int = 32) -> np.ndarray:
+    """``e`` (n, 6): the six-length PH-IKM model at the (tracked) tip minus the measured
+    ``L1..L3, l1..l3`` (mm), the junction at the measured fraction ``mean(l) / mean(L)`` as
+    ``ph6`` places it; the data of :func:`phshape.kinematics.length_bias.fit_length_bias`."""
+    robot = as_robot(robot)
+    total = as_points(lengths_total, "lengths_total", allow_nan=True)
+    n = total.shape[0]
+    sec1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
+    tips = as_points(tip, "tip", n_frames=n, allow_nan=True)
+    tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.mean(sec1, axis=1) / np.mean(total, axis=1)
+    meas = np.concatenate([total, sec1], axis=1)
+    ok = (np.all(np.isfinite(meas), axis=1) & np.all(np.isfinite(tips), axis=1)
+          & np.all(np.isfinite(tangent), axis=1) & np.isfinite(frac))
+    out = np.full((n, 6), np.nan)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        model = _Model(robot, b, frame[:, :, 2], frame[:, :, 0], tangent, None,
+                       np.clip(np.where(ok, frac, 0.5), 0.0, 1.0), "min-energy", "bending",
+                       "chord", n_nodes)
+        f, _ = model.evaluate(idx, tips[idx])
+        out[idx] = f - meas[idx]
+    return out
 
 
 def _result(st: _State, valid, lengths, trajectory, tol, n) -> PHFKResult:
