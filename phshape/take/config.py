@@ -17,9 +17,17 @@ Sections and keys
     columns but no ``Rotation Type``) | ``"Quaternion"`` | an Euler order ``"XYZ"`` ...
 ``[robot]`` (required)
     ``name`` (str); ``sections`` (int >= 1); ``section_lengths_mm`` (one positive length per
-    section, base to tip); ``tube_radius_mm`` = [base, tip] (tube offset from the backbone, linear
-    in between); ``tube_angles_deg`` (angle of each tube around the backbone in the base x-y
-    plane, e.g. [90, 210, 330]).
+    section, base to tip); ``actuator`` = ``"tube"`` (default; CBHA bellows, lengthen under
+    pressure) | ``"tendon"``; ``tube_radius_mm`` = [base, tip] (actuator offset from the
+    backbone, linear in nominal arc length over the whole arm) or one [base, tip] per section;
+    ``tube_angles_deg`` (angle of each actuator around the backbone in the base x-y plane, e.g.
+    [90, 210, 330], default) or one list per section (each >= 3 distinct angles).
+    ``actuator_radius_mm`` / ``actuator_angles_deg`` are synonyms (one of each pair).
+    ``actuator_length_bounds_mm`` (optional): one [min, max] per section, the range of every
+    actuator length of section k (base to the end of section k). ``RobotConfig`` keeps
+    ``tube_radius_mm`` = (base of section 1, tip of section N) and ``tube_angles_deg`` = section
+    1's angles, and adds ``section_radii_mm``, ``section_angles_deg``, ``n_actuators``,
+    ``is_cbha_layout`` (2 sections x 3 actuators at the same angles) and ``length_columns``.
 ``[base]`` and ``[tip]`` (required): exactly one source
     * ``rigid_body = "Name"``: a Motive rigid body. ``tangent_axis`` (default ``"+z"``): the body
       axis along the backbone, base to tip; ``x_axis`` (default ``"+x"``): the body axis that
@@ -42,10 +50,17 @@ Sections and keys
     with ``marker_type`` as above) or ``rigid_body = "Name"`` (with optional ``offset_mm``);
     ``cluster = [3+ markers]`` (with optional ``cluster_layout_mm`` and ``offset_mm``, as for
     an end: the point is the fitted body's origin plus the offset);
-    ``role = "junction"`` on the level where sections meet (at most one).
-``[lengths]`` (optional potentiometer table)
-    ``file`` (CSV or Parquet, relative to the config); ``frame_column`` (default ``"frame"``);
-    ``total`` = [3 column names] (tube lengths, mm); ``section1`` = [3 column names] (optional).
+    ``role = "junction"`` on a level where two sections meet, with ``section = k`` (1 .. N-1:
+    the end of section k; with 2 sections a junction without it is section 1's; with more every
+    junction says it; one level per section end, ordered base -> tip). ``cfg.junction_levels``
+    lists (section, name); ``cfg.junction_level`` is section 1's (else the first) junction.
+``[lengths]`` (optional actuator-length / potentiometer table)
+    ``file`` (CSV or Parquet, relative to the config); ``frame_column`` (default ``"frame"``).
+    Actuator ``a`` of section ``k`` (base to the end of section k) is the column ``L{k}_{a}``;
+    ``columns`` = [every name, in that order] when the file uses other names (optional).
+    The CBHA layout keeps its names: ``total`` = [3 column names] (L1..L3, base to tip) and
+    ``section1`` = [3 column names] (optional; l1..l3, base to the junction), or ``columns`` =
+    [l1, l2, l3, L1, L2, L3]; other layouts take ``columns`` only.
 ``[take]`` (optional)
     ``mass_g``: payload mass at the tip in grams (>= 0), for calibration and reports.
 ``[simulator]`` (optional)
@@ -60,7 +75,7 @@ Sections and keys
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -92,18 +107,73 @@ class CaptureConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """``[robot]``: the arm's geometry (mm, degrees)."""
+    """``[robot]``: the arm's geometry (mm, degrees).
+
+    ``tube_radius_mm`` is (base of section 1, tip of section N) and ``tube_angles_deg`` section
+    1's angles, whatever form the file used; ``section_radii_mm`` and ``section_angles_deg`` hold
+    every section's. Built without them (``RobotConfig(name, sections, lengths, radius,
+    angles)``), they are filled from the whole-arm forms: the radius linear in nominal arc length,
+    the same angles in every section.
+    """
 
     name: str
     sections: int
     section_lengths_mm: tuple[float, ...]
     tube_radius_mm: tuple[float, float]
     tube_angles_deg: tuple[float, ...]
+    #: One (base, tip) actuator offset per section, mm.
+    section_radii_mm: tuple[tuple[float, float], ...] = ()
+    #: One tuple of actuator angles per section (deg, base x-y plane).
+    section_angles_deg: tuple[tuple[float, ...], ...] = ()
+    #: ``"tube"`` (CBHA bellows, lengthen under pressure) or ``"tendon"``.
+    actuator: str = "tube"
+    #: One (min, max) per section: range of the actuator lengths base -> end of section k, mm.
+    actuator_length_bounds_mm: tuple[tuple[float, float], ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.section_radii_mm:
+            object.__setattr__(self, "section_radii_mm", linear_section_radii(
+                self.tube_radius_mm, self.section_lengths_mm))
+        if not self.section_angles_deg:
+            object.__setattr__(self, "section_angles_deg",
+                               (tuple(self.tube_angles_deg),) * self.sections)
 
     @property
     def nominal_length_mm(self) -> float:
         """Sum of the section lengths."""
         return float(sum(self.section_lengths_mm))
+
+    @property
+    def n_actuators(self) -> tuple[int, ...]:
+        """Number of actuators of each section."""
+        return tuple(len(a) for a in self.section_angles_deg)
+
+    @property
+    def is_cbha_layout(self) -> bool:
+        """Two sections of three actuators at the same angles (the CBHA's tables: L1..L3, l1..l3)."""
+        return (self.sections == 2 and self.n_actuators == (3, 3)
+                and self.section_angles_deg[0] == self.section_angles_deg[1])
+
+    @property
+    def length_columns(self) -> tuple[tuple[str, ...], ...]:
+        """The documented lengths-table column names, one tuple per section (base -> end of k).
+
+        ``L{k}_{a}`` (actuator ``a`` of section ``k``, 1-based); for the CBHA layout
+        ``(("l1", "l2", "l3"), ("L1", "L2", "L3"))`` as the tables have always been written.
+        """
+        if self.is_cbha_layout:
+            return (("l1", "l2", "l3"), ("L1", "L2", "L3"))
+        return tuple(tuple(f"L{k + 1}_{a + 1}" for a in range(m))
+                     for k, m in enumerate(self.n_actuators))
+
+
+def linear_section_radii(radius: tuple[float, float],
+                         section_lengths: tuple[float, ...]) -> tuple[tuple[float, float], ...]:
+    """(base, tip) radius per section of a [base, tip] whole-arm radius, linear in arc length."""
+    ends = np.concatenate([[0.0], np.cumsum(section_lengths)])
+    frac = ends / ends[-1]
+    r = radius[0] + (radius[1] - radius[0]) * frac
+    return tuple((float(r[k]), float(r[k + 1])) for k in range(len(section_lengths)))
 
 
 @dataclass(frozen=True)
@@ -151,16 +221,25 @@ class LevelConfig:
     role: str = ""
     cluster: tuple[str, ...] | None = None
     cluster_layout_mm: tuple[tuple[float, float, float], ...] | None = None
+    #: A junction level: the section it ends (1 .. sections - 1); None for other levels.
+    section: int | None = None
 
 
 @dataclass(frozen=True)
 class LengthsConfig:
-    """``[lengths]``: potentiometer table joined on the frame number."""
+    """``[lengths]``: actuator-length (potentiometer) table joined on the frame number.
+
+    ``columns`` are the file's names of ``L1_1 .. L1_M, L2_1 ..`` (every actuator, base to the
+    end of its section, in the documented order), or None when only ``total`` (and no
+    ``section1``) is known. ``total`` is the last section's columns (base to tip) and
+    ``section1`` the first section's (base to the first section end; None for one section).
+    """
 
     file: Path
     total: tuple[str, ...]
     section1: tuple[str, ...] | None = None
     frame_column: str = "frame"
+    columns: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -196,11 +275,33 @@ class Config:
 
     @property
     def junction_level(self) -> str | None:
-        """Name of the level with ``role = "junction"``, or None."""
-        for level in self.levels:
-            if level.role == "junction":
+        """The section-1 junction level's name if there is one, else the first junction's, or None."""
+        junctions = [lv for lv in self.levels if lv.role == "junction"]
+        for level in junctions:
+            if level.section == 1:
                 return level.name
-        return None
+        return junctions[0].name if junctions else None
+
+    @property
+    def junction_levels(self) -> tuple[tuple[int, str], ...]:
+        """(section, level name) of every junction level, sorted by section."""
+        return tuple(sorted((lv.section, lv.name) for lv in self.levels
+                            if lv.role == "junction" and lv.section is not None))
+
+    @property
+    def length_columns(self) -> tuple[tuple[str, ...], ...] | None:
+        """The ``[lengths]`` file's column names per section (``L{k}_1 ..``), or None.
+
+        None without ``[lengths]`` or when the file's section-1 columns are not given (a CBHA
+        table with ``total`` only).
+        """
+        if self.lengths is None or self.lengths.columns is None:
+            return None
+        out, i = [], 0
+        for m in self.robot.n_actuators:
+            out.append(tuple(self.lengths.columns[i:i + m]))
+            i += m
+        return tuple(out)
 
     @property
     def level_names(self) -> tuple[str, ...]:
@@ -213,12 +314,15 @@ _SECTIONS = ("capture", "robot", "base", "tip", "levels", "lengths", "reference"
              "simulator")
 _TAKE_KEYS = ("mass_g",)
 _CAPTURE_KEYS = ("length_units", "up_axis", "rotation_type", "force_length_units")
-_ROBOT_KEYS = ("name", "sections", "section_lengths_mm", "tube_radius_mm", "tube_angles_deg")
+_ROBOT_KEYS = ("name", "sections", "section_lengths_mm", "tube_radius_mm", "tube_angles_deg",
+               "actuator_radius_mm", "actuator_angles_deg", "actuator",
+               "actuator_length_bounds_mm")
+ACTUATORS = ("tube", "tendon")
 _BODY_KEYS = ("rigid_body", "markers", "marker_type", "tangent_axis", "x_axis", "offset_mm",
               "position_mm", "tangent", "x", "cluster", "cluster_layout_mm")
 _LEVEL_KEYS = ("name", "markers", "rigid_body", "marker_type", "offset_mm", "role", "cluster",
-               "cluster_layout_mm")
-_LENGTHS_KEYS = ("file", "frame_column", "total", "section1")
+               "cluster_layout_mm", "section")
+_LENGTHS_KEYS = ("file", "frame_column", "total", "section1", "columns")
 _REFERENCE_KEYS = ("frame", "frames", "estimate")
 
 
@@ -393,6 +497,15 @@ def parse_level(ctx: ParseContext, table, i: int) -> LevelConfig:
     role = t.get("role", "")
     if role != "":
         ctx.string(role, f"{where} role", ("junction",))
+    section = None
+    if "section" in t:
+        section = t["section"]
+        if role != "junction":
+            raise ctx.err(f"{where} section", "applies to a level with role = \"junction\" only "
+                          "(the section the junction ends)")
+        if not isinstance(section, int) or isinstance(section, bool) or section < 1:
+            raise ctx.err(f"{where} section", f"must be a positive integer (the section this "
+                          f"junction ends), got {section!r}")
     offset = ctx.numbers(t.get("offset_mm", [0.0, 0.0, 0.0]), f"{where} offset_mm", 3)
     if "markers" in t:
         if "offset_mm" in t:
@@ -400,17 +513,181 @@ def parse_level(ctx: ParseContext, table, i: int) -> LevelConfig:
         return LevelConfig(name, markers=ctx.names(t["markers"], f"{where} markers", 3),
                            marker_type=ctx.string(t.get("marker_type", "Marker"),
                                                   f"{where} marker_type", MARKER_TYPES),
-                           role=role)
+                           role=role, section=section)
     if "cluster" in t:
         names, layout = _cluster(ctx, t, where)
         return LevelConfig(name, cluster=names, cluster_layout_mm=layout,
                            marker_type=ctx.string(t.get("marker_type", "Marker"),
                                                   f"{where} marker_type", MARKER_TYPES),
-                           offset_mm=offset, role=role)
+                           offset_mm=offset, role=role, section=section)
     if "marker_type" in t:
         raise ctx.err(where, "marker_type applies to a markers or cluster level only")
     return LevelConfig(name, rigid_body=ctx.string(t["rigid_body"], f"{where} rigid_body"),
-                       offset_mm=offset, role=role)
+                       offset_mm=offset, role=role, section=section)
+
+
+def resolve_junctions(ctx: ParseContext, levels: tuple[LevelConfig, ...],
+                      sections: int) -> tuple[LevelConfig, ...]:
+    """Check the junction levels' ``section`` (1 .. sections - 1, one level each, base -> tip).
+
+    With 2 sections a junction without ``section`` ends section 1; with more, it must say.
+    """
+    out, seen = [], {}
+    for lv in levels:
+        if lv.role != "junction":
+            out.append(lv)
+            continue
+        where = f"[[levels]] {lv.name!r}"
+        if sections < 2:
+            raise ctx.err(where, f"role = \"junction\" needs an arm of 2 or more sections "
+                          f"([robot] sections = {sections}: there is no section end to track)")
+        k = lv.section
+        if k is None:
+            if sections > 2:
+                raise ctx.err(where, f"a junction of a {sections}-section arm needs section = k "
+                              f"(1 .. {sections - 1}: the section it ends)")
+            k = 1
+            lv = replace(lv, section=1)
+        if k > sections - 1:
+            raise ctx.err(f"{where} section", f"must be 1 .. {sections - 1} (the section this "
+                          f"junction ends; the tip ends section {sections}), got {k}")
+        if k in seen:
+            raise ctx.err("[[levels]]", f"at most one junction level per section end: "
+                          f"{seen[k]!r} and {lv.name!r} both end section {k}")
+        if seen and k < max(seen):
+            raise ctx.err(where, f"levels are ordered base -> tip, but this junction (section "
+                          f"{k}) comes after the junction of section {max(seen)}")
+        seen[k] = lv.name
+        out.append(lv)
+    return tuple(out)
+
+
+def _pick(ctx: ParseContext, r: dict, names: tuple[str, str]):
+    """(key, value) of the one synonym of ``names`` that ``r`` has, or (names[0], None)."""
+    given = [k for k in names if k in r]
+    if len(given) > 1:
+        raise ctx.err("[robot]", f"{given[0]} and {given[1]} are synonyms: give one of them")
+    return (given[0], r[given[0]]) if given else (names[0], None)
+
+
+def _is_nested(value) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, list) for v in value)
+
+
+def _section_radii(ctx: ParseContext, key: str, value, lengths: tuple[float, ...]):
+    """(tube_radius_mm, section_radii_mm) of the [base, tip] or per-section form."""
+    where = f"[robot] {key}"
+    n = len(lengths)
+    if not _is_nested(value):
+        radius = ctx.numbers(value, where, 2, positive=True)
+        return radius, linear_section_radii(radius, lengths)
+    if len(value) != n:
+        raise ctx.err(where, f"the per-section form needs one [base, tip] per section ({n}), "
+                      f"got {len(value)}")
+    pairs = tuple(ctx.numbers(v, f"{where} (section {k + 1})", 2, positive=True)
+                  for k, v in enumerate(value))
+    return (pairs[0][0], pairs[-1][1]), pairs
+
+
+def _section_angles(ctx: ParseContext, key: str, value, n: int) -> tuple[tuple[float, ...], ...]:
+    """One angle tuple per section, from one list for all or one list per section."""
+    where = f"[robot] {key}"
+    if not _is_nested(value):
+        lists = [(where, ctx.numbers(value, where))] * n
+    else:
+        if len(value) != n:
+            raise ctx.err(where, f"the per-section form needs one list of angles per section "
+                          f"({n}), got {len(value)}")
+        lists = [(f"{where} (section {k + 1})", ctx.numbers(v, f"{where} (section {k + 1})"))
+                 for k, v in enumerate(value)]
+    for w, angles in lists:
+        if len(angles) < 3:
+            raise ctx.err(w, f"needs at least 3 angles, got {len(angles)}")
+        wrapped = np.round(np.mod(angles, 360.0), 9)
+        if len(set(wrapped.tolist())) != len(angles):
+            raise ctx.err(w, f"repeats an angle (modulo 360): {list(angles)!r}")
+    return tuple(a for _, a in lists)
+
+
+def _length_bounds(ctx: ParseContext, value, n: int) -> tuple[tuple[float, float], ...]:
+    where = "[robot] actuator_length_bounds_mm"
+    if not _is_nested(value) or len(value) != n:
+        raise ctx.err(where, f"must list one [min, max] per section ({n}), got {value!r}")
+    out = []
+    for k, v in enumerate(value):
+        lo, hi = ctx.numbers(v, f"{where} (section {k + 1})", 2, positive=True)
+        if lo >= hi:
+            raise ctx.err(f"{where} (section {k + 1})", f"needs min < max, got [{lo}, {hi}]")
+        out.append((lo, hi))
+    return tuple(out)
+
+
+def parse_robot(ctx: ParseContext, table) -> RobotConfig:
+    """The ``[robot]`` table as a :class:`RobotConfig` (both radius/angle forms, synonyms)."""
+    r = ctx.keys(table, _ROBOT_KEYS, "[robot]")
+    radius_key, radius = _pick(ctx, r, ("tube_radius_mm", "actuator_radius_mm"))
+    angles_key, angles = _pick(ctx, r, ("tube_angles_deg", "actuator_angles_deg"))
+    for need in ("sections", "section_lengths_mm"):
+        if need not in r:
+            raise ctx.err("[robot]", f"{need} is required")
+    if radius is None:
+        raise ctx.err("[robot]", "tube_radius_mm (or its synonym actuator_radius_mm) is required")
+    sections = r["sections"]
+    if not isinstance(sections, int) or isinstance(sections, bool) or sections < 1:
+        raise ctx.err("[robot] sections", f"must be a positive integer, got {sections!r}")
+    lengths = ctx.numbers(r["section_lengths_mm"], "[robot] section_lengths_mm", sections,
+                          positive=True)
+    tube_radius, section_radii = _section_radii(ctx, radius_key, radius, lengths)
+    section_angles = _section_angles(ctx, angles_key, [90.0, 210.0, 330.0] if angles is None
+                                     else angles, sections)
+    bounds = r.get("actuator_length_bounds_mm")
+    return RobotConfig(
+        name=ctx.string(r.get("name", "robot"), "[robot] name"),
+        sections=sections,
+        section_lengths_mm=lengths,
+        tube_radius_mm=tube_radius,
+        tube_angles_deg=section_angles[0],
+        section_radii_mm=section_radii,
+        section_angles_deg=section_angles,
+        actuator=ctx.string(r.get("actuator", "tube"), "[robot] actuator", ACTUATORS),
+        actuator_length_bounds_mm=None if bounds is None else _length_bounds(ctx, bounds,
+                                                                             sections),
+    )
+
+
+def parse_lengths(ctx: ParseContext, table, robot: RobotConfig, root: Path) -> LengthsConfig:
+    """``[lengths]``: ``columns`` (any layout) or the CBHA's ``total``/``section1``."""
+    t = ctx.keys(table, _LENGTHS_KEYS, "[lengths]")
+    if "file" not in t:
+        raise ctx.err("[lengths]", "file is required")
+    file = Path(ctx.string(t["file"], "[lengths] file")).expanduser()
+    if not file.is_absolute():
+        file = root / file
+    frame_column = ctx.string(t.get("frame_column", "frame"), "[lengths] frame_column")
+    counts = robot.n_actuators
+    old = [k for k in ("total", "section1") if k in t]
+    if "columns" in t and old:
+        raise ctx.err("[lengths]", f"columns replaces {' and '.join(old)}: give one form")
+    if "columns" not in t and robot.is_cbha_layout:
+        if "total" not in t:
+            raise ctx.err("[lengths]", "total is required (or columns = [all six names, "
+                          "l1..l3 then L1..L3])")
+        total = ctx.names(t["total"], "[lengths] total", 3)
+        section1 = ctx.names(t["section1"], "[lengths] section1", 3) if "section1" in t else None
+        return LengthsConfig(file=file, total=total, section1=section1,
+                             frame_column=frame_column,
+                             columns=None if section1 is None else section1 + total)
+    if old:
+        raise ctx.err(f"[lengths] {old[0]}", f"total/section1 name the 2 x 3 tube columns of "
+                      f"the CBHA layout; this robot has {robot.sections} sections of "
+                      f"{'/'.join(map(str, counts))} actuators: use columns = [L1_1, ...] (or "
+                      f"leave it out when the file uses those names)")
+    documented = tuple(c for sec in robot.length_columns for c in sec)
+    columns = (documented if "columns" not in t else
+               ctx.names(t["columns"], "[lengths] columns", len(documented)))
+    first, last = columns[:counts[0]], columns[len(columns) - counts[-1]:]
+    return LengthsConfig(file=file, total=last, section1=first if robot.sections > 1 else None,
+                         frame_column=frame_column, columns=columns)
 
 
 def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
@@ -437,25 +714,7 @@ def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
                                  "[capture] force_length_units"),
     )
 
-    r = ctx.keys(data["robot"], _ROBOT_KEYS, "[robot]")
-    for need in ("sections", "section_lengths_mm", "tube_radius_mm"):
-        if need not in r:
-            raise ctx.err("[robot]", f"{need} is required")
-    sections = r["sections"]
-    if not isinstance(sections, int) or isinstance(sections, bool) or sections < 1:
-        raise ctx.err("[robot] sections", f"must be a positive integer, got {sections!r}")
-    robot = RobotConfig(
-        name=ctx.string(r.get("name", "robot"), "[robot] name"),
-        sections=sections,
-        section_lengths_mm=ctx.numbers(r["section_lengths_mm"], "[robot] section_lengths_mm",
-                                       sections, positive=True),
-        tube_radius_mm=ctx.numbers(r["tube_radius_mm"], "[robot] tube_radius_mm", 2,
-                                   positive=True),
-        tube_angles_deg=ctx.numbers(r.get("tube_angles_deg", [90.0, 210.0, 330.0]),
-                                    "[robot] tube_angles_deg"),
-    )
-    if len(robot.tube_angles_deg) < 3:
-        raise ctx.err("[robot] tube_angles_deg", "needs at least 3 angles")
+    robot = parse_robot(ctx, data["robot"])
 
     base = parse_body(ctx, data["base"], "base")
     tip = parse_body(ctx, data["tip"], "tip")
@@ -467,24 +726,11 @@ def config_from_dict(data: dict, path: Path | str | None = None) -> Config:
     names = [lv.name for lv in levels]
     if len(set(names)) != len(names):
         raise ctx.err("[[levels]]", f"level names must be unique, got {names}")
-    if sum(lv.role == "junction" for lv in levels) > 1:
-        raise ctx.err("[[levels]]", "at most one level can have role = \"junction\"")
+    levels = resolve_junctions(ctx, levels, robot.sections)
 
     lengths = None
     if "lengths" in data:
-        t = ctx.keys(data["lengths"], _LENGTHS_KEYS, "[lengths]")
-        for need in ("file", "total"):
-            if need not in t:
-                raise ctx.err("[lengths]", f"{need} is required")
-        file = Path(ctx.string(t["file"], "[lengths] file")).expanduser()
-        if not file.is_absolute():
-            file = root / file
-        lengths = LengthsConfig(
-            file=file,
-            total=ctx.names(t["total"], "[lengths] total", 3),
-            section1=ctx.names(t["section1"], "[lengths] section1", 3) if "section1" in t else None,
-            frame_column=ctx.string(t.get("frame_column", "frame"), "[lengths] frame_column"),
-        )
+        lengths = parse_lengths(ctx, data["lengths"], robot, root)
 
     reference = None
     if "reference" in data:
