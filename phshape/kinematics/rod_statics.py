@@ -33,6 +33,15 @@ The intrinsic curvature of section ``k`` is ``u*_xy(s) = b[k] / r(s)``, ``u*_z =
 curvature where the tubes sit closer to the backbone (see :mod:`phshape.kinematics.actuation`). The arc
 length of each tube curve ``p + r(s) (cos psi d1 + sin psi d2)`` is integrated alongside as
 extra quadrature states of the same high-order integration.
+
+Two optional generalisations (for N-section and tendon-driven arms; both off by default, the
+results above unchanged): ``RodParams.section_radii`` gives ``r(s)`` per section (linear from the
+section's base to its tip value; a step at a section end adds no arc length: the tube-curve
+integrals are of ``|q'|`` within each section), and ``solve_equilibrium(actuator_moment=...)``
+adds a body-frame moment ``r(s) * a[k]`` (x-y) to the internal moment in the constitutive law,
+``u = K^-1 (R^T m + r(s) a[k]) + u*``: the moment that tendons crossing the cross-section exert on
+the backbone (see :mod:`phshape.kinematics.actuation`). ``m`` stays the moment of the external
+loads (gravity, tip force), so the shooting problem is unchanged.
 """
 
 from __future__ import annotations
@@ -74,6 +83,10 @@ class RodParams:
         ``GJ / EI`` (large: the CBHA barely twists).
     linear_density : tuple of float
         Mass per unit rest length at the base and at the tip, kg/mm; linear in ``s``.
+    section_radii : tuple of (float, float), optional
+        Tube radius at the base and the tip of each section, mm (linear within a section);
+        overrides ``radius`` for the solver when given (``radius`` is then (base of section 1,
+        tip of the last section), informational).
     """
 
     rest_lengths: tuple
@@ -82,6 +95,7 @@ class RodParams:
     bending_stiffness: tuple = (1.6e6, 0.5e6)
     torsion_ratio: float = 5.0
     linear_density: tuple = (1.0e-3, 0.5e-3)
+    section_radii: tuple | None = None
 
     @property
     def total_length(self) -> float:
@@ -96,8 +110,25 @@ class RodParams:
         return np.concatenate([[0.0], np.cumsum(self.rest_lengths)])
 
     def radius_at(self, s):
+        """Tube radius at rest arc length ``s`` (a section end belongs to the section it ends)."""
+        if self.section_radii is not None:
+            s = np.asarray(s, dtype=float)
+            k = np.clip(np.searchsorted(self.section_starts, s, side="left") - 1, 0,
+                        self.n_sections - 1)
+            return self.section_radius(k, s)
         r0, r1 = self.radius
         return r0 + (r1 - r0) * np.asarray(s, dtype=float) / self.total_length
+
+    def section_radius(self, k, s):
+        """Radius at ``s`` on section ``k`` (0-based; linear from its base to its tip value)."""
+        if self.section_radii is None:
+            return self.radius_at(s)
+        radii = np.asarray(self.section_radii, dtype=float)
+        k = np.asarray(k)
+        start = self.section_starts[k]
+        length = np.asarray(self.rest_lengths, dtype=float)[k]
+        r0, r1 = radii[k, 0], radii[k, 1]
+        return r0 + (r1 - r0) * (np.asarray(s, dtype=float) - start) / length
 
     def stiffness_at(self, s):
         e0, e1 = self.bending_stiffness
@@ -169,16 +200,23 @@ def sample_grid(rest_lengths, step_mm: float = 2.0) -> tuple[list[np.ndarray], n
 class _Batch:
     """Right-hand side for ``n_copies`` stacked rods of one section (vectorised over copies)."""
 
-    def __init__(self, rod: RodParams, stretch, bstar, stiff, tip_force, gravity):
+    def __init__(self, rod: RodParams, stretch, bstar, stiff, tip_force, gravity,
+                 section: int = 0, moment=None):
         self.rod = rod
         self.lam = stretch  # (nc,)
         self.bstar = bstar  # (nc, 2)
         self.stiff = stiff  # (nc,)
         self.tip_force = tip_force  # (nc, 3)
         self.gravity = gravity  # (nc, 3)
+        self.moment = moment  # (nc, 2) actuator moment per unit radius, or None
+        self.section = section
         psi = np.asarray(rod.tube_angles, dtype=float)
         self.c, self.sn = np.cos(psi), np.sin(psi)
-        self.dr = (rod.radius[1] - rod.radius[0]) / rod.total_length
+        if rod.section_radii is None:
+            self.dr = (rod.radius[1] - rod.radius[0]) / rod.total_length
+        else:
+            r0, r1 = rod.section_radii[section]
+            self.dr = (r1 - r0) / rod.rest_lengths[section]
         self.n_state = _T0 + psi.size
 
     def __call__(self, s, yflat):
@@ -186,9 +224,11 @@ class _Batch:
         y = yflat.reshape(nc, self.n_state)
         rot = y[:, _R].reshape(nc, 3, 3)
         m = y[:, _M]
-        r = float(self.rod.radius_at(s))
+        r = float(self.rod.section_radius(self.section, s))
         ei = float(self.rod.stiffness_at(s)) * self.stiff
         rtm = np.einsum("bji,bj->bi", rot, m)
+        if self.moment is not None:
+            rtm[:, :2] += r * self.moment
         u = np.empty_like(rtm)
         u[:, 0] = rtm[:, 0] / ei + self.bstar[:, 0] / r
         u[:, 1] = rtm[:, 1] / ei + self.bstar[:, 1] / r
@@ -213,7 +253,8 @@ class _Batch:
         return dy.reshape(-1)
 
 
-def _integrate(rod, grids, stretch, bstar, stiff, tip_force, gravity, m0, rtol, atol):
+def _integrate(rod, grids, stretch, bstar, stiff, tip_force, gravity, m0, rtol, atol,
+               moment=None):
     """Integrate copies from the base to the tip; returns the state at every grid sample."""
     nc = m0.shape[0]
     n_tubes = len(rod.tube_angles)
@@ -225,7 +266,8 @@ def _integrate(rod, grids, stretch, bstar, stiff, tip_force, gravity, m0, rtol, 
     tube_ends = []
     starts = rod.section_starts
     for k, grid in enumerate(grids):
-        f = _Batch(rod, stretch[:, k], bstar[:, k], stiff[:, k], tip_force, gravity)
+        f = _Batch(rod, stretch[:, k], bstar[:, k], stiff[:, k], tip_force, gravity, k,
+                   None if moment is None else moment[:, k])
         sol = solve_ivp(f, (starts[k], starts[k + 1]), y.reshape(-1), method="DOP853",
                         t_eval=grid, rtol=rtol, atol=atol)
         if sol.status != 0:  # pragma: no cover - DOP853 on this smooth problem does not fail
@@ -261,6 +303,7 @@ def solve_equilibrium(
     tip_force=None,
     gravity=None,
     m0_guess=None,
+    actuator_moment=None,
     step_mm: float = 2.0,
     rtol: float = 1e-9,
     atol: float = 1e-9,
@@ -285,6 +328,10 @@ def solve_equilibrium(
         default 0.
     m0_guess : array_like, shape (n_frames, 3), optional
         Initial base moment (warm start); default: the moment of the loads on the unloaded shape.
+    actuator_moment : array_like, shape (n_frames, n_sections, 2), optional
+        Actuator moment per mm of radius, N: on section ``k`` the body-frame x-y moment
+        ``r(s) * actuator_moment[k]`` (N mm) is added to ``R^T m`` in the constitutive law
+        (tendon tensions, :mod:`phshape.kinematics.actuation`); default none.
     step_mm : float
         Sample spacing of the returned shapes (rest arc length).
     rtol, atol : float
@@ -307,6 +354,7 @@ def solve_equilibrium(
         np.asarray(tip_force, float), (nf, 3)).copy()
     gz = np.zeros((nf, 3)) if gravity is None else np.broadcast_to(
         np.asarray(gravity, float), (nf, 3)).copy()
+    amom = None if actuator_moment is None else np.asarray(actuator_moment, float).reshape(nf, ns, 2)
     grids, s_all = sample_grid(rod.rest_lengths, step_mm)
     sec_index = np.concatenate([np.zeros(1, int)] + [np.full(g.size - 1, k) for k, g in enumerate(grids)])
 
@@ -317,7 +365,8 @@ def solve_equilibrium(
 
     if m0_guess is None:
         if np.any(fz) or np.any(gz):
-            free, _ = _integrate(rod, grids, stretch, bstar, stiff, fz, gz, np.zeros((nf, 3)), 1e-6, 1e-6)
+            free, _ = _integrate(rod, grids, stretch, bstar, stiff, fz, gz, np.zeros((nf, 3)), 1e-6, 1e-6,
+                                 amom)
             m0 = predict_base_moment(rod, free[:, :, _P], s_all, fz, gz)
         else:
             m0 = np.zeros((nf, 3))
@@ -336,7 +385,8 @@ def solve_equilibrium(
         # copies: [frame a, frame a + delta e1, + delta e2, + delta e3] for every active frame
         m_copies = (m0[active, None, :] + np.concatenate([np.zeros((1, 3)), eye])[None]).reshape(-1, 3)
         rep = [np.repeat(a[active], 4, axis=0) for a in (stretch, bstar, stiff, fz, gz)]
-        ys, te = _integrate(rod, grids, *rep, m_copies, rtol, atol)
+        am = None if amom is None else np.repeat(amom[active], 4, axis=0)
+        ys, te = _integrate(rod, grids, *rep, m_copies, rtol, atol, am)
         ys = ys.reshape(na, 4, s_all.size, -1)
         te = te.reshape(na, 4, ns, -1)
         m_tip = ys[:, :, -1, _M]
