@@ -41,18 +41,25 @@ def simulate_cmd(
     take_format: str = typer.Option("csv", "--format", help=(
         "Take file: csv (Motive 1.23 export take.csv) | c3d (take.c3d: markers only, mm, frames "
         "from 1; config.toml reads the ends as marker clusters).")),
+    sections: int | None = typer.Option(None, "--sections", min=1, help=(
+        "Number of sections of the simulated arm (default: the config's). Another number splits "
+        "the arm's length equally; config.toml then describes the simulated robot.")),
+    actuators: int | None = typer.Option(None, "--actuators", min=3, help=(
+        "Actuators per section, 3 or 4 (any >= 3; default: the config's): equally spaced from "
+        "section 1's first angle (tendons rotated per section).")),
     sim_config: Path | None = typer.Option(None, "--sim-config",
                                            help="TOML with a [simulator] table overriding the mechanics (e.g. configs/cbha_sim.toml)."),
     overwrite: bool = OverwriteOpt,
     traceback: bool = TracebackOpt,
     quiet: bool = QuietOpt,
 ) -> None:
-    """Simulate a CBHA take: Motive CSV (or C3D), potentiometer lengths, dense truth and a config.
+    """Simulate a take of the config's arm (a CBHA, or N sections of M tubes or tendons).
 
-    Shapes are static equilibria of a two-section Kirchhoff rod (clamped base, payload at the
-    free tip, gravity, tapered stiffness, pressure-driven extension and intrinsic curvature);
-    no curve model is used to make them. Writes take.csv (or take.c3d), lengths.csv,
-    truth.parquet, truth_frames.parquet and config.toml to OUT.
+    Shapes are static equilibria of a multi-section Kirchhoff rod (clamped base, payload at the
+    free tip, gravity, tapered stiffness; pressure-driven extension and intrinsic curvature, or
+    tendon moments); no curve model is used to make them. Writes take.csv (or take.c3d),
+    lengths.csv (L1..L3, l1..l3 for the CBHA; else L1_1 .. LN_M, actuator a of section k
+    as column Lk_a), truth.parquet, truth_frames.parquet and config.toml to OUT.
     """
     if mode not in MODES:
         fail(f"--mode must be one of {', '.join(MODES)}, got {mode!r}", ExitStatus.USAGE)
@@ -72,10 +79,13 @@ def simulate_cmd(
                  ExitStatus.USAGE)
         if noise_seed is not None:
             fail("--scene chain does not take --noise-seed.", ExitStatus.USAGE)
+        if sections is not None or actuators is not None:
+            fail("--scene chain simulates two CBHA arms; --sections and --actuators apply to "
+                 "--scene arm.", ExitStatus.USAGE)
     opts = SimulateOptions(config=config, out=out, mode=mode, scene=scene, frames=frames,
                            mass_g=mass_g, seed=seed, noise_seed=noise_seed, noise_mm=noise_mm,
                            occlusion=occlusion, sim_config=sim_config, overwrite=overwrite,
-                           take_format=take_format)
+                           take_format=take_format, sections=sections, actuators=actuators)
 
     def work():
         n = frames if frames is not None else DEFAULT_FRAMES[mode]

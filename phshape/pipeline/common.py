@@ -235,7 +235,7 @@ def read_lengths(cfg) -> LengthsRows | None:
         return None
     cols = list(spec.total) + list(spec.section1 or ())
     frame, values = read_lengths_table(spec.file, spec.frame_column, cols)
-    return LengthsRows(frame, values, 3 if spec.section1 else 0, str(spec.file))
+    return LengthsRows(frame, values, len(spec.section1) if spec.section1 else 0, str(spec.file))
 
 
 @dataclass(frozen=True)

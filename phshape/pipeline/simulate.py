@@ -7,7 +7,8 @@ The simulator makes takes and truth as arrays; this module turns them into the f
   bodies: the plate markers ``Base:Marker<k>``/``Tip:Marker<k>`` are written as markers and the
   config reads the ends as marker clusters. C3D counts frames from 1, so a C3D take's frames (in
   every file of the folder) are the simulator's frames + 1;
-- ``lengths.csv`` (``frame,L1,L2,L3,l1,l2,l3``, mm, 3 decimals);
+- ``lengths.csv`` (``frame,L1,L2,L3,l1,l2,l3``, mm, 3 decimals; for other layouts
+  ``frame,L1_1,...,LN_M``: actuator a of section k, base to the end of section k);
 - ``truth.parquet``, ``truth_frames.parquet`` (dense truth; ``phshape`` JSON metadata);
 - ``config.toml`` (reads the take);
 
@@ -50,7 +51,7 @@ from phshape.sim.chain import (
     chain_metadata,
     simulate_chain,
 )
-from phshape.sim.describe import LENGTH_COLUMNS, TAKE_FORMATS, config_text, take_metadata
+from phshape.sim.describe import TAKE_FORMATS, config_text, input_columns, take_metadata
 from phshape.sim.scenes import DEFAULT_FRAMES, MODES
 from phshape.sim.take import SimulatedTake, simulate_take
 from phshape.version import __version__
@@ -75,6 +76,9 @@ class SimulateOptions:
     sim_config: Path | None = None
     overwrite: bool = False
     take_format: str = "csv"
+    #: Layout of the simulated arm (None: the config's): N sections, M actuators per section.
+    sections: int | None = None
+    actuators: int | None = None
 
 
 @dataclass(frozen=True)
@@ -131,20 +135,24 @@ def arm_truth_tables(take: SimulatedTake, *, time_origin_frame: int = 0
     stretch, _, _ = take.settings.rod_inputs(take.pressures)
     frames = {"frame": take.frame.astype(np.int32),
               "time": (take.frame - time_origin_frame) / take.settings.frame_rate_hz}
-    for j in range(take.pressures.shape[1]):
-        frames[f"p{j + 1}"] = take.pressures[:, j]
+    for j, col in enumerate(input_columns(take)):
+        frames[col] = take.pressures[:, j]
     frames["mass_g"] = np.full(n, take.mass_g)
-    frames["stretch1"], frames["stretch2"] = stretch[:, 0], stretch[:, 1]
-    for j, col in enumerate(LENGTH_COLUMNS):
+    for k in range(stretch.shape[1]):
+        frames[f"stretch{k + 1}"] = stretch[:, k]
+    for j, col in enumerate(take.length_columns):
         frames[col] = take.lengths_true[:, j]
     for j, ax in enumerate("xyz"):
         frames[f"tip_{ax}"] = eq.positions[:, -1, j]
     q = Rotation.from_matrix(eq.rotations[:, -1]).as_quat()
     for j, ax in enumerate("xyzw"):
         frames[f"tip_q{ax}"] = q[:, j]
-    junction = int(np.argmin(np.abs(eq.s - take.level_s[2])))
-    for j, ax in enumerate("xyz"):
-        frames[f"junction_{ax}"] = eq.positions[:, junction, j]
+    junctions = [(name, float(v)) for name, v in zip(take.levels, take.level_s, strict=True)
+                 if name.startswith("junction")]
+    for name, v in junctions:
+        i = int(np.argmin(np.abs(eq.s - v)))
+        for j, ax in enumerate("xyz"):
+            frames[f"{name}_{ax}"] = eq.positions[:, i, j]
     frames["converged"] = eq.success
     frames["residual_Nmm"] = eq.residual
     return backbone, pd.DataFrame(frames)
@@ -198,6 +206,13 @@ def _start_time(base: _dt.datetime, seed: int) -> _dt.datetime:
     return base + _dt.timedelta(minutes=seed % 60)
 
 
+def _robot_name(take: SimulatedTake) -> str:
+    """The take name's robot: "CBHA" for the CBHA simulator, else the config's robot name."""
+    if take.settings.is_cbha:
+        return "CBHA"
+    return str((take.settings.robot_table or {}).get("name", "Arm"))
+
+
 def write_simulated_take(take: SimulatedTake, out, *, overwrite: bool = False,
                          take_format: str = "csv", take_name: str | None = None) -> Path:
     """Write a single-arm take's folder (see the module docstring); returns the folder."""
@@ -214,7 +229,8 @@ def write_simulated_take(take: SimulatedTake, out, *, overwrite: bool = False,
             cap = motive_capture(take.frame, motive_entities(take.rigid_bodies,
                                                              take.markers_measured),
                                  frame_rate=take.settings.frame_rate_hz,
-                                 take_name=take_name or f"CBHA {take.mode} {take.mass_g:g} g",
+                                 take_name=take_name or f"{_robot_name(take)} {take.mode} "
+                                                        f"{take.mass_g:g} g",
                                  start_time=start, length_units="m")
             write_motive_csv(cap, tmp / "take.csv", line_end="\r\n")
         else:
@@ -223,7 +239,8 @@ def write_simulated_take(take: SimulatedTake, out, *, overwrite: bool = False,
             write_c3d(tmp / "take.c3d", labels, points, frame_rate=take.settings.frame_rate_hz,
                       first_frame=int(take.frame[0]) if take.n_frames else 1,
                       length_units="mm")
-        write_lengths_csv(tmp / "lengths.csv", take.frame, take.lengths_measured, LENGTH_COLUMNS)
+        write_lengths_csv(tmp / "lengths.csv", take.frame, take.lengths_measured,
+                          take.length_columns)
         backbone, frames = arm_truth_tables(take, time_origin_frame=origin)
         meta = take_metadata(take)
         write_parquet_with_metadata(backbone, tmp / "truth.parquet", meta)
@@ -287,7 +304,17 @@ def simulate(opts: SimulateOptions,
             raise InputError("--scene chain writes Motive CSV only (its arms are rigid bodies).")
         if opts.noise_seed is not None:
             raise InputError("--scene chain does not take --noise-seed.")
+        if opts.sections is not None or opts.actuators is not None:
+            raise InputError("--scene chain simulates two CBHA arms; --sections and --actuators "
+                             "apply to --scene arm.")
+    for name, value, low in (("--sections", opts.sections, 1), ("--actuators", opts.actuators, 3)):
+        if value is not None and value < low:
+            raise InputError(f"{name} must be >= {low}, got {value}")
     settings = SimulatorSettings.from_toml(opts.config, opts.sim_config)
+    settings = settings.with_layout(opts.sections, opts.actuators)
+    if opts.scene == "chain" and not settings.is_cbha:
+        raise InputError(f"{opts.config}: --scene chain simulates CBHA arms (2 sections of 3 "
+                         "tubes); this config describes another robot.")
     check_output_dir(opts.out, opts.overwrite)
     if opts.scene == "chain":
         chain = simulate_chain(settings, opts.frames or 100, seed=opts.seed,

@@ -1,4 +1,5 @@
-"""Rod-mechanics simulator of a two-section soft arm (CBHA) and its simulated takes, in memory.
+"""Rod-mechanics simulator of a soft arm (the two-section CBHA, or N sections of M tubes or
+tendons) and its simulated takes, in memory.
 
 No curve model is used to make shapes: they are static equilibria of a Kirchhoff rod, an
 independent ground truth for the methods phshape evaluates.
@@ -6,11 +7,11 @@ independent ground truth for the methods phshape evaluates.
 Modules
 -------
 The mechanics live in :mod:`phshape.kinematics` (``rod_statics``: ``solve_equilibrium``;
-``actuation``: ``SimulatorSettings``, the pressure -> extension / curvature map), which the solvers
-share.
+``actuation``: ``SimulatorSettings``, the pressure -> extension / curvature map and the tendon
+tension -> moment map), which the solvers share.
 
 scenes
-    Input sequences: ``trajectory``, ``workspace`` (4^6 grid), ``random``.
+    Input sequences: ``trajectory``, ``workspace`` (4^6 grid), ``random``; any N x M layout.
 take
     ``simulate_take``: shapes -> markers, fitted rigid bodies, noise, occlusions, tube lengths.
 chain

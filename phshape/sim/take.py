@@ -1,4 +1,5 @@
-"""Simulated Motive takes of the CBHA: equilibrium shapes -> markers, rigid bodies, lengths.
+"""Simulated Motive takes of the CBHA (or an N-section arm): equilibrium shapes -> markers,
+rigid bodies, lengths.
 
 Frames and conventions
 ----------------------
@@ -19,6 +20,13 @@ Frames and conventions
   ``psi_i`` in the material frame: their centroid is the backbone point.
 - Noise: i.i.d. Gaussian per axis (``noise_mm``) on every measured marker; occlusion: per marker,
   contiguous gaps of 2-8 frames whose expected fraction of missing samples is ``occlusion``.
+- **Other layouts** (N sections, M actuators per section, tendons: every layout but the CBHA's
+  2 x 3 tubes, :func:`level_layout`): levels ``base, mid1, junction1, mid2, junction2, ...,
+  midN, tip`` (every section's mid-point and end; ``junction{k}`` ends section k), each tracked
+  by a ring of three markers ``Arm:<level>_m<i>`` 120 deg apart (from section k's first
+  actuator angle) at the section's actuator radius, so their centroid is the backbone point.
+  Lengths: ``L{k}_{a}`` (actuator a of section k, base to the end of section k, the path
+  integrated in the rod solve), potentiometer/encoder noise as for the CBHA.
 """
 
 from __future__ import annotations
@@ -75,10 +83,15 @@ class SimulatedTake:
         ``quat`` (n_frames, 4) x, y, z, w; ``position`` (n_frames, 3); ``error`` (n_frames,);
         ``markers`` (n_frames, k, 3) solved marker positions; ``quality`` (n_frames, k); all NaN
         where the body is not tracked. World frame.
-    lengths_true, lengths_measured : ndarray, shape (n_frames, 6)
-        L1, L2, L3 (base to tip) and l1, l2, l3 (base to junction), mm.
+    lengths_true, lengths_measured : ndarray, shape (n_frames, 6) or (n_frames, sum M)
+        L1, L2, L3 (base to tip) and l1, l2, l3 (base to junction), mm; other layouts
+        ``length_columns`` (L1_1 .. LN_M).
     noise_seed : int or None
         Seed of the measurement noise and occlusions when it is not ``seed``.
+    levels : tuple of str
+        Names of the tracked levels, base to tip (``level_s`` order).
+    length_columns : tuple of str
+        Names of the ``lengths_*`` columns.
     """
 
     settings: SimulatorSettings
@@ -97,6 +110,8 @@ class SimulatedTake:
     lengths_true: np.ndarray
     lengths_measured: np.ndarray
     noise_seed: int | None = None
+    levels: tuple = LEVELS
+    length_columns: tuple = ("L1", "L2", "L3", "l1", "l2", "l3")
 
     @property
     def n_frames(self) -> int:
@@ -111,27 +126,33 @@ class SimulatedTake:
 
 def solve_shapes(settings: SimulatorSettings, pressures, mass_g: float = 0.0,
                  progress: Callable[[int, int], None] | None = None) -> Equilibrium:
-    """Equilibrium shapes for a sequence of inputs, solved in chunks (batched within a chunk)."""
+    """Equilibrium shapes for a sequence of inputs, solved in chunks (batched within a chunk).
+
+    ``pressures`` are the inputs: tube pressures (bar) or tendon tensions (N), (n, sum M).
+    """
     pressures = np.atleast_2d(np.asarray(pressures, dtype=float))
     rod = settings.rod
     g = settings.gravity_base
     stretch, bstar, stiff = settings.rod_inputs(pressures)
+    moment = settings.actuator_moment(pressures)
     tip = g * (mass_g * 1e-3)
     parts = []
     n = pressures.shape[0]
     for i0 in range(0, n, CHUNK):
         sl = slice(i0, min(n, i0 + CHUNK))
+        am = {} if moment is None else {"actuator_moment": moment[sl]}
         kw = dict(stiffening=stiff[sl], tip_force=tip, gravity=g, step_mm=settings.sample_step_mm)
-        eq = solve_equilibrium(rod, stretch[sl], bstar[sl], **kw)
+        eq = solve_equilibrium(rod, stretch[sl], bstar[sl], **kw, **am)
         if not eq.success.all():
             # Load continuation for the hard frames: half the load first, then the full load.
             bad = np.flatnonzero(~eq.success)
+            ab = {} if moment is None else {"actuator_moment": moment[sl][bad]}
             half = solve_equilibrium(rod, stretch[sl][bad], bstar[sl][bad], stiffening=stiff[sl][bad],
                                      tip_force=0.5 * tip, gravity=0.5 * g,
-                                     step_mm=settings.sample_step_mm)
+                                     step_mm=settings.sample_step_mm, **ab)
             retry = solve_equilibrium(rod, stretch[sl][bad], bstar[sl][bad], stiffening=stiff[sl][bad],
                                       tip_force=tip, gravity=g, m0_guess=half.base_moment,
-                                      step_mm=settings.sample_step_mm)
+                                      step_mm=settings.sample_step_mm, **ab)
             eq = _merge(eq, retry, bad)
         parts.append(eq)
         if progress is not None:
@@ -171,6 +192,71 @@ def tube_points(settings: SimulatorSettings, eq: Equilibrium, idx) -> np.ndarray
     off = (np.cos(psi)[None, None, :, None] * d1[:, :, None, :]
            + np.sin(psi)[None, None, :, None] * d2[:, :, None, :])
     return eq.positions[:, idx, None, :] + r[None, :, None, None] * off
+
+
+@dataclass(frozen=True)
+class LevelLayout:
+    """The tracked levels of a simulated arm and their marker rings (rest arc length, mm).
+
+    ``section[j]`` is the 0-based section whose radius and first angle level ``j``'s ring uses;
+    ``angles[j]`` the ring's marker angles (rad) in the material frame.
+    """
+
+    names: tuple[str, ...]
+    s: np.ndarray
+    section: tuple[int, ...]
+    angles: tuple[np.ndarray, ...]
+    prefix: str
+    marker_tag: str
+
+    def marker_names(self, j: int) -> list[str]:
+        return [f"{self.prefix}:{self.names[j]}_{self.marker_tag}{i + 1}"
+                for i in range(self.angles[j].size)]
+
+
+def level_layout(settings: SimulatorSettings) -> LevelLayout:
+    """Levels and marker rings: the CBHA's (:data:`LEVELS`, tube markers) or the N-section ones."""
+    lengths = np.asarray(settings.section_lengths_mm, dtype=float)
+    if settings.is_cbha:
+        l1, l2 = lengths
+        s = np.array([0.0, 0.5 * l1, l1, l1 + 0.5 * l2, l1 + l2])
+        return LevelLayout(LEVELS, s, (0, 0, 0, 1, 1), (settings.tube_angles,) * 5, "CBHA", "t")
+    ends = np.concatenate([[0.0], np.cumsum(lengths)])
+    n = lengths.size
+    names, s, sec = ["base"], [0.0], [0]
+    for k in range(n):
+        names.append(f"mid{k + 1}")
+        s.append(ends[k] + 0.5 * lengths[k])
+        sec.append(k)
+        names.append(f"junction{k + 1}" if k < n - 1 else "tip")
+        s.append(ends[k + 1])
+        sec.append(k)
+    first = [float(a[0]) for a in settings.section_angles]
+    angles = tuple(first[k] + np.deg2rad([0.0, 120.0, 240.0]) for k in sec)
+    return LevelLayout(tuple(names), np.array(s), tuple(sec), angles, "Arm", "m")
+
+
+def level_points(settings: SimulatorSettings, eq: Equilibrium, layout: LevelLayout,
+                 idx) -> list[np.ndarray]:
+    """Ring marker points of every level: one (n_frames, n_markers, 3) array each, base frame."""
+    rod = settings.rod
+    out = []
+    for j, i in enumerate(idx):
+        psi = layout.angles[j]
+        r = float(rod.section_radius(layout.section[j], eq.s[i]))
+        rot = eq.rotations[:, i]
+        off = (np.cos(psi)[None, :, None] * rot[:, None, :, 0]
+               + np.sin(psi)[None, :, None] * rot[:, None, :, 1])
+        out.append(eq.positions[:, i, None, :] + r * off)
+    return out
+
+
+def length_columns(settings: SimulatorSettings) -> tuple[str, ...]:
+    """Columns of the simulated lengths: L1..L3, l1..l3 (CBHA layout) or L1_1 .. LN_M."""
+    if settings.is_cbha_layout:
+        return ("L1", "L2", "L3", "l1", "l2", "l3")
+    return tuple(f"L{k + 1}_{a + 1}" for k, m in enumerate(settings.n_actuators)
+                 for a in range(m))
 
 
 def occlusion_mask(rng, n_frames: int, n_entities: int, fraction: float,
@@ -226,20 +312,19 @@ def simulate_take(
         if mode not in scenes.MODES:
             raise ValueError(f"unknown mode {mode!r}; valid modes are {', '.join(scenes.MODES)}")
         n_frames = scenes.DEFAULT_FRAMES[mode] if n_frames is None else int(n_frames)
-        pressures = scenes.make_inputs(mode, n_frames, settings.tube_angles,
-                                       settings.pressure_range_bar, seed)
+        pressures = scenes.make_section_inputs(mode, n_frames, settings.section_angles,
+                                               settings.input_range, seed)
     pressures = np.atleast_2d(np.asarray(pressures, dtype=float))
     n = pressures.shape[0]
     if not (math.isfinite(mass_g) and mass_g >= 0):
         raise ValueError(f"`mass_g` must be >= 0, got {mass_g}")
     eq = solve_shapes(settings, pressures, mass_g, progress)
 
-    l1, l2 = settings.section_lengths_mm
-    level_s = np.array([0.0, 0.5 * l1, l1, l1 + 0.5 * l2, l1 + l2])
+    layout = level_layout(settings)
+    level_s = layout.s
     idx = np.array([int(np.argmin(np.abs(eq.s - v))) for v in level_s])
     if np.max(np.abs(eq.s[idx] - level_s)) > 1e-9:  # pragma: no cover - grid guarantees it
         raise RuntimeError("level arc lengths are not grid samples")
-    tubes = tube_points(settings, eq, idx)  # (n, 5, n_tubes, 3)
 
     rng = np.random.default_rng([seed if noise_seed is None else int(noise_seed), 7919])
     to_world = settings.base_rotation
@@ -247,9 +332,15 @@ def simulate_take(
     r_wb = to_world.as_matrix()
 
     true_pts: dict[str, np.ndarray] = {}
-    for j, level in enumerate(LEVELS):
-        for i in range(tubes.shape[2]):
-            true_pts[f"CBHA:{level}_t{i + 1}"] = tubes[:, j, i] @ r_wb.T + t_wb
+    if settings.is_cbha:
+        tubes = tube_points(settings, eq, idx)  # (n, 5, n_tubes, 3)
+        for j, level in enumerate(LEVELS):
+            for i in range(tubes.shape[2]):
+                true_pts[f"CBHA:{level}_t{i + 1}"] = tubes[:, j, i] @ r_wb.T + t_wb
+    else:
+        for j, pts in enumerate(level_points(settings, eq, layout, idx)):
+            for i, name in enumerate(layout.marker_names(j)):
+                true_pts[name] = pts[:, i] @ r_wb.T + t_wb
     # Rigid-body plate markers (true, world).
     tip_rot = r_wb[None] @ eq.rotations[:, -1]
     tip_pos = eq.positions[:, -1] @ r_wb.T + t_wb
@@ -264,7 +355,10 @@ def simulate_take(
 
     measured, rigid = measure(rng, true_pts, bodies_true, n, noise_mm, occlusion)
 
-    lengths_true = np.concatenate([eq.tube_lengths[:, 1], eq.tube_lengths[:, 0]], axis=1)
+    if settings.is_cbha_layout:
+        lengths_true = np.concatenate([eq.tube_lengths[:, 1], eq.tube_lengths[:, 0]], axis=1)
+    else:
+        lengths_true = settings.actuator_lengths(eq.tube_lengths)
     sig = settings.potentiometer_noise_mm
     lengths_meas = lengths_true + (rng.normal(0.0, sig, lengths_true.shape) if sig > 0 else 0.0)
     return SimulatedTake(
@@ -273,10 +367,12 @@ def simulate_take(
         level_s=level_s, markers_true=true_pts, markers_measured=measured, rigid_bodies=rigid,
         lengths_true=lengths_true, lengths_measured=lengths_meas,
         noise_seed=None if noise_seed is None else int(noise_seed),
+        levels=layout.names, length_columns=length_columns(settings),
     )
 
 
-__all__ = ["G0", "LEVELS", "SimulatedTake", "concat_equilibria", "simulate_take", "solve_shapes"]
+__all__ = ["G0", "LEVELS", "LevelLayout", "SimulatedTake", "concat_equilibria", "length_columns",
+           "level_layout", "level_points", "simulate_take", "solve_shapes"]
 
 
 def measure(rng, true_pts: dict, bodies_true: dict, n: int, noise_mm: float, occlusion: float):

@@ -55,7 +55,9 @@ class Poses:
     reason : ndarray, shape (n_frames,), str
         ``""`` where valid, else why not (``"tip rigid body 'Tip' not tracked"``).
     lengths_total, lengths_section1 : ndarray, shape (n_frames, 3), or None
-        Potentiometer lengths (mm) joined on frame; NaN where the table has no row.
+        Potentiometer lengths (mm) joined on frame; NaN where the table has no row. For an
+        N-section arm: the last section's and the first section's ``L{k}_{a}`` columns
+        (``[lengths] total``/``section1`` of the config), (n_frames, M_k).
     world_to_base : ndarray, shape (n_frames, 4, 4)
         Homogeneous transform from world mm to base-frame mm (NaN where no base pose).
     offsets_mm : dict of str -> ndarray, shape (3,)
@@ -131,7 +133,7 @@ class LengthsRows:
 
     frame: np.ndarray            # (r,) int64 frame numbers
     values: np.ndarray           # (r, 3) or (r, 6) mm
-    n_section1: int = 0          # 0 or 3
+    n_section1: int = 0          # 0 or the number of section-1 columns (3 for the CBHA)
     source: str = ""             # the table's path, for messages
 
     def join(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -497,9 +499,10 @@ def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None)
                           "(phshape.pipeline.common.read_lengths reads them).")
     if lengths is not None:
         joined, hit = lengths.join(cap.frame)
-        lengths_total = joined[:, :3]
+        n_total = joined.shape[1] - lengths.n_section1   # 3 (CBHA) or the last section's M
+        lengths_total = joined[:, :n_total]
         if lengths.n_section1:
-            lengths_s1 = joined[:, 3:6]
+            lengths_s1 = joined[:, n_total:]
         if not hit.all():
             log.warning("%s: %d frames have no row in the lengths table %s", cap.source,
                         int(np.count_nonzero(~hit)), lengths.source)
