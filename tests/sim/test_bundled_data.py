@@ -68,3 +68,14 @@ def test_cbha_loaded_folders_have_independent_noise():
     assert np.allclose(noise.std(axis=1), 0.2, rtol=0.15)          # the documented 0.2 mm
     corr = np.corrcoef(noise)[np.triu_indices(len(folders), 1)]
     assert np.abs(corr).max() < 0.2                                 # 600 samples each
+
+
+@pytest.mark.slow
+def test_tdcr3x4_trajectory_regenerates(tmp_path):
+    section = README.split("## `tdcr3x4_trajectory/`", 1)[1]
+    cmd = re.search(r"```\n(phshape simulate [^\n]*)\n```", section).group(1)
+    assert "--sections 3 --actuators 4" in cmd
+    run(cmd.replace("--out data/tdcr3x4_trajectory", f"--out {tmp_path / 't'}") + " --quiet")
+    ref = ROOT / "data" / "tdcr3x4_trajectory"
+    for name in sorted(p.name for p in ref.iterdir()):
+        assert filecmp.cmp(tmp_path / "t" / name, ref / name, shallow=False), name
