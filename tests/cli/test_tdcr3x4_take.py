@@ -90,5 +90,7 @@ def test_compare_curves_on_the_whole_bundled_take(tmp_path):
     assert summary.loc["quintic-ph", "n_truth"] == 150       # truth.parquet beside the take
     levels = pd.read_csv(out / "summary_levels.csv")
     assert sorted(levels["level"].unique()) == sorted(LEVELS)
-    assert levels["n"].min() >= 0.85 * 150                    # 1 % of marker samples occluded
+    quintic = levels[levels["curve"] == "quintic-ph"]        # exists in every posture
+    assert quintic["n"].min() >= 0.85 * 150                   # 1 % of marker samples occluded
+    assert summary.loc["cubic-ph", "n_postures"] < 150        # no cubic PH for some big bends
     assert "truth_errors.parquet" in {p.name for p in out.iterdir()}
