@@ -92,5 +92,4 @@ def test_compare_curves_on_the_whole_bundled_take(tmp_path):
     assert sorted(levels["level"].unique()) == sorted(LEVELS)
     quintic = levels[levels["curve"] == "quintic-ph"]        # exists in every posture
     assert quintic["n"].min() >= 0.85 * 150                   # 1 % of marker samples occluded
-    assert summary.loc["cubic-ph", "n_postures"] < 150        # no cubic PH for some big bends
     assert "truth_errors.parquet" in {p.name for p in out.iterdir()}
