@@ -145,7 +145,8 @@ def _inspect(path: Path, as_json: bool, length_units: str | None, show_all: bool
 
 
 def inspect_cmd(
-    take: Annotated[Path, typer.Argument(help="Motive CSV export, C3D file or phshape Parquet file.",
+    take: Annotated[Path, typer.Argument(help="Motive CSV export, C3D file or phshape Parquet file, or a take folder "
+                                         "(its take.csv / take.c3d / take.parquet).",
                                          metavar="TAKE")],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     length_units: Annotated[str | None, typer.Option(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from phshape.errors import InputError
 from phshape.io import detect_format, read_take
 from phshape.io.motive import export_warnings
 from phshape.pipeline.common import (
@@ -11,6 +12,7 @@ from phshape.pipeline.common import (
     reach_check,
     read_capture,
     read_lengths,
+    resolve_takes,
 )
 from phshape.take.config import load_config
 from phshape.take.poses import compute_poses
@@ -25,7 +27,17 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
 
     With ``config``: the take is read as the commands read it (unit check included) and the
     result gains ``reach`` (median base-to-tip distance, configured length, unit, factor).
+    ``path`` may be a take folder, as for the other commands (its take.csv / take.c3d /
+    take.parquet); a folder holding several takes is an error listing them.
     """
+    path = Path(path)
+    if path.is_dir():
+        found = resolve_takes([path])
+        if len(found) > 1:
+            raise InputError(f"{path}: the folder holds {len(found)} takes "
+                             f"({', '.join(p.name for p in found[:5])}"
+                             f"{', ...' if len(found) > 5 else ''}); inspect one file.")
+        path = found[0]
     cfg = None if config is None else load_config(config)
     cap = read_take(path, length_units=length_units) if cfg is None else read_capture(path, cfg)
     expected, warns = export_warnings(cap)

@@ -121,3 +121,20 @@ def test_convert_bad_input_leaves_nothing(tmp_path):
     assert result.exit_code == 3
     assert "bad.csv, line 7, column 3: expected a number, got 'abc'" in result.stderr
     assert not out.exists()
+
+
+def test_inspect_takes_a_take_folder_like_the_other_commands(tmp_path):
+    folder = tmp_path / "take1"
+    folder.mkdir()
+    (folder / "take.csv").write_bytes(CMU.read_bytes())
+    by_folder = runner.invoke(app, ["inspect", str(folder), "--json"])
+    by_file = runner.invoke(app, ["inspect", str(folder / "take.csv"), "--json"])
+    assert by_folder.exit_code == 0, by_folder.output
+    assert json.loads(by_folder.stdout) == json.loads(by_file.stdout)
+    two = tmp_path / "two"
+    two.mkdir()
+    for name in ("a.csv", "b.csv"):
+        (two / name).write_bytes(CMU.read_bytes())
+    result = runner.invoke(app, ["inspect", str(two)])
+    assert result.exit_code == 3
+    assert "holds 2 takes" in result.output and "a.csv" in result.output
