@@ -1,7 +1,10 @@
 """Speed and optimality of the curve families on random CBHA-like poses (issue 2).
 
-Run: ``python benchmarks/curves.py [--n 10000] [--oracle 300] [--naive 50]``. Prints a markdown
-table. Poses: base at the origin, base tangent +z, tip 120-220 mm away, tip tangent within 60 deg
+Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/curves.py [--n 10000] [--oracle 300] [--naive 50]
+[--before REV]``. Prints markdown tables. ``--before REV`` exports the git revision REV to a
+temporary folder and runs *its* copy of this script there first, then this tree's, one after the
+other in one run (each in its own process, one BLAS thread, the same options), and prints both
+outputs: before and after on the same machine load. Poses: base at the origin, base tangent +z, tip 120-220 mm away, tip tangent within 60 deg
 of +z, ``tangent_scale="chord"``. Times are the best of ``--repeat`` runs in one process.
 
 The min-energy oracle runs on a subsample: a dense 64 x 64 grid over (phi0, phi2) (32-node rule)
@@ -16,7 +19,10 @@ and from 8 coarse starts) on the per-pose energy, as a thesis-style implementati
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -91,6 +97,28 @@ def naive_energy(pose, i):
     return min(minimize(f, s, method="BFGS").fun for s in starts)
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_tree(tree: Path, argv: list[str]) -> str:
+    """Output of ``tree``'s copy of this script, run with ``tree`` first on the import path."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, str(tree / "benchmarks" / "curves.py"), *argv],
+                         env=env, check=True, capture_output=True, text=True, cwd=tree)
+    return out.stdout
+
+
+def compare(rev: str, argv: list[str]) -> None:
+    """Before (git revision ``rev``) then after (this tree), in one run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        before = run_tree(Path(tmp), argv)
+        after = run_tree(ROOT, argv)
+    print(f"# before ({rev})\n\n{before}\n# after (this tree)\n\n{after}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=10_000)
@@ -98,7 +126,13 @@ def main(argv=None):
     ap.add_argument("--naive", type=int, default=30)
     ap.add_argument("--oracle-total", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--before", default=None, help="git revision to benchmark first")
     args = ap.parse_args(argv)
+    if args.before:
+        opts = ["--n", str(args.n), "--oracle", str(args.oracle), "--naive", str(args.naive),
+                "--oracle-total", str(args.oracle_total), "--repeat", str(args.repeat)]
+        compare(args.before, opts)
+        return
     pose = cbha_poses(args.n)
     QuinticPHCurve.from_hermite(*(x[:4] for x in pose), tangent_scale="chord")  # warm-up
     rows = []
