@@ -77,14 +77,14 @@ NEWTON_ITERS = 12  # finite-difference Newton iterations (total energy)
 # bending energy: Newton with exact gradient and Hessian (``bending_jets``)
 BENDING_SEARCH_NODES = 8   # Gauss-Legendre nodes of the search
 SEARCH_ITERS = 12          # iteration cap of the search (per pair; converged pairs drop out)
-SEARCH_TOL = 1e-4          # search stops after an accepted Newton step shorter than this (rad)
+SEARCH_TOL = 1e-3          # search stops after an accepted Newton step shorter than this (rad)
 POLISH_NODES = 20          # nodes of the final polish of the winner
 POLISH_ITERS = 10          # iteration cap of the polish
 QUAD_CHECK = 1e-4          # search energy vs POLISH_NODES energy: redo the search more accurately
 ACCURATE_SEARCH_NODES = 20  # nodes of the repeated search (and grid below) for such frames
 ACCURATE_GRID_NODES = 12
 ACCURATE_GRID_SEEDS = 4    # best grid points refined (besides CC) in the repeated search
-POLISH_TOL = 1e-12         # polish stops after an accepted Newton step shorter than this (rad)
+POLISH_TOL = 1e-7          # polish stops after an accepted Newton step shorter than this (rad)
 SAME_BASIN = 0.75          # grid best within this many grid spacings of the CC minimum: same basin
 FD_STEP = 1e-4
 PRUNE_AFTER = 3    # total-energy search: iterations before seeds far above their frame's best
@@ -95,6 +95,7 @@ CHUNK = 4096       # frames per block (the analytic search is overhead-bound bel
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
+GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
 
 
 class _Rule:
@@ -925,7 +926,7 @@ def _newton_jets(pairs, phi0, phi2, n_nodes, n_iter, tol, radius=0.5, jet=None):
     return phi0, phi2, jet
 
 
-def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES):
+def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES, dtype=np.float64):
     """Bending energy on a coarse grid of the torus, using its structure in (alpha, beta).
 
     With alpha = (phi0 + phi2)/2, beta = phi2 - phi0 and the gauge factor exp(-alpha i), the
@@ -934,6 +935,8 @@ def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES):
     B is solved once per beta and every alpha costs a few operations per node. The square
     [0, 2 pi)^2 in (alpha, beta) is a fundamental domain of the (phi0, phi2) torus. Arrays are
     laid out frames-last so that every elementwise loop runs over the frames.
+    The search ranks its grid in single precision (``dtype=np.float32``, relative error ~1e-6,
+    faster): the grid only picks seeds, every energy that decides is recomputed.
     Returns phi0, phi2, E (n, n_beta * n_alpha); E = inf outside the length bounds.
     """
     r = _rule(n_nodes)
@@ -968,8 +971,13 @@ def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES):
         n0 = wj0 * wj0 + wk0 * wk0 + wc * wc + ws * ws
         nc = 2.0 * (wj0 * wc - wk0 * ws)
         ns = 2.0 * (wj0 * ws + wk0 * wc)
-        ca = np.cos(alpha)[:, :, None, None]
-        sa = np.sin(alpha)[:, :, None, None]
+        # sigma scaled by 1/(|di| + |df|) and the numerator by its cube: the energy is
+        # unchanged and the (K, M, nt, n) arrays stay far from overflow in single precision
+        scale = 1.0 / (ndi + ndf)
+        s0, sc, ss = ((x * scale).astype(dtype) for x in (s0, sc, ss))
+        n0, nc, ns = ((x * (scale * scale * scale)).astype(dtype) for x in (n0, nc, ns))
+        ca = np.cos(alpha).astype(dtype)[:, :, None, None]
+        sa = np.sin(alpha).astype(dtype)[:, :, None, None]
         sig = ca * sc[:, None]                                                 # (K, M, nt, n)
         sig += s0[:, None]
         sig += sa * ss[:, None]
@@ -979,7 +987,7 @@ def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES):
         den = sig * sig
         den *= sig
         num /= den
-        e = np.einsum("t,kmtn->nkm", 4.0 * r.w, num)                           # (n, K, M)
+        e = np.einsum("t,kmtn->nkm", (4.0 * r.w).astype(dtype), num).astype(float)  # (n, K, M)
         e = np.where(np.isnan(e), np.inf, e)
         if prob.bounded:
             ln = ((15.0 * (ndi + ndf) + nd - 10.0 * p0) / 120.0).T                # (n, K)
@@ -1006,12 +1014,13 @@ def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
     rows = np.arange(n)
     if n > GRID_BLOCK:
         parts = [grid_bending(prob.subset(np.arange(lo, min(n, lo + GRID_BLOCK))),
-                               n_nodes=grid_nodes) for lo in range(0, n, GRID_BLOCK)]
+                               n_nodes=grid_nodes, dtype=GRID_DTYPE)
+                 for lo in range(0, n, GRID_BLOCK)]
         g0 = np.concatenate([q[0] for q in parts])
         g2 = np.concatenate([q[1] for q in parts])
         e_grid = np.concatenate([q[2] for q in parts])
     else:
-        g0, g2, e_grid = grid_bending(prob, n_nodes=grid_nodes)
+        g0, g2, e_grid = grid_bending(prob, n_nodes=grid_nodes, dtype=GRID_DTYPE)
     best = np.argmin(e_grid, axis=1)
     gb0, gb2 = g0[rows, best], g2[rows, best]
     cc0, cc2 = prob.cc_angles()
@@ -1080,12 +1089,18 @@ def _min_energy_bending(prob):
         x0[idx], x2[idx] = y0, y2
         jet[:, idx] = pairs.jets(y0, y2, POLISH_NODES, idx)
     x0, x2, jet = _newton_jets(pairs, x0, x2, POLISH_NODES, POLISH_ITERS, POLISH_TOL, jet=jet)
-    fw = prob(x0[:, None], x2[:, None], FINAL_NODES)
-    return _finish(prob, x0, x2, fw[:, 0], cc0, cc2)
+    if prob.bounded:
+        fw = prob(x0[:, None], x2[:, None], FINAL_NODES)[:, 0]
+        return _finish(prob, x0, x2, fw, cc0, cc2)
+    # the winner and CC at the final rule in one evaluation
+    fw = prob(np.stack([x0, cc0], axis=1), np.stack([x2, cc2], axis=1), FINAL_NODES)
+    return _finish(prob, x0, x2, fw[:, 0], cc0, cc2, e_cc=fw[:, 1])
 
 
-def _finish(prob, phi0, phi2, e_best, cc0, cc2):
-    """Bounds (boundary search) or the never-worse-than-CC rule, then wrap the angles."""
+def _finish(prob, phi0, phi2, e_best, cc0, cc2, e_cc=None):
+    """Bounds (boundary search) or the never-worse-than-CC rule, then wrap the angles.
+
+    ``e_cc``: CC's energy at ``FINAL_NODES`` when the caller has it."""
     if prob.bounded:
         # a bound-active optimum lies on L(beta) = bound; compare with the interior result
         b0, b2, eb = _boundary_search(prob)
@@ -1099,7 +1114,8 @@ def _finish(prob, phi0, phi2, e_best, cc0, cc2):
                           & (ln <= prob.lmax[:, 0] + 1e-9 * ln), e_best, np.inf)
     else:
         # never worse than CC
-        e_cc = prob(cc0[:, None], cc2[:, None], FINAL_NODES)[:, 0]
+        if e_cc is None:
+            e_cc = prob(cc0[:, None], cc2[:, None], FINAL_NODES)[:, 0]
         use_cc = e_cc < e_best
         phi0 = np.where(use_cc, cc0, phi0)
         phi2 = np.where(use_cc, cc2, phi2)

@@ -163,3 +163,19 @@ def test_min_energy_length_bounds_respected():
         else:
             assert np.all(ln >= lmin[ok] * (1 - 1e-9))
         assert np.all(c.bending_energy()[ok] >= free.bending_energy()[ok] * (1 - 1e-12))
+
+
+def test_single_precision_grid_ranks_like_the_double_precision_grid():
+    """The search ranks its coarse grid in float32 (``GRID_DTYPE``): near each frame's best grid
+    point the energies agree to 1e-5 (elsewhere, where sigma nearly vanishes, to 1e-4), and the
+    best grid point is the same wherever the best two are not tied within that."""
+    prob = _problem(*_chord(*_poses(300, seed=8)))
+    _, _, e64 = qp.grid_bending(prob)
+    _, _, e32 = qp.grid_bending(prob, dtype=np.float32)
+    np.testing.assert_allclose(e32, e64, rtol=1e-4)
+    low = e64 <= 2.0 * e64.min(axis=1, keepdims=True)
+    np.testing.assert_allclose(e32[low], e64[low], rtol=1e-5)
+    top2 = np.sort(e64, axis=1)[:, :2]
+    clear = top2[:, 1] > top2[:, 0] * (1 + 1e-4)
+    assert clear.mean() > 0.9
+    assert np.all(np.argmin(e32, axis=1)[clear] == np.argmin(e64, axis=1)[clear])
