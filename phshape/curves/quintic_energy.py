@@ -60,6 +60,7 @@ __all__ = [
     "min_energy_angles",
     "min_energy_total",
     "total_energy",
+    "valley_points",
     "CHUNK",
     "FD_CHUNK",
 ]
@@ -74,6 +75,11 @@ TOTAL_GRID = 12    # grid TOTAL_GRID x TOTAL_GRID of the total-energy search
 TOTAL_GRID_SEEDS = 3  # best grid points refined (besides CC) by the total-energy search
 FINAL_NODES = 64   # nodes for the reported energies
 NEWTON_ITERS = 12  # finite-difference Newton iterations (total energy)
+VALLEY_BETAS = 12  # beta lines on which the total-energy search locates its valleys
+VALLEY_REACH = 0.5  # ... with the inflection parameter t within this of [0, 1] (outside it)
+VALLEY_STEP = 0.02  # ... sampled at this step, then refined by regula falsi
+VALLEY_SEEDS = 2   # best valley points refined by the total-energy search
+CHECK_NODES = 20   # total-energy search: candidates are compared at this rule
 # bending energy: Newton with exact gradient and Hessian (``bending_jets``)
 BENDING_SEARCH_NODES = 8   # Gauss-Legendre nodes of the search
 SEARCH_ITERS = 12          # iteration cap of the search (per pair; converged pairs drop out)
@@ -93,6 +99,9 @@ FD_TINY = 1e-7     # a step shorter than this (rad) is at the finite-difference 
 FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which a pair is done
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
+NEAR_REAL = 0.05   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
+GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
+GRADED_NODES = 8   # ... and nodes per panel
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
@@ -139,20 +148,40 @@ _B2P4 = np.array([[1, 0, 0, 0, 0], [-4, 4, 0, 0, 0], [6, -12, 6, 0, 0], [-4, 12,
 class _TotalRule:
     """Gauss-Legendre rule laid out for :func:`_total_cf` (node-major Bernstein matrices)."""
 
-    def __init__(self, n):
-        self.t, self.w = gauss_legendre(n)
+    def __init__(self, t, w):
+        self.t, self.w = np.asarray(t, dtype=float), np.asarray(w, dtype=float)
         self.b4 = np.ascontiguousarray(bernstein(self.t, 4))  # (nt, 5)
         self.b3 = np.ascontiguousarray(bernstein(self.t, 3))
         self.b2 = np.ascontiguousarray(bernstein(self.t, 2))
 
 
-_TOTAL_RULES: dict[int, _TotalRule] = {}
+_TOTAL_RULES: dict[object, _TotalRule] = {}
 
 
 def _total_rule(n):
     if n not in _TOTAL_RULES:
-        _TOTAL_RULES[n] = _TotalRule(n)
+        _TOTAL_RULES[n] = _TotalRule(*gauss_legendre(n))
     return _TOTAL_RULES[n]
+
+
+def _graded_rule():
+    """Composite Gauss-Legendre rule graded geometrically towards both ends of [0, 1].
+
+    Panels [0, h], [h, 2h], [2h, 4h], ... (h = ``GRADED_FIRST``) up to 1/2, mirrored, with
+    ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
+    panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
+    rho >= 5.8 whatever delta is.
+    """
+    if "graded" not in _TOTAL_RULES:
+        k = int(np.ceil(np.log2(0.5 / GRADED_FIRST)))
+        edges = np.concatenate([[0.0], 0.5 * 2.0 ** -np.arange(k, -1, -1.0)])
+        tg, wg = gauss_legendre(GRADED_NODES)
+        left_t = (edges[:-1, None] + np.diff(edges)[:, None] * tg[None]).ravel()
+        left_w = (np.diff(edges)[:, None] * wg[None]).ravel()
+        t = np.concatenate([left_t, 1.0 - left_t[::-1]])
+        w = np.concatenate([left_w, left_w[::-1]])
+        _TOTAL_RULES["graded"] = _TotalRule(t, w)
+    return _TOTAL_RULES["graded"]
 
 
 def _horner(coef, p):
@@ -265,9 +294,14 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
     return exact
 
 
-def _total_cf(a0, a1, a2, n_nodes):
-    """:func:`total_energy` for component-first preimages (4, N) -> (N,)."""
-    rule = _total_rule(n_nodes)
+def _total_cf(a0, a1, a2, rule, skip=None):
+    """:func:`total_energy` for component-first preimages (4, N) with ``rule``.
+
+    Returns the energies (N,) and, per root of z (2, N), whether it is a nearly real root
+    outside [0, 1] (``NEAR_REAL``), where its principal part and its conjugate's cancel
+    catastrophically. ``skip`` (2, N): roots whose principal parts are not subtracted (the
+    caller integrates those points with the graded rule instead).
+    """
     npt = a0.shape[1]
     half = 0.5
     hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
@@ -319,6 +353,7 @@ def _total_cf(a0, a1, a2, n_nodes):
     others = ((r2, c1, c2), (r1, c1, c2))
     lead = 16.0 * (z2 * np.conj(z2)) ** 2
     exact = np.zeros(npt)
+    near = np.zeros((2, npt), dtype=bool)
     for k in range(2):
         p = pr[k]
         prod = 1.0
@@ -333,6 +368,10 @@ def _total_cf(a0, a1, a2, n_nodes):
         # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
         # contribute nothing
         use = fin[k] & np.isfinite(h) & np.isfinite(h1) & ((h != 0.0) | (h1 != 0.0))
+        dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
+        near[k] = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        if skip is not None:
+            use &= ~skip[k]
         h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
         x = rule.t[:, None] - p
         f -= 2.0 * (h / (x * x) + h1 / x).real
@@ -345,7 +384,7 @@ def _total_cf(a0, a1, a2, n_nodes):
     sp = _B2P4 @ sc
     sr = _sigma_roots(sp, rule.t[np.argmin(sig, axis=0)])
     exact = _sigma_parts(sr, sp, sp[4], (z0, z1, z2), hp, exact, f, rule.t)
-    return rule.w @ f + exact
+    return rule.w @ f + exact, near
 
 
 def total_energy(a0, a1, a2, n_nodes):
@@ -358,8 +397,14 @@ def total_energy(a0, a1, a2, n_nodes):
     principal part ``H(p)/(t-p)^2 + H'(p)/(t-p)`` of every pole (a conjugate pole contributes the
     conjugate) is subtracted and integrated exactly (``-1/(1-p) - 1/p`` and
     ``log(1-p) - log(-p)``), and the remainder, analytic near [0, 1] except for the roots of
-    sigma (far from [0, 1] unless the curve nearly stops), by the ``n_nodes``-point
+    sigma (whose triple poles are subtracted the same way), by the ``n_nodes``-point
     Gauss-Legendre rule. Torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
+
+    Where a root p of z is nearly real outside [0, 1] (an inflection just beyond an end: the
+    valleys of the total-energy landscape), p and its conjugate almost coincide and their
+    principal parts cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the
+    distance to [0, 1]); such curves are integrated with that pair left in the integrand, on a
+    rule graded towards the ends (:func:`_graded_rule`).
     Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
     a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
@@ -367,7 +412,11 @@ def total_energy(a0, a1, a2, n_nodes):
     cf = [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
           for a in (a0, a1, a2)]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        return _total_cf(*cf, n_nodes).reshape(shape)
+        e, near = _total_cf(*cf, _total_rule(n_nodes))
+        redo = np.nonzero(near[0] | near[1])[0]
+        if redo.size:
+            e[redo] = _total_cf(*(c[:, redo] for c in cf), _graded_rule(), near[:, redo])[0]
+    return e.reshape(shape)
 
 
 def fast_bending(q0, q2, c, phi0, phi2, rule):
@@ -1123,6 +1172,57 @@ def _finish(prob, phi0, phi2, e_best, cc0, cc2, e_cc=None):
     return np.mod(phi0, TWO_PI), np.mod(phi2, TWO_PI), feasible
 
 
+def _valley_quartic(ph, uh, wh, t):
+    """``|P(t)|^2 - |Q(t)|^2`` and ``P(t)``, ``Q(t)`` of :func:`valley_points`."""
+    pt = 2.0 * ph * (t * (1.0 - t) - 0.75 * ((1.0 - t) ** 2 + t * t))
+    qt = 0.5 * ((1.0 - t) ** 2 * uh + t * t * wh)
+    return (pt * np.conj(pt)).real - (qt * np.conj(qt)).real, pt, qt
+
+
+def valley_points(prob, n_beta=VALLEY_BETAS, reach=VALLEY_REACH, step=VALLEY_STEP):
+    """Points of the torus where the curve has an inflection just outside [0, 1] (analytic).
+
+    The total energy has walls where ``z = w_j + i w_k`` has a real root in [0, 1] (an
+    inflection: E = inf) and, along the same curves of the torus where the root is real but
+    just outside [0, 1], narrow valleys that a coarse grid misses and where the global minimum
+    often lies. In the gauge of :func:`grid_bending` (fixed beta: A0, A2 and B fixed,
+    A1 = B exp(-alpha i)/4 - 3(A0 + A2)/4), z(t) = P(t) + exp(alpha i) Q(t) with
+    P = 2 p (t(1-t) - 3/4((1-t)^2 + t^2)), Q = ((1-t)^2 u + t^2 w)/2, where p, u, w are the
+    (j + i k) parts of A0* A2, A0* B, B* A2. A real root t needs |P(t)| = |Q(t)| (a real quartic)
+    and then alpha = arg(-P(t)/Q(t)). On each of ``n_beta`` lines of beta the root nearest to
+    t = 0 in [-reach, 0] and nearest to t = 1 in [1, 1 + reach] is found (sign change on a
+    ``step`` grid, then regula falsi). Returns phi0, phi2 (n, 2 n_beta), NaN where none.
+    """
+    beta = (np.arange(n_beta) + 0.25) * (TWO_PI / n_beta)                       # (K,)
+    a0 = cf_rot_i(prob.q0c[:, None, :], -0.5 * beta[:, None])                   # (4, K, n)
+    a2 = cf_rot_i(prob.q2c[:, None, :], 0.5 * beta[:, None])
+    ks = np.arange(int(round(reach / step)) + 1) * step
+    alphas = []
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        b, _ = cf_hopf(prob.cc[:, None, :] + 5.0 * cf_sym_sandwich(a0, a2))
+        p, u, w = cf_conj_mul(a0, a2), cf_conj_mul(a0, b), cf_conj_mul(b, a2)
+        ph, uh, wh = p[2] + 1j * p[3], u[2] + 1j * u[3], w[2] + 1j * w[3]      # (K, n)
+        for ts in (-ks, 1.0 + ks):                   # outward from each end of [0, 1]
+            g = _valley_quartic(ph[:, None], uh[:, None], wh[:, None], ts[None, :, None])[0]
+            change = np.sign(g[:, 1:]) != np.sign(g[:, :-1])                    # (K, T-1, n)
+            first = np.argmax(change, axis=1)[:, None]
+            has = np.take_along_axis(change, first, axis=1)[:, 0]
+            ga = np.take_along_axis(g, first, axis=1)[:, 0]
+            gb = np.take_along_axis(g, first + 1, axis=1)[:, 0]
+            ta, tb = ts[first[:, 0]], ts[first[:, 0] + 1]
+            for _ in range(3):
+                tr = ta + (tb - ta) * ga / (ga - gb)
+                gr = _valley_quartic(ph, uh, wh, tr)[0]
+                left = np.sign(gr) == np.sign(ga)
+                ta, ga = np.where(left, tr, ta), np.where(left, gr, ga)
+                tb, gb = np.where(left, tb, tr), np.where(left, gb, gr)
+            _, pt, qt = _valley_quartic(ph, uh, wh, ta + (tb - ta) * ga / (ga - gb))
+            alphas.append(np.where(has, np.angle(-pt / qt), np.nan))
+    alpha = np.concatenate(alphas, axis=0)                                      # (2K, n)
+    bb = np.concatenate([beta, beta])[:, None]
+    return (alpha - 0.5 * bb).T, (alpha + 0.5 * bb).T
+
+
 def min_energy_angles(prob):
     """Global search over the torus for a block of frames; returns phi0, phi2 (n,), feasible.
 
@@ -1138,16 +1238,21 @@ def min_energy_total(prob):
     """Global minimum of the total energy for a block of frames (exact energies).
 
     The landscape has walls: where the curve has an inflection inside [0, 1] the energy is
-    infinite, so the torus splits into cells and a local method stays in its cell. Every energy
-    below is the closed-form :func:`total_energy` (right on every curve, spikes included), so
-    the grid ranks the cells correctly:
+    infinite, so the torus splits into cells and a local method stays in its cell; along the
+    same curves, where the inflection lies just outside [0, 1], it has narrow valleys (about
+    0.03 rad wide) that hold the global minimum in a few per cent of CBHA-like poses. Every
+    energy below is the closed-form :func:`total_energy` (spikes included):
 
     1. a ``TOTAL_GRID x TOTAL_GRID`` grid of the torus;
-    2. seeds: CC (with length bounds: the HC alpha at the best grid beta) and the best
-       ``TOTAL_GRID_SEEDS`` grid points;
-    3. a trust-region modified Newton iteration (7-point finite differences, steps that raise the
+    2. the valleys located analytically (:func:`valley_points`) on ``VALLEY_BETAS`` lines;
+    3. seeds: CC (with length bounds: the HC alpha at the best grid beta), the best
+       ``TOTAL_GRID_SEEDS`` grid points and the best ``VALLEY_SEEDS`` valley points;
+    4. a trust-region modified Newton iteration (7-point finite differences, steps that raise the
        energy are rejected, so a seed never crosses a wall) from every seed;
-    4. the lowest wins; it is compared with CC as in the bending search.
+    5. the refined seeds are compared at ``CHECK_NODES`` (a closed form evaluated with a rule
+       of a few nodes can be off where two poles nearly coincide; a candidate is chosen on a
+       value that agrees with the final rule), the lowest wins; it is compared with CC as in
+       the bending search.
     """
     n = prob.di.shape[0]
     rows = np.arange(n)
@@ -1157,6 +1262,14 @@ def min_energy_total(prob):
     p2 = np.broadcast_to(p2.ravel(), (n, TOTAL_GRID * TOTAL_GRID))
     e_grid = prob(p0, p2, TOTAL_NODES)
     top = np.argsort(e_grid, axis=1)[:, :TOTAL_GRID_SEEDS]
+    v0, v2 = valley_points(prob)
+    ok = np.isfinite(v0)
+    e_val = np.full(v0.shape, np.inf)
+    iv, kv = np.nonzero(ok)
+    if iv.size:
+        e_val[iv, kv] = prob.subset(iv)(v0[iv, kv][:, None], v2[iv, kv][:, None],
+                                        TOTAL_NODES)[:, 0]
+    vtop = np.argsort(e_val, axis=1)[:, :VALLEY_SEEDS]
     cc0, cc2 = prob.cc_angles()
     if prob.bounded:
         # CC may violate the bounds: use the best grid beta with the HC alpha
@@ -1166,14 +1279,19 @@ def min_energy_total(prob):
     else:
         s0, s2 = cc0, cc2
     x = np.concatenate([np.stack([s0, s2], axis=-1)[:, None],
-                        np.stack([p0[rows[:, None], top], p2[rows[:, None], top]], axis=-1)],
+                        np.stack([p0[rows[:, None], top], p2[rows[:, None], top]], axis=-1),
+                        np.stack([v0[rows[:, None], vtop], v2[rows[:, None], vtop]], axis=-1)],
                        axis=1)  # (n, S, 2)
+    use = np.isfinite(x[..., 0])
+    use[:, -VALLEY_SEEDS:] &= np.isfinite(e_val[rows[:, None], vtop])
     ns = x.shape[1]
-    frame = np.repeat(rows, ns)
-    xp, fp = _newton_active(prob.subset(frame), x.reshape(-1, 2).copy(), TOTAL_NODES,
-                            NEWTON_ITERS, frame=frame)
-    x, fx = xp.reshape(n, ns, 2), fp.reshape(n, ns)
-    win = np.argmin(fx, axis=1)
+    frame, seed = np.nonzero(use)
+    xp, _ = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
+                           NEWTON_ITERS, frame=frame)
+    x[frame, seed] = xp
+    fc = np.full((n, ns), np.inf)
+    fc[frame, seed] = prob.subset(frame)(xp[:, :1], xp[:, 1:], CHECK_NODES)[:, 0]
+    win = np.argmin(fc, axis=1)
     w0, w2 = x[rows, win, 0], x[rows, win, 1]
     # the winner at the rule CC is compared with (ties within rounding must go one way)
     fw = prob(w0[:, None], w2[:, None], FINAL_NODES)[:, 0]

@@ -97,3 +97,49 @@ def test_total_min_energy_is_the_global_minimum_of_the_oracle():
     assert np.all(rel <= 0.01), rel
     assert np.mean(rel <= 1e-6) >= 0.95, rel
     assert np.all(curve.total_energy() <= cc.total_energy() * (1 + 1e-12))
+
+
+def _valley_curves(n, seed):
+    """Preimages at the analytic valley points (an inflection just outside [0, 1])."""
+    prob = _problem(*_poses(n, seed=seed))
+    v0, v2 = qe.valley_points(prob)
+    i, k = np.nonzero(np.isfinite(v0))
+    a0, a1, a2, _ = prob.subset(i).preimage(v0[i, k][:, None], v2[i, k][:, None])
+    return a0[:, 0], a1[:, 0], a2[:, 0]
+
+
+@pytest.mark.slow
+def test_total_energy_is_right_on_the_valleys():
+    """On the valleys a root of z is (nearly) real outside [0, 1]: the closed form's two
+    conjugate principal parts cancel there, so those curves go to the graded rule. Teeth: the
+    closed form alone fails the same tolerance on some of the same curves (on points where the
+    root is real to rounding, as Newton reaches them, it was off by 10-100 %, even negative)."""
+    a0, a1, a2 = _valley_curves(12, seed=21)
+    assert a0.shape[0] >= 20
+    ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
+    for n_nodes in (qe.TOTAL_NODES, qe.FINAL_NODES):
+        np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes), ref, rtol=1e-9)
+    cf = [np.ascontiguousarray(a.T) for a in (a0, a1, a2)]
+    with np.errstate(all="ignore"):
+        plain, near = qe._total_cf(*cf, qe._total_rule(qe.FINAL_NODES))
+    assert near.any(axis=0).mean() > 0.9
+    assert np.max(np.abs(plain / ref - 1)) > 1e-8
+
+
+@pytest.mark.slow
+def test_total_min_energy_finds_the_valley_minima():
+    """Poses of seed 0 where the search of 761c247 (grid and seeds only) stopped in a wider cell:
+    by quad its curves had 0.0357, 0.0254, 0.0216, 0.0232 against 0.0236, 0.0182, 0.0023,
+    0.0076 at the valley minima. The returned curve must be at or below the oracle's minimum
+    and a local minimum of the quad energy."""
+    data = tuple(x[[150, 452, 1384, 1458]] for x in _poses(1500, seed=0))
+    curve = QuinticPHCurve.from_hermite(*data, energy="total")
+    for i in range(4):
+        prob = _problem(*(x[i:i + 1] for x in data))
+        ours = quad_total_energy(*curve.preimage[i])
+        assert ours <= oracle_min_total(prob)[0] * (1 + 1e-6)
+        for d0, d2 in ((1e-4, 0.0), (0.0, 1e-4), (1e-4, 1e-4), (1e-4, -1e-4)):
+            for sgn in (-1.0, 1.0):
+                a0, a1, a2, _ = prob.preimage(np.array([[curve.phi0[i] + sgn * d0]]),
+                                              np.array([[curve.phi2[i] + sgn * d2]]))
+                assert quad_total_energy(a0[0, 0], a1[0, 0], a2[0, 0]) >= ours * (1 - 1e-12)
