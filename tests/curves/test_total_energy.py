@@ -99,12 +99,15 @@ def test_total_min_energy_is_the_global_minimum_of_the_oracle():
     assert np.all(curve.total_energy() <= cc.total_energy() * (1 + 1e-12))
 
 
-def _valley_curves(n, seed):
-    """Preimages at the analytic valley points (an inflection just outside [0, 1])."""
+def _valley_curves(n, seed, scatter=0.0):
+    """Preimages at the analytic valley points (an inflection just outside [0, 1]), moved by
+    normal noise of ``scatter`` rad (on both sides of the ``NEAR_REAL`` switch)."""
     prob = _problem(*_poses(n, seed=seed))
     v0, v2 = qe.valley_points(prob)
     i, k = np.nonzero(np.isfinite(v0))
-    a0, a1, a2, _ = prob.subset(i).preimage(v0[i, k][:, None], v2[i, k][:, None])
+    d = np.random.default_rng(seed).normal(size=(2, i.size)) * scatter
+    a0, a1, a2, _ = prob.subset(i).preimage((v0[i, k] + d[0])[:, None],
+                                            (v2[i, k] + d[1])[:, None])
     return a0[:, 0], a1[:, 0], a2[:, 0]
 
 
@@ -114,6 +117,10 @@ def test_total_energy_is_right_on_the_valleys():
     conjugate principal parts cancel there, so those curves go to the graded rule. Teeth: the
     closed form alone fails the same tolerance on some of the same curves (on points where the
     root is real to rounding, as Newton reaches them, it was off by 10-100 %, even negative)."""
+    for scatter in (1e-3, 1e-2):  # around the switch to the graded rule
+        b0, b1, b2 = _valley_curves(8, seed=22, scatter=scatter)
+        ref = np.array([quad_total_energy(b0[i], b1[i], b2[i]) for i in range(b0.shape[0])])
+        np.testing.assert_allclose(qe.total_energy(b0, b1, b2, qe.TOTAL_NODES), ref, rtol=1e-9)
     a0, a1, a2 = _valley_curves(12, seed=21)
     assert a0.shape[0] >= 20
     ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
