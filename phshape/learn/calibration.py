@@ -43,16 +43,22 @@ from phshape.errors import InputError, ModelFileError
 from phshape.geometry.bezier import bezier_evaluate
 from phshape.learn.correction import (
     MIN_BERNSTEIN_WEIGHT,
+    STATUS_ILL_POSED,
     STATUS_MISSING,
     STATUS_OK,
+    STATUS_SHARED,
     STATUS_SMALL_WEIGHT,
+    JunctionsCorrection,
     as_control_points,
     as_frame_array,
     closest_parameters,
     junction_correction,
+    junctions_correction,
+    plan_junctions,
 )
 from phshape.learn.features import (
     junction_targets,
+    junctions_features,
     runtime_features,
     runtime_targets,
     thesis_features,
@@ -72,6 +78,8 @@ __all__ = [
     "CalibrationOptions",
     "config_summary",
     "fit_calibration",
+    "junctions_of",
+    "n_length_inputs",
 ]
 
 CALIBRATION_SCHEMA = "phshape.calibration"
@@ -80,7 +88,8 @@ CALIBRATION_VERSION = 1
 
 def config_summary(robot_name: str, section_lengths_mm, level_names, *,
                    junction_level: str | None = "junction",
-                   section1_lengths: bool = False) -> dict:
+                   section1_lengths: bool = False, junction_levels=None,
+                   length_inputs=None) -> dict:
     """What a calibration depends on in a run's config, as stored in ``calibration.json``.
 
     Parameters
@@ -92,32 +101,89 @@ def config_summary(robot_name: str, section_lengths_mm, level_names, *,
     level_names : sequence of str
         Names of the tracked levels, base to tip.
     junction_level : str or None
-        Name of the level used as the junction.
+        Name of the level used as the junction (``Config.junction_level``).
     section1_lengths : bool
         Whether the run-time model takes the section-1 potentiometer lengths as inputs.
+    junction_levels : sequence of (int, str), optional
+        Every tracked junction as ``(section, level name)`` (``Config.junction_levels``). Stored
+        as ``"junction_levels"`` only when it is not the two-section default
+        ``[(1, junction_level)]``, so that a CBHA calibration file is the same as before.
+    length_inputs : sequence of str, optional
+        With ``section1_lengths``: the names of the length columns the run-time model takes
+        when they are not the CBHA's three section-1 lengths (an arm of N sections: the
+        ``L{k}_{a}`` of the sections before the last). Stored as ``"length_inputs"``.
 
     Returns
     -------
     dict
     """
-    return {
+    out = {
         "robot": str(robot_name),
         "section_lengths_mm": [float(x) for x in section_lengths_mm],
         "levels": [str(x) for x in level_names],
         "junction_level": None if junction_level is None else str(junction_level),
         "section1_lengths": bool(section1_lengths),
     }
+    if junction_levels is not None:
+        jl = [[int(k), str(name)] for k, name in junction_levels]
+        if jl != _default_junctions(out["junction_level"]):
+            out["junction_levels"] = jl
+    if length_inputs is not None and out["section1_lengths"]:
+        out["length_inputs"] = [str(x) for x in length_inputs]
+    return out
 
 
+def n_length_inputs(config: dict) -> int:
+    """Number of length inputs of the run-time models of a :func:`config_summary` (0, 3, ...)."""
+    if not config.get("section1_lengths"):
+        return 0
+    return len(config["length_inputs"]) if "length_inputs" in config else 3
+
+
+def _default_junctions(junction_level: str | None) -> list:
+    return [] if junction_level is None else [[1, junction_level]]
+
+
+def junctions_of(config: dict) -> tuple[tuple[int, str], ...]:
+    """The tracked junctions ``((section, level name), ...)`` of a :func:`config_summary`."""
+    jl = config.get("junction_levels", _default_junctions(config.get("junction_level")))
+    return tuple((int(k), str(name)) for k, name in jl)
 
 
 _CONFIG_KEYS = ("robot", "section_lengths_mm", "levels", "junction_level", "section1_lengths")
+_CONFIG_OPTIONAL = ("junction_levels", "length_inputs")
 _NETWORKS = ("nn1", "nn2", "runtime", "runtime_least_squares")
 METHODS = ("thesis", "least-squares")
 MODES = ("runtime", "thesis", "least-squares")
 
+def _check_junction_levels(d: dict, where: str) -> list | None:
+    if "junction_levels" not in d:
+        return None
+    jl = d["junction_levels"]
+    ok = isinstance(jl, list) and all(
+        isinstance(e, list) and len(e) == 2 and isinstance(e[0], int)
+        and not isinstance(e[0], bool) and e[0] >= 1 and isinstance(e[1], str) for e in jl)
+    if not ok:
+        raise ModelFileError(f"{where}.junction_levels: expected a list of [section, level name] "
+                             f"pairs, got {jl!r:.100}.")
+    sections = [e[0] for e in jl]
+    if sections != sorted(set(sections)):
+        raise ModelFileError(f"{where}.junction_levels: sections must be distinct and sorted, "
+                             f"got {sections}.")
+    missing = [e[1] for e in jl if e[1] not in d["levels"]]
+    if missing:
+        raise ModelFileError(f"{where}.junction_levels: {missing[0]!r} is not one of the levels "
+                             f"{d['levels']}.")
+    names = dict((k, nm) for k, nm in jl)
+    expected = names.get(1, jl[0][1] if jl else None)
+    if d["junction_level"] != expected:
+        raise ModelFileError(f"{where}.junction_level: expected {expected!r} (the section-1 "
+                             f"junction, else the first), got {d['junction_level']!r}.")
+    return jl
+
+
 def _check_config_dict(d: Any, where: str) -> dict:
-    expect_keys(d, required=set(_CONFIG_KEYS), optional=set(), where=where)
+    expect_keys(d, required=set(_CONFIG_KEYS), optional=set(_CONFIG_OPTIONAL), where=where)
     if not isinstance(d["robot"], str):
         raise ModelFileError(f"{where}.robot: expected a string, got {d['robot']!r}.")
     lengths = d["section_lengths_mm"]
@@ -138,8 +204,15 @@ def _check_config_dict(d: Any, where: str) -> dict:
         raise ModelFileError(
             f"{where}.section1_lengths: expected true or false, got {d['section1_lengths']!r}."
         )
+    jl = _check_junction_levels(d, where)
+    li = d.get("length_inputs")
+    if li is not None and (not isinstance(li, list) or not li
+                           or not all(isinstance(x, str) for x in li) or not d["section1_lengths"]):
+        raise ModelFileError(f"{where}.length_inputs: expected a non-empty list of column names "
+                             f"(with section1_lengths true), got {li!r:.100}.")
     return config_summary(d["robot"], lengths, levels, junction_level=d["junction_level"],
-                          section1_lengths=d["section1_lengths"])
+                          section1_lengths=d["section1_lengths"], junction_levels=jl,
+                          length_inputs=li)
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,10 +269,21 @@ class Calibration:
             raise InputError(f"`min_weight` must be a number in (0, 1), got {mw!r}.")
         self._check_networks()
 
+    @property
+    def junctions(self) -> tuple[tuple[int, str], ...]:
+        """The tracked junctions ``((section, level name), ...)`` it was trained for."""
+        return junctions_of(self.config)
+
+    @property
+    def n_junctions(self) -> int:
+        """Number of tracked junctions (at least 1 for the networks' shapes)."""
+        return max(len(self.junctions), 1)
+
     def _check_networks(self) -> None:
         exc = InputError
-        n_rt = 9 if self.config["section1_lengths"] else 6
-        expected = {"nn1": (4, 3), "nn2": (4, 3), "runtime": (n_rt, 4),
+        n_rt = 6 + n_length_inputs(self.config)
+        nj = self.n_junctions
+        expected = {"nn1": (3 + nj, 3), "nn2": (3 + nj, 3), "runtime": (n_rt, 4 * nj),
                     "runtime_least_squares": (n_rt, 6)}
         for name in _NETWORKS:
             net = getattr(self, name)
@@ -212,7 +296,7 @@ class Calibration:
                 raise exc(
                     f"network `{name}` maps {shape[0]} inputs to {shape[1]} outputs, "
                     f"expected {expected[name][0]} -> {expected[name][1]}"
-                    + (" (section1_lengths is on)" if name.startswith("runtime") and n_rt == 9
+                    + (" (section1_lengths is on)" if name.startswith("runtime") and n_rt > 6
                        else "") + "."
                 )
         if self.method == "least-squares" and self.runtime_least_squares is None:
@@ -247,6 +331,13 @@ class Calibration:
                 f"junction_level: calibration {mine['junction_level']!r}, "
                 f"run {other['junction_level']!r}"
             )
+        if junctions_of(mine) != junctions_of(other):
+            show = lambda c: [f"{nm} (section {k})" for k, nm in junctions_of(c)]  # noqa: E731
+            diffs.append(f"junctions: calibration {show(mine)}, run {show(other)}")
+        if (mine["section1_lengths"] and other["section1_lengths"]
+                and mine.get("length_inputs") != other.get("length_inputs")):
+            diffs.append(f"length_inputs: calibration {mine.get('length_inputs', 'section 1')}, "
+                         f"run {other.get('length_inputs', 'section 1')}")
         if mine["section1_lengths"] != other["section1_lengths"]:
             diffs.append(
                 "section1_lengths: the calibration "
@@ -272,22 +363,27 @@ class Calibration:
             Uncorrected quintic PH control points (base frame).
         tip, tip_tangent : array_like, shape (n_frames, 3)
             Tip pose (base frame); needed by the run-time modes.
-        section1_lengths : array_like, shape (n_frames, 3), optional
-            Needed if the calibration was trained with them.
+        section1_lengths : array_like, shape (n_frames, 3) or (n_frames, n_lengths), optional
+            Needed if the calibration was trained with them (the columns of ``length_inputs``
+            with several sections).
         mode : {"runtime", "thesis", "least-squares"}, optional
             ``"runtime"``: the run-time model of the thesis correction; ``"least-squares"``: that
             of the least-squares correction; ``"thesis"``: NN1/NN2 from the moved point and the
             junction parameter ``h`` (needs the tracked junction). Default
             :attr:`default_mode`.
-        h : array_like, shape (n_frames,), optional
-            Junction parameter for ``mode="thesis"``.
+        h : array_like, shape (n_frames,) or (n_frames, n_junctions), optional
+            Junction parameter(s) for ``mode="thesis"``, one column per tracked junction in the
+            order of :attr:`junctions`.
 
         Returns
         -------
         ndarray, shape (n_frames, 6, 3)
             P0, P1, P4, P5 unchanged; P2, P3 NaN for frames whose inputs are missing (NaN ``h``
             in thesis mode, NaN tip pose in the run-time modes). In ``"runtime"`` mode a frame
-            whose predicted junction has ``b_c(h) < min_weight`` keeps its uncorrected points.
+            whose predicted junction has ``b_c(h) < min_weight`` keeps its uncorrected points;
+            with several junctions, the thesis rule is applied to every predicted junction
+            (:func:`phshape.learn.correction.junctions_correction`) and a frame keeps its
+            uncorrected points if none of them can be fitted.
         """
         mode = self.default_mode if mode is None else mode
         if mode not in MODES:
@@ -306,7 +402,8 @@ class Calibration:
             )
         if not self.config["section1_lengths"]:
             section1_lengths = None
-        x = runtime_features(tip, tip_tangent, section1_lengths)
+        x = runtime_features(tip, tip_tangent, section1_lengths,
+                             n_lengths=n_length_inputs(self.config))
         n = cp.shape[0]
         if x.shape[0] != n:
             raise InputError(f"`tip` must have shape ({n}, 3), got ({x.shape[0]}, 3).")
@@ -323,6 +420,8 @@ class Calibration:
             raise InputError("this calibration has no thesis networks (nn1, nn2).")
         if h is None:
             raise InputError("mode 'thesis' needs `h`, the junction parameter of each frame.")
+        if self.n_junctions > 1:
+            return self._apply_thesis_junctions(cp, h)
         h = as_frame_array(h, "h", cp.shape[0], ())
         out = cp.copy()
         out[:, 2:4] = np.nan
@@ -334,8 +433,26 @@ class Calibration:
             out[fs.frames, other] = cp[fs.frames, other]
         return out
 
+    def _apply_thesis_junctions(self, cp: np.ndarray, h) -> np.ndarray:
+        """NN1/NN2 with several junctions: inputs ``[P_c, h_1 .. h_J]``, points from the plan."""
+        nj = self.n_junctions
+        h = as_frame_array(h, "h", cp.shape[0], (nj,))
+        finite = np.isfinite(h)
+        plan = plan_junctions(np.where(finite, np.clip(h, 0.0, 1.0), np.nan),
+                              min_weight=self.min_weight)
+        out = cp.copy()
+        feats = junctions_features(cp, h, plan.moved)
+        for c, net in ((2, self.nn1), (3, self.nn2)):
+            fs = feats[c]
+            out[fs.frames, c] = net.predict(fs.inputs)
+        # a junction not tracked: no input for the networks (as NaN h with one junction)
+        out[~np.all(finite, axis=1), 2:4] = np.nan
+        return out
+
     def _apply_predicted_junction(self, cp: np.ndarray, y: np.ndarray) -> np.ndarray:
         """The thesis rule through the run-time model's junction ``[h, miss]``."""
+        if self.n_junctions > 1:
+            return self._apply_predicted_junctions(cp, y)
         h_pred = np.clip(y[:, 0], 0.0, 1.0)
         p_mid = bezier_evaluate(cp, np.nan_to_num(h_pred, nan=0.5)[:, None])[:, 0] + y[:, 1:]
         corrected, _, status = junction_correction(
@@ -345,6 +462,21 @@ class Calibration:
         small = status == STATUS_SMALL_WEIGHT
         corrected[small] = cp[small]
         corrected[status == STATUS_MISSING, 2:4] = np.nan
+        return corrected
+
+    def _apply_predicted_junctions(self, cp: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The thesis rule per junction through the run-time model's ``[h_j, miss_j]`` blocks."""
+        n, nj = cp.shape[0], self.n_junctions
+        y = y.reshape(n, nj, 4)
+        h_pred = np.clip(y[..., 0], 0.0, 1.0)
+        p = bezier_evaluate(cp, np.nan_to_num(h_pred, nan=0.5)) + y[..., 1:]
+        res = junctions_correction(cp, h_pred, p, min_weight=self.min_weight)
+        corrected = res.control_points
+        missing = ~np.all(np.isfinite(y), axis=(1, 2))
+        # no predicted junction can be fitted: keep the uncorrected curve (missing inputs NaN)
+        keep = (res.status != STATUS_OK) & ~missing
+        corrected[keep] = cp[keep]
+        corrected[missing, 2:4] = np.nan
         return corrected
 
     def apply_curve(self, curve, tip=None, tip_tangent=None, section1_lengths=None, *,
@@ -451,15 +583,15 @@ class CalibrationData:
     control_points : array_like, shape (n_frames, 6, 3)
         Uncorrected quintic PH control points.
     tip, tip_tangent : array_like, shape (n_frames, 3)
-    p_mid : array_like, shape (n_frames, 3)
-        Tracked junction (NaN where not tracked).
-    h : array_like, shape (n_frames,), optional
+    p_mid : array_like, shape (n_frames, 3) or (n_frames, n_junctions, 3)
+        Tracked junction(s) (NaN where not tracked), in the order of the config's junctions.
+    h : array_like, shape (n_frames,) or (n_frames, n_junctions), optional
         Junction parameters; default the closest point of the uncorrected curve (thesis 3.8.1).
     level_points : array_like, shape (n_frames, n_levels, 3), optional
         Every tracked level, for the least-squares correction (required for the method
         ``"least-squares"``; fitted as well whenever given).
-    section1_lengths : array_like, shape (n_frames, 3), optional
-        Required iff the config's ``section1_lengths``.
+    section1_lengths : array_like, shape (n_frames, 3) or (n_frames, n_lengths), optional
+        Required iff the config's ``section1_lengths`` (the ``length_inputs`` columns if set).
     """
 
     control_points: Any
@@ -525,7 +657,10 @@ class CalibrationFit:
     fits : dict of str to FitResult
         Per fitted network (learning curves for the report).
     junction : tuple
-        ``(corrected, moved_index, status)`` of the thesis rule on the training frames.
+        ``(corrected, moved_index, status)`` of the thesis rule on the training frames (with
+        several junctions ``moved_index`` is the first junction's point; see ``junctions``).
+    junctions : JunctionsCorrection
+        The thesis rule per junction on the training frames (which junction moved which point).
     least_squares : LeastSquaresCorrection or None
     size_searches : dict of str to SizeSearch
         Per network whose size was chosen by validation (empty when ``hidden`` was fixed).
@@ -539,6 +674,7 @@ class CalibrationFit:
     least_squares: LeastSquaresCorrection | None
     size_searches: dict
     samples: dict
+    junctions: JunctionsCorrection | None = None
 
 
 class _NetworkFitter:
@@ -579,6 +715,48 @@ def _base_info(n: int, status: np.ndarray, opts: CalibrationOptions) -> dict:
     }
 
 
+_JUNCTION_CODES = (STATUS_OK, STATUS_SMALL_WEIGHT, STATUS_MISSING, STATUS_SHARED, STATUS_ILL_POSED)
+
+
+def _junctions_info(res: JunctionsCorrection, junctions) -> dict:
+    """Per tracked junction: status counts and how often it determined P2 / P3."""
+    plan = res.plan
+    out = {}
+    for j, (section, name) in enumerate(junctions):
+        st = plan.status[:, j]
+        out[name] = {
+            "section": int(section),
+            "status_counts": {str(k): int(np.sum(st == k)) for k in _JUNCTION_CODES},
+            "moved_p2": int(np.sum(plan.active[:, 0] == j)),
+            "moved_p3": int(np.sum(plan.active[:, 1] == j)),
+        }
+    return out
+
+
+def _thesis_rule(cp, h, p_mid, junctions, opts: CalibrationOptions, closest_h):
+    """The thesis rule on the training frames: (h, correction, thesis features, info)."""
+    n = cp.shape[0]
+    nj = max(len(junctions), 1)
+    if nj == 1:
+        p_mid = as_frame_array(p_mid, "p_mid", n, (3,))
+        if h is None:
+            h = np.asarray(closest_h(cp, p_mid[:, None, :]), dtype=float)[:, 0]
+        h = as_frame_array(h, "h", n, ())
+        res = junctions_correction(cp, h, p_mid[:, None], min_weight=opts.min_weight)
+        info = _base_info(n, res.status, opts)
+        feats = thesis_features(cp, h, res.moved_index, res.control_points)
+        return h, p_mid, res, feats, info
+    p_mid = as_frame_array(p_mid, "p_mid", n, (nj, 3))
+    if h is None:
+        h = np.asarray(closest_h(cp, p_mid), dtype=float)
+    h = as_frame_array(h, "h", n, (nj,))
+    res = junctions_correction(cp, h, p_mid, min_weight=opts.min_weight)
+    info = _base_info(n, res.status, opts)
+    info["junctions"] = _junctions_info(res, junctions)
+    feats = junctions_features(cp, h, res.plan.moved, res.control_points)
+    return h, p_mid, res, feats, info
+
+
 def fit_calibration(data: CalibrationData, config: dict, *,
                     options: CalibrationOptions = CalibrationOptions(), training_takes=(),
                     closest_h: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
@@ -605,27 +783,21 @@ def fit_calibration(data: CalibrationData, config: dict, *,
     closest_h = closest_h or closest_parameters
     cp = as_control_points(data.control_points)
     n = cp.shape[0]
-    p_mid = as_frame_array(data.p_mid, "p_mid", n, (3,))
-    h = data.h
-    if h is None:
-        h = np.asarray(closest_h(cp, p_mid[:, None, :]), dtype=float)[:, 0]
-    h = as_frame_array(h, "h", n, ())
     l1 = data.section1_lengths if config["section1_lengths"] else None
     if config["section1_lengths"] and l1 is None:
         raise InputError("the config uses the section-1 lengths: pass `section1_lengths`.")
     if o.method == "least-squares" and data.level_points is None:
         raise InputError("method 'least-squares' needs `level_points`.")
 
-    corrected, moved, status = junction_correction(cp, h, p_mid, min_weight=o.min_weight,
-                                                   return_status=True)
-    info = _base_info(n, status, o)
+    h, p_mid, jres, feats, info = _thesis_rule(cp, data.h, data.p_mid, junctions_of(config), o,
+                                               closest_h)
+    corrected, moved, status = jres.control_points, jres.moved_index, jres.status
     fit_net = _NetworkFitter(o, info)
-    feats = thesis_features(cp, h, moved, corrected)
     nets = {
         "nn1": fit_net("nn1", feats[2].inputs, feats[2].targets),
         "nn2": fit_net("nn2", feats[3].inputs, feats[3].targets),
     }
-    x_rt = runtime_features(data.tip, data.tip_tangent, l1)
+    x_rt = runtime_features(data.tip, data.tip_tangent, l1, n_lengths=n_length_inputs(config))
     if x_rt.shape[0] != n:
         raise InputError(f"`tip` must have shape ({n}, 3), got {x_rt.shape}.")
     y_rt = junction_targets(cp, h, p_mid)
@@ -652,7 +824,7 @@ def fit_calibration(data: CalibrationData, config: dict, *,
                       mse=mse, info=info, min_weight=o.min_weight, **nets)
     return CalibrationFit(calibration=cal, fits=fits, junction=(corrected, moved, status),
                           least_squares=ls, size_searches=dict(fit_net.searches),
-                          samples=dict(fit_net.samples))
+                          samples=dict(fit_net.samples), junctions=jres)
 
 
 def _check_fitted(method: str, nets: dict, info: dict) -> None:

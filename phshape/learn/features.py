@@ -1,10 +1,12 @@
 """Inputs and targets of the calibration's learned mappings (thesis 3.8.2 and the run-time models).
 
 * :func:`thesis_features`: the thesis's NN1/NN2, ``[P_c, h] -> P_c'`` (they need the tracked
-  junction's ``h`` at run time);
+  junction's ``h`` at run time); :func:`junctions_features` the same with several tracked
+  junctions, ``[P_c, h_1 .. h_J] -> P_c'``;
 * :func:`runtime_features`: what a user has without the junction (tip pose, optionally the
   section-1 lengths), the inputs of the run-time models;
-* :func:`junction_targets`: ``[h, p_mid - r(h)]``, the run-time target of the thesis rule;
+* :func:`junction_targets`: ``[h, p_mid - r(h)]``, the run-time target of the thesis rule (one
+  block of four per tracked junction);
 * :func:`runtime_targets`: ``[P2' - P2, P3' - P3]``, the run-time target of the least-squares
   correction.
 """
@@ -19,8 +21,8 @@ from phshape.errors import InputError
 from phshape.geometry.bezier import bezier_evaluate
 from phshape.learn.correction import as_control_points, as_frame_array
 
-__all__ = ["FeatureSet", "junction_targets", "runtime_features", "runtime_targets",
-           "thesis_features"]
+__all__ = ["FeatureSet", "junction_targets", "junctions_features", "runtime_features",
+           "runtime_targets", "thesis_features"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,23 +91,71 @@ def thesis_features(control_points, h, moved_index=None, corrected=None) -> dict
     return out
 
 
-def runtime_features(tip, tip_tangent, section1_lengths=None) -> np.ndarray:
+def junctions_features(control_points, h, moved, corrected=None) -> dict[int, FeatureSet]:
+    """Inputs and targets of NN1/NN2 with several tracked junctions.
+
+    As :func:`thesis_features`, but the corrected point depends on every fitted junction (the
+    two-junction solve of :func:`phshape.learn.correction.junctions_correction`), so the inputs
+    are ``[x, y, z, h_1, ..., h_J]``: the original point and the parameter of every junction.
+    Network ``c`` serves the frames whose point ``c`` is moved (``moved[:, c - 2]``, from
+    :attr:`phshape.learn.correction.JunctionPlan.moved`, a function of the ``h`` alone); frames
+    with a NaN input (a junction not tracked) are left out.
+
+    Parameters
+    ----------
+    control_points : array_like, shape (n_frames, 6, 3)
+    h : array_like, shape (n_frames, n_junctions)
+    moved : array_like of bool, shape (n_frames, 2)
+        Whether P2 / P3 is moved.
+    corrected : array_like, shape (n_frames, 6, 3), optional
+
+    Returns
+    -------
+    dict ``{2: FeatureSet, 3: FeatureSet}``
+    """
+    cp = as_control_points(control_points)
+    n = cp.shape[0]
+    h = np.asarray(h, dtype=float)
+    h = as_frame_array(h, "h", n, (h.shape[-1] if h.ndim == 2 else 1,))
+    mv = np.asarray(moved, dtype=bool)
+    if mv.shape != (n, 2):
+        raise InputError(f"`moved` must have shape ({n}, 2), got {mv.shape}.")
+    cor = None if corrected is None else as_control_points(corrected, "corrected")
+    if cor is not None and cor.shape[0] != n:
+        raise InputError(f"`corrected` must have shape ({n}, 6, 3), got {cor.shape}.")
+    out = {}
+    for c in (2, 3):
+        x = np.concatenate([cp[:, c], h], axis=1)
+        ok = mv[:, c - 2] & np.all(np.isfinite(x), axis=1)
+        y = None
+        if cor is not None:
+            ok &= np.all(np.isfinite(cor[:, c]), axis=1)
+            y = cor[ok, c]
+        out[c] = FeatureSet(inputs=x[ok], targets=y, frames=np.flatnonzero(ok))
+    return out
+
+
+def runtime_features(tip, tip_tangent, section1_lengths=None, *, n_lengths: int = 3) -> np.ndarray:
     """Inputs of the predictive (run-time) model: only what a user has without the junction.
 
-    ``[tip (3), unit tip tangent (3)]`` plus, when given, the section-1 tube lengths
-    ``[l1, l2, l3]``. Everything in the base frame (as ``phshape.take.poses`` gives the boundary
-    conditions), so the base pose, fixed there, needs no input. The tangent is normalised so
-    that its length convention does not matter.
+    ``[tip (3), unit tip tangent (3)]`` plus, when given, the actuator lengths to the tracked
+    junctions: the CBHA's section-1 tube lengths ``[l1, l2, l3]``, or for an arm of N sections
+    the ``L{k}_{a}`` of the sections ``k < N`` (``n_lengths`` columns). Everything in the base
+    frame (as ``phshape.take.poses`` gives the boundary conditions), so the base pose, fixed
+    there, needs no input. The tangent is normalised so that its length convention does not
+    matter.
 
     Parameters
     ----------
     tip : array_like, shape (n_frames, 3)
     tip_tangent : array_like, shape (n_frames, 3)
-    section1_lengths : array_like, shape (n_frames, 3), optional
+    section1_lengths : array_like, shape (n_frames, n_lengths), optional
+    n_lengths : int
+        Number of length columns expected (3 for the CBHA).
 
     Returns
     -------
-    ndarray, shape (n_frames, 6) or (n_frames, 9)
+    ndarray, shape (n_frames, 6) or (n_frames, 6 + n_lengths)
         NaN rows where an input is missing (the network then predicts NaN).
     """
     tip = np.asarray(tip, dtype=float)
@@ -120,7 +170,7 @@ def runtime_features(tip, tip_tangent, section1_lengths=None) -> np.ndarray:
         tan = np.where(norm > 0, tan / norm, np.nan)
     cols = [tip, tan]
     if section1_lengths is not None:
-        cols.append(as_frame_array(section1_lengths, "section1_lengths", n, (3,)))
+        cols.append(as_frame_array(section1_lengths, "section1_lengths", n, (int(n_lengths),)))
     return np.concatenate(cols, axis=1)
 
 
@@ -161,21 +211,33 @@ def junction_targets(control_points, h, p_mid) -> np.ndarray:
     junction ``r(h) + miss`` is fed to :func:`junction_correction`, so the corrected curve
     follows the thesis rule exactly (eq. 3.118) and passes through the predicted junction.
 
+    With several junctions (``h`` of shape (n_frames, J), ``p_mid`` (n_frames, J, 3)) the
+    targets are the J blocks ``[h_j, p_j - r(h_j)]`` side by side; a missing junction makes its
+    block NaN (the row is then left out of training).
+
     Parameters
     ----------
     control_points : array_like, shape (n_frames, 6, 3)
         Uncorrected (PH) control points.
-    h : array_like, shape (n_frames,)
-    p_mid : array_like, shape (n_frames, 3)
-        Tracked junction (NaN rows where not tracked).
+    h : array_like, shape (n_frames,) or (n_frames, n_junctions)
+    p_mid : array_like, shape (n_frames, 3) or (n_frames, n_junctions, 3)
+        Tracked junction(s) (NaN rows where not tracked).
 
     Returns
     -------
-    ndarray, shape (n_frames, 4)
-        NaN rows where ``h`` or ``p_mid`` is missing.
+    ndarray, shape (n_frames, 4) or (n_frames, 4 n_junctions)
+        NaN rows (blocks) where ``h`` or ``p_mid`` is missing.
     """
     cp = as_control_points(control_points)
     n = cp.shape[0]
+    if np.ndim(h) == 2:
+        m = np.shape(h)[1]
+        h = as_frame_array(h, "h", n, (m,))
+        p_mid = as_frame_array(p_mid, "p_mid", n, (m, 3))
+        on_curve = bezier_evaluate(cp, np.nan_to_num(h, nan=0.5))
+        out = np.concatenate([h[..., None], p_mid - on_curve], axis=2)  # (n, m, 4)
+        out[~np.all(np.isfinite(out), axis=2)] = np.nan
+        return out.reshape(n, 4 * m)
     h = as_frame_array(h, "h", n, ())
     p_mid = as_frame_array(p_mid, "p_mid", n, (3,))
     on_curve = bezier_evaluate(cp, np.nan_to_num(h, nan=0.5)[:, None])[:, 0]
