@@ -44,9 +44,13 @@ def calibrate(
         "Neurons in each network's hidden layer (the thesis's: 10). Default: chosen among "
         "5, 10, 20, 40 by validation error.")),
     seed: int = typer.Option(0, "--seed", help="Seed of the 70/15/15 split and the initial weights."),
+    max_epochs: int = typer.Option(1000, "--max-epochs", min=1, metavar="N", help=(
+        "Levenberg-Marquardt epoch limit of every network (validation early stopping usually "
+        "ends training sooner).")),
     use_lengths: bool = typer.Option(None, "--use-lengths/--no-lengths", help=(
-        "Give the run-time model the section-1 potentiometer lengths (default: when the "
-        "config has a [lengths] table).")),
+        "Give the run-time models the actuator lengths to the junctions: the section-1 "
+        "potentiometer lengths of the CBHA, the L{k}_{a} of every section but the last for "
+        "an N-section arm (default: when the config has a [lengths] table).")),
     selection: str = SelectionOpt,
     energy: str = EnergyOpt,
     tangent_scale: str = TangentOpt,
@@ -58,6 +62,10 @@ def calibrate(
     traceback: bool = TracebackOpt,
 ) -> None:
     """Fit the junction-point calibration of the quintic PH shape (thesis section 3.8).
+
+    With several tracked junctions (an N-section arm, `section = k` on each junction level)
+    the thesis rule is applied per junction and the least-squares variant fits every level;
+    see docs/calibration.md.
 
     Writes OUT/calibration.json (networks, scaling, training hashes, MSE per set, the config
     it expects; JSON, never a pickle), report.md/.html with learning curves and, with
@@ -72,6 +80,7 @@ def calibrate(
     with drawing(figure_format, dpi), progress_bar(quiet, "calibrate") as prog:
         res = run_command(run, takes, config, out, method=method, holdout=holdout,
                           hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
+                          max_epochs=max_epochs,
                           overwrite=overwrite, progress=prog, traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 

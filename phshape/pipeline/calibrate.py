@@ -14,12 +14,14 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from phshape.curves import BezierCurve
 from phshape.errors import InputError, ModelFileError
 from phshape.io.models import read_json, write_json_atomic
-from phshape.io.outputs import atomic_write_text, file_sha256, write_json
+from phshape.io.outputs import atomic_write_text, file_sha256, write_json, write_table
 from phshape.io.report import Report
+from phshape.io.tables import read_lengths_table
 from phshape.learn.calibration import (
     Calibration,
     CalibrationData,
@@ -27,7 +29,7 @@ from phshape.learn.calibration import (
     config_summary,
     fit_calibration,
 )
-from phshape.learn.correction import junction_correction
+from phshape.learn.correction import junctions_correction
 from phshape.learn.sizing import learning_curve
 from phshape.pipeline.common import (
     CurveOptions,
@@ -45,6 +47,7 @@ from phshape.pipeline.common import (
 from phshape.pipeline.sizing import sizing_report, write_sizing
 from phshape.plot import calibration as pcal
 from phshape.take import metrics
+from phshape.take.poses import LengthsRows
 
 METHODS = ("thesis", "least-squares")
 #: The thesis's hidden size (section 3.8.2), always in the learning curve for comparison.
@@ -73,19 +76,57 @@ def write_calibration(path, calibration: Calibration) -> None:
     write_json_atomic(path, calibration.to_dict())
 
 
+def _length_input_names(cfg) -> tuple[str, ...] | None:
+    """Documented names of the run-time models' length inputs: None for the CBHA layout (its
+    section-1 lengths l1..l3), else the ``L{k}_{a}`` of every section but the last."""
+    if cfg.robot.is_cbha_layout:
+        return None
+    return tuple(c for sec in cfg.robot.length_columns[:-1] for c in sec)
+
+
+def _has_lengths(take) -> bool:
+    """Whether the take's config gives the length inputs of the run-time models."""
+    if take.cfg.robot.is_cbha_layout:
+        return getattr(take.poses, "lengths_section1", None) is not None
+    return take.cfg.length_columns is not None and bool(_length_input_names(take.cfg))
+
+
 def _summary_for(cfg, take, use_lengths: bool) -> dict:
     return config_summary(cfg.robot.name, cfg.robot.section_lengths_mm, take.level_names,
-                          junction_level=cfg.junction_level, section1_lengths=use_lengths)
+                          junction_level=cfg.junction_level, section1_lengths=use_lengths,
+                          junction_levels=cfg.junction_levels,
+                          length_inputs=_length_input_names(cfg) if use_lengths else None)
 
 
 def _section1(take, use_lengths: bool, idx):
+    """The length inputs of the frames ``idx``: the CBHA's l1..l3, else sections 1..N-1."""
     if not use_lengths:
         return None
+    if not take.cfg.robot.is_cbha_layout:
+        return _interior_lengths(take)[idx]
     l1 = getattr(take.poses, "lengths_section1", None)
     if l1 is None:
         raise InputError(f"{take.path}: the calibration uses section-1 potentiometer lengths, but "
                          "the config has no [lengths] table with `section1` columns.")
     return np.asarray(l1)[idx]
+
+
+def _interior_lengths(take) -> np.ndarray:
+    """Actuator lengths to the end of every section but the last, on the take's frames (mm)."""
+    cfg = take.cfg
+    if cfg.length_columns is None or not _length_input_names(cfg):
+        raise InputError(f"{take.path}: the calibration uses the actuator lengths to the section "
+                         "ends, but the config has no [lengths] table (or the arm has one "
+                         "section).")
+    cols = [c for sec in cfg.length_columns[:-1] for c in sec]
+    spec = cfg.lengths
+    frame, values = read_lengths_table(spec.file, spec.frame_column, cols)
+    joined, _ = LengthsRows(frame, values, 0, str(spec.file)).join(take.poses.frame)
+    return joined
+
+
+def _junction_columns(take, junctions) -> list[int]:
+    return [take.level_names.index(name) for _, name in junctions]
 
 
 class AppliedCalibration:
@@ -115,9 +156,10 @@ class AppliedCalibration:
         p = take.poses
         h = None
         if self.mode == "thesis":
-            j = take.level_names.index(take.cfg.junction_level)
-            res = curve.closest_point(take.level_points[idx][:, j:j + 1])
-            h = np.asarray(res.h)[:, 0]
+            js = _junction_columns(take, self.calibration.junctions)
+            res = curve.closest_point(take.level_points[idx][:, js])
+            h = np.asarray(res.h)
+            h = h[:, 0] if len(js) == 1 else h
         return self.calibration.apply_curve(curve, p.tip[idx], p.tip_tangent[idx],
                                             _section1(take, self.uses_lengths, idx),
                                             mode=self.mode, h=h)
@@ -131,23 +173,24 @@ def load_calibration_for_apply(path: Path, mode: str | None = None) -> AppliedCa
 def _training_arrays(take, cfg, opts: CurveOptions, use_lengths: bool):
     """Control points, tip pose, junction and levels of the frames usable for training."""
     fc = build_curves("quintic-ph", take, cfg, opts)
-    if cfg.junction_level is None:
+    if not cfg.junction_levels:
         raise InputError(f"{cfg.path}: no [[levels]] entry has role = \"junction\"; the "
                          "calibration needs the tracked junction.")
-    j = take.level_names.index(cfg.junction_level)
+    js = _junction_columns(take, cfg.junction_levels)
     ok = fc.status[fc.index] == "ok"
     idx = fc.index[ok]
     cp = np.asarray(fc.curve.control_points)[ok]
     p = take.poses
-    junction = take.level_points[idx, j]
-    keep = np.all(np.isfinite(junction), axis=1)
+    junction = take.level_points[idx][:, js]  # (n, J, 3)
+    keep = np.any(np.all(np.isfinite(junction), axis=2), axis=1)  # a junction is tracked
     idx, cp = idx[keep], cp[keep]
     l1 = _section1(take, use_lengths, idx)
     if l1 is not None:
         good = np.all(np.isfinite(l1), axis=1)
         idx, cp, l1 = idx[good], cp[good], l1[good]
+    p_mid = take.level_points[idx][:, js]
     return {"cp": cp, "tip": p.tip[idx], "tip_tangent": p.tip_tangent[idx],
-            "p_mid": take.level_points[idx, j], "levels": take.level_points[idx],
+            "p_mid": p_mid[:, 0] if len(js) == 1 else p_mid, "levels": take.level_points[idx],
             "l1": l1, "frames": np.asarray(p.frame)[idx]}
 
 
@@ -173,32 +216,37 @@ def evaluate_on_take(cal: AppliedCalibration, take, cfg, opts: CurveOptions) -> 
     modes = [("runtime", "corrected (run-time model, thesis rule)")]
     if c.runtime_least_squares is not None:
         modes.append(("least-squares", "corrected (run-time model, least squares)"))
-    j = take.level_names.index(cfg.junction_level)
-    hj = np.asarray(curve.closest_point(levels[:, j:j + 1]).h)[:, 0]
+    js = _junction_columns(take, c.junctions)
+    hj = np.asarray(curve.closest_point(levels[:, js]).h)  # (n, J)
     if c.nn1 is not None and c.nn2 is not None:
         modes.append(("thesis", "corrected (NN1/NN2 with the tracked junction's h)"))
+    h_thesis = hj[:, 0] if len(js) == 1 else hj
     for mode, label in modes:
         new = c.apply(np.asarray(curve.control_points), p.tip[idx], p.tip_tangent[idx], l1,
-                      mode=mode, h=hj if mode == "thesis" else None)
+                      mode=mode, h=h_thesis if mode == "thesis" else None)
         cc = BezierCurve(np.where(np.isfinite(new), new, np.asarray(curve.control_points)))
         rows[label] = metrics.level_distances(cc, levels)
-    # the exact correction with the tracked junction (what the networks learn), for reference
-    exact, _ = junction_correction(np.asarray(curve.control_points), hj, levels[:, j])
+    # the exact correction with the tracked junction(s) (what the networks learn), for reference
+    exact = junctions_correction(np.asarray(curve.control_points), hj, levels[:, js],
+                                 min_weight=c.min_weight).control_points
     rows["exact thesis correction (tracked junction)"] = metrics.level_distances(
         BezierCurve(np.where(np.isfinite(exact), exact, np.asarray(curve.control_points))), levels)
-    return {"levels": take.level_names, "rows": rows, "n": int(idx.size)}
+    junctions = [(k, nm) for k, nm in c.junctions]
+    return {"levels": take.level_names, "rows": rows, "n": int(idx.size), "junctions": junctions}
 
 
 def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               hidden: int | None = None, seed: int = 0, use_lengths: bool | None = None,
               opts: CurveOptions | None = None, overwrite: bool = False,
-              learning: bool = True, progress: Progress = no_progress) -> RunResult:
+              learning: bool = True, max_epochs: int = 1000,
+              progress: Progress = no_progress) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``.
 
     ``hidden``: neurons of every network's hidden layer (10 is the thesis's); None chooses each
     network's size by validation error (:func:`phshape.learn.sizing.fit_sized`). ``learning``:
     also refit the default run-time network on growing shares of the training postures
-    (``learning_curve.csv``, ``figures/learning_vs_postures.png``).
+    (``learning_curve.csv``, ``figures/learning_vs_postures.png``). ``max_epochs``: the
+    Levenberg-Marquardt epoch limit of every network (early stopping usually ends sooner).
     """
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
@@ -214,7 +262,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         cfg = load_config_for(config, pth)
         take = load_take(pth, cfg, nm)
         if use_lengths is None:
-            use_lengths = getattr(take.poses, "lengths_section1", None) is not None
+            use_lengths = _has_lengths(take)
         if cfg0 is None:
             cfg0, take0 = cfg, take
         parts.append(_training_arrays(take, cfg, opts, use_lengths))
@@ -231,13 +279,15 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         CalibrationData(data["cp"], data["tip"], data["tip_tangent"], data["p_mid"],
                         level_points=data["levels"], section1_lengths=data["l1"]),
         summary, options=CalibrationOptions(
-            method=method, hidden=None if hidden is None else (int(hidden),), seed=seed),
+            method=method, hidden=None if hidden is None else (int(hidden),), seed=seed,
+            max_epochs=int(max_epochs)),
         training_takes=hashes)
     cal, fits = result.calibration, result.fits
-    corrections = {"junction": result.junction, "least_squares": result.least_squares}
+    corrections = {"junction": result.junction, "least_squares": result.least_squares,
+                   "junctions": result.junctions}
     progress("fit", 1, 1)
     t_fit = time.perf_counter() - t0
-    curves = _learning_curves(result, method, seed) if learning else None
+    curves = _learning_curves(result, method, seed, max_epochs) if learning else None
     out = Path(out)
     with run_folder(out, overwrite) as tmp:
         write_calibration(tmp / "calibration.json", cal)
@@ -248,6 +298,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             take = load_take(pth, cfg, nm)
             evals.append((nm, evaluate_on_take(applied, take, cfg, opts)))
         train_eval = evaluate_on_take(applied, take0, cfg0, opts)
+        write_evaluation(tmp / "evaluation.csv", evals, (take0.name, train_eval))
         figs = _figures(tmp / "figures", fits, corrections, data)
         name = _default_network(method)
         sizing = write_sizing(tmp, name, result.size_searches, curves,
@@ -257,24 +308,71 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
             {"fit": t_fit, "total": time.perf_counter() - t0},
             {"method": method, "hidden": "validation" if hidden is None else hidden, "seed": seed, "use_lengths": bool(use_lengths),
-             **asdict(opts)}))
+             **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)}))
         _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method,
                 sizing)
     head = f"calibration fitted on {n} frames ({method}); wrote {out / 'calibration.json'}"
     if evals:
         nm, ev = evals[0]
-        j = ev["levels"].index(cfg0.junction_level)
-        before = np.nanmean(ev["rows"]["PH based shape"][:, j])
-        after = np.nanmean(ev["rows"]["corrected (run-time model, thesis rule)"][:, j])
-        head += f"; on {nm}: junction error {before:.2f} mm -> {after:.2f} mm"
+        errs = []
+        for _, name in ev["junctions"]:
+            j = ev["levels"].index(name)
+            before = np.nanmean(ev["rows"]["PH based shape"][:, j])
+            after = np.nanmean(ev["rows"][RUNTIME_THESIS][:, j])
+            errs.append((name, before, after))
+        if len(errs) == 1:
+            head += f"; on {nm}: junction error {errs[0][1]:.2f} mm -> {errs[0][2]:.2f} mm"
+        else:
+            head += f"; on {nm}: junction errors " + ", ".join(
+                f"{name} {b:.2f} mm -> {a:.2f} mm" for name, b, a in errs)
     return RunResult(out=out, headline=head)
+
+
+#: Row labels of the before/after tables, and their short names in ``evaluation.csv``.
+PH_SHAPE = "PH based shape"
+RUNTIME_THESIS = "corrected (run-time model, thesis rule)"
+MODEL_IDS = {
+    PH_SHAPE: "quintic-ph",
+    RUNTIME_THESIS: "runtime-thesis",
+    "corrected (run-time model, least squares)": "runtime-least-squares",
+    "corrected (NN1/NN2 with the tracked junction's h)": "thesis-nn1-nn2",
+    "exact thesis correction (tracked junction)": "exact-thesis",
+}
+
+
+def write_evaluation(path: Path, evals: list, train: tuple) -> pd.DataFrame:
+    """``evaluation.csv``: distance (mm) of every tracked level, junctions marked, per model.
+
+    One row per (take, level, model): ``set`` is ``holdout`` or ``training`` (in-sample),
+    ``junction_section`` the section a junction level ends (empty for other levels), ``model``
+    one of :data:`MODEL_IDS`' values (``quintic-ph`` = before calibration), and the mean,
+    median and largest distance over the frames where the level is tracked.
+    """
+    rows = []
+    for set_name, (take_name, ev) in [("holdout", e) for e in evals] + [("training", train)]:
+        section = {name: k for k, name in ev["junctions"]}
+        for label, d in ev["rows"].items():
+            for j, level in enumerate(ev["levels"]):
+                col = d[:, j]
+                fin = col[np.isfinite(col)]
+                rows.append({
+                    "take": take_name, "set": set_name, "level": level,
+                    "junction_section": section.get(level, pd.NA), "model": MODEL_IDS[label],
+                    "mean_mm": float(fin.mean()) if fin.size else np.nan,
+                    "median_mm": float(np.median(fin)) if fin.size else np.nan,
+                    "max_mm": float(fin.max()) if fin.size else np.nan,
+                    "n_frames": int(fin.size),
+                })
+    df = pd.DataFrame(rows)
+    df["junction_section"] = df["junction_section"].astype("Int64")
+    return write_table(df, csv=path)
 
 
 def _default_network(method: str) -> str:
     return "runtime_least_squares" if method == "least-squares" else "runtime"
 
 
-def _learning_curves(result, method: str, seed: int) -> list:
+def _learning_curves(result, method: str, seed: int, max_epochs: int = 1000) -> list:
     """Learning curves of the default run-time network: its size, and the thesis's if other."""
     name = _default_network(method)
     if name not in result.fits:
@@ -286,7 +384,8 @@ def _learning_curves(result, method: str, seed: int) -> list:
     sizes = [tuple(fitted.model.hidden)]
     if THESIS_HIDDEN not in sizes:
         sizes.append(THESIS_HIDDEN)
-    return [learning_curve(x, y, h, seed=seed, full=known.get(h)) for h in sizes]
+    return [learning_curve(x, y, h, seed=seed, full=known.get(h), max_epochs=max_epochs)
+            for h in sizes]
 
 
 def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:
@@ -299,12 +398,43 @@ def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:
 
 def _table_rows(ev: dict) -> tuple[list[str], list[list]]:
     header = ["tracked level"] + list(ev["rows"])
+    several = len(ev["junctions"]) > 1
+    section = {name: k for k, name in ev["junctions"]}
     rows = []
     for j, level in enumerate(ev["levels"]):
-        rows.append([level] + [float(np.nanmean(d[:, j])) if np.any(np.isfinite(d[:, j])) else np.nan
+        label = (f"{level} (junction, end of section {section[level]})"
+                 if several and level in section else level)
+        rows.append([label] + [float(np.nanmean(d[:, j])) if np.any(np.isfinite(d[:, j])) else np.nan
                                for d in ev["rows"].values()])
+    if several:
+        js = [ev["levels"].index(name) for _, name in ev["junctions"]]
+        rows.append(["all junctions"] + [float(np.nanmean(d[:, js])) for d in ev["rows"].values()])
     rows.append(["all levels"] + [float(np.nanmean(d)) for d in ev["rows"].values()])
     return header, rows
+
+
+_WHY_NOT = {1: "its point's Bernstein weight below the limit (too close to an end)",
+            2: "not tracked", 3: "its point taken by a junction with a larger weight",
+            4: "too close to the other junction for a stable 2 x 2 solve"}
+
+
+def _junctions_paragraph(cal, n: int) -> str:
+    """What the thesis rule did per junction (several junctions)."""
+    parts = []
+    for name, d in cal.info["junctions"].items():
+        counts = d["status_counts"]
+        fitted = int(counts["0"])
+        text = (f"`{name}` (end of section {d['section']}) was passed through exactly in "
+                f"{fitted} of {n} frames (it determined P2 in {d['moved_p2']}, P3 in "
+                f"{d['moved_p3']})")
+        why = [f"{counts[str(k)]} {reason}" for k, reason in _WHY_NOT.items()
+               if int(counts[str(k)])]
+        parts.append(text + ("; not fitted: " + ", ".join(why) if why else ""))
+    return ("The thesis rule (eqs. 3.114-3.118) per junction: each tracked junction moves the "
+            "free point with the larger Bernstein weight at its parameter (P2 if h <= 0.5, else "
+            "P3); two junctions on either side of h = 0.5 move both points together (one 2 x 2 "
+            "solve per coordinate), so the curve passes through both. " + "; ".join(parts)
+            + ". The least-squares variant moves P2 and P3 to fit every tracked level.")
 
 
 def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, figs, method,
@@ -312,12 +442,19 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
     rep = Report("phshape calibrate: junction-point calibration of the quintic PH shape")
     n = data["cp"].shape[0]
     corrected, moved, status = corrections["junction"]
-    rep.paragraph(
-        f"Fitted on **{n} frames** of {len(cal.training_takes)} take(s); method `{method}`. "
-        f"The thesis rule (eqs. 3.114-3.118) moved P2 in {int(np.sum(moved == 2))} frames and P3 "
-        f"in {int(np.sum(moved == 3))}; {int(np.sum(status != 0))} frames could not be corrected "
-        "(junction parameter too close to an end, or missing data). The corrected curve is no "
-        "longer PH: its length and energy are computed by quadrature.")
+    if "junctions" in cal.info:
+        rep.paragraph(
+            f"Fitted on **{n} frames** of {len(cal.training_takes)} take(s); method `{method}`; "
+            f"{len(cal.junctions)} tracked junctions. " + _junctions_paragraph(cal, n)
+            + f" {int(np.sum(status != 0))} frames had no junction that could be fitted. The "
+            "corrected curve is no longer PH: its length and energy are computed by quadrature.")
+    else:
+        rep.paragraph(
+            f"Fitted on **{n} frames** of {len(cal.training_takes)} take(s); method `{method}`. "
+            f"The thesis rule (eqs. 3.114-3.118) moved P2 in {int(np.sum(moved == 2))} frames and "
+            f"P3 in {int(np.sum(moved == 3))}; {int(np.sum(status != 0))} frames could not be "
+            "corrected (junction parameter too close to an end, or missing data). The corrected "
+            "curve is no longer PH: its length and energy are computed by quadrature.")
     if evals:
         for nm, ev in evals:
             rep.heading(f"Before/after on the held-out take {nm} (cf. thesis Table 3.5)")
@@ -344,7 +481,7 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
         "error, as in the thesis. `nn1`/`nn2` are the thesis's networks (moved control point and "
         "junction h -> corrected point); they need the tracked junction at run time. The run-time "
         "models (the default when applying) need only the tip pose"
-        + (" and the section-1 potentiometer lengths." if cal.config.get("section1_lengths") else "."))
+        + (_lengths_phrase(cal.config) if cal.config.get("section1_lengths") else "."))
     rep.figure(figs["learning"], "figures/learning_curves.png", "Learning curves (MSE per epoch)")
     sizing_report(rep, sizing, "`--hidden N`")
     rep.figure(figs["moves"], "figures/corrections.png", "Size of the corrections of P2 and P3")
@@ -354,6 +491,13 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
     rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
+
+
+def _lengths_phrase(config: dict) -> str:
+    names = config.get("length_inputs")
+    if names is None:
+        return " and the section-1 potentiometer lengths."
+    return f" and the actuator lengths to the section ends before the tip ({', '.join(names)})."
 
 
 def _verdict(rep, ev: dict) -> None:
@@ -367,4 +511,13 @@ def _verdict(rep, ev: dict) -> None:
         lsm = float(np.nanmean(ls))
         text += (f"; the least-squares variant gives {lsm:.3f} mm, so it "
                  f"{'beats' if lsm < thesis else 'does not beat'} the thesis method on this take")
+    if len(ev["junctions"]) > 1:
+        per = []
+        for _, name in ev["junctions"]:
+            j = ev["levels"].index(name)
+            per.append(f"{name} {np.nanmean(rows[PH_SHAPE][:, j]):.3f} -> "
+                       f"{np.nanmean(rows[RUNTIME_THESIS][:, j]):.3f} mm"
+                       + (f" (least squares {np.nanmean(ls[:, j]):.3f} mm)" if ls is not None
+                          else ""))
+        text += "; at the junctions (run-time thesis model): " + ", ".join(per)
     rep.paragraph(text + ".")

@@ -35,6 +35,14 @@ def test_calibration_files(model):
     assert cal["training_takes"][0]["sha256"]
     assert (model / "report.md").exists() and (model / "figures" / "learning_curves.png").exists()
     assert "pickle" not in (model / "calibration.json").read_text()
+    # the CBHA (one junction, section 1, l1..l3 inputs) keeps the file it always had
+    assert sorted(cal["config"]) == ["junction_level", "levels", "robot", "section1_lengths",
+                                     "section_lengths_mm"]
+    assert cal["networks"]["runtime"]["layer_sizes"] == [9, 10, 4]
+    assert cal["networks"]["nn1"]["layer_sizes"] == [4, 10, 3]
+    ev = pd.read_csv(model / "evaluation.csv")
+    assert set(ev.level) == {"mid1", "junction", "mid2"}
+    assert ev.loc[ev.level == "junction", "junction_section"].eq(1).all()
 
 
 def test_applied_to_another_take_it_reduces_the_junction_error(model, small_take, tmp_path):

@@ -69,6 +69,15 @@ def arc_chain(kappa, phi, lengths, fractions=(0.5, 1.0)):
     return out, rot[:, :, 2]
 
 
+def chain_rotation(kappa, phi, lengths):
+    """Rotation (n, 3, 3) of the end frame of a chain of arcs (third column: the tangent)."""
+    kappa, phi = np.asarray(kappa, float), np.asarray(phi, float)
+    rot = np.tile(np.eye(3), (kappa.shape[0], 1, 1))
+    for k in range(kappa.shape[1]):
+        rot = rot @ _arc(kappa[:, k], phi[:, k], lengths[k])[1]
+    return rot
+
+
 def de_casteljau(points, h):
     """Point(s) of one Bezier curve (K + 1, 3) at h (scalar or (s,)), by repeated interpolation."""
     h = np.asarray(h, dtype=float)[..., None]
