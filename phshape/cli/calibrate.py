@@ -49,8 +49,8 @@ def calibrate(
         "ends training sooner).")),
     use_lengths: bool = typer.Option(None, "--use-lengths/--no-lengths", help=(
         "Give the run-time models the actuator lengths to the junctions: the section-1 "
-        "potentiometer lengths of the CBHA, the L{k}_{a} of every section but the last for "
-        "an N-section arm (default: when the config has a [lengths] table).")),
+        "potentiometer lengths of the CBHA, the columns Lk_a (actuator a of section k) of every "
+        "section but the last for an N-section arm (default: when the config has a [lengths] table).")),
     selection: str = SelectionOpt,
     energy: str = EnergyOpt,
     tangent_scale: str = TangentOpt,
