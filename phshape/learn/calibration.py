@@ -22,6 +22,13 @@ Learned mappings (inputs and targets in :mod:`phshape.learn.features`):
 * ``runtime_least_squares``: the same inputs ``-> [P2' - P2, P3' - P3]`` for the least-squares
   correction (continuous, so its offsets are learned directly).
 
+Several tracked junctions (an arm of N sections; ``config["junction_levels"]``): the thesis
+rule is applied per junction (:func:`phshape.learn.correction.junctions_correction`: each
+junction determines the free point of its larger Bernstein weight, two junctions on either side
+of ``h = 0.5`` are solved together), NN1/NN2 take ``[P_c, h_1 .. h_J]``, ``runtime`` predicts
+``[h_j, miss_j]`` for every junction, and ``runtime_least_squares`` is unchanged. With one
+junction everything is the thesis method as before (same numbers, same file).
+
 The hidden size of every network is either fixed (``hidden=(10,)`` is the thesis's) or chosen
 by validation error among candidates (:mod:`phshape.learn.sizing`).
 

@@ -311,21 +311,24 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
              **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)}))
         _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method,
                 sizing)
+    return RunResult(out=out, headline=_headline(n, method, out, evals))
+
+
+def _headline(n: int, method: str, out: Path, evals: list) -> str:
+    """One line: frames, method, file, and the first held-out take's error at each junction."""
     head = f"calibration fitted on {n} frames ({method}); wrote {out / 'calibration.json'}"
-    if evals:
-        nm, ev = evals[0]
-        errs = []
-        for _, name in ev["junctions"]:
-            j = ev["levels"].index(name)
-            before = np.nanmean(ev["rows"]["PH based shape"][:, j])
-            after = np.nanmean(ev["rows"][RUNTIME_THESIS][:, j])
-            errs.append((name, before, after))
-        if len(errs) == 1:
-            head += f"; on {nm}: junction error {errs[0][1]:.2f} mm -> {errs[0][2]:.2f} mm"
-        else:
-            head += f"; on {nm}: junction errors " + ", ".join(
-                f"{name} {b:.2f} mm -> {a:.2f} mm" for name, b, a in errs)
-    return RunResult(out=out, headline=head)
+    if not evals:
+        return head
+    nm, ev = evals[0]
+    errs = []
+    for _, name in ev["junctions"]:
+        j = ev["levels"].index(name)
+        errs.append((name, np.nanmean(ev["rows"][PH_SHAPE][:, j]),
+                     np.nanmean(ev["rows"][RUNTIME_THESIS][:, j])))
+    if len(errs) == 1:
+        return head + f"; on {nm}: junction error {errs[0][1]:.2f} mm -> {errs[0][2]:.2f} mm"
+    return head + f"; on {nm}: junction errors " + ", ".join(
+        f"{name} {b:.2f} mm -> {a:.2f} mm" for name, b, a in errs)
 
 
 #: Row labels of the before/after tables, and their short names in ``evaluation.csv``.
