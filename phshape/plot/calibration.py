@@ -38,7 +38,7 @@ def correction_sizes(path: Path, cp: np.ndarray, corrected: np.ndarray, moved: n
     d = np.linalg.norm(corrected[:, 2:4] - cp[:, 2:4], axis=2).max(axis=1)
     d = d[np.isfinite(d)]
     bins = np.linspace(0, np.percentile(d, 99) if d.size else 1, 40)
-    ax.hist(d, bins=bins, color="#0072B2", alpha=0.75, label="thesis rule (P2 or P3)")
+    ax.hist(d, bins=bins, color="#0072B2", alpha=0.75, label="thesis rule (P2 or P3 per junction)")
     if least_squares is not None:
         ls = np.asarray(least_squares.control_points)
         d2 = np.linalg.norm(ls[:, 2:4] - cp[:, 2:4], axis=2).max(axis=1)
