@@ -169,6 +169,7 @@ _COMMAND_MODULES = [
     "compare",
     "calibrate",
     "kinematics",
+    "calibrate_fk",
     "load_model",
     "chain",
     "hybrid",

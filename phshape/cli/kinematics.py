@@ -39,6 +39,11 @@ LengthsOpt = typer.Option(None, "--lengths", exists=True, dir_okay=False, help=(
 HybridModelOpt = typer.Option(None, "--hybrid-model", exists=True, dir_okay=False, help=(
     "hybrid: the model file (JSON) written by `phshape train-hybrid TAKE... --out DIR` "
     "(DIR/hybrid_model.json). Needed with --methods hybrid."))
+LengthCalibrationOpt = typer.Option(None, "--length-calibration", exists=True, dir_okay=False,
+                                    metavar="FILE", help=(
+    "ph6-cal, ph6-traj-cal, ph-cal, ph-traj-cal: the length_bias.json written by `phshape "
+    "calibrate-fk TAKE... --out DIR` (made for this robot; holds only inside its takes' range of "
+    "postures)."))
 RodSolverOpt = typer.Option(30, "--rod-max-iter", min=1, help=(
     "rod: maximum Levenberg-Marquardt iterations over the six inputs per frame."))
 
@@ -112,6 +117,7 @@ def fk(
     tangent_scale: str = TangentOpt,
     rod_max_iter: int = RodSolverOpt,
     hybrid_model: Path = HybridModelOpt,
+    length_calibration: Path = LengthCalibrationOpt,
     jobs: int = JobsOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -124,17 +130,20 @@ def fk(
 
     `ph` imposes the tracked tip direction (PH-FKM cannot be solved without it); `arc`, `rod`
     (phshape's rod-statics model, not FEM) and `hybrid` (needs --hybrid-model) use the six
-    lengths. Writes tips.parquet, summary.csv (method, mean/std/max error, time per
+    lengths; the `*-cal` PH-FKM methods add a length-bias calibration (needs
+    --length-calibration, from `phshape calibrate-fk`). Writes tips.parquet, summary.csv (method, mean/std/max error, time per
     sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and report.md/.html.
     """
     from phshape.pipeline.kinematics import fk as run
 
     opts = curve_options(selection, energy, tangent_scale, 50)
-    guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
+    guard_out(out, takes, config, [lengths, hybrid_model, length_calibration], overwrite=overwrite,
+              traceback=traceback)
     with drawing(figure_format, dpi), progress_bar(quiet, "fk") as prog:
         res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
-                          hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
+                          hybrid_model=hybrid_model, length_calibration=length_calibration,
+                          progress=prog, traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
 

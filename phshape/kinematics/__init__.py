@@ -15,6 +15,10 @@ names with the valid list)::
         ph6      PH-FKM on all six lengths (L1..L3, l1..l3) by least squares (:mod:`.ph_forward`)
         ph-traj  ``ph`` over the whole trajectory with a stated smoothness prior (needs ``time``)
         ph6-traj ``ph6`` over the whole trajectory with the same prior
+        ph-cal, ph6-cal, ph-traj-cal, ph6-traj-cal
+                 the same with a length-bias calibration (needs ``length_bias=`` a
+                 :class:`.length_bias.LengthBias` and ``section1``; written by
+                 ``phshape calibrate-fk``)
         arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3)
         rod      equilibrium tip of the inputs that reproduce the six lengths (:mod:`.rod`)
         hybrid   learned module inverse composed through eq. 2.10 (Fig. 2.21; :mod:`.hybrid`)
@@ -198,6 +202,16 @@ def _ph_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tan
     return FKSolution(r.tip, r.status, r)
 
 
+def _calibrated(solve: Callable[..., FKSolution], name: str) -> Callable[..., FKSolution]:
+    """``solve`` that requires a length-bias calibration (``length_bias=``)."""
+    def run(total, tip_tangent, robot, *, length_bias=None, **kw) -> FKSolution:
+        if length_bias is None:
+            raise InputError(f"the {name} FKM needs a length-bias calibration (`length_bias`, "
+                             "from `phshape calibrate-fk`).")
+        return solve(total, tip_tangent, robot, length_bias=length_bias, **kw)
+    return run
+
+
 def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
             normal0=None) -> FKSolution:
     """Arc FKM from the six lengths (needs ``section1``); ``tip_tangent`` is not used."""
@@ -277,6 +291,13 @@ FK_METHODS: dict[str, FKMethod] = {
                         _ph_traj_fk),
     "ph6-traj": FKMethod("ph6-traj", "six-length PH-FKM over the trajectory (smoothness prior)",
                          _ph6_traj_fk),
+    "ph6-cal": FKMethod("ph6-cal", "ph6 with a length-bias calibration (phshape calibrate-fk)",
+                        _calibrated(_ph6_fk, "ph6-cal")),
+    "ph6-traj-cal": FKMethod("ph6-traj-cal", "ph6-traj with a length-bias calibration",
+                             _calibrated(_ph6_traj_fk, "ph6-traj-cal")),
+    "ph-cal": FKMethod("ph-cal", "ph with a length-bias calibration", _calibrated(_ph_fk, "ph-cal")),
+    "ph-traj-cal": FKMethod("ph-traj-cal", "ph-traj with a length-bias calibration",
+                            _calibrated(_ph_traj_fk, "ph-traj-cal")),
     "rod": FKMethod("rod", "equilibrium tip of the rod-statics inputs reproducing the lengths",
                     _rod_fk),
     "hybrid": FKMethod("hybrid", "learned vertebra-module inverse composed through eq. 2.10",

@@ -28,11 +28,13 @@ from phshape.pipeline.common import (
     load_take,
     make_manifest,
     no_progress,
+    note_warning,
     resolve_takes,
     run_folder,
     run_over_takes,
     take_names,
 )
+from phshape.pipeline.fk_calibration import load_length_calibration
 from phshape.pipeline.hybrid import load_hybrid
 from phshape.plot import kinematics as pk
 from phshape.take.config import LengthsConfig
@@ -117,8 +119,13 @@ def _label(m: str) -> str:
 
 
 def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str,
-                   progress=None) -> dict:
-    """Per-method options of the rod and hybrid comparators."""
+                   progress=None, *, length_calibration=None, opts=None) -> dict:
+    """Per-method options of the rod and hybrid comparators and the ``*-cal`` PH-FKM methods."""
+    if m in CAL_FK:
+        if length_calibration is None:
+            raise InputError(f"--methods {m} needs --length-calibration FILE (a length_bias.json "
+                             "written by `phshape calibrate-fk`).")
+        return {"length_bias": load_length_calibration(length_calibration, cfg, opts).bias}
     if m == "rod":
         kw = {"settings": settings_for(cfg.robot, cfg.simulator),
               "mass_g": float(cfg.take.mass_g or 0.0), **(rod_options or {})}
@@ -351,7 +358,7 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
 
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
-            progress: Progress = no_progress) -> dict:
+            length_calibration=None, progress: Progress = no_progress) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
     t0 = time.perf_counter()
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
@@ -361,7 +368,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     robot = _robot(cfg)
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
-    tips, status, times, diag = {}, {}, {}, {}
+    tips, status, times, diag, applied = {}, {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
         meth = get_fk_method(m)
@@ -369,12 +376,14 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         if m in PH_FK:
             kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
                       tangent_scale=opts.tangent_scale)
-            if m.endswith("-traj"):
+            if m.endswith(("-traj", "-traj-cal")):
                 kw["time"] = np.asarray(p.time, dtype=float)[idx]
-            if m.startswith("ph6") and (p.lengths_section1 is None
+            if (m.startswith("ph6") or m in CAL_FK) and (p.lengths_section1 is None
                                         or not np.all(np.isfinite(p.lengths_section1[idx]))):
                 raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
                                  "`section1` entry in [lengths]).")
+            kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk",
+                                     length_calibration=length_calibration, opts=opts))
         elif m in ("rod", "hybrid"):
             if p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx])):
                 raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
@@ -392,6 +401,9 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         st[idx] = np.asarray(sol.status, dtype=object)
         tips[m], status[m] = t, st.astype(str)
         diag[m] = _fk_diagnostics(sol.result, idx, n)
+        if getattr(sol.result, "bias_applied", None) is not None:
+            applied[m] = np.full(n, None, dtype=object)
+            applied[m][idx] = np.asarray(sol.result.bias_applied, dtype=bool).tolist()
     progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
@@ -423,6 +435,10 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         for key in FK_DIAGNOSTICS:
             table[key] = np.concatenate([diag[m].get(key, np.full(n, np.nan))
                                          for m in methods] + [np.full(n, np.nan)])
+    if applied:  # *-cal methods: where the length-bias calibration was applied (else null)
+        table["bias_applied"] = np.concatenate(
+            [applied.get(m, np.full(n, None, dtype=object)) for m in methods]
+            + [np.full(n, None, dtype=object)])
     write_table(table, parquet=out / "tips.parquet")
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
     figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
@@ -440,15 +456,26 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
     if "hybrid" in methods:
         params["hybrid_model"] = str(hybrid_model)
+    cal_rows = _calibration_rows(methods, applied, tips, ref)
+    if cal_rows:
+        params["length_calibration"] = str(length_calibration)
+        for m, n_in_range, n_out, _ in cal_rows:
+            if n_out:
+                note_warning(f"{path}: {m}: {n_out} of {n_in_range + n_out} frames are outside "
+                             f"the length calibration's range ({length_calibration}); they "
+                             "keep their raw lengths.")
     write_json(out / "manifest.json", make_manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
-    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows)
+    _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows,
+               cal_rows, length_calibration)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
 #: FK methods that are PH-FKM variants (they take the curve options and report diagnostics).
-PH_FK = ("ph", "ph6", "ph-traj", "ph6-traj")
+PH_FK = ("ph", "ph6", "ph-traj", "ph6-traj", "ph-cal", "ph6-cal", "ph-traj-cal", "ph6-traj-cal")
+#: PH-FKM methods that apply a length-bias calibration (``--length-calibration``).
+CAL_FK = ("ph-cal", "ph6-cal", "ph-traj-cal", "ph6-traj-cal")
 #: Per-frame PH-FKM diagnostics in tips.parquet: the smallest singular value of the length
 #: Jacobian (mm/mm), the largest |model - measured| length (mm), and each tube's residual.
 FK_DIAGNOSTICS = ("cond_sv_min", "residual_mm", *(f"res_{t}" for t in TUBES))
@@ -494,7 +521,26 @@ def _conditioning_rows(methods, diag, tips, ref) -> list[list]:
     return rows
 
 
-def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=()):
+def _calibration_rows(methods, applied, tips, ref) -> list[list]:
+    """Per ``*-cal`` method: frames inside / outside the calibration range, and the mean error
+    outside (where the method equals its uncalibrated one)."""
+    rows = []
+    for m in methods:
+        if m not in applied:
+            continue
+        a = applied[m]
+        has = np.array([v is not None for v in a])
+        inside = np.array([v is True for v in a])
+        err = np.linalg.norm(tips[m] - ref, axis=1)
+        out_rows = has & ~inside
+        rows.append([m, int(inside.sum()), int(out_rows.sum()),
+                     float(np.nanmean(err[out_rows])) if np.any(out_rows & np.isfinite(err))
+                     else np.nan])
+    return rows
+
+
+def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=(),
+               cal_rows=(), length_calibration=None):
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -522,7 +568,17 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
         rep.table(["method", "median (mm/mm)", "min (mm/mm)", "ill-conditioned frames",
                    "mean error there (mm)", "mean error elsewhere (mm)", "residual (mm)"],
                   cond_rows, digits=[0, 4, 4, 3, 3, 3, 4])
-    if any(m.endswith("-traj") for m in methods):
+    if cal_rows:
+        rep.heading("Length-bias calibration")
+        rep.paragraph(
+            f"The `*-cal` methods solve with the measured lengths plus the model bias predicted "
+            f"by `{length_calibration}` (`phshape calibrate-fk`). **It holds only inside the "
+            "calibration takes' range of postures**: a frame outside it keeps its raw lengths "
+            "(`bias_applied` false in tips.parquet), where the method equals its uncalibrated "
+            "one.")
+        rep.table(["method", "frames inside the range (corrected)", "frames outside (raw)",
+                   "mean error outside (mm)"], cal_rows, digits=[0, 0, 0, 3])
+    if any(m.endswith(("-traj", "-traj-cal")) for m in methods):
         rep.paragraph(
             "`-traj` methods solve all frames at once with a white-noise-acceleration prior: "
             "the lengths weighted by the potentiometer noise (0.2 mm) and the finite-difference "
@@ -549,7 +605,8 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
 
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
-         progress, pcc_options=None, rod_options=None, hybrid_model=None) -> RunResult:
+         progress, pcc_options=None, rod_options=None, hybrid_model=None,
+         length_calibration=None) -> RunResult:
     names_m = parse_methods(methods, kind)
     paths = resolve_takes(takes)
     if lengths_file is not None and len(paths) > 1:
@@ -562,7 +619,8 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
             d = tmp if len(paths) == 1 else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
             a = (pth, nm, config, names_m, opts, d, lengths_file)
-            args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model))
+            args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model)
+                        + ((length_calibration,) if kind == "fk" else ()))
         worker = ik_take if kind == "ik" else fk_take
         results = run_over_takes(worker, args, jobs, progress)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
@@ -580,8 +638,10 @@ def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_fi
 
 
 def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
-       rod_options=None, hybrid_model=None, progress: Progress = no_progress) -> RunResult:
-    """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file."""
+       rod_options=None, hybrid_model=None, length_calibration=None,
+       progress: Progress = no_progress) -> RunResult:
+    """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file,
+    ``length_calibration`` the ``length_bias.json`` of the ``*-cal`` methods."""
     return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, rod_options=rod_options,
-                hybrid_model=hybrid_model)
+                hybrid_model=hybrid_model, length_calibration=length_calibration)
