@@ -233,7 +233,7 @@ def test_bad_take_is_recorded_and_the_others_written(small_take, tmp_path):
 
 # ---- 8. help ------------------------------------------------------------------------------
 COMMANDS = ["curve", "inspect", "convert", "reconstruct", "compare-curves", "calibrate", "ik",
-            "fk", "load-model", "chain", "train-hybrid", "simulate"]
+            "fk", "calibrate-fk", "load-model", "chain", "train-hybrid", "simulate"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
