@@ -118,14 +118,20 @@ def _label(m: str) -> str:
     return ROD_LABEL if m == "rod" else m
 
 
+def _length_calibration_file(m: str, length_calibration):
+    """``length_calibration``, or the one-line error of a ``*-cal`` method without it."""
+    if length_calibration is None:
+        raise InputError(f"--methods {m} needs --length-calibration FILE (a length_bias.json "
+                         "written by `phshape calibrate-fk`).")
+    return length_calibration
+
+
 def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str,
                    progress=None, *, length_calibration=None, opts=None) -> dict:
     """Per-method options of the rod and hybrid comparators and the ``*-cal`` PH-FKM methods."""
     if m in CAL_FK:
-        if length_calibration is None:
-            raise InputError(f"--methods {m} needs --length-calibration FILE (a length_bias.json "
-                             "written by `phshape calibrate-fk`).")
-        return {"length_bias": load_length_calibration(length_calibration, cfg, opts).bias}
+        path = _length_calibration_file(m, length_calibration)
+        return {"length_bias": load_length_calibration(path, cfg, opts).bias}
     if m == "rod":
         kw = {"settings": settings_for(cfg.robot, cfg.simulator),
               "mass_g": float(cfg.take.mass_g or 0.0), **(rod_options or {})}
@@ -608,6 +614,9 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
          progress, pcc_options=None, rod_options=None, hybrid_model=None,
          length_calibration=None) -> RunResult:
     names_m = parse_methods(methods, kind)
+    cal = [m for m in names_m if m in CAL_FK]
+    if cal:  # before any take is read: a missing option or a bad file is one line, exit 3
+        load_length_calibration(_length_calibration_file(cal[0], length_calibration))
     paths = resolve_takes(takes)
     if lengths_file is not None and len(paths) > 1:
         raise InputError("--lengths FILE applies to one take; give one take, or put [lengths] in the config.")

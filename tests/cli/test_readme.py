@@ -52,6 +52,8 @@ def _localise(args: list[str], tmp_path: Path, substitute: dict | None = None) -
             out.append(str(tmp_path / a))
         elif substitute and a in substitute:
             out.append(substitute[a])
+        elif a.startswith("results/"):
+            out.append(a)  # an earlier line's output (under tmp_path, the cwd), never the repo's
         elif not a.startswith("-") and (ROOT / a).exists():
             out.append(str(ROOT / a))
         else:
