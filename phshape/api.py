@@ -233,13 +233,14 @@ def compare_curves(take, *, config=None, curves: str | None = None,
                           read_table(paired) if paired.exists() else None)
 
 
-def _kinematics(kind: str, take, config, methods, selection, energy, tangent_scale) -> Kinematics:
+def _kinematics(kind: str, take, config, methods, selection, energy, tangent_scale,
+                **extra) -> Kinematics:
     run = _kinematics_use_case.ik if kind == "ik" else _kinematics_use_case.fk
     table = "lengths.parquet" if kind == "ik" else "tips.parquet"
     with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp:
         out = Path(tmp) / "run"
         res = run(_one_take(take), config, methods,
-                  _curve_options(selection, energy, tangent_scale), out)
+                  _curve_options(selection, energy, tangent_scale), out, **extra)
         return Kinematics(res.headline, read_table(out / table),
                           read_table(out / "summary.csv"))
 
@@ -251,9 +252,15 @@ def ik(take, *, config=None, methods: str | None = "ph,pcc-nr", selection: str |
 
 
 def fk(take, *, config=None, methods: str | None = "ph,arc", selection: str | None = None,
-       energy: str = "bending", tangent_scale: str = "chord") -> Kinematics:
-    """Tip positions from the measured tube lengths (as ``phshape fk TAKE --methods ...``)."""
-    return _kinematics("fk", take, config, methods, selection, energy, tangent_scale)
+       energy: str = "bending", tangent_scale: str = "chord",
+       length_calibration=None) -> Kinematics:
+    """Tip positions from the measured tube lengths (as ``phshape fk TAKE --methods ...``).
+
+    ``length_calibration``: a ``length_bias.json`` written by ``phshape calibrate-fk``, needed by
+    the ``*-cal`` methods (as ``--length-calibration``).
+    """
+    extra = {} if length_calibration is None else {"length_calibration": Path(length_calibration)}
+    return _kinematics("fk", take, config, methods, selection, energy, tangent_scale, **extra)
 
 
 def plot_backbones(shapes: Shapes, poses: Poses | None = None, *, frames=None,

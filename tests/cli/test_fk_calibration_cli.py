@@ -11,8 +11,9 @@ import pytest
 from support.takes import DATA, cut_take
 from typer.testing import CliRunner
 
+import phshape
 from phshape.cli import app
-from phshape.errors import ModelFileError
+from phshape.errors import InputError, ModelFileError
 from phshape.io.models import read_length_calibration, write_length_calibration
 from phshape.io.outputs import file_sha256
 from phshape.pipeline.fk_calibration import FKCalibration, load_length_calibration
@@ -209,3 +210,19 @@ def test_calibrate_fk_refuses_too_few_postures_and_foreign_folders(traj60, tmp_p
     res = runner.invoke(app, ["calibrate-fk", str(traj60), "--out", str(mine), "--overwrite"])
     assert res.exit_code == 3, res.output
     assert (mine / "notes.txt").read_text() == "a user's file"
+
+
+@pytest.mark.slow
+def test_python_api_fk_takes_the_length_calibration(workspace_cal, traj60, tmp_path):
+    cal = workspace_cal / "length_bias.json"
+    got = phshape.fk(traj60, methods="ph6-cal", length_calibration=cal)
+    out = tmp_path / "fk"
+    res = runner.invoke(app, ["fk", str(traj60), "--methods", "ph6-cal", "--length-calibration",
+                              str(cal), "--out", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    want = pd.read_parquet(out / "tips.parquet")
+    cols = ["frame", "method", "x", "y", "z", "bias_applied"]
+    pd.testing.assert_frame_equal(got.table[cols].reset_index(drop=True),
+                                  want[cols].reset_index(drop=True))
+    with pytest.raises(InputError, match="--length-calibration"):
+        phshape.fk(traj60, methods="ph6-cal")
