@@ -42,29 +42,63 @@ import numpy as np
 from phshape.arrays import as_points
 from phshape.errors import InputError
 from phshape.kinematics.cc import (
+    ArcFKResult,
     PCCIKResult,
+    PCCSectionsIKResult,
+    arc_fk_sections,
+    arc_length_matrix,
     arc_transform,
+    arcs_from_lengths,
     lengths_from_arc,
+    lengths_from_arcs,
     lengths_from_q,
     pcc_fk,
+    pcc_fk_sections,
     pcc_ik_nr,
+    pcc_ik_sections,
     q_from_lengths,
     section_arc_from_lengths,
+    straight_arcs,
     straight_q,
 )
 from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
-from phshape.kinematics.ph import PHIKResult, h_at_arc_fraction, ph_ik
+from phshape.kinematics.ph import (
+    PHIKResult,
+    PHSectionsIKResult,
+    h_at_arc_fraction,
+    ph_ik,
+    ph_ik_sections,
+)
 from phshape.kinematics.ph_forward import PHFKResult, ph_fk
 from phshape.kinematics.rod import rod_fk, rod_ik
 from phshape.kinematics.tubes import (
+    ArmGeometry,
     FramedCurve,
     RobotGeometry,
+    as_arm,
     as_robot,
     base_pose_frame,
+    length_columns,
+    section_tube_lengths,
     tube_lengths,
 )
 
 __all__ = [
+    "ArcFKResult",
+    "ArmGeometry",
+    "PCCSectionsIKResult",
+    "PHSectionsIKResult",
+    "arc_fk_sections",
+    "arc_length_matrix",
+    "arcs_from_lengths",
+    "as_arm",
+    "length_columns",
+    "lengths_from_arcs",
+    "pcc_fk_sections",
+    "pcc_ik_sections",
+    "ph_ik_sections",
+    "section_tube_lengths",
+    "straight_arcs",
     "FK_METHODS",
     "IK_METHODS",
     "FKMethod",

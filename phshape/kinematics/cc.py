@@ -35,6 +35,29 @@ Conventions
   :func:`lengths_from_q`).
 * Each section uses one radius ``d`` (``RobotGeometry.section_radii``): by default the mean of the
   linear base-to-tip taper over the section's nominal arc-length span.
+
+N sections, 3 or more actuators each (:class:`~phshape.kinematics.tubes.ArmGeometry`)
+------------------------------------------------------------------------------------------
+* Arc parameters ``x = (ell_1, u_1x, u_1y, .., ell_N, u_Nx, u_Ny)`` (n_frames, 3N); sections
+  chained with form (ii), so every actuator angle is measured in its section's base frame carried
+  without twist from the arm's base.
+* Actuator ``a`` of section ``k`` runs from the base to the end of section k, so its length (the
+  table column ``L{k}_{a}``) is eq. (1) summed over the sections it passes:
+  ``L_{k,a} = sum_{j<=k} (ell_j - d_j (u_jx cos psi_{k,a} + u_jy sin psi_{k,a}))``, linear in ``x``:
+  ``L = A x`` (:func:`arc_length_matrix`).
+* Arc FKM (:func:`arcs_from_lengths`): section by section, subtract from ``L_{k,a}`` the path
+  through sections 1..k-1 at that actuator's angle and solve eq. (1) of section k for
+  ``(ell_k, u_k)``: exactly with 3 actuators, by least squares with 4 or more (the residual
+  ``|M_k x_k - l_k|`` is reported per section).
+* PCC-NR (:func:`pcc_ik_sections`): the tip position (optionally + direction) by the same
+  null-space SQP as the CBHA's, over the 3N arc parameters; the solution nearest the straight
+  pose in the table's lengths (``min |L - L_straight|``). **Length bounds** (``[min, max]`` per
+  section, for every column of that section): a solution with every length inside is returned as
+  is; otherwise the frame is re-solved with the bounds as linear constraints (SLSQP): if the
+  target is reachable within the bounds (tip error <= ``reach_tol``) the in-bounds solution
+  nearest the straight pose is returned with status ``"ok"``; if not, the **closest feasible
+  pose** (the in-bounds lengths whose tip is nearest the target) with status ``"bounded"``. The
+  returned lengths are always inside the bounds; ``at_bound`` says which frames touch one.
 """
 
 from __future__ import annotations
@@ -43,12 +66,22 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import linprog, minimize
 
 from phshape.arrays import as_params, as_points
 from phshape.errors import ConvergenceWarning, InputError
-from phshape.kinematics.tubes import RobotGeometry, as_robot, layout_matrix
+from phshape.kinematics.tubes import ArmGeometry, RobotGeometry, as_arm, as_robot, layout_matrix
 
 __all__ = [
+    "ArcFKResult",
+    "PCCSectionsIKResult",
+    "arc_fk_sections",
+    "arc_length_matrix",
+    "arcs_from_lengths",
+    "lengths_from_arcs",
+    "pcc_fk_sections",
+    "pcc_ik_sections",
+    "straight_arcs",
     "section_arc_from_lengths",
     "lengths_from_arc",
     "arc_transform",
@@ -362,7 +395,7 @@ class _Residual:
         return new
 
     def __call__(self, q: np.ndarray) -> np.ndarray:
-        """``q`` shape (..., n, 6) -> residual (..., n, m)."""
+        """``q`` shape (..., n, p) -> residual (..., n, m)."""
         tip, rot, _ = self.fk(q)
         e = tip - self.tip
         if self.mode == "position":
@@ -386,7 +419,8 @@ def _solve_batch(res: _Residual, q0, q_ref, *, tol, step_tol, max_iter, damping,
     Per iteration (Nocedal & Wright, *Numerical Optimization*, §18.1 null-space method):
 
     * ``J = U S Vᵀ`` (batched SVD, central-difference Jacobian: 12 FK evaluations in one call);
-      range basis ``Y`` = first ``m`` columns of ``V``, null basis ``Z`` = the other ``6 - m``.
+      range basis ``Y`` = first ``m`` columns of ``V``, null basis ``Z`` = the other ``p - m``
+      (``p`` unknowns: 6 for the CBHA's ``q``, ``3N`` for :func:`pcc_ik_sections`).
     * normal step ``dn = -J⁺ e`` with the damped pseudo-inverse ``s / (s² + mu)``
       (``mu = damping * max(s)²``; Levenberg-Marquardt style, safe near singular poses);
     * multipliers ``lam = -(JJᵀ)⁻¹ J (q - q_ref)``; reduced Hessian
@@ -402,13 +436,14 @@ def _solve_batch(res: _Residual, q0, q_ref, *, tol, step_tol, max_iter, damping,
     """
     n = q0.shape[0]
     m = res.m
-    k = 6 - m
+    p_dim = q0.shape[1]
+    k = p_dim - m
     q = q0.copy()
     iters = np.zeros(n, dtype=int)
     e = res(q[None])[0]
     enorm = np.linalg.norm(e, axis=1)
     active = np.ones(n, dtype=bool)
-    eye6 = np.eye(6)
+    eye_p = np.eye(p_dim)
     alphas = 0.5 ** np.arange(8)
     h2 = 1e-3  # second-difference step (mm): truncation ~h², round-off ~eps |e| / h²
     for _ in range(max_iter):
@@ -417,10 +452,10 @@ def _solve_batch(res: _Residual, q0, q_ref, *, tol, step_tol, max_iter, damping,
             break
         sub = res.subset(idx)
         qa, ea, ref = q[idx], e[idx], q_ref[idx]
-        pert = fd_step * eye6[:, None, :]
+        pert = fd_step * eye_p[:, None, :]
         f = sub(np.concatenate([qa[None] + pert, qa[None] - pert], axis=0))  # (12, K, m)
-        jac = np.moveaxis((f[:6] - f[6:]) / (2.0 * fd_step), 0, -1)  # (K, m, 6)
-        u, s, vt = np.linalg.svd(jac)  # u (K, m, m), s (K, m), vt (K, 6, 6)
+        jac = np.moveaxis((f[:p_dim] - f[p_dim:]) / (2.0 * fd_step), 0, -1)  # (K, m, p)
+        u, s, vt = np.linalg.svd(jac)  # u (K, m, m), s (K, m), vt (K, p, p)
         mu = damping * s[:, :1] ** 2 + 1e-300
         ue = np.einsum("kji,kj->ki", u, ea)  # Uᵀ e
         dn = -np.einsum("kji,kj->ki", vt[:, :m, :], ue * s / (s * s + mu))
@@ -603,5 +638,451 @@ def pcc_ik_nr(
         residual=np.where(valid, enorm, np.nan),
         iterations=iters,
         converged=converged,
+        status=status.astype(str),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# N sections
+# --------------------------------------------------------------------------------------------
+
+
+def section_transform(ell, u) -> tuple[np.ndarray, np.ndarray]:
+    """Section tip position and rotation from ``ell`` (...,) and the bending vector ``u`` (..., 2).
+
+    KINEMATICS.md §2.4, form (ii), smooth at the straight pose (as :func:`arc_transform`).
+    """
+    return _transform_u(np.asarray(ell, dtype=float), np.asarray(u, dtype=float))
+
+
+def arc_length_matrix(arm) -> np.ndarray:
+    """Matrix ``A`` (n_columns, 3N) with ``L = A x``: every ``L{k}_{a}`` from the arc parameters."""
+    arm = as_arm(arm)
+    d = arm.arc_radii
+    psi, sec = arm.column_angles, arm.column_section
+    a = np.zeros((psi.size, 3 * arm.n_sections))
+    for j in range(arm.n_sections):
+        rows = sec >= j
+        a[rows, 3 * j] = 1.0
+        a[rows, 3 * j + 1] = -d[j] * np.cos(psi[rows])
+        a[rows, 3 * j + 2] = -d[j] * np.sin(psi[rows])
+    return a
+
+
+def straight_arcs(arm) -> np.ndarray:
+    """Arc parameters of the straight arm at nominal section lengths, shape (3N,)."""
+    arm = as_arm(arm)
+    x = np.zeros(3 * arm.n_sections)
+    x[0::3] = arm.section_lengths
+    return x
+
+
+def _as_arcs(x, arm: ArmGeometry, name: str = "arcs") -> np.ndarray:
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 3 * arm.n_sections:
+        raise InputError(f"`{name}` must have shape (n_frames, {3 * arm.n_sections}), got "
+                         f"{np.shape(x)}.")
+    return arr
+
+
+def _as_lengths(lengths, arm: ArmGeometry) -> np.ndarray:
+    arr = np.asarray(lengths, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[None]
+    n_cols = len(arm.columns)
+    if arr.ndim != 2 or arr.shape[1] != n_cols:
+        raise InputError(f"`lengths` must have shape (n_frames, {n_cols}) (columns "
+                         f"{', '.join(arm.columns)}), got {np.shape(lengths)}.")
+    return arr
+
+
+def lengths_from_arcs(x, arm) -> np.ndarray:
+    """Every actuator's length ``L{k}_{a}`` (n_frames, n_columns) from arc parameters (n_frames, 3N)."""
+    arm = as_arm(arm)
+    return _as_arcs(x, arm) @ arc_length_matrix(arm).T
+
+
+def arcs_from_lengths(lengths, arm) -> tuple[np.ndarray, np.ndarray]:
+    """Arc parameters from the ``L{k}_{a}`` table, section by section (the arc FKM's inverse of eq. 1).
+
+    Parameters
+    ----------
+    lengths : array_like, shape (n_frames, n_columns)
+        In ``arm.columns`` order (mm).
+    arm : ArmGeometry or config
+
+    Returns
+    -------
+    arcs : ndarray, shape (n_frames, 3N)
+        ``(ell_k, u_kx, u_ky)`` per section.
+    residual : ndarray, shape (n_frames, N)
+        Least-squares residual ``|M_k x_k - l_k|`` of each section (mm; 0 with 3 actuators).
+    """
+    arm = as_arm(arm)
+    lengths = _as_lengths(lengths, arm)
+    a = arc_length_matrix(arm)
+    sec = arm.column_section
+    n = lengths.shape[0]
+    x = np.zeros((n, 3 * arm.n_sections))
+    residual = np.zeros((n, arm.n_sections))
+    for k in range(arm.n_sections):
+        rows = sec == k
+        # the part of each L_{k,a} that lies in sections 1..k-1
+        lower = x[:, : 3 * k] @ a[rows, : 3 * k].T
+        local = lengths[:, rows] - lower
+        m = a[rows, 3 * k: 3 * k + 3]
+        sol = local @ np.linalg.pinv(m).T
+        x[:, 3 * k: 3 * k + 3] = sol
+        residual[:, k] = np.linalg.norm(sol @ m.T - local, axis=1)
+    return x, residual
+
+
+class _ArcChain:
+    """``x -> (tip, R, section ends)`` of N chained arcs, optionally in coordinates ``y = C x``."""
+
+    def __init__(self, n_sections: int, coords: np.ndarray | None = None) -> None:
+        self.n = n_sections
+        self.inv = None if coords is None else np.linalg.inv(coords).T
+
+    def __call__(self, y: np.ndarray):
+        x = y if self.inv is None else y @ self.inv
+        tip = np.zeros(x.shape[:-1] + (3,))
+        rot = np.broadcast_to(np.eye(3), x.shape[:-1] + (3, 3))
+        ends = []
+        for j in range(self.n):
+            p, r = _transform_u(x[..., 3 * j], x[..., 3 * j + 1: 3 * j + 3])
+            tip = tip + np.einsum("...ij,...j->...i", rot, p)
+            rot = rot @ r
+            ends.append(tip)
+        return tip, rot, np.stack(ends, axis=-2)
+
+
+def pcc_fk_sections(x, arm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tip, tip rotation and section ends of N chained constant-curvature sections.
+
+    Parameters
+    ----------
+    x : array_like, shape (n_frames, 3N)
+        Arc parameters ``(ell_k, u_kx, u_ky)`` per section.
+    arm : ArmGeometry or config
+
+    Returns
+    -------
+    tip : ndarray, shape (n_frames, 3)
+    rotation : ndarray, shape (n_frames, 3, 3)
+        Tip frame (third column the tip tangent).
+    ends : ndarray, shape (n_frames, N, 3)
+        Backbone point at the end of every section (the last is the tip).
+    """
+    arm = as_arm(arm)
+    return _ArcChain(arm.n_sections)(_as_arcs(x, arm))
+
+
+@dataclass(frozen=True)
+class ArcFKResult:
+    """Per-frame result of :func:`arc_fk_sections`.
+
+    ``tip`` (n, 3), ``rotation`` (n, 3, 3), ``ends`` (n, N, 3) in the base frame; ``arcs``
+    (n, 3N); ``residual`` (n, N) the per-section least-squares residual (mm) and
+    ``residual_mm`` (n,) its root sum of squares; ``status`` ``"ok"`` / ``"invalid-input"``.
+    """
+
+    tip: np.ndarray
+    rotation: np.ndarray
+    ends: np.ndarray
+    arcs: np.ndarray
+    residual: np.ndarray
+    status: np.ndarray
+
+    @property
+    def residual_mm(self) -> np.ndarray:
+        """Root sum of squares of the section residuals, shape (n_frames,)."""
+        return np.sqrt(np.sum(self.residual**2, axis=1))
+
+
+def arc_fk_sections(lengths, arm) -> ArcFKResult:
+    """Arc FKM of an N-section arm from the ``L{k}_{a}`` table (:func:`arcs_from_lengths`, chained).
+
+    Rows with a non-finite length get status ``"invalid-input"`` and NaN outputs.
+    """
+    arm = as_arm(arm)
+    lengths = _as_lengths(lengths, arm)
+    valid = np.all(np.isfinite(lengths), axis=1)
+    safe = np.where(valid[:, None], lengths, lengths_from_arcs(straight_arcs(arm), arm))
+    x, residual = arcs_from_lengths(safe, arm)
+    tip, rot, ends = _ArcChain(arm.n_sections)(x)
+    tip, rot, ends = tip.copy(), np.array(rot), ends.copy()
+    for arr in (tip, rot, ends, x, residual):
+        arr[~valid] = np.nan
+    status = np.where(valid, "ok", "invalid-input").astype(str)
+    return ArcFKResult(tip, rot, ends, x, residual, status)
+
+
+@dataclass(frozen=True)
+class PCCSectionsIKResult:
+    """Per-frame result of :func:`pcc_ik_sections` (batch axis first).
+
+    Attributes
+    ----------
+    lengths : ndarray, shape (n_frames, n_columns)
+        ``L{k}_{a}`` in ``columns`` order (mm), inside the length bounds; NaN for invalid frames.
+    columns : tuple of str
+    arcs : ndarray, shape (n_frames, 3N)
+    tip : ndarray, shape (n_frames, 3)
+        FK tip of the returned lengths.
+    position_error : ndarray, shape (n_frames,)
+        ``|tip - target|`` (mm).
+    residual : ndarray, shape (n_frames,)
+        Norm of the full residual (position, plus weighted direction terms).
+    iterations : ndarray of int, shape (n_frames,)
+        SQP iterations (the bounded re-solve's are not counted).
+    converged : ndarray of bool, shape (n_frames,)
+        The target is reached (status ``"ok"``).
+    at_bound : ndarray of bool, shape (n_frames,)
+        Some length is at its bound (within 1e-6 mm).
+    status : ndarray of str, shape (n_frames,)
+        ``"ok"``, ``"bounded"`` (the target needs lengths outside the bounds: closest feasible
+        pose), ``"not-converged"`` or ``"invalid-input"``.
+    """
+
+    lengths: np.ndarray
+    columns: tuple[str, ...]
+    arcs: np.ndarray
+    tip: np.ndarray
+    position_error: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    at_bound: np.ndarray
+    status: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        """Alias of ``converged``."""
+        return self.converged
+
+
+#: Bounded re-solve: constraints are imposed this far inside the bounds (mm), so the returned
+#: lengths are inside them despite round-off.
+_BOUND_MARGIN = 1e-9
+
+
+def _column_bounds(arm: ArmGeometry) -> tuple[np.ndarray, np.ndarray]:
+    n_cols = len(arm.columns)
+    if arm.length_bounds is None:
+        return np.full(n_cols, -np.inf), np.full(n_cols, np.inf)
+    b = np.asarray(arm.length_bounds, dtype=float)[arm.column_section]
+    return b[:, 0], b[:, 1]
+
+
+def _frame_jacobian(res: _Residual, x: np.ndarray, coords: np.ndarray, step: float):
+    """Residual (m,) and its central-difference Jacobian (m, p) at one frame's ``x`` (p,)."""
+    p = x.size
+    pert = step * np.eye(p)
+    y = np.concatenate([x[None], x[None] + pert, x[None] - pert]) @ coords.T  # (2p+1, p)
+    f = res(y[:, None, :])[:, 0, :]  # (2p+1, m)
+    return f[0], ((f[1:p + 1] - f[p + 1:]) / (2.0 * step)).T
+
+
+def _interior_point(amat, lo, hi) -> np.ndarray:
+    """Arc parameters whose lengths are deepest inside the bounds (Chebyshev-style, by linprog)."""
+    p = amat.shape[1]
+    cost = np.zeros(p + 1)
+    cost[-1] = -1.0  # maximise the slack t: lo + t <= A x <= hi - t
+    a_ub = np.block([[-amat, np.ones((amat.shape[0], 1))], [amat, np.ones((amat.shape[0], 1))]])
+    b_ub = np.concatenate([-lo, hi])
+    sol = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * p + [(0, None)])
+    if not sol.success or sol.x[-1] <= 0:
+        raise InputError("the actuator length bounds admit no pose of the constant-curvature "
+                         "model (they contradict each other through the shared sections).")
+    return sol.x[:p]
+
+
+def _into_bounds(x, amat, lo, hi, interior):
+    """Move ``x`` toward ``interior`` just far enough that every length is inside the bounds.
+
+    The feasible set is convex and ``interior`` strictly inside, so the segment enters it; used
+    to remove the ~1e-5 mm constraint violations SLSQP leaves.
+    """
+    g = np.concatenate([amat @ x - lo, hi - amat @ x])
+    g_int = np.concatenate([amat @ interior - lo, hi - amat @ interior])
+    bad = g < 0
+    if not np.any(bad):
+        return x
+    t = np.max(-g[bad] / (g_int[bad] - g[bad]))
+    return x + min(1.0, t * (1 + 1e-9) + 1e-12) * (interior - x)
+
+
+def _bounded_frame(res: _Residual, coords, amat, lo, hi, x_start, x_ref, interior, *, reach_tol,
+                   fd_step):
+    """One frame under the length bounds: (x, reached) by SLSQP in two stages (module docstring)."""
+    flo, fhi = np.isfinite(lo), np.isfinite(hi)
+    a_lo, a_hi = amat[flo], amat[fhi]
+    inside = [{"type": "ineq", "fun": lambda x: a_lo @ x - (lo[flo] + _BOUND_MARGIN),
+               "jac": lambda x: a_lo},
+              {"type": "ineq", "fun": lambda x: (hi[fhi] - _BOUND_MARGIN) - a_hi @ x,
+               "jac": lambda x: -a_hi}]
+
+    # the objective scaled to O(1) at the start: SLSQP's line search stalls on 1e4 mm² values
+    scale = max(1.0, float(np.sum(_frame_jacobian(res, x_ref, coords, fd_step)[0] ** 2)))
+
+    def closeness(x):
+        e, j = _frame_jacobian(res, x, coords, fd_step)
+        return 0.5 * float(e @ e) / scale, j.T @ e / scale
+
+    opts = {"ftol": 1e-16, "maxiter": 300}
+    # two starts: the straight pose (or the deepest in-bounds one) and the unbounded solution
+    # pulled into the bounds; keep the better
+    start = x_ref if np.all(amat @ x_ref >= lo) and np.all(amat @ x_ref <= hi) else interior
+    best = None
+    for x0 in (start, _into_bounds(x_start, amat, lo, hi, interior)):
+        s1 = minimize(closeness, x0, jac=True, method="SLSQP", constraints=inside, options=opts)
+        xc = _into_bounds(s1.x, amat, lo, hi, interior)
+        ec = np.linalg.norm(_frame_jacobian(res, xc, coords, fd_step)[0])
+        if best is None or ec < best[1]:
+            best = (xc, ec)
+    x1, e1 = best
+    if e1 > reach_tol:
+        return x1, False
+    # reachable within the bounds: the in-bounds solution nearest the straight pose
+    w = amat.T @ amat
+    reach = {"type": "eq", "fun": lambda x: _frame_jacobian(res, x, coords, fd_step)[0],
+             "jac": lambda x: _frame_jacobian(res, x, coords, fd_step)[1]}
+    s2 = minimize(lambda x: (0.5 * float((x - x_ref) @ w @ (x - x_ref)), w @ (x - x_ref)), x1,
+                  jac=True, method="SLSQP", constraints=[*inside, reach], options=opts)
+    x2 = _into_bounds(s2.x, amat, lo, hi, interior)
+    ok2 = (np.all(amat @ x2 >= lo) and np.all(amat @ x2 <= hi)
+           and np.linalg.norm(_frame_jacobian(res, x2, coords, fd_step)[0]) <= reach_tol)
+    return (x2 if ok2 else x1), True
+
+
+def pcc_ik_sections(
+    tip,
+    tip_tangent=None,
+    *,
+    arm,
+    warm_start: str = "straight",
+    q_ref: str = "straight",
+    direction_weight: float = 100.0,
+    tol: float = 1e-9,
+    step_tol: float = 1e-7,
+    max_iter: int = 60,
+    damping: float = 1e-9,
+    max_step: float = 30.0,
+    fd_step: float = 1e-5,
+    reach_tol: float = 1e-6,
+) -> PCCSectionsIKResult:
+    """PCC-NR for N constant-curvature sections: every ``L{k}_{a}`` reaching a tip (+ direction).
+
+    See the module docstring ("N sections"): the null-space SQP of :func:`pcc_ik_nr` over the
+    arc parameters in coordinates where the Euclidean distance is ``|L - L_ref|`` (mm of the
+    table's lengths), then the bounded re-solve for frames whose lengths leave
+    ``arm.length_bounds``.
+
+    Parameters
+    ----------
+    tip : array_like, shape (n_frames, 3)
+        Target tip in the base frame (mm); non-finite rows get ``"invalid-input"``.
+    tip_tangent : array_like, shape (n_frames, 3), optional
+        Target tip direction (2 more equations).
+    arm : ArmGeometry or config
+    warm_start : {"straight", "sequential"}
+        As :func:`pcc_ik_nr`.
+    q_ref : {"straight", "initial"}
+        Regularisation reference: the straight pose, or each frame's start.
+    direction_weight, tol, step_tol, max_iter, damping, max_step, fd_step :
+        As :func:`pcc_ik_nr` (mm).
+    reach_tol : float
+        Tip residual (mm) below which a frame solved under active bounds counts as reached.
+
+    Returns
+    -------
+    PCCSectionsIKResult
+    """
+    arm = as_arm(arm)
+    if warm_start not in ("straight", "sequential"):
+        raise InputError(f"`warm_start` must be 'straight' or 'sequential', got {warm_start!r}.")
+    if q_ref not in ("straight", "initial"):
+        raise InputError(f"`q_ref` must be 'straight' or 'initial', got {q_ref!r}.")
+    tip = as_points(tip, "tip", allow_nan=True)
+    n = tip.shape[0]
+    valid = np.all(np.isfinite(tip), axis=1)
+    tangent = None
+    if tip_tangent is not None:
+        tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+        norm = np.linalg.norm(tangent, axis=1)
+        valid &= np.isfinite(norm) & (norm > 1e-12)
+        safe = np.where(valid, norm, 1.0)[:, None]
+        tangent = np.where(valid[:, None], tangent / safe, np.array([0.0, 0.0, 1.0]))
+    amat = arc_length_matrix(arm)
+    coords = np.linalg.qr(amat, mode="r")  # |coords (x - x')| = |A (x - x')|
+    x_ref = straight_arcs(arm)
+    y_ref = coords @ x_ref
+    res = _Residual(_ArcChain(arm.n_sections, coords), np.where(valid[:, None], tip, 0.0),
+                    tangent, float(direction_weight))
+    opts = dict(tol=tol, step_tol=step_tol, max_iter=max_iter, damping=damping,
+                max_step=max_step, fd_step=fd_step)
+    p = y_ref.size
+    y0 = np.repeat(y_ref[None], n, 0)
+    if warm_start == "straight":
+        y, _, enorm, iters = _solve_batch(res, y0, y0, **opts)
+    else:
+        y, enorm = np.full((n, p), np.nan), np.full(n, np.nan)
+        iters = np.zeros(n, dtype=int)
+        guess = y_ref
+        for k in range(n):  # a sequential warm start is inherently serial
+            if not valid[k]:
+                continue
+            start = guess[None]
+            yk, _, nk, ik = _solve_batch(res.subset(np.array([k])), start,
+                                         start if q_ref == "initial" else y_ref[None], **opts)
+            y[k], enorm[k], iters[k] = yk[0], nk[0], ik[0]
+            if nk[0] <= tol:
+                guess = yk[0]
+    x = y @ np.linalg.inv(coords).T
+    lengths = x @ amat.T
+    lo, hi = _column_bounds(arm)
+    converged = valid & (enorm <= tol)
+    outside = valid & np.any((lengths < lo) | (lengths > hi) | ~np.isfinite(lengths), axis=1)
+    status = np.where(~valid, "invalid-input", np.where(converged, "ok", "not-converged"))
+    status = status.astype(object)
+    redo = np.flatnonzero(outside | (valid & ~converged)) if arm.length_bounds else []
+    interior = _interior_point(amat, lo, hi) if len(redo) else None
+    if arm.length_bounds is not None:
+        for k in redo:
+            xk, reached = _bounded_frame(res.subset(np.array([k])), coords, amat, lo, hi,
+                                         np.nan_to_num(x[k]), x_ref, interior,
+                                         reach_tol=reach_tol, fd_step=fd_step)
+            x[k] = xk
+            status[k] = "ok" if reached else "bounded"
+            converged[k] = reached
+        lengths = x @ amat.T
+    elif np.any(outside):
+        status[outside & ~converged] = "not-converged"
+    x = np.where(valid[:, None], x, np.nan)
+    lengths = np.where(valid[:, None], lengths, np.nan)
+    tip_fk = _ArcChain(arm.n_sections)(np.nan_to_num(x))[0]
+    tip_fk[~valid] = np.nan
+    full = res(np.nan_to_num(x @ coords.T)[None])[0]
+    at_bound = valid & np.any((lengths - lo <= 1e-6) | (hi - lengths <= 1e-6), axis=1)
+    n_bad = int(np.count_nonzero(status == "not-converged"))
+    n_bounded = int(np.count_nonzero(status == "bounded"))
+    if n_bad or n_bounded:
+        warnings.warn(
+            f"pcc_ik_sections: of {n} frames {n_bad} did not converge and {n_bounded} need "
+            "lengths outside the bounds (status 'bounded': closest feasible pose).",
+            ConvergenceWarning, stacklevel=2)
+    return PCCSectionsIKResult(
+        lengths=lengths,
+        columns=arm.columns,
+        arcs=x,
+        tip=tip_fk,
+        position_error=np.where(valid, np.linalg.norm(tip_fk - tip, axis=1), np.nan),
+        residual=np.where(valid, np.linalg.norm(full, axis=1), np.nan),
+        iterations=iters,
+        converged=converged,
+        at_bound=at_bound,
         status=status.astype(str),
     )

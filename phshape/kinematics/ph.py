@@ -15,6 +15,11 @@ Conventions
   junction's when given (``junction_source = "tracked"``), else the ``h`` where the arc length is
   the nominal fraction ``section1 / (section1 + section2)`` of the backbone length (``"nominal"``,
   from the exact PH arc-length polynomial [1] §2.2).
+* **N sections** (:func:`ph_ik_sections`): the same single backbone base -> tip; every section
+  end at the tracked junction of that section where given, else at the nominal arc-length
+  fraction ``(l_1 + .. + l_k) / (l_1 + .. + l_N)``; every actuator's length at every section end
+  (the ``L{k}_{a}`` table) by :func:`phshape.kinematics.tubes.section_tube_lengths` (per-section
+  radius tapers).
 * **PH-FKM** (thesis §4.4, eqs. 4.10-4.22) inverts this model: :mod:`phshape.kinematics.ph_forward`.
 """
 
@@ -28,9 +33,9 @@ from phshape.arrays import as_params, as_points
 from phshape.curves import get_family
 from phshape.errors import InputError
 from phshape.geometry.bezier import bernstein
-from phshape.kinematics.tubes import as_robot, tube_lengths_many
+from phshape.kinematics.tubes import as_arm, as_robot, section_tube_lengths, tube_lengths_many
 
-__all__ = ["PHIKResult", "ph_ik", "h_at_arc_fraction"]
+__all__ = ["PHIKResult", "PHSectionsIKResult", "ph_ik", "ph_ik_sections", "h_at_arc_fraction"]
 
 
 @dataclass(frozen=True)
@@ -220,6 +225,155 @@ def ph_ik(
         backbone_length=np.where(ok, length, np.nan),
         junction_h=h_j,
         junction_source=source.astype(str),
+        status=status,
+        curve=curve,
+    )
+
+
+@dataclass(frozen=True)
+class PHSectionsIKResult:
+    """Per-frame result of :func:`ph_ik_sections`.
+
+    Attributes
+    ----------
+    lengths : ndarray, shape (n_frames, n_columns)
+        Every actuator's length at its section end, columns ``columns`` (mm); NaN where
+        ``status != "ok"``.
+    columns : tuple of str
+        ``L1_1 .. LN_m`` (:attr:`phshape.kinematics.ArmGeometry.columns`).
+    backbone_length : ndarray, shape (n_frames,)
+        PH closed-form arc length (mm).
+    section_h : ndarray, shape (n_frames, N)
+        Curve parameter of every section end (the last is 1).
+    section_source : ndarray of str, shape (n_frames, N - 1)
+        Per inner section end: ``"tracked"`` (from the given junction) or ``"nominal"``.
+    status : ndarray of str, shape (n_frames,)
+        The curve's status (``"ok"``, ``"no-solution"``, ``"invalid-input"``).
+    curve : QuinticPHCurve
+        The backbones.
+    """
+
+    lengths: np.ndarray
+    columns: tuple[str, ...]
+    backbone_length: np.ndarray
+    section_h: np.ndarray
+    section_source: np.ndarray
+    status: np.ndarray
+    curve: object
+
+    @property
+    def success(self) -> np.ndarray:
+        """``status == "ok"``, shape (n_frames,)."""
+        return self.status == "ok"
+
+
+def _section_ends(good, arm, tracked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Section-end parameters (k, N) and "tracked"/"nominal" (k, N-1) from tracked h (NaN = none).
+
+    Tracked values that would run backwards along the backbone (noise near a neighbour) are
+    raised to the previous end (``np.maximum.accumulate``), so the table stays a path length.
+    """
+    k, n_sec = tracked.shape[0], arm.n_sections
+    ends = np.ones((k, n_sec))
+    use = np.isfinite(tracked)
+    for j in range(n_sec - 1):
+        col = tracked[:, j]
+        if not np.all(use[:, j]):
+            col = np.where(use[:, j], col, h_at_arc_fraction(good, arm.end_fractions[j]))
+        ends[:, j] = col
+    ends = np.maximum.accumulate(np.clip(ends, 0.0, 1.0), axis=1)
+    return ends, np.where(use, "tracked", "nominal")
+
+
+def ph_ik_sections(
+    base,
+    base_tangent,
+    tip,
+    tip_tangent,
+    arm,
+    *,
+    junctions=None,
+    section_h=None,
+    selection: str = "min-energy",
+    energy: str = "bending",
+    tangent_scale: str = "chord",
+    length=None,
+    normal0=None,
+    n_nodes: int = 64,
+) -> PHSectionsIKResult:
+    """PH-IKM of an N-section arm: every actuator's length at every section end.
+
+    One quintic PH backbone from the base pose to the tip pose, as :func:`ph_ik`; the end of
+    section k at the tracked junction of section k (``junctions`` / ``section_h``) where given,
+    else at the nominal arc-length fraction; lengths by
+    :func:`phshape.kinematics.tubes.section_tube_lengths` (RMF anchored at base x, per-section
+    radius tapers).
+
+    Parameters
+    ----------
+    base, base_tangent, tip, tip_tangent : array_like, shape (n_frames, 3)
+        End points (mm) and tangent directions.
+    arm : ArmGeometry or config
+        Section lengths, radii, actuator angles.
+    junctions : array_like, shape (n_frames, N - 1, 3), optional
+        Tracked end point of sections 1..N-1 (NaN where not tracked): its closest backbone
+        point gives that end's ``h``.
+    section_h : array_like, shape (n_frames, N - 1), optional
+        The ends' parameters directly (NaN = nominal); not with ``junctions``.
+    selection, energy, tangent_scale, length, normal0 :
+        As :func:`ph_ik`.
+    n_nodes : int
+        Gauss-Legendre nodes of the length quadrature (64: agrees with a dense polyline oracle
+        to ~1e-9 mm on 3-section arms, tests/kinematics/test_sections.py).
+
+    Returns
+    -------
+    PHSectionsIKResult
+    """
+    arm = as_arm(arm)
+    if junctions is not None and section_h is not None:
+        raise InputError("give `junctions` or `section_h`, not both.")
+    curve = get_family("quintic-ph").from_hermite(
+        base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale, length=length,
+        selection=selection, energy=energy,
+    )
+    status = np.asarray(curve.status).astype(str)
+    n, n_sec = status.shape[0], arm.n_sections
+    ok = status == "ok"
+    good = curve if np.all(ok) else (curve.take(np.flatnonzero(ok)) if np.any(ok) else None)
+    lengths = np.full((n, len(arm.columns)), np.nan)
+    ends_all = np.full((n, n_sec), np.nan)
+    source = np.full((n, n_sec - 1), "nominal", dtype=object)
+    if good is not None:
+        idx = np.flatnonzero(ok)
+        tracked = np.full((idx.size, n_sec - 1), np.nan)
+        if section_h is not None:
+            sh = np.asarray(section_h, dtype=float).reshape(n, n_sec - 1)
+            tracked = sh[idx].copy()
+            if np.any(np.isfinite(tracked) & ((tracked < 0) | (tracked > 1))):
+                raise InputError("`section_h` must lie in [0, 1].")
+        elif junctions is not None and n_sec > 1:
+            pts = np.asarray(junctions, dtype=float)
+            if pts.shape != (n, n_sec - 1, 3):
+                raise InputError(f"`junctions` must have shape ({n}, {n_sec - 1}, 3), got "
+                                 f"{pts.shape}.")
+            pts = pts[idx]
+            have = np.all(np.isfinite(pts), axis=2)
+            if np.any(have):
+                hh = np.asarray(good.closest_point(np.where(have[..., None], pts, 0.0)).h,
+                                dtype=float)
+                tracked = np.where(have, hh, np.nan)
+        ends, src = _section_ends(good, arm, tracked)
+        n0 = None if normal0 is None else as_points(normal0, "normal0", n_frames=n)[idx]
+        lengths[idx] = section_tube_lengths(good, arm, ends, normal0=n0, n_nodes=n_nodes)
+        ends_all[idx] = ends
+        source[idx] = src
+    return PHSectionsIKResult(
+        lengths=lengths,
+        columns=arm.columns,
+        backbone_length=np.where(ok, np.asarray(curve.length(), dtype=float), np.nan),
+        section_h=ends_all,
+        section_source=source.astype(str),
         status=status,
         curve=curve,
     )

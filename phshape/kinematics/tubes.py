@@ -46,13 +46,18 @@ from phshape.errors import ConfigError, InputError
 from phshape.geometry.bezier import bernstein
 
 __all__ = [
+    "ACTUATOR_KINDS",
+    "ArmGeometry",
     "FramedCurve",
     "RobotGeometry",
     "arc_length_at",
+    "as_arm",
     "as_robot",
     "base_frame",
     "base_pose_frame",
     "layout_matrix",
+    "length_columns",
+    "section_tube_lengths",
     "tube_lengths",
     "tube_lengths_many",
 ]
@@ -214,6 +219,232 @@ def as_robot(robot) -> RobotGeometry:
     if robot is None:
         raise InputError("`robot` is required (a RobotGeometry or the config's [robot] table).")
     return RobotGeometry.from_config(robot)
+
+
+ACTUATOR_KINDS = ("tube", "tendon")
+
+
+def length_columns(n_actuators) -> tuple[str, ...]:
+    """Lengths-table column names ``L{k}_{a}`` (section k, actuator a, both 1-based), base to tip."""
+    return tuple(f"L{k}_{a}" for k, n in enumerate(n_actuators, 1) for a in range(1, n + 1))
+
+
+@dataclass(frozen=True)
+class ArmGeometry:
+    """Actuator layout of an N-section arm with 3 or more actuators per section (mm, radians).
+
+    Actuator ``a`` of section ``k`` runs at angle ``psi[k][a]`` (base x-y plane, from base x toward
+    base y, carried along the backbone without twist) from the base to the **end of section k**
+    (a tendon of section k is routed through sections 1..k; a CBHA potentiometer along tube a).
+    Its length is the lengths-table column ``L{k}_{a}`` (:attr:`columns`). In section ``j`` the
+    actuators sit at section j's radius, linear in arc length from ``section_radii[j][0]`` at the
+    section's base to ``section_radii[j][1]`` at its end (a jump between sections adds nothing:
+    the path is integrated section by section).
+
+    Parameters
+    ----------
+    section_lengths : tuple of N floats
+        Nominal backbone length of each section, base to tip (mm).
+    section_radii : tuple of N (base, tip) pairs
+        Actuator offset from the backbone at each section's base and end (mm).
+    section_angles : tuple of N tuples of floats
+        Actuator angles of each section (rad), at least 3 distinct per section.
+    length_bounds : tuple of N (min, max) pairs, optional
+        Range of every ``L{k}_{a}`` of section k (mm); PCC-NR respects it.
+    actuator : {"tube", "tendon"}
+        What the actuators are (documentation; the geometry is the same).
+    section_radius : {"mean", "base"}
+        Radius ``d`` each constant-curvature section uses in KINEMATICS.md eq. (1): the mean of
+        the section's taper (default, as :class:`RobotGeometry`) or its base radius.
+    """
+
+    section_lengths: tuple[float, ...]
+    section_radii: tuple[tuple[float, float], ...]
+    section_angles: tuple[tuple[float, ...], ...]
+    length_bounds: tuple[tuple[float, float], ...] | None = None
+    actuator: str = "tube"
+    section_radius: str = "mean"
+
+    def __post_init__(self) -> None:
+        """Normalise to float tuples and validate (``ConfigError`` on bad values)."""
+        try:
+            lengths = tuple(float(v) for v in self.section_lengths)
+            radii = tuple((float(a), float(b)) for a, b in self.section_radii)
+            angles = tuple(tuple(float(v) for v in sec) for sec in self.section_angles)
+            bounds = None if self.length_bounds is None else tuple(
+                (float(a), float(b)) for a, b in self.length_bounds)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"invalid arm geometry: {exc}") from exc
+        n = len(lengths)
+        if n < 1 or not all(np.isfinite(lengths)) or min(lengths) <= 0:
+            raise ConfigError(f"`section_lengths` must be N >= 1 positive lengths (mm), got "
+                              f"{self.section_lengths}.")
+        if len(radii) != n or not np.all(np.isfinite(radii)) or np.min(radii) <= 0:
+            raise ConfigError(f"`section_radii` must be {n} positive (base, tip) pairs (mm), got "
+                              f"{self.section_radii}.")
+        if len(angles) != n:
+            raise ConfigError(f"`section_angles` must give {n} lists of angles, got {len(angles)}.")
+        for k, sec in enumerate(angles, 1):
+            a = np.asarray(sec)
+            if a.size < 3 or not np.all(np.isfinite(a)) or np.linalg.matrix_rank(
+                    layout_matrix(1.0, a), tol=1e-6) < 3:
+                raise ConfigError(
+                    f"section {k}: actuator angles {np.rad2deg(a).round(6).tolist()} deg do not "
+                    "determine a bend (need at least 3 distinct angles).")
+        if bounds is not None and (len(bounds) != n or not np.all(np.isfinite(bounds))
+                                   or any(lo >= hi for lo, hi in bounds)):
+            raise ConfigError(f"`length_bounds` must be {n} [min, max] pairs with min < max "
+                              f"(mm), got {self.length_bounds}.")
+        if self.actuator not in ACTUATOR_KINDS:
+            raise ConfigError(f"`actuator` must be one of {ACTUATOR_KINDS}, got {self.actuator!r}.")
+        if self.section_radius not in SECTION_RADIUS_MODES:
+            raise ConfigError(f"`section_radius` must be one of {SECTION_RADIUS_MODES}, got "
+                              f"{self.section_radius!r}.")
+        object.__setattr__(self, "section_lengths", lengths)
+        object.__setattr__(self, "section_radii", radii)
+        object.__setattr__(self, "section_angles", angles)
+        object.__setattr__(self, "length_bounds", bounds)
+
+    @classmethod
+    def from_config(cls, robot) -> ArmGeometry:
+        """Build from a config ``[robot]`` (``RobotConfig``, mapping) or a :class:`RobotGeometry`.
+
+        Reads ``section_lengths_mm``, ``section_radii_mm`` (else ``tube_radius_mm`` [base, tip]
+        interpolated linearly in nominal arc length at the section ends), ``section_angles_deg``
+        (else ``tube_angles_deg`` for every section), ``actuator_length_bounds_mm``, ``actuator``
+        and ``section_radius`` (all optional but the lengths).
+        """
+        if isinstance(robot, ArmGeometry):
+            return robot
+        if isinstance(robot, RobotGeometry):
+            c = robot.junction_fraction
+            ang = tuple(robot.tube_angles)
+            return cls(robot.section_lengths,
+                       ((robot.radius_base, float(robot.radius_at(c))),
+                        (float(robot.radius_at(c)), robot.radius_tip)),
+                       (ang, ang), section_radius=robot.section_radius)
+
+        def get(key, default=None):
+            if isinstance(robot, Mapping):
+                return robot.get(key, default)
+            return getattr(robot, key, default)
+
+        lengths = get("section_lengths_mm")
+        if lengths is None:
+            raise ConfigError("robot config needs `section_lengths_mm`.")
+        try:
+            lengths = [float(v) for v in lengths]
+            n = len(lengths)
+            radii = get("section_radii_mm")
+            if radii is None:
+                whole = get("tube_radius_mm", get("actuator_radius_mm"))
+                if whole is None:
+                    raise ConfigError("robot config needs `tube_radius_mm` (or `section_radii_mm`).")
+                whole = np.atleast_1d(np.asarray(whole, dtype=float))
+                if whole.ndim == 2:  # one [base, tip] per section
+                    radii = whole
+                else:
+                    ends = np.concatenate([[0.0], np.cumsum(lengths)]) / np.sum(lengths)
+                    r = whole[0] + (whole[-1] - whole[0]) * ends
+                    radii = np.stack([r[:-1], r[1:]], axis=1)
+            angles = get("section_angles_deg")
+            if angles is None:
+                one = get("tube_angles_deg", get("actuator_angles_deg"))
+                if one is None:
+                    raise ConfigError("robot config needs `tube_angles_deg` (or "
+                                      "`section_angles_deg`).")
+                one = list(one)
+                angles = [one] * n if np.ndim(one[0]) == 0 else one
+            return cls(
+                section_lengths=tuple(lengths),
+                section_radii=tuple(tuple(r) for r in np.asarray(radii, dtype=float).tolist()),
+                section_angles=tuple(tuple(np.deg2rad(np.asarray(a, dtype=float)).tolist())
+                                     for a in angles),
+                length_bounds=get("actuator_length_bounds_mm"),
+                actuator=get("actuator", "tube") or "tube",
+                section_radius=get("section_radius", "mean") or "mean",
+            )
+        except (TypeError, ValueError, IndexError) as exc:
+            raise ConfigError(f"invalid robot config: {exc}") from exc
+
+    @property
+    def n_sections(self) -> int:
+        """Number of sections N."""
+        return len(self.section_lengths)
+
+    @property
+    def n_actuators(self) -> tuple[int, ...]:
+        """Actuators per section."""
+        return tuple(len(a) for a in self.section_angles)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Lengths-table columns ``L1_1 .. LN_m`` in section order (:func:`length_columns`)."""
+        return length_columns(self.n_actuators)
+
+    @property
+    def column_section(self) -> np.ndarray:
+        """0-based section of each column, shape (n_columns,)."""
+        return np.repeat(np.arange(self.n_sections), self.n_actuators)
+
+    @property
+    def column_angles(self) -> np.ndarray:
+        """Actuator angle of each column (rad), shape (n_columns,)."""
+        return np.concatenate([np.asarray(a, dtype=float) for a in self.section_angles])
+
+    @property
+    def total_length(self) -> float:
+        """Nominal backbone length base -> tip (mm)."""
+        return float(np.sum(self.section_lengths))
+
+    @property
+    def end_fractions(self) -> np.ndarray:
+        """Nominal arc-length fraction of every section end, shape (N,) (the last is 1)."""
+        c = np.cumsum(self.section_lengths) / self.total_length
+        c[-1] = 1.0
+        return c
+
+    @property
+    def arc_radii(self) -> np.ndarray:
+        """Radius ``d`` of each constant-curvature section, shape (N,), per ``section_radius``."""
+        r = np.asarray(self.section_radii, dtype=float)
+        return r.mean(axis=1) if self.section_radius == "mean" else r[:, 0].copy()
+
+    @property
+    def is_cbha_layout(self) -> bool:
+        """Two sections of three actuators at the same angles in both (the CBHA's layout)."""
+        return (self.n_actuators == (3, 3)
+                and np.allclose(self.section_angles[0], self.section_angles[1], atol=1e-12))
+
+    def cbha(self) -> RobotGeometry | None:
+        """The :class:`RobotGeometry` describing this arm exactly, or None.
+
+        Exists for a CBHA layout whose radii are one linear taper over the whole arm (the only
+        geometry the CBHA-only methods model); bounds are not part of it.
+        """
+        if not self.is_cbha_layout:
+            return None
+        (a0, a1), (b0, b1) = self.section_radii
+        c = self.section_lengths[0] / self.total_length
+        if not (abs(a1 - b0) <= 1e-9 * max(1.0, abs(a1))
+                and abs(a0 + (b1 - a0) * c - a1) <= 1e-9 * max(1.0, abs(a1))):
+            return None
+        return RobotGeometry(self.section_lengths, a0, b1, self.section_angles[0],
+                             self.section_radius)
+
+    def describe(self) -> str:
+        """``"3 sections x 4 actuators"`` (or ``"2 sections x (3, 4) actuators"``)."""
+        na = self.n_actuators
+        per = str(na[0]) if len(set(na)) == 1 else str(na)
+        word = "section" if self.n_sections == 1 else "sections"
+        return f"{self.n_sections} {word} x {per} actuators"
+
+
+def as_arm(robot) -> ArmGeometry:
+    """Coerce ``robot`` (an :class:`ArmGeometry`, a RobotGeometry, a config) at the boundary."""
+    if robot is None:
+        raise InputError("`robot` is required (an ArmGeometry or the config's [robot] table).")
+    return ArmGeometry.from_config(robot)
 
 
 def base_frame(base_tangent: np.ndarray, normal0: np.ndarray) -> np.ndarray:
@@ -472,38 +703,30 @@ def _derivatives(curve, h, n_panels, order):
     return d1, d2
 
 
-def tube_lengths_many(curve, radius_base, radius_tip, angles_rad, h_ends, normal0=None, *,
-                      n_nodes=32, order=16, radius_profile="arc-length", frame="auto"):
-    """:func:`tube_lengths` for several upper limits at once (one integrand, several weights).
+@dataclass(frozen=True)
+class _Nodes:
+    """A backbone at the composite Gauss-Legendre nodes: derivatives and its base-anchored RMF."""
 
-    ``h_ends`` is a list of per-frame upper parameters (each (n_frames,) or ``None`` for 1);
-    returns a list of (n_frames, n_tubes) length arrays, one per entry (same options as
-    :func:`tube_lengths`).
-    """
+    n_panels: int
+    order: int
+    h: np.ndarray       # (n_h,)
+    w: np.ndarray       # (n_h,)
+    d1: np.ndarray      # (n, n_h, 3) r'
+    d2: np.ndarray      # (n, n_h, 3) r''
+    n1: np.ndarray      # (n, n_h, 3) RMF normal, n1(0) = base x
+    n2: np.ndarray      # (n, n_h, 3) t x n1
+    sigma: np.ndarray   # (n, n_h) |r'|
+
+
+def _node_frame(curve, normal0, n_nodes: int, order: int, frame: str) -> _Nodes:
+    """Derivatives and RMF of ``curve`` at the nodes (the shared part of every tube integral)."""
     if frame not in ("auto", "curve"):
         raise InputError(f"`frame` must be 'auto' or 'curve', got {frame!r}.")
-    if radius_profile not in ("arc-length", "parameter"):
-        raise InputError(
-            f"`radius_profile` must be 'arc-length' or 'parameter', got {radius_profile!r}."
-        )
-    angles = np.atleast_1d(np.asarray(angles_rad, dtype=float))
-    if angles.ndim != 1 or not np.all(np.isfinite(angles)):
-        raise InputError(f"`angles_rad` must be a 1-D array of angles, got shape {angles.shape}.")
     n_panels = _n_panels(n_nodes, order)
     h, w, _ = _panels(n_panels, order)
 
     d1, d2 = _derivatives(curve, h, n_panels, order)
     n = d1.shape[0]
-    r_base = as_params(radius_base, "radius_base", n_frames=n)
-    r_tip = as_params(radius_tip, "radius_tip", n_frames=n)
-    checked = []
-    for h_end in h_ends:
-        if h_end is not None:
-            h_end = as_params(h_end, "h_end", n_frames=n)
-            if not np.all(np.isfinite(h_end)) or np.any((h_end < 0) | (h_end > 1)):
-                raise InputError("`h_end` must lie in [0, 1].")
-        checked.append(h_end)
-
     # Anchor: base x projected on the plane normal to the base tangent (Gram-Schmidt).
     t0 = np.asarray(curve.evaluate(np.array([0.0]), nu=1), dtype=float)[:, 0, :]
     t0 = t0 / np.linalg.norm(t0, axis=-1, keepdims=True)
@@ -524,6 +747,37 @@ def tube_lengths_many(curve, radius_base, radius_tip, angles_rad, h_ends, normal
         n1 = _check_sampled(n1, "rmf(h)[1]", n, h.size)
     sigma = np.sqrt(_dot3(d1, d1))  # (n, n_h)
     n2 = np.cross(d1, n1) / sigma[..., None]  # right-handed (t, n1, n2): n2(0) = base y
+    return _Nodes(n_panels, order, h, w, d1, d2, n1, n2, sigma)
+
+
+def tube_lengths_many(curve, radius_base, radius_tip, angles_rad, h_ends, normal0=None, *,
+                      n_nodes=32, order=16, radius_profile="arc-length", frame="auto"):
+    """:func:`tube_lengths` for several upper limits at once (one integrand, several weights).
+
+    ``h_ends`` is a list of per-frame upper parameters (each (n_frames,) or ``None`` for 1);
+    returns a list of (n_frames, n_tubes) length arrays, one per entry (same options as
+    :func:`tube_lengths`).
+    """
+    if radius_profile not in ("arc-length", "parameter"):
+        raise InputError(
+            f"`radius_profile` must be 'arc-length' or 'parameter', got {radius_profile!r}."
+        )
+    angles = np.atleast_1d(np.asarray(angles_rad, dtype=float))
+    if angles.ndim != 1 or not np.all(np.isfinite(angles)):
+        raise InputError(f"`angles_rad` must be a 1-D array of angles, got shape {angles.shape}.")
+    nodes = _node_frame(curve, normal0, n_nodes, order, frame)
+    n_panels, h, w = nodes.n_panels, nodes.h, nodes.w
+    d2, n1, n2, sigma = nodes.d2, nodes.n1, nodes.n2, nodes.sigma
+    n = sigma.shape[0]
+    r_base = as_params(radius_base, "radius_base", n_frames=n)
+    r_tip = as_params(radius_tip, "radius_tip", n_frames=n)
+    checked = []
+    for h_end in h_ends:
+        if h_end is not None:
+            h_end = as_params(h_end, "h_end", n_frames=n)
+            if not np.all(np.isfinite(h_end)) or np.any((h_end < 0) | (h_end > 1)):
+                raise InputError("`h_end` must lie in [0, 1].")
+        checked.append(h_end)
 
     total = sigma @ w  # S, (n,)
     if radius_profile == "arc-length":
@@ -549,4 +803,76 @@ def tube_lengths_many(curve, radius_base, radius_tip, angles_rad, h_ends, normal
         else:
             weights = _partial_weights(h_end, n_panels, order)
             out.append((weights[:, None, :] @ speed)[:, 0, :])
+    return out
+
+
+def section_tube_lengths(curve: FramedCurve, arm, h_ends, normal0=None, *, n_nodes: int = 64,
+                         order: int = 16, frame: str = "auto") -> np.ndarray:
+    """Every actuator's length at every section end of an N-section arm (the ``L{k}_{a}`` table).
+
+    Actuator ``a`` of section ``k`` is the offset curve
+    ``T(h) = r(h) + rho_j(h) (cos psi n1(h) + sin psi n2(h))`` on the base-anchored RMF
+    (:func:`tube_lengths`), integrated section by section from the base to the end of section k:
+    in section ``j`` (``h`` from ``h_ends[:, j-1]`` to ``h_ends[:, j]``) its radius ``rho_j`` is
+    linear in arc length from section j's base radius at the section's start to its tip radius
+    at the section's end. Each section's integrand uses its own (smooth) radius line, so the
+    piecewise radius costs no accuracy: ``∫_{h_{j-1}}^{h_j} = W(h_j) f_j - W(h_{j-1}) f_j`` with
+    the partial Gauss-Legendre weights of :func:`tube_lengths`.
+
+    With one linear taper over the whole arm and ``h_ends`` at the nominal arc-length fractions
+    this is :func:`tube_lengths_many` at those ends (the CBHA's PH-IKM).
+
+    Parameters
+    ----------
+    curve : FramedCurve
+        Backbones, base -> tip over ``h`` in [0, 1].
+    arm : ArmGeometry or config
+        Section radii and actuator angles.
+    h_ends : array_like, shape (n_frames, N)
+        Curve parameter of every section end, non-decreasing in [0, 1] (the last is normally 1).
+    normal0 : array_like, shape (n_frames, 3), optional
+        Base frame x (where the actuator angles start); default (1, 0, 0).
+    n_nodes, order : int
+        Composite Gauss-Legendre nodes on [0, 1] and nodes per panel.
+    frame : {"auto", "curve"}
+        As :func:`tube_lengths`.
+
+    Returns
+    -------
+    lengths : ndarray, shape (n_frames, n_columns)
+        In ``arm.columns`` order (``L1_1 .. LN_m``), mm.
+    """
+    arm = as_arm(arm)
+    nodes = _node_frame(curve, normal0, n_nodes, order, frame)
+    sigma = nodes.sigma
+    n, n_sec = sigma.shape[0], arm.n_sections
+    ends = np.asarray(h_ends, dtype=float)
+    if ends.ndim == 1:
+        ends = ends[None, :]
+    if ends.shape != (n, n_sec):
+        raise InputError(f"`h_ends` must have shape ({n}, {n_sec}), got {np.shape(h_ends)}.")
+    if (not np.all(np.isfinite(ends)) or np.any((ends < 0) | (ends > 1))
+            or np.any(np.diff(ends, axis=1) < 0)):
+        raise InputError("`h_ends` must be non-decreasing in [0, 1] along each row.")
+    cumul = _partial_weights(nodes.h, nodes.n_panels, nodes.order)  # (n_h, n_h)
+    s_nodes = sigma @ cumul.T  # arc length at every node, (n, n_h)
+    weights = [np.zeros_like(sigma)] + [_partial_weights(ends[:, j], nodes.n_panels, nodes.order)
+                                        for j in range(n_sec)]
+    s_end = [np.einsum("nh,nh->n", wt, sigma) for wt in weights]
+    psi = arm.column_angles
+    col_sec = arm.column_section
+    a1, a2 = _dot3(nodes.d2, nodes.n1), _dot3(nodes.d2, nodes.n2)
+    r2m = a1[..., None] * np.cos(psi) + a2[..., None] * np.sin(psi)  # (n, n_h, n_cols)
+    out = np.zeros((n, psi.size))
+    for j in range(n_sec):
+        cols = col_sec >= j  # actuators of sections j+1.. run through section j
+        r_base, r_tip = arm.section_radii[j]
+        span = s_end[j + 1] - s_end[j]
+        slope = np.where(span > 0, (r_tip - r_base) / np.where(span > 0, span, 1.0), 0.0)
+        rho = r_base + slope[:, None] * (s_nodes - s_end[j][:, None])
+        drho = slope[:, None] * sigma
+        speed = np.sqrt((sigma[..., None] - (rho / sigma)[..., None] * r2m[..., cols]) ** 2
+                        + drho[..., None] ** 2)
+        dw = weights[j + 1] - weights[j]
+        out[:, cols] += np.einsum("nh,nhc->nc", dw, speed)
     return out
