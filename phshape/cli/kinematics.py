@@ -47,8 +47,9 @@ def ik(
     takes: list[str] = TakesArg,
     config: Path = ConfigOpt,
     lengths: Path = LengthsOpt,
-    methods: str = typer.Option("ph,pcc-nr", "--methods", help=(
-        f"Comma-separated IK methods: {', '.join(IK_METHODS)}.")),
+    methods: str = typer.Option(None, "--methods", help=(
+        f"Comma-separated IK methods: {', '.join(IK_METHODS)} (default ph,pcc-nr; an "
+        "N-section robot supports ph and pcc-nr).")),
     out: Path = OutOpt,
     selection: str = SelectionOpt,
     energy: str = EnergyOpt,
@@ -82,7 +83,10 @@ def ik(
 
     Writes lengths.parquet (frame, method, L1..L3, l1..l3, status, time_us), summary.csv
     (method, tube, min/max/mean error, time per sample: thesis Tables 4.1 and 4.2), figures
-    of every length over the take (Figs. 4.7-4.9) and report.md/.html.
+    of every length over the take (Figs. 4.7-4.9) and report.md/.html. For an N-section robot
+    the length columns are Lk_a, e.g. L2_3 (actuator 3 of section 2, base to the end of section 2);
+    pcc-nr keeps them inside [robot] actuator_length_bounds_mm (status `bounded` where the pose
+    needs lengths outside).
     """
     from phshape.pipeline.kinematics import ik as run
 
@@ -104,8 +108,9 @@ def fk(
     takes: list[str] = TakesArg,
     config: Path = ConfigOpt,
     lengths: Path = LengthsOpt,
-    methods: str = typer.Option("ph,arc", "--methods", help=(
-        f"Comma-separated FK methods: {', '.join(FK_METHODS)}.")),
+    methods: str = typer.Option(None, "--methods", help=(
+        f"Comma-separated FK methods: {', '.join(FK_METHODS)} (default ph,arc for the CBHA "
+        "layout; arc, the one FK method for other layouts, otherwise).")),
     out: Path = OutOpt,
     selection: str = SelectionOpt,
     energy: str = EnergyOpt,
@@ -125,7 +130,9 @@ def fk(
     `ph` imposes the tracked tip direction (PH-FKM cannot be solved without it); `arc`, `rod`
     (phshape's rod-statics model, not FEM) and `hybrid` (needs --hybrid-model) use the six
     lengths. Writes tips.parquet, summary.csv (method, mean/std/max error, time per
-    sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and report.md/.html.
+    sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and report.md/.html. An
+    N-section robot reads its Lk_a columns (L1_1 .. L3_4 for 3 sections of 4) and runs the arc
+    FKM (least squares where a section has 4 actuators: residual_mm in tips.parquet).
     """
     from phshape.pipeline.kinematics import fk as run
 

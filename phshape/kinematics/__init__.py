@@ -19,6 +19,12 @@ names with the valid list)::
         rod      equilibrium tip of the inputs that reproduce the six lengths (:mod:`.rod`)
         hybrid   learned module inverse composed through eq. 2.10 (Fig. 2.21; :mod:`.hybrid`)
 
+N sections (any other layout than the CBHA's: :class:`ArmGeometry`): ``ph`` (IK) and ``pcc-nr``
+(IK) and ``arc`` (FK) handle any number of sections with 3 or more actuators each, on the
+``L{k}_{a}`` lengths table (IK: ``IKSolution.lengths`` / ``columns``; FK: ``lengths=``); the other
+methods model the CBHA only and refuse such a robot with one line naming the method
+(:func:`require_cbha`).
+
 Every method object has ``name``, ``description`` and ``solve(...)`` with one signature per kind:
 
 * IK: ``solve(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
@@ -114,6 +120,8 @@ __all__ = [
     "as_robot",
     "get_fk_method",
     "get_ik_method",
+    "require_cbha",
+    "supports_arm",
     "h_at_arc_fraction",
     "lengths_from_arc",
     "lengths_from_q",
@@ -132,14 +140,49 @@ __all__ = [
 class IKSolution:
     """Uniform IK output.
 
-    ``total`` L1..L3 and ``section1`` l1..l3 (n_frames, 3) mm, ``status`` (n_frames,) str, and
-    ``result`` (the method's own result: ``PHIKResult`` / ``PCCIKResult``).
+    ``total`` L1..L3 and ``section1`` l1..l3 (n_frames, 3) mm (the CBHA; None for other
+    layouts), ``status`` (n_frames,) str, ``result`` (the method's own result: ``PHIKResult`` /
+    ``PCCIKResult`` / ``PHSectionsIKResult`` / ``PCCSectionsIKResult``), and for N-section
+    robots ``lengths`` (n_frames, n_columns) in the order of ``columns`` (``L1_1 .. LN_m``).
     """
 
-    total: np.ndarray
-    section1: np.ndarray
+    total: np.ndarray | None
+    section1: np.ndarray | None
     status: np.ndarray
     result: object
+    lengths: np.ndarray | None = None
+    columns: tuple[str, ...] | None = None
+
+#: Methods that handle any N-section layout (the rest model the CBHA only).
+N_SECTION_METHODS = {"ik": ("ph", "pcc-nr"), "fk": ("arc",)}
+
+
+def supports_arm(kind: str, name: str, robot) -> bool:
+    """Whether method ``name`` of ``kind`` ("ik" / "fk") can run on ``robot``."""
+    return name in N_SECTION_METHODS[kind] or as_arm(robot).cbha() is not None
+
+
+def require_cbha(robot, what: str) -> RobotGeometry:
+    """The CBHA geometry of ``robot``; ``InputError`` naming ``what`` for any other layout."""
+    if isinstance(robot, RobotGeometry):
+        return robot
+    arm = as_arm(robot)
+    geo = arm.cbha()
+    if geo is None:
+        raise InputError(
+            f"{what} models the CBHA layout only (2 sections x 3 tubes at the same angles, one "
+            f"radius taper); this robot has {arm.describe()}: use the IK methods "
+            f"{' / '.join(N_SECTION_METHODS['ik'])} or the FK method "
+            f"{' / '.join(N_SECTION_METHODS['fk'])}.")
+    return as_robot(robot)
+
+
+def _sections(robot):
+    """The :class:`ArmGeometry` of a robot that the CBHA code cannot describe, else None."""
+    if isinstance(robot, RobotGeometry):
+        return None
+    arm = as_arm(robot)
+    return None if arm.cbha() is not None else arm
 
 
 @dataclass(frozen=True)
@@ -175,6 +218,14 @@ class FKMethod:
 
 def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
            **options) -> IKSolution:
+    """PH-IKM; an N-section robot gets :func:`ph_ik_sections` (``junctions=``/``section_h=``)."""
+    arm = _sections(robot)
+    if arm is not None:
+        if junction_h is not None or options.pop("junction", None) is not None:
+            raise InputError("an N-section PH-IKM takes `junctions` (n, N-1, 3) or `section_h`.")
+        r = ph_ik_sections(base, base_tangent, tip, tip_tangent, arm, normal0=normal0, **options)
+        return IKSolution(None, None, r.status, r, r.lengths, r.columns)
+    options.pop("junctions", None)
     r = ph_ik(base, base_tangent, tip, tip_tangent, robot, junction_h, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -194,6 +245,10 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
     if use_tangent:
         t = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
         tangent = np.einsum("nji,nj->ni", frame, t)
+    arm = _sections(robot)
+    if arm is not None:
+        r = pcc_ik_sections(local, tangent, arm=arm, **options)
+        return IKSolution(None, None, r.status, r, r.lengths, r.columns)
     r = pcc_ik_nr(local, tangent, robot=robot, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -201,6 +256,7 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
 def _ph_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
            normal0=None, **options) -> FKSolution:
     """Thesis PH-FKM on L1..L3 (``section1``, when given, only starts the iteration)."""
+    robot = require_cbha(robot, "the ph FK")
     options.pop("time", None)
     r = ph_fk(total, tip_tangent, robot, section1=section1, base=base, base_tangent=base_tangent,
               normal0=normal0, **options)
@@ -210,6 +266,7 @@ def _ph_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=
 def _ph6_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
             normal0=None, **options) -> FKSolution:
     """Six-length PH-FKM, frame by frame (``time`` is not used)."""
+    robot = require_cbha(robot, "the ph6 FK")
     options.pop("time", None)
     r = ph_fk(total, tip_tangent, robot, section1=section1, lengths="six", base=base,
               base_tangent=base_tangent, normal0=normal0, **options)
@@ -219,6 +276,7 @@ def _ph6_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _ph6_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                  normal0=None, time=None, **options) -> FKSolution:
     """Six-length PH-FKM over the trajectory (rows in time order, ``time`` in s)."""
+    robot = require_cbha(robot, "the ph6-traj FK")
     r = ph_fk(total, tip_tangent, robot, section1=section1, lengths="six", trajectory=True,
               time=time, base=base, base_tangent=base_tangent, normal0=normal0, **options)
     return FKSolution(r.tip, r.status, r)
@@ -227,14 +285,35 @@ def _ph6_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_ta
 def _ph_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                 normal0=None, time=None, **options) -> FKSolution:
     """Thesis PH-FKM (L1..L3) over the trajectory with the smoothness prior."""
+    robot = require_cbha(robot, "the ph-traj FK")
     r = ph_fk(total, tip_tangent, robot, section1=section1, trajectory=True, time=time,
               base=base, base_tangent=base_tangent, normal0=normal0, **options)
     return FKSolution(r.tip, r.status, r)
 
 
-def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
-            normal0=None) -> FKSolution:
-    """Arc FKM from the six lengths (needs ``section1``); ``tip_tangent`` is not used."""
+def _arc_fk_sections(lengths, arm, base, base_tangent, normal0) -> FKSolution:
+    """Arc FKM of an N-section robot from its ``L{k}_{a}`` table, in the input frame."""
+    if lengths is None:
+        raise InputError(f"the arc FKM of a robot with {arm.describe()} needs `lengths` "
+                         f"(columns {', '.join(arm.columns)}).")
+    r = arc_fk_sections(lengths, arm)
+    n = r.tip.shape[0]
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
+    tip = b + np.einsum("nij,nj->ni", frame, r.tip)
+    ends = b[:, None] + np.einsum("nij,nkj->nki", frame, r.ends)
+    return FKSolution(tip, r.status, {"rotation": frame @ r.rotation, "ends": ends,
+                                      "residual": r.residual, "result": r})
+
+
+def _arc_fk(total, tip_tangent, robot, *, section1=None, lengths=None, base=None,
+            base_tangent=None, normal0=None) -> FKSolution:
+    """Arc FKM from the six lengths (needs ``section1``), or an N-section robot's ``lengths``.
+
+    ``tip_tangent`` is not used.
+    """
+    arm = _sections(robot)
+    if arm is not None:
+        return _arc_fk_sections(lengths, arm, base, base_tangent, normal0)
     if section1 is None:
         raise InputError("the arc FKM needs the section-1 tube lengths l1..l3 (`section1`).")
     total = as_points(total, "total", allow_nan=True)
@@ -257,6 +336,7 @@ def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
             **options) -> IKSolution:
     """Rod-statics IK (:func:`phshape.kinematics.rod.rod_ik`); ``junction_h`` is not used."""
+    robot = require_cbha(robot, "the rod IK")
     r = rod_ik(base, base_tangent, tip, tip_tangent, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -264,6 +344,7 @@ def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
 def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
             normal0=None, **options) -> FKSolution:
     """Rod-statics FK (:func:`phshape.kinematics.rod.rod_fk`); ``tip_tangent`` is not used."""
+    robot = require_cbha(robot, "the rod FK")
     r = rod_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
                **options)
     return FKSolution(r.tip, r.status, r)
@@ -272,6 +353,7 @@ def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
                **options) -> IKSolution:
     """Hybrid IK (:func:`phshape.kinematics.hybrid.hybrid_ik`); needs ``model=``."""
+    robot = require_cbha(robot, "the hybrid IK")
     r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -279,6 +361,7 @@ def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, 
 def _hybrid_lj_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
                   junction=None, **options) -> IKSolution:
     """Hybrid IK with the learned tip -> junction network only (a tracked junction is ignored)."""
+    robot = require_cbha(robot, "the hybrid-lj IK")
     r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -286,6 +369,7 @@ def _hybrid_lj_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=Non
 def _hybrid_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                normal0=None, **options) -> FKSolution:
     """Hybrid FK (:func:`phshape.kinematics.hybrid.hybrid_fk`); needs ``model=``."""
+    robot = require_cbha(robot, "the hybrid FK")
     r = hybrid_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
                   **options)
     return FKSolution(r.tip, r.status, r)

@@ -1059,8 +1059,6 @@ def pcc_ik_sections(
             status[k] = "ok" if reached else "bounded"
             converged[k] = reached
         lengths = x @ amat.T
-    elif np.any(outside):
-        status[outside & ~converged] = "not-converged"
     x = np.where(valid[:, None], x, np.nan)
     lengths = np.where(valid[:, None], lengths, np.nan)
     tip_fk = _ArcChain(arm.n_sections)(np.nan_to_num(x))[0]

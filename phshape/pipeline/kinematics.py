@@ -18,7 +18,17 @@ import numpy as np
 from phshape.errors import InputError
 from phshape.io.outputs import atomic_write_text, read_table, write_json, write_table
 from phshape.io.report import Report
-from phshape.kinematics import FK_METHODS, IK_METHODS, as_robot, get_fk_method, get_ik_method
+from phshape.io.tables import read_lengths_table
+from phshape.kinematics import (
+    FK_METHODS,
+    IK_METHODS,
+    as_arm,
+    as_robot,
+    get_fk_method,
+    get_ik_method,
+    require_cbha,
+    supports_arm,
+)
 from phshape.kinematics.rod import settings_for
 from phshape.pipeline.common import (
     CurveOptions,
@@ -36,6 +46,7 @@ from phshape.pipeline.common import (
 from phshape.pipeline.hybrid import load_hybrid
 from phshape.plot import kinematics as pk
 from phshape.take.config import LengthsConfig
+from phshape.take.poses import LengthsRows
 
 TUBES = ("L1", "L2", "L3", "l1", "l2", "l3")
 IK_SUMMARY = ["method", "tube", "min_err_mm", "max_err_mm", "mean_err_mm", "time_per_sample_us"]
@@ -48,9 +59,14 @@ THESIS_IK = {"ph": (1.9904, 1.9227, 1.9893, 0.27), "pcc-nr": (6.1716, 9.4906, 5.
 THESIS_FK = {"ph": (1.027, 0.6559), "arc": (11.7686, 9.3256), "hybrid": (4.5558, 2.0990)}
 
 
+#: Default methods: the CBHA layout, and any other (the methods that model N sections).
+DEFAULT_METHODS = {"ik": ["ph", "pcc-nr"], "fk": ["ph", "arc"]}
+DEFAULT_METHODS_SECTIONS = {"ik": ["ph", "pcc-nr"], "fk": ["arc"]}
+
+
 def parse_methods(spec: str | None, kind: str) -> list[str]:
     registry = IK_METHODS if kind == "ik" else FK_METHODS
-    default = ["ph", "pcc-nr"] if kind == "ik" else ["ph", "arc"]
+    default = DEFAULT_METHODS[kind]
     names = default if not spec else [s.strip() for s in spec.split(",") if s.strip()]
     for nm in names:
         if nm not in registry:
@@ -62,6 +78,12 @@ def parse_methods(spec: str | None, kind: str) -> list[str]:
 def _with_lengths_file(cfg, lengths_file):
     if lengths_file is None:
         return cfg
+    if cfg.lengths is None and arm_layout(cfg) is not None:
+        names = arm_layout(cfg)[1]
+        cols = cfg.robot.length_columns
+        spec = LengthsConfig(file=Path(lengths_file), total=cols[-1],
+                             section1=cols[0] if len(cols) > 1 else None, columns=names)
+        return dataclasses.replace(cfg, lengths=spec)
     spec = cfg.lengths or LengthsConfig(file=Path(lengths_file), total=("L1", "L2", "L3"),
                                         section1=("l1", "l2", "l3"))
     return dataclasses.replace(cfg, lengths=dataclasses.replace(spec, file=Path(lengths_file)))
@@ -75,6 +97,33 @@ def _load_with_lengths(path: Path, name: str, config, lengths_file):
         raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
                          "or pass --lengths FILE (columns frame, L1..L3, l1..l3).")
     return cfg, take
+
+
+def _truth_columns(path: Path, frames: np.ndarray, names) -> dict | None:
+    """The simulator's truth (``truth_frames.parquet`` beside the take) joined on frame.
+
+    ``lengths`` (n, len(names)) when every name is a column, ``tip`` (n, 3) when the tip is;
+    None for real takes.
+    """
+    tf = Path(path).parent / "truth_frames.parquet"
+    if not tf.exists():
+        return None
+    df = read_table(tf)
+    if "frame" not in df.columns:
+        return None
+    pos = {int(f): i for i, f in enumerate(df["frame"].to_numpy())}
+    rows = np.array([pos.get(int(f), -1) for f in frames])
+
+    def col(cols):
+        v = df[list(cols)].to_numpy(dtype=float)[np.maximum(rows, 0)]
+        v[rows < 0] = np.nan
+        return v
+    out = {}
+    if set(names) <= set(df.columns):
+        out["lengths"] = col(names)
+    if {"tip_x", "tip_y", "tip_z"} <= set(df.columns):
+        out["tip"] = col(("tip_x", "tip_y", "tip_z"))
+    return out or None
 
 
 def _truth(path: Path, frames: np.ndarray) -> dict | None:
@@ -156,6 +205,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             hybrid_model=None, progress: Progress = no_progress) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report."""
     t0 = time.perf_counter()
+    if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
+        return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
+                                pcc_options, progress)
+    methods = methods or DEFAULT_METHODS["ik"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
     n = len(p.frame)
@@ -354,6 +407,9 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             progress: Progress = no_progress) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report."""
     t0 = time.perf_counter()
+    if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
+        return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress)
+    methods = methods or DEFAULT_METHODS["fk"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
     n = len(p.frame)
@@ -550,7 +606,7 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
          progress, pcc_options=None, rod_options=None, hybrid_model=None) -> RunResult:
-    names_m = parse_methods(methods, kind)
+    names_m = parse_methods(methods, kind) if methods else None  # None: the robot's defaults
     paths = resolve_takes(takes)
     if lengths_file is not None and len(paths) > 1:
         raise InputError("--lengths FILE applies to one take; give one take, or put [lengths] in the config.")
@@ -585,3 +641,340 @@ def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_fi
     return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, rod_options=rod_options,
                 hybrid_model=hybrid_model)
+
+
+# --------------------------------------------------------------------------------------------
+# N-section arms (any layout but the CBHA's): ph / pcc-nr IK and the arc FK on L{k}_{a} tables
+# --------------------------------------------------------------------------------------------
+
+
+def arm_layout(cfg):
+    """``(ArmGeometry, column names)`` of a robot the CBHA code cannot describe, else None.
+
+    The names are the lengths table's (``cfg.robot.length_columns``: ``L{k}_{a}``, or the CBHA's
+    l1..l3, L1..L3 for a 2 x 3 layout with a per-section taper) in ``arm.columns`` order.
+    """
+    arm = as_arm(cfg.robot)
+    if arm.cbha() is not None:
+        return None
+    names = tuple(c for sec in cfg.robot.length_columns for c in sec)
+    return arm, names
+
+
+def _check_methods(kind: str, methods: list[str], arm) -> None:
+    for m in methods:
+        if not supports_arm(kind, m, arm):
+            require_cbha(arm, f"--methods {m}: the {m} {kind.upper()}")
+
+
+def _measured_sections(path: Path, cfg, frames: np.ndarray, names) -> np.ndarray:
+    """The ``[lengths]`` table's every actuator column joined on ``frames`` (NaN: no row)."""
+    spec = cfg.lengths
+    if spec is None or spec.columns is None:
+        raise InputError(f"{path}: no measured actuator lengths: add a [lengths] table to the "
+                         f"config or pass --lengths FILE (columns frame, {', '.join(names)}).")
+    frame, values = read_lengths_table(spec.file, spec.frame_column, spec.columns)
+    joined, hit = LengthsRows(frame, values, 0, str(spec.file)).join(frames)
+    return joined
+
+
+def _load_sections(path: Path, name: str, config, lengths_file):
+    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
+    arm, names = arm_layout(cfg)
+    take = load_take(path, cfg, name)
+    frames = np.asarray(take.poses.frame, dtype=np.int64)
+    return cfg, take, arm, names, _measured_sections(path, cfg, frames, names)
+
+
+def _junction_points(cfg, take, idx: np.ndarray, n_sections: int) -> np.ndarray:
+    """Tracked section ends (len(idx), N-1, 3) from the junction levels; NaN where untracked."""
+    pts = np.full((idx.size, max(n_sections - 1, 0), 3), np.nan)
+    for section, level in cfg.junction_levels:
+        if level in take.level_names and 1 <= section <= n_sections - 1:
+            pts[:, section - 1] = take.level_points[idx, take.level_names.index(level)]
+    return pts
+
+
+def _col_err_rows(method: str, est: np.ndarray, ref: np.ndarray, names, t_us: float) -> list[dict]:
+    rows = []
+    for k, col in enumerate(names):
+        e = np.abs(est[:, k] - ref[:, k])
+        e = e[np.isfinite(e)]
+        rows.append({"method": method, "tube": col,
+                     "min_err_mm": float(e.min()) if e.size else np.nan,
+                     "max_err_mm": float(e.max()) if e.size else np.nan,
+                     "mean_err_mm": float(e.mean()) if e.size else np.nan,
+                     "time_per_sample_us": t_us})
+    return rows
+
+
+def _mean_all(rows, method) -> float:
+    v = [r["mean_err_mm"] for r in rows if r["method"] == method]
+    return float(np.nanmean(v)) if v and np.any(np.isfinite(v)) else np.nan
+
+
+def _ik_extras(m: str, sol, idx: np.ndarray, n: int) -> dict:
+    """Per-frame extra columns of one N-section IK method (expanded to all n frames)."""
+    r = sol.result
+    x: dict = {}
+    src = getattr(r, "section_source", None)
+    if src is not None:
+        for k in range(src.shape[1]):
+            col = np.full(n, "", dtype=object)
+            col[idx] = src[:, k]
+            x[f"junction{k + 1}_source"] = col.astype(str)
+    for key, fill, dtype in (("iterations", -1, np.int64), ("converged", False, bool),
+                             ("at_bound", False, bool)):
+        if hasattr(r, key):
+            col = np.full(n, fill, dtype=dtype)
+            col[idx] = np.asarray(getattr(r, key))
+            x[key] = col
+    return x
+
+
+def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
+                     lengths_file=None, pcc_options: dict | None = None,
+                     progress: Progress = no_progress) -> dict:
+    """IK of an N-section arm on one take: every ``L{k}_{a}`` per method, against the table."""
+    t0 = time.perf_counter()
+    cfg, take, arm, names, measured = _load_sections(path, name, config, lengths_file)
+    methods = methods or DEFAULT_METHODS_SECTIONS["ik"]
+    _check_methods("ik", methods, arm)
+    p = take.poses
+    n = len(p.frame)
+    frames = np.asarray(p.frame, dtype=np.int64)
+    idx = np.flatnonzero(np.asarray(p.valid, bool))
+    junctions = _junction_points(cfg, take, idx, arm.n_sections)
+    est, status, times, extra = {}, {}, {}, {}
+    for i_m, m in enumerate(methods):
+        progress("IK methods", i_m, len(methods))
+        if m == "ph":
+            kw = {"junctions": junctions, "selection": opts.selection or "min-energy",
+                  "energy": opts.energy, "tangent_scale": opts.tangent_scale}
+            if opts.tangent_scale == "length":
+                kw["length"] = np.full(idx.size, arm.total_length)
+        else:
+            kw = dict(pcc_options or {})
+        s0 = time.perf_counter()
+        sol = get_ik_method(m).solve(p.base[idx], p.base_tangent[idx], p.tip[idx],
+                                     p.tip_tangent[idx], arm, **kw)
+        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
+        e = np.full((n, len(names)), np.nan)
+        e[idx] = sol.lengths
+        st = np.full(n, "no-pose", dtype=object)
+        st[idx] = np.asarray(sol.status, dtype=object)
+        est[m], status[m] = e, st.astype(str)
+        extra[m] = _ik_extras(m, sol, idx, n)
+    progress("IK methods", len(methods), len(methods))
+    rows_all = methods + ["measured"]
+    table: dict = {"frame": np.tile(frames, len(rows_all)),
+                   "method": np.repeat(np.array(rows_all), n)}
+    for k, col in enumerate(names):
+        table[col] = np.concatenate([est[m][:, k] for m in methods] + [measured[:, k]])
+    table["status"] = np.concatenate(
+        [status[m] for m in methods]
+        + [np.where(np.all(np.isfinite(measured), axis=1), "ok", "missing")])
+    table["time_us"] = np.concatenate([np.full(n, times[m]) for m in methods] + [np.full(n, np.nan)])
+    keys = list(dict.fromkeys(k for m in methods for k in extra[m]))
+    for key in keys:
+        sample = next(extra[m][key] for m in methods if key in extra[m])
+        fill = {np.dtype(bool): False, np.dtype(np.int64): -1}.get(sample.dtype, "")
+        table[key] = np.concatenate([extra[m].get(key, np.full(n, fill, dtype=sample.dtype))
+                                     for m in methods] + [np.full(n, fill, dtype=sample.dtype)])
+    write_table(table, parquet=out / "lengths.parquet")
+    rows = [r for m in methods for r in _col_err_rows(m, est[m], measured, names, times[m])]
+    write_table({k: [r[k] for r in rows] for k in IK_SUMMARY}, csv=out / "summary.csv")
+    truth = _truth_columns(path, frames, names)
+    truth_rows = []
+    if truth is not None and "lengths" in truth:
+        truth_rows = [r for m in methods
+                      for r in _col_err_rows(m, est[m], truth["lengths"], names, times[m])]
+        write_table({k: [r[k] for r in truth_rows] for k in IK_SUMMARY},
+                    csv=out / "summary_truth.csv")
+    time_s = np.asarray(p.time, dtype=float)
+    sec = arm.column_section
+    figs = {f"section{k + 1}": pk.lengths_over_take(
+        out / "figures" / f"lengths_section{k + 1}.png", time_s, est, measured,
+        list(np.flatnonzero(sec == k)), f"actuator lengths, base to the end of section {k + 1}",
+        names=list(names)) for k in range(arm.n_sections)}
+    figs["errors"] = pk.ik_errors(out / "figures" / "ik_errors.png", est, measured,
+                                  names=list(names))
+    counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
+              for m in methods}
+    means = {m: _mean_all(rows, m) for m in methods}
+    best = min(means, key=lambda m: (np.inf if np.isnan(means[m]) else means[m]))
+    others = ", ".join(f"{means[m]:.2f} mm for {m}" for m in methods if m != best)
+    headline = (f"{best} reproduces the measured actuator lengths best: mean |error| over the "
+                f"{len(names)} columns {means[best]:.2f} mm" + (f" vs {others}" if others else "")
+                + ".")
+    params = {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {},
+              "robot": arm.describe(), "columns": list(names)}
+    write_json(out / "manifest.json", make_manifest(
+        "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+    _ik_sections_report(out, take.name, arm, names, headline, rows, truth_rows, counts, extra,
+                        figs, methods, n)
+    return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
+            "rows": rows}
+
+
+def _ik_sections_report(out, name, arm, names, headline, rows, truth_rows, counts, extra, figs,
+                        methods, n):
+    rep = Report(f"phshape ik: {name}")
+    rep.paragraph(f"**{headline}**")
+    lay = (f"{arm.n_sections} sections, actuators per section {list(arm.n_actuators)} "
+           f"({arm.actuator}s)")
+    rep.paragraph(
+        f"{n} frames; {lay}. Column `L{{k}}_{{a}}` is actuator a of section k, from the base to "
+        "the end of section k. Errors are absolute differences from the measured table.")
+    js = {k: v for k, v in extra.get("ph", {}).items() if k.endswith("_source")}
+    if js:
+        rep.paragraph("PH-IKM section ends: " + "; ".join(
+            f"end of section {k[8:-7]} tracked in {int(np.sum(v == 'tracked'))} frames, nominal "
+            f"in {int(np.sum(v == 'nominal'))}" for k, v in js.items())
+            + " (columns `junction{k}_source`).")
+    rep.heading("Absolute length errors and time per sample")
+    rep.table(["method", "column", "min (mm)", "max (mm)", "mean (mm)", "µs / sample"],
+              [[r["method"], r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"],
+                r["time_per_sample_us"]] for r in rows], digits=[0, 0, 4, 3, 3, 1])
+    if truth_rows:
+        rep.heading("Against the simulator's true actuator lengths")
+        rep.paragraph("This take was made by `phshape simulate`: `truth_frames.parquet` beside it "
+                      "holds the exact lengths.")
+        rep.table(["method", "column", "min (mm)", "max (mm)", "mean (mm)"],
+                  [[r["method"], r["tube"], r["min_err_mm"], r["max_err_mm"], r["mean_err_mm"]]
+                   for r in truth_rows], digits=[0, 0, 4, 3, 3])
+    pcc = extra.get("pcc-nr", {})
+    if "at_bound" in pcc:
+        rep.paragraph(
+            "PCC-NR respects the actuator-length bounds of the config "
+            f"({'none given' if arm.length_bounds is None else list(map(list, arm.length_bounds))}"
+            " mm per section): the returned lengths are inside them; a pose that needs lengths "
+            "outside is solved as the closest feasible pose (status `bounded`). "
+            f"Frames at a bound: {int(np.sum(pcc['at_bound']))}.")
+    rep.paragraph("Failed frames per method: " + ", ".join(
+        f"`{m}` {c['failed']}" for m, c in counts.items()) + ".")
+    rep.heading("Figures")
+    for k in range(arm.n_sections):
+        rep.figure(figs[f"section{k + 1}"], f"figures/lengths_section{k + 1}.png",
+                   f"Actuator lengths to the end of section {k + 1} over the take")
+    rep.figure(figs["errors"], "figures/ik_errors.png", "Distribution of the length errors")
+    rep.heading("Methods")
+    rep.bullets([b for m, b in (
+        ("ph", "`ph`: one min-energy quintic PH backbone from the base pose to the tip pose; the "
+               "end of section k at the tracked junction of section k where it is tracked, else "
+               "at its nominal arc-length fraction; every actuator offset at its section's radius "
+               "(linear within each section) and angle on the base-anchored rotation-minimising "
+               "frame, integrated section by section (Gauss-Legendre)."),
+        ("pcc-nr", "`pcc-nr`: N constant-curvature sections chained without twist; the 3N arc "
+                   "parameters reaching the tip position by damped Newton (null-space SQP), the "
+                   "solution nearest the straight pose in the table's lengths; lengths by "
+                   "KINEMATICS.md eq. (1) summed over the sections each actuator passes."),
+    ) if m in methods])
+    rep.provenance_file(out / "manifest.json")
+    atomic_write_text(out / "report.md", rep.to_markdown())
+    atomic_write_text(out / "report.html", rep.to_html())
+
+
+def _tip_err_row(method: str, err: np.ndarray, t_us: float) -> dict:
+    e = err[np.isfinite(err)]
+    return {"method": method, "mean_err_mm": float(e.mean()) if e.size else np.nan,
+            "std_err_mm": float(e.std()) if e.size else np.nan,
+            "max_err_mm": float(e.max()) if e.size else np.nan, "time_per_sample_us": t_us}
+
+
+def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
+                     lengths_file=None, progress: Progress = no_progress) -> dict:
+    """Arc FK of an N-section arm on one take: tips from the ``L{k}_{a}`` table."""
+    t0 = time.perf_counter()
+    cfg, take, arm, names, measured = _load_sections(path, name, config, lengths_file)
+    methods = methods or DEFAULT_METHODS_SECTIONS["fk"]
+    _check_methods("fk", methods, arm)
+    p = take.poses
+    n = len(p.frame)
+    frames = np.asarray(p.frame, dtype=np.int64)
+    have = np.asarray(p.valid, bool) & np.all(np.isfinite(measured), axis=1)
+    idx = np.flatnonzero(have)
+    tips, status, times, resid = {}, {}, {}, {}
+    for i_m, m in enumerate(methods):
+        progress("FK methods", i_m, len(methods))
+        s0 = time.perf_counter()
+        sol = get_fk_method(m).solve(None, p.tip_tangent[idx], arm, lengths=measured[idx])
+        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
+        t = np.full((n, 3), np.nan)
+        t[idx] = sol.tip
+        st = np.full(n, "no-input", dtype=object)
+        st[idx] = np.asarray(sol.status, dtype=object)
+        tips[m], status[m] = t, st.astype(str)
+        r = np.full((n, arm.n_sections), np.nan)
+        r[idx] = sol.result["residual"]
+        resid[m] = r
+    progress("FK methods", len(methods), len(methods))
+    ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
+    rows_all = methods + ["tracked"]
+    errs = {m: np.linalg.norm(tips[m] - ref, axis=1) for m in methods}
+    table: dict = {"frame": np.tile(frames, len(rows_all)),
+                   "method": np.repeat(np.array(rows_all), n)}
+    for a, ax in enumerate("xyz"):
+        table[ax] = np.concatenate([tips[m][:, a] for m in methods] + [ref[:, a]])
+    table["status"] = np.concatenate([status[m] for m in methods]
+                                     + [np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")])
+    table["err_mm"] = np.concatenate([errs[m] for m in methods] + [np.zeros(n)])
+    table["time_us"] = np.concatenate([np.full(n, times[m]) for m in methods] + [np.full(n, np.nan)])
+    table["residual_mm"] = np.concatenate([np.sqrt(np.sum(resid[m] ** 2, axis=1)) for m in methods]
+                                          + [np.full(n, np.nan)])
+    for k in range(arm.n_sections):
+        table[f"res_section{k + 1}"] = np.concatenate([resid[m][:, k] for m in methods]
+                                                      + [np.full(n, np.nan)])
+    write_table(table, parquet=out / "tips.parquet")
+    rows = [_tip_err_row(m, errs[m], times[m]) for m in methods]
+    write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
+    truth = _truth_columns(path, frames, names)
+    truth_rows = []
+    if truth is not None and "tip" in truth:
+        truth_rows = [_tip_err_row(m, np.linalg.norm(tips[m] - truth["tip"], axis=1), times[m])
+                      for m in methods]
+        write_table({k: [r[k] for r in truth_rows] for k in FK_SUMMARY},
+                    csv=out / "summary_truth.csv")
+    figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
+            "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float),
+                                   ref, tips)}
+    best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
+    others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows
+                       if r is not best)
+    headline = (f"{best['method']} reproduces the tracked tip best: mean error "
+                f"{best['mean_err_mm']:.2f} mm" + (f" vs {others}" if others else "") + ".")
+    counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
+              for m in methods}
+    params = {"methods": methods, **dataclasses.asdict(opts), "robot": arm.describe(),
+              "columns": list(names)}
+    write_json(out / "manifest.json", make_manifest(
+        "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+    rep = Report(f"phshape fk: {take.name}")
+    rep.paragraph(f"**{headline}**")
+    rep.paragraph(
+        f"{idx.size} of {n} frames have a tracked pose and every measured length "
+        f"({', '.join(names)}). The arc FKM solves each section's arc from its actuators' "
+        "lengths, after subtracting the path through the lower sections at each actuator's "
+        "angle (least squares with 4 or more actuators: `residual_mm` and `res_section{k}` in "
+        "tips.parquet), and chains the sections.")
+    rep.heading("Tip position error against the tracked tip")
+    rep.table(["method", "mean (mm)", "std (mm)", "max (mm)", "µs / sample", "failed",
+               "median residual (mm)"],
+              [[r["method"], r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"],
+                r["time_per_sample_us"], counts[r["method"]]["failed"],
+                float(np.nanmedian(np.sqrt(np.sum(resid[r["method"]] ** 2, axis=1))))
+                if idx.size else np.nan] for r in rows],
+              digits=[0, 3, 3, 3, 1, 0, 4])
+    if truth_rows:
+        rep.heading("Against the simulator's true tip")
+        rep.table(["method", "mean (mm)", "std (mm)", "max (mm)"],
+                  [[r["method"], r["mean_err_mm"], r["std_err_mm"], r["max_err_mm"]]
+                   for r in truth_rows], digits=[0, 3, 3, 3])
+    rep.figure(figs["trajectory"], "figures/fk_trajectory.png", "Tip trajectory: tracked and each FKM")
+    rep.figure(figs["errors"], "figures/fk_errors.png", "Tip error over the take")
+    rep.provenance_file(out / "manifest.json")
+    atomic_write_text(out / "report.md", rep.to_markdown())
+    atomic_write_text(out / "report.html", rep.to_html())
+    return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}

@@ -14,8 +14,12 @@ _NAMES = ("$L_1$", "$L_2$", "$L_3$", r"$\ell_1$", r"$\ell_2$", r"$\ell_3$")
 
 
 def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndarray,
-                      tubes: list[int], title: str) -> Path:
-    """One panel per tube: each method's length and the measurement over the take."""
+                      tubes: list[int], title: str, names: list[str] | None = None) -> Path:
+    """One panel per tube: each method's length and the measurement over the take.
+
+    ``names`` labels every column of ``measured`` (default the CBHA's L1..L3, l1..l3).
+    """
+    labels = _NAMES if names is None else [_mathtext(nm) for nm in names]
     fig = new_figure(11, 2.5 * len(tubes) + 0.6)
     axs = fig.subplots(len(tubes), 1, sharex=True)
     for ax, k in zip(np.atleast_1d(axs), tubes):
@@ -24,7 +28,7 @@ def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndar
         # the reference on top, black dashed, so no estimate hides it
         ax.plot(time, measured[:, k], color=REFERENCE["color"], ls="--", lw=1.0,
                 zorder=REFERENCE["zorder"], label="measured")
-        ax.set_ylabel(f"{_NAMES[k]} (mm)")
+        ax.set_ylabel(f"{labels[k]} (mm)")
         style_axes(ax)
     np.atleast_1d(axs)[0].legend(fontsize=8, frameon=False, ncol=len(est) + 1, loc="upper right")
     np.atleast_1d(axs)[0].set_title(title)
@@ -32,19 +36,28 @@ def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndar
     return save(fig, path)
 
 
-def ik_errors(path: Path, est: dict, measured: np.ndarray) -> Path:
-    """Box plots of |error| per tube and method."""
-    fig = new_figure(10, 4)
+def _mathtext(name: str) -> str:
+    """``L2_3`` -> ``$L_{2,3}$`` (actuator 3 of section 2); other names as they are."""
+    k, sep, a = name[1:].partition("_")
+    return f"$L_{{{k},{a}}}$" if name.startswith("L") and sep and k.isdigit() and a.isdigit() \
+        else name
+
+
+def ik_errors(path: Path, est: dict, measured: np.ndarray, names: list[str] | None = None) -> Path:
+    """Box plots of |error| per tube and method (``names``: as :func:`lengths_over_take`)."""
+    labels = _NAMES if names is None else [_mathtext(nm) for nm in names]
+    n_cols = len(labels)
+    fig = new_figure(max(10.0, 0.8 * n_cols), 4)
     ax = fig.add_subplot(1, 1, 1)
     methods = list(est)
     width = 0.8 / max(len(methods), 1)
     handles = []
     for i, m in enumerate(methods):
         data = []
-        for k in range(6):
+        for k in range(n_cols):
             e = np.abs(est[m][:, k] - measured[:, k])
             data.append(e[np.isfinite(e)])
-        pos = np.arange(6) + (i - (len(methods) - 1) / 2) * width
+        pos = np.arange(n_cols) + (i - (len(methods) - 1) / 2) * width
         bp = ax.boxplot(data, positions=pos, widths=width * 0.9, patch_artist=True,
                         showfliers=False, manage_ticks=False)
         c = style(m, i)["color"]
@@ -54,7 +67,7 @@ def ik_errors(path: Path, est: dict, measured: np.ndarray) -> Path:
         for med in bp["medians"]:
             med.set_color("k" if c not in ("#332288", "#117733") else "white")
         handles.append(Patch(facecolor=c, edgecolor="k", label=m))
-    ax.set_xticks(np.arange(6), _NAMES)
+    ax.set_xticks(np.arange(n_cols), labels)
     ax.set_ylabel("|estimated - measured| (mm)")
     ax.set_title("tube-length errors (boxes: quartiles, whiskers: 1.5 IQR)")
     ax.legend(handles=handles, fontsize=8, frameon=False)

@@ -17,7 +17,7 @@ from support.arm_oracles import pcc_oracle, ph_polyline_oracle
 from support.poses import cbha_poses
 
 from phshape.curves import get_family
-from phshape.errors import ConfigError, ConvergenceWarning
+from phshape.errors import ConfigError, ConvergenceWarning, InputError
 from phshape.kinematics import (
     ArmGeometry,
     RobotGeometry,
@@ -25,6 +25,8 @@ from phshape.kinematics import (
     arc_length_matrix,
     arcs_from_lengths,
     as_arm,
+    get_fk_method,
+    get_ik_method,
     lengths_from_arcs,
     pcc_fk,
     pcc_fk_sections,
@@ -362,3 +364,36 @@ def test_pcc_nr_finds_an_in_bounds_solution_when_the_nearest_one_is_outside():
     assert res.status.tolist() == ["ok"] and res.at_bound.tolist() == [True]
     assert res.position_error[0] < 1e-6
     assert np.all(res.lengths >= lo) and np.all(res.lengths <= hi)
+
+
+# --------------------------------------------------------------------------------------------
+# the registry
+# --------------------------------------------------------------------------------------------
+
+
+def test_registry_dispatches_n_section_robots_and_cbha_only_methods_refuse():
+    arm = tdcr(bounds=BOUNDS)
+    x = random_arcs(arm, 5, seed=30, bend=0.2, stretch=1.0)
+    tip, rot, _ = pcc_fk_sections(x, arm)
+    base, bt = np.zeros((5, 3)), np.tile([0.0, 0.0, 1.0], (5, 1))
+    for name in ("ph", "pcc-nr"):
+        sol = get_ik_method(name).solve(base, bt, tip, rot[:, :, 2], arm)
+        assert sol.total is None and sol.columns == arm.columns
+        assert sol.lengths.shape == (5, 12) and np.all(sol.status == "ok")
+    direct = ph_ik_sections(base, bt, tip, rot[:, :, 2], arm)
+    np.testing.assert_array_equal(get_ik_method("ph").solve(base, bt, tip, rot[:, :, 2],
+                                                           arm).lengths, direct.lengths)
+    fk = get_fk_method("arc").solve(None, None, arm, lengths=lengths_from_arcs(x, arm))
+    np.testing.assert_allclose(fk.tip, tip, atol=1e-10)
+    for kind, name in (("fk", "ph"), ("fk", "ph6"), ("fk", "rod"), ("fk", "hybrid"),
+                       ("ik", "rod"), ("ik", "hybrid")):
+        meth = get_fk_method(name) if kind == "fk" else get_ik_method(name)
+        args = ((None, None, arm) if kind == "fk" else (base, bt, tip, rot[:, :, 2], arm))
+        with pytest.raises(InputError, match=f"the {name} {kind.upper()} models the CBHA layout "
+                                             "only.*3 sections x 4 actuators"):
+            meth.solve(*args)
+    # the CBHA layout still goes to the two-section code
+    robot = RobotGeometry()
+    b, t, tp, tt = cbha_poses(4, seed=2)
+    sol = get_ik_method("ph").solve(b, t, tp, tt, robot)
+    np.testing.assert_array_equal(sol.total, ph_ik(b, t, tp, tt, robot).total)
