@@ -6,10 +6,13 @@ so the arc FKM must return the tracked tip to the CSV's rounding, and PCC-NR mus
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pandas as pd
 import pytest
 from support.arm_take import random_arcs, write_arm_take
+from support.takes import DATA, ROOT, cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
@@ -144,3 +147,48 @@ def test_ik_flags_poses_that_need_lengths_outside_the_bounds(tmp_path):
     vals = pcc[list(arm.columns)].to_numpy()
     assert np.all(vals >= lo) and np.all(vals <= hi)
     assert "closest feasible pose" in (out / "report.md").read_text()
+
+
+# --------------------------------------------------------------------------------------------
+# the bundled three-section, four-tendon take (simulated by rod statics: not the PCC model)
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tdcr_take(tmp_path_factory):
+    """40 frames of data/tdcr3x4_trajectory with its truth_frames.parquet."""
+    dst = cut_take(DATA / "tdcr3x4_trajectory", tmp_path_factory.mktemp("tdcr") / "tdcr40", 40)
+    shutil.copy(DATA / "tdcr3x4_trajectory" / "truth_frames.parquet", dst)
+    return dst
+
+
+@pytest.mark.slow
+def test_ik_and_fk_on_the_bundled_tdcr_take_against_the_simulator_truth(tdcr_take, tmp_path):
+    config = ROOT / "configs" / "tdcr3x4.toml"  # the robot; its [robot] bounds apply
+    lengths = tdcr_take / "lengths.csv"
+    out = tmp_path / "ik"
+    res = _run("ik", tdcr_take, "--config", config, "--lengths", lengths,
+               "--methods", "ph,pcc-nr", "--out", out)
+    assert res.exit_code == 0, res.output
+    cols = [f"L{k}_{a}" for k in (1, 2, 3) for a in (1, 2, 3, 4)]
+    table = pd.read_parquet(out / "lengths.parquet")
+    assert set(cols) <= set(table.columns) and "L1" not in table.columns
+    pcc = table[table.method == "pcc-nr"]
+    assert (pcc.status == "ok").all()
+    lo = np.repeat([85.0, 160.0, 230.0], 4)
+    hi = np.repeat([115.0, 220.0, 310.0], 4)
+    assert np.all(pcc[cols].to_numpy() >= lo) and np.all(pcc[cols].to_numpy() <= hi)
+    truth = pd.read_csv(out / "summary_truth.csv")
+    assert sorted(set(truth.tube)) == sorted(cols)
+    mean = truth.groupby("method").mean_err_mm.mean()
+    # measured on the full take: ph 4.2 mm, pcc-nr 1.7 mm mean |error| against the truth
+    assert 0.1 < mean["pcc-nr"] < 5.0 and 0.1 < mean["ph"] < 10.0
+    out = tmp_path / "fk"
+    res = _run("fk", tdcr_take, "--config", config, "--lengths", lengths, "--methods", "arc",
+               "--out", out)
+    assert res.exit_code == 0, res.output
+    fk = pd.read_csv(out / "summary_truth.csv")
+    assert fk.method.tolist() == ["arc"] and 0.1 < fk.mean_err_mm.iloc[0] < 5.0  # 1.6 mm (all)
+    tips = pd.read_parquet(out / "tips.parquet").query("method == 'arc'")
+    # 0.1 mm encoder noise on 4 tendons per section: a least-squares residual of that order
+    assert 0.01 < tips.residual_mm.median() < 0.5
