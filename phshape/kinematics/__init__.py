@@ -3,8 +3,10 @@
 Registries (the keys are the CLI names; ``get_ik_method`` / ``get_fk_method`` reject unknown
 names with the valid list)::
 
-    IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2)
-        pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2)
+    IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2);
+                 N sections: every L{k}_{a} (:func:`ph_ik_sections`)
+        pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2);
+                 N sections: 3N arc parameters, length bounds (:func:`pcc_ik_sections`)
         rod      phshape's rod-statics model (the simulator's) inverted for the six inputs
                  (the thesis's row is an FEM model, Bieze 2018; :mod:`.rod`)
         hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
@@ -15,7 +17,8 @@ names with the valid list)::
         ph6      PH-FKM on all six lengths (L1..L3, l1..l3) by least squares (:mod:`.ph_forward`)
         ph-traj  ``ph`` over the whole trajectory with a stated smoothness prior (needs ``time``)
         ph6-traj ``ph6`` over the whole trajectory with the same prior
-        arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3)
+        arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3);
+                 N sections from L{k}_{a} (:func:`arc_fk_sections`, ``lengths=``)
         rod      equilibrium tip of the inputs that reproduce the six lengths (:mod:`.rod`)
         hybrid   learned module inverse composed through eq. 2.10 (Fig. 2.21; :mod:`.hybrid`)
 

@@ -323,8 +323,8 @@ def ph_ik_sections(
     selection, energy, tangent_scale, length, normal0 :
         As :func:`ph_ik`.
     n_nodes : int
-        Gauss-Legendre nodes of the length quadrature (64: agrees with a dense polyline oracle
-        to ~1e-9 mm on 3-section arms, tests/kinematics/test_sections.py).
+        Gauss-Legendre nodes of the length quadrature (the default agrees with a dense polyline
+        oracle to 1e-8 mm on bent 3-section arms, tests/kinematics/test_sections.py).
 
     Returns
     -------
