@@ -3,8 +3,10 @@
 Registries (the keys are the CLI names; ``get_ik_method`` / ``get_fk_method`` reject unknown
 names with the valid list)::
 
-    IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2)
-        pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2)
+    IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2);
+                 N sections: every L{k}_{a} (:func:`ph_ik_sections`)
+        pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2);
+                 N sections: 3N arc parameters, length bounds (:func:`pcc_ik_sections`)
         rod      phshape's rod-statics model (the simulator's) inverted for the six inputs
                  (the thesis's row is an FEM model, Bieze 2018; :mod:`.rod`)
         hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
@@ -19,9 +21,16 @@ names with the valid list)::
                  the same with a length-bias calibration (needs ``length_bias=`` a
                  :class:`.length_bias.LengthBias` and ``section1``; written by
                  ``phshape calibrate-fk``)
-        arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3)
+        arc      arc-geometry FKM of two constant-curvature sections (thesis eqs. 2.1-2.3);
+                 N sections from L{k}_{a} (:func:`arc_fk_sections`, ``lengths=``)
         rod      equilibrium tip of the inputs that reproduce the six lengths (:mod:`.rod`)
         hybrid   learned module inverse composed through eq. 2.10 (Fig. 2.21; :mod:`.hybrid`)
+
+N sections (any other layout than the CBHA's: :class:`ArmGeometry`): ``ph`` (IK) and ``pcc-nr``
+(IK) and ``arc`` (FK) handle any number of sections with 3 or more actuators each, on the
+``L{k}_{a}`` lengths table (IK: ``IKSolution.lengths`` / ``columns``; FK: ``lengths=``); the other
+methods model the CBHA only and refuse such a robot with one line naming the method
+(:func:`require_cbha`).
 
 Every method object has ``name``, ``description`` and ``solve(...)`` with one signature per kind:
 
@@ -46,29 +55,63 @@ import numpy as np
 from phshape.arrays import as_points
 from phshape.errors import InputError
 from phshape.kinematics.cc import (
+    ArcFKResult,
     PCCIKResult,
+    PCCSectionsIKResult,
+    arc_fk_sections,
+    arc_length_matrix,
     arc_transform,
+    arcs_from_lengths,
     lengths_from_arc,
+    lengths_from_arcs,
     lengths_from_q,
     pcc_fk,
+    pcc_fk_sections,
     pcc_ik_nr,
+    pcc_ik_sections,
     q_from_lengths,
     section_arc_from_lengths,
+    straight_arcs,
     straight_q,
 )
 from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
-from phshape.kinematics.ph import PHIKResult, h_at_arc_fraction, ph_ik
+from phshape.kinematics.ph import (
+    PHIKResult,
+    PHSectionsIKResult,
+    h_at_arc_fraction,
+    ph_ik,
+    ph_ik_sections,
+)
 from phshape.kinematics.ph_forward import PHFKResult, ph_fk
 from phshape.kinematics.rod import rod_fk, rod_ik
 from phshape.kinematics.tubes import (
+    ArmGeometry,
     FramedCurve,
     RobotGeometry,
+    as_arm,
     as_robot,
     base_pose_frame,
+    length_columns,
+    section_tube_lengths,
     tube_lengths,
 )
 
 __all__ = [
+    "ArcFKResult",
+    "ArmGeometry",
+    "PCCSectionsIKResult",
+    "PHSectionsIKResult",
+    "arc_fk_sections",
+    "arc_length_matrix",
+    "arcs_from_lengths",
+    "as_arm",
+    "length_columns",
+    "lengths_from_arcs",
+    "pcc_fk_sections",
+    "pcc_ik_sections",
+    "ph_ik_sections",
+    "section_tube_lengths",
+    "straight_arcs",
     "FK_METHODS",
     "IK_METHODS",
     "FKMethod",
@@ -84,6 +127,8 @@ __all__ = [
     "as_robot",
     "get_fk_method",
     "get_ik_method",
+    "require_cbha",
+    "supports_arm",
     "h_at_arc_fraction",
     "lengths_from_arc",
     "lengths_from_q",
@@ -102,14 +147,49 @@ __all__ = [
 class IKSolution:
     """Uniform IK output.
 
-    ``total`` L1..L3 and ``section1`` l1..l3 (n_frames, 3) mm, ``status`` (n_frames,) str, and
-    ``result`` (the method's own result: ``PHIKResult`` / ``PCCIKResult``).
+    ``total`` L1..L3 and ``section1`` l1..l3 (n_frames, 3) mm (the CBHA; None for other
+    layouts), ``status`` (n_frames,) str, ``result`` (the method's own result: ``PHIKResult`` /
+    ``PCCIKResult`` / ``PHSectionsIKResult`` / ``PCCSectionsIKResult``), and for N-section
+    robots ``lengths`` (n_frames, n_columns) in the order of ``columns`` (``L1_1 .. LN_m``).
     """
 
-    total: np.ndarray
-    section1: np.ndarray
+    total: np.ndarray | None
+    section1: np.ndarray | None
     status: np.ndarray
     result: object
+    lengths: np.ndarray | None = None
+    columns: tuple[str, ...] | None = None
+
+#: Methods that handle any N-section layout (the rest model the CBHA only).
+N_SECTION_METHODS = {"ik": ("ph", "pcc-nr"), "fk": ("arc",)}
+
+
+def supports_arm(kind: str, name: str, robot) -> bool:
+    """Whether method ``name`` of ``kind`` ("ik" / "fk") can run on ``robot``."""
+    return name in N_SECTION_METHODS[kind] or as_arm(robot).cbha() is not None
+
+
+def require_cbha(robot, what: str) -> RobotGeometry:
+    """The CBHA geometry of ``robot``; ``InputError`` naming ``what`` for any other layout."""
+    if isinstance(robot, RobotGeometry):
+        return robot
+    arm = as_arm(robot)
+    geo = arm.cbha()
+    if geo is None:
+        raise InputError(
+            f"{what} models the CBHA layout only (2 sections x 3 tubes at the same angles, one "
+            f"radius taper); this robot has {arm.describe()}: use the IK methods "
+            f"{' / '.join(N_SECTION_METHODS['ik'])} or the FK method "
+            f"{' / '.join(N_SECTION_METHODS['fk'])}.")
+    return as_robot(robot)
+
+
+def _sections(robot):
+    """The :class:`ArmGeometry` of a robot that the CBHA code cannot describe, else None."""
+    if isinstance(robot, RobotGeometry):
+        return None
+    arm = as_arm(robot)
+    return None if arm.cbha() is not None else arm
 
 
 @dataclass(frozen=True)
@@ -145,6 +225,14 @@ class FKMethod:
 
 def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
            **options) -> IKSolution:
+    """PH-IKM; an N-section robot gets :func:`ph_ik_sections` (``junctions=``/``section_h=``)."""
+    arm = _sections(robot)
+    if arm is not None:
+        if junction_h is not None or options.pop("junction", None) is not None:
+            raise InputError("an N-section PH-IKM takes `junctions` (n, N-1, 3) or `section_h`.")
+        r = ph_ik_sections(base, base_tangent, tip, tip_tangent, arm, normal0=normal0, **options)
+        return IKSolution(None, None, r.status, r, r.lengths, r.columns)
+    options.pop("junctions", None)
     r = ph_ik(base, base_tangent, tip, tip_tangent, robot, junction_h, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -164,6 +252,10 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
     if use_tangent:
         t = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
         tangent = np.einsum("nji,nj->ni", frame, t)
+    arm = _sections(robot)
+    if arm is not None:
+        r = pcc_ik_sections(local, tangent, arm=arm, **options)
+        return IKSolution(None, None, r.status, r, r.lengths, r.columns)
     r = pcc_ik_nr(local, tangent, robot=robot, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -171,6 +263,7 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
 def _ph_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
            normal0=None, **options) -> FKSolution:
     """Thesis PH-FKM on L1..L3 (``section1``, when given, only starts the iteration)."""
+    robot = require_cbha(robot, "the ph FK")
     options.pop("time", None)
     r = ph_fk(total, tip_tangent, robot, section1=section1, base=base, base_tangent=base_tangent,
               normal0=normal0, **options)
@@ -180,6 +273,7 @@ def _ph_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=
 def _ph6_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
             normal0=None, **options) -> FKSolution:
     """Six-length PH-FKM, frame by frame (``time`` is not used)."""
+    robot = require_cbha(robot, "the ph6 FK")
     options.pop("time", None)
     r = ph_fk(total, tip_tangent, robot, section1=section1, lengths="six", base=base,
               base_tangent=base_tangent, normal0=normal0, **options)
@@ -189,6 +283,7 @@ def _ph6_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _ph6_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                  normal0=None, time=None, **options) -> FKSolution:
     """Six-length PH-FKM over the trajectory (rows in time order, ``time`` in s)."""
+    robot = require_cbha(robot, "the ph6-traj FK")
     r = ph_fk(total, tip_tangent, robot, section1=section1, lengths="six", trajectory=True,
               time=time, base=base, base_tangent=base_tangent, normal0=normal0, **options)
     return FKSolution(r.tip, r.status, r)
@@ -197,6 +292,7 @@ def _ph6_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_ta
 def _ph_traj_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                 normal0=None, time=None, **options) -> FKSolution:
     """Thesis PH-FKM (L1..L3) over the trajectory with the smoothness prior."""
+    robot = require_cbha(robot, "the ph-traj FK")
     r = ph_fk(total, tip_tangent, robot, section1=section1, trajectory=True, time=time,
               base=base, base_tangent=base_tangent, normal0=normal0, **options)
     return FKSolution(r.tip, r.status, r)
@@ -212,9 +308,29 @@ def _calibrated(solve: Callable[..., FKSolution], name: str) -> Callable[..., FK
     return run
 
 
-def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
-            normal0=None) -> FKSolution:
-    """Arc FKM from the six lengths (needs ``section1``); ``tip_tangent`` is not used."""
+def _arc_fk_sections(lengths, arm, base, base_tangent, normal0) -> FKSolution:
+    """Arc FKM of an N-section robot from its ``L{k}_{a}`` table, in the input frame."""
+    if lengths is None:
+        raise InputError(f"the arc FKM of a robot with {arm.describe()} needs `lengths` "
+                         f"(columns {', '.join(arm.columns)}).")
+    r = arc_fk_sections(lengths, arm)
+    n = r.tip.shape[0]
+    b, frame = base_pose_frame(n, base, base_tangent, normal0)
+    tip = b + np.einsum("nij,nj->ni", frame, r.tip)
+    ends = b[:, None] + np.einsum("nij,nkj->nki", frame, r.ends)
+    return FKSolution(tip, r.status, {"rotation": frame @ r.rotation, "ends": ends,
+                                      "residual": r.residual, "result": r})
+
+
+def _arc_fk(total, tip_tangent, robot, *, section1=None, lengths=None, base=None,
+            base_tangent=None, normal0=None) -> FKSolution:
+    """Arc FKM from the six lengths (needs ``section1``), or an N-section robot's ``lengths``.
+
+    ``tip_tangent`` is not used.
+    """
+    arm = _sections(robot)
+    if arm is not None:
+        return _arc_fk_sections(lengths, arm, base, base_tangent, normal0)
     if section1 is None:
         raise InputError("the arc FKM needs the section-1 tube lengths l1..l3 (`section1`).")
     total = as_points(total, "total", allow_nan=True)
@@ -237,6 +353,7 @@ def _arc_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
             **options) -> IKSolution:
     """Rod-statics IK (:func:`phshape.kinematics.rod.rod_ik`); ``junction_h`` is not used."""
+    robot = require_cbha(robot, "the rod IK")
     r = rod_ik(base, base_tangent, tip, tip_tangent, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -244,6 +361,7 @@ def _rod_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
 def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
             normal0=None, **options) -> FKSolution:
     """Rod-statics FK (:func:`phshape.kinematics.rod.rod_fk`); ``tip_tangent`` is not used."""
+    robot = require_cbha(robot, "the rod FK")
     r = rod_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
                **options)
     return FKSolution(r.tip, r.status, r)
@@ -252,6 +370,7 @@ def _rod_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent
 def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
                **options) -> IKSolution:
     """Hybrid IK (:func:`phshape.kinematics.hybrid.hybrid_ik`); needs ``model=``."""
+    robot = require_cbha(robot, "the hybrid IK")
     r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -259,6 +378,7 @@ def _hybrid_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, 
 def _hybrid_lj_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
                   junction=None, **options) -> IKSolution:
     """Hybrid IK with the learned tip -> junction network only (a tracked junction is ignored)."""
+    robot = require_cbha(robot, "the hybrid-lj IK")
     r = hybrid_ik(base, base_tangent, tip, robot, normal0=normal0, **options)
     return IKSolution(r.total, r.section1, r.status, r)
 
@@ -266,6 +386,7 @@ def _hybrid_lj_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=Non
 def _hybrid_fk(total, tip_tangent, robot, *, section1=None, base=None, base_tangent=None,
                normal0=None, **options) -> FKSolution:
     """Hybrid FK (:func:`phshape.kinematics.hybrid.hybrid_fk`); needs ``model=``."""
+    robot = require_cbha(robot, "the hybrid FK")
     r = hybrid_fk(total, section1, robot, base=base, base_tangent=base_tangent, normal0=normal0,
                   **options)
     return FKSolution(r.tip, r.status, r)
