@@ -245,16 +245,22 @@ def _kinematics(kind: str, take, config, methods, selection, energy, tangent_sca
                           read_table(out / "summary.csv"))
 
 
-def ik(take, *, config=None, methods: str | None = "ph,pcc-nr", selection: str | None = None,
+def ik(take, *, config=None, methods: str | None = None, selection: str | None = None,
        energy: str = "bending", tangent_scale: str = "chord") -> Kinematics:
-    """Tube lengths from every tip pose (as ``phshape ik TAKE --methods ...``)."""
+    """Tube lengths from every tip pose (as ``phshape ik TAKE --methods ...``).
+
+    ``methods`` (comma-separated) defaults to the command's: ``ph,pcc-nr``.
+    """
     return _kinematics("ik", take, config, methods, selection, energy, tangent_scale)
 
 
-def fk(take, *, config=None, methods: str | None = "ph,arc", selection: str | None = None,
+def fk(take, *, config=None, methods: str | None = None, selection: str | None = None,
        energy: str = "bending", tangent_scale: str = "chord",
        length_calibration=None) -> Kinematics:
     """Tip positions from the measured tube lengths (as ``phshape fk TAKE --methods ...``).
+
+    ``methods`` defaults to the command's: ``ph,arc`` for the CBHA layout, ``arc`` for an
+    N-section robot (the PH-FKM models the CBHA only).
 
     ``length_calibration``: a ``length_bias.json`` written by ``phshape calibrate-fk``, needed by
     the ``*-cal`` methods (as ``--length-calibration``).
