@@ -44,6 +44,9 @@ OutOpt = typer.Option(..., "--out", "-o", metavar="DIR", help=(
     "--overwrite and phshape wrote it."))
 JobsOpt = typer.Option(1, "--jobs", "-j", min=1, metavar="N",
                        help="Worker processes (one take per process).")
+ChunkFramesOpt = typer.Option(None, "--chunk-frames", min=1, metavar="N", help=(
+    "Frames with a pose processed at a time (default 8192, rounded up to a multiple of 1024): "
+    "memory stays bounded on takes of any length; the outputs are the same for every N."))
 OverwriteOpt = typer.Option(False, "--overwrite", help=(
     "Replace the output folder of an earlier phshape run (never a folder phshape did not write)."))
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress bar and no summary on stdout.")

@@ -9,6 +9,7 @@ import typer
 from phshape.cli import run_command
 from phshape.cli._common import (
     AnimateOpt,
+    ChunkFramesOpt,
     ConfigOpt,
     DpiOpt,
     EnergyOpt,
@@ -47,6 +48,7 @@ def compare_curves(
     calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
                                      help="calibration.json: adds the curve quintic-ph-cal."),
     jobs: int = JobsOpt,
+    chunk_frames: int = ChunkFramesOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
     strict: bool = StrictOpt,
@@ -70,7 +72,8 @@ def compare_curves(
     with progress_bar(quiet, "compare-curves") as prog:
         res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
                           overwrite=overwrite, calibration=cal, progress=prog,
-                          traceback=traceback, strict=strict, figures=figs, animate=animate)
+                          traceback=traceback, strict=strict, figures=figs, animate=animate,
+                          chunk_frames=chunk_frames)
     report_paths(out, quiet, res.headline)
 
 

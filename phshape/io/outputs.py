@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from phshape.errors import InputError
 from phshape.io.atomic import (  # noqa: F401 - the run-folder API re-exports the file writers
@@ -158,6 +160,68 @@ def write_table(columns: Mapping[str, np.ndarray] | pd.DataFrame, parquet: Path 
     if csv is not None:
         atomic_write_text(Path(csv), df.to_csv(index=False))
     return df
+
+
+class TableWriter:
+    """One table written block by block as Parquet row groups and/or CSV lines (issue 16).
+
+    The file equals what :func:`write_table` writes for the concatenated blocks: the same
+    columns, dtypes and values (the Parquet schema is the first block's, later blocks are cast to
+    it; the CSV has one header line). Use it through :func:`table_writer`, which publishes the
+    files atomically when the block succeeds and removes them on error, so at most one block of
+    rows is in memory.
+    """
+
+    def __init__(self, parquet: Path | None, csv: Path | None) -> None:
+        self._pq_path, self._csv_path = parquet, csv
+        self._writer: pq.ParquetWriter | None = None
+        self._csv = None
+        self.rows = 0
+
+    def write(self, columns: Mapping[str, np.ndarray] | pd.DataFrame) -> None:
+        """Append a block of rows (equal-length columns, the same names every time)."""
+        df = columns if isinstance(columns, pd.DataFrame) else frame_table(columns)
+        if self._pq_path is not None:
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            if self._writer is None:
+                self._writer = pq.ParquetWriter(self._pq_path, table.schema)
+            elif table.schema != self._writer.schema:
+                table = table.cast(self._writer.schema)
+            self._writer.write_table(table)
+        if self._csv_path is not None:
+            if self._csv is None:
+                self._csv = open(self._csv_path, "w", encoding="utf-8", newline="")  # noqa: SIM115
+                df.to_csv(self._csv, index=False)
+            else:
+                df.to_csv(self._csv, index=False, header=False)
+        self.rows += len(df)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        if self._csv is not None:
+            self._csv.flush()
+            os.fsync(self._csv.fileno())
+            self._csv.close()
+            self._csv = None
+
+
+@contextlib.contextmanager
+def table_writer(parquet: Path | None = None, csv: Path | None = None) -> Iterator[TableWriter]:
+    """A :class:`TableWriter` whose files appear (atomically each) when the block succeeds.
+
+    A table that received no block is written as :func:`write_table` would write an empty
+    table only if the caller writes one; callers always write at least one block.
+    """
+    with contextlib.ExitStack() as stack:
+        tmp_pq = stack.enter_context(atomic_path(Path(parquet))) if parquet is not None else None
+        tmp_csv = stack.enter_context(atomic_path(Path(csv))) if csv is not None else None
+        writer = TableWriter(tmp_pq, tmp_csv)
+        try:
+            yield writer
+        finally:
+            writer.close()
 
 
 def read_table(path: Path) -> pd.DataFrame:

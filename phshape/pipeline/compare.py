@@ -9,7 +9,7 @@ the take, each curve is also measured against the true backbone (``truth_errors.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,15 +40,24 @@ from phshape.pipeline.common import (
     take_names,
 )
 from phshape.pipeline.measures import (
+    FIGURE_FRAMES,
     LEVEL_COLUMNS,
     MM,
     SUMMARY_COLUMNS,
+    MarkerDistances,
+    TruthMeasure,
+    chunk_size,
+    frame_chunks,
     headline,
     load_truth,
     marker_distances,
     measure_truth,
+    merge_curves,
+    merge_truth,
+    rows_in,
     summary_sections,
     summary_table,
+    take_rows,
     write_errors,
     write_latex,
     write_paired,
@@ -57,8 +66,9 @@ from phshape.pipeline.measures import (
 )
 from phshape.plot import FigureOptions, current_output, figure_output
 from phshape.plot import compare as pc
-from phshape.plot.animation import animate_take
-from phshape.take.metrics import best_curves, level_rows
+from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
+from phshape.plot.animation import animate_take, decimate
+from phshape.take.metrics import best_curves, level_rows, posture_means
 from phshape.version import __version__
 
 __all__ = ["SUMMARY_COLUMNS", "LEVEL_COLUMNS", "compare_curves", "compare_take", "parse_curves"]
@@ -94,14 +104,107 @@ def parse_curves(spec: str | None, calibration=None) -> list[str]:
 
 def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
                  out: Path, calibration=None, figures: FigureOptions | None = None,
-                 animate: bool = False, progress: Progress = no_progress) -> dict:
-    """Compare the curves on one take, writing tables, figures and a report into ``out``."""
+                 animate: bool = False, chunk_frames: int | None = None,
+                 progress: Progress = no_progress) -> dict:
+    """Compare the curves on one take, writing tables, figures and a report into ``out``.
+
+    Frames are processed in chunks of ``chunk_frames`` frames with a pose (default
+    :data:`~phshape.pipeline.measures.DEFAULT_CHUNK_FRAMES`), so memory does not grow with the
+    take beyond a few numbers per frame; the outputs equal a one-chunk run.
+    """
     with figure_output(figures):
         return _compare_take(path, name, config, curves, opts, out, calibration, animate,
-                             progress)
+                             chunk_frames, progress)
 
 
-def _compare_take(path, name, config, curves, opts, out, calibration, animate, progress) -> dict:
+@dataclass
+class _Measured:
+    """What the chunk loop keeps of a take: per-frame numbers and the figures' few samples."""
+
+    built: dict            # curve -> FrameCurves without the curve objects (status, reason)
+    md: MarkerDistances
+    tm: TruthMeasure | None
+    postures: dict         # row -> (samples {curve: (80, 3)}, deviations {curve: (h, d, kind)})
+    anim: dict | None      # "rows" -> rows drawn, curve -> (rows, S, 3) backbones
+
+
+def _measure_chunks(take, cfg, curves, opts, calibration, truth, animate, chunk_frames,
+                    progress) -> _Measured:
+    """Curves, distances and truth chunk by chunk; only per-frame numbers outlive a chunk."""
+    n = len(take.poses.frame)
+    chunks = frame_chunks(take.poses.valid, chunk_frames)
+    parts: dict = {fam: [] for fam in curves}
+    dists: dict = {fam: [] for fam in curves}
+    tparts: list = []
+    postures: dict = {}
+    fig_rows = decimate(n, FIGURE_FRAMES)
+    anim_rows = decimate(n, ANIMATION_FRAMES) if animate else None
+    anim = {fam: [] for fam in curves} if animate else None
+    for c, rows in enumerate(chunks):
+        sub = take_rows(take, rows)
+        built = {}
+        for i, fam in enumerate(curves):
+            progress("curves and distances", c * len(curves) + i, len(chunks) * len(curves))
+            built[fam] = build_curves(fam, sub, cfg, opts, calibration)
+        md = marker_distances(built, sub)
+        tm = measure_truth(built, sub, truth) if truth is not None else None
+        for fam in curves:
+            parts[fam].append(built[fam])
+            dists[fam].append(md.dists[fam])
+        if tm is not None:
+            keep = rows_in(fig_rows, rows)
+            tparts.append((tm, keep))
+        postures.update(_posture_samples(sub, curves, built, md, tm, rows.start))
+        if anim is not None:
+            local = rows_in(anim_rows, rows)
+            for fam in curves:
+                anim[fam].append(sample_backbones(built[fam], rows.stop - rows.start,
+                                                  min(opts.samples, 40))[1][local])
+        del built, md, tm
+    progress("curves and distances", len(chunks) * len(curves), len(chunks) * len(curves))
+    starts = [r.start for r in chunks]
+    built = {fam: merge_curves(parts[fam], starts) for fam in curves}
+    d = {fam: np.concatenate(dists[fam]) for fam in curves}
+    md = MarkerDistances(d, {fam: posture_means(v) for fam, v in d.items()})
+    tm = merge_truth(tparts, curves, fig_rows if len(chunks) > 1 else None)
+    if anim is not None:
+        anim = {"rows": anim_rows, **{fam: np.concatenate(v) for fam, v in anim.items()}}
+    return _Measured(built, md, tm, postures, anim)
+
+
+def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[int]]:
+    """The postures the posture figure shows, chosen among the common postures.
+
+    The best and worst of the first PH curve compared (else the first curve), and where it
+    loses by the largest margin (thesis Fig. 3.27). Each is an arg-min/max over the rows with the
+    first one on ties, so a take's picks are among its chunks' picks.
+    """
+    ref = next((c for c in ("quintic-ph", "quintic-ph-cal", "cubic-ph") if c in curves), curves[0])
+    mm = np.where(common, means[ref], np.nan)
+    pick = [int(np.nanargmin(mm)), int(np.nanargmax(mm))]
+    loses = np.flatnonzero(common & ~wins[curves.index(ref)])
+    if loses.size:
+        others = np.stack([means[c] for c in curves])[:, loses]
+        pick.append(int(loses[np.argmax(mm[loses] - others.min(axis=0))]))
+    return ref, mm, pick
+
+
+def _posture_samples(sub, curves, built, md, tm, start: int) -> dict:
+    """Backbone samples and deviation views of a chunk's candidate postures (take rows)."""
+    wins, common = best_curves(md.means)
+    if not common.any():
+        return {}
+    _, _, pick = _posture_picks(curves, md.means, wins, common)
+    pick = sorted(set(pick))
+    n = len(sub.poses.frame)
+    samples = {fam: sample_backbones(built[fam], n, 80)[1][pick] for fam in curves}
+    devs = _deviations(sub, curves, built, tm, pick)
+    return {start + i: ({fam: samples[fam][j] for fam in curves}, devs[j])
+            for j, i in enumerate(pick)}
+
+
+def _compare_take(path, name, config, curves, opts, out, calibration, animate, chunk_frames,
+                  progress) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
     take = load_take(path, cfg, name)
@@ -113,14 +216,10 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, p
                          "levels between base and tip to measure distances.")
     nominal = float(np.sum(cfg.robot.section_lengths_mm))
     truth = load_truth(take, nominal)
-    built, times = {}, {}
-    for i, fam in enumerate(curves):
-        progress("curves and distances", i, len(curves))
-        built[fam] = build_curves(fam, take, cfg, opts, calibration)
-        times[fam] = built[fam].time_per_posture_us
-    md = marker_distances(built, take)
-    progress("curves and distances", len(curves), len(curves))
-    tm = measure_truth(built, take, truth) if truth is not None else None
+    ms = _measure_chunks(take, cfg, curves, opts, calibration, truth, animate, chunk_frames,
+                         progress)
+    built, md, tm = ms.built, ms.md, ms.tm
+    times = {fam: built[fam].time_per_posture_us for fam in curves}
     t_curves = time.perf_counter() - t0 - t_read
 
     write_errors(out, built, take, md)
@@ -132,10 +231,11 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, p
     if tm is not None:
         write_truth_errors(out, take, built, tm)
     wins, common = best_curves(md.means)
-    figs = _figures(out / "figures", take, curves, built, md, tm, rows, wins, common)
+    figs = _figures(out / "figures", take, curves, built, md, tm, rows, wins, common,
+                    ms.postures)
     if animate:
         progress("animation", 0, 1)
-        figs["animation"] = _animation(out / "figures" / "animation.gif", take, built, opts)
+        figs["animation"] = _animation(out / "figures" / "animation.gif", take, ms.anim)
         progress("animation", 1, 1)
     t_total = time.perf_counter() - t0
 
@@ -155,6 +255,7 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, p
                              {"read": t_read, "curves_and_distances": t_curves, "total": t_total,
                               "time_per_posture_us": times},
                              {"curves": curves, **asdict(opts),
+                              "chunk_frames": chunk_size(chunk_frames),
                               "figure_formats": list(current_output().formats),
                               "dpi": current_output().dpi, "animate": animate})
     manifest["command_line"] = command_line()
@@ -169,12 +270,14 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, p
             "truth_max": tm.max if tm is not None else None}
 
 
-def _animation(path: Path, take, built: dict, opts: CurveOptions) -> Path:
-    n = len(take.poses.frame)
-    bbs = {fam: sample_backbones(fc, n, min(opts.samples, 40))[1] for fam, fc in built.items()}
-    return animate_take(path, np.asarray(take.poses.frame), np.asarray(take.poses.time, float),
-                        bbs, take.level_points if take.level_names else None,
-                        np.asarray(take.poses.tip, float))
+def _animation(path: Path, take, anim: dict) -> Path:
+    """The GIF from the backbones kept at its (evenly spread) rows during the chunk loop."""
+    r = anim["rows"]
+    bbs = {fam: v for fam, v in anim.items() if fam != "rows"}
+    return animate_take(path, np.asarray(take.poses.frame)[r],
+                        np.asarray(take.poses.time, float)[r], bbs,
+                        take.level_points[r] if take.level_names else None,
+                        np.asarray(take.poses.tip, float)[r])
 
 
 def _closest_h(fc, take, pick: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -217,7 +320,7 @@ def _deviations(take, curves, built, tm, pick) -> list[dict]:
     return out
 
 
-def _figures(figdir: Path, take, curves, built, md, tm, rows, wins, common) -> dict:
+def _figures(figdir: Path, take, curves, built, md, tm, rows, wins, common, postures) -> dict:
     frames = np.asarray(take.poses.frame)
     valid = np.asarray(take.poses.valid, bool)
     no_sol = {fam: valid & (built[fam].status == "no-solution") for fam in curves}
@@ -231,27 +334,17 @@ def _figures(figdir: Path, take, curves, built, md, tm, rows, wins, common) -> d
     n = len(frames)
     n_common = int(common.sum())
     if common.any():
-        # The best and worst postures of the first PH curve compared (else the first curve),
-        # chosen among the common postures: the posture set of the main table.
-        ref = next((c for c in ("quintic-ph", "quintic-ph-cal", "cubic-ph") if c in curves), curves[0])
-        mm = np.where(common, md.means[ref], np.nan)
-        best, worst = int(np.nanargmin(mm)), int(np.nanargmax(mm))
-        loses = np.flatnonzero(common & ~wins[curves.index(ref)])
-        pick = [best, worst]
-        if loses.size:
-            # a posture where the reference loses, by the largest margin (thesis Fig. 3.27)
-            others = np.stack([md.means[c] for c in curves])[:, loses]
-            pick.append(int(loses[np.argmax(mm[loses] - others.min(axis=0))]))
-        samples = {fam: sample_backbones(built[fam], n, 80)[1] for fam in curves}
+        ref, mm, pick = _posture_picks(curves, md.means, wins, common)
+        best, worst = pick[:2]
         titles = [f"best {ref} posture: frame {frames[best]} ({mm[best]:.3g} mm)",
                   f"worst {ref} posture: frame {frames[worst]} ({mm[worst]:.3g} mm)"]
         if len(pick) == 3:
             titles.append(f"{ref} not closest: frame {frames[pick[2]]}")
         figs["postures"] = pc.best_worst_postures(
             figdir / "best_worst_postures.png", [int(frames[i]) for i in pick], titles,
-            [{fam: samples[fam][i] for fam in curves} for i in pick],
+            [postures[i][0] for i in pick],
             [take.level_points[i] for i in pick], [take.poses.tip[i] for i in pick],
-            level_names=take.level_names, deviations=_deviations(take, curves, built, tm, pick),
+            level_names=take.level_names, deviations=[postures[i][1] for i in pick],
             suptitle=f"postures chosen among the {n_common} common postures (the main table's "
                      f"set); below: distance to the {'truth' if tm is not None else 'tracked levels'}"
                      " against h")
@@ -341,9 +434,14 @@ def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, c
 def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: Path, *,
                    jobs: int = 1, overwrite: bool = False, calibration=None,
                    progress: Progress = no_progress, figures: FigureOptions | None = None,
-                   animate: bool = False) -> RunResult:
-    """Compare curve families on every take; a combined summary when several takes are given."""
+                   animate: bool = False, chunk_frames: int | None = None) -> RunResult:
+    """Compare curve families on every take; a combined summary when several takes are given.
+
+    ``chunk_frames``: frames with a pose per chunk (``--chunk-frames``; rounded up to a
+    multiple of 1024, see :func:`phshape.pipeline.measures.chunk_size`).
+    """
     names_curves = parse_curves(curves, calibration)
+    chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
     paths = resolve_takes(takes)
     names = take_names(paths)
     out = Path(out)
@@ -353,7 +451,8 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            args.append((pth, nm, config, names_curves, opts, d, calibration, figures, animate))
+            args.append((pth, nm, config, names_curves, opts, d, calibration, figures, animate,
+                         chunk_frames))
         results = run_over_takes(compare_take, args, jobs, progress)
         if single:
             head = results[0]["headline"]

@@ -7,16 +7,16 @@ Distances are in mm, from a point to the closest point of the frame's curve.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_write_text, write_table
+from phshape.io.outputs import atomic_write_text, table_writer, write_table
 from phshape.io.report import Report
 from phshape.io.truth import TruthBackbones, read_truth, truth_path_for
-from phshape.pipeline.common import FrameCurves, TakeData, level_distances
+from phshape.pipeline.common import CHUNK_FRAMES, FrameCurves, TakeData, level_distances
 from phshape.take.metrics import (
     PAIRED_COLUMNS,
     identical_curves,
@@ -34,6 +34,8 @@ SUMMARY_COLUMNS = ["curve", "n_postures", "min_mm", "max_mm", "mean_mm", "best_c
 TRUTH_SUMMARY_COLUMNS = ["truth_mean_mm", "truth_max_mm", "n_truth"]
 TRUTH_ERROR_COLUMNS = ["frame", "curve", "mean_mm", "max_mm", "status"]
 LEVEL_COLUMNS = ["curve", "level", "n", "mean_mm", "max_mm"]
+#: Frames per block when a per-frame table is written (rows of one Parquet row group / CSV block).
+WRITE_FRAMES = 65_536
 #: Digits of the distance columns: 3 significant digits (0.286, 2.29, 17.7 mm).
 MM = "s3"
 
@@ -48,7 +50,12 @@ class MarkerDistances:
 
 @dataclass(frozen=True)
 class TruthMeasure:
-    """Each curve against the true backbone: per-sample distances and per-frame mean / max."""
+    """Each curve against the true backbone: per-sample distances and per-frame mean / max.
+
+    ``h`` and ``dists`` are per true sample, so large: a take processed in chunks keeps them
+    only for the rows ``rows`` (evenly spread, :data:`FIGURE_FRAMES` at most) that figures draw;
+    ``rows`` None means every frame.
+    """
 
     path: Path
     h: np.ndarray          # (n, k) truth h (NaN: padding / frame without truth)
@@ -56,6 +63,101 @@ class TruthMeasure:
     dists: dict            # curve -> (n, k)
     mean: dict             # curve -> (n,)
     max: dict              # curve -> (n,)
+    rows: np.ndarray | None = None
+
+
+# ---------------------------------------------------------------------------------------------
+# Chunks of frames (issue 16: takes of any length in bounded memory)
+# ---------------------------------------------------------------------------------------------
+#: Default ``--chunk-frames``: frames with a pose per chunk. Takes with at most this many are one
+#: chunk (the bundled takes have <= 668 frames). About 25 KB per frame of a chunk are in use
+#: while its five curves and distances are computed, so a chunk costs about 200 MB.
+DEFAULT_CHUNK_FRAMES = 8 * CHUNK_FRAMES
+#: Figures that draw every posture's samples (the truth band against h) use at most this many
+#: evenly spread postures; shorter takes use all of them.
+FIGURE_FRAMES = 20_000
+
+
+def chunk_size(chunk_frames: int | None) -> int:
+    """``--chunk-frames`` rounded up to a multiple of :data:`CHUNK_FRAMES` (at least one).
+
+    Curves are built in batches of CHUNK_FRAMES frames with a pose (their round-off depends on
+    the batch), so chunks of whole batches give the same bits as one chunk.
+    """
+    n = DEFAULT_CHUNK_FRAMES if chunk_frames is None else int(chunk_frames)
+    if n < 1:
+        raise InputError(f"--chunk-frames must be at least 1, got {n}.")
+    return -(-n // CHUNK_FRAMES) * CHUNK_FRAMES
+
+
+def frame_chunks(valid: np.ndarray, chunk_frames: int | None = None) -> list[slice]:
+    """Row slices covering the take in order, each holding :func:`chunk_size` frames with a pose.
+
+    The cuts sit just before a frame with a pose, so chunk k holds exactly the frames with a pose
+    number k * size ... (k + 1) * size - 1 (the frames without one ride along in order). A take
+    without any pose is one chunk.
+    """
+    size = chunk_size(chunk_frames)
+    valid = np.asarray(valid, dtype=bool)
+    idx = np.flatnonzero(valid)
+    cuts = [0] + [int(idx[k]) for k in range(size, idx.size, size)] + [valid.size]
+    return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+#: Poses fields that hold one row per frame (sliced by :func:`take_rows`); dicts of such arrays.
+_POSE_ROWS = ("frame", "time", "time_file", "base", "base_tangent", "tip", "tip_tangent",
+              "tip_x", "valid", "reason", "world_to_base", "lengths_total", "lengths_section1")
+_POSE_ROW_DICTS = ("levels", "level_missing", "fit_error_mm")
+
+
+def take_rows(take: TakeData, rows: slice) -> TakeData:
+    """The take restricted to the frames ``rows`` (a slice: views, no copies of the poses)."""
+    p = take.poses
+    if rows == slice(0, len(p.frame)):
+        return take
+    kw = {f: None if getattr(p, f) is None else getattr(p, f)[rows] for f in _POSE_ROWS}
+    kw.update({f: {k: v[rows] for k, v in getattr(p, f).items()} for f in _POSE_ROW_DICTS})
+    return TakeData(take.path, take.name, take.capture, replace(p, **kw),
+                    take.level_points[rows], take.level_names, take.cfg)
+
+
+def merge_curves(parts: list[FrameCurves], starts: list[int]) -> FrameCurves:
+    """One take's :class:`FrameCurves` from its chunks' (``starts``: each chunk's first row),
+    without the curve objects (``curve`` None): status, reasons, indices and summed seconds."""
+    first = parts[0]
+    return FrameCurves(first.family, np.concatenate([fc.index + s for fc, s in zip(parts, starts)]),
+                       None, np.concatenate([fc.status for fc in parts]),
+                       np.concatenate([fc.reason for fc in parts]),
+                       float(sum(fc.seconds for fc in parts)), first.selection)
+
+
+def rows_in(rows: np.ndarray, chunk: slice) -> np.ndarray:
+    """The entries of the sorted take rows ``rows`` that fall in ``chunk``, as chunk rows."""
+    sel = rows[(rows >= chunk.start) & (rows < chunk.stop)]
+    return sel - chunk.start
+
+
+def merge_truth(parts: list[tuple[TruthMeasure, np.ndarray]], curves: list[str],
+                fig_rows: np.ndarray | None) -> TruthMeasure | None:
+    """A take's truth measure from its chunks' ``(measure, chunk rows to keep)``.
+
+    Per-frame means and maxima are kept for every frame; ``h``/``dists`` only at ``fig_rows``
+    (take rows; None: every frame, as a one-chunk run).
+    """
+    if not parts:
+        return None
+    tms = [t for t, _ in parts]
+
+    def kept(a, keep):
+        return a if fig_rows is None else a[keep]
+
+    return TruthMeasure(
+        tms[0].path, np.concatenate([kept(t.h, k) for t, k in parts]),
+        np.concatenate([t.has for t in tms]),
+        {fam: np.concatenate([kept(t.dists[fam], k) for t, k in parts]) for fam in curves},
+        {fam: np.concatenate([t.mean[fam] for t in tms]) for fam in curves},
+        {fam: np.concatenate([t.max[fam] for t in tms]) for fam in curves},
+        fig_rows)
 
 
 def marker_distances(built: dict[str, FrameCurves], take: TakeData) -> MarkerDistances:
@@ -65,24 +167,27 @@ def marker_distances(built: dict[str, FrameCurves], take: TakeData) -> MarkerDis
 
 def write_errors(out: Path, built: dict[str, FrameCurves], take: TakeData,
                  md: MarkerDistances) -> None:
-    """``errors.parquet``/``errors.csv``: every frame x curve x level, with why one is missing."""
+    """``errors.parquet``/``errors.csv``: every frame x curve x level, with why one is missing.
+
+    Rows are curve-major (every frame of the first curve, then the next curve), written in
+    blocks of :data:`WRITE_FRAMES` frames so a long take never holds all its rows at once; the
+    files equal a one-block write. Only ``built[c].status`` is read (not the curve objects).
+    """
     frames = np.asarray(take.poses.frame, dtype=np.int64)
     n, m = len(frames), len(take.level_names)
+    names = np.asarray(take.level_names)
     level_missing = ~np.all(np.isfinite(take.level_points), axis=2)  # (n, m)
-    fr, cu, lv, dd, st = [], [], [], [], []
-    for fam, fc in built.items():
-        curve_ok = (fc.status == "ok")[:, None]
-        status = np.where(curve_ok, np.where(level_missing, "level-missing", "ok"),
-                          np.repeat(fc.status.astype(str)[:, None], m, axis=1))
-        fr.append(np.repeat(frames, m))
-        cu.append(np.full(n * m, fam))
-        lv.append(np.tile(np.asarray(take.level_names), n))
-        dd.append(md.dists[fam].ravel())
-        st.append(status.astype(str).ravel())
-    write_table({"frame": np.concatenate(fr), "curve": np.concatenate(cu),
-                 "level": np.concatenate(lv), "distance_mm": np.concatenate(dd),
-                 "status": np.concatenate(st)},
-                parquet=out / "errors.parquet", csv=out / "errors.csv")
+    with table_writer(parquet=out / "errors.parquet", csv=out / "errors.csv") as tw:
+        for fam, fc in built.items():
+            for lo in range(0, max(n, 1), WRITE_FRAMES):
+                r = slice(lo, min(lo + WRITE_FRAMES, n))
+                k = r.stop - r.start
+                curve_ok = (fc.status[r] == "ok")[:, None]
+                status = np.where(curve_ok, np.where(level_missing[r], "level-missing", "ok"),
+                                  np.repeat(fc.status[r].astype(str)[:, None], m, axis=1))
+                tw.write({"frame": np.repeat(frames[r], m), "curve": np.full(k * m, fam),
+                          "level": np.tile(names, k), "distance_mm": md.dists[fam][r].ravel(),
+                          "status": status.astype(str).ravel()})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -140,17 +245,19 @@ def measure_truth(built: dict[str, FrameCurves], take: TakeData,
 
 def write_truth_errors(out: Path, take: TakeData, built: dict[str, FrameCurves],
                        tm: TruthMeasure) -> None:
-    """``truth_errors.parquet``: frame, curve, mean_mm, max_mm (and status) per frame with truth."""
-    frames = np.asarray(take.poses.frame, dtype=np.int64)[tm.has]
-    cols: dict = {c: [] for c in TRUTH_ERROR_COLUMNS}
-    for fam, fc in built.items():
-        cols["frame"].append(frames)
-        cols["curve"].append(np.full(frames.size, fam))
-        cols["mean_mm"].append(tm.mean[fam][tm.has])
-        cols["max_mm"].append(tm.max[fam][tm.has])
-        cols["status"].append(fc.status[tm.has].astype(str))
-    write_table({c: np.concatenate(v) for c, v in cols.items()},
-                parquet=out / "truth_errors.parquet")
+    """``truth_errors.parquet``: frame, curve, mean_mm, max_mm (and status) per frame with truth.
+
+    Curve-major rows in blocks of :data:`WRITE_FRAMES` frames (the file equals a one-block write).
+    """
+    rows = np.flatnonzero(tm.has)
+    frames = np.asarray(take.poses.frame, dtype=np.int64)
+    with table_writer(parquet=out / "truth_errors.parquet") as tw:
+        for fam, fc in built.items():
+            for lo in range(0, max(rows.size, 1), WRITE_FRAMES):
+                r = rows[lo:lo + WRITE_FRAMES]
+                tw.write({"frame": frames[r], "curve": np.full(r.size, fam),
+                          "mean_mm": tm.mean[fam][r], "max_mm": tm.max[fam][r],
+                          "status": fc.status[r].astype(str)})
 
 
 # ---------------------------------------------------------------------------------------------

@@ -5,10 +5,12 @@ from __future__ import annotations
 import os
 import stat
 
+import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_dir, atomic_write_text, write_table
+from phshape.io.outputs import atomic_dir, atomic_write_text, table_writer, write_table
 
 
 @pytest.fixture
@@ -40,3 +42,34 @@ def test_failure_keeps_the_previous_output(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
     with pytest.raises(InputError, match="--overwrite"), atomic_dir(out):
         pass
+
+
+def _blocks():
+    rng = np.random.default_rng(3)
+    for k in (5, 0, 7, 3):
+        yield {"frame": np.arange(k, dtype=np.int64), "curve": np.full(k, "quintic-ph"),
+               "status": np.where(rng.random(k) < 0.5, "ok", "no-solution"),
+               "d": np.where(rng.random(k) < 0.2, np.nan, rng.random(k) * 1e3)}
+
+
+def test_table_writer_equals_one_write(tmp_path):
+    """Blocks written as row groups / CSV lines give the one-write table: schema, dtypes, bits."""
+    blocks = list(_blocks())
+    whole = {c: np.concatenate([b[c] for b in blocks]) for c in blocks[0]}
+    write_table(whole, parquet=tmp_path / "one.parquet", csv=tmp_path / "one.csv")
+    with table_writer(parquet=tmp_path / "many.parquet", csv=tmp_path / "many.csv") as tw:
+        for b in blocks:
+            tw.write(b)
+    assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "many.csv").read_bytes()
+    one, many = pq.read_table(tmp_path / "one.parquet"), pq.read_table(tmp_path / "many.parquet")
+    assert one.schema.equals(many.schema, check_metadata=True)
+    assert one.equals(many)
+    assert pq.ParquetFile(tmp_path / "many.parquet").metadata.num_row_groups == len(blocks)
+
+
+def test_table_writer_leaves_nothing_on_error(tmp_path):
+    with pytest.raises(RuntimeError), table_writer(parquet=tmp_path / "t.parquet",
+                                                  csv=tmp_path / "t.csv") as tw:
+        tw.write(next(_blocks()))
+        raise RuntimeError("stop")
+    assert list(tmp_path.iterdir()) == []
