@@ -9,6 +9,7 @@ import typer
 from phshape.cli import run_command
 from phshape.cli._common import (
     AnimateOpt,
+    ChunkFramesOpt,
     ConfigOpt,
     DpiOpt,
     EnergyOpt,
@@ -66,6 +67,7 @@ def reconstruct(
              "of both to its tracked levels."),
     # --- end load model -----------------------------------------------------------------
     jobs: int = JobsOpt,
+    chunk_frames: int = ChunkFramesOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
     strict: bool = StrictOpt,
@@ -112,7 +114,8 @@ def reconstruct(
     with progress_bar(quiet, "reconstruct") as prog:
         res = run_command(run, takes, config, family, opts, out, jobs=jobs,
                           overwrite=overwrite, calibration=cal, progress=prog,
-                          traceback=traceback, load=load, figures=figs, animate=animate)
+                          traceback=traceback, load=load, figures=figs, animate=animate,
+                          chunk_frames=chunk_frames)
     report_paths(out, quiet, res.headline)
 
 

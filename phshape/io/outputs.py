@@ -224,6 +224,23 @@ def table_writer(parquet: Path | None = None, csv: Path | None = None) -> Iterat
             writer.close()
 
 
+def read_parquet_rows(path: Path, rows: np.ndarray, columns: list[str]) -> dict[str, np.ndarray]:
+    """``columns`` at the (sorted) row numbers ``rows`` of a Parquet file, one row group at a time."""
+    pf = pq.ParquetFile(path)
+    rows = np.asarray(rows, dtype=np.int64)
+    out: dict[str, list] = {c: [] for c in columns}
+    start = 0
+    for g in range(pf.metadata.num_row_groups):
+        k = pf.metadata.row_group(g).num_rows
+        sel = rows[(rows >= start) & (rows < start + k)] - start
+        if sel.size:
+            t = pf.read_row_group(g, columns=columns)
+            for c in columns:
+                out[c].append(t.column(c).to_numpy()[sel])
+        start += k
+    return {c: np.concatenate(v) if v else np.empty(0) for c, v in out.items()}
+
+
 def read_table(path: Path) -> pd.DataFrame:
     """Read a Parquet or CSV table written by phshape (or a user's table)."""
     path = Path(path)

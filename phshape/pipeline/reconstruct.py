@@ -10,7 +10,13 @@ import numpy as np
 
 from phshape.curves import get_family
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_write_text, file_sha256, write_json, write_table
+from phshape.io.outputs import (
+    atomic_write_text,
+    file_sha256,
+    read_parquet_rows,
+    table_writer,
+    write_json,
+)
 from phshape.io.report import Report, command_line, fmt_sig
 from phshape.pipeline.common import (
     CurveOptions,
@@ -30,11 +36,19 @@ from phshape.pipeline.common import (
 )
 from phshape.pipeline.load_model import apply_load, load_outputs, load_report
 from phshape.pipeline.measures import (
+    FIGURE_FRAMES,
+    MarkerDistances,
+    chunk_size,
+    frame_chunks,
     load_truth,
     marker_distances,
     measure_truth,
+    merge_curves,
+    merge_truth,
+    rows_in,
     summary_sections,
     summary_table,
+    take_rows,
     truth_section,
     write_errors,
     write_latex,
@@ -43,8 +57,10 @@ from phshape.pipeline.measures import (
 )
 from phshape.plot import FigureOptions, current_output, figure_output
 from phshape.plot import shapes as pshapes
-from phshape.plot.animation import animate_take
+from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
+from phshape.plot.animation import animate_take, decimate
 from phshape.plot.compare import truth_error_vs_h
+from phshape.take.metrics import posture_means
 from phshape.version import __version__
 
 METHOD = (
@@ -95,17 +111,86 @@ def shape_columns(fc, take, n: int) -> dict:
 
 def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOptions,
                      out: Path, calibration=None, load=None, figures: FigureOptions | None = None,
-                     animate: bool = False) -> dict:
+                     animate: bool = False, chunk_frames: int | None = None) -> dict:
     """Reconstruct one take into ``out`` (a folder that exists). Returns the take's counts.
 
     ``load``: a :class:`phshape.pipeline.load_model.LoadOptions`; the take's tip pose is then
-    the free-load pose and the curves are built from the load model's predicted loaded pose.
+    the free-load pose and the curves are built from the load model's predicted loaded pose
+    (in one chunk: the load model's outputs need the whole take's curves).
+    ``chunk_frames``: frames with a pose per chunk (see :func:`phshape.pipeline.measures.chunk_size`);
+    the outputs equal a one-chunk run.
     """
     with figure_output(figures):
-        return _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate)
+        return _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
+                                 chunk_frames)
 
 
-def _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate) -> dict:
+#: Columns of shapes.parquet kept for every frame after its chunk (report statistics, figures).
+KEPT_COLUMNS = ("status", "length_mm", "bending_energy", "total_energy")
+
+
+@dataclass
+class _Shapes:
+    """What the chunk loop keeps of a take (shapes.parquet and backbone.parquet are written)."""
+
+    fc: object             # FrameCurves of the whole take (its curve object only in one chunk)
+    cols: dict             # KEPT_COLUMNS for every frame
+    ok_rows: np.ndarray    # (n,) bool: frames with samples in backbone.parquet
+    md: object             # MarkerDistances or None
+    tm: object             # TruthMeasure or None
+    anim: np.ndarray | None  # (rows, S, 3) backbones at the GIF's rows
+    anim_rows: np.ndarray | None
+    is_ph: bool
+
+
+def _shape_chunks(take, cfg, family, opts, calibration, truth, out, animate, chunks) -> _Shapes:
+    """Curves, shapes.parquet, backbone.parquet, distances and truth, chunk by chunk."""
+    n = len(take.poses.frame)
+    fig_rows = decimate(n, FIGURE_FRAMES)
+    anim_rows = decimate(n, ANIMATION_FRAMES) if animate else None
+    parts, cols, ok_rows, dists, tparts, anim = [], {k: [] for k in KEPT_COLUMNS}, [], [], [], []
+    is_ph = True
+    with table_writer(parquet=out / "shapes.parquet") as ws, \
+            table_writer(parquet=out / "backbone.parquet") as wb:
+        for rows in chunks:
+            sub = take_rows(take, rows)
+            k = rows.stop - rows.start
+            fc = build_curves(family, sub, cfg, opts, calibration)
+            is_ph = is_ph and getattr(fc.curve, "is_ph", True)
+            h, backbones = sample_backbones(fc, k, opts.samples)
+            c = shape_columns(fc, sub, k)
+            ws.write(c)
+            frames = np.asarray(sub.poses.frame, dtype=np.int64)
+            ok = np.all(np.isfinite(backbones[:, :, 0]), axis=1)
+            bb = backbones[ok]
+            wb.write({"frame": np.repeat(frames[ok], h.size), "h": np.tile(h, int(ok.sum())),
+                      "x": bb[:, :, 0].ravel(), "y": bb[:, :, 1].ravel(),
+                      "z": bb[:, :, 2].ravel()})
+            for key in KEPT_COLUMNS:
+                cols[key].append(c[key])
+            ok_rows.append(ok)
+            parts.append(fc)
+            built = {family: fc}
+            if take.level_names:
+                dists.append(marker_distances(built, sub).dists[family])
+            if truth is not None:
+                tparts.append((measure_truth(built, sub, truth), rows_in(fig_rows, rows)))
+            if anim_rows is not None:
+                anim.append(sample_backbones(fc, k, min(opts.samples, 40))[1][rows_in(anim_rows, rows)])
+            del built, backbones, bb, c
+    one = len(chunks) == 1
+    fc = parts[0] if one else merge_curves(parts, [r.start for r in chunks])
+    md = None
+    if dists:
+        d = np.concatenate(dists)
+        md = MarkerDistances({family: d}, {family: posture_means(d)})
+    return _Shapes(fc, {k: np.concatenate(v) for k, v in cols.items()}, np.concatenate(ok_rows),
+                   md, merge_truth(tparts, [family], None if one else fig_rows),
+                   np.concatenate(anim) if anim else None, anim_rows, is_ph)
+
+
+def _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
+                      chunk_frames) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
     take = load_take(path, cfg, name)
@@ -117,27 +202,17 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     # --- end load model ------------------------------------------------------------------------
     t_read = time.perf_counter() - t0
     n = len(take.poses.frame)
-    fc = build_curves(family, take, cfg, opts, calibration)
-    h, backbones = sample_backbones(fc, n, opts.samples)
+    truth = None if load_ctx is not None else load_truth(
+        take, float(np.sum(cfg.robot.section_lengths_mm)))
+    chunks = ([slice(0, n)] if load_ctx is not None
+              else frame_chunks(take.poses.valid, chunk_frames))
+    sh = _shape_chunks(take, cfg, family, opts, calibration, truth, out, animate, chunks)
+    fc, cols, md, tm = sh.fc, sh.cols, sh.md, sh.tm
     t_curves = time.perf_counter() - t0 - t_read
-
-    cols = shape_columns(fc, take, n)
-    write_table(cols, parquet=out / "shapes.parquet")
     frames = np.asarray(take.poses.frame, dtype=np.int64)
-    ok_rows = np.all(np.isfinite(backbones[:, :, 0]), axis=1)
-    bb = backbones[ok_rows]
-    write_table({
-        "frame": np.repeat(frames[ok_rows], h.size),
-        "h": np.tile(h, int(ok_rows.sum())),
-        "x": bb[:, :, 0].ravel(), "y": bb[:, :, 1].ravel(), "z": bb[:, :, 2].ravel(),
-    }, parquet=out / "backbone.parquet")
 
     # --- marker distances and ground truth of the chosen curve (as compare-curves) -----------
     built = {family: fc}
-    md = marker_distances(built, take) if take.level_names else None
-    truth = None if load_ctx is not None else load_truth(
-        take, float(np.sum(cfg.robot.section_lengths_mm)))
-    tm = measure_truth(built, take, truth) if truth is not None else None
     rows = None
     if md is not None:
         write_errors(out, built, take, md)
@@ -151,10 +226,13 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
 
     figs = out / "figures"
     p = take.poses
+    pick = pshapes.shape_picks(sh.ok_rows)
     fig_paths = {
-        "shapes": pshapes.shapes_along_take(figs / "shapes_3d.png", backbones, frames,
-                                            take.level_points if take.level_names else None,
-                                            p.tip, family),
+        "shapes": pshapes.shapes_along_take(figs / "shapes_3d.png",
+                                            _backbones_at(out, sh.ok_rows, pick, opts.samples),
+                                            frames[pick],
+                                            take.level_points[pick] if take.level_names else None,
+                                            np.asarray(p.tip)[pick], family),
         "workspace": pshapes.workspace(figs / "workspace.png", np.where(p.valid[:, None], p.tip, np.nan),
                                        take.level_points, take.level_names, np.asarray(p.time)),
     }
@@ -169,10 +247,10 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     if tm is not None:
         fig_paths["truth_h"] = truth_error_vs_h(figs / "truth_error_vs_h.png", tm.h, tm.dists)
     if animate:
+        r = sh.anim_rows
         fig_paths["animation"] = animate_take(
-            figs / "animation.gif", frames, np.asarray(p.time, float),
-            {family: sample_backbones(fc, n, min(opts.samples, 40))[1]},
-            take.level_points if take.level_names else None, np.asarray(p.tip, float))
+            figs / "animation.gif", frames[r], np.asarray(p.time, float)[r], {family: sh.anim},
+            take.level_points[r] if take.level_names else None, np.asarray(p.tip, float)[r])
     # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
     load_info = None
     if load_ctx is not None:
@@ -188,7 +266,8 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
         {**counts, "levels_missing": level_missing},
         {"read": t_read, "curves": t_curves, "total": t_total,
          "time_per_posture_us": fc.time_per_posture_us},
-        {"family": family, **asdict(opts), "figure_formats": list(current_output().formats),
+        {"family": family, **asdict(opts), "chunk_frames": None if load_ctx is not None else chunk_size(chunk_frames),
+         "figure_formats": list(current_output().formats),
          "dpi": current_output().dpi, "animate": animate},
     )
     if truth is not None:
@@ -210,7 +289,7 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     # --- end load model ------------------------------------------------------------------------
     write_json(out / "manifest.json", manifest)
     _write_report(out, take, cfg, fc, cols, counts, level_missing, fig_paths, opts, t_total,
-                  load_ctx, load_info, Measured(rows, tm, manifest))
+                  load_ctx, load_info, Measured(rows, tm, manifest, sh.is_ph))
     return {"name": name, "path": str(path), **counts,
             "_means": md.means if md is not None else None,
             "_truth": (tm.mean, tm.max) if tm is not None else None,
@@ -224,6 +303,16 @@ class Measured:
     rows: list | None
     truth: object
     manifest: dict
+    is_ph: bool = True     # the curve is PH (length and energy in closed form)
+
+
+def _backbones_at(out: Path, ok_rows: np.ndarray, pick: np.ndarray, samples: int) -> np.ndarray:
+    """(len(pick), samples, 3) backbone samples of the frames ``pick`` (rows with ``ok_rows``),
+    read back from the backbone.parquet this run wrote (``samples`` rows per frame, in order)."""
+    rank = np.cumsum(ok_rows)[pick] - 1
+    at = (rank[:, None] * samples + np.arange(samples)).ravel()
+    got = read_parquet_rows(out / "backbone.parquet", at, ["x", "y", "z"])
+    return np.stack([got["x"], got["y"], got["z"]], axis=-1).reshape(len(pick), samples, 3)
 
 
 def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, seconds,
@@ -275,7 +364,7 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
     elif load_ctx is not None:
         rep.paragraph("A truth.parquet beside the take is not used with --load-model: it is the "
                       "free-load shape, not the loaded one.")
-    if not getattr(fc.curve, "is_ph", True):
+    if measured is not None and not measured.is_ph:
         rep.paragraph("The calibrated curve is not PH: its length and energy are computed by "
                       "Gauss-Legendre quadrature, not the PH closed form.")
     rep.heading("Figures")
@@ -330,7 +419,8 @@ def _distance_sentence(measured: Measured | None) -> str:
 def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
                 overwrite: bool = False, calibration=None,
                 progress: Progress = no_progress, load=None,
-                figures: FigureOptions | None = None, animate: bool = False) -> RunResult:
+                figures: FigureOptions | None = None, animate: bool = False,
+                chunk_frames: int | None = None) -> RunResult:
     """Reconstruct every take; per-take folders when several takes are given.
 
     ``load``: :class:`phshape.pipeline.load_model.LoadOptions` (``--load-model``); the takes are
@@ -338,6 +428,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     """
 
     get_family(family)  # unknown family -> InputError before any work
+    chunk_size(chunk_frames)  # a bad --chunk-frames too
     paths = resolve_takes(takes)
     names = take_names(paths)
     # --- load model ----------------------------------------------------------------------------
@@ -357,7 +448,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
             jobs_args.append((pth, nm, config, family, opts, d, calibration, load, figures,
-                              animate))
+                              animate, chunk_frames))
         results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
         if not single:
             _combined(tmp, results, family, paths)

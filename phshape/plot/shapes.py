@@ -13,6 +13,18 @@ from phshape.plot import REFERENCE, color, equal_3d, new_figure, save, style_axe
 LEVEL_COLORS = ["#AA4499", "#44AA99", "#DDAA33", "#661100", "#88CCEE"]
 
 
+def shape_picks(ok: np.ndarray, max_shapes: int = 12) -> np.ndarray:
+    """Rows of the shapes :func:`shapes_along_take` draws: ``max_shapes`` spread over the ``ok`` rows.
+
+    Given only those rows (in order), :func:`shapes_along_take` draws the same figure, so a long
+    take needs the backbones of these few frames only.
+    """
+    ok = np.flatnonzero(ok)
+    if not ok.size:
+        return ok
+    return ok[np.unique(np.linspace(0, ok.size - 1, min(max_shapes, ok.size)).round().astype(int))]
+
+
 def shapes_along_take(path: Path, backbones: np.ndarray, frames: np.ndarray,
                       levels: np.ndarray | None, tips: np.ndarray, family: str,
                       max_shapes: int = 12) -> Path:
@@ -20,12 +32,11 @@ def shapes_along_take(path: Path, backbones: np.ndarray, frames: np.ndarray,
 
     backbones : (n, n_h, 3); levels : (n, m, 3) or None; tips : (n, 3).
     """
-    ok = np.flatnonzero(np.all(np.isfinite(backbones[:, :, 0]), axis=1))
+    pick = shape_picks(np.all(np.isfinite(backbones[:, :, 0]), axis=1), max_shapes)
     fig = new_figure(11, 5.2)
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2)
-    if ok.size:
-        pick = ok[np.unique(np.linspace(0, ok.size - 1, min(max_shapes, ok.size)).round().astype(int))]
+    if pick.size:
         cmap = cm.viridis
         for j, i in enumerate(pick):
             c = cmap(j / max(len(pick) - 1, 1))

@@ -109,3 +109,21 @@ def test_compare_curves_in_chunks_equals_one_chunk(long_take, tmp_path, small_ba
     keep = [ln for ln in (one / "report.md").read_text().splitlines() if not any(t in ln for t in TIMED)]
     got = [ln for ln in (many / "report.md").read_text().splitlines() if not any(t in ln for t in TIMED)]
     assert keep == got
+
+
+@pytest.mark.slow
+def test_reconstruct_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
+    one, many = tmp_path / "one", tmp_path / "many"
+    _run("reconstruct", long_take, "--out", one)
+    _run("reconstruct", long_take, "--out", many, "--chunk-frames", 100)
+    assert json.loads((many / "manifest.json").read_text())["options"]["chunk_frames"] == BATCH
+    for name in ("shapes.parquet", "backbone.parquet", "errors.parquet", "truth_errors.parquet"):
+        _same_table(one / name, many / name)
+    _same_csv(one / "errors.csv", many / "errors.csv")
+    _same_csv(one / "summary.csv", many / "summary.csv", drop=("time_per_posture_us",))
+    # the shapes figure reads its 12 backbones back from backbone.parquet
+    for fig in sorted((one / "figures").glob("*.*")):
+        assert fig.read_bytes() == (many / "figures" / fig.name).read_bytes(), fig.name
+    keep = [ln for ln in (one / "report.md").read_text().splitlines() if not any(t in ln for t in TIMED)]
+    got = [ln for ln in (many / "report.md").read_text().splitlines() if not any(t in ln for t in TIMED)]
+    assert keep == got
