@@ -9,7 +9,7 @@ the take, each curve is also measured against the true backbone (``truth_errors.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -207,7 +207,8 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
                   progress) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
-    take = load_take(path, cfg, name)
+    # the raw capture (every exported column) is not needed once the poses exist
+    take = replace(load_take(path, cfg, name), capture=None)
     t_read = time.perf_counter() - t0
     p = take.poses
     n = len(p.frame)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -199,6 +199,8 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     if load is not None:
 
         take, load_ctx = apply_load(take, cfg, load, config)
+    else:
+        take = replace(take, capture=None)  # the raw capture is not needed once the poses exist
     # --- end load model ------------------------------------------------------------------------
     t_read = time.perf_counter() - t0
     n = len(take.poses.frame)

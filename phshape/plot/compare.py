@@ -12,6 +12,41 @@ from phshape.plot import REFERENCE, equal_3d, new_figure, save, style, style_axe
 TIE_COLORS = ["#BBBBBB", "#777777", "#DDDDDD", "#444444"]
 
 
+#: Per-posture lines with more postures than this are drawn from a min/max envelope of
+#: :data:`LINE_BINS` bins (about one per pixel column: the drawn line looks the same, spikes and
+#: gaps included); shorter takes are drawn point by point.
+LINE_POINTS = 20_000
+LINE_BINS = 2_000
+
+
+def minmax_decimate(y: np.ndarray, bins: int = LINE_BINS) -> np.ndarray:
+    """Sorted indices of ``y`` that keep each of ``bins`` equal runs' min, max and first NaN.
+
+    A line through these points covers the same vertical range in every bin as the full line,
+    and breaks where the full line breaks (NaN), so a long series draws alike from ~3 points
+    per bin.
+    """
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    w = max(-(-n // bins), 1)
+    pad = np.full(-(-n // w) * w, np.nan)
+    pad[:n] = y
+    blocks = pad.reshape(-1, w)
+    fin = np.isfinite(blocks)
+    base = np.arange(blocks.shape[0]) * w
+    lo = np.argmin(np.where(fin, blocks, np.inf), axis=1) + base
+    hi = np.argmax(np.where(fin, blocks, -np.inf), axis=1) + base
+    gap = np.argmax(~fin, axis=1) + base
+    keep = np.concatenate([lo[fin.any(axis=1)], hi[fin.any(axis=1)], gap[(~fin).any(axis=1)]])
+    return np.unique(keep[keep < n])
+
+
+def _one_per_bin(xs: np.ndarray, n: int, bins: int = LINE_BINS) -> np.ndarray:
+    """The first of the sorted positions ``xs`` (of ``n``) in each of ``bins`` equal bins."""
+    b = (xs * bins) // max(n, 1)
+    return xs[np.r_[True, b[1:] != b[:-1]]] if xs.size else xs
+
+
 def _line_kw(name: str, i: int) -> dict:
     kw = style(name, i)
     if name == "bezier":       # the same curve as hermite: thinner, dashed, on top
@@ -38,9 +73,11 @@ def error_per_posture(path: Path, frames: np.ndarray, means: dict[str, np.ndarra
         ns = no_solution.get(name) if no_solution else None
         if ns is not None and ns.any():
             lab += f"; × no solution: {int(ns.sum())}"
-            ax.plot(x[ns], np.zeros(int(ns.sum())), "x", color=kw["color"], ms=4, mew=0.9,
+            xs = x[ns] if x.size <= LINE_POINTS else _one_per_bin(x[ns], x.size)
+            ax.plot(xs, np.zeros(xs.size), "x", color=kw["color"], ms=4, mew=0.9,
                     clip_on=False, zorder=6, label="_nolegend_")
-        ax.plot(x, m, label=lab, **kw)
+        keep = x if x.size <= LINE_POINTS else minmax_decimate(m)
+        ax.plot(x[keep], m[keep], label=lab, **kw)
     ax.set_xlabel("posture (index along the take)")
     ax.set_ylabel("mean distance of tracked levels (mm)")
     ax.set_ylim(bottom=0)
