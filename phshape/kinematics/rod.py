@@ -61,6 +61,7 @@ from phshape.arrays import as_points
 from phshape.errors import ConfigError, InputError
 from phshape.kinematics.actuation import SIMULATOR_KEYS, SimulatorSettings
 from phshape.kinematics.cc import pcc_ik_nr
+from phshape.kinematics.rod_sensitivity import EquilibriumJet, equilibrium_jet, input_map, shoot
 from phshape.kinematics.rod_statics import solve_equilibrium
 from phshape.kinematics.tubes import RobotGeometry, as_robot, base_pose_frame
 
@@ -68,8 +69,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["RodResult", "forward", "free_length_pressures", "rod_fk", "rod_ik", "settings_for"]
 
-#: Frames per batched equilibrium solve (each frame carries 7 copies in a Jacobian evaluation).
-CHUNK = 48
+#: Frames per block of the tangent integration (memory ~ 60 kB per frame and stage).
+CHUNK = 128
 
 
 @dataclass(frozen=True)
@@ -242,55 +243,76 @@ def free_length_pressures(settings, total, section1) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _lm(settings, x0, residual_fn, *, mass_g, tol, xtol, max_iter, fd_step):
+@dataclass(frozen=True)
+class _LMResult:
+    """Per-frame outcome of :func:`_lm` (fast-path values; the reference equilibrium follows)."""
+
+    x: np.ndarray
+    m0: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    equilibrium: np.ndarray
+
+
+def _loads(settings, mass_g):
+    g = settings.gravity_base
+    return {"tip_force": g * (float(mass_g) * 1e-3), "gravity": g}
+
+
+#: Shooting tolerance of the LM start (relative to the load moment). Loose on purpose: the
+#: jet's Newton correction leaves ``O(|m(L)|^2)`` (~1e-8 N mm here; Newton's constant is
+#: ~2e-6 / N mm on the CBHA), and every LM iteration continues the Newton iteration on ``m0``.
+START_TOL = 1e-4
+
+
+def _start(settings, imap, x, m0_guess, mass_g):
+    """Converged shooting at the start point (reference load continuation where it fails)."""
+    loads = _loads(settings, mass_g)
+    jet, ok = shoot(settings.rod, imap, x, m0_guess, tol=START_TOL, **loads)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        m0 = forward(settings, x[bad], mass_g=mass_g)[3]
+        jb, okb = shoot(settings.rod, imap, x[bad], m0, tol=START_TOL, **loads)
+        for k in EquilibriumJet.__dataclass_fields__:
+            getattr(jet, k)[bad] = getattr(jb, k)
+        ok[bad] = okb
+    return jet, ok
+
+
+def _lm(settings, x0, residual_fn, *, mass_g, tol, xtol, max_iter, m0_guess=None):
     """Minimise ``|r(x)|²`` per frame within the pressure bounds (batched over frames).
 
-    ``residual_fn(tip, rot, lengths, junction, rows)`` returns the residuals (n_rows, m) of the frames
-    ``rows``. One batched equilibrium solve per iteration evaluates the trial point and its six
-    forward-difference copies; rejected trial points raise the damping (the Jacobian of the last
-    accepted point is kept).
+    ``residual_fn(tip, rot, lengths, junction, rows, linear=False)`` returns the residuals
+    (n_rows, m) of the frames ``rows`` (with ``linear=True``: the linear part applied to
+    derivatives). Each iteration is **one** tangent integration
+    (:func:`phshape.kinematics.rod_sensitivity.equilibrium_jet`) at the trial inputs, its base
+    moment predicted from the accepted point's ``dm0/dp`` (the shooting unknowns follow the
+    inputs in the same Newton iteration); the residual Jacobian is the analytic one along the
+    equilibria. Rejected trial points raise the damping.
     """
     lo, hi = settings.pressure_range_bar
     n, nx = x0.shape
     x = np.clip(x0.copy(), lo, hi)
-    m0 = np.zeros((n, 3))
-    have_m0 = np.zeros(n, bool)
+    imap = input_map(settings.rod_inputs, nx)
+    loads = _loads(settings, mass_g)
 
-    def evaluate(xs, rows):
-        """Residuals and FD Jacobians at ``xs`` (len(rows), 6); chunked batched solves."""
+    def evaluate(jet, rows):
         k = rows.size
-        h = np.where(xs + fd_step <= hi, fd_step, -fd_step)  # stay inside the bounds
-        copies = np.repeat(xs[:, None, :], nx + 1, axis=1)
-        copies[:, 1:] += np.eye(nx)[None] * h[:, None, :]
-        flat = copies.reshape(-1, nx)
-        guess = np.repeat(m0[rows], nx + 1, axis=0)
-        tip = np.empty((flat.shape[0], 3))
-        rot = np.empty((flat.shape[0], 3, 3))
-        lengths = np.empty((flat.shape[0], 6))
-        mo = np.empty((flat.shape[0], 3))
-        jn = np.empty((flat.shape[0], 3))
-        ok = np.empty(flat.shape[0], bool)
-        use_guess = bool(np.all(have_m0[rows]))
-        step = CHUNK * (nx + 1)
-        for i0 in range(0, flat.shape[0], step):
-            sl = slice(i0, min(flat.shape[0], i0 + step))
-            tip[sl], rot[sl], lengths[sl], mo[sl], ok[sl], jn[sl] = forward(
-                settings, flat[sl], mass_g=mass_g, m0_guess=guess[sl] if use_guess else None)
-        rr = np.repeat(rows, nx + 1)
-        res = residual_fn(tip, rot, lengths, jn, rr).reshape(k, nx + 1, -1)
-        jac = (res[:, 1:] - res[:, :1]).transpose(0, 2, 1) / h[:, None, :]  # (k, m, 6)
-        return (res[:, 0], jac, tip.reshape(k, nx + 1, 3)[:, 0],
-                rot.reshape(k, nx + 1, 3, 3)[:, 0], lengths.reshape(k, nx + 1, 6)[:, 0],
-                mo.reshape(k, nx + 1, 3)[:, 0], ok.reshape(k, nx + 1).all(axis=1))
+        r = residual_fn(jet.tip, jet.rot, jet.lengths, jet.junction, rows)
+        d = residual_fn(jet.d_tip.reshape(-1, 3), jet.d_rot.reshape(-1, 3, 3),
+                        jet.d_lengths.reshape(k * nx, -1), jet.d_junction.reshape(-1, 3),
+                        np.repeat(rows, nx), linear=True)
+        return r, d.reshape(k, nx, -1).transpose(0, 2, 1)  # (k, m), (k, m, 6)
 
     all_rows = np.arange(n)
-    r, jac, tip, rot, lengths, mo, ok = evaluate(x, all_rows)
-    m0[:], have_m0[:] = mo, True
+    jet, ok = _start(settings, imap, x, m0_guess, mass_g)
+    r, jac = evaluate(jet, all_rows)
+    m0, dm0 = jet.m0.copy(), jet.d_m0.copy()
     cost = np.einsum("nm,nm->n", r, r)
+    ok &= np.isfinite(cost)
     mu = np.full(n, 1e-10)
     iters = np.zeros(n, int)
     converged = cost <= tol**2
-    equilibrium = ok.copy()
     active = np.flatnonzero(~converged & ok)
     for _ in range(max_iter):
         if active.size == 0:
@@ -307,14 +329,16 @@ def _lm(settings, x0, residual_fn, *, mass_g, tol, xtol, max_iter, fd_step):
         diag = np.einsum("nii->ni", jtj) + 1e-12
         a = jtj + mu[active, None, None] * diag[:, :, None] * np.eye(nx)[None]
         step = -np.linalg.solve(a, g[..., None])[..., 0] * free
-        xt = np.clip(x[active] + step, lo, hi)
-        rt, jt, tipt, rott, lent, mot, okt = evaluate(xt, active)
+        xt = np.clip(xa + step, lo, hi)
+        m0t = m0[active] + np.einsum("ni,nij->nj", xt - xa, dm0[active])
+        jt = equilibrium_jet(settings.rod, imap, xt, m0t, **loads)
+        rt, jact = evaluate(jt, active)
         ct = np.einsum("nm,nm->n", rt, rt)
-        better = okt & (ct < cost[active])
+        better = np.isfinite(ct) & (ct < cost[active])
         acc = active[better]
         dx = np.abs(xt[better] - x[acc]).max(axis=1) if acc.size else np.zeros(0)
-        x[acc], r[acc], jac[acc], cost[acc] = xt[better], rt[better], jt[better], ct[better]
-        tip[acc], rot[acc], lengths[acc], m0[acc] = tipt[better], rott[better], lent[better], mot[better]
+        x[acc], r[acc], jac[acc], cost[acc] = xt[better], rt[better], jact[better], ct[better]
+        m0[acc], dm0[acc] = jt.m0[better], jt.d_m0[better]
         mu[acc] = np.maximum(mu[acc] / 3.0, 1e-15)
         rej = active[~better]
         mu[rej] = np.maximum(mu[rej] * 10.0, 1e-6)
@@ -322,10 +346,17 @@ def _lm(settings, x0, residual_fn, *, mass_g, tol, xtol, max_iter, fd_step):
         done = np.zeros(active.size, bool)
         done[better] = (ct[better] <= tol**2) | (dx <= xtol)
         # a rejected step that moves nothing (at a bound, or mu huge) is also a stop
-        stuck = ~better & ((np.abs(xt - x[active]).max(axis=1) <= xtol) | (mu[active] > 1e8))
+        stuck = ~better & ((np.abs(xt - xa).max(axis=1) <= xtol) | (mu[active] > 1e8))
         converged[active[done | stuck]] = True
         active = active[~(done | stuck)]
-    return x, tip, rot, lengths, iters, converged, equilibrium
+    return _LMResult(x=x, m0=m0, iterations=iters, converged=converged, equilibrium=ok)
+
+
+def _reference(settings, res: _LMResult, mass_g):
+    """The simulator's equilibrium (DOP853 shooting) at the solved inputs, warm-started."""
+    tip, rot, lengths, m0, ok, junction = forward(settings, res.x, mass_g=mass_g,
+                                                  m0_guess=res.m0)
+    return tip, rot, lengths, junction, ok & res.equilibrium
 
 
 # --------------------------------------------------------------------------------------------
@@ -337,7 +368,7 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
            junction=None, junction_weight: float = 1.0, settings=None, mass_g: float = 0.0, target: str = "pose",
            direction_weight: float = 1.0, warm_start: str = "trajectory", stride: int = 8,
            tol: float = 1e-6, xtol: float = 1e-9, max_iter: int = 30,
-           fd_step: float = 1e-6, progress=None) -> RodResult:
+           progress=None) -> RodResult:
     """Six tube inputs whose rod equilibrium puts the tip at the target pose; their tube lengths.
 
     Parameters
@@ -374,8 +405,6 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
     xtol : float
         Stop when an accepted step changes no input by more than ``xtol`` bar.
     max_iter : int
-    fd_step : float
-        Forward-difference step of the Jacobian, bar.
     progress : callable, optional
         ``progress(stage, done, total)`` after each block of :data:`PROGRESS_BLOCK` frames
         (the frames are solved block by block; each frame's iteration is independent of the
@@ -421,15 +450,17 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
     vidx = np.flatnonzero(valid)
     scale = direction_weight * float(sum(s.section_lengths_mm))
 
-    def residual(tp, rot, _lengths, jn, rows):
-        parts = [tp - local[vidx][rows]]
+    def residual(tp, rot, _lengths, jn, rows, linear=False):
+        # affine in the outputs; ``linear=True`` drops the targets (applied to derivatives)
+        c = 0.0 if linear else 1.0
+        parts = [tp - c * local[vidx][rows]]
         if j_loc is not None:
             jt = j_loc[vidx][rows]
-            parts.append(np.where(np.isfinite(jt), junction_weight * (jn - jt), 0.0))
+            parts.append(np.where(np.isfinite(jt), junction_weight * (jn - c * jt), 0.0))
         if t_loc is not None:
-            parts.append(scale * (rot[:, :, 2] - t_loc[vidx][rows]))
+            parts.append(scale * (rot[:, :, 2] - c * t_loc[vidx][rows]))
         if x_loc is not None:
-            parts.append(scale * (rot[:, :, 0] - x_loc[vidx][rows]))
+            parts.append(scale * (rot[:, :, 0] - c * x_loc[vidx][rows]))
         return np.concatenate(parts, axis=1)
 
     out = _empty(n)
@@ -439,58 +470,62 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
         tot = np.where(np.isfinite(pc.total), pc.total, robot_g.total_length)
         sec = np.where(np.isfinite(pc.section1), pc.section1, robot_g.section_lengths[0])
         x0 = free_length_pressures(s, tot, sec)
-        kw = dict(mass_g=mass_g, tol=tol, xtol=xtol, max_iter=max_iter, fd_step=fd_step)
+        kw = dict(mass_g=mass_g, tol=tol, xtol=xtol, max_iter=max_iter)
+        m0 = None
         if warm_start == "trajectory" and vidx.size > 2 * stride:
             coarse = np.unique(np.r_[np.arange(0, vidx.size, int(stride)), vidx.size - 1])
 
-            def sub_residual(tp, rot, lengths, jn, rows):
-                return residual(tp, rot, lengths, jn, coarse[rows])
+            def sub_residual(tp, rot, lengths, jn, rows, linear=False):
+                return residual(tp, rot, lengths, jn, coarse[rows], linear)
 
-            xc = _lm(s, x0[coarse], sub_residual, **kw)[0]
-            x0 = np.stack([np.interp(np.arange(vidx.size), coarse, xc[:, j])
-                           for j in range(x0.shape[1])], axis=1)
-        x, tp, rot, lengths, iters, conv, ok = _lm_blocks(s, x0, residual, kw, progress,
-                                                          "rod IK frames")
-        _fill(out, vidx, x, tp, rot, lengths, iters, conv, ok, b, frame)
+            sol = _lm(s, x0[coarse], sub_residual, **kw)
+            x0, m0 = (np.stack([np.interp(np.arange(vidx.size), coarse, v[:, j])
+                                for j in range(v.shape[1])], axis=1) for v in (sol.x, sol.m0))
+        res = _lm_blocks(s, x0, m0, residual, kw, progress, "rod IK frames")
+        tp, rot, lengths, _, ok = _reference(s, res, mass_g)
+        _fill(out, vidx, res.x, tp, rot, lengths, res.iterations, res.converged, ok, b, frame)
         out["position_error"][vidx] = np.linalg.norm(tp - local[vidx], axis=1)
     return RodResult(**out)
 
 
-#: Frames per block of the rod solvers' progress reports.
-PROGRESS_BLOCK = CHUNK  # the batch size of the equilibrium solves
+#: Frames per block of the rod solvers (memory of the tangent integration, progress reports).
+PROGRESS_BLOCK = CHUNK
 
 
-def _lm_blocks(settings, x0, residual_fn, kw, progress, stage):
-    """:func:`_lm` over blocks of frames, reporting ``progress(stage, done, total)``."""
+def _lm_blocks(settings, x0, m0, residual_fn, kw, progress, stage) -> _LMResult:
+    """:func:`_lm` over blocks of frames, reporting ``progress(stage, done, total)``.
+
+    Each frame's iteration is independent of the others, so the blocks give the answers of one
+    batch; they bound the memory of the tangent integration.
+    """
     n = x0.shape[0]
-    if progress is None or n <= PROGRESS_BLOCK:
-        out = _lm(settings, x0, residual_fn, **kw)
-        if progress is not None:
-            progress(stage, n, n)
-        return out
     parts = []
-    progress(stage, 0, n)
+    if progress is not None:
+        progress(stage, 0, n)
     for lo in range(0, n, PROGRESS_BLOCK):
         rows = np.arange(lo, min(n, lo + PROGRESS_BLOCK))
 
-        def block_residual(tp, rot, lengths, jn, r, _rows=rows):
-            return residual_fn(tp, rot, lengths, jn, _rows[r])
+        def block_residual(tp, rot, lengths, jn, r, linear=False, _rows=rows):
+            return residual_fn(tp, rot, lengths, jn, _rows[r], linear)
 
-        parts.append(_lm(settings, x0[rows], block_residual, **kw))
-        progress(stage, int(rows[-1]) + 1, n)
-    return tuple(np.concatenate([p[i] for p in parts]) for i in range(len(parts[0])))
+        parts.append(_lm(settings, x0[rows], block_residual, **kw,
+                         m0_guess=None if m0 is None else m0[rows]))
+        if progress is not None:
+            progress(stage, int(rows[-1]) + 1, n)
+    return _LMResult(**{k: np.concatenate([getattr(p, k) for p in parts])
+                        for k in _LMResult.__dataclass_fields__})
 
 
 def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0=None,
            settings=None, mass_g: float = 0.0, tol: float = 1e-6, xtol: float = 1e-9,
-           max_iter: int = 30, fd_step: float = 1e-6, progress=None) -> RodResult:
+           max_iter: int = 30, progress=None) -> RodResult:
     """Equilibrium tip for measured tube lengths: the six inputs reproducing them, then the tip.
 
     Parameters
     ----------
     total, section1 : array_like, shape (n, 3)
         Measured ``L1..L3`` and ``l1..l3``, mm (frames with NaN are ``"invalid-input"``).
-    robot, settings, mass_g, tol, xtol, max_iter, fd_step, progress
+    robot, settings, mass_g, tol, xtol, max_iter, progress
         As :func:`rod_ik`.
     base, base_tangent, normal0 : array_like, shape (n, 3), optional
         Frame of the returned tip (default: the base frame).
@@ -512,16 +547,16 @@ def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0
     vidx = np.flatnonzero(valid)
     meas = np.concatenate([total, section1], axis=1)
 
-    def residual(_tip, _rot, lengths, _junction, rows):
-        return lengths - meas[vidx][rows]
+    def residual(_tip, _rot, lengths, _junction, rows, linear=False):
+        return lengths if linear else lengths - meas[vidx][rows]
 
     out = _empty(n)
     if vidx.size:
         x0 = free_length_pressures(s, total[vidx], section1[vidx])
-        kw = dict(mass_g=mass_g, tol=tol, xtol=xtol, max_iter=max_iter, fd_step=fd_step)
-        x, tp, rot, lengths, iters, conv, ok = _lm_blocks(s, x0, residual, kw, progress,
-                                                          "rod FK frames")
-        _fill(out, vidx, x, tp, rot, lengths, iters, conv, ok, b, frame)
+        kw = dict(mass_g=mass_g, tol=tol, xtol=xtol, max_iter=max_iter)
+        res = _lm_blocks(s, x0, None, residual, kw, progress, "rod FK frames")
+        tp, rot, lengths, _, ok = _reference(s, res, mass_g)
+        _fill(out, vidx, res.x, tp, rot, lengths, res.iterations, res.converged, ok, b, frame)
         out["length_error"][vidx] = np.abs(lengths - meas[vidx]).max(axis=1)
     return RodResult(**out)
 
