@@ -53,6 +53,9 @@ _R = slice(3, 12)
 _M = slice(12, 15)
 _T0 = 15
 
+#: Most step doublings of a section whose error estimate exceeds ``int_tol``.
+MAX_REFINE = 6
+
 
 @dataclass(frozen=True)
 class InputMap:
@@ -266,7 +269,7 @@ def integrate_tangent(rod: RodParams, imap: InputMap, pressures, m0, *, tip_forc
         :func:`phshape.kinematics.rod_statics.solve_equilibrium`.
     macro_steps : int
         Steps per section of the extrapolation scheme (doubled where the estimate exceeds
-        ``int_tol``; at most three doublings).
+        ``int_tol``; at most :data:`MAX_REFINE` doublings, after which ``error`` tells).
     levels : int
         Extrapolation levels (sub-step sequence 2, 4, ..., 2 levels; order 2 levels).
     int_tol : float
@@ -299,7 +302,7 @@ def integrate_tangent(rod: RodParams, imap: InputMap, pressures, m0, *, tip_forc
                      np.broadcast_to(imap.d_bstar[:, k], (n, ni, 2)),
                      np.broadcast_to(imap.d_stiff[:, k], (n, ni)), fz, gz)
         steps = int(macro_steps)
-        for _ in range(4):
+        for _ in range(MAX_REFINE + 1):
             zk, err = _integrate_section(f, starts[k], starts[k + 1], z, steps, levels)
             if err.max() <= int_tol:
                 break

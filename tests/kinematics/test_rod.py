@@ -132,3 +132,20 @@ def test_trajectory_warm_start_fills_a_frame_without_junction(settings):
     err = np.abs(r.pressures - p).max(axis=1)
     assert np.delete(err, 4).max() < 1e-5
     assert 1e-6 < err[4] < 0.02  # not pinned by the junction, but close to the truth
+
+
+def test_ik_and_fk_with_a_tip_payload_recover_the_inputs(settings):
+    """The analytic Jacobian carries the tip force: targets of a 200 g payload's equilibrium
+    (the simulator's forward map) give back its inputs."""
+    p = np.array([[0.2, 0.9, 1.4, 0.0, 0.7, 1.1], [1.2, 0.1, 0.5, 1.5, 0.3, 0.0]])
+    tip, rot, lengths, _, ok, junction = forward(settings, p, mass_g=200.0)
+    assert ok.all()
+    base, bt = _base(2)
+    r = rod_ik(base, bt, tip, rot[:, :, 2], settings=settings, junction=junction, mass_g=200.0,
+               warm_start="predictor")
+    assert list(r.status) == ["ok"] * 2
+    np.testing.assert_allclose(r.pressures, p, atol=1e-5)
+    f = rod_fk(lengths[:, :3], lengths[:, 3:], settings=settings, mass_g=200.0)
+    assert list(f.status) == ["ok"] * 2
+    np.testing.assert_allclose(f.pressures, p, atol=1e-6)
+    np.testing.assert_allclose(f.tip, tip, atol=1e-5)
