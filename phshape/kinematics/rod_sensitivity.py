@@ -44,8 +44,8 @@ import numpy as np
 
 from phshape.kinematics.rod_statics import RodParams
 
-__all__ = ["EquilibriumJet", "InputMap", "RodTangent", "equilibrium_jet", "input_map",
-           "integrate_tangent", "load_threshold", "shoot"]
+__all__ = ["EquilibriumJet", "InputMap", "RodTangent", "equilibrium_jet", "extrapolation_weights",
+           "input_map", "integrate_tangent", "load_threshold", "shoot"]
 
 # State layout (as rod_statics): p (3), R row-major (9), m (3), tube arc lengths (n_tubes).
 _P = slice(0, 3)
@@ -156,98 +156,124 @@ class RodTangent:
         return self.values[:, k, _T0:], self.tangents[:, k, :, _T0:]
 
 
+#: Cyclic index permutations: column j of R hat(v) is v[j+2] R[:, j+1] - v[j+1] R[:, j+2].
+_C1, _C2 = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
 class _Section:
     """Right-hand side of the state and its tangents on one section (batched over frames).
 
-    Component-first layout: ``z[c, frame, 0]`` is state component ``c`` and ``z[c, frame, 1 + j]``
-    its derivative along direction ``j`` (small leading component axes keep every product an
-    elementwise operation over frames and directions).
+    Layout ``z[c, 0, frame]``: state component ``c``; ``z[c, 1 + j, frame]``: its derivative
+    along direction ``j``. Small leading axes and the frames last keep every product an
+    elementwise operation with long inner loops; few, large operations per call.
     """
 
     def __init__(self, rod: RodParams, lam, bstar, stiff, dlam, dbstar, dstiff, tip_force,
                  gravity):
-        self.rod = rod
         n = lam.shape[0]
         nz = 3 + dlam.shape[1]
-        self.lam = lam[:, None]  # (n, 1)
-        self.ustar_r = np.zeros((3, n, 1))  # b, times 1/r(s) at each s
-        self.ustar_r[:2, :, 0] = bstar.T
-        self.stiff = stiff
+        self.lam = lam[None, :]  # (1, n)
+        self.bstar = np.zeros((3, 1, n))  # u* = bstar / r(s)
+        self.bstar[:2, 0] = bstar.T
         # input directions (zero for the three base-moment directions)
-        self.dlam = np.zeros((n, nz))
-        self.dlam[:, 3:] = dlam
-        self.db = np.zeros((3, n, nz))
-        self.db[:2, :, 3:] = dbstar.transpose(2, 0, 1)
-        self.dc_c = np.zeros((n, nz))
-        self.dc_c[:, 3:] = dstiff / stiff[:, None]
-        self.tip_force, self.gravity = tip_force.T[:, :, None], gravity.T[:, :, None]  # (3, n, 1)
+        self.dlam = np.zeros((nz, n))
+        self.dlam[3:] = dlam.T
+        self.db = np.zeros((3, nz, n))
+        self.db[:2, 3:] = dbstar.transpose(2, 1, 0)
+        self.dc_c = np.zeros((nz, n))
+        self.dc_c[3:] = (dstiff / stiff[:, None]).T
+        self.tip_force, self.gravity = tip_force.T[:, None], gravity.T[:, None]  # (3, 1, n)
         psi = np.asarray(rod.tube_angles, dtype=float)
-        self.c, self.sn = np.cos(psi)[:, None, None], np.sin(psi)[:, None, None]
-        self.dr = (rod.radius[1] - rod.radius[0]) / rod.total_length
-        self.kdiag = np.array([1.0, 1.0, 1.0 / rod.torsion_ratio])[:, None, None]
+        self.c, self.sn = np.cos(psi)[:, None, None], np.sin(psi)[:, None, None]  # (nt, 1, 1)
+        # linear radius and stiffness, quadratic mass beyond s: plain floats per call
+        lt = rod.total_length
+        self.radius = (rod.radius[0], (rod.radius[1] - rod.radius[0]) / lt)
+        self.ei = (rod.bending_stiffness[0],
+                   (rod.bending_stiffness[1] - rod.bending_stiffness[0]) / lt)
+        rho0, rho1 = rod.linear_density
+        self.mass = (rho0, (rho1 - rho0) / (2.0 * lt), lt)
+        self.dr_c, self.dr_s = self.radius[1] * self.c, self.radius[1] * self.sn
+        self.kdiag = np.array([1.0, 1.0, 1.0 / rod.torsion_ratio])[:, None, None] \
+            / stiff[None, None, :]  # (3, 1, n), times 1/EI(s)
 
     def __call__(self, s, z):
-        """``dz/ds`` for ``z`` of shape (n_state, n_frames, 1 + nz)."""
+        """``dz/ds`` for ``z`` of shape (n_state, 1 + nz, n_frames)."""
+        r = self.radius[0] + self.radius[1] * s
+        rho0, drho, lt = self.mass
+        mass = rho0 * (lt - s) + drho * (lt * lt - s * s)
         rot = z[_R].reshape(3, 3, *z.shape[1:])  # rot[i, j] = R_ij (state and tangents)
         m = z[_M]
-        r0, m0 = rot[..., :1], m[..., :1]  # the state
-        dm = m[..., 1:]
-        r = float(self.rod.radius_at(s))
-        kinv = self.kdiag / (float(self.rod.stiffness_at(s)) * self.stiff)[None, :, None]
-        # R^T m for the state; dR^T m + R^T dm for the tangents
+        r0, m0, dm = rot[:, :, :1], m[:, :1], m[:, 1:]  # the state; the moment tangents
+        kinv = self.kdiag * (1.0 / (self.ei[0] + self.ei[1] * s))
+        # R^T m for the state (and dR^T m for the tangents); + R^T dm for the tangents
         a = rot[0] * m0[0] + rot[1] * m0[1] + rot[2] * m0[2]
-        dw = a[..., 1:] + r0[0] * dm[0] + r0[1] * dm[1] + r0[2] * dm[2]
-        kw = kinv * a[..., :1]
-        u = kw + self.ustar_r / r
-        du = kinv * dw - self.dc_c * kw + self.db / r
+        dw = a[:, 1:] + r0[0] * dm[0] + r0[1] * dm[1] + r0[2] * dm[2]
+        kw = kinv * a[:, :1]
+        u = kw + self.bstar * (1.0 / r)
+        du = kinv * dw - self.dc_c * kw + self.db * (1.0 / r)
         out = np.empty_like(z)
-        # R' = R hat(u); dR' = dR hat(u) + R hat(du)   (column j of R hat(v) is R (v x e_j))
-        c0, c1, c2 = rot[:, 0], rot[:, 1], rot[:, 2]
-        d = out[_R].reshape(3, 3, *z.shape[1:])
-        d[:, 0] = u[2] * c1 - u[1] * c2
-        d[:, 1] = u[0] * c2 - u[2] * c0
-        d[:, 2] = u[1] * c0 - u[0] * c1
-        s0, s1, s2 = c0[..., :1], c1[..., :1], c2[..., :1]
-        d[:, 0, :, 1:] += du[2] * s1 - du[1] * s2
-        d[:, 1, :, 1:] += du[0] * s2 - du[2] * s0
-        d[:, 2, :, 1:] += du[1] * s0 - du[0] * s1
+        # R' = R hat(u); dR' = dR hat(u) + R hat(du)
+        d = u.take(_C2, axis=0)[None] * rot.take(_C1, axis=1) \
+            - u.take(_C1, axis=0)[None] * rot.take(_C2, axis=1)
+        d[:, :, 1:] += du.take(_C2, axis=0)[None] * r0.take(_C1, axis=1) \
+            - du.take(_C1, axis=0)[None] * r0.take(_C2, axis=1)
+        out[_R] = d.reshape(9, *z.shape[1:])
         # p' = lam d3; dp' = lam dd3 + dlam d3
         pp = out[_P]
-        np.multiply(self.lam, c2, out=pp)
-        pp[..., 1:] += self.dlam * s2
+        np.multiply(self.lam, rot[:, 2], out=pp)
+        pp[:, 1:] += self.dlam * r0[:, 2]
         # m' = n x p' (n(s) = F_tip + g M(s) does not depend on the state or the inputs)
-        nv = self.tip_force + self.gravity * float(self.rod.mass_beyond(s))
-        out[12] = nv[1] * pp[2] - nv[2] * pp[1]
-        out[13] = nv[2] * pp[0] - nv[0] * pp[2]
-        out[14] = nv[0] * pp[1] - nv[1] * pp[0]
+        nv = self.tip_force + self.gravity * mass
+        out[_M] = nv.take(_C1, axis=0) * pp.take(_C2, axis=0) \
+            - nv.take(_C2, axis=0) * pp.take(_C1, axis=0)
         # tube curve speed |lam e3 + r' a + r u x a| and its tangent
-        tx = self.dr * self.c - r * u[2] * self.sn
-        ty = self.dr * self.sn + r * u[2] * self.c
-        tz = self.lam + r * (u[0] * self.sn - u[1] * self.c)
+        ru = r * u
+        tx = self.dr_c - ru[2] * self.sn
+        ty = self.dr_s + ru[2] * self.c
+        tz = self.lam + (ru[0] * self.sn - ru[1] * self.c)
         speed = np.sqrt(tx * tx + ty * ty + tz * tz)
-        out[_T0:, :, :1] = speed
-        dtz = self.dlam + r * (du[0] * self.sn - du[1] * self.c)
-        out[_T0:, :, 1:] = ((ty * self.c - tx * self.sn) * (r * du[2]) + tz * dtz) / speed
+        out[_T0:, :1] = speed
+        rdu = r * du
+        out[_T0:, 1:] = ((ty * self.c - tx * self.sn) * rdu[2]
+                         + tz * (self.dlam + (rdu[0] * self.sn - rdu[1] * self.c))) / speed
         return out
 
 
-def _gbs_step(f, s0, h, z, levels):
+def extrapolation_weights(levels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weights of the extrapolation to zero step in ``h^2`` of midpoint results with 2, 4, ...,
+    2 ``levels`` sub-steps (Lagrange at 0 in ``x = 1 / n^2``; what Aitken-Neville computes).
+
+    Returns the weights of the full extrapolation (order 2 ``levels``) and of the one without the
+    coarsest result (order 2 ``levels`` - 2; their difference is the error estimate).
+    """
+    x = 1.0 / (2.0 * np.arange(1, levels + 1)) ** 2
+
+    def lagrange_at_zero(nodes):
+        return np.array([np.prod([nodes[k] / (nodes[k] - nodes[j])
+                                  for k in range(nodes.size) if k != j])
+                         for j in range(nodes.size)])
+
+    return lagrange_at_zero(x), np.r_[0.0, lagrange_at_zero(x[1:])]
+
+
+def _gbs_step(f, s0, h, z, weights):
     """One extrapolated modified-midpoint step; returns the new state and the error estimate."""
+    w_best, w_low = weights
     f0 = f(s0, z)
-    table = []
-    for j in range(1, levels + 1):
+    best = None
+    low = np.zeros((3, z.shape[2]))  # positions only, for the estimate
+    for j in range(1, w_best.size + 1):
         nsub = 2 * j
         hs = h / nsub
         zm, zc = z, z + hs * f0
         for i in range(1, nsub):
-            zm, zc = zc, zm + (2.0 * hs) * f(s0 + i * hs, zc)
-        row = [zc]
-        for k in range(1, j):
-            ratio = (nsub / (2 * (j - k))) ** 2
-            row.append(row[k - 1] + (row[k - 1] - table[-1][k - 1]) / (ratio - 1.0))
-        table.append(row)
-    best = table[-1][-1]
-    err = np.abs(best[_P, :, 0] - table[-1][-2][_P, :, 0]).max(axis=0)
+            nxt = f(s0 + i * hs, zc)
+            nxt *= 2.0 * hs
+            nxt += zm
+            zm, zc = zc, nxt
+        best = zc * w_best[j - 1] if best is None else best + zc * w_best[j - 1]
+        low += w_low[j - 1] * zc[_P, 0]
+    err = np.abs(best[_P, 0] - low).max(axis=0)
     return best, err
 
 
@@ -289,37 +315,45 @@ def integrate_tangent(rod: RodParams, imap: InputMap, pressures, m0, *, tip_forc
     lam, bstar, stiff = imap.evaluate(p)
     n_state = _T0 + len(rod.tube_angles)
     nz = 3 + ni
-    z = np.zeros((n_state, n, 1 + nz))
-    z[_R, :, 0] = np.eye(3).reshape(9, 1)
-    z[_M, :, 0] = m0.T
-    z[_M, :, 1:4] = np.eye(3)[:, None, :]
+    z = np.zeros((n_state, 1 + nz, n))
+    z[_R, 0] = np.eye(3).reshape(9, 1)
+    z[_M, 0] = m0.T
+    z[_M, 1:4] = np.eye(3)[:, :, None]
     starts = rod.section_starts
     ends_v, ends_t = [], []
     error = np.zeros(n)
+    # an input acts from the first section it changes on: before that its tangent is exactly
+    # zero, so each section integrates only the directions active so far
+    acts = (np.abs(imap.d_stretch) + np.abs(imap.d_bstar).sum(axis=2) + np.abs(imap.d_stiff)) > 0
+    seen = np.zeros(ni, bool)
     for k in range(rod.n_sections):
+        seen |= acts[:, k]
+        inp = np.flatnonzero(seen)
+        cols = np.r_[0, 1, 2, 3, 4 + inp]
         f = _Section(rod, lam[:, k], bstar[:, k], stiff[:, k],
-                     np.broadcast_to(imap.d_stretch[:, k], (n, ni)),
-                     np.broadcast_to(imap.d_bstar[:, k], (n, ni, 2)),
-                     np.broadcast_to(imap.d_stiff[:, k], (n, ni)), fz, gz)
+                     np.broadcast_to(imap.d_stretch[inp, k], (n, inp.size)),
+                     np.broadcast_to(imap.d_bstar[inp, k], (n, inp.size, 2)),
+                     np.broadcast_to(imap.d_stiff[inp, k], (n, inp.size)), fz, gz)
         steps = int(macro_steps)
         for _ in range(MAX_REFINE + 1):
-            zk, err = _integrate_section(f, starts[k], starts[k + 1], z, steps, levels)
+            zk, err = _integrate_section(f, starts[k], starts[k + 1], z[:, cols], steps, levels)
             if err.max() <= int_tol:
                 break
             steps *= 2
-        z = zk
+        z[:, cols] = zk
         error = np.maximum(error, err)
-        ends_v.append(z[:, :, 0].T.copy())
-        ends_t.append(z[:, :, 1:].transpose(1, 2, 0).copy())
+        ends_v.append(z[:, 0].T.copy())
+        ends_t.append(z[:, 1:].transpose(2, 1, 0).copy())
     return RodTangent(values=np.stack(ends_v, axis=1), tangents=np.stack(ends_t, axis=1),
                       error=error)
 
 
 def _integrate_section(f, s0, s1, z, steps, levels):
     h = (s1 - s0) / steps
-    err = np.zeros(z.shape[1])
+    err = np.zeros(z.shape[2])
+    weights = extrapolation_weights(levels)
     for i in range(steps):
-        z, e = _gbs_step(f, s0 + i * h, h, z, levels)
+        z, e = _gbs_step(f, s0 + i * h, h, z, weights)
         err = np.maximum(err, e)
     return z, err
 
