@@ -490,7 +490,8 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
             def sub_residual(tp, rot, lengths, jn, rows, linear=False):
                 return residual(tp, rot, lengths, jn, coarse[rows], linear)
 
-            sol = _lm(s, _predictor(s, local[vidx][coarse]), sub_residual, **kw)
+            sol = _lm_blocks(s, _predictor(s, local[vidx][coarse]), None, sub_residual, kw,
+                             None, "rod IK coarse frames")
             x0, m0 = (np.stack([np.interp(np.arange(vidx.size), coarse, v[:, j])
                                 for j in range(v.shape[1])], axis=1) for v in (sol.x, sol.m0))
         else:

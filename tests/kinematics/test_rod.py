@@ -149,3 +149,19 @@ def test_ik_and_fk_with_a_tip_payload_recover_the_inputs(settings):
     assert list(f.status) == ["ok"] * 2
     np.testing.assert_allclose(f.pressures, p, atol=1e-6)
     np.testing.assert_allclose(f.tip, tip, atol=1e-5)
+
+
+def test_reported_equilibrium_is_the_simulators(truth, settings):
+    """Tip, rotation and lengths of the IK/FK answers are the simulator's forward map (DOP853)
+    at the returned pressures, to far below the inversions' tolerances."""
+    n = truth["p"].shape[0]
+    base, bt = _base(n)
+    r = rod_ik(base, bt, truth["tip"], truth["rot"][:, :, 2], settings=settings,
+               junction=truth["junction"], warm_start="predictor")
+    f = rod_fk(truth["lengths"][:, :3], truth["lengths"][:, 3:], settings=settings)
+    for res in (r, f):
+        tip, rot, lengths, _, ok, _ = forward(settings, res.pressures)
+        assert ok.all()
+        np.testing.assert_allclose(res.tip, tip, atol=2e-7)
+        np.testing.assert_allclose(res.tip_rotation, rot, atol=1e-9)
+        np.testing.assert_allclose(np.c_[res.total, res.section1], lengths, atol=2e-7)
