@@ -25,11 +25,13 @@ Integrator
 ----------
 A fixed-step Gragg-Bulirsch-Stoer scheme: ``macro_steps`` steps per section, each the modified
 midpoint rule with 2, 4, ..., 2 ``levels`` sub-steps, extrapolated to zero step in ``h^2``
-(Aitken-Neville; order ``2 levels``). The scheme is explicit and linear in its stages, so the
-tangents it propagates are the **exact derivatives of the discrete map** (not an approximation
-of them), and the last two extrapolation columns give an error estimate per frame (of the
-lower-order column, so conservative): a section whose estimate exceeds ``int_tol`` is
-integrated again with twice the steps. The default (one macro step per section, order 12,
+(the Aitken-Neville result, as fixed Lagrange weights; order ``2 levels``). The scheme is
+explicit and linear in its stages, so the tangents it propagates are the **exact derivatives of
+the discrete map** (not an approximation of them), and the extrapolation without the coarsest
+result gives an error estimate per frame (of that lower-order result, so conservative): a
+section whose estimate exceeds ``int_tol`` is integrated again with twice the steps. A section
+integrates only the directions active so far (the base moment and the inputs of this and the
+earlier sections; the others are exactly zero there). The default (one macro step per section, order 12,
 74 right-hand sides for the two sections) agrees with DOP853 at rtol 1e-13 to ~6e-9 mm on the
 bundled trajectory (estimate ~2e-8 mm), better than the simulator's own DOP853 at rtol 1e-9
 (~5e-8 mm). The simulator keeps its integrator; this module is the inversions' fast path,
