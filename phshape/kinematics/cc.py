@@ -510,6 +510,19 @@ def _solve_batch(res: _Residual, q0, q_ref, *, tol, step_tol, max_iter, damping,
     return q, e, enorm, iters
 
 
+
+def _unit_tangents(tip_tangent, n: int, valid: np.ndarray):
+    """Unit tip tangents (n, 3) or None, and ``valid`` without frames whose tangent is unusable
+    (non-finite or zero; those get +z so the batch stays finite)."""
+    if tip_tangent is None:
+        return None, valid
+    tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
+    norm = np.linalg.norm(tangent, axis=1)
+    valid = valid & np.isfinite(norm) & (norm > 1e-12)
+    safe = np.where(valid, norm, 1.0)[:, None]
+    return np.where(valid[:, None], tangent / safe, np.array([0.0, 0.0, 1.0])), valid
+
+
 def pcc_ik_nr(
     tip,
     tip_tangent=None,
@@ -581,13 +594,7 @@ def pcc_ik_nr(
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
     valid = np.all(np.isfinite(tip), axis=1)
-    tangent = None
-    if tip_tangent is not None:
-        tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
-        norm = np.linalg.norm(tangent, axis=1)
-        valid &= np.isfinite(norm) & (norm > 1e-12)
-        safe = np.where(valid, norm, 1.0)[:, None]
-        tangent = np.where(valid[:, None], tangent / safe, np.array([0.0, 0.0, 1.0]))
+    tangent, valid = _unit_tangents(tip_tangent, n, valid)
     straight = straight_q(robot)
     q_init = np.repeat(straight[None], n, 0) if q0 is None else _as_q(q0, "q0", n).copy()
     if isinstance(q_ref, str):
@@ -1009,13 +1016,7 @@ def pcc_ik_sections(
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
     valid = np.all(np.isfinite(tip), axis=1)
-    tangent = None
-    if tip_tangent is not None:
-        tangent = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
-        norm = np.linalg.norm(tangent, axis=1)
-        valid &= np.isfinite(norm) & (norm > 1e-12)
-        safe = np.where(valid, norm, 1.0)[:, None]
-        tangent = np.where(valid[:, None], tangent / safe, np.array([0.0, 0.0, 1.0]))
+    tangent, valid = _unit_tangents(tip_tangent, n, valid)
     amat = arc_length_matrix(arm)
     coords = np.linalg.qr(amat, mode="r")  # |coords (x - x')| = |A (x - x')|
     x_ref = straight_arcs(arm)
