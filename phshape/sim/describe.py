@@ -61,6 +61,23 @@ def robot_text(take: SimulatedTake) -> str:
     return "[robot]\n" + "\n".join(lines) + "\n"
 
 
+
+def _ends_text(take_format: str) -> str:
+    """The ``[base]`` and ``[tip]`` tables of a simulated take's config."""
+    return f"""[base]
+{_body_source("Base", BASE_PLATE_MM, take_format)}
+tangent_axis = "+z"
+x_axis = "+x"
+offset_mm = [0.0, 0.0, 0.0]  # the simulated pivot is the backbone point
+
+[tip]
+{_body_source("Tip", TIP_PLATE_MM, take_format)}
+tangent_axis = "+z"
+x_axis = "+x"
+offset_mm = [0.0, 0.0, 0.0]
+"""
+
+
 def config_text(take: SimulatedTake, take_format: str = "csv") -> str:
     """A config in the configs/cbha.toml format for this take (payload in ``[take] mass_g``).
 
@@ -98,18 +115,7 @@ section_lengths_mm = {arr(s.section_lengths_mm)}
 tube_radius_mm = {arr(s.tube_radius_mm)}
 tube_angles_deg = {arr(s.tube_angles_deg)}
 
-[base]
-{_body_source("Base", BASE_PLATE_MM, take_format)}
-tangent_axis = "+z"
-x_axis = "+x"
-offset_mm = [0.0, 0.0, 0.0]  # the simulated pivot is the backbone point
-
-[tip]
-{_body_source("Tip", TIP_PLATE_MM, take_format)}
-tangent_axis = "+z"
-x_axis = "+x"
-offset_mm = [0.0, 0.0, 0.0]
-
+{_ends_text(take_format)}
 {chr(10).join(levels)}
 [lengths]
 file = "lengths.csv"
@@ -157,18 +163,7 @@ def nsection_config_text(take: SimulatedTake, take_format: str) -> str:
 
 {_capture(take_format)}
 {robot_text(take)}
-[base]
-{_body_source("Base", BASE_PLATE_MM, take_format)}
-tangent_axis = "+z"
-x_axis = "+x"
-offset_mm = [0.0, 0.0, 0.0]  # the simulated pivot is the backbone point
-
-[tip]
-{_body_source("Tip", TIP_PLATE_MM, take_format)}
-tangent_axis = "+z"
-x_axis = "+x"
-offset_mm = [0.0, 0.0, 0.0]
-
+{_ends_text(take_format)}
 {chr(10).join(levels)}
 {lengths}
 [take]
