@@ -8,6 +8,7 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
+    ChunkFramesOpt,
     ConfigOpt,
     DpiOpt,
     EnergyOpt,
@@ -76,6 +77,7 @@ def ik(
         "it); without it a pose target leaves the split of the bending between the "
         "sections to the warm start.")),
     hybrid_model: Path = HybridModelOpt,
+    chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -91,7 +93,8 @@ def ik(
     of every length over the take (Figs. 4.7-4.9) and report.md/.html. For an N-section robot
     the length columns are Lk_a, e.g. L2_3 (actuator 3 of section 2, base to the end of section 2);
     pcc-nr keeps them inside [robot] actuator_length_bounds_mm (status `bounded` where the pose
-    needs lengths outside).
+    needs lengths outside). --chunk-frames N solves N frames with a pose at a time (CBHA layout;
+    rod and --pcc-start sequential follow the trajectory and solve the whole take).
     """
     from phshape.pipeline.kinematics import ik as run
 
@@ -106,7 +109,8 @@ def ik(
     with drawing(figure_format, dpi), progress_bar(quiet, "ik") as prog:
         res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                           lengths_file=lengths, pcc_options=pcc, rod_options=rod,
-                          hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
+                          hybrid_model=hybrid_model, chunk_frames=chunk_frames, progress=prog,
+                          traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
 def fk(

@@ -16,7 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_write_text, read_table, write_json, write_table
+from phshape.io.outputs import (
+    atomic_write_text,
+    read_table,
+    table_writer,
+    write_json,
+    write_table,
+)
 from phshape.io.report import Report
 from phshape.io.tables import read_lengths_table
 from phshape.kinematics import (
@@ -46,6 +52,7 @@ from phshape.pipeline.common import (
 )
 from phshape.pipeline.fk_calibration import load_length_calibration
 from phshape.pipeline.hybrid import load_hybrid
+from phshape.pipeline.measures import chunk_size, frame_chunks
 from phshape.plot import kinematics as pk
 from phshape.take.config import LengthsConfig
 from phshape.take.poses import LengthsRows
@@ -213,10 +220,134 @@ def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> lis
     return rows
 
 
+#: Per-frame extra columns of the CBHA IK methods, with the fill value of the rows without them.
+IK_EXTRAS = (("junction_source", ""), ("iterations", -1), ("converged", False))
+
+
+def _ik_whole_take(m: str, pcc_options: dict | None) -> bool:
+    """Methods solved on the whole take at once: their warm start follows the trajectory.
+
+    ``rod`` (its default warm start is solved along the take) and ``pcc-nr --pcc-start
+    sequential`` (each frame starts from the previous one's solution); every other method solves
+    each frame on its own, so it runs chunk by chunk.
+    """
+    return m == "rod" or (m == "pcc-nr" and (pcc_options or {}).get("warm_start") == "sequential")
+
+
+def _ik_kwargs(m: str, cfg, opts: CurveOptions, p, idx, junction, pcc_options, rod_options,
+               hybrid_model, progress) -> dict:
+    """Options of IK method ``m`` for the frames ``idx`` (``junction``: their tracked junctions)."""
+    if m == "ph":
+        kw = {"junction": junction, "selection": opts.selection or "min-energy",
+              "energy": opts.energy, "tangent_scale": opts.tangent_scale}
+        if opts.tangent_scale == "length":
+            # the nominal length: the potentiometers are what IK is compared with
+            kw["length"] = np.full(idx.size, float(np.sum(cfg.robot.section_lengths_mm)))
+        return kw
+    if m == "pcc-nr":
+        return dict(pcc_options or {})
+    kw = _method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "ik", progress)
+    if m == "rod" and kw.pop("use_junction", True):
+        kw["junction"] = junction
+    if m == "hybrid":
+        kw["junction"] = junction
+    return kw
+
+
+@dataclasses.dataclass
+class _IKEstimate:
+    """One IK method's per-frame outputs over the take (6 lengths, status, extras) and its time."""
+
+    lengths: np.ndarray     # (n, 6) L1..L3, l1..l3; NaN where the frame has no pose
+    status: np.ndarray      # (n,) str
+    extra: dict             # column -> (n,) array (IK_EXTRAS)
+    seconds: float = 0.0
+
+    @classmethod
+    def empty(cls, n: int) -> _IKEstimate:
+        return cls(np.full((n, 6), np.nan), np.full(n, "no-pose", dtype=object), {})
+
+    def fill(self, sol, idx: np.ndarray) -> None:
+        """Store the solution ``sol`` of the frames ``idx`` (rows of the take)."""
+        n = self.status.size
+        self.lengths[idx] = np.concatenate([sol.total, sol.section1], axis=1)
+        self.status[idx] = np.asarray(sol.status, dtype=object)
+        r = sol.result
+        if getattr(r, "junction_source", None) is not None:
+            self.extra.setdefault("junction_source", np.full(n, "", dtype=object))[idx] = \
+                np.asarray(r.junction_source, dtype=object)
+        if hasattr(r, "iterations"):
+            self.extra.setdefault("iterations", np.full(n, -1, dtype=np.int64))[idx] = \
+                np.asarray(r.iterations)
+        if hasattr(r, "converged"):
+            self.extra.setdefault("converged", np.zeros(n, dtype=bool))[idx] = \
+                np.asarray(r.converged)
+
+    def finish(self) -> None:
+        self.status = self.status.astype(str)
+        if "junction_source" in self.extra:
+            self.extra["junction_source"] = self.extra["junction_source"].astype(str)
+
+
+def _ik_method(m: str, cfg, opts: CurveOptions, p, idx, junction, robot, spans, pcc_options,
+               rod_options, hybrid_model, progress) -> _IKEstimate:
+    """IK method ``m`` on the frames ``idx``, chunk by chunk (``spans``: position ranges of idx)."""
+    meth = get_ik_method(m)
+    est = _IKEstimate.empty(len(p.frame))
+    if _ik_whole_take(m, pcc_options):
+        spans = [slice(0, idx.size)]
+    for s in spans:
+        sel = idx[s]
+        kw = _ik_kwargs(m, cfg, opts, p, sel, None if junction is None else junction[s],
+                        pcc_options, rod_options, hybrid_model, progress)
+        s0 = time.perf_counter()
+        sol = meth.solve(p.base[sel], p.base_tangent[sel], p.tip[sel], p.tip_tangent[sel], robot,
+                         **kw)
+        est.seconds += time.perf_counter() - s0
+        est.fill(sol, sel)
+    est.finish()
+    return est
+
+
+def _ik_spans(valid: np.ndarray, idx: np.ndarray, chunk_frames: int | None) -> list[slice]:
+    """Ranges of positions in ``idx`` (the frames with a pose) of each chunk of the take."""
+    cuts = [int(np.searchsorted(idx, r.start)) for r in frame_chunks(valid, chunk_frames)]
+    return [slice(a, b) for a, b in zip(cuts, [*cuts[1:], idx.size])]
+
+
+def _write_lengths(path: Path, frames, methods, est: dict, measured, times, chunks) -> None:
+    """lengths.parquet: one row per frame and method, then the measurement (method-major), written
+    chunk by chunk as row groups; per-method extras get their fill value where a method has none."""
+    keys = [(k, fill) for k, fill in IK_EXTRAS if any(k in est[m].extra for m in methods)]
+    meas_status = np.where(np.all(np.isfinite(measured[:, :3]), axis=1), "ok", "missing")
+    with table_writer(parquet=path) as w:
+        for m in [*methods, "measured"]:
+            for r in chunks:
+                k_rows = r.stop - r.start
+                lengths = measured if m == "measured" else est[m].lengths
+                block = {"frame": frames[r], "method": np.full(k_rows, m)}
+                for k, tube in enumerate(TUBES):
+                    block[tube] = lengths[r, k]
+                block["status"] = meas_status[r] if m == "measured" else est[m].status[r]
+                block["time_us"] = np.full(k_rows, np.nan if m == "measured" else times[m])
+                for key, fill in keys:
+                    x = {} if m == "measured" else est[m].extra
+                    block[key] = x[key][r] if key in x else np.full(k_rows, fill)
+                w.write(block)
+
+
 def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
-            hybrid_model=None, progress: Progress = no_progress) -> dict:
-    """IK on one take: lengths.parquet, summary.csv, figures, report."""
+            hybrid_model=None, chunk_frames: int | None = None,
+            progress: Progress = no_progress) -> dict:
+    """IK on one take: lengths.parquet, summary.csv, figures, report.
+
+    Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with a pose
+    (``--chunk-frames``; :func:`phshape.pipeline.measures.frame_chunks`): only the six lengths,
+    the status and the extras of each frame outlive a chunk, and the outputs equal a one-chunk
+    run. ``rod`` and ``pcc-nr --pcc-start sequential`` run on the whole take (their warm start
+    follows the trajectory).
+    """
     t0 = time.perf_counter()
     if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
         return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
@@ -229,78 +360,27 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     measured = np.concatenate([p.lengths_total, p.lengths_section1 if p.lengths_section1 is not None
                                else np.full((n, 3), np.nan)], axis=1)
     robot = _robot(cfg)
-    idx = np.flatnonzero(np.asarray(p.valid, bool))
+    valid = np.asarray(p.valid, bool)
+    idx = np.flatnonzero(valid)
+    chunks = frame_chunks(valid, chunk_frames)
+    spans = _ik_spans(valid, idx, chunk_frames)
     junction = None
     if cfg.junction_level is not None and cfg.junction_level in take.level_names:
         junction = take.level_points[idx, take.level_names.index(cfg.junction_level)]
     if "hybrid" in methods and "hybrid-lj" not in methods and junction is not None:
         # report both hybrid variants: tracked junction and the learned tip -> junction network
         methods = [*methods, "hybrid-lj"]
-    est, status, times, extra = {}, {}, {}, {}
+    sols: dict[str, _IKEstimate] = {}
     for i_m, m in enumerate(methods):
         progress("IK methods", i_m, len(methods))
-        meth = get_ik_method(m)
-        kw: dict = {}
-        if m == "ph":
-            kw = {"junction": junction, "selection": opts.selection or "min-energy",
-                  "energy": opts.energy, "tangent_scale": opts.tangent_scale}
-            if opts.tangent_scale == "length":
-                # the nominal length: the potentiometers are what IK is compared with
-                kw["length"] = np.full(idx.size, float(np.sum(cfg.robot.section_lengths_mm)))
-        elif m == "pcc-nr":
-            kw = dict(pcc_options or {})
-        else:
-            kw = _method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "ik", progress)
-            if m == "rod" and kw.pop("use_junction", True):
-                kw["junction"] = junction
-            if m == "hybrid":
-                kw["junction"] = junction
-        s0 = time.perf_counter()
-        sol = meth.solve(p.base[idx], p.base_tangent[idx], p.tip[idx], p.tip_tangent[idx], robot, **kw)
-        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
-        e = np.full((n, 6), np.nan)
-        e[idx] = np.concatenate([sol.total, sol.section1], axis=1)
-        st = np.full(n, "no-pose", dtype=object)
-        st[idx] = np.asarray(sol.status, dtype=object)
-        est[m], status[m] = e, st.astype(str)
-        r = sol.result
-        x: dict = {}
-        if getattr(r, "junction_source", None) is not None:
-            js = np.full(n, "", dtype=object)
-            js[idx] = np.asarray(r.junction_source, dtype=object)
-            x["junction_source"] = js.astype(str)
-        if hasattr(r, "iterations"):
-            it = np.full(n, -1, dtype=np.int64)
-            it[idx] = np.asarray(r.iterations)
-            x["iterations"] = it
-        if hasattr(r, "converged"):
-            cv = np.zeros(n, dtype=bool)
-            cv[idx] = np.asarray(r.converged)
-            x["converged"] = cv
-        extra[m] = x
+        sols[m] = _ik_method(m, cfg, opts, p, idx, junction, robot, spans, pcc_options,
+                             rod_options, hybrid_model, progress)
     progress("IK methods", len(methods), len(methods))
-    # lengths.parquet (long: one row per frame and method, plus the measurement)
-    cols: dict = {k: [] for k in ("frame", "method", *TUBES, "status", "time_us")}
-    for m in methods:
-        cols["frame"].append(frames)
-        cols["method"].append(np.full(n, m))
-        for k, tube in enumerate(TUBES):
-            cols[tube].append(est[m][:, k])
-        cols["status"].append(status[m])
-        cols["time_us"].append(np.full(n, times[m]))
-    cols["frame"].append(frames)
-    cols["method"].append(np.full(n, "measured"))
-    for k, tube in enumerate(TUBES):
-        cols[tube].append(measured[:, k])
-    cols["status"].append(np.where(np.all(np.isfinite(measured[:, :3]), axis=1), "ok", "missing"))
-    cols["time_us"].append(np.full(n, np.nan))
-    table = {k: np.concatenate(v) for k, v in cols.items()}
-    # per-method extras; rows of methods (and the measurement) without them get the fill value
-    for key, fill in (("junction_source", ""), ("iterations", -1), ("converged", False)):
-        if any(key in extra[m] for m in methods):
-            table[key] = np.concatenate([extra.get(m, {}).get(key, np.full(n, fill))
-                                         for m in methods + ["measured"]])
-    write_table(table, parquet=out / "lengths.parquet")
+    times = {m: 1e6 * sols[m].seconds / max(idx.size, 1) for m in methods}
+    est = {m: sols[m].lengths for m in methods}
+    status = {m: sols[m].status for m in methods}
+    extra = {m: sols[m].extra for m in methods}
+    _write_lengths(out / "lengths.parquet", frames, methods, sols, measured, times, chunks)
     rows = []
     for m in methods:
         rows += _err_rows(m, est[m], measured, times[m])
@@ -327,7 +407,8 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         junction_note = (f"PH-IKM section-1 lengths end at the tracked junction in {nt} frames and "
                          f"at the nominal section ratio in {nn_} (column `junction_source`).")
     headline = _ik_headline(rows)
-    params = {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {}}
+    params = {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {},
+              "chunk_frames": chunk_size(chunk_frames)}
     if "rod" in methods:
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
     if "hybrid" in methods:
@@ -668,8 +749,9 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
          progress, pcc_options=None, rod_options=None, hybrid_model=None,
-         length_calibration=None) -> RunResult:
+         length_calibration=None, chunk_frames=None) -> RunResult:
     names_m = parse_methods(methods, kind) if methods else None  # None: the robot's defaults
+    chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
     cal = [m for m in (names_m or []) if m in CAL_FK]
     if cal:  # before any take is read: a missing option or a bad file is one line, exit 3
         load_length_calibration(_length_calibration_file(cal[0], length_calibration))
@@ -685,7 +767,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
             d.mkdir(parents=True, exist_ok=True)
             a = (pth, nm, config, names_m, opts, d, lengths_file)
             args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model)
-                        + ((length_calibration,) if kind == "fk" else ()))
+                        + ((length_calibration,) if kind == "fk" else (chunk_frames,)))
         worker = ik_take if kind == "ik" else fk_take
         results = run_over_takes(worker, args, jobs, progress)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
@@ -694,12 +776,13 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
 
 
 def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
-       pcc_options=None, rod_options=None, hybrid_model=None,
+       pcc_options=None, rod_options=None, hybrid_model=None, chunk_frames: int | None = None,
        progress: Progress = no_progress) -> RunResult:
-    """IK use case; ``rod_options`` go to the rod IK, ``hybrid_model`` is the hybrid model file."""
+    """IK use case; ``rod_options`` go to the rod IK, ``hybrid_model`` is the hybrid model file,
+    ``chunk_frames`` the frames with a pose solved at a time (``--chunk-frames``)."""
     return _run("ik", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, pcc_options=pcc_options,
-                rod_options=rod_options, hybrid_model=hybrid_model)
+                rod_options=rod_options, hybrid_model=hybrid_model, chunk_frames=chunk_frames)
 
 
 def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,

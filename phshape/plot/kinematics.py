@@ -8,6 +8,7 @@ import numpy as np
 from matplotlib.patches import Patch
 
 from phshape.plot import REFERENCE, equal_3d, new_figure, save, style, style_axes
+from phshape.plot.compare import LINE_POINTS, minmax_decimate
 
 #: Tube names as mathtext: total lengths L_i and section-1 lengths ell_i (``l1`` reads as ``I1``).
 _NAMES = ("$L_1$", "$L_2$", "$L_3$", r"$\ell_1$", r"$\ell_2$", r"$\ell_3$")
@@ -17,16 +18,20 @@ def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndar
                       tubes: list[int], title: str, names: list[str] | None = None) -> Path:
     """One panel per tube: each method's length and the measurement over the take.
 
-    ``names`` labels every column of ``measured`` (default the CBHA's L1..L3, l1..l3).
+    ``names`` labels every column of ``measured`` (default the CBHA's L1..L3, l1..l3). Takes of
+    more than :data:`~phshape.plot.compare.LINE_POINTS` frames draw each line from its min/max
+    envelope (:func:`~phshape.plot.compare.minmax_decimate`): the same look, a few thousand points.
     """
     labels = _NAMES if names is None else [_mathtext(nm) for nm in names]
     fig = new_figure(11, 2.5 * len(tubes) + 0.6)
     axs = fig.subplots(len(tubes), 1, sharex=True)
     for ax, k in zip(np.atleast_1d(axs), tubes):
         for i, (m, e) in enumerate(est.items()):
-            ax.plot(time, e[:, k], lw=1.3, label=m, **style(m, i))
+            keep = _line_points(e[:, k])
+            ax.plot(time[keep], e[keep, k], lw=1.3, label=m, **style(m, i))
         # the reference on top, black dashed, so no estimate hides it
-        ax.plot(time, measured[:, k], color=REFERENCE["color"], ls="--", lw=1.0,
+        keep = _line_points(measured[:, k])
+        ax.plot(time[keep], measured[keep, k], color=REFERENCE["color"], ls="--", lw=1.0,
                 zorder=REFERENCE["zorder"], label="measured")
         ax.set_ylabel(f"{labels[k]} (mm)")
         style_axes(ax)
@@ -34,6 +39,11 @@ def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndar
     np.atleast_1d(axs)[0].set_title(title)
     np.atleast_1d(axs)[-1].set_xlabel("time (s)")
     return save(fig, path)
+
+
+def _line_points(y: np.ndarray) -> np.ndarray | slice:
+    """The points of a per-frame line to draw: all of them, or its min/max envelope when long."""
+    return slice(None) if y.size <= LINE_POINTS else minmax_decimate(y)
 
 
 def _mathtext(name: str) -> str:

@@ -1,0 +1,130 @@
+"""``phshape ik`` in chunks of frames (issue 16): the outputs equal a one-chunk run, file by file.
+
+Every method that runs in chunks solves each frame on its own (ph, pcc-nr with the straight
+start). Equal means: the same rows, columns, dtypes, strings, statuses and iteration counts, and
+the same floats except in their last bits: a frame's round-off depends on the batch it is solved
+in (seen: ph's lengths differ by <= 1e-13 relative), and pcc-nr's damped Newton, which stops once
+a step moves less than ``step_tol`` = 1e-7 mm, carries such a difference into its last step
+(seen: <= 1.2e-8 mm). So floats agree to 1e-13 relative or to ATOL_MM = 1e-7 mm (pcc-nr's
+step tolerance), which is 5 orders below the 0.2 mm potentiometer noise.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from support.takes import DATA, tile_take
+from typer.testing import CliRunner
+
+from phshape.cli import app
+from phshape.pipeline import common, measures
+from phshape.plot import compare as pc
+from phshape.plot import kinematics as pk
+
+runner = CliRunner()
+#: Lines of report.md that hold timings (the method rows of the error table) or the run's date.
+TIMED = ("µs", " s (", "| ph |", "| pcc-nr |", "- date:", "- command line:")
+#: Chunks rounded to this many frames (production: 1024), so that a short take is several chunks.
+BATCH = 128
+METHODS = "ph,pcc-nr"
+RTOL = 1e-13
+ATOL_MM = 1e-7
+
+
+@pytest.fixture(scope="module")
+def long_take(tmp_path_factory):
+    """460 frames of the workspace take; every 97th frame has no tip pose."""
+    return tile_take(DATA / "cbha_workspace", tmp_path_factory.mktemp("long") / "long", 460,
+                     blank_tip_every=97)
+
+
+@pytest.fixture()
+def small_batches(monkeypatch):
+    monkeypatch.setattr(common, "CHUNK_FRAMES", BATCH)
+    monkeypatch.setattr(measures, "CHUNK_FRAMES", BATCH)
+
+
+def _run(*args) -> None:
+    res = runner.invoke(app, [str(a) for a in args] + ["--quiet"])
+    assert res.exit_code == 0, res.output
+
+
+def _same_frame(a: pd.DataFrame, b: pd.DataFrame, what: str) -> None:
+    assert list(a.columns) == list(b.columns), what
+    assert list(a.dtypes) == list(b.dtypes), what
+    for col in a.columns:
+        if pd.api.types.is_float_dtype(a[col]):
+            np.testing.assert_allclose(b[col].to_numpy(), a[col].to_numpy(), rtol=RTOL,
+                                       atol=ATOL_MM, equal_nan=True, err_msg=f"{what}: {col}")
+        else:
+            assert a[col].tolist() == b[col].tolist(), f"{what}: {col}"
+
+
+def _report_lines(path) -> list[str]:
+    return [ln for ln in path.read_text().splitlines() if not any(t in ln for t in TIMED)]
+
+
+@pytest.mark.slow
+def test_ik_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
+    one, many = tmp_path / "one", tmp_path / "many"
+    _run("ik", long_take, "--methods", METHODS, "--out", one)
+    _run("ik", long_take, "--methods", METHODS, "--out", many, "--chunk-frames", 100)
+    ref = json.loads((one / "manifest.json").read_text())
+    man = json.loads((many / "manifest.json").read_text())
+    assert ref["options"]["chunk_frames"] == measures.DEFAULT_CHUNK_FRAMES
+    assert man["options"]["chunk_frames"] == BATCH
+    assert man["frames"]["with_pose"] > 3 * BATCH  # four chunks
+    assert man["frames"] == ref["frames"]
+    a, b = one / "lengths.parquet", many / "lengths.parquet"
+    assert pq.read_schema(a).equals(pq.read_schema(b), check_metadata=True)
+    ta, tb = pd.read_parquet(a), pd.read_parquet(b)
+    assert ta["time_us"].isna().tolist() == tb["time_us"].isna().tolist()  # a timing: NaN alike
+    _same_frame(ta.drop(columns=["time_us"]), tb.drop(columns=["time_us"]), "lengths.parquet")
+    # method-major row groups, one per chunk of frames and row kind (the methods, the measurement)
+    n_chunks = -(-man["frames"]["with_pose"] // BATCH)
+    assert pq.ParquetFile(b).metadata.num_row_groups == 3 * n_chunks
+    assert pq.ParquetFile(a).metadata.num_row_groups == 3
+    assert list(dict.fromkeys(tb["method"])) == ["ph", "pcc-nr", "measured"]
+    for name in ("summary.csv",):
+        _same_frame(pd.read_csv(one / name).drop(columns=["time_per_sample_us"]),
+                    pd.read_csv(many / name).drop(columns=["time_per_sample_us"]), name)
+    for png in sorted((one / "figures").glob("*.png")):
+        assert png.read_bytes() == (many / "figures" / png.name).read_bytes(), png.name
+    assert _report_lines(one / "report.md") == _report_lines(many / "report.md")
+
+
+def test_bad_chunk_frames_is_a_usage_error(long_take, tmp_path):
+    res = runner.invoke(app, ["ik", str(long_take), "--out", str(tmp_path / "o"),
+                              "--chunk-frames", "0", "--quiet"])
+    assert res.exit_code == 2, res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_long_length_lines_are_drawn_from_their_envelope(monkeypatch, tmp_path):
+    """Above LINE_POINTS frames each line keeps every bin's min and max, from a few points."""
+    figs = []
+    monkeypatch.setattr(pk, "save", lambda fig, path: figs.append(fig) or path)
+    rng = np.random.default_rng(3)
+    n = pc.LINE_POINTS + 5_001
+    t = np.arange(n) / 120.0
+    meas = 300 + np.cumsum(rng.normal(0, 0.1, (n, 6)), axis=0)
+    meas[n // 3, 0] = 400.0                     # a spike the envelope must keep
+    est = {"ph": meas + rng.normal(0, 1, (n, 6))}
+    est["ph"][1000:1200, 0] = np.nan            # a gap the drawn line must keep
+    pk.lengths_over_take(tmp_path / "x.png", t, est, meas, [0, 1, 2], "L")
+    ax = figs[0].axes[0]
+    lines = {ln.get_label(): ln for ln in ax.lines}
+    for label, y in (("ph", est["ph"][:, 0]), ("measured", meas[:, 0])):
+        drawn = np.asarray(lines[label].get_ydata(), dtype=float)
+        assert drawn.size <= 3 * pc.LINE_BINS + 3
+        assert np.nanmax(drawn) == np.nanmax(y) and np.nanmin(drawn) == np.nanmin(y)
+    assert np.isnan(np.asarray(lines["ph"].get_ydata(), dtype=float)).any()
+    # short takes: every point
+    figs.clear()
+    pk.lengths_over_take(tmp_path / "x.png", t[:500], {"ph": est["ph"][:500]}, meas[:500],
+                         [0, 1, 2], "L")
+    assert len(figs[0].axes[0].lines[0].get_ydata()) == 500
