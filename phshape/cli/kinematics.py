@@ -127,6 +127,7 @@ def fk(
     rod_max_iter: int = RodSolverOpt,
     hybrid_model: Path = HybridModelOpt,
     length_calibration: Path = LengthCalibrationOpt,
+    chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -144,7 +145,8 @@ def fk(
     mean/std/max error, time per sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and
     report.md/.html. An N-section robot reads its Lk_a columns (L1_1 .. L3_4 for 3 sections of 4)
     and runs the arc FKM (least squares where a section has 4 actuators: residual_mm in
-    tips.parquet).
+    tips.parquet). --chunk-frames N solves N frames at a time (CBHA layout; rod and the -traj
+    methods need the whole trajectory and solve the whole take).
     """
     from phshape.pipeline.kinematics import fk as run
 
@@ -155,7 +157,8 @@ def fk(
         res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                           hybrid_model=hybrid_model, length_calibration=length_calibration,
-                          progress=prog, traceback=traceback, strict=strict)
+                          chunk_frames=chunk_frames, progress=prog, traceback=traceback,
+                          strict=strict)
     report_paths(out, quiet, res.headline)
 
 

@@ -496,10 +496,46 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
     atomic_write_text(out / "report.html", rep.to_html())
 
 
+def _fk_kwargs(m: str, path: Path, cfg, opts: CurveOptions, p, idx, rod_options, hybrid_model,
+               length_calibration, progress) -> dict:
+    """Options of FK method ``m`` on the frames ``idx`` (``time``: theirs, for the -traj methods);
+    an InputError when the method needs the section-1 lengths and a frame lacks them."""
+    needs_l = m in ("arc", "rod", "hybrid") or m.startswith("ph6") or m in CAL_FK
+    if needs_l and (p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx]))):
+        raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a `section1` "
+                         "entry in [lengths]).")
+    kw: dict = {}
+    if m in PH_FK:
+        kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
+                  tangent_scale=opts.tangent_scale)
+        if m.endswith(("-traj", "-traj-cal")):
+            kw["time"] = np.asarray(p.time, dtype=float)[idx]
+        kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk",
+                                 length_calibration=length_calibration, opts=opts))
+    elif m in ("rod", "hybrid"):
+        kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk", progress))
+    return kw
+
+
+def _merge_fk_parts(parts, n: int) -> dict:
+    """The chunks' PH-FKM diagnostics (``(rows, diag, _)`` each) as columns over all n frames."""
+    out: dict = {}
+    for sel, d, _ in parts:
+        for key, v in d.items():
+            out.setdefault(key, np.full(n, np.nan))[sel] = v
+    return out
+
+
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
-            length_calibration=None, progress: Progress = no_progress) -> dict:
-    """FK on one take: tips.parquet, summary.csv, figures, report."""
+            length_calibration=None, chunk_frames: int | None = None,
+            progress: Progress = no_progress) -> dict:
+    """FK on one take: tips.parquet, summary.csv, figures, report.
+
+    Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with the
+    lengths and a pose (``--chunk-frames``); ``rod`` and the ``*-traj*`` methods (they need the
+    whole trajectory) run on the whole take. tips.parquet is written whole.
+    """
     t0 = time.perf_counter()
     if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
         return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress)
@@ -511,42 +547,39 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     robot = _robot(cfg)
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
+    spans = _ik_spans(have, idx, chunk_frames)
     tips, status, times, diag, applied = {}, {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
-        meth = get_fk_method(m)
-        kw: dict = {"section1": None if p.lengths_section1 is None else p.lengths_section1[idx]}
-        if m in PH_FK:
-            kw.update(selection=opts.selection or "min-energy", energy=opts.energy,
-                      tangent_scale=opts.tangent_scale)
-            if m.endswith(("-traj", "-traj-cal")):
-                kw["time"] = np.asarray(p.time, dtype=float)[idx]
-            if (m.startswith("ph6") or m in CAL_FK) and (p.lengths_section1 is None
-                                        or not np.all(np.isfinite(p.lengths_section1[idx]))):
-                raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
-                                 "`section1` entry in [lengths]).")
-            kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk",
-                                     length_calibration=length_calibration, opts=opts))
-        elif m in ("rod", "hybrid"):
-            if p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx])):
-                raise InputError(f"{path}: the {m} FKM needs the section-1 lengths l1..l3 (a "
-                                 "`section1` entry in [lengths]).")
-            kw.update(_method_kwargs(m, cfg, idx, p, rod_options, hybrid_model, "fk", progress))
-        if m == "arc" and (p.lengths_section1 is None or not np.all(np.isfinite(p.lengths_section1[idx]))):
-            raise InputError(f"{path}: the arc FKM needs the section-1 lengths l1..l3 (a `section1` "
-                             "entry in [lengths]).")
-        s0 = time.perf_counter()
-        sol = meth.solve(p.lengths_total[idx], p.tip_tangent[idx], robot, **kw)
-        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
+        kw = _fk_kwargs(m, path, cfg, opts, p, idx, rod_options, hybrid_model,
+                        length_calibration, progress)
+        if m == "rod" or m.endswith(("-traj", "-traj-cal")):
+            m_spans = [slice(0, idx.size)]  # they follow the trajectory: the whole take at once
+        else:
+            m_spans = spans
         t = np.full((n, 3), np.nan)
-        t[idx] = sol.tip
         st = np.full(n, "no-input", dtype=object)
-        st[idx] = np.asarray(sol.status, dtype=object)
+        parts, seconds = [], 0.0
+        for sp in m_spans:
+            sel = idx[sp]
+            kw_c = dict(kw, section1=None if p.lengths_section1 is None
+                        else p.lengths_section1[sel])
+            if "time" in kw:
+                kw_c["time"] = kw["time"][sp]
+            s0 = time.perf_counter()
+            sol = get_fk_method(m).solve(p.lengths_total[sel], p.tip_tangent[sel], robot, **kw_c)
+            seconds += time.perf_counter() - s0
+            t[sel] = sol.tip
+            st[sel] = np.asarray(sol.status, dtype=object)
+            parts.append((sel, _fk_diagnostics(sol.result, np.arange(sel.size), sel.size),
+                          getattr(sol.result, "bias_applied", None)))
+        times[m] = 1e6 * seconds / max(idx.size, 1)
         tips[m], status[m] = t, st.astype(str)
-        diag[m] = _fk_diagnostics(sol.result, idx, n)
-        if getattr(sol.result, "bias_applied", None) is not None:
+        diag[m] = _merge_fk_parts(parts, n)
+        if any(b is not None for _, _, b in parts):
             applied[m] = np.full(n, None, dtype=object)
-            applied[m][idx] = np.asarray(sol.result.bias_applied, dtype=bool).tolist()
+            for sel, _, b in parts:
+                applied[m][sel] = np.asarray(b, dtype=bool).tolist()
     progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
@@ -594,7 +627,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
     cond_rows = _conditioning_rows(methods, diag, tips, ref)
-    params = {"methods": methods, **dataclasses.asdict(opts)}
+    params = {"methods": methods, **dataclasses.asdict(opts), "chunk_frames": chunk_size(chunk_frames)}
     if "rod" in methods:
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
     if "hybrid" in methods:
@@ -767,7 +800,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
             d.mkdir(parents=True, exist_ok=True)
             a = (pth, nm, config, names_m, opts, d, lengths_file)
             args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model)
-                        + ((length_calibration,) if kind == "fk" else (chunk_frames,)))
+                        + ((length_calibration,) if kind == "fk" else ()) + (chunk_frames,))
         worker = ik_take if kind == "ik" else fk_take
         results = run_over_takes(worker, args, jobs, progress)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
@@ -787,12 +820,13 @@ def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_fi
 
 def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
        rod_options=None, hybrid_model=None, length_calibration=None,
-       progress: Progress = no_progress) -> RunResult:
+       chunk_frames: int | None = None, progress: Progress = no_progress) -> RunResult:
     """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file,
     ``length_calibration`` the ``length_bias.json`` of the ``*-cal`` methods."""
     return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, rod_options=rod_options,
-                hybrid_model=hybrid_model, length_calibration=length_calibration)
+                hybrid_model=hybrid_model, length_calibration=length_calibration,
+                chunk_frames=chunk_frames)
 
 
 # --------------------------------------------------------------------------------------------

@@ -6,7 +6,9 @@ the same floats except in their last bits: a frame's round-off depends on the ba
 in (seen: ph's lengths differ by <= 1e-13 relative), and pcc-nr's damped Newton, which stops once
 a step moves less than ``step_tol`` = 1e-7 mm, carries such a difference into its last step
 (seen: <= 1.2e-8 mm). So floats agree to 1e-13 relative or to ATOL_MM = 1e-7 mm (pcc-nr's
-step tolerance), which is 5 orders below the 0.2 mm potentiometer noise.
+step tolerance), which is 5 orders below the 0.2 mm potentiometer noise. ``fk``'s ph6 (least
+squares over six lengths) stops where no step lowers the residual, its noise floor: its rows may
+differ by more (seen: <= 1.3e-6 mm), so they are held to ATOL_PH6_MM = 1e-5 mm.
 """
 
 from __future__ import annotations
@@ -27,12 +29,14 @@ from phshape.plot import kinematics as pk
 
 runner = CliRunner()
 #: Lines of report.md that hold timings (the method rows of the error table) or the run's date.
-TIMED = ("µs", " s (", "| ph |", "| pcc-nr |", "- date:", "- command line:")
+TIMED = ("µs", " s (", "| ph |", "| pcc-nr |", "| arc |", "| ph6 |", "| ph-traj |", "- date:",
+         "- command line:")
 #: Chunks rounded to this many frames (production: 1024), so that a short take is several chunks.
 BATCH = 128
 METHODS = "ph,pcc-nr"
 RTOL = 1e-13
 ATOL_MM = 1e-7
+ATOL_PH6_MM = 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -53,13 +57,13 @@ def _run(*args) -> None:
     assert res.exit_code == 0, res.output
 
 
-def _same_frame(a: pd.DataFrame, b: pd.DataFrame, what: str) -> None:
+def _same_frame(a: pd.DataFrame, b: pd.DataFrame, what: str, atol: float = ATOL_MM) -> None:
     assert list(a.columns) == list(b.columns), what
     assert list(a.dtypes) == list(b.dtypes), what
     for col in a.columns:
         if pd.api.types.is_float_dtype(a[col]):
             np.testing.assert_allclose(b[col].to_numpy(), a[col].to_numpy(), rtol=RTOL,
-                                       atol=ATOL_MM, equal_nan=True, err_msg=f"{what}: {col}")
+                                       atol=atol, equal_nan=True, err_msg=f"{what}: {col}")
         else:
             assert a[col].tolist() == b[col].tolist(), f"{what}: {col}"
 
@@ -94,6 +98,34 @@ def test_ik_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
                     pd.read_csv(many / name).drop(columns=["time_per_sample_us"]), name)
     for png in sorted((one / "figures").glob("*.png")):
         assert png.read_bytes() == (many / "figures" / png.name).read_bytes(), png.name
+    assert _report_lines(one / "report.md") == _report_lines(many / "report.md")
+
+
+@pytest.mark.slow
+def test_fk_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
+    """ph and arc run chunk by chunk, ph-traj on the whole take: every table alike."""
+    one, many = tmp_path / "one", tmp_path / "many"
+    meth = "ph,arc,ph6,ph-traj"
+    _run("fk", long_take, "--methods", meth, "--out", one)
+    _run("fk", long_take, "--methods", meth, "--out", many, "--chunk-frames", 100)
+    assert json.loads((one / "manifest.json").read_text())["options"]["chunk_frames"] \
+        == measures.DEFAULT_CHUNK_FRAMES
+    man = json.loads((many / "manifest.json").read_text())
+    assert man["options"]["chunk_frames"] == BATCH and man["frames"]["with_input"] > 3 * BATCH
+    a, b = one / "tips.parquet", many / "tips.parquet"
+    assert pq.read_schema(a).equals(pq.read_schema(b), check_metadata=True)
+    ta, tb = pd.read_parquet(a), pd.read_parquet(b)
+    assert ta["time_us"].isna().tolist() == tb["time_us"].isna().tolist()
+    assert ta["method"].tolist() == tb["method"].tolist()
+    sa = pd.read_csv(one / "summary.csv").drop(columns=["time_per_sample_us"])
+    sb = pd.read_csv(many / "summary.csv").drop(columns=["time_per_sample_us"])
+    for m in [*meth.split(","), "tracked"]:
+        tol = ATOL_PH6_MM if m == "ph6" else ATOL_MM
+        _same_frame(ta[ta.method == m].drop(columns=["time_us"]).reset_index(drop=True),
+                    tb[tb.method == m].drop(columns=["time_us"]).reset_index(drop=True),
+                    f"tips.parquet {m}", tol)
+        if m != "tracked":
+            _same_frame(sa[sa.method == m], sb[sb.method == m], f"summary {m}", tol)
     assert _report_lines(one / "report.md") == _report_lines(many / "report.md")
 
 
