@@ -8,6 +8,7 @@ import typer
 
 from phshape.cli import run_command
 from phshape.cli._common import (
+    ChunkFramesOpt,
     ConfigOpt,
     DpiOpt,
     EnergyOpt,
@@ -76,6 +77,7 @@ def ik(
         "it); without it a pose target leaves the split of the bending between the "
         "sections to the warm start.")),
     hybrid_model: Path = HybridModelOpt,
+    chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -91,7 +93,8 @@ def ik(
     of every length over the take (Figs. 4.7-4.9) and report.md/.html. For an N-section robot
     the length columns are Lk_a, e.g. L2_3 (actuator 3 of section 2, base to the end of section 2);
     pcc-nr keeps them inside [robot] actuator_length_bounds_mm (status `bounded` where the pose
-    needs lengths outside).
+    needs lengths outside). --chunk-frames N solves N frames with a pose at a time (CBHA layout;
+    rod and --pcc-start sequential follow the trajectory and solve the whole take).
     """
     from phshape.pipeline.kinematics import ik as run
 
@@ -106,7 +109,8 @@ def ik(
     with drawing(figure_format, dpi), progress_bar(quiet, "ik") as prog:
         res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                           lengths_file=lengths, pcc_options=pcc, rod_options=rod,
-                          hybrid_model=hybrid_model, progress=prog, traceback=traceback, strict=strict)
+                          hybrid_model=hybrid_model, chunk_frames=chunk_frames, progress=prog,
+                          traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
 def fk(
@@ -123,6 +127,7 @@ def fk(
     rod_max_iter: int = RodSolverOpt,
     hybrid_model: Path = HybridModelOpt,
     length_calibration: Path = LengthCalibrationOpt,
+    chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -140,7 +145,8 @@ def fk(
     mean/std/max error, time per sample: thesis Table 4.3), the trajectory figure (Fig. 4.14) and
     report.md/.html. An N-section robot reads its Lk_a columns (L1_1 .. L3_4 for 3 sections of 4)
     and runs the arc FKM (least squares where a section has 4 actuators: residual_mm in
-    tips.parquet).
+    tips.parquet). --chunk-frames N solves N frames at a time (CBHA layout; rod and the -traj
+    methods need the whole trajectory and solve the whole take).
     """
     from phshape.pipeline.kinematics import fk as run
 
@@ -151,7 +157,8 @@ def fk(
         res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                           hybrid_model=hybrid_model, length_calibration=length_calibration,
-                          progress=prog, traceback=traceback, strict=strict)
+                          chunk_frames=chunk_frames, progress=prog, traceback=traceback,
+                          strict=strict)
     report_paths(out, quiet, res.headline)
 
 
