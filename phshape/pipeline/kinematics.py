@@ -208,16 +208,8 @@ def _method_kwargs(m: str, cfg, idx, p, rod_options, hybrid_model, kind: str,
 
 
 def _err_rows(method: str, est: np.ndarray, ref: np.ndarray, t_us: float) -> list[dict]:
-    rows = []
-    for k, tube in enumerate(TUBES):
-        e = np.abs(est[:, k] - ref[:, k])
-        e = e[np.isfinite(e)]
-        rows.append({"method": method, "tube": tube,
-                     "min_err_mm": float(e.min()) if e.size else np.nan,
-                     "max_err_mm": float(e.max()) if e.size else np.nan,
-                     "mean_err_mm": float(e.mean()) if e.size else np.nan,
-                     "time_per_sample_us": t_us})
-    return rows
+    """Per-tube error rows of the CBHA's six lengths (L1..L3, l1..l3)."""
+    return _col_err_rows(method, est, ref, TUBES, t_us)
 
 
 #: Per-frame extra columns of the CBHA IK methods, with the fill value of the rows without them.
