@@ -231,7 +231,43 @@ def _sigma_roots(sp, t_min):
     c = sp[2] - u * b - v * a
     s_2 = (-b + np.sqrt((b * b - 4.0 * a * c).astype(complex))) / (2.0 * a)
     roots = np.stack([s, s_2])
-    return np.where(roots.imag < 0.0, np.conj(roots), roots)
+    roots = np.where(roots.imag < 0.0, np.conj(roots), roots)
+    # Newton from the node of least speed can stall on a far, flat quartic (it then lands on
+    # or near the real axis, where sigma > 0 has no root, and a "pole" subtracted there
+    # ruins the integral). Check every root and solve the frames that fail exactly.
+    bad = ~_sigma_roots_ok(sp, roots)
+    if np.any(bad):
+        roots[:, bad] = _sigma_roots_companion(sp[:, bad])
+    return roots
+
+
+def _sigma_roots_ok(sp, roots, rtol: float = 1e-8) -> np.ndarray:
+    """(N,) True where both ``roots`` (2, N) are roots of sigma (relative residual) off the
+    real axis and distinct from each other (one of each conjugate pair)."""
+    val = np.zeros(roots.shape, dtype=complex)
+    mag = np.zeros(roots.shape)
+    for c in sp[::-1]:
+        val = val * roots + c
+        mag = mag * np.abs(roots) + np.abs(c)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok = np.isfinite(roots) & (np.abs(val) <= rtol * mag) & (roots.imag > 0.0)
+        apart = np.abs(roots[0] - roots[1]) > 1e-8 * (1.0 + np.abs(roots[0]))
+    return ok[0] & ok[1] & apart
+
+
+def _sigma_roots_companion(sp) -> np.ndarray:
+    """The roots in the upper half plane of the quartics ``sp`` (5, M) (power basis), (2, M),
+    from the eigenvalues of their companion matrices (exact to rounding; the slow path)."""
+    m = sp.shape[1]
+    comp = np.zeros((m, 4, 4))
+    comp[:, 1:, :3] = np.eye(3)
+    comp[:, :, 3] = -(sp[:4] / sp[4]).T
+    ev = np.linalg.eigvals(comp)                                  # (M, 4)
+    ev = np.where(ev.imag < 0.0, np.conj(ev), ev)
+    order = np.argsort(ev.real + 1e-12 * ev.imag, axis=1)
+    ev = np.take_along_axis(ev, order, axis=1)
+    # two conjugate pairs mapped to the upper half plane: keep one of each
+    return np.stack([ev[:, 0], ev[:, 2]]) if m else np.zeros((2, 0), dtype=complex)
 
 
 def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):

@@ -149,3 +149,17 @@ def test_total_min_energy_finds_the_valley_minima():
                 a0, a1, a2, _ = prob.preimage(np.array([[curve.phi0[i] + sgn * d0]]),
                                               np.array([[curve.phi2[i] + sgn * d2]]))
                 assert quad_total_energy(a0[0, 0], a1[0, 0], a2[0, 0]) >= ours * (1 - 1e-12)
+
+
+def test_speed_roots_far_from_the_interval_are_found_for_every_rule():
+    """A CC curve whose speed quartic has its roots far from [0, 1] (3.27 +- 0.58i,
+    -1.13 +- 1.40i): Newton from the node of least speed stalled near the real axis for the
+    64-node rule, a "pole" was subtracted inside [0, 1] and the energy came out as 0.28 (and
+    -0.19 via QuinticPHCurve.total_energy) instead of 0.00437 (scipy quad)."""
+    a = np.array([[0.23759716443628692, 8.164778900616232, -0.23759716443628665, 8.164778900616232],
+                  [1.7604933795870654, 9.526320968520597, 1.4588698311553117, 7.247871548311117],
+                  [2.533318270477324, 9.34074998289718, 2.441378309067713, 5.8148511646024215]])
+    ref = quad_total_energy(*a)
+    for n in (20, 32, 64, 128):
+        got = qe.total_energy(a[None, 0], a[None, 1], a[None, 2], n)[0]
+        assert got == pytest.approx(ref, rel=1e-9), n
