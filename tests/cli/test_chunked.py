@@ -14,11 +14,12 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from support.takes import DATA, tile_take
+from support.chunking import BATCH, use_small_batches
+from support.chunking import long_take as make_long_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from phshape.pipeline import common, measures
+from phshape.pipeline import measures
 from phshape.pipeline.measures import chunk_size, frame_chunks
 
 runner = CliRunner()
@@ -26,22 +27,16 @@ runner = CliRunner()
 #: curve rows of the table with the time column, the date and the command line.
 TIMED = ("µs", " s (", "| hermite |", "| bezier |", "| cubic-ph |", "| quintic-ph |", "| arc |",
          "- date:", "- command line:")
-#: Curve batch used by these tests (production: 1024), so that a short take is several chunks.
-BATCH = 128
 
 
 @pytest.fixture(scope="module")
 def long_take(tmp_path_factory):
-    """460 frames of the workspace take with its truth; every 97th frame has no tip pose."""
-    return tile_take(DATA / "cbha_workspace", tmp_path_factory.mktemp("long") / "long", 460,
-                     blank_tip_every=97)
+    return make_long_take(tmp_path_factory.mktemp("long") / "long")
 
 
 @pytest.fixture()
 def small_batches(monkeypatch):
-    """Curves built in batches of BATCH frames, chunks rounded to BATCH: both runs alike."""
-    monkeypatch.setattr(common, "CHUNK_FRAMES", BATCH)
-    monkeypatch.setattr(measures, "CHUNK_FRAMES", BATCH)
+    use_small_batches(monkeypatch)
 
 
 def _run(*args) -> None:

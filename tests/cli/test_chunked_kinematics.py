@@ -19,11 +19,12 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from support.takes import DATA, tile_take
+from support.chunking import BATCH, use_small_batches
+from support.chunking import long_take as make_long_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from phshape.pipeline import common, measures
+from phshape.pipeline import measures
 from phshape.plot import compare as pc
 from phshape.plot import kinematics as pk
 
@@ -32,7 +33,6 @@ runner = CliRunner()
 TIMED = ("µs", " s (", "| ph |", "| pcc-nr |", "| arc |", "| ph6 |", "| ph-traj |", "- date:",
          "- command line:")
 #: Chunks rounded to this many frames (production: 1024), so that a short take is several chunks.
-BATCH = 128
 METHODS = "ph,pcc-nr"
 RTOL = 1e-13
 ATOL_MM = 1e-7
@@ -41,15 +41,12 @@ ATOL_PH6_MM = 1e-5
 
 @pytest.fixture(scope="module")
 def long_take(tmp_path_factory):
-    """460 frames of the workspace take; every 97th frame has no tip pose."""
-    return tile_take(DATA / "cbha_workspace", tmp_path_factory.mktemp("long") / "long", 460,
-                     blank_tip_every=97)
+    return make_long_take(tmp_path_factory.mktemp("long") / "long")
 
 
 @pytest.fixture()
 def small_batches(monkeypatch):
-    monkeypatch.setattr(common, "CHUNK_FRAMES", BATCH)
-    monkeypatch.setattr(measures, "CHUNK_FRAMES", BATCH)
+    use_small_batches(monkeypatch)
 
 
 def _run(*args) -> None:
