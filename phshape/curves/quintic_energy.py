@@ -235,7 +235,7 @@ def _sigma_roots(sp, t_min):
     # Newton from the node of least speed can stall on a far, flat quartic (it then lands on
     # or near the real axis, where sigma > 0 has no root, and a "pole" subtracted there
     # ruins the integral). Check every root and solve the frames that fail exactly.
-    bad = ~_sigma_roots_ok(sp, roots)
+    bad = ~_sigma_roots_ok(sp, roots) & np.all(np.isfinite(sp), axis=0) & (sp[4] != 0.0)
     if np.any(bad):
         roots[:, bad] = _sigma_roots_companion(sp[:, bad])
     return roots
