@@ -113,6 +113,7 @@ def ik(
                           traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
+
 def fk(
     takes: list[str] = TakesArg,
     config: Path = ConfigOpt,

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from phshape.errors import InputError
 from phshape.io.outputs import (
@@ -120,8 +121,8 @@ def _truth_columns(path: Path, frames: np.ndarray, names) -> dict | None:
     df = read_table(tf)
     if "frame" not in df.columns:
         return None
-    pos = {int(f): i for i, f in enumerate(df["frame"].to_numpy())}
-    rows = np.array([pos.get(int(f), -1) for f in frames])
+    rows = pd.Index(df["frame"].to_numpy(dtype=np.int64)).get_indexer(
+        np.asarray(frames, dtype=np.int64))
 
     def col(cols):
         v = df[list(cols)].to_numpy(dtype=float)[np.maximum(rows, 0)]
@@ -137,21 +138,12 @@ def _truth_columns(path: Path, frames: np.ndarray, names) -> dict | None:
 
 def _truth(path: Path, frames: np.ndarray) -> dict | None:
     """The simulator's true tube lengths and tip, joined on frame (None for real takes)."""
-    tf = Path(path).parent / "truth_frames.parquet"
-    if not tf.exists():
+    truth = _truth_columns(path, frames, TUBES)
+    if truth is None or "lengths" not in truth:
         return None
-    df = read_table(tf)
-    if not set(TUBES) <= set(df.columns) or "frame" not in df.columns:
-        return None
-    pos = {int(f): i for i, f in enumerate(df["frame"].to_numpy())}
-    rows = np.array([pos.get(int(f), -1) for f in frames])
-    def col(names):
-        v = df[list(names)].to_numpy(dtype=float)[np.maximum(rows, 0)]
-        v[rows < 0] = np.nan
-        return v
-    out = {"total": col(TUBES[:3]), "section1": col(TUBES[3:])}
-    if {"tip_x", "tip_y", "tip_z"} <= set(df.columns):
-        out["tip"] = col(("tip_x", "tip_y", "tip_z"))
+    out = {"total": truth["lengths"][:, :3], "section1": truth["lengths"][:, 3:]}
+    if "tip" in truth:
+        out["tip"] = truth["tip"]
     return out
 
 
