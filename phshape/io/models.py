@@ -41,7 +41,9 @@ def read_json(path) -> Any:
         return json.loads(text, parse_constant=_no_constants)
     except json.JSONDecodeError as exc:
         raise ModelFileError(
-            f"{path}, line {exc.lineno}, column {exc.colno}: not valid JSON ({exc.msg})."
+            f"{path}, line {exc.lineno}, column {exc.colno}: not valid JSON ({exc.msg}); give "
+            "the model file a phshape command wrote (calibration.json, load_model.json, "
+            "hybrid_model.json or length_bias.json), or write it again with that command."
         ) from exc
     except ValueError as exc:
         raise ModelFileError(f"{path}: {exc}.") from exc
