@@ -21,23 +21,39 @@ from phshape.io.motive_writer import (
 )
 from support.arcs import arc_chain, chain_rotation
 
-LENGTHS = (100.0, 90.0, 80.0)
-RADII = (9.0, 8.0, 7.0)
-ANGLES_DEG = ((0, 90, 180, 270), (30, 120, 210, 300), (60, 150, 240, 330))
-LEVELS = ("mid1", "junction1", "mid2", "junction2", "mid3")
+LENGTHS = (100.0, 90.0, 80.0, 70.0)  # per section; a take of S sections uses the first S
+RADII = (9.0, 8.0, 7.0, 6.0)
+ANGLES_DEG = ((0, 90, 180, 270), (30, 120, 210, 300), (60, 150, 240, 330), (15, 105, 195, 285))
+LEVELS = ("mid1", "junction1", "mid2", "junction2", "mid3")  # three sections
 
-CONFIG = """
+
+def levels(sections: int) -> list[str]:
+    """Tracked levels of an S-section take: the middle of every section, every section end."""
+    names = []
+    for k in range(1, sections + 1):
+        names.append(f"mid{k}")
+        if k < sections:
+            names.append(f"junction{k}")
+    return names
+
+
+def config_text(sections: int = 3) -> str:
+    """The take's config.toml: tendon arm, base/tip/levels as rigid bodies, lengths table."""
+    s = sections
+    radii = ", ".join(f"[{r}, {r}]" for r in RADII[:s])
+    angles = ", ".join("[" + ", ".join(f"{a:.1f}" for a in ANGLES_DEG[k]) + "]" for k in range(s))
+    text = f"""
 [capture]
 length_units = "auto"
 up_axis = "z"
 
 [robot]
 name = "TDCR-arcs"
-sections = 3
-section_lengths_mm = [100.0, 90.0, 80.0]
+sections = {s}
+section_lengths_mm = [{", ".join(f"{v}" for v in LENGTHS[:s])}]
 actuator = "tendon"
-tube_radius_mm = [[9.0, 9.0], [8.0, 8.0], [7.0, 7.0]]
-tube_angles_deg = [[0.0, 90.0, 180.0, 270.0], [30.0, 120.0, 210.0, 300.0], [60.0, 150.0, 240.0, 330.0]]
+tube_radius_mm = [{radii}]
+tube_angles_deg = [{angles}]
 
 [base]
 rigid_body = "Base"
@@ -48,34 +64,15 @@ x_axis = "+x"
 rigid_body = "Tip"
 tangent_axis = "+z"
 x_axis = "+x"
-
-[[levels]]
-name = "mid1"
-rigid_body = "mid1"
-
-[[levels]]
-name = "junction1"
-rigid_body = "junction1"
-role = "junction"
-section = 1
-
-[[levels]]
-name = "mid2"
-rigid_body = "mid2"
-
-[[levels]]
-name = "junction2"
-rigid_body = "junction2"
-role = "junction"
-section = 2
-
-[[levels]]
-name = "mid3"
-rigid_body = "mid3"
-
-[lengths]
-file = "lengths.csv"
 """
+    for name in levels(s):
+        text += f'\n[[levels]]\nname = "{name}"\nrigid_body = "{name}"\n'
+        if name.startswith("junction"):
+            text += f'role = "junction"\nsection = {name[len("junction"):]}\n'
+    return text + '\n[lengths]\nfile = "lengths.csv"\n'
+
+
+CONFIG = config_text(3)
 
 
 def _body(name: str, ident: int, rot: np.ndarray, pos: np.ndarray) -> MotiveEntity:
@@ -84,24 +81,27 @@ def _body(name: str, ident: int, rot: np.ndarray, pos: np.ndarray) -> MotiveEnti
     return MotiveEntity("Rigid Body", name, str(ident), RIGID_BODY_COLUMNS, values)
 
 
-def write_arm_take(folder: Path, n: int, seed: int) -> Path:
+def write_arm_take(folder: Path, n: int, seed: int, sections: int = 3) -> Path:
     """Write ``take.csv``, ``lengths.csv`` and ``config.toml`` of ``n`` random postures."""
+    s = sections
     rng = np.random.default_rng(seed)
-    kappa = rng.uniform(0.0, 1 / 180, (n, 3))
-    phi = rng.uniform(-np.pi, np.pi, (n, 3))
-    pts, _ = arc_chain(kappa, phi, LENGTHS)
-    tip_rot = chain_rotation(kappa, phi, LENGTHS)
+    kappa = rng.uniform(0.0, 1 / 180, (n, s))
+    phi = rng.uniform(-np.pi, np.pi, (n, s))
+    pts, _ = arc_chain(kappa, phi, LENGTHS[:s])
+    tip_rot = chain_rotation(kappa, phi, LENGTHS[:s])
     eye = np.tile(np.eye(3), (n, 1, 1))
-    level_pts = [pts[:, 0, 0], pts[:, 0, 1], pts[:, 1, 0], pts[:, 1, 1], pts[:, 2, 0]]
-    entities = [_body("Base", 1, eye, np.zeros((n, 3))), _body("Tip", 2, tip_rot, pts[:, 2, 1])]
-    entities += [_body(name, 3 + i, eye, p) for i, (name, p) in enumerate(zip(LEVELS, level_pts))]
+    level_pts = [pts[:, int(name[-1]) - 1, 0 if name.startswith("mid") else 1]
+                 for name in levels(s)]
+    entities = [_body("Base", 1, eye, np.zeros((n, 3))), _body("Tip", 2, tip_rot, pts[:, -1, 1])]
+    entities += [_body(name, 3 + i, eye, p) for i, (name, p) in enumerate(zip(levels(s),
+                                                                              level_pts))]
     folder.mkdir(parents=True, exist_ok=True)
     frame = np.arange(n)
     write_motive_csv(motive_capture(frame, entities, length_units="mm", take_name="arcs"),
                      folder / "take.csv")
-    psi = np.deg2rad(np.array(ANGLES_DEG, dtype=float))
+    psi = np.deg2rad(np.array(ANGLES_DEG[:s], dtype=float))
     cols, names = [], []
-    for k in range(3):
+    for k in range(s):
         for a in range(4):
             cols.append(sum(LENGTHS[j] * (1 - kappa[:, j] * RADII[j] * np.cos(psi[k, a] - phi[:, j]))
                             for j in range(k + 1)))
@@ -110,6 +110,5 @@ def write_arm_take(folder: Path, n: int, seed: int) -> Path:
     header = "frame," + ",".join(names)
     rows = [f"{int(r[0])}," + ",".join(f"{v:.6f}" for v in r[1:]) for r in table]
     (folder / "lengths.csv").write_text(header + "\n" + "\n".join(rows) + "\n")
-    (folder / "config.toml").write_text(CONFIG)
+    (folder / "config.toml").write_text(config_text(s))
     return folder
-
