@@ -55,12 +55,14 @@ Conventions
   the sections (``ph6``: ~ 0.17).
 * Trajectory option (``trajectory=True``): the frames are one time series (rows in time order,
   ``time`` in seconds) and the tips minimise, over all frames at once,
-  ``sum_f |r_f(p_f)|^2 / noise_mm^2 + sum_f |a_f|^2 dt^4 / (accel_mm_s2 dt^2)^2`` -- a
+  ``sum_f |r_f(p_f)|^2 / noise_mm^2 + sum_f |a_f|^2 / accel_mm_s2^2`` -- a
   white-noise-acceleration prior: ``a_f`` is the finite-difference tip acceleration at frame
-  ``f`` (non-uniform steps allowed), ``dt`` the median frame step. The weight follows from two
-  stated quantities, not from the take: the potentiometer noise ``noise_mm`` (default 0.2 mm,
-  the CBHA's) and the tip acceleration scale ``accel_mm_s2`` (default 2000 mm/s^2, about 0.2 g;
-  an acceleration of that size costs as much as one noise standard deviation). It starts from
+  ``f`` (non-uniform steps allowed; :mod:`phshape.kinematics.trajectory_prior`). The
+  potentiometer noise ``noise_mm`` is stated (default 0.2 mm, the CBHA's); the tip acceleration
+  scale ``accel_mm_s2`` is, by default (``None``), chosen per take by the evidence rule of
+  :mod:`~phshape.kinematics.trajectory_prior` (type-II maximum likelihood on the problem
+  linearised at the per-frame solutions; reported as ``PHFKResult.accel_mm_s2``): a fixed scale
+  suits one speed of motion only (2000 mm/s^2 smooths a fast take flat). It starts from
   the per-frame solutions (from the arc FKM's tips when ``l1..l3`` are given, else warm-started
   along the take: each block of 64 frames from the previous block's last tip) and takes up to
   three Gauss-Newton steps of the joint (banded, sparse) problem. The rows must be one
@@ -90,6 +92,7 @@ from phshape.kinematics.cc import arc_transform, pcc_fk
 from phshape.kinematics.length_bias import LengthBias
 from phshape.kinematics.ph import h_at_arc_fraction, ph_ik
 from phshape.kinematics.ph_jacobian import angle_derivative, energy_jets, tube_length_derivatives
+from phshape.kinematics.trajectory_prior import acceleration_operator, choose_accel
 from phshape.kinematics.tubes import as_robot, base_pose_frame, tube_lengths_many
 
 __all__ = ["PHFKResult", "ph_fk", "length_model_error", "DEFAULT_NOISE_MM", "DEFAULT_ACCEL_MM_S2"]
@@ -97,7 +100,8 @@ __all__ = ["PHFKResult", "ph_fk", "length_model_error", "DEFAULT_NOISE_MM", "DEF
 LENGTH_SETS = ("total", "six")
 #: Potentiometer noise (mm, one standard deviation) of the CBHA's string potentiometers.
 DEFAULT_NOISE_MM = 0.2
-#: Tip acceleration scale of the trajectory prior (mm/s^2), about 0.2 g.
+#: A fixed tip acceleration scale of the trajectory prior (mm/s^2, about 0.2 g): the scale before
+#: the evidence rule chose it per take (pass it as ``accel_mm_s2`` to reproduce such results).
 DEFAULT_ACCEL_MM_S2 = 2000.0
 
 _EPS_PHI = 1e-3   # rad, energy differences in the free angles
@@ -135,6 +139,8 @@ class PHFKResult:
         ``"ok"``, ``"not-converged"`` or ``"invalid-input"``.
     bias_applied : ndarray of bool, shape (n_frames,), or None
         With a length-bias calibration: where it was applied (inside its range).
+    accel_mm_s2 : float or None
+        Trajectory option: the tip acceleration scale of the prior (mm/s^2), given or chosen.
     """
 
     tip: np.ndarray
@@ -145,6 +151,7 @@ class PHFKResult:
     converged: np.ndarray
     status: np.ndarray
     bias_applied: np.ndarray | None = None
+    accel_mm_s2: float | None = None
 
     @property
     def success(self) -> np.ndarray:
@@ -647,31 +654,21 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
 # --------------------------------------------------------------------------------------------
 
 
-def _acceleration_operator(time: np.ndarray) -> sp.csr_matrix:
-    """Sparse ``A`` (3 (n-2), 3 n) with ``(A p)_f`` the tip acceleration (mm/s^2) at frame f.
-
-    Non-uniform steps: ``a_f = 2 ((p_{f+1} - p_f)/dt2 - (p_f - p_{f-1})/dt1) / (dt1 + dt2)``.
-    """
-    n = time.size
-    dt1, dt2 = np.diff(time)[:-1], np.diff(time)[1:]
-    c_prev = 2.0 / (dt1 * (dt1 + dt2))
-    c_next = 2.0 / (dt2 * (dt1 + dt2))
-    c_mid = -(c_prev + c_next)
-    rows = np.repeat(np.arange(n - 2), 3)
-    cols = (np.arange(n - 2)[:, None] + np.arange(3)[None, :]).ravel()
-    vals = np.stack([c_prev, c_mid, c_next], axis=1).ravel()
-    a1 = sp.csr_matrix((vals, (rows, cols)), shape=(n - 2, n))
-    return sp.kron(a1, sp.identity(3), format="csr")
-
-
-def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
-    """Gauss-Newton on the joint trajectory problem for the frames ``rows`` (in time order)."""
+def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3) -> float | None:
+    """Gauss-Newton on the joint trajectory problem for the frames ``rows`` (in time order);
+    ``accel_mm_s2`` None: chosen by the evidence rule. Returns the scale used."""
     if rows.size < 3:
-        return
+        return None
     t = as_params(time, "time")[rows]
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise InputError("trajectory PH-FKM needs strictly increasing finite `time` (s).")
-    acc = _acceleration_operator(t)
+    if accel_mm_s2 is None:
+        ok = (np.all(np.isfinite(st.jac[rows]), axis=(1, 2))
+              & np.all(np.isfinite(st.f[rows]), axis=1) & np.all(np.isfinite(st.p[rows]), axis=1))
+        accel_mm_s2 = (choose_accel(st.jac[rows][ok], st.f[rows][ok], st.p[rows][ok], t[ok],
+                                    noise_mm).accel_mm_s2
+                       if np.count_nonzero(ok) >= 3 else DEFAULT_ACCEL_MM_S2)
+    acc = acceleration_operator(t)
     # whiten: lengths by the noise, accelerations by the prior scale
     w_acc = 1.0 / accel_mm_s2
     for it in range(n_outer):
@@ -698,6 +695,7 @@ def _smooth(model, meas, st, rows, time, noise_mm, accel_mm_s2, n_outer=3):
         st.jac_eval[rows], st.p_eval[rows] = st.jac[rows], new
         if last:
             break
+    return float(accel_mm_s2)
 
 
 def _sequential_start(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
@@ -778,7 +776,7 @@ def ph_fk(
     trajectory: bool = False,
     time=None,
     noise_mm: float = DEFAULT_NOISE_MM,
-    accel_mm_s2: float = DEFAULT_ACCEL_MM_S2,
+    accel_mm_s2: float | None = None,
     base=None,
     base_tangent=None,
     normal0=None,
@@ -818,8 +816,11 @@ def ph_fk(
         module docstring.
     time : array_like, shape (n_frames,), optional
         Seconds, strictly increasing over the valid rows (``trajectory=True``).
-    noise_mm, accel_mm_s2 : float
-        Potentiometer noise (mm) and tip acceleration scale (mm/s^2) of the trajectory prior.
+    noise_mm : float
+        Potentiometer noise (mm) of the trajectory prior.
+    accel_mm_s2 : float, optional
+        Tip acceleration scale (mm/s^2) of the trajectory prior; default (None) chosen per take
+        by the evidence rule (module docstring), reported as ``accel_mm_s2`` of the result.
     base, base_tangent, normal0 : array_like, shape (n_frames, 3), optional
         Base pose; default origin, +z, base x = (1, 0, 0).
     selection, energy, tangent_scale : str
@@ -876,12 +877,13 @@ def ph_fk(
             st = _sequential_start(model, meas, p0, valid, **opts)
         else:  # the arc FKM's (or the caller's) starts are better than the previous frame's
             st = _solve_frames(model, meas, p0, valid, **opts)
-        _smooth(model, meas, st, np.flatnonzero(valid), np.asarray(time, dtype=float), noise_mm,
-                accel_mm_s2)
+        accel_mm_s2 = _smooth(model, meas, st, np.flatnonzero(valid),
+                              np.asarray(time, dtype=float), noise_mm, accel_mm_s2)
     else:
         st = _solve_frames(model, meas, p0, valid, **opts)
     return dataclasses.replace(_result(st, valid, lengths, trajectory, tol, n),
-                               bias_applied=applied)
+                               bias_applied=applied,
+                               accel_mm_s2=accel_mm_s2 if trajectory else None)
 
 
 def _corrected(meas, section1, tangent, frame, valid, bias):

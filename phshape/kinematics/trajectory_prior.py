@@ -43,7 +43,7 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 __all__ = ["ACCEL_GRID", "AccelChoice", "acceleration_operator", "choose_accel", "log_evidence"]
 
 #: Tip acceleration scales (mm/s^2) the evidence rule chooses from.
-ACCEL_GRID = 250.0 * np.sqrt(2.0) ** np.arange(28)
+ACCEL_GRID = 250.0 * 2.0 ** (np.arange(28) / 2.0)
 _BANDS = 8  # upper bandwidth of H: three coordinates, frames f-2 .. f+2
 
 

@@ -532,7 +532,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
     idx = np.flatnonzero(have)
     spans = _ik_spans(have, idx, chunk_frames)
-    tips, status, times, diag, applied = {}, {}, {}, {}, {}
+    tips, status, times, diag, applied, accels = {}, {}, {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
         kw = _fk_kwargs(m, path, cfg, opts, p, idx, rod_options, hybrid_model,
@@ -553,6 +553,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             s0 = time.perf_counter()
             sol = get_fk_method(m).solve(p.lengths_total[sel], p.tip_tangent[sel], robot, **kw_c)
             seconds += time.perf_counter() - s0
+            if getattr(sol.result, "accel_mm_s2", None) is not None:
+                accels[m] = float(sol.result.accel_mm_s2)  # -traj: the prior's scale
             t[sel] = sol.tip
             st[sel] = np.asarray(sol.status, dtype=object)
             parts.append((sel, _fk_diagnostics(sol.result, np.arange(sel.size), sel.size),
@@ -616,6 +618,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         params["rod"] = {**(rod_options or {}), "mass_g": float(cfg.take.mass_g or 0.0)}
     if "hybrid" in methods:
         params["hybrid_model"] = str(hybrid_model)
+    if accels:
+        params["trajectory_accel_mm_s2"] = accels
     cal_rows = _calibration_rows(methods, applied, tips, ref)
     if cal_rows:
         params["length_calibration"] = str(length_calibration)
@@ -628,7 +632,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
     _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows,
-               cal_rows, length_calibration)
+               cal_rows, length_calibration, accels)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
@@ -700,7 +704,7 @@ def _calibration_rows(methods, applied, tips, ref) -> list[list]:
 
 
 def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=(),
-               cal_rows=(), length_calibration=None):
+               cal_rows=(), length_calibration=None, accels=None):
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -739,11 +743,13 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
         rep.table(["method", "frames inside the range (corrected)", "frames outside (raw)",
                    "mean error outside (mm)"], cal_rows, digits=[0, 0, 0, 3])
     if any(m.endswith(("-traj", "-traj-cal")) for m in methods):
+        chosen = "; ".join(f"{m}: {a:.0f} mm/s^2" for m, a in (accels or {}).items())
         rep.paragraph(
             "`-traj` methods solve all frames at once with a white-noise-acceleration prior: "
-            "the lengths weighted by the potentiometer noise (0.2 mm) and the finite-difference "
-            "tip acceleration by 2000 mm/s^2 (phshape.kinematics.ph_forward; stated defaults, "
-            "not fitted to this take).")
+            "the lengths weighted by the potentiometer noise (0.2 mm, stated) and the "
+            "finite-difference tip acceleration by a scale chosen for this take by the evidence "
+            "rule (type-II maximum likelihood of the lengths, phshape.kinematics.trajectory_prior;"
+            " no tracked tip is used)" + (f": {chosen}." if chosen else "."))
     rep.heading("The thesis's published rows (another robot: for orientation only)")
     rep.paragraph("Thesis Table 4.3 was measured on the real CBHA of the thesis (another robot, "
                   "another trajectory): for orientation, not as a target.")
