@@ -974,7 +974,7 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
         list(np.flatnonzero(sec == k)), f"actuator lengths, base to the end of section {k + 1}",
         names=list(names)) for k in range(arm.n_sections)}
     figs["errors"] = pk.ik_errors(out / "figures" / "ik_errors.png", est, measured,
-                                  names=list(names))
+                                  names=list(names), actuator=cfg.robot.actuator)
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
     means = {m: _mean_all(rows, m) for m in methods}

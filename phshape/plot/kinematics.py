@@ -53,8 +53,10 @@ def _mathtext(name: str) -> str:
         else name
 
 
-def ik_errors(path: Path, est: dict, measured: np.ndarray, names: list[str] | None = None) -> Path:
-    """Box plots of |error| per tube and method (``names``: as :func:`lengths_over_take`)."""
+def ik_errors(path: Path, est: dict, measured: np.ndarray, names: list[str] | None = None,
+              actuator: str = "tube") -> Path:
+    """Box plots of |error| per actuator and method (``names``: as :func:`lengths_over_take`;
+    ``actuator``: "tube" or "tendon", for the title)."""
     labels = _NAMES if names is None else [_mathtext(nm) for nm in names]
     n_cols = len(labels)
     fig = new_figure(max(10.0, 0.8 * n_cols), 4)
@@ -79,7 +81,7 @@ def ik_errors(path: Path, est: dict, measured: np.ndarray, names: list[str] | No
         handles.append(Patch(facecolor=c, edgecolor="k", label=m))
     ax.set_xticks(np.arange(n_cols), labels)
     ax.set_ylabel("|estimated - measured| (mm)")
-    ax.set_title("tube-length errors (boxes: quartiles, whiskers: 1.5 IQR)")
+    ax.set_title(f"{actuator}-length errors (boxes: quartiles, whiskers: 1.5 IQR)")
     ax.legend(handles=handles, fontsize=8, frameon=False)
     style_axes(ax)
     return save(fig, path)
