@@ -28,10 +28,13 @@ Conventions
   second derivatives of the search's polish rule (``POLISH_NODES`` Gauss-Legendre nodes), the
   lengths' derivative by forward mode through the tube-length quadrature (one 16-node panel:
   it agrees with the 32-node rule's derivative to 5e-14 relative on the benchmark trajectory,
-  at half the cost), so Newton converges quadratically (measured from the arc start: median
-  residual 0.39, 1.2e-4, 2e-10 mm). Newton on ``L1..L3`` keeps its Jacobian once the residual
-  is below ``_REUSE`` (the root does not depend on it; one more cheap iteration instead of a
-  Jacobian); least squares (``"six"``) takes a fresh one every iteration. Other
+  at half the cost), so Newton converges quadratically (measured on the benchmark trajectory
+  from the arc start: median residual 0.44, 1.7e-4, 3.5e-10 mm; 3.4 iterations per frame on
+  average). Newton on ``L1..L3`` takes a fresh Jacobian every iteration until the residual is
+  below ``_REUSE`` (1e-6 mm; keeping it from 1e-2 mm on, as before, made the convergence linear
+  at a rate ~3e-3 and cost one more trial tip per frame than it saved); least squares
+  (``"six"``) takes a fresh one every iteration. Only the angle rows of the energy's Hessian
+  (``H`` and ``M``) are formed. Other
   selections/energies keep the finite-difference version (energy differences for ``H`` and
   ``M``, one forward difference of the lengths per column). Frames where ``H`` is not positive
   definite use the frozen-angle derivative.
@@ -112,7 +115,7 @@ _DESCEND_ITERS = 30  # iterations of the descent from the CC angles
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
 _ROUNDS = 3       # solve / check against the global angle search rounds
-_REUSE = 1e-2     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
+_REUSE = 1e-6     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
 
 
 @dataclass(frozen=True)
@@ -234,16 +237,21 @@ class _Model:
                          None if self.ell is None else self.ell[idx],
                          np.einsum("nij,nj->ni", rot, n0), scale)
 
+    def problem(self, idx, pts):
+        """Standard-frame data and the unbounded bending :class:`EnergyProblem` of the quintics
+        to ``pts`` (the problem ``ph_ik``'s angle search solves)."""
+        std = self.standard(idx, pts)
+        s = std.scale[:, None]
+        return std, EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending",
+                                  np.full(idx.size, -np.inf), np.full(idx.size, np.inf))
+
     def track(self, idx, pts, phi):
         """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule).
 
         Returns the angles (k, 2), whether Newton converged to a minimum nearby (else the
         caller falls back to the global search), and the standard-frame data and problem.
         """
-        std = self.standard(idx, pts)
-        s = std.scale[:, None]
-        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
-                             np.full(idx.size, np.inf))
+        std, prob = self.problem(idx, pts)
         x0, x2 = phi[:, 0].copy(), phi[:, 1].copy()
         ok = np.zeros(idx.size, dtype=bool)
         act = np.arange(idx.size)
@@ -279,10 +287,7 @@ class _Model:
 
         Returns lengths (k, n_rows), angles (k, 2) and where it converged (else NaN rows).
         """
-        std = self.standard(idx, pts)
-        s = std.scale[:, None]
-        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
-                             np.full(idx.size, np.inf))
+        std, prob = self.problem(idx, pts)
         x = np.stack(prob.cc_angles(), axis=1)
         k = idx.size
         radius = np.full(k, 0.5)

@@ -52,7 +52,12 @@ __all__ = ["EnergyJets", "energy_jets", "angle_derivative", "tube_length_derivat
 
 
 class _Jet:
-    """Value ``v`` (shape S), gradient ``g`` (K, *S) and optional Hessian ``h`` (K, K, *S)."""
+    """Value ``v`` (shape S), gradient ``g`` (K, *S) and optional Hessian rows ``h`` (R, K, *S).
+
+    The Hessian is kept only for its first ``R <= K`` rows (the derivatives of ``g[:R]``): the
+    PH-FKM needs ``d2E/dphi dx`` (``R = 2``), not the tip-tip block, and the rows ``R..K`` would
+    cost more than half of the work.
+    """
 
     __slots__ = ("v", "g", "h")
     __array_ufunc__ = None  # ndarray (op) _Jet defers to the _Jet's reflected operator
@@ -80,8 +85,9 @@ class _Jet:
         if isinstance(o, _Jet):
             h = None
             if self.h is not None:
-                gg = self.g[:, None] * o.g[None, :]
-                h = self.h * o.v + o.h * self.v + gg + np.swapaxes(gg, 0, 1)
+                r = self.h.shape[0]
+                h = (self.h * o.v + o.h * self.v + self.g[:r, None] * o.g[None, :]
+                     + o.g[:r, None] * self.g[None, :])
             return _Jet(self.v * o.v, self.g * o.v + o.g * self.v, h)
         return _Jet(self.v * o, self.g * o, None if self.h is None else self.h * o)
 
@@ -98,7 +104,7 @@ class _Jet:
     def _chain(self, f, f1, f2):
         h = None
         if self.h is not None:
-            h = f1 * self.h + f2 * (self.g[:, None] * self.g[None, :])
+            h = f1 * self.h + f2 * (self.g[: self.h.shape[0], None] * self.g[None, :])
         return _Jet(f, f1 * self.g, h)
 
     def recip(self):
@@ -151,9 +157,11 @@ def _bilinear(t, a: _Jet, b: _Jet) -> _Jet:
     g = np.einsum("min,kin->kmn", tb, a.g) + np.einsum("mjn,kjn->kmn", ta, b.g)
     h = None
     if a.h is not None:
-        gg = np.einsum("xmjn,yjn->xymn", np.einsum("mij,xin->xmjn", t, a.g), b.g)
+        r = a.h.shape[0]
+        ga = np.einsum("xmjn,yjn->xymn", np.einsum("mij,xin->xmjn", t, a.g[:r]), b.g)
+        gb = np.einsum("xmin,yin->xymn", np.einsum("mij,xjn->xmin", t, b.g[:r]), a.g)
         h = (np.einsum("min,xyin->xymn", tb, a.h) + np.einsum("mjn,xyjn->xymn", ta, b.h)
-             + gg + np.swapaxes(gg, 0, 1))
+             + ga + gb)
     return _Jet(v, g, h)
 
 
@@ -228,7 +236,8 @@ class EnergyJets:
     ----------
     energy : ndarray, shape (n,)
     grad : ndarray, shape (5, n)
-    hess : ndarray, shape (5, 5, n)
+    hess : ndarray, shape (2, 5, n)
+        The Hessian's rows of ``phi0, phi2`` (``H`` = ``hess[:, :2]``, ``M`` = ``hess[:, 2:]``).
     preimage : ndarray, shape (3, 4, n)
         ``A0, A1, A2`` (standard frame, component-first).
     preimage_grad : ndarray, shape (5, 3, 4, n)
@@ -243,7 +252,8 @@ class EnergyJets:
 
 
 def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> EnergyJets:
-    """Bending energy of the quintic (module docstring) with its exact gradient and Hessian.
+    """Bending energy of the quintic (module docstring), its exact gradient and the angle rows
+    of its exact Hessian.
 
     Parameters
     ----------
@@ -259,7 +269,7 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
         Gauss-Legendre nodes of the energy rule.
     """
     n = dp.shape[0]
-    k = 5
+    k, rows = 5, 2  # variables; Hessian rows kept (the angles': H and M)
     # jets are component-first: a quaternion's value is (4, n), a scalar's (1, n)
 
     def var(value, first):
@@ -267,7 +277,7 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
         m = value.shape[0]
         g = np.zeros((k, m, n))
         g[first + np.arange(m), np.arange(m)] = 1.0
-        return _Jet(value, g, np.zeros((k, k, m, n)))
+        return _Jet(value, g, np.zeros((rows, k, m, n)))
 
     p0, p2 = var(phi0, 0), var(phi2, 1)
     x = var(np.asarray(dp, dtype=float).T, 2)                  # (3, n)
@@ -275,7 +285,7 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
         s = _bilinear(_DOT3, x, x).sqrt()
     else:
         s = _Jet(np.asarray(length, dtype=float)[None], np.zeros((k, 1, n)),
-                 np.zeros((k, k, 1, n)))
+                 np.zeros((rows, k, 1, n)))
     rs = s.sqrt()
 
     def end(u, phi):
@@ -305,7 +315,8 @@ def _integrate_energy(cj, ck, cs, n_nodes):
     jets are ``cj, ck`` (3, n) and ``cs`` (5, n). With ``x = (w_j, w_k, sigma)`` at a node and
     ``f(x) = 4 (w_j^2 + w_k^2) / sigma^3``: ``E_a = sum w f_x . x_a`` and
     ``E_ab = sum w (f_x . x_ab + x_a^T f_xx x_b)``; ``x_ab`` is linear in the coefficients'
-    Hessians, so the first term is contracted on the coefficients, not at the nodes.
+    Hessians, so the first term is contracted on the coefficients, not at the nodes. The rows
+    ``a`` are the ``R`` rows the coefficient jets carry.
     """
     w, bw, bs = _energy_rule(n_nodes)
     wj, wk, sig = cj.v.T @ bw, ck.v.T @ bw, cs.v.T @ bs          # (n, n_t)
@@ -325,7 +336,8 @@ def _integrate_energy(cj, ck, cs, n_nodes):
     yj = w * (8.0 * i3 * gj - 24.0 * i4 * wj * gs)
     yk = w * (8.0 * i3 * gk - 24.0 * i4 * wk * gs)
     ys = w * (-24.0 * i4 * (wj * gj + wk * gk) + 48.0 * p * i4 * i1 * gs)
-    xx = np.concatenate([gj, gk, gs], axis=-1).transpose(1, 0, 2)   # (n, K, 3 n_t)
+    r = cj.h.shape[0]                                                 # the Hessian rows kept
+    xx = np.concatenate([gj[:r], gk[:r], gs[:r]], axis=-1).transpose(1, 0, 2)  # (n, R, 3 n_t)
     yy = np.concatenate([yj, yk, ys], axis=-1).transpose(1, 2, 0)   # (n, 3 n_t, K)
     hess = hess + np.moveaxis(xx @ yy, 0, -1)
     return energy, grad, hess
@@ -333,7 +345,7 @@ def _integrate_energy(cj, ck, cs, n_nodes):
 
 def angle_derivative(jets: EnergyJets):
     """``dphi/d(dp) = -H^-1 M`` (n, 2, 3) and where ``H`` is positive definite (n,)."""
-    hess = np.moveaxis(jets.hess, -1, 0)  # (n, 5, 5)
+    hess = np.moveaxis(jets.hess, -1, 0)  # (n, 2, 5): the angle rows
     h, m = hess[:, :2, :2], hess[:, :2, 2:]
     det = h[:, 0, 0] * h[:, 1, 1] - h[:, 0, 1] * h[:, 1, 0]
     pd = np.isfinite(det) & (det > 0) & (h[:, 0, 0] > 0) & np.all(np.isfinite(m), axis=(1, 2))
