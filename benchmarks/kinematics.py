@@ -1,7 +1,12 @@
 """Kinematics speed benchmark (issue 7): PH-IKM on 6,314 CBHA-like frames, PH-FKM and PCC-NR.
 
 Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/kinematics.py [--frames 6314] [--fk-frames 300]
-[--seq-frames 200] [--before REV] [--repeat 3]``; prints a markdown table. ``--before REV``
+[--seq-frames 200] [--before REV] [--repeat 3] [--stages]``; prints a markdown table.
+``--stages`` prints instead the PH-FKM's per-stage CPU times (``ph``, ``ph6``, ``ph-traj``,
+``ph6-traj`` on the ``--fk-frames`` frames, best of ``--repeat`` runs): the start (descent to
+the CC basin's minimum), the trial tips (tracked angles and lengths), the analytic Jacobians,
+the global angle search (``ph_ik``: the final check), the trajectory smoother's sparse solves,
+and the rest. ``--before REV``
 exports the git revision REV to a temporary folder and runs *its* copy of this script there
 first, then this tree's, one after the other in one run (each in its own process, one BLAS
 thread), and prints both tables: before and after on the same machine load. The frames are a smooth synthetic CBHA trajectory: six tube lengths
@@ -56,12 +61,25 @@ def timed(fn, repeat=1):
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_tree(tree: Path, argv: list[str]) -> str:
-    """Output of ``tree``'s copy of this script, run with ``tree`` first on the import path."""
+def run_tree(tree: Path, argv: list[str], script: Path | None = None) -> str:
+    """Output of ``tree``'s copy of this script (or of ``script``), run with ``tree`` first on
+    the import path."""
     env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
-    out = subprocess.run([sys.executable, str(tree / "benchmarks" / "kinematics.py"), *argv],
+    script = tree / "benchmarks" / "kinematics.py" if script is None else script
+    out = subprocess.run([sys.executable, str(script), *argv],
                          env=env, check=True, capture_output=True, text=True, cwd=tree)
     return out.stdout
+
+
+def compare_stages(rev: str, argv: list[str]) -> None:
+    """``--stages`` of this script on git revision ``rev``'s package, then on this tree's."""
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        before = run_tree(Path(tmp), argv, Path(__file__).resolve())
+    after = run_tree(ROOT, argv, Path(__file__).resolve())
+    print(f"### before ({rev})\n\n{before}\n### after (this tree)\n\n{after}")
 
 
 def best_rows(outputs: list[str]) -> list[str]:
@@ -98,6 +116,100 @@ def compare(rev: str, argv: list[str], rounds: int) -> None:
         print("\n".join(head + best_rows(runs[label])) + "\n")
 
 
+# --------------------------------------------------------------------------------------------
+# Per-stage timers of the PH-FKM (--stages)
+# --------------------------------------------------------------------------------------------
+
+# the stages are methods of the PH-FKM's internal length model (benchmark instrumentation only)
+STAGES = {"descend": "start (descent from the CC angles)", "angles": "trial tips (tracked)",
+          "jacobian": "analytic Jacobians", "evaluate": "global angle search (`ph_ik`)"}
+
+
+def stage_times(fn, n_frames: int, repeat: int):
+    """CPU time (us per sample) and evaluations per sample of each stage of ``fn()``, and the
+    total; the best of ``repeat`` runs (by total)."""
+    from phshape.kinematics import ph_forward  # noqa: PLC0415 (instrumentation, --stages only)
+
+    model = ph_forward._Model
+    acc: dict[str, list[float]] = {}
+    originals = {name: getattr(model, name) for name in STAGES}
+
+    def timed_method(name, method):
+        def run(self, idx, *args, **kwargs):
+            depth[0] += 1
+            t0 = time.process_time()
+            try:
+                return method(self, idx, *args, **kwargs)
+            finally:
+                depth[0] -= 1
+                if depth[0] == 0:  # nested stages count once, in the outer one
+                    acc[name][0] += time.process_time() - t0
+                    acc[name][1] += len(idx)
+        return run
+
+    depth = [0]
+    best = None
+    try:
+        for name, method in originals.items():
+            setattr(model, name, timed_method(name, method))
+        for _ in range(repeat):
+            acc.clear()
+            acc.update({name: [0.0, 0] for name in STAGES})
+            t0 = time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fn()
+            total = time.process_time() - t0
+            if best is None or total < best[0]:
+                best = (total, {k: tuple(v) for k, v in acc.items()})
+    finally:
+        for name, method in originals.items():
+            setattr(model, name, method)
+    total, parts = best
+    rows = [(STAGES[k], 1e6 * t / n_frames, c / n_frames) for k, (t, c) in parts.items()]
+    rest = total - sum(t for t, _ in parts.values())
+    rows.append(("rest (steps, line search, smoother, SVD, setup)", 1e6 * rest / n_frames, None))
+    return 1e6 * total / n_frames, rows
+
+
+def ph_forward_file() -> str:
+    from phshape.kinematics import ph_forward  # noqa: PLC0415 (instrumentation, --stages only)
+
+    return ph_forward.__file__
+
+
+def print_stages(args) -> None:
+    robot = RobotGeometry()
+    n = args.frames
+    _, tip, tangent = trajectory(n, robot)
+    m = min(args.fk_frames, n)
+    sel = np.linspace(0, n - 1, m).astype(int)
+    base = np.zeros((m, 3))
+    bt = np.tile([0.0, 0.0, 1.0], (m, 1))
+    ik = ph_ik(base, bt, tip[sel], tangent[sel], robot)
+    total, s1, tg = ik.total, ik.section1, tangent[sel]
+    t_s = sel / 120.0
+    runs = {
+        "ph": lambda: ph_fk(total, tg, robot, section1=s1),
+        "ph6": lambda: ph_fk(total, tg, robot, section1=s1, lengths="six"),
+        "ph-traj": lambda: ph_fk(total, tg, robot, section1=s1, trajectory=True, time=t_s),
+        "ph6-traj": lambda: ph_fk(total, tg, robot, section1=s1, lengths="six",
+                                  trajectory=True, time=t_s),
+    }
+    print(f"`phshape` from {Path(ph_forward_file()).parents[2]}\n")
+    print(f"PH-FKM stages, {m} frames of the benchmark trajectory (exact lengths, arc-FKM start),"
+          f" CPU time, best of {args.repeat} runs\n")
+    print("| method | stage | per sample (us CPU) | evaluations per sample | us per evaluation |")
+    print("|---|---|---:|---:|---:|")
+    for label, fn in runs.items():
+        tot, rows = stage_times(fn, m, max(1, args.repeat))
+        for name, us, per in rows:
+            each = "" if not per else f"{us / per:.1f}"
+            cnt = "" if per is None else f"{per:.2f}"
+            print(f"| {label} | {name} | {us:.1f} | {cnt} | {each} |")
+        print(f"| {label} | **total** | **{tot:.1f}** | | |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=6314)
@@ -106,7 +218,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3,
                     help="with --before: rounds (before, after alternating); best per row")
     ap.add_argument("--before", default=None, help="git revision to benchmark first")
+    ap.add_argument("--stages", action="store_true", help="PH-FKM per-stage CPU times only")
     args = ap.parse_args()
+    if args.stages and args.before:
+        compare_stages(args.before, ["--stages", "--frames", str(args.frames), "--fk-frames",
+                                     str(args.fk_frames), "--repeat", str(args.repeat)])
+        return
+    if args.stages:
+        print_stages(args)
+        return
     if args.before:
         argv = ["--frames", str(args.frames), "--fk-frames", str(args.fk_frames),
                 "--seq-frames", str(args.seq_frames)]
