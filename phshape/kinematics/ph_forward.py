@@ -175,6 +175,12 @@ class _Model:
     energy: str
     tangent_scale: str
     n_nodes: int
+    # the tip-independent part of the standard frames (PH_MATH §3), computed once: the axis
+    # ``di + df`` is along ``u0 + u1`` whatever the tip (mod. docstring of ph_jacobian)
+    fixed: _FixedFrames = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "fixed", _FixedFrames.of(self.bt, self.tangent, self.n0))
 
     @property
     def n_rows(self) -> int:
@@ -221,21 +227,24 @@ class _Model:
         return out, phi
 
     def standard(self, idx, pts) -> _Standard:
-        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3)."""
-        b = self.base[idx]
-        chord = pts - b
-        u0 = self.bt[idx] / np.linalg.norm(self.bt[idx], axis=1, keepdims=True)
-        u1 = self.tangent[idx] / np.linalg.norm(self.tangent[idx], axis=1, keepdims=True)
+        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3); the rotation
+        and the rotated tangents and base normal from :attr:`fixed` where they do not depend
+        on the tip."""
+        chord = pts - self.base[idx]
         scale = np.linalg.norm(chord, axis=1) if self.ell is None else self.ell[idx]
         good = np.isfinite(scale) & (scale > 0)
-        rot = standard_rotation(u0 * scale[:, None], u1 * scale[:, None], chord, good)
-        u0s = np.einsum("nij,nj->ni", rot, u0)
-        u1s = np.einsum("nij,nj->ni", rot, u1)
-        n0 = self.n0[idx] - np.einsum("ni,ni->n", self.n0[idx], u0)[:, None] * u0
-        n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+        fx = self.fixed
+        rot, u0s, u1s, n0s = fx.rot[idx], fx.u0s[idx], fx.u1s[idx], fx.n0s[idx]
+        slow = np.flatnonzero(~(good & fx.ok[idx]))
+        if slow.size:  # the chord (or any) fallback axis, or no curve: as standard_rotation
+            ids, sc = idx[slow], scale[slow, None]
+            r = standard_rotation(fx.u0[ids] * sc, fx.u1[ids] * sc, chord[slow], good[slow])
+            rot[slow] = r
+            u0s[slow] = np.einsum("nij,nj->ni", r, fx.u0[ids])
+            u1s[slow] = np.einsum("nij,nj->ni", r, fx.u1[ids])
+            n0s[slow] = np.einsum("nij,nj->ni", r, fx.n0[ids])
         return _Standard(rot, u0s, u1s, np.einsum("nij,nj->ni", rot, chord),
-                         None if self.ell is None else self.ell[idx],
-                         np.einsum("nij,nj->ni", rot, n0), scale)
+                         None if self.ell is None else self.ell[idx], n0s, scale)
 
     def problem(self, idx, pts):
         """Standard-frame data and the unbounded bending :class:`EnergyProblem` of the quintics
@@ -425,6 +434,36 @@ class _Model:
 
 
 @dataclass(frozen=True)
+class _FixedFrames:
+    """Per frame: the unit end tangents and base normal (original frame) and, where the
+    standard frame's axis ``u0 + u1`` does not (nearly) vanish (``ok``), the rotation to it and
+    those vectors in it (the same for every tip: :meth:`_Model.standard`)."""
+
+    u0: np.ndarray    # (n, 3)
+    u1: np.ndarray    # (n, 3)
+    n0: np.ndarray    # (n, 3) base normal, made normal to u0
+    ok: np.ndarray    # (n,) the rotation below is the tip's
+    rot: np.ndarray   # (n, 3, 3)
+    u0s: np.ndarray   # (n, 3)
+    u1s: np.ndarray   # (n, 3)
+    n0s: np.ndarray   # (n, 3)
+
+    @classmethod
+    def of(cls, bt, tangent, n0) -> _FixedFrames:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u0 = bt / np.linalg.norm(bt, axis=1, keepdims=True)
+            u1 = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
+            n0 = n0 - np.einsum("ni,ni->n", n0, u0)[:, None] * u0
+            n0 = n0 / np.linalg.norm(n0, axis=1, keepdims=True)
+            # standard_rotation switches to the chord below 1e-12 (|ds| + |df|): a wide margin
+            ok = (np.all(np.isfinite(u0), axis=1) & np.all(np.isfinite(u1), axis=1)
+                  & (np.linalg.norm(u0 + u1, axis=1) > 1e-9))
+        rot = standard_rotation(u0, u1, u0, ok)
+        return cls(u0, u1, n0, ok, rot, np.einsum("nij,nj->ni", rot, u0),
+                   np.einsum("nij,nj->ni", rot, u1), np.einsum("nij,nj->ni", rot, n0))
+
+
+@dataclass(frozen=True)
 class _Standard:
     """Standard-frame data of a batch of quintics (PH_MATH §3)."""
 
@@ -503,20 +542,38 @@ class _State:
 def _modified_newton(jet, radius):
     """Step (k, 2) from energy jets ``[E, E_0, E_2, E_00, E_02, E_22]``: Newton with the
     Hessian's eigenvalues replaced by their absolute values (floored), clipped to ``radius``;
-    and whether it is the plain Newton step (convex, inside the radius)."""
-    g = np.stack([jet[1], jet[2]], axis=1)
-    h = np.stack([np.stack([jet[3], jet[4]], -1), np.stack([jet[4], jet[5]], -1)], -2)
+    and whether it is the plain Newton step (convex, inside the radius).
+
+    The 2 x 2 eigen-decomposition in closed form: eigenvalues ``m +- r`` (``m`` the mean of the
+    diagonal, ``r = hypot((a - c) / 2, b)``) and the projector ``P`` on the upper eigenvector,
+    so ``|H|^-1 = P / |l_hi| + (I - P) / |l_lo|`` (the entries of ``P`` in the form without
+    cancellation).
+    """
+    g0, g2, a, b, c = jet[1], jet[2], jet[3], jet[4], jet[5]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        good = np.all(np.isfinite(h), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
-        lam, vec = np.linalg.eigh(np.where(good[:, None, None], h, np.eye(2)))
-        floor = 1e-8 * np.max(np.abs(lam), axis=1, keepdims=True) + 1e-300
-        c = -np.einsum("kji,kj->ki", vec, np.where(good[:, None], g, 0.0)) / np.maximum(
-            np.abs(lam), floor)
-        step = np.einsum("kij,kj->ki", vec, c)
-        norm = np.linalg.norm(step, axis=1)
+        good = np.isfinite(a) & np.isfinite(b) & np.isfinite(c) & np.isfinite(g0) & np.isfinite(g2)
+        a, b, c = np.where(good, a, 1.0), np.where(good, b, 0.0), np.where(good, c, 1.0)
+        g0, g2 = np.where(good, g0, 0.0), np.where(good, g2, 0.0)
+        half, mid = 0.5 * (a - c), 0.5 * (a + c)
+        r = np.hypot(half, b)
+        l_hi, l_lo = mid + r, mid - r
+        floor = 1e-8 * np.maximum(np.abs(l_hi), np.abs(l_lo)) + 1e-300
+        i_hi, i_lo = 1.0 / np.maximum(np.abs(l_hi), floor), 1.0 / np.maximum(np.abs(l_lo), floor)
+        split = r > 0
+        rr = np.where(split, r, 1.0)
+        small = b * b / (2.0 * rr * (rr + np.abs(half)))  # the projector's smaller diagonal entry
+        p00 = np.where(half >= 0, 1.0 - small, small)
+        p11 = 1.0 - p00
+        p01 = b / (2.0 * rr)
+        p00, p11, p01 = np.where(split, p00, 1.0), np.where(split, p11, 0.0), np.where(
+            split, p01, 0.0)
+        d = i_hi - i_lo
+        step = -np.stack([(i_lo + d * p00) * g0 + d * p01 * g2,
+                          d * p01 * g0 + (i_lo + d * p11) * g2], axis=1)
+        norm = np.hypot(step[:, 0], step[:, 1])
         inside = norm <= radius
         step *= np.where(inside, 1.0, radius / np.maximum(norm, 1e-300))[:, None]
-    return np.where(good[:, None], step, 0.0), good & inside & (lam[:, 0] > 0)
+    return step, good & inside & (l_lo > 0)
 
 
 def _gn_step(jac, f):

@@ -481,8 +481,7 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     pv = (preimage[:, None, :, None] * preimage[None, :, None, :]).reshape(144, n)
     pg = preimage_dot[:, :, None, :, None] * preimage[None, None, :, None, :]
     pg = (pg + np.swapaxes(np.swapaxes(pg, 1, 2), 3, 4)).reshape(k, 144, n)
-    q = (np.einsum("tr,qrn->qtn", b4, (coef @ pv).reshape(11, 5, n)),
-         np.einsum("tr,kqrn->kqtn", b4, (coef @ pg).reshape(k, 11, 5, n)))
+    q = (b4 @ (coef @ pv).reshape(11, 5, n), b4 @ (coef @ pg).reshape(k, 11, 5, n))
     d2 = [_node_jet(q, r) for r in range(3)]
     ej = [_node_jet(q, r) for r in range(3, 6)]
     ek = [_node_jet(q, r) for r in range(6, 9)]
