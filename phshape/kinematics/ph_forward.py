@@ -115,6 +115,7 @@ _DESCEND_ITERS = 30  # iterations of the descent from the CC angles
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
 _ROUNDS = 3       # solve / check against the global angle search rounds
+_ROUNDING = 1e-15  # relative rounding of the energy rule (sum of POLISH_NODES terms)
 _REUSE = 1e-6     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
 
 
@@ -317,7 +318,10 @@ class _Model:
                 break
             trial = x[act] + step
             jn = self._jets(prob, act, trial)
-            acc = np.isfinite(jn[0]) & ((jn[0] < jet[0]) | (norm < 1e-9))
+            # a step whose energy change is below the rule's rounding (a Newton step a little
+            # above _TRACK_LAST) is accepted too: refusing it shrank the radius in a loop
+            acc = np.isfinite(jn[0]) & ((jn[0] < jet[0] + _ROUNDING * np.abs(jet[0]))
+                                        | (norm < 1e-9))
             x[act[acc]] = trial[acc]
             jet[:, acc] = jn[:, acc]
             radius[act] = np.where(acc, np.minimum(np.maximum(radius[act], 2.0 * norm), 1.0),

@@ -507,10 +507,12 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     rho = radius_base + dr * (sig.matmul(cumul.T) * inv_t)
     k_over = rho * inv_sig * inv_sig
     drho2 = drho * drho
+    # P cos(ang + psi) + Q sin(ang + psi) = cos psi (P ca + Q sa) + sin psi (Q ca - P sa): the
+    # two jets once, then a linear combination per tube
+    kc, ks = k_over * (pp * ca + qq * sa), k_over * (qq * ca - pp * sa)
     speeds = []
     for psi in np.asarray(angles, dtype=float):
-        cp, sp_ = ca * np.cos(psi) - sa * np.sin(psi), sa * np.cos(psi) + ca * np.sin(psi)
-        u = sig - k_over * (pp * cp + qq * sp_)
+        u = sig - (kc * np.cos(psi) + ks * np.sin(psi))
         speeds.append((u * u + drho2).sqrt())
     vals = [sp.matmul(w) for sp in speeds]
     out_v = [v.v for v in vals]

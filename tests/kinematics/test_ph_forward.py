@@ -12,9 +12,17 @@ from scipy.optimize import brentq
 
 from phshape.errors import InputError
 from phshape.geometry.bezier import bernstein
-from phshape.kinematics import RobotGeometry, get_fk_method, pcc_fk, ph_fk, ph_ik, straight_q
+from phshape.kinematics import (
+    RobotGeometry,
+    get_fk_method,
+    pcc_fk,
+    ph_fk,
+    ph_forward,
+    ph_ik,
+    straight_q,
+)
 from phshape.kinematics.ph import h_at_arc_fraction
-from phshape.kinematics.ph_forward import _junction_h, _Model
+from phshape.kinematics.ph_forward import _junction_h, _Model, _modified_newton
 from phshape.kinematics.ph_jacobian import energy_jets
 from phshape.kinematics.tubes import tube_lengths_many
 
@@ -245,3 +253,68 @@ def test_junction_parameter_matches_quadrature_of_the_speed():
     h = _junction_h(sig, frac)
     for k in range(12):
         assert abs(h[k] - _quad_junction(sig[k], frac[k])) < 1e-12
+
+
+def _eigh_modified_newton(jet, radius):
+    """Oracle of _modified_newton: LAPACK's eigen-decomposition (numpy.linalg.eigh)."""
+    g = np.stack([jet[1], jet[2]], axis=1)
+    h = np.stack([np.stack([jet[3], jet[4]], -1), np.stack([jet[4], jet[5]], -1)], -2)
+    good = np.all(np.isfinite(h), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
+    lam, vec = np.linalg.eigh(np.where(good[:, None, None], h, np.eye(2)))
+    floor = 1e-8 * np.max(np.abs(lam), axis=1, keepdims=True) + 1e-300
+    c = -np.einsum("kji,kj->ki", vec, np.where(good[:, None], g, 0.0)) / np.maximum(
+        np.abs(lam), floor)
+    step = np.einsum("kij,kj->ki", vec, c)
+    norm = np.linalg.norm(step, axis=1)
+    inside = norm <= radius
+    step *= np.where(inside, 1.0, radius / np.maximum(norm, 1e-300))[:, None]
+    return np.where(good[:, None], step, 0.0), good & inside & (lam[:, 0] > 0)
+
+
+def test_closed_form_modified_newton_step_matches_an_eigendecomposition():
+    # the 2 x 2 closed form (eigenvalues m +- r, projector) against numpy.linalg.eigh, on
+    # convex, indefinite, singular, diagonal, equal-eigenvalue and non-finite Hessians
+    rng = np.random.default_rng(11)
+    k = 4000
+    jet = rng.normal(size=(6, k)) * np.exp(rng.normal(size=(6, k)))
+    jet[4, :20] = 0.0                        # diagonal
+    jet[3, :10] = jet[5, :10]                # ... with equal eigenvalues
+    jet[4, 20:40] = 1e-13 * jet[3, 20:40]    # nearly diagonal
+    jet[3:6, 40:60] = 1.0                    # singular
+    jet[3, 60] = np.nan
+    jet[1, 61] = np.inf
+    radius = rng.uniform(0.0, 3.0, k)
+    step, newton = _modified_newton(jet, radius)
+    ref, ref_newton = _eigh_modified_newton(jet, radius)
+    scale = np.maximum(np.abs(ref).max(axis=1, keepdims=True), 1e-300)
+    assert np.max(np.abs(step - ref) / scale) < 1e-12
+    np.testing.assert_array_equal(newton, ref_newton)
+    assert np.all(step[60:62] == 0.0) and not newton[60:62].any()
+
+
+def test_descent_from_the_cc_angles_ends_at_the_global_minimum_in_few_iterations(monkeypatch):
+    # the benchmark trajectory (benchmarks/kinematics.py), tips 2 mm off: the CC basin is the
+    # global one there (oracle: the global angle search of ph_ik); a step whose energy change
+    # is at the rounding level must not shrink the trust region in a loop (it took 18
+    # iterations for one frame when such steps were refused)
+    n = 6314
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    q = straight_q(ROBOT) + 25.0 * np.sin(2 * np.pi * np.array([3.0, 5.0, 7.0, 4.0, 6.0, 9.0])
+                                          * t + np.array([0.0, 2.1, 4.2, 1.0, 3.1, 5.2]))
+    tip, rot, _ = pcc_fk(q, ROBOT)
+    sel = np.linspace(0, n - 1, 300).astype(int)
+    m = sel.size
+    model = _Model(ROBOT, np.zeros((m, 3)), np.tile([0.0, 0.0, 1.0], (m, 1)),
+                   np.tile([1.0, 0.0, 0.0], (m, 1)), rot[sel, :, 2], None, None, "min-energy",
+                   "bending", "chord", 32)
+    p0 = tip[sel] + np.random.default_rng(0).normal(0.0, 2.0, (m, 3))
+    calls = []
+    original = ph_forward._modified_newton
+    monkeypatch.setattr(ph_forward, "_modified_newton",
+                        lambda jet, radius: calls.append(1) or original(jet, radius))
+    _, phi, ok = model.descend(np.arange(m), p0)
+    assert ok.all()
+    assert len(calls) <= 12
+    _, phi_global = model.evaluate(np.arange(m), p0)
+    d = np.mod(phi - phi_global + np.pi, 2 * np.pi) - np.pi
+    assert np.max(np.hypot(d[:, 0], d[:, 1])) < 1e-9
