@@ -9,7 +9,9 @@ the global angle search (``ph_ik``: the final check), the trajectory smoother's 
 and the rest. ``--before REV``
 exports the git revision REV to a temporary folder and runs *its* copy of this script there
 first, then this tree's, one after the other in one run (each in its own process, one BLAS
-thread), and prints both tables: before and after on the same machine load. The frames are a smooth synthetic CBHA trajectory: six tube lengths
+thread), and prints both tables: before and after on the same machine load. The last column
+(this script's rows only) is the CPU time per sample, the best of the repeats (the PH-FKM rows
+take the best of three calls; the wall times on a shared machine are noisier). The frames are a smooth synthetic CBHA trajectory: six tube lengths
 moving on sinusoids (±25 mm per section) through the two-section PCC model, giving tip positions
 and tangents in the base frame; the thesis's target is 0.27 ms per sample for PH-IKM (NR: 233 ms).
 """
@@ -49,12 +51,18 @@ def trajectory(n: int, robot: RobotGeometry):
     return q, tip, rot[:, :, 2]
 
 
+CPU: list[float] = []  # CPU time of every timed() call, in row order (one call per row)
+
+
 def timed(fn, repeat=1):
-    best, out = np.inf, None
+    """Best wall time of ``repeat`` calls and the last result; the best CPU time goes to CPU."""
+    best, cpu, out = np.inf, np.inf, None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    CPU.append(cpu)
     return best, out
 
 
@@ -103,6 +111,8 @@ def compare(rev: str, argv: list[str], rounds: int) -> None:
     """Before (git revision ``rev``) and after (this tree), alternating, in one run."""
     head = ["| step | frames | wall (s) | per sample (us) | result | note |",
             "|---|---:|---:|---:|---|---|"]
+    wide = ["| step | frames | wall (s) | per sample (us) | result | note | CPU per sample (us) |",
+            "|---|---:|---:|---:|---|---|---:|"]
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
                                  capture_output=True).stdout
@@ -113,7 +123,9 @@ def compare(rev: str, argv: list[str], rounds: int) -> None:
             runs["after"].append(run_tree(ROOT, argv))
     for label, name in (("before", f"before ({rev})"), ("after", "after (this tree)")):
         print(f"### {name}: best of {rounds} runs per row\n")
-        print("\n".join(head + best_rows(runs[label])) + "\n")
+        rows = best_rows(runs[label])
+        cols = wide if rows and rows[0].count("|") == wide[0].count("|") else head
+        print("\n".join(cols + rows) + "\n")
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,7 +244,7 @@ def main() -> None:
                 "--seq-frames", str(args.seq_frames)]
         compare(args.before, argv, max(1, args.repeat))
         return
-    rep = 1
+    rep = 3  # PH-FKM rows: best of three calls
     robot = RobotGeometry()
     n = args.frames
     q, tip, tangent = trajectory(n, robot)
@@ -290,6 +302,14 @@ def main() -> None:
             err = np.nanmean(np.linalg.norm(fk.tip - tip[sel], axis=1))
             rows.append(("PH-FKM `ph-traj` (trajectory prior, exact lengths)", m, wall,
                          f"mean tip err {err:.1e} mm", "per-frame solve + 3 joint steps"))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                wall, fk = timed(lambda: ph_fk(ik.total[sel], tangent[sel], robot, section1=s1,
+                                               lengths="six", trajectory=True, time=t_s),
+                                 repeat=rep)
+            err = np.nanmean(np.linalg.norm(fk.tip - tip[sel], axis=1))
+            rows.append(("PH-FKM `ph6-traj` (six lengths, trajectory prior, exact lengths)", m,
+                         wall, f"mean tip err {err:.1e} mm", "per-frame solve + 3 joint steps"))
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -312,10 +332,11 @@ def main() -> None:
     wall, _ = timed(lambda: pcc_fk(q, robot), repeat=3)
     rows.append(("arc FKM (`pcc_fk`)", n, wall, "", ""))
 
-    print("| step | frames | wall (s) | per sample (us) | result | note |")
-    print("|---|---:|---:|---:|---|---|")
-    for name, frames, w, res, note in rows:
-        print(f"| {name} | {frames} | {w:.3f} | {1e6 * w / frames:.1f} | {res} | {note} |")
+    print("| step | frames | wall (s) | per sample (us) | result | note | CPU per sample (us) |")
+    print("|---|---:|---:|---:|---|---|---:|")
+    for (name, frames, w, res, note), cpu in zip(rows, CPU, strict=True):
+        print(f"| {name} | {frames} | {w:.3f} | {1e6 * w / frames:.1f} | {res} | {note} "
+              f"| {1e6 * cpu / frames:.1f} |")
 
 
 if __name__ == "__main__":
