@@ -138,6 +138,57 @@ class _Jet:
         return _Jet(self.v @ mat, self.g @ mat, None if self.h is None else self.h @ mat)
 
 
+class _Val:
+    """A :class:`_Jet` without derivatives (the lengths alone): the same operations on values."""
+
+    __slots__ = ("v",)
+    __array_ufunc__ = None
+
+    def __init__(self, v):
+        self.v = v
+
+    def __add__(self, o):
+        return _Val(self.v + (o.v if isinstance(o, _Val) else o))
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return _Val(-self.v)
+
+    def __sub__(self, o):
+        return _Val(self.v - (o.v if isinstance(o, _Val) else o))
+
+    def __rsub__(self, o):
+        return _Val(o - self.v)
+
+    def __mul__(self, o):
+        return _Val(self.v * (o.v if isinstance(o, _Val) else o))
+
+    __rmul__ = __mul__
+
+    def recip(self):
+        return _Val(1.0 / self.v)
+
+    def sqrt(self):
+        return _Val(np.sqrt(self.v))
+
+    def cos(self):
+        return _Val(np.cos(self.v))
+
+    def sin(self):
+        return _Val(np.sin(self.v))
+
+    def matmul(self, mat):
+        return _Val(self.v @ mat)
+
+
+def _column(a):
+    """Per-frame (n,) jet or value as a column (n, 1) broadcasting over the nodes."""
+    if isinstance(a, _Val):
+        return _Val(a.v[:, None])
+    return _Jet(a.v[:, None], a.g[..., None])
+
+
 def _where(mask, a: _Jet, b: _Jet) -> _Jet:
     return _Jet(np.where(mask, a.v, b.v), np.where(mask, a.g, b.g),
                 None if a.h is None else np.where(mask, a.h, b.h))
@@ -145,6 +196,8 @@ def _where(mask, a: _Jet, b: _Jet) -> _Jet:
 
 def _atan2(y: _Jet, x: _Jet) -> _Jet:
     """First-order jet of ``arctan2(y, x)``."""
+    if isinstance(y, _Val):
+        return _Val(np.arctan2(y.v, x.v))
     r2 = x.v * x.v + y.v * y.v
     return _Jet(np.arctan2(y.v, x.v), (x.v * y.g - y.v * x.g) / r2)
 
@@ -442,7 +495,9 @@ def _tube_tensors(n_nodes: int, order: int):
 
 def _node_jet(q, row):
     """Jet (n, n_h) of row ``row`` of the node quantities ``q`` (value (11, n_h, n), derivative
-    (K, 11, n_h, n))."""
+    (K, 11, n_h, n), or None: values only)."""
+    if q[1] is None:
+        return _Val(q[0][row].T)
     return _Jet(q[0][row].T, np.swapaxes(q[1][:, row], 1, 2))
 
 
@@ -477,11 +532,12 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     h, w, _ = _panels(n_panels, order)
     coef, b4, start, cumul = _tube_tensors(n_nodes, order)
     k, n = preimage_dot.shape[0], preimage.shape[-1]
-    # products P[k, l, i, j] = A_k,i A_l,j and their derivatives
+    # products P[k, l, i, j] = A_k,i A_l,j and their derivatives (none: K = 0, lengths only)
     pv = (preimage[:, None, :, None] * preimage[None, :, None, :]).reshape(144, n)
     pg = preimage_dot[:, :, None, :, None] * preimage[None, None, :, None, :]
     pg = (pg + np.swapaxes(np.swapaxes(pg, 1, 2), 3, 4)).reshape(k, 144, n)
-    q = (b4 @ (coef @ pv).reshape(11, 5, n), b4 @ (coef @ pg).reshape(k, 11, 5, n))
+    q = (b4 @ (coef @ pv).reshape(11, 5, n),
+         b4 @ (coef @ pg).reshape(k, 11, 5, n) if k else None)
     d2 = [_node_jet(q, r) for r in range(3)]
     ej = [_node_jet(q, r) for r in range(3, 6)]
     ek = [_node_jet(q, r) for r in range(6, 9)]
@@ -490,18 +546,21 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     p00g = pg.reshape(k, 3, 3, 16, n)[:, 0, 0]
     e0v, e0g = start @ p00v, start @ p00g                      # (6, n), (K, 6, n)
     n0 = np.asarray(normal0, dtype=float).T                    # (3, n)
-    theta0 = _atan2(_Jet(np.sum(n0 * e0v[3:], 0), np.sum(n0 * e0g[:, 3:], 1)),
-                    _Jet(np.sum(n0 * e0v[:3], 0), np.sum(n0 * e0g[:, :3], 1)))
+    if k:
+        theta0 = _atan2(_Jet(np.sum(n0 * e0v[3:], 0), np.sum(n0 * e0g[:, 3:], 1)),
+                        _Jet(np.sum(n0 * e0v[:3], 0), np.sum(n0 * e0g[:, :3], 1)))
+    else:
+        theta0 = _Val(np.arctan2(np.sum(n0 * e0v[3:], 0), np.sum(n0 * e0v[:3], 0)))
     inv_sig = sig.recip()
     theta = -((chis * inv_sig).matmul(cumul.T))
-    ang = theta + _Jet(theta0.v[:, None], theta0.g[..., None])
+    ang = theta + _column(theta0)
     ca, sa = ang.cos(), ang.sin()
     # n1 = cos e2 + sin e3, n2 = e1 x n1 = cos e3 - sin e2, so with P = r''.(A j A*),
     # Q = r''.(A k A*): r''.(cos psi n1 + sin psi n2) = (P cos(ang+psi) + Q sin(ang+psi))/sigma
     pp, qq = _dot(d2, ej), _dot(d2, ek)
     total = sig.matmul(w)                                       # S (n,)
     inv_total = total.recip()
-    inv_t = _Jet(inv_total.v[:, None], inv_total.g[..., None])
+    inv_t = _column(inv_total)
     dr = radius_tip - radius_base
     drho = dr * sig * inv_t
     rho = radius_base + dr * (sig.matmul(cumul.T) * inv_t)
@@ -516,6 +575,12 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
         speeds.append((u * u + drho2).sqrt())
     vals = [sp.matmul(w) for sp in speeds]
     out_v = [v.v for v in vals]
+    if not k:
+        if junction_h is not None:
+            wts, _ = _partial(junction_h, n_panels, order)
+            out_v += [np.einsum("nj,nj->n", wts, sp.v) for sp in speeds]
+        out = np.stack(out_v, axis=1)
+        return out, np.zeros(out.shape + (0,))
     out_g = [v.g for v in vals]
     if junction_h is not None:
         wts, interp = _partial(junction_h, n_panels, order)

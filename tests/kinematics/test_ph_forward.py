@@ -23,7 +23,7 @@ from phshape.kinematics import (
 )
 from phshape.kinematics.ph import h_at_arc_fraction
 from phshape.kinematics.ph_forward import _junction_h, _Model, _modified_newton
-from phshape.kinematics.ph_jacobian import energy_jets
+from phshape.kinematics.ph_jacobian import energy_jets, tube_length_derivatives
 from phshape.kinematics.tubes import tube_lengths_many
 
 ROBOT = RobotGeometry()
@@ -318,3 +318,29 @@ def test_descent_from_the_cc_angles_ends_at_the_global_minimum_in_few_iterations
     _, phi_global = model.evaluate(np.arange(m), p0)
     d = np.mod(phi - phi_global + np.pi, 2 * np.pi) - np.pi
     assert np.max(np.hypot(d[:, 0], d[:, 1])) < 1e-9
+
+
+def test_standard_frame_lengths_match_the_curve_tube_lengths():
+    # the trial tips' lengths (standard-frame preimage, value-only path of
+    # tube_length_derivatives) against tube_lengths_many on the explicit-angle curves (the
+    # curve core's RMF quadrature in the original frame), L and l; the value-only path gives
+    # the same numbers as the derivative path
+    base, bt, tip, tangent = _poses(10, 12)
+    n0 = np.tile([1.0, 0.0, 0.0], (10, 1))
+    frac = np.full(10, 0.55)
+    model = _Model(ROBOT, base, bt, n0, tangent, None, frac, "min-energy", "bending", "chord", 32)
+    idx = np.arange(10)
+    _, phi = model.evaluate(idx, tip)
+    std, prob = model.problem(idx, tip)
+    got = model.lengths_standard(idx, std, prob, phi)
+    curve = model._curves(idx, tip, phi)
+    hj = h_at_arc_fraction(curve, frac)
+    total, sec1 = tube_lengths_many(curve, ROBOT.radius_base, ROBOT.radius_tip, ROBOT.angles,
+                                    [None, hj])
+    np.testing.assert_allclose(got, np.concatenate([total, sec1], axis=1), rtol=0, atol=1e-9)
+    jets = energy_jets(std.u0, std.u1, std.dp, phi[:, 0], phi[:, 1], n_nodes=20)
+    args = (std.n0, ROBOT.radius_base, ROBOT.radius_tip, ROBOT.angles, hj, frac)
+    values, none = tube_length_derivatives(jets.preimage, jets.preimage_grad[:0], *args)
+    with_derivative, _ = tube_length_derivatives(jets.preimage, jets.preimage_grad[:1], *args)
+    np.testing.assert_array_equal(values, with_derivative)
+    assert none.shape == (10, 6, 0)
