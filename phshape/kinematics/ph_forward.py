@@ -34,7 +34,10 @@ Conventions
   below ``_REUSE`` (1e-6 mm; keeping it from 1e-2 mm on, as before, made the convergence linear
   at a rate ~3e-3 and cost one more trial tip per frame than it saved); least squares
   (``"six"``) takes a fresh one every iteration. Only the angle rows of the energy's Hessian
-  (``H`` and ``M``) are formed. Other
+  (``H`` and ``M``) are formed. The first iteration's Jacobian, from the start several mm
+  off, uses ``_COARSE_NODES`` (8) nodes for both rules (1e-5 relative to the fine one on the
+  benchmark trajectory, against a first step that leaves ~0.4 mm; a third cheaper, and the
+  iteration counts are unchanged); ``cond_sv_min`` always comes from a fine one. Other
   selections/energies keep the finite-difference version (energy differences for ``H`` and
   ``M``, one forward difference of the lengths per column). Frames where ``H`` is not positive
   definite use the frozen-angle derivative.
@@ -111,6 +114,7 @@ _NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives c
 _TRACK_ITERS = 8  # Newton iterations of the angle tracking
 _TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
 _JAC_NODES = 16   # one Gauss-Legendre panel for the lengths' derivative (module docstring)
+_COARSE_NODES = 8  # nodes of the first iteration's Jacobian (module docstring)
 _DESCEND_ITERS = 30  # iterations of the descent from the CC angles
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
@@ -372,7 +376,7 @@ class _Model:
             out[sub], new[sub] = self.evaluate(idx[sub], pts[sub])
         return out, new
 
-    def jacobian(self, idx, pts, phi, centre):
+    def jacobian(self, idx, pts, phi, centre, coarse: bool = False):
         """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi`` and the
         angles' derivative ``dphi/dp`` (k, 2, 3).
 
@@ -383,7 +387,7 @@ class _Model:
             return self._fd_jacobian(idx, pts, phi, centre)
         std = self.standard(idx, pts)
         jets = energy_jets(std.u0, std.u1, std.dp, phi[:, 0], phi[:, 1], length=std.ell,
-                           n_nodes=POLISH_NODES)
+                           n_nodes=_COARSE_NODES if coarse else POLISH_NODES)
         dphi, _ = angle_derivative(jets)                      # (k, 2, 3), d/d(dp_std)
         g = jets.preimage_grad                                 # (5, 3, 4, k)
         dirs = g[2:] + np.einsum("aqck,kaj->jqck", g[:2], dphi)  # (3, 3, 4, k)
@@ -394,7 +398,8 @@ class _Model:
         _, dl = tube_length_derivatives(
             jets.preimage, dirs, std.n0, self.robot.radius_base, self.robot.radius_tip,
             self.robot.angles, hj, None if self.frac is None else self.frac[idx],
-            n_nodes=_JAC_NODES, order=_JAC_NODES)
+            n_nodes=_COARSE_NODES if coarse else _JAC_NODES,
+            order=_COARSE_NODES if coarse else _JAC_NODES)
         return dl @ std.rot, dphi @ std.rot
 
     def _fd_jacobian(self, idx, pts, phi, centre):
@@ -661,6 +666,7 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
         _verify(model, meas, st, vi)
     active = valid.copy()
     keep = np.zeros(n, dtype=bool)  # the last step with the stored Jacobian lowered the cost
+    coarse = np.zeros(n, dtype=bool)  # the stored Jacobian is the first iteration's coarse one
     for _ in range(_ROUNDS):
         for _ in range(max_iter):
             resid = np.max(np.abs(st.f), axis=1)
@@ -673,8 +679,10 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
             # (the root does not depend on it); least squares always takes a fresh one
             ev = idx[~((resid[idx] <= _REUSE) & keep[idx])] if m == 3 else idx
             if ev.size:
+                first = not np.any(st.iters[ev])
                 st.jac[ev], st.dphi[ev] = model.jacobian(ev, st.p[ev], st.phi[ev],
-                                                         st.f[ev] + meas[ev])
+                                                         st.f[ev] + meas[ev], coarse=first)
+                coarse[ev] = first
                 st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
             fresh = np.isin(idx, ev)
             dp = _gn_step(st.jac[idx], st.f[idx])
@@ -699,7 +707,8 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
     # conditioning from a Jacobian within _NEAR mm of the final tip (the Jacobian varies on
     # the scale of the arm: relative change ~1e-3 per mm)
     far = np.linalg.norm(st.p_eval - st.p, axis=1)
-    need = np.flatnonzero(valid & ~(far <= _NEAR) & np.all(np.isfinite(st.f), axis=1))
+    need = np.flatnonzero(valid & (~(far <= _NEAR) | coarse)
+                          & np.all(np.isfinite(st.f), axis=1))
     if need.size:
         st.jac_eval[need], st.dphi[need] = model.jacobian(need, st.p[need], st.phi[need],
                                                           st.f[need] + meas[need])
