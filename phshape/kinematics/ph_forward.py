@@ -34,10 +34,13 @@ Conventions
   below ``_REUSE`` (1e-6 mm; keeping it from 1e-2 mm on, as before, made the convergence linear
   at a rate ~3e-3 and cost one more trial tip per frame than it saved); least squares
   (``"six"``) takes a fresh one every iteration. Only the angle rows of the energy's Hessian
-  (``H`` and ``M``) are formed. The first iteration's Jacobian, from the start several mm
-  off, uses ``_COARSE_NODES`` (8) nodes for both rules (1e-5 relative to the fine one on the
-  benchmark trajectory, against a first step that leaves ~0.4 mm; a third cheaper, and the
-  iteration counts are unchanged); ``cond_sv_min`` always comes from a fine one. Other
+  (``H`` and ``M``) are formed. Newton on ``L1..L3`` (a square system: its root does not
+  depend on the Jacobian) uses ``_COARSE_NODES`` (8) nodes for both rules while the residual
+  is above ``_COARSE_RESIDUAL`` (0.05 mm): that Jacobian is 1.3e-5 relative off the fine one
+  on the benchmark trajectory, which adds ~1.3e-5 r to a next residual of ~1e-3 r^2, it costs
+  a third less, and the iteration counts are unchanged; ``cond_sv_min`` always comes from a
+  fine one. Least squares (``"six"``) always takes the fine one (its optimum ``J^T f = 0``
+  depends on it). Other
   selections/energies keep the finite-difference version (energy differences for ``H`` and
   ``M``, one forward difference of the lengths per column). Frames where ``H`` is not positive
   definite use the frozen-angle derivative.
@@ -114,7 +117,8 @@ _NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives c
 _TRACK_ITERS = 8  # Newton iterations of the angle tracking
 _TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
 _JAC_NODES = 16   # one Gauss-Legendre panel for the lengths' derivative (module docstring)
-_COARSE_NODES = 8  # nodes of the first iteration's Jacobian (module docstring)
+_COARSE_NODES = 8  # nodes of the Jacobian far from the root (module docstring)
+_COARSE_RESIDUAL = 0.05  # mm: ... i.e. above this residual
 _DESCEND_ITERS = 30  # iterations of the descent from the CC angles
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
@@ -678,11 +682,13 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
             # Newton on the 3 x 3 system keeps a Jacobian once the residual is below _REUSE
             # (the root does not depend on it); least squares always takes a fresh one
             ev = idx[~((resid[idx] <= _REUSE) & keep[idx])] if m == 3 else idx
-            if ev.size:
-                first = not np.any(st.iters[ev])
-                st.jac[ev], st.dphi[ev] = model.jacobian(ev, st.p[ev], st.phi[ev],
-                                                         st.f[ev] + meas[ev], coarse=first)
-                coarse[ev] = first
+            if ev.size:  # far from the root (3 x 3 only) the coarse rules' Jacobian does as well
+                far_off = (resid[ev] > _COARSE_RESIDUAL) & (m == 3)
+                for rows, crude in ((ev[far_off], True), (ev[~far_off], False)):
+                    if rows.size:
+                        st.jac[rows], st.dphi[rows] = model.jacobian(
+                            rows, st.p[rows], st.phi[rows], st.f[rows] + meas[rows], coarse=crude)
+                        coarse[rows] = crude
                 st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
             fresh = np.isin(idx, ev)
             dp = _gn_step(st.jac[idx], st.f[idx])

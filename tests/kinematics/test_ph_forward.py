@@ -344,3 +344,27 @@ def test_standard_frame_lengths_match_the_curve_tube_lengths():
     with_derivative, _ = tube_length_derivatives(jets.preimage, jets.preimage_grad[:1], *args)
     np.testing.assert_array_equal(values, with_derivative)
     assert none.shape == (10, 6, 0)
+
+
+def test_ph6_on_noisy_lengths_is_the_least_squares_optimum_of_the_fine_jacobian():
+    # the least-squares optimum J^T f = 0 depends on the Jacobian: ph6 must end where the
+    # analytic Jacobian (checked against central differences of the full model above) is
+    # orthogonal to the residual; measured 7e-9 relative, 5e-7 with the 8-node Jacobian that
+    # Newton on L1..L3 may use far from its root
+    rng = np.random.default_rng(13)
+    n = 12
+    base, bt, tip, tangent = _poses(n, 13)
+    ik = ph_ik(base, bt, tip, tangent, ROBOT)
+    total = ik.total + rng.normal(0.0, 0.2, (n, 3))
+    sec1 = ik.section1 + rng.normal(0.0, 0.2, (n, 3))
+    fk = ph_fk(total, tangent, ROBOT, section1=sec1, lengths="six")
+    frac = np.mean(sec1, axis=1) / np.mean(total, axis=1)
+    model = _Model(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (n, 1)), tangent, None, frac,
+                   "min-energy", "bending", "chord", 32)
+    idx = np.arange(n)
+    f, phi = model.evaluate(idx, fk.tip)
+    jac, _ = model.jacobian(idx, fk.tip, phi, f)
+    res = f - np.concatenate([total, sec1], axis=1)
+    np.testing.assert_allclose(res, fk.residuals, atol=1e-12)
+    grad = np.linalg.norm(np.einsum("kmi,km->ki", jac, res), axis=1)
+    assert np.max(grad / (np.linalg.norm(jac, axis=(1, 2)) * np.linalg.norm(res, axis=1))) < 5e-8
