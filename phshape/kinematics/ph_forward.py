@@ -47,8 +47,11 @@ Conventions
 * Angles along the iteration. Start: the local minimum reached from the CC angles (the global
   search's first seed) by a trust-region modified Newton iteration. Trial tips: the angles are
   *tracked* -- Newton on ``dE/dphi = 0`` (exact ``H``, the search's polish rule) from the
-  first-order prediction ``phi + dphi/dp dp`` until a step below ``_TRACK_LAST`` -- instead of a
-  global search per trial. A frame that meets the stopping rule on tracked angles is then
+  first-order prediction ``phi + dphi/dp dp`` until a step below ``_TRACK_LAST`` (1e-7 rad:
+  the error is then ~1e-14 rad) -- instead of a global search per trial. Newton on ``L1..L3``
+  stops the tracking at a step below ``_TRACK_FAR`` (1e-4 rad: error ~1e-8 rad, lengths off by
+  ~1e-7 mm) while the residual is above ``_COARSE_RESIDUAL``, where such an error does not
+  change the step (one tracking iteration fewer per such trial). A frame that meets the stopping rule on tracked angles is then
   checked with the global search at its tip: where that finds another minimum (or the residual
   is off the tolerance), it goes on from the global angles (up to ``_ROUNDS`` rounds). The
   reported tips, residuals and angles are the global-search model's, as before; the trajectory
@@ -116,6 +119,7 @@ _ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
 _NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
 _TRACK_ITERS = 8  # Newton iterations of the angle tracking
 _TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
+_TRACK_FAR = 1e-4    # rad: ... for Newton on L1..L3 far from its root (module docstring)
 _JAC_NODES = 16   # one Gauss-Legendre panel for the lengths' derivative (module docstring)
 _COARSE_NODES = 8  # nodes of the Jacobian far from the root (module docstring)
 _COARSE_RESIDUAL = 0.05  # mm: ... i.e. above this residual
@@ -263,12 +267,14 @@ class _Model:
         return std, EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending",
                                   np.full(idx.size, -np.inf), np.full(idx.size, np.inf))
 
-    def track(self, idx, pts, phi):
-        """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule).
+    def track(self, idx, pts, phi, last=_TRACK_LAST):
+        """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule)
+        until a step below ``last`` (rad; scalar or per frame).
 
         Returns the angles (k, 2), whether Newton converged to a minimum nearby (else the
         caller falls back to the global search), and the standard-frame data and problem.
         """
+        last = np.broadcast_to(np.asarray(last, dtype=float), (idx.size,))
         std, prob = self.problem(idx, pts)
         x0, x2 = phi[:, 0].copy(), phi[:, 1].copy()
         ok = np.zeros(idx.size, dtype=bool)
@@ -293,7 +299,7 @@ class _Model:
             x2[act] = np.where(good, x2[act] + s2, x2[act])
             # quadratic convergence: after a step below _TRACK_LAST the error is ~1e-14 rad,
             # as close as the search's own polish (steps below POLISH_TOL) gets
-            fin = good & (norm <= _TRACK_LAST)
+            fin = good & (norm <= last[act])
             ok[act[fin]] = True
             act = act[good & ~fin]
         return np.stack([x0, x2], axis=1), ok, std, prob
@@ -365,12 +371,13 @@ class _Model:
             None if self.frac is None else self.frac[idx], n_nodes=self.n_nodes)
         return out
 
-    def angles(self, idx, pts, phi):
-        """Lengths and min-energy angles at ``pts`` tracked from ``phi``; the global search where
-        the tracking fails, and always for other selections/energies."""
+    def angles(self, idx, pts, phi, last=_TRACK_LAST):
+        """Lengths and min-energy angles at ``pts`` tracked from ``phi`` (to a step below
+        ``last``); the global search where the tracking fails, and always for other
+        selections/energies."""
         if not self.analytic:
             return self.evaluate(idx, pts)
-        new, ok, std, prob = self.track(idx, pts, phi)
+        new, ok, std, prob = self.track(idx, pts, phi, last)
         out = np.full((idx.size, self.n_rows), np.nan)
         if np.any(ok):
             sub = np.flatnonzero(ok)
@@ -611,6 +618,9 @@ def _line_search(model, meas, st, idx, dp, dphi, max_step):
     norm = np.linalg.norm(dp, axis=1)
     dp = dp * np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
     moved = np.zeros(idx.size, dtype=bool)
+    # Newton on L1..L3 far from its root: angles to ~1e-8 rad (lengths to ~1e-7 mm) do
+    far_off = (np.max(np.abs(st.f[idx]), axis=1) > _COARSE_RESIDUAL) & (meas.shape[1] == 3)
+    last = np.where(far_off, _TRACK_FAR, _TRACK_LAST)
     for scale in 0.5 ** np.arange(6):
         rows = np.flatnonzero(~moved)
         if rows.size == 0:
@@ -618,7 +628,8 @@ def _line_search(model, meas, st, idx, dp, dphi, max_step):
         ids = idx[rows]
         step = scale * dp[rows]
         trial = st.p[ids] + step
-        ft, phit = model.angles(ids, trial, st.phi[ids] + np.einsum("kaj,kj->ka", dphi[rows], step))
+        ft, phit = model.angles(ids, trial, st.phi[ids] + np.einsum("kaj,kj->ka", dphi[rows], step),
+                                last[rows])
         ft = ft - meas[ids]
         cost = 0.5 * np.sum(ft**2, axis=1)
         ok = np.isfinite(cost) & (cost < st.cost[ids])
