@@ -144,7 +144,8 @@ def stage_times(fn, n_frames: int, repeat: int):
 
     model = ph_forward._Model
     acc: dict[str, list[float]] = {}
-    originals = {name: getattr(model, name) for name in STAGES}
+    # an older revision may not have every stage (then it is part of "rest")
+    originals = {name: getattr(model, name) for name in STAGES if hasattr(model, name)}
 
     def timed_method(name, method):
         def run(self, idx, *args, **kwargs):
@@ -166,7 +167,7 @@ def stage_times(fn, n_frames: int, repeat: int):
             setattr(model, name, timed_method(name, method))
         for _ in range(repeat):
             acc.clear()
-            acc.update({name: [0.0, 0] for name in STAGES})
+            acc.update({name: [0.0, 0] for name in originals})
             t0 = time.process_time()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
