@@ -28,18 +28,30 @@ Conventions
   second derivatives of the search's polish rule (``POLISH_NODES`` Gauss-Legendre nodes), the
   lengths' derivative by forward mode through the tube-length quadrature (one 16-node panel:
   it agrees with the 32-node rule's derivative to 5e-14 relative on the benchmark trajectory,
-  at half the cost), so Newton converges quadratically (measured from the arc start: median
-  residual 0.39, 1.2e-4, 2e-10 mm). Newton on ``L1..L3`` keeps its Jacobian once the residual
-  is below ``_REUSE`` (the root does not depend on it; one more cheap iteration instead of a
-  Jacobian); least squares (``"six"``) takes a fresh one every iteration. Other
+  at half the cost), so Newton converges quadratically (measured on the benchmark trajectory
+  from the arc start: median residual 0.44, 1.7e-4, 3.5e-10 mm; 3.4 iterations per frame on
+  average). Newton on ``L1..L3`` takes a fresh Jacobian every iteration until the residual is
+  below ``_REUSE`` (1e-6 mm; keeping it from 1e-2 mm on, as before, made the convergence linear
+  at a rate ~3e-3 and cost one more trial tip per frame than it saved); least squares
+  (``"six"``) takes a fresh one every iteration. Only the angle rows of the energy's Hessian
+  (``H`` and ``M``) are formed. Newton on ``L1..L3`` (a square system: its root does not
+  depend on the Jacobian) uses ``_COARSE_NODES`` (8) nodes for both rules while the residual
+  is above ``_COARSE_RESIDUAL`` (0.05 mm): that Jacobian is 1.3e-5 relative off the fine one
+  on the benchmark trajectory, which adds ~1.3e-5 r to a next residual of ~1e-3 r^2, it costs
+  a third less, and the iteration counts are unchanged; ``cond_sv_min`` always comes from a
+  fine one. Least squares (``"six"``) always takes the fine one (its optimum ``J^T f = 0``
+  depends on it). Other
   selections/energies keep the finite-difference version (energy differences for ``H`` and
   ``M``, one forward difference of the lengths per column). Frames where ``H`` is not positive
   definite use the frozen-angle derivative.
 * Angles along the iteration. Start: the local minimum reached from the CC angles (the global
   search's first seed) by a trust-region modified Newton iteration. Trial tips: the angles are
   *tracked* -- Newton on ``dE/dphi = 0`` (exact ``H``, the search's polish rule) from the
-  first-order prediction ``phi + dphi/dp dp`` until a step below ``_TRACK_LAST`` -- instead of a
-  global search per trial. A frame that meets the stopping rule on tracked angles is then
+  first-order prediction ``phi + dphi/dp dp`` until a step below ``_TRACK_LAST`` (1e-7 rad:
+  the error is then ~1e-14 rad) -- instead of a global search per trial. Newton on ``L1..L3``
+  stops the tracking at a step below ``_TRACK_FAR`` (1e-4 rad: error ~1e-8 rad, lengths off by
+  ~1e-7 mm) while the residual is above ``_COARSE_RESIDUAL``, where such an error does not
+  change the step (one tracking iteration fewer per such trial). A frame that meets the stopping rule on tracked angles is then
   checked with the global search at its tip: where that finds another minimum (or the residual
   is off the tolerance), it goes on from the global angles (up to ``_ROUNDS`` rounds). The
   reported tips, residuals and angles are the global-search model's, as before; the trajectory
@@ -111,12 +123,16 @@ _ENERGY_NODES = 16  # Gauss-Legendre nodes of the energy differences
 _NEAR = 1.0       # mm: an evaluated Jacobian this close to the solution gives cond_sv_min
 _TRACK_ITERS = 8  # Newton iterations of the angle tracking
 _TRACK_LAST = 1e-7   # rad: the last tracking step (module docstring)
+_TRACK_FAR = 1e-4    # rad: ... for Newton on L1..L3 far from its root (module docstring)
 _JAC_NODES = 16   # one Gauss-Legendre panel for the lengths' derivative (module docstring)
+_COARSE_NODES = 8  # nodes of the Jacobian far from the root (module docstring)
+_COARSE_RESIDUAL = 0.05  # mm: ... i.e. above this residual
 _DESCEND_ITERS = 30  # iterations of the descent from the CC angles
 _TRACK_RADIUS = 0.3  # rad: tracking that moves the angles farther falls back to the search
 _SAME_ANGLES = 1e-8  # rad: tracked and searched angles agree (both polished to POLISH_TOL)
 _ROUNDS = 3       # solve / check against the global angle search rounds
-_REUSE = 1e-2     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
+_ROUNDING = 1e-15  # relative rounding of the energy rule (sum of POLISH_NODES terms)
+_REUSE = 1e-6     # mm: below this residual Newton (3 lengths) keeps its last Jacobian
 
 
 @dataclass(frozen=True)
@@ -179,6 +195,12 @@ class _Model:
     energy: str
     tangent_scale: str
     n_nodes: int
+    # the tip-independent part of the standard frames (PH_MATH §3), computed once: the axis
+    # ``di + df`` is along ``u0 + u1`` whatever the tip (mod. docstring of ph_jacobian)
+    fixed: _FixedFrames = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "fixed", _FixedFrames.of(self.bt, self.tangent, self.n0))
 
     @property
     def n_rows(self) -> int:
@@ -225,32 +247,42 @@ class _Model:
         return out, phi
 
     def standard(self, idx, pts) -> _Standard:
-        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3)."""
-        b = self.base[idx]
-        chord = pts - b
-        u0 = self.bt[idx] / np.linalg.norm(self.bt[idx], axis=1, keepdims=True)
-        u1 = self.tangent[idx] / np.linalg.norm(self.tangent[idx], axis=1, keepdims=True)
+        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3); the rotation
+        and the rotated tangents and base normal from :attr:`fixed` where they do not depend
+        on the tip."""
+        chord = pts - self.base[idx]
         scale = np.linalg.norm(chord, axis=1) if self.ell is None else self.ell[idx]
         good = np.isfinite(scale) & (scale > 0)
-        rot = standard_rotation(u0 * scale[:, None], u1 * scale[:, None], chord, good)
-        u0s = np.einsum("nij,nj->ni", rot, u0)
-        u1s = np.einsum("nij,nj->ni", rot, u1)
-        n0 = self.n0[idx] - np.einsum("ni,ni->n", self.n0[idx], u0)[:, None] * u0
-        n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+        fx = self.fixed
+        rot, u0s, u1s, n0s = fx.rot[idx], fx.u0s[idx], fx.u1s[idx], fx.n0s[idx]
+        slow = np.flatnonzero(~(good & fx.ok[idx]))
+        if slow.size:  # the chord (or any) fallback axis, or no curve: as standard_rotation
+            ids, sc = idx[slow], scale[slow, None]
+            r = standard_rotation(fx.u0[ids] * sc, fx.u1[ids] * sc, chord[slow], good[slow])
+            rot[slow] = r
+            u0s[slow] = np.einsum("nij,nj->ni", r, fx.u0[ids])
+            u1s[slow] = np.einsum("nij,nj->ni", r, fx.u1[ids])
+            n0s[slow] = np.einsum("nij,nj->ni", r, fx.n0[ids])
         return _Standard(rot, u0s, u1s, np.einsum("nij,nj->ni", rot, chord),
-                         None if self.ell is None else self.ell[idx],
-                         np.einsum("nij,nj->ni", rot, n0), scale)
+                         None if self.ell is None else self.ell[idx], n0s, scale)
 
-    def track(self, idx, pts, phi):
-        """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule).
+    def problem(self, idx, pts):
+        """Standard-frame data and the unbounded bending :class:`EnergyProblem` of the quintics
+        to ``pts`` (the problem ``ph_ik``'s angle search solves)."""
+        std = self.standard(idx, pts)
+        s = std.scale[:, None]
+        return std, EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending",
+                                  np.full(idx.size, -np.inf), np.full(idx.size, np.inf))
+
+    def track(self, idx, pts, phi, last=_TRACK_LAST):
+        """Min-energy angles at ``pts`` by Newton from ``phi`` (exact H, the search's polish rule)
+        until a step below ``last`` (rad; scalar or per frame).
 
         Returns the angles (k, 2), whether Newton converged to a minimum nearby (else the
         caller falls back to the global search), and the standard-frame data and problem.
         """
-        std = self.standard(idx, pts)
-        s = std.scale[:, None]
-        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
-                             np.full(idx.size, np.inf))
+        last = np.broadcast_to(np.asarray(last, dtype=float), (idx.size,))
+        std, prob = self.problem(idx, pts)
         x0, x2 = phi[:, 0].copy(), phi[:, 1].copy()
         ok = np.zeros(idx.size, dtype=bool)
         act = np.arange(idx.size)
@@ -274,7 +306,7 @@ class _Model:
             x2[act] = np.where(good, x2[act] + s2, x2[act])
             # quadratic convergence: after a step below _TRACK_LAST the error is ~1e-14 rad,
             # as close as the search's own polish (steps below POLISH_TOL) gets
-            fin = good & (norm <= _TRACK_LAST)
+            fin = good & (norm <= last[act])
             ok[act[fin]] = True
             act = act[good & ~fin]
         return np.stack([x0, x2], axis=1), ok, std, prob
@@ -286,10 +318,7 @@ class _Model:
 
         Returns lengths (k, n_rows), angles (k, 2) and where it converged (else NaN rows).
         """
-        std = self.standard(idx, pts)
-        s = std.scale[:, None]
-        prob = EnergyProblem(std.u0 * s, std.u1 * s, std.dp, "bending", np.full(idx.size, -np.inf),
-                             np.full(idx.size, np.inf))
+        std, prob = self.problem(idx, pts)
         x = np.stack(prob.cc_angles(), axis=1)
         k = idx.size
         radius = np.full(k, 0.5)
@@ -310,7 +339,10 @@ class _Model:
                 break
             trial = x[act] + step
             jn = self._jets(prob, act, trial)
-            acc = np.isfinite(jn[0]) & ((jn[0] < jet[0]) | (norm < 1e-9))
+            # a step whose energy change is below the rule's rounding (a Newton step a little
+            # above _TRACK_LAST) is accepted too: refusing it shrank the radius in a loop
+            acc = np.isfinite(jn[0]) & ((jn[0] < jet[0] + _ROUNDING * np.abs(jet[0]))
+                                        | (norm < 1e-9))
             x[act[acc]] = trial[acc]
             jet[:, acc] = jn[:, acc]
             radius[act] = np.where(acc, np.minimum(np.maximum(radius[act], 2.0 * norm), 1.0),
@@ -346,12 +378,13 @@ class _Model:
             None if self.frac is None else self.frac[idx], n_nodes=self.n_nodes)
         return out
 
-    def angles(self, idx, pts, phi):
-        """Lengths and min-energy angles at ``pts`` tracked from ``phi``; the global search where
-        the tracking fails, and always for other selections/energies."""
+    def angles(self, idx, pts, phi, last=_TRACK_LAST):
+        """Lengths and min-energy angles at ``pts`` tracked from ``phi`` (to a step below
+        ``last``); the global search where the tracking fails, and always for other
+        selections/energies."""
         if not self.analytic:
             return self.evaluate(idx, pts)
-        new, ok, std, prob = self.track(idx, pts, phi)
+        new, ok, std, prob = self.track(idx, pts, phi, last)
         out = np.full((idx.size, self.n_rows), np.nan)
         if np.any(ok):
             sub = np.flatnonzero(ok)
@@ -361,7 +394,7 @@ class _Model:
             out[sub], new[sub] = self.evaluate(idx[sub], pts[sub])
         return out, new
 
-    def jacobian(self, idx, pts, phi, centre):
+    def jacobian(self, idx, pts, phi, centre, coarse: bool = False):
         """Total derivative ``dL/dp`` (k, n_rows, 3) at the min-energy angles ``phi`` and the
         angles' derivative ``dphi/dp`` (k, 2, 3).
 
@@ -372,7 +405,7 @@ class _Model:
             return self._fd_jacobian(idx, pts, phi, centre)
         std = self.standard(idx, pts)
         jets = energy_jets(std.u0, std.u1, std.dp, phi[:, 0], phi[:, 1], length=std.ell,
-                           n_nodes=POLISH_NODES)
+                           n_nodes=_COARSE_NODES if coarse else POLISH_NODES)
         dphi, _ = angle_derivative(jets)                      # (k, 2, 3), d/d(dp_std)
         g = jets.preimage_grad                                 # (5, 3, 4, k)
         dirs = g[2:] + np.einsum("aqck,kaj->jqck", g[:2], dphi)  # (3, 3, 4, k)
@@ -383,7 +416,8 @@ class _Model:
         _, dl = tube_length_derivatives(
             jets.preimage, dirs, std.n0, self.robot.radius_base, self.robot.radius_tip,
             self.robot.angles, hj, None if self.frac is None else self.frac[idx],
-            n_nodes=_JAC_NODES, order=_JAC_NODES)
+            n_nodes=_COARSE_NODES if coarse else _JAC_NODES,
+            order=_COARSE_NODES if coarse else _JAC_NODES)
         return dl @ std.rot, dphi @ std.rot
 
     def _fd_jacobian(self, idx, pts, phi, centre):
@@ -424,6 +458,36 @@ class _Model:
         if np.any(pd):
             out[pd] = -np.linalg.solve(hess[pd], m[pd])
         return out
+
+
+@dataclass(frozen=True)
+class _FixedFrames:
+    """Per frame: the unit end tangents and base normal (original frame) and, where the
+    standard frame's axis ``u0 + u1`` does not (nearly) vanish (``ok``), the rotation to it and
+    those vectors in it (the same for every tip: :meth:`_Model.standard`)."""
+
+    u0: np.ndarray    # (n, 3)
+    u1: np.ndarray    # (n, 3)
+    n0: np.ndarray    # (n, 3) base normal, made normal to u0
+    ok: np.ndarray    # (n,) the rotation below is the tip's
+    rot: np.ndarray   # (n, 3, 3)
+    u0s: np.ndarray   # (n, 3)
+    u1s: np.ndarray   # (n, 3)
+    n0s: np.ndarray   # (n, 3)
+
+    @classmethod
+    def of(cls, bt, tangent, n0) -> _FixedFrames:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u0 = bt / np.linalg.norm(bt, axis=1, keepdims=True)
+            u1 = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
+            n0 = n0 - np.einsum("ni,ni->n", n0, u0)[:, None] * u0
+            n0 = n0 / np.linalg.norm(n0, axis=1, keepdims=True)
+            # standard_rotation switches to the chord below 1e-12 (|ds| + |df|): a wide margin
+            ok = (np.all(np.isfinite(u0), axis=1) & np.all(np.isfinite(u1), axis=1)
+                  & (np.linalg.norm(u0 + u1, axis=1) > 1e-9))
+        rot = standard_rotation(u0, u1, u0, ok)
+        return cls(u0, u1, n0, ok, rot, np.einsum("nij,nj->ni", rot, u0),
+                   np.einsum("nij,nj->ni", rot, u1), np.einsum("nij,nj->ni", rot, n0))
 
 
 @dataclass(frozen=True)
@@ -505,20 +569,38 @@ class _State:
 def _modified_newton(jet, radius):
     """Step (k, 2) from energy jets ``[E, E_0, E_2, E_00, E_02, E_22]``: Newton with the
     Hessian's eigenvalues replaced by their absolute values (floored), clipped to ``radius``;
-    and whether it is the plain Newton step (convex, inside the radius)."""
-    g = np.stack([jet[1], jet[2]], axis=1)
-    h = np.stack([np.stack([jet[3], jet[4]], -1), np.stack([jet[4], jet[5]], -1)], -2)
+    and whether it is the plain Newton step (convex, inside the radius).
+
+    The 2 x 2 eigen-decomposition in closed form: eigenvalues ``m +- r`` (``m`` the mean of the
+    diagonal, ``r = hypot((a - c) / 2, b)``) and the projector ``P`` on the upper eigenvector,
+    so ``|H|^-1 = P / |l_hi| + (I - P) / |l_lo|`` (the entries of ``P`` in the form without
+    cancellation).
+    """
+    g0, g2, a, b, c = jet[1], jet[2], jet[3], jet[4], jet[5]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        good = np.all(np.isfinite(h), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
-        lam, vec = np.linalg.eigh(np.where(good[:, None, None], h, np.eye(2)))
-        floor = 1e-8 * np.max(np.abs(lam), axis=1, keepdims=True) + 1e-300
-        c = -np.einsum("kji,kj->ki", vec, np.where(good[:, None], g, 0.0)) / np.maximum(
-            np.abs(lam), floor)
-        step = np.einsum("kij,kj->ki", vec, c)
-        norm = np.linalg.norm(step, axis=1)
+        good = np.isfinite(a) & np.isfinite(b) & np.isfinite(c) & np.isfinite(g0) & np.isfinite(g2)
+        a, b, c = np.where(good, a, 1.0), np.where(good, b, 0.0), np.where(good, c, 1.0)
+        g0, g2 = np.where(good, g0, 0.0), np.where(good, g2, 0.0)
+        half, mid = 0.5 * (a - c), 0.5 * (a + c)
+        r = np.hypot(half, b)
+        l_hi, l_lo = mid + r, mid - r
+        floor = 1e-8 * np.maximum(np.abs(l_hi), np.abs(l_lo)) + 1e-300
+        i_hi, i_lo = 1.0 / np.maximum(np.abs(l_hi), floor), 1.0 / np.maximum(np.abs(l_lo), floor)
+        split = r > 0
+        rr = np.where(split, r, 1.0)
+        small = b * b / (2.0 * rr * (rr + np.abs(half)))  # the projector's smaller diagonal entry
+        p00 = np.where(half >= 0, 1.0 - small, small)
+        p11 = 1.0 - p00
+        p01 = b / (2.0 * rr)
+        p00, p11, p01 = np.where(split, p00, 1.0), np.where(split, p11, 0.0), np.where(
+            split, p01, 0.0)
+        d = i_hi - i_lo
+        step = -np.stack([(i_lo + d * p00) * g0 + d * p01 * g2,
+                          d * p01 * g0 + (i_lo + d * p11) * g2], axis=1)
+        norm = np.hypot(step[:, 0], step[:, 1])
         inside = norm <= radius
         step *= np.where(inside, 1.0, radius / np.maximum(norm, 1e-300))[:, None]
-    return np.where(good[:, None], step, 0.0), good & inside & (lam[:, 0] > 0)
+    return step, good & inside & (l_lo > 0)
 
 
 def _gn_step(jac, f):
@@ -543,6 +625,9 @@ def _line_search(model, meas, st, idx, dp, dphi, max_step):
     norm = np.linalg.norm(dp, axis=1)
     dp = dp * np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
     moved = np.zeros(idx.size, dtype=bool)
+    # Newton on L1..L3 far from its root: angles to ~1e-8 rad (lengths to ~1e-7 mm) do
+    far_off = (np.max(np.abs(st.f[idx]), axis=1) > _COARSE_RESIDUAL) & (meas.shape[1] == 3)
+    last = np.where(far_off, _TRACK_FAR, _TRACK_LAST)
     for scale in 0.5 ** np.arange(6):
         rows = np.flatnonzero(~moved)
         if rows.size == 0:
@@ -550,7 +635,8 @@ def _line_search(model, meas, st, idx, dp, dphi, max_step):
         ids = idx[rows]
         step = scale * dp[rows]
         trial = st.p[ids] + step
-        ft, phit = model.angles(ids, trial, st.phi[ids] + np.einsum("kaj,kj->ka", dphi[rows], step))
+        ft, phit = model.angles(ids, trial, st.phi[ids] + np.einsum("kaj,kj->ka", dphi[rows], step),
+                                last[rows])
         ft = ft - meas[ids]
         cost = 0.5 * np.sum(ft**2, axis=1)
         ok = np.isfinite(cost) & (cost < st.cost[ids])
@@ -602,6 +688,7 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
         _verify(model, meas, st, vi)
     active = valid.copy()
     keep = np.zeros(n, dtype=bool)  # the last step with the stored Jacobian lowered the cost
+    coarse = np.zeros(n, dtype=bool)  # the stored Jacobian is the first iteration's coarse one
     for _ in range(_ROUNDS):
         for _ in range(max_iter):
             resid = np.max(np.abs(st.f), axis=1)
@@ -613,9 +700,13 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
             # Newton on the 3 x 3 system keeps a Jacobian once the residual is below _REUSE
             # (the root does not depend on it); least squares always takes a fresh one
             ev = idx[~((resid[idx] <= _REUSE) & keep[idx])] if m == 3 else idx
-            if ev.size:
-                st.jac[ev], st.dphi[ev] = model.jacobian(ev, st.p[ev], st.phi[ev],
-                                                         st.f[ev] + meas[ev])
+            if ev.size:  # far from the root (3 x 3 only) the coarse rules' Jacobian does as well
+                far_off = (resid[ev] > _COARSE_RESIDUAL) & (m == 3)
+                for rows, crude in ((ev[far_off], True), (ev[~far_off], False)):
+                    if rows.size:
+                        st.jac[rows], st.dphi[rows] = model.jacobian(
+                            rows, st.p[rows], st.phi[rows], st.f[rows] + meas[rows], coarse=crude)
+                        coarse[rows] = crude
                 st.jac_eval[ev], st.p_eval[ev] = st.jac[ev], st.p[ev]
             fresh = np.isin(idx, ev)
             dp = _gn_step(st.jac[idx], st.f[idx])
@@ -640,7 +731,8 @@ def _solve_frames(model, meas, p0, valid, *, tol, xtol, max_iter, max_step):
     # conditioning from a Jacobian within _NEAR mm of the final tip (the Jacobian varies on
     # the scale of the arm: relative change ~1e-3 per mm)
     far = np.linalg.norm(st.p_eval - st.p, axis=1)
-    need = np.flatnonzero(valid & ~(far <= _NEAR) & np.all(np.isfinite(st.f), axis=1))
+    need = np.flatnonzero(valid & (~(far <= _NEAR) | coarse)
+                          & np.all(np.isfinite(st.f), axis=1))
     if need.size:
         st.jac_eval[need], st.dphi[need] = model.jacobian(need, st.p[need], st.phi[need],
                                                           st.f[need] + meas[need])

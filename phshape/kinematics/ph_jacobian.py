@@ -52,7 +52,12 @@ __all__ = ["EnergyJets", "energy_jets", "angle_derivative", "tube_length_derivat
 
 
 class _Jet:
-    """Value ``v`` (shape S), gradient ``g`` (K, *S) and optional Hessian ``h`` (K, K, *S)."""
+    """Value ``v`` (shape S), gradient ``g`` (K, *S) and optional Hessian rows ``h`` (R, K, *S).
+
+    The Hessian is kept only for its first ``R <= K`` rows (the derivatives of ``g[:R]``): the
+    PH-FKM needs ``d2E/dphi dx`` (``R = 2``), not the tip-tip block, and the rows ``R..K`` would
+    cost more than half of the work.
+    """
 
     __slots__ = ("v", "g", "h")
     __array_ufunc__ = None  # ndarray (op) _Jet defers to the _Jet's reflected operator
@@ -80,8 +85,9 @@ class _Jet:
         if isinstance(o, _Jet):
             h = None
             if self.h is not None:
-                gg = self.g[:, None] * o.g[None, :]
-                h = self.h * o.v + o.h * self.v + gg + np.swapaxes(gg, 0, 1)
+                r = self.h.shape[0]
+                h = (self.h * o.v + o.h * self.v + self.g[:r, None] * o.g[None, :]
+                     + o.g[:r, None] * self.g[None, :])
             return _Jet(self.v * o.v, self.g * o.v + o.g * self.v, h)
         return _Jet(self.v * o, self.g * o, None if self.h is None else self.h * o)
 
@@ -98,7 +104,7 @@ class _Jet:
     def _chain(self, f, f1, f2):
         h = None
         if self.h is not None:
-            h = f1 * self.h + f2 * (self.g[:, None] * self.g[None, :])
+            h = f1 * self.h + f2 * (self.g[: self.h.shape[0], None] * self.g[None, :])
         return _Jet(f, f1 * self.g, h)
 
     def recip(self):
@@ -132,6 +138,57 @@ class _Jet:
         return _Jet(self.v @ mat, self.g @ mat, None if self.h is None else self.h @ mat)
 
 
+class _Val:
+    """A :class:`_Jet` without derivatives (the lengths alone): the same operations on values."""
+
+    __slots__ = ("v",)
+    __array_ufunc__ = None
+
+    def __init__(self, v):
+        self.v = v
+
+    def __add__(self, o):
+        return _Val(self.v + (o.v if isinstance(o, _Val) else o))
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return _Val(-self.v)
+
+    def __sub__(self, o):
+        return _Val(self.v - (o.v if isinstance(o, _Val) else o))
+
+    def __rsub__(self, o):
+        return _Val(o - self.v)
+
+    def __mul__(self, o):
+        return _Val(self.v * (o.v if isinstance(o, _Val) else o))
+
+    __rmul__ = __mul__
+
+    def recip(self):
+        return _Val(1.0 / self.v)
+
+    def sqrt(self):
+        return _Val(np.sqrt(self.v))
+
+    def cos(self):
+        return _Val(np.cos(self.v))
+
+    def sin(self):
+        return _Val(np.sin(self.v))
+
+    def matmul(self, mat):
+        return _Val(self.v @ mat)
+
+
+def _column(a):
+    """Per-frame (n,) jet or value as a column (n, 1) broadcasting over the nodes."""
+    if isinstance(a, _Val):
+        return _Val(a.v[:, None])
+    return _Jet(a.v[:, None], a.g[..., None])
+
+
 def _where(mask, a: _Jet, b: _Jet) -> _Jet:
     return _Jet(np.where(mask, a.v, b.v), np.where(mask, a.g, b.g),
                 None if a.h is None else np.where(mask, a.h, b.h))
@@ -139,6 +196,8 @@ def _where(mask, a: _Jet, b: _Jet) -> _Jet:
 
 def _atan2(y: _Jet, x: _Jet) -> _Jet:
     """First-order jet of ``arctan2(y, x)``."""
+    if isinstance(y, _Val):
+        return _Val(np.arctan2(y.v, x.v))
     r2 = x.v * x.v + y.v * y.v
     return _Jet(np.arctan2(y.v, x.v), (x.v * y.g - y.v * x.g) / r2)
 
@@ -151,9 +210,11 @@ def _bilinear(t, a: _Jet, b: _Jet) -> _Jet:
     g = np.einsum("min,kin->kmn", tb, a.g) + np.einsum("mjn,kjn->kmn", ta, b.g)
     h = None
     if a.h is not None:
-        gg = np.einsum("xmjn,yjn->xymn", np.einsum("mij,xin->xmjn", t, a.g), b.g)
+        r = a.h.shape[0]
+        ga = np.einsum("xmjn,yjn->xymn", np.einsum("mij,xin->xmjn", t, a.g[:r]), b.g)
+        gb = np.einsum("xmin,yin->xymn", np.einsum("mij,xjn->xmin", t, b.g[:r]), a.g)
         h = (np.einsum("min,xyin->xymn", tb, a.h) + np.einsum("mjn,xyjn->xymn", ta, b.h)
-             + gg + np.swapaxes(gg, 0, 1))
+             + ga + gb)
     return _Jet(v, g, h)
 
 
@@ -228,7 +289,8 @@ class EnergyJets:
     ----------
     energy : ndarray, shape (n,)
     grad : ndarray, shape (5, n)
-    hess : ndarray, shape (5, 5, n)
+    hess : ndarray, shape (2, 5, n)
+        The Hessian's rows of ``phi0, phi2`` (``H`` = ``hess[:, :2]``, ``M`` = ``hess[:, 2:]``).
     preimage : ndarray, shape (3, 4, n)
         ``A0, A1, A2`` (standard frame, component-first).
     preimage_grad : ndarray, shape (5, 3, 4, n)
@@ -243,7 +305,8 @@ class EnergyJets:
 
 
 def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> EnergyJets:
-    """Bending energy of the quintic (module docstring) with its exact gradient and Hessian.
+    """Bending energy of the quintic (module docstring), its exact gradient and the angle rows
+    of its exact Hessian.
 
     Parameters
     ----------
@@ -259,7 +322,7 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
         Gauss-Legendre nodes of the energy rule.
     """
     n = dp.shape[0]
-    k = 5
+    k, rows = 5, 2  # variables; Hessian rows kept (the angles': H and M)
     # jets are component-first: a quaternion's value is (4, n), a scalar's (1, n)
 
     def var(value, first):
@@ -267,7 +330,7 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
         m = value.shape[0]
         g = np.zeros((k, m, n))
         g[first + np.arange(m), np.arange(m)] = 1.0
-        return _Jet(value, g, np.zeros((k, k, m, n)))
+        return _Jet(value, g, np.zeros((rows, k, m, n)))
 
     p0, p2 = var(phi0, 0), var(phi2, 1)
     x = var(np.asarray(dp, dtype=float).T, 2)                  # (3, n)
@@ -275,7 +338,7 @@ def energy_jets(u0, u1, dp, phi0, phi2, *, length=None, n_nodes: int = 20) -> En
         s = _bilinear(_DOT3, x, x).sqrt()
     else:
         s = _Jet(np.asarray(length, dtype=float)[None], np.zeros((k, 1, n)),
-                 np.zeros((k, k, 1, n)))
+                 np.zeros((rows, k, 1, n)))
     rs = s.sqrt()
 
     def end(u, phi):
@@ -305,7 +368,8 @@ def _integrate_energy(cj, ck, cs, n_nodes):
     jets are ``cj, ck`` (3, n) and ``cs`` (5, n). With ``x = (w_j, w_k, sigma)`` at a node and
     ``f(x) = 4 (w_j^2 + w_k^2) / sigma^3``: ``E_a = sum w f_x . x_a`` and
     ``E_ab = sum w (f_x . x_ab + x_a^T f_xx x_b)``; ``x_ab`` is linear in the coefficients'
-    Hessians, so the first term is contracted on the coefficients, not at the nodes.
+    Hessians, so the first term is contracted on the coefficients, not at the nodes. The rows
+    ``a`` are the ``R`` rows the coefficient jets carry.
     """
     w, bw, bs = _energy_rule(n_nodes)
     wj, wk, sig = cj.v.T @ bw, ck.v.T @ bw, cs.v.T @ bs          # (n, n_t)
@@ -325,7 +389,8 @@ def _integrate_energy(cj, ck, cs, n_nodes):
     yj = w * (8.0 * i3 * gj - 24.0 * i4 * wj * gs)
     yk = w * (8.0 * i3 * gk - 24.0 * i4 * wk * gs)
     ys = w * (-24.0 * i4 * (wj * gj + wk * gk) + 48.0 * p * i4 * i1 * gs)
-    xx = np.concatenate([gj, gk, gs], axis=-1).transpose(1, 0, 2)   # (n, K, 3 n_t)
+    r = cj.h.shape[0]                                                 # the Hessian rows kept
+    xx = np.concatenate([gj[:r], gk[:r], gs[:r]], axis=-1).transpose(1, 0, 2)  # (n, R, 3 n_t)
     yy = np.concatenate([yj, yk, ys], axis=-1).transpose(1, 2, 0)   # (n, 3 n_t, K)
     hess = hess + np.moveaxis(xx @ yy, 0, -1)
     return energy, grad, hess
@@ -333,7 +398,7 @@ def _integrate_energy(cj, ck, cs, n_nodes):
 
 def angle_derivative(jets: EnergyJets):
     """``dphi/d(dp) = -H^-1 M`` (n, 2, 3) and where ``H`` is positive definite (n,)."""
-    hess = np.moveaxis(jets.hess, -1, 0)  # (n, 5, 5)
+    hess = np.moveaxis(jets.hess, -1, 0)  # (n, 2, 5): the angle rows
     h, m = hess[:, :2, :2], hess[:, :2, 2:]
     det = h[:, 0, 0] * h[:, 1, 1] - h[:, 0, 1] * h[:, 1, 0]
     pd = np.isfinite(det) & (det > 0) & (h[:, 0, 0] > 0) & np.all(np.isfinite(m), axis=(1, 2))
@@ -430,7 +495,9 @@ def _tube_tensors(n_nodes: int, order: int):
 
 def _node_jet(q, row):
     """Jet (n, n_h) of row ``row`` of the node quantities ``q`` (value (11, n_h, n), derivative
-    (K, 11, n_h, n))."""
+    (K, 11, n_h, n), or None: values only)."""
+    if q[1] is None:
+        return _Val(q[0][row].T)
     return _Jet(q[0][row].T, np.swapaxes(q[1][:, row], 1, 2))
 
 
@@ -465,12 +532,12 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     h, w, _ = _panels(n_panels, order)
     coef, b4, start, cumul = _tube_tensors(n_nodes, order)
     k, n = preimage_dot.shape[0], preimage.shape[-1]
-    # products P[k, l, i, j] = A_k,i A_l,j and their derivatives
+    # products P[k, l, i, j] = A_k,i A_l,j and their derivatives (none: K = 0, lengths only)
     pv = (preimage[:, None, :, None] * preimage[None, :, None, :]).reshape(144, n)
     pg = preimage_dot[:, :, None, :, None] * preimage[None, None, :, None, :]
     pg = (pg + np.swapaxes(np.swapaxes(pg, 1, 2), 3, 4)).reshape(k, 144, n)
-    q = (np.einsum("tr,qrn->qtn", b4, (coef @ pv).reshape(11, 5, n)),
-         np.einsum("tr,kqrn->kqtn", b4, (coef @ pg).reshape(k, 11, 5, n)))
+    q = (b4 @ (coef @ pv).reshape(11, 5, n),
+         b4 @ (coef @ pg).reshape(k, 11, 5, n) if k else None)
     d2 = [_node_jet(q, r) for r in range(3)]
     ej = [_node_jet(q, r) for r in range(3, 6)]
     ek = [_node_jet(q, r) for r in range(6, 9)]
@@ -479,30 +546,41 @@ def tube_length_derivatives(preimage, preimage_dot, normal0, radius_base, radius
     p00g = pg.reshape(k, 3, 3, 16, n)[:, 0, 0]
     e0v, e0g = start @ p00v, start @ p00g                      # (6, n), (K, 6, n)
     n0 = np.asarray(normal0, dtype=float).T                    # (3, n)
-    theta0 = _atan2(_Jet(np.sum(n0 * e0v[3:], 0), np.sum(n0 * e0g[:, 3:], 1)),
-                    _Jet(np.sum(n0 * e0v[:3], 0), np.sum(n0 * e0g[:, :3], 1)))
+    if k:
+        theta0 = _atan2(_Jet(np.sum(n0 * e0v[3:], 0), np.sum(n0 * e0g[:, 3:], 1)),
+                        _Jet(np.sum(n0 * e0v[:3], 0), np.sum(n0 * e0g[:, :3], 1)))
+    else:
+        theta0 = _Val(np.arctan2(np.sum(n0 * e0v[3:], 0), np.sum(n0 * e0v[:3], 0)))
     inv_sig = sig.recip()
     theta = -((chis * inv_sig).matmul(cumul.T))
-    ang = theta + _Jet(theta0.v[:, None], theta0.g[..., None])
+    ang = theta + _column(theta0)
     ca, sa = ang.cos(), ang.sin()
     # n1 = cos e2 + sin e3, n2 = e1 x n1 = cos e3 - sin e2, so with P = r''.(A j A*),
     # Q = r''.(A k A*): r''.(cos psi n1 + sin psi n2) = (P cos(ang+psi) + Q sin(ang+psi))/sigma
     pp, qq = _dot(d2, ej), _dot(d2, ek)
     total = sig.matmul(w)                                       # S (n,)
     inv_total = total.recip()
-    inv_t = _Jet(inv_total.v[:, None], inv_total.g[..., None])
+    inv_t = _column(inv_total)
     dr = radius_tip - radius_base
     drho = dr * sig * inv_t
     rho = radius_base + dr * (sig.matmul(cumul.T) * inv_t)
     k_over = rho * inv_sig * inv_sig
     drho2 = drho * drho
+    # P cos(ang + psi) + Q sin(ang + psi) = cos psi (P ca + Q sa) + sin psi (Q ca - P sa): the
+    # two jets once, then a linear combination per tube
+    kc, ks = k_over * (pp * ca + qq * sa), k_over * (qq * ca - pp * sa)
     speeds = []
     for psi in np.asarray(angles, dtype=float):
-        cp, sp_ = ca * np.cos(psi) - sa * np.sin(psi), sa * np.cos(psi) + ca * np.sin(psi)
-        u = sig - k_over * (pp * cp + qq * sp_)
+        u = sig - (kc * np.cos(psi) + ks * np.sin(psi))
         speeds.append((u * u + drho2).sqrt())
     vals = [sp.matmul(w) for sp in speeds]
     out_v = [v.v for v in vals]
+    if not k:
+        if junction_h is not None:
+            wts, _ = _partial(junction_h, n_panels, order)
+            out_v += [np.einsum("nj,nj->n", wts, sp.v) for sp in speeds]
+        out = np.stack(out_v, axis=1)
+        return out, np.zeros(out.shape + (0,))
     out_g = [v.g for v in vals]
     if junction_h is not None:
         wts, interp = _partial(junction_h, n_panels, order)
