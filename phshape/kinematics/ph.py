@@ -108,7 +108,10 @@ def h_at_arc_fraction(curve, fraction, *, tol: float = 1e-14, max_iter: int = 60
         with np.errstate(divide="ignore", invalid="ignore"):
             step = f / ds
         new = h - step
-        out = ~np.isfinite(new) | (new <= lo) | (new >= hi)
+        # a converged step (|step| <= tol, f == 0 included) is taken as it is: at the root h
+        # is a bracket end itself, and moving it to the bracket's middle would start over
+        final = np.abs(step) <= tol
+        out = ~final & (~np.isfinite(new) | (new <= lo) | (new >= hi))
         new = np.where(out, 0.5 * (lo + hi), new)
         done = np.abs(new - h) <= tol
         h = new

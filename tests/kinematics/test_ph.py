@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from math import comb
+
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
 from phshape.curves import get_family
@@ -157,3 +160,28 @@ def test_registry_ph_ik_matches_the_function_and_failed_frames_are_nan():
     assert sol.status[1] != "ok" and np.isnan(sol.total[1]).all()
     direct = ph_ik(base[[0, 2, 3]], bt[[0, 2, 3]], tip[[0, 2, 3]], tangent[[0, 2, 3]], ROBOT)
     np.testing.assert_allclose(sol.total[[0, 2, 3]], direct.total, atol=1e-12)
+
+
+def test_h_at_arc_fraction_converges_quadratically_to_the_root_brentq_finds():
+    # speeds from 1 to ~900 along one curve (random end tangents): Newton with the bisection
+    # guard, 12 iterations; a converged step at the root is no longer bisected away (it was:
+    # 38 of 400 frames were up to 0.07 off after 8 iterations and were saved by the 60 cap)
+    rng = np.random.default_rng(1)
+    n = 400
+    d, th, az = rng.uniform(120, 220, n), rng.uniform(0, np.pi / 4, n), rng.uniform(0, 2 * np.pi, n)
+    tip = np.stack([d * np.sin(th) * np.cos(az), d * np.sin(th) * np.sin(az), d * np.cos(th)], 1)
+    tt = rng.normal(0, 0.5, (n, 3))
+    tt[:, 2] = 1
+    curve = get_family("quintic-ph").from_hermite(np.zeros((n, 3)), np.tile([0, 0, 1.0], (n, 1)),
+                                                  tip, tt)
+    frac = rng.uniform(0, 1, n)
+    sig = np.asarray(curve.sigma_coefficients())
+    s_k = np.concatenate([np.zeros((n, 1)), np.cumsum(sig, axis=1) / 5], axis=1)
+
+    def s_of(h, k):  # the arc-length polynomial (PH_MATH §2.2), in plain Bernstein form
+        return sum(comb(5, j) * h**j * (1 - h) ** (5 - j) * s_k[k, j] for j in range(6))
+
+    ref = np.array([brentq(lambda h, k=k: s_of(h, k) - frac[k] * s_k[k, -1], 0, 1, xtol=1e-15)
+                    for k in range(n)])
+    assert np.ptp(sig, axis=1).max() > 500  # the sample holds strongly non-uniform speeds
+    assert np.max(np.abs(h_at_arc_fraction(curve, frac, max_iter=12) - ref)) < 1e-13
