@@ -345,7 +345,7 @@ class _Model:
         out = np.full((k, self.n_rows), np.nan)
         if np.any(ok):
             sub = np.flatnonzero(ok)
-            out[sub] = self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), x[sub])
+            out[sub] = self._lengths_where(idx, std, prob, x, sub)
         return out, x, ok
 
     @staticmethod
@@ -355,6 +355,12 @@ class _Model:
                                   prob.ndi[rows, 0], prob.ndf[rows, 0], x[:, 0], x[:, 1],
                                   POLISH_NODES)
         return jet
+
+    def _lengths_where(self, idx, std, prob, phi, sub):
+        """:meth:`lengths_standard` for the rows ``sub`` of a batch (no copies when all)."""
+        if sub.size == idx.size:
+            return self.lengths_standard(idx, std, prob, phi)
+        return self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), phi[sub])
 
     def lengths_standard(self, idx, std, prob, phi):
         """Model lengths (k, n_rows) from the standard-frame preimage at the angles ``phi`` (the
@@ -381,7 +387,7 @@ class _Model:
         out = np.full((idx.size, self.n_rows), np.nan)
         if np.any(ok):
             sub = np.flatnonzero(ok)
-            out[sub] = self.lengths_standard(idx[sub], std.take(sub), prob.subset(sub), new[sub])
+            out[sub] = self._lengths_where(idx, std, prob, new, sub)
         if not np.all(ok):
             sub = np.flatnonzero(~ok)
             out[sub], new[sub] = self.evaluate(idx[sub], pts[sub])
