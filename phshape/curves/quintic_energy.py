@@ -105,6 +105,7 @@ GRADED_NODES = 8   # ... and nodes per panel
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
+BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
 
 
 class _Rule:
@@ -459,8 +460,23 @@ def fast_bending(q0, q2, c, phi0, phi2, rule):
     """Bending energy from the angles (the hot loop of the grid and the bounded search).
 
     q0, q2 : (4, n, 1) component-first preimages at angle 0; c : (3, n, 1); phi0, phi2 : (n, G).
-    Same mathematics as ``preimage`` + ``bending_energy``.
+    Same mathematics as ``preimage`` + ``bending_energy``. Evaluated in blocks of frames of about
+    ``BENDING_BLOCK`` node values, so that the (points, nodes) arrays stay in cache.
     """
+    phi0, phi2 = np.broadcast_arrays(phi0, phi2)
+    n, g = phi0.shape
+    step = max(1, BENDING_BLOCK // max(1, g * rule.w.shape[0]))
+    if n <= step:
+        return _fast_bending_block(q0, q2, c, phi0, phi2, rule)
+    out = np.empty((n, g))
+    for lo in range(0, n, step):
+        sl = slice(lo, lo + step)
+        out[sl] = _fast_bending_block(q0[:, sl], q2[:, sl], c[:, sl], phi0[sl], phi2[sl], rule)
+    return out
+
+
+def _fast_bending_block(q0, q2, c, phi0, phi2, rule):
+    """:func:`fast_bending` for one block of frames."""
     a0 = cf_rot_i(q0, phi0)
     a2 = cf_rot_i(q2, phi2)
     # d = c + 5 (A0 i A2* + A2 i A0*), [1] eq. (51); B = sqrt|d| n_d with phi1 = 0
@@ -777,48 +793,26 @@ def _hopf_jets(d, d1, d2):
     return b, b1, b2, nd, nd1, nd2
 
 
-class _JetRule:
-    """Gauss-Legendre rule laid out for :func:`bending_jets` (node-major)."""
-
-    def __init__(self, n):
-        r = _rule(n)
-        self.bsT = np.ascontiguousarray(r.bs.T)  # (nt, 5)
-        self.bwT = np.ascontiguousarray(r.bw.T)  # (nt, 3)
-        self.w4 = 4.0 * r.w
-        self.n = n
+# rows of the products vector X of :func:`bending_jets` (all the coefficients are linear in X)
+_XP, _XU, _XW = 0, 4, 16          # conj(A0) A2 (4); conj(A0) B^(k) (4 x 3); conj(B^(k)) A2 (4 x 3)
+_XND, _XNDI, _XNDF = 28, 31, 32   # |d| and its two derivatives; |di|; |df|
+_NX = 33
 
 
-_JET_RULES: dict[int, _JetRule] = {}
+def _jet_coefficients(x):
+    """Jets of the sigma Bernstein coefficients and of vect(Ai* Aj) from the products ``x``.
 
-
-def _jet_rule(n):
-    if n not in _JET_RULES:
-        _JET_RULES[n] = _JetRule(n)
-    return _JET_RULES[n]
-
-
-def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
-    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
-
-    q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
-    phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point
-    Gauss-Legendre rule, the same quadrature as ``fast_bending``) and the arc length (N,).
-
-    A0 depends on phi0 only (d/dphi0 A0 = A0 i), A2 on phi2 only, B on beta = phi2 - phi0 only
-    (through d(beta), d' = 5 sym(A0, A2 i), d'' = -5 sym(A0, A2)), A1 = B/4 - 3(A0 + A2)/4. The
-    coefficients of sigma and of w = vect(A* A') are bilinear in (A0, B, A2), so their jets follow
-    from the seven products conj(X) Y below by the product rule.
+    x : (_NX, ...) = conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (k = 0, 1, 2: B and its beta
+    derivatives), |d|, |d|', |d|'', |di|, |df|. Returns sig (6, 5, ...), mj, mk (6, 3, ...)
+    (jets [value, d/dphi0, d/dphi2, d2/dphi0^2, d2/dphi0 dphi2, d2/dphi2^2]). The map is linear
+    in ``x``: :class:`_JetRule` applies it to the unit vectors once and composes the resulting
+    matrix with the Bernstein matrices of its rule.
     """
-    jr = _jet_rule(n_nodes)
-    a0 = cf_rot_i(q0, phi0)
-    a2 = cf_rot_i(q2, phi2)
-    sym = cf_sym_sandwich(a0, a2)
-    d = c + 5.0 * sym
-    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * cf_sym_sandwich(a0, cf_mul_i(a2)), -5.0 * sym)
-    p = cf_conj_mul(a0, a2)
-    u, u1, u2 = cf_conj_mul(a0, b), cf_conj_mul(a0, b1), cf_conj_mul(a0, b2)
-    w, w1, w2 = cf_conj_mul(b, a2), cf_conj_mul(b1, a2), cf_conj_mul(b2, a2)
-    shp = phi0.shape
+    shp = x.shape[1:]
+    p = x[_XP:_XP + 4]
+    u, u1, u2 = (x[_XU + k:_XU + 12:3] for k in range(3))
+    w, w1, w2 = (x[_XW + k:_XW + 12:3] for k in range(3))
+    nd, nd1, nd2, ndi, ndf = x[_XND], x[_XND + 1], x[_XND + 2], x[_XNDI], x[_XNDF]
     # (dot, j, k) of conj(X) Y for X, Y in {x, x i}: from P = conj(x) y,
     # conj(x i) y = -i P, conj(x) y i = P i, conj(x i) y i = -i P i.
     t = lambda q: q[[0, 2, 3]]  # noqa: E731
@@ -870,9 +864,66 @@ def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
     mk[:, 0] = 0.25 * p0b[:, 2] - 0.75 * p02[:, 2]
     mj[:, 2] = 0.25 * pb2[:, 1] - 0.75 * p02[:, 1]
     mk[:, 2] = 0.25 * pb2[:, 2] - 0.75 * p02[:, 2]
-    s = jr.bsT @ sig.reshape(6, 5, -1)   # (6, nt, N)
-    wj = jr.bwT @ mj.reshape(6, 3, -1)
-    wk = jr.bwT @ mk.reshape(6, 3, -1)
+    return sig, mj, mk
+
+
+class _JetRule:
+    """Gauss-Legendre rule laid out for :func:`bending_jets`.
+
+    ``m`` (66, _NX): ``_jet_coefficients`` as a matrix acting on the products vector (rows: the
+    jets of the 5 sigma coefficients, then of the 3 j and the 3 k parts of vect(Ai* Aj)), so
+    that :func:`bending_jets` forms all coefficient jets in one matrix product.
+    """
+
+    def __init__(self, n):
+        r = _rule(n)
+        self.bsT = np.ascontiguousarray(r.bs.T)  # (nt, 5)
+        self.bwT = np.ascontiguousarray(r.bw.T)  # (nt, 3)
+        self.w4 = 4.0 * r.w
+        self.n = n
+        sig, mj, mk = _jet_coefficients(np.eye(_NX))   # (6, 5, _NX), (6, 3, _NX)
+        self.m = np.ascontiguousarray(np.concatenate([sig.reshape(30, _NX), mj.reshape(18, _NX),
+                                                      mk.reshape(18, _NX)]))   # (66, _NX)
+
+
+_JET_RULES: dict[int, _JetRule] = {}
+
+
+def _jet_rule(n):
+    if n not in _JET_RULES:
+        _JET_RULES[n] = _JetRule(n)
+    return _JET_RULES[n]
+
+
+def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
+    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
+
+    q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
+    phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point
+    Gauss-Legendre rule, the same quadrature as ``fast_bending``) and the arc length (N,).
+
+    A0 depends on phi0 only (d/dphi0 A0 = A0 i), A2 on phi2 only, B on beta = phi2 - phi0 only
+    (through d(beta), d' = 5 sym(A0, A2 i), d'' = -5 sym(A0, A2)), A1 = B/4 - 3(A0 + A2)/4. The
+    coefficients of sigma and of w = vect(A* A') are bilinear in (A0, B, A2), so their jets are
+    linear in the products conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (``_jet_coefficients``),
+    formed in one matrix product (``_JetRule.m``), then evaluated at the nodes (Bernstein).
+    """
+    jr = _jet_rule(n_nodes)
+    shp = phi0.shape
+    a0 = cf_rot_i(q0, phi0)
+    a2 = cf_rot_i(q2, phi2)
+    sym = cf_sym_sandwich(a0, a2)
+    d = c + 5.0 * sym
+    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * cf_sym_sandwich(a0, cf_mul_i(a2)), -5.0 * sym)
+    bk = np.stack([b, b1, b2], axis=1)                                 # (4, 3) + shp
+    x = np.empty((_NX,) + shp)
+    x[_XP:_XP + 4] = cf_conj_mul(a0, a2)
+    x[_XU:_XU + 12] = cf_conj_mul(a0[:, None], bk).reshape((12,) + shp)
+    x[_XW:_XW + 12] = cf_conj_mul(bk, a2[:, None]).reshape((12,) + shp)
+    x[_XND], x[_XND + 1], x[_XND + 2], x[_XNDI], x[_XNDF] = nd, nd1, nd2, ndi, ndf
+    y = jr.m @ x.reshape(_NX, -1)                                      # (66, N)
+    s = jr.bsT @ y[:30].reshape(6, 5, -1)                              # (6, nt, N)
+    wj, wk = (jr.bwT @ y[30:].reshape(12, 3, -1)).reshape(2, 6, jr.n, -1)
     j0, ja, jb, jaa, jab, jbb = wj
     k0, ka, kb, kaa, kab, kbb = wk
     nv = j0 * j0 + k0 * k0
@@ -894,7 +945,7 @@ def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
     out[4] = w4 @ ((nab - 3.0 * (na * pb + nb * pa)) * g
                    + 3.0 * nvg * (4.0 * pa * pb - s[4] * inv))
     out[5] = w4 @ ((nbb - 6.0 * nb * pb) * g + 3.0 * nvg * (4.0 * pb * pb - s[5] * inv))
-    length = (15.0 * (ndi + ndf) + nd - 10.0 * p[0]) / 120.0
+    length = (15.0 * (ndi + ndf) + nd - 10.0 * x[_XP]) / 120.0
     return out.reshape((6,) + shp), length
 
 
