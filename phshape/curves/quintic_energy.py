@@ -45,6 +45,7 @@ from phshape.geometry.quadrature import gauss_legendre
 from phshape.geometry.quaternion import (
     cf_conj_mul,
     cf_hopf,
+    cf_mul_conj,
     cf_mul_i,
     cf_rot_i,
     cf_sym_sandwich,
@@ -106,6 +107,7 @@ SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
 BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
+JET_BLOCK = 8192        # node values per block of ``bending_jets`` (likewise; fewer page faults)
 
 
 class _Rule:
@@ -908,6 +910,22 @@ def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
     linear in the products conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (``_jet_coefficients``),
     formed in one matrix product (``_JetRule.m``), then evaluated at the nodes (Bernstein).
     """
+    step = max(64, JET_BLOCK // _jet_rule(n_nodes).n)
+    if np.ndim(phi0) != 1 or phi0.shape[0] <= step:
+        return _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+    n = phi0.shape[0]
+    ndi, ndf = np.broadcast_to(ndi, (n,)), np.broadcast_to(ndf, (n,))
+    out = np.empty((6, n))
+    length = np.empty(n)
+    for lo in range(0, n, step):
+        sl = slice(lo, lo + step)
+        out[:, sl], length[sl] = _bending_jets_block(q0[:, sl], q2[:, sl], c[:, sl], ndi[sl],
+                                                     ndf[sl], phi0[sl], phi2[sl], n_nodes)
+    return out, length
+
+
+def _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
+    """:func:`bending_jets` for one block of pairs."""
     jr = _jet_rule(n_nodes)
     shp = phi0.shape
     a0 = cf_rot_i(q0, phi0)
@@ -1062,6 +1080,46 @@ def _newton_jets(pairs, phi0, phi2, n_nodes, n_iter, tol, radius=0.5, jet=None):
     return phi0, phi2, jet
 
 
+def _grid_nodes(r, coef):
+    """s0, sc, ss (sigma) and n0, nc, ns (the numerator |w|^2) of :func:`grid_bending` at the
+    nodes of rule ``r``, (K, 6, nt, n), from the 19 coefficients ``coef`` (K, 19, n) per beta.
+
+    Columns of ``coef``: the 5 Bernstein coefficients of s0, the 3 inner ones of sc and of ss;
+    then, with p, u, w the (j, k) parts of A0* A2, A0* B, B* A2: |p|^2, |u|^2, u.w, |w|^2, p.u,
+    p.w, p x u, p x w. At the nodes wj0 + i wk0 = lin p and wc - i ws = (bw0 u + bw2 w)/4 (as
+    complex numbers j + i k), so n0 = |wj0 + i wk0|^2 + |wc - i ws|^2, nc = 2 (wj0 wc - wk0 ws)
+    and ns = 2 (wj0 ws + wk0 wc) are those products times the node weights of ``_GridRule``.
+    """
+    nt = r.w.shape[0]
+    if nt not in _GRID_RULES:
+        _GRID_RULES[nt] = _GridRule(r)
+    g = _GRID_RULES[nt]
+    k, _, n = coef.shape
+    out = np.empty((k, 6, nt, n))
+    np.matmul(g.bs, coef[:, 0:5], out=out[:, 0])
+    np.matmul(g.bs3, coef[:, 5:11].reshape(k, 2, 3, n), out=out[:, 1:3])
+    np.matmul(g.n0, coef[:, 11:15], out=out[:, 3])
+    np.matmul(g.nc, coef[:, 15:19].reshape(k, 2, 2, n), out=out[:, 4:6])
+    return out
+
+
+class _GridRule:
+    """Node matrices of :func:`_grid_nodes` for one Gauss-Legendre rule."""
+
+    def __init__(self, r):
+        bs = r.bs.T                                            # (nt, 5)
+        bw0, bw2 = r.bw[0], r.bw[2]                            # (nt,)
+        lin = r.bw[1] - 0.75 * (bw0 + bw2)
+        self.bs = np.ascontiguousarray(bs)
+        self.bs3 = np.ascontiguousarray(bs[:, 1:4])
+        self.n0 = np.ascontiguousarray(np.stack([lin * lin, 0.0625 * bw0 * bw0,
+                                                 0.125 * bw0 * bw2, 0.0625 * bw2 * bw2], 1))
+        self.nc = np.ascontiguousarray(np.stack([0.5 * lin * bw0, 0.5 * lin * bw2], 1))
+
+
+_GRID_RULES: dict[int, _GridRule] = {}
+
+
 def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES, dtype=np.float64):
     """Bending energy on a coarse grid of the torus, using its structure in (alpha, beta).
 
@@ -1082,44 +1140,52 @@ def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES, dtype=np.f
         TWO_PI / n_alpha)                                                      # (K, M)
     a0 = cf_rot_i(prob.q0c[:, None, :], -0.5 * beta[:, None])                   # (4, K, n)
     a2 = cf_rot_i(prob.q2c[:, None, :], 0.5 * beta[:, None])
+    cb, sb = np.cos(beta)[:, None], np.sin(beta)[:, None]                      # (K, 1)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        b, nd = cf_hopf(prob.cc[:, None, :] + 5.0 * cf_sym_sandwich(a0, a2))
-        p = cf_conj_mul(a0, a2)
+        # sym(A0, A2) = cos(beta) sym(q0, q2) + sin(beta) 2 vect(q0 q2*), and
+        # A0* A2 = exp(beta/2 i) q0* q2 exp(beta/2 i): its j, k parts do not depend on beta
+        sym_c = cf_sym_sandwich(prob.q0c, prob.q2c)[:, None, :]                 # (3, 1, n)
+        sym_s = 2.0 * cf_mul_conj(prob.q0c, prob.q2c)[1:, None, :]
+        b, nd = cf_hopf(prob.cc[:, None, :] + 5.0 * (cb * sym_c + sb * sym_s))
+        pc = cf_conj_mul(prob.q0c, prob.q2c)                                   # (4, n)
+        p = (pc[0] * cb - pc[1] * sb, None, pc[2], pc[3])
         u = cf_conj_mul(a0, b)
         w = cf_conj_mul(b, a2)
         ndi, ndf = prob.ndi[:, 0], prob.ndf[:, 0]                              # (n,)
         p0 = p[0]                                                              # (K, n)
-        zero = np.zeros_like(p0)
-        bsT = r.bs.T                                                           # (nt, 5)
-        bwT = r.bw.T                                                           # (nt, 3)
-        # sigma(t) = s0 + cos(alpha) sc + sin(alpha) ss, each (K, nt, n)
-        s0 = bsT @ np.stack([ndi + zero, -0.75 * (ndi + p0),
-                             (2.0 * p0 + 4.0 * (nd / 16.0 + 0.5625 * (ndi + ndf + 2.0 * p0)))
-                             / 6.0, -0.75 * (p0 + ndf), ndf + zero], axis=1)
-        sc = bsT[:, 1:4] @ np.stack([0.25 * u[0], -0.25 * (u[0] + w[0]), 0.25 * w[0]], axis=1)
-        ss = bsT[:, 1:4] @ np.stack([0.25 * u[1], -0.25 * (u[1] - w[1]), -0.25 * w[1]], axis=1)
-        # w = (wj, wk): wj = wj0 + C wc + S ws, wk = wk0 - C ws + S wc
-        lin = (r.bw[1] - 0.75 * (r.bw[0] + r.bw[2]))[:, None]                 # (nt, 1)
-        wj0 = p[2][:, None, :] * lin
-        wk0 = p[3][:, None, :] * lin
-        wc = 0.25 * (bwT[:, 0:1] * u[2][:, None, :] + bwT[:, 2:3] * w[2][:, None, :])
-        ws = -0.25 * (bwT[:, 0:1] * u[3][:, None, :] + bwT[:, 2:3] * w[3][:, None, :])
-        n0 = wj0 * wj0 + wk0 * wk0 + wc * wc + ws * ws
-        nc = 2.0 * (wj0 * wc - wk0 * ws)
-        ns = 2.0 * (wj0 * ws + wk0 * wc)
-        # sigma scaled by 1/(|di| + |df|) and the numerator by its cube: the energy is
-        # unchanged and the (K, M, nt, n) arrays stay far from overflow in single precision
+        # sigma(t) = s0 + cos(alpha) sc + sin(alpha) ss and the numerator
+        # |w|^2 = n0 + cos(alpha) nc + sin(alpha) ns at fixed beta; s0 ... ns at the nodes are
+        # linear in the 19 coefficients below (``_grid_nodes``). sigma is scaled by
+        # 1/(|di| + |df|) and the numerator by its cube: the energy is unchanged and the
+        # (K, M, nt, n) arrays stay far from overflow in single precision
         scale = 1.0 / (ndi + ndf)
-        s0, sc, ss = ((x * scale).astype(dtype) for x in (s0, sc, ss))
-        n0, nc, ns = ((x * (scale * scale * scale)).astype(dtype) for x in (n0, nc, ns))
-        ca = np.cos(alpha).astype(dtype)[:, :, None, None]
-        sa = np.sin(alpha).astype(dtype)[:, :, None, None]
-        sig = ca * sc[:, None]                                                 # (K, M, nt, n)
-        sig += s0[:, None]
-        sig += sa * ss[:, None]
-        num = ca * nc[:, None]
-        num += n0[:, None]
-        num += sa * ns[:, None]
+        s3 = scale * scale * scale
+        coef = np.empty((n_beta, 19, n))
+        coef[:, 0] = ndi * scale
+        coef[:, 1] = -0.75 * (ndi + p0) * scale
+        coef[:, 2] = (2.0 * p0 + 4.0 * (nd / 16.0 + 0.5625 * (ndi + ndf + 2.0 * p0))) / 6.0 * scale
+        coef[:, 3] = -0.75 * (p0 + ndf) * scale
+        coef[:, 4] = ndf * scale
+        coef[:, 5] = 0.25 * u[0] * scale
+        coef[:, 6] = -0.25 * (u[0] + w[0]) * scale
+        coef[:, 7] = 0.25 * w[0] * scale
+        coef[:, 8] = 0.25 * u[1] * scale
+        coef[:, 9] = -0.25 * (u[1] - w[1]) * scale
+        coef[:, 10] = -0.25 * w[1] * scale
+        coef[:, 11] = (p[2] * p[2] + p[3] * p[3]) * s3
+        coef[:, 12] = (u[2] * u[2] + u[3] * u[3]) * s3
+        coef[:, 13] = (u[2] * w[2] + u[3] * w[3]) * s3
+        coef[:, 14] = (w[2] * w[2] + w[3] * w[3]) * s3
+        coef[:, 15] = (p[2] * u[2] + p[3] * u[3]) * s3
+        coef[:, 16] = (p[2] * w[2] + p[3] * w[3]) * s3
+        coef[:, 17] = (p[3] * u[2] - p[2] * u[3]) * s3
+        coef[:, 18] = (p[3] * w[2] - p[2] * w[3]) * s3
+        nt = r.w.shape[0]
+        # (K, 2, 3, nt n): [s0, sc, ss] and [n0, nc, ns], then combined with [1, cos, sin]
+        coef = _grid_nodes(r, coef).astype(dtype).reshape(n_beta, 2, 3, nt * n)
+        trig = np.stack([np.ones_like(alpha), np.cos(alpha), np.sin(alpha)], axis=-1)
+        sn = (trig.astype(dtype)[:, None] @ coef).reshape(n_beta, 2, n_alpha, nt, n)
+        sig, num = sn[:, 0], sn[:, 1]                                          # (K, M, nt, n)
         den = sig * sig
         den *= sig
         num /= den

@@ -27,6 +27,7 @@ __all__ = [
     "conj_mul",
     "quat_from_matrix",
     "cf_conj_mul",
+    "cf_mul_conj",
     "cf_mul_i",
     "cf_rot_i",
     "cf_sym_sandwich",
@@ -198,6 +199,16 @@ def cf_conj_mul(x, y):
                      x0 * y1 - x1 * y0 - x2 * y3 + x3 * y2,
                      x0 * y2 + x1 * y3 - x2 * y0 - x3 * y1,
                      x0 * y3 - x1 * y2 + x2 * y1 - x3 * y0])
+
+
+def cf_mul_conj(x, y):
+    """``x y*`` for component-first quaternions, shape (4, ...)."""
+    x0, x1, x2, x3 = x
+    y0, y1, y2, y3 = y
+    return np.stack([x0 * y0 + x1 * y1 + x2 * y2 + x3 * y3,
+                     -x0 * y1 + x1 * y0 - x2 * y3 + x3 * y2,
+                     -x0 * y2 + x1 * y3 + x2 * y0 - x3 * y1,
+                     -x0 * y3 - x1 * y2 + x2 * y1 + x3 * y0])
 
 
 def cf_mul_i(a):

@@ -14,6 +14,7 @@ from phshape.geometry import (
     rotation_to_x,
     sandwich,
 )
+from phshape.geometry.quaternion import cf_conj_mul, cf_mul_conj
 
 RNG = np.random.default_rng(7)
 
@@ -40,6 +41,17 @@ def test_sandwich_is_vector_part_of_a_i_bstar():
     i = np.array([0.0, 1, 0, 0])
     full = qmul(qmul(a, i), qconj(b))
     np.testing.assert_allclose(sandwich(a, b), full[:, 1:], atol=1e-13)
+
+
+def test_component_first_conjugate_products_match_the_matrix_form():
+    """cf_conj_mul(x, y) = x* y and cf_mul_conj(x, y) = x y* (component-first, (4, n))."""
+    x, y = RNG.normal(size=(2, 6, 4))
+    xs = x * [1.0, -1, -1, -1]
+    ys = y * [1.0, -1, -1, -1]
+    want_conj_mul = np.stack([_left_matrix(a) @ b for a, b in zip(xs, y, strict=True)])
+    want_mul_conj = np.stack([_left_matrix(a) @ b for a, b in zip(x, ys, strict=True)])
+    np.testing.assert_allclose(cf_conj_mul(x.T, y.T).T, want_conj_mul, atol=1e-13)
+    np.testing.assert_allclose(cf_mul_conj(x.T, y.T).T, want_mul_conj, atol=1e-13)
 
 
 def test_hopf_preimage_solves_and_gauge_is_right_multiplication():
