@@ -1218,13 +1218,14 @@ def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
         parts = [grid_bending(prob.subset(np.arange(lo, min(n, lo + GRID_BLOCK))),
                                n_nodes=grid_nodes, dtype=GRID_DTYPE)
                  for lo in range(0, n, GRID_BLOCK)]
-        g0 = np.concatenate([q[0] for q in parts])
-        g2 = np.concatenate([q[1] for q in parts])
-        e_grid = np.concatenate([q[2] for q in parts])
     else:
-        g0, g2, e_grid = grid_bending(prob, n_nodes=grid_nodes, dtype=GRID_DTYPE)
+        parts = [grid_bending(prob, n_nodes=grid_nodes, dtype=GRID_DTYPE)]
+    # the grid points are the same for every frame; the energies (n, G) made C-contiguous
+    # block by block (argmin copies a non-contiguous array whole)
+    g0, g2 = parts[0][0][0], parts[0][1][0]
+    e_grid = np.concatenate([np.ascontiguousarray(q[2]) for q in parts])
     best = np.argmin(e_grid, axis=1)
-    gb0, gb2 = g0[rows, best], g2[rows, best]
+    gb0, gb2 = g0[best], g2[best]
     cc0, cc2 = prob.cc_angles()
     if prob.bounded:
         beta = gb2 - gb0
@@ -1239,7 +1240,7 @@ def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
         top = np.argsort(e_grid, axis=1)[:, :n_grid_seeds]
         idx = np.repeat(rows, n_grid_seeds)
         sel = top.ravel()
-        z0, z2 = g0[idx, sel], g2[idx, sel]
+        z0, z2 = g0[sel], g2[sel]
         ok = np.isfinite(e_grid[idx, sel])
         idx, z0, z2 = idx[ok], z0[ok], z2[ok]
     else:
