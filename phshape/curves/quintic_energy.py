@@ -910,29 +910,48 @@ def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
     linear in the products conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (``_jet_coefficients``),
     formed in one matrix product (``_JetRule.m``), then evaluated at the nodes (Bernstein).
     """
+    return _jets_in_blocks(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+
+
+def _jets_in_blocks(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs=None):
+    """:func:`bending_jets` in blocks of about ``JET_BLOCK`` node values (``sym_cs``: see
+    :func:`_bending_jets_block`)."""
     step = max(64, JET_BLOCK // _jet_rule(n_nodes).n)
     if np.ndim(phi0) != 1 or phi0.shape[0] <= step:
-        return _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+        return _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs)
     n = phi0.shape[0]
     ndi, ndf = np.broadcast_to(ndi, (n,)), np.broadcast_to(ndf, (n,))
     out = np.empty((6, n))
     length = np.empty(n)
     for lo in range(0, n, step):
         sl = slice(lo, lo + step)
+        cs = None if sym_cs is None else (sym_cs[0][:, sl], sym_cs[1][:, sl])
         out[:, sl], length[sl] = _bending_jets_block(q0[:, sl], q2[:, sl], c[:, sl], ndi[sl],
-                                                     ndf[sl], phi0[sl], phi2[sl], n_nodes)
+                                                     ndf[sl], phi0[sl], phi2[sl], n_nodes, cs)
     return out, length
 
 
-def _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
-    """:func:`bending_jets` for one block of pairs."""
+def _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs=None):
+    """:func:`bending_jets` for one block of pairs.
+
+    ``sym_cs``: (sym(q0, q2), 2 vect(q0 q2*)) (3, N) each, when the caller has them; then
+    sym(A0, A2) = cos(beta) sym(q0, q2) + sin(beta) 2 vect(q0 q2*) and its beta derivative
+    sym(A0, A2 i) follow in closed form (beta = phi2 - phi0).
+    """
     jr = _jet_rule(n_nodes)
     shp = phi0.shape
     a0 = cf_rot_i(q0, phi0)
     a2 = cf_rot_i(q2, phi2)
-    sym = cf_sym_sandwich(a0, a2)
+    if sym_cs is None:
+        sym = cf_sym_sandwich(a0, a2)
+        dsym = cf_sym_sandwich(a0, cf_mul_i(a2))
+    else:
+        beta = phi2 - phi0
+        cb, sb = np.cos(beta), np.sin(beta)
+        sym = cb * sym_cs[0] + sb * sym_cs[1]
+        dsym = cb * sym_cs[1] - sb * sym_cs[0]
     d = c + 5.0 * sym
-    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * cf_sym_sandwich(a0, cf_mul_i(a2)), -5.0 * sym)
+    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * dsym, -5.0 * sym)
     bk = np.stack([b, b1, b2], axis=1)                                 # (4, 3) + shp
     x = np.empty((_NX,) + shp)
     x[_XP:_XP + 4] = cf_conj_mul(a0, a2)
@@ -1014,16 +1033,21 @@ class Pairs:
         self.bounded = prob.bounded
         self.lmin = prob.lmin[idx, 0]
         self.lmax = prob.lmax[idx, 0]
+        # sym(A0, A2) depends on beta only: its two coefficients (``_bending_jets_block``)
+        self.sym_c = cf_sym_sandwich(self.q0, self.q2)
+        self.sym_s = 2.0 * cf_mul_conj(self.q0, self.q2)[1:]
 
     def jets(self, phi0, phi2, n_nodes, sel=None):
         if sel is None:
             q0, q2, c, ndi, ndf, lmin, lmax = (self.q0, self.q2, self.c, self.ndi, self.ndf,
                                                self.lmin, self.lmax)
+            sym_cs = (self.sym_c, self.sym_s)
         else:
             q0, q2, c = self.q0[:, sel], self.q2[:, sel], self.c[:, sel]
             ndi, ndf, lmin, lmax = self.ndi[sel], self.ndf[sel], self.lmin[sel], self.lmax[sel]
+            sym_cs = (self.sym_c[:, sel], self.sym_s[:, sel])
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            jet, ln = bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+            jet, ln = _jets_in_blocks(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs)
             ok = np.isfinite(jet[0])
             if self.bounded:
                 slack = 1e-12 * ln
