@@ -873,7 +873,7 @@ class _JetRule:
     """Gauss-Legendre rule laid out for :func:`bending_jets`.
 
     ``m`` (66, _NX): ``_jet_coefficients`` as a matrix acting on the products vector (rows: the
-    jets of the 5 sigma coefficients, then of the 3 j and the 3 k parts of vect(Ai* Aj)), so
+    jets of the 5 sigma coefficients, then per jet the 3 j and the 3 k parts of vect(Ai* Aj)), so
     that :func:`bending_jets` forms all coefficient jets in one matrix product.
     """
 
@@ -884,8 +884,8 @@ class _JetRule:
         self.w4 = 4.0 * r.w
         self.n = n
         sig, mj, mk = _jet_coefficients(np.eye(_NX))   # (6, 5, _NX), (6, 3, _NX)
-        self.m = np.ascontiguousarray(np.concatenate([sig.reshape(30, _NX), mj.reshape(18, _NX),
-                                                      mk.reshape(18, _NX)]))   # (66, _NX)
+        wjk = np.stack([mj, mk], axis=1).reshape(36, _NX)       # rows (jet, j/k, coefficient)
+        self.m = np.ascontiguousarray(np.concatenate([sig.reshape(30, _NX), wjk]))  # (66, _NX)
 
 
 _JET_RULES: dict[int, _JetRule] = {}
@@ -960,28 +960,36 @@ def _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs=None):
     x[_XND], x[_XND + 1], x[_XND + 2], x[_XNDI], x[_XNDF] = nd, nd1, nd2, ndi, ndf
     y = jr.m @ x.reshape(_NX, -1)                                      # (66, N)
     s = jr.bsT @ y[:30].reshape(6, 5, -1)                              # (6, nt, N)
-    wj, wk = (jr.bwT @ y[30:].reshape(12, 3, -1)).reshape(2, 6, jr.n, -1)
-    j0, ja, jb, jaa, jab, jbb = wj
-    k0, ka, kb, kaa, kab, kbb = wk
-    nv = j0 * j0 + k0 * k0
-    na = 2.0 * (j0 * ja + k0 * ka)
-    nb = 2.0 * (j0 * jb + k0 * kb)
-    naa = 2.0 * (ja * ja + j0 * jaa + ka * ka + k0 * kaa)
-    nab = 2.0 * (ja * jb + j0 * jab + ka * kb + k0 * kab)
-    nbb = 2.0 * (jb * jb + j0 * jbb + kb * kb + k0 * kbb)
+    wq = (jr.bwT @ y[30:].reshape(12, 3, -1)).reshape(6, 2, jr.n, -1)  # (jet, j/k, nt, N)
+    # E = sum_t w4 n / s^3 with n = |w|^2 = wj^2 + wk^2; its jets by the product rule, each
+    # sum over (j/k, nodes) one einsum: with wh = w4 / s^3, p = s_x / s, q = wh n,
+    # n_x = 2 w0.w_x and n_xy = 2 (w_x.w_y + w0.w_xy)
     inv = 1.0 / s[0]
-    g = inv * inv * inv
-    pa, pb = s[1] * inv, s[2] * inv
-    w4 = jr.w4
+    wh = inv * inv
+    wh *= inv
+    wh *= jr.w4[:, None]
+    p = s[1:3] * inv                                                   # (2, nt, N)
+    w0, w1, w2 = wq[0], wq[1:3], wq[3:6]
+    q = np.einsum("ctn,ctn->tn", w0, w0)
+    q *= wh
+    half = np.einsum("ctn,ictn->itn", w0, w1)                          # n_x / 2
+    half *= wh
+    e_q = q.sum(axis=0)
+    e_qp = np.einsum("tn,itn->in", q, p)
+    e_qpp = np.einsum("tn,itn,jtn->ijn", q, p, p)
+    e_qs = np.einsum("tn,ktn,tn->kn", q, s[3:6], inv)
+    e_h = half.sum(axis=1)
+    e_hp = np.einsum("itn,jtn->ijn", half, p)
+    e_11 = np.einsum("tn,ictn,jctn->ijn", wh, w1, w1)
+    e_02 = np.einsum("tn,ctn,kctn->kn", wh, w0, w2)
     out = np.empty((6, s.shape[2]))
-    nvg = nv * g
-    out[0] = w4 @ nvg
-    out[1] = w4 @ ((na - 3.0 * nv * pa) * g)
-    out[2] = w4 @ ((nb - 3.0 * nv * pb) * g)
-    out[3] = w4 @ ((naa - 6.0 * na * pa) * g + 3.0 * nvg * (4.0 * pa * pa - s[3] * inv))
-    out[4] = w4 @ ((nab - 3.0 * (na * pb + nb * pa)) * g
-                   + 3.0 * nvg * (4.0 * pa * pb - s[4] * inv))
-    out[5] = w4 @ ((nbb - 6.0 * nb * pb) * g + 3.0 * nvg * (4.0 * pb * pb - s[5] * inv))
+    out[0] = e_q
+    out[1] = 2.0 * e_h[0] - 3.0 * e_qp[0]
+    out[2] = 2.0 * e_h[1] - 3.0 * e_qp[1]
+    out[3] = 2.0 * (e_11[0, 0] + e_02[0]) - 12.0 * e_hp[0, 0] + 12.0 * e_qpp[0, 0] - 3.0 * e_qs[0]
+    out[4] = (2.0 * (e_11[0, 1] + e_02[1]) - 6.0 * (e_hp[0, 1] + e_hp[1, 0])
+              + 12.0 * e_qpp[0, 1] - 3.0 * e_qs[1])
+    out[5] = 2.0 * (e_11[1, 1] + e_02[2]) - 12.0 * e_hp[1, 1] + 12.0 * e_qpp[1, 1] - 3.0 * e_qs[2]
     length = (15.0 * (ndi + ndf) + nd - 10.0 * x[_XP]) / 120.0
     return out.reshape((6,) + shp), length
 
