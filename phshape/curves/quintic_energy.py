@@ -762,6 +762,8 @@ def _hopf_jets(d, d1, d2):
 
     d, d1, d2 : (3, ...) value, first and second derivative of d. ``|d| + d_x`` is evaluated as
     ``(d_y^2 + d_z^2)/(|d| - d_x)`` when ``d_x < 0`` (no cancellation), derivatives included.
+    Returns the i, j and k parts of B (its scalar part is 0), each (3, ...) = [value, first,
+    second derivative], then |d| and its two derivatives.
     """
     dx, dy, dz = d
     nd = np.sqrt(dx * dx + dy * dy + dz * dz)
@@ -787,12 +789,11 @@ def _hopf_jets(d, d1, d2):
     u = 0.5 / sb
     u1 = -u * sb1 / sb
     u2 = u * (2.0 * sb1 * sb1 / (sb * sb) - sb2 / sb)
-    zero = np.zeros_like(sb)
-    b = np.stack([zero, sb, dy * u, dz * u])
-    b1 = np.stack([zero, sb1, d1[1] * u + dy * u1, d1[2] * u + dz * u1])
-    b2 = np.stack([zero, sb2, d2[1] * u + 2.0 * d1[1] * u1 + dy * u2,
-                   d2[2] * u + 2.0 * d1[2] * u1 + dz * u2])
-    return b, b1, b2, nd, nd1, nd2
+    # the i, j, k parts of B, each with its two derivatives (the scalar part is 0)
+    bi = np.stack([sb, sb1, sb2])
+    bj = np.stack([dy * u, d1[1] * u + dy * u1, d2[1] * u + 2.0 * d1[1] * u1 + dy * u2])
+    bk = np.stack([dz * u, d1[2] * u + dz * u1, d2[2] * u + 2.0 * d1[2] * u1 + dz * u2])
+    return bi, bj, bk, nd, nd1, nd2
 
 
 # rows of the products vector X of :func:`bending_jets` (all the coefficients are linear in X)
@@ -951,12 +952,22 @@ def _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs=None):
         sym = cb * sym_cs[0] + sb * sym_cs[1]
         dsym = cb * sym_cs[1] - sb * sym_cs[0]
     d = c + 5.0 * sym
-    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * dsym, -5.0 * sym)
-    bk = np.stack([b, b1, b2], axis=1)                                 # (4, 3) + shp
+    y1, y2, y3, nd, nd1, nd2 = _hopf_jets(d, 5.0 * dsym, -5.0 * sym)
     x = np.empty((_NX,) + shp)
     x[_XP:_XP + 4] = cf_conj_mul(a0, a2)
-    x[_XU:_XU + 12] = cf_conj_mul(a0[:, None], bk).reshape((12,) + shp)
-    x[_XW:_XW + 12] = cf_conj_mul(bk, a2[:, None]).reshape((12,) + shp)
+    # conj(A0) B^(k) and conj(B^(k)) A2 (B^(k) has no scalar part), written in place
+    e0, e1, e2, e3 = a0[:, None]
+    f0, f1, f2, f3 = a2[:, None]
+    xu = x[_XU:_XU + 12].reshape((4, 3) + shp)
+    xu[0] = e1 * y1 + e2 * y2 + e3 * y3
+    xu[1] = e0 * y1 - e2 * y3 + e3 * y2
+    xu[2] = e0 * y2 + e1 * y3 - e3 * y1
+    xu[3] = e0 * y3 - e1 * y2 + e2 * y1
+    xw = x[_XW:_XW + 12].reshape((4, 3) + shp)
+    xw[0] = y1 * f1 + y2 * f2 + y3 * f3
+    xw[1] = -y1 * f0 - y2 * f3 + y3 * f2
+    xw[2] = y1 * f3 - y2 * f0 - y3 * f1
+    xw[3] = -y1 * f2 + y2 * f1 - y3 * f0
     x[_XND], x[_XND + 1], x[_XND + 2], x[_XNDI], x[_XNDF] = nd, nd1, nd2, ndi, ndf
     y = jr.m @ x.reshape(_NX, -1)                                      # (66, N)
     s = jr.bsT @ y[:30].reshape(6, 5, -1)                              # (6, nt, N)
