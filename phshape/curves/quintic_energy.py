@@ -808,8 +808,8 @@ def _jet_coefficients(x):
     x : (_NX, ...) = conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (k = 0, 1, 2: B and its beta
     derivatives), |d|, |d|', |d|'', |di|, |df|. Returns sig (6, 5, ...), mj, mk (6, 3, ...)
     (jets [value, d/dphi0, d/dphi2, d2/dphi0^2, d2/dphi0 dphi2, d2/dphi2^2]). The map is linear
-    in ``x``: :class:`_JetRule` applies it to the unit vectors once and composes the resulting
-    matrix with the Bernstein matrices of its rule.
+    in ``x``: :class:`_JetRule` applies it once to the unit vectors (its matrix ``m``), and
+    :func:`bending_jets` then forms all the coefficient jets of a block in one matrix product.
     """
     shp = x.shape[1:]
     p = x[_XP:_XP + 4]
