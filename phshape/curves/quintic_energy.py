@@ -45,6 +45,7 @@ from phshape.geometry.quadrature import gauss_legendre
 from phshape.geometry.quaternion import (
     cf_conj_mul,
     cf_hopf,
+    cf_mul_conj,
     cf_mul_i,
     cf_rot_i,
     cf_sym_sandwich,
@@ -105,6 +106,8 @@ GRADED_NODES = 8   # ... and nodes per panel
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
+BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
+JET_BLOCK = 8192        # node values per block of ``bending_jets`` (likewise; fewer page faults)
 
 
 class _Rule:
@@ -459,8 +462,23 @@ def fast_bending(q0, q2, c, phi0, phi2, rule):
     """Bending energy from the angles (the hot loop of the grid and the bounded search).
 
     q0, q2 : (4, n, 1) component-first preimages at angle 0; c : (3, n, 1); phi0, phi2 : (n, G).
-    Same mathematics as ``preimage`` + ``bending_energy``.
+    Same mathematics as ``preimage`` + ``bending_energy``. Evaluated in blocks of frames of about
+    ``BENDING_BLOCK`` node values, so that the (points, nodes) arrays stay in cache.
     """
+    phi0, phi2 = np.broadcast_arrays(phi0, phi2)
+    n, g = phi0.shape
+    step = max(1, BENDING_BLOCK // max(1, g * rule.w.shape[0]))
+    if n <= step:
+        return _fast_bending_block(q0, q2, c, phi0, phi2, rule)
+    out = np.empty((n, g))
+    for lo in range(0, n, step):
+        sl = slice(lo, lo + step)
+        out[sl] = _fast_bending_block(q0[:, sl], q2[:, sl], c[:, sl], phi0[sl], phi2[sl], rule)
+    return out
+
+
+def _fast_bending_block(q0, q2, c, phi0, phi2, rule):
+    """:func:`fast_bending` for one block of frames."""
     a0 = cf_rot_i(q0, phi0)
     a2 = cf_rot_i(q2, phi2)
     # d = c + 5 (A0 i A2* + A2 i A0*), [1] eq. (51); B = sqrt|d| n_d with phi1 = 0
@@ -744,6 +762,8 @@ def _hopf_jets(d, d1, d2):
 
     d, d1, d2 : (3, ...) value, first and second derivative of d. ``|d| + d_x`` is evaluated as
     ``(d_y^2 + d_z^2)/(|d| - d_x)`` when ``d_x < 0`` (no cancellation), derivatives included.
+    Returns the i, j and k parts of B (its scalar part is 0), each (3, ...) = [value, first,
+    second derivative], then |d| and its two derivatives.
     """
     dx, dy, dz = d
     nd = np.sqrt(dx * dx + dy * dy + dz * dz)
@@ -769,56 +789,33 @@ def _hopf_jets(d, d1, d2):
     u = 0.5 / sb
     u1 = -u * sb1 / sb
     u2 = u * (2.0 * sb1 * sb1 / (sb * sb) - sb2 / sb)
-    zero = np.zeros_like(sb)
-    b = np.stack([zero, sb, dy * u, dz * u])
-    b1 = np.stack([zero, sb1, d1[1] * u + dy * u1, d1[2] * u + dz * u1])
-    b2 = np.stack([zero, sb2, d2[1] * u + 2.0 * d1[1] * u1 + dy * u2,
-                   d2[2] * u + 2.0 * d1[2] * u1 + dz * u2])
-    return b, b1, b2, nd, nd1, nd2
+    # the i, j, k parts of B, each with its two derivatives (the scalar part is 0)
+    bi = np.stack([sb, sb1, sb2])
+    bj = np.stack([dy * u, d1[1] * u + dy * u1, d2[1] * u + 2.0 * d1[1] * u1 + dy * u2])
+    bk = np.stack([dz * u, d1[2] * u + dz * u1, d2[2] * u + 2.0 * d1[2] * u1 + dz * u2])
+    return bi, bj, bk, nd, nd1, nd2
 
 
-class _JetRule:
-    """Gauss-Legendre rule laid out for :func:`bending_jets` (node-major)."""
-
-    def __init__(self, n):
-        r = _rule(n)
-        self.bsT = np.ascontiguousarray(r.bs.T)  # (nt, 5)
-        self.bwT = np.ascontiguousarray(r.bw.T)  # (nt, 3)
-        self.w4 = 4.0 * r.w
-        self.n = n
+# rows of the products vector X of :func:`bending_jets` (all the coefficients are linear in X)
+_XP, _XU, _XW = 0, 4, 16          # conj(A0) A2 (4); conj(A0) B^(k) (4 x 3); conj(B^(k)) A2 (4 x 3)
+_XND, _XNDI, _XNDF = 28, 31, 32   # |d| and its two derivatives; |di|; |df|
+_NX = 33
 
 
-_JET_RULES: dict[int, _JetRule] = {}
+def _jet_coefficients(x):
+    """Jets of the sigma Bernstein coefficients and of vect(Ai* Aj) from the products ``x``.
 
-
-def _jet_rule(n):
-    if n not in _JET_RULES:
-        _JET_RULES[n] = _JetRule(n)
-    return _JET_RULES[n]
-
-
-def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
-    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
-
-    q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
-    phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point
-    Gauss-Legendre rule, the same quadrature as ``fast_bending``) and the arc length (N,).
-
-    A0 depends on phi0 only (d/dphi0 A0 = A0 i), A2 on phi2 only, B on beta = phi2 - phi0 only
-    (through d(beta), d' = 5 sym(A0, A2 i), d'' = -5 sym(A0, A2)), A1 = B/4 - 3(A0 + A2)/4. The
-    coefficients of sigma and of w = vect(A* A') are bilinear in (A0, B, A2), so their jets follow
-    from the seven products conj(X) Y below by the product rule.
+    x : (_NX, ...) = conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (k = 0, 1, 2: B and its beta
+    derivatives), |d|, |d|', |d|'', |di|, |df|. Returns sig (6, 5, ...), mj, mk (6, 3, ...)
+    (jets [value, d/dphi0, d/dphi2, d2/dphi0^2, d2/dphi0 dphi2, d2/dphi2^2]). The map is linear
+    in ``x``: :class:`_JetRule` applies it once to the unit vectors (its matrix ``m``), and
+    :func:`bending_jets` then forms all the coefficient jets of a block in one matrix product.
     """
-    jr = _jet_rule(n_nodes)
-    a0 = cf_rot_i(q0, phi0)
-    a2 = cf_rot_i(q2, phi2)
-    sym = cf_sym_sandwich(a0, a2)
-    d = c + 5.0 * sym
-    b, b1, b2, nd, nd1, nd2 = _hopf_jets(d, 5.0 * cf_sym_sandwich(a0, cf_mul_i(a2)), -5.0 * sym)
-    p = cf_conj_mul(a0, a2)
-    u, u1, u2 = cf_conj_mul(a0, b), cf_conj_mul(a0, b1), cf_conj_mul(a0, b2)
-    w, w1, w2 = cf_conj_mul(b, a2), cf_conj_mul(b1, a2), cf_conj_mul(b2, a2)
-    shp = phi0.shape
+    shp = x.shape[1:]
+    p = x[_XP:_XP + 4]
+    u, u1, u2 = (x[_XU + k:_XU + 12:3] for k in range(3))
+    w, w1, w2 = (x[_XW + k:_XW + 12:3] for k in range(3))
+    nd, nd1, nd2, ndi, ndf = x[_XND], x[_XND + 1], x[_XND + 2], x[_XNDI], x[_XNDF]
     # (dot, j, k) of conj(X) Y for X, Y in {x, x i}: from P = conj(x) y,
     # conj(x i) y = -i P, conj(x) y i = P i, conj(x i) y i = -i P i.
     t = lambda q: q[[0, 2, 3]]  # noqa: E731
@@ -870,31 +867,141 @@ def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
     mk[:, 0] = 0.25 * p0b[:, 2] - 0.75 * p02[:, 2]
     mj[:, 2] = 0.25 * pb2[:, 1] - 0.75 * p02[:, 1]
     mk[:, 2] = 0.25 * pb2[:, 2] - 0.75 * p02[:, 2]
-    s = jr.bsT @ sig.reshape(6, 5, -1)   # (6, nt, N)
-    wj = jr.bwT @ mj.reshape(6, 3, -1)
-    wk = jr.bwT @ mk.reshape(6, 3, -1)
-    j0, ja, jb, jaa, jab, jbb = wj
-    k0, ka, kb, kaa, kab, kbb = wk
-    nv = j0 * j0 + k0 * k0
-    na = 2.0 * (j0 * ja + k0 * ka)
-    nb = 2.0 * (j0 * jb + k0 * kb)
-    naa = 2.0 * (ja * ja + j0 * jaa + ka * ka + k0 * kaa)
-    nab = 2.0 * (ja * jb + j0 * jab + ka * kb + k0 * kab)
-    nbb = 2.0 * (jb * jb + j0 * jbb + kb * kb + k0 * kbb)
+    return sig, mj, mk
+
+
+class _JetRule:
+    """Gauss-Legendre rule laid out for :func:`bending_jets`.
+
+    ``m`` (66, _NX): ``_jet_coefficients`` as a matrix acting on the products vector (rows: the
+    jets of the 5 sigma coefficients, then per jet the 3 j and the 3 k parts of vect(Ai* Aj)), so
+    that :func:`bending_jets` forms all coefficient jets in one matrix product.
+    """
+
+    def __init__(self, n):
+        r = _rule(n)
+        self.bsT = np.ascontiguousarray(r.bs.T)  # (nt, 5)
+        self.bwT = np.ascontiguousarray(r.bw.T)  # (nt, 3)
+        self.w4 = 4.0 * r.w
+        self.n = n
+        sig, mj, mk = _jet_coefficients(np.eye(_NX))   # (6, 5, _NX), (6, 3, _NX)
+        wjk = np.stack([mj, mk], axis=1).reshape(36, _NX)       # rows (jet, j/k, coefficient)
+        self.m = np.ascontiguousarray(np.concatenate([sig.reshape(30, _NX), wjk]))  # (66, _NX)
+
+
+_JET_RULES: dict[int, _JetRule] = {}
+
+
+def _jet_rule(n):
+    if n not in _JET_RULES:
+        _JET_RULES[n] = _JetRule(n)
+    return _JET_RULES[n]
+
+
+def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
+    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
+
+    q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
+    phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point
+    Gauss-Legendre rule, the same quadrature as ``fast_bending``) and the arc length (N,).
+
+    A0 depends on phi0 only (d/dphi0 A0 = A0 i), A2 on phi2 only, B on beta = phi2 - phi0 only
+    (through d(beta), d' = 5 sym(A0, A2 i), d'' = -5 sym(A0, A2)), A1 = B/4 - 3(A0 + A2)/4. The
+    coefficients of sigma and of w = vect(A* A') are bilinear in (A0, B, A2), so their jets are
+    linear in the products conj(A0) A2, conj(A0) B^(k), conj(B^(k)) A2 (``_jet_coefficients``),
+    formed in one matrix product (``_JetRule.m``), then evaluated at the nodes (Bernstein).
+    """
+    return _jets_in_blocks(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+
+
+def _jets_in_blocks(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs=None):
+    """:func:`bending_jets` in blocks of about ``JET_BLOCK`` node values (``sym_cs``: see
+    :func:`_bending_jets_block`)."""
+    step = max(64, JET_BLOCK // _jet_rule(n_nodes).n)
+    if np.ndim(phi0) != 1 or phi0.shape[0] <= step:
+        return _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs)
+    n = phi0.shape[0]
+    ndi, ndf = np.broadcast_to(ndi, (n,)), np.broadcast_to(ndf, (n,))
+    out = np.empty((6, n))
+    length = np.empty(n)
+    for lo in range(0, n, step):
+        sl = slice(lo, lo + step)
+        cs = None if sym_cs is None else (sym_cs[0][:, sl], sym_cs[1][:, sl])
+        out[:, sl], length[sl] = _bending_jets_block(q0[:, sl], q2[:, sl], c[:, sl], ndi[sl],
+                                                     ndf[sl], phi0[sl], phi2[sl], n_nodes, cs)
+    return out, length
+
+
+def _bending_jets_block(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs=None):
+    """:func:`bending_jets` for one block of pairs.
+
+    ``sym_cs``: (sym(q0, q2), 2 vect(q0 q2*)) (3, N) each, when the caller has them; then
+    sym(A0, A2) = cos(beta) sym(q0, q2) + sin(beta) 2 vect(q0 q2*) and its beta derivative
+    sym(A0, A2 i) follow in closed form (beta = phi2 - phi0).
+    """
+    jr = _jet_rule(n_nodes)
+    shp = phi0.shape
+    a0 = cf_rot_i(q0, phi0)
+    a2 = cf_rot_i(q2, phi2)
+    if sym_cs is None:
+        sym = cf_sym_sandwich(a0, a2)
+        dsym = cf_sym_sandwich(a0, cf_mul_i(a2))
+    else:
+        beta = phi2 - phi0
+        cb, sb = np.cos(beta), np.sin(beta)
+        sym = cb * sym_cs[0] + sb * sym_cs[1]
+        dsym = cb * sym_cs[1] - sb * sym_cs[0]
+    d = c + 5.0 * sym
+    y1, y2, y3, nd, nd1, nd2 = _hopf_jets(d, 5.0 * dsym, -5.0 * sym)
+    x = np.empty((_NX,) + shp)
+    x[_XP:_XP + 4] = cf_conj_mul(a0, a2)
+    # conj(A0) B^(k) and conj(B^(k)) A2 (B^(k) has no scalar part), written in place
+    e0, e1, e2, e3 = a0[:, None]
+    f0, f1, f2, f3 = a2[:, None]
+    xu = x[_XU:_XU + 12].reshape((4, 3) + shp)
+    xu[0] = e1 * y1 + e2 * y2 + e3 * y3
+    xu[1] = e0 * y1 - e2 * y3 + e3 * y2
+    xu[2] = e0 * y2 + e1 * y3 - e3 * y1
+    xu[3] = e0 * y3 - e1 * y2 + e2 * y1
+    xw = x[_XW:_XW + 12].reshape((4, 3) + shp)
+    xw[0] = y1 * f1 + y2 * f2 + y3 * f3
+    xw[1] = -y1 * f0 - y2 * f3 + y3 * f2
+    xw[2] = y1 * f3 - y2 * f0 - y3 * f1
+    xw[3] = -y1 * f2 + y2 * f1 - y3 * f0
+    x[_XND], x[_XND + 1], x[_XND + 2], x[_XNDI], x[_XNDF] = nd, nd1, nd2, ndi, ndf
+    y = jr.m @ x.reshape(_NX, -1)                                      # (66, N)
+    s = jr.bsT @ y[:30].reshape(6, 5, -1)                              # (6, nt, N)
+    wq = (jr.bwT @ y[30:].reshape(12, 3, -1)).reshape(6, 2, jr.n, -1)  # (jet, j/k, nt, N)
+    # E = sum_t w4 n / s^3 with n = |w|^2 = wj^2 + wk^2; its jets by the product rule, each
+    # sum over (j/k, nodes) one einsum: with wh = w4 / s^3, p = s_x / s, q = wh n,
+    # n_x = 2 w0.w_x and n_xy = 2 (w_x.w_y + w0.w_xy)
     inv = 1.0 / s[0]
-    g = inv * inv * inv
-    pa, pb = s[1] * inv, s[2] * inv
-    w4 = jr.w4
+    wh = inv * inv
+    wh *= inv
+    wh *= jr.w4[:, None]
+    p = s[1:3] * inv                                                   # (2, nt, N)
+    w0, w1, w2 = wq[0], wq[1:3], wq[3:6]
+    q = np.einsum("ctn,ctn->tn", w0, w0)
+    q *= wh
+    half = np.einsum("ctn,ictn->itn", w0, w1)                          # n_x / 2
+    half *= wh
+    e_q = q.sum(axis=0)
+    e_qp = np.einsum("tn,itn->in", q, p)
+    e_qpp = np.einsum("tn,itn,jtn->ijn", q, p, p)
+    e_qs = np.einsum("tn,ktn,tn->kn", q, s[3:6], inv)
+    e_h = half.sum(axis=1)
+    e_hp = np.einsum("itn,jtn->ijn", half, p)
+    e_11 = np.einsum("tn,ictn,jctn->ijn", wh, w1, w1)
+    e_02 = np.einsum("tn,ctn,kctn->kn", wh, w0, w2)
     out = np.empty((6, s.shape[2]))
-    nvg = nv * g
-    out[0] = w4 @ nvg
-    out[1] = w4 @ ((na - 3.0 * nv * pa) * g)
-    out[2] = w4 @ ((nb - 3.0 * nv * pb) * g)
-    out[3] = w4 @ ((naa - 6.0 * na * pa) * g + 3.0 * nvg * (4.0 * pa * pa - s[3] * inv))
-    out[4] = w4 @ ((nab - 3.0 * (na * pb + nb * pa)) * g
-                   + 3.0 * nvg * (4.0 * pa * pb - s[4] * inv))
-    out[5] = w4 @ ((nbb - 6.0 * nb * pb) * g + 3.0 * nvg * (4.0 * pb * pb - s[5] * inv))
-    length = (15.0 * (ndi + ndf) + nd - 10.0 * p[0]) / 120.0
+    out[0] = e_q
+    out[1] = 2.0 * e_h[0] - 3.0 * e_qp[0]
+    out[2] = 2.0 * e_h[1] - 3.0 * e_qp[1]
+    out[3] = 2.0 * (e_11[0, 0] + e_02[0]) - 12.0 * e_hp[0, 0] + 12.0 * e_qpp[0, 0] - 3.0 * e_qs[0]
+    out[4] = (2.0 * (e_11[0, 1] + e_02[1]) - 6.0 * (e_hp[0, 1] + e_hp[1, 0])
+              + 12.0 * e_qpp[0, 1] - 3.0 * e_qs[1])
+    out[5] = 2.0 * (e_11[1, 1] + e_02[2]) - 12.0 * e_hp[1, 1] + 12.0 * e_qpp[1, 1] - 3.0 * e_qs[2]
+    length = (15.0 * (ndi + ndf) + nd - 10.0 * x[_XP]) / 120.0
     return out.reshape((6,) + shp), length
 
 
@@ -945,16 +1052,21 @@ class Pairs:
         self.bounded = prob.bounded
         self.lmin = prob.lmin[idx, 0]
         self.lmax = prob.lmax[idx, 0]
+        # sym(A0, A2) depends on beta only: its two coefficients (``_bending_jets_block``)
+        self.sym_c = cf_sym_sandwich(self.q0, self.q2)
+        self.sym_s = 2.0 * cf_mul_conj(self.q0, self.q2)[1:]
 
     def jets(self, phi0, phi2, n_nodes, sel=None):
         if sel is None:
             q0, q2, c, ndi, ndf, lmin, lmax = (self.q0, self.q2, self.c, self.ndi, self.ndf,
                                                self.lmin, self.lmax)
+            sym_cs = (self.sym_c, self.sym_s)
         else:
             q0, q2, c = self.q0[:, sel], self.q2[:, sel], self.c[:, sel]
             ndi, ndf, lmin, lmax = self.ndi[sel], self.ndf[sel], self.lmin[sel], self.lmax[sel]
+            sym_cs = (self.sym_c[:, sel], self.sym_s[:, sel])
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            jet, ln = bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes)
+            jet, ln = _jets_in_blocks(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes, sym_cs)
             ok = np.isfinite(jet[0])
             if self.bounded:
                 slack = 1e-12 * ln
@@ -1011,6 +1123,46 @@ def _newton_jets(pairs, phi0, phi2, n_nodes, n_iter, tol, radius=0.5, jet=None):
     return phi0, phi2, jet
 
 
+def _grid_nodes(r, coef):
+    """s0, sc, ss (sigma) and n0, nc, ns (the numerator |w|^2) of :func:`grid_bending` at the
+    nodes of rule ``r``, (K, 6, nt, n), from the 19 coefficients ``coef`` (K, 19, n) per beta.
+
+    Columns of ``coef``: the 5 Bernstein coefficients of s0, the 3 inner ones of sc and of ss;
+    then, with p, u, w the (j, k) parts of A0* A2, A0* B, B* A2: |p|^2, |u|^2, u.w, |w|^2, p.u,
+    p.w, p x u, p x w. At the nodes wj0 + i wk0 = lin p and wc - i ws = (bw0 u + bw2 w)/4 (as
+    complex numbers j + i k), so n0 = |wj0 + i wk0|^2 + |wc - i ws|^2, nc = 2 (wj0 wc - wk0 ws)
+    and ns = 2 (wj0 ws + wk0 wc) are those products times the node weights of ``_GridRule``.
+    """
+    nt = r.w.shape[0]
+    if nt not in _GRID_RULES:
+        _GRID_RULES[nt] = _GridRule(r)
+    g = _GRID_RULES[nt]
+    k, _, n = coef.shape
+    out = np.empty((k, 6, nt, n))
+    np.matmul(g.bs, coef[:, 0:5], out=out[:, 0])
+    np.matmul(g.bs3, coef[:, 5:11].reshape(k, 2, 3, n), out=out[:, 1:3])
+    np.matmul(g.n0, coef[:, 11:15], out=out[:, 3])
+    np.matmul(g.nc, coef[:, 15:19].reshape(k, 2, 2, n), out=out[:, 4:6])
+    return out
+
+
+class _GridRule:
+    """Node matrices of :func:`_grid_nodes` for one Gauss-Legendre rule."""
+
+    def __init__(self, r):
+        bs = r.bs.T                                            # (nt, 5)
+        bw0, bw2 = r.bw[0], r.bw[2]                            # (nt,)
+        lin = r.bw[1] - 0.75 * (bw0 + bw2)
+        self.bs = np.ascontiguousarray(bs)
+        self.bs3 = np.ascontiguousarray(bs[:, 1:4])
+        self.n0 = np.ascontiguousarray(np.stack([lin * lin, 0.0625 * bw0 * bw0,
+                                                 0.125 * bw0 * bw2, 0.0625 * bw2 * bw2], 1))
+        self.nc = np.ascontiguousarray(np.stack([0.5 * lin * bw0, 0.5 * lin * bw2], 1))
+
+
+_GRID_RULES: dict[int, _GridRule] = {}
+
+
 def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES, dtype=np.float64):
     """Bending energy on a coarse grid of the torus, using its structure in (alpha, beta).
 
@@ -1031,44 +1183,52 @@ def grid_bending(prob, n_beta=GRID, n_alpha=GRID, n_nodes=GRID_NODES, dtype=np.f
         TWO_PI / n_alpha)                                                      # (K, M)
     a0 = cf_rot_i(prob.q0c[:, None, :], -0.5 * beta[:, None])                   # (4, K, n)
     a2 = cf_rot_i(prob.q2c[:, None, :], 0.5 * beta[:, None])
+    cb, sb = np.cos(beta)[:, None], np.sin(beta)[:, None]                      # (K, 1)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        b, nd = cf_hopf(prob.cc[:, None, :] + 5.0 * cf_sym_sandwich(a0, a2))
-        p = cf_conj_mul(a0, a2)
+        # sym(A0, A2) = cos(beta) sym(q0, q2) + sin(beta) 2 vect(q0 q2*), and
+        # A0* A2 = exp(beta/2 i) q0* q2 exp(beta/2 i): its j, k parts do not depend on beta
+        sym_c = cf_sym_sandwich(prob.q0c, prob.q2c)[:, None, :]                 # (3, 1, n)
+        sym_s = 2.0 * cf_mul_conj(prob.q0c, prob.q2c)[1:, None, :]
+        b, nd = cf_hopf(prob.cc[:, None, :] + 5.0 * (cb * sym_c + sb * sym_s))
+        pc = cf_conj_mul(prob.q0c, prob.q2c)                                   # (4, n)
+        p = (pc[0] * cb - pc[1] * sb, None, pc[2], pc[3])
         u = cf_conj_mul(a0, b)
         w = cf_conj_mul(b, a2)
         ndi, ndf = prob.ndi[:, 0], prob.ndf[:, 0]                              # (n,)
         p0 = p[0]                                                              # (K, n)
-        zero = np.zeros_like(p0)
-        bsT = r.bs.T                                                           # (nt, 5)
-        bwT = r.bw.T                                                           # (nt, 3)
-        # sigma(t) = s0 + cos(alpha) sc + sin(alpha) ss, each (K, nt, n)
-        s0 = bsT @ np.stack([ndi + zero, -0.75 * (ndi + p0),
-                             (2.0 * p0 + 4.0 * (nd / 16.0 + 0.5625 * (ndi + ndf + 2.0 * p0)))
-                             / 6.0, -0.75 * (p0 + ndf), ndf + zero], axis=1)
-        sc = bsT[:, 1:4] @ np.stack([0.25 * u[0], -0.25 * (u[0] + w[0]), 0.25 * w[0]], axis=1)
-        ss = bsT[:, 1:4] @ np.stack([0.25 * u[1], -0.25 * (u[1] - w[1]), -0.25 * w[1]], axis=1)
-        # w = (wj, wk): wj = wj0 + C wc + S ws, wk = wk0 - C ws + S wc
-        lin = (r.bw[1] - 0.75 * (r.bw[0] + r.bw[2]))[:, None]                 # (nt, 1)
-        wj0 = p[2][:, None, :] * lin
-        wk0 = p[3][:, None, :] * lin
-        wc = 0.25 * (bwT[:, 0:1] * u[2][:, None, :] + bwT[:, 2:3] * w[2][:, None, :])
-        ws = -0.25 * (bwT[:, 0:1] * u[3][:, None, :] + bwT[:, 2:3] * w[3][:, None, :])
-        n0 = wj0 * wj0 + wk0 * wk0 + wc * wc + ws * ws
-        nc = 2.0 * (wj0 * wc - wk0 * ws)
-        ns = 2.0 * (wj0 * ws + wk0 * wc)
-        # sigma scaled by 1/(|di| + |df|) and the numerator by its cube: the energy is
-        # unchanged and the (K, M, nt, n) arrays stay far from overflow in single precision
+        # sigma(t) = s0 + cos(alpha) sc + sin(alpha) ss and the numerator
+        # |w|^2 = n0 + cos(alpha) nc + sin(alpha) ns at fixed beta; s0 ... ns at the nodes are
+        # linear in the 19 coefficients below (``_grid_nodes``). sigma is scaled by
+        # 1/(|di| + |df|) and the numerator by its cube: the energy is unchanged and the
+        # (K, M, nt, n) arrays stay far from overflow in single precision
         scale = 1.0 / (ndi + ndf)
-        s0, sc, ss = ((x * scale).astype(dtype) for x in (s0, sc, ss))
-        n0, nc, ns = ((x * (scale * scale * scale)).astype(dtype) for x in (n0, nc, ns))
-        ca = np.cos(alpha).astype(dtype)[:, :, None, None]
-        sa = np.sin(alpha).astype(dtype)[:, :, None, None]
-        sig = ca * sc[:, None]                                                 # (K, M, nt, n)
-        sig += s0[:, None]
-        sig += sa * ss[:, None]
-        num = ca * nc[:, None]
-        num += n0[:, None]
-        num += sa * ns[:, None]
+        s3 = scale * scale * scale
+        coef = np.empty((n_beta, 19, n))
+        coef[:, 0] = ndi * scale
+        coef[:, 1] = -0.75 * (ndi + p0) * scale
+        coef[:, 2] = (2.0 * p0 + 4.0 * (nd / 16.0 + 0.5625 * (ndi + ndf + 2.0 * p0))) / 6.0 * scale
+        coef[:, 3] = -0.75 * (p0 + ndf) * scale
+        coef[:, 4] = ndf * scale
+        coef[:, 5] = 0.25 * u[0] * scale
+        coef[:, 6] = -0.25 * (u[0] + w[0]) * scale
+        coef[:, 7] = 0.25 * w[0] * scale
+        coef[:, 8] = 0.25 * u[1] * scale
+        coef[:, 9] = -0.25 * (u[1] - w[1]) * scale
+        coef[:, 10] = -0.25 * w[1] * scale
+        coef[:, 11] = (p[2] * p[2] + p[3] * p[3]) * s3
+        coef[:, 12] = (u[2] * u[2] + u[3] * u[3]) * s3
+        coef[:, 13] = (u[2] * w[2] + u[3] * w[3]) * s3
+        coef[:, 14] = (w[2] * w[2] + w[3] * w[3]) * s3
+        coef[:, 15] = (p[2] * u[2] + p[3] * u[3]) * s3
+        coef[:, 16] = (p[2] * w[2] + p[3] * w[3]) * s3
+        coef[:, 17] = (p[3] * u[2] - p[2] * u[3]) * s3
+        coef[:, 18] = (p[3] * w[2] - p[2] * w[3]) * s3
+        nt = r.w.shape[0]
+        # (K, 2, 3, nt n): [s0, sc, ss] and [n0, nc, ns], then combined with [1, cos, sin]
+        coef = _grid_nodes(r, coef).astype(dtype).reshape(n_beta, 2, 3, nt * n)
+        trig = np.stack([np.ones_like(alpha), np.cos(alpha), np.sin(alpha)], axis=-1)
+        sn = (trig.astype(dtype)[:, None] @ coef).reshape(n_beta, 2, n_alpha, nt, n)
+        sig, num = sn[:, 0], sn[:, 1]                                          # (K, M, nt, n)
         den = sig * sig
         den *= sig
         num /= den
@@ -1101,13 +1261,14 @@ def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
         parts = [grid_bending(prob.subset(np.arange(lo, min(n, lo + GRID_BLOCK))),
                                n_nodes=grid_nodes, dtype=GRID_DTYPE)
                  for lo in range(0, n, GRID_BLOCK)]
-        g0 = np.concatenate([q[0] for q in parts])
-        g2 = np.concatenate([q[1] for q in parts])
-        e_grid = np.concatenate([q[2] for q in parts])
     else:
-        g0, g2, e_grid = grid_bending(prob, n_nodes=grid_nodes, dtype=GRID_DTYPE)
+        parts = [grid_bending(prob, n_nodes=grid_nodes, dtype=GRID_DTYPE)]
+    # the grid points are the same for every frame; the energies (n, G) made C-contiguous
+    # block by block (argmin copies a non-contiguous array whole)
+    g0, g2 = parts[0][0][0], parts[0][1][0]
+    e_grid = np.concatenate([np.ascontiguousarray(q[2]) for q in parts])
     best = np.argmin(e_grid, axis=1)
-    gb0, gb2 = g0[rows, best], g2[rows, best]
+    gb0, gb2 = g0[best], g2[best]
     cc0, cc2 = prob.cc_angles()
     if prob.bounded:
         beta = gb2 - gb0
@@ -1122,7 +1283,7 @@ def _search_bending(prob, search_nodes, grid_nodes, n_grid_seeds=1):
         top = np.argsort(e_grid, axis=1)[:, :n_grid_seeds]
         idx = np.repeat(rows, n_grid_seeds)
         sel = top.ravel()
-        z0, z2 = g0[idx, sel], g2[idx, sel]
+        z0, z2 = g0[sel], g2[sel]
         ok = np.isfinite(e_grid[idx, sel])
         idx, z0, z2 = idx[ok], z0[ok], z2[ok]
     else:
