@@ -1,6 +1,6 @@
 """PH-FKM accuracy on the bundled simulated takes, and what limits it (issue 16).
 
-Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/fk_accuracy.py``; prints markdown tables.
+Run ``OPENBLAS_NUM_THREADS=1 python benchmarks/fk_accuracy.py [--fresh]``; prints markdown tables.
 
 For each take (``data/cbha_trajectory``, ``data/cbha_workspace``) and each length source
 (the potentiometers, 0.2 mm noise; the simulator's exact lengths from ``truth_frames.parquet``):
@@ -18,10 +18,20 @@ For each take (``data/cbha_trajectory``, ``data/cbha_workspace``) and each lengt
   by cross-validation on the calibration take; fitted on the workspace take's potentiometers
   and tracked tips and applied to the trajectory, and the reverse. Nothing is tuned to the take
   it is applied to.
+
+``--fresh`` adds takes no test or tuning has seen, made and measured through the command line as
+a user would: ``phshape simulate`` makes a calibration take (random postures, seed 21, 800
+frames) and trajectories (seed 7: 300 frames, and the same path driven in 1 s, 120 frames, also
+with 5 % occlusion and 0.5 mm marker noise); ``phshape calibrate-fk`` fits on the first and
+``phshape fk`` runs on the others (its ``summary.csv`` is read).
 """
 
 from __future__ import annotations
 
+import argparse
+import subprocess
+import sys
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -85,7 +95,47 @@ def fit(d) -> LengthBias:
     return fit_length_bias(e, total, sec1, d["tangent"])
 
 
+FRESH = {  # name: simulate options (config: configs/cbha.toml)
+    "random-800 (calibration)": ["--mode", "random", "--frames", "800", "--seed", "21"],
+    "trajectory-300": ["--frames", "300", "--seed", "7"],
+    "trajectory-120 (1 s)": ["--frames", "120", "--seed", "7"],
+    "trajectory-120, occlusion 5 %, noise 0.5 mm": ["--frames", "120", "--seed", "8",
+                                                   "--occlusion", "0.05", "--noise-mm", "0.5"],
+}
+FRESH_METHODS = ("arc", "ph", "ph-traj", "ph6-cal", "ph6-traj-cal")
+
+
+def _cli(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "phshape", *args, "--quiet"], check=True)
+
+
+def fresh() -> None:
+    """The ``--fresh`` table (module docstring)."""
+    with tempfile.TemporaryDirectory(prefix="phshape-fk-") as tmp:
+        work = Path(tmp)
+        folders = {}
+        for i, (name, opts) in enumerate(FRESH.items()):
+            folders[name] = work / f"take{i}"
+            _cli("simulate", "--config", str(ROOT / "configs" / "cbha.toml"), "--out",
+                 str(folders[name]), *opts)
+        cal_take = next(iter(folders.values()))
+        _cli("calibrate-fk", str(cal_take / "take.csv"), "--out", str(work / "cal"))
+        print("\n### Fresh simulated takes through the CLI (calibration: random-800)\n")
+        print("| take | " + " | ".join(FRESH_METHODS) + " |")
+        print("|---|" + "---:|" * len(FRESH_METHODS))
+        for name, folder in list(folders.items())[1:]:
+            out = work / f"fk-{folder.name}"
+            _cli("fk", str(folder / "take.csv"), "--methods", ",".join(FRESH_METHODS),
+                 "--length-calibration", str(work / "cal" / "length_bias.json"),
+                 "--out", str(out))
+            mean = pd.read_csv(out / "summary.csv").set_index("method")["mean_err_mm"]
+            print(f"| {name} | " + " | ".join(f"{mean[m]:.2f}" for m in FRESH_METHODS) + " |")
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--fresh", action="store_true", help="also the fresh simulated takes")
+    args = ap.parse_args()
     warnings.simplefilter("ignore")
     data = {name: load(name) for name in TAKES}
     bias = {name: fit(d) for name, d in data.items()}
@@ -136,6 +186,8 @@ def main() -> None:
           "CV mean abs residual (mm) |")
     print("|---|---:|---:|---:|---:|")
     print("\n".join(cal))
+    if args.fresh:
+        fresh()
 
 
 if __name__ == "__main__":
