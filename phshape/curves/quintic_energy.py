@@ -164,24 +164,34 @@ def _total_rule(n):
     return _TOTAL_RULES[n]
 
 
-def _graded_rule():
-    """Composite Gauss-Legendre rule graded geometrically towards both ends of [0, 1].
+def _graded_rule(ends=3):
+    """Composite Gauss-Legendre rule graded geometrically towards the ends ``ends`` of [0, 1]
+    (1: t = 0, 2: t = 1, 3: both).
 
     Panels [0, h], [h, 2h], [2h, 4h], ... (h = ``GRADED_FIRST``) up to 1/2, mirrored, with
     ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
     panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
-    rho >= 5.8 whatever delta is.
+    rho >= 5.8 whatever delta is. A half whose end is not graded gets the two panels
+    [1/2, 3/4], [3/4, 1] (mirrored), as wide as the widest graded panel: the near pole lies
+    outside the other end, at least two panel widths from them.
     """
-    if "graded" not in _TOTAL_RULES:
+    key = ("graded", ends)
+    if key not in _TOTAL_RULES:
         k = int(np.ceil(np.log2(0.5 / GRADED_FIRST)))
-        edges = np.concatenate([[0.0], 0.5 * 2.0 ** -np.arange(k, -1, -1.0)])
         tg, wg = gauss_legendre(GRADED_NODES)
-        left_t = (edges[:-1, None] + np.diff(edges)[:, None] * tg[None]).ravel()
-        left_w = (np.diff(edges)[:, None] * wg[None]).ravel()
-        t = np.concatenate([left_t, 1.0 - left_t[::-1]])
-        w = np.concatenate([left_w, left_w[::-1]])
-        _TOTAL_RULES["graded"] = _TotalRule(t, w)
-    return _TOTAL_RULES["graded"]
+
+        def panels(edges):
+            t = (edges[:-1, None] + np.diff(edges)[:, None] * tg[None]).ravel()
+            return t, (np.diff(edges)[:, None] * wg[None]).ravel()
+
+        graded = panels(np.concatenate([[0.0], 0.5 * 2.0 ** -np.arange(k, -1, -1.0)]))
+        plain = panels(np.array([0.0, 0.25, 0.5]))
+        left_t, left_w = graded if ends & 1 else plain
+        right_t, right_w = graded if ends & 2 else plain
+        t = np.concatenate([left_t, 1.0 - right_t[::-1]])
+        w = np.concatenate([left_w, right_w[::-1]])
+        _TOTAL_RULES[key] = _TotalRule(t, w)
+    return _TOTAL_RULES[key]
 
 
 def _horner(coef, p):
@@ -321,8 +331,8 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
         use = np.isfinite(s) & np.isfinite(h) & np.isfinite(h1) & np.isfinite(h2)
         h, h1, h2 = np.where(use, h, 0.0), np.where(use, h1, 0.0), np.where(use, h2, 0.0)
         s = np.where(use, s, 2.0 + 2.0j)
-        x = t[:, None] - s
-        f -= 2.0 * (((h / x + h1) / x + h2) / x).real
+        ix = 1.0 / (t[:, None] - s)          # one division, then products
+        f -= 2.0 * (((h * ix + h1) * ix + h2) * ix).real
         u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
         exact = exact + 2.0 * (h * 0.5 * (u0 * u0 - u1 * u1)
                                - h1 * (u0 + u1)
@@ -335,8 +345,9 @@ def _total_cf(a0, a1, a2, rule, skip=None):
 
     Returns the energies (N,) and, per root of z (2, N), whether it is a nearly real root
     outside [0, 1] (``NEAR_REAL``), where its principal part and its conjugate's cancel
-    catastrophically. ``skip`` (2, N): roots whose principal parts are not subtracted (the
-    caller integrates those points with the graded rule instead).
+    catastrophically: 0 if not, 1 beyond t = 0, 2 beyond t = 1. ``skip`` (2, N): roots whose
+    principal parts are not subtracted (the caller integrates those points with the graded
+    rule instead).
     """
     npt = a0.shape[1]
     half = 0.5
@@ -359,7 +370,7 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     cr2 = cx * cx + cy * cy + cz * cz
     nn = cx * r3[:, 0] + cy * r3[:, 1] + cz * r3[:, 2]
     sig = rule.b4 @ sc
-    rpp2 = np.sum(rpp * rpp, axis=1)
+    rpp2 = rpp[:, 0] * rpp[:, 0] + rpp[:, 1] * rpp[:, 1] + rpp[:, 2] * rpp[:, 2]
     straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
@@ -389,7 +400,7 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     others = ((r2, c1, c2), (r1, c1, c2))
     lead = 16.0 * (z2 * np.conj(z2)) ** 2
     exact = np.zeros(npt)
-    near = np.zeros((2, npt), dtype=bool)
+    near = np.zeros((2, npt), dtype=np.int8)
     for k in range(2):
         p = pr[k]
         prod = 1.0
@@ -405,12 +416,13 @@ def _total_cf(a0, a1, a2, rule, skip=None):
         # contribute nothing
         use = fin[k] & np.isfinite(h) & np.isfinite(h1) & ((h != 0.0) | (h1 != 0.0))
         dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
-        near[k] = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
         if skip is not None:
-            use &= ~skip[k]
+            use &= skip[k] == 0
         h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
-        x = rule.t[:, None] - p
-        f -= 2.0 * (h / (x * x) + h1 / x).real
+        ix = 1.0 / (rule.t[:, None] - p)
+        f -= 2.0 * ((h * ix + h1) * ix).real
         part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p)
                       + h1 * (np.log(1.0 - p) - np.log(-p))).real
         # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
@@ -440,7 +452,7 @@ def total_energy(a0, a1, a2, n_nodes):
     valleys of the total-energy landscape), p and its conjugate almost coincide and their
     principal parts cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the
     distance to [0, 1]); such curves are integrated with that pair left in the integrand, on a
-    rule graded towards the ends (:func:`_graded_rule`).
+    rule graded towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`).
     Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
     a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
@@ -449,9 +461,12 @@ def total_energy(a0, a1, a2, n_nodes):
           for a in (a0, a1, a2)]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         e, near = _total_cf(*cf, _total_rule(n_nodes))
-        redo = np.nonzero(near[0] | near[1])[0]
-        if redo.size:
-            e[redo] = _total_cf(*(c[:, redo] for c in cf), _graded_rule(), near[:, redo])[0]
+        ends = near[0] | near[1]           # the ends of [0, 1] a near-real root lies beyond
+        for side in (1, 2, 3):
+            redo = np.nonzero(ends == side)[0]
+            if redo.size:
+                e[redo] = _total_cf(*(c[:, redo] for c in cf), _graded_rule(side),
+                                    near[:, redo])[0]
     return e.reshape(shape)
 
 
