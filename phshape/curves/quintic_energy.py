@@ -584,16 +584,18 @@ class EnergyProblem:
 _OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, -1]], dtype=float)
 
 
-def _newton_active(prob, x, n_nodes, n_iter, frame=None):
+def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
     """:func:`_newton` one iteration at a time, dropping (frame, seed) pairs once converged.
 
     x : (n, 2) angles of independent pairs (prob has one row per pair) -> (n, 2), (n,).
+    ``fx`` (n,): the energies at ``x`` with the same rule where the caller has them (NaN where
+    not); each later iteration reuses the energy of the point it starts from.
     With ``frame`` (n,) (the frame of each pair), a pair is also dropped after ``PRUNE_AFTER``
     iterations while its energy is above ``PRUNE_RATIO`` times the best of its frame's pairs
     (it cannot win: steps only lower the energy, and it is then close to its local minimum).
     """
     n = x.shape[0]
-    fx = np.full(n, np.inf)
+    fx = np.full(n, np.nan) if fx is None else np.array(fx, dtype=float)
     radius = np.full(n, 0.5)
     active = np.arange(n)
     sub = prob
@@ -607,7 +609,8 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None):
         if active.size == 0:
             break
         xa, fa, ra, step, norm = _newton(sub, x[active][:, None, :], n_nodes, 1,
-                                         radius=radius[active][:, None], return_state=True)
+                                         radius=radius[active][:, None], return_state=True,
+                                         f_center=fx[active][:, None])
         x[active] = xa[:, 0]
         fx[active] = fa[:, 0]
         radius[active] = ra[:, 0]
@@ -619,21 +622,29 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None):
     return x, fx
 
 
-def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False):
+def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False, f_center=None):
     """Vectorised trust-region Newton on the torus for all frames and seeds at once.
 
-    x : (n, S, 2) seeds -> refined angles (n, S, 2) and energies (n, S).
+    x : (n, S, 2) seeds -> refined angles (n, S, 2) and energies (n, S). ``f_center`` (n, S):
+    the energies at the seeds (NaN where unknown, then evaluated); later iterations start from
+    the energy of the point they start from.
     """
     n, ns, _ = x.shape
     h = FD_STEP
     if radius is None:
         radius = np.full((n, ns), 0.5)
-    fx = None
+    fx = np.full((n, ns), np.nan) if f_center is None else np.array(f_center, dtype=float)
     pred = np.full((n, ns), np.inf)
     for _ in range(n_iter):
-        pts = x[:, :, None, :] + h * _OFFSETS  # (n, S, 6, 2)
-        f = prob(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1), n_nodes)
-        f = f.reshape(n, ns, 7)
+        # the six stencil points; the centre's energy is known except at unknown seeds
+        pts = x[:, :, None, :] + h * _OFFSETS[1:]  # (n, S, 6, 2)
+        f = np.empty((n, ns, 7))
+        f[..., 1:] = prob(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1),
+                          n_nodes).reshape(n, ns, 6)
+        f[..., 0] = fx
+        i, k = np.nonzero(np.isnan(fx))
+        if i.size:
+            f[i, k, 0] = prob.subset(i)(x[i, k, :1], x[i, k, 1:], n_nodes)[:, 0]
         f0 = f[..., 0]
         fx = f0
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -1337,8 +1348,11 @@ def min_energy_total(prob):
     use[:, -VALLEY_SEEDS:] &= np.isfinite(e_val[rows[:, None], vtop])
     ns = x.shape[1]
     frame, seed = np.nonzero(use)
+    # the seeds' energies at TOTAL_NODES where known (grid and valley points; not CC)
+    fs = np.concatenate([np.full((n, 1), np.nan), e_grid[rows[:, None], top],
+                         e_val[rows[:, None], vtop]], axis=1)
     xp, _ = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
-                           NEWTON_ITERS, frame=frame)
+                           NEWTON_ITERS, frame=frame, fx=fs[frame, seed])
     x[frame, seed] = xp
     fc = np.full((n, ns), np.inf)
     fc[frame, seed] = prob.subset(frame)(xp[:, :1], xp[:, 1:], CHECK_NODES)[:, 0]
