@@ -102,6 +102,7 @@ FD_CHUNK = 512     # frames per block of the finite-difference search (total ene
 NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
 GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
 GRADED_NODES = 8   # ... and nodes per panel
+TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
@@ -459,14 +460,19 @@ def total_energy(a0, a1, a2, n_nodes):
     shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
     cf = [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
           for a in (a0, a1, a2)]
+    e = np.empty(cf[0].shape[1])
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        e, near = _total_cf(*cf, _total_rule(n_nodes))
-        ends = near[0] | near[1]           # the ends of [0, 1] a near-real root lies beyond
-        for side in (1, 2, 3):
-            redo = np.nonzero(ends == side)[0]
-            if redo.size:
-                e[redo] = _total_cf(*(c[:, redo] for c in cf), _graded_rule(side),
-                                    near[:, redo])[0]
+        # blocks of TOTAL_BLOCK curves: the temporaries stay in cache (about 2x faster)
+        for lo in range(0, e.size, TOTAL_BLOCK):
+            blk = [c[:, lo:lo + TOTAL_BLOCK] for c in cf]
+            eb, near = _total_cf(*blk, _total_rule(n_nodes))
+            ends = near[0] | near[1]       # the ends of [0, 1] a near-real root lies beyond
+            for side in (1, 2, 3):
+                redo = np.nonzero(ends == side)[0]
+                if redo.size:
+                    eb[redo] = _total_cf(*(c[:, redo] for c in blk), _graded_rule(side),
+                                         near[:, redo])[0]
+            e[lo:lo + TOTAL_BLOCK] = eb
     return e.reshape(shape)
 
 
