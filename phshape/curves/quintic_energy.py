@@ -337,7 +337,7 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
         u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
         exact = exact + 2.0 * (h * 0.5 * (u0 * u0 - u1 * u1)
                                - h1 * (u0 + u1)
-                               + h2 * (np.log(1.0 - s) - np.log(-s))).real
+                               + h2 * np.log((s - 1.0) / s)).real  # log(1-s) - log(-s)
     return exact
 
 
@@ -424,8 +424,8 @@ def _total_cf(a0, a1, a2, rule, skip=None):
         h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
         ix = 1.0 / (rule.t[:, None] - p)
         f -= 2.0 * ((h * ix + h1) * ix).real
-        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p)
-                      + h1 * (np.log(1.0 - p) - np.log(-p))).real
+        # log(1-p) - log(-p) as one log (equal off [0, 1], where the arguments differ by < pi)
+        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p) + h1 * np.log((p - 1.0) / p)).real
         # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
         on = use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
         exact += np.where(on, np.inf, part)
