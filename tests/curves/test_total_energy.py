@@ -115,9 +115,10 @@ def _valley_curves(n, seed, scatter=0.0):
 def test_total_energy_is_right_on_the_valleys(monkeypatch):
     """On the valleys a root of z is (nearly) real outside [0, 1]: the closed form's two
     conjugate principal parts cancel there, so those curves go to the graded rule. Teeth: the
-    closed form alone (the switch ``NEAR_REAL`` set to 0) fails the same tolerance on some of
-    the same curves (on points where the root is real to rounding, as Newton reaches them, it
-    was off by 10-100 %, even negative)."""
+    closed form alone (the switch ``NEAR_REAL`` set to 0) with the search's ``TOTAL_NODES``
+    rule fails the same tolerance on some of the same curves (5e-7 relative on these; while
+    ``log(1-p) - log(-p)`` was two logs, their branch cuts on points where the root is real to
+    rounding, as Newton reaches them, made it 10-100 % off, even negative, at any rule)."""
     for scatter in (1e-3, 1e-2):  # around the switch to the graded rule
         b0, b1, b2 = _valley_curves(8, seed=22, scatter=scatter)
         ref = np.array([quad_total_energy(b0[i], b1[i], b2[i]) for i in range(b0.shape[0])])
@@ -128,7 +129,7 @@ def test_total_energy_is_right_on_the_valleys(monkeypatch):
     for n_nodes in (qe.TOTAL_NODES, qe.FINAL_NODES):
         np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes), ref, rtol=1e-9)
     monkeypatch.setattr(qe, "NEAR_REAL", 0.0)
-    plain = qe.total_energy(a0, a1, a2, qe.FINAL_NODES)
+    plain = qe.total_energy(a0, a1, a2, qe.TOTAL_NODES)
     assert np.max(np.abs(plain / ref - 1)) > 1e-8
 
 
