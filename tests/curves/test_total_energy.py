@@ -16,6 +16,7 @@ from phshape.curves import BezierCurve, QuinticPHCurve
 from phshape.curves import quintic_energy as qe
 from phshape.curves.quintic_closed_forms import hodograph_coefficients
 from phshape.geometry.frames import rotation_to_x
+from phshape.geometry.quaternion import cf_conj_mul
 
 
 def _poses(n, seed=0):
@@ -111,6 +112,17 @@ def _valley_curves(n, seed, scatter=0.0):
     return a0[:, 0], a1[:, 0], a2[:, 0]
 
 
+def _z_roots(a0, a1, a2):
+    """Roots (n, 2) of z = w_j + i w_k, w = vect(A* A') = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12]
+    (M_ij = vect(Ai* Aj)), by ``np.roots``, for preimages (n, 4)."""
+    def zc(x, y):
+        m = cf_conj_mul(x.T, y.T)
+        return m[2] + 1j * m[3]
+    z01, z02, z12 = zc(a0, a1), zc(a0, a2), zc(a1, a2)
+    coef = np.stack([z01 - z02 + z12, z02 - 2 * z01, z01], axis=1)  # t^2, t, 1
+    return np.array([np.roots(c) for c in coef])
+
+
 @pytest.mark.slow
 def test_total_energy_is_right_on_the_valleys(monkeypatch):
     """On the valleys a root of z is (nearly) real outside [0, 1]: the closed form's two
@@ -125,6 +137,10 @@ def test_total_energy_is_right_on_the_valleys(monkeypatch):
         np.testing.assert_allclose(qe.total_energy(b0, b1, b2, qe.TOTAL_NODES), ref, rtol=1e-9)
     a0, a1, a2 = _valley_curves(12, seed=21)
     assert a0.shape[0] >= 20
+    # the sample has nearly real roots beyond each end (each end's one-sided graded rule)
+    r = _z_roots(a0, a1, a2)
+    real = np.abs(r.imag) < 1e-3 * np.abs(r.real - 0.5)
+    assert np.any(real & (r.real < 0)) and np.any(real & (r.real > 1))
     ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
     for n_nodes in (qe.TOTAL_NODES, qe.FINAL_NODES):
         np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes), ref, rtol=1e-9)
