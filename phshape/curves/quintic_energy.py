@@ -587,7 +587,9 @@ class EnergyProblem:
         return np.mod(alpha - beta / 2.0, TWO_PI), np.mod(alpha + beta / 2.0, TWO_PI)
 
 
-_OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, -1]], dtype=float)
+# finite-difference stencil of the total-energy Newton (in units of FD_STEP): the centre, the
+# four axis points and one diagonal point (the mixed derivative to first order in FD_STEP)
+_OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]], dtype=float)
 
 
 def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
@@ -642,11 +644,12 @@ def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False, f_center=
     fx = np.full((n, ns), np.nan) if f_center is None else np.array(f_center, dtype=float)
     pred = np.full((n, ns), np.inf)
     for _ in range(n_iter):
-        # the six stencil points; the centre's energy is known except at unknown seeds
-        pts = x[:, :, None, :] + h * _OFFSETS[1:]  # (n, S, 6, 2)
-        f = np.empty((n, ns, 7))
+        # the stencil points; the centre's energy is known except at unknown seeds
+        m = _OFFSETS.shape[0] - 1
+        pts = x[:, :, None, :] + h * _OFFSETS[1:]  # (n, S, m, 2)
+        f = np.empty((n, ns, m + 1))
         f[..., 1:] = prob(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1),
-                          n_nodes).reshape(n, ns, 6)
+                          n_nodes).reshape(n, ns, m)
         f[..., 0] = fx
         i, k = np.nonzero(np.isnan(fx))
         if i.size:
@@ -658,9 +661,9 @@ def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False, f_center=
             g2 = (f[..., 3] - f[..., 4]) / (2 * h)
             h11 = (f[..., 1] - 2 * f0 + f[..., 2]) / h**2
             h22 = (f[..., 3] - 2 * f0 + f[..., 4]) / h**2
-            # second-order mixed difference from the 7-point stencil
-            h12 = (f[..., 5] + f[..., 6] - f[..., 1] - f[..., 2] - f[..., 3] - f[..., 4]
-                   + 2 * f0) / (2 * h**2)
+            # mixed difference from the diagonal point (error O(FD_STEP) relative: Newton's
+            # steps stay superlinear; every step is checked on the energy itself)
+            h12 = (f[..., 5] - f[..., 1] - f[..., 3] + f0) / h**2
             # modified Newton: eigen-decompose the 2x2 Hessian and use |lambda| (floored), so
             # flat or slightly indefinite valleys are followed instead of stalling
             m = 0.5 * (h11 + h22)
@@ -1315,7 +1318,7 @@ def min_energy_total(prob):
     2. the valleys located analytically (:func:`valley_points`) on ``VALLEY_BETAS`` lines;
     3. seeds: CC (with length bounds: the HC alpha at the best grid beta), the best
        ``TOTAL_GRID_SEEDS`` grid points and the best ``VALLEY_SEEDS`` valley points;
-    4. a trust-region modified Newton iteration (7-point finite differences, steps that raise the
+    4. a trust-region modified Newton iteration (6-point finite differences, steps that raise the
        energy are rejected, so a seed never crosses a wall) from every seed;
     5. the refined seeds are compared at ``CHECK_NODES`` (a closed form evaluated with a rule
        of a few nodes can be off where two poles nearly coincide; a candidate is chosen on a
