@@ -71,7 +71,8 @@ GRID = 8           # coarse grid GRID x GRID over (phi0, phi2)
 GRID_NODES = 6     # Gauss-Legendre nodes on the coarse grid
 SEARCH_NODES = 12  # Gauss-Legendre nodes of the 1-D Newton on the length-bound lines
 TOTAL_NODES = 6    # nodes of the remainder rule of the exact total energy (search and result)
-TOTAL_GRID = 12    # grid TOTAL_GRID x TOTAL_GRID of the total-energy search
+TOTAL_GRID = 8     # grid TOTAL_GRID x TOTAL_GRID of the total-energy search (was 12; 8 and 6
+                   # found the same minima on 1,000 CBHA-like poses checked by the quad oracle)
 TOTAL_GRID_SEEDS = 3  # best grid points refined (besides CC) by the total-energy search
 FINAL_NODES = 64   # nodes for the reported energies
 NEWTON_ITERS = 12  # finite-difference Newton iterations (total energy)
