@@ -102,7 +102,7 @@ CHUNK = 4096       # frames per block (the analytic search is overhead-bound bel
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
 NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
 GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
-GRADED_NODES = 8   # ... and nodes per panel
+GRADED_NODES = 6   # ... and nodes per panel
 TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
@@ -173,7 +173,8 @@ def _graded_rule(ends=3):
     Panels [0, h], [h, 2h], [2h, 4h], ... (h = ``GRADED_FIRST``) up to 1/2, mirrored, with
     ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
     panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
-    rho >= 5.8 whatever delta is. A half whose end is not graded gets the two panels
+    rho >= 5.8 whatever delta is (6 nodes: 7e-10 per panel at worst; 2e-11 measured against
+    quad on 669 valley curves, the same as with 8). A half whose end is not graded gets the two panels
     [1/2, 3/4], [3/4, 1] (mirrored), as wide as the widest graded panel: the near pole lies
     outside the other end, at least two panel widths from them.
     """
