@@ -72,7 +72,8 @@ GRID = 8           # coarse grid GRID x GRID over (phi0, phi2)
 GRID_NODES = 6     # Gauss-Legendre nodes on the coarse grid
 SEARCH_NODES = 12  # Gauss-Legendre nodes of the 1-D Newton on the length-bound lines
 TOTAL_NODES = 6    # nodes of the remainder rule of the exact total energy (search and result)
-TOTAL_GRID = 12    # grid TOTAL_GRID x TOTAL_GRID of the total-energy search
+TOTAL_GRID = 8     # grid TOTAL_GRID x TOTAL_GRID of the total-energy search (was 12; 8 and 6
+                   # found the same minima on 1,000 CBHA-like poses checked by the quad oracle)
 TOTAL_GRID_SEEDS = 3  # best grid points refined (besides CC) by the total-energy search
 FINAL_NODES = 64   # nodes for the reported energies
 NEWTON_ITERS = 12  # finite-difference Newton iterations (total energy)
@@ -102,7 +103,8 @@ CHUNK = 4096       # frames per block (the analytic search is overhead-bound bel
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
 NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
 GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
-GRADED_NODES = 8   # ... and nodes per panel
+GRADED_NODES = 6   # ... and nodes per panel
+TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
@@ -167,24 +169,35 @@ def _total_rule(n):
     return _TOTAL_RULES[n]
 
 
-def _graded_rule():
-    """Composite Gauss-Legendre rule graded geometrically towards both ends of [0, 1].
+def _graded_rule(ends=3):
+    """Composite Gauss-Legendre rule graded geometrically towards the ends ``ends`` of [0, 1]
+    (1: t = 0, 2: t = 1, 3: both).
 
     Panels [0, h], [h, 2h], [2h, 4h], ... (h = ``GRADED_FIRST``) up to 1/2, mirrored, with
     ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
     panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
-    rho >= 5.8 whatever delta is.
+    rho >= 5.8 whatever delta is (6 nodes: 7e-10 per panel at worst; 2e-11 measured against
+    quad on 669 valley curves, the same as with 8). A half whose end is not graded gets the two panels
+    [1/2, 3/4], [3/4, 1] (mirrored), as wide as the widest graded panel: the near pole lies
+    outside the other end, at least two panel widths from them.
     """
-    if "graded" not in _TOTAL_RULES:
+    key = ("graded", ends)
+    if key not in _TOTAL_RULES:
         k = int(np.ceil(np.log2(0.5 / GRADED_FIRST)))
-        edges = np.concatenate([[0.0], 0.5 * 2.0 ** -np.arange(k, -1, -1.0)])
         tg, wg = gauss_legendre(GRADED_NODES)
-        left_t = (edges[:-1, None] + np.diff(edges)[:, None] * tg[None]).ravel()
-        left_w = (np.diff(edges)[:, None] * wg[None]).ravel()
-        t = np.concatenate([left_t, 1.0 - left_t[::-1]])
-        w = np.concatenate([left_w, left_w[::-1]])
-        _TOTAL_RULES["graded"] = _TotalRule(t, w)
-    return _TOTAL_RULES["graded"]
+
+        def panels(edges):
+            t = (edges[:-1, None] + np.diff(edges)[:, None] * tg[None]).ravel()
+            return t, (np.diff(edges)[:, None] * wg[None]).ravel()
+
+        graded = panels(np.concatenate([[0.0], 0.5 * 2.0 ** -np.arange(k, -1, -1.0)]))
+        plain = panels(np.array([0.0, 0.25, 0.5]))
+        left_t, left_w = graded if ends & 1 else plain
+        right_t, right_w = graded if ends & 2 else plain
+        t = np.concatenate([left_t, 1.0 - right_t[::-1]])
+        w = np.concatenate([left_w, right_w[::-1]])
+        _TOTAL_RULES[key] = _TotalRule(t, w)
+    return _TOTAL_RULES[key]
 
 
 def _horner(coef, p):
@@ -324,12 +337,12 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
         use = np.isfinite(s) & np.isfinite(h) & np.isfinite(h1) & np.isfinite(h2)
         h, h1, h2 = np.where(use, h, 0.0), np.where(use, h1, 0.0), np.where(use, h2, 0.0)
         s = np.where(use, s, 2.0 + 2.0j)
-        x = t[:, None] - s
-        f -= 2.0 * (((h / x + h1) / x + h2) / x).real
+        ix = 1.0 / (t[:, None] - s)          # one division, then products
+        f -= 2.0 * (((h * ix + h1) * ix + h2) * ix).real
         u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
         exact = exact + 2.0 * (h * 0.5 * (u0 * u0 - u1 * u1)
                                - h1 * (u0 + u1)
-                               + h2 * (np.log(1.0 - s) - np.log(-s))).real
+                               + h2 * np.log((s - 1.0) / s)).real  # log(1-s) - log(-s)
     return exact
 
 
@@ -338,8 +351,9 @@ def _total_cf(a0, a1, a2, rule, skip=None):
 
     Returns the energies (N,) and, per root of z (2, N), whether it is a nearly real root
     outside [0, 1] (``NEAR_REAL``), where its principal part and its conjugate's cancel
-    catastrophically. ``skip`` (2, N): roots whose principal parts are not subtracted (the
-    caller integrates those points with the graded rule instead).
+    catastrophically: 0 if not, 1 beyond t = 0, 2 beyond t = 1. ``skip`` (2, N): roots whose
+    principal parts are not subtracted (the caller integrates those points with the graded
+    rule instead).
     """
     npt = a0.shape[1]
     half = 0.5
@@ -362,7 +376,7 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     cr2 = cx * cx + cy * cy + cz * cz
     nn = cx * r3[:, 0] + cy * r3[:, 1] + cz * r3[:, 2]
     sig = rule.b4 @ sc
-    rpp2 = np.sum(rpp * rpp, axis=1)
+    rpp2 = rpp[:, 0] * rpp[:, 0] + rpp[:, 1] * rpp[:, 1] + rpp[:, 2] * rpp[:, 2]
     straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
@@ -392,7 +406,7 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     others = ((r2, c1, c2), (r1, c1, c2))
     lead = 16.0 * (z2 * np.conj(z2)) ** 2
     exact = np.zeros(npt)
-    near = np.zeros((2, npt), dtype=bool)
+    near = np.zeros((2, npt), dtype=np.int8)
     for k in range(2):
         p = pr[k]
         prod = 1.0
@@ -408,14 +422,15 @@ def _total_cf(a0, a1, a2, rule, skip=None):
         # contribute nothing
         use = fin[k] & np.isfinite(h) & np.isfinite(h1) & ((h != 0.0) | (h1 != 0.0))
         dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
-        near[k] = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
         if skip is not None:
-            use &= ~skip[k]
+            use &= skip[k] == 0
         h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
-        x = rule.t[:, None] - p
-        f -= 2.0 * (h / (x * x) + h1 / x).real
-        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p)
-                      + h1 * (np.log(1.0 - p) - np.log(-p))).real
+        ix = 1.0 / (rule.t[:, None] - p)
+        f -= 2.0 * ((h * ix + h1) * ix).real
+        # log(1-p) - log(-p) as one log (equal off [0, 1], where the arguments differ by < pi)
+        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p) + h1 * np.log((p - 1.0) / p)).real
         # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
         on = use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
         exact += np.where(on, np.inf, part)
@@ -443,18 +458,26 @@ def total_energy(a0, a1, a2, n_nodes):
     valleys of the total-energy landscape), p and its conjugate almost coincide and their
     principal parts cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the
     distance to [0, 1]); such curves are integrated with that pair left in the integrand, on a
-    rule graded towards the ends (:func:`_graded_rule`).
+    rule graded towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`).
     Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
     a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
     shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
     cf = [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
           for a in (a0, a1, a2)]
+    e = np.empty(cf[0].shape[1])
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        e, near = _total_cf(*cf, _total_rule(n_nodes))
-        redo = np.nonzero(near[0] | near[1])[0]
-        if redo.size:
-            e[redo] = _total_cf(*(c[:, redo] for c in cf), _graded_rule(), near[:, redo])[0]
+        # blocks of TOTAL_BLOCK curves: the temporaries stay in cache (about 2x faster)
+        for lo in range(0, e.size, TOTAL_BLOCK):
+            blk = [c[:, lo:lo + TOTAL_BLOCK] for c in cf]
+            eb, near = _total_cf(*blk, _total_rule(n_nodes))
+            ends = near[0] | near[1]       # the ends of [0, 1] a near-real root lies beyond
+            for side in (1, 2, 3):
+                redo = np.nonzero(ends == side)[0]
+                if redo.size:
+                    eb[redo] = _total_cf(*(c[:, redo] for c in blk), _graded_rule(side),
+                                         near[:, redo])[0]
+            e[lo:lo + TOTAL_BLOCK] = eb
     return e.reshape(shape)
 
 
@@ -584,19 +607,23 @@ class EnergyProblem:
         return np.mod(alpha - beta / 2.0, TWO_PI), np.mod(alpha + beta / 2.0, TWO_PI)
 
 
-_OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, -1]], dtype=float)
+# finite-difference stencil of the total-energy Newton (in units of FD_STEP): the centre, the
+# four axis points and one diagonal point (the mixed derivative to first order in FD_STEP)
+_OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]], dtype=float)
 
 
-def _newton_active(prob, x, n_nodes, n_iter, frame=None):
+def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
     """:func:`_newton` one iteration at a time, dropping (frame, seed) pairs once converged.
 
     x : (n, 2) angles of independent pairs (prob has one row per pair) -> (n, 2), (n,).
+    ``fx`` (n,): the energies at ``x`` with the same rule where the caller has them (NaN where
+    not); each later iteration reuses the energy of the point it starts from.
     With ``frame`` (n,) (the frame of each pair), a pair is also dropped after ``PRUNE_AFTER``
     iterations while its energy is above ``PRUNE_RATIO`` times the best of its frame's pairs
     (it cannot win: steps only lower the energy, and it is then close to its local minimum).
     """
     n = x.shape[0]
-    fx = np.full(n, np.inf)
+    fx = np.full(n, np.nan) if fx is None else np.array(fx, dtype=float)
     radius = np.full(n, 0.5)
     active = np.arange(n)
     sub = prob
@@ -610,7 +637,8 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None):
         if active.size == 0:
             break
         xa, fa, ra, step, norm = _newton(sub, x[active][:, None, :], n_nodes, 1,
-                                         radius=radius[active][:, None], return_state=True)
+                                         radius=radius[active][:, None], return_state=True,
+                                         f_center=fx[active][:, None])
         x[active] = xa[:, 0]
         fx[active] = fa[:, 0]
         radius[active] = ra[:, 0]
@@ -622,21 +650,30 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None):
     return x, fx
 
 
-def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False):
+def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False, f_center=None):
     """Vectorised trust-region Newton on the torus for all frames and seeds at once.
 
-    x : (n, S, 2) seeds -> refined angles (n, S, 2) and energies (n, S).
+    x : (n, S, 2) seeds -> refined angles (n, S, 2) and energies (n, S). ``f_center`` (n, S):
+    the energies at the seeds (NaN where unknown, then evaluated); later iterations start from
+    the energy of the point they start from.
     """
     n, ns, _ = x.shape
     h = FD_STEP
     if radius is None:
         radius = np.full((n, ns), 0.5)
-    fx = None
+    fx = np.full((n, ns), np.nan) if f_center is None else np.array(f_center, dtype=float)
     pred = np.full((n, ns), np.inf)
     for _ in range(n_iter):
-        pts = x[:, :, None, :] + h * _OFFSETS  # (n, S, 6, 2)
-        f = prob(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1), n_nodes)
-        f = f.reshape(n, ns, 7)
+        # the stencil points; the centre's energy is known except at unknown seeds
+        m = _OFFSETS.shape[0] - 1
+        pts = x[:, :, None, :] + h * _OFFSETS[1:]  # (n, S, m, 2)
+        f = np.empty((n, ns, m + 1))
+        f[..., 1:] = prob(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1),
+                          n_nodes).reshape(n, ns, m)
+        f[..., 0] = fx
+        i, k = np.nonzero(np.isnan(fx))
+        if i.size:
+            f[i, k, 0] = prob.subset(i)(x[i, k, :1], x[i, k, 1:], n_nodes)[:, 0]
         f0 = f[..., 0]
         fx = f0
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -644,9 +681,9 @@ def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False):
             g2 = (f[..., 3] - f[..., 4]) / (2 * h)
             h11 = (f[..., 1] - 2 * f0 + f[..., 2]) / h**2
             h22 = (f[..., 3] - 2 * f0 + f[..., 4]) / h**2
-            # second-order mixed difference from the 7-point stencil
-            h12 = (f[..., 5] + f[..., 6] - f[..., 1] - f[..., 2] - f[..., 3] - f[..., 4]
-                   + 2 * f0) / (2 * h**2)
+            # mixed difference from the diagonal point (error O(FD_STEP) relative: Newton's
+            # steps stay superlinear; every step is checked on the energy itself)
+            h12 = (f[..., 5] - f[..., 1] - f[..., 3] + f0) / h**2
             # modified Newton: eigen-decompose the 2x2 Hessian and use |lambda| (floored), so
             # flat or slightly indefinite valleys are followed instead of stalling
             m = 0.5 * (h11 + h22)
@@ -1444,7 +1481,7 @@ def min_energy_total(prob):
     2. the valleys located analytically (:func:`valley_points`) on ``VALLEY_BETAS`` lines;
     3. seeds: CC (with length bounds: the HC alpha at the best grid beta), the best
        ``TOTAL_GRID_SEEDS`` grid points and the best ``VALLEY_SEEDS`` valley points;
-    4. a trust-region modified Newton iteration (7-point finite differences, steps that raise the
+    4. a trust-region modified Newton iteration (6-point finite differences, steps that raise the
        energy are rejected, so a seed never crosses a wall) from every seed;
     5. the refined seeds are compared at ``CHECK_NODES`` (a closed form evaluated with a rule
        of a few nodes can be off where two poles nearly coincide; a candidate is chosen on a
@@ -1483,8 +1520,11 @@ def min_energy_total(prob):
     use[:, -VALLEY_SEEDS:] &= np.isfinite(e_val[rows[:, None], vtop])
     ns = x.shape[1]
     frame, seed = np.nonzero(use)
+    # the seeds' energies at TOTAL_NODES where known (grid and valley points; not CC)
+    fs = np.concatenate([np.full((n, 1), np.nan), e_grid[rows[:, None], top],
+                         e_val[rows[:, None], vtop]], axis=1)
     xp, _ = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
-                           NEWTON_ITERS, frame=frame)
+                           NEWTON_ITERS, frame=frame, fx=fs[frame, seed])
     x[frame, seed] = xp
     fc = np.full((n, ns), np.inf)
     fc[frame, seed] = prob.subset(frame)(xp[:, :1], xp[:, 1:], CHECK_NODES)[:, 0]
