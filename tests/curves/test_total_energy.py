@@ -180,3 +180,21 @@ def test_speed_roots_far_from_the_interval_are_found_for_every_rule():
     for n in (20, 32, 64, 128):
         got = qe.total_energy(a[None, 0], a[None, 1], a[None, 2], n)[0]
         assert got == pytest.approx(ref, rel=1e-9), n
+
+
+def test_the_oracle_sees_an_inflection_spike_quad_alone_steps_over():
+    # a curve the old oracle's minimisation drifted to (pose 421 of benchmarks/curves.py's 2,000):
+    # |r' x r''|^2 nearly vanishes at t = 0.28387504 (a root of z 7e-8 off the real axis), and
+    # quad with breakpoints only at the roots' real parts from a fitted polynomial returned
+    # 0.0346 and claimed convergence; the energy is 1.18e5 (the library's exact closed form and
+    # the oracle with graded breakpoints agree)
+    tip = np.array([[-3.993231068899004, -20.921694245157383, 163.57705965271128]])
+    tangent = np.array([[0.06741579161951707, -0.7870065475509496, 0.6132501978411818]])
+    chord = np.linalg.norm(tip)
+    prob = _problem(np.zeros((1, 3)), np.array([[0.0, 0.0, chord]]), tip, tangent * chord)
+    a0, a1, a2, _ = prob.preimage(np.array([[0.2964715875479012]]),
+                                  np.array([[5.640960795409835]]))
+    oracle = quad_total_energy(a0[0, 0], a1[0, 0], a2[0, 0])
+    exact = qe.total_energy(a0[:, 0], a1[:, 0], a2[:, 0], qe.FINAL_NODES)[0]
+    assert oracle > 1e5
+    assert abs(oracle / exact - 1) < 1e-6

@@ -4,7 +4,11 @@ It shares no numerics with ``phshape.curves.quintic_energy.total_energy`` (no po
 fixed rule): the energy is ``scipy.integrate.quad`` of the textbook integrand
 ``|r' x r''|^2 / |r'|^5 + ((r' x r'') . r''')^2 |r'| / |r' x r''|^4`` at a tight tolerance, with
 ``points=`` at the real parts of the near-roots of ``|r' x r''|^2`` (found by ``np.roots`` of its
-exact degree-12 interpolant) and of ``sigma^2 = |r'|^2``. The minimum is grid-and-polish: a dense
+exact degree-12 interpolant) and of ``sigma^2 = |r'|^2``, and graded breakpoints (``r +- 10^-j``,
+j = 2..12) around every local minimum ``r`` of ``|r' x r''|^2`` that nearly vanishes (the
+curve nearly inflects: the torsion term spikes over a width like the root's imaginary part, 1e-7
+or less, and quad alone can step over it and report convergence; such minima are found by dense
+sampling and refined by bounded scalar minimisation). The minimum is grid-and-polish: a dense
 grid of the torus evaluated with a composite Gauss rule of many panels (only used to rank
 starting points), then Nelder-Mead on the quad energy from the best grid points.
 """
@@ -15,7 +19,7 @@ import warnings
 
 import numpy as np
 from scipy.integrate import IntegrationWarning, quad
-from scipy.optimize import minimize
+from scipy.optimize import minimize, minimize_scalar
 
 from phshape.curves.quintic_closed_forms import hodograph_coefficients
 from phshape.geometry.bezier import bernstein, derivative_control_points
@@ -39,6 +43,28 @@ def _near_roots(values, degree):
     return [float(r.real) for r in roots if 0.0 < r.real < 1.0 and abs(r.imag) < 0.5]
 
 
+_DENSE = np.linspace(0.0, 1.0, 4001)
+NEAR_INFLECTION = 1e-2  # a local minimum of |r' x r''|^2 below this times its median is graded
+
+
+def _inflection_points(hod) -> list[float]:
+    """Graded breakpoints around the near-zero local minima of ``|r' x r''|^2`` in [0, 1]."""
+    rp, rpp, _ = _integrand_parts(hod, _DENSE)
+    c2 = np.sum(np.cross(rp, rpp) ** 2, axis=-1)
+    k = np.flatnonzero((c2[1:-1] <= c2[:-2]) & (c2[1:-1] <= c2[2:])) + 1
+    k = np.concatenate([k, [0] if c2[0] < c2[1] else [], [c2.size - 1] if c2[-1] < c2[-2] else []])
+    out = []
+    for i in k.astype(int):
+        if not c2[i] < NEAR_INFLECTION * np.median(c2):
+            continue
+        lo, hi = _DENSE[max(i - 1, 0)], _DENSE[min(i + 1, c2.size - 1)]
+        r = minimize_scalar(
+            lambda t: float(np.sum(np.cross(*_integrand_parts(hod, np.array([t]))[:2]) ** 2)),
+            bounds=(lo, hi), method="bounded", options={"xatol": 1e-15}).x
+        out += [r] + [r + sgn * 10.0**-j for j in range(2, 13) for sgn in (-1.0, 1.0)]
+    return [float(t) for t in out if 0.0 < t < 1.0]
+
+
 def quad_total_energy(a0, a1, a2, epsrel=1e-11, strict=True):
     """Total energy of one curve, preimage ``a0, a1, a2`` (4,), by adaptive quadrature.
 
@@ -48,7 +74,8 @@ def quad_total_energy(a0, a1, a2, epsrel=1e-11, strict=True):
     hod = hodograph_coefficients(a0, a1, a2)
     rp, rpp, _ = _integrand_parts(hod, _CHEB)
     cr2 = np.sum(np.cross(rp, rpp) ** 2, axis=-1)
-    pts = sorted(set(_near_roots(cr2, 12) + _near_roots(np.sum(rp * rp, axis=-1), 8)))
+    pts = sorted(set(_near_roots(cr2, 12) + _near_roots(np.sum(rp * rp, axis=-1), 8)
+                     + _inflection_points(hod)))
 
     def f(t):
         rp, rpp, r3 = _integrand_parts(hod, np.array([t]))
@@ -61,7 +88,7 @@ def quad_total_energy(a0, a1, a2, epsrel=1e-11, strict=True):
         # quad warns when rounding stops it short of epsrel; its error estimate is checked
         warnings.simplefilter("ignore", IntegrationWarning)
         val, err = quad(f, 0.0, 1.0, points=pts or None, epsabs=0.0, epsrel=epsrel,
-                        limit=2000)[:2]
+                        limit=4000)[:2]
     if not err <= 1e-9 * abs(val):
         if not strict:
             return np.inf
