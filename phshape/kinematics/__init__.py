@@ -91,6 +91,7 @@ from phshape.kinematics.tubes import (
     as_arm,
     as_robot,
     base_pose_frame,
+    cbha_only_message,
     length_columns,
     section_tube_lengths,
     tube_lengths,
@@ -176,11 +177,7 @@ def require_cbha(robot, what: str) -> RobotGeometry:
     arm = as_arm(robot)
     geo = arm.cbha()
     if geo is None:
-        raise InputError(
-            f"{what} models the CBHA layout only (2 sections x 3 tubes at the same angles, one "
-            f"radius taper); this robot has {arm.describe()}: use the IK methods "
-            f"{' / '.join(N_SECTION_METHODS['ik'])} or the FK method "
-            f"{' / '.join(N_SECTION_METHODS['fk'])}.")
+        raise InputError(cbha_only_message(what, arm))
     return as_robot(robot)
 
 

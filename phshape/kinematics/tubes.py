@@ -49,12 +49,14 @@ __all__ = [
     "ACTUATOR_KINDS",
     "ArmGeometry",
     "FramedCurve",
+    "N_SECTION_HINT",
     "RobotGeometry",
     "arc_length_at",
     "as_arm",
     "as_robot",
     "base_frame",
     "base_pose_frame",
+    "cbha_only_message",
     "layout_matrix",
     "length_columns",
     "section_tube_lengths",
@@ -214,11 +216,6 @@ class RobotGeometry:
         return np.asarray(self.tube_angles, dtype=float)
 
 
-def as_robot(robot) -> RobotGeometry:
-    """Coerce ``robot`` (a :class:`RobotGeometry`, a config mapping or object) at the boundary."""
-    if robot is None:
-        raise InputError("`robot` is required (a RobotGeometry or the config's [robot] table).")
-    return RobotGeometry.from_config(robot)
 
 
 ACTUATOR_KINDS = ("tube", "tendon")
@@ -445,6 +442,35 @@ def as_arm(robot) -> ArmGeometry:
     if robot is None:
         raise InputError("`robot` is required (an ArmGeometry or the config's [robot] table).")
     return ArmGeometry.from_config(robot)
+
+
+#: What an N-section arm can use instead of a CBHA-only model (``kinematics.N_SECTION_METHODS``).
+N_SECTION_HINT = "use the IK methods ph / pcc-nr or the FK method arc"
+
+
+def cbha_only_message(what: str, arm: ArmGeometry) -> str:
+    """The one-line refusal of a CBHA-only model ``what`` on the arm ``arm``."""
+    return (f"{what} models the CBHA layout only (2 sections x 3 tubes at the same angles, one "
+            f"radius taper); this robot has {arm.describe()}: {N_SECTION_HINT}.")
+
+
+def as_robot(robot) -> RobotGeometry:
+    """Coerce ``robot`` (a :class:`RobotGeometry`, a config mapping or object) at the boundary.
+
+    A config that describes another layout than the CBHA's (any number of sections but 2, other
+    than 3 actuators, section angles or radii that differ between the sections) is refused with
+    ``InputError``: :class:`RobotGeometry` has one angle triple and one taper, so building it from
+    such a config would silently model another robot (section 1's angles for both sections).
+    """
+    if robot is None:
+        raise InputError("`robot` is required (a RobotGeometry or the config's [robot] table).")
+    if isinstance(robot, RobotGeometry):
+        return robot
+    arm = ArmGeometry.from_config(robot)
+    if arm.cbha() is None:
+        raise InputError(cbha_only_message("the CBHA-only kinematics (PH IK/FK, rod statics, the "
+                                           "hybrid model, the PH-FKM length calibration)", arm))
+    return RobotGeometry.from_config(robot)
 
 
 def base_frame(base_tangent: np.ndarray, normal0: np.ndarray) -> np.ndarray:
