@@ -26,8 +26,11 @@ depend on ``accel``,
 ``p_hat`` the posterior mode, ``H = J^T J / noise^2 + A^T A / accel^2`` its precision and
 ``A`` the acceleration operator (its null space, the trajectories linear in time, is not
 penalised; ``rank(A) = 3 (n - 2)``). ``H`` is banded (bandwidth 8), so each value costs one
-banded Cholesky factorisation. ``accel`` is the best of the grid ``ACCEL_GRID`` (250 mm/s^2 to
-about 2.9e6 mm/s^2, factor sqrt 2 apart). Only ``noise`` is stated (the CBHA's potentiometers,
+banded Cholesky factorisation. ``accel`` is the best of the grid ``ACCEL_GRID`` (3.9 mm/s^2 to
+about 2.9e6 mm/s^2, factor sqrt 2 apart). The grid reaches that low for slow or long takes: the
+bundled path driven 13 times slower (``phshape simulate --frames 4000 --seed 90``) wants
+62.5 mm/s^2; a grid starting at 250 mm/s^2 cut the rule off there (1.85 mm mean tip error against
+1.80 mm at the evidence's maximum). Only ``noise`` is stated (the CBHA's potentiometers,
 0.2 mm); nothing is fitted to a tracked tip. The rule is equivariant in time: the same frames
 played twice as fast choose exactly four grid steps (a factor 4) more.
 """
@@ -42,8 +45,8 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 
 __all__ = ["ACCEL_GRID", "AccelChoice", "acceleration_operator", "choose_accel", "log_evidence"]
 
-#: Tip acceleration scales (mm/s^2) the evidence rule chooses from.
-ACCEL_GRID = 250.0 * 2.0 ** (np.arange(28) / 2.0)
+#: Tip acceleration scales (mm/s^2) the evidence rule chooses from: 250 / 64 to 250 * 2^13.5.
+ACCEL_GRID = 250.0 * 2.0 ** (np.arange(-12, 28) / 2.0)
 _BANDS = 8  # upper bandwidth of H: three coordinates, frames f-2 .. f+2
 
 
