@@ -88,8 +88,4 @@ def read_take(path, length_units: str | None = None) -> Capture:
         return read_take_parquet(path, length_units)
     if kind == "c3d":
         return read_c3d(path, length_units)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
-    return read_motive_csv(path, length_units, raw=raw)
+    return read_motive_csv(path, length_units)

@@ -29,6 +29,8 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from phshape.errors import CaptureFormatError
 from phshape.io.motive_writer import write_motive_csv  # noqa: F401 - the one writer, re-exported
@@ -398,11 +400,29 @@ def _parse_python(path, raw: bytes, head: _Header):
     return frame, time, timecode, data
 
 
-def _parse_arrow(path, raw: bytes, head: _Header):
-    """Fast vectorised parse with pyarrow.csv; returns None if a slow pass is needed."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
+_BLOCK = 1 << 22            # bytes per parsed block (and per line-count read)
+#: The parser's allocator. The C library's: Arrow's default (mimalloc) keeps the pages of every
+#: parsing thread for the whole run even after release_unused (measured: 1.7 KB per frame of a
+#: 131-column take, more than the take's own 1 KB), while malloc hands large blocks back.
+_POOL = pa.system_memory_pool()
 
+
+def _count_lines(fh, offset: int) -> int:
+    """Upper bound on the data rows from ``offset``: newlines, plus an unterminated last line."""
+    fh.seek(offset)
+    count, last = 0, b"\n"
+    while chunk := fh.read(_BLOCK):
+        count += chunk.count(b"\n")
+        last = chunk[-1:]
+    return count + (last != b"\n")
+
+
+def _parse_arrow(path, fh, head: _Header):
+    """Fast vectorised parse with a streaming ``pyarrow.csv`` reader; None if a slow pass is needed.
+
+    The data block is read in blocks straight into preallocated arrays (one row per line at
+    most), so the take is held once: no whole-file bytes, no Arrow table beside the numpy array.
+    """
     n = len(head.columns)
     names = ["frame", "time"] + (["timecode"] if head.has_timecode else []) + [
         f"c{j}" for j in range(n)
@@ -410,52 +430,95 @@ def _parse_arrow(path, raw: bytes, head: _Header):
     types = {nm: pa.float64() for nm in names}
     if head.has_timecode:
         types["timecode"] = pa.string()
-    body = memoryview(raw)[head.offset:]
+    rows = _count_lines(fh, head.offset)
+    frame_f = np.empty(rows, dtype=np.float64)
+    time = np.empty(rows, dtype=np.float64)
+    data = np.empty((rows, n), dtype=np.float64)
+    codes: list = []
+    fh.seek(head.offset)
+    pos = 0
     try:
-        table = pacsv.read_csv(
-            io.BytesIO(body),
+        reader = pacsv.open_csv(
+            fh,
             read_options=pacsv.ReadOptions(column_names=names, use_threads=True,
-                                           block_size=1 << 22),
+                                           block_size=_BLOCK),
             parse_options=pacsv.ParseOptions(delimiter=",", quote_char='"',
                                              ignore_empty_lines=True),
             convert_options=pacsv.ConvertOptions(
                 column_types=types, null_values=_NULLS, strings_can_be_null=True,
                 quoted_strings_can_be_null=True, include_columns=names,
             ),
+            memory_pool=_POOL,
         )
+        try:
+            for batch in reader:
+                pos = _fill_batch(batch, head, pos, frame_f, time, data, codes)
+                if pos < 0:
+                    return None
+        finally:
+            reader.close()
+            batch = reader = None  # noqa: F841 - drops the last block before the pages go back
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         return None
-
-    def col(nm: str) -> np.ndarray:
-        return table.column(nm).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
-
-    frame_f = col("frame")
-    time = col("time")
-    data = np.empty((table.num_rows, n), dtype=np.float64)
-    for j in range(n):
-        data[:, j] = col(f"c{j}")
-    bad_frame = np.isnan(frame_f)
-    if bad_frame.any():
-        # Comma-padded blank lines are rows with nothing in them; anything else is an error.
-        padding = bad_frame & np.isnan(time) & np.all(np.isnan(data), axis=1)
-        if head.has_timecode:
-            padding &= np.asarray(table.column("timecode").is_null())
-        if not np.array_equal(padding, bad_frame):
-            return None
-        keep = ~padding
-        frame_f, time, data = frame_f[keep], time[keep], data[keep]
-        table = table.filter(pa.array(keep))
+    finally:
+        # the parsed blocks' pages stay with Arrow's allocator unless handed back
+        _POOL.release_unused()
+    if pos < rows:   # blank lines were skipped: keep only the rows read
+        frame_f, time, data = frame_f[:pos], time[:pos], data[:pos]
+        if pos < 0.9 * rows:
+            data = data.copy()
     if np.isnan(time).any() or np.any(frame_f != np.round(frame_f)):
         return None
     timecode = None
     if head.has_timecode:
-        timecode = np.array(table.column("timecode").to_pylist(), dtype=object)
+        timecode = np.array([c for block in codes for c in block], dtype=object)
         timecode[timecode == None] = ""  # noqa: E711 - elementwise comparison
-    table = None  # noqa: F841 - drops the parsed table before its pages are handed back
-    # the parsed table's pages stay with Arrow's allocator unless handed back (measured: 1.6 KB
-    # per frame of a 131-column take kept for the whole run)
-    pa.default_memory_pool().release_unused()
     return frame_f.astype(np.int64), time, timecode, data
+
+
+def _fill_batch(batch, head: _Header, pos: int, frame_f: np.ndarray, time: np.ndarray,
+                data: np.ndarray, codes: list) -> int:
+    """Copy one parsed block into the arrays from row ``pos``; the next row, or -1 if bad.
+
+    Comma-padded blank lines (no frame, no time, no value) are rows with nothing in them and are
+    dropped; a row without a frame number but with anything else needs the slow pass (-1).
+    """
+    n = data.shape[1]
+    k = batch.num_rows
+    if pos + k > frame_f.shape[0]:
+        return -1     # more rows than lines: cannot happen with a well-formed reader
+    def col(nm: str) -> np.ndarray:
+        return batch.column(nm).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+
+    fr = col("frame")
+    bad = np.isnan(fr)
+    if not bad.any():
+        frame_f[pos:pos + k] = fr
+        time[pos:pos + k] = col("time")
+        for j in range(n):
+            data[pos:pos + k, j] = col(f"c{j}")
+        if head.has_timecode:
+            codes.append(batch.column("timecode").to_pylist())
+        return pos + k
+    tm = col("time")
+    padding = bad & np.isnan(tm)
+    block = np.empty((k, n), dtype=np.float64)
+    for j in range(n):
+        block[:, j] = col(f"c{j}")
+    padding &= np.all(np.isnan(block), axis=1)
+    if head.has_timecode:
+        tc = batch.column("timecode")
+        padding &= np.asarray(tc.is_null())
+    if not np.array_equal(padding, bad):
+        return -1
+    keep = ~padding
+    m = int(keep.sum())
+    frame_f[pos:pos + m] = fr[keep]
+    time[pos:pos + m] = tm[keep]
+    data[pos:pos + m] = block[keep]
+    if head.has_timecode:
+        codes.append([c for c, ok in zip(tc.to_pylist(), keep, strict=True) if ok])
+    return pos + m
 
 
 def _rotation_type(path, meta: dict[str, str], columns: list[ColumnKey]) -> tuple[str, bool]:
@@ -476,6 +539,15 @@ def _rotation_type(path, meta: dict[str, str], columns: list[ColumnKey]) -> tupl
         return "Quaternion", bool(rot_axes)
     # Motive's default since 1.6: relative (intrinsic) XYZ, in degrees.
     return "XYZ", True
+
+
+def _header_bytes(fh) -> bytes:
+    """The file's first bytes, enough to hold every header line :func:`read_header` looks at."""
+    out = fh.read(1 << 16)
+    while (out.count(b"\n") <= _MAX_HEADER_LINES and b"\x00" not in out[:4096]
+           and (more := fh.read(len(out)))):
+        out += more
+    return out
 
 
 def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None) -> Capture:
@@ -501,18 +573,19 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         With the file name, line and column of the problem.
     """
     path = Path(path)
-    if raw is None:
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
-    head = read_header(path, raw)
-    parsed = _parse_arrow(path, raw, head)
-    engine = "pyarrow"
-    if parsed is None:
-        # Only for files the fast engine rejects: exact line/column errors, ragged padding lines.
-        parsed = _parse_python(path, raw, head)
-        engine = "python"
+    try:
+        with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
+            head = read_header(path, _header_bytes(fh))
+            parsed = _parse_arrow(path, fh, head)
+            engine = "pyarrow"
+            if parsed is None:
+                # Only for files the fast engine rejects: exact line/column errors, ragged
+                # padding lines.
+                fh.seek(0)
+                parsed = _parse_python(path, fh.read(), head)
+                engine = "python"
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
     frame, time, timecode, data = parsed
     meta = head.metadata
     name = _name(path)
