@@ -11,7 +11,8 @@ The header block is parsed with :mod:`csv` and found by content, not by line num
   ``Time (Seconds)`` (1.24+).
 
 Each data column is identified by (Type, Name, property, axis) (:class:`phshape.take.capture.ColumnKey`).
-The data block is parsed by ``pyarrow.csv`` with explicit column names and types; empty cells and
+The data block is parsed by a streaming ``pyarrow.csv`` reader with explicit column names and
+types, block by block into preallocated arrays (the fast path never holds the file whole); empty cells and
 ``NaN``/``NAN`` become NaN (never 0). Lines whose cells are all empty are padding and skipped; a row
 with a frame number but no data is a frame in which nothing was tracked and is kept. If the fast
 engine rejects the data, a line-by-line pass finds the first bad cell and reports its line and
