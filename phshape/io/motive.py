@@ -401,10 +401,11 @@ def _parse_python(path, raw: bytes, head: _Header):
     return frame, time, timecode, data
 
 
-_BLOCK = 1 << 22            # bytes per parsed block (and per line-count read)
+_BLOCK = 1 << 20            # bytes per parsed block: the streaming parser holds several (measured:
+#                             about 40 MB per MB of block on a 131-column take, whatever its length)
 #: The parser's allocator. The C library's: Arrow's default (mimalloc) keeps the pages of every
-#: parsing thread for the whole run even after release_unused (measured: 1.7 KB per frame of a
-#: 131-column take, more than the take's own 1 KB), while malloc hands large blocks back.
+#: parsing thread for the whole run even after release_unused (measured: 115 MB more resident
+#: after reading 100,000 frames of a 131-column take), while malloc hands large blocks back.
 _POOL = pa.system_memory_pool()
 
 
