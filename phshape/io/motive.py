@@ -442,7 +442,7 @@ def _parse_arrow(path, fh, head: _Header):
     try:
         reader = pacsv.open_csv(
             fh,
-            read_options=pacsv.ReadOptions(column_names=names, use_threads=True,
+            read_options=pacsv.ReadOptions(column_names=names, use_threads=False,
                                            block_size=_BLOCK),
             parse_options=pacsv.ParseOptions(delimiter=",", quote_char='"',
                                              ignore_empty_lines=True),
