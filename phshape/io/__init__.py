@@ -65,7 +65,7 @@ def detect_format(path) -> str:
         raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
 
 
-def read_take(path, length_units: str | None = None) -> Capture:
+def read_take(path, length_units: str | None = None, *, entities=None, sink=None) -> Capture:
     """Read a take from a Motive CSV export, a C3D file or a phshape Parquet file (by content).
 
     Parameters
@@ -73,6 +73,10 @@ def read_take(path, length_units: str | None = None) -> Capture:
     path : str or Path
     length_units : {"m", "cm", "mm", "auto"} or None
         Overrides the file's length unit, or supplies it when the file does not say.
+    entities, sink
+        For a Motive CSV: keep only these (type, name) entities' columns, and hand the rows to
+        ``sink`` block by block (see :func:`phshape.io.motive.read_motive_csv`). The other
+        formats are read whole (``extra["streamed"]`` is then absent).
 
     Raises
     ------
@@ -88,4 +92,4 @@ def read_take(path, length_units: str | None = None) -> Capture:
         return read_take_parquet(path, length_units)
     if kind == "c3d":
         return read_c3d(path, length_units)
-    return read_motive_csv(path, length_units)
+    return read_motive_csv(path, length_units, entities=entities, sink=sink)

@@ -27,6 +27,7 @@ import csv
 import io
 import logging
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ import pyarrow.csv as pacsv
 
 from phshape.errors import CaptureFormatError
 from phshape.io.motive_writer import write_motive_csv  # noqa: F401 - the one writer, re-exported
-from phshape.take.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
+from phshape.take.capture import MM_PER_UNIT, MOTIVE_UNIT_NAMES, Capture, ColumnKey
 
 log = logging.getLogger(__name__)
 
@@ -419,11 +420,14 @@ def _count_lines(fh, offset: int) -> int:
     return count + (last != b"\n")
 
 
-def _parse_arrow(path, fh, head: _Header):
+def _parse_arrow(path, fh, head: _Header, keep: list[int], sink=None, template=None):
     """Fast vectorised parse with a streaming ``pyarrow.csv`` reader; None if a slow pass is needed.
 
-    The data block is read in blocks straight into preallocated arrays (one row per line at
-    most), so the take is held once: no whole-file bytes, no Arrow table beside the numpy array.
+    The data block is read in blocks; every column is converted (a bad cell anywhere takes the
+    slow pass that names it) and the columns ``keep`` are kept: in preallocated arrays (one row
+    per line at most), or, with a ``sink``, handed block by block to ``sink.add`` as a
+    :class:`Capture` like ``template`` (so only frame, time and timecode stay for the whole take).
+    No whole-file bytes, no Arrow table beside the numpy arrays.
     """
     n = len(head.columns)
     names = ["frame", "time"] + (["timecode"] if head.has_timecode else []) + [
@@ -435,7 +439,7 @@ def _parse_arrow(path, fh, head: _Header):
     rows = _count_lines(fh, head.offset)
     frame_f = np.empty(rows, dtype=np.float64)
     time = np.empty(rows, dtype=np.float64)
-    data = np.empty((rows, n), dtype=np.float64)
+    data = np.empty((rows if sink is None else 0, len(keep)), dtype=np.float64)
     codes: list = []
     fh.seek(head.offset)
     pos = 0
@@ -454,9 +458,23 @@ def _parse_arrow(path, fh, head: _Header):
         )
         try:
             for batch in reader:
-                pos = _fill_batch(batch, head, pos, frame_f, time, data, codes)
-                if pos < 0:
-                    return None
+                block = _batch_rows(batch, head, keep)
+                if block is None or pos + block[0].shape[0] > rows:
+                    return None   # more rows than lines cannot happen with a well-formed reader
+                fr, tm, values, tc = block
+                k = fr.shape[0]
+                frame_f[pos:pos + k] = fr
+                time[pos:pos + k] = tm
+                if sink is None:
+                    data[pos:pos + k] = values
+                elif k:
+                    if np.isnan(tm).any() or np.any(fr != np.round(fr)):
+                        return None
+                    sink.add(replace(template, frame=fr.astype(np.int64), time=tm,
+                                     data=values, timecode=None))
+                if tc is not None:
+                    codes.append(tc)
+                pos += k
         finally:
             reader.close()
             batch = reader = None  # noqa: F841 - drops the last block before the pages go back
@@ -471,6 +489,9 @@ def _parse_arrow(path, fh, head: _Header):
             data = data.copy()
     if np.isnan(time).any() or np.any(frame_f != np.round(frame_f)):
         return None
+    if sink is not None and pos == 0:
+        sink.add(replace(template, frame=np.zeros(0, np.int64), time=np.zeros(0),
+                         data=np.zeros((0, len(keep))), timecode=None))
     timecode = None
     if head.has_timecode:
         timecode = np.array([c for block in codes for c in block], dtype=object)
@@ -478,49 +499,38 @@ def _parse_arrow(path, fh, head: _Header):
     return frame_f.astype(np.int64), time, timecode, data
 
 
-def _fill_batch(batch, head: _Header, pos: int, frame_f: np.ndarray, time: np.ndarray,
-                data: np.ndarray, codes: list) -> int:
-    """Copy one parsed block into the arrays from row ``pos``; the next row, or -1 if bad.
+def _batch_rows(batch, head: _Header, keep: list[int]):
+    """One parsed block as (frame, time, values of the columns ``keep``, timecodes or None).
 
     Comma-padded blank lines (no frame, no time, no value) are rows with nothing in them and are
-    dropped; a row without a frame number but with anything else needs the slow pass (-1).
+    dropped; a row without a frame number but with anything else needs the slow pass (None).
     """
-    n = data.shape[1]
-    k = batch.num_rows
-    if pos + k > frame_f.shape[0]:
-        return -1     # more rows than lines: cannot happen with a well-formed reader
     def col(nm: str) -> np.ndarray:
         return batch.column(nm).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
 
+    k = batch.num_rows
     fr = col("frame")
-    bad = np.isnan(fr)
-    if not bad.any():
-        frame_f[pos:pos + k] = fr
-        time[pos:pos + k] = col("time")
-        for j in range(n):
-            data[pos:pos + k, j] = col(f"c{j}")
-        if head.has_timecode:
-            codes.append(batch.column("timecode").to_pylist())
-        return pos + k
     tm = col("time")
+    bad = np.isnan(fr)
+    values = np.empty((k, len(keep)), dtype=np.float64)
+    for i, j in enumerate(keep):
+        values[:, i] = col(f"c{j}")
+    tc = batch.column("timecode") if head.has_timecode else None
+    if not bad.any():
+        return fr, tm, values, (None if tc is None else tc.to_pylist())
     padding = bad & np.isnan(tm)
-    block = np.empty((k, n), dtype=np.float64)
-    for j in range(n):
-        block[:, j] = col(f"c{j}")
-    padding &= np.all(np.isnan(block), axis=1)
-    if head.has_timecode:
-        tc = batch.column("timecode")
+    padding &= np.all(np.isnan(values), axis=1)
+    kept = set(keep)
+    for j in range(len(head.columns)):   # the columns not kept must be empty too
+        if j not in kept:
+            padding &= np.isnan(col(f"c{j}"))
+    if tc is not None:
         padding &= np.asarray(tc.is_null())
     if not np.array_equal(padding, bad):
-        return -1
-    keep = ~padding
-    m = int(keep.sum())
-    frame_f[pos:pos + m] = fr[keep]
-    time[pos:pos + m] = tm[keep]
-    data[pos:pos + m] = block[keep]
-    if head.has_timecode:
-        codes.append([c for c, ok in zip(tc.to_pylist(), keep, strict=True) if ok])
-    return pos + m
+        return None
+    ok = ~padding
+    codes = None if tc is None else [c for c, y in zip(tc.to_pylist(), ok, strict=True) if y]
+    return fr[ok], tm[ok], values[ok], codes
 
 
 def _rotation_type(path, meta: dict[str, str], columns: list[ColumnKey]) -> tuple[str, bool]:
@@ -552,46 +562,9 @@ def _header_bytes(fh) -> bytes:
     return out
 
 
-def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None) -> Capture:
-    """Read a Motive CSV export.
-
-    Parameters
-    ----------
-    path : str or Path
-        The CSV file.
-    length_units : {"m", "cm", "mm"} or None
-        Overrides (or supplies, when the file has no ``Length Units``) the file's length unit.
-        None or ``"auto"`` uses the file's.
-    raw : bytes, optional
-        The file's content if already read.
-
-    Returns
-    -------
-    Capture
-
-    Raises
-    ------
-    CaptureFormatError
-        With the file name, line and column of the problem.
-    """
-    path = Path(path)
-    try:
-        with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
-            head = read_header(path, _header_bytes(fh))
-            parsed = _parse_arrow(path, fh, head)
-            engine = "pyarrow"
-            if parsed is None:
-                # Only for files the fast engine rejects: exact line/column errors, ragged
-                # padding lines.
-                fh.seek(0)
-                parsed = _parse_python(path, fh.read(), head)
-                engine = "python"
-    except OSError as exc:
-        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
-    frame, time, timecode, data = parsed
-    meta = head.metadata
+def _units(path, meta: dict[str, str], length_units: str | None):
+    """(unit, where it came from, the file's unit) from ``Length Units`` and the override."""
     name = _name(path)
-
     units_file = meta.get("Length Units", "").strip()
     file_units = None
     if units_file:
@@ -605,15 +578,93 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     units = file_units
     source = "file" if file_units else None
     if length_units not in (None, "", "auto"):
-        from phshape.take.capture import MM_PER_UNIT
-
         if length_units not in MM_PER_UNIT:
             raise CaptureFormatError(
                 f"length unit must be one of m, cm, mm, got {length_units!r}", path=name)
-        if file_units and file_units != length_units:
-            log.info("%s: file says %s; using %s as requested", name, units_file, length_units)
         units, source = length_units, "override"
+    return units, source, file_units
 
+
+def _kept_columns(columns: list[ColumnKey], entities) -> list[int] | None:
+    """The columns of ``entities`` ((type, name) pairs); None (all) if one is not in the take.
+
+    A missing entity keeps every column, so the error naming it (and what the take has) is
+    the one a whole read gives.
+    """
+    if entities is None:
+        return None
+    wanted = set(entities)
+    if not wanted <= {k.entity for k in columns}:
+        return None
+    return [j for j, k in enumerate(columns) if k.entity in wanted]
+
+
+def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None,
+                    entities=None, sink=None) -> Capture:
+    """Read a Motive CSV export.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    length_units : {"m", "cm", "mm"} or None
+        Overrides (or supplies, when the file has no ``Length Units``) the file's length unit.
+        None or ``"auto"`` uses the file's.
+    raw : bytes, optional
+        The file's content if already read.
+    entities : iterable of (type, name), optional
+        Keep only these entities' columns (every cell is still checked). All columns if one of
+        them is not in the take.
+    sink : object with ``accepts(capture)``, ``add(capture)`` and ``clear()``, optional
+        Receives the rows block by block (:class:`phshape.take.poses.PoseStream`): ``accepts``
+        gets a capture of the header with no rows and says whether to stream; each ``add``
+        gets a capture of consecutive rows in file order; ``clear`` drops what was added (the
+        slow pass then adds every row at once). When the rows were streamed, the capture
+        returned has no data columns and ``extra["streamed"]`` is True.
+
+    Returns
+    -------
+    Capture
+
+    Raises
+    ------
+    CaptureFormatError
+        With the file name, line and column of the problem.
+    """
+    path = Path(path)
+    name = _name(path)
+    try:
+        with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
+            head = read_header(path, _header_bytes(fh))
+            keep = _kept_columns(head.columns, entities)
+            template = None if keep is None else _stream_template(path, head, keep,
+                                                                  length_units, sink)
+            if template is None:
+                sink = None
+            if keep is None:
+                keep = list(range(len(head.columns)))
+            parsed = _parse_arrow(path, fh, head, keep, sink, template)
+            engine = "pyarrow"
+            if parsed is None:
+                # Only for files the fast engine rejects: exact line/column errors, ragged
+                # padding lines.
+                fh.seek(0)
+                parsed = _parse_python(path, fh.read(), head)
+                engine = "python"
+                if len(keep) < len(head.columns):
+                    parsed = parsed[:3] + (parsed[3][:, keep],)
+                if sink is not None:
+                    sink.clear()
+                    frame, time, _, data = parsed
+                    sink.add(replace(template, frame=frame, time=time, data=data))
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
+    frame, time, timecode, data = parsed
+    meta = head.metadata
+    units, source, file_units = _units(path, meta, length_units)
+    if source == "override" and file_units and file_units != units:
+        log.info("%s: file says %s; using %s as requested", name,
+                 meta.get("Length Units", "").strip(), units)
     rotation_type, assumed = _rotation_type(path, meta, head.columns)
     if meta.get("Coordinate Space", "").lower() == "local":
         log.warning("%s: Coordinate Space is Local: bone positions are relative to their "
@@ -629,11 +680,36 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         "rotation_type_assumed": assumed,
         "length_units_source": source,
         "file_length_units": file_units,
+        "streamed": sink is not None,
     }
+    columns = tuple(head.columns[j] for j in keep)
+    if sink is not None:
+        columns, data = (), np.zeros((frame.shape[0], 0))
     cap = Capture(
-        source=str(path), metadata=meta, frame=frame, time=time, columns=tuple(head.columns),
+        source=str(path), metadata=meta, frame=frame, time=time, columns=columns,
         data=data, length_units=units, rotation_type=rotation_type, timecode=timecode,
         extra=extra,
     )
     extra["expected_frames"], extra["warnings"] = export_warnings(cap)
     return cap
+
+
+def _stream_template(path, head: _Header, keep: list[int], length_units, sink) -> Capture | None:
+    """A capture of the header with no rows for ``sink`` to stream into; None not to stream.
+
+    Not streamed: no sink, a header whose units or rotation type are an error (raised after the
+    rows are read, as without a sink) and a sink that declines.
+    """
+    if sink is None:
+        return None
+    try:
+        units, _, _ = _units(path, head.metadata, length_units)
+        rotation_type, _ = _rotation_type(path, head.metadata, head.columns)
+    except CaptureFormatError:
+        return None
+    template = Capture(
+        source=str(path), metadata=head.metadata, frame=np.zeros(0, np.int64), time=np.zeros(0),
+        columns=tuple(head.columns[j] for j in keep), data=np.zeros((0, len(keep))),
+        length_units=units, rotation_type=rotation_type,
+    )
+    return template if sink.accepts(template) else None

@@ -44,7 +44,13 @@ from phshape.io.tables import read_lengths_table
 from phshape.kinematics import FK_METHODS, IK_METHODS
 from phshape.take import metrics
 from phshape.take.config import load_config
-from phshape.take.poses import LengthsRows, compute_poses
+from phshape.take.poses import (
+    LengthsRows,
+    PoseStream,
+    compute_poses,
+    config_entities,
+    streams_poses,
+)
 from phshape.version import __version__
 
 log = logging.getLogger(__name__)
@@ -197,16 +203,18 @@ PLAUSIBLE_FACTOR = 4.0
 _UNIT_WORDS = {"m": "Meters", "cm": "Centimeters", "mm": "Millimeters"}
 
 
-def read_capture(path: Path, cfg):
+def read_capture(path: Path, cfg, *, entities=None, sink=None):
     """Read a take in the unit the file and the config agree on.
 
     The config's ``[capture] length_units`` supplies a unit the file does not state; when the
     file states another one it is an error naming both, unless ``force_length_units = true``.
     The header's frame counts and frame-number gaps become warnings (:func:`note_warning`).
+    ``entities`` and ``sink`` go to the Motive reader (:func:`phshape.io.read_take`): only
+    those entities' columns, the rows handed to ``sink`` block by block.
     """
     units = cfg.capture.length_units
     want = None if units in (None, "auto") else units
-    capture = read_take(path, length_units=want)
+    capture = read_take(path, length_units=want, entities=entities, sink=sink)
     extra = getattr(capture, "extra", None) or {}
     file_units = extra.get("file_length_units")
     if file_units is None and want is None:
@@ -284,9 +292,19 @@ def check_reach(path: Path, rc: ReachCheck) -> None:
 
 
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
-    """Read a take, compute its poses in the base frame and check their scale against the robot."""
-    capture = read_capture(path, cfg)
-    poses = compute_poses(capture, cfg, read_lengths(cfg))
+    """Read a take, compute its poses in the base frame and check their scale against the robot.
+
+    Only the columns the config's poses read are kept, and, when each frame's pose depends on
+    that frame alone (:func:`phshape.take.poses.streams_poses`), a Motive CSV's poses are computed
+    block by block during the read: ``TakeData.capture`` then has the take's frames, times and
+    header but no data columns.
+    """
+    stream = PoseStream(cfg) if streams_poses(cfg) else None
+    capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
+    if (getattr(capture, "extra", None) or {}).get("streamed"):
+        poses = stream.finish(capture, read_lengths(cfg))
+    else:
+        poses = compute_poses(capture, cfg, read_lengths(cfg))
     check_reach(path, reach_check(poses, cfg, capture.length_units))
     names = list(poses.level_names)
     n = len(poses.frame)

@@ -419,19 +419,18 @@ def estimate_offsets(cap: Capture, cfg: Config) -> tuple[dict[str, np.ndarray], 
     return offsets, rms, int(np.count_nonzero(ok_base))
 
 
-def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None) -> Poses:
-    """Base frame, Ps, ds, Pf, df, level points and lengths for every frame (vectorised).
+@dataclass(frozen=True)
+class PoseSetup:
+    """What the poses of every frame share: the end bodies (with estimated offsets)."""
 
-    Raises
-    ------
-    ConfigError
-        If the take has no length unit and the config does not supply one.
-    InputError
-        If a configured rigid body or marker is not in the take (the message lists what is).
-    """
-    cap = prepare_capture(cap, cfg)
-    n = cap.n_frames
-    offsets: dict[str, np.ndarray] = {}
+    base: BodyConfig
+    tip: BodyConfig
+    offsets: dict                         # "base"/"tip" -> (3,) offsets of rigid-body ends
+    residual: float | None = None         # [reference] fit residual, mm
+
+
+def pose_setup(cap: Capture, cfg: Config) -> PoseSetup:
+    """The end bodies of ``cfg``, their offsets estimated from ``[reference]`` if it has one."""
     residual = None
     base_cfg, tip_cfg = cfg.base, cfg.tip
     if cfg.reference is not None:
@@ -442,12 +441,40 @@ def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None)
             tip_cfg = replace(tip_cfg, offset_mm=tuple(float(v) for v in est["tip"]))
         log.info("offsets from %d reference frames: %s (residual %.3f mm)", used,
                  {k: np.round(v, 3).tolist() for k, v in est.items()}, residual)
-    for name, body in (("base", base_cfg), ("tip", tip_cfg)):
-        if body.source in ("rigid_body", "cluster"):
-            offsets[name] = np.asarray(body.offset_mm, float)
+    offsets = {name: np.asarray(body.offset_mm, float)
+               for name, body in (("base", base_cfg), ("tip", tip_cfg))
+               if body.source in ("rigid_body", "cluster")}
+    return PoseSetup(base_cfg, tip_cfg, offsets, residual)
 
-    base = end_pose(cap, base_cfg)
-    tip = end_pose(cap, tip_cfg)
+
+def config_entities(cfg: Config) -> set[tuple[str, str]]:
+    """The (type, name) entities of a take that the poses of ``cfg`` read."""
+    out: set[tuple[str, str]] = set()
+    for body in (cfg.base, cfg.tip, *cfg.levels):
+        names = getattr(body, "cluster", None) or body.markers
+        if names is not None and getattr(body, "source", "") != "rigid_body":
+            out.update((body.marker_type, m) for m in names)
+        elif body.rigid_body is not None:
+            out.add(("Rigid Body", body.rigid_body))
+    return out
+
+
+def streams_poses(cfg: Config) -> bool:
+    """True if every frame's pose depends on that frame alone (no whole-take estimate).
+
+    Not so with ``[reference]`` offsets, or a marker cluster without ``cluster_layout_mm``
+    (its layout is the first frame with every marker).
+    """
+    bodies = (cfg.base, cfg.tip, *cfg.levels)
+    return cfg.reference is None and not any(
+        getattr(b, "cluster", None) is not None and b.cluster_layout_mm is None for b in bodies)
+
+
+def _block_poses(cap: Capture, cfg: Config, setup: PoseSetup) -> dict:
+    """The per-frame pose arrays of the rows of ``cap`` (each frame on its own)."""
+    n = cap.n_frames
+    base = end_pose(cap, setup.base)
+    tip = end_pose(cap, setup.tip)
     world_levels = [level_points(cap, level) for level in cfg.levels]
     _orient_marker_normals(base, tip, world_levels)
 
@@ -473,26 +500,42 @@ def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None)
     reason = np.where(valid, "", reason).astype(str)
 
     nan3 = np.full((n, 3), np.nan)
-    base_pt = np.where(base_ok[:, None], 0.0, np.nan) * np.ones((n, 3))
-    base_tan = np.where(base_ok[:, None], np.array([0.0, 0.0, 1.0]), nan3)
-    tip_pt = np.where(valid[:, None], to_base(tip.point), nan3)
+    out = {
+        "base": np.where(base_ok[:, None], 0.0, np.nan) * np.ones((n, 3)),
+        "base_tangent": np.where(base_ok[:, None], np.array([0.0, 0.0, 1.0]), nan3),
+        "tip": np.where(valid[:, None], to_base(tip.point), nan3),
+        "valid": valid, "reason": reason,
+    }
     tip_tan = np.where(valid[:, None], _unit(dir_to_base(tip.tangent)), nan3)
-    tip_x = np.where(valid[:, None], _orthogonal_x(tip_tan, dir_to_base(tip.x)), nan3)
-
-    levels, level_missing = {}, {}
+    out["tip_tangent"] = tip_tan
+    out["tip_x"] = np.where(valid[:, None], _orthogonal_x(tip_tan, dir_to_base(tip.x)), nan3)
     for level, world in zip(cfg.levels, world_levels, strict=True):
         pts = to_base(world)
         miss = ~np.all(np.isfinite(pts), axis=1)
         pts[miss] = np.nan
-        levels[level.name] = pts
-        level_missing[level.name] = miss
+        out["level:" + level.name] = pts
+        out["missing:" + level.name] = miss
 
     w2b = np.zeros((n, 4, 4))
     w2b[:, :3, :3] = r_wb
     w2b[:, :3, 3] = -np.einsum("nij,nj->ni", r_wb, origin)
     w2b[:, 3, 3] = 1.0
     w2b[base.missing] = np.nan
+    out["world_to_base"] = w2b
+    for name, end in (("base", base), ("tip", tip)):
+        if end.fit_error is not None:
+            out["fit:" + name] = end.fit_error
+    for level in cfg.levels:
+        if getattr(level, "cluster", None) is not None:
+            out["fit:" + level.name] = cluster_fit(cap, level.cluster, level.marker_type,
+                                                   level.cluster_layout_mm).mean_error
+    return out
 
+
+def _assemble(cap: Capture, cfg: Config, setup: PoseSetup, arrays: dict,
+              lengths: LengthsRows | None) -> Poses:
+    """The Poses of the whole take ``cap`` (frame, time, source) from its per-frame arrays."""
+    n = cap.n_frames
     lengths_total = lengths_s1 = None
     if cfg.lengths is not None and lengths is None:
         raise ConfigError(f"{cfg.lengths.file}: the config has a [lengths] table; pass its rows "
@@ -507,25 +550,23 @@ def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None)
             log.warning("%s: %d frames have no row in the lengths table %s", cap.source,
                         int(np.count_nonzero(~hit)), lengths.source)
 
-    fit_error = {name: end.fit_error for name, end in (("base", base), ("tip", tip))
-                 if end.fit_error is not None}
-    for level in cfg.levels:
-        if getattr(level, "cluster", None) is not None:
-            fit_error[level.name] = cluster_fit(cap, level.cluster, level.marker_type,
-                                                level.cluster_layout_mm).mean_error
+    fit_error = {k[4:]: v for k, v in arrays.items() if k.startswith("fit:")}
     for name, err in fit_error.items():
         if np.isfinite(err).any():
             log.info("%s: %s marker-cluster fit: mean marker error %.3f mm (max %.3f)",
                      cap.source, name, float(np.nanmean(err)), float(np.nanmax(err)))
     time, recomputed = frame_time(cap)
+    names = tuple(lv.name for lv in cfg.levels)
     poses = Poses(
         frame=np.asarray(cap.frame, dtype=np.int64).copy(), time=time,
         time_file=np.asarray(cap.time, float).copy(),
-        base=base_pt, base_tangent=base_tan, tip=tip_pt, tip_tangent=tip_tan, tip_x=tip_x,
-        levels=levels, level_names=tuple(lv.name for lv in cfg.levels),
-        level_missing=level_missing, valid=valid, reason=reason, world_to_base=w2b,
-        lengths_total=lengths_total, lengths_section1=lengths_s1, offsets_mm=offsets,
-        reference_residual_mm=residual, time_recomputed=recomputed,
+        base=arrays["base"], base_tangent=arrays["base_tangent"], tip=arrays["tip"],
+        tip_tangent=arrays["tip_tangent"], tip_x=arrays["tip_x"],
+        levels={k: arrays["level:" + k] for k in names}, level_names=names,
+        level_missing={k: arrays["missing:" + k] for k in names}, valid=arrays["valid"],
+        reason=arrays["reason"], world_to_base=arrays["world_to_base"],
+        lengths_total=lengths_total, lengths_section1=lengths_s1, offsets_mm=setup.offsets,
+        reference_residual_mm=setup.residual, time_recomputed=recomputed,
         up_axis=cfg.capture.up_axis, source=cap.source, fit_error_mm=fit_error,
     )
     if poses.n_invalid:
@@ -533,3 +574,89 @@ def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None)
                     poses.n_invalid, n,
                     " | ".join(f"{c} x {r}" for r, c in poses.invalid_reasons().items()))
     return poses
+
+
+def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None) -> Poses:
+    """Base frame, Ps, ds, Pf, df, level points and lengths for every frame (vectorised).
+
+    Raises
+    ------
+    ConfigError
+        If the take has no length unit and the config does not supply one.
+    InputError
+        If a configured rigid body or marker is not in the take (the message lists what is).
+    """
+    cap = prepare_capture(cap, cfg)
+    setup = pose_setup(cap, cfg)
+    return _assemble(cap, cfg, setup, _block_poses(cap, cfg, setup), lengths)
+
+
+class PoseStream:
+    """The poses of a take computed block by block while a reader hands its rows over.
+
+    The sink of :func:`phshape.io.motive.read_motive_csv`: only the per-frame poses stay, never
+    the take's columns. For configs where :func:`streams_poses` holds; the result equals
+    :func:`compute_poses` on the whole take.
+    """
+
+    #: Blocks of fewer rows are joined to a neighbour before their poses are computed: numpy
+    #: takes other loops for one-row arrays (``einsum`` over a single frame rounds differently),
+    #: and the poses must not depend on where the reader's blocks end.
+    MIN_ROWS = 16
+
+    def __init__(self, cfg: Config) -> None:
+        if not streams_poses(cfg):
+            raise ConfigError("these poses need the whole take ([reference] or a cluster "
+                              "without cluster_layout_mm); use compute_poses")
+        self.cfg = cfg
+        self._parts: list[dict] = []
+        self._pending: Capture | None = None
+        self._setup: PoseSetup | None = None
+
+    def accepts(self, header: Capture) -> bool:
+        """False if the take's header leaves the length unit unknown (compute_poses says so)."""
+        try:
+            self._setup = pose_setup(prepare_capture(header, self.cfg), self.cfg)
+        except ConfigError:
+            return False
+        return True
+
+    def clear(self) -> None:
+        self._parts = []
+        self._pending = None
+
+    def add(self, block: Capture) -> None:
+        """Rows following those added before (the last block waits for the next one)."""
+        held = self._pending
+        if held is None:
+            self._pending = block
+        elif held.n_frames < self.MIN_ROWS or block.n_frames < self.MIN_ROWS:
+            self._pending = replace(held, frame=np.concatenate([held.frame, block.frame]),
+                                    time=np.concatenate([held.time, block.time]),
+                                    data=np.concatenate([held.data, block.data]))
+        else:
+            self._compute(held)
+            self._pending = block
+
+    def _compute(self, block: Capture) -> None:
+        cap = prepare_capture(block, self.cfg)
+        if self._setup is None:
+            self._setup = pose_setup(cap, self.cfg)
+        self._parts.append(_block_poses(cap, self.cfg, self._setup))
+
+    def finish(self, cap: Capture, lengths: LengthsRows | None = None) -> Poses:
+        """The Poses of the whole take; ``cap`` holds its frame, time and header (no columns)."""
+        cap = prepare_capture(cap, self.cfg)
+        if self._pending is not None:
+            self._compute(self._pending)
+            self._pending = None
+        parts, self._parts = self._parts, []
+        if not parts:
+            raise InputError(f"{cap.source}: no rows were streamed")
+        arrays = {}
+        for key in list(parts[0]):
+            arrays[key] = np.concatenate([p.pop(key) for p in parts])
+        if arrays["valid"].shape[0] != cap.n_frames:
+            raise InputError(f"{cap.source}: {arrays['valid'].shape[0]} rows streamed for "
+                             f"{cap.n_frames} frames")
+        return _assemble(cap, self.cfg, self._setup, arrays, lengths)
