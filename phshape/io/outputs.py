@@ -172,8 +172,10 @@ class TableWriter:
     rows is in memory.
     """
 
-    def __init__(self, parquet: Path | None, csv: Path | None) -> None:
+    def __init__(self, parquet: Path | None, csv: Path | None,
+                 types: Mapping[str, pa.DataType] | None = None) -> None:
         self._pq_path, self._csv_path = parquet, csv
+        self._types = dict(types or {})
         self._writer: pq.ParquetWriter | None = None
         self._csv = None
         self.rows = 0
@@ -184,7 +186,16 @@ class TableWriter:
         if self._pq_path is not None:
             table = pa.Table.from_pandas(df, preserve_index=False)
             if self._writer is None:
-                self._writer = pq.ParquetWriter(self._pq_path, table.schema)
+                schema = table.schema
+                for name, typ in self._types.items():
+                    # a first block with only nulls (None) in a column would fix its type to null
+                    i = schema.get_field_index(name)
+                    if i >= 0:
+                        schema = schema.set(i, schema.field(i).with_type(typ))
+                if schema != table.schema:   # converted again: the pandas metadata follows
+                    table = pa.Table.from_pandas(df, schema=schema, preserve_index=False)
+                    schema = table.schema
+                self._writer = pq.ParquetWriter(self._pq_path, schema)
             elif table.schema != self._writer.schema:
                 table = table.cast(self._writer.schema)
             self._writer.write_table(table)
@@ -208,16 +219,19 @@ class TableWriter:
 
 
 @contextlib.contextmanager
-def table_writer(parquet: Path | None = None, csv: Path | None = None) -> Iterator[TableWriter]:
+def table_writer(parquet: Path | None = None, csv: Path | None = None,
+                 types: Mapping[str, pa.DataType] | None = None) -> Iterator[TableWriter]:
     """A :class:`TableWriter` whose files appear (atomically each) when the block succeeds.
 
     A table that received no block is written as :func:`write_table` would write an empty
-    table only if the caller writes one; callers always write at least one block.
+    table only if the caller writes one; callers always write at least one block. ``types``
+    gives the Parquet type of columns whose first block may hold only nulls (e.g. a nullable
+    bool column that is None for the first method's rows).
     """
     with contextlib.ExitStack() as stack:
         tmp_pq = stack.enter_context(atomic_path(Path(parquet))) if parquet is not None else None
         tmp_csv = stack.enter_context(atomic_path(Path(csv))) if csv is not None else None
-        writer = TableWriter(tmp_pq, tmp_csv)
+        writer = TableWriter(tmp_pq, tmp_csv, types)
         try:
             yield writer
         finally:

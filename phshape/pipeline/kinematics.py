@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from phshape.errors import InputError
 from phshape.io.outputs import (
@@ -335,7 +336,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     t0 = time.perf_counter()
     if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
         return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
-                                pcc_options, progress)
+                                pcc_options, progress, chunk_frames)
     methods = methods or DEFAULT_METHODS["ik"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -518,11 +519,12 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
 
     Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with the
     lengths and a pose (``--chunk-frames``); ``rod`` and the ``*-traj*`` methods (they need the
-    whole trajectory) run on the whole take. tips.parquet is written whole.
+    whole trajectory) run on the whole take. tips.parquet is written a method at a time.
     """
     t0 = time.perf_counter()
     if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
-        return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress)
+        return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress,
+                                chunk_frames)
     methods = methods or DEFAULT_METHODS["fk"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -566,40 +568,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                 applied[m][sel] = np.asarray(b, dtype=bool).tolist()
     progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
-    cols: dict = {k: [] for k in ("frame", "method", "x", "y", "z", "status", "err_mm", "time_us")}
-    rows = []
-    for m in methods:
-        err = np.linalg.norm(tips[m] - ref, axis=1)
-        cols["frame"].append(frames)
-        cols["method"].append(np.full(n, m))
-        for a, ax in enumerate("xyz"):
-            cols[ax].append(tips[m][:, a])
-        cols["status"].append(status[m])
-        cols["err_mm"].append(err)
-        cols["time_us"].append(np.full(n, times[m]))
-        e = err[np.isfinite(err)]
-        rows.append({"method": m, "mean_err_mm": float(e.mean()) if e.size else np.nan,
-                     "std_err_mm": float(e.std()) if e.size else np.nan,
-                     "max_err_mm": float(e.max()) if e.size else np.nan,
-                     "time_per_sample_us": times[m]})
-    cols["frame"].append(frames)
-    cols["method"].append(np.full(n, "tracked"))
-    for a, ax in enumerate("xyz"):
-        cols[ax].append(ref[:, a])
-    cols["status"].append(np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing"))
-    cols["err_mm"].append(np.zeros(n))
-    cols["time_us"].append(np.full(n, np.nan))
-    table = {k: np.concatenate(v) for k, v in cols.items()}
-    # PH-FKM diagnostics (NaN for the other methods and the tracked rows)
-    if any(diag[m] for m in methods):
-        for key in FK_DIAGNOSTICS:
-            table[key] = np.concatenate([diag[m].get(key, np.full(n, np.nan))
-                                         for m in methods] + [np.full(n, np.nan)])
-    if applied:  # *-cal methods: where the length-bias calibration was applied (else null)
-        table["bias_applied"] = np.concatenate(
-            [applied.get(m, np.full(n, None, dtype=object)) for m in methods]
-            + [np.full(n, None, dtype=object)])
-    write_table(table, parquet=out / "tips.parquet")
+    rows = _write_tips(out / "tips.parquet", frames, methods, tips, status, times, diag, applied,
+                       ref)
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
     figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
             "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float), ref, tips)}
@@ -630,6 +600,42 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows,
                cal_rows, length_calibration)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
+
+
+def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied, ref) -> list:
+    """tips.parquet, one method's rows (then the tracked tip's) per row group; the summary rows.
+
+    The file equals a one-block write: PH-FKM diagnostics are NaN for the other methods and the
+    tracked rows; ``bias_applied`` (*-cal methods: where the length-bias calibration was applied)
+    is null elsewhere, a nullable bool even where the first method has none.
+    """
+    n = frames.size
+    with_diag = any(diag[m] for m in methods)
+    rows = []
+    with table_writer(parquet=path, types={"bias_applied": pa.bool_()}) as tw:
+        for m in [*methods, "tracked"]:
+            xyz = ref if m == "tracked" else tips[m]
+            block = {"frame": frames, "method": np.full(n, m),
+                     "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+            if m == "tracked":
+                block["status"] = np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")
+                block["err_mm"], block["time_us"] = np.zeros(n), np.full(n, np.nan)
+            else:
+                err = np.linalg.norm(tips[m] - ref, axis=1)
+                block["status"], block["err_mm"] = status[m], err
+                block["time_us"] = np.full(n, times[m])
+                e = err[np.isfinite(err)]
+                rows.append({"method": m, "mean_err_mm": float(e.mean()) if e.size else np.nan,
+                             "std_err_mm": float(e.std()) if e.size else np.nan,
+                             "max_err_mm": float(e.max()) if e.size else np.nan,
+                             "time_per_sample_us": times[m]})
+            if with_diag:
+                for key in FK_DIAGNOSTICS:
+                    block[key] = (diag[m] if m != "tracked" else {}).get(key, np.full(n, np.nan))
+            if applied:
+                block["bias_applied"] = applied.get(m, np.full(n, None, dtype=object))
+            tw.write(block)
+    return rows
 
 
 #: FK methods that are PH-FKM variants (they take the curve options and report diagnostics).
@@ -883,29 +889,64 @@ def _mean_all(rows, method) -> float:
     return float(np.nanmean(v)) if v and np.any(np.isfinite(v)) else np.nan
 
 
-def _ik_extras(m: str, sol, idx: np.ndarray, n: int) -> dict:
-    """Per-frame extra columns of one N-section IK method (expanded to all n frames)."""
+def _ik_extras(sol, idx: np.ndarray, n: int, into: dict) -> None:
+    """Per-frame extra columns of one N-section IK method on the frames ``idx`` into ``into``.
+
+    ``into`` maps a column to its array over all n frames (made at the first chunk that has it;
+    the junction sources as objects until :func:`_finish_extras`).
+    """
     r = sol.result
-    x: dict = {}
     src = getattr(r, "section_source", None)
     if src is not None:
         for k in range(src.shape[1]):
-            col = np.full(n, "", dtype=object)
-            col[idx] = src[:, k]
-            x[f"junction{k + 1}_source"] = col.astype(str)
+            into.setdefault(f"junction{k + 1}_source", np.full(n, "", dtype=object))[idx] = \
+                src[:, k]
     for key, fill, dtype in (("iterations", -1, np.int64), ("converged", False, bool),
                              ("at_bound", False, bool)):
         if hasattr(r, key):
-            col = np.full(n, fill, dtype=dtype)
-            col[idx] = np.asarray(getattr(r, key))
-            x[key] = col
-    return x
+            into.setdefault(key, np.full(n, fill, dtype=dtype))[idx] = np.asarray(getattr(r, key))
+
+
+def _finish_extras(x: dict) -> dict:
+    return {k: v.astype(str) if v.dtype == object else v for k, v in x.items()}
+
+
+def _write_section_lengths(path: Path, frames, methods, names, est, measured, status, times,
+                           extra, chunks) -> None:
+    """lengths.parquet of an N-section IK: method-major, then the measured rows, one row group
+    per chunk of frames; per-method extras get their fill value where a method has none."""
+    keys = list(dict.fromkeys(k for m in methods for k in extra[m]))
+    fills = {}
+    for key in keys:
+        sample = next(extra[m][key] for m in methods if key in extra[m])
+        fills[key] = ({np.dtype(bool): False, np.dtype(np.int64): -1}.get(sample.dtype, ""),
+                      sample.dtype)
+    measured_status = np.where(np.all(np.isfinite(measured), axis=1), "ok", "missing")
+    with table_writer(parquet=path) as tw:
+        for m in [*methods, "measured"]:
+            values = measured if m == "measured" else est[m]
+            for r in chunks:
+                k = r.stop - r.start
+                block = {"frame": frames[r], "method": np.full(k, m)}
+                for j, col in enumerate(names):
+                    block[col] = values[r, j]
+                block["status"] = measured_status[r] if m == "measured" else status[m][r]
+                block["time_us"] = np.full(k, np.nan if m == "measured" else times[m])
+                for key in keys:
+                    have = extra.get(m, {})
+                    fill, dtype = fills[key]
+                    block[key] = have[key][r] if key in have else np.full(k, fill, dtype=dtype)
+                tw.write(block)
 
 
 def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
                      lengths_file=None, pcc_options: dict | None = None,
-                     progress: Progress = no_progress) -> dict:
-    """IK of an N-section arm on one take: every ``L{k}_{a}`` per method, against the table."""
+                     progress: Progress = no_progress, chunk_frames: int | None = None) -> dict:
+    """IK of an N-section arm on one take: every ``L{k}_{a}`` per method, against the table.
+
+    Chunk by chunk of ``chunk_frames`` frames with a pose, as the CBHA path (``pcc-nr --pcc-start
+    sequential`` on the whole take: it follows the trajectory).
+    """
     t0 = time.perf_counter()
     cfg, take, arm, names, measured = _load_sections(path, name, config, lengths_file)
     methods = methods or DEFAULT_METHODS_SECTIONS["ik"]
@@ -913,45 +954,38 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     p = take.poses
     n = len(p.frame)
     frames = np.asarray(p.frame, dtype=np.int64)
-    idx = np.flatnonzero(np.asarray(p.valid, bool))
+    valid = np.asarray(p.valid, bool)
+    idx = np.flatnonzero(valid)
     junctions = _junction_points(cfg, take, idx, arm.n_sections)
+    spans = _ik_spans(valid, idx, chunk_frames)
     est, status, times, extra = {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("IK methods", i_m, len(methods))
-        if m == "ph":
-            kw = {"junctions": junctions, "selection": opts.selection or "min-energy",
-                  "energy": opts.energy, "tangent_scale": opts.tangent_scale}
-            if opts.tangent_scale == "length":
-                kw["length"] = np.full(idx.size, arm.total_length)
-        else:
-            kw = dict(pcc_options or {})
-        s0 = time.perf_counter()
-        sol = get_ik_method(m).solve(p.base[idx], p.base_tangent[idx], p.tip[idx],
-                                     p.tip_tangent[idx], arm, **kw)
-        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
         e = np.full((n, len(names)), np.nan)
-        e[idx] = sol.lengths
         st = np.full(n, "no-pose", dtype=object)
-        st[idx] = np.asarray(sol.status, dtype=object)
-        est[m], status[m] = e, st.astype(str)
-        extra[m] = _ik_extras(m, sol, idx, n)
+        x: dict = {}
+        seconds = 0.0
+        for sp in [slice(0, idx.size)] if _ik_whole_take(m, pcc_options) else spans:
+            sel = idx[sp]
+            if m == "ph":
+                kw = {"junctions": junctions[sp], "selection": opts.selection or "min-energy",
+                      "energy": opts.energy, "tangent_scale": opts.tangent_scale}
+                if opts.tangent_scale == "length":
+                    kw["length"] = np.full(sel.size, arm.total_length)
+            else:
+                kw = dict(pcc_options or {})
+            s0 = time.perf_counter()
+            sol = get_ik_method(m).solve(p.base[sel], p.base_tangent[sel], p.tip[sel],
+                                         p.tip_tangent[sel], arm, **kw)
+            seconds += time.perf_counter() - s0
+            e[sel] = sol.lengths
+            st[sel] = np.asarray(sol.status, dtype=object)
+            _ik_extras(sol, sel, n, x)
+        times[m] = 1e6 * seconds / max(idx.size, 1)
+        est[m], status[m], extra[m] = e, st.astype(str), _finish_extras(x)
     progress("IK methods", len(methods), len(methods))
-    rows_all = methods + ["measured"]
-    table: dict = {"frame": np.tile(frames, len(rows_all)),
-                   "method": np.repeat(np.array(rows_all), n)}
-    for k, col in enumerate(names):
-        table[col] = np.concatenate([est[m][:, k] for m in methods] + [measured[:, k]])
-    table["status"] = np.concatenate(
-        [status[m] for m in methods]
-        + [np.where(np.all(np.isfinite(measured), axis=1), "ok", "missing")])
-    table["time_us"] = np.concatenate([np.full(n, times[m]) for m in methods] + [np.full(n, np.nan)])
-    keys = list(dict.fromkeys(k for m in methods for k in extra[m]))
-    for key in keys:
-        sample = next(extra[m][key] for m in methods if key in extra[m])
-        fill = {np.dtype(bool): False, np.dtype(np.int64): -1}.get(sample.dtype, "")
-        table[key] = np.concatenate([extra[m].get(key, np.full(n, fill, dtype=sample.dtype))
-                                     for m in methods] + [np.full(n, fill, dtype=sample.dtype)])
-    write_table(table, parquet=out / "lengths.parquet")
+    _write_section_lengths(out / "lengths.parquet", frames, methods, names, est, measured,
+                           status, times, extra, frame_chunks(valid, chunk_frames))
     rows = [r for m in methods for r in _col_err_rows(m, est[m], measured, names, times[m])]
     write_table({k: [r[k] for r in rows] for k in IK_SUMMARY}, csv=out / "summary.csv")
     truth = _truth_columns(path, frames, names)
@@ -978,7 +1012,8 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
                 f"{len(names)} columns {means[best]:.2f} mm" + (f" vs {others}" if others else "")
                 + ".")
     params = {"methods": methods, **dataclasses.asdict(opts), "pcc": pcc_options or {},
-              "robot": arm.describe(), "columns": list(names)}
+              "robot": arm.describe(), "columns": list(names),
+              "chunk_frames": chunk_size(chunk_frames)}
     write_json(out / "manifest.json", make_manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
@@ -1053,9 +1088,37 @@ def _tip_err_row(method: str, err: np.ndarray, t_us: float) -> dict:
             "max_err_mm": float(e.max()) if e.size else np.nan, "time_per_sample_us": t_us}
 
 
+def _write_section_tips(path: Path, frames, methods, tips, status, times, resid, errs, ref,
+                        n_sections: int) -> None:
+    """tips.parquet of an N-section FK: one method's rows (then the tracked tip's) per row group."""
+    n = frames.size
+    with table_writer(parquet=path) as tw:
+        for m in [*methods, "tracked"]:
+            xyz = ref if m == "tracked" else tips[m]
+            block = {"frame": frames, "method": np.full(n, m),
+                     "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+            if m == "tracked":
+                block["status"] = np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")
+                block["err_mm"], block["time_us"] = np.zeros(n), np.full(n, np.nan)
+                block["residual_mm"] = np.full(n, np.nan)
+                for k in range(n_sections):
+                    block[f"res_section{k + 1}"] = np.full(n, np.nan)
+            else:
+                block["status"], block["err_mm"] = status[m], errs[m]
+                block["time_us"] = np.full(n, times[m])
+                block["residual_mm"] = np.sqrt(np.sum(resid[m] ** 2, axis=1))
+                for k in range(n_sections):
+                    block[f"res_section{k + 1}"] = resid[m][:, k]
+            tw.write(block)
+
+
 def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
-                     lengths_file=None, progress: Progress = no_progress) -> dict:
-    """Arc FK of an N-section arm on one take: tips from the ``L{k}_{a}`` table."""
+                     lengths_file=None, progress: Progress = no_progress,
+                     chunk_frames: int | None = None) -> dict:
+    """Arc FK of an N-section arm on one take: tips from the ``L{k}_{a}`` table.
+
+    Chunk by chunk of ``chunk_frames`` frames with the lengths and a pose (each frame on its own).
+    """
     t0 = time.perf_counter()
     cfg, take, arm, names, measured = _load_sections(path, name, config, lengths_file)
     methods = methods or DEFAULT_METHODS_SECTIONS["fk"]
@@ -1065,38 +1128,29 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     frames = np.asarray(p.frame, dtype=np.int64)
     have = np.asarray(p.valid, bool) & np.all(np.isfinite(measured), axis=1)
     idx = np.flatnonzero(have)
+    spans = _ik_spans(have, idx, chunk_frames)
     tips, status, times, resid = {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
-        s0 = time.perf_counter()
-        sol = get_fk_method(m).solve(None, p.tip_tangent[idx], arm, lengths=measured[idx])
-        times[m] = 1e6 * (time.perf_counter() - s0) / max(idx.size, 1)
         t = np.full((n, 3), np.nan)
-        t[idx] = sol.tip
         st = np.full(n, "no-input", dtype=object)
-        st[idx] = np.asarray(sol.status, dtype=object)
-        tips[m], status[m] = t, st.astype(str)
         r = np.full((n, arm.n_sections), np.nan)
-        r[idx] = sol.result["residual"]
-        resid[m] = r
+        seconds = 0.0
+        for sp in spans:
+            sel = idx[sp]
+            s0 = time.perf_counter()
+            sol = get_fk_method(m).solve(None, p.tip_tangent[sel], arm, lengths=measured[sel])
+            seconds += time.perf_counter() - s0
+            t[sel] = sol.tip
+            st[sel] = np.asarray(sol.status, dtype=object)
+            r[sel] = sol.result["residual"]
+        times[m] = 1e6 * seconds / max(idx.size, 1)
+        tips[m], status[m], resid[m] = t, st.astype(str), r
     progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
-    rows_all = methods + ["tracked"]
     errs = {m: np.linalg.norm(tips[m] - ref, axis=1) for m in methods}
-    table: dict = {"frame": np.tile(frames, len(rows_all)),
-                   "method": np.repeat(np.array(rows_all), n)}
-    for a, ax in enumerate("xyz"):
-        table[ax] = np.concatenate([tips[m][:, a] for m in methods] + [ref[:, a]])
-    table["status"] = np.concatenate([status[m] for m in methods]
-                                     + [np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")])
-    table["err_mm"] = np.concatenate([errs[m] for m in methods] + [np.zeros(n)])
-    table["time_us"] = np.concatenate([np.full(n, times[m]) for m in methods] + [np.full(n, np.nan)])
-    table["residual_mm"] = np.concatenate([np.sqrt(np.sum(resid[m] ** 2, axis=1)) for m in methods]
-                                          + [np.full(n, np.nan)])
-    for k in range(arm.n_sections):
-        table[f"res_section{k + 1}"] = np.concatenate([resid[m][:, k] for m in methods]
-                                                      + [np.full(n, np.nan)])
-    write_table(table, parquet=out / "tips.parquet")
+    _write_section_tips(out / "tips.parquet", frames, methods, tips, status, times, resid, errs,
+                        ref, arm.n_sections)
     rows = [_tip_err_row(m, errs[m], times[m]) for m in methods]
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
     truth = _truth_columns(path, frames, names)
@@ -1117,7 +1171,7 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
     params = {"methods": methods, **dataclasses.asdict(opts), "robot": arm.describe(),
-              "columns": list(names)}
+              "columns": list(names), "chunk_frames": chunk_size(chunk_frames)}
     write_json(out / "manifest.json", make_manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))

@@ -19,12 +19,13 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from support.chunking import BATCH, use_small_batches
+from support.chunking import ATOL_MM, BATCH, same_frame, use_small_batches
 from support.chunking import long_take as make_long_take
+from support.takes import DATA, ROOT, cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from phshape.pipeline import measures
+from phshape.pipeline import common, measures
 from phshape.plot import compare as pc
 from phshape.plot import kinematics as pk
 
@@ -34,8 +35,6 @@ TIMED = ("µs", " s (", "| ph |", "| pcc-nr |", "| arc |", "| ph6 |", "| ph-traj
          "- command line:")
 #: Chunks rounded to this many frames (production: 1024), so that a short take is several chunks.
 METHODS = "ph,pcc-nr"
-RTOL = 1e-13
-ATOL_MM = 1e-7
 ATOL_PH6_MM = 1e-5
 
 
@@ -52,17 +51,6 @@ def small_batches(monkeypatch):
 def _run(*args) -> None:
     res = runner.invoke(app, [str(a) for a in args] + ["--quiet"])
     assert res.exit_code == 0, res.output
-
-
-def _same_frame(a: pd.DataFrame, b: pd.DataFrame, what: str, atol: float = ATOL_MM) -> None:
-    assert list(a.columns) == list(b.columns), what
-    assert list(a.dtypes) == list(b.dtypes), what
-    for col in a.columns:
-        if pd.api.types.is_float_dtype(a[col]):
-            np.testing.assert_allclose(b[col].to_numpy(), a[col].to_numpy(), rtol=RTOL,
-                                       atol=atol, equal_nan=True, err_msg=f"{what}: {col}")
-        else:
-            assert a[col].tolist() == b[col].tolist(), f"{what}: {col}"
 
 
 def _report_lines(path) -> list[str]:
@@ -84,14 +72,14 @@ def test_ik_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
     assert pq.read_schema(a).equals(pq.read_schema(b), check_metadata=True)
     ta, tb = pd.read_parquet(a), pd.read_parquet(b)
     assert ta["time_us"].isna().tolist() == tb["time_us"].isna().tolist()  # a timing: NaN alike
-    _same_frame(ta.drop(columns=["time_us"]), tb.drop(columns=["time_us"]), "lengths.parquet")
+    same_frame(ta.drop(columns=["time_us"]), tb.drop(columns=["time_us"]), "lengths.parquet")
     # method-major row groups, one per chunk of frames and row kind (the methods, the measurement)
     n_chunks = -(-man["frames"]["with_pose"] // BATCH)
     assert pq.ParquetFile(b).metadata.num_row_groups == 3 * n_chunks
     assert pq.ParquetFile(a).metadata.num_row_groups == 3
     assert list(dict.fromkeys(tb["method"])) == ["ph", "pcc-nr", "measured"]
     for name in ("summary.csv",):
-        _same_frame(pd.read_csv(one / name).drop(columns=["time_per_sample_us"]),
+        same_frame(pd.read_csv(one / name).drop(columns=["time_per_sample_us"]),
                     pd.read_csv(many / name).drop(columns=["time_per_sample_us"]), name)
     for png in sorted((one / "figures").glob("*.png")):
         assert png.read_bytes() == (many / "figures" / png.name).read_bytes(), png.name
@@ -118,11 +106,49 @@ def test_fk_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
     sb = pd.read_csv(many / "summary.csv").drop(columns=["time_per_sample_us"])
     for m in [*meth.split(","), "tracked"]:
         tol = ATOL_PH6_MM if m == "ph6" else ATOL_MM
-        _same_frame(ta[ta.method == m].drop(columns=["time_us"]).reset_index(drop=True),
+        same_frame(ta[ta.method == m].drop(columns=["time_us"]).reset_index(drop=True),
                     tb[tb.method == m].drop(columns=["time_us"]).reset_index(drop=True),
                     f"tips.parquet {m}", tol)
         if m != "tracked":
-            _same_frame(sa[sa.method == m], sb[sb.method == m], f"summary {m}", tol)
+            same_frame(sa[sa.method == m], sb[sb.method == m], f"summary {m}", tol)
+    assert _report_lines(one / "report.md") == _report_lines(many / "report.md")
+
+
+@pytest.fixture()
+def tdcr_take(tmp_path, monkeypatch):
+    """120 frames of the bundled three-section take, in chunks of 32 frames with a pose."""
+    monkeypatch.setattr(common, "CHUNK_FRAMES", 32)
+    monkeypatch.setattr(measures, "CHUNK_FRAMES", 32)
+    return cut_take(DATA / "tdcr3x4_trajectory", tmp_path / "tdcr", 120)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("kind", "methods", "table"), [("ik", "ph,pcc-nr", "lengths.parquet"),
+                                                        ("fk", "arc", "tips.parquet")])
+def test_n_section_ik_and_fk_in_chunks_equal_one_chunk(tdcr_take, tmp_path, kind, methods,
+                                                       table):
+    one, many = tmp_path / "one", tmp_path / "many"
+    args = (kind, tdcr_take, "--config", ROOT / "configs" / "tdcr3x4.toml", "--lengths",
+            tdcr_take / "lengths.csv", "--methods", methods)
+    _run(*args, "--out", one)
+    _run(*args, "--out", many, "--chunk-frames", 20)
+    man = json.loads((many / "manifest.json").read_text())
+    assert man["options"]["chunk_frames"] == 32
+    n_in = man["frames"]["with_pose" if kind == "ik" else "with_input"]
+    assert n_in > 3 * 32  # four chunks
+    a, b = one / table, many / table
+    assert pq.read_schema(a).equals(pq.read_schema(b), check_metadata=True)
+    ta, tb = pd.read_parquet(a), pd.read_parquet(b)
+    assert ta["time_us"].isna().tolist() == tb["time_us"].isna().tolist()
+    same_frame(ta.drop(columns=["time_us"]), tb.drop(columns=["time_us"]), table)
+    rows = [*methods.split(","), "measured" if kind == "ik" else "tracked"]
+    assert list(dict.fromkeys(tb["method"])) == rows
+    groups = pq.ParquetFile(b).metadata.num_row_groups
+    assert groups == (len(rows) * -(-n_in // 32) if kind == "ik" else len(rows))
+    for name in ("summary.csv", "summary_truth.csv"):
+        if (one / name).exists():
+            same_frame(pd.read_csv(one / name).drop(columns=["time_per_sample_us"]),
+                       pd.read_csv(many / name).drop(columns=["time_per_sample_us"]), name)
     assert _report_lines(one / "report.md") == _report_lines(many / "report.md")
 
 

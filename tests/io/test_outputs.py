@@ -6,6 +6,7 @@ import os
 import stat
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -65,6 +66,22 @@ def test_table_writer_equals_one_write(tmp_path):
     assert one.schema.equals(many.schema, check_metadata=True)
     assert one.equals(many)
     assert pq.ParquetFile(tmp_path / "many.parquet").metadata.num_row_groups == len(blocks)
+
+
+def test_table_writer_types_a_column_that_starts_all_null(tmp_path):
+    """A nullable bool column None in the first block (tips.parquet's bias_applied) is written
+    as the one write of all blocks writes it: schema (pandas metadata included) and values."""
+    blocks = [{"x": np.arange(3.0), "b": np.full(3, None, dtype=object)},
+              {"x": np.arange(4.0), "b": np.array([True, False, None, True], dtype=object)}]
+    whole = {c: np.concatenate([b[c] for b in blocks]) for c in blocks[0]}
+    write_table(whole, parquet=tmp_path / "one.parquet")
+    with table_writer(parquet=tmp_path / "many.parquet", types={"b": pa.bool_()}) as tw:
+        for b in blocks:
+            tw.write(b)
+    one, many = pq.read_table(tmp_path / "one.parquet"), pq.read_table(tmp_path / "many.parquet")
+    assert one.schema.equals(many.schema, check_metadata=True)
+    assert one.equals(many)
+    assert many.column("b").to_pylist() == [None] * 3 + [True, False, None, True]
 
 
 def test_table_writer_leaves_nothing_on_error(tmp_path):
