@@ -13,7 +13,7 @@ tables come from the same machine load. ``--only before`` runs REV alone.
 ``--after REV`` measures a revision instead of the tree as it is (so the tree may change meanwhile).
 
 Usage: python benchmarks/memory.py [--frames 5000 20000 100000 200000]
-       [--commands compare reconstruct read ik] [--before 761c247] [--after REV]
+       [--commands compare reconstruct read ik fk] [--before 761c247] [--after REV]
        [--only before|after]
 """
 
@@ -42,6 +42,7 @@ COMMANDS = {
     "reconstruct": ["-m", "phshape", "reconstruct", "{take}", "--out", "{out}", "--quiet"],
     "read": ["-c", READ, "{take}"],
     "ik": ["-m", "phshape", "ik", "{take}", "--methods", "ph,pcc-nr", "--out", "{out}", "--quiet"],
+    "fk": ["-m", "phshape", "fk", "{take}", "--methods", "ph,arc", "--out", "{out}", "--quiet"],
 }
 
 WRAPPER = """
