@@ -255,13 +255,20 @@ def read_parquet_rows(path: Path, rows: np.ndarray, columns: list[str]) -> dict[
     return {c: np.concatenate(v) if v else np.empty(0) for c, v in out.items()}
 
 
-def read_table(path: Path) -> pd.DataFrame:
-    """Read a Parquet or CSV table written by phshape (or a user's table)."""
+def read_table(path: Path, columns=None) -> pd.DataFrame:
+    """Read a Parquet or CSV table written by phshape (or a user's table).
+
+    ``columns``: read only those of them the table has (in the table's order); None: all.
+    """
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file.")
     with open(path, "rb") as fh:
         magic = fh.read(4)
+    wanted = None if columns is None else set(columns)
     if magic == b"PAR1":
-        return pd.read_parquet(path)
-    return pd.read_csv(path)
+        if wanted is None:
+            return pd.read_parquet(path)
+        return pd.read_parquet(path, columns=[c for c in pq.read_schema(path).names
+                                              if c in wanted])
+    return pd.read_csv(path, usecols=None if wanted is None else (lambda c: c in wanted))

@@ -79,14 +79,19 @@ def read_truth(path: Path) -> TruthBackbones:
     """Read and check a ``truth.parquet`` (see the module docstring for the schema)."""
     path = Path(path)
     try:
-        table = pq.read_table(path)
+        names = pq.read_schema(path).names
     except (OSError, ValueError) as exc:
         raise InputError(f"{path}: not a readable Parquet file ({exc}).") from None
-    missing = [c for c in TRUTH_COLUMNS if c not in table.column_names]
+    missing = [c for c in TRUTH_COLUMNS if c not in names]
     if missing:
         raise InputError(f"{path}: missing column(s) {', '.join(missing)}; a truth table needs "
                          f"{', '.join(TRUTH_COLUMNS)} (mm, base frame).")
+    try:   # only the columns used: a dense truth is about 50 rows per frame
+        table = pq.read_table(path, columns=list(TRUTH_COLUMNS))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable Parquet file ({exc}).") from None
     cols = {c: table.column(c).to_numpy(zero_copy_only=False) for c in TRUTH_COLUMNS}
+    table = None  # noqa: F841 - the Arrow columns go before the arrays below are built
     try:
         frame = np.asarray(cols["frame"], dtype=np.float64)
         vals = {c: np.asarray(cols[c], dtype=np.float64) for c in ("h", "x", "y", "z")}

@@ -119,7 +119,7 @@ def _truth_columns(path: Path, frames: np.ndarray, names) -> dict | None:
     tf = Path(path).parent / "truth_frames.parquet"
     if not tf.exists():
         return None
-    df = read_table(tf)
+    df = read_table(tf, columns=("frame", *names, "tip_x", "tip_y", "tip_z"))
     if "frame" not in df.columns:
         return None
     rows = pd.Index(df["frame"].to_numpy(dtype=np.int64)).get_indexer(

@@ -11,7 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_dir, atomic_write_text, table_writer, write_table
+from phshape.io.outputs import (
+    atomic_dir,
+    atomic_write_text,
+    read_table,
+    table_writer,
+    write_table,
+)
 
 
 @pytest.fixture
@@ -90,3 +96,13 @@ def test_table_writer_leaves_nothing_on_error(tmp_path):
         tw.write(next(_blocks()))
         raise RuntimeError("stop")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_read_table_reads_only_the_columns_asked_for_that_exist(tmp_path):
+    cols = {"frame": np.arange(4), "a": np.arange(4.0), "b": np.ones(4), "c": np.zeros(4)}
+    write_table(cols, parquet=tmp_path / "t.parquet", csv=tmp_path / "t.csv")
+    for name in ("t.parquet", "t.csv"):
+        df = read_table(tmp_path / name, columns=("c", "frame", "missing"))
+        assert list(df.columns) == ["frame", "c"], name   # the table's order
+        np.testing.assert_array_equal(df["c"], cols["c"])
+        assert list(read_table(tmp_path / name).columns) == list(cols)
