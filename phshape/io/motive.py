@@ -437,6 +437,8 @@ def _parse_arrow(path, fh, head: _Header, keep: list[int], sink=None, template=N
     if head.has_timecode:
         types["timecode"] = pa.string()
     rows = _count_lines(fh, head.offset)
+    if sink is not None:
+        sink.reserve(rows)
     frame_f = np.empty(rows, dtype=np.float64)
     time = np.empty(rows, dtype=np.float64)
     data = np.empty((rows if sink is None else 0, len(keep)), dtype=np.float64)
@@ -615,9 +617,10 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     entities : iterable of (type, name), optional
         Keep only these entities' columns (every cell is still checked). All columns if one of
         them is not in the take.
-    sink : object with ``accepts(capture)``, ``add(capture)`` and ``clear()``, optional
+    sink : object with ``accepts(capture)``, ``reserve(rows)``, ``add(capture)`` and ``clear()``
         Receives the rows block by block (:class:`phshape.take.poses.PoseStream`): ``accepts``
-        gets a capture of the header with no rows and says whether to stream; each ``add``
+        gets a capture of the header with no rows and says whether to stream; ``reserve`` the
+        most rows that will come (the data lines); each ``add``
         gets a capture of consecutive rows in file order; ``clear`` drops what was added (the
         slow pass then adds every row at once). When the rows were streamed, the capture
         returned has no data columns and ``extra["streamed"]`` is True.

@@ -609,9 +609,17 @@ class PoseStream:
             raise ConfigError("these poses need the whole take ([reference] or a cluster "
                               "without cluster_layout_mm); use compute_poses")
         self.cfg = cfg
-        self._parts: list[dict] = []
+        self._rows = 0                      # rows computed so far
+        self._capacity = 0                  # rows the arrays are allocated for (reserve)
+        self._arrays: dict = {}             # key -> per-frame array, rows [0, _rows) filled
+        self._reasons: list[np.ndarray] = []   # per block (their string widths differ)
         self._pending: Capture | None = None
         self._setup: PoseSetup | None = None
+
+    def reserve(self, rows: int) -> None:
+        """At most ``rows`` rows will be added: the pose arrays are allocated once, filled in
+        place (no per-block pieces beside the whole-take arrays)."""
+        self._capacity = max(int(rows), 0)
 
     def accepts(self, header: Capture) -> bool:
         """False if the take's header leaves the length unit unknown (compute_poses says so)."""
@@ -622,7 +630,7 @@ class PoseStream:
         return True
 
     def clear(self) -> None:
-        self._parts = []
+        self._rows, self._arrays, self._reasons = 0, {}, []
         self._pending = None
 
     def add(self, block: Capture) -> None:
@@ -642,7 +650,22 @@ class PoseStream:
         cap = prepare_capture(block, self.cfg)
         if self._setup is None:
             self._setup = pose_setup(cap, self.cfg)
-        self._parts.append(_block_poses(cap, self.cfg, self._setup))
+        part = _block_poses(cap, self.cfg, self._setup)
+        self._reasons.append(part.pop("reason"))
+        k = cap.n_frames
+        lo, hi = self._rows, self._rows + k
+        if hi > self._capacity:     # more rows than reserved: grow (amortised doubling)
+            self._capacity = max(hi, 2 * self._capacity)
+            for key, arr in self._arrays.items():
+                grown = np.empty((self._capacity,) + arr.shape[1:], dtype=arr.dtype)
+                grown[:lo] = arr[:lo]
+                self._arrays[key] = grown
+        for key, value in part.items():
+            if key not in self._arrays:
+                self._arrays[key] = np.empty((self._capacity,) + value.shape[1:],
+                                             dtype=value.dtype)
+            self._arrays[key][lo:hi] = value
+        self._rows = hi
 
     def finish(self, cap: Capture, lengths: LengthsRows | None = None) -> Poses:
         """The Poses of the whole take; ``cap`` holds its frame, time and header (no columns)."""
@@ -650,13 +673,14 @@ class PoseStream:
         if self._pending is not None:
             self._compute(self._pending)
             self._pending = None
-        parts, self._parts = self._parts, []
-        if not parts:
+        if not self._reasons:
             raise InputError(f"{cap.source}: no rows were streamed")
-        arrays = {}
-        for key in list(parts[0]):
-            arrays[key] = np.concatenate([p.pop(key) for p in parts])
-        if arrays["valid"].shape[0] != cap.n_frames:
-            raise InputError(f"{cap.source}: {arrays['valid'].shape[0]} rows streamed for "
-                             f"{cap.n_frames} frames")
+        n = self._rows
+        # rows fewer than reserved (blank lines): views, or copies when much was reserved
+        arrays = {key: arr if arr.shape[0] == n else arr[:n] if n >= 0.9 * arr.shape[0]
+                  else arr[:n].copy() for key, arr in self._arrays.items()}
+        arrays["reason"] = np.concatenate(self._reasons)
+        self._arrays, self._reasons, self._rows = {}, [], 0
+        if n != cap.n_frames:
+            raise InputError(f"{cap.source}: {n} rows streamed for {cap.n_frames} frames")
         return _assemble(cap, self.cfg, self._setup, arrays, lengths)
