@@ -396,7 +396,9 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
         curve = None
     seconds = time.perf_counter() - t0
     if curve is not None:
-        cs = np.asarray(curve.status, dtype=object)
+        # one str object per distinct status, not per frame (50 bytes a frame and curve)
+        words, inv = np.unique(np.asarray(curve.status, dtype=str), return_inverse=True)
+        cs = np.array([str(w) for w in words], dtype=object)[inv.reshape(-1)]
         status[idx] = cs
         for j, s in zip(idx, cs):
             if s != "ok":
