@@ -54,8 +54,9 @@ from phshape.pipeline.common import (
 )
 from phshape.pipeline.fk_calibration import load_length_calibration
 from phshape.pipeline.hybrid import load_hybrid
-from phshape.pipeline.measures import chunk_size, frame_chunks
+from phshape.pipeline.measures import FIGURE_FRAMES, chunk_size, frame_chunks
 from phshape.plot import kinematics as pk
+from phshape.plot.animation import decimate
 from phshape.take.config import LengthsConfig
 from phshape.take.poses import LengthsRows
 
@@ -571,8 +572,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     rows = _write_tips(out / "tips.parquet", frames, methods, tips, status, times, diag, applied,
                        ref)
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
-    figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
-            "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float), ref, tips)}
+    figs = _fk_figures(out / "figures", np.asarray(p.time, float), ref, tips)
     best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
     others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows if r is not best)
     headline = (f"{best['method']} reproduces the tracked tip best: mean error "
@@ -600,6 +600,15 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows,
                cal_rows, length_calibration)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
+
+
+def _fk_figures(folder: Path, time_s: np.ndarray, ref: np.ndarray, tips: dict) -> dict:
+    """The trajectory and error figures, drawn from at most FIGURE_FRAMES evenly spread frames
+    (every frame of a shorter take): Matplotlib holds about 10 KB per drawn frame."""
+    rows = decimate(time_s.size, FIGURE_FRAMES)
+    ref_d, tips_d = ref[rows], {m: t[rows] for m, t in tips.items()}
+    return {"trajectory": pk.fk_trajectory(folder / "fk_trajectory.png", ref_d, tips_d),
+            "errors": pk.fk_errors(folder / "fk_errors.png", time_s[rows], ref_d, tips_d)}
 
 
 def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied, ref) -> list:
@@ -1160,9 +1169,7 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
                       for m in methods]
         write_table({k: [r[k] for r in truth_rows] for k in FK_SUMMARY},
                     csv=out / "summary_truth.csv")
-    figs = {"trajectory": pk.fk_trajectory(out / "figures" / "fk_trajectory.png", ref, tips),
-            "errors": pk.fk_errors(out / "figures" / "fk_errors.png", np.asarray(p.time, float),
-                                   ref, tips)}
+    figs = _fk_figures(out / "figures", np.asarray(p.time, float), ref, tips)
     best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
     others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows
                        if r is not best)

@@ -25,7 +25,7 @@ from support.takes import DATA, ROOT, cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from phshape.pipeline import common, measures
+from phshape.pipeline import common, kinematics, measures
 from phshape.plot import compare as pc
 from phshape.plot import kinematics as pk
 
@@ -183,3 +183,19 @@ def test_long_length_lines_are_drawn_from_their_envelope(monkeypatch, tmp_path):
     pk.lengths_over_take(tmp_path / "x.png", t[:500], {"ph": est["ph"][:500]}, meas[:500],
                          [0, 1, 2], "L")
     assert len(figs[0].axes[0].lines[0].get_ydata()) == 500
+
+
+def test_fk_figures_of_a_long_take_draw_evenly_spread_frames(long_take, tmp_path, monkeypatch):
+    """Above FIGURE_FRAMES frames the fk figures get that many frames, first and last kept."""
+    drawn = {}
+    monkeypatch.setattr(kinematics, "FIGURE_FRAMES", 50)
+    real = pk.fk_errors
+    monkeypatch.setattr(pk, "fk_errors", lambda path, t, ref, tips: drawn.update(
+        t=t, ref=ref, tips=tips) or real(path, t, ref, tips))
+    _run("fk", long_take, "--methods", "arc", "--out", tmp_path / "o")
+    tips = pd.read_parquet(tmp_path / "o" / "tips.parquet").query("method == 'arc'")
+    n = len(tips)
+    assert n == 460 and drawn["t"].size == 50 and drawn["tips"]["arc"].shape == (50, 3)
+    assert drawn["t"][0] == 0.0 and drawn["t"][-1] == pytest.approx((n - 1) / 120.0)
+    rows = np.round(drawn["t"] * 120.0).astype(int)
+    np.testing.assert_array_equal(drawn["tips"]["arc"], tips[["x", "y", "z"]].to_numpy()[rows])
