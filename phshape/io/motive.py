@@ -11,7 +11,8 @@ The header block is parsed with :mod:`csv` and found by content, not by line num
   ``Time (Seconds)`` (1.24+).
 
 Each data column is identified by (Type, Name, property, axis) (:class:`phshape.take.capture.ColumnKey`).
-The data block is parsed by ``pyarrow.csv`` with explicit column names and types; empty cells and
+The data block is parsed by a streaming ``pyarrow.csv`` reader with explicit column names and
+types, block by block into preallocated arrays (the fast path never holds the file whole); empty cells and
 ``NaN``/``NAN`` become NaN (never 0). Lines whose cells are all empty are padding and skipped; a row
 with a frame number but no data is a frame in which nothing was tracked and is kept. If the fast
 engine rejects the data, a line-by-line pass finds the first bad cell and reports its line and
@@ -26,13 +27,16 @@ import csv
 import io
 import logging
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from phshape.errors import CaptureFormatError
 from phshape.io.motive_writer import write_motive_csv  # noqa: F401 - the one writer, re-exported
-from phshape.take.capture import MOTIVE_UNIT_NAMES, Capture, ColumnKey
+from phshape.take.capture import MM_PER_UNIT, MOTIVE_UNIT_NAMES, Capture, ColumnKey
 
 log = logging.getLogger(__name__)
 
@@ -398,11 +402,33 @@ def _parse_python(path, raw: bytes, head: _Header):
     return frame, time, timecode, data
 
 
-def _parse_arrow(path, raw: bytes, head: _Header):
-    """Fast vectorised parse with pyarrow.csv; returns None if a slow pass is needed."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
+_BLOCK = 1 << 20            # bytes per parsed block: the streaming parser holds several (measured:
+#                             about 40 MB per MB of block on a 131-column take, whatever its length)
+#: The parser's allocator. The C library's: Arrow's default (mimalloc) keeps the pages of every
+#: parsing thread for the whole run even after release_unused (measured: 115 MB more resident
+#: after reading 100,000 frames of a 131-column take), while malloc hands large blocks back.
+_POOL = pa.system_memory_pool()
 
+
+def _count_lines(fh, offset: int) -> int:
+    """Upper bound on the data rows from ``offset``: newlines, plus an unterminated last line."""
+    fh.seek(offset)
+    count, last = 0, b"\n"
+    while chunk := fh.read(_BLOCK):
+        count += chunk.count(b"\n")
+        last = chunk[-1:]
+    return count + (last != b"\n")
+
+
+def _parse_arrow(path, fh, head: _Header, keep: list[int], sink=None, template=None):
+    """Fast vectorised parse with a streaming ``pyarrow.csv`` reader; None if a slow pass is needed.
+
+    The data block is read in blocks; every column is converted (a bad cell anywhere takes the
+    slow pass that names it) and the columns ``keep`` are kept: in preallocated arrays (one row
+    per line at most), or, with a ``sink``, handed block by block to ``sink.add`` as a
+    :class:`Capture` like ``template`` (so only frame, time and timecode stay for the whole take).
+    No whole-file bytes, no Arrow table beside the numpy arrays.
+    """
     n = len(head.columns)
     names = ["frame", "time"] + (["timecode"] if head.has_timecode else []) + [
         f"c{j}" for j in range(n)
@@ -410,52 +436,103 @@ def _parse_arrow(path, raw: bytes, head: _Header):
     types = {nm: pa.float64() for nm in names}
     if head.has_timecode:
         types["timecode"] = pa.string()
-    body = memoryview(raw)[head.offset:]
+    rows = _count_lines(fh, head.offset)
+    if sink is not None:
+        sink.reserve(rows)
+    frame_f = np.empty(rows, dtype=np.float64)
+    time = np.empty(rows, dtype=np.float64)
+    data = np.empty((rows if sink is None else 0, len(keep)), dtype=np.float64)
+    codes: list = []
+    fh.seek(head.offset)
+    pos = 0
     try:
-        table = pacsv.read_csv(
-            io.BytesIO(body),
-            read_options=pacsv.ReadOptions(column_names=names, use_threads=True,
-                                           block_size=1 << 22),
+        reader = pacsv.open_csv(
+            fh,
+            read_options=pacsv.ReadOptions(column_names=names, use_threads=False,
+                                           block_size=_BLOCK),
             parse_options=pacsv.ParseOptions(delimiter=",", quote_char='"',
                                              ignore_empty_lines=True),
             convert_options=pacsv.ConvertOptions(
                 column_types=types, null_values=_NULLS, strings_can_be_null=True,
                 quoted_strings_can_be_null=True, include_columns=names,
             ),
+            memory_pool=_POOL,
         )
+        try:
+            for batch in reader:
+                block = _batch_rows(batch, head, keep)
+                if block is None or pos + block[0].shape[0] > rows:
+                    return None   # more rows than lines cannot happen with a well-formed reader
+                fr, tm, values, tc = block
+                k = fr.shape[0]
+                frame_f[pos:pos + k] = fr
+                time[pos:pos + k] = tm
+                if sink is None:
+                    data[pos:pos + k] = values
+                elif k:
+                    if np.isnan(tm).any() or np.any(fr != np.round(fr)):
+                        return None
+                    sink.add(replace(template, frame=fr.astype(np.int64), time=tm,
+                                     data=values, timecode=None))
+                if tc is not None:
+                    codes.append(tc)
+                pos += k
+        finally:
+            reader.close()
+            batch = reader = None  # noqa: F841 - drops the last block before the pages go back
     except (pa.ArrowInvalid, pa.ArrowTypeError):
         return None
-
-    def col(nm: str) -> np.ndarray:
-        return table.column(nm).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
-
-    frame_f = col("frame")
-    time = col("time")
-    data = np.empty((table.num_rows, n), dtype=np.float64)
-    for j in range(n):
-        data[:, j] = col(f"c{j}")
-    bad_frame = np.isnan(frame_f)
-    if bad_frame.any():
-        # Comma-padded blank lines are rows with nothing in them; anything else is an error.
-        padding = bad_frame & np.isnan(time) & np.all(np.isnan(data), axis=1)
-        if head.has_timecode:
-            padding &= np.asarray(table.column("timecode").is_null())
-        if not np.array_equal(padding, bad_frame):
-            return None
-        keep = ~padding
-        frame_f, time, data = frame_f[keep], time[keep], data[keep]
-        table = table.filter(pa.array(keep))
+    finally:
+        # the parsed blocks' pages stay with Arrow's allocator unless handed back
+        _POOL.release_unused()
+    if pos < rows:   # blank lines were skipped: keep only the rows read
+        frame_f, time, data = frame_f[:pos], time[:pos], data[:pos]
+        if pos < 0.9 * rows:
+            data = data.copy()
     if np.isnan(time).any() or np.any(frame_f != np.round(frame_f)):
         return None
+    if sink is not None and pos == 0:
+        sink.add(replace(template, frame=np.zeros(0, np.int64), time=np.zeros(0),
+                         data=np.zeros((0, len(keep))), timecode=None))
     timecode = None
     if head.has_timecode:
-        timecode = np.array(table.column("timecode").to_pylist(), dtype=object)
+        timecode = np.array([c for block in codes for c in block], dtype=object)
         timecode[timecode == None] = ""  # noqa: E711 - elementwise comparison
-    table = None  # noqa: F841 - drops the parsed table before its pages are handed back
-    # the parsed table's pages stay with Arrow's allocator unless handed back (measured: 1.6 KB
-    # per frame of a 131-column take kept for the whole run)
-    pa.default_memory_pool().release_unused()
     return frame_f.astype(np.int64), time, timecode, data
+
+
+def _batch_rows(batch, head: _Header, keep: list[int]):
+    """One parsed block as (frame, time, values of the columns ``keep``, timecodes or None).
+
+    Comma-padded blank lines (no frame, no time, no value) are rows with nothing in them and are
+    dropped; a row without a frame number but with anything else needs the slow pass (None).
+    """
+    def col(nm: str) -> np.ndarray:
+        return batch.column(nm).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+
+    k = batch.num_rows
+    fr = col("frame")
+    tm = col("time")
+    bad = np.isnan(fr)
+    values = np.empty((k, len(keep)), dtype=np.float64)
+    for i, j in enumerate(keep):
+        values[:, i] = col(f"c{j}")
+    tc = batch.column("timecode") if head.has_timecode else None
+    if not bad.any():
+        return fr, tm, values, (None if tc is None else tc.to_pylist())
+    padding = bad & np.isnan(tm)
+    padding &= np.all(np.isnan(values), axis=1)
+    kept = set(keep)
+    for j in range(len(head.columns)):   # the columns not kept must be empty too
+        if j not in kept:
+            padding &= np.isnan(col(f"c{j}"))
+    if tc is not None:
+        padding &= np.asarray(tc.is_null())
+    if not np.array_equal(padding, bad):
+        return None
+    ok = ~padding
+    codes = None if tc is None else [c for c, y in zip(tc.to_pylist(), ok, strict=True) if y]
+    return fr[ok], tm[ok], values[ok], codes
 
 
 def _rotation_type(path, meta: dict[str, str], columns: list[ColumnKey]) -> tuple[str, bool]:
@@ -478,45 +555,18 @@ def _rotation_type(path, meta: dict[str, str], columns: list[ColumnKey]) -> tupl
     return "XYZ", True
 
 
-def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None) -> Capture:
-    """Read a Motive CSV export.
+def _header_bytes(fh) -> bytes:
+    """The file's first bytes, enough to hold every header line :func:`read_header` looks at."""
+    out = fh.read(1 << 16)
+    while (out.count(b"\n") <= _MAX_HEADER_LINES and b"\x00" not in out[:4096]
+           and (more := fh.read(len(out)))):
+        out += more
+    return out
 
-    Parameters
-    ----------
-    path : str or Path
-        The CSV file.
-    length_units : {"m", "cm", "mm"} or None
-        Overrides (or supplies, when the file has no ``Length Units``) the file's length unit.
-        None or ``"auto"`` uses the file's.
-    raw : bytes, optional
-        The file's content if already read.
 
-    Returns
-    -------
-    Capture
-
-    Raises
-    ------
-    CaptureFormatError
-        With the file name, line and column of the problem.
-    """
-    path = Path(path)
-    if raw is None:
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
-    head = read_header(path, raw)
-    parsed = _parse_arrow(path, raw, head)
-    engine = "pyarrow"
-    if parsed is None:
-        # Only for files the fast engine rejects: exact line/column errors, ragged padding lines.
-        parsed = _parse_python(path, raw, head)
-        engine = "python"
-    frame, time, timecode, data = parsed
-    meta = head.metadata
+def _units(path, meta: dict[str, str], length_units: str | None):
+    """(unit, where it came from, the file's unit) from ``Length Units`` and the override."""
     name = _name(path)
-
     units_file = meta.get("Length Units", "").strip()
     file_units = None
     if units_file:
@@ -530,15 +580,94 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     units = file_units
     source = "file" if file_units else None
     if length_units not in (None, "", "auto"):
-        from phshape.take.capture import MM_PER_UNIT
-
         if length_units not in MM_PER_UNIT:
             raise CaptureFormatError(
                 f"length unit must be one of m, cm, mm, got {length_units!r}", path=name)
-        if file_units and file_units != length_units:
-            log.info("%s: file says %s; using %s as requested", name, units_file, length_units)
         units, source = length_units, "override"
+    return units, source, file_units
 
+
+def _kept_columns(columns: list[ColumnKey], entities) -> list[int] | None:
+    """The columns of ``entities`` ((type, name) pairs); None (all) if one is not in the take.
+
+    A missing entity keeps every column, so the error naming it (and what the take has) is
+    the one a whole read gives.
+    """
+    if entities is None:
+        return None
+    wanted = set(entities)
+    if not wanted <= {k.entity for k in columns}:
+        return None
+    return [j for j, k in enumerate(columns) if k.entity in wanted]
+
+
+def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None,
+                    entities=None, sink=None) -> Capture:
+    """Read a Motive CSV export.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    length_units : {"m", "cm", "mm"} or None
+        Overrides (or supplies, when the file has no ``Length Units``) the file's length unit.
+        None or ``"auto"`` uses the file's.
+    raw : bytes, optional
+        The file's content if already read.
+    entities : iterable of (type, name), optional
+        Keep only these entities' columns (every cell is still checked). All columns if one of
+        them is not in the take.
+    sink : object with ``accepts(capture)``, ``reserve(rows)``, ``add(capture)`` and ``clear()``
+        Receives the rows block by block (:class:`phshape.take.poses.PoseStream`): ``accepts``
+        gets a capture of the header with no rows and says whether to stream; ``reserve`` the
+        most rows that will come (the data lines); each ``add``
+        gets a capture of consecutive rows in file order; ``clear`` drops what was added (the
+        slow pass then adds every row at once). When the rows were streamed, the capture
+        returned has no data columns and ``extra["streamed"]`` is True.
+
+    Returns
+    -------
+    Capture
+
+    Raises
+    ------
+    CaptureFormatError
+        With the file name, line and column of the problem.
+    """
+    path = Path(path)
+    name = _name(path)
+    try:
+        with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
+            head = read_header(path, _header_bytes(fh))
+            keep = _kept_columns(head.columns, entities)
+            template = None if keep is None else _stream_template(path, head, keep,
+                                                                  length_units, sink)
+            if template is None:
+                sink = None
+            if keep is None:
+                keep = list(range(len(head.columns)))
+            parsed = _parse_arrow(path, fh, head, keep, sink, template)
+            engine = "pyarrow"
+            if parsed is None:
+                # Only for files the fast engine rejects: exact line/column errors, ragged
+                # padding lines.
+                fh.seek(0)
+                parsed = _parse_python(path, fh.read(), head)
+                engine = "python"
+                if len(keep) < len(head.columns):
+                    parsed = parsed[:3] + (parsed[3][:, keep],)
+                if sink is not None:
+                    sink.clear()
+                    frame, time, _, data = parsed
+                    sink.add(replace(template, frame=frame, time=time, data=data))
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
+    frame, time, timecode, data = parsed
+    meta = head.metadata
+    units, source, file_units = _units(path, meta, length_units)
+    if source == "override" and file_units and file_units != units:
+        log.info("%s: file says %s; using %s as requested", name,
+                 meta.get("Length Units", "").strip(), units)
     rotation_type, assumed = _rotation_type(path, meta, head.columns)
     if meta.get("Coordinate Space", "").lower() == "local":
         log.warning("%s: Coordinate Space is Local: bone positions are relative to their "
@@ -554,11 +683,36 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         "rotation_type_assumed": assumed,
         "length_units_source": source,
         "file_length_units": file_units,
+        "streamed": sink is not None,
     }
+    columns = tuple(head.columns[j] for j in keep)
+    if sink is not None:
+        columns, data = (), np.zeros((frame.shape[0], 0))
     cap = Capture(
-        source=str(path), metadata=meta, frame=frame, time=time, columns=tuple(head.columns),
+        source=str(path), metadata=meta, frame=frame, time=time, columns=columns,
         data=data, length_units=units, rotation_type=rotation_type, timecode=timecode,
         extra=extra,
     )
     extra["expected_frames"], extra["warnings"] = export_warnings(cap)
     return cap
+
+
+def _stream_template(path, head: _Header, keep: list[int], length_units, sink) -> Capture | None:
+    """A capture of the header with no rows for ``sink`` to stream into; None not to stream.
+
+    Not streamed: no sink, a header whose units or rotation type are an error (raised after the
+    rows are read, as without a sink) and a sink that declines.
+    """
+    if sink is None:
+        return None
+    try:
+        units, _, _ = _units(path, head.metadata, length_units)
+        rotation_type, _ = _rotation_type(path, head.metadata, head.columns)
+    except CaptureFormatError:
+        return None
+    template = Capture(
+        source=str(path), metadata=head.metadata, frame=np.zeros(0, np.int64), time=np.zeros(0),
+        columns=tuple(head.columns[j] for j in keep), data=np.zeros((0, len(keep))),
+        length_units=units, rotation_type=rotation_type,
+    )
+    return template if sink.accepts(template) else None
