@@ -38,6 +38,7 @@ from phshape.kinematics import (
     supports_arm,
 )
 from phshape.kinematics.rod import settings_for
+from phshape.kinematics.trajectory_prior import ACCEL_GRID
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -532,23 +533,27 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     n = len(p.frame)
     frames = np.asarray(p.frame, dtype=np.int64)
     robot = _robot(cfg)
-    have = np.asarray(p.valid, bool) & np.all(np.isfinite(p.lengths_total), axis=1)
+    has_lengths = np.all(np.isfinite(p.lengths_total), axis=1)
+    have = np.asarray(p.valid, bool) & has_lengths
     idx = np.flatnonzero(have)
-    spans = _ik_spans(have, idx, chunk_frames)
     tips, status, times, diag, applied, accels = {}, {}, {}, {}, {}, {}
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
-        kw = _fk_kwargs(m, path, cfg, opts, p, idx, rod_options, hybrid_model,
+        # the PH-FKM methods impose the tracked tip direction; the others need the lengths only,
+        # and give a tip where the tip (or the base) is not tracked too
+        m_have = has_lengths if m in LENGTHS_ONLY_FK else have
+        m_idx = np.flatnonzero(m_have)
+        kw = _fk_kwargs(m, path, cfg, opts, p, m_idx, rod_options, hybrid_model,
                         length_calibration, progress)
         if m == "rod" or m.endswith(("-traj", "-traj-cal")):
-            m_spans = [slice(0, idx.size)]  # they follow the trajectory: the whole take at once
+            m_spans = [slice(0, m_idx.size)]  # they follow the trajectory: the whole take at once
         else:
-            m_spans = spans
+            m_spans = _ik_spans(m_have, m_idx, chunk_frames)
         t = np.full((n, 3), np.nan)
         st = np.full(n, "no-input", dtype=object)
         parts, seconds = [], 0.0
         for sp in m_spans:
-            sel = idx[sp]
+            sel = m_idx[sp]
             kw_c = dict(kw, section1=None if p.lengths_section1 is None
                         else p.lengths_section1[sel])
             if "time" in kw:
@@ -562,7 +567,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             st[sel] = np.asarray(sol.status, dtype=object)
             parts.append((sel, _fk_diagnostics(sol.result, np.arange(sel.size), sel.size),
                           getattr(sol.result, "bias_applied", None)))
-        times[m] = 1e6 * seconds / max(idx.size, 1)
+        times[m] = 1e6 * seconds / max(m_idx.size, 1)
         tips[m], status[m] = t, st.astype(str)
         diag[m] = _merge_fk_parts(parts, n)
         if any(b is not None for _, _, b in parts):
@@ -632,7 +637,8 @@ def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied,
                      "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
             if m == "tracked":
                 block["status"] = np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")
-                block["err_mm"], block["time_us"] = np.zeros(n), np.full(n, np.nan)
+                block["err_mm"] = np.where(np.all(np.isfinite(ref), axis=1), 0.0, np.nan)
+                block["time_us"] = np.full(n, np.nan)
             else:
                 err = np.linalg.norm(tips[m] - ref, axis=1)
                 block["status"], block["err_mm"] = status[m], err
@@ -651,6 +657,9 @@ def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied,
     return rows
 
 
+#: FK methods that need the measured lengths only (no tracked tip direction): they run on every
+#: frame with lengths, also where the tip or the base is not tracked.
+LENGTHS_ONLY_FK = ("arc", "rod", "hybrid")
 #: FK methods that are PH-FKM variants (they take the curve options and report diagnostics).
 PH_FK = ("ph", "ph6", "ph-traj", "ph6-traj", "ph-cal", "ph6-cal", "ph-traj-cal", "ph6-traj-cal")
 #: PH-FKM methods that apply a length-bias calibration (``--length-calibration``).
@@ -718,6 +727,16 @@ def _calibration_rows(methods, applied, tips, ref) -> list[list]:
     return rows
 
 
+def _grid_edge(accel: float) -> str:
+    """What an acceleration scale at an end of the evidence rule's grid means, for the report."""
+    if accel >= ACCEL_GRID[-1]:
+        return (" (the top of the grid: the lengths want no smoothing, as for postures that "
+                "are not one smooth time series; the method then equals its per-frame variant)")
+    if accel <= ACCEL_GRID[0]:
+        return " (the bottom of the grid: the take may want still more smoothing)"
+    return ""
+
+
 def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=(),
                cal_rows=(), length_calibration=None, accels=None):
 
@@ -758,7 +777,8 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
         rep.table(["method", "frames inside the range (corrected)", "frames outside (raw)",
                    "mean error outside (mm)"], cal_rows, digits=[0, 0, 0, 3])
     if any(m.endswith(("-traj", "-traj-cal")) for m in methods):
-        chosen = "; ".join(f"{m}: {a:.0f} mm/s^2" for m, a in (accels or {}).items())
+        chosen = "; ".join(f"{m}: {a:.0f} mm/s^2" + _grid_edge(a)
+                           for m, a in (accels or {}).items())
         rep.paragraph(
             "`-traj` methods solve all frames at once with a white-noise-acceleration prior: "
             "the lengths weighted by the potentiometer noise (0.2 mm, stated) and the "
@@ -1114,7 +1134,8 @@ def _write_section_tips(path: Path, frames, methods, tips, status, times, resid,
                      "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
             if m == "tracked":
                 block["status"] = np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")
-                block["err_mm"], block["time_us"] = np.zeros(n), np.full(n, np.nan)
+                block["err_mm"] = np.where(np.all(np.isfinite(ref), axis=1), 0.0, np.nan)
+                block["time_us"] = np.full(n, np.nan)
                 block["residual_mm"] = np.full(n, np.nan)
                 for k in range(n_sections):
                     block[f"res_section{k + 1}"] = np.full(n, np.nan)
@@ -1141,7 +1162,9 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     p = take.poses
     n = len(p.frame)
     frames = np.asarray(p.frame, dtype=np.int64)
-    have = np.asarray(p.valid, bool) & np.all(np.isfinite(measured), axis=1)
+    # the N-section FK methods (arc) need the lengths only: every frame with lengths gets a tip,
+    # also where the tip or the base is not tracked
+    have = np.all(np.isfinite(measured), axis=1)
     idx = np.flatnonzero(have)
     spans = _ik_spans(have, idx, chunk_frames)
     tips, status, times, resid = {}, {}, {}, {}

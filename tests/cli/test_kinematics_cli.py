@@ -91,6 +91,28 @@ def test_fk_ph_variants_report_conditioning(small_take, gappy_take, tmp_path):
 
 
 @pytest.mark.slow
+def test_fk_from_lengths_only_gives_tips_where_the_tip_is_not_tracked(gappy_take, tmp_path):
+    # FK is what a lab uses when the tip is occluded: the arc FKM needs the lengths only; the
+    # PH-FKM imposes the tracked tip direction and has no input there
+    res = runner.invoke(app, ["fk", str(gappy_take), "--out", str(tmp_path / "fk"), "--quiet",
+                              "--methods", "ph,arc"])
+    assert res.exit_code == 0, res.output
+    tips = pd.read_parquet(tmp_path / "fk" / "tips.parquet")
+    by = {m: g.set_index("frame") for m, g in tips.groupby("method")}
+    blank = by["tracked"].index[by["tracked"].status == "missing"]
+    assert len(blank) == 3
+    assert (by["arc"].loc[blank, "status"] == "ok").all()
+    assert by["arc"].loc[blank, ["x", "y", "z"]].notna().all().all()
+    assert by["arc"].loc[blank, "err_mm"].isna().all()  # no tracked tip to compare with
+    assert (by["ph"].loc[blank, "status"] == "no-input").all()
+    # the tracked rows carry no error where the tip is missing (was 0.0: a plausible number)
+    assert by["tracked"].loc[blank, "err_mm"].isna().all()
+    assert (by["tracked"].drop(blank).err_mm == 0).all()
+    summary = pd.read_csv(tmp_path / "fk" / "summary.csv").set_index("method")
+    assert np.isfinite(summary.loc["arc", "mean_err_mm"])
+
+
+@pytest.mark.slow
 def test_unknown_method_and_missing_lengths(small_take, tmp_path):
     res = runner.invoke(app, ["ik", str(small_take), "--out", str(tmp_path / "a"), "--methods", "ph,fem"])
     assert res.exit_code == 3 and "fem" in res.output
