@@ -632,13 +632,9 @@ def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied,
     rows = []
     with table_writer(parquet=path, types={"bias_applied": pa.bool_()}) as tw:
         for m in [*methods, "tracked"]:
-            xyz = ref if m == "tracked" else tips[m]
-            block = {"frame": frames, "method": np.full(n, m),
-                     "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+            block = _tip_block(frames, m, ref if m == "tracked" else tips[m])
             if m == "tracked":
-                block["status"] = np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")
-                block["err_mm"] = np.where(np.all(np.isfinite(ref), axis=1), 0.0, np.nan)
-                block["time_us"] = np.full(n, np.nan)
+                block.update(_tracked_columns(ref))
             else:
                 err = np.linalg.norm(tips[m] - ref, axis=1)
                 block["status"], block["err_mm"] = status[m], err
@@ -1123,19 +1119,28 @@ def _tip_err_row(method: str, err: np.ndarray, t_us: float) -> dict:
             "max_err_mm": float(e.max()) if e.size else np.nan, "time_per_sample_us": t_us}
 
 
+def _tip_block(frames: np.ndarray, method: str, xyz: np.ndarray) -> dict:
+    """The leading columns of one method's rows of tips.parquet."""
+    return {"frame": frames, "method": np.full(frames.size, method),
+            "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+
+
+def _tracked_columns(ref: np.ndarray) -> dict:
+    """status, err_mm, time_us of tips.parquet's ``tracked`` rows (err_mm NaN where missing)."""
+    seen = np.all(np.isfinite(ref), axis=1)
+    return {"status": np.where(seen, "ok", "missing"), "err_mm": np.where(seen, 0.0, np.nan),
+            "time_us": np.full(ref.shape[0], np.nan)}
+
+
 def _write_section_tips(path: Path, frames, methods, tips, status, times, resid, errs, ref,
                         n_sections: int) -> None:
     """tips.parquet of an N-section FK: one method's rows (then the tracked tip's) per row group."""
     n = frames.size
     with table_writer(parquet=path) as tw:
         for m in [*methods, "tracked"]:
-            xyz = ref if m == "tracked" else tips[m]
-            block = {"frame": frames, "method": np.full(n, m),
-                     "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+            block = _tip_block(frames, m, ref if m == "tracked" else tips[m])
             if m == "tracked":
-                block["status"] = np.where(np.all(np.isfinite(ref), axis=1), "ok", "missing")
-                block["err_mm"] = np.where(np.all(np.isfinite(ref), axis=1), 0.0, np.nan)
-                block["time_us"] = np.full(n, np.nan)
+                block.update(_tracked_columns(ref))
                 block["residual_mm"] = np.full(n, np.nan)
                 for k in range(n_sections):
                     block[f"res_section{k + 1}"] = np.full(n, np.nan)

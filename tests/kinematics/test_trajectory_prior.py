@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from support.wna_process import wna_problem
 
 from phshape.kinematics.trajectory_prior import (
     ACCEL_GRID,
@@ -20,21 +21,7 @@ from phshape.kinematics.trajectory_prior import (
 
 
 def _problem(n, accel, noise, seed, dt=1 / 120):
-    """A tip path from the white-noise-acceleration prior with scale ``accel`` (mm/s^2), random
-    well-conditioned 3 x 3 Jacobians, lengths with Gaussian noise; per-frame solutions p0."""
-    rng = np.random.default_rng(seed)
-    time = np.arange(n) * dt
-    # a_f ~ N(0, accel^2) per axis: integrate twice (the operator's second difference inverts it)
-    a = rng.normal(0.0, accel, (n - 2, 3))
-    p = np.zeros((n, 3))
-    p[1] = rng.normal(0.0, 1.0, 3) * 0.5
-    for f in range(n - 2):
-        p[f + 2] = 2 * p[f + 1] - p[f] + a[f] * dt**2
-    jac = rng.normal(0.0, 1.0, (n, 3, 3)) + 2 * np.eye(3)
-    noise_vec = rng.normal(0.0, noise, (n, 3))
-    # per-frame exact solve of J p0 = J p + noise: p0 = p + J^-1 noise, residual f0 = 0 there
-    p0 = p + np.linalg.solve(jac, noise_vec[..., None])[..., 0]
-    return jac, np.zeros((n, 3)), p0, time, p
+    return wna_problem(n, accel, noise, seed, dt)
 
 
 def test_the_operator_is_the_second_derivative_of_a_quadratic_path():

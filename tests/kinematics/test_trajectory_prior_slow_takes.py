@@ -11,23 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.wna_process import wna_problem
 
 from phshape.kinematics.trajectory_prior import ACCEL_GRID, choose_accel
 
 
 def _problem(n, accel, noise, seed, dt=1 / 120):
-    """Tip path drawn from the prior with scale ``accel`` (mm/s^2), random well-conditioned
-    Jacobians, per-frame exact solutions of noisy lengths (residual 0 there)."""
-    rng = np.random.default_rng(seed)
-    time = np.arange(n) * dt
-    a = rng.normal(0.0, accel, (n - 2, 3))
-    p = np.zeros((n, 3))
-    p[1] = rng.normal(0.0, 1.0, 3) * 0.01
-    for f in range(n - 2):
-        p[f + 2] = 2 * p[f + 1] - p[f] + a[f] * dt**2
-    jac = rng.normal(0.0, 1.0, (n, 3, 3)) + 2 * np.eye(3)
-    p0 = p + np.linalg.solve(jac, rng.normal(0.0, noise, (n, 3))[..., None])[..., 0]
-    return jac, np.zeros((n, 3)), p0, time
+    return wna_problem(n, accel, noise, seed, dt, start_mm=0.01)[:4]
 
 
 @pytest.mark.parametrize("accel", [30.0, 120.0])
