@@ -149,7 +149,9 @@ def _measure_chunks(take, cfg, curves, opts, calibration, truth, animate, chunk_
         md = marker_distances(built, sub)
         tm = measure_truth(built, sub, truth) if truth is not None else None
         for fam in curves:
-            parts[fam].append(built[fam])
+            # the merge keeps status, reasons and indices: the curve objects (control points,
+            # preimages, energies per frame) are dropped with the chunk, not at the end
+            parts[fam].append(replace(built[fam], curve=None))
             dists[fam].append(md.dists[fam])
         if tm is not None:
             keep = rows_in(fig_rows, rows)
