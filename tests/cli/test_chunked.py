@@ -14,34 +14,15 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from support.chunking import BATCH, use_small_batches
-from support.chunking import long_take as make_long_take
-from typer.testing import CliRunner
+from support.chunking import BATCH, run_quiet
 
-from phshape.cli import app
 from phshape.pipeline import measures
 from phshape.pipeline.measures import chunk_size, frame_chunks
 
-runner = CliRunner()
 #: Lines of report.md that differ between two runs: timings (µs per posture, seconds), the
 #: curve rows of the table with the time column, the date and the command line.
 TIMED = ("µs", " s (", "| hermite |", "| bezier |", "| cubic-ph |", "| quintic-ph |", "| arc |",
          "- date:", "- command line:")
-
-
-@pytest.fixture(scope="module")
-def long_take(tmp_path_factory):
-    return make_long_take(tmp_path_factory.mktemp("long") / "long")
-
-
-@pytest.fixture()
-def small_batches(monkeypatch):
-    use_small_batches(monkeypatch)
-
-
-def _run(*args) -> None:
-    res = runner.invoke(app, [str(a) for a in args] + ["--quiet"])
-    assert res.exit_code == 0, res.output
 
 
 RTOL = 1e-13
@@ -83,8 +64,8 @@ def test_chunk_size_and_cuts():
 @pytest.mark.slow
 def test_compare_curves_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
     one, many = tmp_path / "one", tmp_path / "many"
-    _run("compare-curves", long_take, "--out", one)
-    _run("compare-curves", long_take, "--out", many, "--chunk-frames", 100)
+    run_quiet("compare-curves", long_take, "--out", one)
+    run_quiet("compare-curves", long_take, "--out", many, "--chunk-frames", 100)
     man = json.loads((many / "manifest.json").read_text())
     ref = json.loads((one / "manifest.json").read_text())
     assert ref["options"]["chunk_frames"] == measures.DEFAULT_CHUNK_FRAMES  # one chunk
@@ -109,8 +90,8 @@ def test_compare_curves_in_chunks_equals_one_chunk(long_take, tmp_path, small_ba
 @pytest.mark.slow
 def test_reconstruct_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
     one, many = tmp_path / "one", tmp_path / "many"
-    _run("reconstruct", long_take, "--out", one)
-    _run("reconstruct", long_take, "--out", many, "--chunk-frames", 100)
+    run_quiet("reconstruct", long_take, "--out", one)
+    run_quiet("reconstruct", long_take, "--out", many, "--chunk-frames", 100)
     assert json.loads((many / "manifest.json").read_text())["options"]["chunk_frames"] == BATCH
     for name in ("shapes.parquet", "backbone.parquet", "errors.parquet", "truth_errors.parquet"):
         _same_table(one / name, many / name)

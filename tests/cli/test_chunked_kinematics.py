@@ -19,8 +19,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from support.chunking import ATOL_MM, BATCH, same_frame, use_small_batches
-from support.chunking import long_take as make_long_take
+from support.chunking import ATOL_MM, BATCH, run_quiet, same_frame
 from support.takes import DATA, ROOT, cut_take
 from typer.testing import CliRunner
 
@@ -38,21 +37,6 @@ METHODS = "ph,pcc-nr"
 ATOL_PH6_MM = 1e-5
 
 
-@pytest.fixture(scope="module")
-def long_take(tmp_path_factory):
-    return make_long_take(tmp_path_factory.mktemp("long") / "long")
-
-
-@pytest.fixture()
-def small_batches(monkeypatch):
-    use_small_batches(monkeypatch)
-
-
-def _run(*args) -> None:
-    res = runner.invoke(app, [str(a) for a in args] + ["--quiet"])
-    assert res.exit_code == 0, res.output
-
-
 def _report_lines(path) -> list[str]:
     return [ln for ln in path.read_text().splitlines() if not any(t in ln for t in TIMED)]
 
@@ -60,8 +44,8 @@ def _report_lines(path) -> list[str]:
 @pytest.mark.slow
 def test_ik_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
     one, many = tmp_path / "one", tmp_path / "many"
-    _run("ik", long_take, "--methods", METHODS, "--out", one)
-    _run("ik", long_take, "--methods", METHODS, "--out", many, "--chunk-frames", 100)
+    run_quiet("ik", long_take, "--methods", METHODS, "--out", one)
+    run_quiet("ik", long_take, "--methods", METHODS, "--out", many, "--chunk-frames", 100)
     ref = json.loads((one / "manifest.json").read_text())
     man = json.loads((many / "manifest.json").read_text())
     assert ref["options"]["chunk_frames"] == measures.DEFAULT_CHUNK_FRAMES
@@ -91,8 +75,8 @@ def test_fk_in_chunks_equals_one_chunk(long_take, tmp_path, small_batches):
     """ph and arc run chunk by chunk, ph-traj on the whole take: every table alike."""
     one, many = tmp_path / "one", tmp_path / "many"
     meth = "ph,arc,ph6,ph-traj"
-    _run("fk", long_take, "--methods", meth, "--out", one)
-    _run("fk", long_take, "--methods", meth, "--out", many, "--chunk-frames", 100)
+    run_quiet("fk", long_take, "--methods", meth, "--out", one)
+    run_quiet("fk", long_take, "--methods", meth, "--out", many, "--chunk-frames", 100)
     assert json.loads((one / "manifest.json").read_text())["options"]["chunk_frames"] \
         == measures.DEFAULT_CHUNK_FRAMES
     man = json.loads((many / "manifest.json").read_text())
@@ -130,8 +114,8 @@ def test_n_section_ik_and_fk_in_chunks_equal_one_chunk(tdcr_take, tmp_path, kind
     one, many = tmp_path / "one", tmp_path / "many"
     args = (kind, tdcr_take, "--config", ROOT / "configs" / "tdcr3x4.toml", "--lengths",
             tdcr_take / "lengths.csv", "--methods", methods)
-    _run(*args, "--out", one)
-    _run(*args, "--out", many, "--chunk-frames", 20)
+    run_quiet(*args, "--out", one)
+    run_quiet(*args, "--out", many, "--chunk-frames", 20)
     man = json.loads((many / "manifest.json").read_text())
     assert man["options"]["chunk_frames"] == 32
     n_in = man["frames"]["with_pose" if kind == "ik" else "with_input"]
@@ -192,7 +176,7 @@ def test_fk_figures_of_a_long_take_draw_evenly_spread_frames(long_take, tmp_path
     real = pk.fk_errors
     monkeypatch.setattr(pk, "fk_errors", lambda path, t, ref, tips: drawn.update(
         t=t, ref=ref, tips=tips) or real(path, t, ref, tips))
-    _run("fk", long_take, "--methods", "arc", "--out", tmp_path / "o")
+    run_quiet("fk", long_take, "--methods", "arc", "--out", tmp_path / "o")
     tips = pd.read_parquet(tmp_path / "o" / "tips.parquet").query("method == 'arc'")
     n = len(tips)
     assert n == 460 and drawn["t"].size == 50 and drawn["tips"]["arc"].shape == (50, 3)

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from typer.testing import CliRunner
 
+from phshape.cli import app
 from phshape.pipeline import common, measures
 from support.takes import DATA, tile_take
 
@@ -17,6 +19,12 @@ BATCH = 128
 def long_take(folder: Path) -> Path:
     """460 frames of the workspace take with its truth; every 97th frame has no tip pose."""
     return tile_take(DATA / "cbha_workspace", folder, 460, blank_tip_every=97)
+
+
+def run_quiet(*args) -> None:
+    """Run a phshape command (arguments str()-ed) with --quiet; it must succeed."""
+    res = CliRunner().invoke(app, [str(a) for a in args] + ["--quiet"])
+    assert res.exit_code == 0, res.output
 
 
 def use_small_batches(monkeypatch) -> None:
