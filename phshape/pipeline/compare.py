@@ -8,8 +8,9 @@ the take, each curve is also measured against the true backbone (``truth_errors.
 
 from __future__ import annotations
 
+import shutil
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,20 +20,27 @@ from phshape.errors import InputError
 from phshape.io.outputs import (
     atomic_write_text,
     file_sha256,
+    table_writer,
     write_json,
     write_table,
 )
 from phshape.io.report import Report, command_line
+from phshape.io.truth import read_truth, truth_path_for
 from phshape.pipeline.common import (
     DEFAULT_COMPARE,
     CurveOptions,
     Progress,
+    ReachCheck,
     RunResult,
     build_curves,
+    check_reach,
     load_config_for,
     load_take,
     make_manifest,
     no_progress,
+    reach_check,
+    read_capture,
+    read_lengths,
     resolve_takes,
     run_folder,
     run_over_takes,
@@ -44,34 +52,45 @@ from phshape.pipeline.measures import (
     LEVEL_COLUMNS,
     MM,
     SUMMARY_COLUMNS,
-    MarkerDistances,
-    TruthMeasure,
+    WRITE_FRAMES,
+    ChunkFeeder,
     chunk_size,
-    frame_chunks,
     headline,
-    load_truth,
     marker_distances,
     measure_truth,
-    merge_curves,
-    merge_truth,
     rows_in,
     summary_sections,
-    summary_table,
-    take_rows,
-    write_errors,
     write_latex,
-    write_paired,
     write_summary,
-    write_truth_errors,
+)
+from phshape.pipeline.streaming import (
+    READ_FRAMES,
+    FrameStore,
+    Moments,
+    median,
+    median_p95,
+    wilcoxon_p,
 )
 from phshape.plot import FigureOptions, current_output, figure_output
 from phshape.plot import compare as pc
 from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
 from phshape.plot.animation import animate_take, decimate
-from phshape.take.metrics import best_curves, level_rows, posture_means
+from phshape.take.metrics import PAIRED_COLUMNS, best_curves, posture_means, win_shares
+from phshape.take.poses import (
+    PoseStream,
+    compute_poses,
+    config_entities,
+    rate_time_agrees,
+    rate_time_offset,
+    streams_poses,
+)
 from phshape.version import __version__
 
-__all__ = ["SUMMARY_COLUMNS", "LEVEL_COLUMNS", "compare_curves", "compare_take", "parse_curves"]
+__all__ = ["SUMMARY_COLUMNS", "LEVEL_COLUMNS", "SCRATCH", "compare_curves", "compare_take",
+           "parse_curves"]
+
+#: The folder (in a take's output folder) of its frame store while the run lasts.
+SCRATCH = ".phshape-scratch"
 
 METHOD = (
     "Each frame's base and tip poses (base frame: origin at the base backbone point, z along "
@@ -109,69 +128,16 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     """Compare the curves on one take, writing tables, figures and a report into ``out``.
 
     Frames are processed in chunks of ``chunk_frames`` frames with a pose (default
-    :data:`~phshape.pipeline.measures.DEFAULT_CHUNK_FRAMES`), so memory does not grow with the
-    take beyond a few numbers per frame; the outputs equal a one-chunk run.
+    :data:`~phshape.pipeline.measures.DEFAULT_CHUNK_FRAMES`); a Motive CSV whose poses depend on
+    each frame alone is read block by block while the chunks are processed (issue 16), so memory
+    does not grow with the take: what is needed of every frame afterwards goes to a frame store
+    in ``out/.phshape-scratch`` (left for the caller: :func:`compare_curves` removes it), the
+    summaries are made from it block by block (exact medians and percentiles), the outputs
+    equal a one-chunk run.
     """
     with figure_output(figures):
         return _compare_take(path, name, config, curves, opts, out, calibration, animate,
                              chunk_frames, progress)
-
-
-@dataclass
-class _Measured:
-    """What the chunk loop keeps of a take: per-frame numbers and the figures' few samples."""
-
-    built: dict            # curve -> FrameCurves without the curve objects (status, reason)
-    md: MarkerDistances
-    tm: TruthMeasure | None
-    postures: dict         # row -> (samples {curve: (80, 3)}, deviations {curve: (h, d, kind)})
-    anim: dict | None      # "rows" -> rows drawn, curve -> (rows, S, 3) backbones
-
-
-def _measure_chunks(take, cfg, curves, opts, calibration, truth, animate, chunk_frames,
-                    progress) -> _Measured:
-    """Curves, distances and truth chunk by chunk; only per-frame numbers outlive a chunk."""
-    n = len(take.poses.frame)
-    chunks = frame_chunks(take.poses.valid, chunk_frames)
-    parts: dict = {fam: [] for fam in curves}
-    dists: dict = {fam: [] for fam in curves}
-    tparts: list = []
-    postures: dict = {}
-    fig_rows = decimate(n, FIGURE_FRAMES)
-    anim_rows = decimate(n, ANIMATION_FRAMES) if animate else None
-    anim = {fam: [] for fam in curves} if animate else None
-    for c, rows in enumerate(chunks):
-        sub = take_rows(take, rows)
-        built = {}
-        for i, fam in enumerate(curves):
-            progress("curves and distances", c * len(curves) + i, len(chunks) * len(curves))
-            built[fam] = build_curves(fam, sub, cfg, opts, calibration)
-        md = marker_distances(built, sub)
-        tm = measure_truth(built, sub, truth) if truth is not None else None
-        for fam in curves:
-            # the merge keeps status, reasons and indices: the curve objects (control points,
-            # preimages, energies per frame) are dropped with the chunk, not at the end
-            parts[fam].append(replace(built[fam], curve=None))
-            dists[fam].append(md.dists[fam])
-        if tm is not None:
-            keep = rows_in(fig_rows, rows)
-            tparts.append((tm, keep))
-        postures.update(_posture_samples(sub, curves, built, md, tm, rows.start))
-        if anim is not None:
-            local = rows_in(anim_rows, rows)
-            for fam in curves:
-                anim[fam].append(sample_backbones(built[fam], rows.stop - rows.start,
-                                                  min(opts.samples, 40))[1][local])
-        del built, md, tm
-    progress("curves and distances", len(chunks) * len(curves), len(chunks) * len(curves))
-    starts = [r.start for r in chunks]
-    built = {fam: merge_curves(parts[fam], starts) for fam in curves}
-    d = {fam: np.concatenate(dists[fam]) for fam in curves}
-    md = MarkerDistances(d, {fam: posture_means(v) for fam, v in d.items()})
-    tm = merge_truth(tparts, curves, fig_rows if len(chunks) > 1 else None)
-    if anim is not None:
-        anim = {"rows": anim_rows, **{fam: np.concatenate(v) for fam, v in anim.items()}}
-    return _Measured(built, md, tm, postures, anim)
 
 
 def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[int]]:
@@ -191,70 +157,518 @@ def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[i
     return ref, mm, pick
 
 
-def _posture_samples(sub, curves, built, md, tm, start: int) -> dict:
-    """Backbone samples and deviation views of a chunk's candidate postures (take rows)."""
-    wins, common = best_curves(md.means)
-    if not common.any():
-        return {}
-    _, _, pick = _posture_picks(curves, md.means, wins, common)
-    pick = sorted(set(pick))
-    n = len(sub.poses.frame)
-    samples = {fam: sample_backbones(built[fam], n, 80)[1][pick] for fam in curves}
-    devs = _deviations(sub, curves, built, tm, pick)
-    return {start + i: ({fam: samples[fam][j] for fam in curves}, devs[j])
-            for j, i in enumerate(pick)}
+#: Curve statuses counted in the manifest (a curve's other statuses count as none of them).
+_COUNTED = {"ok": "ok", "no-solution": "no_solution", "no-pose": "no_pose"}
+
+
+@dataclass
+class _Pick:
+    """A posture the posture figure shows (running arg-min / arg-max over the chunks)."""
+
+    row: int
+    value: float
+    frame: int
+    samples: dict          # curve -> (80, 3) backbone samples
+    deviation: dict        # curve -> (h, d, kind)
+    levels: np.ndarray     # (m, 3)
+    tip: np.ndarray        # (3,)
+
+
+class _TakeStream:
+    """What the chunk loop of one take keeps: a frame store on disk and a few running numbers.
+
+    Per frame (in the store, read back in blocks): frame, pose flag, file time, tip, base-tip
+    distance, missing levels, each curve's level distances and status code and, with a truth,
+    its per-frame mean / max and the truth's frame check distances. In memory: per-reason
+    counters, curve seconds, the posture picks with their samples, and the (evenly spread) rows
+    the animation and the truth figure draw.
+    """
+
+    def __init__(self, cfg, curves, opts, calibration, truth, animate, scratch: Path,
+                 progress) -> None:
+        self.cfg, self.curves, self.opts = cfg, curves, opts
+        self.calibration, self.truth, self.animate = calibration, truth, animate
+        self.scratch, self.progress = scratch, progress
+        self.rows_hint: int | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        if self.scratch.exists():
+            shutil.rmtree(self.scratch)
+        self.store = FrameStore(self.scratch)
+        self.words: list[str] = []                       # status code -> status
+        self.no_pose: dict[str, int] = {}
+        self.seconds = {fam: 0.0 for fam in self.curves}
+        self.posed = {fam: 0 for fam in self.curves}
+        self.picks: dict[str, _Pick] = {}
+        self.anim: dict = {"rows": [], "frame": [], "time": [], "levels": [], "tip": [],
+                           **{fam: [] for fam in self.curves}}
+        self.tfig: dict = {"h": [], **{fam: [] for fam in self.curves}}
+        self.pieces = 0
+        self.busy = 0.0                                  # seconds in process()
+
+    def _codes(self, status: np.ndarray) -> np.ndarray:
+        words, inv = np.unique(np.asarray(status, dtype=str), return_inverse=True)
+        for w in words:
+            if str(w) not in self.words:
+                self.words.append(str(w))
+        lut = np.array([self.words.index(str(w)) for w in words], dtype=np.int16)
+        return lut[inv.reshape(-1)]
+
+    def process(self, sub, start: int) -> None:
+        """One piece of the take (a :class:`~phshape.pipeline.measures.ChunkFeeder` callback)."""
+        t0 = time.perf_counter()
+        self._process(sub, start)
+        self.busy += time.perf_counter() - t0
+
+    def _process(self, sub, start: int) -> None:
+        p = sub.poses
+        n = len(p.frame)
+        built = {}
+        for i, fam in enumerate(self.curves):
+            self.progress("curves and distances", self.pieces * len(self.curves) + i,
+                          (self.pieces + 1) * len(self.curves))
+            built[fam] = build_curves(fam, sub, self.cfg, self.opts, self.calibration)
+        md = marker_distances(built, sub)
+        tm = measure_truth(built, sub, self.truth) if self.truth is not None else None
+        valid = np.asarray(p.valid, bool)
+        tip = np.asarray(p.tip, float)
+        reach = np.full(n, np.nan)
+        reach[valid] = np.linalg.norm(tip[valid] - np.asarray(p.base, float)[valid], axis=1)
+        cols = {"frame": np.asarray(p.frame, np.int64), "valid": valid,
+                "tfile": np.asarray(p.time_file, float), "tip": tip, "reach": reach,
+                "lmiss": ~np.all(np.isfinite(sub.level_points), axis=2)}
+        for i, fam in enumerate(self.curves):
+            cols[f"d{i}"] = md.dists[fam]
+            cols[f"s{i}"] = self._codes(built[fam].status)
+            self.seconds[fam] += built[fam].seconds
+            self.posed[fam] += len(built[fam].index)
+        if tm is not None:
+            cols.update(self._truth_columns(sub, tm))
+        self.store.append(cols)
+        for r, c in zip(*np.unique(np.asarray(p.reason)[~valid].astype(str), return_counts=True)):
+            self.no_pose[str(r)] = self.no_pose.get(str(r), 0) + int(c)
+        self._update_picks(sub, built, md, tm, start)
+        self._keep_samples(sub, built, tm, start)
+        self.pieces += 1
+
+    def _truth_columns(self, sub, tm) -> dict:
+        """The truth's per-frame numbers and the distances :func:`load_truth` checks."""
+        p = sub.poses
+        n = len(p.frame)
+        pts, has = self.truth.aligned(p.frame)
+        v = has & np.asarray(p.valid, bool)
+        tbase, ttip = np.full(n, np.nan), np.full(n, np.nan)
+        if v.any():
+            last_idx = np.sum(np.isfinite(pts[v, :, 0]), axis=1) - 1
+            tbase[v] = np.linalg.norm(pts[v, 0], axis=1)
+            last = pts[v][np.arange(int(v.sum())), last_idx]
+            ttip[v] = np.linalg.norm(last - np.asarray(p.tip)[v], axis=1)
+        cols = {"has": np.asarray(tm.has, bool), "tbase": tbase, "ttip": ttip}
+        for i, fam in enumerate(self.curves):
+            cols[f"tm{i}"], cols[f"tx{i}"] = tm.mean[fam], tm.max[fam]
+        return cols
+
+    def _update_picks(self, sub, built, md, tm, start: int) -> None:
+        """Best, worst and largest-loss postures so far: strict improvements only, so the
+        first of equal postures in take order wins, as an arg-min / arg-max over the take."""
+        wins, common = best_curves(md.means)
+        if not common.any():
+            return
+        _, mm, pick = _posture_picks(self.curves, md.means, wins, common)
+        cand = {"best": float(mm[pick[0]]), "worst": float(mm[pick[1]])}
+        if len(pick) == 3:
+            others = np.min([md.means[c][pick[2]] for c in self.curves])
+            cand["lose"] = float(mm[pick[2]] - others)
+        rows = dict(zip(("best", "worst", "lose"), pick))
+        better = [k for k, v in cand.items() if k not in self.picks
+                  or (v < self.picks[k].value if k == "best" else v > self.picks[k].value)]
+        if not better:
+            return
+        local = sorted({rows[k] for k in better})
+        n = len(sub.poses.frame)
+        samples = {fam: sample_backbones(built[fam], n, 80)[1][local] for fam in self.curves}
+        devs = _deviations(sub, self.curves, built, tm, local)
+        for k in better:
+            j = local.index(rows[k])
+            i = rows[k]
+            self.picks[k] = _Pick(start + i, cand[k], int(sub.poses.frame[i]),
+                                  {fam: samples[fam][j] for fam in self.curves}, devs[j],
+                                  np.array(sub.level_points[i]), np.array(sub.poses.tip[i]))
+
+    def _keep_samples(self, sub, built, tm, start: int) -> None:
+        n = len(sub.poses.frame)
+        chunk = slice(start, start + n)
+        hint = max(self.rows_hint or 0, start + n)
+        if tm is not None:
+            local = rows_in(decimate(hint, FIGURE_FRAMES), chunk)
+            self.tfig["h"].append(tm.h[local])
+            for fam in self.curves:
+                self.tfig[fam].append(tm.dists[fam][local])
+        if self.animate:
+            local = rows_in(decimate(hint, ANIMATION_FRAMES), chunk)
+            a = self.anim
+            a["rows"].append(local + start)
+            a["frame"].append(np.asarray(sub.poses.frame)[local])
+            a["time"].append(np.asarray(sub.poses.time, float)[local])
+            a["levels"].append(sub.level_points[local])
+            a["tip"].append(np.asarray(sub.poses.tip, float)[local])
+            for fam in self.curves:
+                a[fam].append(sample_backbones(built[fam], n, min(self.opts.samples, 40))[1][local])
+
+
+def _read_stream(path: Path, name: str, cfg, ts: _TakeStream, chunk_frames) -> tuple:
+    """Read the take and run its pieces through ``ts``: ``(capture, streamed)``.
+
+    Configs whose poses depend on each frame alone are streamed from a Motive CSV (the poses of
+    each block of rows computed as they are read); other takes are read whole and then cut.
+    """
+    feeder = ChunkFeeder(path, name, cfg, chunk_frames, ts.process, ts.reset)
+    hint = _Hint(feeder, ts)
+    streamed = False
+    if streams_poses(cfg):
+        stream = PoseStream(cfg, consumer=hint, lengths=read_lengths(cfg))
+        capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
+        streamed = bool((getattr(capture, "extra", None) or {}).get("streamed"))
+        if streamed:
+            stream.finish(capture)
+        else:
+            poses = compute_poses(capture, cfg, read_lengths(cfg))
+            check_reach(path, reach_check(poses, cfg, capture.length_units))
+    else:
+        take = load_take(path, cfg, name)
+        capture, poses = take.capture, take.poses
+    if not streamed:
+        hint.reserve(len(poses.frame))
+        hint.add(poses)
+        del poses
+    feeder.finish()
+    ts.store.seal()
+    return capture, streamed
+
+
+@dataclass
+class _Hint:
+    """The pose consumer: passes blocks to the feeder, the reader's row count to the take."""
+
+    feeder: ChunkFeeder
+    ts: _TakeStream
+
+    def reserve(self, rows: int) -> None:
+        self.feeder.reserve(rows)
+        self.ts.rows_hint = int(rows)
+
+    def add(self, poses) -> None:
+        self.feeder.add(poses)
+
+    def clear(self) -> None:
+        self.feeder.clear()
+
+
+def _whole_take_checks(path: Path, cfg, capture, store: FrameStore, truth, streamed: bool,
+                       anim: dict | None) -> None:
+    """The checks a whole-take read makes, from the store: the reach check, the time rule
+    (streamed takes; the animation's times follow it) and the truth's frame."""
+    if streamed:
+        n = store.n
+        reach = _column_source(store, "reach")
+        med = median(reach, _count(reach))
+        check_reach(path, ReachCheck(med, float(np.sum(cfg.robot.section_lengths_mm)),
+                                     capture.length_units, _count(reach)))
+        rate = capture.export_frame_rate
+        if rate and rate > 0 and n:
+            def lag():
+                for _, c in store.blocks(["frame", "tfile"]):
+                    yield c["tfile"] - c["frame"] / rate
+            offset = rate_time_offset(median(lag, n))
+            resid = max(float(np.max(np.abs(c["tfile"] - (c["frame"] / rate + offset))))
+                        for _, c in store.blocks(["frame", "tfile"]))
+            if rate_time_agrees(str(capture.source), resid) and anim is not None:
+                anim["time"] = anim["frame"] / rate + offset
+    if truth is None:
+        return
+    if not any(c["has"].any() for _, c in store.blocks(["has"])):
+        raise InputError(f"{truth.path}: none of its {truth.frames.size} frames is a frame of "
+                         f"the take {path} (frame numbers are the take's Frame column).")
+    base, tip = _column_source(store, "tbase"), _column_source(store, "ttip")
+    nv = _count(base)
+    if nv:
+        d_base, d_tip = median(base, nv), median(tip, nv)
+        tol = max(5.0, 0.05 * float(np.sum(cfg.robot.section_lengths_mm)))
+        if d_base > tol or d_tip > tol:
+            raise InputError(
+                f"{truth.path}: the true backbone is not in the frame of the curves: its first "
+                f"sample is a median {d_base:.1f} mm from the base point and its last "
+                f"{d_tip:.1f} mm from the tracked tip (allowed {tol:.1f} mm). truth.parquet "
+                "must be in mm in the base frame (z along the base tangent), see data/README.md.")
+
+
+def _column_source(store: FrameStore, name: str):
+    """The finite values of a per-frame column, block by block (a statistics source)."""
+    def source():
+        for _, c in store.blocks([name]):
+            v = c[name]
+            yield v[np.isfinite(v)]
+    return source
+
+
+def _count(source) -> int:
+    return sum(int(b.size) for b in source())
+
+
+# ---------------------------------------------------------------------------------------------
+# Whole-take (and all-takes) statistics from the stores
+# ---------------------------------------------------------------------------------------------
+def _mean_blocks(stores: list[FrameStore], k: int, truth: bool = False):
+    """Per block of every store in turn: per-curve posture means (and truth mean / max)."""
+    names = [f"d{i}" for i in range(k)] + ([f"tm{i}" for i in range(k)] +
+                                           [f"tx{i}" for i in range(k)] if truth else [])
+    for st in stores:
+        for _, c in st.blocks(names):
+            yield ([posture_means(c[f"d{i}"]) for i in range(k)],
+                   [c[f"tm{i}"] for i in range(k)] if truth else None,
+                   [c[f"tx{i}"] for i in range(k)] if truth else None)
+
+
+def _series(stores, k, pick):
+    """A statistics source: ``pick(means)`` of every block (a 1-d array of finite values)."""
+    def source():
+        for m, _, _ in _mean_blocks(stores, k):
+            yield pick(m)
+    return source
+
+
+@dataclass(frozen=True)
+class _Stats:
+    rows: list             # summary.csv rows
+    prows: list            # paired.csv rows
+    groups: list           # identical-curve groups (take.metrics.identical_curves)
+
+
+def _summary_stats(stores: list[FrameStore], curves: list[str], times: dict, truth: bool,
+                   tie_mm: float = 1e-9) -> _Stats:
+    """summary.csv, paired.csv and the identical-curve groups, as ``take.metrics`` defines them
+    (:func:`~phshape.take.metrics.summary_rows`, :func:`~phshape.take.metrics.paired_rows`,
+    :func:`~phshape.take.metrics.identical_curves`), from running sums and exact order
+    statistics over the stores' blocks."""
+    k = len(curves)
+    own = [Moments() for _ in curves]
+    com = [Moments() for _ in curves]
+    tmean, tmax = [Moments() for _ in curves], [Moments() for _ in curves]
+    best = np.zeros(k)
+    n_common = 0
+    nfin = np.zeros(k, np.int64)
+    nall = 0
+    pairs = [(a, b) for a in range(k) for b in range(a + 1, k)]
+    pd_ = {pr: {"m": Moments(), "wa": 0, "wb": 0, "ties": 0} for pr in pairs}
+    same = {pr: [True, False] for pr in pairs}     # masks equal and within tol; a has a value
+    for m, tmn, tmx in _mean_blocks(stores, k, truth):
+        stack = np.stack(m)
+        fin = np.isfinite(stack)
+        shares, common = win_shares(dict(zip(curves, m)), tie_mm)
+        best += shares.sum(axis=1)
+        n_common += int(common.sum())
+        nall += stack.shape[1]
+        nfin += fin.sum(axis=1)
+        for i in range(k):
+            own[i].add(m[i][fin[i]])
+            com[i].add(m[i][common])
+            if truth:
+                f = np.isfinite(tmn[i])
+                tmean[i].add(tmn[i][f])
+                tmax[i].add(tmx[i][f])
+        for a, b in pairs:
+            both = fin[a] & fin[b]
+            d = m[a][both] - m[b][both]
+            tie = np.abs(d) <= tie_mm
+            acc = pd_[(a, b)]
+            acc["m"].add(d)
+            acc["ties"] += int(tie.sum())
+            acc["wa"] += int(np.sum(d[~tie] < 0))
+            acc["wb"] += int(np.sum(d[~tie] > 0))
+            s = same[(a, b)]
+            s[1] = s[1] or bool(fin[a].any())
+            s[0] = s[0] and bool(np.array_equal(fin[a], fin[b])) and bool(
+                np.all(np.abs(m[a][fin[a]] - m[b][fin[a]]) <= tie_mm))
+    rows = []
+    for i, name in enumerate(curves):
+        o, c = own[i].stats(), com[i].stats()
+        omed, op95 = median_p95(_series(stores, k, lambda m, i=i: m[i][np.isfinite(m[i])]),
+                                own[i].n)
+        cmed, cp95 = median_p95(_series(stores, k, lambda m, i=i: m[i][
+            np.all(np.isfinite(np.stack(m)), axis=0)]), com[i].n)
+        r = {"curve": name, "n_postures": int(nfin[i]), "min_mm": o["min"], "max_mm": o["max"],
+             "mean_mm": o["mean"], "best_count": float(best[i]),
+             "best_pct": 100.0 * float(best[i]) / n_common if n_common else np.nan,
+             "time_per_posture_us": float(times.get(name, np.nan)),
+             "n_no_solution": int(nall - nfin[i]), "n_common": n_common,
+             "mean_common_mm": c["mean"], "median_mm": omed, "std_mm": o["std"],
+             "p95_mm": op95, "min_common_mm": c["min"], "max_common_mm": c["max"],
+             "median_common_mm": cmed, "std_common_mm": c["std"], "p95_common_mm": cp95}
+        if truth:
+            r["truth_mean_mm"] = tmean[i].stats()["mean"]
+            r["truth_max_mm"] = tmax[i].stats()["mean"]
+            r["n_truth"] = int(tmean[i].n)
+        rows.append(r)
+    prows = []
+    for a, b in pairs:
+        acc = pd_[(a, b)]
+        n = acc["m"].n
+
+        def diff(m, a=a, b=b):
+            both = np.isfinite(m[a]) & np.isfinite(m[b])
+            return m[a][both] - m[b][both]
+
+        def nonzero(m, a=a, b=b):
+            d = diff(m)
+            return d[np.abs(d) > tie_mm]
+
+        nz = n - acc["ties"]
+        p = np.nan if n == 0 else 1.0 if nz == 0 else wilcoxon_p(_series(stores, k, nonzero), nz)
+        prows.append({"curve_a": curves[a], "curve_b": curves[b], "n": int(n),
+                      "mean_diff_mm": acc["m"].stats()["mean"] if n else np.nan,
+                      "median_diff_mm": median(_series(stores, k, diff), n) if n else np.nan,
+                      "wins_a": acc["wa"], "wins_b": acc["wb"], "ties": acc["ties"],
+                      "wilcoxon_p": p})
+    groups: list[set[str]] = []
+    first: list[int] = []
+    for i, nm in enumerate(curves):
+        for g, f in zip(groups, first):
+            s = same[(f, i)]
+            if s[1] and s[0]:
+                g.add(nm)
+                break
+        else:
+            groups.append({nm})
+            first.append(i)
+    return _Stats(rows, prows, groups)
+
+
+def _level_rows(store: FrameStore, curves: list[str], level_names: list[str]) -> list[dict]:
+    """summary_levels.csv (:func:`~phshape.take.metrics.level_rows`) from the store."""
+    m = len(level_names)
+    acc = {(c, j): Moments() for c in range(len(curves)) for j in range(m)}
+    for _, cols in store.blocks([f"d{i}" for i in range(len(curves))]):
+        for i in range(len(curves)):
+            d = cols[f"d{i}"]
+            for j in range(m):
+                col = d[:, j]
+                acc[(i, j)].add(col[np.isfinite(col)])
+    return [{"curve": c, "level": lv, "n": int(acc[(i, j)].n),
+             "mean_mm": acc[(i, j)].stats()["mean"], "max_mm": acc[(i, j)].stats()["max"]}
+            for i, c in enumerate(curves) for j, lv in enumerate(level_names)]
+
+
+def _write_errors(out: Path, store: FrameStore, curves: list[str], words: list[str],
+                  level_names: list[str]) -> None:
+    """errors.parquet / errors.csv (:func:`~phshape.pipeline.measures.write_errors`'s rows,
+    curve-major, in blocks of WRITE_FRAMES frames) read back from the store."""
+    names = np.asarray(level_names)
+    m = len(level_names)
+    lut = np.asarray(words + [""], dtype=str)
+    with table_writer(parquet=out / "errors.parquet", csv=out / "errors.csv") as tw:
+        for i, fam in enumerate(curves):
+            for _, c in store.blocks(["frame", "lmiss", f"d{i}", f"s{i}"], WRITE_FRAMES):
+                k = c["frame"].size
+                st = lut[c[f"s{i}"]]
+                status = np.where((st == "ok")[:, None],
+                                  np.where(c["lmiss"], "level-missing", "ok"),
+                                  np.repeat(st[:, None], m, axis=1))
+                tw.write({"frame": np.repeat(c["frame"], m), "curve": np.full(k * m, fam),
+                          "level": np.tile(names, k), "distance_mm": c[f"d{i}"].ravel(),
+                          "status": status.astype(str).ravel()})
+            if store.n == 0:
+                tw.write({"frame": np.zeros(0, np.int64), "curve": np.full(0, fam),
+                          "level": np.zeros(0, str), "distance_mm": np.zeros(0),
+                          "status": np.zeros(0, str)})
+
+
+def _write_truth_errors(out: Path, store: FrameStore, curves: list[str],
+                        words: list[str]) -> None:
+    """truth_errors.parquet (:func:`~phshape.pipeline.measures.write_truth_errors`'s rows)."""
+    lut = np.asarray(words + [""], dtype=str)
+    with table_writer(parquet=out / "truth_errors.parquet") as tw:
+        for i, fam in enumerate(curves):
+            wrote = False
+            for _, c in store.blocks(["frame", "has", f"tm{i}", f"tx{i}", f"s{i}"],
+                                     WRITE_FRAMES):
+                h = c["has"]
+                if not h.any() and wrote:
+                    continue
+                tw.write({"frame": c["frame"][h], "curve": np.full(int(h.sum()), fam),
+                          "mean_mm": c[f"tm{i}"][h], "max_mm": c[f"tx{i}"][h],
+                          "status": lut[c[f"s{i}"][h]].astype(str)})
+                wrote = True
+
+
+def _status_counts(store: FrameStore, curves: list[str], words: list[str]) -> dict:
+    counts = {fam: dict.fromkeys(_COUNTED.values(), 0) for fam in curves}
+    for _, c in store.blocks([f"s{i}" for i in range(len(curves))]):
+        for i, fam in enumerate(curves):
+            codes, cnt = np.unique(c[f"s{i}"], return_counts=True)
+            for code, v in zip(codes, cnt):
+                key = _COUNTED.get(words[int(code)])
+                if key is not None:
+                    counts[fam][key] += int(v)
+    return counts
 
 
 def _compare_take(path, name, config, curves, opts, out, calibration, animate, chunk_frames,
                   progress) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
-    # the raw capture (every exported column) is not needed once the poses exist
-    take = replace(load_take(path, cfg, name), capture=None)
-    t_read = time.perf_counter() - t0
-    p = take.poses
-    n = len(p.frame)
-    if not take.level_names:
+    if not cfg.levels:
         raise InputError(f"{path}: the config has no [[levels]]; compare-curves needs tracked "
                          "levels between base and tip to measure distances.")
-    nominal = float(np.sum(cfg.robot.section_lengths_mm))
-    truth = load_truth(take, nominal)
-    ms = _measure_chunks(take, cfg, curves, opts, calibration, truth, animate, chunk_frames,
-                         progress)
-    built, md, tm = ms.built, ms.md, ms.tm
-    times = {fam: built[fam].time_per_posture_us for fam in curves}
-    t_curves = time.perf_counter() - t0 - t_read
+    level_names = [lv.name for lv in cfg.levels]
+    tpath = truth_path_for(Path(path))
+    truth = read_truth(tpath) if tpath is not None else None
+    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, Path(out) / SCRATCH,
+                     progress)
+    capture, streamed = _read_stream(Path(path), name, cfg, ts, chunk_frames)
+    store = ts.store
+    n = store.n
+    anim = _anim_arrays(ts) if animate else None
+    _whole_take_checks(Path(path), cfg, capture, store, truth, streamed, anim)
+    progress("curves and distances", ts.pieces * len(curves), ts.pieces * len(curves))
+    times = {fam: 1e6 * ts.seconds[fam] / max(ts.posed[fam], 1) for fam in curves}
+    # the take is read while its curves are built: "read" is the rest of that pass
+    t_curves = ts.busy
+    t_read = time.perf_counter() - t0 - t_curves
 
-    write_errors(out, built, take, md)
-    rows = summary_table(md.means, times, *((tm.mean, tm.max) if tm is not None else ()))
+    _write_errors(out, store, curves, ts.words, level_names)
+    st = _summary_stats([store], curves, times, truth is not None)
+    rows, prows = st.rows, st.prows
     write_summary(out, rows)
-    lrows = level_rows(md.dists, take.level_names)
+    lrows = _level_rows(store, curves, level_names)
     write_table({k: [r[k] for r in lrows] for k in LEVEL_COLUMNS}, csv=out / "summary_levels.csv")
-    prows = write_paired(out, md.means)
-    if tm is not None:
-        write_truth_errors(out, take, built, tm)
-    wins, common = best_curves(md.means)
-    figs = _figures(out / "figures", take, curves, built, md, tm, rows, wins, common,
-                    ms.postures)
+    write_table({k: [r[k] for r in prows] for k in PAIRED_COLUMNS}, csv=out / "paired.csv")
+    if truth is not None:
+        _write_truth_errors(out, store, curves, ts.words)
+    counts = _status_counts(store, curves, ts.words)
+    figs = _figures(out / "figures", store, ts, curves, level_names, lrows, rows, truth)
     if animate:
         progress("animation", 0, 1)
-        figs["animation"] = _animation(out / "figures" / "animation.gif", take, ms.anim)
+        figs["animation"] = animate_take(out / "figures" / "animation.gif", anim["frame"],
+                                         anim["time"], anim["bbs"], anim["levels"], anim["tip"])
         progress("animation", 1, 1)
     t_total = time.perf_counter() - t0
 
-    counts = {fam: {"ok": int(np.sum(built[fam].status == "ok")),
-                    "no_solution": int(np.sum(built[fam].status == "no-solution")),
-                    "no_pose": int(np.sum(built[fam].status == "no-pose"))} for fam in curves}
-    lm = {k: int(v) for k, v in zip(take.level_names,
-                                     (~np.all(np.isfinite(take.level_points), axis=2)).sum(axis=0))}
-    no_pose = {str(r): int(c) for r, c in zip(*np.unique(
-        np.asarray(p.reason)[~np.asarray(p.valid, bool)].astype(str), return_counts=True))}
+    lm = dict.fromkeys(level_names, 0)
+    has_truth = 0
+    for _, c in store.blocks(["lmiss"] + (["has"] if truth is not None else [])):
+        for j, lv in enumerate(level_names):
+            lm[lv] += int(c["lmiss"][:, j].sum())
+        if truth is not None:
+            has_truth += int(c["has"].sum())
+    no_pose = dict(sorted(ts.no_pose.items()))
+    n_common = rows[0]["n_common"] if rows else 0
     inputs = [path] + ([truth.path] if truth is not None else [])
     manifest = make_manifest("compare-curves", cfg, inputs,
-                             {"total": n, "with_pose": int(np.sum(p.valid)),
+                             {"total": n, "with_pose": n - sum(no_pose.values()),
                               "no_pose_reasons": no_pose, "per_curve": counts,
-                              "levels_missing": lm, "common_postures": int(common.sum()),
-                              "with_truth": int(tm.has.sum()) if tm is not None else 0},
+                              "levels_missing": lm, "common_postures": n_common,
+                              "with_truth": has_truth},
                              {"read": t_read, "curves_and_distances": t_curves, "total": t_total,
                               "time_per_posture_us": times},
                              {"curves": curves, **asdict(opts),
@@ -262,25 +676,119 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
                               "figure_formats": list(current_output().formats),
                               "dpi": current_output().dpi, "animate": animate})
     manifest["command_line"] = command_line()
+    # the posture figure's frames; how the take was read (streamed: block by block, in pieces)
+    manifest["postures"] = {k: q.frame for k, q in ts.picks.items()} if n_common else {}
+    manifest["stream"] = {"streamed": streamed, "pieces": ts.pieces}
     write_json(out / "manifest.json", manifest)
-    head = headline(rows, md.means)
-    _report(out, take.name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, curves,
-            opts, manifest, tm)
-    return {"name": name, "path": str(path), "total": n, "ok": int(common.sum()),
-            "means": md.means, "times": times, "level_names": take.level_names,
-            "headline": head, "counts": counts,
-            "truth_mean": tm.mean if tm is not None else None,
-            "truth_max": tm.max if tm is not None else None}
+    head = headline(rows, groups=st.groups)
+    tm_info = None if truth is None else (truth.path, has_truth)
+    _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, curves,
+            opts, manifest, tm_info)
+    return {"name": name, "path": str(path), "total": n, "ok": n_common,
+            "store": str(store.folder), "times": times, "level_names": level_names,
+            "headline": head, "counts": counts, "with_truth": truth is not None}
 
 
-def _animation(path: Path, take, anim: dict) -> Path:
-    """The GIF from the backbones kept at its (evenly spread) rows during the chunk loop."""
-    r = anim["rows"]
-    bbs = {fam: v for fam, v in anim.items() if fam != "rows"}
-    return animate_take(path, np.asarray(take.poses.frame)[r],
-                        np.asarray(take.poses.time, float)[r], bbs,
-                        take.level_points[r] if take.level_names else None,
-                        np.asarray(take.poses.tip, float)[r])
+def _anim_arrays(ts: _TakeStream) -> dict:
+    a = ts.anim
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in a.items()}
+    return {"frame": cat["frame"], "time": cat["time"], "levels": cat["levels"],
+            "tip": cat["tip"], "bbs": {fam: cat[fam] for fam in ts.curves}}
+
+
+def _per_posture(path: Path, store: FrameStore, ts: _TakeStream, curves: list[str],
+                 rows: list[dict]) -> Path:
+    """error_per_posture.png from the store: every posture up to LINE_POINTS, else each bin's
+    min / max / first gap (:func:`~phshape.plot.compare.minmax_decimate`) block by block."""
+    n = store.n
+    big = n > pc.LINE_POINTS
+    w = max(-(-n // pc.LINE_BINS), 1) if big else 1
+    size = w * max(READ_FRAMES // w, 1)
+    ns_code = ts.words.index("no-solution") if "no-solution" in ts.words else -1
+    xs = {c: [] for c in curves}
+    ys = {c: [] for c in curves}
+    cross = {c: [] for c in curves}
+    last_bin = dict.fromkeys(curves, -1)
+    names = ["valid"] + [f"d{i}" for i in range(len(curves))] + [f"s{i}" for i in range(len(curves))]
+    for lo, cols in store.blocks(names, size):
+        for i, c in enumerate(curves):
+            m = posture_means(cols[f"d{i}"])
+            keep = pc.minmax_decimate(m, width=w) if big else np.arange(m.size)
+            xs[c].append(keep + lo)
+            ys[c].append(m[keep])
+            x = np.flatnonzero(cols["valid"] & (cols[f"s{i}"] == ns_code)) + lo
+            if big and x.size:     # the first of each of LINE_BINS bins (plot._one_per_bin)
+                b = (x * pc.LINE_BINS) // max(n, 1)
+                first = np.r_[b[0] != last_bin[c], b[1:] != b[:-1]]
+                last_bin[c] = int(b[-1])
+                x = x[first]
+            cross[c].append(x)
+    lines = []
+    for r in rows:
+        c = r["curve"]
+        lab = (f"{c} (mean {r['mean_mm']:.3g} mm over {r['n_postures']})" if r["n_postures"]
+               else c)
+        cx = _cat(cross[c])
+        nsol = _count_no_solution(store, curves.index(c), ns_code)
+        if nsol:
+            lab += f"; × no solution: {nsol}"
+        lines.append(pc.PostureLine(c, _cat(xs[c]), _cat(ys[c]), cx if nsol else None, lab))
+    return pc.draw_error_per_posture(path, lines)
+
+
+def _cat(parts: list) -> np.ndarray:
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _count_no_solution(store: FrameStore, i: int, code: int) -> int:
+    return sum(int(np.sum(c["valid"] & (c[f"s{i}"] == code)))
+               for _, c in store.blocks(["valid", f"s{i}"]))
+
+
+def _figures(figdir: Path, store: FrameStore, ts: _TakeStream, curves, level_names, lrows,
+             rows, truth) -> dict:
+    n = store.n
+    figs = {"per_posture": _per_posture(figdir / "error_per_posture.png", store, ts, curves,
+                                        rows)}
+    n_common = rows[0]["n_common"] if rows else 0
+    figs["wins"] = pc.win_share(figdir / "best_share.png", curves,
+                                [r["best_count"] for r in rows], n_common)
+    # one row of per-level means: the figure's nanmean over postures is that mean
+    lmeans = {c: np.array([[r["mean_mm"] for r in lrows if r["curve"] == c]]).reshape(
+        1, len(level_names)) for c in curves}
+    figs["levels"] = pc.error_per_level(figdir / "error_per_level.png", level_names, lmeans)
+    if truth is not None:
+        h = np.concatenate(ts.tfig["h"])
+        figs["truth_h"] = pc.truth_error_vs_h(figdir / "truth_error_vs_h.png", h,
+                                              {fam: np.concatenate(ts.tfig[fam])
+                                               for fam in curves})
+    if n_common and "best" in ts.picks:
+        ref = next((c for c in ("quintic-ph", "quintic-ph-cal", "cubic-ph") if c in curves),
+                   curves[0])
+        pk = [ts.picks["best"], ts.picks["worst"]] + (
+            [ts.picks["lose"]] if "lose" in ts.picks else [])
+        titles = [f"best {ref} posture: frame {pk[0].frame} ({pk[0].value:.3g} mm)",
+                  f"worst {ref} posture: frame {pk[1].frame} ({pk[1].value:.3g} mm)"]
+        if len(pk) == 3:
+            titles.append(f"{ref} not closest: frame {pk[2].frame}")
+        figs["postures"] = pc.best_worst_postures(
+            figdir / "best_worst_postures.png", [q.frame for q in pk], titles,
+            [q.samples for q in pk], [q.levels for q in pk], [q.tip for q in pk],
+            level_names=level_names, deviations=[q.deviation for q in pk],
+            suptitle=f"postures chosen among the {n_common} common postures (the main table's "
+                     f"set); below: distance to the {'truth' if truth is not None else 'tracked levels'}"
+                     " against h")
+        # the map draws the common postures among at most FIGURE_FRAMES evenly spread ones
+        drawn = decimate(n, FIGURE_FRAMES)
+        tips = store.read_rows("tip", drawn)
+        means = {c: posture_means(store.read_rows(f"d{i}", drawn)) for i, c in enumerate(curves)}
+        wins, common = best_curves(means)
+        winners = [tuple(c for c, w in zip(curves, wins[:, f]) if w) if common[f] else ()
+                   for f in range(drawn.size)]
+        figs["winner_map"] = pc.winner_map(figdir / "winner_map.png",
+                                           np.where(common[:, None], tips, np.nan),
+                                           winners, curves)
+    return figs
 
 
 def _closest_h(fc, take, pick: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -323,42 +831,6 @@ def _deviations(take, curves, built, tm, pick) -> list[dict]:
     return out
 
 
-def _figures(figdir: Path, take, curves, built, md, tm, rows, wins, common, postures) -> dict:
-    frames = np.asarray(take.poses.frame)
-    valid = np.asarray(take.poses.valid, bool)
-    no_sol = {fam: valid & (built[fam].status == "no-solution") for fam in curves}
-    figs = {"per_posture": pc.error_per_posture(figdir / "error_per_posture.png", frames,
-                                                md.means, no_sol)}
-    figs["wins"] = pc.win_share(figdir / "best_share.png", curves,
-                                [r["best_count"] for r in rows], int(common.sum()))
-    figs["levels"] = pc.error_per_level(figdir / "error_per_level.png", take.level_names, md.dists)
-    if tm is not None:
-        figs["truth_h"] = pc.truth_error_vs_h(figdir / "truth_error_vs_h.png", tm.h, tm.dists)
-    n = len(frames)
-    n_common = int(common.sum())
-    if common.any():
-        ref, mm, pick = _posture_picks(curves, md.means, wins, common)
-        best, worst = pick[:2]
-        titles = [f"best {ref} posture: frame {frames[best]} ({mm[best]:.3g} mm)",
-                  f"worst {ref} posture: frame {frames[worst]} ({mm[worst]:.3g} mm)"]
-        if len(pick) == 3:
-            titles.append(f"{ref} not closest: frame {frames[pick[2]]}")
-        figs["postures"] = pc.best_worst_postures(
-            figdir / "best_worst_postures.png", [int(frames[i]) for i in pick], titles,
-            [postures[i][0] for i in pick],
-            [take.level_points[i] for i in pick], [take.poses.tip[i] for i in pick],
-            level_names=take.level_names, deviations=[postures[i][1] for i in pick],
-            suptitle=f"postures chosen among the {n_common} common postures (the main table's "
-                     f"set); below: distance to the {'truth' if tm is not None else 'tracked levels'}"
-                     " against h")
-        winners = [tuple(c for c, w in zip(curves, wins[:, f]) if w) if common[f] else ()
-                   for f in range(n)]
-        figs["winner_map"] = pc.winner_map(figdir / "winner_map.png",
-                                           np.where(common[:, None], take.poses.tip, np.nan),
-                                           winners, curves)
-    return figs
-
-
 CAPTIONS = {
     "per_posture": ("error_per_posture", "Mean marker distance per posture (cf. Fig. 3.26); "
                     "crosses on the axis: no solution"),
@@ -384,7 +856,7 @@ def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, c
         f"Tangents scaled by `{opts.tangent_scale}`.")
     summary_sections(rep, rows, prows)
     if tm is not None:
-        rep.paragraph(f"Ground truth: `{tm.path}`, {int(tm.has.sum())} of {n} frames "
+        rep.paragraph(f"Ground truth: `{tm[0]}`, {tm[1]} of {n} frames "
                       "(`truth_errors.parquet`).")
     unsolved = {c: v["no_solution"] for c, v in counts.items() if v["no_solution"]}
     if unsolved:
@@ -456,11 +928,15 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
             d.mkdir(parents=True, exist_ok=True)
             args.append((pth, nm, config, names_curves, opts, d, calibration, figures, animate,
                          chunk_frames))
-        results = run_over_takes(compare_take, args, jobs, progress)
-        if single:
-            head = results[0]["headline"]
-        else:
-            head = _combined(tmp, results, names_curves, paths, figures)
+        try:
+            results = run_over_takes(compare_take, args, jobs, progress)
+            if single:
+                head = results[0]["headline"]
+            else:
+                head = _combined(tmp, results, names_curves, paths, figures)
+        finally:   # the takes' frame stores are this run's scratch, never an output
+            for a in args:
+                shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
     total = sum(r["total"] for r in results)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "path", "total", "ok", "headline")}
                                      for r in results],
@@ -469,16 +945,14 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
 
 def _combined(tmp: Path, results: list[dict], curves: list[str], paths, figures) -> str:
     """Combined summary.csv/.tex, paired.csv and index.html/report.md over several takes."""
-    means = {c: np.concatenate([r["means"][c] for r in results]) for c in curves}
     times = {c: float(np.mean([r["times"][c] for r in results])) for c in curves}
-    with_truth = all(r["truth_mean"] is not None for r in results)
-    tr = (({c: np.concatenate([r["truth_mean"][c] for r in results]) for c in curves},
-           {c: np.concatenate([r["truth_max"][c] for r in results]) for c in curves})
-          if with_truth else ())
-    rows = summary_table(means, times, *tr)
+    with_truth = all(r["with_truth"] for r in results)
+    stores = [FrameStore.open(Path(r["store"])) for r in results]
+    st = _summary_stats(stores, curves, times, with_truth)
+    rows, prows = st.rows, st.prows
     write_summary(tmp, rows)
-    prows = write_paired(tmp, means)
-    head = headline(rows, means)
+    write_table({k: [r[k] for r in prows] for k in PAIRED_COLUMNS}, csv=tmp / "paired.csv")
+    head = headline(rows, groups=st.groups)
     rep = Report("phshape compare-curves: all takes")
     rep.paragraph(f"**{head}**")
     rep.paragraph(f"{len(results)} takes, {sum(r['total'] for r in results)} frames; postures "

@@ -26,6 +26,7 @@ from phshape.take.metrics import (
     truth_distances,
     truth_frame_errors,
 )
+from phshape.take.poses import Poses
 
 SUMMARY_COLUMNS = ["curve", "n_postures", "min_mm", "max_mm", "mean_mm", "best_count",
                    "best_pct", "time_per_posture_us", "n_no_solution", "n_common",
@@ -119,6 +120,101 @@ def take_rows(take: TakeData, rows: slice) -> TakeData:
     kw.update({f: {k: v[rows] for k, v in getattr(p, f).items()} for f in _POSE_ROW_DICTS})
     return TakeData(take.path, take.name, take.capture, replace(p, **kw),
                     take.level_points[rows], take.level_names, take.cfg)
+
+
+def concat_poses(parts: list[Poses]) -> Poses:
+    """Consecutive row blocks of one take's poses as one :class:`Poses` (row fields joined)."""
+    if len(parts) == 1:
+        return parts[0]
+    first = parts[0]
+    kw = {f: None if getattr(first, f) is None else np.concatenate([getattr(q, f) for q in parts])
+          for f in _POSE_ROWS}
+    kw.update({f: {k: np.concatenate([getattr(q, f)[k] for q in parts])
+                   for k in getattr(first, f)} for f in _POSE_ROW_DICTS})
+    return replace(first, **kw)
+
+
+def poses_rows(p: Poses, rows: slice) -> Poses:
+    """The rows ``rows`` of ``p`` (views)."""
+    kw = {f: None if getattr(p, f) is None else getattr(p, f)[rows] for f in _POSE_ROWS}
+    kw.update({f: {k: v[rows] for k, v in getattr(p, f).items()} for f in _POSE_ROW_DICTS})
+    return replace(p, **kw)
+
+
+def poses_take(path: Path, name: str, cfg, poses: Poses) -> TakeData:
+    """A :class:`TakeData` of ``poses`` (no capture)."""
+    names = list(poses.level_names)
+    n = len(poses.frame)
+    lv = np.stack([poses.levels[k] for k in names], axis=1) if names else np.zeros((n, 0, 3))
+    return TakeData(Path(path), name, None, poses, lv, names, cfg)
+
+
+class ChunkFeeder:
+    """Pose blocks in (file order), pieces of the take out, in bounded memory.
+
+    Each piece holds :func:`chunk_size` frames with a pose (the last one fewer), as the chunks of
+    :func:`frame_chunks` do, so the curves are built in the same batches whatever the blocks;
+    frames without a pose that follow a piece's last posed frame start the next piece, and a
+    run of them with no posed frame in between goes out on its own (no curve is built there).
+    ``process(take, start)`` gets each piece as a :class:`TakeData` with its first take row.
+    The object is the ``consumer`` of :class:`phshape.take.poses.PoseStream` (``reserve``,
+    ``add``, ``clear``) and is fed a whole take's poses the same way; :meth:`finish` sends the
+    rest. ``rows_hint``: the most rows the take can have (the reader's line count), else None.
+    """
+
+    #: Rows without a pose held before they go out on their own.
+    FLUSH_ROWS = 65_536
+
+    def __init__(self, path: Path, name: str, cfg, chunk_frames: int | None,
+                 process, on_clear=None) -> None:
+        self.path, self.name, self.cfg = Path(path), name, cfg
+        self.size = chunk_size(chunk_frames)
+        self.process = process
+        self.on_clear = on_clear
+        self.rows_hint: int | None = None
+        self.clear(notify=False)
+
+    def reserve(self, rows: int) -> None:
+        self.rows_hint = int(rows)
+
+    def clear(self, notify: bool = True) -> None:
+        self._parts: list[Poses] = []
+        self._rows = 0          # rows buffered
+        self._valid = 0         # frames with a pose buffered
+        self.start = 0          # take row of the first buffered row
+        self.pieces = 0
+        if notify and self.on_clear is not None:
+            self.on_clear()
+
+    def add(self, poses: Poses) -> None:
+        self._parts.append(poses)
+        self._rows += len(poses.frame)
+        self._valid += int(np.count_nonzero(poses.valid))
+        while self._valid >= self.size or (self._valid == 0 and self._rows >= self.FLUSH_ROWS):
+            p = concat_poses(self._parts)
+            if self._valid == 0:
+                cut = self._rows
+            else:
+                cut = int(np.flatnonzero(np.asarray(p.valid, bool))[self.size - 1]) + 1
+            self._emit(poses_rows(p, slice(0, cut)))
+            rest = poses_rows(p, slice(cut, self._rows))
+            self._parts = [rest] if len(rest.frame) else []
+            self._rows -= cut
+            self._valid = int(np.count_nonzero(rest.valid)) if self._parts else 0
+
+    def _emit(self, poses: Poses) -> None:
+        k = len(poses.frame)
+        self.process(poses_take(self.path, self.name, self.cfg, poses), self.start)
+        self.start += k
+        self.pieces += 1
+
+    def finish(self) -> int:
+        """Send the buffered rows (a take without rows still makes one empty piece); the rows."""
+        if self._parts or self.pieces == 0:
+            if self._parts:
+                self._emit(concat_poses(self._parts))
+            self._parts, self._rows, self._valid = [], 0, 0
+        return self.start
 
 
 def merge_curves(parts: list[FrameCurves], starts: list[int]) -> FrameCurves:
@@ -292,11 +388,13 @@ def _count(v: float) -> str:
     return f"{int(v)}" if float(v).is_integer() else f"{v:.1f}"
 
 
-def headline(rows: list[dict], means: dict) -> str:
+def headline(rows: list[dict], means: dict | None = None, groups: list[set] | None = None) -> str:
     """Winner by (split) best count, compared with the best curve that is a *different* curve.
 
     Curves are the same when their per-posture distances agree everywhere (identity decided from
-    the numbers: hermite and bezier are one cubic). Means are over the common postures.
+    the numbers: hermite and bezier are one cubic): ``groups`` as
+    :func:`~phshape.take.metrics.identical_curves` makes them from ``means`` (give either). Means
+    are over the common postures.
     """
     n_common = rows[0]["n_common"] if rows else 0
     if not rows or n_common == 0:
@@ -305,7 +403,7 @@ def headline(rows: list[dict], means: dict) -> str:
                 f"(--curves)." if never else "")
         return ("No posture could be compared (no frame where every curve and a tracked level "
                 "exist)." + hint)
-    groups = identical_curves(means)
+    groups = identical_curves(means) if groups is None else groups
     by = {r["curve"]: r for r in rows}
     # rank identity groups by their summed (split) wins, then by the common-posture mean
     ranked = sorted(groups, key=lambda g: (-sum(by[c]["best_count"] for c in g),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,16 +20,17 @@ LINE_POINTS = 20_000
 LINE_BINS = 2_000
 
 
-def minmax_decimate(y: np.ndarray, bins: int = LINE_BINS) -> np.ndarray:
+def minmax_decimate(y: np.ndarray, bins: int = LINE_BINS, width: int | None = None) -> np.ndarray:
     """Sorted indices of ``y`` that keep each of ``bins`` equal runs' min, max and first NaN.
 
     A line through these points covers the same vertical range in every bin as the full line,
     and breaks where the full line breaks (NaN), so a long series draws alike from ~3 points
-    per bin.
+    per bin. ``width``: the bins' width in points instead (a block of a longer series, cut on
+    bin boundaries, then keeps what the whole series keeps in those bins).
     """
     y = np.asarray(y, dtype=float)
     n = y.size
-    w = max(-(-n // bins), 1)
+    w = int(width) if width else max(-(-n // bins), 1)
     pad = np.full(-(-n // w) * w, np.nan)
     pad[:n] = y
     blocks = pad.reshape(-1, w)
@@ -63,21 +65,42 @@ def error_per_posture(path: Path, frames: np.ndarray, means: dict[str, np.ndarra
     ``no_solution[c]`` (n,) bool: postures with a pose where curve c has no solution; they are
     marked with crosses on the axis in that curve's colour instead of leaving silent gaps.
     """
-    fig = new_figure(11, 4.6)
-    ax = fig.add_subplot(1, 1, 1)
     x = np.arange(frames.size)
-    for i, (name, m) in enumerate(means.items()):
-        kw = _line_kw(name, i)
+    lines = []
+    for name, m in means.items():
         fin = np.isfinite(m)
         lab = f"{name} (mean {np.nanmean(m):.3g} mm over {int(fin.sum())})" if fin.any() else name
         ns = no_solution.get(name) if no_solution else None
+        xs = None
         if ns is not None and ns.any():
             lab += f"; × no solution: {int(ns.sum())}"
             xs = x[ns] if x.size <= LINE_POINTS else _one_per_bin(x[ns], x.size)
-            ax.plot(xs, np.zeros(xs.size), "x", color=kw["color"], ms=4, mew=0.9,
-                    clip_on=False, zorder=6, label="_nolegend_")
         keep = x if x.size <= LINE_POINTS else minmax_decimate(m)
-        ax.plot(x[keep], m[keep], label=lab, **kw)
+        lines.append(PostureLine(name, x[keep], m[keep], xs, lab))
+    return draw_error_per_posture(path, lines)
+
+
+@dataclass(frozen=True)
+class PostureLine:
+    """One curve of :func:`draw_error_per_posture`: the points drawn (already decimated)."""
+
+    name: str
+    x: np.ndarray                  # posture index along the take
+    y: np.ndarray                  # mean distance (mm), NaN breaks the line
+    crosses: np.ndarray | None     # indices marked "no solution" on the axis
+    label: str
+
+
+def draw_error_per_posture(path: Path, lines: list[PostureLine]) -> Path:
+    """The figure of :func:`error_per_posture` from the points to draw (a streamed take's)."""
+    fig = new_figure(11, 4.6)
+    ax = fig.add_subplot(1, 1, 1)
+    for i, ln in enumerate(lines):
+        kw = _line_kw(ln.name, i)
+        if ln.crosses is not None:
+            ax.plot(ln.crosses, np.zeros(ln.crosses.size), "x", color=kw["color"], ms=4,
+                    mew=0.9, clip_on=False, zorder=6, label="_nolegend_")
+        ax.plot(ln.x, ln.y, label=ln.label, **kw)
     ax.set_xlabel("posture (index along the take)")
     ax.set_ylabel("mean distance of tracked levels (mm)")
     ax.set_ylim(bottom=0)

@@ -315,15 +315,29 @@ def frame_time(cap: Capture) -> tuple[np.ndarray, bool]:
     if not rate or rate <= 0 or cap.n_frames == 0:
         return t_file.copy(), False
     t_rate = cap.frame / rate
-    offset = float(np.median(t_file - t_rate))
-    if abs(offset) <= TIME_TOLERANCE_S:
-        offset = 0.0
+    offset = rate_time_offset(float(np.median(t_file - t_rate)))
     resid = np.abs(t_file - (t_rate + offset))
-    if np.max(resid) <= TIME_TOLERANCE_S:
+    if rate_time_agrees(cap.source, float(np.max(resid))):
         return t_rate + offset, True
-    log.warning("%s: Time (Seconds) differs from Frame / Export Frame Rate by up to %.4f s; "
-                "using the file's time", cap.source, float(np.max(resid)))
     return t_file.copy(), False
+
+
+def rate_time_offset(median_s: float) -> float:
+    """The constant offset of the file's time from frame / rate: its median, 0 when tiny."""
+    return 0.0 if abs(median_s) <= TIME_TOLERANCE_S else median_s
+
+
+def rate_time_agrees(source: str, max_resid_s: float) -> bool:
+    """True if frame / rate + offset is the file's time within TIME_TOLERANCE_S; else a warning.
+
+    :func:`frame_time` on a whole take; a take streamed in blocks decides from the same median
+    and maximum (exact, over every frame).
+    """
+    if max_resid_s <= TIME_TOLERANCE_S:
+        return True
+    log.warning("%s: Time (Seconds) differs from Frame / Export Frame Rate by up to %.4f s; "
+                "using the file's time", source, max_resid_s)
+    return False
 
 
 def prepare_capture(cap: Capture, cfg: Config) -> Capture:
@@ -532,32 +546,26 @@ def _block_poses(cap: Capture, cfg: Config, setup: PoseSetup) -> dict:
     return out
 
 
-def _assemble(cap: Capture, cfg: Config, setup: PoseSetup, arrays: dict,
-              lengths: LengthsRows | None) -> Poses:
-    """The Poses of the whole take ``cap`` (frame, time, source) from its per-frame arrays."""
-    n = cap.n_frames
+def _join_lengths(cap: Capture, cfg: Config, lengths: LengthsRows | None):
+    """``(lengths_total, lengths_section1, frames without a lengths row)`` of ``cap``'s rows."""
     lengths_total = lengths_s1 = None
     if cfg.lengths is not None and lengths is None:
         raise ConfigError(f"{cfg.lengths.file}: the config has a [lengths] table; pass its rows "
                           "(phshape.pipeline.common.read_lengths reads them).")
-    if lengths is not None:
-        joined, hit = lengths.join(cap.frame)
-        n_total = joined.shape[1] - lengths.n_section1   # 3 (CBHA) or the last section's M
-        lengths_total = joined[:, :n_total]
-        if lengths.n_section1:
-            lengths_s1 = joined[:, n_total:]
-        if not hit.all():
-            log.warning("%s: %d frames have no row in the lengths table %s", cap.source,
-                        int(np.count_nonzero(~hit)), lengths.source)
+    if lengths is None:
+        return None, None, 0
+    joined, hit = lengths.join(cap.frame)
+    n_total = joined.shape[1] - lengths.n_section1   # 3 (CBHA) or the last section's M
+    lengths_total = joined[:, :n_total]
+    if lengths.n_section1:
+        lengths_s1 = joined[:, n_total:]
+    return lengths_total, lengths_s1, int(np.count_nonzero(~hit))
 
-    fit_error = {k[4:]: v for k, v in arrays.items() if k.startswith("fit:")}
-    for name, err in fit_error.items():
-        if np.isfinite(err).any():
-            log.info("%s: %s marker-cluster fit: mean marker error %.3f mm (max %.3f)",
-                     cap.source, name, float(np.nanmean(err)), float(np.nanmax(err)))
-    time, recomputed = frame_time(cap)
+
+def _poses(cap: Capture, cfg: Config, setup: PoseSetup, arrays: dict, joined: tuple,
+           time: np.ndarray, recomputed: bool) -> Poses:
     names = tuple(lv.name for lv in cfg.levels)
-    poses = Poses(
+    return Poses(
         frame=np.asarray(cap.frame, dtype=np.int64).copy(), time=time,
         time_file=np.asarray(cap.time, float).copy(),
         base=arrays["base"], base_tangent=arrays["base_tangent"], tip=arrays["tip"],
@@ -565,14 +573,74 @@ def _assemble(cap: Capture, cfg: Config, setup: PoseSetup, arrays: dict,
         levels={k: arrays["level:" + k] for k in names}, level_names=names,
         level_missing={k: arrays["missing:" + k] for k in names}, valid=arrays["valid"],
         reason=arrays["reason"], world_to_base=arrays["world_to_base"],
-        lengths_total=lengths_total, lengths_section1=lengths_s1, offsets_mm=setup.offsets,
+        lengths_total=joined[0], lengths_section1=joined[1], offsets_mm=setup.offsets,
         reference_residual_mm=setup.residual, time_recomputed=recomputed,
-        up_axis=cfg.capture.up_axis, source=cap.source, fit_error_mm=fit_error,
+        up_axis=cfg.capture.up_axis, source=cap.source,
+        fit_error_mm={k[4:]: v for k, v in arrays.items() if k.startswith("fit:")},
     )
-    if poses.n_invalid:
-        log.warning("%s: %d of %d frames have no base/tip pose: %s", cap.source,
-                    poses.n_invalid, n,
-                    " | ".join(f"{c} x {r}" for r, c in poses.invalid_reasons().items()))
+
+
+@dataclass
+class PoseTally:
+    """What the pose log lines of a take say, summed block by block (a streamed take)."""
+
+    frames: int = 0
+    no_lengths: int = 0                                   # frames without a lengths row
+    reasons: dict = field(default_factory=dict)           # reason -> frames without a pose
+    fit: dict = field(default_factory=dict)               # name -> [sum, count, max]
+
+    def add(self, poses: Poses, no_lengths: int) -> None:
+        self.frames += poses.n_frames
+        self.no_lengths += no_lengths
+        for r, c in poses.invalid_reasons().items():
+            self.reasons[r] = self.reasons.get(r, 0) + c
+        for name, err in poses.fit_error_mm.items():
+            fin = err[np.isfinite(err)]
+            acc = self.fit.setdefault(name, [0.0, 0, -np.inf])
+            if fin.size:
+                acc[0] += float(fin.sum())
+                acc[1] += int(fin.size)
+                acc[2] = max(acc[2], float(fin.max()))
+
+
+def _log_lengths(source: str, no_lengths: int, lengths: LengthsRows | None) -> None:
+    if lengths is not None and no_lengths:
+        log.warning("%s: %d frames have no row in the lengths table %s", source, no_lengths,
+                    lengths.source)
+
+
+def _log_fit(source: str, name: str, mean: float, mx: float) -> None:
+    log.info("%s: %s marker-cluster fit: mean marker error %.3f mm (max %.3f)", source, name,
+             mean, mx)
+
+
+def _log_invalid(source: str, n_invalid: int, n: int, reasons: dict) -> None:
+    if n_invalid:
+        log.warning("%s: %d of %d frames have no base/tip pose: %s", source, n_invalid, n,
+                    " | ".join(f"{c} x {r}" for r, c in reasons.items()))
+
+
+def log_tally(source: str, tally: PoseTally, lengths: LengthsRows | None) -> None:
+    """The log lines :func:`compute_poses` writes for a whole take, from a streamed take's tally."""
+    _log_lengths(source, tally.no_lengths, lengths)
+    for name, (total, count, mx) in tally.fit.items():
+        if count:
+            _log_fit(source, name, total / count, mx)
+    reasons = dict(sorted(tally.reasons.items()))
+    _log_invalid(source, sum(reasons.values()), tally.frames, reasons)
+
+
+def _assemble(cap: Capture, cfg: Config, setup: PoseSetup, arrays: dict,
+              lengths: LengthsRows | None) -> Poses:
+    """The Poses of the whole take ``cap`` (frame, time, source) from its per-frame arrays."""
+    joined = _join_lengths(cap, cfg, lengths)
+    _log_lengths(cap.source, joined[2], lengths)
+    for name, err in arrays.items():
+        if name.startswith("fit:") and np.isfinite(err).any():
+            _log_fit(cap.source, name[4:], float(np.nanmean(err)), float(np.nanmax(err)))
+    time, recomputed = frame_time(cap)
+    poses = _poses(cap, cfg, setup, arrays, joined, time, recomputed)
+    _log_invalid(cap.source, poses.n_invalid, cap.n_frames, poses.invalid_reasons())
     return poses
 
 
@@ -604,11 +672,19 @@ class PoseStream:
     #: and the poses must not depend on where the reader's blocks end.
     MIN_ROWS = 16
 
-    def __init__(self, cfg: Config) -> None:
+    def __init__(self, cfg: Config, consumer=None, lengths: LengthsRows | None = None) -> None:
+        """``consumer``: an object with ``add(poses)`` and ``clear()``; when given, each block's
+        :class:`Poses` go to ``consumer.add`` in file order (``time`` is the file's time,
+        ``time_recomputed`` False: the whole-take time rule is the caller's, see
+        :func:`rate_time_offset`) and nothing of them is kept here; ``lengths`` are then joined
+        per block. :meth:`finish` writes the whole take's pose log lines."""
         if not streams_poses(cfg):
             raise ConfigError("these poses need the whole take ([reference] or a cluster "
                               "without cluster_layout_mm); use compute_poses")
         self.cfg = cfg
+        self._consumer = consumer
+        self._lengths = lengths
+        self.tally = PoseTally()
         self._rows = 0                      # rows computed so far
         self._capacity = 0                  # rows the arrays are allocated for (reserve)
         self._arrays: dict = {}             # key -> per-frame array, rows [0, _rows) filled
@@ -619,7 +695,9 @@ class PoseStream:
     def reserve(self, rows: int) -> None:
         """At most ``rows`` rows will be added: the pose arrays are allocated once, filled in
         place (no per-block pieces beside the whole-take arrays)."""
-        self._capacity = max(int(rows), 0)
+        self._capacity = max(int(rows), 0) if self._consumer is None else 0
+        if self._consumer is not None:
+            self._consumer.reserve(int(rows))
 
     def accepts(self, header: Capture) -> bool:
         """False if the take's header leaves the length unit unknown (compute_poses says so)."""
@@ -632,6 +710,9 @@ class PoseStream:
     def clear(self) -> None:
         self._rows, self._arrays, self._reasons = 0, {}, []
         self._pending = None
+        self.tally = PoseTally()
+        if self._consumer is not None:
+            self._consumer.clear()
 
     def add(self, block: Capture) -> None:
         """Rows following those added before (the last block waits for the next one)."""
@@ -651,6 +732,15 @@ class PoseStream:
         if self._setup is None:
             self._setup = pose_setup(cap, self.cfg)
         part = _block_poses(cap, self.cfg, self._setup)
+        if self._consumer is not None:
+            joined = _join_lengths(cap, self.cfg, self._lengths)
+            poses = _poses(cap, self.cfg, self._setup, part, joined,
+                           np.asarray(cap.time, float).copy(), False)
+            self.tally.add(poses, joined[2])
+            self._rows += cap.n_frames
+            self._reasons.append(np.zeros(0, str))
+            self._consumer.add(poses)
+            return
         self._reasons.append(part.pop("reason"))
         k = cap.n_frames
         lo, hi = self._rows, self._rows + k
@@ -667,8 +757,10 @@ class PoseStream:
             self._arrays[key][lo:hi] = value
         self._rows = hi
 
-    def finish(self, cap: Capture, lengths: LengthsRows | None = None) -> Poses:
-        """The Poses of the whole take; ``cap`` holds its frame, time and header (no columns)."""
+    def finish(self, cap: Capture, lengths: LengthsRows | None = None) -> Poses | None:
+        """The Poses of the whole take; ``cap`` holds its frame, time and header (no columns).
+
+        With a consumer: None (every block went to it), after the take's pose log lines."""
         cap = prepare_capture(cap, self.cfg)
         if self._pending is not None:
             self._compute(self._pending)
@@ -676,6 +768,12 @@ class PoseStream:
         if not self._reasons:
             raise InputError(f"{cap.source}: no rows were streamed")
         n = self._rows
+        if self._consumer is not None:
+            self._reasons, self._rows = [], 0
+            if n != cap.n_frames:
+                raise InputError(f"{cap.source}: {n} rows streamed for {cap.n_frames} frames")
+            log_tally(cap.source, self.tally, self._lengths)
+            return None
         # rows fewer than reserved (blank lines): views, or copies when much was reserved
         arrays = {key: arr if arr.shape[0] == n else arr[:n] if n >= 0.9 * arr.shape[0]
                   else arr[:n].copy() for key, arr in self._arrays.items()}

@@ -1,0 +1,341 @@
+"""Whole-take numbers of a take processed in chunks, in bounded memory (issue 16).
+
+A streamed command keeps no per-frame array in memory. What it needs of every frame afterwards
+(each curve's level distances and status, the tips, ...) goes to a :class:`FrameStore`: raw
+per-frame columns in a scratch folder of the run's own temporary folder (removed before the run
+is published), read back in blocks. The whole-take statistics are then made from those blocks:
+
+* :class:`Moments`: count, mean, sum of squared deviations (combined block by block, Chan et
+  al.), min and max. One block gives numpy's own numbers (``mean``, ``std(ddof=1)``).
+* :func:`median_p95`, :func:`median`: exact order statistics. Up to :data:`WINDOW` values they
+  are gathered and given to ``np.median`` / ``np.percentile``; above, each order statistic is
+  found by radix selection on the value's bit pattern (16 bits a pass, at most 5 passes over the
+  blocks) and combined with numpy's interpolation rule.
+* :func:`wilcoxon_p`: the two-sided Wilcoxon signed-rank p-value: ``scipy.stats.wilcoxon`` on
+  up to :data:`WINDOW` values; above, its normal approximation from exact rank sums, the values'
+  magnitudes visited in sorted windows of at most :data:`WINDOW` values.
+
+A *source* is a callable returning a fresh iterator over the blocks of one series (1-d float
+arrays, finite values only), so a statistic may read it several times.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+#: Values of a series held at once by the order statistics and the Wilcoxon ranks (8 MB).
+WINDOW = 1 << 20
+#: Frames per block when a store is read back.
+READ_FRAMES = 65_536
+
+Source = Callable[[], Iterator[np.ndarray]]
+
+
+class FrameStore:
+    """Per-frame columns appended block by block to raw files in ``folder``, read back in blocks.
+
+    Columns are fixed by the first :meth:`append` (name -> dtype and trailing shape); numeric and
+    bool only. :meth:`seal` closes the files and writes an index, so another process can
+    :meth:`open` the store.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.n = 0
+        self._cols: dict[str, tuple[np.dtype, tuple]] = {}
+        self._files: dict = {}
+
+    def _path(self, name: str) -> Path:
+        return self.folder / f"{list(self._cols).index(name)}.bin"
+
+    def append(self, columns: dict[str, np.ndarray]) -> None:
+        k = None
+        for name, arr in columns.items():
+            arr = np.ascontiguousarray(arr)
+            if name not in self._cols:
+                if self.n:
+                    raise ValueError(f"column {name!r} added after the first block")
+                self._cols[name] = (arr.dtype, tuple(arr.shape[1:]))
+                self._files[name] = open(self._path(name), "wb")  # noqa: SIM115
+            dtype, shape = self._cols[name]
+            if arr.dtype != dtype or tuple(arr.shape[1:]) != shape:
+                raise ValueError(f"column {name!r}: {arr.dtype}{arr.shape[1:]}, was "
+                                 f"{dtype}{shape}")
+            if k is not None and arr.shape[0] != k:
+                raise ValueError("columns of one block differ in length")
+            k = arr.shape[0]
+            arr.tofile(self._files[name])
+        self.n += k or 0
+
+    def seal(self) -> FrameStore:
+        for fh in self._files.values():
+            fh.close()
+        self._files = {}
+        index = {"n": self.n, "columns": [[k, v[0].str, list(v[1])] for k, v in self._cols.items()]}
+        (self.folder / "index.json").write_text(json.dumps(index))
+        return self
+
+    @classmethod
+    def open(cls, folder: Path) -> FrameStore:
+        index = json.loads((Path(folder) / "index.json").read_text())
+        store = cls(folder)
+        store.n = int(index["n"])
+        store._cols = {k: (np.dtype(d), tuple(s)) for k, d, s in index["columns"]}
+        return store
+
+    @property
+    def names(self) -> list[str]:
+        return list(self._cols)
+
+    def read(self, name: str, lo: int, hi: int) -> np.ndarray:
+        """Rows ``lo:hi`` of a column (the store must be sealed)."""
+        dtype, shape = self._cols[name]
+        per = int(np.prod(shape)) if shape else 1
+        hi = min(hi, self.n)
+        k = max(hi - lo, 0)
+        a = np.fromfile(self._path(name), dtype=dtype, count=k * per,
+                        offset=lo * per * dtype.itemsize)
+        return a.reshape((k,) + shape)
+
+    def read_rows(self, name: str, rows: np.ndarray) -> np.ndarray:
+        """A column at the sorted row numbers ``rows`` (block by block)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        dtype, shape = self._cols[name]
+        out = np.empty((rows.size,) + shape, dtype=dtype)
+        for lo in range(0, self.n, READ_FRAMES):
+            sel = (rows >= lo) & (rows < lo + READ_FRAMES)
+            if sel.any():
+                out[sel] = self.read(name, lo, lo + READ_FRAMES)[rows[sel] - lo]
+        return out
+
+    def blocks(self, names: list[str], size: int = READ_FRAMES) -> Iterator[tuple[int, dict]]:
+        """``(first row, {name: rows})`` for consecutive blocks of ``size`` rows."""
+        for lo in range(0, self.n, size):
+            yield lo, {nm: self.read(nm, lo, lo + size) for nm in names}
+
+
+# ---------------------------------------------------------------------------------------------
+# Moments
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Moments:
+    """Count, mean, sum of squared deviations, min and max of the values added so far."""
+
+    n: int = 0
+    mean: float = 0.0
+    m2: float = 0.0
+    min: float = math.inf
+    max: float = -math.inf
+
+    def add(self, v: np.ndarray) -> None:
+        """Add finite values (a block)."""
+        v = np.asarray(v, dtype=float)
+        k = int(v.size)
+        if k == 0:
+            return
+        mb = float(v.mean())
+        dev = v - mb
+        m2b = float(np.sum(dev * dev))
+        self.min, self.max = min(self.min, float(v.min())), max(self.max, float(v.max()))
+        if self.n == 0:
+            self.n, self.mean, self.m2 = k, mb, m2b
+            return
+        n = self.n + k
+        delta = mb - self.mean
+        self.mean += delta * k / n
+        self.m2 += m2b + delta * delta * self.n * k / n
+        self.n = n
+
+    def stats(self) -> dict:
+        """``min, max, mean, std`` (sample, ddof 1) as ``take.metrics`` names them; NaN if none."""
+        if self.n == 0:
+            return {k: np.nan for k in ("min", "max", "mean", "std")}
+        return {"min": self.min, "max": self.max, "mean": self.mean,
+                "std": math.sqrt(self.m2 / (self.n - 1)) if self.n > 1 else np.nan}
+
+
+# ---------------------------------------------------------------------------------------------
+# Exact order statistics
+# ---------------------------------------------------------------------------------------------
+_SIGN = np.uint64(1 << 63)
+
+
+def _keys(v: np.ndarray) -> np.ndarray:
+    """uint64 keys ordered like the float64 values (IEEE bits, negatives flipped)."""
+    b = np.ascontiguousarray(v, dtype=np.float64).view(np.uint64)
+    return np.where(b >= _SIGN, ~b, b | _SIGN)
+
+
+def _value(key: int) -> float:
+    k = np.uint64(key)
+    b = k & ~_SIGN if k >= _SIGN else ~k
+    return float(np.array([b], dtype=np.uint64).view(np.float64)[0])
+
+
+def _gather(source: Source) -> np.ndarray:
+    parts = [np.asarray(b, dtype=float) for b in source()]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def select(source: Source, rank: int) -> float:
+    """The value of 0-based ``rank`` in the sorted series (radix selection, bounded memory)."""
+    prefix, known, below = 0, 0, 0          # keys whose top ``known`` bits are ``prefix``
+    while known < 64:
+        shift = 64 - known - 16
+        hist = np.zeros(1 << 16, dtype=np.int64)
+        for b in source():
+            k = _keys(b)
+            if known:
+                k = k[(k >> np.uint64(64 - known)) == np.uint64(prefix)]
+            hist += np.bincount(((k >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp),
+                                minlength=1 << 16)
+        cum = np.cumsum(hist)
+        j = int(np.searchsorted(cum, rank - below, side="right"))
+        below += int(cum[j - 1]) if j else 0
+        prefix, known = (prefix << 16) | j, known + 16
+        if hist[j] <= WINDOW or known == 64:
+            break
+    if known == 64:
+        return _value(prefix)
+    got = []
+    for b in source():
+        b = np.asarray(b, dtype=float)
+        got.append(b[(_keys(b) >> np.uint64(64 - known)) == np.uint64(prefix)])
+    w = np.sort(np.concatenate(got))
+    return float(w[rank - below])
+
+
+def _lerp(a: float, b: float, t: float) -> float:
+    """numpy's linear interpolation between order statistics (``np.percentile``'s rule)."""
+    diff = np.float64(b) - np.float64(a)
+    if t >= 0.5:
+        return float(np.float64(b) - diff * (1 - t))
+    return float(np.float64(a) + diff * t)
+
+
+def median_p95(source: Source, n: int) -> tuple[float, float]:
+    """``(np.median, np.percentile(..., 95))`` of the ``n`` values of ``source``; NaN if none."""
+    if n == 0:
+        return np.nan, np.nan
+    if n <= WINDOW:
+        v = _gather(source)
+        return float(np.median(v)), float(np.percentile(v, 95))
+    return median(source, n), _percentile(source, n, 95.0)
+
+
+def median(source: Source, n: int) -> float:
+    """``np.median`` of the ``n`` values of ``source`` (NaN if none)."""
+    if n == 0:
+        return np.nan
+    if n <= WINDOW:
+        return float(np.median(_gather(source)))
+    a = select(source, (n - 1) // 2)
+    if n % 2:
+        return a
+    b = select(source, n // 2)
+    return float(np.mean(np.array([a, b])))
+
+
+def _percentile(source: Source, n: int, q: float) -> float:
+    qq = np.true_divide(q, 100)
+    virtual = (n - 1) * qq                                  # numpy's "linear" method
+    lo = int(np.floor(virtual))
+    t = float(virtual - lo)
+    a = select(source, min(max(lo, 0), n - 1))
+    b = select(source, min(max(lo + 1, 0), n - 1))
+    return _lerp(a, b, t)
+
+
+# ---------------------------------------------------------------------------------------------
+# Wilcoxon signed-rank test
+# ---------------------------------------------------------------------------------------------
+def _sorted_windows(source: Source, prefix: int = 0, known: int = 0
+                    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(sorted |d|, d > 0 in that order)`` in windows of <= WINDOW values, ascending |d|.
+
+    Only values whose |d| key has the top ``known`` bits ``prefix``; a window never splits
+    equal values (a key repeated more than WINDOW times is one window of a single value).
+    """
+    shift = 64 - known - 16
+    hist = np.zeros(1 << 16, dtype=np.int64)
+    for b in source():
+        k = _keys(np.abs(b))
+        if known:
+            k = k[(k >> np.uint64(64 - known)) == np.uint64(prefix)]
+        hist += np.bincount(((k >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp),
+                            minlength=1 << 16)
+
+    def digits(k: np.ndarray) -> np.ndarray:
+        return ((k >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp)
+
+    def collect(j0: int, j1: int):
+        got_a, got_s = [], []
+        for b in source():
+            a = np.abs(b)
+            k = _keys(a)
+            dg = digits(k)
+            sel = (dg >= j0) & (dg <= j1)
+            if known:
+                sel &= (k >> np.uint64(64 - known)) == np.uint64(prefix)
+            got_a.append(a[sel])
+            got_s.append(b[sel] > 0)
+        a, s = np.concatenate(got_a), np.concatenate(got_s)
+        o = np.argsort(a, kind="stable")
+        return a[o], s[o]
+
+    j0, total, prev = None, 0, -1
+    for j in np.flatnonzero(hist):
+        j = int(j)
+        c = int(hist[j])
+        if c > WINDOW:
+            if j0 is not None:
+                yield collect(j0, prev)
+                j0, total = None, 0
+            if known + 16 == 64:
+                yield collect(j, j)
+            else:
+                yield from _sorted_windows(source, (prefix << 16) | j, known + 16)
+            continue
+        if j0 is not None and total + c > WINDOW:
+            yield collect(j0, prev)
+            j0, total = None, 0
+        if j0 is None:
+            j0 = j
+        total += c
+        prev = j
+    if j0 is not None:
+        yield collect(j0, prev)
+
+
+def wilcoxon_p(source: Source, n: int) -> float:
+    """Two-sided ``scipy.stats.wilcoxon`` p-value of the ``n`` nonzero differences of ``source``.
+
+    Up to :data:`WINDOW` values scipy itself; above, its asymptotic rule (``method="auto"``
+    takes it above 50 values, no continuity correction) from exact rank sums with average ranks
+    for ties and scipy's tie correction.
+    """
+    if n == 0:
+        return np.nan
+    if n <= WINDOW:
+        return float(stats.wilcoxon(_gather(source), alternative="two-sided").pvalue)
+    r_plus, ties, offset = 0.0, 0.0, 0
+    for a, pos in _sorted_windows(source):
+        _, start, counts = np.unique(a, return_index=True, return_counts=True)
+        # average rank of a run of equal values: offset + start + (count + 1) / 2
+        ranks = np.repeat(offset + start + (counts + 1) / 2.0, counts)
+        r_plus += float(np.sum(ranks[pos]))
+        ties += float(np.sum(counts.astype(float) ** 3 - counts))
+        offset += a.size
+    cnt = float(n)
+    mn = cnt * (cnt + 1.0) * 0.25
+    se = math.sqrt((cnt * (cnt + 1.0) * (2.0 * cnt + 1.0) - ties / 2) / 24)
+    z = (r_plus - mn) / se
+    return float(min(2 * stats.norm.sf(abs(z)), 1.0))
