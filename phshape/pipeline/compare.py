@@ -193,6 +193,8 @@ class _TakeStream:
         self.reset()
 
     def reset(self) -> None:
+        if getattr(self, "store", None) is not None:
+            self.store.close()
         if self.scratch.exists():
             shutil.rmtree(self.scratch)
         self.store = FrameStore(self.scratch)
@@ -419,21 +421,26 @@ def _count(source) -> int:
 # ---------------------------------------------------------------------------------------------
 # Whole-take (and all-takes) statistics from the stores
 # ---------------------------------------------------------------------------------------------
-def _mean_blocks(stores: list[FrameStore], k: int, truth: bool = False):
-    """Per block of every store in turn: per-curve posture means (and truth mean / max)."""
-    names = [f"d{i}" for i in range(k)] + ([f"tm{i}" for i in range(k)] +
-                                           [f"tx{i}" for i in range(k)] if truth else [])
+def _mean_blocks(stores: list[FrameStore], k: int, truth: bool = False,
+                 only: list[int] | None = None):
+    """Per block of every store in turn: per-curve posture means (and truth mean / max).
+
+    ``only``: the curves (indices) whose means are read; the others are None.
+    """
+    use = list(range(k)) if only is None else only
+    names = [f"d{i}" for i in use] + ([f"tm{i}" for i in range(k)] +
+                                      [f"tx{i}" for i in range(k)] if truth else [])
     for st in stores:
         for _, c in st.blocks(names):
-            yield ([posture_means(c[f"d{i}"]) for i in range(k)],
+            yield ([posture_means(c[f"d{i}"]) if i in use else None for i in range(k)],
                    [c[f"tm{i}"] for i in range(k)] if truth else None,
                    [c[f"tx{i}"] for i in range(k)] if truth else None)
 
 
-def _series(stores, k, pick):
+def _series(stores, k, pick, only: list[int] | None = None):
     """A statistics source: ``pick(means)`` of every block (a 1-d array of finite values)."""
     def source():
-        for m, _, _ in _mean_blocks(stores, k):
+        for m, _, _ in _mean_blocks(stores, k, only=only):
             yield pick(m)
     return source
 
@@ -493,8 +500,8 @@ def _summary_stats(stores: list[FrameStore], curves: list[str], times: dict, tru
     rows = []
     for i, name in enumerate(curves):
         o, c = own[i].stats(), com[i].stats()
-        omed, op95 = median_p95(_series(stores, k, lambda m, i=i: m[i][np.isfinite(m[i])]),
-                                own[i].n)
+        omed, op95 = median_p95(_series(stores, k, lambda m, i=i: m[i][np.isfinite(m[i])],
+                                        [i]), own[i].n)
         cmed, cp95 = median_p95(_series(stores, k, lambda m, i=i: m[i][
             np.all(np.isfinite(np.stack(m)), axis=0)]), com[i].n)
         r = {"curve": name, "n_postures": int(nfin[i]), "min_mm": o["min"], "max_mm": o["max"],
@@ -524,10 +531,11 @@ def _summary_stats(stores: list[FrameStore], curves: list[str], times: dict, tru
             return d[np.abs(d) > tie_mm]
 
         nz = n - acc["ties"]
-        p = np.nan if n == 0 else 1.0 if nz == 0 else wilcoxon_p(_series(stores, k, nonzero), nz)
+        p = (np.nan if n == 0 else 1.0 if nz == 0 else
+             wilcoxon_p(_series(stores, k, nonzero, [a, b]), nz))
         prows.append({"curve_a": curves[a], "curve_b": curves[b], "n": int(n),
                       "mean_diff_mm": acc["m"].stats()["mean"] if n else np.nan,
-                      "median_diff_mm": median(_series(stores, k, diff), n) if n else np.nan,
+                      "median_diff_mm": median(_series(stores, k, diff, [a, b]), n) if n else np.nan,
                       "wins_a": acc["wa"], "wins_b": acc["wb"], "ties": acc["ties"],
                       "wilcoxon_p": p})
     groups: list[set[str]] = []

@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-#: Values of a series held at once by the order statistics and the Wilcoxon ranks (8 MB).
-WINDOW = 1 << 20
+#: Values of a series held at once by the order statistics and the Wilcoxon ranks (1 MB).
+WINDOW = 1 << 17
 #: Frames per block when a store is read back.
 READ_FRAMES = 65_536
 
@@ -57,6 +57,8 @@ class FrameStore:
         return self.folder / f"{list(self._cols).index(name)}.bin"
 
     def append(self, columns: dict[str, np.ndarray]) -> None:
+        if len({np.shape(a)[0] for a in columns.values()}) > 1:
+            raise ValueError("columns of one block differ in length")
         k = None
         for name, arr in columns.items():
             arr = np.ascontiguousarray(arr)
@@ -69,16 +71,18 @@ class FrameStore:
             if arr.dtype != dtype or tuple(arr.shape[1:]) != shape:
                 raise ValueError(f"column {name!r}: {arr.dtype}{arr.shape[1:]}, was "
                                  f"{dtype}{shape}")
-            if k is not None and arr.shape[0] != k:
-                raise ValueError("columns of one block differ in length")
             k = arr.shape[0]
             arr.tofile(self._files[name])
         self.n += k or 0
 
-    def seal(self) -> FrameStore:
+    def close(self) -> None:
+        """Close the files (a store given up; :meth:`seal` for one read back)."""
         for fh in self._files.values():
             fh.close()
         self._files = {}
+
+    def seal(self) -> FrameStore:
+        self.close()
         index = {"n": self.n, "columns": [[k, v[0].str, list(v[1])] for k, v in self._cols.items()]}
         (self.folder / "index.json").write_text(json.dumps(index))
         return self
@@ -185,32 +189,45 @@ def _gather(source: Source) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0)
 
 
-def select(source: Source, rank: int) -> float:
-    """The value of 0-based ``rank`` in the sorted series (radix selection, bounded memory)."""
-    prefix, known, below = 0, 0, 0          # keys whose top ``known`` bits are ``prefix``
-    while known < 64:
-        shift = 64 - known - 16
-        hist = np.zeros(1 << 16, dtype=np.int64)
+def select(source: Source, ranks: list[int]) -> list[float]:
+    """The values of the 0-based ``ranks`` in the sorted series (radix selection on the bits:
+    each pass narrows every rank's candidates by 16 bits, until at most WINDOW are left)."""
+    todo = {r: [0, 0, 0] for r in ranks}      # rank -> [prefix, known bits, values below]
+    out: dict[int, float] = {}
+    while True:
+        active = [r for r, st in todo.items() if r not in out]
+        if not active:
+            break
+        hists = {r: np.zeros(1 << 16, dtype=np.int64) for r in active}
         for b in source():
             k = _keys(b)
-            if known:
-                k = k[(k >> np.uint64(64 - known)) == np.uint64(prefix)]
-            hist += np.bincount(((k >> np.uint64(shift)) & np.uint64(0xFFFF)).astype(np.intp),
-                                minlength=1 << 16)
-        cum = np.cumsum(hist)
-        j = int(np.searchsorted(cum, rank - below, side="right"))
-        below += int(cum[j - 1]) if j else 0
-        prefix, known = (prefix << 16) | j, known + 16
-        if hist[j] <= WINDOW or known == 64:
-            break
-    if known == 64:
-        return _value(prefix)
-    got = []
-    for b in source():
-        b = np.asarray(b, dtype=float)
-        got.append(b[(_keys(b) >> np.uint64(64 - known)) == np.uint64(prefix)])
-    w = np.sort(np.concatenate(got))
-    return float(w[rank - below])
+            for r in active:
+                prefix, known, _ = todo[r]
+                kk = k[(k >> np.uint64(64 - known)) == np.uint64(prefix)] if known else k
+                hists[r] += np.bincount(((kk >> np.uint64(64 - known - 16))
+                                         & np.uint64(0xFFFF)).astype(np.intp), minlength=1 << 16)
+        small = []
+        for r in active:
+            st, hist = todo[r], hists[r]
+            cum = np.cumsum(hist)
+            j = int(np.searchsorted(cum, r - st[2], side="right"))
+            st[2] += int(cum[j - 1]) if j else 0
+            st[0], st[1] = (st[0] << 16) | j, st[1] + 16
+            if st[1] == 64:
+                out[r] = _value(st[0])
+            elif hist[j] <= WINDOW:
+                small.append(r)
+        if small:
+            got = {r: [] for r in small}
+            for b in source():
+                b = np.asarray(b, dtype=float)
+                k = _keys(b)
+                for r in small:
+                    prefix, known, _ = todo[r]
+                    got[r].append(b[(k >> np.uint64(64 - known)) == np.uint64(prefix)])
+            for r in small:
+                out[r] = float(np.sort(np.concatenate(got[r]))[r - todo[r][2]])
+    return [out[r] for r in ranks]
 
 
 def _lerp(a: float, b: float, t: float) -> float:
@@ -228,7 +245,9 @@ def median_p95(source: Source, n: int) -> tuple[float, float]:
     if n <= WINDOW:
         v = _gather(source)
         return float(np.median(v)), float(np.percentile(v, 95))
-    return median(source, n), _percentile(source, n, 95.0)
+    lo, hi, t = _percentile_ranks(n, 95.0)
+    a, b, c, d = select(source, [(n - 1) // 2, n // 2, lo, hi])
+    return _median(a, b, n), _lerp(c, d, t)
 
 
 def median(source: Source, n: int) -> float:
@@ -237,21 +256,18 @@ def median(source: Source, n: int) -> float:
         return np.nan
     if n <= WINDOW:
         return float(np.median(_gather(source)))
-    a = select(source, (n - 1) // 2)
-    if n % 2:
-        return a
-    b = select(source, n // 2)
-    return float(np.mean(np.array([a, b])))
+    return _median(*select(source, [(n - 1) // 2, n // 2]), n)
 
 
-def _percentile(source: Source, n: int, q: float) -> float:
+def _median(a: float, b: float, n: int) -> float:
+    return a if n % 2 else float(np.mean(np.array([a, b])))
+
+
+def _percentile_ranks(n: int, q: float) -> tuple[int, int, float]:
     qq = np.true_divide(q, 100)
     virtual = (n - 1) * qq                                  # numpy's "linear" method
     lo = int(np.floor(virtual))
-    t = float(virtual - lo)
-    a = select(source, min(max(lo, 0), n - 1))
-    b = select(source, min(max(lo + 1, 0), n - 1))
-    return _lerp(a, b, t)
+    return min(max(lo, 0), n - 1), min(max(lo + 1, 0), n - 1), float(virtual - lo)
 
 
 # ---------------------------------------------------------------------------------------------
