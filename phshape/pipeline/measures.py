@@ -160,14 +160,19 @@ class ChunkFeeder:
     The object is the ``consumer`` of :class:`phshape.take.poses.PoseStream` (``reserve``,
     ``add``, ``clear``) and is fed a whole take's poses the same way; :meth:`finish` sends the
     rest. ``rows_hint``: the most rows the take can have (the reader's line count), else None.
+
+    ``exact``: the pieces are exactly :func:`frame_chunks`'s chunks (a cut just before the
+    first posed frame of the next chunk; no piece without a posed frame but in a take without
+    any): the frames without a pose after a chunk's last posed frame wait for the next one.
     """
 
     #: Rows without a pose held before they go out on their own.
     FLUSH_ROWS = 65_536
 
     def __init__(self, path: Path, name: str, cfg, chunk_frames: int | None,
-                 process, on_clear=None) -> None:
+                 process, on_clear=None, exact: bool = False) -> None:
         self.path, self.name, self.cfg = Path(path), name, cfg
+        self.exact = exact
         self.size = chunk_size(chunk_frames)
         self.process = process
         self.on_clear = on_clear
@@ -190,12 +195,16 @@ class ChunkFeeder:
         self._parts.append(poses)
         self._rows += len(poses.frame)
         self._valid += int(np.count_nonzero(poses.valid))
-        while self._valid >= self.size or (self._valid == 0 and self._rows >= self.FLUSH_ROWS):
+        while (self._valid > self.size if self.exact else self._valid >= self.size or (
+                self._valid == 0 and self._rows >= self.FLUSH_ROWS)):
             p = concat_poses(self._parts)
-            if self._valid == 0:
+            idx = np.flatnonzero(np.asarray(p.valid, bool))
+            if self.exact:
+                cut = int(idx[self.size])
+            elif self._valid == 0:
                 cut = self._rows
             else:
-                cut = int(np.flatnonzero(np.asarray(p.valid, bool))[self.size - 1]) + 1
+                cut = int(idx[self.size - 1]) + 1
             self._emit(poses_rows(p, slice(0, cut)))
             rest = poses_rows(p, slice(cut, self._rows))
             self._parts = [rest] if len(rest.frame) else []

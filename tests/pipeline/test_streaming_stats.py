@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 
 from phshape.pipeline import streaming as st
-from phshape.pipeline.measures import ChunkFeeder
+from phshape.pipeline.measures import ChunkFeeder, frame_chunks
 from phshape.take.poses import Poses
 
 
@@ -112,3 +112,17 @@ def test_chunk_feeder_pieces_hold_whole_chunks_whatever_the_blocks(block, monkey
     assert all(c == 1024 for c in posed[:-1]) and 0 < posed[-1] <= 1024
     if block < 700:   # the leading run (no pose in the buffer) went out without waiting
         assert counts[0] == 0 and pieces[0][1].size >= 300
+
+
+@pytest.mark.parametrize("block", [1, 7, 500, 5000])
+def test_exact_chunk_feeder_pieces_are_frame_chunks(block):
+    rng = np.random.default_rng(4)
+    valid = rng.random(5000) > 0.3
+    valid[2000:2600] = False
+    starts = []
+    feeder = ChunkFeeder("t.csv", "t", None, 1024, lambda take, start: starts.append(
+        (start, start + len(take.poses.frame))), exact=True)
+    for lo in range(0, valid.size, block):
+        feeder.add(_poses(valid[lo:lo + block], lo))
+    feeder.finish()
+    assert [slice(a, b) for a, b in starts] == frame_chunks(valid, 1024)
