@@ -62,6 +62,7 @@ from phshape.pipeline.streaming import (
 from phshape.pipeline.takestream import (
     read_stream,
     summary_stats,
+    truth_columns,
     whole_take_checks,
     write_store_errors,
     write_store_truth_errors,
@@ -233,30 +234,13 @@ class _TakeStream:
             self.seconds[fam] += built[fam].seconds
             self.posed[fam] += len(built[fam].index)
         if tm is not None:
-            cols.update(self._truth_columns(sub, tm))
+            cols.update(truth_columns(self.truth, sub, tm, self.curves))
         self.store.append(cols)
         for r, c in zip(*np.unique(np.asarray(p.reason)[~valid].astype(str), return_counts=True)):
             self.no_pose[str(r)] = self.no_pose.get(str(r), 0) + int(c)
         self._update_picks(sub, built, md, tm, start)
         self._keep_samples(sub, built, tm, start)
         self.pieces += 1
-
-    def _truth_columns(self, sub, tm) -> dict:
-        """The truth's per-frame numbers and the distances :func:`load_truth` checks."""
-        p = sub.poses
-        n = len(p.frame)
-        pts, has = self.truth.aligned(p.frame)
-        v = has & np.asarray(p.valid, bool)
-        tbase, ttip = np.full(n, np.nan), np.full(n, np.nan)
-        if v.any():
-            last_idx = np.sum(np.isfinite(pts[v, :, 0]), axis=1) - 1
-            tbase[v] = np.linalg.norm(pts[v, 0], axis=1)
-            last = pts[v][np.arange(int(v.sum())), last_idx]
-            ttip[v] = np.linalg.norm(last - np.asarray(p.tip)[v], axis=1)
-        cols = {"has": np.asarray(tm.has, bool), "tbase": tbase, "ttip": ttip}
-        for i, fam in enumerate(self.curves):
-            cols[f"tm{i}"], cols[f"tx{i}"] = tm.mean[fam], tm.max[fam]
-        return cols
 
     def _update_picks(self, sub, built, md, tm, start: int) -> None:
         """Best, worst and largest-loss postures so far: strict improvements only, so the

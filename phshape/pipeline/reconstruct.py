@@ -2,28 +2,34 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import time
-from dataclasses import asdict, dataclass, replace
+from collections import Counter
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from phshape.curves import get_family
 from phshape.errors import InputError
+from phshape.io.atomic import atomic_path
 from phshape.io.outputs import (
+    TableWriter,
     atomic_write_text,
     file_sha256,
     read_parquet_rows,
-    table_writer,
     write_json,
 )
 from phshape.io.report import Report, command_line, fmt_sig
+from phshape.io.truth import read_truth, truth_path_for
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
     RunResult,
     build_curves,
-    count_reasons,
     load_config_for,
     load_take,
     make_manifest,
@@ -37,30 +43,29 @@ from phshape.pipeline.common import (
 from phshape.pipeline.load_model import apply_load, load_outputs, load_report
 from phshape.pipeline.measures import (
     FIGURE_FRAMES,
-    MarkerDistances,
     chunk_size,
-    frame_chunks,
-    load_truth,
     marker_distances,
     measure_truth,
-    merge_curves,
-    merge_truth,
     rows_in,
     summary_sections,
-    summary_table,
-    take_rows,
     truth_section,
-    write_errors,
     write_latex,
     write_summary,
-    write_truth_errors,
+)
+from phshape.pipeline.streaming import FrameStore, Moments, median
+from phshape.pipeline.takestream import (
+    read_stream,
+    summary_stats,
+    truth_columns,
+    whole_take_checks,
+    write_store_errors,
+    write_store_truth_errors,
 )
 from phshape.plot import FigureOptions, current_output, figure_output
 from phshape.plot import shapes as pshapes
 from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
 from phshape.plot.animation import animate_take, decimate
 from phshape.plot.compare import truth_error_vs_h
-from phshape.take.metrics import posture_means
 from phshape.version import __version__
 
 METHOD = (
@@ -125,153 +130,249 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
                                  chunk_frames)
 
 
-#: Columns of shapes.parquet kept for every frame after its chunk (report statistics, figures).
-KEPT_COLUMNS = ("status", "length_mm", "bending_energy", "total_energy")
+#: The folder (in a take's output folder) of its scratch files while the run lasts.
+SCRATCH = ".phshape-scratch"
 
 
-@dataclass
-class _Shapes:
-    """What the chunk loop keeps of a take (shapes.parquet and backbone.parquet are written)."""
+class _ShapeStream:
+    """The chunk loop of one take: shapes.parquet and backbone.parquet (scratch copies) written
+    piece by piece, per-frame numbers to a frame store, a few running numbers in memory."""
 
-    fc: object             # FrameCurves of the whole take (its curve object only in one chunk)
-    cols: dict             # KEPT_COLUMNS for every frame
-    ok_rows: np.ndarray    # (n,) bool: frames with samples in backbone.parquet
-    md: object             # MarkerDistances or None
-    tm: object             # TruthMeasure or None
-    anim: np.ndarray | None  # (rows, S, 3) backbones at the GIF's rows
-    anim_rows: np.ndarray | None
-    is_ph: bool
+    def __init__(self, cfg, family, opts, calibration, truth, animate, scratch: Path,
+                 keep_curve: bool = False) -> None:
+        self.cfg, self.family, self.opts = cfg, family, opts
+        self.calibration, self.truth, self.animate = calibration, truth, animate
+        self.scratch, self.keep_curve = scratch, keep_curve
+        self.rows_hint: int | None = None
+        self.store = None
+        self.ws = self.wb = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.close()
+        if self.scratch.exists():
+            shutil.rmtree(self.scratch)
+        self.store = FrameStore(self.scratch / "store")
+        self.ws = TableWriter(self.scratch / "shapes.parquet", None)
+        self.wb = TableWriter(self.scratch / "backbone.parquet", None)
+        self.words: list[str] = []
+        self.reasons: Counter = Counter()
+        self.seconds, self.posed, self.is_ph, self.pieces = 0.0, 0, True, 0
+        self.selection = ""
+        self.fc = None
+        self.anim: dict = {k: [] for k in ("rows", "frame", "time", "levels", "tip", "bbs")}
+        self.tfig: dict = {"h": [], "d": []}
+
+    def close(self) -> None:
+        for w in (self.ws, self.wb):
+            if w is not None:
+                w.close()
+        if self.store is not None:
+            self.store.close()
+
+    def _codes(self, status: np.ndarray) -> np.ndarray:
+        words, inv = np.unique(np.asarray(status, dtype=str), return_inverse=True)
+        for w in words:
+            if str(w) not in self.words:
+                self.words.append(str(w))
+        lut = np.array([self.words.index(str(w)) for w in words], dtype=np.int16)
+        return lut[inv.reshape(-1)]
+
+    def process(self, sub, start: int) -> None:
+        p = sub.poses
+        k = len(p.frame)
+        fc = build_curves(self.family, sub, self.cfg, self.opts, self.calibration)
+        self.is_ph = self.is_ph and getattr(fc.curve, "is_ph", True)
+        self.seconds += fc.seconds
+        self.posed += len(fc.index)
+        self.selection = fc.selection
+        if self.keep_curve:
+            self.fc = fc
+        h, backbones = sample_backbones(fc, k, self.opts.samples)
+        c = shape_columns(fc, sub, k)
+        self.ws.write(c)
+        frames = np.asarray(p.frame, dtype=np.int64)
+        ok = np.all(np.isfinite(backbones[:, :, 0]), axis=1)
+        bb = backbones[ok]
+        self.wb.write({"frame": np.repeat(frames[ok], h.size), "h": np.tile(h, int(ok.sum())),
+                       "x": bb[:, :, 0].ravel(), "y": bb[:, :, 1].ravel(),
+                       "z": bb[:, :, 2].ravel()})
+        del backbones, bb
+        self.reasons.update(str(r) or str(s) for s, r in zip(fc.status, fc.reason) if s != "ok")
+        built = {self.family: fc}
+        valid = np.asarray(p.valid, bool)
+        tip = np.asarray(p.tip, float)
+        reach = np.full(k, np.nan)
+        reach[valid] = np.linalg.norm(tip[valid] - np.asarray(p.base, float)[valid], axis=1)
+        lt = getattr(p, "lengths_total", None)
+        measured = np.full(k, np.nan)
+        if lt is not None and np.any(np.isfinite(lt)):
+            with np.errstate(invalid="ignore"):
+                measured = np.nanmean(lt, axis=1)
+        m = len(sub.level_names)
+        cols = {"frame": frames, "valid": valid, "tfile": np.asarray(p.time_file, float),
+                "time": np.asarray(p.time, float), "tip": tip, "reach": reach,
+                "lmiss": ~np.all(np.isfinite(sub.level_points), axis=2),
+                "levels": np.asarray(sub.level_points, float).reshape(k, m, 3),
+                "okbb": ok, "measured": measured, "s0": self._codes(fc.status),
+                "d0": (marker_distances(built, sub).dists[self.family] if m
+                       else np.zeros((k, 0)))}
+        for key in KEPT_COLUMNS:
+            cols[key] = np.asarray(c[key], float)
+        if self.truth is not None:
+            tm = measure_truth(built, sub, self.truth)
+            cols.update(truth_columns(self.truth, sub, tm, [self.family]))
+            hint = max(self.rows_hint or 0, start + k)
+            local = rows_in(decimate(hint, FIGURE_FRAMES), slice(start, start + k))
+            self.tfig["h"].append(tm.h[local])
+            self.tfig["d"].append(tm.dists[self.family][local])
+        self.store.append(cols)
+        if self.animate:
+            hint = max(self.rows_hint or 0, start + k)
+            local = rows_in(decimate(hint, ANIMATION_FRAMES), slice(start, start + k))
+            a = self.anim
+            a["frame"].append(frames[local])
+            a["time"].append(np.asarray(p.time, float)[local])
+            a["levels"].append(sub.level_points[local])
+            a["tip"].append(tip[local])
+            a["bbs"].append(sample_backbones(fc, k, min(self.opts.samples, 40))[1][local])
+        self.pieces += 1
 
 
-def _shape_chunks(take, cfg, family, opts, calibration, truth, out, animate, chunks) -> _Shapes:
-    """Curves, shapes.parquet, backbone.parquet, distances and truth, chunk by chunk."""
-    n = len(take.poses.frame)
-    fig_rows = decimate(n, FIGURE_FRAMES)
-    anim_rows = decimate(n, ANIMATION_FRAMES) if animate else None
-    parts, cols, ok_rows, dists, tparts, anim = [], {k: [] for k in KEPT_COLUMNS}, [], [], [], []
-    is_ph = True
-    with table_writer(parquet=out / "shapes.parquet") as ws, \
-            table_writer(parquet=out / "backbone.parquet") as wb:
-        for rows in chunks:
-            sub = take_rows(take, rows)
-            k = rows.stop - rows.start
-            fc = build_curves(family, sub, cfg, opts, calibration)
-            is_ph = is_ph and getattr(fc.curve, "is_ph", True)
-            h, backbones = sample_backbones(fc, k, opts.samples)
-            c = shape_columns(fc, sub, k)
-            ws.write(c)
-            frames = np.asarray(sub.poses.frame, dtype=np.int64)
-            ok = np.all(np.isfinite(backbones[:, :, 0]), axis=1)
-            bb = backbones[ok]
-            wb.write({"frame": np.repeat(frames[ok], h.size), "h": np.tile(h, int(ok.sum())),
-                      "x": bb[:, :, 0].ravel(), "y": bb[:, :, 1].ravel(),
-                      "z": bb[:, :, 2].ravel()})
-            for key in KEPT_COLUMNS:
-                cols[key].append(c[key])
-            ok_rows.append(ok)
-            parts.append(fc)
-            built = {family: fc}
-            if take.level_names:
-                dists.append(marker_distances(built, sub).dists[family])
-            if truth is not None:
-                tparts.append((measure_truth(built, sub, truth), rows_in(fig_rows, rows)))
-            if anim_rows is not None:
-                anim.append(sample_backbones(fc, k, min(opts.samples, 40))[1][rows_in(anim_rows, rows)])
-            del built, backbones, bb, c
-    one = len(chunks) == 1
-    fc = parts[0] if one else merge_curves(parts, [r.start for r in chunks])
-    md = None
-    if dists:
-        d = np.concatenate(dists)
-        md = MarkerDistances({family: d}, {family: posture_means(d)})
-    return _Shapes(fc, {k: np.concatenate(v) for k, v in cols.items()}, np.concatenate(ok_rows),
-                   md, merge_truth(tparts, [family], None if one else fig_rows),
-                   np.concatenate(anim) if anim else None, anim_rows, is_ph)
+#: Columns of shapes.parquet kept in the frame store (report statistics, figures).
+KEPT_COLUMNS = ("length_mm", "bending_energy", "total_energy")
+
+
+def _publish_shapes(out: Path, scratch: Path, rule) -> None:
+    """shapes.parquet from its scratch copy: the same row groups, ``time`` by the take's time
+    rule (frame / rate + offset, as :func:`~phshape.take.poses.frame_time`) when it has one."""
+    src = scratch / "shapes.parquet"
+    if rule is None:
+        os.replace(src, out / "shapes.parquet")
+        return
+    rate, offset = rule
+    pf = pq.ParquetFile(src)
+    with atomic_path(out / "shapes.parquet") as tmp:
+        writer = pq.ParquetWriter(tmp, pf.schema_arrow)
+        try:
+            for g in range(pf.metadata.num_row_groups):
+                t = pf.read_row_group(g)
+                frame = t.column("frame").to_numpy()
+                i = t.schema.get_field_index("time")
+                t = t.set_column(i, t.schema.field(i), pa.array(frame / rate + offset))
+                writer.write_table(t)
+        finally:
+            writer.close()
+
+
+def _ok_rows_at(store: FrameStore, ranks: np.ndarray) -> np.ndarray:
+    """The take rows of the ``ranks``-th frames with a backbone (sorted ranks)."""
+    out, seen = [], 0
+    for lo, c in store.blocks(["okbb"]):
+        idx = np.flatnonzero(c["okbb"])
+        sel = ranks[(ranks >= seen) & (ranks < seen + idx.size)] - seen
+        out.append(idx[sel] + lo)
+        seen += idx.size
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def _shape_stats(store: FrameStore, ok_code: int) -> list:
+    """The report's shape statistics (min, mean, median, std, max over the frames with a curve)."""
+    rows = []
+    for key, label in (("length_mm", "backbone length (mm)"),
+                       ("bending_energy", "bending energy ∫κ² ds (1/mm)"),
+                       ("total_energy", "total energy ∫(κ²+τ²) ds (1/mm)")):
+        def source(key=key):
+            for _, c in store.blocks([key, "s0"]):
+                v = c[key][c["s0"] == ok_code]
+                yield v[np.isfinite(v)]
+        mo = Moments()
+        for v in source():
+            mo.add(v)
+        if mo.n:
+            st = mo.stats()
+            vals = [st["min"], st["mean"], median(source, mo.n), st["std"], st["max"]]
+            rows.append([label] + ([f"{x:.3e}" for x in vals] if "energy" in key
+                                   else [fmt_sig(x, 4) for x in vals]))
+    return rows
 
 
 def _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
                       chunk_frames) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
-    take = load_take(path, cfg, name)
-    # --- load model (thesis 4.3): predicted loaded tip pose replaces the free-load one -------
+    out = Path(out)
     load_ctx = None
-    if load is not None:
-
-        take, load_ctx = apply_load(take, cfg, load, config)
+    if load is not None:   # the load model (thesis 4.3) predicts the tip pose: the whole take
+        take, load_ctx = apply_load(load_take(path, cfg, name), cfg, load, config)
+        truth = None
+        level_names = list(take.level_names)
+        ts = _ShapeStream(cfg, family, opts, calibration, None, animate, out / SCRATCH, True)
+        ts.rows_hint = len(take.poses.frame)
+        ts.process(take, 0)
+        capture, streamed = None, False
     else:
-        take = replace(take, capture=None)  # the raw capture is not needed once the poses exist
-    # --- end load model ------------------------------------------------------------------------
-    t_read = time.perf_counter() - t0
-    n = len(take.poses.frame)
-    truth = None if load_ctx is not None else load_truth(
-        take, float(np.sum(cfg.robot.section_lengths_mm)))
-    chunks = ([slice(0, n)] if load_ctx is not None
-              else frame_chunks(take.poses.valid, chunk_frames))
-    sh = _shape_chunks(take, cfg, family, opts, calibration, truth, out, animate, chunks)
-    fc, cols, md, tm = sh.fc, sh.cols, sh.md, sh.tm
-    t_curves = time.perf_counter() - t0 - t_read
-    frames = np.asarray(take.poses.frame, dtype=np.int64)
+        take = None
+        level_names = [lv.name for lv in cfg.levels]
+        tpath = truth_path_for(Path(path))
+        truth = read_truth(tpath) if tpath is not None else None
+        ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, out / SCRATCH)
+        capture, streamed = read_stream(Path(path), name, cfg, ts, chunk_frames, exact=True)
+    ts.close()
+    ts.store.seal()
+    store = ts.store
+    n = store.n
+    anim = None
+    if animate:
+        cat = {k: np.concatenate(v) for k, v in ts.anim.items() if k != "rows"}
+        anim = {"frame": cat["frame"], "time": cat["time"], "levels": cat["levels"],
+                "tip": cat["tip"], "bbs": cat["bbs"]}
+    rule = whole_take_checks(Path(path), cfg, capture, store, truth, streamed, anim)
+    t_read = 0.0
+    t_curves = time.perf_counter() - t0
+    ok_code = ts.words.index("ok") if "ok" in ts.words else -1
+    time_us = 1e6 * ts.seconds / max(ts.posed, 1)
+    _publish_shapes(out, out / SCRATCH, rule)
+    os.replace(out / SCRATCH / "backbone.parquet", out / "backbone.parquet")
 
     # --- marker distances and ground truth of the chosen curve (as compare-curves) -----------
-    built = {family: fc}
     rows = None
-    if md is not None:
-        write_errors(out, built, take, md)
-    if md is not None or tm is not None:
-        means = md.means if md is not None else {family: np.full(n, np.nan)}
-        rows = summary_table(means, {family: fc.time_per_posture_us},
-                             *((tm.mean, tm.max) if tm is not None else ()))
+    if level_names:
+        write_store_errors(out, store, [family], ts.words, level_names)
+    if level_names or truth is not None:
+        rows = summary_stats([store], [family], {family: time_us}, truth is not None).rows
         write_summary(out, rows)
-    if tm is not None:
-        write_truth_errors(out, take, built, tm)
+    has_truth = 0
+    if truth is not None:
+        write_store_truth_errors(out, store, [family], ts.words)
+        has_truth = sum(int(c["has"].sum()) for _, c in store.blocks(["has"]))
 
-    figs = out / "figures"
-    p = take.poses
-    pick = pshapes.shape_picks(sh.ok_rows)
-    fig_paths = {
-        "shapes": pshapes.shapes_along_take(figs / "shapes_3d.png",
-                                            _backbones_at(out, sh.ok_rows, pick, opts.samples),
-                                            frames[pick],
-                                            take.level_points[pick] if take.level_names else None,
-                                            np.asarray(p.tip)[pick], family),
-        "workspace": pshapes.workspace(figs / "workspace.png", np.where(p.valid[:, None], p.tip, np.nan),
-                                       take.level_points, take.level_names, np.asarray(p.time)),
-    }
-    lt = getattr(p, "lengths_total", None)
-    measured = None
-    if lt is not None and np.any(np.isfinite(lt)):
-        with np.errstate(invalid="ignore"):
-            measured = np.nanmean(lt, axis=1)
-    fig_paths["length_energy"] = pshapes.length_energy(
-        figs / "length_energy.png", np.asarray(p.time), cols["length_mm"], cols["bending_energy"],
-        family, measured, float(np.sum(cfg.robot.section_lengths_mm)))
-    if tm is not None:
-        fig_paths["truth_h"] = truth_error_vs_h(figs / "truth_error_vs_h.png", tm.h, tm.dists)
-    if animate:
-        r = sh.anim_rows
-        fig_paths["animation"] = animate_take(
-            figs / "animation.gif", frames[r], np.asarray(p.time, float)[r], {family: sh.anim},
-            take.level_points[r] if take.level_names else None, np.asarray(p.tip, float)[r])
+    fig_paths = _shape_figures(out / "figures", store, ts, family, level_names, cfg, rule,
+                               anim, opts.samples, out)
     # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
     load_info = None
     if load_ctx is not None:
 
-        load_info = load_outputs(out, load_ctx, fc, take, cfg, opts, family)
+        load_info = load_outputs(out, load_ctx, ts.fc, take, cfg, opts, family)
     # --- end load model ------------------------------------------------------------------------
     t_total = time.perf_counter() - t0
 
-    counts = count_reasons(fc.status, fc.reason)
-    level_missing = {k: int(np.sum(v)) for k, v in getattr(p, "level_missing", {}).items()}
+    ok = sum(int(np.sum(c["s0"] == ok_code)) for _, c in store.blocks(["s0"]))
+    counts = {"total": n, "ok": ok, "failed": n - ok, "reasons": dict(ts.reasons.most_common())}
+    level_missing = dict.fromkeys(level_names, 0)
+    for _, c in store.blocks(["lmiss"]):
+        for j, lv in enumerate(level_names):
+            level_missing[lv] += int(c["lmiss"][:, j].sum())
     manifest = make_manifest(
         "reconstruct", cfg, [path],
         {**counts, "levels_missing": level_missing},
         {"read": t_read, "curves": t_curves, "total": t_total,
-         "time_per_posture_us": fc.time_per_posture_us},
+         "time_per_posture_us": time_us},
         {"family": family, **asdict(opts), "chunk_frames": None if load_ctx is not None else chunk_size(chunk_frames),
          "figure_formats": list(current_output().formats),
          "dpi": current_output().dpi, "animate": animate},
     )
+    manifest["stream"] = {"streamed": streamed, "pieces": ts.pieces}
     if truth is not None:
         manifest["inputs"].append({"path": str(truth.path), "sha256": file_sha256(truth.path)})
     manifest["command_line"] = command_line()
@@ -283,19 +384,70 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
             "path": str(load.model_path), "mass_g": load_ctx.mass_g,
             "compare_take": None if load.compare_take is None else str(load.compare_take)}
         if load.compare_take is not None:
-            from phshape.pipeline.common import resolve_takes
-
             manifest["inputs"] += [{"path": str(c), "sha256": file_sha256(c)}
                                    for c in resolve_takes([load.compare_take])]
         manifest["load_model"] = {k: v for k, v in load_info.items() if k != "figures"}
     # --- end load model ------------------------------------------------------------------------
     write_json(out / "manifest.json", manifest)
-    _write_report(out, take, cfg, fc, cols, counts, level_missing, fig_paths, opts, t_total,
-                  load_ctx, load_info, Measured(rows, tm, manifest, sh.is_ph))
-    return {"name": name, "path": str(path), **counts,
-            "_means": md.means if md is not None else None,
-            "_truth": (tm.mean, tm.max) if tm is not None else None,
-            "_time": fc.time_per_posture_us}
+    info = _TakeInfo(name, family, ts.selection, time_us, _shape_stats(store, ok_code),
+                     None if truth is None else (truth.path, has_truth), bool(level_names))
+    _write_report(out, info, counts, level_missing, fig_paths, opts, t_total,
+                  load_ctx, load_info, Measured(rows, info.truth, manifest, ts.is_ph))
+    return {"name": name, "path": str(path), **counts, "_store": str(store.folder),
+            "_truth": truth is not None, "_time": time_us, "_levels": bool(level_names)}
+
+
+@dataclass(frozen=True)
+class _TakeInfo:
+    """What the report says of the take and its curve."""
+
+    name: str
+    family: str
+    selection: str
+    time_per_posture_us: float
+    shape_rows: list       # the shape statistics table
+    truth: tuple | None    # (truth path, frames with truth)
+    levels: bool           # the take has tracked levels
+
+
+def _shape_figures(figs: Path, store: FrameStore, ts: _ShapeStream, family: str,
+                   level_names: list, cfg, rule, anim, samples: int, out: Path) -> dict:
+    """The figures from the store: the 12 shapes read back from backbone.parquet, the
+    workspace and length/energy plots over at most FIGURE_FRAMES evenly spread frames."""
+    n = store.n
+    n_ok = sum(int(c["okbb"].sum()) for _, c in store.blocks(["okbb"]))
+    ranks = pshapes.shape_picks(np.ones(n_ok, bool))
+    pick = _ok_rows_at(store, ranks)
+    frames_at = store.read_rows("frame", pick)
+    lv_pick = store.read_rows("levels", pick) if level_names else None
+    fig_paths = {"shapes": pshapes.shapes_along_take(
+        figs / "shapes_3d.png", _backbones_at(out, ranks, samples), frames_at, lv_pick,
+        store.read_rows("tip", pick), family)}
+    rows = decimate(n, FIGURE_FRAMES)
+    tm = store.read_rows("time", rows)
+    if rule is not None:
+        tm = store.read_rows("frame", rows) / rule[0] + rule[1]
+    valid = store.read_rows("valid", rows)
+    tips = store.read_rows("tip", rows)
+    levels = store.read_rows("levels", rows) if level_names else None
+    fig_paths["workspace"] = pshapes.workspace(figs / "workspace.png",
+                                               np.where(valid[:, None], tips, np.nan), levels,
+                                               level_names, tm)
+    measured = store.read_rows("measured", rows)
+    fig_paths["length_energy"] = pshapes.length_energy(
+        figs / "length_energy.png", tm, store.read_rows("length_mm", rows),
+        store.read_rows("bending_energy", rows), family,
+        measured if np.any(np.isfinite(measured)) else None,
+        float(np.sum(cfg.robot.section_lengths_mm)))
+    if ts.truth is not None:
+        fig_paths["truth_h"] = truth_error_vs_h(figs / "truth_error_vs_h.png",
+                                                np.concatenate(ts.tfig["h"]),
+                                                {family: np.concatenate(ts.tfig["d"])})
+    if anim is not None:
+        fig_paths["animation"] = animate_take(
+            figs / "animation.gif", anim["frame"], anim["time"], {family: anim["bbs"]},
+            anim["levels"] if level_names else None, anim["tip"])
+    return fig_paths
 
 
 @dataclass(frozen=True)
@@ -308,32 +460,30 @@ class Measured:
     is_ph: bool = True     # the curve is PH (length and energy in closed form)
 
 
-def _backbones_at(out: Path, ok_rows: np.ndarray, pick: np.ndarray, samples: int) -> np.ndarray:
-    """(len(pick), samples, 3) backbone samples of the frames ``pick`` (rows with ``ok_rows``),
+def _backbones_at(out: Path, ranks: np.ndarray, samples: int) -> np.ndarray:
+    """(len(ranks), samples, 3) backbone samples of the ``ranks``-th frames with a backbone,
     read back from the backbone.parquet this run wrote (``samples`` rows per frame, in order)."""
-    rank = np.cumsum(ok_rows)[pick] - 1
-    at = (rank[:, None] * samples + np.arange(samples)).ravel()
+    at = (np.asarray(ranks)[:, None] * samples + np.arange(samples)).ravel()
     got = read_parquet_rows(out / "backbone.parquet", at, ["x", "y", "z"])
-    return np.stack([got["x"], got["y"], got["z"]], axis=-1).reshape(len(pick), samples, 3)
+    return np.stack([got["x"], got["y"], got["z"]], axis=-1).reshape(len(ranks), samples, 3)
 
 
-def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, seconds,
+def _write_report(out, info: _TakeInfo, counts, level_missing, figs, opts, seconds,
                   load_ctx=None, load_info=None, measured: Measured | None = None) -> None:
-    rep = Report(f"phshape reconstruct: {take.name}")
+    rep = Report(f"phshape reconstruct: {info.name}")
     # --- load model ----------------------------------------------------------------------------
     if load_ctx is not None:
         rep.paragraph(f"**Loaded manipulation:** shapes from the load model's predicted tip pose "
                       f"for {load_ctx.mass_g:g} g (see the section below), not from the tracked "
                       f"tip pose of this take.")
     # --- end load model ------------------------------------------------------------------------
-    ok = cols["status"] == "ok"
     n = counts["total"]
-    sel = f", selection `{opts.selection or 'min-energy'}`" if fc.family.startswith("quintic") else ""
+    sel = f", selection `{opts.selection or 'min-energy'}`" if info.family.startswith("quintic") else ""
     rep.paragraph(
-        f"**{counts['ok']} of {n} frames reconstructed** with `{fc.family}`{sel}, tangents scaled "
+        f"**{counts['ok']} of {n} frames reconstructed** with `{info.family}`{sel}, tangents scaled "
         f"by `{opts.tangent_scale}`, in {seconds:.2f} s "
-        f"({fc.time_per_posture_us:.1f} µs per posture for the curves)" + _distance_sentence(measured)
-        + "."
+        f"({info.time_per_posture_us:.1f} µs per posture for the curves)"
+        + _distance_sentence(measured) + "."
     )
     if counts["failed"]:
         rep.heading("Frames not reconstructed")
@@ -342,26 +492,14 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
         rep.paragraph("Tracked levels missing (left out of those frames only): " + ", ".join(
             f"{k}: {v} frames" for k, v in level_missing.items()))
     rep.heading("Shape statistics")
-    rows = []
-    for key, label in (("length_mm", "backbone length (mm)"),
-                       ("bending_energy", "bending energy ∫κ² ds (1/mm)"),
-                       ("total_energy", "total energy ∫(κ²+τ²) ds (1/mm)")):
-        v = np.asarray(cols[key], dtype=float)[ok]
-        v = v[np.isfinite(v)]
-        if v.size:
-            vals = [v.min(), v.mean(), float(np.median(v)),
-                    float(np.std(v, ddof=1)) if v.size > 1 else np.nan, v.max()]
-            # energies (1e-3 .. 1e1 1/mm) in scientific notation, lengths with 4 digits
-            rows.append([label] + ([f"{x:.3e}" for x in vals] if "energy" in key
-                                   else [fmt_sig(x, 4) for x in vals]))
+    rows = info.shape_rows
     rep.table(["quantity", "min", "mean", "median", "std", "max"], rows, digits=0)
-    if measured is not None and measured.rows and take.level_names:
+    if measured is not None and measured.rows and info.levels:
         summary_sections(rep, measured.rows, None)
     elif measured is not None and measured.truth is not None:
         truth_section(rep, measured.rows)
     if measured is not None and measured.truth is not None:
-        tm = measured.truth
-        rep.paragraph(f"Ground truth: `{tm.path}`, {int(tm.has.sum())} of {n} frames "
+        rep.paragraph(f"Ground truth: `{measured.truth[0]}`, {measured.truth[1]} of {n} frames "
                       "(`truth_errors.parquet`).")
     elif load_ctx is not None:
         rep.paragraph("A truth.parquet beside the take is not used with --load-model: it is the "
@@ -398,7 +536,7 @@ def _write_report(out, take, cfg, fc, cols, counts, level_missing, figs, opts, s
         files.append("`truth_errors.parquet`: frame, curve, mean_mm, max_mm (distance of the "
                      "true backbone samples to the curve), status")
     rep.bullets(files)
-    rep.method(METHOD.format(family=fc.family, sel=sel))
+    rep.method(METHOD.format(family=info.family, sel=sel))
     if measured is not None:
         rep.provenance(measured.manifest)
         if measured.rows:
@@ -451,11 +589,16 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
             d.mkdir(parents=True, exist_ok=True)
             jobs_args.append((pth, nm, config, family, opts, d, calibration, load, figures,
                               animate, chunk_frames))
-        results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
-        if not single:
-            _combined(tmp, results, family, paths)
-    extras = [{k: r.pop(k) for k in ("_means", "_truth", "_time")} for r in results]
-    del extras
+        try:
+            results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
+            if not single:
+                _combined(tmp, results, family, paths)
+        finally:   # the takes' scratch files (frame stores), never an output
+            for a in jobs_args:
+                shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
+    for r in results:
+        for k in ("_store", "_truth", "_time", "_levels"):
+            r.pop(k)
     total = sum(r["total"] for r in results)
     ok = sum(r["ok"] for r in results)
     headline = f"{ok} of {total} frames reconstructed with {family}"
@@ -475,13 +618,11 @@ def _combined(tmp: Path, results: list[dict], family: str, paths) -> None:
     rep.paragraph(f"**{ok} of {total} frames reconstructed with {family} over {len(results)} "
                   "takes.**")
     rows = None
-    if all(r["_means"] is not None for r in results):
-        means = {family: np.concatenate([r["_means"][family] for r in results])}
-        tr = ()
-        if all(r["_truth"] is not None for r in results):
-            tr = ({family: np.concatenate([r["_truth"][0][family] for r in results])},
-                  {family: np.concatenate([r["_truth"][1][family] for r in results])})
-        rows = summary_table(means, {family: float(np.mean([r["_time"] for r in results]))}, *tr)
+    if all(r["_levels"] for r in results):
+        stores = [FrameStore.open(Path(r["_store"])) for r in results]
+        rows = summary_stats(stores, [family],
+                             {family: float(np.mean([r["_time"] for r in results]))},
+                             all(r["_truth"] for r in results)).rows
         write_summary(tmp, rows)
         summary_sections(rep, rows, None, " of all takes (pooled)")
     rep.heading("Takes")

@@ -90,9 +90,15 @@ class PoseHint:
 
 
 def whole_take_checks(path: Path, cfg, capture, store: FrameStore, truth, streamed: bool,
-                       anim: dict | None) -> None:
+                      anim: dict | None = None) -> tuple[float, float] | None:
     """The checks a whole-take read makes, from the store: the reach check, the time rule
-    (streamed takes; the animation's times follow it) and the truth's frame."""
+    (streamed takes; the animation's times follow it) and the truth's frame.
+
+    Returns the time rule of a streamed take whose file time is frame / rate + offset (then the
+    poses' time is that, as :func:`~phshape.take.poses.frame_time` makes it): ``(rate,
+    offset)``; else None (the blocks' time is the poses' time).
+    """
+    rule = None
     if streamed:
         n = store.n
         reach = column_source(store, "reach")
@@ -107,10 +113,12 @@ def whole_take_checks(path: Path, cfg, capture, store: FrameStore, truth, stream
             offset = rate_time_offset(median(lag, n))
             resid = max(float(np.max(np.abs(c["tfile"] - (c["frame"] / rate + offset))))
                         for _, c in store.blocks(["frame", "tfile"]))
-            if rate_time_agrees(str(capture.source), resid) and anim is not None:
-                anim["time"] = anim["frame"] / rate + offset
+            if rate_time_agrees(str(capture.source), resid):
+                rule = (float(rate), float(offset))
+                if anim is not None:
+                    anim["time"] = anim["frame"] / rate + offset
     if truth is None:
-        return
+        return rule
     if not any(c["has"].any() for _, c in store.blocks(["has"])):
         raise InputError(f"{truth.path}: none of its {truth.frames.size} frames is a frame of "
                          f"the take {path} (frame numbers are the take's Frame column).")
@@ -125,6 +133,7 @@ def whole_take_checks(path: Path, cfg, capture, store: FrameStore, truth, stream
                 f"sample is a median {d_base:.1f} mm from the base point and its last "
                 f"{d_tip:.1f} mm from the tracked tip (allowed {tol:.1f} mm). truth.parquet "
                 "must be in mm in the base frame (z along the base tangent), see data/README.md.")
+    return rule
 
 
 def column_source(store: FrameStore, name: str):
@@ -316,3 +325,23 @@ def write_store_truth_errors(out: Path, store: FrameStore, curves: list[str],
                 wrote = True
 
 
+
+
+def truth_columns(truth, sub, tm, curves: list[str]) -> dict:
+    """A piece's store columns of the truth: ``has``, the distances the truth check takes
+    medians of (``tbase``: first true sample to the base point, ``ttip``: last one to the
+    tracked tip, on frames with a pose and a truth) and each curve's ``tm{i}`` / ``tx{i}``."""
+    p = sub.poses
+    n = len(p.frame)
+    pts, has = truth.aligned(p.frame)
+    v = has & np.asarray(p.valid, bool)
+    tbase, ttip = np.full(n, np.nan), np.full(n, np.nan)
+    if v.any():
+        last_idx = np.sum(np.isfinite(pts[v, :, 0]), axis=1) - 1
+        tbase[v] = np.linalg.norm(pts[v, 0], axis=1)
+        last = pts[v][np.arange(int(v.sum())), last_idx]
+        ttip[v] = np.linalg.norm(last - np.asarray(p.tip)[v], axis=1)
+    cols = {"has": np.asarray(tm.has, bool), "tbase": tbase, "ttip": ttip}
+    for i, fam in enumerate(curves):
+        cols[f"tm{i}"], cols[f"tx{i}"] = tm.mean[fam], tm.max[fam]
+    return cols
