@@ -1,4 +1,4 @@
-"""compare-curves on a take read block by block (issue 16): the outputs equal a one-chunk run.
+"""compare-curves and reconstruct on a take read block by block (issue 16): outputs equal a one-chunk run.
 
 The take streams: the reader hands blocks of rows (``motive._BLOCK`` bytes) to the poses, the
 poses go piece by piece through the curves, the per-frame numbers to a frame store, and the
@@ -15,7 +15,7 @@ import shutil
 
 import pytest
 from support.chunking import BATCH, run_quiet
-from support.compare_outputs import same_compare_outputs
+from support.compare_outputs import report_lines, same_compare_outputs, same_csv, same_table
 from support.takes import cut_take
 
 from phshape.io import motive
@@ -79,3 +79,24 @@ def test_best_or_worst_posture_in_the_last_block(gap_take, tmp_path, monkeypatch
     assert man["postures"][which] == frame == man["frames"]["total"] - 1
     assert man["stream"]["pieces"] >= 2
     same_compare_outputs(one, many)
+
+
+@pytest.mark.slow
+def test_streamed_reconstruct_equals_one_chunk(gap_take, tmp_path, monkeypatch, small_batches):
+    one, many = tmp_path / "one", tmp_path / "many"
+    run_quiet("reconstruct", gap_take, "--out", one)
+    with monkeypatch.context() as mp:
+        mp.setattr(motive, "_BLOCK", 2048)
+        mp.setattr(streaming, "WINDOW", 64)
+        run_quiet("reconstruct", gap_take, "--out", many, "--chunk-frames", 100)
+    man = json.loads((many / "manifest.json").read_text())
+    assert man["stream"]["streamed"] and man["stream"]["pieces"] >= 4
+    assert man["frames"] == json.loads((one / "manifest.json").read_text())["frames"]
+    for name in ("shapes.parquet", "backbone.parquet", "errors.parquet", "truth_errors.parquet"):
+        same_table(one / name, many / name)
+    same_csv(one / "errors.csv", many / "errors.csv")
+    same_csv(one / "summary.csv", many / "summary.csv", drop=("time_per_posture_us",))
+    for fig in sorted((one / "figures").glob("*.*")):
+        assert fig.read_bytes() == (many / "figures" / fig.name).read_bytes(), fig.name
+    assert report_lines(one) == report_lines(many)
+    assert not (many / ".phshape-scratch").exists()
