@@ -639,11 +639,7 @@ def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied,
                 err = np.linalg.norm(tips[m] - ref, axis=1)
                 block["status"], block["err_mm"] = status[m], err
                 block["time_us"] = np.full(n, times[m])
-                e = err[np.isfinite(err)]
-                rows.append({"method": m, "mean_err_mm": float(e.mean()) if e.size else np.nan,
-                             "std_err_mm": float(e.std()) if e.size else np.nan,
-                             "max_err_mm": float(e.max()) if e.size else np.nan,
-                             "time_per_sample_us": times[m]})
+                rows.append(_tip_err_row(m, err, times[m]))
             if with_diag:
                 for key in FK_DIAGNOSTICS:
                     block[key] = (diag[m] if m != "tracked" else {}).get(key, np.full(n, np.nan))
@@ -1113,9 +1109,11 @@ def _ik_sections_report(out, name, arm, names, headline, rows, truth_rows, count
 
 
 def _tip_err_row(method: str, err: np.ndarray, t_us: float) -> dict:
+    """A row of fk's ``summary.csv`` over the finite errors: ``std_err_mm`` is the sample standard
+    deviation (ddof 1, NaN with fewer than two frames), as compare-curves' ``std_mm``."""
     e = err[np.isfinite(err)]
     return {"method": method, "mean_err_mm": float(e.mean()) if e.size else np.nan,
-            "std_err_mm": float(e.std()) if e.size else np.nan,
+            "std_err_mm": float(np.std(e, ddof=1)) if e.size > 1 else np.nan,
             "max_err_mm": float(e.max()) if e.size else np.nan, "time_per_sample_us": t_us}
 
 
