@@ -59,13 +59,14 @@ then the equilibrium tip of the solution.
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from phshape.arrays import as_points
 from phshape.errors import ConfigError, InputError
-from phshape.kinematics.actuation import SIMULATOR_KEYS, SimulatorSettings
+from phshape.kinematics.actuation import SIMULATOR_KEYS, TENDON_KEYS, SimulatorSettings
 from phshape.kinematics.cc import pcc_ik_nr
 from phshape.kinematics.rod_sensitivity import (
     EquilibriumJet,
@@ -142,11 +143,13 @@ def settings_for(robot=None, simulator: dict | None = None):
         g = as_robot(robot)
         kw = {"section_lengths_mm": tuple(g.section_lengths),
               "tube_radius_mm": (g.radius_base, g.radius_tip),
-              "tube_angles_deg": tuple(np.rad2deg(g.angles).tolist())}
+              "tube_angles_deg": tuple(np.rad2deg(g.angles).tolist()),
+              "actuator": _actuator_of(robot)}
+    valid = set(SIMULATOR_KEYS) | (set(TENDON_KEYS) if kw.get("actuator") == "tendon" else set())
     for key, value in (simulator or {}).items():
-        if key not in SIMULATOR_KEYS:
+        if key not in valid:
             raise ConfigError(f"[simulator] {key}: unknown key; valid keys are "
-                              f"{', '.join(sorted(SIMULATOR_KEYS))}")
+                              f"{', '.join(sorted(valid))}")
         default = getattr(SimulatorSettings, key)
         kw[key] = tuple(float(v) for v in value) if isinstance(default, tuple) else float(value)
     s = SimulatorSettings(**kw)
@@ -154,12 +157,32 @@ def settings_for(robot=None, simulator: dict | None = None):
     return s
 
 
-def _as_settings(settings, robot):
+def _actuator_of(robot) -> str:
+    """``"tube"`` or ``"tendon"``: the config's ``actuator`` (a RobotGeometry has tubes)."""
+    value = robot.get("actuator") if isinstance(robot, Mapping) else getattr(robot, "actuator",
+                                                                             None)
+    return str(value or "tube")
+
+
+def _as_settings(settings, robot, what: str = "the rod model"):
+    """The rod model's settings; ``InputError`` for a tendon arm (the rod inverts tube pressures).
+
+    The rod IK/FK solve for the six tube *pressures* of the tube model
+    (:mod:`phshape.kinematics.actuation`): on a tendon arm it would silently model another robot
+    (measured: 39-52 mm mean FK tip error on a simulated 2 x 3 tendon arm whose arc FKM gives
+    1.4 mm), so it is refused, whatever the robot or the settings say is a tendon arm.
+    """
     if isinstance(settings, SimulatorSettings):
-        return settings
-    if settings is None or isinstance(settings, dict):
-        return settings_for(robot, settings)
-    raise InputError("`settings` must be a SimulatorSettings or a [simulator] table (dict).")
+        s = settings
+    elif settings is None or isinstance(settings, dict):
+        s = settings_for(robot, settings)
+    else:
+        raise InputError("`settings` must be a SimulatorSettings or a [simulator] table (dict).")
+    if s.actuator != "tube" or (robot is not None and _actuator_of(robot) != "tube"):
+        raise InputError(f"{what} inverts the tube-pressure model (CBHA bellows); this robot's "
+                         "actuators are tendons: use the FK method arc, the IK methods ph / "
+                         "pcc-nr, or a hybrid model trained on its takes.")
+    return s
 
 
 def forward(settings, pressures, *, mass_g: float = 0.0, m0_guess=None,
@@ -440,7 +463,7 @@ def rod_ik(base, base_tangent, tip, tip_tangent=None, robot=None, *, normal0=Non
         raise InputError(f"`stride` must be >= 1, got {stride}.")
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
-    s = _as_settings(settings, robot)
+    s = _as_settings(settings, robot, "the rod IK")
     b, frame = base_pose_frame(n, base, base_tangent, normal0)
     local = np.einsum("nji,nj->ni", frame, tip - b)
     need = [local]
@@ -564,7 +587,7 @@ def rod_fk(total, section1, robot=None, *, base=None, base_tangent=None, normal0
     if section1 is None:
         raise InputError("the rod FKM needs the section-1 tube lengths l1..l3 (`section1`).")
     section1 = as_points(section1, "section1", n_frames=n, allow_nan=True)
-    s = _as_settings(settings, robot)
+    s = _as_settings(settings, robot, "the rod FK")
     b, frame = base_pose_frame(n, base, base_tangent, normal0)
     valid = np.all(np.isfinite(total), axis=1) & np.all(np.isfinite(section1), axis=1)
     vidx = np.flatnonzero(valid)
