@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from phshape.kinematics.actuation import SimulatorSettings
 from phshape.sim.take import BASE_PLATE_MM, LEVELS, TIP_PLATE_MM, SimulatedTake, level_layout
 from phshape.take.config import linear_section_radii
 
@@ -124,7 +125,25 @@ section1 = ["l1", "l2", "l3"]
 
 [take]
 mass_g = {take.mass_g:.1f}                 # tip payload, g
-"""
+{simulator_text(take)}"""
+
+
+def simulator_text(take: SimulatedTake) -> str:
+    """The ``[simulator]`` table of a tube arm simulated with other mechanics than the defaults.
+
+    The rod IK/FK (``--methods rod``) read the mechanics from the config's ``[simulator]``, else
+    the CBHA defaults: without this table a take of a stiffer, heavier or larger arm would be
+    inverted with the CBHA's stiffness (measured: a 550 mm, 300 g arm's rod FK tip error 15.0 mm
+    instead of 2.4 mm). Takes made with the defaults (the bundled CBHA takes) and tendon arms
+    (no rod model) get no table ("").
+    """
+    s = take.settings
+    table = s.toml_table
+    if s.actuator != "tube" or table == SimulatorSettings().toml_table:
+        return ""
+    lines = [f"{k} = {arr(v) if isinstance(v, list) else repr(float(v))}" for k, v in table.items()]
+    return ("\n# The simulated mechanics (configs/cbha_sim.toml's keys), read by `--methods rod`.\n"
+            "[simulator]\n" + "\n".join(lines) + "\n")
 
 
 def _capture(take_format: str) -> str:
@@ -168,7 +187,7 @@ def nsection_config_text(take: SimulatedTake, take_format: str) -> str:
 {lengths}
 [take]
 mass_g = {take.mass_g:.1f}                 # tip payload, g
-"""
+{simulator_text(take)}"""
 
 
 def input_columns(take: SimulatedTake) -> list[str]:
