@@ -124,6 +124,35 @@ class FKCalibration:
                                  "configuration: " + "; ".join(diffs) + ". Run `phshape "
                                  "calibrate-fk` on takes of this robot.")
 
+    @property
+    def masses_g(self) -> list[float] | None:
+        """The tip payloads of the calibration takes (``[take] mass_g``), or None when a take's
+        is not recorded (a file written before they were, or a config without it)."""
+        masses = [t.get("mass_g") for t in self.takes]
+        if not masses or any(not isinstance(m, int | float) or isinstance(m, bool)
+                             for m in masses):
+            return None
+        return [float(m) for m in masses]
+
+    def mass_warning(self, mass_g) -> str | None:
+        """One line when a take's payload ``mass_g`` lies outside the calibration takes' payloads.
+
+        The bias is that of the arm's shapes, which a payload changes: fitted at 0 g and applied
+        at 300 g on simulated takes, ``ph6-cal`` went from 2.2 to 2.5 mm (250 mm arm) and 2.8 to
+        3.5 mm (550 mm arm) mean tip error. None when either payload is unknown.
+        """
+        masses = self.masses_g
+        if masses is None or mass_g is None:
+            return None
+        lo, hi = min(masses), max(masses)
+        if lo - 1e-9 <= float(mass_g) <= hi + 1e-9:
+            return None
+        span = f"{lo:g} g" if lo == hi else f"{lo:g}-{hi:g} g"
+        where = f" {self.path}" if self.path else ""
+        return (f"the length calibration{where} was fitted on takes with a {span} tip payload, "
+                f"this take carries {float(mass_g):g} g ([take] mass_g): the bias of a loaded "
+                "arm differs; calibrate on takes with this payload.")
+
     def to_dict(self) -> dict:
         b = self.bias
         return {
@@ -218,7 +247,7 @@ def calibrate_fk(takes, config, out: Path, *, overwrite: bool = False,
     t0 = time.perf_counter()
     paths = resolve_takes(takes)
     names = take_names(paths)
-    cfg0, parts = None, []
+    cfg0, parts, masses = None, [], []
     for i, (pth, nm) in enumerate(zip(paths, names)):
         cfg = load_config_for(config, pth)
         if cfg0 is None:
@@ -227,6 +256,7 @@ def calibrate_fk(takes, config, out: Path, *, overwrite: bool = False,
             raise InputError(f"{pth}: robot geometry differs from {paths[0]}'s; fit one length "
                              "calibration per robot.")
         parts.append(_take_rows(pth, nm, cfg))
+        masses.append(None if cfg.take.mass_g is None else float(cfg.take.mass_g))
         progress("model error at the tracked tip", i + 1, len(paths))
     total, sec1, tangent, e = (_cat(parts, k) for k in ("total", "section1", "tangent", "error"))
     # the cross-validation of each penalty alone (same folds as the full search)
@@ -239,7 +269,8 @@ def calibrate_fk(takes, config, out: Path, *, overwrite: bool = False,
         row["chosen"] = row["ridge"] == bias.ridge
     t_fit = time.perf_counter() - t0
     take_info = [{"name": r.name, "path": str(p), "sha256": file_sha256(p),
-                  "postures": int(r.total.shape[0])} for r, p in zip(parts, paths)]
+                  "postures": int(r.total.shape[0]), "mass_g": m}
+                 for r, p, m in zip(parts, paths, masses)]
     cal = FKCalibration(bias, robot_summary(cfg0), take_info, search)
     before_after = []
     for r in parts:
@@ -310,8 +341,12 @@ def _report(out: Path, cal: FKCalibration, before_after: list) -> None:
               [[f, lo[k], hi[k], b.lower[k], b.upper[k]] for k, f in enumerate(FEATURE_NAMES)],
               digits=[0, 4, 4, 4, 4])
     rep.heading("Takes")
-    rep.table(["take", "postures", "sha256"],
-              [[t["name"], t["postures"], t["sha256"][:16]] for t in cal.takes], digits=[0, 0, 0])
+    rep.paragraph("`fk` warns when a take's tip payload (`[take] mass_g`) lies outside these "
+                  "takes' payloads: a payload changes the shapes and so the bias.")
+    rep.table(["take", "postures", "payload (g)", "sha256"],
+              [[t["name"], t["postures"], "unknown" if t.get("mass_g") is None
+                else f"{t['mass_g']:g}", t["sha256"][:16]] for t in cal.takes],
+              digits=[0, 0, 0, 0])
     rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())

@@ -598,6 +598,9 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     cal_rows = _calibration_rows(methods, applied, tips, ref)
     if cal_rows:
         params["length_calibration"] = str(length_calibration)
+        mass_note = load_length_calibration(length_calibration).mass_warning(cfg.take.mass_g)
+        if mass_note:
+            note_warning(f"{path}: {mass_note}")
         for m, n_in_range, n_out, _ in cal_rows:
             if n_out:
                 note_warning(f"{path}: {m}: {n_out} of {n_in_range + n_out} frames are outside "
