@@ -128,6 +128,12 @@ def fk(
     rod_max_iter: int = RodSolverOpt,
     hybrid_model: Path = HybridModelOpt,
     length_calibration: Path = LengthCalibrationOpt,
+    length_noise_mm: float = typer.Option(
+        None, "--length-noise-mm", metavar="MM", help=(
+            "The -traj methods: standard deviation of the length (potentiometer) noise, mm, "
+            "which weights the lengths against the smoothness prior. Default: the config's "
+            "[simulator] potentiometer_noise_mm (a simulated take states its own), else 0.2 "
+            "(the CBHA's potentiometers). The report says which was used.")),
     chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
     overwrite: bool = OverwriteOpt,
@@ -158,7 +164,8 @@ def fk(
         res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                           hybrid_model=hybrid_model, length_calibration=length_calibration,
-                          chunk_frames=chunk_frames, progress=prog, traceback=traceback,
+                          chunk_frames=chunk_frames, length_noise_mm=length_noise_mm,
+                          progress=prog, traceback=traceback,
                           strict=strict)
     report_paths(out, quiet, res.headline)
 

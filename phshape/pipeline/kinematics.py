@@ -37,6 +37,7 @@ from phshape.kinematics import (
     require_cbha,
     supports_arm,
 )
+from phshape.kinematics.ph_forward import DEFAULT_NOISE_MM
 from phshape.kinematics.rod import settings_for
 from phshape.kinematics.trajectory_prior import ACCEL_GRID
 from phshape.pipeline.common import (
@@ -373,12 +374,14 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         rows += _err_rows(m, est[m], measured, times[m])
     write_table({k: [r[k] for r in rows] for k in IK_SUMMARY}, csv=out / "summary.csv")
     truth = _truth(path, frames)
-    truth_rows = []
+    truth_rows, truth_noise = [], None
     if truth is not None:
         ref = np.concatenate([truth["total"], truth["section1"]], axis=1)
         for m in methods:
             truth_rows += _err_rows(m, est[m], ref, times[m])
         write_table({k: [r[k] for r in truth_rows] for k in IK_SUMMARY}, csv=out / "summary_truth.csv")
+        d = (measured - ref)[np.isfinite(measured - ref)]
+        truth_noise = float(np.sqrt(np.mean(d**2))) if d.size else None
     time_s = np.asarray(p.time, dtype=float)
     figs = {"total": pk.lengths_over_take(out / "figures" / "lengths_L.png", time_s, est, measured,
                                           [0, 1, 2], "total tube lengths (base to tip)"),
@@ -403,7 +406,8 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     write_json(out / "manifest.json", make_manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
-    _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n)
+    _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n,
+               truth_noise)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
             "rows": rows}
 
@@ -427,7 +431,8 @@ def _rod_caveat(best: str) -> str:
             "on them it is a consistency check.)" if best == "rod" else "")
 
 
-def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n):
+def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n,
+               truth_noise=None):
 
     rep = Report(f"phshape ik: {name}")
     rep.paragraph(f"**{headline}**")
@@ -440,7 +445,10 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
     if truth_rows:
         rep.heading("Against the simulator's true tube lengths")
         rep.paragraph("This take was made by `phshape simulate`: `truth_frames.parquet` beside it "
-                      "holds the exact tube lengths (the potentiometers add 0.2 mm noise).")
+                      "holds the exact tube lengths" + (
+                          "." if truth_noise is None else
+                          f" (the measured ones differ from them by {truth_noise:.3g} mm RMS: "
+                          "the potentiometer noise)."))
         rep.table(["method", "tube", "min (mm)", "max (mm)", "mean (mm)"],
                   [[_label(r["method"]), r["tube"], r["min_err_mm"], r["max_err_mm"],
                     r["mean_err_mm"]] for r in truth_rows], digits=[0, 0, 4, 3, 3])
@@ -483,6 +491,34 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
     atomic_write_text(out / "report.html", rep.to_html())
 
 
+@dataclasses.dataclass(frozen=True)
+class LengthNoise:
+    """The potentiometer noise the ``-traj`` FK methods weight the lengths by (mm) and where it
+    was stated: ``--length-noise-mm``, the config's ``[simulator] potentiometer_noise_mm`` (a
+    simulated take states the noise it added), else the CBHA's 0.2 mm."""
+
+    mm: float
+    source: str
+
+
+def length_noise(cfg, option: float | None = None) -> LengthNoise:
+    """The stated potentiometer noise of a take (see :class:`LengthNoise`)."""
+    if option is not None:
+        if not (np.isfinite(option) and option > 0):
+            raise InputError(f"--length-noise-mm must be a positive number of mm, got {option}.")
+        return LengthNoise(float(option), "--length-noise-mm")
+    value = (cfg.simulator or {}).get("potentiometer_noise_mm")
+    if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+        return LengthNoise(float(value), "[simulator] potentiometer_noise_mm")
+    return LengthNoise(DEFAULT_NOISE_MM, "the CBHA's, default; --length-noise-mm states another")
+
+
+def _noise_text(noise: LengthNoise | None) -> str:
+    if noise is None:
+        return f"{DEFAULT_NOISE_MM:g} mm, stated"
+    return f"{noise.mm:g} mm, stated: {noise.source}"
+
+
 def _fk_kwargs(m: str, path: Path, cfg, opts: CurveOptions, p, idx, rod_options, hybrid_model,
                length_calibration, progress) -> dict:
     """Options of FK method ``m`` on the frames ``idx`` (``time``: theirs, for the -traj methods);
@@ -516,7 +552,7 @@ def _merge_fk_parts(parts, n: int) -> dict:
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
             length_calibration=None, chunk_frames: int | None = None,
-            progress: Progress = no_progress) -> dict:
+            length_noise_mm: float | None = None, progress: Progress = no_progress) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report.
 
     Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with the
@@ -537,6 +573,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     have = np.asarray(p.valid, bool) & has_lengths
     idx = np.flatnonzero(have)
     tips, status, times, diag, applied, accels = {}, {}, {}, {}, {}, {}
+    noise = length_noise(cfg, length_noise_mm)
     for i_m, m in enumerate(methods):
         progress("FK methods", i_m, len(methods))
         # the PH-FKM methods impose the tracked tip direction; the others need the lengths only,
@@ -545,6 +582,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         m_idx = np.flatnonzero(m_have)
         kw = _fk_kwargs(m, path, cfg, opts, p, m_idx, rod_options, hybrid_model,
                         length_calibration, progress)
+        if m.endswith(("-traj", "-traj-cal")):
+            kw["noise_mm"] = noise.mm
         if m == "rod" or m.endswith(("-traj", "-traj-cal")):
             m_spans = [slice(0, m_idx.size)]  # they follow the trajectory: the whole take at once
         else:
@@ -595,6 +634,8 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         params["hybrid_model"] = str(hybrid_model)
     if accels:
         params["trajectory_accel_mm_s2"] = accels
+        params["length_noise_mm"] = noise.mm
+        params["length_noise_source"] = noise.source
     cal_rows = _calibration_rows(methods, applied, tips, ref)
     if cal_rows:
         params["length_calibration"] = str(length_calibration)
@@ -610,7 +651,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
         {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
     _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows,
-               cal_rows, length_calibration, accels)
+               cal_rows, length_calibration, accels, noise)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
@@ -733,7 +774,7 @@ def _grid_edge(accel: float) -> str:
 
 
 def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=(),
-               cal_rows=(), length_calibration=None, accels=None):
+               cal_rows=(), length_calibration=None, accels=None, noise=None):
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -776,7 +817,7 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
                            for m, a in (accels or {}).items())
         rep.paragraph(
             "`-traj` methods solve all frames at once with a white-noise-acceleration prior: "
-            "the lengths weighted by the potentiometer noise (0.2 mm, stated) and the "
+            f"the lengths weighted by the potentiometer noise ({_noise_text(noise)}) and the "
             "finite-difference tip acceleration by a scale chosen for this take by the evidence "
             "rule (type-II maximum likelihood of the lengths, phshape.kinematics.trajectory_prior;"
             " no tracked tip is used)" + (f": {chosen}." if chosen else "."))
@@ -802,7 +843,7 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
 
 def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
          progress, pcc_options=None, rod_options=None, hybrid_model=None,
-         length_calibration=None, chunk_frames=None) -> RunResult:
+         length_calibration=None, chunk_frames=None, length_noise_mm=None) -> RunResult:
     names_m = parse_methods(methods, kind) if methods else None  # None: the robot's defaults
     chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
     cal = [m for m in (names_m or []) if m in CAL_FK]
@@ -820,7 +861,8 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
             d.mkdir(parents=True, exist_ok=True)
             a = (pth, nm, config, names_m, opts, d, lengths_file)
             args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model)
-                        + ((length_calibration,) if kind == "fk" else ()) + (chunk_frames,))
+                        + ((length_calibration,) if kind == "fk" else ()) + (chunk_frames,)
+                        + ((length_noise_mm,) if kind == "fk" else ()))
         worker = ik_take if kind == "ik" else fk_take
         results = run_over_takes(worker, args, jobs, progress)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
@@ -840,13 +882,17 @@ def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_fi
 
 def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
        rod_options=None, hybrid_model=None, length_calibration=None,
-       chunk_frames: int | None = None, progress: Progress = no_progress) -> RunResult:
+       chunk_frames: int | None = None, length_noise_mm: float | None = None,
+       progress: Progress = no_progress) -> RunResult:
     """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file,
-    ``length_calibration`` the ``length_bias.json`` of the ``*-cal`` methods."""
+    ``length_calibration`` the ``length_bias.json`` of the ``*-cal`` methods,
+    ``length_noise_mm`` the potentiometer noise of the ``-traj`` methods (:func:`length_noise`)."""
+    if length_noise_mm is not None:  # a bad value is one line before any take is read
+        length_noise(None, length_noise_mm)
     return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
                 lengths_file=lengths_file, progress=progress, rod_options=rod_options,
                 hybrid_model=hybrid_model, length_calibration=length_calibration,
-                chunk_frames=chunk_frames)
+                chunk_frames=chunk_frames, length_noise_mm=length_noise_mm)
 
 
 # --------------------------------------------------------------------------------------------
