@@ -745,6 +745,26 @@ def _conditioning_rows(methods, diag, tips, ref) -> list[list]:
     return rows
 
 
+#: A PH-FKM method's median residual above this many times the stated length noise is reported
+#: as model bias (a least-squares fit of consistent lengths leaves residuals of the noise's order).
+BIAS_RESIDUAL_FACTOR = 2.0
+
+
+def _model_bias_lines(cond_rows, noise: LengthNoise | None) -> str:
+    """One sentence per method whose residual says its error is model bias, not noise."""
+    sigma = noise.mm if noise is not None else DEFAULT_NOISE_MM
+    out = []
+    for m, *_, res in cond_rows:
+        if not (np.isfinite(res) and res > BIAS_RESIDUAL_FACTOR * sigma):
+            continue
+        fix = ("the length calibration does not remove it on this take" if m.endswith("-cal")
+               else "`phshape calibrate-fk` learns that bias (the `-cal` methods)")
+        out.append(f"`{m}`: the median residual {res:.3g} mm is {res / sigma:.1f} x the stated "
+                   f"length noise ({sigma:g} mm): the measured lengths fit the PH model at no "
+                   f"tip, so its error is model bias, not noise amplification; {fix}.")
+    return " ".join(out)
+
+
 def _calibration_rows(methods, applied, tips, ref) -> list[list]:
     """Per ``*-cal`` method: frames inside / outside the calibration range, and the mean error
     outside (where the method equals its uncalibrated one)."""
@@ -802,6 +822,9 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
         rep.table(["method", "median (mm/mm)", "min (mm/mm)", "ill-conditioned frames",
                    "mean error there (mm)", "mean error elsewhere (mm)", "residual (mm)"],
                   cond_rows, digits=[0, 4, 4, 3, 3, 3, 4])
+        biased = _model_bias_lines(cond_rows, noise)
+        if biased:
+            rep.paragraph(biased)
     if cal_rows:
         rep.heading("Length-bias calibration")
         rep.paragraph(
