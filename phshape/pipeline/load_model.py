@@ -57,6 +57,7 @@ from phshape.pipeline.common import (
     load_take,
     make_manifest,
     no_progress,
+    note_warning,
     resolve_takes,
     run_folder,
     sample_backbones,
@@ -282,6 +283,35 @@ def fit_load_model(mt: MassTakes, opts: LoadModelOptions) -> LoadFit:
     return LoadFit(model, res, search, pairs, fitp, holdp, fit_masses, set_of, rows, ev, evh)
 
 
+#: Fewer distinct masses than this in the fit (the 0 g take included) leave the network no
+#: evidence of how the loaded pose varies between them.
+MIN_FIT_MASSES = 3
+
+
+def fit_warnings(fit_masses, rows) -> list[str]:
+    """What makes a fitted load model unfit for masses it was not trained on (one line each).
+
+    ``fit_masses``: the masses of the fit (g); ``rows``: the error rows (:func:`_error_row`). With
+    two masses (0 g and one load) the mass input takes two values, so any function of it between
+    them fits: on simulated 250 mm and 550 mm arms fitted at 0 and 300 g, the held-out 150 g was
+    28.2 and 21.4 mm off, against 14.8 and 13.8 mm for the free-load pose used unchanged. A
+    held-out mass whose error is not below that trivial baseline is named as well.
+    """
+    out = []
+    if len(fit_masses) < MIN_FIT_MASSES:
+        out.append(f"the load model is fitted on {len(fit_masses)} masses only "
+                   f"({', '.join(f'{m:g}' for m in fit_masses)} g): it has no evidence of how the "
+                   "loaded pose varies between them; record at least "
+                   f"{MIN_FIT_MASSES} masses, one between the others.")
+    for r in rows:
+        if r["set"] == "holdout" and not r["tip_mean_mm"] < r["baseline_tip_mean_mm"]:
+            out.append(f"held-out {r['mass_g']:g} g: the model's mean tip error "
+                       f"{r['tip_mean_mm']:.2f} mm is not below the {r['baseline_tip_mean_mm']:.2f}"
+                       " mm of the free-load pose used unchanged: the model does not carry over "
+                       "to this mass.")
+    return out
+
+
 def _learning_curves(lf: LoadFit, opts: LoadModelOptions) -> list:
     """Learning curves of the fitted size, and of the thesis's 11-11 if that is other."""
     known = dict(lf.search.fits) if lf.search is not None else {}
@@ -360,6 +390,8 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     progress("fit", 1, 1)
     t_fit = time.perf_counter() - t0 - t_read
     curves = _learning_curves(lf, opts) if opts.learning else []
+    for w in fit_warnings(lf.fit_masses, lf.rows):
+        note_warning(w)
 
     out = Path(out)
     with run_folder(out, overwrite) as tmp:
