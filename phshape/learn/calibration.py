@@ -243,7 +243,8 @@ class Calibration:
         ``runtime_features -> runtime_targets`` (``[P2' - P2, P3' - P3]``) for the
         least-squares correction.
     training_takes : tuple of dict
-        ``{"name": str, "sha256": str}`` per training take.
+        ``{"name": str, "sha256": str}`` per training take, with ``"mass_g"`` (its `[take]
+        mass_g`) when the config states it.
     mse : dict
         Per network, ``{"train": float, "val": float, "test": float}`` (None if a set was empty).
     info : dict
@@ -548,8 +549,13 @@ class Calibration:
         if not isinstance(takes, list):
             raise ModelFileError(f"{where}.training_takes: expected a list, got {takes!r:.60}.")
         for i, t in enumerate(takes):
-            expect_keys(t, required={"name", "sha256"}, optional=set(),
+            expect_keys(t, required={"name", "sha256"}, optional={"mass_g"},
                          where=f"{where}.training_takes[{i}]")
+            if "mass_g" in t and (isinstance(t["mass_g"], bool)
+                                  or not isinstance(t["mass_g"], int | float)
+                                  or not np.isfinite(t["mass_g"]) or t["mass_g"] < 0):
+                raise ModelFileError(f"{where}.training_takes[{i}].mass_g: expected a payload "
+                                     f">= 0 g, got {t['mass_g']!r:.40}.")
             if (not isinstance(t["name"], str) or not isinstance(t["sha256"], str)
                     or len(t["sha256"]) != 64
                     or any(ch not in "0123456789abcdef" for ch in t["sha256"])):

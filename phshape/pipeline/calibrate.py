@@ -40,6 +40,7 @@ from phshape.pipeline.common import (
     load_take,
     make_manifest,
     no_progress,
+    note_warning,
     resolve_takes,
     run_folder,
     take_names,
@@ -153,6 +154,9 @@ class AppliedCalibration:
         """The corrected (non-PH) quintic (``quintic-ph-cal``) for the frames ``idx`` of ``take``."""
         cfg_summary = _summary_for(take.cfg, take, self.uses_lengths)
         self.calibration.check_compatible(cfg_summary)
+        note = payload_warning(self.calibration.training_takes, take.cfg.take.mass_g)
+        if note:
+            note_warning(f"{take.path}: the calibration {self.path} {note}")
         p = take.poses
         h = None
         if self.mode == "thesis":
@@ -163,6 +167,26 @@ class AppliedCalibration:
         return self.calibration.apply_curve(curve, p.tip[idx], p.tip_tangent[idx],
                                             _section1(take, self.uses_lengths, idx),
                                             mode=self.mode, h=h)
+
+
+def payload_warning(training_takes, mass_g) -> str | None:
+    """``"was fitted on ... g ..."`` when a take's payload lies outside the training takes'.
+
+    The correction learns the shapes of the training takes, which a payload changes: fitted at
+    0 g and applied at 300 g on a simulated 250 mm arm, ``quintic-ph-cal`` went from 2.82 to
+    3.24 mm (the PH shape from 5.11 to 6.39 mm). None when a payload is unknown (files written
+    before the payloads were recorded, configs without ``[take] mass_g``).
+    """
+    masses = [t.get("mass_g") for t in training_takes]
+    if mass_g is None or not masses or any(not isinstance(m, int | float) for m in masses):
+        return None
+    lo, hi = min(masses), max(masses)
+    if lo - 1e-9 <= float(mass_g) <= hi + 1e-9:
+        return None
+    span = f"{lo:g} g" if lo == hi else f"{lo:g}-{hi:g} g"
+    return (f"was fitted on takes with a {span} tip payload, this take carries "
+            f"{float(mass_g):g} g ([take] mass_g): the correction learned the shapes of the "
+            "training payload; calibrate on takes with this payload.")
 
 
 def load_calibration_for_apply(path: Path, mode: str | None = None) -> AppliedCalibration:
@@ -266,7 +290,10 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         if cfg0 is None:
             cfg0, take0 = cfg, take
         parts.append(_training_arrays(take, cfg, opts, use_lengths))
-        hashes.append({"name": nm, "sha256": file_sha256(pth)})
+        entry = {"name": nm, "sha256": file_sha256(pth)}
+        if cfg.take.mass_g is not None:
+            entry["mass_g"] = float(cfg.take.mass_g)
+        hashes.append(entry)
         progress("read takes", i + 1, len(paths))
     data = _concat(parts)
     n = data["cp"].shape[0]
