@@ -46,11 +46,41 @@ from phshape.learn.mlp import (
     unpack,
 )
 
-__all__ = ["SOLVERS", "FitOptions", "FitResult", "fit", "split_indices"]
+__all__ = ["SOLVERS", "FitOptions", "FitResult", "fit", "group_split_indices", "split_indices"]
 
 #: The training solvers of :func:`fit`.
 SOLVERS = ("trainlm", "scipy-lm")
 _RIDGE = 1e-8
+
+
+def group_split_indices(groups, fractions=(0.70, 0.15, 0.15), seed: int = 0):
+    """A train/validation/test split that keeps every group whole (:func:`split_indices` over
+    the groups, then their samples).
+
+    Why: when many samples share one input (a pressure grid, where the section-1 lengths take
+    4^3 = 64 values over 668 postures), a random split puts copies of every input in all three
+    sets, so the validation error never sees an input the fit has not, and early stopping and
+    the size search cannot detect a network that is wild between the inputs. Splitting by group
+    makes the validation and test samples inputs the network has not seen.
+
+    Parameters
+    ----------
+    groups : array_like, shape (n,)
+        A label per sample (any hashable values; e.g. the row index of the distinct inputs).
+    fractions, seed
+        As for :func:`split_indices`, over the distinct groups.
+
+    Returns
+    -------
+    train, val, test : ndarray of int, sorted
+        Disjoint sample indices covering ``range(n)``; no group is in two of them.
+    """
+    g = np.asarray(groups)
+    if g.ndim != 1:
+        raise InputError(f"`groups` must be one label per sample, got shape {g.shape}.")
+    _, label = np.unique(g, return_inverse=True)
+    parts = split_indices(int(label.max()) + 1 if label.size else 0, fractions, seed)
+    return tuple(np.flatnonzero(np.isin(label, part)) for part in parts)
 
 
 def split_indices(n: int, fractions=(0.70, 0.15, 0.15), seed: int = 0):

@@ -19,6 +19,7 @@ Writes ``OUT/hybrid_model.json`` (the model, JSON), ``training.csv`` (one row pe
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -41,6 +42,7 @@ from phshape.kinematics.hybrid import (
 )
 from phshape.kinematics.tubes import as_robot
 from phshape.learn.nn import fit
+from phshape.learn.training import group_split_indices
 from phshape.pipeline.common import (
     Progress,
     RunResult,
@@ -98,6 +100,31 @@ def read_truth(path: Path):
     return s, pts, frames
 
 
+#: Truth-table columns of the simulator's inputs: p1..p6 (CBHA tubes, bar) or p{k}_{a} / T{k}_{a}
+#: (tube pressures / tendon tensions of actuator a of section k).
+_INPUT_COLUMN = re.compile(r"p\d+|[pT]\d+_\d+")
+
+
+def input_groups(frames: pd.DataFrame, actuator: str = "tube") -> dict[str, np.ndarray] | None:
+    """Group labels for the validation split of each network: postures with the same inputs
+    acting on that network's part of the arm share a label (:func:`group_split_indices`).
+
+    Section 1's networks are grouped by section 1's tube pressures (a tendon arm: by every
+    tension, as section 2's tendons pull on section 1 too), section 2's by section 2's, the
+    junction network by all inputs. None when the truth table has no input columns.
+    """
+    cols = [c for c in frames.columns if _INPUT_COLUMN.fullmatch(str(c))]
+    if len(cols) != 6:
+        return None
+    x = frames[cols].to_numpy(float)
+
+    def label(a):
+        return np.unique(np.round(a, 9), axis=0, return_inverse=True)[1].ravel()
+    first = x if actuator == "tendon" else x[:, :3]
+    return {"junction": label(x), "ik_section1": label(first), "fk_section1": label(first),
+            "ik_section2": label(x[:, 3:]), "fk_section2": label(x[:, 3:])}
+
+
 def _blocks(params):
     """(n, m, 3) module parameters -> (n, 3 m) network targets: Z block, theta block, psi block."""
     return np.concatenate([params[..., 0], params[..., 1], params[..., 2]], axis=1)
@@ -138,6 +165,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
     lay = vertebra_layout(robot, modules)
     m1, m2 = lay.modules
     parts = {k: [] for k in ("tip", "junction", "params", "total", "section1")}
+    tables = []
     for i, pth in enumerate(paths):
         c = load_config_for(config, pth)
         g = as_robot(c.robot)
@@ -152,8 +180,10 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
         parts["junction"].append(frames[["junction_x", "junction_y", "junction_z"]].to_numpy(float))
         parts["total"].append(frames[["L1", "L2", "L3"]].to_numpy(float))
         parts["section1"].append(frames[["l1", "l2", "l3"]].to_numpy(float))
+        tables.append(frames)
         progress("truth", i + 1, len(paths))
     data = {k: np.concatenate(v) for k, v in parts.items()}
+    groups = input_groups(pd.concat(tables, ignore_index=True), str(cfg.robot.actuator))
     n = data["tip"].shape[0]
     if n < 20:
         raise InputError(f"only {n} training frames; the hybrid model needs at least 20.")
@@ -172,8 +202,9 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
     sizes = [tuple(hidden)] if hidden is not None else [(h,) for h in HIDDEN_SEARCH]
     for i, (key, (x, y)) in enumerate(sets.items()):
         best = None
+        split = None if groups is None else group_split_indices(groups[key], seed=seed)
         for size in sizes:
-            r = fit(x, y, hidden=size, seed=seed, max_epochs=max_epochs)
+            r = fit(x, y, hidden=size, seed=seed, max_epochs=max_epochs, split=split)
             val = r.mse["val"]
             search.append({"network": key, "hidden": ",".join(map(str, size)),
                            "mse_train": r.mse["train"], "mse_val": val, "mse_test": r.mse["test"]})
@@ -187,6 +218,8 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
                                          chain_sec1 - data["section1"]], axis=1))
     training = {
         "takes": [str(p) for p in paths], "n_frames": int(n), "seed": int(seed),
+        "split": "random" if groups is None else "by input (simulator inputs of each network's "
+                                                 "section held out whole)",
         "hidden": None if hidden is None else list(hidden),
         "hidden_search": None if hidden is not None else list(HIDDEN_SEARCH),
         "modules_per_section": [m1, m2],
@@ -240,7 +273,12 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
                 f"Each network was trained with {', '.join(map(str, HIDDEN_SEARCH))} hidden "
                 "neurons; the size with the lowest MSE on the validation postures (15 %, held "
                 "out from training) is kept; the test postures (15 %) were used by neither "
-                "choice nor training (hidden_search.csv). Pass --hidden N to fix the size.")
+                "choice nor training (hidden_search.csv). Pass --hidden N to fix the size. "
+                + ("The split is by input: postures sharing the simulator inputs of a "
+                   "network's section are held out together, so the validation and test "
+                   "postures are inputs the network has not seen (docs/hybrid.md)."
+                   if groups is not None else "The split is random (the truth tables have no "
+                   "input columns)."))
             rep.table(["network", "hidden", "MSE train", "MSE val", "MSE test", "chosen"],
                       [[r["network"], r["hidden"], r["mse_train"], r["mse_val"], r["mse_test"],
                         "yes" if r["chosen"] else ""] for r in search],
