@@ -605,6 +605,15 @@ class LoadContext:
     tracked_name: str = ""
     tracked_mass: float | None = None
     tracked_missing: int = 0
+    #: The compared take is one the model was fitted on (same SHA-256, its mass not held out).
+    tracked_in_fit: bool = False
+
+
+def fitted_on(model: LoadModel, sha256: str) -> bool:
+    """Whether the take with this SHA-256 is one of the model's fit takes (not a held-out one)."""
+    held = set(model.holdout_masses_g)
+    return any(t.get("sha256") == sha256 and float(t.get("mass_g", -1.0)) not in held
+               for t in model.takes)
 
 
 def _align(poses, frames: np.ndarray):
@@ -677,6 +686,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
     tracked = None
     tracked_mass = None
     tracked_name = ""
+    in_fit = False
     if load.compare_take is not None:
         cpath = resolve_takes([load.compare_take])
         if len(cpath) != 1:
@@ -686,6 +696,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
         tracked_mass = declared_mass(cpath[0], ccfg)
         tracked_name = take_names(cpath)[0]
         tracked = load_take(cpath[0], ccfg, tracked_name)
+        in_fit = fitted_on(model, file_sha256(cpath[0]))
     mass = load.mass_g
     if mass is None:
         if tracked_mass is None:
@@ -734,7 +745,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
                       free_dir=p.tip_tangent, pred_tip=pt, pred_dir=pdir, out_of_range=oor,
                       extrapolated_mass=extrap, free_take=take, tracked=aligned,
                       tracked_name=tracked_name, tracked_mass=tracked_mass,
-                      tracked_missing=missing)
+                      tracked_missing=missing, tracked_in_fit=in_fit)
     return pred_take, ctx
 
 
@@ -831,6 +842,12 @@ def load_report(rep, info: dict, ctx: LoadContext) -> None:
         + (f", {info['frames_missing']} frames absent from it" if info["frames_missing"] else "")
         + "): the same curve family is built from its tracked tip pose (thesis Fig. 4.13)."
     )
+    if ctx.tracked_in_fit:
+        rep.paragraph(
+            f"**In sample: `{info['compare_take']}` is one of the takes the load model was fitted "
+            "on (same SHA-256), so the errors below are fit errors, not a test; compare with a "
+            "take the model has not seen (e.g. a mass left out with `load-model "
+            "--holdout-mass`).**")
     t, f = info["tip"], info["free_tip"]
     rep.table(
         ["quantity", "mean", "median", "max"],

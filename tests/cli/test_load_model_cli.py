@@ -145,9 +145,20 @@ def test_reconstruct_from_the_predicted_pose_compares_with_the_tracked_take(
     md = (out / "report.md").read_text()
     assert "Loaded manipulation (load model, thesis 4.3)" in md
     assert "tip position error, predicted pose (mm)" in md
+    assert "In sample" not in md  # 200 g was held out of the fit
     man = json.loads((out / "manifest.json").read_text())
     assert man["options"]["load_model"]["mass_g"] == 200.0
     assert len(man["inputs"]) == 3
+
+
+def test_reconstruct_says_when_the_compared_take_was_a_training_take(model_dir, loaded_takes,
+                                                                     tmp_path):
+    out = tmp_path / "rec300"
+    res = run("reconstruct", loaded_takes[0], "--load-model", model_dir / "load_model.json",
+              "--compare-take", loaded_takes[300], "--out", out, "--quiet")
+    assert res.exit_code == 0, res.output
+    md = (out / "report.md").read_text()
+    assert "In sample: `mass_300g` is one of the takes the load model was fitted on" in md
 
 
 def test_reconstruct_with_mass_only_and_without_load_model_unchanged(model_dir, loaded_takes,
