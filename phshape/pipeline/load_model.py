@@ -709,8 +709,8 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
     lo, hi = model.mass_range_g
     extrap = not (lo - 1e-9 <= mass <= hi + 1e-9)
     if extrap:
-        log.warning("--mass-g %g is outside the masses the load model was trained on "
-                    "(%g-%g g): the prediction is an extrapolation", mass, lo, hi)
+        note_warning(f"--mass-g {mass:g} is outside the masses the load model was trained on "
+                     f"({lo:g}-{hi:g} g): the prediction is an extrapolation")
     p = take.poses
     X = features(p.tip, p.tip_tangent, mass)
     X[~np.asarray(p.valid, dtype=bool)] = np.nan

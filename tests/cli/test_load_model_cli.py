@@ -224,3 +224,12 @@ def test_load_model_refuses_missing_free_load_and_mismatched_frames(loaded_takes
               "--out", tmp_path / "d")
     assert res.exit_code == 3 and "both carry 0 g" in res.output
     assert not any((tmp_path / s).exists() for s in "abcd")
+
+
+def test_an_extrapolated_mass_is_a_run_warning(model_dir, loaded_takes, tmp_path):
+    """Listed in manifest.json and the report, as every other warning (was a log line only)."""
+    res = run("reconstruct", loaded_takes[0], "--load-model", model_dir / "load_model.json",
+              "--mass-g", 500, "--quiet", "--out", tmp_path / "a")
+    assert res.exit_code == 0, res.output
+    warned = json.loads((tmp_path / "a" / "manifest.json").read_text())["warnings"]
+    assert any("--mass-g 500 is outside" in w for w in warned), warned
