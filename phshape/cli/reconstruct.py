@@ -115,7 +115,7 @@ def reconstruct(
         res = run_command(run, takes, config, family, opts, out, jobs=jobs,
                           overwrite=overwrite, calibration=cal, progress=prog,
                           traceback=traceback, load=load, figures=figs, animate=animate,
-                          chunk_frames=chunk_frames)
+                          chunk_frames=chunk_frames, strict=strict)
     report_paths(out, quiet, res.headline)
 
 

@@ -183,6 +183,17 @@ def test_cut_export_is_reported_everywhere_and_strict_fails(small_take, tmp_path
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.parametrize("command", [["reconstruct", "--curve", "hermite"],
+                                     ["ik", "--methods", "ph"], ["fk", "--methods", "arc"]])
+def test_strict_turns_the_cut_export_warning_into_an_error(small_take, tmp_path, command):
+    # reconstruct's run did not get --strict (it passed it to the load-model steps only)
+    out = tmp_path / "s"
+    res = runner.invoke(app, [command[0], str(small_take), *command[1:], "--out", str(out),
+                              "--quiet", "--strict"])
+    assert res.exit_code == 3 and "--strict" in res.stderr, res.stderr
+    assert not out.exists()
+
+
 def test_frame_gaps_are_warnings(take_copy):
     lines = (take_copy / "take.csv").read_text().splitlines(keepends=True)
     start = next(i for i, ln in enumerate(lines) if ln.startswith("Frame,")) + 1
