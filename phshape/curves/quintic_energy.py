@@ -8,8 +8,11 @@ Energies (PH_MATH §5), as functions of the preimage ``A0, A1, A2`` (shape (...,
                     N = (r' x r'') . r''', has double poles at the four roots of
                     rho = 4 |z|^2 (z = w_j + i w_k, a complex quadratic): they approach [0, 1]
                     where the curve nearly inflects, and there the integrand spikes between the
-                    nodes of any fixed rule. Their principal parts are subtracted and integrated
-                    in closed form, and the smooth remainder is integrated by Gauss-Legendre.
+                    nodes of any fixed rule. The integrand is a proper rational function, so it
+                    is the sum of its principal parts (double poles there, triple poles at the
+                    roots of sigma), each integrated in closed form: no nodes, wherever a cheap
+                    test says the sum is accurate; elsewhere the parts are subtracted and the
+                    remainder (zero up to rounding) is integrated by a Gauss-Legendre rule.
 
 Search (``min_energy_angles``): for the bending energy a coarse grid (``GRID x GRID``, evaluated
 through the (alpha, beta) structure of the preimage) and the CC choice as seeds; a vectorised
@@ -27,6 +30,8 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,6 +62,7 @@ __all__ = [
     "Pairs",
     "bending_energy",
     "bending_jets",
+    "closed_total_energy",
     "grid_bending",
     "min_energy_angles",
     "min_energy_total",
@@ -106,6 +112,9 @@ GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
 GRADED_NODES = 6   # ... and nodes per panel
 TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
+SIGMA_POLISH = 2   # ... then Newton steps on both roots (the deflated one is polished)
+SIGMA_STEP_TOL = 1e-9  # ... last relative correction of a converged root (node-free energy)
+CLOSED_COND = 1e4  # node-free total energy: sum of the parts' magnitudes <= this times |E|
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
 BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
@@ -219,12 +228,15 @@ def _cross(a, b):
 
 
 def _sigma_roots(sp, t_min):
-    """Two roots (one of each conjugate pair) of the speed quartic ``sigma``, shape (2, N).
+    """Two roots (one of each conjugate pair) of the speed quartic ``sigma``, shape (2, N), and
+    the relative size (2, N) of the last Newton correction of each (a converged root has
+    ``SIGMA_STEP_TOL`` or less: quadratic convergence, so its error is at rounding).
 
     sp : (5, N) power coefficients. sigma = |A|^2 > 0 on the real line, so its roots are two
     conjugate pairs. The pair nearest to [0, 1] is found by Newton's method in the complex plane
-    from the local quadratic model at ``t_min`` (N,) (the node of least speed), the other pair by
-    deflation (exact division of sigma by the real quadratic of the first pair).
+    from the local quadratic model at ``t_min`` (N,) (the sampled point of least speed), the
+    other pair by deflation (exact division of sigma by the real quadratic of the first pair),
+    then both are polished by ``SIGMA_POLISH`` Newton steps on sigma itself.
     """
     s0 = sp[0] + t_min * (sp[1] + t_min * (sp[2] + t_min * (sp[3] + t_min * sp[4])))
     s1 = sp[1] + t_min * (2.0 * sp[2] + t_min * (3.0 * sp[3] + t_min * 4.0 * sp[4]))
@@ -234,12 +246,7 @@ def _sigma_roots(sp, t_min):
     s = t_min - s1 / s2 + 1j * im
     s = np.where(np.isfinite(s), s, t_min + 0.5j)
     for _ in range(SIGMA_NEWTON):
-        v = sp[4] * s + sp[3]
-        dv = sp[4] * np.ones_like(s)
-        for c in (sp[2], sp[1], sp[0]):
-            dv = dv * s + v
-            v = v * s + c
-        s = s - v / dv
+        s = s - _newton_quartic(sp, s)
     # deflate: sigma = (t^2 + u t + v)(a t^2 + b t + c)
     u, v = -2.0 * s.real, (s * np.conj(s)).real
     a = sp[4]
@@ -247,14 +254,37 @@ def _sigma_roots(sp, t_min):
     c = sp[2] - u * b - v * a
     s_2 = (-b + np.sqrt((b * b - 4.0 * a * c).astype(complex))) / (2.0 * a)
     roots = np.stack([s, s_2])
+    step = np.zeros(roots.shape)
+    for _ in range(SIGMA_POLISH):
+        d = _newton_quartic(sp[:, None], roots)
+        roots = roots - d
+        step = np.abs(d)
     roots = np.where(roots.imag < 0.0, np.conj(roots), roots)
-    # Newton from the node of least speed can stall on a far, flat quartic (it then lands on
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slow = ~np.all(step <= SIGMA_STEP_TOL * (1.0 + np.abs(roots)), axis=0)
+    # Newton from the point of least speed can stall on a far, flat quartic (it then lands on
     # or near the real axis, where sigma > 0 has no root, and a "pole" subtracted there
-    # ruins the integral). Check every root and solve the frames that fail exactly.
-    bad = ~_sigma_roots_ok(sp, roots) & np.all(np.isfinite(sp), axis=0) & (sp[4] != 0.0)
+    # ruins the integral). Check every root and solve the frames that fail (or whose Newton
+    # has not converged yet) exactly.
+    bad = (~_sigma_roots_ok(sp, roots) | slow) & np.all(np.isfinite(sp), axis=0) & (sp[4] != 0.0)
     if np.any(bad):
-        roots[:, bad] = _sigma_roots_companion(sp[:, bad])
-    return roots
+        rb = _sigma_roots_companion(sp[:, bad])
+        d = _newton_quartic(sp[:, None, bad], rb)
+        roots[:, bad] = np.where(np.isfinite(d), rb - d, rb)
+        step[:, bad] = np.abs(d)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return roots, step / (1.0 + np.abs(roots))
+
+
+def _newton_quartic(sp, s):
+    """Newton correction ``sigma(s) / sigma'(s)`` of the quartic with power coefficients ``sp``
+    (5, ...) at complex points ``s``."""
+    v = sp[4] * s + sp[3]
+    dv = sp[4] * np.ones_like(s)
+    for c in (sp[2], sp[1], sp[0]):
+        dv = dv * s + v
+        v = v * s + c
+    return v / dv
 
 
 def _sigma_roots_ok(sp, roots, rtol: float = 1e-8) -> np.ndarray:
@@ -286,16 +316,156 @@ def _sigma_roots_companion(sp) -> np.ndarray:
     return np.stack([ev[:, 0], ev[:, 2]]) if m else np.zeros((2, 0), dtype=complex)
 
 
-def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
-    """Subtract the triple-pole principal parts of the integrand at the roots of sigma.
+@dataclass(frozen=True)
+class _Poles:
+    """The poles of the total-energy integrand of a block of curves and their principal parts.
+
+    F = (rho^3 + N^2) / (sigma^3 rho^2) is a proper rational function (numerator degree 18,
+    denominator 20), so it equals the sum of its principal parts: at the roots ``p`` of z (and
+    their conjugates) ``hz / (t - p)^2 + hz1 / (t - p)``, at the roots ``s`` of sigma (upper half
+    plane, and their conjugates) ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N);
+    a part not used is zero (its pole moved to 2 + 2i). ``near`` (2, N): a root of z nearly real
+    beyond t = 0 (1) or t = 1 (2), else 0 (``NEAR_REAL``); ``inflection`` (N,): a real root of z
+    in [0, 1] with a nonzero part (E = inf); ``exact`` (N,): every pole found and every part
+    finite and used (no root of z at infinity, no skipped root), the sigma roots converged
+    (``SIGMA_STEP_TOL``): only then is the sum of the parts the whole integrand.
+    """
+
+    p: np.ndarray
+    hz: np.ndarray
+    hz1: np.ndarray
+    s: np.ndarray
+    hs: np.ndarray
+    hs1: np.ndarray
+    hs2: np.ndarray
+    near: np.ndarray
+    inflection: np.ndarray
+    exact: np.ndarray
+
+    def integrals(self):
+        """The integrals over [0, 1] of all the parts, (N,), and the sum of their magnitudes
+        (N,) (each term |coefficient| |integral|: the size of what cancels in the sum)."""
+        p, s = self.p, self.s
+        i2 = -1.0 / (1.0 - p) - 1.0 / p
+        # log(1-p) - log(-p) as one log (equal off [0, 1], where the arguments differ by < pi)
+        i1 = np.log((p - 1.0) / p)
+        u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
+        j3 = 0.5 * (u0 * u0 - u1 * u1)
+        j2 = -(u0 + u1)
+        j1 = np.log((s - 1.0) / s)
+        terms = (self.hz * i2, self.hz1 * i1, self.hs * j3, self.hs1 * j2, self.hs2 * j1)
+        total = 2.0 * sum(x.real for x in terms).sum(axis=0)
+        size = 2.0 * sum(np.abs(x) for x in terms).sum(axis=0)
+        return np.where(self.inflection, np.inf, total), size
+
+    def values(self, t):
+        """The sum of the parts at the real nodes ``t`` (nt,), shape (nt, N)."""
+        ix = 1.0 / (t[:, None, None] - self.p)
+        out = ((self.hz * ix + self.hz1) * ix).real.sum(axis=1)
+        ix = 1.0 / (t[:, None, None] - self.s)
+        out = out + (((self.hs * ix + self.hs1) * ix + self.hs2) * ix).real.sum(axis=1)
+        return 2.0 * out
+
+
+def _hodograph_cf(a0, a1, a2):
+    """Hodograph Bernstein coefficients (5, 3, N), speed coefficients (5, N) and the power
+    coefficients z0, z1, z2 (N,) of z = w_j + i w_k (rho = 4 z z*) of preimages (4, N)."""
+    half = 0.5
+    hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
+                    (cf_sym_sandwich(a0, a2) + 2.0 * cf_sym_sandwich(a1, a1)) / 6.0,
+                    half * cf_sym_sandwich(a1, a2), half * cf_sym_sandwich(a2, a2)])  # (5,3,N)
+    m01 = cf_conj_mul(a0, a1)
+    m02 = cf_conj_mul(a0, a2)
+    m12 = cf_conj_mul(a1, a2)
+    sc = np.stack([np.sum(a0 * a0, axis=0), m01[0],
+                   (2.0 * m02[0] + 4.0 * np.sum(a1 * a1, axis=0)) / 6.0, m12[0],
+                   np.sum(a2 * a2, axis=0)])                                   # (5, N)
+    # z = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12] (j + i k parts of M_ij = vect(Ai* Aj))
+    z01, z02, z12 = m01[2] + 1j * m01[3], m02[2] + 1j * m02[3], m12[2] + 1j * m12[3]
+    return hod, sc, (2.0 * z01, 2.0 * (z02 - 2.0 * z01), 2.0 * (z01 - z02 + z12))
+
+
+def _poles(hod, sc, z, t_min, skip=None):
+    """The poles of the integrand and their principal parts (:class:`_Poles`).
+
+    hod, sc, z: from :func:`_hodograph_cf`; t_min (N,): a point of [0, 1] of low speed (start of
+    the sigma root search); ``skip`` (2, N): roots of z whose parts are not used (nonzero).
+    """
+    z0, z1, z2 = z
+    disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
+    sgn = np.where((np.conj(z1) * disc).real >= 0.0, 1.0, -1.0)
+    q = -0.5 * (z1 + sgn * disc)                                               # no cancellation
+    r1, r2 = q / z2, z0 / q
+    roots = np.stack([r1, r2])                                                 # (2, N)
+    fin = np.isfinite(roots)
+    pr = np.where(fin, roots, 2.0 + 2.0j)
+    # r', r'', r''', r'''' and sigma, sigma' at the roots (power basis, Horner)
+    hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
+    rp_, rpp_ = _horner(hp, pr)
+    r3_, r4_ = _horner(np.stack([2.0 * hp[2], 6.0 * hp[3], 12.0 * hp[4]]), pr)
+    cr_ = _cross(rp_, rpp_)
+    nn0 = cr_[0] * r3_[:, 0] + cr_[1] * r3_[:, 1] + cr_[2] * r3_[:, 2]         # N(p)
+    nn1 = cr_[0] * r4_[:, 0] + cr_[1] * r4_[:, 1] + cr_[2] * r4_[:, 2]         # N'(p)
+    sp = _B2P4 @ sc
+    s0, s1 = _horner(sp[:, None, :], pr)
+    s0, s1 = s0[:, 0], s1[:, 0]
+    # H(t) = N^2 / (sigma^3 lead prod_{q != p} (t - q)^2), lead = 16 |z2|^4
+    c1, c2 = np.conj(r1), np.conj(r2)
+    others = ((r2, c1, c2), (r1, c1, c2))
+    lead = 16.0 * (z2 * np.conj(z2)) ** 2
+    hz = np.empty((2, pr.shape[1]), dtype=complex)
+    hz1 = np.empty_like(hz)
+    near = np.zeros(hz.shape, dtype=np.int8)
+    inflection = np.zeros(pr.shape[1], dtype=bool)
+    exact = fin[0] & fin[1]
+    for k in range(2):
+        p = pr[k]
+        prod = 1.0
+        dlog = 0.0
+        for o in others[k]:
+            r = 1.0 / (p - o)
+            prod = prod * (r * r)
+            dlog = dlog + r
+        kk = prod / (s0[k] * s0[k] * s0[k] * lead)
+        h = nn0[k] * nn0[k] * kk
+        h1 = kk * (2.0 * nn0[k] * nn1[k] - nn0[k] * nn0[k] * (3.0 * s1[k] / s0[k] + 2.0 * dlog))
+        # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
+        # contribute nothing
+        part = np.isfinite(h) & np.isfinite(h1)
+        use = fin[k] & part & ((h != 0.0) | (h1 != 0.0))
+        exact &= part
+        dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
+        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
+        if skip is not None:
+            use &= skip[k] == 0
+            exact &= skip[k] == 0
+        hz[k], hz1[k] = np.where(use, h, 0.0), np.where(use, h1, 0.0)
+        # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
+        inflection |= use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
+    pz = np.where((hz != 0.0) | (hz1 != 0.0), pr, 2.0 + 2.0j)
+    # the roots of sigma: triple poles of the whole integrand
+    sr, step = _sigma_roots(sp, t_min)
+    hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, hp)
+    exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
+    s = np.where(s_ok, sr, 2.0 + 2.0j)
+    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, inflection, exact)
+
+
+def _sigma_coefficients(sr, sp, z, hp):
+    """The triple-pole principal parts of the integrand at the roots ``sr`` (2, N) of sigma.
 
     F = (rho^3 + N^2) / (sigma^3 rho^2); at a root s, F = H(t)/(t-s)^3 with
-    H = P G, P = rho^3 + N^2, G = 1 / (ls^3 prod_{q != s} (t-q)^3 rho^2). Updates ``f`` (the
-    integrand at the nodes ``t``) in place and returns ``exact`` plus the closed-form integrals.
+    H = P G, P = rho^3 + N^2, G = 1 / (ls^3 prod_{q != s} (t-q)^3 rho^2) (ls: sigma's leading
+    coefficient). Returns H(s), H'(s), H''(s)/2 (2, N) (zero where not finite) and where they
+    are finite (2, N).
     """
+    ls = sp[4]
     z0, z1, z2 = z
     cz0, cz1, cz2 = np.conj(z0), np.conj(z1), np.conj(z2)
     others_all = (sr[1], np.conj(sr[0]), np.conj(sr[1])), (sr[0], np.conj(sr[0]), np.conj(sr[1]))
+    out = np.zeros((3,) + sr.shape, dtype=complex)
+    ok = np.zeros(sr.shape, dtype=bool)
     for k in range(2):
         s = sr[k]
         zz = z0 + s * (z1 + s * z2)
@@ -335,39 +505,24 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
         h1 = (pp1 + pp * g1) * g
         h2 = 0.5 * (pp2 + 2.0 * pp1 * g1 + pp * (g1 * g1 + g2)) * g
         use = np.isfinite(s) & np.isfinite(h) & np.isfinite(h1) & np.isfinite(h2)
-        h, h1, h2 = np.where(use, h, 0.0), np.where(use, h1, 0.0), np.where(use, h2, 0.0)
-        s = np.where(use, s, 2.0 + 2.0j)
-        ix = 1.0 / (t[:, None] - s)          # one division, then products
-        f -= 2.0 * (((h * ix + h1) * ix + h2) * ix).real
-        u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
-        exact = exact + 2.0 * (h * 0.5 * (u0 * u0 - u1 * u1)
-                               - h1 * (u0 + u1)
-                               + h2 * np.log((s - 1.0) / s)).real  # log(1-s) - log(-s)
-    return exact
+        ok[k] = use
+        for j, x in enumerate((h, h1, h2)):
+            out[j, k] = np.where(use, x, 0.0)
+    return out[0], out[1], out[2], ok
 
 
 def _total_cf(a0, a1, a2, rule, skip=None):
-    """:func:`total_energy` for component-first preimages (4, N) with ``rule``.
+    """:func:`total_energy` with the remainder rule ``rule`` for component-first preimages
+    (4, N).
 
-    Returns the energies (N,) and, per root of z (2, N), whether it is a nearly real root
-    outside [0, 1] (``NEAR_REAL``), where its principal part and its conjugate's cancel
-    catastrophically: 0 if not, 1 beyond t = 0, 2 beyond t = 1. ``skip`` (2, N): roots whose
-    principal parts are not subtracted (the caller integrates those points with the graded
-    rule instead).
+    Returns the energies (N,) and the poles (:class:`_Poles`). ``skip`` (2, N): roots of z
+    whose principal parts are not subtracted (the caller integrates those points with the
+    graded rule instead).
     """
-    npt = a0.shape[1]
-    half = 0.5
-    hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
-                    (cf_sym_sandwich(a0, a2) + 2.0 * cf_sym_sandwich(a1, a1)) / 6.0,
-                    half * cf_sym_sandwich(a1, a2), half * cf_sym_sandwich(a2, a2)])  # (5,3,N)
+    hod, sc, z = _hodograph_cf(a0, a1, a2)
     d1 = 4.0 * np.diff(hod, axis=0)
     d2 = 3.0 * np.diff(d1, axis=0)
-    m01 = cf_conj_mul(a0, a1)
-    m02 = cf_conj_mul(a0, a2)
-    m12 = cf_conj_mul(a1, a2)
-    sc = np.stack([np.sum(a0 * a0, axis=0), m01[0],
-                   (2.0 * m02[0] + 4.0 * np.sum(a1 * a1, axis=0)) / 6.0, m12[0],
-                   np.sum(a2 * a2, axis=0)])                                   # (5, N)
+    npt = a0.shape[1]
     # the integrand at the nodes
     rp = (rule.b4 @ hod.reshape(5, -1)).reshape(-1, 3, npt)
     rpp = (rule.b3 @ d1.reshape(4, -1)).reshape(-1, 3, npt)
@@ -380,105 +535,106 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
-    # roots of z = w_j + i w_k (rho = 4 z z*): z = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12]
-    z01, z02, z12 = m01[2] + 1j * m01[3], m02[2] + 1j * m02[3], m12[2] + 1j * m12[3]
-    z0 = 2.0 * z01
-    z1 = 2.0 * (z02 - 2.0 * z01)
-    z2 = 2.0 * (z01 - z02 + z12)
-    disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
-    sgn = np.where((np.conj(z1) * disc).real >= 0.0, 1.0, -1.0)
-    q = -0.5 * (z1 + sgn * disc)                                               # no cancellation
-    r1, r2 = q / z2, z0 / q
-    roots = np.stack([r1, r2])                                                 # (2, N)
-    fin = np.isfinite(roots)
-    pr = np.where(fin, roots, 2.0 + 2.0j)
-    # r', r'', r''', r'''' and sigma, sigma' at the roots (power basis, Horner)
-    hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
-    rp_, rpp_ = _horner(hp, pr)
-    r3_, r4_ = _horner(np.stack([2.0 * hp[2], 6.0 * hp[3], 12.0 * hp[4]]), pr)
-    cr_ = _cross(rp_, rpp_)
-    nn0 = cr_[0] * r3_[:, 0] + cr_[1] * r3_[:, 1] + cr_[2] * r3_[:, 2]         # N(p)
-    nn1 = cr_[0] * r4_[:, 0] + cr_[1] * r4_[:, 1] + cr_[2] * r4_[:, 2]         # N'(p)
-    s0, s1 = _horner((_B2P4 @ sc)[:, None, :], pr)
-    s0, s1 = s0[:, 0], s1[:, 0]
-    # H(t) = N^2 / (sigma^3 lead prod_{q != p} (t - q)^2), lead = 16 |z2|^4
-    c1, c2 = np.conj(r1), np.conj(r2)
-    others = ((r2, c1, c2), (r1, c1, c2))
-    lead = 16.0 * (z2 * np.conj(z2)) ** 2
-    exact = np.zeros(npt)
-    near = np.zeros((2, npt), dtype=np.int8)
-    for k in range(2):
-        p = pr[k]
-        prod = 1.0
-        dlog = 0.0
-        for o in others[k]:
-            r = 1.0 / (p - o)
-            prod = prod * (r * r)
-            dlog = dlog + r
-        kk = prod / (s0[k] * s0[k] * s0[k] * lead)
-        h = nn0[k] * nn0[k] * kk
-        h1 = kk * (2.0 * nn0[k] * nn1[k] - nn0[k] * nn0[k] * (3.0 * s1[k] / s0[k] + 2.0 * dlog))
-        # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
-        # contribute nothing
-        use = fin[k] & np.isfinite(h) & np.isfinite(h1) & ((h != 0.0) | (h1 != 0.0))
-        dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
-        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
-        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
-        if skip is not None:
-            use &= skip[k] == 0
-        h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
-        ix = 1.0 / (rule.t[:, None] - p)
-        f -= 2.0 * ((h * ix + h1) * ix).real
-        # log(1-p) - log(-p) as one log (equal off [0, 1], where the arguments differ by < pi)
-        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p) + h1 * np.log((p - 1.0) / p)).real
-        # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
-        on = use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
-        exact += np.where(on, np.inf, part)
-    # the roots of sigma: triple poles of the whole integrand
-    sp = _B2P4 @ sc
-    sr = _sigma_roots(sp, rule.t[np.argmin(sig, axis=0)])
-    exact = _sigma_parts(sr, sp, sp[4], (z0, z1, z2), hp, exact, f, rule.t)
-    return rule.w @ f + exact, near
+    poles = _poles(hod, sc, z, rule.t[np.argmin(sig, axis=0)], skip)
+    exact, _ = poles.integrals()
+    return rule.w @ (f - poles.values(rule.t)) + exact, poles
 
 
-def total_energy(a0, a1, a2, n_nodes):
+def _total_closed(a0, a1, a2):
+    """The total energy as the sum of the integrals of the principal parts (no nodes), for
+    component-first preimages (4, N).
+
+    Returns the energies (N,), whether each is accurate (N,) and the poles. Accurate
+    (``CLOSED_COND``): every pole found and every part used (:class:`_Poles` ``exact``), no root
+    of z nearly real (``near``: its part and its conjugate's cancel), and the parts' integrals
+    summed with little cancellation: sum of their magnitudes <= ``CLOSED_COND`` |E| (their
+    rounding errors, relative to that sum, then stay below about 1e-10 of E); or a genuine
+    inflection (E = inf).
+    """
+    hod, sc, z = _hodograph_cf(a0, a1, a2)
+    start = _total_rule(TOTAL_NODES)
+    t_min = start.t[np.argmin(start.b4 @ sc, axis=0)]
+    poles = _poles(hod, sc, z, t_min)
+    e, size = poles.integrals()
+    ok = poles.exact & ~np.any(poles.near, axis=0) & (size <= CLOSED_COND * np.abs(e))
+    return e, ok | poles.inflection, poles
+
+
+def total_energy(a0, a1, a2, n_nodes, closed=True):
     """``E = int (kappa^2 + tau^2) sigma dt`` (PH_MATH §5) for preimages of shape (..., 4).
 
     kappa^2 sigma = rho / sigma^3 and tau^2 sigma = N^2 / (sigma^3 rho^2) with
     N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of the
     complex quadratic z = w_j + i w_k) and their conjugates, so the torsion term has double
-    poles there; near an inflection one of them approaches [0, 1] and the integrand spikes. The
-    principal part ``H(p)/(t-p)^2 + H'(p)/(t-p)`` of every pole (a conjugate pole contributes the
-    conjugate) is subtracted and integrated exactly (``-1/(1-p) - 1/p`` and
-    ``log(1-p) - log(-p)``), and the remainder, analytic near [0, 1] except for the roots of
-    sigma (whose triple poles are subtracted the same way), by the ``n_nodes``-point
-    Gauss-Legendre rule. Torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
+    poles there; near an inflection one of them approaches [0, 1] and the integrand spikes.
+    The roots of sigma (two conjugate pairs) are triple poles of the whole integrand. The
+    integrand F = (rho^3 + N^2) / (sigma^3 rho^2) is a proper rational function (degree 18
+    over 20), so it is the sum of the principal parts at these poles (:class:`_Poles`), each
+    integrated in closed form (``-1/(1-p) - 1/p``, ``log(1-p) - log(-p)``, ...):
 
-    Where a root p of z is nearly real outside [0, 1] (an inflection just beyond an end: the
-    valleys of the total-energy landscape), p and its conjugate almost coincide and their
-    principal parts cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the
-    distance to [0, 1]); such curves are integrated with that pair left in the integrand, on a
-    rule graded towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`).
+    ``closed`` (default): E is that sum, no nodes, wherever it is accurate
+    (:func:`_total_closed`: poles found, no near-real root of z, little cancellation among the
+    parts); elsewhere, and for every curve with ``closed=False``, the parts are subtracted from
+    the integrand and the remainder (zero in exact arithmetic; it absorbs the rounding of the
+    parts) is integrated by the ``n_nodes``-point Gauss-Legendre rule. Where a root p of z is
+    nearly real outside [0, 1] (an inflection just beyond an end: the valleys of the
+    total-energy landscape), p and its conjugate almost coincide and their principal parts
+    cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the distance to
+    [0, 1]); such curves are integrated with that pair left in the integrand, on a rule graded
+    towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`). On the
+    rule path torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
     Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
-    a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
-    shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
-    cf = [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
-          for a in (a0, a1, a2)]
+    shape, cf = _component_first(a0, a1, a2)
     e = np.empty(cf[0].shape[1])
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         # blocks of TOTAL_BLOCK curves: the temporaries stay in cache (about 2x faster)
         for lo in range(0, e.size, TOTAL_BLOCK):
             blk = [c[:, lo:lo + TOTAL_BLOCK] for c in cf]
-            eb, near = _total_cf(*blk, _total_rule(n_nodes))
-            ends = near[0] | near[1]       # the ends of [0, 1] a near-real root lies beyond
-            for side in (1, 2, 3):
-                redo = np.nonzero(ends == side)[0]
+            if closed:
+                eb, ok, _ = _total_closed(*blk)
+                redo = np.nonzero(~ok)[0]
                 if redo.size:
-                    eb[redo] = _total_cf(*(c[:, redo] for c in blk), _graded_rule(side),
-                                         near[:, redo])[0]
+                    eb[redo] = _total_ruled(*(c[:, redo] for c in blk), n_nodes)
+            else:
+                eb = _total_ruled(*blk, n_nodes)
             e[lo:lo + TOTAL_BLOCK] = eb
     return e.reshape(shape)
+
+
+def closed_total_energy(a0, a1, a2):
+    """The node-free total energy (the sum of the closed-form integrals of the principal
+    parts, :func:`total_energy`) and whether it is accurate (:func:`_total_closed`), for
+    preimages of shape (..., 4) -> two arrays of shape (...). Where not accurate the value is
+    the plain sum all the same (``total_energy`` uses the rule there)."""
+    shape, cf = _component_first(a0, a1, a2)
+    e = np.empty(cf[0].shape[1])
+    ok = np.empty(e.shape, dtype=bool)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for lo in range(0, e.size, TOTAL_BLOCK):
+            sl = slice(lo, lo + TOTAL_BLOCK)
+            e[sl], ok[sl], _ = _total_closed(*(c[:, sl] for c in cf))
+    return e.reshape(shape), ok.reshape(shape)
+
+
+def _component_first(a0, a1, a2):
+    """Preimages (..., 4) broadcast and laid out component-first (4, N); and the shape (...)."""
+    a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
+    shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
+    return shape, [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
+                   for a in (a0, a1, a2)]
+
+
+def _total_ruled(a0, a1, a2, n_nodes):
+    """The rule path of :func:`total_energy` for component-first preimages (4, N)."""
+    e, poles = _total_cf(a0, a1, a2, _total_rule(n_nodes))
+    ends = poles.near[0] | poles.near[1]       # the ends of [0, 1] a near-real root lies beyond
+    for side in (1, 2, 3):
+        redo = np.nonzero(ends == side)[0]
+        if redo.size:
+            e[redo] = _total_cf(a0[:, redo], a1[:, redo], a2[:, redo], _graded_rule(side),
+                                poles.near[:, redo])[0]
+    return e
 
 
 def fast_bending(q0, q2, c, phi0, phi2, rule):

@@ -14,7 +14,7 @@ from support.quintic_oracle import oracle_min_total, quad_total_energy
 
 from phshape.curves import BezierCurve, QuinticPHCurve
 from phshape.curves import quintic_energy as qe
-from phshape.curves.quintic_closed_forms import hodograph_coefficients
+from phshape.curves.quintic_closed_forms import hodograph_coefficients, sigma_coefficients
 from phshape.geometry.frames import rotation_to_x
 from phshape.geometry.quaternion import cf_conj_mul
 
@@ -49,12 +49,27 @@ def visited():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("closed", [True, False])
 @pytest.mark.parametrize("n_nodes", [qe.TOTAL_NODES, 20, 64])
-def test_total_energy_matches_adaptive_quadrature_on_every_visited_curve(visited, n_nodes):
+def test_total_energy_matches_adaptive_quadrature_on_every_visited_curve(visited, n_nodes,
+                                                                          closed):
     a0, a1, a2, ref = visited
-    got = qe.total_energy(a0, a1, a2, n_nodes)
+    got = qe.total_energy(a0, a1, a2, n_nodes, closed=closed)
     assert np.all(np.isfinite(ref))
     np.testing.assert_allclose(got, ref, rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_the_node_free_energy_is_the_energy_where_it_says_so(visited):
+    """The integrand is a proper rational function: the sum of its principal parts' closed-form
+    integrals is the energy, no nodes. Where its own test says accurate (nearly every visited
+    curve) it matches quad to 1e-9, and it is the same number as the rule path's to 1e-10."""
+    a0, a1, a2, ref = visited
+    e, ok = qe.closed_total_energy(a0, a1, a2)
+    assert np.mean(ok) >= 0.95
+    np.testing.assert_allclose(e[ok], ref[ok], rtol=1e-9)
+    ruled = qe.total_energy(a0, a1, a2, qe.FINAL_NODES, closed=False)
+    np.testing.assert_allclose(e[ok], ruled[ok], rtol=1e-10)
 
 
 @pytest.mark.slow
@@ -126,7 +141,8 @@ def _z_roots(a0, a1, a2):
 @pytest.mark.slow
 def test_total_energy_is_right_on_the_valleys(monkeypatch):
     """On the valleys a root of z is (nearly) real outside [0, 1]: the closed form's two
-    conjugate principal parts cancel there, so those curves go to the graded rule. Teeth: the
+    conjugate principal parts cancel there, so those curves go to the graded rule (never to
+    the node-free sum: its test sees the near-real root and the cancellation). Teeth: the
     closed form alone (the switch ``NEAR_REAL`` set to 0) with the search's ``TOTAL_NODES``
     rule fails the same tolerance on some of the same curves (5e-7 relative on these; while
     ``log(1-p) - log(-p)`` was two logs, their branch cuts on points where the root is real to
@@ -144,8 +160,12 @@ def test_total_energy_is_right_on_the_valleys(monkeypatch):
     ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
     for n_nodes in (qe.TOTAL_NODES, qe.FINAL_NODES):
         np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes), ref, rtol=1e-9)
+    # the node-free sum distrusts these curves, and rightly: it is off there (up to 3e-3)
+    e, ok = qe.closed_total_energy(a0, a1, a2)
+    assert not np.any(ok)
+    assert np.max(np.abs(e / ref - 1)) > 1e-6
     monkeypatch.setattr(qe, "NEAR_REAL", 0.0)
-    plain = qe.total_energy(a0, a1, a2, qe.TOTAL_NODES)
+    plain = qe.total_energy(a0, a1, a2, qe.TOTAL_NODES, closed=False)
     assert np.max(np.abs(plain / ref - 1)) > 1e-8
 
 
@@ -178,8 +198,10 @@ def test_speed_roots_far_from_the_interval_are_found_for_every_rule():
                   [2.533318270477324, 9.34074998289718, 2.441378309067713, 5.8148511646024215]])
     ref = quad_total_energy(*a)
     for n in (20, 32, 64, 128):
-        got = qe.total_energy(a[None, 0], a[None, 1], a[None, 2], n)[0]
+        got = qe.total_energy(a[None, 0], a[None, 1], a[None, 2], n, closed=False)[0]
         assert got == pytest.approx(ref, rel=1e-9), n
+    e, ok = qe.closed_total_energy(a[None, 0], a[None, 1], a[None, 2])
+    assert ok[0] and e[0] == pytest.approx(ref, rel=1e-9)
 
 
 def test_the_oracle_sees_an_inflection_spike_quad_alone_steps_over():
@@ -198,3 +220,69 @@ def test_the_oracle_sees_an_inflection_spike_quad_alone_steps_over():
     exact = qe.total_energy(a0[:, 0], a1[:, 0], a2[:, 0], qe.FINAL_NODES)[0]
     assert oracle > 1e5
     assert abs(oracle / exact - 1) < 1e-6
+
+
+def _sigma_roots_by_eigvals(a0, a1, a2):
+    """Roots (n, 4) of the speed quartics of preimages (n, 4) (companion matrices)."""
+    sc = sigma_coefficients(a0, a1, a2)                       # Bernstein (n, 5)
+    b2p = np.array([[1, 0, 0, 0, 0], [-4, 4, 0, 0, 0], [6, -12, 6, 0, 0], [-4, 12, -12, 4, 0],
+                    [1, -4, 6, -4, 1]], dtype=float)
+    pw = sc @ b2p.T                                            # power basis, t^0 .. t^4
+    comp = np.zeros((pw.shape[0], 4, 4))
+    comp[:, 1:, :3] = np.eye(3)
+    comp[:, :, 3] = -pw[:, :4] / pw[:, 4:]
+    return np.linalg.eigvals(comp)
+
+
+def _adversarial_curves():
+    """Curves where the closed form is most at risk, by class (preimages (n, 4) each):
+    nearly straight and nearly planar interpolants (CC and min-energy), and from 20,000 curves at
+    random angles the 6 with a speed root nearest a root of z, with a speed root nearest the real
+    axis (a near-cusp) and with a root of z nearest [0, 1] (a near-inflection)."""
+    rng = np.random.default_rng(4)
+    n = 6
+    length = rng.uniform(100, 200, n)[:, None]
+    axis = np.tile([0.0, 0.0, 1.0], (n, 1))
+    out = {}
+    tip = np.concatenate([1e-3 * rng.normal(size=(n, 2)), length], axis=1)
+    tan = axis + 1e-5 * rng.normal(size=(n, 3))
+    c = QuinticPHCurve.from_hermite(np.zeros((n, 3)), axis * length, tip, tan * length,
+                                    selection="cc")
+    out["nearly straight"] = c.preimage
+    ang = rng.uniform(-1, 1, n)
+    tip = np.concatenate([0.4 * length * rng.uniform(-1, 1, (n, 1)),
+                          1e-4 * rng.normal(size=(n, 1)), length], axis=1)
+    tan = np.stack([np.sin(ang), 1e-4 * rng.normal(size=n), np.cos(ang)], axis=1)
+    for sel in ("cc", "min-energy"):
+        c = QuinticPHCurve.from_hermite(np.zeros((n, 3)), axis * length, tip, tan * length,
+                                        selection=sel, energy="total")
+        out[f"nearly planar ({sel})"] = c.preimage
+    a0, a1, a2 = _random_curves(20000, seed=9)
+    s = _sigma_roots_by_eigvals(a0, a1, a2)
+    p = _z_roots(a0, a1, a2)
+    d_sp = np.min(np.abs(s[:, :, None] - p[:, None, :]).reshape(s.shape[0], -1), axis=1)
+    d_cusp = np.min(np.abs(s.imag), axis=1)
+    inside = (p.real > -0.2) & (p.real < 1.2)
+    d_infl = np.min(np.where(inside, np.abs(p.imag), np.inf), axis=1)
+    for name, d in (("speed root near a root of z", d_sp), ("near-cusp", d_cusp),
+                    ("near-inflection", d_infl)):
+        k = np.argsort(d)[:n]
+        out[name] = np.stack([a0[k], a1[k], a2[k]], axis=1)
+    return out
+
+
+@pytest.mark.slow
+def test_total_energy_on_adversarial_curves():
+    """On every class: the energy (closed form where trusted, else the rule) matches quad to
+    1e-9, and so does the plain closed form on the curves its test trusts (most of them; the
+    teeth of that test are in test_total_energy_is_right_on_the_valleys)."""
+    trusted = 0
+    for name, a in _adversarial_curves().items():
+        a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+        ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
+        np.testing.assert_allclose(qe.total_energy(a0, a1, a2, qe.TOTAL_NODES), ref,
+                                   rtol=1e-9, err_msg=name)
+        e, ok = qe.closed_total_energy(a0, a1, a2)
+        np.testing.assert_allclose(e[ok], ref[ok], rtol=1e-9, err_msg=name)
+        trusted += int(np.sum(ok))
+    assert trusted >= 30
