@@ -108,7 +108,8 @@ FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
 NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
-GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
+GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width (at most)
+GRADED_WIDTHS = (1e-1, 1e-2, 1e-3, 1e-4)  # ... or the widest of these within the root's reach
 GRADED_NODES = 6   # ... and nodes per panel
 TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
 SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
@@ -178,11 +179,11 @@ def _total_rule(n):
     return _TOTAL_RULES[n]
 
 
-def _graded_rule(ends=3):
+def _graded_rule(ends=3, first=GRADED_FIRST):
     """Composite Gauss-Legendre rule graded geometrically towards the ends ``ends`` of [0, 1]
     (1: t = 0, 2: t = 1, 3: both).
 
-    Panels [0, h], [h, 2h], [2h, 4h], ... (h = ``GRADED_FIRST``) up to 1/2, mirrored, with
+    Panels [0, h], [h, 2h], [2h, 4h], ... (h <= ``first``) up to 1/2, mirrored, with
     ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
     panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
     rho >= 5.8 whatever delta is (6 nodes: 7e-10 per panel at worst; 2e-11 measured against
@@ -190,9 +191,9 @@ def _graded_rule(ends=3):
     [1/2, 3/4], [3/4, 1] (mirrored), as wide as the widest graded panel: the near pole lies
     outside the other end, at least two panel widths from them.
     """
-    key = ("graded", ends)
+    key = ("graded", ends, first)
     if key not in _TOTAL_RULES:
-        k = int(np.ceil(np.log2(0.5 / GRADED_FIRST)))
+        k = int(np.ceil(np.log2(0.5 / first)))
         tg, wg = gauss_legendre(GRADED_NODES)
 
         def panels(edges):
@@ -325,7 +326,8 @@ class _Poles:
     their conjugates) ``hz / (t - p)^2 + hz1 / (t - p)``, at the roots ``s`` of sigma (upper half
     plane, and their conjugates) ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N);
     a part not used is zero (its pole moved to 2 + 2i). ``near`` (2, N): a root of z nearly real
-    beyond t = 0 (1) or t = 1 (2), else 0 (``NEAR_REAL``); ``inflection`` (N,): a real root of z
+    beyond t = 0 (1) or t = 1 (2), else 0 (``NEAR_REAL``), ``reach`` (N,) the least distance of
+    such a root from [0, 1] (inf if none); ``inflection`` (N,): a real root of z
     in [0, 1] with a nonzero part (E = inf); ``exact`` (N,): every pole found and every part
     finite and used (no root of z at infinity, no skipped root), the sigma roots converged
     (``SIGMA_STEP_TOL``): only then is the sum of the parts the whole integrand.
@@ -339,6 +341,7 @@ class _Poles:
     hs1: np.ndarray
     hs2: np.ndarray
     near: np.ndarray
+    reach: np.ndarray
     inflection: np.ndarray
     exact: np.ndarray
 
@@ -416,6 +419,7 @@ def _poles(hod, sc, z, t_min, skip=None):
     hz = np.empty((2, pr.shape[1]), dtype=complex)
     hz1 = np.empty_like(hz)
     near = np.zeros(hz.shape, dtype=np.int8)
+    reach = np.full(pr.shape[1], np.inf)
     inflection = np.zeros(pr.shape[1], dtype=bool)
     exact = fin[0] & fin[1]
     for k in range(2):
@@ -437,6 +441,7 @@ def _poles(hod, sc, z, t_min, skip=None):
         dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
         is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
         near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
+        reach = np.where(is_near, np.minimum(reach, dist), reach)
         if skip is not None:
             use &= skip[k] == 0
             exact &= skip[k] == 0
@@ -449,7 +454,7 @@ def _poles(hod, sc, z, t_min, skip=None):
     hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, hp)
     exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
     s = np.where(s_ok, sr, 2.0 + 2.0j)
-    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, inflection, exact)
+    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, reach, inflection, exact)
 
 
 def _sigma_coefficients(sr, sp, z, hp):
@@ -592,10 +597,12 @@ def total_energy(a0, a1, a2, n_nodes, closed=True):
         for lo in range(0, e.size, TOTAL_BLOCK):
             blk = [c[:, lo:lo + TOTAL_BLOCK] for c in cf]
             if closed:
-                eb, ok, _ = _total_closed(*blk)
+                eb, ok, poles = _total_closed(*blk)
                 redo = np.nonzero(~ok)[0]
                 if redo.size:
-                    eb[redo] = _total_ruled(*(c[:, redo] for c in blk), n_nodes)
+                    # curves with a near-real root go straight to the graded rule
+                    eb[redo] = _total_ruled(*(c[:, redo] for c in blk), n_nodes,
+                                            (poles.near[:, redo], poles.reach[redo]))
             else:
                 eb = _total_ruled(*blk, n_nodes)
             e[lo:lo + TOTAL_BLOCK] = eb
@@ -625,15 +632,34 @@ def _component_first(a0, a1, a2):
                    for a in (a0, a1, a2)]
 
 
-def _total_ruled(a0, a1, a2, n_nodes):
-    """The rule path of :func:`total_energy` for component-first preimages (4, N)."""
-    e, poles = _total_cf(a0, a1, a2, _total_rule(n_nodes))
-    ends = poles.near[0] | poles.near[1]       # the ends of [0, 1] a near-real root lies beyond
+def _total_ruled(a0, a1, a2, n_nodes, near=None):
+    """The rule path of :func:`total_energy` for component-first preimages (4, N).
+
+    Curves with a root of z nearly real beyond an end use a rule graded towards that end whose
+    first panel is no wider than the root's distance from it (:func:`_graded_rule`: the widest
+    of ``GRADED_WIDTHS`` within it, else ``GRADED_FIRST``). ``near``: the near-real roots and
+    their reach (:class:`_Poles` ``near``, ``reach``) when the caller has them (then the plain
+    rule is not evaluated on those curves).
+    """
+    if near is None:
+        e, poles = _total_cf(a0, a1, a2, _total_rule(n_nodes))
+        near = (poles.near, poles.reach)
+    else:
+        e = np.empty(a0.shape[1])
+        plain = np.nonzero(~np.any(near[0], axis=0))[0]
+        if plain.size:
+            e[plain] = _total_cf(a0[:, plain], a1[:, plain], a2[:, plain],
+                                 _total_rule(n_nodes))[0]
+    ends = near[0][0] | near[0][1]       # the ends of [0, 1] a near-real root lies beyond
+    width = np.full(e.shape, GRADED_FIRST)
+    for w in GRADED_WIDTHS[::-1]:
+        width = np.where(near[1] >= w, w, width)
     for side in (1, 2, 3):
-        redo = np.nonzero(ends == side)[0]
-        if redo.size:
-            e[redo] = _total_cf(a0[:, redo], a1[:, redo], a2[:, redo], _graded_rule(side),
-                                poles.near[:, redo])[0]
+        for w in (GRADED_FIRST,) + GRADED_WIDTHS:
+            redo = np.nonzero((ends == side) & (width == w))[0]
+            if redo.size:
+                e[redo] = _total_cf(a0[:, redo], a1[:, redo], a2[:, redo],
+                                    _graded_rule(side, w), near[0][:, redo])[0]
     return e
 
 
