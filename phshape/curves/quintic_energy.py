@@ -31,7 +31,7 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -103,6 +103,9 @@ SAME_BASIN = 0.75          # grid best within this many grid spacings of the CC 
 FD_STEP = 1e-4
 PRUNE_AFTER = 3    # total-energy search: iterations before seeds far above their frame's best
 PRUNE_RATIO = 1.5  # ... (this factor) are dropped
+DEDUPE_AFTER = 2   # total-energy search: iterations before a pair next to a lower pair of its
+DEDUPE_DIST = 1e-3  # ... frame (this close, rad) with nearly its energy (DEDUPE_REL) is dropped
+DEDUPE_REL = 1e-3
 FD_TINY = 1e-7     # a step shorter than this (rad) is at the finite-difference resolution
 FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which a pair is done
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
@@ -112,10 +115,13 @@ GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
 GRADED_WIDTHS = (1e-1, 1e-2, 1e-3, 1e-4)  # ... or the widest of these within the root's reach
 GRADED_NODES = 6   # ... and nodes per panel
 TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
-SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
+SIGMA_NEWTON = 4   # Newton steps for the nearest root pair of the speed quartic (total energy)
+SIGMA_MORE = 5     # ... more steps for the frames not converged after those
 SIGMA_POLISH = 2   # ... then Newton steps on both roots (the deflated one is polished)
 SIGMA_STEP_TOL = 1e-9  # ... last relative correction of a converged root (node-free energy)
-CLOSED_COND = 1e4  # node-free total energy: sum of the parts' magnitudes <= this times |E|
+CLOSED_COND = 1e3  # node-free total energy: sum of the parts' magnitudes <= this times |E|
+PAIR_TERMS = 4     # ... a nearly real root pair by its series in Im(p)^2 (terms b^0 .. b^6)
+PAIR_RATIO = 0.01  # ... when Im(p) is below this times its distance to the other poles
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
 BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
@@ -246,21 +252,11 @@ def _sigma_roots(sp, t_min):
     im = np.maximum(np.sqrt(np.abs(2.0 * s0 * s2 - s1 * s1)) / np.abs(s2), 1e-3)
     s = t_min - s1 / s2 + 1j * im
     s = np.where(np.isfinite(s), s, t_min + 0.5j)
-    for _ in range(SIGMA_NEWTON):
-        s = s - _newton_quartic(sp, s)
-    # deflate: sigma = (t^2 + u t + v)(a t^2 + b t + c)
-    u, v = -2.0 * s.real, (s * np.conj(s)).real
-    a = sp[4]
-    b = sp[3] - u * a
-    c = sp[2] - u * b - v * a
-    s_2 = (-b + np.sqrt((b * b - 4.0 * a * c).astype(complex))) / (2.0 * a)
-    roots = np.stack([s, s_2])
-    step = np.zeros(roots.shape)
-    for _ in range(SIGMA_POLISH):
-        d = _newton_quartic(sp[:, None], roots)
-        roots = roots - d
-        step = np.abs(d)
-    roots = np.where(roots.imag < 0.0, np.conj(roots), roots)
+    roots, step = _sigma_pair(sp, s, SIGMA_NEWTON)
+    # frames not converged yet (a far start): more steps on those only
+    slow = np.nonzero(~np.all(step <= SIGMA_STEP_TOL * (1.0 + np.abs(roots)), axis=0))[0]
+    if slow.size:
+        roots[:, slow], step[:, slow] = _sigma_pair(sp[:, slow], roots[0, slow], SIGMA_MORE)
     with np.errstate(invalid="ignore", divide="ignore"):
         slow = ~np.all(step <= SIGMA_STEP_TOL * (1.0 + np.abs(roots)), axis=0)
     # Newton from the point of least speed can stall on a far, flat quartic (it then lands on
@@ -275,6 +271,26 @@ def _sigma_roots(sp, t_min):
         step[:, bad] = np.abs(d)
     with np.errstate(invalid="ignore", divide="ignore"):
         return roots, step / (1.0 + np.abs(roots))
+
+
+def _sigma_pair(sp, s, n_iter):
+    """``n_iter`` Newton steps on the quartic ``sp`` (5, N) from ``s`` (N,), the other pair by
+    deflation (sigma = (t^2 + u t + v)(a t^2 + b t + c)), then ``SIGMA_POLISH`` steps on both.
+    Returns the roots mapped to the upper half plane (2, N) and the last corrections (2, N)."""
+    for _ in range(n_iter):
+        s = s - _newton_quartic(sp, s)
+    u, v = -2.0 * s.real, (s * np.conj(s)).real
+    a = sp[4]
+    b = sp[3] - u * a
+    c = sp[2] - u * b - v * a
+    s_2 = (-b + np.sqrt((b * b - 4.0 * a * c).astype(complex))) / (2.0 * a)
+    roots = np.stack([s, s_2])
+    step = np.zeros(roots.shape)
+    for _ in range(SIGMA_POLISH):
+        d = _newton_quartic(sp[:, None], roots)
+        roots = roots - d
+        step = np.abs(d)
+    return np.where(roots.imag < 0.0, np.conj(roots), roots), step
 
 
 def _newton_quartic(sp, s):
@@ -327,7 +343,8 @@ class _Poles:
     plane, and their conjugates) ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N);
     a part not used is zero (its pole moved to 2 + 2i). ``near`` (2, N): a root of z nearly real
     beyond t = 0 (1) or t = 1 (2), else 0 (``NEAR_REAL``), ``reach`` (N,) the least distance of
-    such a root from [0, 1] (inf if none); ``inflection`` (N,): a real root of z
+    such a root from [0, 1] (inf if none), ``zr`` (2, N) the roots of z (where the part is used
+    or not); ``inflection`` (N,): a real root of z
     in [0, 1] with a nonzero part (E = inf); ``exact`` (N,): every pole found and every part
     finite and used (no root of z at infinity, no skipped root), the sigma roots converged
     (``SIGMA_STEP_TOL``): only then is the sum of the parts the whole integrand.
@@ -342,6 +359,7 @@ class _Poles:
     hs2: np.ndarray
     near: np.ndarray
     reach: np.ndarray
+    zr: np.ndarray
     inflection: np.ndarray
     exact: np.ndarray
 
@@ -454,7 +472,96 @@ def _poles(hod, sc, z, t_min, skip=None):
     hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, hp)
     exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
     s = np.where(s_ok, sr, 2.0 + 2.0j)
-    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, reach, inflection, exact)
+    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, reach, roots, inflection, exact)
+
+
+def _taylor_shift(c, a):
+    """Coefficients in u = t - a of the power-basis polynomials ``c`` (deg+1, ..., N) at real
+    points ``a`` (N,) (repeated synthetic division)."""
+    c = np.array(c, dtype=float)
+    deg = c.shape[0] - 1
+    for i in range(deg):
+        for j in range(deg - 1, i - 1, -1):
+            c[j] = c[j] + a * c[j + 1]
+    return c
+
+
+def _series_mul(x, y, order):
+    """Product of the power series ``x``, ``y`` (terms first) truncated after ``order``."""
+    out = np.zeros((order + 1,) + np.broadcast_shapes(x.shape[1:], y.shape[1:]))
+    for i in range(min(x.shape[0], order + 1)):
+        m = min(y.shape[0], order + 1 - i)
+        out[i:i + m] += x[i] * y[:m]
+    return out
+
+
+def _series_div(x, d, order):
+    """Quotient of the power series ``x`` / ``d`` truncated after ``order``."""
+    g = np.zeros((order + 1,) + np.broadcast_shapes(x.shape[1:], d.shape[1:]))
+    for k in range(order + 1):
+        acc = x[k] if k < x.shape[0] else 0.0
+        for i in range(1, min(k, d.shape[0] - 1) + 1):
+            acc = acc - d[i] * g[k - i]
+        g[k] = acc / d[0]
+    return g
+
+
+def _pair_series(hp, sp, lead, p, r_other):
+    """Integral over [0, 1] of the principal parts of the integrand at a nearly real root
+    ``p = a + ib`` of z and at its conjugate, without their cancellation.
+
+    hp (5, 3, N), sp (5, N): power coefficients of r' and sigma; lead (N,) = 16 |z2|^4; p (N,);
+    r_other (N,): the other root of z. Near the pair F = G(t) / ((t - a)^2 + b^2)^2 with
+    G = N^2 / (sigma^3 lead |t - r_other|^4) analytic around a. With u = t - a and G = sum_k
+    G_k u^k (Taylor at the real point a), the principal parts of u^k / (u^2 + b^2)^2 at +-ib
+    are the negative powers of its expansion at infinity, sum_m (-1)^m (m+1) b^2m u^(k-4-2m)
+    (converging on [0, 1] since |u| >= delta >> b), so the pair contributes
+
+        sum_{m < PAIR_TERMS} (-1)^m (m+1) b^2m sum_{k <= 2m+3} G_k J_{2m+4-k},
+        J_n = int_0^1 (t - a)^-n dt,
+
+    every term of the size of the result (no 1/b^3 parts that cancel). Truncation: the next
+    term is below (b / min(delta, R))^(2 PAIR_TERMS) relative (R: distance from a to the other
+    poles of G), which the caller keeps below rounding (``PAIR_RATIO``). Returns the integral
+    and the sum of the magnitudes of its terms (N,).
+    """
+    a, b = p.real, p.imag
+    order = 2 * PAIR_TERMS + 1
+    d1 = _taylor_shift(hp, a)                                   # r'(a + u), (5, 3, N)
+    d2 = d1[1:] * np.arange(1.0, 5.0)[:, None, None]            # r''
+    d3 = d2[1:] * np.arange(1.0, 4.0)[:, None, None]            # r'''
+    cx, cy, cz = _cross(d1[:, None], d2[None, :])                # (5, 4, N) each
+    cc = np.stack([cx, cy, cz], axis=2)                          # (5, 4, 3, N)
+    c = np.zeros((8,) + cc.shape[2:])
+    for i in range(5):
+        c[i:i + 4] += cc[i]                                      # r' x r'', degree 7
+    nn = np.zeros((10,) + a.shape)
+    for j in range(3):
+        nn[j:j + 8] += np.sum(c * d3[j][None], axis=1)           # N = (r' x r'') . r'''
+    num = _series_mul(nn, nn, order)
+    sg = _taylor_shift(sp, a)
+    den = _series_mul(sg, _series_mul(sg, sg, order), order)
+    w = a - r_other
+    q = np.stack([(w * np.conj(w)).real, 2.0 * w.real, np.ones_like(a)])  # |u + a - r|^2
+    den = lead * _series_mul(den, _series_mul(q, q, order), order)
+    g = _series_div(num, den, order)
+    # J_n, n = 1 .. 2 PAIR_TERMS + 3 (a outside [0, 1]: 1 - a and -a have the same sign)
+    jn = [np.log((1.0 - a) / -a)]
+    x0, x1 = 1.0 / -a, 1.0 / (1.0 - a)
+    p0, p1 = np.ones_like(a), np.ones_like(a)
+    for n in range(2, 2 * PAIR_TERMS + 4):
+        p0, p1 = p0 * x0, p1 * x1
+        jn.append((p1 - p0) / (1.0 - n))
+    total = np.zeros_like(a)
+    size = np.zeros_like(a)
+    b2m = np.ones_like(a)
+    for m in range(PAIR_TERMS):
+        for k in range(2 * m + 4):
+            term = ((-1.0) ** m * (m + 1)) * b2m * g[k] * jn[2 * m + 3 - k]
+            total = total + term
+            size = size + np.abs(term)
+        b2m = b2m * (b * b)
+    return total, size
 
 
 def _sigma_coefficients(sr, sp, z, hp):
@@ -549,20 +656,54 @@ def _total_closed(a0, a1, a2):
     """The total energy as the sum of the integrals of the principal parts (no nodes), for
     component-first preimages (4, N).
 
-    Returns the energies (N,), whether each is accurate (N,) and the poles. Accurate
-    (``CLOSED_COND``): every pole found and every part used (:class:`_Poles` ``exact``), no root
-    of z nearly real (``near``: its part and its conjugate's cancel), and the parts' integrals
-    summed with little cancellation: sum of their magnitudes <= ``CLOSED_COND`` |E| (their
-    rounding errors, relative to that sum, then stay below about 1e-10 of E); or a genuine
-    inflection (E = inf).
+    Returns the energies (N,), whether each is accurate (N,) and the poles. A root of z nearly
+    real beyond an end (``near``: its part and its conjugate's cancel) is integrated with its
+    conjugate by :func:`_pair_series` where the other poles are far enough (:func:`_series_pairs`).
+    Accurate (``CLOSED_COND``): every pole found and every part used (:class:`_Poles`
+    ``exact``), no near-real root left, and the integrals summed with little cancellation: sum
+    of their magnitudes <= ``CLOSED_COND`` |E| (measured on 37,924 curves a search visits,
+    against the rule path: errors <= 2.4e-10 below 1e3, up to 1.5e-9 between 1e3 and 1e4, where
+    nearly real pairs of sigma roots cancel too); or a genuine inflection (E = inf).
     """
     hod, sc, z = _hodograph_cf(a0, a1, a2)
     start = _total_rule(TOTAL_NODES)
     t_min = start.t[np.argmin(start.b4 @ sc, axis=0)]
     poles = _poles(hod, sc, z, t_min)
+    near = poles.near != 0
+    idx, k, p, r_o = _series_pairs(poles)
+    if idx.size:
+        # the near-real pair by its series instead of its two cancelling parts
+        hz, hz1 = poles.hz.copy(), poles.hz1.copy()
+        hz[k, idx] = 0.0
+        hz1[k, idx] = 0.0
+        poles = replace(poles, hz=hz, hz1=hz1)
     e, size = poles.integrals()
-    ok = poles.exact & ~np.any(poles.near, axis=0) & (size <= CLOSED_COND * np.abs(e))
+    if idx.size:
+        hp = np.einsum("ij,jcn->icn", _B2P4, hod[:, :, idx])
+        lead = 16.0 * (z[2][idx] * np.conj(z[2][idx])).real ** 2
+        ser, ser_size = _pair_series(hp, _B2P4 @ sc[:, idx], lead, p, r_o)
+        e[idx] += ser
+        size[idx] += ser_size
+        near[:, idx] = False
+    ok = poles.exact & ~np.any(near, axis=0) & (size <= CLOSED_COND * np.abs(e))
     return e, ok | poles.inflection, poles
+
+
+def _series_pairs(poles):
+    """Curves whose one nearly real root of z (``NEAR_REAL``) is integrated by
+    :func:`_pair_series`: its imaginary part is below ``PAIR_RATIO`` times its distance to the
+    other poles of G (the other root of z and the roots of sigma, and their conjugates).
+    Returns their indices, which root (0 or 1), that root and the other root."""
+    near = poles.near != 0
+    cand = np.nonzero(near[0] ^ near[1])[0]
+    k = np.where(near[1, cand], 1, 0)
+    p = poles.zr[k, cand]
+    r_o = poles.zr[1 - k, cand]
+    s = poles.s[:, cand]
+    others = np.concatenate([np.stack([r_o, np.conj(r_o)]), s, np.conj(s)])
+    sep = np.min(np.abs(p.real[None] - others), axis=0)
+    good = (np.abs(p.imag) <= PAIR_RATIO * sep) & np.isfinite(sep) & poles.exact[cand]
+    return cand[good], k[good], p[good], r_o[good]
 
 
 def total_energy(a0, a1, a2, n_nodes, closed=True):
@@ -578,8 +719,9 @@ def total_energy(a0, a1, a2, n_nodes, closed=True):
     integrated in closed form (``-1/(1-p) - 1/p``, ``log(1-p) - log(-p)``, ...):
 
     ``closed`` (default): E is that sum, no nodes, wherever it is accurate
-    (:func:`_total_closed`: poles found, no near-real root of z, little cancellation among the
-    parts); elsewhere, and for every curve with ``closed=False``, the parts are subtracted from
+    (:func:`_total_closed`: poles found, little cancellation among the parts; a root of z
+    nearly real beyond an end and its conjugate, whose parts cancel, by a series in
+    Im(p)^2 instead, :func:`_pair_series`); elsewhere, and for every curve with ``closed=False``, the parts are subtracted from
     the integrand and the remainder (zero in exact arithmetic; it absorbs the rounding of the
     parts) is integrated by the ``n_nodes``-point Gauss-Legendre rule. Where a root p of z is
     nearly real outside [0, 1] (an inflection just beyond an end: the valleys of the
@@ -816,6 +958,10 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
             keep = ~(fx[active] > PRUNE_RATIO * best[frame[active]])
             active = active[keep]
             sub = sub.subset(keep)
+        if frame is not None and it >= DEDUPE_AFTER and active.size:
+            keep = ~_duplicates(x, fx, frame, active)
+            active = active[keep]
+            sub = sub.subset(keep)
         if active.size == 0:
             break
         xa, fa, ra, step, norm = _newton(sub, x[active][:, None, :], n_nodes, 1,
@@ -830,6 +976,29 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
         active = active[keep]
         sub = sub.subset(keep)
     return x, fx
+
+
+def _duplicates(x, fx, frame, active):
+    """(len(active),) True where an active pair has another pair of its frame within
+    ``DEDUPE_DIST`` rad (torus) whose energy is lower (or equal, earlier) and within
+    ``DEDUPE_REL`` of its own: both are then converging to the same local minimum (a wall
+    between them would raise both energies far above each other), and one is enough.
+    ``frame`` (n,) is sorted (pairs frame-major)."""
+    n = x.shape[0]
+    pos = np.arange(n) - np.searchsorted(frame, frame)
+    nf, ns = frame[-1] + 1, pos.max() + 1
+    xd = np.full((nf, ns, 2), np.nan)
+    fd = np.full((nf, ns), np.inf)
+    xd[frame, pos] = x
+    fd[frame, pos] = np.where(np.isfinite(fx), fx, np.inf)
+    fa, pa = frame[active], pos[active]
+    xo, fo = xd[fa], fd[fa]                                     # (m, ns, 2), (m, ns)
+    dist = _torus_dist(x[active, None, 0], x[active, None, 1], xo[..., 0], xo[..., 1])
+    f = fx[active, None]
+    with np.errstate(invalid="ignore"):
+        lower = (fo < f) | ((fo == f) & (np.arange(ns)[None] < pa[:, None]))
+        close = (dist < DEDUPE_DIST) & (np.abs(fo - f) <= DEDUPE_REL * np.abs(f))
+    return np.any(lower & close & (np.arange(ns)[None] != pa[:, None]), axis=1)
 
 
 def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False, f_center=None):

@@ -141,8 +141,8 @@ def _z_roots(a0, a1, a2):
 @pytest.mark.slow
 def test_total_energy_is_right_on_the_valleys(monkeypatch):
     """On the valleys a root of z is (nearly) real outside [0, 1]: the closed form's two
-    conjugate principal parts cancel there, so those curves go to the graded rule (never to
-    the node-free sum: its test sees the near-real root and the cancellation). Teeth: the
+    conjugate principal parts cancel there: the node-free energy takes that pair by a series
+    that does not cancel (else, and on the rule path, the graded rule). Teeth: the
     closed form alone (the switch ``NEAR_REAL`` set to 0) with the search's ``TOTAL_NODES``
     rule fails the same tolerance on some of the same curves (5e-7 relative on these; while
     ``log(1-p) - log(-p)`` was two logs, their branch cuts on points where the root is real to
@@ -160,8 +160,14 @@ def test_total_energy_is_right_on_the_valleys(monkeypatch):
     ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
     for n_nodes in (qe.TOTAL_NODES, qe.FINAL_NODES):
         np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes), ref, rtol=1e-9)
-    # the node-free sum distrusts these curves, and rightly: it is off there (up to 3e-3)
+    # node-free: the near-real pair by its series in Im(p)^2 matches quad; without the series
+    # (PAIR_RATIO = 0) the sum of the two cancelling parts is off (up to 3e-3) and distrusted
     e, ok = qe.closed_total_energy(a0, a1, a2)
+    assert np.mean(ok) >= 0.9
+    np.testing.assert_allclose(e[ok], ref[ok], rtol=1e-9)
+    with monkeypatch.context() as m:
+        m.setattr(qe, "PAIR_RATIO", 0.0)
+        e, ok = qe.closed_total_energy(a0, a1, a2)
     assert not np.any(ok)
     assert np.max(np.abs(e / ref - 1)) > 1e-6
     monkeypatch.setattr(qe, "NEAR_REAL", 0.0)
