@@ -31,7 +31,7 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -379,6 +379,10 @@ class _Poles:
         size = 2.0 * sum(np.abs(x) for x in terms).sum(axis=0)
         return np.where(self.inflection, np.inf, total), size
 
+    def take(self, idx):
+        """The poles of the curves ``idx``."""
+        return _Poles(*(getattr(self, f.name)[..., idx] for f in fields(self)))
+
     def values(self, t):
         """The sum of the parts at the real nodes ``t`` (nt,), shape (nt, N)."""
         ix = 1.0 / (t[:, None, None] - self.p)
@@ -623,13 +627,14 @@ def _sigma_coefficients(sr, sp, z, hp):
     return out[0], out[1], out[2], ok
 
 
-def _total_cf(a0, a1, a2, rule, skip=None):
+def _total_cf(a0, a1, a2, rule, skip=None, poles=None):
     """:func:`total_energy` with the remainder rule ``rule`` for component-first preimages
     (4, N).
 
     Returns the energies (N,) and the poles (:class:`_Poles`). ``skip`` (2, N): roots of z
     whose principal parts are not subtracted (the caller integrates those points with the
-    graded rule instead).
+    graded rule instead). ``poles``: the poles of these curves when the caller has them
+    (without ``skip``; the skipped parts are then dropped here).
     """
     hod, sc, z = _hodograph_cf(a0, a1, a2)
     d1 = 4.0 * np.diff(hod, axis=0)
@@ -647,7 +652,12 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
-    poles = _poles(hod, sc, z, rule.t[np.argmin(sig, axis=0)], skip)
+    if poles is None:
+        poles = _poles(hod, sc, z, rule.t[np.argmin(sig, axis=0)], skip)
+    elif skip is not None:
+        drop = skip != 0
+        poles = replace(poles, p=np.where(drop, 2.0 + 2.0j, poles.p),
+                        hz=np.where(drop, 0.0, poles.hz), hz1=np.where(drop, 0.0, poles.hz1))
     exact, _ = poles.integrals()
     return rule.w @ (f - poles.values(rule.t)) + exact, poles
 
@@ -671,13 +681,14 @@ def _total_closed(a0, a1, a2):
     poles = _poles(hod, sc, z, t_min)
     near = poles.near != 0
     idx, k, p, r_o = _series_pairs(poles)
+    parts = poles
     if idx.size:
         # the near-real pair by its series instead of its two cancelling parts
         hz, hz1 = poles.hz.copy(), poles.hz1.copy()
         hz[k, idx] = 0.0
         hz1[k, idx] = 0.0
-        poles = replace(poles, hz=hz, hz1=hz1)
-    e, size = poles.integrals()
+        parts = replace(poles, hz=hz, hz1=hz1)
+    e, size = parts.integrals()
     if idx.size:
         hp = np.einsum("ij,jcn->icn", _B2P4, hod[:, :, idx])
         lead = 16.0 * (z[2][idx] * np.conj(z[2][idx])).real ** 2
@@ -742,9 +753,9 @@ def total_energy(a0, a1, a2, n_nodes, closed=True):
                 eb, ok, poles = _total_closed(*blk)
                 redo = np.nonzero(~ok)[0]
                 if redo.size:
-                    # curves with a near-real root go straight to the graded rule
+                    # with the poles found here (near-real roots: straight to the graded rule)
                     eb[redo] = _total_ruled(*(c[:, redo] for c in blk), n_nodes,
-                                            (poles.near[:, redo], poles.reach[redo]))
+                                            poles.take(redo))
             else:
                 eb = _total_ruled(*blk, n_nodes)
             e[lo:lo + TOTAL_BLOCK] = eb
@@ -774,34 +785,34 @@ def _component_first(a0, a1, a2):
                    for a in (a0, a1, a2)]
 
 
-def _total_ruled(a0, a1, a2, n_nodes, near=None):
+def _total_ruled(a0, a1, a2, n_nodes, poles=None):
     """The rule path of :func:`total_energy` for component-first preimages (4, N).
 
     Curves with a root of z nearly real beyond an end use a rule graded towards that end whose
     first panel is no wider than the root's distance from it (:func:`_graded_rule`: the widest
-    of ``GRADED_WIDTHS`` within it, else ``GRADED_FIRST``). ``near``: the near-real roots and
-    their reach (:class:`_Poles` ``near``, ``reach``) when the caller has them (then the plain
-    rule is not evaluated on those curves).
+    of ``GRADED_WIDTHS`` within it, else ``GRADED_FIRST``). ``poles``: the curves' poles when
+    the caller has them (then they are not found again, and the plain rule is not evaluated on
+    the curves with a near-real root).
     """
-    if near is None:
+    if poles is None:
         e, poles = _total_cf(a0, a1, a2, _total_rule(n_nodes))
-        near = (poles.near, poles.reach)
     else:
         e = np.empty(a0.shape[1])
-        plain = np.nonzero(~np.any(near[0], axis=0))[0]
+        plain = np.nonzero(~np.any(poles.near, axis=0))[0]
         if plain.size:
             e[plain] = _total_cf(a0[:, plain], a1[:, plain], a2[:, plain],
-                                 _total_rule(n_nodes))[0]
-    ends = near[0][0] | near[0][1]       # the ends of [0, 1] a near-real root lies beyond
+                                 _total_rule(n_nodes), poles=poles.take(plain))[0]
+    ends = poles.near[0] | poles.near[1]       # the ends of [0, 1] a near-real root lies beyond
     width = np.full(e.shape, GRADED_FIRST)
     for w in GRADED_WIDTHS[::-1]:
-        width = np.where(near[1] >= w, w, width)
+        width = np.where(poles.reach >= w, w, width)
     for side in (1, 2, 3):
         for w in (GRADED_FIRST,) + GRADED_WIDTHS:
             redo = np.nonzero((ends == side) & (width == w))[0]
             if redo.size:
                 e[redo] = _total_cf(a0[:, redo], a1[:, redo], a2[:, redo],
-                                    _graded_rule(side, w), near[0][:, redo])[0]
+                                    _graded_rule(side, w), poles.near[:, redo],
+                                    poles.take(redo))[0]
     return e
 
 
