@@ -31,6 +31,7 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -424,13 +425,10 @@ def _poles(hod, sc, z, t_min, skip=None):
     roots = np.stack([r1, r2])                                                 # (2, N)
     fin = np.isfinite(roots)
     pr = np.where(fin, roots, 2.0 + 2.0j)
-    # r', r'', r''', r'''' and sigma, sigma' at the roots (power basis, Horner)
+    # N, N' and sigma, sigma' at the roots (power basis, Horner)
     hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
-    rp_, rpp_ = _horner(hp, pr)
-    r3_, r4_ = _horner(np.stack([2.0 * hp[2], 6.0 * hp[3], 12.0 * hp[4]]), pr)
-    cr_ = _cross(rp_, rpp_)
-    nn0 = cr_[0] * r3_[:, 0] + cr_[1] * r3_[:, 1] + cr_[2] * r3_[:, 2]         # N(p)
-    nn1 = cr_[0] * r4_[:, 0] + cr_[1] * r4_[:, 1] + cr_[2] * r4_[:, 2]         # N'(p)
+    nc = _torsion_numerator(_taylor_shift(hp, 0.5))                             # in t - 1/2
+    nn0, nn1, _ = _poly_jet(nc, pr - 0.5)
     sp = _B2P4 @ sc
     s0, s1 = _horner(sp[:, None, :], pr)
     s0, s1 = s0[:, 0], s1[:, 0]
@@ -473,7 +471,7 @@ def _poles(hod, sc, z, t_min, skip=None):
     pz = np.where((hz != 0.0) | (hz1 != 0.0), pr, 2.0 + 2.0j)
     # the roots of sigma: triple poles of the whole integrand
     sr, step = _sigma_roots(sp, t_min)
-    hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, hp)
+    hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, nc)
     exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
     s = np.where(s_ok, sr, 2.0 + 2.0j)
     return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, reach, roots, inflection, exact)
@@ -568,18 +566,56 @@ def _pair_series(hp, sp, lead, p, r_other):
     return total, size
 
 
-def _sigma_coefficients(sr, sp, z, hp):
+def _torsion_numerator(hp):
+    """Power coefficients (7, N) of N = (r' x r'') . r''' from those of r' (5, 3, N).
+
+    N = sum_{a,b,c} b c (c-1) t^(a+b+c-3) det(h_a, h_b, h_c): the determinants of the 10
+    triples a < b < c of coefficient vectors, with integer weights (``_N_W``); degree 6 (the
+    terms of degree 7 to 9 have a repeated vector)."""
+    d = np.stack([sum(x * y for x, y in zip(_cross(hp[i], hp[j]), hp[k])) for i, j, k in _N_TRIPLES])
+    return _N_W @ d
+
+
+def _n_weights():
+    triples = [t for t in itertools.combinations(range(5), 3)]
+    w = np.zeros((7, len(triples)))
+    for col, t in enumerate(triples):
+        for perm in itertools.permutations(range(3)):
+            a, b, c = (t[i] for i in perm)
+            inv = sum(perm[i] > perm[j] for i in range(3) for j in range(i + 1, 3))
+            w[sum(t) - 3, col] += (-1.0) ** inv * b * c * (c - 1)
+    return triples, w
+
+
+_N_TRIPLES, _N_W = _n_weights()
+
+
+def _poly_jet(c, x):
+    """Real power-basis polynomials ``c`` (K+1, N) at complex points ``x`` (R, N): the value
+    and the first and second derivatives, each (R, N)."""
+    v = c[-1] * np.ones_like(x)
+    d1 = np.zeros_like(v)
+    d2 = np.zeros_like(v)
+    for coef in c[-2::-1]:
+        d2 = d2 * x + d1
+        d1 = d1 * x + v
+        v = v * x + coef
+    return v, d1, 2.0 * d2
+
+
+def _sigma_coefficients(sr, sp, z, nc):
     """The triple-pole principal parts of the integrand at the roots ``sr`` (2, N) of sigma.
 
     F = (rho^3 + N^2) / (sigma^3 rho^2); at a root s, F = H(t)/(t-s)^3 with
     H = P G, P = rho^3 + N^2, G = 1 / (ls^3 prod_{q != s} (t-q)^3 rho^2) (ls: sigma's leading
-    coefficient). Returns H(s), H'(s), H''(s)/2 (2, N) (zero where not finite) and where they
-    are finite (2, N).
+    coefficient); ``nc`` (7, N): power coefficients of N in t - 1/2. Returns H(s), H'(s), H''(s)/2 (2, N)
+    (zero where not finite) and where they are finite (2, N).
     """
     ls = sp[4]
     z0, z1, z2 = z
     cz0, cz1, cz2 = np.conj(z0), np.conj(z1), np.conj(z2)
     others_all = (sr[1], np.conj(sr[0]), np.conj(sr[1])), (sr[0], np.conj(sr[0]), np.conj(sr[1]))
+    njet = _poly_jet(nc, sr - 0.5)
     out = np.zeros((3,) + sr.shape, dtype=complex)
     ok = np.zeros(sr.shape, dtype=bool)
     for k in range(2):
@@ -591,17 +627,7 @@ def _sigma_coefficients(sr, sp, z, hp):
         rho = 4.0 * zz * wz
         rho1 = 4.0 * (zd * wz + zz * wd)
         rho2 = 4.0 * (2.0 * z2 * wz + 2.0 * zd * wd + 2.0 * zz * cz2)
-        sv = s[None, :]
-        rp = hp[0] + sv * (hp[1] + sv * (hp[2] + sv * (hp[3] + sv * hp[4])))
-        rpp = hp[1] + sv * (2.0 * hp[2] + sv * (3.0 * hp[3] + sv * 4.0 * hp[4]))
-        r3 = 2.0 * hp[2] + sv * (6.0 * hp[3] + sv * 12.0 * hp[4])
-        r4 = 6.0 * hp[3] + sv * 24.0 * hp[4]
-        r5 = 24.0 * hp[4]
-        c12 = _cross(rp, rpp)
-        c13 = _cross(rp, r3)
-        nn = sum(c12[i] * r3[i] for i in range(3))
-        nn1 = sum(c12[i] * r4[i] for i in range(3))
-        nn2 = sum(c13[i] * r4[i] + c12[i] * r5[i] for i in range(3))
+        nn, nn1, nn2 = njet[0][k], njet[1][k], njet[2][k]
         pp = rho * rho * rho + nn * nn
         pp1 = 3.0 * rho * rho * rho1 + 2.0 * nn * nn1
         pp2 = 6.0 * rho * rho1 * rho1 + 3.0 * rho * rho * rho2 + 2.0 * nn1 * nn1 + 2.0 * nn * nn2
