@@ -109,6 +109,7 @@ DEDUPE_DIST = 1e-3  # ... frame (this close, rad) with nearly its energy (DEDUPE
 DEDUPE_REL = 1e-3
 FD_TINY = 1e-7     # a step shorter than this (rad) is at the finite-difference resolution
 FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which a pair is done
+SEARCH_FD_TOL = 1e-8  # ... in the total-energy search (its winner then to FD_CONVERGED)
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
 NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
@@ -973,7 +974,7 @@ class EnergyProblem:
 _OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]], dtype=float)
 
 
-def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
+def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None, tol=None):
     """:func:`_newton` one iteration at a time, dropping (frame, seed) pairs once converged.
 
     x : (n, 2) angles of independent pairs (prob has one row per pair) -> (n, 2), (n,).
@@ -982,7 +983,9 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
     With ``frame`` (n,) (the frame of each pair), a pair is also dropped after ``PRUNE_AFTER``
     iterations while its energy is above ``PRUNE_RATIO`` times the best of its frame's pairs
     (it cannot win: steps only lower the energy, and it is then close to its local minimum).
+    ``tol``: the predicted relative decrease below which a pair is done (``FD_CONVERGED``).
     """
+    tol = FD_CONVERGED if tol is None else tol
     n = x.shape[0]
     fx = np.full(n, np.nan) if fx is None else np.array(fx, dtype=float)
     radius = np.full(n, 0.5)
@@ -1009,7 +1012,7 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
         radius[active] = ra[:, 0]
         # converged once the step changes the energy by < FD_CONVERGED (relative)
         # or once a step at the finite-difference resolution no longer lowers it (rounding)
-        keep = ~(step[:, 0] < FD_CONVERGED) & np.isfinite(fa[:, 0]) & ~(norm[:, 0] < FD_TINY)
+        keep = ~(step[:, 0] < tol) & np.isfinite(fa[:, 0]) & ~(norm[:, 0] < FD_TINY)
         active = active[keep]
         sub = sub.subset(keep)
     return x, fx
@@ -1911,13 +1914,18 @@ def min_energy_total(prob):
     # the seeds' energies at TOTAL_NODES where known (grid and valley points; not CC)
     fs = np.concatenate([np.full((n, 1), np.nan), e_grid[rows[:, None], top],
                          e_val[rows[:, None], vtop]], axis=1)
-    xp, _ = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
-                           NEWTON_ITERS, frame=frame, fx=fs[frame, seed])
+    xp, fp = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
+                            NEWTON_ITERS, frame=frame, fx=fs[frame, seed], tol=SEARCH_FD_TOL)
     x[frame, seed] = xp
     fc = np.full((n, ns), np.inf)
     fc[frame, seed] = prob.subset(frame)(xp[:, :1], xp[:, 1:], CHECK_NODES)[:, 0]
+    ft = np.full((n, ns), np.nan)
+    ft[frame, seed] = fp
     win = np.argmin(fc, axis=1)
-    w0, w2 = x[rows, win, 0], x[rows, win, 1]
+    # the winner converged to FD_CONVERGED (the other pairs stopped at SEARCH_FD_TOL)
+    xw, _ = _newton_active(prob, x[rows, win].copy(), TOTAL_NODES, NEWTON_ITERS,
+                           fx=ft[rows, win])
+    w0, w2 = xw[:, 0], xw[:, 1]
     # the winner at the rule CC is compared with (ties within rounding must go one way)
     fw = prob(w0[:, None], w2[:, None], FINAL_NODES)[:, 0]
     return _finish(prob, w0, w2, fw, cc0, cc2)
