@@ -19,6 +19,8 @@ and from 8 coarse starts) on the per-pose energy, as a thesis-style implementati
 from __future__ import annotations
 
 import argparse
+import collections
+import inspect
 import os
 import subprocess
 import sys
@@ -30,6 +32,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from phshape.curves import QuinticPHCurve, get_family
+from phshape.curves import quintic_energy as qe
 from phshape.curves.quintic_energy import EnergyProblem
 from phshape.geometry.frames import rotation_to_x
 
@@ -178,6 +181,7 @@ def main(argv=None):
     print(f"| max cc excess over min-energy | {100 * np.max(cc / me - 1):.2f} % |")
     total_optimality(pose, results["quintic-ph min-energy (total)"],
                      results["quintic-ph cc"], min(args.oracle_total, args.n))
+    total_breakdown(pose, min(1000, args.n), args.repeat)
     k = min(args.naive, args.n)
     t = time.perf_counter()
     naive = np.array([naive_energy(pose, i) for i in range(k)])
@@ -193,6 +197,58 @@ def main(argv=None):
           f"{1e6 * t_oracle / us_me:.0f} |")
     print(f"\nnaive loop energy within 1e-6 of the oracle: "
           f"{100 * np.mean((naive - ref[:k]) / ref[:k] <= 1e-6):.1f} % of {k} poses")
+
+
+def total_breakdown(pose, m, repeat):
+    """Where the total-energy search's time goes: energy evaluations per frame by stage (first
+    ``m`` poses) times the cost of one evaluation on the curves the search visits."""
+    counts = collections.Counter()
+    visited = []
+    call = EnergyProblem.__call__
+
+    def counting(self, phi0, phi2, n_nodes):
+        caller = inspect.stack()[1].function
+        k = np.size(np.broadcast_arrays(phi0, phi2)[0])
+        counts[caller] += k
+        a0, a1, a2, _ = self.preimage(phi0, phi2)
+        visited.append(np.stack([a0, a1, a2], axis=-2).reshape(-1, 3, 4)[::10])
+        return call(self, phi0, phi2, n_nodes)
+
+    EnergyProblem.__call__ = counting
+    try:
+        sub = tuple(x[:m] for x in pose)
+        QuinticPHCurve.from_hermite(*sub, tangent_scale="chord", selection="min-energy",
+                                    energy="total")
+    finally:
+        EnergyProblem.__call__ = call
+    a = np.concatenate(visited)
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    _, trusted = qe.closed_total_energy(a0, a1, a2)
+    cost = {}
+    for label, fn in (("as the search evaluates it (node-free where trusted)",
+                       lambda: qe.total_energy(a0, a1, a2, qe.TOTAL_NODES)),
+                      ("node-free sum alone", lambda: qe.closed_total_energy(a0, a1, a2)),
+                      (f"rule path ({qe.TOTAL_NODES} nodes, graded near valleys)",
+                       lambda: qe.total_energy(a0, a1, a2, qe.TOTAL_NODES, closed=False))):
+        cost[label] = 1e6 * _timeit(fn, repeat)[1] / a.shape[0]
+    names = {"_newton": "Newton stencil and trial steps", "min_energy_total": "grid, valleys, "
+             "candidate check and winner", "_finish": "CC at the final rule"}
+    total = sum(counts.values()) / m
+    print(f"\n## quintic-ph min-energy (total): where the time goes (first {m} poses)\n")
+    print("| stage | energy evaluations per frame |")
+    print("|---|---:|")
+    for key, v in sorted(counts.items(), key=lambda kv: -kv[1]):
+        print(f"| {names.get(key, key)} | {v / m:.1f} |")
+    print(f"| total | {total:.1f} |")
+    print(f"\nnode-free energy trusted on {100 * np.mean(trusted):.2f} % of {a.shape[0]} sampled "
+          "visited curves (the rest: the rule path)\n")
+    print("| one energy evaluation (CPU) | us per curve |")
+    print("|---|---:|")
+    for label, us in cost.items():
+        print(f"| {label} | {us:.2f} |")
+    first = next(iter(cost.values()))
+    print(f"\nevaluations x cost: {total:.0f} x {first:.2f} us = {total * first:.0f} us per frame "
+          "(the rest of the measured time: preimages, Newton algebra, valley location)")
 
 
 def total_optimality(pose, curve, cc, m):
