@@ -1873,11 +1873,14 @@ def min_energy_total(prob):
     3. seeds: CC (with length bounds: the HC alpha at the best grid beta), the best
        ``TOTAL_GRID_SEEDS`` grid points and the best ``VALLEY_SEEDS`` valley points;
     4. a trust-region modified Newton iteration (6-point finite differences, steps that raise the
-       energy are rejected, so a seed never crosses a wall) from every seed;
-    5. the refined seeds are compared at ``CHECK_NODES`` (a closed form evaluated with a rule
-       of a few nodes can be off where two poles nearly coincide; a candidate is chosen on a
-       value that agrees with the final rule), the lowest wins; it is compared with CC as in
-       the bending search.
+       energy are rejected, so a seed never crosses a wall) from every seed, to a predicted
+       relative decrease of ``SEARCH_FD_TOL``; pairs far above their frame's best are pruned
+       (``PRUNE_AFTER``), and pairs next to a lower pair of their frame dropped
+       (``DEDUPE_AFTER``, :func:`_duplicates`);
+    5. the refined seeds are compared at ``CHECK_NODES`` (where the node-free energy is not
+       trusted, a rule of a few nodes can be off where two poles nearly coincide; a candidate
+       is chosen on a value that agrees with the final rule), the lowest wins and is
+       converged to ``FD_CONVERGED``; it is compared with CC as in the bending search.
     """
     n = prob.di.shape[0]
     rows = np.arange(n)
