@@ -8,8 +8,11 @@ Energies (PH_MATH §5), as functions of the preimage ``A0, A1, A2`` (shape (...,
                     N = (r' x r'') . r''', has double poles at the four roots of
                     rho = 4 |z|^2 (z = w_j + i w_k, a complex quadratic): they approach [0, 1]
                     where the curve nearly inflects, and there the integrand spikes between the
-                    nodes of any fixed rule. Their principal parts are subtracted and integrated
-                    in closed form, and the smooth remainder is integrated by Gauss-Legendre.
+                    nodes of any fixed rule. The integrand is a proper rational function, so it
+                    is the sum of its principal parts (double poles there, triple poles at the
+                    roots of sigma), each integrated in closed form: no nodes, wherever a cheap
+                    test says the sum is accurate; elsewhere the parts are subtracted and the
+                    remainder (zero up to rounding) is integrated by a Gauss-Legendre rule.
 
 Search (``min_energy_angles``): for the bending energy a coarse grid (``GRID x GRID``, evaluated
 through the (alpha, beta) structure of the preimage) and the CC choice as seeds; a vectorised
@@ -27,6 +30,9 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 """
 
 from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -57,6 +63,7 @@ __all__ = [
     "Pairs",
     "bending_energy",
     "bending_jets",
+    "closed_total_energy",
     "grid_bending",
     "min_energy_angles",
     "min_energy_total",
@@ -97,15 +104,26 @@ SAME_BASIN = 0.75          # grid best within this many grid spacings of the CC 
 FD_STEP = 1e-4
 PRUNE_AFTER = 3    # total-energy search: iterations before seeds far above their frame's best
 PRUNE_RATIO = 1.5  # ... (this factor) are dropped
+DEDUPE_AFTER = 2   # total-energy search: iterations before a pair next to a lower pair of its
+DEDUPE_DIST = 1e-3  # ... frame (this close, rad) with nearly its energy (DEDUPE_REL) is dropped
+DEDUPE_REL = 1e-3
 FD_TINY = 1e-7     # a step shorter than this (rad) is at the finite-difference resolution
 FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which a pair is done
+SEARCH_FD_TOL = 1e-8  # ... in the total-energy search (its winner then to FD_CONVERGED)
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
 NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
-GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width
+GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width (at most)
+GRADED_WIDTHS = (1e-1, 1e-2, 1e-3, 1e-4)  # ... or the widest of these within the root's reach
 GRADED_NODES = 6   # ... and nodes per panel
 TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
-SIGMA_NEWTON = 8   # Newton steps for the nearest root pair of the speed quartic (total energy)
+SIGMA_NEWTON = 4   # Newton steps for the nearest root pair of the speed quartic (total energy)
+SIGMA_MORE = 5     # ... more steps for the frames not converged after those
+SIGMA_POLISH = 2   # ... then Newton steps on both roots (the deflated one is polished)
+SIGMA_STEP_TOL = 1e-9  # ... last relative correction of a converged root (node-free energy)
+CLOSED_COND = 1e3  # node-free total energy: sum of the parts' magnitudes <= this times |E|
+PAIR_TERMS = 4     # ... a nearly real root pair by its series in Im(p)^2 (terms b^0 .. b^6)
+PAIR_RATIO = 0.01  # ... when Im(p) is below this times its distance to the other poles
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
 BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
@@ -169,11 +187,11 @@ def _total_rule(n):
     return _TOTAL_RULES[n]
 
 
-def _graded_rule(ends=3):
+def _graded_rule(ends=3, first=GRADED_FIRST):
     """Composite Gauss-Legendre rule graded geometrically towards the ends ``ends`` of [0, 1]
     (1: t = 0, 2: t = 1, 3: both).
 
-    Panels [0, h], [h, 2h], [2h, 4h], ... (h = ``GRADED_FIRST``) up to 1/2, mirrored, with
+    Panels [0, h], [h, 2h], [2h, 4h], ... (h <= ``first``) up to 1/2, mirrored, with
     ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
     panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
     rho >= 5.8 whatever delta is (6 nodes: 7e-10 per panel at worst; 2e-11 measured against
@@ -181,9 +199,9 @@ def _graded_rule(ends=3):
     [1/2, 3/4], [3/4, 1] (mirrored), as wide as the widest graded panel: the near pole lies
     outside the other end, at least two panel widths from them.
     """
-    key = ("graded", ends)
+    key = ("graded", ends, first)
     if key not in _TOTAL_RULES:
-        k = int(np.ceil(np.log2(0.5 / GRADED_FIRST)))
+        k = int(np.ceil(np.log2(0.5 / first)))
         tg, wg = gauss_legendre(GRADED_NODES)
 
         def panels(edges):
@@ -219,12 +237,15 @@ def _cross(a, b):
 
 
 def _sigma_roots(sp, t_min):
-    """Two roots (one of each conjugate pair) of the speed quartic ``sigma``, shape (2, N).
+    """Two roots (one of each conjugate pair) of the speed quartic ``sigma``, shape (2, N), and
+    the relative size (2, N) of the last Newton correction of each (a converged root has
+    ``SIGMA_STEP_TOL`` or less: quadratic convergence, so its error is at rounding).
 
     sp : (5, N) power coefficients. sigma = |A|^2 > 0 on the real line, so its roots are two
     conjugate pairs. The pair nearest to [0, 1] is found by Newton's method in the complex plane
-    from the local quadratic model at ``t_min`` (N,) (the node of least speed), the other pair by
-    deflation (exact division of sigma by the real quadratic of the first pair).
+    from the local quadratic model at ``t_min`` (N,) (the sampled point of least speed), the
+    other pair by deflation (exact division of sigma by the real quadratic of the first pair),
+    then both are polished by ``SIGMA_POLISH`` Newton steps on sigma itself.
     """
     s0 = sp[0] + t_min * (sp[1] + t_min * (sp[2] + t_min * (sp[3] + t_min * sp[4])))
     s1 = sp[1] + t_min * (2.0 * sp[2] + t_min * (3.0 * sp[3] + t_min * 4.0 * sp[4]))
@@ -233,28 +254,56 @@ def _sigma_roots(sp, t_min):
     im = np.maximum(np.sqrt(np.abs(2.0 * s0 * s2 - s1 * s1)) / np.abs(s2), 1e-3)
     s = t_min - s1 / s2 + 1j * im
     s = np.where(np.isfinite(s), s, t_min + 0.5j)
-    for _ in range(SIGMA_NEWTON):
-        v = sp[4] * s + sp[3]
-        dv = sp[4] * np.ones_like(s)
-        for c in (sp[2], sp[1], sp[0]):
-            dv = dv * s + v
-            v = v * s + c
-        s = s - v / dv
-    # deflate: sigma = (t^2 + u t + v)(a t^2 + b t + c)
+    roots, step = _sigma_pair(sp, s, SIGMA_NEWTON)
+    # frames not converged yet (a far start): more steps on those only
+    slow = np.nonzero(~np.all(step <= SIGMA_STEP_TOL * (1.0 + np.abs(roots)), axis=0))[0]
+    if slow.size:
+        roots[:, slow], step[:, slow] = _sigma_pair(sp[:, slow], roots[0, slow], SIGMA_MORE)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        slow = ~np.all(step <= SIGMA_STEP_TOL * (1.0 + np.abs(roots)), axis=0)
+    # Newton from the point of least speed can stall on a far, flat quartic (it then lands on
+    # or near the real axis, where sigma > 0 has no root, and a "pole" subtracted there
+    # ruins the integral). Check every root and solve the frames that fail (or whose Newton
+    # has not converged yet) exactly.
+    bad = (~_sigma_roots_ok(sp, roots) | slow) & np.all(np.isfinite(sp), axis=0) & (sp[4] != 0.0)
+    if np.any(bad):
+        rb = _sigma_roots_companion(sp[:, bad])
+        d = _newton_quartic(sp[:, None, bad], rb)
+        roots[:, bad] = np.where(np.isfinite(d), rb - d, rb)
+        step[:, bad] = np.abs(d)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return roots, step / (1.0 + np.abs(roots))
+
+
+def _sigma_pair(sp, s, n_iter):
+    """``n_iter`` Newton steps on the quartic ``sp`` (5, N) from ``s`` (N,), the other pair by
+    deflation (sigma = (t^2 + u t + v)(a t^2 + b t + c)), then ``SIGMA_POLISH`` steps on both.
+    Returns the roots mapped to the upper half plane (2, N) and the last corrections (2, N)."""
+    for _ in range(n_iter):
+        s = s - _newton_quartic(sp, s)
     u, v = -2.0 * s.real, (s * np.conj(s)).real
     a = sp[4]
     b = sp[3] - u * a
     c = sp[2] - u * b - v * a
     s_2 = (-b + np.sqrt((b * b - 4.0 * a * c).astype(complex))) / (2.0 * a)
     roots = np.stack([s, s_2])
-    roots = np.where(roots.imag < 0.0, np.conj(roots), roots)
-    # Newton from the node of least speed can stall on a far, flat quartic (it then lands on
-    # or near the real axis, where sigma > 0 has no root, and a "pole" subtracted there
-    # ruins the integral). Check every root and solve the frames that fail exactly.
-    bad = ~_sigma_roots_ok(sp, roots) & np.all(np.isfinite(sp), axis=0) & (sp[4] != 0.0)
-    if np.any(bad):
-        roots[:, bad] = _sigma_roots_companion(sp[:, bad])
-    return roots
+    step = np.zeros(roots.shape)
+    for _ in range(SIGMA_POLISH):
+        d = _newton_quartic(sp[:, None], roots)
+        roots = roots - d
+        step = np.abs(d)
+    return np.where(roots.imag < 0.0, np.conj(roots), roots), step
+
+
+def _newton_quartic(sp, s):
+    """Newton correction ``sigma(s) / sigma'(s)`` of the quartic with power coefficients ``sp``
+    (5, ...) at complex points ``s``."""
+    v = sp[4] * s + sp[3]
+    dv = sp[4] * np.ones_like(s)
+    for c in (sp[2], sp[1], sp[0]):
+        dv = dv * s + v
+        v = v * s + c
+    return v / dv
 
 
 def _sigma_roots_ok(sp, roots, rtol: float = 1e-8) -> np.ndarray:
@@ -286,16 +335,290 @@ def _sigma_roots_companion(sp) -> np.ndarray:
     return np.stack([ev[:, 0], ev[:, 2]]) if m else np.zeros((2, 0), dtype=complex)
 
 
-def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
-    """Subtract the triple-pole principal parts of the integrand at the roots of sigma.
+@dataclass(frozen=True)
+class _Poles:
+    """The poles of the total-energy integrand of a block of curves and their principal parts.
+
+    F = (rho^3 + N^2) / (sigma^3 rho^2) is a proper rational function (numerator degree 18,
+    denominator 20), so it equals the sum of its principal parts: at the roots ``p`` of z (and
+    their conjugates) ``hz / (t - p)^2 + hz1 / (t - p)``, at the roots ``s`` of sigma (upper half
+    plane, and their conjugates) ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N);
+    a part not used is zero (its pole moved to 2 + 2i). ``near`` (2, N): a root of z nearly real
+    beyond t = 0 (1) or t = 1 (2), else 0 (``NEAR_REAL``), ``reach`` (N,) the least distance of
+    such a root from [0, 1] (inf if none), ``zr`` (2, N) the roots of z (where the part is used
+    or not); ``inflection`` (N,): a real root of z
+    in [0, 1] with a nonzero part (E = inf); ``exact`` (N,): every pole found and every part
+    finite and used (no root of z at infinity, no skipped root), the sigma roots converged
+    (``SIGMA_STEP_TOL``): only then is the sum of the parts the whole integrand.
+    """
+
+    p: np.ndarray
+    hz: np.ndarray
+    hz1: np.ndarray
+    s: np.ndarray
+    hs: np.ndarray
+    hs1: np.ndarray
+    hs2: np.ndarray
+    near: np.ndarray
+    reach: np.ndarray
+    zr: np.ndarray
+    inflection: np.ndarray
+    exact: np.ndarray
+
+    def integrals(self):
+        """The integrals over [0, 1] of all the parts, (N,), and the sum of their magnitudes
+        (N,) (each term |coefficient| |integral|: the size of what cancels in the sum)."""
+        p, s = self.p, self.s
+        i2 = -1.0 / (1.0 - p) - 1.0 / p
+        # log(1-p) - log(-p) as one log (equal off [0, 1], where the arguments differ by < pi)
+        i1 = np.log((p - 1.0) / p)
+        u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
+        j3 = 0.5 * (u0 * u0 - u1 * u1)
+        j2 = -(u0 + u1)
+        j1 = np.log((s - 1.0) / s)
+        terms = (self.hz * i2, self.hz1 * i1, self.hs * j3, self.hs1 * j2, self.hs2 * j1)
+        total = 2.0 * sum(x.real for x in terms).sum(axis=0)
+        size = 2.0 * sum(np.abs(x) for x in terms).sum(axis=0)
+        return np.where(self.inflection, np.inf, total), size
+
+    def take(self, idx):
+        """The poles of the curves ``idx``."""
+        return _Poles(*(getattr(self, f.name)[..., idx] for f in fields(self)))
+
+    def values(self, t):
+        """The sum of the parts at the real nodes ``t`` (nt,), shape (nt, N)."""
+        ix = 1.0 / (t[:, None, None] - self.p)
+        out = ((self.hz * ix + self.hz1) * ix).real.sum(axis=1)
+        ix = 1.0 / (t[:, None, None] - self.s)
+        out = out + (((self.hs * ix + self.hs1) * ix + self.hs2) * ix).real.sum(axis=1)
+        return 2.0 * out
+
+
+def _hodograph_cf(a0, a1, a2):
+    """Hodograph Bernstein coefficients (5, 3, N), speed coefficients (5, N) and the power
+    coefficients z0, z1, z2 (N,) of z = w_j + i w_k (rho = 4 z z*) of preimages (4, N)."""
+    half = 0.5
+    hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
+                    (cf_sym_sandwich(a0, a2) + 2.0 * cf_sym_sandwich(a1, a1)) / 6.0,
+                    half * cf_sym_sandwich(a1, a2), half * cf_sym_sandwich(a2, a2)])  # (5,3,N)
+    m01 = cf_conj_mul(a0, a1)
+    m02 = cf_conj_mul(a0, a2)
+    m12 = cf_conj_mul(a1, a2)
+    sc = np.stack([np.sum(a0 * a0, axis=0), m01[0],
+                   (2.0 * m02[0] + 4.0 * np.sum(a1 * a1, axis=0)) / 6.0, m12[0],
+                   np.sum(a2 * a2, axis=0)])                                   # (5, N)
+    # z = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12] (j + i k parts of M_ij = vect(Ai* Aj))
+    z01, z02, z12 = m01[2] + 1j * m01[3], m02[2] + 1j * m02[3], m12[2] + 1j * m12[3]
+    return hod, sc, (2.0 * z01, 2.0 * (z02 - 2.0 * z01), 2.0 * (z01 - z02 + z12))
+
+
+def _poles(hod, sc, z, t_min, skip=None):
+    """The poles of the integrand and their principal parts (:class:`_Poles`).
+
+    hod, sc, z: from :func:`_hodograph_cf`; t_min (N,): a point of [0, 1] of low speed (start of
+    the sigma root search); ``skip`` (2, N): roots of z whose parts are not used (nonzero).
+    """
+    z0, z1, z2 = z
+    disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
+    sgn = np.where((np.conj(z1) * disc).real >= 0.0, 1.0, -1.0)
+    q = -0.5 * (z1 + sgn * disc)                                               # no cancellation
+    r1, r2 = q / z2, z0 / q
+    roots = np.stack([r1, r2])                                                 # (2, N)
+    fin = np.isfinite(roots)
+    pr = np.where(fin, roots, 2.0 + 2.0j)
+    # N, N' and sigma, sigma' at the roots (power basis, Horner)
+    hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
+    nc = _torsion_numerator(_taylor_shift(hp, 0.5))                             # in t - 1/2
+    nn0, nn1, _ = _poly_jet(nc, pr - 0.5)
+    sp = _B2P4 @ sc
+    s0, s1 = _horner(sp[:, None, :], pr)
+    s0, s1 = s0[:, 0], s1[:, 0]
+    # H(t) = N^2 / (sigma^3 lead prod_{q != p} (t - q)^2), lead = 16 |z2|^4
+    c1, c2 = np.conj(r1), np.conj(r2)
+    others = ((r2, c1, c2), (r1, c1, c2))
+    lead = 16.0 * (z2 * np.conj(z2)) ** 2
+    hz = np.empty((2, pr.shape[1]), dtype=complex)
+    hz1 = np.empty_like(hz)
+    near = np.zeros(hz.shape, dtype=np.int8)
+    reach = np.full(pr.shape[1], np.inf)
+    inflection = np.zeros(pr.shape[1], dtype=bool)
+    exact = fin[0] & fin[1]
+    for k in range(2):
+        p = pr[k]
+        prod = 1.0
+        dlog = 0.0
+        for o in others[k]:
+            r = 1.0 / (p - o)
+            prod = prod * (r * r)
+            dlog = dlog + r
+        kk = prod / (s0[k] * s0[k] * s0[k] * lead)
+        h = nn0[k] * nn0[k] * kk
+        h1 = kk * (2.0 * nn0[k] * nn1[k] - nn0[k] * nn0[k] * (3.0 * s1[k] / s0[k] + 2.0 * dlog))
+        # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
+        # contribute nothing
+        part = np.isfinite(h) & np.isfinite(h1)
+        use = fin[k] & part & ((h != 0.0) | (h1 != 0.0))
+        exact &= part
+        dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
+        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
+        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
+        reach = np.where(is_near, np.minimum(reach, dist), reach)
+        if skip is not None:
+            use &= skip[k] == 0
+            exact &= skip[k] == 0
+        hz[k], hz1[k] = np.where(use, h, 0.0), np.where(use, h1, 0.0)
+        # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
+        inflection |= use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
+    pz = np.where((hz != 0.0) | (hz1 != 0.0), pr, 2.0 + 2.0j)
+    # the roots of sigma: triple poles of the whole integrand
+    sr, step = _sigma_roots(sp, t_min)
+    hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, nc)
+    exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
+    s = np.where(s_ok, sr, 2.0 + 2.0j)
+    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, reach, roots, inflection, exact)
+
+
+def _taylor_shift(c, a):
+    """Coefficients in u = t - a of the power-basis polynomials ``c`` (deg+1, ..., N) at real
+    points ``a`` (N,) (repeated synthetic division)."""
+    c = np.array(c, dtype=float)
+    deg = c.shape[0] - 1
+    for i in range(deg):
+        for j in range(deg - 1, i - 1, -1):
+            c[j] = c[j] + a * c[j + 1]
+    return c
+
+
+def _series_mul(x, y, order):
+    """Product of the power series ``x``, ``y`` (terms first) truncated after ``order``."""
+    out = np.zeros((order + 1,) + np.broadcast_shapes(x.shape[1:], y.shape[1:]))
+    for i in range(min(x.shape[0], order + 1)):
+        m = min(y.shape[0], order + 1 - i)
+        out[i:i + m] += x[i] * y[:m]
+    return out
+
+
+def _series_div(x, d, order):
+    """Quotient of the power series ``x`` / ``d`` truncated after ``order``."""
+    g = np.zeros((order + 1,) + np.broadcast_shapes(x.shape[1:], d.shape[1:]))
+    for k in range(order + 1):
+        acc = x[k] if k < x.shape[0] else 0.0
+        for i in range(1, min(k, d.shape[0] - 1) + 1):
+            acc = acc - d[i] * g[k - i]
+        g[k] = acc / d[0]
+    return g
+
+
+def _pair_series(hp, sp, lead, p, r_other):
+    """Integral over [0, 1] of the principal parts of the integrand at a nearly real root
+    ``p = a + ib`` of z and at its conjugate, without their cancellation.
+
+    hp (5, 3, N), sp (5, N): power coefficients of r' and sigma; lead (N,) = 16 |z2|^4; p (N,);
+    r_other (N,): the other root of z. Near the pair F = G(t) / ((t - a)^2 + b^2)^2 with
+    G = N^2 / (sigma^3 lead |t - r_other|^4) analytic around a. With u = t - a and G = sum_k
+    G_k u^k (Taylor at the real point a), the principal parts of u^k / (u^2 + b^2)^2 at +-ib
+    are the negative powers of its expansion at infinity, sum_m (-1)^m (m+1) b^2m u^(k-4-2m)
+    (converging on [0, 1] since |u| >= delta >> b), so the pair contributes
+
+        sum_{m < PAIR_TERMS} (-1)^m (m+1) b^2m sum_{k <= 2m+3} G_k J_{2m+4-k},
+        J_n = int_0^1 (t - a)^-n dt,
+
+    every term of the size of the result (no 1/b^3 parts that cancel). Truncation: the next
+    term is below (b / min(delta, R))^(2 PAIR_TERMS) relative (R: distance from a to the other
+    poles of G), which the caller keeps below rounding (``PAIR_RATIO``). Returns the integral
+    and the sum of the magnitudes of its terms (N,).
+    """
+    a, b = p.real, p.imag
+    order = 2 * PAIR_TERMS + 1
+    d1 = _taylor_shift(hp, a)                                   # r'(a + u), (5, 3, N)
+    d2 = d1[1:] * np.arange(1.0, 5.0)[:, None, None]            # r''
+    d3 = d2[1:] * np.arange(1.0, 4.0)[:, None, None]            # r'''
+    cx, cy, cz = _cross(d1[:, None], d2[None, :])                # (5, 4, N) each
+    cc = np.stack([cx, cy, cz], axis=2)                          # (5, 4, 3, N)
+    c = np.zeros((8,) + cc.shape[2:])
+    for i in range(5):
+        c[i:i + 4] += cc[i]                                      # r' x r'', degree 7
+    nn = np.zeros((10,) + a.shape)
+    for j in range(3):
+        nn[j:j + 8] += np.sum(c * d3[j][None], axis=1)           # N = (r' x r'') . r'''
+    num = _series_mul(nn, nn, order)
+    sg = _taylor_shift(sp, a)
+    den = _series_mul(sg, _series_mul(sg, sg, order), order)
+    w = a - r_other
+    q = np.stack([(w * np.conj(w)).real, 2.0 * w.real, np.ones_like(a)])  # |u + a - r|^2
+    den = lead * _series_mul(den, _series_mul(q, q, order), order)
+    g = _series_div(num, den, order)
+    # J_n, n = 1 .. 2 PAIR_TERMS + 3 (a outside [0, 1]: 1 - a and -a have the same sign)
+    jn = [np.log((1.0 - a) / -a)]
+    x0, x1 = 1.0 / -a, 1.0 / (1.0 - a)
+    p0, p1 = np.ones_like(a), np.ones_like(a)
+    for n in range(2, 2 * PAIR_TERMS + 4):
+        p0, p1 = p0 * x0, p1 * x1
+        jn.append((p1 - p0) / (1.0 - n))
+    total = np.zeros_like(a)
+    size = np.zeros_like(a)
+    b2m = np.ones_like(a)
+    for m in range(PAIR_TERMS):
+        for k in range(2 * m + 4):
+            term = ((-1.0) ** m * (m + 1)) * b2m * g[k] * jn[2 * m + 3 - k]
+            total = total + term
+            size = size + np.abs(term)
+        b2m = b2m * (b * b)
+    return total, size
+
+
+def _torsion_numerator(hp):
+    """Power coefficients (7, N) of N = (r' x r'') . r''' from those of r' (5, 3, N).
+
+    N = sum_{a,b,c} b c (c-1) t^(a+b+c-3) det(h_a, h_b, h_c): the determinants of the 10
+    triples a < b < c of coefficient vectors, with integer weights (``_N_W``); degree 6 (the
+    terms of degree 7 to 9 have a repeated vector)."""
+    d = np.stack([sum(x * y for x, y in zip(_cross(hp[i], hp[j]), hp[k])) for i, j, k in _N_TRIPLES])
+    return _N_W @ d
+
+
+def _n_weights():
+    triples = [t for t in itertools.combinations(range(5), 3)]
+    w = np.zeros((7, len(triples)))
+    for col, t in enumerate(triples):
+        for perm in itertools.permutations(range(3)):
+            a, b, c = (t[i] for i in perm)
+            inv = sum(perm[i] > perm[j] for i in range(3) for j in range(i + 1, 3))
+            w[sum(t) - 3, col] += (-1.0) ** inv * b * c * (c - 1)
+    return triples, w
+
+
+_N_TRIPLES, _N_W = _n_weights()
+
+
+def _poly_jet(c, x):
+    """Real power-basis polynomials ``c`` (K+1, N) at complex points ``x`` (R, N): the value
+    and the first and second derivatives, each (R, N)."""
+    v = c[-1] * np.ones_like(x)
+    d1 = np.zeros_like(v)
+    d2 = np.zeros_like(v)
+    for coef in c[-2::-1]:
+        d2 = d2 * x + d1
+        d1 = d1 * x + v
+        v = v * x + coef
+    return v, d1, 2.0 * d2
+
+
+def _sigma_coefficients(sr, sp, z, nc):
+    """The triple-pole principal parts of the integrand at the roots ``sr`` (2, N) of sigma.
 
     F = (rho^3 + N^2) / (sigma^3 rho^2); at a root s, F = H(t)/(t-s)^3 with
-    H = P G, P = rho^3 + N^2, G = 1 / (ls^3 prod_{q != s} (t-q)^3 rho^2). Updates ``f`` (the
-    integrand at the nodes ``t``) in place and returns ``exact`` plus the closed-form integrals.
+    H = P G, P = rho^3 + N^2, G = 1 / (ls^3 prod_{q != s} (t-q)^3 rho^2) (ls: sigma's leading
+    coefficient); ``nc`` (7, N): power coefficients of N in t - 1/2. Returns H(s), H'(s), H''(s)/2 (2, N)
+    (zero where not finite) and where they are finite (2, N).
     """
+    ls = sp[4]
     z0, z1, z2 = z
     cz0, cz1, cz2 = np.conj(z0), np.conj(z1), np.conj(z2)
     others_all = (sr[1], np.conj(sr[0]), np.conj(sr[1])), (sr[0], np.conj(sr[0]), np.conj(sr[1]))
+    njet = _poly_jet(nc, sr - 0.5)
+    out = np.zeros((3,) + sr.shape, dtype=complex)
+    ok = np.zeros(sr.shape, dtype=bool)
     for k in range(2):
         s = sr[k]
         zz = z0 + s * (z1 + s * z2)
@@ -305,17 +628,7 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
         rho = 4.0 * zz * wz
         rho1 = 4.0 * (zd * wz + zz * wd)
         rho2 = 4.0 * (2.0 * z2 * wz + 2.0 * zd * wd + 2.0 * zz * cz2)
-        sv = s[None, :]
-        rp = hp[0] + sv * (hp[1] + sv * (hp[2] + sv * (hp[3] + sv * hp[4])))
-        rpp = hp[1] + sv * (2.0 * hp[2] + sv * (3.0 * hp[3] + sv * 4.0 * hp[4]))
-        r3 = 2.0 * hp[2] + sv * (6.0 * hp[3] + sv * 12.0 * hp[4])
-        r4 = 6.0 * hp[3] + sv * 24.0 * hp[4]
-        r5 = 24.0 * hp[4]
-        c12 = _cross(rp, rpp)
-        c13 = _cross(rp, r3)
-        nn = sum(c12[i] * r3[i] for i in range(3))
-        nn1 = sum(c12[i] * r4[i] for i in range(3))
-        nn2 = sum(c13[i] * r4[i] + c12[i] * r5[i] for i in range(3))
+        nn, nn1, nn2 = njet[0][k], njet[1][k], njet[2][k]
         pp = rho * rho * rho + nn * nn
         pp1 = 3.0 * rho * rho * rho1 + 2.0 * nn * nn1
         pp2 = 6.0 * rho * rho1 * rho1 + 3.0 * rho * rho * rho2 + 2.0 * nn1 * nn1 + 2.0 * nn * nn2
@@ -335,39 +648,25 @@ def _sigma_parts(sr, sp, ls, z, hp, exact, f, t):
         h1 = (pp1 + pp * g1) * g
         h2 = 0.5 * (pp2 + 2.0 * pp1 * g1 + pp * (g1 * g1 + g2)) * g
         use = np.isfinite(s) & np.isfinite(h) & np.isfinite(h1) & np.isfinite(h2)
-        h, h1, h2 = np.where(use, h, 0.0), np.where(use, h1, 0.0), np.where(use, h2, 0.0)
-        s = np.where(use, s, 2.0 + 2.0j)
-        ix = 1.0 / (t[:, None] - s)          # one division, then products
-        f -= 2.0 * (((h * ix + h1) * ix + h2) * ix).real
-        u0, u1 = 1.0 / s, 1.0 / (1.0 - s)
-        exact = exact + 2.0 * (h * 0.5 * (u0 * u0 - u1 * u1)
-                               - h1 * (u0 + u1)
-                               + h2 * np.log((s - 1.0) / s)).real  # log(1-s) - log(-s)
-    return exact
+        ok[k] = use
+        for j, x in enumerate((h, h1, h2)):
+            out[j, k] = np.where(use, x, 0.0)
+    return out[0], out[1], out[2], ok
 
 
-def _total_cf(a0, a1, a2, rule, skip=None):
-    """:func:`total_energy` for component-first preimages (4, N) with ``rule``.
+def _total_cf(a0, a1, a2, rule, skip=None, poles=None):
+    """:func:`total_energy` with the remainder rule ``rule`` for component-first preimages
+    (4, N).
 
-    Returns the energies (N,) and, per root of z (2, N), whether it is a nearly real root
-    outside [0, 1] (``NEAR_REAL``), where its principal part and its conjugate's cancel
-    catastrophically: 0 if not, 1 beyond t = 0, 2 beyond t = 1. ``skip`` (2, N): roots whose
-    principal parts are not subtracted (the caller integrates those points with the graded
-    rule instead).
+    Returns the energies (N,) and the poles (:class:`_Poles`). ``skip`` (2, N): roots of z
+    whose principal parts are not subtracted (the caller integrates those points with the
+    graded rule instead). ``poles``: the poles of these curves when the caller has them
+    (without ``skip``; the skipped parts are then dropped here).
     """
-    npt = a0.shape[1]
-    half = 0.5
-    hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
-                    (cf_sym_sandwich(a0, a2) + 2.0 * cf_sym_sandwich(a1, a1)) / 6.0,
-                    half * cf_sym_sandwich(a1, a2), half * cf_sym_sandwich(a2, a2)])  # (5,3,N)
+    hod, sc, z = _hodograph_cf(a0, a1, a2)
     d1 = 4.0 * np.diff(hod, axis=0)
     d2 = 3.0 * np.diff(d1, axis=0)
-    m01 = cf_conj_mul(a0, a1)
-    m02 = cf_conj_mul(a0, a2)
-    m12 = cf_conj_mul(a1, a2)
-    sc = np.stack([np.sum(a0 * a0, axis=0), m01[0],
-                   (2.0 * m02[0] + 4.0 * np.sum(a1 * a1, axis=0)) / 6.0, m12[0],
-                   np.sum(a2 * a2, axis=0)])                                   # (5, N)
+    npt = a0.shape[1]
     # the integrand at the nodes
     rp = (rule.b4 @ hod.reshape(5, -1)).reshape(-1, 3, npt)
     rpp = (rule.b3 @ d1.reshape(4, -1)).reshape(-1, 3, npt)
@@ -380,105 +679,168 @@ def _total_cf(a0, a1, a2, rule, skip=None):
     straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
-    # roots of z = w_j + i w_k (rho = 4 z z*): z = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12]
-    z01, z02, z12 = m01[2] + 1j * m01[3], m02[2] + 1j * m02[3], m12[2] + 1j * m12[3]
-    z0 = 2.0 * z01
-    z1 = 2.0 * (z02 - 2.0 * z01)
-    z2 = 2.0 * (z01 - z02 + z12)
-    disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
-    sgn = np.where((np.conj(z1) * disc).real >= 0.0, 1.0, -1.0)
-    q = -0.5 * (z1 + sgn * disc)                                               # no cancellation
-    r1, r2 = q / z2, z0 / q
-    roots = np.stack([r1, r2])                                                 # (2, N)
-    fin = np.isfinite(roots)
-    pr = np.where(fin, roots, 2.0 + 2.0j)
-    # r', r'', r''', r'''' and sigma, sigma' at the roots (power basis, Horner)
-    hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
-    rp_, rpp_ = _horner(hp, pr)
-    r3_, r4_ = _horner(np.stack([2.0 * hp[2], 6.0 * hp[3], 12.0 * hp[4]]), pr)
-    cr_ = _cross(rp_, rpp_)
-    nn0 = cr_[0] * r3_[:, 0] + cr_[1] * r3_[:, 1] + cr_[2] * r3_[:, 2]         # N(p)
-    nn1 = cr_[0] * r4_[:, 0] + cr_[1] * r4_[:, 1] + cr_[2] * r4_[:, 2]         # N'(p)
-    s0, s1 = _horner((_B2P4 @ sc)[:, None, :], pr)
-    s0, s1 = s0[:, 0], s1[:, 0]
-    # H(t) = N^2 / (sigma^3 lead prod_{q != p} (t - q)^2), lead = 16 |z2|^4
-    c1, c2 = np.conj(r1), np.conj(r2)
-    others = ((r2, c1, c2), (r1, c1, c2))
-    lead = 16.0 * (z2 * np.conj(z2)) ** 2
-    exact = np.zeros(npt)
-    near = np.zeros((2, npt), dtype=np.int8)
-    for k in range(2):
-        p = pr[k]
-        prod = 1.0
-        dlog = 0.0
-        for o in others[k]:
-            r = 1.0 / (p - o)
-            prod = prod * (r * r)
-            dlog = dlog + r
-        kk = prod / (s0[k] * s0[k] * s0[k] * lead)
-        h = nn0[k] * nn0[k] * kk
-        h1 = kk * (2.0 * nn0[k] * nn1[k] - nn0[k] * nn0[k] * (3.0 * s1[k] / s0[k] + 2.0 * dlog))
-        # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
-        # contribute nothing
-        use = fin[k] & np.isfinite(h) & np.isfinite(h1) & ((h != 0.0) | (h1 != 0.0))
-        dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
-        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
-        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
-        if skip is not None:
-            use &= skip[k] == 0
-        h, h1 = np.where(use, h, 0.0), np.where(use, h1, 0.0)
-        ix = 1.0 / (rule.t[:, None] - p)
-        f -= 2.0 * ((h * ix + h1) * ix).real
-        # log(1-p) - log(-p) as one log (equal off [0, 1], where the arguments differ by < pi)
-        part = 2.0 * (h * (-1.0 / (1.0 - p) - 1.0 / p) + h1 * np.log((p - 1.0) / p)).real
-        # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
-        on = use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
-        exact += np.where(on, np.inf, part)
-    # the roots of sigma: triple poles of the whole integrand
-    sp = _B2P4 @ sc
-    sr = _sigma_roots(sp, rule.t[np.argmin(sig, axis=0)])
-    exact = _sigma_parts(sr, sp, sp[4], (z0, z1, z2), hp, exact, f, rule.t)
-    return rule.w @ f + exact, near
+    if poles is None:
+        poles = _poles(hod, sc, z, rule.t[np.argmin(sig, axis=0)], skip)
+    elif skip is not None:
+        drop = skip != 0
+        poles = replace(poles, p=np.where(drop, 2.0 + 2.0j, poles.p),
+                        hz=np.where(drop, 0.0, poles.hz), hz1=np.where(drop, 0.0, poles.hz1))
+    exact, _ = poles.integrals()
+    return rule.w @ (f - poles.values(rule.t)) + exact, poles
 
 
-def total_energy(a0, a1, a2, n_nodes):
+def _total_closed(a0, a1, a2):
+    """The total energy as the sum of the integrals of the principal parts (no nodes), for
+    component-first preimages (4, N).
+
+    Returns the energies (N,), whether each is accurate (N,) and the poles. A root of z nearly
+    real beyond an end (``near``: its part and its conjugate's cancel) is integrated with its
+    conjugate by :func:`_pair_series` where the other poles are far enough (:func:`_series_pairs`).
+    Accurate (``CLOSED_COND``): every pole found and every part used (:class:`_Poles`
+    ``exact``), no near-real root left, and the integrals summed with little cancellation: sum
+    of their magnitudes <= ``CLOSED_COND`` |E| (measured on 37,924 curves a search visits,
+    against the rule path: errors <= 2.4e-10 below 1e3, up to 1.5e-9 between 1e3 and 1e4, where
+    nearly real pairs of sigma roots cancel too); or a genuine inflection (E = inf).
+    """
+    hod, sc, z = _hodograph_cf(a0, a1, a2)
+    start = _total_rule(TOTAL_NODES)
+    t_min = start.t[np.argmin(start.b4 @ sc, axis=0)]
+    poles = _poles(hod, sc, z, t_min)
+    near = poles.near != 0
+    idx, k, p, r_o = _series_pairs(poles)
+    parts = poles
+    if idx.size:
+        # the near-real pair by its series instead of its two cancelling parts
+        hz, hz1 = poles.hz.copy(), poles.hz1.copy()
+        hz[k, idx] = 0.0
+        hz1[k, idx] = 0.0
+        parts = replace(poles, hz=hz, hz1=hz1)
+    e, size = parts.integrals()
+    if idx.size:
+        hp = np.einsum("ij,jcn->icn", _B2P4, hod[:, :, idx])
+        lead = 16.0 * (z[2][idx] * np.conj(z[2][idx])).real ** 2
+        ser, ser_size = _pair_series(hp, _B2P4 @ sc[:, idx], lead, p, r_o)
+        e[idx] += ser
+        size[idx] += ser_size
+        near[:, idx] = False
+    ok = poles.exact & ~np.any(near, axis=0) & (size <= CLOSED_COND * np.abs(e))
+    return e, ok | poles.inflection, poles
+
+
+def _series_pairs(poles):
+    """Curves whose one nearly real root of z (``NEAR_REAL``) is integrated by
+    :func:`_pair_series`: its imaginary part is below ``PAIR_RATIO`` times its distance to the
+    other poles of G (the other root of z and the roots of sigma, and their conjugates).
+    Returns their indices, which root (0 or 1), that root and the other root."""
+    near = poles.near != 0
+    cand = np.nonzero(near[0] ^ near[1])[0]
+    k = np.where(near[1, cand], 1, 0)
+    p = poles.zr[k, cand]
+    r_o = poles.zr[1 - k, cand]
+    s = poles.s[:, cand]
+    others = np.concatenate([np.stack([r_o, np.conj(r_o)]), s, np.conj(s)])
+    sep = np.min(np.abs(p.real[None] - others), axis=0)
+    good = (np.abs(p.imag) <= PAIR_RATIO * sep) & np.isfinite(sep) & poles.exact[cand]
+    return cand[good], k[good], p[good], r_o[good]
+
+
+def total_energy(a0, a1, a2, n_nodes, closed=True):
     """``E = int (kappa^2 + tau^2) sigma dt`` (PH_MATH §5) for preimages of shape (..., 4).
 
     kappa^2 sigma = rho / sigma^3 and tau^2 sigma = N^2 / (sigma^3 rho^2) with
     N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of the
     complex quadratic z = w_j + i w_k) and their conjugates, so the torsion term has double
-    poles there; near an inflection one of them approaches [0, 1] and the integrand spikes. The
-    principal part ``H(p)/(t-p)^2 + H'(p)/(t-p)`` of every pole (a conjugate pole contributes the
-    conjugate) is subtracted and integrated exactly (``-1/(1-p) - 1/p`` and
-    ``log(1-p) - log(-p)``), and the remainder, analytic near [0, 1] except for the roots of
-    sigma (whose triple poles are subtracted the same way), by the ``n_nodes``-point
-    Gauss-Legendre rule. Torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
+    poles there; near an inflection one of them approaches [0, 1] and the integrand spikes.
+    The roots of sigma (two conjugate pairs) are triple poles of the whole integrand. The
+    integrand F = (rho^3 + N^2) / (sigma^3 rho^2) is a proper rational function (degree 18
+    over 20), so it is the sum of the principal parts at these poles (:class:`_Poles`), each
+    integrated in closed form (``-1/(1-p) - 1/p``, ``log(1-p) - log(-p)``, ...):
 
-    Where a root p of z is nearly real outside [0, 1] (an inflection just beyond an end: the
-    valleys of the total-energy landscape), p and its conjugate almost coincide and their
-    principal parts cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the
-    distance to [0, 1]); such curves are integrated with that pair left in the integrand, on a
-    rule graded towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`).
+    ``closed`` (default): E is that sum, no nodes, wherever it is accurate
+    (:func:`_total_closed`: poles found, little cancellation among the parts; a root of z
+    nearly real beyond an end and its conjugate, whose parts cancel, by a series in
+    Im(p)^2 instead, :func:`_pair_series`); elsewhere, and for every curve with ``closed=False``, the parts are subtracted from
+    the integrand and the remainder (zero in exact arithmetic; it absorbs the rounding of the
+    parts) is integrated by the ``n_nodes``-point Gauss-Legendre rule. Where a root p of z is
+    nearly real outside [0, 1] (an inflection just beyond an end: the valleys of the
+    total-energy landscape), p and its conjugate almost coincide and their principal parts
+    cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the distance to
+    [0, 1]); such curves are integrated with that pair left in the integrand, on a rule graded
+    towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`). On the
+    rule path torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
     Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
-    a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
-    shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
-    cf = [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
-          for a in (a0, a1, a2)]
+    shape, cf = _component_first(a0, a1, a2)
     e = np.empty(cf[0].shape[1])
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         # blocks of TOTAL_BLOCK curves: the temporaries stay in cache (about 2x faster)
         for lo in range(0, e.size, TOTAL_BLOCK):
             blk = [c[:, lo:lo + TOTAL_BLOCK] for c in cf]
-            eb, near = _total_cf(*blk, _total_rule(n_nodes))
-            ends = near[0] | near[1]       # the ends of [0, 1] a near-real root lies beyond
-            for side in (1, 2, 3):
-                redo = np.nonzero(ends == side)[0]
+            if closed:
+                eb, ok, poles = _total_closed(*blk)
+                redo = np.nonzero(~ok)[0]
                 if redo.size:
-                    eb[redo] = _total_cf(*(c[:, redo] for c in blk), _graded_rule(side),
-                                         near[:, redo])[0]
+                    # with the poles found here (near-real roots: straight to the graded rule)
+                    eb[redo] = _total_ruled(*(c[:, redo] for c in blk), n_nodes,
+                                            poles.take(redo))
+            else:
+                eb = _total_ruled(*blk, n_nodes)
             e[lo:lo + TOTAL_BLOCK] = eb
     return e.reshape(shape)
+
+
+def closed_total_energy(a0, a1, a2):
+    """The node-free total energy (the sum of the closed-form integrals of the principal
+    parts, :func:`total_energy`) and whether it is accurate (:func:`_total_closed`), for
+    preimages of shape (..., 4) -> two arrays of shape (...). Where not accurate the value is
+    the plain sum all the same (``total_energy`` uses the rule there)."""
+    shape, cf = _component_first(a0, a1, a2)
+    e = np.empty(cf[0].shape[1])
+    ok = np.empty(e.shape, dtype=bool)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for lo in range(0, e.size, TOTAL_BLOCK):
+            sl = slice(lo, lo + TOTAL_BLOCK)
+            e[sl], ok[sl], _ = _total_closed(*(c[:, sl] for c in cf))
+    return e.reshape(shape), ok.reshape(shape)
+
+
+def _component_first(a0, a1, a2):
+    """Preimages (..., 4) broadcast and laid out component-first (4, N); and the shape (...)."""
+    a0, a1, a2 = (np.asarray(a, dtype=float) for a in (a0, a1, a2))
+    shape = np.broadcast_shapes(a0.shape, a1.shape, a2.shape)[:-1]
+    return shape, [np.ascontiguousarray(np.broadcast_to(a, shape + (4,)).reshape(-1, 4).T)
+                   for a in (a0, a1, a2)]
+
+
+def _total_ruled(a0, a1, a2, n_nodes, poles=None):
+    """The rule path of :func:`total_energy` for component-first preimages (4, N).
+
+    Curves with a root of z nearly real beyond an end use a rule graded towards that end whose
+    first panel is no wider than the root's distance from it (:func:`_graded_rule`: the widest
+    of ``GRADED_WIDTHS`` within it, else ``GRADED_FIRST``). ``poles``: the curves' poles when
+    the caller has them (then they are not found again, and the plain rule is not evaluated on
+    the curves with a near-real root).
+    """
+    if poles is None:
+        e, poles = _total_cf(a0, a1, a2, _total_rule(n_nodes))
+    else:
+        e = np.empty(a0.shape[1])
+        plain = np.nonzero(~np.any(poles.near, axis=0))[0]
+        if plain.size:
+            e[plain] = _total_cf(a0[:, plain], a1[:, plain], a2[:, plain],
+                                 _total_rule(n_nodes), poles=poles.take(plain))[0]
+    ends = poles.near[0] | poles.near[1]       # the ends of [0, 1] a near-real root lies beyond
+    width = np.full(e.shape, GRADED_FIRST)
+    for w in GRADED_WIDTHS[::-1]:
+        width = np.where(poles.reach >= w, w, width)
+    for side in (1, 2, 3):
+        for w in (GRADED_FIRST,) + GRADED_WIDTHS:
+            redo = np.nonzero((ends == side) & (width == w))[0]
+            if redo.size:
+                e[redo] = _total_cf(a0[:, redo], a1[:, redo], a2[:, redo],
+                                    _graded_rule(side, w), poles.near[:, redo],
+                                    poles.take(redo))[0]
+    return e
 
 
 def fast_bending(q0, q2, c, phi0, phi2, rule):
@@ -612,7 +974,7 @@ class EnergyProblem:
 _OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]], dtype=float)
 
 
-def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
+def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None, tol=None):
     """:func:`_newton` one iteration at a time, dropping (frame, seed) pairs once converged.
 
     x : (n, 2) angles of independent pairs (prob has one row per pair) -> (n, 2), (n,).
@@ -621,7 +983,9 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
     With ``frame`` (n,) (the frame of each pair), a pair is also dropped after ``PRUNE_AFTER``
     iterations while its energy is above ``PRUNE_RATIO`` times the best of its frame's pairs
     (it cannot win: steps only lower the energy, and it is then close to its local minimum).
+    ``tol``: the predicted relative decrease below which a pair is done (``FD_CONVERGED``).
     """
+    tol = FD_CONVERGED if tol is None else tol
     n = x.shape[0]
     fx = np.full(n, np.nan) if fx is None else np.array(fx, dtype=float)
     radius = np.full(n, 0.5)
@@ -634,6 +998,10 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
             keep = ~(fx[active] > PRUNE_RATIO * best[frame[active]])
             active = active[keep]
             sub = sub.subset(keep)
+        if frame is not None and it >= DEDUPE_AFTER and active.size:
+            keep = ~_duplicates(x, fx, frame, active)
+            active = active[keep]
+            sub = sub.subset(keep)
         if active.size == 0:
             break
         xa, fa, ra, step, norm = _newton(sub, x[active][:, None, :], n_nodes, 1,
@@ -644,10 +1012,33 @@ def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None):
         radius[active] = ra[:, 0]
         # converged once the step changes the energy by < FD_CONVERGED (relative)
         # or once a step at the finite-difference resolution no longer lowers it (rounding)
-        keep = ~(step[:, 0] < FD_CONVERGED) & np.isfinite(fa[:, 0]) & ~(norm[:, 0] < FD_TINY)
+        keep = ~(step[:, 0] < tol) & np.isfinite(fa[:, 0]) & ~(norm[:, 0] < FD_TINY)
         active = active[keep]
         sub = sub.subset(keep)
     return x, fx
+
+
+def _duplicates(x, fx, frame, active):
+    """(len(active),) True where an active pair has another pair of its frame within
+    ``DEDUPE_DIST`` rad (torus) whose energy is lower (or equal, earlier) and within
+    ``DEDUPE_REL`` of its own: both are then converging to the same local minimum (a wall
+    between them would raise both energies far above each other), and one is enough.
+    ``frame`` (n,) is sorted (pairs frame-major)."""
+    n = x.shape[0]
+    pos = np.arange(n) - np.searchsorted(frame, frame)
+    nf, ns = frame[-1] + 1, pos.max() + 1
+    xd = np.full((nf, ns, 2), np.nan)
+    fd = np.full((nf, ns), np.inf)
+    xd[frame, pos] = x
+    fd[frame, pos] = np.where(np.isfinite(fx), fx, np.inf)
+    fa, pa = frame[active], pos[active]
+    xo, fo = xd[fa], fd[fa]                                     # (m, ns, 2), (m, ns)
+    dist = _torus_dist(x[active, None, 0], x[active, None, 1], xo[..., 0], xo[..., 1])
+    f = fx[active, None]
+    with np.errstate(invalid="ignore"):
+        lower = (fo < f) | ((fo == f) & (np.arange(ns)[None] < pa[:, None]))
+        close = (dist < DEDUPE_DIST) & (np.abs(fo - f) <= DEDUPE_REL * np.abs(f))
+    return np.any(lower & close & (np.arange(ns)[None] != pa[:, None]), axis=1)
 
 
 def _newton(prob, x, n_nodes, n_iter, radius=None, return_state=False, f_center=None):
@@ -1482,11 +1873,14 @@ def min_energy_total(prob):
     3. seeds: CC (with length bounds: the HC alpha at the best grid beta), the best
        ``TOTAL_GRID_SEEDS`` grid points and the best ``VALLEY_SEEDS`` valley points;
     4. a trust-region modified Newton iteration (6-point finite differences, steps that raise the
-       energy are rejected, so a seed never crosses a wall) from every seed;
-    5. the refined seeds are compared at ``CHECK_NODES`` (a closed form evaluated with a rule
-       of a few nodes can be off where two poles nearly coincide; a candidate is chosen on a
-       value that agrees with the final rule), the lowest wins; it is compared with CC as in
-       the bending search.
+       energy are rejected, so a seed never crosses a wall) from every seed, to a predicted
+       relative decrease of ``SEARCH_FD_TOL``; pairs far above their frame's best are pruned
+       (``PRUNE_AFTER``), and pairs next to a lower pair of their frame dropped
+       (``DEDUPE_AFTER``, :func:`_duplicates`);
+    5. the refined seeds are compared at ``CHECK_NODES`` (where the node-free energy is not
+       trusted, a rule of a few nodes can be off where two poles nearly coincide; a candidate
+       is chosen on a value that agrees with the final rule), the lowest wins and is
+       converged to ``FD_CONVERGED``; it is compared with CC as in the bending search.
     """
     n = prob.di.shape[0]
     rows = np.arange(n)
@@ -1523,13 +1917,18 @@ def min_energy_total(prob):
     # the seeds' energies at TOTAL_NODES where known (grid and valley points; not CC)
     fs = np.concatenate([np.full((n, 1), np.nan), e_grid[rows[:, None], top],
                          e_val[rows[:, None], vtop]], axis=1)
-    xp, _ = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
-                           NEWTON_ITERS, frame=frame, fx=fs[frame, seed])
+    xp, fp = _newton_active(prob.subset(frame), x[frame, seed].copy(), TOTAL_NODES,
+                            NEWTON_ITERS, frame=frame, fx=fs[frame, seed], tol=SEARCH_FD_TOL)
     x[frame, seed] = xp
     fc = np.full((n, ns), np.inf)
     fc[frame, seed] = prob.subset(frame)(xp[:, :1], xp[:, 1:], CHECK_NODES)[:, 0]
+    ft = np.full((n, ns), np.nan)
+    ft[frame, seed] = fp
     win = np.argmin(fc, axis=1)
-    w0, w2 = x[rows, win, 0], x[rows, win, 1]
+    # the winner converged to FD_CONVERGED (the other pairs stopped at SEARCH_FD_TOL)
+    xw, _ = _newton_active(prob, x[rows, win].copy(), TOTAL_NODES, NEWTON_ITERS,
+                           fx=ft[rows, win])
+    w0, w2 = xw[:, 0], xw[:, 1]
     # the winner at the rule CC is compared with (ties within rounding must go one way)
     fw = prob(w0[:, None], w2[:, None], FINAL_NODES)[:, 0]
     return _finish(prob, w0, w2, fw, cc0, cc2)
