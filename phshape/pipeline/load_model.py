@@ -57,6 +57,7 @@ from phshape.pipeline.common import (
     load_take,
     make_manifest,
     no_progress,
+    note_warning,
     resolve_takes,
     run_folder,
     sample_backbones,
@@ -282,6 +283,35 @@ def fit_load_model(mt: MassTakes, opts: LoadModelOptions) -> LoadFit:
     return LoadFit(model, res, search, pairs, fitp, holdp, fit_masses, set_of, rows, ev, evh)
 
 
+#: Fewer distinct masses than this in the fit (the 0 g take included) leave the network no
+#: evidence of how the loaded pose varies between them.
+MIN_FIT_MASSES = 3
+
+
+def fit_warnings(fit_masses, rows) -> list[str]:
+    """What makes a fitted load model unfit for masses it was not trained on (one line each).
+
+    ``fit_masses``: the masses of the fit (g); ``rows``: the error rows (:func:`_error_row`). With
+    two masses (0 g and one load) the mass input takes two values, so any function of it between
+    them fits: on simulated 250 mm and 550 mm arms fitted at 0 and 300 g, the held-out 150 g was
+    28.2 and 21.4 mm off, against 14.8 and 13.8 mm for the free-load pose used unchanged. A
+    held-out mass whose error is not below that trivial baseline is named as well.
+    """
+    out = []
+    if len(fit_masses) < MIN_FIT_MASSES:
+        out.append(f"the load model is fitted on {len(fit_masses)} masses only "
+                   f"({', '.join(f'{m:g}' for m in fit_masses)} g): it has no evidence of how the "
+                   "loaded pose varies between them; record at least "
+                   f"{MIN_FIT_MASSES} masses, one between the others.")
+    for r in rows:
+        if r["set"] == "holdout" and not r["tip_mean_mm"] < r["baseline_tip_mean_mm"]:
+            out.append(f"held-out {r['mass_g']:g} g: the model's mean tip error "
+                       f"{r['tip_mean_mm']:.2f} mm is not below the {r['baseline_tip_mean_mm']:.2f}"
+                       " mm of the free-load pose used unchanged: the model does not carry over "
+                       "to this mass.")
+    return out
+
+
 def _learning_curves(lf: LoadFit, opts: LoadModelOptions) -> list:
     """Learning curves of the fitted size, and of the thesis's 11-11 if that is other."""
     known = dict(lf.search.fits) if lf.search is not None else {}
@@ -360,6 +390,8 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     progress("fit", 1, 1)
     t_fit = time.perf_counter() - t0 - t_read
     curves = _learning_curves(lf, opts) if opts.learning else []
+    for w in fit_warnings(lf.fit_masses, lf.rows):
+        note_warning(w)
 
     out = Path(out)
     with run_folder(out, overwrite) as tmp:
@@ -573,6 +605,15 @@ class LoadContext:
     tracked_name: str = ""
     tracked_mass: float | None = None
     tracked_missing: int = 0
+    #: The compared take is one the model was fitted on (same SHA-256, its mass not held out).
+    tracked_in_fit: bool = False
+
+
+def fitted_on(model: LoadModel, sha256: str) -> bool:
+    """Whether the take with this SHA-256 is one of the model's fit takes (not a held-out one)."""
+    held = set(model.holdout_masses_g)
+    return any(t.get("sha256") == sha256 and float(t.get("mass_g", -1.0)) not in held
+               for t in model.takes)
 
 
 def _align(poses, frames: np.ndarray):
@@ -645,6 +686,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
     tracked = None
     tracked_mass = None
     tracked_name = ""
+    in_fit = False
     if load.compare_take is not None:
         cpath = resolve_takes([load.compare_take])
         if len(cpath) != 1:
@@ -654,6 +696,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
         tracked_mass = declared_mass(cpath[0], ccfg)
         tracked_name = take_names(cpath)[0]
         tracked = load_take(cpath[0], ccfg, tracked_name)
+        in_fit = fitted_on(model, file_sha256(cpath[0]))
     mass = load.mass_g
     if mass is None:
         if tracked_mass is None:
@@ -666,8 +709,8 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
     lo, hi = model.mass_range_g
     extrap = not (lo - 1e-9 <= mass <= hi + 1e-9)
     if extrap:
-        log.warning("--mass-g %g is outside the masses the load model was trained on "
-                    "(%g-%g g): the prediction is an extrapolation", mass, lo, hi)
+        note_warning(f"--mass-g {mass:g} is outside the masses the load model was trained on "
+                     f"({lo:g}-{hi:g} g): the prediction is an extrapolation")
     p = take.poses
     X = features(p.tip, p.tip_tangent, mass)
     X[~np.asarray(p.valid, dtype=bool)] = np.nan
@@ -702,7 +745,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
                       free_dir=p.tip_tangent, pred_tip=pt, pred_dir=pdir, out_of_range=oor,
                       extrapolated_mass=extrap, free_take=take, tracked=aligned,
                       tracked_name=tracked_name, tracked_mass=tracked_mass,
-                      tracked_missing=missing)
+                      tracked_missing=missing, tracked_in_fit=in_fit)
     return pred_take, ctx
 
 
@@ -799,6 +842,12 @@ def load_report(rep, info: dict, ctx: LoadContext) -> None:
         + (f", {info['frames_missing']} frames absent from it" if info["frames_missing"] else "")
         + "): the same curve family is built from its tracked tip pose (thesis Fig. 4.13)."
     )
+    if ctx.tracked_in_fit:
+        rep.paragraph(
+            f"**In sample: `{info['compare_take']}` is one of the takes the load model was fitted "
+            "on (same SHA-256), so the errors below are fit errors, not a test; compare with a "
+            "take the model has not seen (e.g. a mass left out with `load-model "
+            "--holdout-mass`).**")
     t, f = info["tip"], info["free_tip"]
     rep.table(
         ["quantity", "mean", "median", "max"],
