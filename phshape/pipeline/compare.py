@@ -160,6 +160,7 @@ class _Pick:
     deviation: dict        # curve -> (h, d, kind)
     levels: np.ndarray     # (m, 3)
     tip: np.ndarray        # (3,)
+    rival: str = ""        # the largest loss: "<ref> x mm; <closest curve> y mm"
 
 
 class _TakeStream:
@@ -250,9 +251,12 @@ class _TakeStream:
             return
         _, mm, pick = _posture_picks(self.curves, md.means, wins, common)
         cand = {"best": float(mm[pick[0]]), "worst": float(mm[pick[1]])}
+        rival = ""
         if len(pick) == 3:
-            others = np.min([md.means[c][pick[2]] for c in self.curves])
-            cand["lose"] = float(mm[pick[2]] - others)
+            errs = {c: float(md.means[c][pick[2]]) for c in self.curves}
+            closest = min(errs, key=errs.get)
+            cand["lose"] = float(mm[pick[2]]) - errs[closest]
+            rival = f"{mm[pick[2]]:.3g} mm; {closest} {errs[closest]:.3g} mm"
         rows = dict(zip(("best", "worst", "lose"), pick))
         better = [k for k, v in cand.items() if k not in self.picks
                   or (v < self.picks[k].value if k == "best" else v > self.picks[k].value)]
@@ -267,7 +271,8 @@ class _TakeStream:
             i = rows[k]
             self.picks[k] = _Pick(start + i, cand[k], int(sub.poses.frame[i]),
                                   {fam: samples[fam][j] for fam in self.curves}, devs[j],
-                                  np.array(sub.level_points[i]), np.array(sub.poses.tip[i]))
+                                  np.array(sub.level_points[i]), np.array(sub.poses.tip[i]),
+                                  rival if k == "lose" else "")
 
     def _keep_samples(self, sub, built, tm, start: int) -> None:
         n = len(sub.poses.frame)
@@ -474,7 +479,7 @@ def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
         titles = [f"best {ref} posture: frame {pk[0].frame} ({pk[0].value:.3g} mm)",
                   f"worst {ref} posture: frame {pk[1].frame} ({pk[1].value:.3g} mm)"]
         if len(pk) == 3:
-            titles.append(f"{ref} not closest: frame {pk[2].frame}")
+            titles.append(f"{ref} not closest: frame {pk[2].frame} ({pk[2].rival})")
         figs["postures"] = pc.best_worst_postures(
             figdir / "best_worst_postures.png", [q.frame for q in pk], titles,
             [q.samples for q in pk], [q.levels for q in pk], [q.tip for q in pk],
