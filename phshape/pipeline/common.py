@@ -277,18 +277,22 @@ def check_reach(path: Path, rc: ReachCheck) -> None:
     """Exit-3 error when the take's scale does not fit the robot (a unit mistake, usually)."""
     if rc.plausible:
         return
-    r = rc.ratio
-    fix = ("positions look about 1000x too large: the data are probably mm while the file (or "
-           "the config) says m; set [capture] length_units = \"mm\" and force_length_units = "
-           "true in the config" if r > 100 else
-           "positions look about 1000x too small: the data are probably m while the file (or "
-           "the config) says mm; set [capture] length_units = \"m\" and force_length_units = "
-           "true in the config" if r < 0.01 else
-           "check [capture] length_units (cm vs mm?) and [robot] section_lengths_mm")
     raise InputError(
         f"{path}: median base-to-tip distance {rc.median_mm:.4g} mm, but the configured arm is "
         f"{rc.configured_mm:.4g} mm long (sum of section_lengths_mm; allowed factor "
-        f"{PLAUSIBLE_FACTOR:g}); positions read in {rc.units or 'unknown units'}: {fix}.")
+        f"{PLAUSIBLE_FACTOR:g}); positions read in {rc.units or 'unknown units'}: "
+        f"{scale_fix(rc.ratio)}.")
+
+
+def scale_fix(r: float) -> str:
+    """What to set when the median base-to-tip distance is ``r`` times the arm's length."""
+    return ("positions look about 1000x too large: the data are probably mm while the file (or "
+            "the config) says m; set [capture] length_units = \"mm\" and force_length_units = "
+            "true in the config" if r > 100 else
+            "positions look about 1000x too small: the data are probably m while the file (or "
+            "the config) says mm; set [capture] length_units = \"m\" and force_length_units = "
+            "true in the config" if r < 0.01 else
+            "check [capture] length_units (cm vs mm?) and [robot] section_lengths_mm")
 
 
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:

@@ -13,7 +13,7 @@ Store columns: ``frame``, ``valid``, ``tfile``, ``tip``, ``reach``, ``lmiss`` an
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from phshape.pipeline.common import (
     reach_check,
     read_capture,
     read_lengths,
+    scale_fix,
 )
 from phshape.pipeline.measures import WRITE_FRAMES, ChunkFeeder
 from phshape.pipeline.streaming import FrameStore, Moments, median, median_p95, wilcoxon_p
@@ -48,7 +49,7 @@ def read_stream(path: Path, name: str, cfg, ts, chunk_frames, exact: bool = Fals
     each block of rows computed as they are read); other takes are read whole and then cut.
     """
     feeder = ChunkFeeder(path, name, cfg, chunk_frames, ts.process, ts.reset, exact=exact)
-    hint = PoseHint(feeder, ts)
+    hint = PoseHint(feeder, ts, path, float(np.sum(cfg.robot.section_lengths_mm)))
     streamed = False
     if streams_poses(cfg):
         stream = PoseStream(cfg, consumer=hint, lengths=read_lengths(cfg))
@@ -73,20 +74,60 @@ def read_stream(path: Path, name: str, cfg, ts, chunk_frames, exact: bool = Fals
 
 @dataclass
 class PoseHint:
-    """The pose consumer: passes blocks to the feeder, the reader's row count to the take."""
+    """The pose consumer: passes blocks to the feeder, the reader's row count to the take.
+
+    It also stops a streamed take early whose first :data:`EARLY_REACH_FRAMES` frames with a
+    pose are more than :data:`EARLY_REACH_FACTOR` times too large or too small for the arm (a
+    unit mistake), instead of building every curve of a long take before the whole-take reach
+    check (which still decides every other take, with its factor 4) says so.
+    """
 
     feeder: ChunkFeeder
     ts: object             # the chunk loop (rows_hint)
+    path: Path | None = None
+    arm_mm: float = float("nan")   # sum(section_lengths_mm)
+    _early: list = field(default_factory=list)
+    _early_n: int = 0
+    _early_done: bool = False
 
     def reserve(self, rows: int) -> None:
         self.feeder.reserve(rows)
         self.ts.rows_hint = int(rows)
 
     def add(self, poses) -> None:
+        if not self._early_done:
+            self._early_reach(poses)
         self.feeder.add(poses)
+
+    def _early_reach(self, poses) -> None:
+        valid = np.asarray(poses.valid, bool)
+        d = np.linalg.norm(np.asarray(poses.tip)[valid] - np.asarray(poses.base)[valid], axis=1)
+        d = d[np.isfinite(d)]
+        self._early.append(d)
+        self._early_n += d.size
+        if self._early_n < EARLY_REACH_FRAMES:
+            return
+        self._early_done = True
+        med = float(np.median(np.concatenate(self._early)))
+        self._early = []
+        r = med / self.arm_mm if self.arm_mm > 0 else float("nan")
+        if np.isfinite(r) and not 1 / EARLY_REACH_FACTOR <= r <= EARLY_REACH_FACTOR:
+            raise InputError(
+                f"{self.path}: the first {self._early_n} frames with a pose have a median "
+                f"base-to-tip distance of {med:.4g} mm, but the configured arm is "
+                f"{self.arm_mm:.4g} mm long (sum of section_lengths_mm): {scale_fix(r)}. "
+                "The take was not read further.")
 
     def clear(self) -> None:
         self.feeder.clear()
+
+
+#: A streamed take is checked for a unit mistake once this many frames with a pose are read ...
+EARLY_REACH_FRAMES = 1000
+#: ... and stopped when their median base-to-tip distance is off the arm's length by more than
+#: this factor (a unit mistake is 10, 25.4 or 1000; no arm curls its chord below L / 100 for
+#: seconds); the whole-take check (factor ``PLAUSIBLE_FACTOR``) decides the rest.
+EARLY_REACH_FACTOR = 100.0
 
 
 def whole_take_checks(path: Path, cfg, capture, store: FrameStore, truth, streamed: bool,

@@ -13,6 +13,7 @@ import pytest
 from support.takes import DATA, cut_take
 from typer.testing import CliRunner
 
+import phshape.pipeline.takestream as takestream
 from phshape.cli import app
 from phshape.errors import InputError
 from phshape.pipeline.common import PLAUSIBLE_FACTOR, ReachCheck, check_reach, resolve_takes
@@ -429,3 +430,23 @@ def test_internal_error_is_one_line_exit_1_and_traceback_on_request(small_take, 
     res = _compare(small_take, "--out", tmp_path / "o", "--traceback")
     assert isinstance(res.exception, ZeroDivisionError)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", [["compare-curves", *FAST], ["reconstruct", "--curve",
+                                                                  "hermite", "--quiet"]])
+def test_a_streamed_take_with_a_unit_mistake_stops_after_its_first_frames(
+        take_copy, tmp_path, monkeypatch, command):
+    # a long take would otherwise build every curve before the whole-take reach check fails
+    built = []
+    monkeypatch.setattr(takestream, "EARLY_REACH_FRAMES", 10)
+    monkeypatch.setattr(takestream.ChunkFeeder, "add",
+                        lambda self, poses: built.append(len(poses.frame)))
+    lines = (take_copy / "take.csv").read_text().splitlines(keepends=True)
+    lines[0] = lines[0].replace("Length Units,Meters", "Length Units,Millimeters")
+    (take_copy / "take.csv").write_text("".join(lines))
+    res = runner.invoke(app, [command[0], str(take_copy), *command[1:], "--out",
+                              str(tmp_path / "o")])
+    assert res.exit_code == 3, res.output
+    assert "the first" in res.stderr and "frames with a pose" in res.stderr
+    assert "1000x too small" in res.stderr and "not read further" in res.stderr
+    assert not built and not (tmp_path / "o").exists()
