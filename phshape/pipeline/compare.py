@@ -216,9 +216,10 @@ class _TakeStream:
         p = sub.poses
         n = len(p.frame)
         built = {}
+        # in frames of the take (the reader counted its lines first), so the ETA means something
+        total = max(self.rows_hint or 0, start + n)
         for i, fam in enumerate(self.curves):
-            self.progress("curves and distances", self.pieces * len(self.curves) + i,
-                          (self.pieces + 1) * len(self.curves))
+            self.progress("curves and distances", start + n * i // len(self.curves), total)
             built[fam] = build_curves(fam, sub, self.cfg, self.opts, self.calibration)
         md = marker_distances(built, sub)
         tm = measure_truth(built, sub, self.truth) if self.truth is not None else None
@@ -339,7 +340,7 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
     n = store.n
     anim = _anim_arrays(ts) if animate else None
     whole_take_checks(Path(path), cfg, capture, store, truth, streamed, anim)
-    progress("curves and distances", ts.pieces * len(curves), ts.pieces * len(curves))
+    progress("curves and distances", max(n, 1), max(n, 1))
     times = {fam: 1e6 * ts.seconds[fam] / max(ts.posed[fam], 1) for fam in curves}
     # the take is read while its curves are built: "read" is the rest of that pass
     t_curves = ts.busy
