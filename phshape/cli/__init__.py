@@ -13,6 +13,8 @@ from __future__ import annotations
 import enum
 import importlib
 import logging
+import os
+import signal
 import sys
 import traceback as tb
 from collections.abc import Callable
@@ -121,11 +123,12 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
     with run_log(_command_name(), strict=strict) as rl:
         try:
             result = func(*args, **kwargs)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             if traceback:
                 raise
-            typer.echo("phshape: interrupted; partial outputs were not kept", err=True)
-            raise typer.Exit(130) from None
+            what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+            typer.echo(f"phshape: {what}; partial outputs were not kept", err=True)
+            raise typer.Exit(143 if isinstance(exc, Terminated) else 130) from None
         except (typer.Exit, typer.Abort, typer.TyperException):
             raise
         except PhshapeError as exc:
@@ -204,8 +207,26 @@ for _info in app.registered_commands:
         _info.cls = PlainHelpCommand
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch scheduler's time limit, ``kill``): unwinds like Ctrl-C, so the run's
+    temporary output folder is removed instead of left beside ``--out``."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    if os.getpid() != _MAIN_PID[0]:   # a worker process: die as the signal says
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+        return
+    raise Terminated
+
+
+_MAIN_PID = [0]
+
+
 def main() -> None:
     """Console-script entry point."""
+    _MAIN_PID[0] = os.getpid()
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         app()
     except PhshapeError as exc:  # pragma: no cover - commands normally map errors themselves

@@ -6,6 +6,10 @@ import errno
 import json
 import re
 import shutil
+import signal
+import subprocess
+import sys
+import time
 import warnings
 
 import numpy as np
@@ -450,3 +454,25 @@ def test_a_streamed_take_with_a_unit_mistake_stops_after_its_first_frames(
     assert "the first" in res.stderr and "frames with a pose" in res.stderr
     assert "1000x too small" in res.stderr and "not read further" in res.stderr
     assert not built and not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_sigterm_unwinds_like_ctrl_c_and_leaves_no_temporary_folder(tmp_path):
+    # a batch scheduler's time limit sends SIGTERM; the default action left `.out.tmp-*` behind
+    take = tmp_path / "take"
+    shutil.copytree(DATA / "cbha_workspace", take)
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    proc = subprocess.Popen([sys.executable, "-m", "phshape", "compare-curves", str(take),
+                             "--out", str(runs / "o"), "--quiet", "--chunk-frames", "1024",
+                             "--curves", "quintic-ph"],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not any(runs.iterdir()) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it could be signalled"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "terminated; partial outputs were not kept" in err
+    assert not list(runs.iterdir())
