@@ -58,6 +58,7 @@ from phshape.pipeline.streaming import (
     READ_FRAMES,
     FrameStore,
     Moments,
+    status_codes,
 )
 from phshape.pipeline.takestream import (
     read_stream,
@@ -198,14 +199,6 @@ class _TakeStream:
         self.pieces = 0
         self.busy = 0.0                                  # seconds in process()
 
-    def _codes(self, status: np.ndarray) -> np.ndarray:
-        words, inv = np.unique(np.asarray(status, dtype=str), return_inverse=True)
-        for w in words:
-            if str(w) not in self.words:
-                self.words.append(str(w))
-        lut = np.array([self.words.index(str(w)) for w in words], dtype=np.int16)
-        return lut[inv.reshape(-1)]
-
     def process(self, sub, start: int) -> None:
         """One piece of the take (a :class:`~phshape.pipeline.measures.ChunkFeeder` callback)."""
         t0 = time.perf_counter()
@@ -232,7 +225,7 @@ class _TakeStream:
                 "lmiss": ~np.all(np.isfinite(sub.level_points), axis=2)}
         for i, fam in enumerate(self.curves):
             cols[f"d{i}"] = md.dists[fam]
-            cols[f"s{i}"] = self._codes(built[fam].status)
+            cols[f"s{i}"] = status_codes(built[fam].status, self.words)
             self.seconds[fam] += built[fam].seconds
             self.posed[fam] += len(built[fam].index)
         if tm is not None:

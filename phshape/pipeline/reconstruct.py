@@ -52,7 +52,7 @@ from phshape.pipeline.measures import (
     write_latex,
     write_summary,
 )
-from phshape.pipeline.streaming import FrameStore, Moments, median
+from phshape.pipeline.streaming import FrameStore, Moments, median, status_codes
 from phshape.pipeline.takestream import (
     read_stream,
     summary_stats,
@@ -170,14 +170,6 @@ class _ShapeStream:
         if self.store is not None:
             self.store.close()
 
-    def _codes(self, status: np.ndarray) -> np.ndarray:
-        words, inv = np.unique(np.asarray(status, dtype=str), return_inverse=True)
-        for w in words:
-            if str(w) not in self.words:
-                self.words.append(str(w))
-        lut = np.array([self.words.index(str(w)) for w in words], dtype=np.int16)
-        return lut[inv.reshape(-1)]
-
     def process(self, sub, start: int) -> None:
         p = sub.poses
         k = len(p.frame)
@@ -214,7 +206,7 @@ class _ShapeStream:
                 "time": np.asarray(p.time, float), "tip": tip, "reach": reach,
                 "lmiss": ~np.all(np.isfinite(sub.level_points), axis=2),
                 "levels": np.asarray(sub.level_points, float).reshape(k, m, 3),
-                "okbb": ok, "measured": measured, "s0": self._codes(fc.status),
+                "okbb": ok, "measured": measured, "s0": status_codes(fc.status, self.words),
                 "d0": (marker_distances(built, sub).dists[self.family] if m
                        else np.zeros((k, 0)))}
         for key in KEPT_COLUMNS:

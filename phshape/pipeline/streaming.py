@@ -126,6 +126,17 @@ class FrameStore:
             yield lo, {nm: self.read(nm, lo, lo + size) for nm in names}
 
 
+def status_codes(status: np.ndarray, words: list[str]) -> np.ndarray:
+    """Per-frame status words as int16 codes into ``words`` (new words are appended to it), so a
+    frame store keeps two bytes per frame instead of a text column."""
+    uniq, inv = np.unique(np.asarray(status, dtype=str), return_inverse=True)
+    for w in uniq:
+        if str(w) not in words:
+            words.append(str(w))
+    lut = np.array([words.index(str(w)) for w in uniq], dtype=np.int16)
+    return lut[inv.reshape(-1)]
+
+
 # ---------------------------------------------------------------------------------------------
 # Moments
 # ---------------------------------------------------------------------------------------------

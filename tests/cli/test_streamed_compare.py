@@ -15,7 +15,10 @@ import shutil
 
 import pytest
 from support.chunking import BATCH, run_quiet
-from support.compare_outputs import report_lines, same_compare_outputs, same_csv, same_table
+from support.compare_outputs import (
+    same_compare_outputs,
+    same_reconstruct_outputs,
+)
 from support.takes import cut_take
 
 from phshape.io import motive
@@ -92,11 +95,5 @@ def test_streamed_reconstruct_equals_one_chunk(gap_take, tmp_path, monkeypatch, 
     man = json.loads((many / "manifest.json").read_text())
     assert man["stream"]["streamed"] and man["stream"]["pieces"] >= 4
     assert man["frames"] == json.loads((one / "manifest.json").read_text())["frames"]
-    for name in ("shapes.parquet", "backbone.parquet", "errors.parquet", "truth_errors.parquet"):
-        same_table(one / name, many / name)
-    same_csv(one / "errors.csv", many / "errors.csv")
-    same_csv(one / "summary.csv", many / "summary.csv", drop=("time_per_posture_us",))
-    for fig in sorted((one / "figures").glob("*.*")):
-        assert fig.read_bytes() == (many / "figures" / fig.name).read_bytes(), fig.name
-    assert report_lines(one) == report_lines(many)
+    same_reconstruct_outputs(one, many)
     assert not (many / ".phshape-scratch").exists()

@@ -64,3 +64,15 @@ def same_compare_outputs(one: Path, many: Path) -> None:
         assert png.read_bytes() == (many / "figures" / png.name).read_bytes(), png.name
     assert report_lines(one) == report_lines(many)
     assert not (one / ".phshape-scratch").exists() and not (many / ".phshape-scratch").exists()
+
+
+def same_reconstruct_outputs(one: Path, many: Path) -> None:
+    """reconstruct outputs alike: tables, figures (bytes; the shapes figure reads its backbones
+    back from backbone.parquet) and report."""
+    for name in ("shapes.parquet", "backbone.parquet", "errors.parquet", "truth_errors.parquet"):
+        same_table(one / name, many / name)
+    same_csv(one / "errors.csv", many / "errors.csv")
+    same_csv(one / "summary.csv", many / "summary.csv", drop=("time_per_posture_us",))
+    for fig in sorted((one / "figures").glob("*.*")):
+        assert fig.read_bytes() == (many / "figures" / fig.name).read_bytes(), fig.name
+    assert report_lines(one) == report_lines(many)
