@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
+from support.takes import cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
@@ -24,27 +24,17 @@ def test_payload_warning_only_outside_the_training_payloads():
     assert payload_warning([{"name": "a", "sha256": "0" * 64}], 300.0) is None  # older file
 
 
-def _cut(src: Path, dst: Path, n: int) -> Path:
-    dst.mkdir(parents=True)
-    lines = (src / "take.csv").read_bytes().decode("utf-8").splitlines(keepends=True)
-    end = next(i for i, ln in enumerate(lines) if ln.startswith("Frame,")) + 1
-    (dst / "take.csv").write_bytes("".join(lines[:end + n]).encode("utf-8"))
-    for name in ("config.toml", "lengths.csv"):
-        shutil.copy(src / name, dst / name)
-    return dst
-
-
 @pytest.mark.slow
 def test_a_0g_calibration_on_a_300g_take_warns(tmp_path):
-    train = _cut(DATA / "cbha_workspace", tmp_path / "ws", 120)          # [take] mass_g = 0.0
+    train = cut_take(DATA / "cbha_workspace", tmp_path / "ws", 120)          # [take] mass_g = 0.0
     model = tmp_path / "model"
     res = runner.invoke(app, ["calibrate", str(train), "--out", str(model), "--hidden", "5",
                               "--max-epochs", "20", "--quiet"])
     assert res.exit_code == 0, res.output
     doc = json.loads((model / "calibration.json").read_text())
     assert [t["mass_g"] for t in doc["training_takes"]] == [0.0]
-    loaded = _cut(DATA / "cbha_loaded" / "mass_300g", tmp_path / "m300", 20)
-    for take, warned in ((loaded, True), (_cut(DATA / "cbha_loaded" / "mass_0g",
+    loaded = cut_take(DATA / "cbha_loaded" / "mass_300g", tmp_path / "m300", 20)
+    for take, warned in ((loaded, True), (cut_take(DATA / "cbha_loaded" / "mass_0g",
                                                 tmp_path / "m0", 20), False)):
         out = tmp_path / f"cc_{take.name}"
         res = runner.invoke(app, ["compare-curves", str(take), "--curves", "quintic-ph",

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
+from support.takes import cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
@@ -29,19 +29,9 @@ def test_fit_warnings_name_two_masses_and_a_holdout_worse_than_the_free_load_pos
     assert fit_warnings([0.0, 100.0, 300.0], [_row(200.0, float("nan"), 10.0)])  # NaN: warned
 
 
-def _cut(src: Path, dst: Path, n: int) -> Path:
-    dst.mkdir(parents=True)
-    lines = (src / "take.csv").read_bytes().decode("utf-8").splitlines(keepends=True)
-    end = next(i for i, ln in enumerate(lines) if ln.startswith("Frame,")) + 1
-    (dst / "take.csv").write_bytes("".join(lines[:end + n]).encode("utf-8"))
-    for name in ("config.toml", "lengths.csv"):
-        shutil.copy(src / name, dst / name)
-    return dst
-
-
 @pytest.mark.slow
 def test_load_model_on_0_and_300g_warns(tmp_path):
-    takes = [_cut(DATA / f"mass_{m}g", tmp_path / f"mass_{m}g", 30) for m in (0, 150, 300)]
+    takes = [cut_take(DATA / f"mass_{m}g", tmp_path / f"mass_{m}g", 30) for m in (0, 150, 300)]
     out = tmp_path / "model"
     res = CliRunner().invoke(app,
                              ["load-model", *map(str, takes), "--out", str(out),
