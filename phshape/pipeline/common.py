@@ -281,11 +281,25 @@ def check_reach(path: Path, rc: ReachCheck) -> None:
         f"{path}: median base-to-tip distance {rc.median_mm:.4g} mm, but the configured arm is "
         f"{rc.configured_mm:.4g} mm long (sum of section_lengths_mm; allowed factor "
         f"{PLAUSIBLE_FACTOR:g}); positions read in {rc.units or 'unknown units'}: "
-        f"{scale_fix(rc.ratio)}.")
+        f"{scale_fix(rc.ratio, rc.units)}.")
 
 
-def scale_fix(r: float) -> str:
-    """What to set when the median base-to-tip distance is ``r`` times the arm's length."""
+_MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
+
+
+def scale_fix(r: float, units: str | None = None) -> str:
+    """What to set when the median base-to-tip distance is ``r`` times the arm's length and the
+    positions were read in ``units`` (None: not known)."""
+    if units in _MM_PER_UNIT and 0.01 <= r <= 100:
+        # another unit under which the chord becomes one an arm can have (m read as cm, ...)
+        for unit, mm in _MM_PER_UNIT.items():
+            f = mm / _MM_PER_UNIT[units]
+            if unit != units and 1 / PLAUSIBLE_FACTOR <= r * f <= 1.5:
+                size = "small" if f > 1 else "large"
+                return (f"positions look about {max(f, 1 / f):g}x too {size}: the data are "
+                        f"probably {unit} while the file (or the config) says {units}; set "
+                        f"[capture] length_units = \"{unit}\" and force_length_units = true in "
+                        "the config")
     return ("positions look about 1000x too large: the data are probably mm while the file (or "
             "the config) says m; set [capture] length_units = \"mm\" and force_length_units = "
             "true in the config" if r > 100 else

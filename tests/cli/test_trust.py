@@ -20,7 +20,13 @@ from typer.testing import CliRunner
 import phshape.pipeline.takestream as takestream
 from phshape.cli import app
 from phshape.errors import InputError
-from phshape.pipeline.common import PLAUSIBLE_FACTOR, ReachCheck, check_reach, resolve_takes
+from phshape.pipeline.common import (
+    PLAUSIBLE_FACTOR,
+    ReachCheck,
+    check_reach,
+    resolve_takes,
+    scale_fix,
+)
 
 runner = CliRunner()
 FAST = ["--curves", "hermite,arc", "--quiet"]
@@ -476,3 +482,26 @@ def test_sigterm_unwinds_like_ctrl_c_and_leaves_no_temporary_folder(tmp_path):
     assert proc.returncode == 143, err
     assert "terminated; partial outputs were not kept" in err
     assert not list(runs.iterdir())
+
+
+@pytest.mark.parametrize(("ratio", "units", "says"), [
+    (0.0108, "cm", 'about 100x too small: the data are probably m while the file (or the config) '
+                   'says cm; set [capture] length_units = "m"'),
+    (10.0, "cm", 'about 10x too large: the data are probably mm'),
+    (0.1, "mm", 'about 10x too small: the data are probably cm'),
+    (0.001, "mm", "1000x too small"),
+    (0.2, "mm", "check [capture] length_units"),   # no unit makes it an arm's chord
+    (10.0, None, "check [capture] length_units"),
+])
+def test_the_scale_remedy_names_the_unit_that_explains_the_mismatch(ratio, units, says):
+    assert says in scale_fix(ratio, units)
+
+
+def test_metre_data_labelled_centimetres_names_metres(take_copy, tmp_path):
+    lines = (take_copy / "take.csv").read_text().splitlines(keepends=True)
+    lines[0] = lines[0].replace("Length Units,Meters", "Length Units,Centimeters")
+    (take_copy / "take.csv").write_text("".join(lines))
+    res = _compare(take_copy, "--out", tmp_path / "o")
+    assert res.exit_code == 3, res.output
+    assert "100x too small" in res.stderr and 'length_units = "m"' in res.stderr
+    assert not (tmp_path / "o").exists()
