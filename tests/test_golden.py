@@ -1,7 +1,8 @@
 """Golden outputs: the tables the main commands write on a cut of the bundled take are unchanged.
 
 This protects refactors: a change that moves code must not move numbers. The stored tables are
-in tests/golden/; timing columns are left out. New columns may appear (they are added
+in tests/golden/; timing columns are left out, and a solver's diagnostics (`iterations`)
+are checked for presence only. New columns may appear (they are added
 contracts); stored columns must keep their names, dtypes' kind and values (strings and integers
 exactly, floats to rtol 1e-9 / atol 1e-6 mm, which is far below anything a user reads and above
 floating-point reordering). A deliberate change of results regenerates the files with
@@ -23,6 +24,10 @@ from phshape.cli import app
 
 GOLDEN = Path(__file__).with_name("golden")
 TIMING = ("time_us", "time_per_posture_us", "time_per_sample_us")
+# a solver's diagnostics are not results: its iteration count depends on the BLAS and on
+# scipy's release (ik's `iterations` went 8 -> 11 in one frame with scipy 1.17.1); whether it
+# converged, and the lengths it found, are compared
+DIAGNOSTIC = ("iterations",)
 REGEN = os.environ.get("PHSHAPE_REGEN_GOLDEN") == "1"
 
 # (name, command args after the take, {output file: golden file})
@@ -76,6 +81,8 @@ def test_outputs_match_the_golden_tables(run, args, files, take, tmp_path):
         assert not missing, f"{run}/{file}: columns gone: {missing}"
         assert len(got) == len(ref), f"{run}/{file}: {len(got)} rows, golden {len(ref)}"
         for col in ref.columns:
+            if col in DIAGNOSTIC:       # present (a contract), its value not compared
+                continue
             a, b = ref[col], got[col]
             if pd.api.types.is_float_dtype(a) or pd.api.types.is_float_dtype(b):
                 np.testing.assert_allclose(b.to_numpy(float), a.to_numpy(float), rtol=1e-9,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import filecmp
 import re
 import subprocess
 import sys
@@ -11,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from support.content import assert_same_folder, assert_same_parquet, assert_same_text
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "data" / "README.md").read_text(encoding="utf-8")
@@ -31,10 +31,13 @@ def run(script: str) -> None:
 def test_cbha_trajectory_regenerates(tmp_path):
     cmd = row("cbha_trajectory/")
     run(cmd.replace("--out data/cbha_trajectory", f"--out {tmp_path / 't'}") + " --quiet")
-    # truth_frames.parquet: an earlier build, equal to ~1e-11 mm only (data/README.md)
-    for name in ("take.csv", "lengths.csv", "config.toml", "truth.parquet"):
-        assert filecmp.cmp(tmp_path / "t" / name, ROOT / "data" / "cbha_trajectory" / name,
-                           shallow=False), name
+    # truth_frames.parquet: an earlier build, equal to ~1e-11 mm only (data/README.md), which
+    # the value comparison's 1e-9 tolerance admits
+    ref = ROOT / "data" / "cbha_trajectory"
+    for name in ("take.csv", "lengths.csv", "config.toml"):
+        assert_same_text(tmp_path / "t" / name, ref / name)
+    for name in ("truth.parquet", "truth_frames.parquet"):
+        assert_same_parquet(tmp_path / "t" / name, ref / name)
 
 
 @pytest.mark.slow
@@ -45,8 +48,7 @@ def test_cbha_loaded_regenerates_with_independent_noise(tmp_path):
     body = body.replace("--out data/cbha_loaded/mass_${m}g", f"--out {tmp_path}/mass_${{m}}g")
     run(f"m=200; {body} --quiet")
     ref = ROOT / "data" / "cbha_loaded" / "mass_200g"
-    for name in sorted(p.name for p in ref.iterdir()):
-        assert filecmp.cmp(tmp_path / "mass_200g" / name, ref / name, shallow=False), name
+    assert_same_folder(tmp_path / "mass_200g", ref)
 
 
 def potentiometer_noise(folder: Path) -> np.ndarray:
@@ -77,5 +79,4 @@ def test_tdcr3x4_trajectory_regenerates(tmp_path):
     assert "--sections 3 --actuators 4" in cmd
     run(cmd.replace("--out data/tdcr3x4_trajectory", f"--out {tmp_path / 't'}") + " --quiet")
     ref = ROOT / "data" / "tdcr3x4_trajectory"
-    for name in sorted(p.name for p in ref.iterdir()):
-        assert filecmp.cmp(tmp_path / "t" / name, ref / name, shallow=False), name
+    assert_same_folder(tmp_path / "t", ref)

@@ -1,23 +1,23 @@
 """N-section simulator (issue 15 §2): N sections x M actuators, tendons, the CBHA unchanged.
 
-Oracles: the CBHA outputs of main (commit 761c247, digests below, made by the same
-``digest`` on main's folders), dense polylines of the truth backbone offset in its material
+Oracles: the CBHA outputs of main (commit 761c247, its folders in tests/sim/reference/,
+compared by value), dense polylines of the truth backbone offset in its material
 frame (not the solver's path integrals), the ring-marker geometry, the config reader.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from pathlib import Path
 
-import ezc3d
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from scipy.integrate import quad
+from support.content import assert_same_folder
 
 from phshape.errors import InputError
 from phshape.io import read_take
@@ -33,53 +33,45 @@ CBHA = ROOT / "configs" / "cbha.toml"
 TDCR = ROOT / "configs" / "tdcr3x4.toml"
 
 
-def digest(folder: Path) -> dict:
-    """Content digest of a simulated folder: text bytes, Parquet columns + metadata, C3D points."""
-    out = {}
-    for p in sorted(Path(folder).iterdir()):
-        if p.name == "manifest.json":
-            d = json.loads(p.read_text())
-            d.pop("phshape_version", None)
-            data = json.dumps(d, sort_keys=True).encode()
-        elif p.suffix == ".parquet":
-            t = pq.read_table(p)
-            data = t.schema.metadata[b"phshape"]
-            for n in t.column_names:
-                c = t.column(n).to_numpy(zero_copy_only=False)
-                data += n.encode() + (repr(c.tolist()).encode() if c.dtype == object else
-                                      str(c.dtype).encode() + np.ascontiguousarray(c).tobytes())
-        elif p.suffix == ".c3d":
-            c = ezc3d.c3d(str(p))
-            data = (np.ascontiguousarray(c["data"]["points"]).tobytes()
-                    + repr(c["parameters"]["POINT"]["LABELS"]["value"]).encode()
-                    + repr(c["parameters"]["POINT"]["RATE"]["value"]).encode()
-                    + repr(c["header"]["points"]["first_frame"]).encode())
-        else:
-            data = p.read_bytes()
-        out[p.name] = hashlib.sha256(data).hexdigest()[:16]
-    return out
-
-
-# main (761c247): phshape simulate --config configs/cbha.toml ... (the options in the test)
-MAIN_CSV = {"config.toml": "2430f6964a29629d", "lengths.csv": "c3a85f63964adb3e",
-            "manifest.json": "f1124ef0d0a6b0a9", "take.csv": "b086d049763f2183",
-            "truth.parquet": "0326cf0672b60c10", "truth_frames.parquet": "02514a01b51f7343"}
-MAIN_C3D = {"config.toml": "e7924f4af67932a1", "lengths.csv": "c8fdf4c412609865",
-            "manifest.json": "f3c32a16b36ee624", "take.c3d": "a5886708fd27ec0c",
-            "truth.parquet": "469b09906c9dee64", "truth_frames.parquet": "3be2857592e04b2b"}
+# main (761c247): `simulate` with the options below, written by that commit's code into
+# tests/sim/reference/ and compared by value (support.content: never the bytes of a Parquet or
+# C3D file, which carry their writer's version and layout)
+REFERENCE = Path(__file__).with_name("reference")
 
 
 def test_cbha_simulate_writes_what_main_wrote(tmp_path):
     simulate(SimulateOptions(config=CBHA, out=tmp_path / "csv", mode="trajectory", frames=12,
                              seed=3, occlusion=0.05))
-    assert digest(tmp_path / "csv") == MAIN_CSV
+    assert_same_folder(tmp_path / "csv", REFERENCE / "cbha_trajectory_12")
     simulate(SimulateOptions(config=CBHA, out=tmp_path / "c3d", mode="workspace", frames=10,
                              seed=2, mass_g=150.0, take_format="c3d"))
-    assert digest(tmp_path / "c3d") == MAIN_C3D
+    assert_same_folder(tmp_path / "c3d", REFERENCE / "cbha_workspace_c3d_10")
     # the same layout asked for explicitly changes nothing
     simulate(SimulateOptions(config=CBHA, out=tmp_path / "same", mode="trajectory", frames=12,
                              seed=3, occlusion=0.05, sections=2, actuators=3))
-    assert digest(tmp_path / "same") == MAIN_CSV
+    assert_same_folder(tmp_path / "same", REFERENCE / "cbha_trajectory_12")
+
+
+def test_the_reference_comparison_sees_a_changed_value(tmp_path):
+    """The comparison is not blind: one changed potentiometer length is caught."""
+    import shutil
+    ref = REFERENCE / "cbha_trajectory_12"
+    shutil.copytree(ref, tmp_path / "x")
+    text = (tmp_path / "x" / "lengths.csv").read_text().splitlines()
+    fields = text[1].split(",")
+    fields[1] = f"{float(fields[1]) + 0.001:.3f}"
+    text[1] = ",".join(fields)
+    (tmp_path / "x" / "lengths.csv").write_text("\n".join(text) + "\n")
+    with pytest.raises(AssertionError, match="lengths.csv, line 2, field 2"):
+        assert_same_folder(tmp_path / "x", ref)
+    t = pq.read_table(ref / "truth_frames.parquet")
+    tip_x = t.column("tip_x").to_numpy().copy()
+    tip_x[3] += 1e-6
+    t = t.set_column(t.column_names.index("tip_x"), "tip_x", pa.array(tip_x))
+    (tmp_path / "x" / "lengths.csv").write_text((ref / "lengths.csv").read_text())
+    pq.write_table(t, tmp_path / "x" / "truth_frames.parquet")
+    with pytest.raises(AssertionError, match="tip_x"):
+        assert_same_folder(tmp_path / "x", ref)
 
 
 @pytest.fixture(scope="module")
