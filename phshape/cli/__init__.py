@@ -166,6 +166,7 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
 _COMMAND_MODULES = [
     "curve",
     "inspect",
+    "init",
     "convert",
     "simulate",
     "reconstruct",
