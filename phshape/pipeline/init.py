@@ -318,10 +318,12 @@ def _ends(cands: list[_Candidate]) -> tuple[_Candidate, _Candidate, str, str]:
         if len(pool) >= 2:
             break
     if len(pool) < 2:
-        raise InputError("the take holds fewer than two rigid bodies or groups of 3 or more "
-                         "markers: phshape init needs a base and a tip to draft a config "
-                         "(marker names like Arm:base_t1, Arm:base_t2, ... are grouped by "
-                         "their stem).")
+        n_rb = sum(c.kind == "rigid_body" for c in cands)
+        raise InputError(f"the take holds {n_rb} rigid bod{'y' if n_rb == 1 else 'ies'} and "
+                         f"{len(cands) - n_rb} groups of 3 or more markers: phshape init needs "
+                         "two (a base and a tip) to draft a config (markers are grouped by "
+                         "name: Arm:base_t1, Arm:base_t2, ... make the group 'base'; unlabeled "
+                         "markers and a rigid body's own markers are not used).")
     motion = {c.name: _motion(c.point) for c in pool}
     order = sorted(pool, key=lambda c: motion[c.name])
     base = order[0]
@@ -359,8 +361,8 @@ def _group_frame(m: np.ndarray, toward: np.ndarray):
     return c, nrm, _unit(m[:, 0] - c)
 
 
-def _rigid_end(end: str, c: _Candidate, toward: np.ndarray, companion: _Candidate | None,
-               first_angle: float) -> _EndGuess:
+def _rigid_end(end: str, c: _Candidate, toward: np.ndarray,
+               companion: _Candidate | None) -> _EndGuess:
     rot = c.rotation
     local = _unit(np.einsum("nji,nj->ni", rot, toward))
     ok = np.all(np.isfinite(local), axis=1)
@@ -401,12 +403,6 @@ def _rigid_end(end: str, c: _Candidate, toward: np.ndarray, companion: _Candidat
     lines.append(f"offset_mm = {_vec(offset)}  # {off_how}")
     confirm.append(f"[{end}] x_axis = {x_axis!r} ({x_how})")
     return _EndGuess(lines, confirm)
-
-
-def axis_vec(axis: str) -> np.ndarray:
-    v = np.zeros(3)
-    v["xyz".index(axis[1])] = -1.0 if axis[0] == "-" else 1.0
-    return v
 
 
 def _x_from_first_marker(first_local: np.ndarray, z: np.ndarray,
@@ -586,7 +582,12 @@ def draft_config(take, *, length_units: str | None = None, out: Path | None = No
     level_c = [c for _, c in levels]
 
     confirm: list[str] = []
-    table = _lengths_table(out.parent) if out.parent == path.parent else None
+    table = _lengths_table(path.parent)
+    if table is not None and out.parent.resolve() != path.parent.resolve():
+        confirm.append(f"[lengths]: {table[0].name} is beside the take, but this config is "
+                       "written elsewhere, so it names no lengths table (a take's table is the "
+                       "one beside it; add [lengths] if this config is for that take only)")
+        table = None
     layout = _table_layout(table[1]) if table else None
 
     # sections and junctions
@@ -655,7 +656,7 @@ def draft_config(take, *, length_units: str | None = None, out: Path | None = No
                               ("tip", tip, toward_tip, first_angles[1])):
         comp = companions.get(end)
         if c.kind == "rigid_body":
-            end_guess[end] = _rigid_end(end, c, toward, comp, a)
+            end_guess[end] = _rigid_end(end, c, toward, comp)
         elif c.kind == "cluster":
             end_guess[end] = _cluster_end(end, c, toward, comp, a)
         else:
@@ -739,6 +740,12 @@ def draft_config(take, *, length_units: str | None = None, out: Path | None = No
                            "L{k}_{a}: name them with columns = [...]")
     lines += ["", "# [take]", "# mass_g = 0.0  # CONFIRM: the tip payload in grams, if any"]
     confirm.append("[take] mass_g: the payload at the tip (left out)")
+    subjects = sorted({m.rpartition(":")[0] for c in cands for m in c.members
+                       if m.rpartition(":")[0]} - {base.name, tip.name})
+    if len(subjects) > 1:
+        confirm.append(f"the markers belong to {len(subjects)} subjects ({', '.join(subjects[:6])}"
+                       "): phshape init drafts one arm; a chain of arms is described in "
+                       "docs/chain.md")
     if lone:
         confirm.append(f"{len(lone)} markers belong to no group of 3 or more and are not used: "
                        + ", ".join(lone[:8]) + (", ..." if len(lone) > 8 else ""))
@@ -839,7 +846,7 @@ def write_draft(path: Path, text: str, *, overwrite: bool = False) -> Path:
             fh.flush()
             os.fsync(fh.fileno())
         publish_mode(tmp)
-        if path.exists() or path.is_symlink():
+        if overwrite and (path.exists() or path.is_symlink()):
             _refuse_unless_own(path, overwrite)     # checked again just before replacing
             os.replace(tmp, path)
         else:
@@ -852,8 +859,9 @@ def write_draft(path: Path, text: str, *, overwrite: bool = False) -> Path:
 
 def _refuse_unless_own(path: Path, overwrite: bool) -> None:
     if not overwrite:
-        raise InputError(f"{path}: exists; nothing written. Give another --out, or --overwrite "
-                         "to replace a draft phshape init wrote.")
+        raise InputError(f"{path}: exists; nothing written. Give another --out (or --out - to "
+                         "print the draft), or --overwrite to replace a draft phshape init "
+                         "wrote.")
     if path.is_symlink() or not path.is_file() or not is_own_draft(path):
         why = ("it was edited since phshape init wrote it (its checksum differs)"
                if _has_header(path) else "phshape init did not write it")

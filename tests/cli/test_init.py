@@ -171,7 +171,7 @@ def test_a_take_with_one_body_is_refused_with_the_reason(tmp_path):
     out = [lines[0], lines[1]] + [",".join(ln.split(",")[i] for i in keep) for ln in lines[2:]]
     (take / "take.csv").write_text("\n".join(out) + "\n")
     res = invoke("init", take, code=3)
-    assert "fewer than two rigid bodies" in res.output
+    assert "holds 1 rigid body and 0 groups" in res.output
     assert not (take / "config.toml").exists()
 
 
@@ -268,3 +268,20 @@ def test_the_values_to_confirm_do_not_change_the_summary(tmp_path):
     a = summary(take, take / "config.toml", tmp_path / "draft")
     b = summary(take, take / "confirmed.toml", tmp_path / "confirmed")
     same_summary(a, b, atol_mm=1e-9)
+
+
+def test_a_file_that_appears_while_writing_is_not_replaced(tmp_path, monkeypatch):
+    import phshape.pipeline.init as init
+
+    target = tmp_path / "config.toml"
+    real = init.publish_mode
+
+    def racing(path, **kw):          # another program creates the file meanwhile
+        target.write_text("theirs\n")
+        real(path, **kw)
+
+    monkeypatch.setattr(init, "publish_mode", racing)
+    with pytest.raises(init.InputError, match="appeared while the draft was written"):
+        init.write_draft(target, f"{HEADER_PREFIX}00\n")
+    assert target.read_text() == "theirs\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["config.toml"]   # no temporary left
