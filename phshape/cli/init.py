@@ -64,15 +64,15 @@ def init_cmd(
     strict: bool = StrictOpt,
     traceback: bool = TracebackOpt,
 ) -> None:
-    """Draft a config.toml from a take: ends, levels, axes, section lengths, units; each guess
-    commented with how it was made and how sure; then the plausibility check of `inspect
-    --config` and the list of what to confirm."""
+    """Draft a config from a take: ends, levels, axes, section lengths, units, each guess
+    commented with how it was made and how sure. Writes config.toml beside the take (what every
+    command reads without --config), runs the plausibility check of inspect --config and lists
+    what to confirm. See docs/init.md."""
     run_command(_init, take, out, overwrite, length_units, quiet, traceback=traceback,
                 strict=strict)
 
 
 def register(app: typer.Typer) -> None:
     app.command("init", epilog=epilog(
-        "phshape init my_take/take.csv   (writes my_take/config.toml; then: phshape "
-        "compare-curves my_take --out results)"
+        "phshape init data/cbha_trajectory/take.csv --out -"
     ))(init_cmd)

@@ -113,6 +113,9 @@ class Draft:
         factor, plausible.
     take : Path
         The take file read.
+    roles : dict
+        ``base``, ``tip`` (entity names), ``levels`` (base -> tip) and ``junctions`` (level
+        names, section 1 first), as drafted.
     """
 
     text: str

@@ -285,3 +285,26 @@ def test_a_file_that_appears_while_writing_is_not_replaced(tmp_path, monkeypatch
         init.write_draft(target, f"{HEADER_PREFIX}00\n")
     assert target.read_text() == "theirs\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.toml"]   # no temporary left
+
+
+def test_without_junction_names_the_lengths_table_sets_the_sections(tmp_path):
+    take = bare_copy(DATA / "cbha_trajectory", tmp_path / "t", n_frames=60)
+    csv = take / "take.csv"
+    csv.write_text(csv.read_text().replace("CBHA:junction_", "CBHA:ring_"))
+    res = invoke("init", take)
+    cfg = load_config(take / "config.toml")
+    # the CBHA table (l1..l3, L1..L3) says 2 sections; the middle level is nearest to half
+    # the arm by median arc position
+    assert cfg.robot.sections == 2 and cfg.junction_levels == ((1, "ring"),)
+    assert "'ring' ends section 1; the level nearest to the section end" in res.stdout
+
+
+def test_the_help_example_runs_and_writes_nothing(tmp_path, monkeypatch):
+    text = invoke("init", "--help").stdout
+    example = text.rsplit("Example:", 1)[1].strip().splitlines()[0]
+    assert example.startswith("phshape init ") and example.endswith("--out -")
+    monkeypatch.chdir(DATA.parent)
+    before = sorted(p.name for p in (DATA / "cbha_trajectory").iterdir())
+    res = invoke(*example.split()[1:])
+    assert res.stdout.startswith(HEADER_PREFIX)
+    assert sorted(p.name for p in (DATA / "cbha_trajectory").iterdir()) == before
