@@ -308,3 +308,25 @@ def test_the_help_example_runs_and_writes_nothing(tmp_path, monkeypatch):
     res = invoke(*example.split()[1:])
     assert res.stdout.startswith(HEADER_PREFIX)
     assert sorted(p.name for p in (DATA / "cbha_trajectory").iterdir()) == before
+
+
+def test_every_guess_says_how_and_every_confirm_is_listed(tmp_path):
+    take = bare_copy(DATA / "tdcr3x4_trajectory", tmp_path / "t", n_frames=40)
+    res = invoke("init", take)
+    text = (take / "config.toml").read_text()
+    confirm = res.stdout.split("confirm before use", 1)[1]
+    guessed = ("length_units", "up_axis", "sections", "section_lengths_mm", "actuator",
+               "tube_radius_mm", "tube_angles_deg", "tangent_axis", "x_axis", "offset_mm",
+               "section")
+    seen = set()
+    for line in text.splitlines():
+        key = line.split("=", 1)[0].strip()
+        if key in guessed:
+            seen.add(key)
+            assert "  # " in line, line                       # how it was guessed
+            if "CONFIRM" in line:
+                assert key in confirm, key                   # and listed to confirm
+    assert seen == set(guessed)
+    for word in ("tube_radius_mm", "tube_angles_deg", "actuator", "mass_g", "[lengths]",
+                 "x_axis", "section"):
+        assert word in confirm, word
