@@ -227,8 +227,14 @@ def test_out_dash_prints_a_loadable_config_and_writes_nothing(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # compare-curves with the draft
 # ---------------------------------------------------------------------------------------------
+#: the three robots, and the lightest and heaviest payloads of the loaded set (the other six
+#: loaded takes share their config and are checked by the draft-vs-bundled test above)
+COMPARE_TAKES = ["cbha_trajectory", "cbha_workspace", "tdcr3x4_trajectory",
+                 "cbha_loaded/mass_0g", "cbha_loaded/mass_350g"]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", CSV_TAKES)
+@pytest.mark.parametrize("name", COMPARE_TAKES)
 def test_compare_curves_gives_the_same_summary_with_the_draft(name, tmp_path):
     take = bare_copy(DATA / name, tmp_path / "take", n_frames=60)
     invoke("init", take, "--quiet")
