@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import ezc3d
@@ -58,20 +59,13 @@ def is_c3d_header(head: bytes) -> bool:
     return len(head) >= 2 and head[1] == C3D_KEY and head[0] >= 1
 
 
-def _value(params: dict, group: str, name: str, default=None):
-    try:
-        return params[group][name]["value"]
-    except (KeyError, TypeError):
-        return default
-
-
-def _labels(params: dict, n_points: int) -> list[str]:
+def _labels(layout: C3DLayout, n_points: int) -> list[str]:
     labels: list[str] = []
     for key in ["LABELS", *(f"LABELS{i}" for i in range(2, 100))]:
-        more = _value(params, "POINT", key)
+        more = layout.value("POINT", key)
         if more is None:
             break
-        labels += [str(s).strip() for s in more]
+        labels += [s.strip() for s in _strings(more)]
     labels = labels[:n_points]
     labels += [""] * (n_points - len(labels))
     out, seen = [], {}
@@ -96,12 +90,11 @@ def _unit_code(path, text: str) -> str:
     return code
 
 
-def _point_units(path, params: dict, n_points: int, is_marker: np.ndarray):
+def _point_units(path, layout: C3DLayout, n_points: int, is_marker: np.ndarray):
     """(unit of the data, per-point mm factors or None, the file's unit text)."""
-    units = _value(params, "POINT", "UNITS")
-    if units is None or len(units) == 0 or not any(str(u).strip() for u in units):
+    units = _strings(layout.value("POINT", "UNITS"))
+    if not any(u.strip() for u in units):
         return None, None, None
-    units = [str(u) for u in units]
     if len(units) == 1 or n_points == 0:
         return _unit_code(path, units[0]), None, units[0].strip()
     if len(units) != n_points:
@@ -116,51 +109,365 @@ def _point_units(path, params: dict, n_points: int, is_marker: np.ndarray):
     return "mm", factors, ",".join(units)
 
 
-def _first_frame(params: dict, header_first0: int) -> int:
-    first = int(header_first0) + 1  # ezc3d reports the header's 1-based field minus one
-    start = _value(params, "TRIAL", "ACTUAL_START_FIELD")
-    if first >= 65535 and start is not None and len(start) >= 2:
-        # The header field is 16 bits; long takes record the true frame in two 16-bit words.
-        first = int(start[0]) + 65536 * int(start[1])
-    return first
+#: Processor types of the parameter section's byte 4 and their word order (DEC: little-endian
+#: integers, VAX floats).
+_PROCESSORS = {84: "<", 85: "<", 86: ">"}
+_DATA_TYPES = {-1: 1, 1: 1, 2: 2, 4: 4}
 
 
-def check_c3d_size(path, head: bytes, size: int) -> None:
-    """Refuse a file shorter than its header says (ezc3d would crash or read past the end).
+def decode_name(raw: bytes) -> str:
+    """Text of a C3D name or string: UTF-8, else Latin-1 (every byte is a Latin-1 character).
 
-    ``head`` is the file's first bytes (the header block and the parameter section's first 4
-    bytes), ``size`` the file's length in bytes. Word order follows the processor type in the
-    parameter section (84 Intel and 85 DEC: little-endian; 86 MIPS: big-endian); a header that
-    does not parse is left to ezc3d.
+    Writers store labels in their platform's code page; a Latin-1 byte (``é`` = 0xE9) is not
+    UTF-8, and passing it on undecoded makes ``inspect --json`` print invalid UTF-8. NUL padding
+    and trailing spaces are dropped.
     """
-    if len(head) < 512:
+    raw = raw.split(b"\x00", 1)[0]
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("latin-1")
+    return text.rstrip()
+
+
+def _floats(raw: bytes, order: str, processor: int) -> np.ndarray:
+    """4-byte floats in the file's processor format (DEC/VAX F-floats: words swapped, x 4)."""
+    if processor == 85:
+        b = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 4)[:, [2, 3, 0, 1]]
+        return np.frombuffer(b.tobytes(), dtype="<f4").astype(float) / 4.0
+    return np.frombuffer(raw, dtype=f"{order}f4").astype(float)
+
+
+@dataclass(frozen=True)
+class C3DLayout:
+    """What a C3D file's header and parameter section say, parsed and checked byte by byte.
+
+    ``params`` maps ``(GROUP, NAME)`` (upper case) to a list of numbers, a string (1-D char
+    data) or a list of strings (2-D char data); ``param_at`` gives the byte offset of each
+    parameter's record (for messages). ``n_frames`` is the frame count phshape reads (see
+    :func:`scan_c3d`), ``header_frames`` the header's own count.
+    """
+
+    processor: int
+    order: str
+    n_points: int
+    analog_per_frame: int
+    header_first: int
+    header_last: int
+    scale: float
+    data_start: int
+    frame_rate: float
+    section_start: int
+    section_end: int
+    params: dict
+    param_at: dict
+    frame_bytes: int
+    capacity: int
+    n_frames: int
+    first_frame: int
+    warnings: tuple = ()
+
+    @property
+    def header_frames(self) -> int:
+        return self.header_last - self.header_first + 1
+
+    def value(self, group: str, name: str, default=None):
+        return self.params.get((group, name), default)
+
+
+class _Bytes:
+    """Bounds-checked reads of the file's first bytes, every failure naming its byte offset."""
+
+    def __init__(self, name: str, buf: bytes, size: int) -> None:
+        self.name, self.buf, self.size = name, buf, size
+
+    def fail(self, at: int, what: str):
+        return CaptureFormatError(f"parameter section, byte {at}: {what}", path=self.name)
+
+    def take(self, at: int, n: int, limit: int, what: str) -> bytes:
+        if at < 0 or at + n > limit:
+            if limit >= len(self.buf) and at + n > self.size:
+                raise CaptureFormatError(
+                    f"truncated C3D file: {self.size} bytes; {what} at byte {at} needs {n} "
+                    f"byte{'s' if n != 1 else ''} more than the file holds", path=self.name)
+            raise self.fail(at, f"{what} ({n} bytes) runs past the end of the parameter "
+                                f"section (byte {limit})")
+        return self.buf[at:at + n]
+
+
+def _record_value(rd: _Bytes, at: int, limit: int, dtype: int, dims: tuple, order: str,
+                  processor: int):
+    n = int(np.prod(dims, dtype=np.int64)) if dims else 1
+    raw = rd.take(at, _DATA_TYPES[dtype] * n, limit, "the parameter's data")
+    if dtype == -1:
+        if len(dims) <= 1:
+            return decode_name(raw)
+        width = dims[0]
+        count = n // width if width else int(np.prod(dims[1:], dtype=np.int64))
+        return [decode_name(raw[i * width:(i + 1) * width]) for i in range(count)]
+    if dtype == 1:
+        return [int(v) for v in np.frombuffer(raw, dtype=np.int8)]
+    if dtype == 2:
+        return [int(v) for v in np.frombuffer(raw, dtype=f"{order}i2")]
+    return [float(v) for v in _floats(raw, order, processor)]
+
+
+def _parse_parameters(rd: _Bytes, start: int, end: int, order: str, processor: int):
+    """Every group and parameter record of the section ``[start, end)``; raises on the first
+    record that does not fit (signed name lengths, next-record offsets, data types, dims)."""
+    groups: dict[int, str] = {}
+    pending = []
+    pos = start + 4
+    while pos < end:
+        nchars, gid = struct.unpack("bb", rd.take(pos, 2, end, "a record's name length and id"))
+        if nchars == 0 or gid == 0:
+            break                                   # the end of the records (zero padding)
+        name_raw = rd.take(pos + 2, abs(nchars), end, "a record's name")
+        name = decode_name(name_raw).upper()
+        if len(name) > 24 or not name.isprintable():    # shown in messages: keep it short
+            name = repr(name[:24])
+        if not name:
+            raise rd.fail(pos + 2, "a record with an empty name")
+        off_at = pos + 2 + abs(nchars)
+        offset = struct.unpack(f"{order}h", rd.take(off_at, 2, end, f"{name}'s next-record "
+                                                   "offset"))[0]
+        if offset < 0 or (offset > 0 and off_at + offset > end):
+            raise rd.fail(off_at, f"{name}'s next-record offset {offset} points outside the "
+                                  f"parameter section (bytes {start}-{end})")
+        if 0 < offset < 2:
+            raise rd.fail(off_at, f"{name}'s next-record offset {offset} is too small")
+        limit = off_at + offset if offset else end
+        body = off_at + 2
+        if gid < 0:
+            desc_n = rd.take(body, 1, limit, f"group {name}'s description length")[0]
+            rd.take(body + 1, desc_n, limit, f"group {name}'s description")
+            if -gid in groups and groups[-gid] != name:
+                raise rd.fail(pos, f"group id {-gid} is used by both {groups[-gid]} and {name}")
+            groups[-gid] = name
+        else:
+            dtype, ndims = struct.unpack("bB", rd.take(body, 2, limit, f"parameter {name}'s "
+                                                       "data type"))
+            if dtype not in _DATA_TYPES:
+                raise rd.fail(body, f"parameter {name} has data type {dtype} (C3D has -1, 1, 2 "
+                                    "and 4)")
+            if ndims > 7:
+                raise rd.fail(body + 1, f"parameter {name} has {ndims} dimensions (at most 7)")
+            dims = tuple(rd.take(body + 2, ndims, limit, f"parameter {name}'s dimensions"))
+            at = body + 2 + ndims
+            value = _record_value(rd, at, limit, dtype, dims, order, processor)
+            size = _DATA_TYPES[dtype] * (int(np.prod(dims, dtype=np.int64)) if dims else 1)
+            desc_n = rd.take(at + size, 1, limit, f"parameter {name}'s description length")[0]
+            rd.take(at + size + 1, desc_n, limit, f"parameter {name}'s description")
+            pending.append((gid, name, value, pos))
+        if offset == 0:
+            break
+        pos = off_at + offset
+    params, where = {}, {}
+    for gid, name, value, at in pending:
+        group = groups.get(gid)
+        if group is None:
+            raise rd.fail(at, f"parameter {name} belongs to group {gid}, which the section does "
+                              "not define")
+        params[(group, name)] = value
+        where[(group, name)] = at
+    return params, where
+
+
+def _int_param(params: dict, group: str, name: str) -> int | None:
+    """A count stored as int16 (read unsigned: writers store up to 65535) or as a float."""
+    value = params.get((group, name))
+    if not isinstance(value, list) or not value:
+        return None
+    v = value[0]
+    if isinstance(v, float):
+        return int(v) if np.isfinite(v) and 0 <= v < 2**31 and v == int(v) else None
+    return int(v) & 0xFFFF
+
+
+def _field(params: dict, name: str) -> int | None:
+    """``TRIAL:ACTUAL_START_FIELD``/``END_FIELD``: a 32-bit number in two 16-bit words."""
+    value = params.get(("TRIAL", name))
+    if not isinstance(value, list) or len(value) < 2:
+        return None
+    if all(isinstance(v, int) for v in value[:2]):
+        return (int(value[0]) & 0xFFFF) + 65536 * (int(value[1]) & 0xFFFF)
+    return None
+
+
+def scan_c3d(path, buf: bytes, size: int) -> C3DLayout:
+    """Parse and check a C3D file's header and whole parameter section (before ezc3d reads it).
+
+    ``buf`` is the file's first bytes up to the end of the parameter section (or all of them),
+    ``size`` the file's length. Everything ezc3d would trust is checked: the 512-byte header,
+    the parameter section's start block, its block count and processor type (84 Intel,
+    85 DEC, 86 MIPS), each group and parameter record (signed name length, next-record offset
+    inside the section, data type -1/1/2/4, at most 7 dimensions, data inside the record), the
+    data start block and the header's counts against ``POINT:USED``.
+
+    The frame count read is the one the data section can hold: ``POINT:FRAMES`` (an int16,
+    read unsigned, or a float), else ``POINT:LONG_FRAMES``, else the ``TRIAL:ACTUAL_START_FIELD``
+    / ``ACTUAL_END_FIELD`` pair, else the header's first/last frame words; a file holding fewer
+    frames than that is read to its last whole frame. Where they disagree a warning says so
+    (``warnings``).
+
+    Raises
+    ------
+    CaptureFormatError
+        Naming the file and, for the parameter section, the byte offset of what is wrong.
+    """
+    name = Path(path).name
+    rd = _Bytes(name, buf, size)
+    if size < 512 or len(buf) < 512:
         raise CaptureFormatError(f"truncated C3D file: {size} bytes, shorter than its 512-byte "
-                                 "header", path=Path(path).name)
-    param_block = head[0]
-    proc_at = (param_block - 1) * 512 + 3
-    if len(head) <= proc_at:
+                                 "header", path=name)
+    if buf[1] != C3D_KEY:
+        raise CaptureFormatError(f"header, byte 1: {buf[1]} is not the C3D key 80 (0x50): not a "
+                                 "C3D file", path=name)
+    param_block = buf[0]
+    if param_block < 2:
+        raise CaptureFormatError(f"header, byte 0: the parameter section starts at block "
+                                 f"{param_block} (block 1 is the header)", path=name)
+    start = (param_block - 1) * 512
+    if size < start + 4:
         raise CaptureFormatError(f"truncated C3D file: {size} bytes, no parameter section at "
-                                 f"block {param_block}", path=Path(path).name)
-    order = {84: "<", 85: "<", 86: ">"}.get(head[proc_at])
-    if order is None:
-        return
-    n_points, analog, first, last = struct.unpack(f"{order}4H", head[2:10])
-    data_start = struct.unpack(f"{order}H", head[16:18])[0]
-    # A DEC float is not decoded here: assuming 2-byte words keeps the size a lower bound.
-    scale = 1.0 if head[proc_at] == 85 else struct.unpack(f"{order}f", head[12:16])[0]
-    if not (np.isfinite(scale) and 0 < data_start < 65535 and first <= last + 1):
-        return
-    n_frames = last - first + 1
+                                 f"block {param_block}", path=name)
+    n_blocks, processor = buf[start + 2], buf[start + 3]
+    if processor not in _PROCESSORS:
+        raise rd.fail(start + 3, f"processor type {processor} (C3D has 84 Intel, 85 DEC, "
+                                 "86 MIPS)")
+    if n_blocks < 1:
+        raise rd.fail(start + 2, "the parameter section has 0 blocks")
+    end = start + 512 * n_blocks
+    if end > size:
+        raise CaptureFormatError(f"truncated C3D file: {size} bytes, its parameter section "
+                                 f"({n_blocks} blocks from block {param_block}) ends at byte "
+                                 f"{end}", path=name)
+    order = _PROCESSORS[processor]
+    n_points, analog, first, last = struct.unpack(f"{order}4H", buf[2:10])
+    data_start = struct.unpack(f"{order}H", buf[16:18])[0]
+    scale, rate = _floats(buf[12:16] + buf[20:24], order, processor)
+    params, where = _parse_parameters(rd, start, end, order, processor)
+
+    def header_fail(what: str):
+        return CaptureFormatError(f"header: {what}", path=name)
+
+    if not np.isfinite(scale) or scale == 0:
+        raise header_fail(f"the scale factor is {scale:g} (a finite, non-zero number expected)")
+    if not (np.isfinite(rate) and rate > 0):
+        raise header_fail(f"the frame rate is {rate:g} Hz (a positive number expected)")
+    used = _int_param(params, "POINT", "USED")
+    if used is not None and used != n_points:
+        raise header_fail(f"{n_points} points, but POINT:USED says {used}")
+    if analog and n_points == 0 and analog > 65535:
+        raise header_fail(f"{analog} analog samples per frame")
+    data_offset = (data_start - 1) * 512
+    if data_start < 2 or data_offset < end:
+        raise header_fail(f"the data start at block {data_start} overlaps the header or the "
+                          f"parameter section (blocks 1-{end // 512})")
     word = 4 if scale < 0 else 2
-    need = (data_start - 1) * 512 + n_frames * (4 * n_points + analog) * word
-    if size < need:
+    frame_bytes = (4 * n_points + analog) * word
+    capacity = max(size - data_offset, 0) // frame_bytes if frame_bytes else 0
+    warns: list[str] = []
+    header_frames = last - first + 1 if last >= first else 0
+    param_frames, which = None, ""
+    for label, value in (
+            ("POINT:FRAMES", _int_param(params, "POINT", "FRAMES")),
+            ("POINT:LONG_FRAMES", _int_param(params, "POINT", "LONG_FRAMES")),
+    ):
+        if value is not None and not (label == "POINT:FRAMES" and value == 65535):
+            param_frames, which = value, label
+            break
+    f0, f1 = _field(params, "ACTUAL_START_FIELD"), _field(params, "ACTUAL_END_FIELD")
+    if param_frames is None and f0 is not None and f1 is not None and f1 >= f0:
+        param_frames, which = f1 - f0 + 1, "TRIAL:ACTUAL_START_FIELD/END_FIELD"
+    n_frames = header_frames if param_frames is None else param_frames
+    if param_frames is not None and param_frames != header_frames and last < 65535:
+        warns.append(f"{name}: the header's first/last frame words say {header_frames} frames, "
+                     f"{which} says {param_frames}; reading {which}")
+    if frame_bytes and n_frames > capacity:
+        warns.append(f"{name}: {n_frames} frames announced, the file holds data for "
+                     f"{capacity} (a cut or truncated file?); reading {capacity}")
+        n_frames = capacity
+    if not frame_bytes:
+        n_frames = 0 if n_points == 0 else n_frames
+    first_frame = first if first > 0 else 1
+    if first >= 65535 and f0 is not None:
+        first_frame = f0        # the 16-bit header field is saturated on long takes
+    return C3DLayout(processor=processor, order=order, n_points=n_points,
+                     analog_per_frame=analog, header_first=first, header_last=last, scale=scale,
+                     data_start=data_start, frame_rate=float(rate), section_start=start,
+                     section_end=end, params=params, param_at=where, frame_bytes=frame_bytes,
+                     capacity=capacity, n_frames=int(n_frames), first_frame=int(first_frame),
+                     warnings=tuple(warns))
+
+
+def _read_layout(path: Path) -> C3DLayout:
+    name = path.name
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+            if len(head) == 512 and head[0] >= 2:
+                head += fh.read((head[0] - 1) * 512 + 4 - len(head))
+                if len(head) == (head[0] - 1) * 512 + 4:
+                    head += fh.read(512 * head[-2] - 4)
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=name) from None
+    return scan_c3d(path, head, size)
+
+
+def _strings(value) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, str):
+        return [value]
+    return [str(v) for v in value]
+
+
+def _points(path: Path, layout: C3DLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``(4, n_points, n_frames)`` and residuals ``(1, n_points, n_frames)`` via ezc3d.
+
+    ezc3d reads the header's frame count: when the file holds another count (see
+    :func:`scan_c3d`), it reads a temporary copy whose header says the count phshape reads
+    (the user's file is never changed).
+    """
+    n = layout.n_frames
+    if n == 0 or layout.n_points == 0:
+        return np.zeros((4, layout.n_points, n)), np.zeros((1, layout.n_points, n))
+    target = path
+    tmpdir = None
+    if n != layout.header_frames and layout.header_first + n - 1 <= 65535:
+        import shutil
+        import tempfile
+
+        tmpdir = tempfile.TemporaryDirectory(prefix="phshape-c3d-")
+        target = Path(tmpdir.name) / "take.c3d"
+        shutil.copyfile(path, target)
+        with open(target, "r+b") as fh:
+            fh.seek(8)
+            fh.write(struct.pack(f"{layout.order}H", layout.header_first + n - 1))
+    try:
+        c3d = ezc3d.c3d(str(target))
+        points = np.asarray(c3d["data"]["points"], dtype=float)      # (4, n_points, n_frames)
+        residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
+    except (RuntimeError, OSError, ValueError, IndexError, UnicodeDecodeError) as exc:
+        raise CaptureFormatError(f"not a readable C3D file ({exc})", path=path.name) from None
+    finally:
+        if tmpdir is not None:
+            tmpdir.cleanup()
+    if points.shape[1:] != (layout.n_points, n):
         raise CaptureFormatError(
-            f"truncated C3D file: its header announces {n_frames} frames of {n_points} points "
-            f"(at least {need} bytes), the file has {size} bytes", path=Path(path).name)
+            f"ezc3d read {points.shape[2]} frames of {points.shape[1]} points, the header and "
+            f"parameters say {n} of {layout.n_points}", path=path.name)
+    return points, residuals
 
 
 def read_c3d(path, length_units: str | None = None) -> Capture:
     """Read a C3D file's markers into a :class:`Capture` (see the module docstring).
+
+    The header and the whole parameter section are parsed and checked first
+    (:func:`scan_c3d`), so that a corrupt file is an error naming the byte, never a crash
+    inside ezc3d; ezc3d then reads the point data.
 
     Parameters
     ----------
@@ -175,33 +482,16 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
     """
     path = Path(path)
     name = path.name
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as fh:
-            head = fh.read(512)
-            if head[:1] and head[0] > 1:
-                head += fh.read((head[0] - 1) * 512 + 4 - len(head))
-            else:
-                head += fh.read(4)
-    except OSError as exc:
-        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=name) from None
-    check_c3d_size(path, head, size)
-    try:
-        c3d = ezc3d.c3d(str(path))
-    except (RuntimeError, OSError, ValueError, IndexError) as exc:
-        raise CaptureFormatError(f"not a readable C3D file ({exc})", path=name) from None
-    params = c3d["parameters"]
-    header = c3d["header"]["points"]
-    points = np.asarray(c3d["data"]["points"], dtype=float)      # (4, n_points, n_frames)
-    residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
-    n_points, n_frames = points.shape[1], points.shape[2]
-    labels = _labels(params, n_points)
+    layout = _read_layout(path)
+    points, residuals = _points(path, layout)
+    n_points, n_frames = layout.n_points, layout.n_frames
+    labels = _labels(layout, n_points)
     outputs = set()
     for group in _MODEL_OUTPUT_GROUPS:
-        outputs.update(str(s).strip() for s in (_value(params, "POINT", group) or ()))
+        outputs.update(s.strip() for s in _strings(layout.value("POINT", group)))
     is_marker = np.array([lab not in outputs for lab in labels], dtype=bool)
 
-    units, factors, unit_text = _point_units(name, params, n_points, is_marker)
+    units, factors, unit_text = _point_units(name, layout, n_points, is_marker)
     xyz = np.transpose(points[:3], (2, 1, 0)).copy()              # (n_frames, n_points, 3)
     if residuals.size:
         bad = np.transpose(residuals[0], (1, 0)) < 0
@@ -223,18 +513,19 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
                      length_units)
         units, source = length_units, "override"
 
-    rate = float(header["frame_rate"])
-    first = _first_frame(params, header["first_frame"])
+    rate = layout.frame_rate
+    first = layout.first_frame
     frame = np.arange(first, first + n_frames, dtype=np.int64)
-    time = (frame - first) / rate if rate > 0 else np.full(n_frames, np.nan)
+    time = (frame - first) / rate
     columns = []
     for label, marker in zip(labels, is_marker):
         kind, prop = ("Marker", "Position") if marker else ("Model Output", "Value")
         columns += [ColumnKey(kind, label, prop, axis) for axis in "XYZ"]
     data = xyz.reshape(n_frames, 3 * n_points)
 
-    maker = " ".join(str(v[0]) for v in (_value(params, "MANUFACTURER", k) for k in
-                                         ("COMPANY", "SOFTWARE", "VERSION_LABEL")) if v)
+    maker = " ".join(v[0].strip() for v in (_strings(layout.value("MANUFACTURER", k)) for k in
+                                            ("COMPANY", "SOFTWARE", "VERSION_LABEL"))
+                     if v and v[0].strip())
     rate_text = f"{rate:g}"
     metadata = {"Capture Frame Rate": rate_text, "Export Frame Rate": rate_text,
                 "Coordinate Space": "Global"}
@@ -242,18 +533,22 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
         metadata["Length Units"] = _UNIT_CODES[units]
     if maker:
         metadata["Manufacturer"] = maker
-    analog = c3d["header"]["analogs"]
-    n_analog = int(analog["size"])
+    n_analog = _int_param(layout.params, "ANALOG", "USED") or 0
+    analog_rate = None
+    if n_analog:
+        per_frame = layout.analog_per_frame / n_analog
+        analog_rate = float(rate * per_frame) if per_frame else None
     extra = {
         "reader": "c3d",
         "length_units_source": source,
         "file_length_units": unit_text,
         "rotation_type_assumed": False,
         "analog_channels": n_analog,
-        "analog_rate": float(analog["frame_rate"]) if n_analog else None,
+        "analog_rate": analog_rate,
         "model_outputs": int((~is_marker).sum()),
         "zero_samples_as_missing": n_zero,
         "first_frame": first,
+        "warnings": list(layout.warnings),
     }
     return Capture(source=str(path), metadata=metadata, frame=frame, time=time,
                    columns=tuple(columns), data=data, length_units=units,
