@@ -1,8 +1,12 @@
 """C3D, the motion-capture interchange format (Vicon, Qualisys, Optotrak, Motive): read and write.
 
-Reading and writing go through `ezc3d <https://github.com/pyomeca/ezc3d>`_ (maintained, wheels for
-every platform, handles Intel/DEC/MIPS processor formats, integer and float storage and the
-``POINT:SCALE`` factor). This module maps a file to a :class:`~phshape.take.capture.Capture`:
+Reading is phshape's own (:func:`scan_c3d`, :func:`read_points`; C3D User Guide, c3d.org): the
+header and the whole parameter section are parsed and checked byte by byte, so a corrupt file is
+an error naming the file and the byte (ezc3d 1.7 dies with a segmentation fault on some of them,
+and refuses valid files that store ``POINT:FRAMES`` as a float), then the point block is read with
+numpy (Intel, DEC and MIPS processor formats, integer storage scaled by ``POINT:SCALE``, float
+storage). Writing goes through `ezc3d <https://github.com/pyomeca/ezc3d>`_. This module maps a
+file to a :class:`~phshape.take.capture.Capture`:
 
 * every POINT is a ``Marker`` entity with ``Position`` X/Y/Z columns, named by ``POINT:LABELS``
   (then ``LABELS2``, ``LABELS3``, ... for files with more than 255 points) exactly as written, so
@@ -12,15 +16,19 @@ every platform, handles Intel/DEC/MIPS processor formats, integer and float stor
   ``Model Output`` entities, outside the length unit;
 * frame numbers are the file's own: the header's first frame (1-based, as C3D counts; the
   ``TRIAL:ACTUAL_START_FIELD`` parameter when the 16-bit header field is saturated) onward;
-  ``time = (frame - first_frame) / rate`` in seconds;
+  ``time = (frame - first_frame) / rate`` in seconds. The frame count is ``POINT:FRAMES`` (or
+  ``POINT:LONG_FRAMES``, or the ``TRIAL`` start/end fields), bounded by what the data section
+  holds, over the header's last-frame word (an NDI Optotrak export says 1149 there and holds
+  29 frames); where they disagree the capture's ``extra["warnings"]`` says so, and these
+  warnings reach ``--strict``, manifests and ``inspect --json``;
+* names (labels, units, manufacturer) are decoded as UTF-8, else Latin-1;
 * the length unit comes from ``POINT:UNITS`` (``mm``, ``cm``, ``m``, case and spaces ignored).
   A per-point ``UNITS`` list (one entry per point, as some systems write) that mixes units is
   converted to millimetres;
-* a sample is missing (NaN) when its residual is negative or a coordinate is NaN (ezc3d already
-  returns NaN coordinates for negative residuals; both are checked), and also when it is stored
-  as exactly (0, 0, 0): some writers (BTK-based tools, some exporters) store gaps as zeros, and
-  ezc3d's residual decoding of float-stored DEC/MIPS files is unreliable (ezc3d issue #386), so
-  the zeros are the only sign of a gap there. A real marker never sits at exactly the origin to
+* a sample is missing (NaN) when its residual word is negative or a coordinate is not finite,
+  and also when it is stored as exactly (0, 0, 0): some writers (BTK-based tools, some
+  exporters) store gaps as zeros with a valid residual, so the zeros are the only sign of a gap
+  there. A real marker never sits at exactly the origin to
   the last bit; the count is kept in ``extra["zero_samples_as_missing"]`` and ``inspect`` says so;
 * analog channels are not read as data; their count and rate are recorded in ``extra``
   (``analog_channels``, ``analog_rate``) so that ``phshape inspect`` can say they are there.
@@ -424,42 +432,40 @@ def _strings(value) -> list[str]:
     return [str(v) for v in value]
 
 
-def _points(path: Path, layout: C3DLayout) -> tuple[np.ndarray, np.ndarray]:
-    """Points ``(4, n_points, n_frames)`` and residuals ``(1, n_points, n_frames)`` via ezc3d.
+def read_points(path: Path, layout: C3DLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(n_frames, n_points, 3)`` (in the file's unit) and the missing mask
+    ``(n_frames, n_points)`` of the ``layout.n_frames`` frames the file holds.
 
-    ezc3d reads the header's frame count: when the file holds another count (see
-    :func:`scan_c3d`), it reads a temporary copy whose header says the count phshape reads
-    (the user's file is never changed).
+    Frames are interleaved: ``4 * n_points`` words (x, y, z, residual word) then the frame's
+    analog samples. Integer storage (``scale > 0``) holds int16 multiples of ``scale``; float
+    storage holds the coordinates themselves. A negative residual word marks a missing sample
+    (C3D User Guide), as does a non-finite coordinate.
     """
-    n = layout.n_frames
-    if n == 0 or layout.n_points == 0:
-        return np.zeros((4, layout.n_points, n)), np.zeros((1, layout.n_points, n))
-    target = path
-    tmpdir = None
-    if n != layout.header_frames and layout.header_first + n - 1 <= 65535:
-        import shutil
-        import tempfile
-
-        tmpdir = tempfile.TemporaryDirectory(prefix="phshape-c3d-")
-        target = Path(tmpdir.name) / "take.c3d"
-        shutil.copyfile(path, target)
-        with open(target, "r+b") as fh:
-            fh.seek(8)
-            fh.write(struct.pack(f"{layout.order}H", layout.header_first + n - 1))
+    n, k = layout.n_frames, layout.n_points
+    if n == 0 or k == 0:
+        return np.zeros((n, k, 3)), np.zeros((n, k), dtype=bool)
+    floats = layout.scale < 0
+    word = 4 if floats else 2
+    per_frame = layout.frame_bytes // word
+    offset = (layout.data_start - 1) * 512
     try:
-        c3d = ezc3d.c3d(str(target))
-        points = np.asarray(c3d["data"]["points"], dtype=float)      # (4, n_points, n_frames)
-        residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
-    except (RuntimeError, OSError, ValueError, IndexError, UnicodeDecodeError) as exc:
-        raise CaptureFormatError(f"not a readable C3D file ({exc})", path=path.name) from None
-    finally:
-        if tmpdir is not None:
-            tmpdir.cleanup()
-    if points.shape[1:] != (layout.n_points, n):
-        raise CaptureFormatError(
-            f"ezc3d read {points.shape[2]} frames of {points.shape[1]} points, the header and "
-            f"parameters say {n} of {layout.n_points}", path=path.name)
-    return points, residuals
+        with open(path, "rb") as fh:
+            fh.seek(offset)
+            raw = fh.read(n * layout.frame_bytes)
+    except OSError as exc:
+        raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path.name) from None
+    if len(raw) < n * layout.frame_bytes:   # the file changed since it was scanned
+        raise CaptureFormatError(f"truncated C3D file: the data of {n} frames ends past its "
+                                 "end", path=path.name)
+    if floats:
+        block = _floats(raw, layout.order, layout.processor).reshape(n, per_frame)
+    else:
+        block = np.frombuffer(raw, dtype=f"{layout.order}i2").reshape(n, per_frame)
+    pts = block[:, :4 * k].reshape(n, k, 4).astype(float)
+    xyz = pts[..., :3] if floats else pts[..., :3] * abs(layout.scale)
+    missing = (pts[..., 3] < 0) | ~np.all(np.isfinite(xyz), axis=2)
+    xyz[missing] = np.nan
+    return xyz, missing
 
 
 def read_c3d(path, length_units: str | None = None) -> Capture:
@@ -483,7 +489,7 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
     path = Path(path)
     name = path.name
     layout = _read_layout(path)
-    points, residuals = _points(path, layout)
+    xyz, _ = read_points(path, layout)
     n_points, n_frames = layout.n_points, layout.n_frames
     labels = _labels(layout, n_points)
     outputs = set()
@@ -492,10 +498,6 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
     is_marker = np.array([lab not in outputs for lab in labels], dtype=bool)
 
     units, factors, unit_text = _point_units(name, layout, n_points, is_marker)
-    xyz = np.transpose(points[:3], (2, 1, 0)).copy()              # (n_frames, n_points, 3)
-    if residuals.size:
-        bad = np.transpose(residuals[0], (1, 0)) < 0
-        xyz[bad] = np.nan
     zeros = np.all(xyz == 0.0, axis=2) & is_marker[None, :]
     n_zero = int(zeros.sum())
     if n_zero:
@@ -556,7 +558,7 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
 
 
 def write_c3d(path, labels: Sequence[str], points, *, frame_rate: float, first_frame: int = 1,
-              length_units: str = "mm") -> Path:
+              length_units: str = "mm", header_last_frame: int | None = None) -> Path:
     """Write markers as a C3D file (float storage), atomically.
 
     Parameters
@@ -571,6 +573,10 @@ def write_c3d(path, labels: Sequence[str], points, *, frame_rate: float, first_f
     first_frame : int
         The header's first frame (1-based, as C3D counts).
     length_units : {"mm", "cm", "m"}
+    header_last_frame : int, optional
+        The header's last-frame word when it must disagree with ``POINT:FRAMES`` and the data
+        (default: the last frame written). Some real exports (an NDI Optotrak one: 29 frames,
+        header word 1149) carry such a word; this writes that quirk so readers can be tested.
 
     Returns
     -------
@@ -598,6 +604,12 @@ def write_c3d(path, labels: Sequence[str], points, *, frame_rate: float, first_f
     c3d["header"]["points"]["first_frame"] = int(first_frame) - 1
     with atomic_path(path, suffix=".c3d") as tmp:
         c3d.write(str(tmp))
+        if header_last_frame is not None:
+            if not 0 <= int(header_last_frame) <= 65535:
+                raise ValueError(f"`header_last_frame` must fit 16 bits, got {header_last_frame}.")
+            with open(tmp, "r+b") as fh:                    # ezc3d writes Intel files
+                fh.seek(8)
+                fh.write(struct.pack("<H", int(header_last_frame)))
     return path
 
 

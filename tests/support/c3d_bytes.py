@@ -132,8 +132,14 @@ def _chars(values: list[str]) -> tuple[tuple[int, ...], bytes]:
 
 
 def write_int_c3d(labels: list[str], xyz_units: np.ndarray, *, scale: float, rate: float,
-                  first_frame: int, units, invalid: np.ndarray | None = None) -> bytes:
+                  first_frame: int, units, invalid: np.ndarray | None = None,
+                  frames_param: str = "int16", header_last: int | None = None) -> bytes:
     """An Intel, integer-storage C3D file (POINT:SCALE > 0) with no analog data.
+
+    ``frames_param`` says how the frame count is stored in the parameters, as different
+    writers do: ``int16`` (POINT:FRAMES), ``float`` (POINT:FRAMES as a float), ``long``
+    (POINT:LONG_FRAMES, a float), ``trial`` (TRIAL:ACTUAL_START_FIELD/END_FIELD, two 16-bit
+    words each) or ``none``; ``header_last`` overrides the header's last-frame word.
 
     ``xyz_units`` (n_frames, n_points, 3) are in the file's units and must be multiples of
     ``scale``; ``units`` is one string or a list with one entry per point (POINT:UNITS);
@@ -156,7 +162,15 @@ def write_int_c3d(labels: list[str], xyz_units: np.ndarray, *, scale: float, rat
         _param(1, "USED", 2, (), struct.pack("<h", k)),
         _param(1, "SCALE", 4, (), struct.pack("<f", scale)),
         _param(1, "RATE", 4, (), struct.pack("<f", rate)),
-        _param(1, "FRAMES", 2, (), struct.pack("<h", n)),
+        *{"int16": [_param(1, "FRAMES", 2, (), struct.pack("<h", n))],
+          "float": [_param(1, "FRAMES", 4, (), struct.pack("<f", n))],
+          "long": [_param(1, "LONG_FRAMES", 4, (), struct.pack("<f", n))],
+          "trial": [_group(3, "TRIAL"),
+                    _param(3, "ACTUAL_START_FIELD", 2, (2,), struct.pack(
+                        "<HH", first_frame & 0xFFFF, first_frame >> 16)),
+                    _param(3, "ACTUAL_END_FIELD", 2, (2,), struct.pack(
+                        "<HH", (first_frame + n - 1) & 0xFFFF, (first_frame + n - 1) >> 16))],
+          "none": []}[frames_param],
         _param(1, "LABELS", -1, lab_dims, lab_bytes),
         _param(1, "UNITS", -1, unit_dims, unit_bytes),
         _group(2, "ANALOG"),
@@ -175,7 +189,8 @@ def write_int_c3d(labels: list[str], xyz_units: np.ndarray, *, scale: float, rat
 
     header = bytearray(512)
     header[0], header[1] = 2, 0x50
-    struct.pack_into("<hhhhh", header, 2, k, 0, first_frame, first_frame + n - 1, 0)
+    last = first_frame + n - 1 if header_last is None else header_last
+    struct.pack_into("<hhHHh", header, 2, k, 0, first_frame, last, 0)
     struct.pack_into("<f", header, 12, scale)
     struct.pack_into("<hh", header, 16, data_start, 0)
     struct.pack_into("<f", header, 20, rate)
