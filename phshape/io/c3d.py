@@ -550,7 +550,7 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
         "model_outputs": int((~is_marker).sum()),
         "zero_samples_as_missing": n_zero,
         "first_frame": first,
-        "warnings": list(layout.warnings),
+        "reader_warnings": list(layout.warnings),
     }
     return Capture(source=str(path), metadata=metadata, frame=frame, time=time,
                    columns=tuple(columns), data=data, length_units=units,

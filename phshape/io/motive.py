@@ -36,7 +36,15 @@ import pyarrow.csv as pacsv
 
 from phshape.errors import CaptureFormatError
 from phshape.io.motive_writer import write_motive_csv  # noqa: F401 - the one writer, re-exported
-from phshape.take.capture import MM_PER_UNIT, MOTIVE_UNIT_NAMES, Capture, ColumnKey
+from phshape.take.capture import (
+    MAX_FRAME_NUMBER,
+    MM_PER_UNIT,
+    MOTIVE_UNIT_NAMES,
+    Capture,
+    ColumnKey,
+    frame_order,
+    frame_order_warning,
+)
 
 log = logging.getLogger(__name__)
 
@@ -71,13 +79,15 @@ def export_warnings(capture: Capture) -> tuple[int | None, list[str]]:
     """The header's exported frame count and what does not add up about the rows read.
 
     Motive writes ``Total Exported Frames`` in line 1; fewer rows means a cut (or truncated)
-    export, more means a file edited by hand. Frame-number gaps mean dropped rows. Returns
+    export, more means a file edited by hand. Frame-number gaps mean dropped rows. The reader's
+    own warnings (``extra["reader_warnings"]``: rows repeated or out of order, a C3D header
+    that disagrees with its parameters) come first. Returns
     ``(expected_frames or None, warnings)``, each warning one line naming the file.
     """
     src = capture.source
     expected = _header_int(capture.metadata, "Total Exported Frames")
-    out: list[str] = []
-    n = int(capture.n_frames)
+    out: list[str] = list(capture.extra.get("reader_warnings") or ())
+    n = int(capture.extra.get("rows_read", capture.n_frames))
     if expected is not None and expected != n:
         what = ("cut or truncated export? export the take again from Motive" if n < expected
                 else "rows added after export?")
@@ -195,6 +205,22 @@ def _check_version(path, version: str) -> None:
     )
 
 
+def _check_rates(path, cells: list[str]) -> None:
+    """A frame rate in line 1 that is a number must be a positive, finite one."""
+    for i in range(0, len(cells) - 1, 2):
+        key = cells[i].strip()
+        if key not in ("Capture Frame Rate", "Export Frame Rate"):
+            continue
+        text = cells[i + 1].strip()
+        try:
+            value = float(text)
+        except ValueError:
+            continue                    # not a number: read as unknown (None)
+        if not (np.isfinite(value) and value > 0):
+            raise CaptureFormatError(f"{key} is {text!r}; a frame rate must be a positive "
+                                     "number of Hz", path=_name(path), line=1, column=i + 2)
+
+
 def parse_metadata(cells: list[str]) -> dict[str, str]:
     """Line-1 ``key,value,...`` pairs; empty trailing pairs are dropped, values kept as text."""
     meta: dict[str, str] = {}
@@ -242,6 +268,7 @@ def read_header(path, raw: bytes) -> _Header:
     head = _Header()
     head.metadata = parse_metadata(cells)
     _check_version(path, head.metadata.get("Format Version", ""))
+    _check_rates(path, cells)
 
     rows: list[tuple[int, list[str]]] = []
     axis_row: list[str] | None = None
@@ -386,6 +413,11 @@ def _parse_python(path, raw: bytes, head: _Header):
                     hint = " (decimal commas or ';' separators: a spreadsheet re-save?)"
                 raise CaptureFormatError(f"expected a number, got {c!r}{hint}",
                                          path=name, line=lineno, column=j + 1) from None
+        if not abs(row[0]) <= MAX_FRAME_NUMBER:
+            raise CaptureFormatError(
+                f"frame number {cells[0].strip()!r} is beyond the frame numbers phshape reads "
+                f"(|frame| <= 2^53 = {MAX_FRAME_NUMBER}; int64 frames would wrap)",
+                path=name, line=lineno, column=1)
         if row[0] != int(row[0]):
             raise CaptureFormatError(f"frame number {cells[0]!r} is not an integer",
                                      path=name, line=lineno, column=1)
@@ -513,6 +545,8 @@ def _batch_rows(batch, head: _Header, keep: list[int]):
     k = batch.num_rows
     fr = col("frame")
     tm = col("time")
+    if np.any(np.abs(fr) > MAX_FRAME_NUMBER):
+        return None                     # the slow pass names the line of the frame number
     bad = np.isnan(fr)
     values = np.empty((k, len(keep)), dtype=np.float64)
     for i, j in enumerate(keep):
@@ -672,9 +706,13 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     if meta.get("Coordinate Space", "").lower() == "local":
         log.warning("%s: Coordinate Space is Local: bone positions are relative to their "
                     "parents, not the world", name)
-    if frame.size > 1 and np.any(np.diff(frame) <= 0):
-        log.warning("%s: frame numbers are not strictly increasing (duplicates or re-ordered "
-                    "rows); they are kept as written", name)
+    rows, n_dup, moved = frame_order(frame)
+    reader_warnings = []
+    if rows is not None:
+        reader_warnings.append(frame_order_warning(name, n_dup, moved))
+        n_read = frame.shape[0]
+        frame, time, timecode, data = _sorted_rows(path, raw, head, keep, sink, template,
+                                                   rows, parsed)
     extra = {
         "reader": "motive-csv",
         "engine": engine,
@@ -684,7 +722,10 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         "length_units_source": source,
         "file_length_units": file_units,
         "streamed": sink is not None,
+        "reader_warnings": reader_warnings,
     }
+    if rows is not None:
+        extra["rows_read"] = n_read
     columns = tuple(head.columns[j] for j in keep)
     if sink is not None:
         columns, data = (), np.zeros((frame.shape[0], 0))
@@ -695,6 +736,31 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     )
     extra["expected_frames"], extra["warnings"] = export_warnings(cap)
     return cap
+
+
+def _sorted_rows(path, raw: bytes | None, head: _Header, keep: list[int], sink, template,
+                 rows: np.ndarray, parsed: tuple):
+    """``parsed`` (frame, time, timecode, data) reduced to ``rows`` (:func:`frame_order`).
+
+    Rows streamed to a ``sink`` arrived in file order and cannot be sorted there: the sink is
+    cleared and the take is read whole, then handed over at once, sorted.
+    """
+    frame, time, timecode, data = parsed
+    if sink is not None:
+        with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
+            whole = _parse_arrow(path, fh, head, keep)
+            if whole is None:
+                fh.seek(0)
+                whole = _parse_python(path, fh.read(), head)
+                whole = whole[:3] + (whole[3][:, keep],)
+        frame, time, timecode, data = whole
+    frame, time, data = frame[rows], time[rows], data[rows]
+    timecode = None if timecode is None else timecode[rows]
+    if sink is not None:
+        sink.clear()
+        sink.add(replace(template, frame=frame, time=time, data=data, timecode=None))
+        data = np.zeros((frame.shape[0], 0))
+    return frame, time, timecode, data
 
 
 def _stream_template(path, head: _Header, keep: list[int], length_units, sink) -> Capture | None:

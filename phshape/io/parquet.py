@@ -46,7 +46,14 @@ import numpy as np
 
 from phshape.errors import CaptureFormatError
 from phshape.io.atomic import atomic_path
-from phshape.take.capture import MM_PER_UNIT, Capture, ColumnKey
+from phshape.take.capture import (
+    MAX_FRAME_NUMBER,
+    MM_PER_UNIT,
+    Capture,
+    ColumnKey,
+    frame_order,
+    frame_order_warning,
+)
 
 SCHEMA = "phshape.capture"
 SCHEMA_VERSION = "1"
@@ -140,6 +147,27 @@ def _data_matrix(table, first: int, n_cols: int, n_rows: int) -> np.ndarray:
     return data
 
 
+def _frames(column, name: str) -> np.ndarray:
+    """The ``frame`` column as int64: integers within +-2^53, no nulls (never a wrap)."""
+    import pyarrow as pa
+
+    if column.null_count:
+        raise CaptureFormatError("the frame column has empty cells", path=name)
+    typ = column.type
+    if not (pa.types.is_integer(typ) or pa.types.is_floating(typ)):
+        raise CaptureFormatError(f"the frame column has type {typ}, not int64", path=name)
+    values = column.to_numpy(zero_copy_only=False)
+    big = np.flatnonzero(~(np.abs(values.astype(np.float64)) <= MAX_FRAME_NUMBER))
+    if big.size:
+        raise CaptureFormatError(
+            f"frame number {values[big[0]]} (row {big[0] + 1}) is beyond the frame numbers "
+            f"phshape reads (|frame| <= 2^53)", path=name)
+    if values.dtype.kind == "f" and np.any(values != np.round(values)):
+        raise CaptureFormatError("the frame column holds numbers that are not integers",
+                                 path=name)
+    return values.astype(np.int64, copy=False)
+
+
 def is_take_parquet(path) -> bool:
     """True when ``path`` is a Parquet file with phshape's take schema (what ``convert`` writes)."""
     import pyarrow as pa
@@ -214,11 +242,19 @@ def read_take_parquet(path, length_units: str | None = None) -> Capture:
     if has_tc:
         timecode = np.array(table.column(2).to_pylist(), dtype=object)
     extra["reader"] = "phshape-parquet"
+    frame = _frames(table.column(0), name)
+    time = table.column(1).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
+    rows, n_dup, moved = frame_order(frame)
+    extra["reader_warnings"] = []
+    if rows is not None:
+        extra["reader_warnings"] = [frame_order_warning(name, n_dup, moved)]
+        extra["rows_read"] = int(frame.shape[0])
+        frame, time, data = frame[rows], time[rows], data[rows]
+        timecode = None if timecode is None else timecode[rows]
     return Capture(
         source=str(path),
         metadata={str(k): str(v) for k, v in motive},
-        frame=table.column(0).to_numpy().astype(np.int64, copy=False),
-        time=table.column(1).to_numpy().astype(np.float64, copy=False),
+        frame=frame, time=time,
         columns=keys, data=data, length_units=units,
         rotation_type=raw_meta.get("phshape.rotation_type", "Quaternion"),
         timecode=timecode, extra=extra,

@@ -340,6 +340,40 @@ class Capture:
         return None
 
 
+#: The largest frame number a reader accepts: every integer up to 2**53 is exact in the float64
+#: a CSV cell is parsed as, and fits int64 (a larger one would be rounded, or wrap to -2**63).
+MAX_FRAME_NUMBER = 2**53
+
+
+def frame_order(frame) -> tuple[np.ndarray | None, int, bool]:
+    """The rows that put a take's frames in strictly increasing order, the first row of each kept.
+
+    Returns ``(rows, n_duplicates, reordered)``: ``rows`` indexes the rows to keep, in
+    increasing frame order (None when the frames already increase strictly), ``n_duplicates``
+    the rows dropped because an earlier row has their frame number, ``reordered`` whether the
+    kept rows were out of frame order in the file.
+    """
+    frame = np.asarray(frame)
+    if frame.size < 2 or bool(np.all(np.diff(frame) > 0)):
+        return None, 0, False
+    order = np.argsort(frame, kind="stable")          # equal frames keep their file order
+    f = frame[order]
+    first = np.concatenate([[True], f[1:] != f[:-1]])
+    rows = order[first]
+    return rows, int(frame.size - rows.size), bool(np.any(np.diff(rows) < 0))
+
+
+def frame_order_warning(source: str, n_duplicates: int, reordered: bool) -> str:
+    """The one-line warning for what :func:`frame_order` found (``source`` names the file)."""
+    what = []
+    if n_duplicates:
+        what.append(f"{n_duplicates} row{'s' if n_duplicates != 1 else ''} repeat an earlier "
+                    "frame number and are dropped (the first row of each frame is kept)")
+    if reordered:
+        what.append("rows out of frame order are sorted by frame number")
+    return f"{source}: frame numbers are not strictly increasing: {'; '.join(what)}"
+
+
 def continuous_quaternions(q: np.ndarray) -> np.ndarray:
     """Renormalise (n, 4) quaternions and flip signs so consecutive tracked frames agree.
 

@@ -107,7 +107,7 @@ def test_a_cut_data_section_reads_the_whole_frames_it_holds_with_a_warning(tmp_p
     assert cap.n_frames == 20
     np.testing.assert_array_equal(cap.data, full.data[:20])
     assert any("60 frames announced, the file holds data for 20" in w
-               for w in cap.extra["warnings"])
+               for w in cap.extra["reader_warnings"])
 
 
 def test_the_ndi_quirk_header_word_loses_to_point_frames(tmp_path):
@@ -121,7 +121,7 @@ def test_the_ndi_quirk_header_word_loses_to_point_frames(tmp_path):
     assert cap.n_frames == 29 and cap.export_frame_rate == 30.0
     assert cap.frame.tolist() == list(range(1, 30))
     np.testing.assert_allclose(cap.data.reshape(29, 54, 3), pts, rtol=0, atol=1e-4)  # float32
-    assert cap.extra["warnings"] == [
+    assert cap.extra["reader_warnings"] == [
         "ndi.c3d: the header's first/last frame words say 1149 frames, POINT:FRAMES says 29; "
         "reading POINT:FRAMES"]
     assert path.read_bytes()[8:10] == struct.pack("<H", 1149)           # the file is untouched
@@ -138,7 +138,7 @@ def test_the_frame_count_of_other_writers_wins_over_the_header_word(tmp_path, fr
     assert cap.n_frames == 12
     # the scale is a float32 (0.1 is stored as 0.10000000149): 1.5e-8 relative
     np.testing.assert_allclose(cap.data.reshape(12, 3, 3), xyz, rtol=2e-8, atol=0)
-    assert len(cap.extra["warnings"]) == 1 and "say 900 frames" in cap.extra["warnings"][0]
+    assert len(cap.extra["reader_warnings"]) == 1 and "say 900 frames" in cap.extra["reader_warnings"][0]
 
 
 def test_a_latin1_label_is_decoded(tmp_path):
