@@ -413,10 +413,11 @@ def _parse_python(path, raw: bytes, head: _Header):
                     hint = " (decimal commas or ';' separators: a spreadsheet re-save?)"
                 raise CaptureFormatError(f"expected a number, got {c!r}{hint}",
                                          path=name, line=lineno, column=j + 1) from None
-        if not abs(row[0]) <= MAX_FRAME_NUMBER:
+        if not abs(row[0]) < MAX_FRAME_NUMBER:
             raise CaptureFormatError(
                 f"frame number {cells[0].strip()!r} is beyond the frame numbers phshape reads "
-                f"(|frame| <= 2^53 = {MAX_FRAME_NUMBER}; int64 frames would wrap)",
+                f"(|frame| < 2^53 = {MAX_FRAME_NUMBER}; larger ones are not exact in a float64 "
+                "cell and wrap in int64)",
                 path=name, line=lineno, column=1)
         if row[0] != int(row[0]):
             raise CaptureFormatError(f"frame number {cells[0]!r} is not an integer",
@@ -545,7 +546,7 @@ def _batch_rows(batch, head: _Header, keep: list[int]):
     k = batch.num_rows
     fr = col("frame")
     tm = col("time")
-    if np.any(np.abs(fr) > MAX_FRAME_NUMBER):
+    if np.any(np.abs(fr) >= MAX_FRAME_NUMBER):
         return None                     # the slow pass names the line of the frame number
     bad = np.isnan(fr)
     values = np.empty((k, len(keep)), dtype=np.float64)

@@ -157,11 +157,11 @@ def _frames(column, name: str) -> np.ndarray:
     if not (pa.types.is_integer(typ) or pa.types.is_floating(typ)):
         raise CaptureFormatError(f"the frame column has type {typ}, not int64", path=name)
     values = column.to_numpy(zero_copy_only=False)
-    big = np.flatnonzero(~(np.abs(values.astype(np.float64)) <= MAX_FRAME_NUMBER))
+    big = np.flatnonzero(~(np.abs(values.astype(np.float64)) < MAX_FRAME_NUMBER))
     if big.size:
         raise CaptureFormatError(
             f"frame number {values[big[0]]} (row {big[0] + 1}) is beyond the frame numbers "
-            f"phshape reads (|frame| <= 2^53)", path=name)
+            f"phshape reads (|frame| < 2^53)", path=name)
     if values.dtype.kind == "f" and np.any(values != np.round(values)):
         raise CaptureFormatError("the frame column holds numbers that are not integers",
                                  path=name)

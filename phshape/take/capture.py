@@ -340,8 +340,9 @@ class Capture:
         return None
 
 
-#: The largest frame number a reader accepts: every integer up to 2**53 is exact in the float64
-#: a CSV cell is parsed as, and fits int64 (a larger one would be rounded, or wrap to -2**63).
+#: Frame numbers a reader accepts are below this in magnitude: every integer below 2**53 is
+#: exact in the float64 a CSV cell is parsed as (2**53 + 1 reads as 2**53) and fits int64 (a
+#: larger one would be rounded, or wrap to -2**63).
 MAX_FRAME_NUMBER = 2**53
 
 
