@@ -363,6 +363,9 @@ class ParseContext:
             raise self.err(where, "must be finite")
         if positive and not all(v > 0 for v in value):
             raise self.err(where, f"must be positive, got {value!r}")
+        if "_mm" in where and not all(abs(v) <= MAX_LENGTH_MM for v in value):
+            raise self.err(where, f"must be at most {MAX_LENGTH_MM:g} mm (100 m) in magnitude, "
+                           f"got {value!r}: no arm is that long (a unit mistake?)")
         return tuple(float(v) for v in value)
 
     def names(self, value, where: str, n: int | None = None,
@@ -574,19 +577,35 @@ def _is_nested(value) -> bool:
     return isinstance(value, list) and bool(value) and all(isinstance(v, list) for v in value)
 
 
+#: The largest length a config accepts in any ``*_mm`` key (100 m); section lengths, radii,
+#: offsets and layouts beyond it are config errors (docs/config.md).
+MAX_LENGTH_MM = 1e5
+
+
 def _section_radii(ctx: ParseContext, key: str, value, lengths: tuple[float, ...]):
     """(tube_radius_mm, section_radii_mm) of the [base, tip] or per-section form."""
     where = f"[robot] {key}"
     n = len(lengths)
     if not _is_nested(value):
         radius = ctx.numbers(value, where, 2, positive=True)
-        return radius, linear_section_radii(radius, lengths)
+        pairs = linear_section_radii(radius, lengths)
+        _radii_fit(ctx, where, pairs, lengths)
+        return radius, pairs
     if len(value) != n:
         raise ctx.err(where, f"the per-section form needs one [base, tip] per section ({n}), "
                       f"got {len(value)}")
     pairs = tuple(ctx.numbers(v, f"{where} (section {k + 1})", 2, positive=True)
                   for k, v in enumerate(value))
+    _radii_fit(ctx, where, pairs, lengths)
     return (pairs[0][0], pairs[-1][1]), pairs
+
+
+def _radii_fit(ctx: ParseContext, where: str, pairs, lengths: tuple[float, ...]) -> None:
+    """An actuator offset larger than its section's length is no arm (a unit or key mistake)."""
+    for k, (pair, length) in enumerate(zip(pairs, lengths, strict=True)):
+        if max(pair) > length:
+            raise ctx.err(where, f"section {k + 1}'s radius {max(pair):g} mm is larger than "
+                          f"its length {length:g} mm (section_lengths_mm)")
 
 
 def _section_angles(ctx: ParseContext, key: str, value, n: int) -> tuple[tuple[float, ...], ...]:

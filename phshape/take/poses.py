@@ -28,6 +28,72 @@ log = logging.getLogger(__name__)
 #: |time - (frame / export rate + offset)| allowed before the file's time is kept as is (s).
 TIME_TOLERANCE_S = 1.5e-3
 
+#: A position coordinate farther than this many times the arm's configured length
+#: (``sum(section_lengths_mm)``) from the capture origin is no arm's (a corrupt cell, a unit
+#: mistake of 10^4 or more): the sample is missing, with a warning (docs/config.md).
+POSITION_BOUND_FACTOR = 1e4
+
+_warning_sink: list = []
+
+
+def set_warning_sink(sink) -> None:
+    """Send the poses' warnings to ``sink(message)`` instead of the log (None: the log again).
+
+    The warnings: frames without a base/tip pose, frames without a lengths row, Time differing
+    from Frame / Export Frame Rate, samples beyond the position bound or not finite. The
+    pipeline passes its run log's ``note_warning``, so they reach ``--strict``, manifests and
+    reports like the readers' warnings.
+    """
+    _warning_sink[:] = [] if sink is None else [sink]
+
+
+def take_warning(message: str) -> None:
+    """One warning about a take: to the sink (:func:`set_warning_sink`) or the log."""
+    if _warning_sink:
+        _warning_sink[0](message)
+    else:
+        log.warning("%s", message)
+
+
+def sanitize_capture(cap: Capture, cfg: Config) -> tuple[Capture, int, float]:
+    """``cap`` with the samples no arm can have made missing; ``(capture, samples, bound_mm)``.
+
+    A sample is one entity's Position/Rotation cells in one frame; it becomes missing (NaN)
+    when one of them is infinite or a Position coordinate exceeds ``POSITION_BOUND_FACTOR``
+    times the arm's configured length (in mm) in magnitude. NaN cells are ordinary missing
+    samples and are not counted. Needs the capture's length unit.
+    """
+    bound_mm = POSITION_BOUND_FACTOR * float(cfg.robot.nominal_length_mm)
+    data = np.asarray(cap.data)
+    if data.size == 0:
+        return cap, 0, bound_mm
+    bound = bound_mm / cap.mm_per_unit
+    is_pos = np.array([k.property == "Position" for k in cap.columns], dtype=bool)
+    with np.errstate(invalid="ignore"):
+        bad = np.isinf(data) | ((np.abs(data) > bound) & is_pos[None, :])
+    if not bad.any():
+        return cap, 0, bound_mm
+    data = data.copy()
+    data[bad] = np.nan
+    groups: dict[tuple[str, str], list[int]] = {}
+    for j, key in enumerate(cap.columns):
+        if key.property in ("Position", "Rotation") and key.axis:
+            groups.setdefault(key.entity, []).append(j)
+    n_bad = 0
+    for idx in groups.values():
+        rows = bad[:, idx].any(axis=1)
+        if rows.any():
+            data[np.ix_(rows, idx)] = np.nan
+            n_bad += int(rows.sum())
+    return replace(cap, data=data), n_bad, bound_mm
+
+
+def _warn_beyond(source: str, n_bad: int, bound_mm: float) -> None:
+    if n_bad:
+        take_warning(f"{source}: {n_bad} sample{'s' if n_bad != 1 else ''} (an entity in one "
+                     f"frame) with a coordinate beyond {bound_mm:.4g} mm (1e4 x the arm's "
+                     "configured length) or not finite are read as missing")
+
 
 @dataclass(frozen=True, eq=False)
 class Poses:
@@ -335,13 +401,17 @@ def rate_time_agrees(source: str, max_resid_s: float) -> bool:
     """
     if max_resid_s <= TIME_TOLERANCE_S:
         return True
-    log.warning("%s: Time (Seconds) differs from Frame / Export Frame Rate by up to %.4f s; "
-                "using the file's time", source, max_resid_s)
+    take_warning(f"{source}: Time (Seconds) differs from Frame / Export Frame Rate by up to "
+                 f"{max_resid_s:.4f} s; using the file's time")
     return False
 
 
-def prepare_capture(cap: Capture, cfg: Config) -> Capture:
-    """Apply the config's [capture] settings (units, rotation type); error if the unit is unknown."""
+def prepare_capture(cap: Capture, cfg: Config, *, warn: bool = True) -> Capture:
+    """Apply the config's [capture] settings (units, rotation type); error if the unit is unknown.
+
+    Samples no arm can have become missing (:func:`sanitize_capture`), with a warning unless
+    ``warn`` is False (a streamed take warns once, for all its blocks).
+    """
     if cfg.capture.length_units != "auto":
         cap = cap.with_length_units(cfg.capture.length_units)
     if cap.length_units is None:
@@ -352,6 +422,11 @@ def prepare_capture(cap: Capture, cfg: Config) -> Capture:
         )
     if cfg.capture.rotation_type != "auto":
         cap = replace(cap, rotation_type=cfg.capture.rotation_type)
+    cap, n_bad, bound_mm = sanitize_capture(cap, cfg)
+    if warn:
+        _warn_beyond(cap.source, n_bad, bound_mm)
+    elif n_bad:
+        cap.extra["beyond_bound_samples"] = n_bad
     return cap
 
 
@@ -605,8 +680,8 @@ class PoseTally:
 
 def _log_lengths(source: str, no_lengths: int, lengths: LengthsRows | None) -> None:
     if lengths is not None and no_lengths:
-        log.warning("%s: %d frames have no row in the lengths table %s", source, no_lengths,
-                    lengths.source)
+        take_warning(f"{source}: {no_lengths} frames have no row in the lengths table "
+                     f"{lengths.source}")
 
 
 def _log_fit(source: str, name: str, mean: float, mx: float) -> None:
@@ -616,8 +691,8 @@ def _log_fit(source: str, name: str, mean: float, mx: float) -> None:
 
 def _log_invalid(source: str, n_invalid: int, n: int, reasons: dict) -> None:
     if n_invalid:
-        log.warning("%s: %d of %d frames have no base/tip pose: %s", source, n_invalid, n,
-                    " | ".join(f"{c} x {r}" for r, c in reasons.items()))
+        take_warning(f"{source}: {n_invalid} of {n} frames have no base/tip pose: "
+                     + " | ".join(f"{c} x {r}" for r, c in reasons.items()))
 
 
 def log_tally(source: str, tally: PoseTally, lengths: LengthsRows | None) -> None:
@@ -691,6 +766,7 @@ class PoseStream:
         self._reasons: list[np.ndarray] = []   # per block (their string widths differ)
         self._pending: Capture | None = None
         self._setup: PoseSetup | None = None
+        self._beyond = 0                    # samples beyond the bound, summed over blocks
 
     def reserve(self, rows: int) -> None:
         """At most ``rows`` rows will be added: the pose arrays are allocated once, filled in
@@ -708,6 +784,7 @@ class PoseStream:
         return True
 
     def clear(self) -> None:
+        self._beyond = 0
         self._rows, self._arrays, self._reasons = 0, {}, []
         self._pending = None
         self.tally = PoseTally()
@@ -728,7 +805,8 @@ class PoseStream:
             self._pending = block
 
     def _compute(self, block: Capture) -> None:
-        cap = prepare_capture(block, self.cfg)
+        cap = prepare_capture(replace(block, extra=dict(block.extra)), self.cfg, warn=False)
+        self._beyond += int(cap.extra.get("beyond_bound_samples", 0))
         if self._setup is None:
             self._setup = pose_setup(cap, self.cfg)
         part = _block_poses(cap, self.cfg, self._setup)
@@ -767,6 +845,9 @@ class PoseStream:
             self._pending = None
         if not self._reasons:
             raise InputError(f"{cap.source}: no rows were streamed")
+        _warn_beyond(cap.source, self._beyond, POSITION_BOUND_FACTOR
+                     * float(self.cfg.robot.nominal_length_mm))
+        self._beyond = 0
         n = self._rows
         if self._consumer is not None:
             self._reasons, self._rows = [], 0
