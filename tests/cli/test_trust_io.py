@@ -40,7 +40,7 @@ def c3d_take(tmp_path_factory) -> Path:
     return out
 
 
-def test_the_issue_corrupt_c3d_is_exit_3_for_every_command(c3d_take, tmp_path):
+def _corrupt_folder(c3d_take: Path, tmp_path: Path) -> tuple[Path, bytes]:
     folder = tmp_path / "bad"
     folder.mkdir()
     data = bytearray((c3d_take / "take.c3d").read_bytes())
@@ -48,15 +48,33 @@ def test_the_issue_corrupt_c3d_is_exit_3_for_every_command(c3d_take, tmp_path):
     (folder / "take.c3d").write_bytes(bytes(data))
     for name in ("config.toml", "lengths.csv"):
         (folder / name).write_bytes((c3d_take / name).read_bytes())
+    return folder, bytes(data)
+
+
+BYTE_1290 = "take.c3d: parameter section, byte 1290: parameter CORNERS has 142 dimensions"
+
+
+def test_the_issue_corrupt_c3d_is_exit_3_in_process(c3d_take, tmp_path):
+    folder, data = _corrupt_folder(c3d_take, tmp_path)
+    for args in (["inspect", str(folder / "take.c3d"), "--json"],
+                 ["compare-curves", str(folder), "--out", str(tmp_path / "o"), *FAST]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 3 and BYTE_1290 in res.stderr, (args, res.output)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad"]      # no output, no temp folder
+    assert (folder / "take.c3d").read_bytes() == data                 # the input is untouched
+
+
+@pytest.mark.slow
+def test_the_issue_corrupt_c3d_is_exit_3_for_every_command(c3d_take, tmp_path):
+    """As a user runs them: ``python -m phshape`` (a segfault would be exit -11 here)."""
+    folder, data = _corrupt_folder(c3d_take, tmp_path)
     for args in (["inspect", "take.c3d"], ["inspect", "take.c3d", "--json"],
                  ["compare-curves", ".", "--out", "../o", *FAST]):
         res = _phshape(*args, cwd=folder)
         assert res.returncode == 3, (args, res.returncode, res.stderr)
-        assert "take.c3d: parameter section, byte 1290: parameter CORNERS has 142 dimensions" \
-            in res.stderr, res.stderr
-        assert "Traceback" not in res.stderr
+        assert BYTE_1290 in res.stderr and "Traceback" not in res.stderr, res.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad"]      # no output, no temp folder
-    assert (folder / "take.c3d").read_bytes() == bytes(data)          # the input is untouched
+    assert (folder / "take.c3d").read_bytes() == data                 # the input is untouched
 
 
 @pytest.fixture(scope="module")
