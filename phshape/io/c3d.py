@@ -67,7 +67,7 @@ def is_c3d_header(head: bytes) -> bool:
     return len(head) >= 2 and head[1] == C3D_KEY and head[0] >= 1
 
 
-def _labels(layout: C3DLayout, n_points: int) -> list[str]:
+def _labels(layout: C3DLayout, n_points: int, warns: list[str], file: str) -> list[str]:
     labels: list[str] = []
     for key in ["LABELS", *(f"LABELS{i}" for i in range(2, 100))]:
         more = layout.value("POINT", key)
@@ -82,7 +82,7 @@ def _labels(layout: C3DLayout, n_points: int) -> list[str]:
         if name in seen:
             seen[name] += 1
             new = f"{name}#{seen[name]}"
-            log.warning("POINT %d repeats the label %r; it is named %r", i + 1, name, new)
+            warns.append(f"{file}: POINT {i + 1} repeats the label {name!r}; it is named {new!r}")
             name = new
         else:
             seen[name] = 1
@@ -491,7 +491,8 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
     layout = _read_layout(path)
     xyz, _ = read_points(path, layout)
     n_points, n_frames = layout.n_points, layout.n_frames
-    labels = _labels(layout, n_points)
+    warns = list(layout.warnings)
+    labels = _labels(layout, n_points, warns, name)
     outputs = set()
     for group in _MODEL_OUTPUT_GROUPS:
         outputs.update(s.strip() for s in _strings(layout.value("POINT", group)))
@@ -550,7 +551,7 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
         "model_outputs": int((~is_marker).sum()),
         "zero_samples_as_missing": n_zero,
         "first_frame": first,
-        "reader_warnings": list(layout.warnings),
+        "reader_warnings": warns,
     }
     return Capture(source=str(path), metadata=metadata, frame=frame, time=time,
                    columns=tuple(columns), data=data, length_units=units,

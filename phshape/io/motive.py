@@ -182,7 +182,8 @@ def _reject_first_line(path, text: str, cells: list[str], raw: bytes) -> None:
     )
 
 
-def _check_version(path, version: str) -> None:
+def _check_version(path, version: str) -> str | None:
+    """None for a supported version, a warning for a newer 1.x one; raises for the others."""
     name = _name(path)
     if not re.fullmatch(r"\d+(\.\d+)?", version):
         raise CaptureFormatError(f"unreadable Format Version {version!r}", path=name, line=1,
@@ -195,10 +196,9 @@ def _check_version(path, version: str) -> None:
             path=name, line=1, column=2,
         )
     if version in SUPPORTED_VERSIONS:
-        return
+        return None
     if int(major) == 1 and minor and float("0." + minor) > 0.25:
-        log.warning("%s: Format Version %s is newer than 1.25; reading it as 1.25", name, version)
-        return
+        return f"{name}: Format Version {version} is newer than 1.25; reading it as 1.25"
     raise CaptureFormatError(
         f"unsupported Format Version {version}; phshape reads Motive CSV format 1.21-1.25.",
         path=name, line=1, column=2,
@@ -243,6 +243,7 @@ class _Header:
         self.offset = 0          # byte offset of the first data line
         self.n_lines = 0         # physical lines before the data
         self.n_cells = 0         # expected cells per data row
+        self.warnings: list[str] = []   # what the header says that is read anyway
 
 
 def read_header(path, raw: bytes) -> _Header:
@@ -267,7 +268,8 @@ def read_header(path, raw: bytes) -> _Header:
         raise CaptureFormatError("line 1 has no Format Version value", path=name, line=1)
     head = _Header()
     head.metadata = parse_metadata(cells)
-    _check_version(path, head.metadata.get("Format Version", ""))
+    newer = _check_version(path, head.metadata.get("Format Version", ""))
+    head.warnings = [] if newer is None else [newer]
     _check_rates(path, cells)
 
     rows: list[tuple[int, list[str]]] = []
@@ -704,11 +706,11 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         log.info("%s: file says %s; using %s as requested", name,
                  meta.get("Length Units", "").strip(), units)
     rotation_type, assumed = _rotation_type(path, meta, head.columns)
+    reader_warnings = list(head.warnings)
     if meta.get("Coordinate Space", "").lower() == "local":
-        log.warning("%s: Coordinate Space is Local: bone positions are relative to their "
-                    "parents, not the world", name)
+        reader_warnings.append(f"{name}: Coordinate Space is Local: bone positions are relative "
+                               "to their parents, not the world")
     rows, n_dup, moved = frame_order(frame)
-    reader_warnings = []
     if rows is not None:
         reader_warnings.append(frame_order_warning(name, n_dup, moved))
         n_read = frame.shape[0]

@@ -214,3 +214,11 @@ def test_inspect_json_names_are_valid_utf8(tmp_path):
     raw = res.stdout_bytes
     info = json.loads(raw.decode("utf-8"))                         # strict UTF-8
     assert [m["name"] for m in info["markers"]] == ["mark\u00e9e"]
+
+
+def test_a_repeated_label_is_renamed_with_a_warning(tmp_path):
+    from phshape.io.motive import export_warnings
+    path = write_c3d(tmp_path / "rep.c3d", ["a", "b", "a"], np.ones((2, 3, 3)), frame_rate=50.0)
+    cap = read_c3d(path)
+    assert cap.names("Marker") == ["a", "b", "a#2"]
+    assert export_warnings(cap)[1] == ["rep.c3d: POINT 3 repeats the label 'a'; it is named 'a#2'"]

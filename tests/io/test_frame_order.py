@@ -161,3 +161,15 @@ def test_parquet_rows_in_order_and_frames_checked(tmp_path):
     with pytest.raises(CaptureFormatError, match=r"t2\.parquet: frame number 9223372036854775807 "
                        r"\(row 10\) is beyond"):
         read_take_parquet(write_take_parquet(huge, tmp_path / "t2.parquet"))
+
+
+def test_header_facts_read_anyway_are_warnings(tmp_path):
+    """A newer 1.x format version and a Local coordinate space go where the other warnings go."""
+    lines, _ = _rows(3)
+    text = _text(lines, 3).replace("Format Version,1.24", "Format Version,1.27").replace(
+        "Coordinate Space,Global", "Coordinate Space,Local")
+    cap = read_take(write(tmp_path, text))
+    _, warns = export_warnings(cap)
+    assert warns == [f"{cap.source}: Format Version 1.27 is newer than 1.25; reading it as 1.25",
+                     f"{cap.source}: Coordinate Space is Local: bone positions are relative to "
+                     "their parents, not the world"]
