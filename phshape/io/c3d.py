@@ -354,7 +354,9 @@ def scan_c3d(path, buf: bytes, size: int) -> C3DLayout:
     n_points, analog, first, last = struct.unpack(f"{order}4H", buf[2:10])
     data_start = struct.unpack(f"{order}H", buf[16:18])[0]
     scale, rate = _floats(buf[12:16] + buf[20:24], order, processor)
-    params, where = _parse_parameters(rd, start, end, order, processor)
+    # Records may run past the declared block count up to the data (some writers count short).
+    limit = max(end, min((data_start - 1) * 512, size, len(buf)))
+    params, where = _parse_parameters(rd, start, limit, order, processor)
 
     def header_fail(what: str):
         return CaptureFormatError(f"header: {what}", path=name)
@@ -410,6 +412,7 @@ def scan_c3d(path, buf: bytes, size: int) -> C3DLayout:
 
 
 def _read_layout(path: Path) -> C3DLayout:
+    """:func:`scan_c3d` of the file's header, parameter section and any blocks up to the data."""
     name = path.name
     try:
         size = path.stat().st_size
@@ -418,7 +421,10 @@ def _read_layout(path: Path) -> C3DLayout:
             if len(head) == 512 and head[0] >= 2:
                 head += fh.read((head[0] - 1) * 512 + 4 - len(head))
                 if len(head) == (head[0] - 1) * 512 + 4:
-                    head += fh.read(512 * head[-2] - 4)
+                    order = _PROCESSORS.get(head[-1], "<")
+                    data_start = struct.unpack(f"{order}H", head[16:18])[0]
+                    want = max(len(head) - 4 + 512 * head[-2], (data_start - 1) * 512)
+                    head += fh.read(max(want - len(head), 0))
     except OSError as exc:
         raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=name) from None
     return scan_c3d(path, head, size)

@@ -222,3 +222,14 @@ def test_a_repeated_label_is_renamed_with_a_warning(tmp_path):
     cap = read_c3d(path)
     assert cap.names("Marker") == ["a", "b", "a#2"]
     assert export_warnings(cap)[1] == ["rep.c3d: POINT 3 repeats the label 'a'; it is named 'a#2'"]
+
+
+def test_a_short_parameter_block_count_reads_up_to_the_data(tmp_path):
+    """Byte 3 of the section counts fewer blocks than the records use: read up to the data."""
+    path = _take(tmp_path)
+    data = path.read_bytes()
+    start = (data[0] - 1) * 512
+    assert data[start + 2] == 2 and struct.unpack("<H", data[16:18])[0] == 4
+    short = _corrupt(path, start + 2, 1)
+    np.testing.assert_array_equal(read_c3d(short).data, read_c3d(path).data)
+    assert read_c3d(short).names("Marker") == LABELS
