@@ -242,6 +242,15 @@ def read_take_parquet(path, length_units: str | None = None) -> Capture:
     if has_tc:
         timecode = np.array(table.column(2).to_pylist(), dtype=object)
     extra["reader"] = "phshape-parquet"
+    for key, value in motive:
+        if str(key) in ("Capture Frame Rate", "Export Frame Rate"):
+            try:
+                rate = float(value)
+            except (TypeError, ValueError):
+                continue
+            if not (np.isfinite(rate) and rate > 0):
+                raise CaptureFormatError(f"phshape.motive: {key} is {value!r}; a frame rate must "
+                                         "be a positive number of Hz", path=name)
     frame = _frames(table.column(0), name)
     time = table.column(1).to_numpy(zero_copy_only=False).astype(np.float64, copy=False)
     rows, n_dup, moved = frame_order(frame)

@@ -173,3 +173,13 @@ def test_header_facts_read_anyway_are_warnings(tmp_path):
     assert warns == [f"{cap.source}: Format Version 1.27 is newer than 1.25; reading it as 1.25",
                      f"{cap.source}: Coordinate Space is Local: bone positions are relative to "
                      "their parents, not the world"]
+
+
+def test_a_parquet_frame_rate_that_is_not_positive_is_an_error(tmp_path):
+    from dataclasses import replace
+    lines, _ = _rows(3)
+    cap = read_take(write(tmp_path, _text(lines, 3)))
+    bad = replace(cap, metadata={**cap.metadata, "Export Frame Rate": "nan"})
+    with pytest.raises(CaptureFormatError, match=r"r\.parquet: phshape\.motive: Export Frame "
+                       r"Rate is 'nan'"):
+        read_take_parquet(write_take_parquet(bad, tmp_path / "r.parquet"))
