@@ -18,6 +18,13 @@ with a frame number but no data is a frame in which nothing was tracked and is k
 engine rejects the data, a line-by-line pass finds the first bad cell and reports its line and
 column. Files that are not Motive take exports are rejected with a message saying what they look
 like and what to do.
+
+A frame counts once, in frame order: a row repeating an earlier frame number is dropped (the first
+row of each frame is kept) and rows out of order are sorted, with one warning in
+``extra["reader_warnings"]`` (:func:`export_warnings` lists them first, so they reach ``--strict``,
+manifests and ``inspect --json`` like the cut-export warning); a take streamed block by block
+whose rows turn out not to increase is read again whole, sorted. Frame numbers must be integers
+below 2^53 in magnitude, frame rates in line 1 positive. Lines are decoded as UTF-8, else Latin-1.
 """
 
 from __future__ import annotations
@@ -118,7 +125,11 @@ def _iter_lines(raw: bytes, start: int = 0):
         if line.endswith(b"\r"):
             line = line[:-1]
         lineno += 1
-        yield lineno, end, line.decode("utf-8", errors="replace")
+        try:
+            text = line.decode("utf-8")
+        except UnicodeDecodeError:     # a Windows code-page export: every byte is Latin-1
+            text = line.decode("latin-1")
+        yield lineno, end, text
         pos = end
 
 

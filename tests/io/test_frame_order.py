@@ -183,3 +183,11 @@ def test_a_parquet_frame_rate_that_is_not_positive_is_an_error(tmp_path):
     with pytest.raises(CaptureFormatError, match=r"r\.parquet: phshape\.motive: Export Frame "
                        r"Rate is 'nan'"):
         read_take_parquet(write_take_parquet(bad, tmp_path / "r.parquet"))
+
+
+def test_a_latin1_name_in_a_motive_header_is_decoded(tmp_path):
+    lines, _ = _rows(3)
+    raw = _text(lines, 3).encode("utf-8").replace(b"A:m1", b"A:m\xe91")     # Latin-1 e-acute
+    path = tmp_path / "lat.csv"
+    path.write_bytes(raw)
+    assert read_take(path).names("Marker") == ["A:m\u00e91"]
