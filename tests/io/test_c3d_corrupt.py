@@ -233,3 +233,25 @@ def test_a_short_parameter_block_count_reads_up_to_the_data(tmp_path):
     short = _corrupt(path, start + 2, 1)
     np.testing.assert_array_equal(read_c3d(short).data, read_c3d(path).data)
     assert read_c3d(short).names("Marker") == LABELS
+
+
+@pytest.mark.parametrize("processor", [85, 86])
+def test_dec_and_mips_files_read_as_the_intel_one(tmp_path, processor):
+    """The same take in the DEC and MIPS processor formats (test writer ``to_processor``)."""
+    from support.c3d_bytes import to_processor
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-300, 300, (20, 4, 3))
+    pts[3, 1] = np.nan                                         # a missing sample
+    path = write_c3d(tmp_path / "intel.c3d", ["a", "b", "c", "d"], pts, frame_rate=200.0,
+                     first_frame=7)
+    other = tmp_path / f"p{processor}.c3d"
+    other.write_bytes(to_processor(path.read_bytes(), processor))
+    want, got = read_c3d(path), read_c3d(other)
+    np.testing.assert_array_equal(got.data, want.data)
+    assert np.isnan(got.data[3, 3:6]).all() and np.isfinite(got.data[4]).all()
+    assert got.frame.tolist() == list(range(7, 27)) and got.export_frame_rate == 200.0
+    assert got.names("Marker") == ["a", "b", "c", "d"] and got.length_units == "mm"
+    if processor == 85:        # ezc3d decodes DEC files itself (it has no MIPS support)
+        import ezc3d
+        oracle = np.transpose(np.asarray(ezc3d.c3d(str(other))["data"]["points"])[:3], (2, 1, 0))
+        np.testing.assert_array_equal(got.data.reshape(20, 4, 3), oracle)

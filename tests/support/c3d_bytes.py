@@ -198,3 +198,60 @@ def write_int_c3d(labels: list[str], xyz_units: np.ndarray, *, scale: float, rat
     body = frames.tobytes()
     body = body.ljust(((len(body) + 511) // 512) * 512, b"\x00")
     return bytes(header) + params + body
+
+
+# ---- the same file in another processor format ---------------------------------------------
+
+def _float_bytes(raw: bytes, processor: int) -> bytes:
+    v = np.frombuffer(raw, dtype="<f4")
+    if processor == 86:                                   # MIPS: big-endian IEEE
+        return v.astype(">f4").tobytes()
+    # DEC (VAX F-float): the IEEE bytes of 4 * v with the two 16-bit words swapped (C3D User
+    # Guide: DEC floats are 4 x the IEEE value, high word first)
+    c = np.frombuffer((v * np.float32(4)).astype("<f4").tobytes(), np.uint8).reshape(-1, 4)
+    return c[:, [2, 3, 0, 1]].tobytes()
+
+
+def _int_bytes(raw: bytes, processor: int) -> bytes:
+    v = np.frombuffer(raw, dtype="<i2")
+    return v.astype(">i2").tobytes() if processor == 86 else raw
+
+
+def to_processor(data: bytes, processor: int) -> bytes:
+    """An Intel C3D file (float storage, header words and parameters) rewritten for the DEC (85)
+    or MIPS (86) processor format: every int16 word and float the readers use is re-encoded."""
+    buf = bytearray(data)
+    buf[2:12] = _int_bytes(bytes(buf[2:12]), processor)
+    buf[12:16] = _float_bytes(bytes(buf[12:16]), processor)
+    buf[16:20] = _int_bytes(bytes(buf[16:20]), processor)
+    buf[20:24] = _float_bytes(bytes(buf[20:24]), processor)
+    base = (data[0] - 1) * 512
+    assert data[base + 3] == INTEL
+    buf[base + 3] = processor
+    pos = base + 4
+    while True:
+        nchars, gid = struct.unpack("<bb", data[pos:pos + 2])
+        if nchars == 0:
+            break
+        off_pos = pos + 2 + abs(nchars)
+        offset = struct.unpack("<h", data[off_pos:off_pos + 2])[0]
+        buf[off_pos:off_pos + 2] = _int_bytes(data[off_pos:off_pos + 2], processor)
+        if gid > 0:
+            body = off_pos + 2
+            dtype, ndims = struct.unpack("<bB", data[body:body + 2])
+            dims = tuple(data[body + 2:body + 2 + ndims])
+            at = body + 2 + ndims
+            size = abs(dtype) * (int(np.prod(dims)) if dims else 1)
+            if dtype == 2:
+                buf[at:at + size] = _int_bytes(data[at:at + size], processor)
+            elif dtype == 4:
+                buf[at:at + size] = _float_bytes(data[at:at + size], processor)
+        if offset == 0:
+            break
+        pos = off_pos + offset
+    raw = parse(data, read_points=False)
+    assert raw.scale < 0, "float storage only"
+    start = (raw.data_start - 1) * 512
+    n = raw.n_frames * (4 * raw.n_points + raw.analog_per_frame) * 4
+    buf[start:start + n] = _float_bytes(data[start:start + n], processor)
+    return bytes(buf)
