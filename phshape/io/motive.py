@@ -18,6 +18,13 @@ with a frame number but no data is a frame in which nothing was tracked and is k
 engine rejects the data, a line-by-line pass finds the first bad cell and reports its line and
 column. Files that are not Motive take exports are rejected with a message saying what they look
 like and what to do.
+
+A frame counts once, in frame order: a row repeating an earlier frame number is dropped (the first
+row of each frame is kept) and rows out of order are sorted, with one warning in
+``extra["reader_warnings"]`` (:func:`export_warnings` lists them first, so they reach ``--strict``,
+manifests and ``inspect --json`` like the cut-export warning); a take streamed block by block
+whose rows turn out not to increase is read again whole, sorted. Frame numbers must be integers
+below 2^53 in magnitude, frame rates in line 1 positive. Lines are decoded as UTF-8, else Latin-1.
 """
 
 from __future__ import annotations
@@ -36,7 +43,15 @@ import pyarrow.csv as pacsv
 
 from phshape.errors import CaptureFormatError
 from phshape.io.motive_writer import write_motive_csv  # noqa: F401 - the one writer, re-exported
-from phshape.take.capture import MM_PER_UNIT, MOTIVE_UNIT_NAMES, Capture, ColumnKey
+from phshape.take.capture import (
+    MAX_FRAME_NUMBER,
+    MM_PER_UNIT,
+    MOTIVE_UNIT_NAMES,
+    Capture,
+    ColumnKey,
+    frame_order,
+    frame_order_warning,
+)
 
 log = logging.getLogger(__name__)
 
@@ -71,13 +86,15 @@ def export_warnings(capture: Capture) -> tuple[int | None, list[str]]:
     """The header's exported frame count and what does not add up about the rows read.
 
     Motive writes ``Total Exported Frames`` in line 1; fewer rows means a cut (or truncated)
-    export, more means a file edited by hand. Frame-number gaps mean dropped rows. Returns
+    export, more means a file edited by hand. Frame-number gaps mean dropped rows. The reader's
+    own warnings (``extra["reader_warnings"]``: rows repeated or out of order, a C3D header
+    that disagrees with its parameters) come first. Returns
     ``(expected_frames or None, warnings)``, each warning one line naming the file.
     """
     src = capture.source
     expected = _header_int(capture.metadata, "Total Exported Frames")
-    out: list[str] = []
-    n = int(capture.n_frames)
+    out: list[str] = list(capture.extra.get("reader_warnings") or ())
+    n = int(capture.extra.get("rows_read", capture.n_frames))
     if expected is not None and expected != n:
         what = ("cut or truncated export? export the take again from Motive" if n < expected
                 else "rows added after export?")
@@ -108,7 +125,11 @@ def _iter_lines(raw: bytes, start: int = 0):
         if line.endswith(b"\r"):
             line = line[:-1]
         lineno += 1
-        yield lineno, end, line.decode("utf-8", errors="replace")
+        try:
+            text = line.decode("utf-8")
+        except UnicodeDecodeError:     # a Windows code-page export: every byte is Latin-1
+            text = line.decode("latin-1")
+        yield lineno, end, text
         pos = end
 
 
@@ -172,7 +193,8 @@ def _reject_first_line(path, text: str, cells: list[str], raw: bytes) -> None:
     )
 
 
-def _check_version(path, version: str) -> None:
+def _check_version(path, version: str) -> str | None:
+    """None for a supported version, a warning for a newer 1.x one; raises for the others."""
     name = _name(path)
     if not re.fullmatch(r"\d+(\.\d+)?", version):
         raise CaptureFormatError(f"unreadable Format Version {version!r}", path=name, line=1,
@@ -185,14 +207,29 @@ def _check_version(path, version: str) -> None:
             path=name, line=1, column=2,
         )
     if version in SUPPORTED_VERSIONS:
-        return
+        return None
     if int(major) == 1 and minor and float("0." + minor) > 0.25:
-        log.warning("%s: Format Version %s is newer than 1.25; reading it as 1.25", name, version)
-        return
+        return f"{name}: Format Version {version} is newer than 1.25; reading it as 1.25"
     raise CaptureFormatError(
         f"unsupported Format Version {version}; phshape reads Motive CSV format 1.21-1.25.",
         path=name, line=1, column=2,
     )
+
+
+def _check_rates(path, cells: list[str]) -> None:
+    """A frame rate in line 1 that is a number must be a positive, finite one."""
+    for i in range(0, len(cells) - 1, 2):
+        key = cells[i].strip()
+        if key not in ("Capture Frame Rate", "Export Frame Rate"):
+            continue
+        text = cells[i + 1].strip()
+        try:
+            value = float(text)
+        except ValueError:
+            continue                    # not a number: read as unknown (None)
+        if not (np.isfinite(value) and value > 0):
+            raise CaptureFormatError(f"{key} is {text!r}; a frame rate must be a positive "
+                                     "number of Hz", path=_name(path), line=1, column=i + 2)
 
 
 def parse_metadata(cells: list[str]) -> dict[str, str]:
@@ -217,6 +254,7 @@ class _Header:
         self.offset = 0          # byte offset of the first data line
         self.n_lines = 0         # physical lines before the data
         self.n_cells = 0         # expected cells per data row
+        self.warnings: list[str] = []   # what the header says that is read anyway
 
 
 def read_header(path, raw: bytes) -> _Header:
@@ -241,7 +279,9 @@ def read_header(path, raw: bytes) -> _Header:
         raise CaptureFormatError("line 1 has no Format Version value", path=name, line=1)
     head = _Header()
     head.metadata = parse_metadata(cells)
-    _check_version(path, head.metadata.get("Format Version", ""))
+    newer = _check_version(path, head.metadata.get("Format Version", ""))
+    head.warnings = [] if newer is None else [newer]
+    _check_rates(path, cells)
 
     rows: list[tuple[int, list[str]]] = []
     axis_row: list[str] | None = None
@@ -386,6 +426,12 @@ def _parse_python(path, raw: bytes, head: _Header):
                     hint = " (decimal commas or ';' separators: a spreadsheet re-save?)"
                 raise CaptureFormatError(f"expected a number, got {c!r}{hint}",
                                          path=name, line=lineno, column=j + 1) from None
+        if not abs(row[0]) < MAX_FRAME_NUMBER:
+            raise CaptureFormatError(
+                f"frame number {cells[0].strip()!r} is beyond the frame numbers phshape reads "
+                f"(|frame| < 2^53 = {MAX_FRAME_NUMBER}; larger ones are not exact in a float64 "
+                "cell and wrap in int64)",
+                path=name, line=lineno, column=1)
         if row[0] != int(row[0]):
             raise CaptureFormatError(f"frame number {cells[0]!r} is not an integer",
                                      path=name, line=lineno, column=1)
@@ -513,6 +559,8 @@ def _batch_rows(batch, head: _Header, keep: list[int]):
     k = batch.num_rows
     fr = col("frame")
     tm = col("time")
+    if np.any(np.abs(fr) >= MAX_FRAME_NUMBER):
+        return None                     # the slow pass names the line of the frame number
     bad = np.isnan(fr)
     values = np.empty((k, len(keep)), dtype=np.float64)
     for i, j in enumerate(keep):
@@ -669,12 +717,16 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         log.info("%s: file says %s; using %s as requested", name,
                  meta.get("Length Units", "").strip(), units)
     rotation_type, assumed = _rotation_type(path, meta, head.columns)
+    reader_warnings = list(head.warnings)
     if meta.get("Coordinate Space", "").lower() == "local":
-        log.warning("%s: Coordinate Space is Local: bone positions are relative to their "
-                    "parents, not the world", name)
-    if frame.size > 1 and np.any(np.diff(frame) <= 0):
-        log.warning("%s: frame numbers are not strictly increasing (duplicates or re-ordered "
-                    "rows); they are kept as written", name)
+        reader_warnings.append(f"{name}: Coordinate Space is Local: bone positions are relative "
+                               "to their parents, not the world")
+    rows, n_dup, moved = frame_order(frame)
+    if rows is not None:
+        reader_warnings.append(frame_order_warning(name, n_dup, moved))
+        n_read = frame.shape[0]
+        frame, time, timecode, data = _sorted_rows(path, raw, head, keep, sink, template,
+                                                   rows, parsed)
     extra = {
         "reader": "motive-csv",
         "engine": engine,
@@ -684,7 +736,10 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         "length_units_source": source,
         "file_length_units": file_units,
         "streamed": sink is not None,
+        "reader_warnings": reader_warnings,
     }
+    if rows is not None:
+        extra["rows_read"] = n_read
     columns = tuple(head.columns[j] for j in keep)
     if sink is not None:
         columns, data = (), np.zeros((frame.shape[0], 0))
@@ -695,6 +750,31 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     )
     extra["expected_frames"], extra["warnings"] = export_warnings(cap)
     return cap
+
+
+def _sorted_rows(path, raw: bytes | None, head: _Header, keep: list[int], sink, template,
+                 rows: np.ndarray, parsed: tuple):
+    """``parsed`` (frame, time, timecode, data) reduced to ``rows`` (:func:`frame_order`).
+
+    Rows streamed to a ``sink`` arrived in file order and cannot be sorted there: the sink is
+    cleared and the take is read whole, then handed over at once, sorted.
+    """
+    frame, time, timecode, data = parsed
+    if sink is not None:
+        with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
+            whole = _parse_arrow(path, fh, head, keep)
+            if whole is None:
+                fh.seek(0)
+                whole = _parse_python(path, fh.read(), head)
+                whole = whole[:3] + (whole[3][:, keep],)
+        frame, time, timecode, data = whole
+    frame, time, data = frame[rows], time[rows], data[rows]
+    timecode = None if timecode is None else timecode[rows]
+    if sink is not None:
+        sink.clear()
+        sink.add(replace(template, frame=frame, time=time, data=data, timecode=None))
+        data = np.zeros((frame.shape[0], 0))
+    return frame, time, timecode, data
 
 
 def _stream_template(path, head: _Header, keep: list[int], length_units, sink) -> Capture | None:
