@@ -9,6 +9,9 @@ Registry (the keys are the CLI names)::
     quintic-ph  QuinticPHCurve     spatial PH quintic C1 Hermite (PH_MATH §2), selections
                                    min-energy (default), cc, zero
     arc         ArcCurve           constant-curvature arc through the tip
+    quintic-ph-length  QuinticLengthCurve  spatial PH quintic through G1 data with a
+                                   prescribed arc length (Farouki 2019); needs ``length``
+                                   (``needs_length``)
 
 Derived (``DERIVED_FAMILIES``, also found by ``get_family``; not built from Hermite data)::
 
@@ -30,6 +33,7 @@ from phshape.curves.base import STRAIGHT_TOL, BezierCurve, ClosestPoint, CurveBa
 from phshape.curves.calibrated import CalibratedQuinticCurve
 from phshape.curves.cubic_ph import CubicPHCurve
 from phshape.curves.hermite import CubicBezierCurve, HermiteCurve
+from phshape.curves.quintic_length import QuinticLengthCurve
 from phshape.curves.quintic_ph import QuinticPHCurve
 from phshape.errors import InputError
 
@@ -39,6 +43,7 @@ CURVE_FAMILIES = {
     "cubic-ph": CubicPHCurve,
     "quintic-ph": QuinticPHCurve,
     "arc": ArcCurve,
+    "quintic-ph-length": QuinticLengthCurve,
 }
 
 #: Families derived from a registered one by a learned model, not built from Hermite data
@@ -81,6 +86,7 @@ __all__ = [
     "CubicPHCurve",
     "CurveBase",
     "HermiteCurve",
+    "QuinticLengthCurve",
     "QuinticPHCurve",
     "get_family",
 ]

@@ -29,9 +29,10 @@ def _poses(n, rng=RNG):
 
 
 def test_registry_keys_and_unknown_name():
-    assert list(CURVE_FAMILIES) == ["hermite", "bezier", "cubic-ph", "quintic-ph", "arc"]
+    assert list(CURVE_FAMILIES) == ["hermite", "bezier", "cubic-ph", "quintic-ph", "arc",
+                                    "quintic-ph-length"]
     assert get_family("quintic-ph") is QuinticPHCurve
-    with pytest.raises(InputError, match="hermite, bezier, cubic-ph, quintic-ph, arc"):
+    with pytest.raises(InputError, match="hermite, bezier, cubic-ph, quintic-ph, arc, quintic-ph-l"):
         get_family("septic")
 
 
@@ -114,7 +115,10 @@ def test_arc_straight_and_behind():
     assert np.isnan(arc.length()[1])
 
 
-@pytest.mark.parametrize("family", list(CURVE_FAMILIES))
+# a family with a prescribed length (needs_length) has no straight solution of length = chord
+# (tests/curves/test_quintic_length.py checks its limit L -> chord)
+@pytest.mark.parametrize("family", [f for f, c in CURVE_FAMILIES.items()
+                                    if not getattr(c, "needs_length", False)])
 def test_straight_arm_every_family(family):
     cls = get_family(family)
     curve = cls.from_hermite([0, 0, 0], [0, 0, 1], [0, 0, 120], [0, 0, 1], tangent_scale="chord")
@@ -207,14 +211,15 @@ def test_batch_with_bad_frames_does_not_raise():
     ps, ds, pf, df = _poses(4)
     ds[1] = 0.0
     pf[2, 0] = np.nan
-    for family in CURVE_FAMILIES:
-        curve = get_family(family).from_hermite(ps, ds, pf, df)
+    for family, cls in CURVE_FAMILIES.items():
+        kw = {"length": 400.0} if getattr(cls, "needs_length", False) else {}
+        curve = cls.from_hermite(ps, ds, pf, df, **kw)
         assert list(curve.status[1:3]) == ["invalid-input", "invalid-input"]
         assert "base_tangent" in curve.reason[1] and "tip" in curve.reason[2]
         assert np.all(np.isnan(curve.control_points[1:3]))
         with np.errstate(invalid="ignore"):
             assert np.all(np.isnan(curve.length()[1:3]))
-        single = get_family(family).from_hermite(ps[3], ds[3], pf[3], df[3])
+        single = cls.from_hermite(ps[3], ds[3], pf[3], df[3], **kw)
         np.testing.assert_allclose(curve.control_points[3], single.control_points[0], atol=1e-10)
 
 
