@@ -371,9 +371,11 @@ def family_options(family: str, opts: CurveOptions) -> dict:
     return {}
 
 
-def tangent_length(take: TakeData, cfg, opts: CurveOptions) -> np.ndarray | None:
-    """Per-frame backbone length for ``--tangent-scale length``: potentiometers, else nominal."""
-    if opts.tangent_scale != "length":
+def tangent_length(take: TakeData, cfg, opts: CurveOptions,
+                   needed: bool = False) -> np.ndarray | None:
+    """Per-frame backbone length for ``--tangent-scale length`` or a family that ``needed`` it
+    (``needs_length``, e.g. ``quintic-ph-length``): potentiometers, else nominal."""
+    if opts.tangent_scale != "length" and not needed:
         return None
     n = len(take.poses.frame)
     lt = getattr(take.poses, "lengths_total", None)
@@ -400,7 +402,7 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
     base_family = cls.base_family if calibrated else family
     if calibrated:
         cls = get_family(base_family)
-    length = tangent_length(take, cfg, opts)
+    length = tangent_length(take, cfg, opts, getattr(cls, "needs_length", False))
     kw = family_options(base_family, opts)
     t0 = time.perf_counter()
     if idx.size:

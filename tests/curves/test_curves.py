@@ -211,7 +211,7 @@ def test_batch_with_bad_frames_does_not_raise():
     ps, ds, pf, df = _poses(4)
     ds[1] = 0.0
     pf[2, 0] = np.nan
-    for family, cls in CURVE_FAMILIES.items():
+    for cls in CURVE_FAMILIES.values():
         kw = {"length": 400.0} if getattr(cls, "needs_length", False) else {}
         curve = cls.from_hermite(ps, ds, pf, df, **kw)
         assert list(curve.status[1:3]) == ["invalid-input", "invalid-input"]

@@ -151,3 +151,24 @@ def test_batch_equals_single_and_rotation_invariant():
     pts = c.evaluate(np.linspace(0, 1, 9))
     np.testing.assert_allclose(r.evaluate(np.linspace(0, 1, 9)),
                                rot.apply(pts.reshape(-1, 3)).reshape(pts.shape), atol=1e-6)
+
+
+def test_pipeline_passes_the_length_whatever_the_tangent_scale(tmp_path):
+    # compare-curves / reconstruct build a needs_length family with the per-frame length of
+    # --tangent-scale length (potentiometer mean, else nominal), also under the default "chord"
+    from support.takes import DATA, cut_take
+
+    from phshape.pipeline.common import CurveOptions, build_curves, load_take
+    from phshape.take.config import load_config
+
+    folder = cut_take(DATA / "tdcr3x4_trajectory", tmp_path / "t", 12)
+    cfg = load_config(folder / "config.toml")
+    take = load_take(folder / "take.csv", cfg)
+    fc = build_curves("quintic-ph-length", take, cfg, CurveOptions(tangent_scale="chord"))
+    ok = fc.curve.status == "ok"
+    assert ok.sum() >= 10
+    lt = np.asarray(take.poses.lengths_total, dtype=float)[fc.index]
+    want = np.nanmean(lt, axis=1)
+    assert np.all(np.isfinite(want))
+    np.testing.assert_allclose(fc.curve.length()[ok], want[ok], rtol=1e-10)
+    assert np.all(want > 1.01 * np.linalg.norm(take.poses.tip - take.poses.base, axis=1)[fc.index])
