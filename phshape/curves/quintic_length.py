@@ -108,6 +108,10 @@ class _Problem:
         self.a0 = hopf_preimage(ti, 0.0)[:, None, :]
         self.a2 = hopf_preimage(tf, 0.0)[:, None, :]
 
+    def take(self, idx):
+        """The problem restricted to rows ``idx``."""
+        return _Problem(self.ti[idx], self.tf[idx], self.dp[idx], self.length[idx])
+
     def preimage(self, phi0, phi2, phi1=0.0):
         s = end_speed(self.ti, self.tf, self.dp, self.length, phi0, phi2)
         r = np.sqrt(s)[..., None]
@@ -127,47 +131,53 @@ _OFFSETS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]], dtype=float)
 
 
 def _newton(prob, x, f):
-    """Trust-region Newton on the torus; x (n, S, 2) seeds, f (n, S) their energies."""
-    n, ns, _ = x.shape
+    """Trust-region Newton on the torus for independent (frame, seed) pairs.
+
+    prob has one row per pair; x (P, 2) seeds and f (P,) their energies -> refined x, f.
+    Pairs drop out once converged (steps below ``STEP_TOL``).
+    """
     h = FD_STEP
-    radius = np.full((n, ns), 0.5)
+    radius = np.full(x.shape[0], 0.5)
+    act = np.arange(x.shape[0])
+    sub = prob
     for _ in range(NEWTON_ITERS):
-        pts = x[:, :, None, :] + h * _OFFSETS  # (n, S, 5, 2)
-        fs = prob.energy(pts[..., 0].reshape(n, -1), pts[..., 1].reshape(n, -1),
-                         SEARCH_NODES).reshape(n, ns, 5)
+        xa, fa, ra = x[act], f[act], radius[act]
+        pts = xa[:, None, :] + h * _OFFSETS  # (m, 5, 2)
+        fs = sub.energy(pts[..., 0], pts[..., 1], SEARCH_NODES)
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            g1 = (fs[..., 0] - fs[..., 1]) / (2 * h)
-            g2 = (fs[..., 2] - fs[..., 3]) / (2 * h)
-            h11 = (fs[..., 0] - 2 * f + fs[..., 1]) / h**2
-            h22 = (fs[..., 2] - 2 * f + fs[..., 3]) / h**2
-            h12 = (fs[..., 4] - fs[..., 0] - fs[..., 2] + f) / h**2
+            g1 = (fs[:, 0] - fs[:, 1]) / (2 * h)
+            g2 = (fs[:, 2] - fs[:, 3]) / (2 * h)
+            h11 = (fs[:, 0] - 2 * fa + fs[:, 1]) / h**2
+            h22 = (fs[:, 2] - 2 * fa + fs[:, 3]) / h**2
+            h12 = (fs[:, 4] - fs[:, 0] - fs[:, 2] + fa) / h**2
             # modified Newton: |eigenvalues| of the 2x2 Hessian, floored
             m = 0.5 * (h11 + h22)
             r = np.hypot(0.5 * (h11 - h22), h12)
             lam1, lam2 = m + r, m - r
             ang = 0.5 * np.arctan2(2.0 * h12, h11 - h22)
             v1 = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-            v2 = np.stack([-v1[..., 1], v1[..., 0]], axis=-1)
+            v2 = np.stack([-v1[:, 1], v1[:, 0]], axis=-1)
             floor = 1e-8 * np.maximum(np.abs(lam1), np.abs(lam2)) + 1e-300
-            c1 = -(g1 * v1[..., 0] + g2 * v1[..., 1]) / np.maximum(np.abs(lam1), floor)
-            c2 = -(g1 * v2[..., 0] + g2 * v2[..., 1]) / np.maximum(np.abs(lam2), floor)
-            p = c1[..., None] * v1 + c2[..., None] * v2
-            norm = np.hypot(p[..., 0], p[..., 1])
-            scale = np.where(norm > radius, radius / norm, 1.0)
-            p = p * scale[..., None]
-            norm = np.minimum(norm, radius)
-            good = np.all(np.isfinite(p), axis=-1) & np.isfinite(f)
-            p = np.where(good[..., None], p, 0.0)
-        xn = x + p
-        fn = prob.energy(xn[..., 0], xn[..., 1], SEARCH_NODES)
-        accept = fn < f
-        x = np.where(accept[..., None], xn, x)
-        f = np.where(accept, fn, f)
-        radius = np.where(accept, np.minimum(np.maximum(radius, 2.0 * norm), 1.0),
-                          0.25 * radius)
-        active = good & ((accept & (norm > STEP_TOL)) | (~accept & (radius > STEP_TOL)))
-        if not np.any(active):
+            c1 = -(g1 * v1[:, 0] + g2 * v1[:, 1]) / np.maximum(np.abs(lam1), floor)
+            c2 = -(g1 * v2[:, 0] + g2 * v2[:, 1]) / np.maximum(np.abs(lam2), floor)
+            p = c1[:, None] * v1 + c2[:, None] * v2
+            norm = np.hypot(p[:, 0], p[:, 1])
+            scale = np.where(norm > ra, ra / norm, 1.0)
+            p = p * scale[:, None]
+            norm = np.minimum(norm, ra)
+            good = np.all(np.isfinite(p), axis=-1) & np.isfinite(fa)
+            p = np.where(good[:, None], p, 0.0)
+        xn = xa + p
+        fn = sub.energy(xn[:, :1], xn[:, 1:], SEARCH_NODES)[:, 0]
+        accept = fn < fa
+        x[act] = np.where(accept[:, None], xn, xa)
+        f[act] = np.where(accept, fn, fa)
+        radius[act] = np.where(accept, np.minimum(np.maximum(ra, 2.0 * norm), 1.0), 0.25 * ra)
+        keep = good & ((accept & (norm > STEP_TOL)) | (~accept & (radius[act] > STEP_TOL)))
+        if not np.any(keep):
             break
+        act = act[keep]
+        sub = sub.take(keep)
     return x, f
 
 
@@ -190,7 +200,9 @@ def min_energy_angles(ti, tf, dp, length):
         best = np.argsort(e, axis=1)[:, :SEEDS]
         x = np.stack([g0[0, best], g2[0, best]], axis=-1)  # (m, S, 2)
         f = prob.energy(x[..., 0], x[..., 1], SEARCH_NODES)
-        x, f = _newton(prob, x, f)
+        pairs = prob.take(np.repeat(np.arange(m), SEEDS))  # one row per (frame, seed)
+        x, f = _newton(pairs, x.reshape(-1, 2), f.reshape(-1))
+        x = x.reshape(m, SEEDS, 2)
         ef = prob.energy(x[..., 0], x[..., 1], FINAL_NODES)
         k = np.argmin(ef, axis=1)
         rows = np.arange(m)
