@@ -67,6 +67,7 @@ from phshape.kinematics.cc import (
     lengths_from_q,
     pcc_fk,
     pcc_fk_sections,
+    pcc_ik_fit,
     pcc_ik_nr,
     pcc_ik_sections,
     q_from_lengths,
@@ -110,6 +111,7 @@ __all__ = [
     "lengths_from_arcs",
     "pcc_fk_sections",
     "pcc_ik_sections",
+    "pcc_ik_fit",
     "ph_ik_sections",
     "section_tube_lengths",
     "straight_arcs",
@@ -235,11 +237,14 @@ def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, norm
 
 
 def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
-            use_tangent: bool = False, **options) -> IKSolution:
+            use_tangent: bool = False, junction=None, junctions=None, **options) -> IKSolution:
     """Run PCC-NR in the base frame.
 
-    ``use_tangent`` adds the tip direction (default: position only, as the thesis's NR);
-    ``junction_h`` is not used (the model has its own junction).
+    ``use_tangent`` adds the tip direction (default: position only, as the thesis's NR).
+    ``junction`` (CBHA, (n, 3)) / ``junctions`` (N sections, (n, N-1, 3)): tracked section ends
+    in the input frame; when any is finite the whole tracked pose is fitted by weighted least
+    squares (:func:`pcc_ik_fit`: tip, the direction with ``use_tangent``, the junctions; its
+    ``direction_weight``/``junction_weight`` in ``options``). ``junction_h`` is not used.
     """
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
@@ -250,6 +255,19 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
         t = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
         tangent = np.einsum("nji,nj->ni", frame, t)
     arm = _sections(robot)
+    tracked = junctions if junctions is not None else junction
+    if tracked is not None:
+        jt = np.asarray(tracked, dtype=float)
+        jt = jt[:, None, :] if jt.ndim == 2 else jt
+        if np.any(np.isfinite(jt)):
+            jl = np.einsum("nji,nkj->nki", frame, jt - b[:, None, :])
+            # the warm-start and tolerance options of the exact solvers do not apply to the fit
+            fit = {k: options[k] for k in ("direction_weight", "junction_weight",
+                                           "regularisation") if k in options}
+            r = pcc_ik_fit(local, tangent, jl, arm=robot if arm is None else arm, **fit)
+            if arm is not None:
+                return IKSolution(None, None, r.status, r, r.lengths, r.columns)
+            return IKSolution(r.lengths[:, 3:6], r.lengths[:, :3], r.status, r)
     if arm is not None:
         r = pcc_ik_sections(local, tangent, arm=arm, **options)
         return IKSolution(None, None, r.status, r, r.lengths, r.columns)
