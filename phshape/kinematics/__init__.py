@@ -237,14 +237,17 @@ def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, norm
 
 
 def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
-            use_tangent: bool = False, junction=None, junctions=None, **options) -> IKSolution:
+            use_tangent: bool = False, junction=None, junctions=None, tip_x=None,
+            **options) -> IKSolution:
     """Run PCC-NR in the base frame.
 
     ``use_tangent`` adds the tip direction (default: position only, as the thesis's NR).
     ``junction`` (CBHA, (n, 3)) / ``junctions`` (N sections, (n, N-1, 3)): tracked section ends
-    in the input frame; when any is finite the whole tracked pose is fitted by weighted least
-    squares (:func:`pcc_ik_fit`: tip, the direction with ``use_tangent``, the junctions; its
-    ``direction_weight``/``junction_weight`` in ``options``). ``junction_h`` is not used.
+    in the input frame, and ``tip_x`` (the tracked tip x axis, with ``use_tangent``): when a
+    junction is finite or ``tip_x`` is given, the whole tracked pose is fitted by weighted least
+    squares (:func:`pcc_ik_fit`: tip, the direction, the twist, the junctions; its
+    ``direction_weight``/``twist_weight``/``junction_weight`` in ``options``). ``junction_h`` is
+    not used.
     """
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
@@ -256,18 +259,24 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
         tangent = np.einsum("nji,nj->ni", frame, t)
     arm = _sections(robot)
     tracked = junctions if junctions is not None else junction
+    jl = None
     if tracked is not None:
         jt = np.asarray(tracked, dtype=float)
         jt = jt[:, None, :] if jt.ndim == 2 else jt
         if np.any(np.isfinite(jt)):
             jl = np.einsum("nji,nkj->nki", frame, jt - b[:, None, :])
-            # the warm-start and tolerance options of the exact solvers do not apply to the fit
-            fit = {k: options[k] for k in ("direction_weight", "junction_weight",
-                                           "regularisation") if k in options}
-            r = pcc_ik_fit(local, tangent, jl, arm=robot if arm is None else arm, **fit)
-            if arm is not None:
-                return IKSolution(None, None, r.status, r, r.lengths, r.columns)
-            return IKSolution(r.lengths[:, 3:6], r.lengths[:, :3], r.status, r)
+    xl = None
+    if tip_x is not None and tangent is not None:
+        xl = np.einsum("nji,nj->ni", frame, as_points(tip_x, "tip_x", n_frames=n,
+                                                      allow_nan=True))
+    if jl is not None or xl is not None:
+        # the warm-start and tolerance options of the exact solvers do not apply to the fit
+        fit = {k: options[k] for k in ("direction_weight", "junction_weight", "twist_weight",
+                                       "regularisation") if k in options}
+        r = pcc_ik_fit(local, tangent, jl, arm=robot if arm is None else arm, tip_x=xl, **fit)
+        if arm is not None:
+            return IKSolution(None, None, r.status, r, r.lengths, r.columns)
+        return IKSolution(r.lengths[:, 3:6], r.lengths[:, :3], r.status, r)
     if arm is not None:
         r = pcc_ik_sections(local, tangent, arm=arm, **options)
         return IKSolution(None, None, r.status, r, r.lengths, r.columns)

@@ -1098,10 +1098,14 @@ def pcc_ik_sections(
 #: the lever of the tip direction over a section (a 0.01 rad error of a 100 mm section moves its
 #: end by about 1 mm); tests/kinematics/test_pcc_fit.py measures the error for 30..1000 mm/rad.
 DIRECTION_WEIGHT_FIT = 100.0
-#: Regularisation toward the straight pose (per mm of the length table, squared), so that an
-#: underdetermined fit (few tracked bodies) picks the solution nearest it; small enough that it
-#: moves a well-determined fit by far less than a micrometre.
-FIT_REGULARISATION = 1e-8
+#: Regularisation toward the straight pose (weight of |L - L_straight|², mm² of the length
+#: table, against the squared residual in mm²): it picks, among the poses an underdetermined fit
+#: (few tracked bodies) cannot tell apart, the one nearest the straight pose, and keeps the
+#: Levenberg-Marquardt steps along that solution set well conditioned (1e-8 left such frames
+#: unconverged after 200 iterations). Its bias on a well-determined fit is about
+#: ``FIT_REGULARISATION * |L - L_straight|`` (2e-3 mm at 20 mm from straight); an
+#: underdetermined frame misses its targets by about as much (tests/kinematics/test_pcc_fit.py).
+FIT_REGULARISATION = 1e-4
 
 
 class _PoseResidual:
@@ -1109,8 +1113,9 @@ class _PoseResidual:
     regularisation p), of arc parameters in coordinates ``y = C x``."""
 
     def __init__(self, chain: _ArcChain, tip, tangent, junctions, weight, junction_weight,
-                 reg, y_ref):
+                 reg, y_ref, tip_x=None, twist_weight=0.0):
         self.chain, self.tip, self.t = chain, tip, tangent
+        self.x, self.wt = tip_x, twist_weight
         self.w, self.wj = weight, junction_weight
         self.sreg, self.y_ref = np.sqrt(reg), y_ref
         if tangent is not None:
@@ -1126,6 +1131,8 @@ class _PoseResidual:
         new.tip = self.tip[idx]
         if self.t is not None:
             new.t, new.a, new.b = self.t[idx], self.a[idx], self.b[idx]
+        if self.x is not None:
+            new.x = self.x[idx]
         if self.has_j:
             new.jmask, new.jt = self.jmask[idx], self.jt[idx]
         return new
@@ -1142,6 +1149,15 @@ class _PoseResidual:
             parts.append(self.w * scale[..., None] * np.stack(
                 [np.einsum("...i,...i->...", t, self.a), np.einsum("...i,...i->...", t, self.b)],
                 axis=-1))
+        if self.x is not None:
+            # twist about the model's tip tangent: the tracked x axis projected normal to it,
+            # against the model's; 2 tan(angle/2) as for the direction
+            tm, xm = rot[..., :, 2], rot[..., :, 0]
+            xp = self.x - np.einsum("...i,...i->...", self.x, tm)[..., None] * tm
+            xn = np.linalg.norm(xp, axis=-1)
+            sn = np.einsum("...i,...i->...", tm, np.cross(xm, xp)) / np.maximum(xn, 1e-12)
+            cs = np.einsum("...i,...i->...", xm, xp) / np.maximum(xn, 1e-12)
+            parts.append((self.wt * 2.0 * sn / np.maximum(1.0 + cs, 1e-6))[..., None])
         if self.has_j:
             d = (ends[..., :-1, :] - self.jt) * self.jmask[..., None]
             parts.append(self.wj * d.reshape(d.shape[:-2] + (-1,)))
@@ -1206,7 +1222,9 @@ def pcc_ik_fit(
     junctions=None,
     *,
     arm,
+    tip_x=None,
     direction_weight: float = DIRECTION_WEIGHT_FIT,
+    twist_weight: float | None = None,
     junction_weight: float = 1.0,
     regularisation: float = FIT_REGULARISATION,
     max_iter: int = 200,
@@ -1272,9 +1290,18 @@ def pcc_ik_fit(
     coords = np.linalg.qr(amat, mode="r")
     x_ref = straight_arcs(arm)
     y_ref = coords @ x_ref
+    xt = None
+    if tip_x is not None:
+        if tangent is None:
+            raise InputError("`tip_x` (the tip twist) needs `tip_tangent`.")
+        xt = as_points(tip_x, "tip_x", n_frames=n, allow_nan=True)
+        xn = np.linalg.norm(xt, axis=1)
+        valid = valid & np.isfinite(xn) & (xn > 1e-12)
+        xt = np.where(valid[:, None], xt / np.where(valid, xn, 1.0)[:, None], [1.0, 0.0, 0.0])
+    tw = float(direction_weight if twist_weight is None else twist_weight)
     res = _PoseResidual(_ArcChain(arm.n_sections, coords), np.where(valid[:, None], tip, 0.0),
                         tangent, junctions, float(direction_weight), float(junction_weight),
-                        float(regularisation), y_ref)
+                        float(regularisation), y_ref, xt, tw)
     y0 = np.repeat(y_ref[None], n, 0)
     y, r, iters, converged = _lm_batch(res, y0, max_iter=max_iter, fd_step=fd_step, tol=tol,
                                        max_step=max_step)
