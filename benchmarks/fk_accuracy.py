@@ -19,6 +19,14 @@ For each take (``data/cbha_trajectory``, ``data/cbha_workspace``) and each lengt
   and tracked tips and applied to the trajectory, and the reverse. Nothing is tuned to the take
   it is applied to.
 
+``--length-model`` prints only what is left of the model error when the backbone's length is known
+(issue 25 part 3): the tube lengths at the tracked tip pose of the min-energy quintic (chord
+tangents, as ``ph``/``ph6``), of the quintic with tangents scaled to the length, and of
+``quintic-ph-length`` (the PH quintic of prescribed arc length = the mean measured ``L``),
+against the simulator's exact lengths; and a six-length FK prototype (Gauss-Newton with
+finite-difference Jacobians, the section-1 lengths at the arc-length fraction
+``mean(l)/mean(L)``) on each backbone model, on the first ``--frames`` frames (potentiometers).
+
 ``--fresh`` adds takes no test or tuning has seen, made and measured through the command line as
 a user would: ``phshape simulate`` makes a calibration take (random postures, seed 21, 800
 frames) and trajectories (seed 7: 300 frames, and the same path driven in 1 s, 120 frames, also
@@ -32,6 +40,7 @@ import argparse
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -39,12 +48,15 @@ import numpy as np
 import pandas as pd
 
 from phshape.api import compute_poses, load_config, read_take
+from phshape.curves import get_family
 from phshape.kinematics import RobotGeometry, get_fk_method, ph_fk, ph_ik
 from phshape.kinematics.length_bias import LengthBias, fit_length_bias
+from phshape.kinematics.ph import h_at_arc_fraction
 from phshape.kinematics.ph_forward import (
     _Model,  # the length model and its analytic Jacobian
     length_model_error,
 )
+from phshape.kinematics.tubes import tube_lengths_many
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKES = ("cbha_trajectory", "cbha_workspace")
@@ -132,11 +144,98 @@ def fresh() -> None:
             print(f"| {name} | " + " | ".join(f"{mean[m]:.2f}" for m in FRESH_METHODS) + " |")
 
 
+def _six_lengths(d, tips, sel, family, total, sec1):
+    """Six-length residual (n, 6) of the backbone ``family`` through ``tips`` (base frame)."""
+    n = sel.size
+    z, ez = np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1))
+    kw = (dict(length=total[sel].mean(1)) if family == "quintic-ph-length"
+          else dict(tangent_scale="length", length=total[sel].mean(1)) if family == "scaled"
+          else dict(tangent_scale="chord"))
+    c = get_family("quintic-ph" if family == "scaled" else family).from_hermite(
+        z, ez, tips, d["tangent"][sel], **kw)
+    hj = h_at_arc_fraction(c, sec1[sel].mean(1) / total[sel].mean(1))
+    rb = d["robot"]
+    out = tube_lengths_many(c, rb.radius_base, rb.radius_tip, rb.angles, [None, hj], n_nodes=16)
+    return np.concatenate([out[0] - total[sel], out[1] - sec1[sel]], axis=1)
+
+
+def _six_fk(d, family, sel, start, total, sec1, iters=12, h=1e-3):
+    """Prototype six-length FK: Gauss-Newton, forward differences, step halving."""
+    tips = start.copy()
+    n = sel.size
+
+    def cost(r):
+        return np.sum(np.nan_to_num(r, nan=1e6) ** 2, axis=1)
+
+    for _ in range(iters):
+        r = _six_lengths(d, tips, sel, family, total, sec1)
+        jac = np.stack([(_six_lengths(d, tips + h * np.eye(3)[k], sel, family, total, sec1) - r)
+                        / h for k in range(3)], axis=-1)
+        good = np.all(np.isfinite(jac), axis=(1, 2)) & np.all(np.isfinite(r), axis=1)
+        dp = np.zeros((n, 3))
+        for i in np.flatnonzero(good):
+            dp[i] = np.linalg.lstsq(jac[i], -r[i], rcond=None)[0]
+        dp *= np.minimum(1.0, 20.0 / np.maximum(np.linalg.norm(dp, axis=1), 1e-12))[:, None]
+        c0, alpha = np.where(good, cost(r), np.inf), np.ones(n)
+        for _ in range(6):
+            ct = cost(_six_lengths(d, tips + alpha[:, None] * dp, sel, family, total, sec1))
+            worse = ~(ct < c0)
+            if not np.any(worse):
+                break
+            alpha = np.where(worse, 0.5 * alpha, alpha)
+        tips = tips + np.where(ct < c0, alpha, 0.0)[:, None] * dp
+    return tips
+
+
+def length_model(n_frames: int) -> None:
+    """The ``--length-model`` tables (module docstring)."""
+    print("\n### Model error at the tracked tip pose, exact lengths (mean abs, mm)\n")
+    print("| take | backbone | L1..L3 | l1..l3 | backbone length - mean(L) |")
+    print("|---|---|---:|---:|---:|")
+    fams = {"quintic-ph, chord tangents (ph, ph6)": "quintic-ph",
+            "quintic-ph, tangents = mean(L)": "scaled",
+            "quintic-ph-length, length = mean(L)": "quintic-ph-length"}
+    for name in TAKES:
+        d = load(name)
+        total, sec1 = d["exact"]
+        sel = np.arange(len(total))
+        for label, fam in fams.items():
+            r = _six_lengths(d, d["tip"], sel, fam, total, sec1)
+            print(f"| {name} | {label} | {np.nanmean(np.abs(r[:, :3])):.3f} | "
+                  f"{np.nanmean(np.abs(r[:, 3:])):.3f} | "
+                  f"{np.nanmean(r[:, :3].mean(1)):+.3f} |")
+    print(f"\n### Six-length FK prototype, potentiometers, first {n_frames} frames (mean tip "
+          "error, mm; us per sample)\n")
+    print("| take | arc | ph6 | prototype, quintic-ph chord | prototype, quintic-ph-length |")
+    print("|---|---:|---:|---:|---:|")
+    for name in TAKES:
+        d = load(name)
+        total, sec1 = (a[:n_frames] for a in d["pot"])
+        sel = np.arange(len(total))
+        sub = dict(d, tip=d["tip"][:n_frames], tangent=d["tangent"][:n_frames])
+        arc = get_fk_method("arc").solve(total, sub["tangent"], d["robot"], section1=sec1).tip
+        ph6 = ph_fk(total, sub["tangent"], d["robot"], lengths="six", section1=sec1).tip
+        cells = [f"{err(arc, sub):.2f}", f"{err(ph6, sub):.2f}"]
+        for fam in ("quintic-ph", "quintic-ph-length"):
+            t0 = time.perf_counter()
+            tips = _six_fk(sub, fam, sel, arc, total, sec1)
+            us = 1e6 * (time.perf_counter() - t0) / len(sel)
+            cells.append(f"{err(tips, sub):.2f} ({us:.0f} us)")
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--fresh", action="store_true", help="also the fresh simulated takes")
+    ap.add_argument("--length-model", action="store_true",
+                    help="only the prescribed-length backbone tables (issue 25 part 3)")
+    ap.add_argument("--frames", type=int, default=60,
+                    help="frames per take of the --length-model FK prototype")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
+    if args.length_model:
+        length_model(args.frames)
+        return
     data = {name: load(name) for name in TAKES}
     bias = {name: fit(d) for name, d in data.items()}
     rows, lim, cal = [], [], []

@@ -6,7 +6,10 @@ names with the valid list)::
     IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2);
                  N sections: every L{k}_{a} (:func:`ph_ik_sections`)
         pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2);
-                 N sections: 3N arc parameters, length bounds (:func:`pcc_ik_sections`)
+                 N sections: 3N arc parameters, length bounds (:func:`pcc_ik_sections`);
+                 with tracked junctions (``junction=`` / ``junctions=``, plus
+                 ``use_tangent=True``): the whole tracked pose by weighted least squares
+                 (:func:`pcc_ik_fit`, docs/kinematics.md)
         rod      phshape's rod-statics model (the simulator's) inverted for the six inputs
                  (the thesis's row is an FEM model, Bieze 2018; :mod:`.rod`)
         hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
