@@ -190,7 +190,7 @@ def _six_fk(d, family, sel, start, total, sec1, iters=12, h=1e-3):
 def length_model(n_frames: int) -> None:
     """The ``--length-model`` tables (module docstring)."""
     print("\n### Model error at the tracked tip pose, exact lengths (mean abs, mm)\n")
-    print("| take | backbone | L1..L3 | l1..l3 | backbone length - mean(L) |")
+    print("| take | backbone | L1..L3 | l1..l3 | mean of L_model - L (L1..L3) |")
     print("|---|---|---:|---:|---:|")
     fams = {"quintic-ph, chord tangents (ph, ph6)": "quintic-ph",
             "quintic-ph, tangents = mean(L)": "scaled",

@@ -35,7 +35,8 @@ from phshape.errors import InputError
 from phshape.geometry.bezier import bernstein
 from phshape.kinematics.tubes import as_arm, as_robot, section_tube_lengths, tube_lengths_many
 
-__all__ = ["PHIKResult", "PHSectionsIKResult", "ph_ik", "ph_ik_sections", "h_at_arc_fraction"]
+__all__ = ["BACKBONE_FAMILIES", "PHIKResult", "PHSectionsIKResult", "backbone_curve", "ph_ik",
+           "ph_ik_sections", "h_at_arc_fraction"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,28 @@ def h_at_arc_fraction(curve, fraction, *, tol: float = 1e-14, max_iter: int = 60
     return h
 
 
+#: Backbone families of the PH-IKM (:func:`ph_ik`, :func:`ph_ik_sections`).
+BACKBONE_FAMILIES = ("quintic-ph", "quintic-ph-length")
+
+
+def backbone_curve(family, base, base_tangent, tip, tip_tangent, *, tangent_scale, length,
+                   selection, energy, nominal_length, **options):
+    """The PH-IKM backbone: ``quintic-ph`` (min-energy quintic, ``selection``/``energy``), or
+    ``quintic-ph-length`` (the PH quintic of prescribed arc length ``length``, default
+    ``nominal_length``: the arm's section-length sum; issue 25 part 4)."""
+    if family not in BACKBONE_FAMILIES:
+        raise InputError(f"`family` must be one of {', '.join(BACKBONE_FAMILIES)}, got "
+                         f"{family!r}.")
+    cls = get_family(family)
+    if getattr(cls, "needs_length", False):
+        return cls.from_hermite(base, base_tangent, tip, tip_tangent,
+                                tangent_scale="raw" if tangent_scale == "length" else
+                                tangent_scale,
+                                length=nominal_length if length is None else length, **options)
+    return cls.from_hermite(base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale,
+                            length=length, selection=selection, energy=energy, **options)
+
+
 def ph_ik(
     base,
     base_tangent,
@@ -138,6 +161,7 @@ def ph_ik(
     phi0=None,
     phi2=None,
     with_section1: bool = True,
+    family: str = "quintic-ph",
 ) -> PHIKResult:
     """PH-IKM: tube lengths of the min-energy quintic PH backbone through a base and a tip pose.
 
@@ -171,6 +195,10 @@ def ph_ik(
         Explicit free angles of the quintic (override ``selection``; used by :func:`ph_fk`).
     with_section1 : bool
         ``False`` skips the junction and ``l1..l3`` (NaN), as :func:`ph_fk` needs only ``L``.
+    family : {"quintic-ph", "quintic-ph-length"}
+        The backbone (:func:`backbone_curve`): with ``quintic-ph-length`` its arc length is
+        ``length`` (default the nominal section-length sum) and ``tangent_scale`` only
+        validates the tangents.
 
     Returns
     -------
@@ -182,10 +210,10 @@ def ph_ik(
     options = {}
     if phi0 is not None or phi2 is not None:
         options = {"phi0": phi0, "phi2": phi2}
-    curve = get_family("quintic-ph").from_hermite(
-        base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale, length=length,
-        selection=selection, energy=energy, **options,
-    )
+    curve = backbone_curve(family, base, base_tangent, tip, tip_tangent,
+                           tangent_scale=tangent_scale, length=length, selection=selection,
+                           energy=energy, nominal_length=float(sum(robot.section_lengths)),
+                           **options)
     status = np.asarray(curve.status).astype(str)
     n = status.shape[0]
     ok = status == "ok"
@@ -303,6 +331,7 @@ def ph_ik_sections(
     length=None,
     normal0=None,
     n_nodes: int = 64,
+    family: str = "quintic-ph",
 ) -> PHSectionsIKResult:
     """PH-IKM of an N-section arm: every actuator's length at every section end.
 
@@ -323,7 +352,7 @@ def ph_ik_sections(
         point gives that end's ``h``.
     section_h : array_like, shape (n_frames, N - 1), optional
         The ends' parameters directly (NaN = nominal); not with ``junctions``.
-    selection, energy, tangent_scale, length, normal0 :
+    selection, energy, tangent_scale, length, normal0, family :
         As :func:`ph_ik`.
     n_nodes : int
         Gauss-Legendre nodes of the length quadrature (the default agrees with a dense polyline
@@ -336,10 +365,9 @@ def ph_ik_sections(
     arm = as_arm(arm)
     if junctions is not None and section_h is not None:
         raise InputError("give `junctions` or `section_h`, not both.")
-    curve = get_family("quintic-ph").from_hermite(
-        base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale, length=length,
-        selection=selection, energy=energy,
-    )
+    curve = backbone_curve(family, base, base_tangent, tip, tip_tangent,
+                           tangent_scale=tangent_scale, length=length, selection=selection,
+                           energy=energy, nominal_length=arm.total_length)
     status = np.asarray(curve.status).astype(str)
     n, n_sec = status.shape[0], arm.n_sections
     ok = status == "ok"
