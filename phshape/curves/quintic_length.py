@@ -35,12 +35,7 @@ import numpy as np
 from phshape.arrays import as_params
 from phshape.curves._hermite import prepare_hermite, status_from_reason
 from phshape.curves.base import readonly
-from phshape.curves.quintic_closed_forms import (
-    TWO_PI,
-    hodograph_coefficients,
-    preimage,
-    standard_rotation,
-)
+from phshape.curves.quintic_closed_forms import TWO_PI, hodograph_coefficients, standard_rotation
 from phshape.curves.quintic_energy import FINAL_NODES, bending_energy
 from phshape.curves.quintic_ph import QuinticPHCurve
 from phshape.errors import InputError
@@ -80,6 +75,11 @@ def end_speed(ti, tf, dp, length, phi0, phi2):
     """
     a0 = rot_i(hopf_preimage(ti, 0.0)[:, None, :], phi0)
     a2 = rot_i(hopf_preimage(tf, 0.0)[:, None, :], phi2)
+    return _speed(a0, a2, ti, tf, dp, length)[0]
+
+
+def _speed(a0, a2, ti, tf, dp, length):
+    """``s`` (n, G) and the vector ``d = 120 dp + s u`` (n, G, 3) for unit preimages a0, a2."""
     u = 5.0 * sym_sandwich(a0, a2) - 15.0 * (ti + tf)[:, None, :]
     k = 30.0 - 10.0 * np.sum(a0 * a2, axis=-1)
     pv = 120.0 * dp[:, None, :]
@@ -97,7 +97,8 @@ def end_speed(ti, tf, dp, length, phi0, phi2):
         r2 = np.where(r2 > 0.0, r2, np.inf)
         s = np.minimum(r1, r2)
     ok = (qc > 0.0) & np.isfinite(s)
-    return np.where(ok, s, np.nan)
+    s = np.where(ok, s, np.nan)
+    return s, pv + s[..., None] * u
 
 
 class _Problem:
@@ -113,10 +114,14 @@ class _Problem:
         return _Problem(self.ti[idx], self.tf[idx], self.dp[idx], self.length[idx])
 
     def preimage(self, phi0, phi2, phi1=0.0):
-        s = end_speed(self.ti, self.tf, self.dp, self.length, phi0, phi2)
+        a0 = rot_i(self.a0, phi0)
+        a2 = rot_i(self.a2, phi2)
+        s, d = _speed(a0, a2, self.ti, self.tf, self.dp, self.length)
         r = np.sqrt(s)[..., None]
-        c = 120.0 * self.dp[:, None, :] - 15.0 * s[..., None] * (self.ti + self.tf)[:, None, :]
-        a0, a1, a2, _ = preimage(r * self.a0, r * self.a2, c, phi0, phi2, phi1)
+        a0, a2 = r * a0, r * a2
+        # [1] eqs. (49)-(51): d = c + 5 (A0 i A2* + A2 i A0*) with c = 120 dp - 15 s (ti + tf)
+        b = hopf_preimage(d, phi1)
+        a1 = 0.25 * b - 0.75 * (a0 + a2)
         return a0, a1, a2, s
 
     def energy(self, phi0, phi2, n_nodes):
