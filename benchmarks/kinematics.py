@@ -34,6 +34,7 @@ from phshape.curves import get_family
 from phshape.kinematics import (
     RobotGeometry,
     pcc_fk,
+    pcc_ik_fit,
     pcc_ik_nr,
     ph_fk,
     ph_ik,
@@ -323,6 +324,12 @@ def main() -> None:
         wall, nr = timed(lambda: pcc_ik_nr(tip, tangent, robot=robot))
     rows.append(("**PCC-NR** position + tangent", n, wall, f"{nr.converged.mean():.1%} conv.",
                  f"median {np.median(nr.iterations):.0f} iterations"))
+    junction = pcc_fk(q, robot)[2]
+    wall, fit = timed(lambda: pcc_ik_fit(tip, tangent, junction[:, None, :], arm=robot))
+    six = np.concatenate([fit.lengths[:, :3], fit.lengths[:, 3:] - fit.lengths[:, :3]], axis=1)
+    rows.append(("**PCC-NR fit** tip + tangent + junction (`pcc_ik_fit`, issue 25)", n, wall,
+                 f"{fit.converged.mean():.1%} conv., max abs q err {np.nanmax(np.abs(six - q)):.1e}"
+                 " mm", f"median {np.median(fit.iterations):.0f} iterations"))
     k = min(args.seq_frames, n)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

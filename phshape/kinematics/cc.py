@@ -1103,8 +1103,11 @@ DIRECTION_WEIGHT_FIT = 100.0
 #: (few tracked bodies) cannot tell apart, the one nearest the straight pose, and keeps the
 #: Levenberg-Marquardt steps along that solution set well conditioned (1e-8 left such frames
 #: unconverged after 200 iterations). Its bias on a well-determined fit is about
-#: ``FIT_REGULARISATION * |L - L_straight|`` (2e-3 mm at 20 mm from straight); an
-#: underdetermined frame misses its targets by about as much (tests/kinematics/test_pcc_fit.py).
+#: ``FIT_REGULARISATION * |L - L_straight| / s_min^2`` (``s_min`` the smallest singular value of
+#: the weighted residual's Jacobian in mm of lengths): measured on model-made poses at most
+#: 5e-3 mm (tests/kinematics/test_pcc_fit.py) and 1e-2 mm on the CBHA trajectory of
+#: benchmarks/kinematics.py (+-25 mm per section); an underdetermined frame misses its targets
+#: by about as much.
 FIT_REGULARISATION = 1e-4
 
 
