@@ -46,9 +46,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.interpolate import CubicSpline
 
 from phshape.api import compute_poses, load_config, read_take
 from phshape.curves import get_family
+from phshape.geometry.frames import double_reflection
 from phshape.kinematics import RobotGeometry, get_fk_method, ph_fk, ph_ik
 from phshape.kinematics.length_bias import LengthBias, fit_length_bias
 from phshape.kinematics.ph import h_at_arc_fraction
@@ -187,6 +189,38 @@ def _six_fk(d, family, sel, start, total, sec1, iters=12, h=1e-3):
     return tips
 
 
+def true_backbone_error(name: str) -> tuple[float, float]:
+    """Mean abs error (L, l) of the tube-offset model on the simulator's true backbone.
+
+    The backbone of ``truth.parquet`` (2 mm samples) through a cubic spline in arc length,
+    sampled 4x finer; its RMF by double reflection from base x; every tube the polyline of
+    ``r + rho(s) (cos psi n1 + sin psi n2)`` with the linear taper; l1..l3 up to the last sample
+    of section 1.
+    """
+    folder = ROOT / "data" / name
+    rb = RobotGeometry.from_config(load_config(folder / "config.toml").robot)
+    bb = pd.read_parquet(folder / "truth.parquet")
+    tf = pd.read_parquet(folder / "truth_frames.parquet").set_index("frame")
+    e_l, e_s = [], []
+    for frame, g in bb.groupby("frame"):
+        s0, x0 = g["s"].to_numpy(), g[["x", "y", "z"]].to_numpy()
+        cs = CubicSpline(s0, x0, axis=0)
+        s = np.linspace(0.0, s0[-1], 4 * (s0.size - 1) + 1)
+        x, t = cs(s), cs(s, 1)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        r0 = np.array([1.0, 0.0, 0.0]) - t[0, 0] * t[0]
+        n1 = double_reflection(x[None], t[None], (r0 / np.linalg.norm(r0))[None])[0]
+        n2 = np.cross(t, n1)
+        rho = rb.radius_base + (rb.radius_tip - rb.radius_base) * s / s[-1]
+        j = np.searchsorted(s, s0[g["section"].to_numpy() == 1].max())
+        seg = [np.linalg.norm(np.diff(x + rho[:, None] * (np.cos(a) * n1 + np.sin(a) * n2),
+                                      axis=0), axis=1) for a in rb.angles]
+        row = tf.loc[frame]
+        e_l.append([sg.sum() for sg in seg] - row[["L1", "L2", "L3"]].to_numpy(float))
+        e_s.append([sg[:j].sum() for sg in seg] - row[["l1", "l2", "l3"]].to_numpy(float))
+    return float(np.mean(np.abs(e_l))), float(np.mean(np.abs(e_s)))
+
+
 def length_model(n_frames: int) -> None:
     """The ``--length-model`` tables (module docstring)."""
     print("\n### Model error at the tracked tip pose, exact lengths (mean abs, mm)\n")
@@ -204,6 +238,9 @@ def length_model(n_frames: int) -> None:
             print(f"| {name} | {label} | {np.nanmean(np.abs(r[:, :3])):.3f} | "
                   f"{np.nanmean(np.abs(r[:, 3:])):.3f} | "
                   f"{np.nanmean(r[:, :3].mean(1)):+.3f} |")
+        e_l, e_s = true_backbone_error(name)
+        print(f"| {name} | the simulator's true backbone (same tube model) | {e_l:.3f} | "
+              f"{e_s:.3f} | |")
     print(f"\n### Six-length FK prototype, potentiometers, first {n_frames} frames (mean tip "
           "error, mm; us per sample)\n")
     print("| take | arc | ph6 | prototype, quintic-ph chord | prototype, quintic-ph-length |")
