@@ -23,7 +23,8 @@ For each take (``data/cbha_trajectory``, ``data/cbha_workspace``) and each lengt
 (issue 25 part 3): the tube lengths at the tracked tip pose of the min-energy quintic (chord
 tangents, as ``ph``/``ph6``), of the quintic with tangents scaled to the length, and of
 ``quintic-ph-length`` (the PH quintic of prescribed arc length = the mean measured ``L``),
-against the simulator's exact lengths; and a six-length FK prototype (Gauss-Newton with
+against the simulator's exact lengths, and the same tube model on the simulator's true backbone
+(``truth.parquet``); and a six-length FK prototype (Gauss-Newton with
 finite-difference Jacobians, the section-1 lengths at the arc-length fraction
 ``mean(l)/mean(L)``) on each backbone model, on the first ``--frames`` frames (potentiometers).
 
