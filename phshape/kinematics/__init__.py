@@ -6,7 +6,10 @@ names with the valid list)::
     IK  ph       PH-IKM: min-energy quintic PH backbone, tubes on its RMF (thesis §4.2);
                  N sections: every L{k}_{a} (:func:`ph_ik_sections`)
         pcc-nr   two constant-curvature sections, six lengths by damped Newton (thesis §2.4.2);
-                 N sections: 3N arc parameters, length bounds (:func:`pcc_ik_sections`)
+                 N sections: 3N arc parameters, length bounds (:func:`pcc_ik_sections`);
+                 with tracked junctions (``junction=`` / ``junctions=``, plus
+                 ``use_tangent=True``): the whole tracked pose by weighted least squares
+                 (:func:`pcc_ik_fit`, docs/kinematics.md)
         rod      phshape's rod-statics model (the simulator's) inverted for the six inputs
                  (the thesis's row is an FEM model, Bieze 2018; :mod:`.rod`)
         hybrid   vertebra chain of 3UPS-1UP modules with learned parts (Lakhal 2016, thesis
@@ -67,6 +70,7 @@ from phshape.kinematics.cc import (
     lengths_from_q,
     pcc_fk,
     pcc_fk_sections,
+    pcc_ik_fit,
     pcc_ik_nr,
     pcc_ik_sections,
     q_from_lengths,
@@ -110,6 +114,7 @@ __all__ = [
     "lengths_from_arcs",
     "pcc_fk_sections",
     "pcc_ik_sections",
+    "pcc_ik_fit",
     "ph_ik_sections",
     "section_tube_lengths",
     "straight_arcs",
@@ -235,11 +240,17 @@ def _ph_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, norm
 
 
 def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, normal0=None,
-            use_tangent: bool = False, **options) -> IKSolution:
+            use_tangent: bool = False, junction=None, junctions=None, tip_x=None,
+            **options) -> IKSolution:
     """Run PCC-NR in the base frame.
 
-    ``use_tangent`` adds the tip direction (default: position only, as the thesis's NR);
-    ``junction_h`` is not used (the model has its own junction).
+    ``use_tangent`` adds the tip direction (default: position only, as the thesis's NR).
+    ``junction`` (CBHA, (n, 3)) / ``junctions`` (N sections, (n, N-1, 3)): tracked section ends
+    in the input frame, and ``tip_x`` (the tracked tip x axis, with ``use_tangent``): when a
+    junction is finite or ``tip_x`` is given, the whole tracked pose is fitted by weighted least
+    squares (:func:`pcc_ik_fit`: tip, the direction, the twist, the junctions; its
+    ``direction_weight``/``twist_weight``/``junction_weight`` in ``options``). ``junction_h`` is
+    not used.
     """
     tip = as_points(tip, "tip", allow_nan=True)
     n = tip.shape[0]
@@ -250,6 +261,25 @@ def _pcc_ik(base, base_tangent, tip, tip_tangent, robot, *, junction_h=None, nor
         t = as_points(tip_tangent, "tip_tangent", n_frames=n, allow_nan=True)
         tangent = np.einsum("nji,nj->ni", frame, t)
     arm = _sections(robot)
+    tracked = junctions if junctions is not None else junction
+    jl = None
+    if tracked is not None:
+        jt = np.asarray(tracked, dtype=float)
+        jt = jt[:, None, :] if jt.ndim == 2 else jt
+        if np.any(np.isfinite(jt)):
+            jl = np.einsum("nji,nkj->nki", frame, jt - b[:, None, :])
+    xl = None
+    if tip_x is not None and tangent is not None:
+        xl = np.einsum("nji,nj->ni", frame, as_points(tip_x, "tip_x", n_frames=n,
+                                                      allow_nan=True))
+    if jl is not None or xl is not None:
+        # the warm-start and tolerance options of the exact solvers do not apply to the fit
+        fit = {k: options[k] for k in ("direction_weight", "junction_weight", "twist_weight",
+                                       "regularisation") if k in options}
+        r = pcc_ik_fit(local, tangent, jl, arm=robot if arm is None else arm, tip_x=xl, **fit)
+        if arm is not None:
+            return IKSolution(None, None, r.status, r, r.lengths, r.columns)
+        return IKSolution(r.lengths[:, 3:6], r.lengths[:, :3], r.status, r)
     if arm is not None:
         r = pcc_ik_sections(local, tangent, arm=arm, **options)
         return IKSolution(None, None, r.status, r, r.lengths, r.columns)
