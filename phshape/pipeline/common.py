@@ -309,6 +309,24 @@ def scale_fix(r: float, units: str | None = None) -> str:
             "check [capture] length_units (cm vs mm?) and [robot] section_lengths_mm")
 
 
+def check_posed(path: Path, n_frames: int, reasons: dict) -> None:
+    """Exit-3 error for a take in which nothing can be computed.
+
+    ``n_frames`` frames were read and ``reasons`` counts the frames without a base/tip pose per
+    reason (:meth:`phshape.take.poses.Poses.invalid_reasons`): a take without frames, or without
+    one frame where both the base and the tip exist, is an error naming the take and why, never
+    a run whose tables and headline are made of nothing.
+    """
+    if n_frames <= 0:
+        raise InputError(f"{path}: the take has no frames (0 data rows read): nothing to "
+                         "compute.")
+    if sum(reasons.values()) < n_frames:
+        return
+    why = "; ".join(f"{r} in {c}" for r, c in sorted(reasons.items(), key=lambda kv: -kv[1]))
+    raise InputError(f"{path}: no frame has both a base and a tip pose ({n_frames} frames "
+                     f"read; {why}).")
+
+
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     """Read a take, compute its poses in the base frame and check their scale against the robot.
 
@@ -323,6 +341,7 @@ def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
         poses = stream.finish(capture, read_lengths(cfg))
     else:
         poses = compute_poses(capture, cfg, read_lengths(cfg))
+    check_posed(path, len(poses.frame), poses.invalid_reasons())
     check_reach(path, reach_check(poses, cfg, capture.length_units))
     names = list(poses.level_names)
     n = len(poses.frame)

@@ -22,6 +22,7 @@ from phshape.errors import InputError
 from phshape.io.outputs import table_writer
 from phshape.pipeline.common import (
     ReachCheck,
+    check_posed,
     check_reach,
     load_take,
     reach_check,
@@ -57,8 +58,10 @@ def read_stream(path: Path, name: str, cfg, ts, chunk_frames, exact: bool = Fals
         streamed = bool((getattr(capture, "extra", None) or {}).get("streamed"))
         if streamed:
             stream.finish(capture)
+            check_posed(path, stream.tally.frames, stream.tally.reasons)
         else:
             poses = compute_poses(capture, cfg, read_lengths(cfg))
+            check_posed(path, len(poses.frame), poses.invalid_reasons())
             check_reach(path, reach_check(poses, cfg, capture.length_units))
     else:
         take = load_take(path, cfg, name)
