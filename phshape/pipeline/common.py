@@ -187,12 +187,57 @@ def config_path_for(config: str | Path | None, take: Path) -> Path | None:
     return local if local.exists() else None
 
 
-def load_config_for(config: str | Path | None, take: Path):
-    """The config given, or the take folder's config.toml (what ``phshape simulate`` writes)."""
+def load_config_for(config: str | Path | None, take: Path, *, lengths_given: bool = False):
+    """The config given, or the take folder's config.toml (what ``phshape simulate`` writes).
+
+    Its ``[lengths]`` table becomes the take's own (:func:`take_lengths_file`), so one config
+    given for several takes never joins one take's lengths to another; ``lengths_given``: the
+    command replaces the table with an explicit ``--lengths FILE`` (no lookup then).
+    """
     path = config_path_for(config, take)
     if path is None:
         raise InputError(f"{take}: no --config given and no config.toml beside the take.")
-    return load_config(path)
+    cfg = load_config(path)
+    if cfg.lengths is None or lengths_given:
+        return cfg
+    file = take_lengths_file(as_given(cfg.lengths.file, path), path, take)
+    return dataclasses.replace(cfg, lengths=dataclasses.replace(cfg.lengths, file=file))
+
+
+def as_given(file: Path, config: Path) -> Path:
+    """A path the config at ``config`` names (resolved against its folder), spelled from the
+    config's path as the user gave it (``data/x/lengths.csv``, not this machine's absolute path)."""
+    try:
+        rel = Path(file).relative_to(Path(config).resolve().parent)
+    except ValueError:
+        return Path(file)
+    return Path(config).parent / rel
+
+
+def _same_dir(a: Path, b: Path) -> bool:
+    return os.path.abspath(a) == os.path.abspath(b)
+
+
+def take_lengths_file(file: Path, config: Path, take: Path) -> Path:
+    """The lengths table of ``take`` for a config (at ``config``) whose ``[lengths]`` file is ``file``.
+
+    A take's table is the one beside the take: the config's file when it lies in the take's
+    folder, or when the config is the take's own (beside it; its table is then where it says);
+    else, for a config of another folder, the file of the same name in the take's folder. A
+    config of another folder whose table is not beside the take is an error: its table belongs
+    to another take.
+    """
+    folder = Path(take).parent
+    if _same_dir(Path(file).parent, folder) or _same_dir(Path(config).parent, folder):
+        return Path(file)
+    beside = folder / Path(file).name
+    if beside.is_file():
+        return beside
+    raise InputError(
+        f"{take}: the config {config} joins the lengths table {file}, which belongs to another "
+        f"folder, and the take's folder has no {Path(file).name}: a take's lengths table is the "
+        f"one beside it. Put the take's table there as {Path(file).name}, pass --lengths FILE "
+        "(ik, fk), or use a config without [lengths].")
 
 
 #: The median base-to-tip distance must lie in [L / PLAUSIBLE_FACTOR, L * PLAUSIBLE_FACTOR],
@@ -327,6 +372,35 @@ def check_posed(path: Path, n_frames: int, reasons: dict) -> None:
                      f"read; {why}).")
 
 
+#: A lengths table may miss at most this share of a take's frames with a pose; more, and it is
+#: not the take's table (or not the whole of it): the run stops with the numbers.
+LENGTHS_MISS_SHARE = 0.05
+
+
+def check_lengths_cover(path: Path, lengths: LengthsRows | None, frames: np.ndarray,
+                        posed: np.ndarray | None = None) -> None:
+    """Exit-3 error when the lengths table has no row for more than :data:`LENGTHS_MISS_SHARE`
+    of the take's frames with a pose (``posed``; None: every frame)."""
+    if lengths is None:
+        return
+    frames = np.asarray(frames)
+    if posed is not None:
+        frames = frames[np.asarray(posed, bool)]
+    if frames.size == 0:
+        return
+    _, hit = lengths.join(frames)
+    miss = int(np.count_nonzero(~hit))
+    if miss <= LENGTHS_MISS_SHARE * frames.size:
+        return
+    tf = np.asarray(lengths.frame)
+    span = f"frames {int(tf.min())}..{int(tf.max())}" if tf.size else "no rows"
+    raise InputError(
+        f"{path}: the lengths table {lengths.source} has no row for {miss} of the take's "
+        f"{frames.size} frames with a pose ({100 * miss / frames.size:.1f} %; at most "
+        f"{100 * LENGTHS_MISS_SHARE:g} % may miss): the table ({tf.size} rows, {span}) does not "
+        f"belong to this take (frames {int(frames.min())}..{int(frames.max())}).")
+
+
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     """Read a take, compute its poses in the base frame and check their scale against the robot.
 
@@ -337,11 +411,13 @@ def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     """
     stream = PoseStream(cfg) if streams_poses(cfg) else None
     capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
+    lengths = read_lengths(cfg)
     if (getattr(capture, "extra", None) or {}).get("streamed"):
-        poses = stream.finish(capture, read_lengths(cfg))
+        poses = stream.finish(capture, lengths)
     else:
-        poses = compute_poses(capture, cfg, read_lengths(cfg))
+        poses = compute_poses(capture, cfg, lengths)
     check_posed(path, len(poses.frame), poses.invalid_reasons())
+    check_lengths_cover(path, lengths, poses.frame, poses.valid)
     check_reach(path, reach_check(poses, cfg, capture.length_units))
     names = list(poses.level_names)
     n = len(poses.frame)
@@ -728,7 +804,7 @@ def output_inputs(takes: Sequence[str | Path], config: str | Path | None = None,
             continue
         found.append(cpath)
         with contextlib.suppress(PhshapeError, OSError):
-            spec = getattr(load_config(cpath), "lengths", None)
+            spec = getattr(load_config_for(cpath, t), "lengths", None)
             if spec is not None:
                 found.append(Path(spec.file))
     if config is not None:

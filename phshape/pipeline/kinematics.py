@@ -103,9 +103,16 @@ def _with_lengths_file(cfg, lengths_file):
     return dataclasses.replace(cfg, lengths=dataclasses.replace(spec, file=Path(lengths_file)))
 
 
+def config_with_lengths(config, path: Path, lengths_file):
+    """The take's config with its own lengths table: ``--lengths FILE`` when given, else the
+    table beside the take (:func:`phshape.pipeline.common.load_config_for`)."""
+    return _with_lengths_file(load_config_for(config, path, lengths_given=lengths_file is not None),
+                              lengths_file)
+
+
 def _load_with_lengths(path: Path, name: str, config, lengths_file):
     """Config (with ``--lengths`` applied) and the take; refuses a take without tube lengths."""
-    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
+    cfg = config_with_lengths(config, path, lengths_file)
     take = load_take(path, cfg, name)
     if take.poses.lengths_total is None:
         raise InputError(f"{path}: no measured tube lengths: add a [lengths] table to the config "
@@ -337,7 +344,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     follows the trajectory).
     """
     t0 = time.perf_counter()
-    if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
+    if arm_layout(config_with_lengths(config, path, lengths_file)) is not None:
         return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
                                 pcc_options, progress, chunk_frames)
     methods = methods or DEFAULT_METHODS["ik"]
@@ -560,7 +567,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     whole trajectory) run on the whole take. tips.parquet is written a method at a time.
     """
     t0 = time.perf_counter()
-    if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
+    if arm_layout(config_with_lengths(config, path, lengths_file)) is not None:
         return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress,
                                 chunk_frames)
     methods = methods or DEFAULT_METHODS["fk"]
@@ -954,7 +961,7 @@ def _measured_sections(path: Path, cfg, frames: np.ndarray, names) -> np.ndarray
 
 
 def _load_sections(path: Path, name: str, config, lengths_file):
-    cfg = _with_lengths_file(load_config_for(config, path), lengths_file)
+    cfg = config_with_lengths(config, path, lengths_file)
     arm, names = arm_layout(cfg)
     take = load_take(path, cfg, name)
     frames = np.asarray(take.poses.frame, dtype=np.int64)
