@@ -338,24 +338,27 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
              **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)}))
         _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method,
                 sizing)
-    return RunResult(out=out, headline=_headline(n, method, out, evals))
+    return RunResult(out=out, headline=calibrate_headline(n, method, out, evals))
 
 
-def _headline(n: int, method: str, out: Path, evals: list) -> str:
-    """One line: frames, method, file, and the first held-out take's error at each junction."""
+def calibrate_headline(n: int, method: str, out: Path, evals: list) -> str:
+    """One line: frames, method, file, and on the first held-out take the mean distance of
+    every tracked level before (PH shape) and after the model the calibration applies by
+    default (the run-time model of ``method``: :data:`DEFAULT_MODEL`), junctions marked."""
     head = f"calibration fitted on {n} frames ({method}); wrote {out / 'calibration.json'}"
     if not evals:
         return head
     nm, ev = evals[0]
-    errs = []
-    for _, name in ev["junctions"]:
-        j = ev["levels"].index(name)
-        errs.append((name, np.nanmean(ev["rows"][PH_SHAPE][:, j]),
-                     np.nanmean(ev["rows"][RUNTIME_THESIS][:, j])))
-    if len(errs) == 1:
-        return head + f"; on {nm}: junction error {errs[0][1]:.2f} mm -> {errs[0][2]:.2f} mm"
-    return head + f"; on {nm}: junction errors " + ", ".join(
-        f"{name} {b:.2f} mm -> {a:.2f} mm" for name, b, a in errs)
+    label = DEFAULT_MODEL[method] if DEFAULT_MODEL[method] in ev["rows"] else RUNTIME_THESIS
+    junctions = {name for _, name in ev["junctions"] if "junction" not in name}
+    parts = []
+    for j, level in enumerate(ev["levels"]):
+        before = np.nanmean(ev["rows"][PH_SHAPE][:, j])
+        after = np.nanmean(ev["rows"][label][:, j])
+        parts.append(f"{level}{' (junction)' if level in junctions else ''} {before:.2f} mm -> "
+                     f"{after:.2f} mm")
+    return (head + f"; on {nm}, mean distance PH shape -> {label.removeprefix('corrected (')[:-1]}"
+            f" (applied by default): " + ", ".join(parts))
 
 
 #: Row labels of the before/after tables, and their short names in ``evaluation.csv``.
@@ -368,6 +371,9 @@ MODEL_IDS = {
     "corrected (NN1/NN2 with the tracked junction's h)": "thesis-nn1-nn2",
     "exact thesis correction (tracked junction)": "exact-thesis",
 }
+#: The row of the model a calibration of each ``--method`` applies by default.
+DEFAULT_MODEL = {"thesis": RUNTIME_THESIS,
+                 "least-squares": "corrected (run-time model, least squares)"}
 
 
 def write_evaluation(path: Path, evals: list, train: tuple) -> pd.DataFrame:
