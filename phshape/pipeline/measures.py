@@ -427,7 +427,15 @@ def headline(rows: list[dict], means: dict | None = None, groups: list[set] | No
          f"({100.0 * wins / n_common:.1f} %), mean {best['mean_common_mm']:.2f} mm")
     others = [r for r in sorted(rows, key=lambda r: r["mean_common_mm"])
               if r["curve"] not in same and np.isfinite(r["mean_common_mm"])]
-    if others:
+    if others and others[0]["mean_common_mm"] < best["mean_common_mm"]:
+        # the most-often-closest curve is not the one with the lowest mean: say both
+        low = others[0]
+        group = next((g for g in groups if low["curve"] in g), {low["curve"]})
+        low_who = " = ".join(r["curve"] for r in rows if r["curve"] in group)
+        low_wins = sum(by[c]["best_count"] for c in group)
+        s += (f"; the lowest mean is {low_who}'s, {low['mean_common_mm']:.2f} mm (closest in "
+              f"{_count(low_wins)})")
+    elif others:
         s += f" vs {others[0]['mean_common_mm']:.2f} mm for {others[0]['curve']}"
     return s + f" (means over the {n_common} postures where every curve exists)."
 

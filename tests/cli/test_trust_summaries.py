@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from phshape.cli import app
 from phshape.pipeline.calibrate import PH_SHAPE, RUNTIME_THESIS, calibrate_headline
+from phshape.pipeline.measures import headline
 
 runner = CliRunner()
 LS = "corrected (run-time model, least squares)"
@@ -53,3 +54,24 @@ def test_calibrate_least_squares_headline_matches_its_evaluation_table(tmp_path)
     for level in ("mid1", "junction", "mid2"):
         before, after = ev["quintic-ph", level], ev["runtime-least-squares", level]
         assert f"{level} {before:.2f} mm -> {after:.2f} mm" in res.stdout, res.stdout
+
+
+def _rows(spec: dict) -> list[dict]:
+    """Summary rows: curve -> (best_count, mean over the common postures)."""
+    return [{"curve": c, "n_common": 24, "n_postures": 24, "best_count": w,
+             "mean_common_mm": m} for c, (w, m) in spec.items()]
+
+
+def test_compare_headline_names_the_lowest_mean_when_the_winner_has_not():
+    rows = _rows({"hermite": (6, 8.02), "cubic-ph": (10, 8.48), "arc": (8, 9.10)})
+    text = headline(rows, groups=[{"hermite"}, {"cubic-ph"}, {"arc"}])
+    assert text.startswith("cubic-ph is closest in 10 of 24 postures (41.7 %), mean 8.48 mm")
+    assert "the lowest mean is hermite's, 8.02 mm (closest in 6)" in text
+    assert "vs 8.02 mm for hermite" not in text
+
+
+def test_compare_headline_keeps_its_wording_when_the_winner_has_the_lowest_mean():
+    rows = _rows({"hermite": (6, 8.52), "cubic-ph": (10, 8.48), "arc": (8, 9.10)})
+    text = headline(rows, groups=[{"hermite"}, {"cubic-ph"}, {"arc"}])
+    assert text == ("cubic-ph is closest in 10 of 24 postures (41.7 %), mean 8.48 mm vs 8.52 mm "
+                    "for hermite (means over the 24 postures where every curve exists).")
