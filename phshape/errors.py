@@ -42,6 +42,11 @@ class CaptureFormatError(InputError):
         super().__init__(f"{', '.join(where)}: {message}" if where else message)
 
 
+class UsageError(InputError):
+    """An unknown name or a bad value of a command-line option (``--family``, ``--methods``...):
+    a usage error, exit code 2, as the option parser's own choice errors."""
+
+
 class ConfigError(InputError):
     """A configuration file or value that is invalid."""
 

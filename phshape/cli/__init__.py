@@ -23,7 +23,7 @@ from typing import Any
 import typer
 import typer.core
 
-from phshape.errors import PhshapeError
+from phshape.errors import PhshapeError, UsageError
 from phshape.pipeline.common import run_log
 from phshape.version import __version__
 
@@ -131,6 +131,10 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
             raise typer.Exit(143 if isinstance(exc, Terminated) else 130) from None
         except (typer.Exit, typer.Abort, typer.TyperException):
             raise
+        except UsageError as exc:
+            if traceback:
+                raise
+            fail(str(exc), ExitStatus.USAGE)
         except PhshapeError as exc:
             if traceback:
                 raise

@@ -105,7 +105,7 @@ def progress_bar(quiet: bool, label: str) -> Iterator:
 
 def check_choice(value: str | None, name: str, valid: Sequence[str]) -> None:
     if value is not None and value not in valid:
-        fail(f"{name}: {value!r} is not one of {', '.join(valid)}.", ExitStatus.BAD_INPUT)
+        fail(f"{name}: {value!r} is not one of {', '.join(valid)}.", ExitStatus.USAGE)
 
 
 def curve_options(selection, energy, tangent_scale, samples, min_length=None, max_length=None):

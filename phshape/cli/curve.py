@@ -53,15 +53,22 @@ def curve_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out file."),
     traceback: bool = TracebackOpt,
 ) -> None:
-    """Fit one curve family to a pose (Hermite data) and print its shape measures."""
+    """Fit one curve family to a pose (Hermite data) and print its shape measures.
+
+    A pose without a curve (no solution) exits 4, in text, ``--json`` and ``--batch`` alike;
+    the result (its status and reason) is printed or written all the same.
+    """
     if family not in FAMILIES:
-        fail(f"--family: unknown curve family {family!r}; valid: {', '.join(FAMILIES)}.")
+        fail(f"--family: unknown curve family {family!r}; valid: {', '.join(FAMILIES)}.",
+             ExitStatus.USAGE)
     if selection not in SELECTIONS:
-        fail(f"--selection must be one of {', '.join(SELECTIONS)}, got {selection!r}.")
+        fail(f"--selection must be one of {', '.join(SELECTIONS)}, got {selection!r}.",
+             ExitStatus.USAGE)
     if energy not in ENERGIES:
-        fail(f"--energy must be one of {', '.join(ENERGIES)}, got {energy!r}.")
+        fail(f"--energy must be one of {', '.join(ENERGIES)}, got {energy!r}.", ExitStatus.USAGE)
     if tangent_scale not in TANGENT_SCALES:
-        fail(f"--tangent-scale must be raw, chord or length, got {tangent_scale!r}.")
+        fail(f"--tangent-scale must be raw, chord or length, got {tangent_scale!r}.",
+             ExitStatus.USAGE)
     if tangent_scale == "length" and length is None and batch is None:
         fail("--length is required with --tangent-scale length.")
     for name, val in (("--length", length), ("--min-length", min_length),
@@ -85,6 +92,8 @@ def curve_cmd(
             bad = [i for i, st in enumerate(curve.status) if st != "ok"]
             for i in bad[:20]:
                 typer.echo(f"  pose {i}: {curve.status[i]}: {curve.reason[i]}", err=True)
+        if n_ok < curve.n_frames:  # the table is written; some poses have no curve
+            raise typer.Exit(int(ExitStatus.PARTIAL))
         return
     if tip is None or tip_tangent is None:
         fail("--tip and --tip-tangent are required (or use --batch).", ExitStatus.USAGE)
@@ -93,6 +102,8 @@ def curve_cmd(
     res = run_command(curve_single, req, vectors, traceback=traceback)
     if as_json:
         typer.echo(json.dumps(res))
+        if res["status"] != "ok":
+            raise typer.Exit(int(ExitStatus.PARTIAL))
         return
     lines = [f"family     {res['family']}" + (f" ({res['selection']})"
                                                if res["selection"] else ""),

@@ -31,7 +31,7 @@ from phshape.curves.calibrated import CalibratedQuinticCurve
 from phshape.curves.cubic_ph import CubicPHCurve
 from phshape.curves.hermite import CubicBezierCurve, HermiteCurve
 from phshape.curves.quintic_ph import QuinticPHCurve
-from phshape.errors import InputError
+from phshape.errors import UsageError
 
 CURVE_FAMILIES = {
     "hermite": HermiteCurve,
@@ -53,8 +53,9 @@ def get_family(name: str):
 
     Raises
     ------
-    InputError
-        Unknown name; the message lists the valid ones.
+    UsageError
+        Unknown name (an :class:`~phshape.errors.InputError`; exit code 2 on the command
+        line); the message lists the valid ones.
     """
     try:
         return CURVE_FAMILIES[name]
@@ -63,7 +64,7 @@ def get_family(name: str):
     try:
         return DERIVED_FAMILIES[name]
     except (KeyError, TypeError):
-        raise InputError(
+        raise UsageError(
             f"unknown curve family {name!r}; valid families: {', '.join(CURVE_FAMILIES)}."
         ) from None
 

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from phshape.curves import BezierCurve
-from phshape.errors import InputError, ModelFileError
+from phshape.errors import InputError, ModelFileError, UsageError
 from phshape.io.models import read_json, write_json_atomic
 from phshape.io.outputs import atomic_write_text, file_sha256, write_json, write_table
 from phshape.io.report import Report
@@ -273,7 +273,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     Levenberg-Marquardt epoch limit of every network (early stopping usually ends sooner).
     """
     if method not in METHODS:
-        raise InputError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
+        raise UsageError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
     opts = opts or CurveOptions()
     t0 = time.perf_counter()
     paths = resolve_takes(takes)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.curves.quintic_ph import ENERGIES, SELECTIONS
-from phshape.errors import InputError
+from phshape.errors import InputError, UsageError
 from phshape.io.outputs import atomic_write_text, write_json, write_table
 from phshape.io.report import Report
 from phshape.pipeline.common import (
@@ -311,10 +311,10 @@ def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
     """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder."""
 
     if opts.selection not in SELECTIONS:
-        raise InputError(f"--selection must be one of {', '.join(SELECTIONS)}, got "
+        raise UsageError(f"--selection must be one of {', '.join(SELECTIONS)}, got "
                          f"{opts.selection!r}.")
     if opts.energy not in ENERGIES:
-        raise InputError(f"--energy must be one of {', '.join(ENERGIES)}, got {opts.energy!r}.")
+        raise UsageError(f"--energy must be one of {', '.join(ENERGIES)}, got {opts.energy!r}.")
     paths = resolve_takes([take])
     if len(paths) != 1:
         raise InputError(f"{take}: phshape chain reads one take, got {len(paths)}.")

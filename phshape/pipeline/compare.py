@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES
-from phshape.errors import InputError
+from phshape.errors import InputError, UsageError
 from phshape.io.outputs import (
     atomic_write_text,
     file_sha256,
@@ -98,7 +98,7 @@ def parse_curves(spec: str | None, calibration=None) -> list[str]:
     valid = list(CURVE_FAMILIES) + list(DERIVED_FAMILIES)
     for nm in names:
         if nm not in valid:
-            raise InputError(f"--curves: unknown curve {nm!r}; valid: {', '.join(valid)}.")
+            raise UsageError(f"--curves: unknown curve {nm!r}; valid: {', '.join(valid)}.")
     calibrated = [nm for nm, cls in DERIVED_FAMILIES.items() if cls.needs_calibration]
     if calibration is not None:
         names += [nm for nm in calibrated if nm not in names]

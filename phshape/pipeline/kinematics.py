@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from phshape.errors import InputError
+from phshape.errors import InputError, UsageError
 from phshape.io.outputs import (
     atomic_write_text,
     read_table,
@@ -84,7 +84,7 @@ def parse_methods(spec: str | None, kind: str) -> list[str]:
     names = default if not spec else [s.strip() for s in spec.split(",") if s.strip()]
     for nm in names:
         if nm not in registry:
-            raise InputError(f"--methods: unknown {kind.upper()} method {nm!r}; valid: "
+            raise UsageError(f"--methods: unknown {kind.upper()} method {nm!r}; valid: "
                              f"{', '.join(registry)}.")
     return names
 

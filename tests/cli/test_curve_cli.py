@@ -58,7 +58,6 @@ def test_other_families_human_summary(family):
           "0,1,1"], "--base"),
         (["--base", "1,1,1", "--base-tangent", "0,0,1", "--tip", "1,1,1", "--tip-tangent",
           "0,0,3"], "--tip"),
-        (["--family", "septic", *POSE], "--family"),
         (["--tip", "1,1", "--tip-tangent", "0,1,1"], "--tip"),
         ([*POSE, "--tangent-scale", "length"], "--length"),
     ],
@@ -82,7 +81,7 @@ def test_batch_csv_to_parquet(tmp_path):
     pd.DataFrame(rows, columns=cols).to_csv(poses, index=False)
     out = tmp_path / "res.parquet"
     res = _run("--batch", str(poses), "--out", str(out), "--tangent-scale", "chord", "--json")
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 4, res.output  # a pose without a curve: partial (written all the same)
     summary = json.loads(res.stdout)
     assert summary == {"poses": 3, "ok": 2, "failed": 1, "out": str(out)}
     table = pd.read_parquet(out)

@@ -115,7 +115,7 @@ def test_fk_from_lengths_only_gives_tips_where_the_tip_is_not_tracked(gappy_take
 @pytest.mark.slow
 def test_unknown_method_and_missing_lengths(small_take, tmp_path):
     res = runner.invoke(app, ["ik", str(small_take), "--out", str(tmp_path / "a"), "--methods", "ph,fem"])
-    assert res.exit_code == 3 and "fem" in res.output
+    assert res.exit_code == 2 and "fem" in res.output  # an unknown name is a usage error
     cfg = (small_take / "config.toml").read_text().split("[lengths]")[0]
     bare = tmp_path / "bare.toml"
     bare.write_text(cfg)

@@ -75,3 +75,61 @@ def test_compare_headline_keeps_its_wording_when_the_winner_has_the_lowest_mean(
     text = headline(rows, groups=[{"hermite"}, {"cubic-ph"}, {"arc"}])
     assert text == ("cubic-ph is closest in 10 of 24 postures (41.7 %), mean 8.48 mm vs 8.52 mm "
                     "for hermite (means over the 24 postures where every curve exists).")
+
+
+# ---- curve: one exit code for a pose without a curve; unknown names are usage errors (2) ------
+NO_CURVE = ["curve", "--base", "0,0,0", "--base-tangent", "0,0,1", "--tip", "20,0,150",
+            "--tip-tangent", "0.3,0,1", "--max-length", "10"]
+
+
+@pytest.mark.parametrize("mode", ["text", "json", "batch"])
+def test_curve_without_a_solution_exits_4_in_every_mode(mode, tmp_path):
+    args = list(NO_CURVE)
+    if mode == "json":
+        args.append("--json")
+    if mode == "batch":
+        cols = [f"{v}_{c}" for v in ("base", "base_tangent", "tip", "tip_tangent") for c in "xyz"]
+        poses = tmp_path / "poses.csv"
+        pd.DataFrame([[0, 0, 0, 0, 0, 1, 20, 0, 150, 0.3, 0, 1],
+                      [0, 0, 0, 0, 0, 1, 0, 1, 9, 0, 0, 1]], columns=cols).to_csv(poses, index=False)
+        args = ["curve", "--batch", str(poses), "--out", str(tmp_path / "r.parquet"),
+                "--max-length", "10"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 4, res.output
+    if mode == "json":
+        assert '"status": "no-solution"' in res.stdout
+    if mode == "batch":
+        table = pd.read_parquet(tmp_path / "r.parquet")
+        assert list(table["status"]) == ["no-solution", "ok"]
+
+
+@pytest.mark.parametrize("args", [
+    ["curve", "--family", "septic", *NO_CURVE[1:9]],
+    ["curve", "--selection", "nope", *NO_CURVE[1:9]],
+    ["curve", "--energy", "nope", *NO_CURVE[1:9]],
+    ["curve", "--tangent-scale", "nope", *NO_CURVE[1:9]],
+])
+def test_curve_unknown_names_are_usage_errors(args):
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, res.output
+    assert "nope" in res.stderr or "septic" in res.stderr
+    assert "Traceback" not in res.output
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    return cut_take(DATA / "cbha_trajectory", tmp_path_factory.mktemp("tiny") / "t", 5)
+
+
+@pytest.mark.parametrize("args", [
+    ["compare-curves", "{take}", "--curves", "hermite,septic"],
+    ["reconstruct", "{take}", "--curve", "septic"],
+    ["ik", "{take}", "--methods", "ph,septic"],
+    ["fk", "{take}", "--methods", "septic"],
+    ["calibrate", "{take}", "--method", "septic"],
+])
+def test_unknown_family_or_method_names_exit_2(args, tiny, tmp_path):
+    out = tmp_path / "out"
+    res = runner.invoke(app, [a.format(take=tiny) for a in args] + ["--out", str(out)])
+    assert res.exit_code == 2, res.output
+    assert "septic" in res.stderr and not out.exists()
