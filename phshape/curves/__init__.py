@@ -5,8 +5,8 @@ Registry (the keys are the CLI names)::
     hermite     HermiteCurve       cubic Hermite (thesis eq. 3.20)
     bezier      CubicBezierCurve   the same cubic in Bezier form (thesis 3.64/3.73/3.74);
                                    the thesis's "cubic PH", which is not PH in general
-    cubic-ph    CubicPHCurve       genuine spatial PH cubic, G1 (PH_MATH §4.2)
-    quintic-ph  QuinticPHCurve     spatial PH quintic C1 Hermite (PH_MATH §2), selections
+    cubic-ph    CubicPHCurve       genuine spatial PH cubic, G1 (docs/ph_math.md §4.2)
+    quintic-ph  QuinticPHCurve     spatial PH quintic C1 Hermite (docs/ph_math.md §2), selections
                                    min-energy (default), cc, zero
     arc         ArcCurve           constant-curvature arc through the tip
 

@@ -1,4 +1,4 @@
-"""The genuine spatial PH cubic G1 Hermite interpolant (PH_MATH §4.2).
+"""The genuine spatial PH cubic G1 Hermite interpolant (docs/ph_math.md §4.2).
 
 Only the tangent *directions* are used (the speeds ``alpha``, ``beta`` are the unknowns), so
 ``tangent_scale`` has no effect on the shape. The quadratic has 0, 1 or 2 admissible roots
@@ -25,7 +25,7 @@ PARALLEL_TOL = 1e-12
 
 
 def cubic_ph_speeds(ps, t0, pf, t1):
-    """Both candidate end speeds of the G1 PH cubic (PH_MATH §4.2).
+    """Both candidate end speeds of the G1 PH cubic (docs/ph_math.md §4.2).
 
     Parameters
     ----------
@@ -144,7 +144,7 @@ class CubicPHCurve(BezierCurve):
         nosol = (status == "ok") & (n_sol == 0)
         status[nosol] = "no-solution"
         reason = reason.astype(object)
-        reason[nosol] = "no admissible PH cubic for these end tangents (PH_MATH §4.2)"
+        reason[nosol] = "no admissible PH cubic for these end tangents (docs/ph_math.md §4.2)"
         cp[status != "ok"] = np.nan
         obj = cls(cp, status=status.astype(str), reason=reason.astype(str))
         obj.alpha = np.where(status == "ok", a, np.nan)

@@ -3,7 +3,7 @@
 ``hermite`` and ``bezier`` are the same cubic: the Hermite basis with end derivatives
 ``ds``, ``df`` equals the Bezier cubic ``[Ps, Ps + ds/3, Pf - df/3, Pf]`` (thesis eqs. 3.64,
 3.73, 3.74). Both are kept because the thesis compares them. The thesis calls the Bezier one a
-"cubic PH" curve; it is not PH in general (PH_MATH §4.1, §8.5): see ``cubic-ph`` for the
+"cubic PH" curve; it is not PH in general (docs/ph_math.md §4.1, §8.5): see ``cubic-ph`` for the
 genuine PH cubic.
 """
 

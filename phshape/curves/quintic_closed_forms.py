@@ -1,10 +1,10 @@
-"""Closed forms of the spatial PH quintic C1 Hermite interpolant (PH_MATH §2, §3, §5).
+"""Closed forms of the spatial PH quintic C1 Hermite interpolant (docs/ph_math.md §2, §3, §5).
 
 Everything here is an explicit formula of the preimage ``A0, A1, A2`` (scalar-first
 quaternions, ``u = i``, shape (..., 4)) or of the Hermite data in the standard frame: the
 construction from the free angles ([1] eqs. 46-51), hodograph and speed coefficients
-([1] eqs. 22, 24), the closed-form arc length ([1] eq. 62), the standard frame (PH_MATH §3) and
-the CC choice of the angles ([1] eqs. 85-88 with the factor-2 correction of PH_MATH §2.4).
+([1] eqs. 22, 24), the closed-form arc length ([1] eq. 62), the standard frame (docs/ph_math.md §3) and
+the CC choice of the angles ([1] eqs. 85-88 with the factor-2 correction of docs/ph_math.md §2.4).
 The energies and the min-energy search live in :mod:`phshape.curves.quintic_energy`.
 """
 
@@ -32,7 +32,7 @@ TWO_PI = 2.0 * np.pi
 
 
 def preimage(a0_0, a2_0, c, phi0, phi2, phi1=0.0):
-    """Preimage for the free angles (PH_MATH §2.1), ``u = i``.
+    """Preimage for the free angles (docs/ph_math.md §2.1), ``u = i``.
 
     a0_0, a2_0 : (..., 4) preimages of the end derivatives at angle 0; c : (..., 3) the vector
     ``120 (pf - pi) - 15 (di + df)``; phi0, phi2, phi1 broadcast against the leading axes.
@@ -82,7 +82,7 @@ def arc_length(a0, a2, d, ndi, ndf):
 
 
 def standard_rotation(ds, df, chord, good):
-    """Rotations to the standard frame (PH_MATH §3): rows map original -> standard coordinates.
+    """Rotations to the standard frame (docs/ph_math.md §3): rows map original -> standard coordinates.
 
     The axis is ``ds + df``; when it (nearly) vanishes, the chord, then any perpendicular of
     ``ds``. Frames not ``good`` get some rotation (their data are NaN). Shape (n, 3, 3).
@@ -98,7 +98,7 @@ def standard_rotation(ds, df, chord, good):
 
 
 def cc_beta(di, df, c, a0_0, a2_0):
-    """``beta = phi2 - phi0`` of the CC choice ([1] §7, eqs. 85-88, PH_MATH §2.4), shape (n,).
+    """``beta = phi2 - phi0`` of the CC choice ([1] §7, eqs. 85-88, docs/ph_math.md §2.4), shape (n,).
 
     di, df : (n, 3) end derivatives in the standard frame; c : (n, 3); a0_0, a2_0 : (n, 4).
     """

@@ -1,6 +1,6 @@
 """Energies of the spatial PH quintic and the min-energy search over its free angles.
 
-Energies (PH_MATH §5), as functions of the preimage ``A0, A1, A2`` (shape (..., 4)):
+Energies (docs/ph_math.md §5), as functions of the preimage ``A0, A1, A2`` (shape (..., 4)):
 
 ``bending_energy``  ERMF = int kappa^2 sigma dt = int rho / sigma^3 dt, Gauss-Legendre (the
                     integrand is smooth wherever the speed sigma stays away from zero).
@@ -138,7 +138,7 @@ class _Rule:
         self.w = np.asarray(w)
         # w(t) = 2 [(1-t)^2 M01 + t(1-t) M02 + t^2 M12]  (vect(A* A') of the quadratic preimage)
         self.bw = np.ascontiguousarray((bernstein(t, 2) * [2.0, 1.0, 2.0]).T)
-        # sigma(t) quartic Bernstein (PH_MATH §2.2, [1] eq. 24)
+        # sigma(t) quartic Bernstein (docs/ph_math.md §2.2, [1] eq. 24)
         self.bs = np.ascontiguousarray(bernstein(t, 4).T)
 
 
@@ -152,7 +152,7 @@ def _rule(n):
 
 
 def bending_energy(a0, a1, a2, n_nodes):
-    """ERMF = int rho / sigma^3 dt with rho = 4 (w_j^2 + w_k^2), w = vect(A* A') (PH_MATH §5)."""
+    """ERMF = int rho / sigma^3 dt with rho = 4 (w_j^2 + w_k^2), w = vect(A* A') (docs/ph_math.md §5)."""
     r = _rule(n_nodes)
     j01, k01 = vect_jk(a0, a1)
     j02, k02 = vect_jk(a0, a2)
@@ -745,7 +745,7 @@ def _series_pairs(poles):
 
 
 def total_energy(a0, a1, a2, n_nodes, closed=True):
-    """``E = int (kappa^2 + tau^2) sigma dt`` (PH_MATH §5) for preimages of shape (..., 4).
+    """``E = int (kappa^2 + tau^2) sigma dt`` (docs/ph_math.md §5) for preimages of shape (..., 4).
 
     kappa^2 sigma = rho / sigma^3 and tau^2 sigma = N^2 / (sigma^3 rho^2) with
     N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of the
@@ -954,7 +954,7 @@ class EnergyProblem:
             e = np.where((ln >= self.lmin - slack) & (ln <= self.lmax + slack), e, np.inf)
         return np.where(np.isnan(e), np.inf, e)
 
-    # -- CC ([1] §7, eqs. 85-88 with the factor-2 correction, PH_MATH §2.4) --------------------
+    # -- CC ([1] §7, eqs. 85-88 with the factor-2 correction, docs/ph_math.md §2.4) --------------------
     def cc_beta(self):
         """``beta`` of the CC choice (:func:`phshape.curves.quintic_closed_forms.cc_beta`)."""
         return cc_beta(self.di, self.df, self.c[:, 0], self.a0[:, 0], self.a2[:, 0])
@@ -1327,7 +1327,7 @@ def _jet_rule(n):
 
 
 def bending_jets(q0, q2, c, ndi, ndf, phi0, phi2, n_nodes):
-    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (PH_MATH §2.1, §5).
+    """Bending energy with its exact gradient and Hessian in (phi0, phi2) (docs/ph_math.md §2.1, §5).
 
     q0, q2 : (4, N) preimages at angle 0; c : (3, N); ndi, ndf : (N,) = |di|, |df|;
     phi0, phi2 : (N,). Returns the jets (6, N) = [E, E_0, E_2, E_00, E_02, E_22] (n_nodes-point

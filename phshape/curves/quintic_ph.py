@@ -1,7 +1,7 @@
-"""Spatial PH quintic C1 Hermite interpolants (Farouki et al. 2008; PH_MATH §2, §3).
+"""Spatial PH quintic C1 Hermite interpolants (Farouki et al. 2008; docs/ph_math.md §2, §3).
 
-Construction (PH_MATH §2.1), done in the *standard frame* of each frame's data: translate the
-base to 0 and rotate so that ``di + df`` lies along ``+i`` (PH_MATH §3; fallback axes: the chord,
+Construction (docs/ph_math.md §2.1), done in the *standard frame* of each frame's data: translate the
+base to 0 and rotate so that ``di + df`` lies along ``+i`` (docs/ph_math.md §3; fallback axes: the chord,
 then any perpendicular of ``di``), then use ``u = i`` and ``phi1 = 0``::
 
     A0 = sqrt|di| n_i exp(phi0 i),   A2 = sqrt|df| n_f exp(phi2 i)
@@ -17,7 +17,7 @@ there too). Selections:
 ``min-energy``  global minimum of the chosen energy over the torus
                 (:mod:`phshape.curves.quintic_energy`); never above CC.
 ``cc``          the closed-form near-optimal choice of [1] eqs. (87)-(88) with the factor-2
-                correction of ``w_h`` (PH_MATH §2.4), then the HC rule for ``alpha``
+                correction of ``w_h`` (docs/ph_math.md §2.4), then the HC rule for ``alpha``
                 (:mod:`phshape.curves.quintic_closed_forms`).
 ``zero``        ``phi0 = phi2 = 0`` in standard form (STD-ZERO; rotation invariant).
 
@@ -64,7 +64,7 @@ ENERGIES = ("bending", "total")
 
 @dataclass(frozen=True)
 class _StandardData:
-    """Hermite data of a batch in the standard frame (PH_MATH §3)."""
+    """Hermite data of a batch in the standard frame (docs/ph_math.md §3)."""
 
     ps: np.ndarray      # (n, 3) base, original frame
     ds: np.ndarray      # (n, 3) base derivative, original frame
@@ -244,7 +244,7 @@ class QuinticPHCurve(BezierCurve):
         return self.sigma_coefficients() @ bernstein(h, 4).T
 
     def length(self, n_nodes: int = 64) -> np.ndarray:
-        """Exact arc length ``(sigma_0 + ... + sigma_4)/5`` (PH_MATH §2.2), shape (n_frames,)."""
+        """Exact arc length ``(sigma_0 + ... + sigma_4)/5`` (docs/ph_math.md §2.2), shape (n_frames,)."""
         return self.sigma_coefficients().sum(axis=1) / 5.0
 
     def bending_energy(self, n_nodes: int = 64) -> np.ndarray:

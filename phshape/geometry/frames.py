@@ -68,7 +68,7 @@ def double_reflection(x: np.ndarray, t: np.ndarray, r0: np.ndarray) -> np.ndarra
     -------
     ndarray, shape (n_frames, n_s, 3)
         The first normal ``r`` of the RMF; the second is ``t x r``. Global error O(step^4)
-        (PH_MATH §5).
+        (docs/ph_math.md §5).
     """
     n_s = x.shape[1]
     out = np.empty_like(t)

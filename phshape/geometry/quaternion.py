@@ -1,6 +1,6 @@
 """Quaternion algebra for PH preimages, scalar-first ``(w, x, y, z)`` as in the PH literature.
 
-Conventions (PH_MATH §1): ``A = (a, a_vec)``, ``AB = (ab - a.b, a b_vec + b a_vec + a x b)``,
+Conventions (docs/ph_math.md §1): ``A = (a, a_vec)``, ``AB = (ab - a.b, a b_vec + b a_vec + a x b)``,
 ``A* = (a, -a_vec)``. Vectors are pure quaternions. All functions work on leading axes: an
 array of shape ``(..., 4)`` is a stack of quaternions, ``(..., 3)`` a stack of vectors.
 These are *not* orientations (use ``scipy.spatial.transform.Rotation``, which is x, y, z, w).
@@ -81,7 +81,7 @@ def sandwich(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     a0, a1, a2, a3 = np.moveaxis(np.asarray(a), -1, 0)
     b0, b1, b2, b3 = np.moveaxis(np.asarray(b), -1, 0)
-    # a i = (-a1, a0, a3, -a2); then (a i) b*, vector part (PH_MATH §1)
+    # a i = (-a1, a0, a3, -a2); then (a i) b*, vector part (docs/ph_math.md §1)
     c0, c1, c2, c3 = -a1, a0, a3, -a2
     return np.stack(
         [
@@ -116,7 +116,7 @@ def rot_i(a: np.ndarray, phi) -> np.ndarray:
 
 
 def conj_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a* b``, shape (..., 4) (its vector part is ``vect(a* b)`` of PH_MATH §5)."""
+    """``a* b``, shape (..., 4) (its vector part is ``vect(a* b)`` of docs/ph_math.md §5)."""
     return np.moveaxis(cf_conj_mul(np.moveaxis(np.asarray(a), -1, 0),
                                    np.moveaxis(np.asarray(b), -1, 0)), 0, -1)
 
@@ -124,11 +124,11 @@ def conj_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def hopf_preimage(d: np.ndarray, phi) -> np.ndarray:
     """Solve ``A i A* = d`` for ``A`` (one member of the gauge circle, angle ``phi``).
 
-    ``A = sqrt|d| n exp(phi i)`` with ``n`` the bisector of ``d/|d|`` and ``i`` (PH_MATH §1), in
+    ``A = sqrt|d| n exp(phi i)`` with ``n`` the bisector of ``d/|d|`` and ``i`` (docs/ph_math.md §1), in
     the component form ``sqrt((1+l)|d|/2) (-sin phi + cos phi i + (m cos phi + n sin phi)/(1+l) j
     + (n cos phi - m sin phi)/(1+l) k)`` with ``d/|d| = (l, m, n)``. ``1 + l`` is computed as
     ``(m^2 + n^2)/(1 - l)`` when ``l < 0`` so that the formula stays accurate up to ``d`` parallel
-    to ``-i``; exactly there the fallback of PH_MATH §3 is used,
+    to ``-i``; exactly there the fallback of docs/ph_math.md §3 is used,
     ``A = sqrt|d| (j cos phi + k sin phi)``.
 
     Parameters
@@ -160,7 +160,7 @@ def hopf_preimage(d: np.ndarray, phi) -> np.ndarray:
         )
     singular = one_plus <= 1e-300
     if np.any(singular):
-        # PH_MATH §3: for d = -|d| i, A = sqrt|d| (delta_perp1 cos phi + delta_perp2 sin phi)
+        # docs/ph_math.md §3: for d = -|d| i, A = sqrt|d| (delta_perp1 cos phi + delta_perp2 sin phi)
         root = np.sqrt(nd)
         alt = np.stack(
             np.broadcast_arrays(0.0 * root, 0.0 * root, root * c, root * s), axis=-1

@@ -7,7 +7,7 @@ Conventions
   base frame's x axis ``normal0`` (default (1, 0, 0)) fixing where the tube angles start.
 * **PH-IKM** (thesis §4.2, eqs. 4.1-4.6): per frame the quintic PH backbone from the base pose to
   the tip pose (``phshape.curves`` family ``"quintic-ph"``, min-energy selection by default, end
-  derivatives scaled to the chord); the backbone length is the PH closed form (PH_MATH.md §2.2,
+  derivatives scaled to the chord); the backbone length is the PH closed form (docs/ph_math.md §2.2,
   [1] eq. 62); the total tube lengths ``L1..L3`` (base -> tip) are the lengths of the offset tubes
   carried by the base-anchored RMF with the radius linear in arc length from ``R1`` to ``R2``
   (:func:`phshape.kinematics.tubes.tube_lengths`); the section-1 lengths ``l1..l3``
@@ -78,7 +78,7 @@ def h_at_arc_fraction(curve, fraction, *, tol: float = 1e-14, max_iter: int = 60
     """Parameter ``h`` where the arc length is ``fraction`` of a PH quintic's total length.
 
     Uses the exact arc-length polynomial ``s(h) = Σ s_k b^5_k(h)``,
-    ``s_k = (1/5) Σ_{j<k} sigma_j`` (PH_MATH.md §2.2; [1] eq. 24), solved by Newton with a
+    ``s_k = (1/5) Σ_{j<k} sigma_j`` (docs/ph_math.md §2.2; [1] eq. 24), solved by Newton with a
     bisection safeguard (``s`` is increasing: ``s' = sigma > 0``).
 
     Parameters

@@ -195,7 +195,7 @@ class _Model:
     energy: str
     tangent_scale: str
     n_nodes: int
-    # the tip-independent part of the standard frames (PH_MATH §3), computed once: the axis
+    # the tip-independent part of the standard frames (docs/ph_math.md §3), computed once: the axis
     # ``di + df`` is along ``u0 + u1`` whatever the tip (mod. docstring of ph_jacobian)
     fixed: _FixedFrames = dataclasses.field(init=False, repr=False, compare=False)
 
@@ -247,7 +247,7 @@ class _Model:
         return out, phi
 
     def standard(self, idx, pts) -> _Standard:
-        """Standard-frame data of the quintics to the tips ``pts`` (PH_MATH §3); the rotation
+        """Standard-frame data of the quintics to the tips ``pts`` (docs/ph_math.md §3); the rotation
         and the rotated tangents and base normal from :attr:`fixed` where they do not depend
         on the tip."""
         chord = pts - self.base[idx]
@@ -498,7 +498,7 @@ class _FixedFrames:
 
 @dataclass(frozen=True)
 class _Standard:
-    """Standard-frame data of a batch of quintics (PH_MATH §3)."""
+    """Standard-frame data of a batch of quintics (docs/ph_math.md §3)."""
 
     rot: np.ndarray    # (k, 3, 3) rows map original -> standard coordinates
     u0: np.ndarray     # (k, 3) unit base tangent
@@ -515,7 +515,7 @@ class _Standard:
 
 def _junction_h(sig, frac, n_iter: int = 12):
     """``h`` with arc length ``frac`` of the total (the quantity of :func:`h_at_arc_fraction`):
-    Newton on the exact quintic ``s(h) = sum s_k b5_k(h)`` (PH_MATH §2.2) from ``h = frac``, to
+    Newton on the exact quintic ``s(h) = sum s_k b5_k(h)`` (docs/ph_math.md §2.2) from ``h = frac``, to
     a step below 1e-15 (``s' = sigma > 0``; steps are kept in [0, 1])."""
     n = sig.shape[0]
     s_k = np.concatenate([np.zeros((n, 1)), np.cumsum(sig, axis=1) / 5.0], axis=1)  # (n, 6)

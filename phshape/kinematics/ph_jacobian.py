@@ -3,14 +3,14 @@
 Conventions
 -----------
 * Millimetres and radians; per-frame arrays batch first. Everything here works in the
-  *standard frame* of the quintic (PH_MATH §3: rows of ``rot`` map original -> standard
+  *standard frame* of the quintic (docs/ph_math.md §3: rows of ``rot`` map original -> standard
   coordinates, base at the origin). With the tip direction imposed and the end derivatives
   scaled to the chord (or to a fixed length) the axis ``di + df`` keeps its direction when the
-  tip moves, so ``rot`` does not depend on the tip (only the PH_MATH §3 fallback for
+  tip moves, so ``rot`` does not depend on the tip (only the docs/ph_math.md §3 fallback for
   ``di + df ~ 0``, a tip pointing back along the base, breaks this) and
   ``d/dp = d/d(dp_std) @ rot``.
 * The model. For the tip offset ``dp`` (standard frame) and the free angles ``phi = (phi0,
-  phi2)`` the quintic is ([1] eqs. 46-51, PH_MATH §2.1)::
+  phi2)`` the quintic is ([1] eqs. 46-51, docs/ph_math.md §2.1)::
 
       s = |dp| (tangent_scale "chord") or the given length ("length")
       A0 = sqrt(s) h(u0) exp(phi0 i),  A2 = sqrt(s) h(u1) exp(phi2 i)     (h: Hopf preimage)
@@ -27,7 +27,7 @@ Conventions
 * :func:`tube_length_derivatives` carries first derivatives of the preimage through the tube
   lengths of :func:`phshape.kinematics.tubes.tube_lengths_many` (closed-form RMF: the
   Euler-Rodrigues frame and its twist integral, radius linear in arc length, composite
-  Gauss-Legendre rule, PH_MATH §5, thesis §4.2), up to the tip and up to the junction whose
+  Gauss-Legendre rule, docs/ph_math.md §5, thesis §4.2), up to the tip and up to the junction whose
   parameter ``h_j`` follows the arc-length fraction (``dh_j = (f dS - ds(h_j)) / sigma(h_j)``).
   The same quadrature as the value, so the derivative is that of the computed lengths.
 """
@@ -468,7 +468,7 @@ def _tube_tensors(n_nodes: int, order: int):
     the quartic basis at the nodes (n_h, 5), ``A_0 (j, k) A_0*`` from ``P[0, 0]`` (6, 16) and
     the cumulative weights (n_h, n_h). The polynomials: ``r''`` (3),
     ``A j A*`` (3), ``A k A*`` (3) (the Euler-Rodrigues frame times sigma), ``sigma`` and
-    ``chi1 sigma`` (PH_MATH §5), with ``A(h) = sum_k A_k b_k(h)`` (quadratic Bernstein)."""
+    ``chi1 sigma`` (docs/ph_math.md §5), with ``A(h) = sum_k A_k b_k(h)`` (quadratic Bernstein)."""
     h, _, _ = _panels(n_nodes // order, order)
     b = np.stack([(1 - h) ** 2, 2 * h * (1 - h), h**2])       # (3, n_h)
     db = np.stack([-2 * (1 - h), 2 - 4 * h, 2 * h])

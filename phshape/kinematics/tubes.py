@@ -19,7 +19,7 @@ Conventions
   variation of the radius from R1 to R2 along the backbone length"; ``radius_profile="parameter"``
   uses ``h`` instead).
 * The tube's speed follows from the RMF derivative ``n' = -(r''·n / |r'|²) r'`` for any normal
-  ``n`` carried by the RMF (PH_MATH.md §5): with the unit normal ``m = cos psi n1 + sin psi n2``,
+  ``n`` carried by the RMF (docs/ph_math.md §5): with the unit normal ``m = cos psi n1 + sin psi n2``,
 
       |T'| = sqrt( (sigma - rho (r''·m) / sigma)² + rho'² ),   sigma = |r'|,
       rho' = (R2 - R1) sigma / S   (arc-length profile),
@@ -606,7 +606,7 @@ def _ph_rmf_normal(preimage: np.ndarray, h: np.ndarray, normal0: np.ndarray,
                    n_panels: int, order: int) -> np.ndarray:
     """First RMF normal of a PH curve ``r' = A i A*`` at the quadrature nodes, closed form.
 
-    PH_MATH.md §5: the Euler-Rodrigues frame ``e_k = A (i, j, k) A* / sigma`` rotated about
+    docs/ph_math.md §5: the Euler-Rodrigues frame ``e_k = A (i, j, k) A* / sigma`` rotated about
     ``e1`` by ``theta(h) = -∫_0^h chi1``, ``chi1 = 2 (u0 v' - u0' v - p q' + p' q) / sigma``,
     plus the anchor angle that puts ``n1(0)`` on ``normal0``. ``chi1`` is smooth, so the
     cumulative Legendre quadrature gives the angle to round-off (no step-size error, unlike
@@ -684,7 +684,7 @@ def tube_lengths(
     frame : {"auto", "curve"}
         ``"auto"``: for a PH curve exposing ``preimage`` (n_frames, 3, 4) (``r' = A i A*``,
         e.g. ``QuinticPHCurve``) the RMF comes from the closed-form Euler-Rodrigues frame and
-        its twist integral (PH_MATH.md §5; exact to round-off and ~100x faster than double
+        its twist integral (docs/ph_math.md §5; exact to round-off and ~100x faster than double
         reflection); otherwise, and with ``"curve"``, from ``curve.rmf``.
 
     Returns
