@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -133,3 +135,40 @@ def test_unknown_family_or_method_names_exit_2(args, tiny, tmp_path):
     res = runner.invoke(app, [a.format(take=tiny) for a in args] + ["--out", str(out)])
     assert res.exit_code == 2, res.output
     assert "septic" in res.stderr and not out.exists()
+
+
+# ---- what messages cite is in the project's docs ---------------------------------------------
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _sections(doc: Path) -> set[str]:
+    """Section numbers of a markdown file's headings (``## 4. ...``, ``### 4.2 ...``)."""
+    out = set()
+    for line in doc.read_text(encoding="utf-8").splitlines():
+        m = re.match(r"#{2,4} (\d+(?:\.\d+)*)\.? ", line)
+        if m:
+            out.add(m.group(1))
+    return out
+
+
+def test_every_cited_section_of_a_project_doc_exists():
+    cites = []
+    for py in sorted((ROOT / "phshape").rglob("*.py")):
+        text = py.read_text(encoding="utf-8")
+        assert "PH_MATH" not in text, f"{py}: cites PH_MATH, a document users do not have"
+        for doc, secs in re.findall(r"docs/(\w+\.md) ((?:§[\d.]*\d(?:, )?)+)", text):
+            cites += [(py, doc, s) for s in re.findall(r"§([\d.]*\d)", secs)]
+    assert len(cites) > 30
+    for py, doc, sec in cites:
+        assert (ROOT / "docs" / doc).is_file(), f"{py}: cites docs/{doc}, which does not exist"
+        assert sec in _sections(ROOT / "docs" / doc), f"{py}: docs/{doc} has no section {sec}"
+
+
+def test_the_cubic_ph_reason_cites_the_doc_that_has_it():
+    res = runner.invoke(app, ["curve", "--family", "cubic-ph", "--base", "0,0,0",
+                              "--base-tangent", "0,0,1", "--tip", "0,100,0", "--tip-tangent",
+                              "0,0,-1", "--json"])
+    assert res.exit_code == 4, res.output
+    reason = json.loads(res.stdout)["reason"]
+    assert "docs/ph_math.md §4.2" in reason
+    assert "4.2" in _sections(ROOT / "docs" / "ph_math.md")
