@@ -179,8 +179,10 @@ class Report:
                   f"machine: {platform.node()} ({platform.platform()}), Python "
                   f"{manifest.get('python', platform.python_version())}"]
         self.bullets(items)
-        self.paragraph("Resolved config (JSON):")
-        self.code(json.dumps(resolved, indent=1, sort_keys=True, default=str))
+        # collapsed: a <details> element in HTML, a fenced block at the very end in Markdown
+        self.blocks.append(_Block("appendix", (
+            f"Resolved config (JSON), SHA-256 {config_hash(resolved)[:12]}",
+            json.dumps(resolved, indent=1, sort_keys=True, default=str))))
 
     # ---- rendering ------------------------------------------------------------------
     def _rendered_blocks(self) -> list:
@@ -215,6 +217,10 @@ class Report:
                 out += [f"![{caption}]({rel})", "", f"*{caption}*", ""]
             elif b.kind == "code":
                 out += ["```", b.payload, "```", ""]
+        for b in self.blocks:  # long appendices (the resolved config) close the file
+            if b.kind == "appendix":
+                title, text = b.payload
+                out += ["---", "", f"*{title}:*", "", "```json", text, "```", ""]
         return "\n".join(out)
 
     def to_html(self) -> str:
@@ -246,6 +252,10 @@ class Report:
                 )
             elif b.kind == "code":
                 body.append(f"<pre>{esc(b.payload)}</pre>")
+            elif b.kind == "appendix":
+                title, text = b.payload
+                body.append(f"<details><summary>{esc(title)}</summary><pre>{esc(text)}</pre>"
+                            "</details>")
         return _HTML_TEMPLATE.format(title=esc(self.title), body="\n".join(body))
 
 

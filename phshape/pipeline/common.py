@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.curves import get_family
-from phshape.errors import InputError, PhshapeError
+from phshape.errors import ConfigError, InputError, PhshapeError
 from phshape.io import read_take
 from phshape.io.motive import export_warnings
 from phshape.io.outputs import (
@@ -197,11 +197,26 @@ def load_config_for(config: str | Path | None, take: Path, *, lengths_given: boo
     path = config_path_for(config, take)
     if path is None:
         raise InputError(f"{take}: no --config given and no config.toml beside the take.")
-    cfg = load_config(path)
+    cfg = load_config_as_given(path)
     if cfg.lengths is None or lengths_given:
         return cfg
     file = take_lengths_file(as_given(cfg.lengths.file, path), path, take)
     return dataclasses.replace(cfg, lengths=dataclasses.replace(cfg.lengths, file=file))
+
+
+def load_config_as_given(path: str | Path):
+    """:func:`phshape.take.config.load_config`, its messages and ``Config.path`` spelling the
+    file as the user gave it (``data/x/config.toml``, not ``config.toml`` nor this machine's
+    absolute path)."""
+    path = Path(path)
+    try:
+        cfg = load_config(path)
+    except ConfigError as exc:
+        msg = str(exc)
+        if msg.startswith(f"{path.name}: ") and str(path) != path.name:
+            raise ConfigError(f"{path}: {msg[len(path.name) + 2:]}") from None
+        raise
+    return dataclasses.replace(cfg, path=path)
 
 
 def as_given(file: Path, config: Path) -> Path:
@@ -866,7 +881,8 @@ def _scoped_call(worker, args: tuple, kw: dict, strict: bool, in_process: bool):
                 result = worker(*args, **kw)
             return True, result, scope.messages()
         except PhshapeError as exc:
-            return False, str(exc), []
+            # a config error names the config, not the take it was read for
+            return False, (str(exc), isinstance(exc, ConfigError)), []
 
 
 def _drop_take_outputs(args: tuple, root: Path | None) -> None:
@@ -923,7 +939,8 @@ def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -
             results.append(value)
             rl.warnings += [w for w in notes if w not in rl.warnings]
             continue
-        msg = value if str(args[0]) in value else f"{args[0]}: {value}"
+        text, is_config = value
+        msg = text if is_config or str(args[0]) in text else f"{args[0]}: {text}"
         rl.failed.append(FailedTake(str(args[0]), msg))
         _drop_take_outputs(args, rl.tmp_root)
     if not results:

@@ -9,12 +9,12 @@ from phshape.io import detect_format, read_take
 from phshape.io.motive import export_warnings
 from phshape.pipeline.common import (
     PLAUSIBLE_FACTOR,
+    load_config_for,
     reach_check,
     read_capture,
     read_lengths,
     resolve_takes,
 )
-from phshape.take.config import load_config
 from phshape.take.poses import compute_poses
 
 __all__ = ["inspect_take"]
@@ -38,7 +38,7 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
                              f"({', '.join(p.name for p in found[:5])}"
                              f"{', ...' if len(found) > 5 else ''}); inspect one file.")
         path = found[0]
-    cfg = None if config is None else load_config(config)
+    cfg = None if config is None else load_config_for(config, path)
     cap = read_take(path, length_units=length_units) if cfg is None else read_capture(path, cfg)
     expected, warns = export_warnings(cap)
     info = cap.describe()
