@@ -55,8 +55,8 @@ def curve_cmd(
 ) -> None:
     """Fit one curve family to a pose (Hermite data) and print its shape measures.
 
-    A pose without a curve (no solution) exits 4, in text, ``--json`` and ``--batch`` alike;
-    the result (its status and reason) is printed or written all the same.
+    A pose without a curve (no solution) exits 4, in text, --json and --batch alike; the
+    result (its status and reason) is printed or written all the same.
     """
     if family not in FAMILIES:
         fail(f"--family: unknown curve family {family!r}; valid: {', '.join(FAMILIES)}.",

@@ -546,6 +546,12 @@ _FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVa
     "phshape_frame_progress", default=None)
 
 
+def frame_progress() -> Progress:
+    """The progress callback of the take being processed in this process (what
+    :func:`run_over_takes` was given), for stages that count its frames; a no-op elsewhere."""
+    return _FRAME_PROGRESS.get() or no_progress
+
+
 def _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_scale, kw):
     return cls.from_hermite(base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale,
                             length=length, **kw)
@@ -576,7 +582,7 @@ def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: 
     """``cls.from_hermite`` over fixed chunks of :data:`CHUNK_FRAMES` frames, in processes when
     a single take runs with ``--jobs N``; the result is the same either way, frame by frame.
 
-    Progress is reported per chunk (stage ``curves: FAMILY``).
+    Progress is reported in frames, per chunk (stage ``curves: FAMILY (frames)``).
     """
     n = int(data[0].shape[0])
     bounds = [np.arange(i, min(i + CHUNK_FRAMES, n)) for i in range(0, n, CHUNK_FRAMES)]
@@ -585,18 +591,19 @@ def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: 
         return _from_hermite(cls, *chunks[0], tangent_scale, kw)
     jobs = min(_FRAME_JOBS.get(), os.cpu_count() or 1, len(chunks))
     progress = _FRAME_PROGRESS.get() or no_progress
-    stage = f"curves: {family}"
+    stage = f"curves: {family} (frames)"
     parts = []
+    progress(stage, 0, n)
     if jobs <= 1:
         for i, c in enumerate(chunks):
             parts.append(_from_hermite(cls, *c, tangent_scale, kw))
-            progress(stage, i + 1, len(chunks))
+            progress(stage, int(bounds[i][-1]) + 1, n)
         return concat_curves(parts)
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = [pool.submit(_from_hermite, cls, *c, tangent_scale, kw) for c in chunks]
         for i, fut in enumerate(futures):
             parts.append(fut.result())
-            progress(stage, i + 1, len(futures))
+            progress(stage, int(bounds[i][-1]) + 1, n)
     return concat_curves(parts)
 
 
@@ -921,7 +928,8 @@ def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -
                 rl.notes.append(FRAME_SPLIT_NOTE.format(n=n_jobs))
             for i, args in enumerate(jobs):
                 outcomes.append(_scoped_call(worker, args, kw, rl.strict, True))
-                progress("takes", i + 1, len(jobs))
+                if len(jobs) > 1:  # one take: its own stages count its frames
+                    progress("takes", i + 1, len(jobs))
         finally:
             _FRAME_JOBS.reset(t_jobs)
             _FRAME_PROGRESS.reset(t_prog)

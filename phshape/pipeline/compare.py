@@ -351,10 +351,9 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
     counts = _status_counts(store, curves, ts.words)
     figs = _figures(out / "figures", store, ts, curves, level_names, lrows, rows, truth)
     if animate:
-        progress("animation", 0, 1)
         figs["animation"] = animate_take(out / "figures" / "animation.gif", anim["frame"],
-                                         anim["time"], anim["bbs"], anim["levels"], anim["tip"])
-        progress("animation", 1, 1)
+                                         anim["time"], anim["bbs"], anim["levels"], anim["tip"],
+                                         progress=progress)
     t_total = time.perf_counter() - t0
 
     lm = dict.fromkeys(level_names, 0)

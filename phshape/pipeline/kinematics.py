@@ -63,6 +63,9 @@ from phshape.take.config import LengthsConfig
 from phshape.take.poses import LengthsRows
 
 TUBES = ("L1", "L2", "L3", "l1", "l2", "l3")
+#: Progress stages of ik / fk: frames solved, summed over the methods (one bar per take).
+IK_STAGE = "IK: frames solved, all methods"
+FK_STAGE = "FK: frames solved, all methods"
 IK_SUMMARY = ["method", "tube", "min_err_mm", "max_err_mm", "mean_err_mm", "time_per_sample_us"]
 FK_SUMMARY = ["method", "mean_err_mm", "std_err_mm", "max_err_mm", "time_per_sample_us"]
 
@@ -284,8 +287,22 @@ class _IKEstimate:
             self.extra["junction_source"] = self.extra["junction_source"].astype(str)
 
 
+class FrameProgress:
+    """Progress of one take in frames: the frames every method solved so far, of all methods'
+    (one bar with an ETA; ``stage`` e.g. ``"IK: frames solved, all methods"``)."""
+
+    def __init__(self, progress: Progress, stage: str, total: int) -> None:
+        self.progress, self.stage, self.total, self.done = progress, stage, int(total), 0
+        progress(stage, 0, max(self.total, 1))
+
+    def add(self, frames: int) -> None:
+        self.done += int(frames)
+        self.progress(self.stage, self.done, max(self.total, 1))
+
+
 def _ik_method(m: str, cfg, opts: CurveOptions, p, idx, junction, robot, spans, pcc_options,
-               rod_options, hybrid_model, progress) -> _IKEstimate:
+               rod_options, hybrid_model, progress, frames: FrameProgress | None = None
+               ) -> _IKEstimate:
     """IK method ``m`` on the frames ``idx``, chunk by chunk (``spans``: position ranges of idx)."""
     meth = get_ik_method(m)
     est = _IKEstimate.empty(len(p.frame))
@@ -300,6 +317,8 @@ def _ik_method(m: str, cfg, opts: CurveOptions, p, idx, junction, robot, spans, 
                          **kw)
         est.seconds += time.perf_counter() - s0
         est.fill(sol, sel)
+        if frames is not None:
+            frames.add(sel.size)
     est.finish()
     return est
 
@@ -366,11 +385,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         # report both hybrid variants: tracked junction and the learned tip -> junction network
         methods = [*methods, "hybrid-lj"]
     sols: dict[str, _IKEstimate] = {}
-    for i_m, m in enumerate(methods):
-        progress("IK methods", i_m, len(methods))
+    count = FrameProgress(progress, IK_STAGE, len(methods) * idx.size)
+    for m in methods:
         sols[m] = _ik_method(m, cfg, opts, p, idx, junction, robot, spans, pcc_options,
-                             rod_options, hybrid_model, progress)
-    progress("IK methods", len(methods), len(methods))
+                             rod_options, hybrid_model, progress, count)
     times = {m: 1e6 * sols[m].seconds / max(idx.size, 1) for m in methods}
     est = {m: sols[m].lengths for m in methods}
     status = {m: sols[m].status for m in methods}
@@ -581,8 +599,9 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     idx = np.flatnonzero(have)
     tips, status, times, diag, applied, accels = {}, {}, {}, {}, {}, {}
     noise = length_noise(cfg, length_noise_mm)
-    for i_m, m in enumerate(methods):
-        progress("FK methods", i_m, len(methods))
+    count = FrameProgress(progress, FK_STAGE, sum(
+        int(np.count_nonzero(has_lengths if m in LENGTHS_ONLY_FK else have)) for m in methods))
+    for m in methods:
         # the PH-FKM methods impose the tracked tip direction; the others need the lengths only,
         # and give a tip where the tip (or the base) is not tracked too
         m_have = has_lengths if m in LENGTHS_ONLY_FK else have
@@ -613,6 +632,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             st[sel] = np.asarray(sol.status, dtype=object)
             parts.append((sel, _fk_diagnostics(sol.result, np.arange(sel.size), sel.size),
                           getattr(sol.result, "bias_applied", None)))
+            count.add(sel.size)
         times[m] = 1e6 * seconds / max(m_idx.size, 1)
         tips[m], status[m] = t, st.astype(str)
         diag[m] = _merge_fk_parts(parts, n)
@@ -620,7 +640,6 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             applied[m] = np.full(n, None, dtype=object)
             for sel, _, b in parts:
                 applied[m][sel] = np.asarray(b, dtype=bool).tolist()
-    progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     rows = _write_tips(out / "tips.parquet", frames, methods, tips, status, times, diag, applied,
                        ref)
@@ -1065,8 +1084,8 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     junctions = _junction_points(cfg, take, idx, arm.n_sections)
     spans = _ik_spans(valid, idx, chunk_frames)
     est, status, times, extra = {}, {}, {}, {}
-    for i_m, m in enumerate(methods):
-        progress("IK methods", i_m, len(methods))
+    count = FrameProgress(progress, IK_STAGE, len(methods) * idx.size)
+    for m in methods:
         e = np.full((n, len(names)), np.nan)
         st = np.full(n, "no-pose", dtype=object)
         x: dict = {}
@@ -1087,9 +1106,9 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
             e[sel] = sol.lengths
             st[sel] = np.asarray(sol.status, dtype=object)
             _ik_extras(sol, sel, n, x)
+            count.add(sel.size)
         times[m] = 1e6 * seconds / max(idx.size, 1)
         est[m], status[m], extra[m] = e, st.astype(str), _finish_extras(x)
-    progress("IK methods", len(methods), len(methods))
     _write_section_lengths(out / "lengths.parquet", frames, methods, names, est, measured,
                            status, times, extra, frame_chunks(valid, chunk_frames))
     rows = [r for m in methods for r in _col_err_rows(m, est[m], measured, names, times[m])]
@@ -1250,8 +1269,8 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     idx = np.flatnonzero(have)
     spans = _ik_spans(have, idx, chunk_frames)
     tips, status, times, resid = {}, {}, {}, {}
-    for i_m, m in enumerate(methods):
-        progress("FK methods", i_m, len(methods))
+    count = FrameProgress(progress, FK_STAGE, len(methods) * idx.size)
+    for m in methods:
         t = np.full((n, 3), np.nan)
         st = np.full(n, "no-input", dtype=object)
         r = np.full((n, arm.n_sections), np.nan)
@@ -1264,9 +1283,9 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
             t[sel] = sol.tip
             st[sel] = np.asarray(sol.status, dtype=object)
             r[sel] = sol.result["residual"]
+            count.add(sel.size)
         times[m] = 1e6 * seconds / max(idx.size, 1)
         tips[m], status[m], resid[m] = t, st.astype(str), r
-    progress("FK methods", len(methods), len(methods))
     ref = np.where(np.asarray(p.valid, bool)[:, None], p.tip, np.nan)
     errs = {m: np.linalg.norm(tips[m] - ref, axis=1) for m in methods}
     _write_section_tips(out / "tips.parquet", frames, methods, tips, status, times, resid, errs,

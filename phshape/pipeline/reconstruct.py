@@ -30,6 +30,7 @@ from phshape.pipeline.common import (
     Progress,
     RunResult,
     build_curves,
+    frame_progress,
     load_config_for,
     load_take,
     make_manifest,
@@ -438,7 +439,7 @@ def _shape_figures(figs: Path, store: FrameStore, ts: _ShapeStream, family: str,
     if anim is not None:
         fig_paths["animation"] = animate_take(
             figs / "animation.gif", anim["frame"], anim["time"], {family: anim["bbs"]},
-            anim["levels"] if level_names else None, anim["tip"])
+            anim["levels"] if level_names else None, anim["tip"], progress=frame_progress())
     return fig_paths
 
 

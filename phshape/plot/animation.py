@@ -18,6 +18,8 @@ from phshape.plot import REFERENCE, style, style_axes
 
 MAX_FRAMES = 300
 MAX_BYTES = 5_000_000
+#: The progress stage of :func:`animate_take` (GIF frames drawn).
+PROGRESS_STAGE = "animation: GIF frames"
 
 
 def decimate(n: int, max_frames: int = MAX_FRAMES) -> np.ndarray:
@@ -30,8 +32,12 @@ def decimate(n: int, max_frames: int = MAX_FRAMES) -> np.ndarray:
 def animate_take(path: Path, frames: np.ndarray, times: np.ndarray,
                  backbones: dict[str, np.ndarray], levels: np.ndarray | None,
                  tips: np.ndarray, *, max_frames: int = MAX_FRAMES, fps: int = 12,
-                 dpi: int = 72) -> Path:
-    """Write the GIF. ``backbones[c]`` (n, S, 3) NaN where no curve; levels (n, m, 3); tips (n, 3)."""
+                 dpi: int = 72, progress=None) -> Path:
+    """Write the GIF. ``backbones[c]`` (n, S, 3) NaN where no curve; levels (n, m, 3); tips (n, 3).
+
+    ``progress(stage, done, total)``, if given, is called as GIF frames are drawn (stage
+    :data:`PROGRESS_STAGE`; ``total`` the GIF's frames, at most ``max_frames``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     idx = decimate(len(frames), max_frames)
@@ -87,5 +93,7 @@ def animate_take(path: Path, frames: np.ndarray, times: np.ndarray,
         for j in range(idx.size):
             update(j)
             writer.grab_frame()
+            if progress is not None:
+                progress(PROGRESS_STAGE, j + 1, idx.size)
     tmp.replace(path)
     return path

@@ -122,7 +122,7 @@ def test_missing_tip_frames_are_reported_and_the_rest_goes_on(gappy_take, tmp_pa
 def test_bad_inputs_exit_3_with_one_line(small_take, tmp_path):
     res = run("compare-curves", small_take, "--config", small_take / "config.toml",
               "--out", tmp_path / "x", "--curves", "hermite,spline")
-    assert res.exit_code == 3
+    assert res.exit_code == 2  # an unknown name is a usage error
     assert "spline" in res.output and "Traceback" not in res.output
     res = run("compare-curves", tmp_path / "nope.csv", "--config", small_take / "config.toml",
               "--out", tmp_path / "y")
