@@ -53,6 +53,7 @@ from phshape.pipeline.common import (
     TakeData,
     build_curves,
     level_distances,
+    load_config_as_given,
     load_config_for,
     load_take,
     make_manifest,
@@ -65,7 +66,6 @@ from phshape.pipeline.common import (
 )
 from phshape.pipeline.sizing import sizing_report, write_sizing
 from phshape.plot import load as pload
-from phshape.take.config import load_config
 from phshape.take.metrics import posture_means
 
 log = logging.getLogger(__name__)
@@ -83,7 +83,7 @@ def declared_mass(path: Path, cfg) -> float | None:
     local = Path(path).parent / "config.toml"
     if local.exists():
         lc = cfg if getattr(cfg, "path", None) and Path(cfg.path).resolve() == local.resolve() \
-            else load_config(local)
+            else load_config_as_given(local)
         if lc.take.mass_g is not None:
             return float(lc.take.mass_g)
     return None if cfg.take.mass_g is None else float(cfg.take.mass_g)
