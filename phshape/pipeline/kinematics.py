@@ -1199,7 +1199,8 @@ def _ik_sections_report(out, name, arm, names, headline, rows, truth_rows, count
         ("pcc-nr", "`pcc-nr`: N constant-curvature sections chained without twist; the 3N arc "
                    "parameters reaching the tip position by damped Newton (null-space SQP), the "
                    "solution nearest the straight pose in the table's lengths; lengths by "
-                   "KINEMATICS.md eq. (1) summed over the sections each actuator passes."),
+                   "the arc formula of docs/kinematics.md (the constant-curvature model) summed over "
+                   "the sections each actuator passes."),
     ) if m in methods])
     rep.provenance_file(out / "manifest.json")
     atomic_write_text(out / "report.md", rep.to_markdown())
