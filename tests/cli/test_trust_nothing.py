@@ -61,11 +61,10 @@ def test_a_take_with_nothing_to_compute_exits_3_naming_it(empty_takes, tmp_path,
 
 def test_in_a_batch_the_empty_take_fails_and_the_others_go_on(empty_takes, tmp_path):
     out = tmp_path / "out"
-    res = runner.invoke(app, ["compare-curves", str(empty_takes["base-nan"]),
-                              str(empty_takes["ok"]), "--out", str(out), "--curves",
-                              "hermite,arc", "--quiet"])
+    res = runner.invoke(app, ["fk", str(empty_takes["base-nan"]), str(empty_takes["ok"]),
+                              "--out", str(out), "--methods", "arc", "--quiet"])
     assert res.exit_code == 4, res.output
     manifest = json.loads((out / "manifest.json").read_text())
     failed = manifest["failed_takes"]
     assert len(failed) == 1 and "no frame has both a base and a tip pose" in failed[0]["message"]
-    assert (out / "ok" / "summary.csv").is_file()
+    assert (out / "ok" / "summary.csv").is_file() and not (out / "basenan").exists()

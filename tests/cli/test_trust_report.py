@@ -4,6 +4,7 @@ name the config as given."""
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -25,15 +26,27 @@ def here(tmp_path, monkeypatch) -> Path:
     return tmp_path
 
 
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory) -> Path:
+    """``compare-curves take --out run`` run from the folder holding ``take/`` (relative paths)."""
+    root = tmp_path_factory.mktemp("rel")
+    cut_take(DATA / "cbha_trajectory", root / "take", 12)
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        res = runner.invoke(app, ["compare-curves", "take", "--out", "run", "--curves", "hermite",
+                                  "--quiet"])
+    finally:
+        os.chdir(cwd)
+    assert res.exit_code == 0, res.output
+    return root
+
+
 def _absolute_paths(text: str, here: Path) -> list[str]:
     return [p for p in (str(here), str(ROOT), str(Path.home()) + "/") if p in text]
 
 
-@pytest.mark.parametrize("command", [["compare-curves", "--curves", "hermite,arc"],
-                                     ["fk", "--methods", "arc"]])
-def test_reports_and_manifest_show_paths_as_given(here, command):
-    res = runner.invoke(app, [command[0], "take", "--out", "run", *command[1:], "--quiet"])
-    assert res.exit_code == 0, res.output
+def _check_paths(here: Path) -> None:
     for name in ("report.md", "report.html", "manifest.json"):
         text = (here / "run" / name).read_text(encoding="utf-8")
         assert not _absolute_paths(text, here), (name, _absolute_paths(text, here))
@@ -42,10 +55,19 @@ def test_reports_and_manifest_show_paths_as_given(here, command):
     assert manifest["config"]["resolved"]["lengths"]["file"] == str(Path("take") / "lengths.csv")
 
 
-def test_the_resolved_config_is_collapsed(here):
-    res = runner.invoke(app, ["compare-curves", "take", "--out", "run", "--curves",
-                              "hermite,arc", "--quiet"])
+def test_compare_report_and_manifest_show_paths_as_given(compared):
+    _check_paths(compared)
+
+
+@pytest.mark.slow
+def test_fk_report_and_manifest_show_paths_as_given(here):
+    res = runner.invoke(app, ["fk", "take", "--out", "run", "--methods", "arc", "--quiet"])
     assert res.exit_code == 0, res.output
+    _check_paths(here)
+
+
+def test_the_resolved_config_is_collapsed(compared):
+    here = compared
     manifest = json.loads((here / "run" / "manifest.json").read_text())
     resolved = json.dumps(manifest["config"]["resolved"], indent=1, sort_keys=True)
     html = (here / "run" / "report.html").read_text(encoding="utf-8")

@@ -12,17 +12,19 @@ from support.takes import DATA, cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from phshape.pipeline.common import LENGTHS_MISS_SHARE, load_config_for
+from phshape.errors import InputError
+from phshape.pipeline.common import LENGTHS_MISS_SHARE, check_lengths_cover, load_config_for
+from phshape.take.poses import LengthsRows
 
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
 def two_takes(tmp_path_factory) -> tuple[Path, Path]:
-    """30 frames of the trajectory and of the workspace, each with its config and lengths."""
+    """20 frames of the trajectory and of the workspace, each with its config and lengths."""
     root = tmp_path_factory.mktemp("tables")
-    return (cut_take(DATA / "cbha_trajectory", root / "traj", 30),
-            cut_take(DATA / "cbha_workspace", root / "ws", 30))
+    return (cut_take(DATA / "cbha_trajectory", root / "traj", 20),
+            cut_take(DATA / "cbha_workspace", root / "ws", 20))
 
 
 def _fk_arc(take: Path, out: Path, *extra: str) -> dict:
@@ -40,7 +42,7 @@ def test_a_config_of_another_folder_joins_the_lengths_beside_the_take(two_takes,
     # the two tables differ (different takes): the workspace's would give another error
     a = np.loadtxt(traj / "lengths.csv", delimiter=",", skiprows=1)
     b = np.loadtxt(ws / "lengths.csv", delimiter=",", skiprows=1)
-    assert np.max(np.abs(a[:30, 1:] - b[:30, 1:])) > 10.0
+    assert np.max(np.abs(a[:20, 1:] - b[:20, 1:])) > 10.0
     assert foreign["arc"] == pytest.approx(own["arc"], rel=1e-12)
 
 
@@ -72,18 +74,35 @@ def _table_without(src: Path, dst: Path, keep: int) -> Path:
     return dst
 
 
+def test_the_share_of_posed_frames_a_table_may_miss():
+    table = LengthsRows(np.arange(100), np.ones((100, 6)), 3, "t.csv")
+    frames = np.arange(200)
+    posed = np.zeros(200, bool)
+    posed[:105] = True                       # 5 of 105 posed frames without a row: allowed
+    check_lengths_cover(Path("x.csv"), table, frames, posed)
+    posed[:106] = True                       # 6 of 106 (5.7 %): not this take's table
+    with pytest.raises(InputError, match=r"x.csv: the lengths table t.csv has no row for 6 of "
+                       r"the take's 106 frames with a pose \(5.7 %; at most 5 % may miss\): the "
+                       r"table \(100 rows, frames 0..99\) does not belong to this take "
+                       r"\(frames 0..105\)"):
+        check_lengths_cover(Path("x.csv"), table, frames, posed)
+    # frames without a pose do not count
+    check_lengths_cover(Path("x.csv"), table, frames, frames < 100)
+
+
+@pytest.mark.slow
 def test_a_table_missing_more_than_the_share_of_posed_frames_stops_with_the_numbers(two_takes,
                                                                                     tmp_path):
     traj, _ = two_takes
     assert LENGTHS_MISS_SHARE == 0.05
-    half = _table_without(traj / "lengths.csv", tmp_path / "half.csv", 15)
+    half = _table_without(traj / "lengths.csv", tmp_path / "half.csv", 10)
     res = runner.invoke(app, ["fk", str(traj), "--lengths", str(half), "--methods", "arc",
                               "--out", str(tmp_path / "o"), "--quiet"])
     assert res.exit_code == 3, res.output
-    assert "has no row for 15 of the take's 30 frames with a pose (50.0 %; at most 5 %" in res.stderr
-    assert str(half) in res.stderr and "frames 0..14" in res.stderr
-    # one frame of 30 (3.3 %) is within the share: the run goes on
-    one = _table_without(traj / "lengths.csv", tmp_path / "one.csv", 29)
+    assert "has no row for 10 of the take's 20 frames with a pose (50.0 %; at most 5 %" in res.stderr
+    assert str(half) in res.stderr and "frames 0..9" in res.stderr
+    # one frame of 20 (5 %) is within the share: the run goes on
+    one = _table_without(traj / "lengths.csv", tmp_path / "one.csv", 19)
     res = runner.invoke(app, ["fk", str(traj), "--lengths", str(one), "--methods", "arc",
                               "--out", str(tmp_path / "o1"), "--quiet"])
     assert res.exit_code == 0, res.output
