@@ -222,9 +222,11 @@ def load_config_as_given(path: str | Path):
 def as_given(file: Path, config: Path) -> Path:
     """A path the config at ``config`` names (resolved against its folder), spelled from the
     config's path as the user gave it (``data/x/lengths.csv``, not this machine's absolute path)."""
+    if Path(config).is_absolute() or not Path(file).is_absolute():
+        return Path(file)
     try:
-        rel = Path(file).relative_to(Path(config).resolve().parent)
-    except ValueError:
+        rel = os.path.relpath(file, Path(config).resolve().parent)
+    except ValueError:  # another drive
         return Path(file)
     return Path(config).parent / rel
 
