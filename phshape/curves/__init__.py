@@ -5,8 +5,8 @@ Registry (the keys are the CLI names)::
     hermite     HermiteCurve       cubic Hermite (thesis eq. 3.20)
     bezier      CubicBezierCurve   the same cubic in Bezier form (thesis 3.64/3.73/3.74);
                                    the thesis's "cubic PH", which is not PH in general
-    cubic-ph    CubicPHCurve       genuine spatial PH cubic, G1 (PH_MATH §4.2)
-    quintic-ph  QuinticPHCurve     spatial PH quintic C1 Hermite (PH_MATH §2), selections
+    cubic-ph    CubicPHCurve       genuine spatial PH cubic, G1 (docs/ph_math.md §4.2)
+    quintic-ph  QuinticPHCurve     spatial PH quintic C1 Hermite (docs/ph_math.md §2), selections
                                    min-energy (default), cc, zero
     arc         ArcCurve           constant-curvature arc through the tip
     quintic-ph-length  QuinticLengthCurve  spatial PH quintic through G1 data with a
@@ -35,7 +35,7 @@ from phshape.curves.cubic_ph import CubicPHCurve
 from phshape.curves.hermite import CubicBezierCurve, HermiteCurve
 from phshape.curves.quintic_length import QuinticLengthCurve
 from phshape.curves.quintic_ph import QuinticPHCurve
-from phshape.errors import InputError
+from phshape.errors import UsageError
 
 CURVE_FAMILIES = {
     "hermite": HermiteCurve,
@@ -58,8 +58,9 @@ def get_family(name: str):
 
     Raises
     ------
-    InputError
-        Unknown name; the message lists the valid ones.
+    UsageError
+        Unknown name (an :class:`~phshape.errors.InputError`; exit code 2 on the command
+        line); the message lists the valid ones.
     """
     try:
         return CURVE_FAMILIES[name]
@@ -68,7 +69,7 @@ def get_family(name: str):
     try:
         return DERIVED_FAMILIES[name]
     except (KeyError, TypeError):
-        raise InputError(
+        raise UsageError(
             f"unknown curve family {name!r}; valid families: {', '.join(CURVE_FAMILIES)}."
         ) from None
 

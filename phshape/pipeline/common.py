@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.curves import get_family
-from phshape.errors import InputError, PhshapeError
+from phshape.errors import ConfigError, InputError, PhshapeError
 from phshape.io import read_take
 from phshape.io.motive import export_warnings
 from phshape.io.outputs import (
@@ -187,12 +187,74 @@ def config_path_for(config: str | Path | None, take: Path) -> Path | None:
     return local if local.exists() else None
 
 
-def load_config_for(config: str | Path | None, take: Path):
-    """The config given, or the take folder's config.toml (what ``phshape simulate`` writes)."""
+def load_config_for(config: str | Path | None, take: Path, *, lengths_given: bool = False):
+    """The config given, or the take folder's config.toml (what ``phshape simulate`` writes).
+
+    Its ``[lengths]`` table becomes the take's own (:func:`take_lengths_file`), so one config
+    given for several takes never joins one take's lengths to another; ``lengths_given``: the
+    command replaces the table with an explicit ``--lengths FILE`` (no lookup then).
+    """
     path = config_path_for(config, take)
     if path is None:
         raise InputError(f"{take}: no --config given and no config.toml beside the take.")
-    return load_config(path)
+    cfg = load_config_as_given(path)
+    if cfg.lengths is None or lengths_given:
+        return cfg
+    file = take_lengths_file(as_given(cfg.lengths.file, path), path, take)
+    return dataclasses.replace(cfg, lengths=dataclasses.replace(cfg.lengths, file=file))
+
+
+def load_config_as_given(path: str | Path):
+    """:func:`phshape.take.config.load_config`, its messages and ``Config.path`` spelling the
+    file as the user gave it (``data/x/config.toml``, not ``config.toml`` nor this machine's
+    absolute path)."""
+    path = Path(path)
+    try:
+        cfg = load_config(path)
+    except ConfigError as exc:
+        msg = str(exc)
+        if msg.startswith(f"{path.name}: ") and str(path) != path.name:
+            raise ConfigError(f"{path}: {msg[len(path.name) + 2:]}") from None
+        raise
+    return dataclasses.replace(cfg, path=path)
+
+
+def as_given(file: Path, config: Path) -> Path:
+    """A path the config at ``config`` names (resolved against its folder), spelled from the
+    config's path as the user gave it (``data/x/lengths.csv``, not this machine's absolute path)."""
+    if Path(config).is_absolute() or not Path(file).is_absolute():
+        return Path(file)
+    try:
+        rel = os.path.relpath(file, Path(config).resolve().parent)
+    except ValueError:  # another drive
+        return Path(file)
+    return Path(config).parent / rel
+
+
+def _same_dir(a: Path, b: Path) -> bool:
+    return os.path.abspath(a) == os.path.abspath(b)
+
+
+def take_lengths_file(file: Path, config: Path, take: Path) -> Path:
+    """The lengths table of ``take`` for a config (at ``config``) whose ``[lengths]`` file is ``file``.
+
+    A take's table is the one beside the take: the config's file when it lies in the take's
+    folder, or when the config is the take's own (beside it; its table is then where it says);
+    else, for a config of another folder, the file of the same name in the take's folder. A
+    config of another folder whose table is not beside the take is an error: its table belongs
+    to another take.
+    """
+    folder = Path(take).parent
+    if _same_dir(Path(file).parent, folder) or _same_dir(Path(config).parent, folder):
+        return Path(file)
+    beside = folder / Path(file).name
+    if beside.is_file():
+        return beside
+    raise InputError(
+        f"{take}: the config {config} joins the lengths table {file}, which belongs to another "
+        f"folder, and the take's folder has no {Path(file).name}: a take's lengths table is the "
+        f"one beside it. Put the take's table there as {Path(file).name}, pass --lengths FILE "
+        "(ik, fk), or use a config without [lengths].")
 
 
 #: The median base-to-tip distance must lie in [L / PLAUSIBLE_FACTOR, L * PLAUSIBLE_FACTOR],
@@ -309,6 +371,53 @@ def scale_fix(r: float, units: str | None = None) -> str:
             "check [capture] length_units (cm vs mm?) and [robot] section_lengths_mm")
 
 
+def check_posed(path: Path, n_frames: int, reasons: dict) -> None:
+    """Exit-3 error for a take in which nothing can be computed.
+
+    ``n_frames`` frames were read and ``reasons`` counts the frames without a base/tip pose per
+    reason (:meth:`phshape.take.poses.Poses.invalid_reasons`): a take without frames, or without
+    one frame where both the base and the tip exist, is an error naming the take and why, never
+    a run whose tables and headline are made of nothing.
+    """
+    if n_frames <= 0:
+        raise InputError(f"{path}: the take has no frames (0 data rows read): nothing to "
+                         "compute.")
+    if sum(reasons.values()) < n_frames:
+        return
+    why = "; ".join(f"{r} in {c}" for r, c in sorted(reasons.items(), key=lambda kv: -kv[1]))
+    raise InputError(f"{path}: no frame has both a base and a tip pose ({n_frames} frames "
+                     f"read; {why}).")
+
+
+#: A lengths table may miss at most this share of a take's frames with a pose; more, and it is
+#: not the take's table (or not the whole of it): the run stops with the numbers.
+LENGTHS_MISS_SHARE = 0.05
+
+
+def check_lengths_cover(path: Path, lengths: LengthsRows | None, frames: np.ndarray,
+                        posed: np.ndarray | None = None) -> None:
+    """Exit-3 error when the lengths table has no row for more than :data:`LENGTHS_MISS_SHARE`
+    of the take's frames with a pose (``posed``; None: every frame)."""
+    if lengths is None:
+        return
+    frames = np.asarray(frames)
+    if posed is not None:
+        frames = frames[np.asarray(posed, bool)]
+    if frames.size == 0:
+        return
+    _, hit = lengths.join(frames)
+    miss = int(np.count_nonzero(~hit))
+    if miss <= LENGTHS_MISS_SHARE * frames.size:
+        return
+    tf = np.asarray(lengths.frame)
+    span = f"frames {int(tf.min())}..{int(tf.max())}" if tf.size else "no rows"
+    raise InputError(
+        f"{path}: the lengths table {lengths.source} has no row for {miss} of the take's "
+        f"{frames.size} frames with a pose ({100 * miss / frames.size:.1f} %; at most "
+        f"{100 * LENGTHS_MISS_SHARE:g} % may miss): the table ({tf.size} rows, {span}) does not "
+        f"belong to this take (frames {int(frames.min())}..{int(frames.max())}).")
+
+
 def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     """Read a take, compute its poses in the base frame and check their scale against the robot.
 
@@ -319,10 +428,13 @@ def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     """
     stream = PoseStream(cfg) if streams_poses(cfg) else None
     capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
+    lengths = read_lengths(cfg)
     if (getattr(capture, "extra", None) or {}).get("streamed"):
-        poses = stream.finish(capture, read_lengths(cfg))
+        poses = stream.finish(capture, lengths)
     else:
-        poses = compute_poses(capture, cfg, read_lengths(cfg))
+        poses = compute_poses(capture, cfg, lengths)
+    check_posed(path, len(poses.frame), poses.invalid_reasons())
+    check_lengths_cover(path, lengths, poses.frame, poses.valid)
     check_reach(path, reach_check(poses, cfg, capture.length_units))
     names = list(poses.level_names)
     n = len(poses.frame)
@@ -438,6 +550,12 @@ _FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVa
     "phshape_frame_progress", default=None)
 
 
+def frame_progress() -> Progress:
+    """The progress callback of the take being processed in this process (what
+    :func:`run_over_takes` was given), for stages that count its frames; a no-op elsewhere."""
+    return _FRAME_PROGRESS.get() or no_progress
+
+
 def _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_scale, kw):
     return cls.from_hermite(base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale,
                             length=length, **kw)
@@ -468,7 +586,7 @@ def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: 
     """``cls.from_hermite`` over fixed chunks of :data:`CHUNK_FRAMES` frames, in processes when
     a single take runs with ``--jobs N``; the result is the same either way, frame by frame.
 
-    Progress is reported per chunk (stage ``curves: FAMILY``).
+    Progress is reported in frames, per chunk (stage ``curves: FAMILY (frames)``).
     """
     n = int(data[0].shape[0])
     bounds = [np.arange(i, min(i + CHUNK_FRAMES, n)) for i in range(0, n, CHUNK_FRAMES)]
@@ -477,18 +595,19 @@ def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: 
         return _from_hermite(cls, *chunks[0], tangent_scale, kw)
     jobs = min(_FRAME_JOBS.get(), os.cpu_count() or 1, len(chunks))
     progress = _FRAME_PROGRESS.get() or no_progress
-    stage = f"curves: {family}"
+    stage = f"curves: {family} (frames)"
     parts = []
+    progress(stage, 0, n)
     if jobs <= 1:
         for i, c in enumerate(chunks):
             parts.append(_from_hermite(cls, *c, tangent_scale, kw))
-            progress(stage, i + 1, len(chunks))
+            progress(stage, int(bounds[i][-1]) + 1, n)
         return concat_curves(parts)
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         futures = [pool.submit(_from_hermite, cls, *c, tangent_scale, kw) for c in chunks]
         for i, fut in enumerate(futures):
             parts.append(fut.result())
-            progress(stage, i + 1, len(futures))
+            progress(stage, int(bounds[i][-1]) + 1, n)
     return concat_curves(parts)
 
 
@@ -711,7 +830,7 @@ def output_inputs(takes: Sequence[str | Path], config: str | Path | None = None,
             continue
         found.append(cpath)
         with contextlib.suppress(PhshapeError, OSError):
-            spec = getattr(load_config(cpath), "lengths", None)
+            spec = getattr(load_config_for(cpath, t), "lengths", None)
             if spec is not None:
                 found.append(Path(spec.file))
     if config is not None:
@@ -773,7 +892,8 @@ def _scoped_call(worker, args: tuple, kw: dict, strict: bool, in_process: bool):
                 result = worker(*args, **kw)
             return True, result, scope.messages()
         except PhshapeError as exc:
-            return False, str(exc), []
+            # a config error names the config, not the take it was read for
+            return False, (str(exc), isinstance(exc, ConfigError)), []
 
 
 def _drop_take_outputs(args: tuple, root: Path | None) -> None:
@@ -812,7 +932,8 @@ def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -
                 rl.notes.append(FRAME_SPLIT_NOTE.format(n=n_jobs))
             for i, args in enumerate(jobs):
                 outcomes.append(_scoped_call(worker, args, kw, rl.strict, True))
-                progress("takes", i + 1, len(jobs))
+                if len(jobs) > 1:  # one take: its own stages count its frames
+                    progress("takes", i + 1, len(jobs))
         finally:
             _FRAME_JOBS.reset(t_jobs)
             _FRAME_PROGRESS.reset(t_prog)
@@ -830,7 +951,8 @@ def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -
             results.append(value)
             rl.warnings += [w for w in notes if w not in rl.warnings]
             continue
-        msg = value if str(args[0]) in value else f"{args[0]}: {value}"
+        text, is_config = value
+        msg = text if is_config or str(args[0]) in text else f"{args[0]}: {text}"
         rl.failed.append(FailedTake(str(args[0]), msg))
         _drop_take_outputs(args, rl.tmp_root)
     if not results:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES
-from phshape.errors import InputError
+from phshape.errors import InputError, UsageError
 from phshape.io.outputs import (
     atomic_write_text,
     file_sha256,
@@ -98,7 +98,7 @@ def parse_curves(spec: str | None, calibration=None) -> list[str]:
     valid = list(CURVE_FAMILIES) + list(DERIVED_FAMILIES)
     for nm in names:
         if nm not in valid:
-            raise InputError(f"--curves: unknown curve {nm!r}; valid: {', '.join(valid)}.")
+            raise UsageError(f"--curves: unknown curve {nm!r}; valid: {', '.join(valid)}.")
     calibrated = [nm for nm, cls in DERIVED_FAMILIES.items() if cls.needs_calibration]
     if calibration is not None:
         names += [nm for nm in calibrated if nm not in names]
@@ -351,10 +351,9 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
     counts = _status_counts(store, curves, ts.words)
     figs = _figures(out / "figures", store, ts, curves, level_names, lrows, rows, truth)
     if animate:
-        progress("animation", 0, 1)
         figs["animation"] = animate_take(out / "figures" / "animation.gif", anim["frame"],
-                                         anim["time"], anim["bbs"], anim["levels"], anim["tip"])
-        progress("animation", 1, 1)
+                                         anim["time"], anim["bbs"], anim["levels"], anim["tip"],
+                                         progress=progress)
     t_total = time.perf_counter() - t0
 
     lm = dict.fromkeys(level_names, 0)
