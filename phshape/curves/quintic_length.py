@@ -2,13 +2,13 @@
 
 Family ``quintic-ph-length``. Data: end points, end tangent *directions* ``ti``, ``tf`` and a
 length ``L`` per frame (the keyword ``length``, the same one ``tangent_scale="length"`` uses).
-The curve is the PH quintic C1 Hermite interpolant of PH_MATH §2.1 with end derivatives
+The curve is the PH quintic C1 Hermite interpolant of docs/ph_math.md §2.1 with end derivatives
 ``r'(0) = s ti`` and ``r'(1) = s tf`` of one common magnitude ``s`` (R. T. Farouki, "Existence
 of Pythagorean-hodograph quintic interpolants to spatial G1 Hermite data with prescribed arc
 lengths", J. Symb. Comput. 95:202-216, 2019): the tangent magnitudes given with the data
 are not used (``tangent_scale`` only validates them).
 
-In the standard frame (PH_MATH §3) with ``A0 = sqrt(s) a0 exp(phi0 i)``,
+In the standard frame (docs/ph_math.md §3) with ``A0 = sqrt(s) a0 exp(phi0 i)``,
 ``A2 = sqrt(s) a2 exp(phi2 i)`` (``a0 i a0* = ti``, ``a2 i a2* = tf``), the closed-form arc
 length ([1] eq. 62, Farouki et al. 2008) reads ``120 L = 30 s - 10 s A0.A2/s + |d|`` with
 ``d = 120 dp + s u``, ``u = 5 (a0' i a2'* + a2' i a0'*) - 15 (ti + tf)`` (primes: rotated by the
