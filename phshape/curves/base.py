@@ -273,10 +273,6 @@ class CurveBase:
                 setattr(new, name, readonly(np.asarray(val)[idx]))
         return new
 
-    def with_frames(self, mask) -> CurveBase:
-        """Alias of :meth:`take` for a boolean mask."""
-        return self.take(mask)
-
     def __repr__(self) -> str:
         n_ok = int(np.sum(self.ok))
         return f"<{type(self).__name__} family={self.family!r} n_frames={self.n_frames} ok={n_ok}>"

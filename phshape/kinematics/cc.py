@@ -654,14 +654,6 @@ def pcc_ik_nr(
 # --------------------------------------------------------------------------------------------
 
 
-def section_transform(ell, u) -> tuple[np.ndarray, np.ndarray]:
-    """Section tip position and rotation from ``ell`` (...,) and the bending vector ``u`` (..., 2).
-
-    KINEMATICS.md §2.4, form (ii), smooth at the straight pose (as :func:`arc_transform`).
-    """
-    return _transform_u(np.asarray(ell, dtype=float), np.asarray(u, dtype=float))
-
-
 def arc_length_matrix(arm) -> np.ndarray:
     """Matrix ``A`` (n_columns, 3N) with ``L = A x``: every ``L{k}_{a}`` from the arc parameters."""
     arm = as_arm(arm)

@@ -545,13 +545,6 @@ def config_dict(cfg) -> dict:
         return {}
 
 
-def count_reasons(status: np.ndarray, reason: np.ndarray) -> dict:
-    ok = int(np.sum(status == "ok"))
-    bad = Counter(str(r) or str(s) for s, r in zip(status, reason) if s != "ok")
-    return {"total": int(status.size), "ok": ok, "failed": int(status.size - ok),
-            "reasons": dict(bad.most_common())}
-
-
 @dataclass
 class RunResult:
     """What a command did: where it wrote, per-take counts and the headline sentence."""

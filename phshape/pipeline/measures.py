@@ -13,16 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from phshape.errors import InputError
-from phshape.io.outputs import atomic_write_text, table_writer, write_table
+from phshape.io.outputs import atomic_write_text, write_table
 from phshape.io.report import Report
-from phshape.io.truth import TruthBackbones, read_truth, truth_path_for
+from phshape.io.truth import TruthBackbones
 from phshape.pipeline.common import CHUNK_FRAMES, FrameCurves, TakeData, level_distances
 from phshape.take.metrics import (
-    PAIRED_COLUMNS,
     identical_curves,
-    paired_rows,
     posture_means,
-    summary_rows,
     truth_distances,
     truth_frame_errors,
 )
@@ -105,21 +102,10 @@ def frame_chunks(valid: np.ndarray, chunk_frames: int | None = None) -> list[sli
     return [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:])]
 
 
-#: Poses fields that hold one row per frame (sliced by :func:`take_rows`); dicts of such arrays.
+#: Poses fields that hold one row per frame (sliced by :func:`poses_rows`); dicts of such arrays.
 _POSE_ROWS = ("frame", "time", "time_file", "base", "base_tangent", "tip", "tip_tangent",
               "tip_x", "valid", "reason", "world_to_base", "lengths_total", "lengths_section1")
 _POSE_ROW_DICTS = ("levels", "level_missing", "fit_error_mm")
-
-
-def take_rows(take: TakeData, rows: slice) -> TakeData:
-    """The take restricted to the frames ``rows`` (a slice: views, no copies of the poses)."""
-    p = take.poses
-    if rows == slice(0, len(p.frame)):
-        return take
-    kw = {f: None if getattr(p, f) is None else getattr(p, f)[rows] for f in _POSE_ROWS}
-    kw.update({f: {k: v[rows] for k, v in getattr(p, f).items()} for f in _POSE_ROW_DICTS})
-    return TakeData(take.path, take.name, take.capture, replace(p, **kw),
-                    take.level_points[rows], take.level_names, take.cfg)
 
 
 def concat_poses(parts: list[Poses]) -> Poses:
@@ -226,43 +212,10 @@ class ChunkFeeder:
         return self.start
 
 
-def merge_curves(parts: list[FrameCurves], starts: list[int]) -> FrameCurves:
-    """One take's :class:`FrameCurves` from its chunks' (``starts``: each chunk's first row),
-    without the curve objects (``curve`` None): status, reasons, indices and summed seconds."""
-    first = parts[0]
-    return FrameCurves(first.family, np.concatenate([fc.index + s for fc, s in zip(parts, starts)]),
-                       None, np.concatenate([fc.status for fc in parts]),
-                       np.concatenate([fc.reason for fc in parts]),
-                       float(sum(fc.seconds for fc in parts)), first.selection)
-
-
 def rows_in(rows: np.ndarray, chunk: slice) -> np.ndarray:
     """The entries of the sorted take rows ``rows`` that fall in ``chunk``, as chunk rows."""
     sel = rows[(rows >= chunk.start) & (rows < chunk.stop)]
     return sel - chunk.start
-
-
-def merge_truth(parts: list[tuple[TruthMeasure, np.ndarray]], curves: list[str],
-                fig_rows: np.ndarray | None) -> TruthMeasure | None:
-    """A take's truth measure from its chunks' ``(measure, chunk rows to keep)``.
-
-    Per-frame means and maxima are kept for every frame; ``h``/``dists`` only at ``fig_rows``
-    (take rows; None: every frame, as a one-chunk run).
-    """
-    if not parts:
-        return None
-    tms = [t for t, _ in parts]
-
-    def kept(a, keep):
-        return a if fig_rows is None else a[keep]
-
-    return TruthMeasure(
-        tms[0].path, np.concatenate([kept(t.h, k) for t, k in parts]),
-        np.concatenate([t.has for t in tms]),
-        {fam: np.concatenate([kept(t.dists[fam], k) for t, k in parts]) for fam in curves},
-        {fam: np.concatenate([t.mean[fam] for t in tms]) for fam in curves},
-        {fam: np.concatenate([t.max[fam] for t in tms]) for fam in curves},
-        fig_rows)
 
 
 def marker_distances(built: dict[str, FrameCurves], take: TakeData) -> MarkerDistances:
@@ -270,67 +223,9 @@ def marker_distances(built: dict[str, FrameCurves], take: TakeData) -> MarkerDis
     return MarkerDistances(dists, {fam: posture_means(d) for fam, d in dists.items()})
 
 
-def write_errors(out: Path, built: dict[str, FrameCurves], take: TakeData,
-                 md: MarkerDistances) -> None:
-    """``errors.parquet``/``errors.csv``: every frame x curve x level, with why one is missing.
-
-    Rows are curve-major (every frame of the first curve, then the next curve), written in
-    blocks of :data:`WRITE_FRAMES` frames so a long take never holds all its rows at once; the
-    files equal a one-block write. Only ``built[c].status`` is read (not the curve objects).
-    """
-    frames = np.asarray(take.poses.frame, dtype=np.int64)
-    n, m = len(frames), len(take.level_names)
-    names = np.asarray(take.level_names)
-    level_missing = ~np.all(np.isfinite(take.level_points), axis=2)  # (n, m)
-    with table_writer(parquet=out / "errors.parquet", csv=out / "errors.csv") as tw:
-        for fam, fc in built.items():
-            for lo in range(0, max(n, 1), WRITE_FRAMES):
-                r = slice(lo, min(lo + WRITE_FRAMES, n))
-                k = r.stop - r.start
-                curve_ok = (fc.status[r] == "ok")[:, None]
-                status = np.where(curve_ok, np.where(level_missing[r], "level-missing", "ok"),
-                                  np.repeat(fc.status[r].astype(str)[:, None], m, axis=1))
-                tw.write({"frame": np.repeat(frames[r], m), "curve": np.full(k * m, fam),
-                          "level": np.tile(names, k), "distance_mm": md.dists[fam][r].ravel(),
-                          "status": status.astype(str).ravel()})
-
-
 # ---------------------------------------------------------------------------------------------
 # Ground truth
 # ---------------------------------------------------------------------------------------------
-def load_truth(take: TakeData, nominal_length_mm: float) -> TruthBackbones | None:
-    """The take's ``truth.parquet`` (beside it), checked to be in the curves' frame; else None.
-
-    The curves live in the base frame (base point at the origin, the tracked tip pose at the
-    tip). A truth in another frame or unit would give plausible but wrong errors, so the median
-    distance of the truth's first sample to the origin and of its last sample to the tracked tip
-    must both be within ``max(5 mm, 5 % of the nominal length)``; else InputError (exit 3).
-    """
-    path = truth_path_for(take.path)
-    if path is None:
-        return None
-    truth = read_truth(path)
-    pts, has = truth.aligned(take.poses.frame)
-    if not has.any():
-        raise InputError(f"{path}: none of its {truth.frames.size} frames is a frame of the take "
-                         f"{take.path} (frame numbers are the take's Frame column).")
-    valid = has & np.asarray(take.poses.valid, bool)
-    if valid.any():
-        first = pts[valid, 0]
-        last_idx = np.sum(np.isfinite(pts[valid, :, 0]), axis=1) - 1
-        last = pts[valid][np.arange(int(valid.sum())), last_idx]
-        d_base = float(np.median(np.linalg.norm(first, axis=1)))
-        d_tip = float(np.median(np.linalg.norm(last - np.asarray(take.poses.tip)[valid], axis=1)))
-        tol = max(5.0, 0.05 * float(nominal_length_mm))
-        if d_base > tol or d_tip > tol:
-            raise InputError(
-                f"{path}: the true backbone is not in the frame of the curves: its first sample "
-                f"is a median {d_base:.1f} mm from the base point and its last {d_tip:.1f} mm "
-                f"from the tracked tip (allowed {tol:.1f} mm). truth.parquet must be in mm in "
-                "the base frame (z along the base tangent), see data/README.md.")
-    return truth
-
-
 def measure_truth(built: dict[str, FrameCurves], take: TakeData,
                   truth: TruthBackbones) -> TruthMeasure:
     pts, has = truth.aligned(take.poses.frame)
@@ -348,49 +243,12 @@ def measure_truth(built: dict[str, FrameCurves], take: TakeData,
     return TruthMeasure(truth.path, hh, has, dists, mean, mx)
 
 
-def write_truth_errors(out: Path, take: TakeData, built: dict[str, FrameCurves],
-                       tm: TruthMeasure) -> None:
-    """``truth_errors.parquet``: frame, curve, mean_mm, max_mm (and status) per frame with truth.
-
-    Curve-major rows in blocks of :data:`WRITE_FRAMES` frames (the file equals a one-block write).
-    """
-    rows = np.flatnonzero(tm.has)
-    frames = np.asarray(take.poses.frame, dtype=np.int64)
-    with table_writer(parquet=out / "truth_errors.parquet") as tw:
-        for fam, fc in built.items():
-            for lo in range(0, max(rows.size, 1), WRITE_FRAMES):
-                r = rows[lo:lo + WRITE_FRAMES]
-                tw.write({"frame": frames[r], "curve": np.full(r.size, fam),
-                          "mean_mm": tm.mean[fam][r], "max_mm": tm.max[fam][r],
-                          "status": fc.status[r].astype(str)})
-
-
 # ---------------------------------------------------------------------------------------------
 # Summary, paired and level tables
 # ---------------------------------------------------------------------------------------------
-def summary_table(means: dict, times: dict, truth_mean: dict | None = None,
-                  truth_max: dict | None = None) -> list[dict]:
-    """``summary.csv`` rows; with truth also truth_mean_mm / truth_max_mm (means over postures)."""
-    rows = summary_rows(means, times)
-    if truth_mean is not None:
-        for r in rows:
-            tmn, tmx = truth_mean[r["curve"]], truth_max[r["curve"]]
-            fin = np.isfinite(tmn)
-            r["truth_mean_mm"] = float(np.mean(tmn[fin])) if fin.any() else np.nan
-            r["truth_max_mm"] = float(np.mean(tmx[fin])) if fin.any() else np.nan
-            r["n_truth"] = int(fin.sum())
-    return rows
-
-
 def write_summary(out: Path, rows: list[dict]) -> None:
     cols = SUMMARY_COLUMNS + [c for c in TRUTH_SUMMARY_COLUMNS if rows and c in rows[0]]
     write_table({k: [r[k] for r in rows] for k in cols}, csv=out / "summary.csv")
-
-
-def write_paired(out: Path, means: dict) -> list[dict]:
-    rows = paired_rows(means)
-    write_table({k: [r[k] for r in rows] for k in PAIRED_COLUMNS}, csv=out / "paired.csv")
-    return rows
 
 
 def _count(v: float) -> str:
