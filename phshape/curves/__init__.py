@@ -68,6 +68,28 @@ def get_family(name: str):
         ) from None
 
 
+def hermite_family(name: str, corrected: bool = False):
+    """The class whose ``from_hermite`` builds the curves of family ``name``.
+
+    The family itself; for a derived family that a calibration corrects
+    (``needs_calibration``) and ``corrected`` True, its ``base_family`` (the calibration then
+    corrects those curves). A derived family without a calibration is its own class, whose
+    ``from_hermite`` raises and names what is missing.
+    """
+    cls = get_family(name)
+    if corrected and getattr(cls, "needs_calibration", False):
+        return get_family(cls.base_family)
+    return cls
+
+
+def reference_family(names):
+    """The reference curve of a comparison among ``names``: the one of lowest
+    ``reference_rank`` (the PH quintic, its calibrated form, the PH cubic), else the first."""
+    ranked = [(get_family(nm).reference_rank, i, nm) for i, nm in enumerate(names)
+              if get_family(nm).reference_rank is not None]
+    return min(ranked)[2] if ranked else names[0]
+
+
 __all__ = [
     "CURVE_FAMILIES",
     "DERIVED_FAMILIES",
@@ -83,4 +105,6 @@ __all__ = [
     "HermiteCurve",
     "QuinticPHCurve",
     "get_family",
+    "hermite_family",
+    "reference_family",
 ]

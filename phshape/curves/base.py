@@ -12,7 +12,9 @@ derivative is below ``STRAIGHT_TOL = 1e-8``), including ``r'' = 0``.
 
 from __future__ import annotations
 
+import copy
 from collections import namedtuple
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -58,6 +60,59 @@ class CurveBase:
     family = "curve"
     #: names of per-frame array attributes (sliced by :meth:`take`)
     _frame_attrs: tuple[str, ...] = ("status", "reason")
+    #: The keyword options of :meth:`from_hermite` the family accepts besides ``tangent_scale``
+    #: and ``length``, with their defaults (None: not passed unless given). A family declares
+    #: its own (as SciPy's solvers do); :meth:`hermite_options` checks and fills them.
+    OPTIONS: Mapping[str, object] = {}
+    #: Preference of the family as the reference curve of a comparison (the posture figure's
+    #: best / worst postures): lowest first; None: never preferred (the first curve then).
+    reference_rank: int | None = None
+
+    @classmethod
+    def hermite_options(cls, given: Mapping[str, object], *, strict: bool = True) -> dict:
+        """The keyword options of :meth:`from_hermite` from ``given`` (name -> value).
+
+        Declared options (:attr:`OPTIONS`) take their value from ``given`` when it is not
+        None, else their default (defaults of None are left out). ``strict``: an option the
+        family does not declare is an :class:`~phshape.errors.InputError` listing the valid
+        ones; else it is ignored (a pool of shared options, such as the CLI's ``--selection``,
+        of which each family takes its own).
+        """
+        extra = sorted(set(given) - set(cls.OPTIONS))
+        if strict and extra:
+            valid = ", ".join(cls.OPTIONS) or "none"
+            raise InputError(f"curve family {cls.family!r}: unknown option(s) "
+                             f"{', '.join(extra)}; valid options: {valid}.")
+        out = {k: d for k, d in cls.OPTIONS.items() if d is not None}
+        out.update({k: v for k, v in given.items() if k in cls.OPTIONS and v is not None})
+        return out
+
+    @classmethod
+    def concat(cls, parts: Sequence[CurveBase]) -> CurveBase:
+        """One batch over the frames of ``parts`` (one family, built with the same options),
+        in order.
+
+        Per-frame attributes are the arrays whose first axis is each part's ``n_frames``; the
+        rest (family, options) is the first part's.
+        """
+        if not parts:
+            raise InputError("concat: no curves given.")
+        first = parts[0]
+        if len(parts) == 1:
+            return first
+        if any(type(c) is not type(first) for c in parts):
+            raise InputError("concat: the curves are not of one family: "
+                             f"{sorted({type(c).__name__ for c in parts})}.")
+        sizes = [int(c.n_frames) for c in parts]
+        new = copy.copy(first)
+        for name in first.__dict__:
+            vals = [c.__dict__.get(name) for c in parts]
+            if all(isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == k
+                   for v, k in zip(vals, sizes)):
+                val = np.concatenate(vals, axis=0)
+                val.setflags(write=False)
+                new.__dict__[name] = val
+        return new
 
     # -- subclasses --------------------------------------------------------------------------
     def _eval_at(self, hh: np.ndarray, nu: int) -> np.ndarray:

@@ -17,6 +17,7 @@ The class attributes say so: :attr:`base_family` is the family the calibration c
 from __future__ import annotations
 
 from phshape.curves.base import BezierCurve
+from phshape.curves.quintic_ph import QuinticPHCurve
 from phshape.errors import InputError
 
 __all__ = ["CalibratedQuinticCurve"]
@@ -41,6 +42,9 @@ class CalibratedQuinticCurve(BezierCurve):
     needs_calibration = True
     #: The corrected curve is not Pythagorean-hodograph.
     is_ph = False
+    #: The options of the curves it corrects (they are built by the base family).
+    OPTIONS = QuinticPHCurve.OPTIONS
+    reference_rank = 1
 
     def __init__(self, control_points, *, status=None, reason=None) -> None:
         super().__init__(control_points, status=status, reason=reason)

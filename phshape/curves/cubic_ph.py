@@ -88,6 +88,7 @@ class CubicPHCurve(BezierCurve):
     """
 
     family = "cubic-ph"
+    reference_rank = 2
     _frame_attrs = ("control_points", "status", "reason", "alpha", "beta", "n_solutions")
 
     @classmethod

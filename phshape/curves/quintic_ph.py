@@ -154,6 +154,11 @@ class QuinticPHCurve(BezierCurve):
 
     family = "quintic-ph"
     _frame_attrs = ("control_points", "status", "reason", "phi0", "phi1", "phi2", "preimage")
+    #: The options :meth:`from_hermite` takes from a caller's pool (its test-only angles and
+    #: ``frame`` are not among them), with their defaults.
+    OPTIONS = {"selection": "min-energy", "energy": "bending", "min_length": None,
+               "max_length": None}
+    reference_rank = 0
 
     def __init__(self, control_points, *, status, reason, phi0, phi1, phi2, preimage,
                  selection, energy) -> None:

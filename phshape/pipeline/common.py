@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.curves import get_family
+from phshape.curves import get_family, hermite_family
 from phshape.errors import InputError, PhshapeError
 from phshape.io import read_take
 from phshape.io.motive import export_warnings
@@ -81,6 +81,12 @@ class CurveOptions:
     min_length: float | None = None
     max_length: float | None = None
     samples: int = 50                     # backbone samples per frame in backbone.parquet
+
+    def curve_options(self) -> dict:
+        """The options shared by the families (each takes those it declares:
+        :meth:`phshape.curves.CurveBase.hermite_options`)."""
+        return {"selection": self.selection, "energy": self.energy,
+                "min_length": self.min_length, "max_length": self.max_length}
 
 
 @dataclass
@@ -359,18 +365,6 @@ class FrameCurves:
         return out
 
 
-def family_options(family: str, opts: CurveOptions) -> dict:
-    """Keyword options of ``from_hermite`` for a family."""
-    if family.startswith("quintic-ph"):
-        kw = {"selection": opts.selection or "min-energy", "energy": opts.energy}
-        if opts.min_length is not None:
-            kw["min_length"] = opts.min_length
-        if opts.max_length is not None:
-            kw["max_length"] = opts.max_length
-        return kw
-    return {}
-
-
 def tangent_length(take: TakeData, cfg, opts: CurveOptions) -> np.ndarray | None:
     """Per-frame backbone length for ``--tangent-scale length``: potentiometers, else nominal."""
     if opts.tangent_scale != "length":
@@ -393,22 +387,20 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
     idx = np.flatnonzero(valid)
     status = np.full(n, "no-pose", dtype=object)
     reason = np.array([str(r) if not v else "" for r, v in zip(p.reason, valid)], dtype=object)
-    cls = get_family(family)
-    calibrated = getattr(cls, "needs_calibration", False) and calibration is not None
-    # a calibrated family corrects curves of its base family (without a calibration its
+    # a calibrated family corrects the curves of its base family (without a calibration its
     # from_hermite raises, naming --calibration)
-    base_family = cls.base_family if calibrated else family
-    if calibrated:
-        cls = get_family(base_family)
+    corrected = calibration is not None and getattr(get_family(family), "needs_calibration",
+                                                    False)
+    cls = hermite_family(family, corrected)
     length = tangent_length(take, cfg, opts)
-    kw = family_options(base_family, opts)
+    kw = cls.hermite_options(opts.curve_options(), strict=False)
     t0 = time.perf_counter()
     if idx.size:
         lens = None if length is None else length[idx]
         curve = from_hermite_chunked(family, cls, (p.base[idx], p.base_tangent[idx], p.tip[idx],
                                                    p.tip_tangent[idx], lens),
                                      opts.tangent_scale, kw)
-        if calibrated:
+        if corrected:
             curve = calibration.apply_to_curve(curve, take, idx)
     else:
         curve = None
@@ -442,24 +434,8 @@ def _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_sca
 
 
 def concat_curves(parts: list):
-    """One curve object over the frames of ``parts`` (same family and options), in order.
-
-    Per-frame attributes are the arrays whose first axis is each part's ``n_frames``; the rest
-    (family, options) is taken from the first part.
-    """
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    sizes = [int(c.n_frames) for c in parts]
-    new = object.__new__(type(first))
-    for name, val in first.__dict__.items():
-        vals = [c.__dict__.get(name) for c in parts]
-        if all(isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == k
-               for v, k in zip(vals, sizes)):
-            val = np.concatenate(vals, axis=0)
-            val.setflags(write=False)
-        new.__dict__[name] = val
-    return new
+    """One curve batch over the frames of ``parts``: :meth:`phshape.curves.CurveBase.concat`."""
+    return type(parts[0]).concat(parts)
 
 
 def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: dict):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES
+from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES, get_family, reference_family
 from phshape.errors import InputError
 from phshape.io.outputs import (
     atomic_write_text,
@@ -92,6 +92,17 @@ METHOD = (
     "exact polynomial integrals.")
 
 
+def corrected_pairs(curves: list[str]) -> list[tuple[str, str]]:
+    """``(base family, calibrated family)`` for each compared family a calibration corrects
+    whose base family is compared too (the report's before/after table)."""
+    out = []
+    for nm in curves:
+        cls = get_family(nm)
+        if getattr(cls, "needs_calibration", False) and cls.base_family in curves:
+            out.append((cls.base_family, nm))
+    return out
+
+
 def parse_curves(spec: str | None, calibration=None) -> list[str]:
     """``hermite,bezier,...`` -> validated list (``quintic-ph-cal`` needs a calibration)."""
     names = list(DEFAULT_COMPARE) if not spec else [s.strip() for s in spec.split(",") if s.strip()]
@@ -136,7 +147,7 @@ def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[i
     loses by the largest margin (thesis Fig. 3.27). Each is an arg-min/max over the rows with the
     first one on ties, so a take's picks are among its chunks' picks.
     """
-    ref = next((c for c in ("quintic-ph", "quintic-ph-cal", "cubic-ph") if c in curves), curves[0])
+    ref = reference_family(curves)
     mm = np.where(common, means[ref], np.nan)
     pick = [int(np.nanargmin(mm)), int(np.nanargmax(mm))]
     loses = np.flatnonzero(common & ~wins[curves.index(ref)])
@@ -466,8 +477,7 @@ def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
                                               {fam: np.concatenate(ts.tfig[fam])
                                                for fam in curves})
     if n_common and "best" in ts.picks:
-        ref = next((c for c in ("quintic-ph", "quintic-ph-cal", "cubic-ph") if c in curves),
-                   curves[0])
+        ref = reference_family(curves)
         pk = [ts.picks["best"], ts.picks["worst"]] + (
             [ts.picks["lose"]] if "lose" in ts.picks else [])
         titles = [f"best {ref} posture: frame {pk[0].frame} ({pk[0].value:.3g} mm)",
@@ -576,12 +586,12 @@ def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, c
     rep.table(["curve", "level", "n", "mean (mm)", "max (mm)"],
               [[r["curve"], r["level"], r["n"], r["mean_mm"], r["max_mm"]] for r in lrows],
               digits=[0, 0, 0, MM, MM])
-    if "quintic-ph" in curves and "quintic-ph-cal" in curves:
+    for base, cal in corrected_pairs(curves):
         by = {(r["curve"], r["level"]): r["mean_mm"] for r in lrows}
-        levels = [r["level"] for r in lrows if r["curve"] == "quintic-ph"]
+        levels = [r["level"] for r in lrows if r["curve"] == base]
         rep.heading("Calibration before/after (cf. thesis Table 3.5)")
         rep.table(["distance", "PH based shape (mm)", "corrected shape (mm)"],
-                  [[lv, by["quintic-ph", lv], by["quintic-ph-cal", lv]] for lv in levels],
+                  [[lv, by[base, lv], by[cal, lv]] for lv in levels],
                   digits=[0, MM, MM])
         rep.paragraph("Valid as a test only if this take was not used to train the calibration. "
                       "The corrected curve is not PH (length and energy by quadrature).")

@@ -470,7 +470,8 @@ def _write_report(out, info: _TakeInfo, counts, level_missing, figs, opts, secon
                       f"tip pose of this take.")
     # --- end load model ------------------------------------------------------------------------
     n = counts["total"]
-    sel = f", selection `{opts.selection or 'min-energy'}`" if info.family.startswith("quintic") else ""
+    sel = (f", selection `{opts.selection or 'min-energy'}`"
+           if "selection" in get_family(info.family).OPTIONS else "")
     rep.paragraph(
         f"**{counts['ok']} of {n} frames reconstructed** with `{info.family}`{sel}, tangents scaled "
         f"by `{opts.tangent_scale}`, in {seconds:.2f} s "
