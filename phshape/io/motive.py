@@ -420,14 +420,17 @@ def _count_lines(fh, offset: int) -> int:
     return count + (last != b"\n")
 
 
-def _parse_arrow(path, fh, head: _Header, keep: list[int], sink=None, template=None):
-    """Fast vectorised parse with a streaming ``pyarrow.csv`` reader; None if a slow pass is needed.
+class _SlowPass(Exception):
+    """The fast engine cannot read the data block: the exact line-by-line pass must."""
 
-    The data block is read in blocks; every column is converted (a bad cell anywhere takes the
-    slow pass that names it) and the columns ``keep`` are kept: in preallocated arrays (one row
-    per line at most), or, with a ``sink``, handed block by block to ``sink.add`` as a
-    :class:`Capture` like ``template`` (so only frame, time and timecode stay for the whole take).
-    No whole-file bytes, no Arrow table beside the numpy arrays.
+
+def _arrow_blocks(fh, head: _Header, keep: list[int]):
+    """The data block parsed by a streaming ``pyarrow.csv`` reader, one parsed block at a time:
+    ``(frame, time, values of the columns keep, timecodes or None)``.
+
+    Every column is converted (a bad cell anywhere raises :class:`_SlowPass`, so the slow pass
+    names it), as does a row whose time is missing or whose frame is not an integer. No
+    whole-file bytes, no Arrow table beside the numpy arrays of one block.
     """
     n = len(head.columns)
     names = ["frame", "time"] + (["timecode"] if head.has_timecode else []) + [
@@ -436,15 +439,7 @@ def _parse_arrow(path, fh, head: _Header, keep: list[int], sink=None, template=N
     types = {nm: pa.float64() for nm in names}
     if head.has_timecode:
         types["timecode"] = pa.string()
-    rows = _count_lines(fh, head.offset)
-    if sink is not None:
-        sink.reserve(rows)
-    frame_f = np.empty(rows, dtype=np.float64)
-    time = np.empty(rows, dtype=np.float64)
-    data = np.empty((rows if sink is None else 0, len(keep)), dtype=np.float64)
-    codes: list = []
     fh.seek(head.offset)
-    pos = 0
     try:
         reader = pacsv.open_csv(
             fh,
@@ -461,44 +456,57 @@ def _parse_arrow(path, fh, head: _Header, keep: list[int], sink=None, template=N
         try:
             for batch in reader:
                 block = _batch_rows(batch, head, keep)
-                if block is None or pos + block[0].shape[0] > rows:
-                    return None   # more rows than lines cannot happen with a well-formed reader
-                fr, tm, values, tc = block
-                k = fr.shape[0]
-                frame_f[pos:pos + k] = fr
-                time[pos:pos + k] = tm
-                if sink is None:
-                    data[pos:pos + k] = values
-                elif k:
-                    if np.isnan(tm).any() or np.any(fr != np.round(fr)):
-                        return None
-                    sink.add(replace(template, frame=fr.astype(np.int64), time=tm,
-                                     data=values, timecode=None))
-                if tc is not None:
-                    codes.append(tc)
-                pos += k
+                if block is None:
+                    raise _SlowPass
+                fr, tm = block[0], block[1]
+                if np.isnan(tm).any() or np.any(fr != np.round(fr)):
+                    raise _SlowPass
+                yield block
         finally:
             reader.close()
             batch = reader = None  # noqa: F841 - drops the last block before the pages go back
     except (pa.ArrowInvalid, pa.ArrowTypeError):
-        return None
+        raise _SlowPass from None
     finally:
         # the parsed blocks' pages stay with Arrow's allocator unless handed back
         _POOL.release_unused()
+
+
+def _parse_arrow(fh, head: _Header, keep: list[int]):
+    """The whole data block by :func:`_arrow_blocks`, into preallocated arrays (one row per
+    line at most); None if the slow pass is needed."""
+    rows = _count_lines(fh, head.offset)
+    frame_f = np.empty(rows, dtype=np.float64)
+    time = np.empty(rows, dtype=np.float64)
+    data = np.empty((rows, len(keep)), dtype=np.float64)
+    codes: list = []
+    pos = 0
+    try:
+        for fr, tm, values, tc in _arrow_blocks(fh, head, keep):
+            k = fr.shape[0]
+            if pos + k > rows:
+                return None   # more rows than lines cannot happen with a well-formed reader
+            frame_f[pos:pos + k] = fr
+            time[pos:pos + k] = tm
+            data[pos:pos + k] = values
+            if tc is not None:
+                codes.append(tc)
+            pos += k
+    except _SlowPass:
+        return None
     if pos < rows:   # blank lines were skipped: keep only the rows read
         frame_f, time, data = frame_f[:pos], time[:pos], data[:pos]
         if pos < 0.9 * rows:
             data = data.copy()
-    if np.isnan(time).any() or np.any(frame_f != np.round(frame_f)):
+    return frame_f.astype(np.int64), time, _timecodes(head, codes), data
+
+
+def _timecodes(head: _Header, codes: list):
+    if not head.has_timecode:
         return None
-    if sink is not None and pos == 0:
-        sink.add(replace(template, frame=np.zeros(0, np.int64), time=np.zeros(0),
-                         data=np.zeros((0, len(keep))), timecode=None))
-    timecode = None
-    if head.has_timecode:
-        timecode = np.array([c for block in codes for c in block], dtype=object)
-        timecode[timecode == None] = ""  # noqa: E711 - elementwise comparison
-    return frame_f.astype(np.int64), time, timecode, data
+    timecode = np.array([c for block in codes for c in block], dtype=object)
+    timecode[timecode == None] = ""  # noqa: E711 - elementwise comparison
+    return timecode
 
 
 def _batch_rows(batch, head: _Header, keep: list[int]):
@@ -602,8 +610,8 @@ def _kept_columns(columns: list[ColumnKey], entities) -> list[int] | None:
 
 
 def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None = None,
-                    entities=None, sink=None) -> Capture:
-    """Read a Motive CSV export.
+                    entities=None) -> Capture:
+    """Read a Motive CSV export whole (:func:`iter_blocks` reads it block by block).
 
     Parameters
     ----------
@@ -617,13 +625,6 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     entities : iterable of (type, name), optional
         Keep only these entities' columns (every cell is still checked). All columns if one of
         them is not in the take.
-    sink : object with ``accepts(capture)``, ``reserve(rows)``, ``add(capture)`` and ``clear()``
-        Receives the rows block by block (:class:`phshape.take.poses.PoseStream`): ``accepts``
-        gets a capture of the header with no rows and says whether to stream; ``reserve`` the
-        most rows that will come (the data lines); each ``add``
-        gets a capture of consecutive rows in file order; ``clear`` drops what was added (the
-        slow pass then adds every row at once). When the rows were streamed, the capture
-        returned has no data columns and ``extra["streamed"]`` is True.
 
     Returns
     -------
@@ -635,33 +636,36 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         With the file name, line and column of the problem.
     """
     path = Path(path)
-    name = _name(path)
     try:
         with (open(path, "rb") if raw is None else io.BytesIO(raw)) as fh:
             head = read_header(path, _header_bytes(fh))
             keep = _kept_columns(head.columns, entities)
-            template = None if keep is None else _stream_template(path, head, keep,
-                                                                  length_units, sink)
-            if template is None:
-                sink = None
             if keep is None:
                 keep = list(range(len(head.columns)))
-            parsed = _parse_arrow(path, fh, head, keep, sink, template)
+            parsed = _parse_arrow(fh, head, keep)
             engine = "pyarrow"
             if parsed is None:
                 # Only for files the fast engine rejects: exact line/column errors, ragged
                 # padding lines.
-                fh.seek(0)
-                parsed = _parse_python(path, fh.read(), head)
+                parsed = _slow_pass(path, fh, head, keep)
                 engine = "python"
-                if len(keep) < len(head.columns):
-                    parsed = parsed[:3] + (parsed[3][:, keep],)
-                if sink is not None:
-                    sink.clear()
-                    frame, time, _, data = parsed
-                    sink.add(replace(template, frame=frame, time=time, data=data))
     except OSError as exc:
         raise CaptureFormatError(f"cannot read the file: {exc.strerror}", path=path) from None
+    return _capture(path, head, keep, parsed, engine, length_units, streamed=False)
+
+
+def _slow_pass(path, fh, head: _Header, keep: list[int]):
+    fh.seek(0)
+    parsed = _parse_python(path, fh.read(), head)
+    if len(keep) < len(head.columns):
+        parsed = parsed[:3] + (parsed[3][:, keep],)
+    return parsed
+
+
+def _capture(path: Path, head: _Header, keep: list[int], parsed, engine: str, length_units,
+             streamed: bool) -> Capture:
+    """The take's :class:`Capture` from its parsed rows; a streamed take's has no data columns."""
+    name = _name(path)
     frame, time, timecode, data = parsed
     meta = head.metadata
     units, source, file_units = _units(path, meta, length_units)
@@ -683,10 +687,10 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
         "rotation_type_assumed": assumed,
         "length_units_source": source,
         "file_length_units": file_units,
-        "streamed": sink is not None,
+        "streamed": streamed,
     }
     columns = tuple(head.columns[j] for j in keep)
-    if sink is not None:
+    if streamed:
         columns, data = (), np.zeros((frame.shape[0], 0))
     cap = Capture(
         source=str(path), metadata=meta, frame=frame, time=time, columns=columns,
@@ -697,22 +701,125 @@ def read_motive_csv(path, length_units: str | None = None, *, raw: bytes | None 
     return cap
 
 
-def _stream_template(path, head: _Header, keep: list[int], length_units, sink) -> Capture | None:
-    """A capture of the header with no rows for ``sink`` to stream into; None not to stream.
+class MotiveBlocks:
+    """A Motive CSV take delivered block by block (:func:`iter_blocks`).
 
-    Not streamed: no sink, a header whose units or rotation type are an error (raised after the
-    rows are read, as without a sink) and a sink that declines.
+    Iterating yields :class:`Capture` blocks of consecutive rows in file order (the columns of
+    ``entities``; ``frame``, ``time`` and ``data`` only), one parsed block of about
+    :data:`_BLOCK` bytes each, and at least one (empty for a take without rows). Attributes:
+
+    ``template``
+        A capture of the header with no rows (units, rotation type, columns: every column when
+        ``entities`` is None), or None when the
+        take cannot be streamed (an entity is not in the take, or the header's units or rotation
+        type are an error): iterating then reads the take whole and yields it as one block
+        (the reader's error, if any, is raised then, as :func:`read_motive_csv` raises it).
+    ``rows_hint``
+        Set when iteration starts: the most rows the take can have (its data lines).
+    ``capture``
+        Set when iteration ends: the whole take's capture (frames, times, timecodes, header,
+        ``extra``); without data columns when streamed (``extra["streamed"]`` True).
     """
-    if sink is None:
-        return None
+
+    def __init__(self, path, entities=None, length_units: str | None = None) -> None:
+        self.path = Path(path)
+        self.entities, self.length_units = entities, length_units
+        self.rows_hint: int | None = None
+        self.capture: Capture | None = None
+        try:
+            with open(self.path, "rb") as fh:
+                self._head = read_header(self.path, _header_bytes(fh))
+        except OSError as exc:
+            raise CaptureFormatError(f"cannot read the file: {exc.strerror}",
+                                     path=self.path) from None
+        self._keep = (list(range(len(self._head.columns))) if entities is None else
+                      _kept_columns(self._head.columns, entities))
+        self.template = (None if self._keep is None else
+                         _stream_template(self.path, self._head, self._keep, length_units))
+
+    @property
+    def streamed(self) -> bool:
+        """The blocks are pieces of the take (else one block: the whole take)."""
+        return self.template is not None
+
+    def __iter__(self):
+        if self.template is None:
+            cap = read_motive_csv(self.path, self.length_units, entities=self.entities)
+            self.rows_hint = cap.n_frames
+            self.capture = cap
+            yield cap
+            return
+        head, keep, template = self._head, self._keep, self.template
+        try:
+            with open(self.path, "rb") as fh:
+                rows = _count_lines(fh, head.offset)
+                self.rows_hint = rows
+                frame_f = np.empty(rows, dtype=np.float64)
+                time = np.empty(rows, dtype=np.float64)
+                codes: list = []
+                pos = 0
+                engine = "pyarrow"
+                try:
+                    for fr, tm, values, tc in _arrow_blocks(fh, head, keep):
+                        k = fr.shape[0]
+                        if pos + k > rows:
+                            raise _SlowPass
+                        frame_f[pos:pos + k] = fr
+                        time[pos:pos + k] = tm
+                        if tc is not None:
+                            codes.append(tc)
+                        if k:
+                            yield replace(template, frame=fr.astype(np.int64), time=tm,
+                                          data=values, timecode=None)
+                        pos += k
+                    parsed = (frame_f[:pos].astype(np.int64), time[:pos].copy(),
+                              _timecodes(head, codes), None)
+                except _SlowPass:
+                    # the exact pass names a bad cell; when it reads the take (ragged padding
+                    # lines), the rows after those already delivered follow as one block
+                    frame, tm, timecode, data = _slow_pass(self.path, fh, head, keep)
+                    if not (np.array_equal(frame[:pos], frame_f[:pos])
+                            and np.array_equal(tm[:pos], time[:pos], equal_nan=True)):
+                        raise CaptureFormatError(
+                            f"the fast and the exact parser disagree on the first {pos} rows; "
+                            "read the take whole (report this file)", path=self.path) from None
+                    engine = "python"
+                    if frame.size > pos:
+                        yield replace(template, frame=frame[pos:], time=tm[pos:],
+                                      data=data[pos:], timecode=None)
+                    parsed = (frame, tm, timecode, None)
+                    pos = frame.size
+        except OSError as exc:
+            raise CaptureFormatError(f"cannot read the file: {exc.strerror}",
+                                     path=self.path) from None
+        if pos == 0:
+            yield replace(template, frame=np.zeros(0, np.int64), time=np.zeros(0),
+                          data=np.zeros((0, len(keep))), timecode=None)
+        self.capture = _capture(self.path, head, keep, parsed, engine, self.length_units,
+                                streamed=True)
+
+
+def iter_blocks(path, entities=None, length_units: str | None = None) -> MotiveBlocks:
+    """The rows of a Motive CSV take, block by block: ``for block in iter_blocks(path, entities)``.
+
+    Returns a :class:`MotiveBlocks` (an iterable of :class:`Capture` blocks whose ``capture``
+    is the whole take's once the last block is read). Memory does not grow with the take but
+    by its frame numbers, times and timecodes.
+    """
+    return MotiveBlocks(path, entities, length_units)
+
+
+def _stream_template(path, head: _Header, keep: list[int], length_units) -> Capture | None:
+    """A capture of the header with no rows for the blocks; None not to stream (a header whose
+    units or rotation type are an error: raised after the rows are read, as a whole read does).
+    """
     try:
         units, _, _ = _units(path, head.metadata, length_units)
         rotation_type, _ = _rotation_type(path, head.metadata, head.columns)
     except CaptureFormatError:
         return None
-    template = Capture(
+    return Capture(
         source=str(path), metadata=head.metadata, frame=np.zeros(0, np.int64), time=np.zeros(0),
         columns=tuple(head.columns[j] for j in keep), data=np.zeros((0, len(keep))),
         length_units=units, rotation_type=rotation_type,
     )
-    return template if sink.accepts(template) else None

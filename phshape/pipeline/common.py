@@ -29,7 +29,7 @@ import numpy as np
 
 from phshape.curves import get_family, hermite_family
 from phshape.errors import InputError, PhshapeError
-from phshape.io import read_take
+from phshape.io import iter_blocks, read_take
 from phshape.io.motive import export_warnings
 from phshape.io.outputs import (
     MANIFEST,
@@ -209,18 +209,36 @@ PLAUSIBLE_FACTOR = 4.0
 _UNIT_WORDS = {"m": "Meters", "cm": "Centimeters", "mm": "Millimeters"}
 
 
-def read_capture(path: Path, cfg, *, entities=None, sink=None):
-    """Read a take in the unit the file and the config agree on.
+def capture_units(cfg) -> str | None:
+    """The length unit the config asks for (None: the file's)."""
+    units = cfg.capture.length_units
+    return None if units in (None, "auto") else units
+
+
+def read_blocks(path: Path, cfg, entities=None):
+    """The take's rows block by block (:func:`phshape.io.iter_blocks`) in the config's unit;
+    once read, :func:`check_capture` its ``capture``."""
+    return iter_blocks(path, entities, length_units=capture_units(cfg))
+
+
+def read_capture(path: Path, cfg, *, entities=None):
+    """Read a take whole in the unit the file and the config agree on (:func:`check_capture`).
+
+    ``entities`` go to the Motive reader (:func:`phshape.io.read_take`): only those entities'
+    columns.
+    """
+    capture = read_take(path, length_units=capture_units(cfg), entities=entities)
+    return check_capture(path, cfg, capture)
+
+
+def check_capture(path: Path, cfg, capture):
+    """The unit check and the header's warnings of a take read (whole or block by block).
 
     The config's ``[capture] length_units`` supplies a unit the file does not state; when the
     file states another one it is an error naming both, unless ``force_length_units = true``.
     The header's frame counts and frame-number gaps become warnings (:func:`note_warning`).
-    ``entities`` and ``sink`` go to the Motive reader (:func:`phshape.io.read_take`): only
-    those entities' columns, the rows handed to ``sink`` block by block.
     """
-    units = cfg.capture.length_units
-    want = None if units in (None, "auto") else units
-    capture = read_take(path, length_units=want, entities=entities, sink=sink)
+    want = capture_units(cfg)
     extra = getattr(capture, "extra", None) or {}
     file_units = extra.get("file_length_units")
     if file_units is None and want is None:
@@ -323,11 +341,18 @@ def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     block by block during the read: ``TakeData.capture`` then has the take's frames, times and
     header but no data columns.
     """
-    stream = PoseStream(cfg) if streams_poses(cfg) else None
-    capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
-    if (getattr(capture, "extra", None) or {}).get("streamed"):
+    entities = config_entities(cfg)
+    blocks = read_blocks(path, cfg, entities) if streams_poses(cfg) else None
+    stream = PoseStream(cfg) if blocks is not None and blocks.streamed else None
+    if stream is not None and stream.accepts(blocks.template):
+        for i, block in enumerate(blocks):
+            if i == 0:   # the reader counted the take's lines before its first block
+                stream.reserve(blocks.rows_hint or 0)
+            stream.add(block)
+        capture = check_capture(path, cfg, blocks.capture)
         poses = stream.finish(capture, read_lengths(cfg))
     else:
+        capture = read_capture(path, cfg, entities=entities)
         poses = compute_poses(capture, cfg, read_lengths(cfg))
     check_reach(path, reach_check(poses, cfg, capture.length_units))
     names = list(poses.level_names)

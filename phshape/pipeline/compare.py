@@ -56,12 +56,14 @@ from phshape.pipeline.measures import (
 )
 from phshape.pipeline.streaming import (
     READ_FRAMES,
+    FrameSchema,
     FrameStore,
     Moments,
     status_codes,
 )
 from phshape.pipeline.takestream import (
-    read_stream,
+    TakeSource,
+    iter_pieces,
     summary_stats,
     truth_columns,
     whole_take_checks,
@@ -198,7 +200,8 @@ class _TakeStream:
             self.store.close()
         if self.scratch.exists():
             shutil.rmtree(self.scratch)
-        self.store = FrameStore(self.scratch)
+        self.store = FrameStore(self.scratch, FrameSchema(
+            tuple(self.curves), len(self.cfg.levels), self.truth is not None))
         self.words: list[str] = []                       # status code -> status
         self.no_pose: dict[str, int] = {}
         self.seconds = {fam: 0.0 for fam in self.curves}
@@ -211,7 +214,7 @@ class _TakeStream:
         self.busy = 0.0                                  # seconds in process()
 
     def process(self, sub, start: int) -> None:
-        """One piece of the take (a :class:`~phshape.pipeline.measures.ChunkFeeder` callback)."""
+        """One piece of the take (:func:`~phshape.pipeline.takestream.iter_pieces`)."""
         t0 = time.perf_counter()
         self._process(sub, start)
         self.busy += time.perf_counter() - t0
@@ -231,16 +234,17 @@ class _TakeStream:
         tip = np.asarray(p.tip, float)
         reach = np.full(n, np.nan)
         reach[valid] = np.linalg.norm(tip[valid] - np.asarray(p.base, float)[valid], axis=1)
-        cols = {"frame": np.asarray(p.frame, np.int64), "valid": valid,
-                "tfile": np.asarray(p.time_file, float), "tip": tip, "reach": reach,
-                "lmiss": ~np.all(np.isfinite(sub.level_points), axis=2)}
-        for i, fam in enumerate(self.curves):
-            cols[f"d{i}"] = md.dists[fam]
-            cols[f"s{i}"] = status_codes(built[fam].status, self.words)
+        sc = self.store.schema
+        cols = {sc.FRAME: np.asarray(p.frame, np.int64), sc.VALID: valid,
+                sc.TIME_FILE: np.asarray(p.time_file, float), sc.TIP: tip, sc.REACH: reach,
+                sc.LEVEL_MISSING: ~np.all(np.isfinite(sub.level_points), axis=2)}
+        for fam in self.curves:
+            cols[sc.distance(fam)] = md.dists[fam]
+            cols[sc.status(fam)] = status_codes(built[fam].status, self.words)
             self.seconds[fam] += built[fam].seconds
             self.posed[fam] += len(built[fam].index)
         if tm is not None:
-            cols.update(truth_columns(self.truth, sub, tm, self.curves))
+            cols.update(truth_columns(sc, self.truth, sub, tm))
         self.store.append(cols)
         for r, c in zip(*np.unique(np.asarray(p.reason)[~valid].astype(str), return_counts=True)):
             self.no_pose[str(r)] = self.no_pose.get(str(r), 0) + int(c)
@@ -304,9 +308,10 @@ def _level_rows(store: FrameStore, curves: list[str], level_names: list[str]) ->
     """summary_levels.csv (:func:`~phshape.take.metrics.level_rows`) from the store."""
     m = len(level_names)
     acc = {(c, j): Moments() for c in range(len(curves)) for j in range(m)}
-    for _, cols in store.blocks([f"d{i}" for i in range(len(curves))]):
-        for i in range(len(curves)):
-            d = cols[f"d{i}"]
+    sc = store.schema
+    for _, cols in store.blocks([sc.distance(c) for c in curves]):
+        for i, c in enumerate(curves):
+            d = cols[sc.distance(c)]
             for j in range(m):
                 col = d[:, j]
                 acc[(i, j)].add(col[np.isfinite(col)])
@@ -317,9 +322,10 @@ def _level_rows(store: FrameStore, curves: list[str], level_names: list[str]) ->
 
 def _status_counts(store: FrameStore, curves: list[str], words: list[str]) -> dict:
     counts = {fam: dict.fromkeys(_COUNTED.values(), 0) for fam in curves}
-    for _, c in store.blocks([f"s{i}" for i in range(len(curves))]):
-        for i, fam in enumerate(curves):
-            codes, cnt = np.unique(c[f"s{i}"], return_counts=True)
+    sc = store.schema
+    for _, c in store.blocks([sc.status(fam) for fam in curves]):
+        for fam in curves:
+            codes, cnt = np.unique(c[sc.status(fam)], return_counts=True)
             for code, v in zip(codes, cnt):
                 key = _COUNTED.get(words[int(code)])
                 if key is not None:
@@ -339,8 +345,12 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
     truth = read_truth(tpath) if tpath is not None else None
     ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, Path(out) / SCRATCH,
                      progress)
-    capture, streamed = read_stream(Path(path), name, cfg, ts, chunk_frames)
-    store = ts.store
+    source = TakeSource(Path(path), name, cfg)
+    for piece in iter_pieces(source, Path(path), name, cfg, chunk_frames):
+        ts.rows_hint = source.rows_hint
+        ts.process(piece.take, piece.start)
+    store = ts.store.seal()
+    capture, streamed = source.capture, source.streamed
     n = store.n
     anim = _anim_arrays(ts) if animate else None
     whole_take_checks(Path(path), cfg, capture, store, truth, streamed, anim)
@@ -370,11 +380,12 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
 
     lm = dict.fromkeys(level_names, 0)
     has_truth = 0
-    for _, c in store.blocks(["lmiss"] + (["has"] if truth is not None else [])):
+    sc = store.schema
+    for _, c in store.blocks([sc.LEVEL_MISSING] + ([sc.HAS_TRUTH] if truth is not None else [])):
         for j, lv in enumerate(level_names):
-            lm[lv] += int(c["lmiss"][:, j].sum())
+            lm[lv] += int(c[sc.LEVEL_MISSING][:, j].sum())
         if truth is not None:
-            has_truth += int(c["has"].sum())
+            has_truth += int(c[sc.HAS_TRUTH].sum())
     no_pose = dict(sorted(ts.no_pose.items()))
     n_common = rows[0]["n_common"] if rows else 0
     inputs = [path] + ([truth.path] if truth is not None else [])
@@ -423,14 +434,15 @@ def _per_posture(path: Path, store: FrameStore, ts, curves: list[str],
     ys = {c: [] for c in curves}
     cross = {c: [] for c in curves}
     last_bin = dict.fromkeys(curves, -1)
-    names = ["valid"] + [f"d{i}" for i in range(len(curves))] + [f"s{i}" for i in range(len(curves))]
+    sc = store.schema
+    names = [sc.VALID] + [sc.distance(c) for c in curves] + [sc.status(c) for c in curves]
     for lo, cols in store.blocks(names, size):
-        for i, c in enumerate(curves):
-            m = posture_means(cols[f"d{i}"])
+        for c in curves:
+            m = posture_means(cols[sc.distance(c)])
             keep = pc.minmax_decimate(m, width=w) if big else np.arange(m.size)
             xs[c].append(keep + lo)
             ys[c].append(m[keep])
-            x = np.flatnonzero(cols["valid"] & (cols[f"s{i}"] == ns_code)) + lo
+            x = np.flatnonzero(cols[sc.VALID] & (cols[sc.status(c)] == ns_code)) + lo
             if big and x.size:     # the first of each of LINE_BINS bins (plot._one_per_bin)
                 b = (x * pc.LINE_BINS) // max(n, 1)
                 first = np.r_[b[0] != last_bin[c], b[1:] != b[:-1]]
@@ -455,8 +467,9 @@ def _cat(parts: list) -> np.ndarray:
 
 
 def _count_no_solution(store: FrameStore, i: int, code: int) -> int:
-    return sum(int(np.sum(c["valid"] & (c[f"s{i}"] == code)))
-               for _, c in store.blocks(["valid", f"s{i}"]))
+    sc = store.schema
+    return sum(int(np.sum(c[sc.VALID] & (c[sc.status(i)] == code)))
+               for _, c in store.blocks([sc.VALID, sc.status(i)]))
 
 
 def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
@@ -493,8 +506,9 @@ def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
                      " against h")
         # the map draws the common postures among at most FIGURE_FRAMES evenly spread ones
         drawn = decimate(n, FIGURE_FRAMES)
-        tips = store.read_rows("tip", drawn)
-        means = {c: posture_means(store.read_rows(f"d{i}", drawn)) for i, c in enumerate(curves)}
+        tips = store.read_rows(store.schema.TIP, drawn)
+        means = {c: posture_means(store.read_rows(store.schema.distance(c), drawn))
+                 for c in curves}
         wins, common = best_curves(means)
         winners = [tuple(c for c, w in zip(curves, wins[:, f]) if w) if common[f] else ()
                    for f in range(drawn.size)]

@@ -7,6 +7,7 @@ Distances are in mm, from a point to the closest point of the frame's curve.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from phshape.pipeline.common import CHUNK_FRAMES, FrameCurves, TakeData, level_d
 from phshape.take.metrics import (
     identical_curves,
     posture_means,
+    summary_rows,
     truth_distances,
     truth_frame_errors,
 )
@@ -135,81 +137,48 @@ def poses_take(path: Path, name: str, cfg, poses: Poses) -> TakeData:
     return TakeData(Path(path), name, None, poses, lv, names, cfg)
 
 
-class ChunkFeeder:
-    """Pose blocks in (file order), pieces of the take out, in bounded memory.
+#: Rows without a pose held by :func:`recut` before they go out on their own.
+FLUSH_ROWS = 65_536
+
+
+def recut(blocks: Iterable[Poses], chunk_frames: int | None,
+          exact: bool = False) -> Iterator[tuple[int, Poses]]:
+    """Pose blocks in (take order, any sizes), pieces of the take out: ``(first row, poses)``.
 
     Each piece holds :func:`chunk_size` frames with a pose (the last one fewer), as the chunks of
     :func:`frame_chunks` do, so the curves are built in the same batches whatever the blocks;
     frames without a pose that follow a piece's last posed frame start the next piece, and a
-    run of them with no posed frame in between goes out on its own (no curve is built there).
-    ``process(take, start)`` gets each piece as a :class:`TakeData` with its first take row.
-    The object is the ``consumer`` of :class:`phshape.take.poses.PoseStream` (``reserve``,
-    ``add``, ``clear``) and is fed a whole take's poses the same way; :meth:`finish` sends the
-    rest. ``rows_hint``: the most rows the take can have (the reader's line count), else None.
+    run of :data:`FLUSH_ROWS` of them with no posed frame in between goes out on its own (no
+    curve is built there). A take without rows (one empty block) makes one empty piece.
 
     ``exact``: the pieces are exactly :func:`frame_chunks`'s chunks (a cut just before the
     first posed frame of the next chunk; no piece without a posed frame but in a take without
     any): the frames without a pose after a chunk's last posed frame wait for the next one.
     """
-
-    #: Rows without a pose held before they go out on their own.
-    FLUSH_ROWS = 65_536
-
-    def __init__(self, path: Path, name: str, cfg, chunk_frames: int | None,
-                 process, on_clear=None, exact: bool = False) -> None:
-        self.path, self.name, self.cfg = Path(path), name, cfg
-        self.exact = exact
-        self.size = chunk_size(chunk_frames)
-        self.process = process
-        self.on_clear = on_clear
-        self.rows_hint: int | None = None
-        self.clear(notify=False)
-
-    def reserve(self, rows: int) -> None:
-        self.rows_hint = int(rows)
-
-    def clear(self, notify: bool = True) -> None:
-        self._parts: list[Poses] = []
-        self._rows = 0          # rows buffered
-        self._valid = 0         # frames with a pose buffered
-        self.start = 0          # take row of the first buffered row
-        self.pieces = 0
-        if notify and self.on_clear is not None:
-            self.on_clear()
-
-    def add(self, poses: Poses) -> None:
-        self._parts.append(poses)
-        self._rows += len(poses.frame)
-        self._valid += int(np.count_nonzero(poses.valid))
-        while (self._valid > self.size if self.exact else self._valid >= self.size or (
-                self._valid == 0 and self._rows >= self.FLUSH_ROWS)):
-            p = concat_poses(self._parts)
+    size = chunk_size(chunk_frames)
+    parts: list[Poses] = []
+    rows = valid = start = 0
+    for poses in blocks:
+        parts.append(poses)
+        rows += len(poses.frame)
+        valid += int(np.count_nonzero(poses.valid))
+        while (valid > size if exact else valid >= size or (valid == 0 and rows >= FLUSH_ROWS)):
+            p = concat_poses(parts)
             idx = np.flatnonzero(np.asarray(p.valid, bool))
-            if self.exact:
-                cut = int(idx[self.size])
-            elif self._valid == 0:
-                cut = self._rows
+            if exact:
+                cut = int(idx[size])
+            elif valid == 0:
+                cut = rows
             else:
-                cut = int(idx[self.size - 1]) + 1
-            self._emit(poses_rows(p, slice(0, cut)))
-            rest = poses_rows(p, slice(cut, self._rows))
-            self._parts = [rest] if len(rest.frame) else []
-            self._rows -= cut
-            self._valid = int(np.count_nonzero(rest.valid)) if self._parts else 0
-
-    def _emit(self, poses: Poses) -> None:
-        k = len(poses.frame)
-        self.process(poses_take(self.path, self.name, self.cfg, poses), self.start)
-        self.start += k
-        self.pieces += 1
-
-    def finish(self) -> int:
-        """Send the buffered rows (a take without rows still makes one empty piece); the rows."""
-        if self._parts or self.pieces == 0:
-            if self._parts:
-                self._emit(concat_poses(self._parts))
-            self._parts, self._rows, self._valid = [], 0, 0
-        return self.start
+                cut = int(idx[size - 1]) + 1
+            yield start, poses_rows(p, slice(0, cut))
+            start += cut
+            rest = poses_rows(p, slice(cut, rows))
+            parts = [rest] if len(rest.frame) else []
+            rows -= cut
+            valid = int(np.count_nonzero(rest.valid)) if parts else 0
+    if parts:
+        yield start, concat_poses(parts)
 
 
 def rows_in(rows: np.ndarray, chunk: slice) -> np.ndarray:
@@ -246,6 +215,20 @@ def measure_truth(built: dict[str, FrameCurves], take: TakeData,
 # ---------------------------------------------------------------------------------------------
 # Summary, paired and level tables
 # ---------------------------------------------------------------------------------------------
+def summary_table(means: dict, times: dict, truth_mean: dict | None = None,
+                  truth_max: dict | None = None) -> list[dict]:
+    """``summary.csv`` rows; with truth also truth_mean_mm / truth_max_mm (means over postures)."""
+    rows = summary_rows(means, times)
+    if truth_mean is not None:
+        for r in rows:
+            tmn, tmx = truth_mean[r["curve"]], truth_max[r["curve"]]
+            fin = np.isfinite(tmn)
+            r["truth_mean_mm"] = float(np.mean(tmn[fin])) if fin.any() else np.nan
+            r["truth_max_mm"] = float(np.mean(tmx[fin])) if fin.any() else np.nan
+            r["n_truth"] = int(fin.sum())
+    return rows
+
+
 def write_summary(out: Path, rows: list[dict]) -> None:
     cols = SUMMARY_COLUMNS + [c for c in TRUTH_SUMMARY_COLUMNS if rows and c in rows[0]]
     write_table({k: [r[k] for r in rows] for k in cols}, csv=out / "summary.csv")

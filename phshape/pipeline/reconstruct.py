@@ -52,9 +52,17 @@ from phshape.pipeline.measures import (
     write_latex,
     write_summary,
 )
-from phshape.pipeline.streaming import FrameStore, Moments, median, status_codes
+from phshape.pipeline.streaming import (
+    Column,
+    FrameSchema,
+    FrameStore,
+    Moments,
+    median,
+    status_codes,
+)
 from phshape.pipeline.takestream import (
-    read_stream,
+    TakeSource,
+    iter_pieces,
     summary_stats,
     truth_columns,
     whole_take_checks,
@@ -152,7 +160,8 @@ class _ShapeStream:
         self.close()
         if self.scratch.exists():
             shutil.rmtree(self.scratch)
-        self.store = FrameStore(self.scratch / "store")
+        self.store = FrameStore(self.scratch / "store", shape_schema(
+            self.family, len(self.cfg.levels), self.truth is not None))
         self.ws = TableWriter(self.scratch / "shapes.parquet", None)
         self.wb = TableWriter(self.scratch / "backbone.parquet", None)
         self.words: list[str] = []
@@ -202,18 +211,20 @@ class _ShapeStream:
             with np.errstate(invalid="ignore"):
                 measured = np.nanmean(lt, axis=1)
         m = len(sub.level_names)
-        cols = {"frame": frames, "valid": valid, "tfile": np.asarray(p.time_file, float),
-                "time": np.asarray(p.time, float), "tip": tip, "reach": reach,
-                "lmiss": ~np.all(np.isfinite(sub.level_points), axis=2),
+        sc = self.store.schema
+        cols = {sc.FRAME: frames, sc.VALID: valid, sc.TIME_FILE: np.asarray(p.time_file, float),
+                "time": np.asarray(p.time, float), sc.TIP: tip, sc.REACH: reach,
+                sc.LEVEL_MISSING: ~np.all(np.isfinite(sub.level_points), axis=2),
                 "levels": np.asarray(sub.level_points, float).reshape(k, m, 3),
-                "okbb": ok, "measured": measured, "s0": status_codes(fc.status, self.words),
-                "d0": (marker_distances(built, sub).dists[self.family] if m
-                       else np.zeros((k, 0)))}
+                "has_backbone": ok, "measured": measured,
+                sc.status(self.family): status_codes(fc.status, self.words),
+                sc.distance(self.family): (marker_distances(built, sub).dists[self.family] if m
+                                           else np.zeros((k, 0)))}
         for key in KEPT_COLUMNS:
             cols[key] = np.asarray(c[key], float)
         if self.truth is not None:
             tm = measure_truth(built, sub, self.truth)
-            cols.update(truth_columns(self.truth, sub, tm, [self.family]))
+            cols.update(truth_columns(sc, self.truth, sub, tm))
             hint = max(self.rows_hint or 0, start + k)
             local = rows_in(decimate(hint, FIGURE_FRAMES), slice(start, start + k))
             self.tfig["h"].append(tm.h[local])
@@ -233,6 +244,19 @@ class _ShapeStream:
 
 #: Columns of shapes.parquet kept in the frame store (report statistics, figures).
 KEPT_COLUMNS = ("length_mm", "bending_energy", "total_energy")
+
+
+def shape_schema(family: str, n_levels: int, truth: bool) -> FrameSchema:
+    """The frame store of a reconstructed take: the shared columns of one curve, and the file
+    time, tracked level points (m, 3), whether the frame has a backbone, the measured length
+    (potentiometers, NaN without) and :data:`KEPT_COLUMNS`."""
+    f8 = np.dtype(float).str
+    extra = (Column("time", f8, (), "the poses' time, s"),
+             Column("levels", f8, (int(n_levels), 3), "tracked level points, mm"),
+             Column("has_backbone", np.dtype(bool).str, (), "backbone samples are finite"),
+             Column("measured", f8, (), "mean potentiometer length, mm"),
+             *(Column(k, f8) for k in KEPT_COLUMNS))
+    return FrameSchema((family,), int(n_levels), truth, extra)
 
 
 def _publish_shapes(out: Path, scratch: Path, rule) -> None:
@@ -260,8 +284,8 @@ def _publish_shapes(out: Path, scratch: Path, rule) -> None:
 def _ok_rows_at(store: FrameStore, ranks: np.ndarray) -> np.ndarray:
     """The take rows of the ``ranks``-th frames with a backbone (sorted ranks)."""
     out, seen = [], 0
-    for lo, c in store.blocks(["okbb"]):
-        idx = np.flatnonzero(c["okbb"])
+    for lo, c in store.blocks(["has_backbone"]):
+        idx = np.flatnonzero(c["has_backbone"])
         sel = ranks[(ranks >= seen) & (ranks < seen + idx.size)] - seen
         out.append(idx[sel] + lo)
         seen += idx.size
@@ -270,13 +294,14 @@ def _ok_rows_at(store: FrameStore, ranks: np.ndarray) -> np.ndarray:
 
 def _shape_stats(store: FrameStore, ok_code: int) -> list:
     """The report's shape statistics (min, mean, median, std, max over the frames with a curve)."""
+    status = store.schema.status(0)
     rows = []
     for key, label in (("length_mm", "backbone length (mm)"),
                        ("bending_energy", "bending energy ∫κ² ds (1/mm)"),
                        ("total_energy", "total energy ∫(κ²+τ²) ds (1/mm)")):
         def source(key=key):
-            for _, c in store.blocks([key, "s0"]):
-                v = c[key][c["s0"] == ok_code]
+            for _, c in store.blocks([key, status]):
+                v = c[key][c[status] == ok_code]
                 yield v[np.isfinite(v)]
         mo = Moments()
         for v in source():
@@ -309,10 +334,15 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
         tpath = truth_path_for(Path(path))
         truth = read_truth(tpath) if tpath is not None else None
         ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, out / SCRATCH)
-        capture, streamed = read_stream(Path(path), name, cfg, ts, chunk_frames, exact=True)
+        source = TakeSource(Path(path), name, cfg)
+        for piece in iter_pieces(source, Path(path), name, cfg, chunk_frames, exact=True):
+            ts.rows_hint = source.rows_hint
+            ts.process(piece.take, piece.start)
+        capture, streamed = source.capture, source.streamed
     ts.close()
     ts.store.seal()
     store = ts.store
+    sc = store.schema
     n = store.n
     anim = None
     if animate:
@@ -337,7 +367,7 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     has_truth = 0
     if truth is not None:
         write_store_truth_errors(out, store, [family], ts.words)
-        has_truth = sum(int(c["has"].sum()) for _, c in store.blocks(["has"]))
+        has_truth = sum(int(c[sc.HAS_TRUTH].sum()) for _, c in store.blocks([sc.HAS_TRUTH]))
 
     fig_paths = _shape_figures(out / "figures", store, ts, family, level_names, cfg, rule,
                                anim, opts.samples, out)
@@ -349,12 +379,13 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     # --- end load model ------------------------------------------------------------------------
     t_total = time.perf_counter() - t0
 
-    ok = sum(int(np.sum(c["s0"] == ok_code)) for _, c in store.blocks(["s0"]))
+    status = sc.status(family)
+    ok = sum(int(np.sum(c[status] == ok_code)) for _, c in store.blocks([status]))
     counts = {"total": n, "ok": ok, "failed": n - ok, "reasons": dict(ts.reasons.most_common())}
     level_missing = dict.fromkeys(level_names, 0)
-    for _, c in store.blocks(["lmiss"]):
+    for _, c in store.blocks([sc.LEVEL_MISSING]):
         for j, lv in enumerate(level_names):
-            level_missing[lv] += int(c["lmiss"][:, j].sum())
+            level_missing[lv] += int(c[sc.LEVEL_MISSING][:, j].sum())
     manifest = make_manifest(
         "reconstruct", cfg, [path],
         {**counts, "levels_missing": level_missing},
@@ -407,7 +438,7 @@ def _shape_figures(figs: Path, store: FrameStore, ts: _ShapeStream, family: str,
     """The figures from the store: the 12 shapes read back from backbone.parquet, the
     workspace and length/energy plots over at most FIGURE_FRAMES evenly spread frames."""
     n = store.n
-    n_ok = sum(int(c["okbb"].sum()) for _, c in store.blocks(["okbb"]))
+    n_ok = sum(int(c["has_backbone"].sum()) for _, c in store.blocks(["has_backbone"]))
     ranks = pshapes.shape_picks(np.ones(n_ok, bool))
     pick = _ok_rows_at(store, ranks)
     frames_at = store.read_rows("frame", pick)

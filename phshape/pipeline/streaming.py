@@ -38,17 +38,127 @@ READ_FRAMES = 65_536
 Source = Callable[[], Iterator[np.ndarray]]
 
 
+@dataclass(frozen=True)
+class Column:
+    """One per-frame column of a frame store: its name, dtype and per-frame shape."""
+
+    name: str
+    dtype: str                  # numpy dtype string ("<f8", "|b1", "<i2", "<i8")
+    shape: tuple = ()           # per-frame shape: () a scalar, (3,) a point, (m,) per level
+    doc: str = ""
+
+
+F8, B1, I2, I8 = np.dtype(float).str, np.dtype(bool).str, np.dtype(np.int16).str, \
+    np.dtype(np.int64).str
+
+
+@dataclass(frozen=True)
+class FrameSchema:
+    """The per-frame columns of a take's frame store (compare-curves, reconstruct), by name.
+
+    Every take: ``frame``, ``valid`` (the frame has a pose), ``time_file`` (the file's time),
+    ``tip`` (3,), ``reach`` (base-to-tip distance, NaN without a pose), ``level_missing``
+    (m,); per curve (:meth:`distance`, :meth:`status`) its level distances (m,) and its status
+    code (into the use case's status words, :func:`status_codes`); with a truth ``has_truth``,
+    ``truth_base_mm`` / ``truth_tip_mm`` (the truth's frame check distances) and per curve
+    :meth:`truth_mean` / :meth:`truth_max`. ``extra``: a use case's own columns.
+    """
+
+    curves: tuple = ()
+    n_levels: int = 0
+    truth: bool = False
+    extra: tuple = ()           # Column
+
+    FRAME = "frame"
+    VALID = "valid"
+    TIME_FILE = "time_file"
+    TIP = "tip"
+    REACH = "reach"
+    LEVEL_MISSING = "level_missing"
+    HAS_TRUTH = "has_truth"
+    TRUTH_BASE = "truth_base_mm"
+    TRUTH_TIP = "truth_tip_mm"
+
+    def _curve(self, curve) -> str:
+        name = self.curves[curve] if isinstance(curve, int) else curve
+        if name not in self.curves:
+            raise KeyError(f"{name!r} is not a curve of this store: {self.curves}")
+        return name
+
+    def distance(self, curve) -> str:
+        """The column of a curve's (name or index) level distances, mm, (m,) per frame."""
+        return f"distance_mm:{self._curve(curve)}"
+
+    def status(self, curve) -> str:
+        """The column of a curve's status codes (int16)."""
+        return f"status:{self._curve(curve)}"
+
+    def truth_mean(self, curve) -> str:
+        return f"truth_mean_mm:{self._curve(curve)}"
+
+    def truth_max(self, curve) -> str:
+        return f"truth_max_mm:{self._curve(curve)}"
+
+    @property
+    def columns(self) -> tuple:
+        m = (int(self.n_levels),)
+        cols = [Column(self.FRAME, I8), Column(self.VALID, B1), Column(self.TIME_FILE, F8),
+                Column(self.TIP, F8, (3,)), Column(self.REACH, F8),
+                Column(self.LEVEL_MISSING, B1, m)]
+        for c in self.curves:
+            cols += [Column(self.distance(c), F8, m), Column(self.status(c), I2)]
+        if self.truth:
+            cols += [Column(self.HAS_TRUTH, B1), Column(self.TRUTH_BASE, F8),
+                     Column(self.TRUTH_TIP, F8)]
+            for c in self.curves:
+                cols += [Column(self.truth_mean(c), F8), Column(self.truth_max(c), F8)]
+        return tuple(cols) + tuple(self.extra)
+
+    def check(self, block: dict) -> dict:
+        """The block's arrays in the schema's order and dtypes; ValueError naming the column
+        that is missing, unknown, of another shape or not safely cast to its dtype."""
+        cols = self.columns
+        want = {c.name for c in cols}
+        for name in block:
+            if name not in want:
+                raise ValueError(f"column {name!r} is not in the store's schema")
+        out = {}
+        for c in cols:
+            if c.name not in block:
+                raise ValueError(f"column {c.name!r} of the schema is missing from the block")
+            arr = np.asarray(block[c.name])
+            if tuple(arr.shape[1:]) != tuple(c.shape):
+                raise ValueError(f"column {c.name!r}: per-frame shape {arr.shape[1:]}, schema "
+                                 f"{tuple(c.shape)}")
+            if not np.can_cast(arr.dtype, np.dtype(c.dtype), "safe"):
+                raise ValueError(f"column {c.name!r}: {arr.dtype} is not {np.dtype(c.dtype)}")
+            out[c.name] = arr.astype(c.dtype, copy=False)
+        return out
+
+    def to_json(self) -> dict:
+        return {"curves": list(self.curves), "n_levels": int(self.n_levels),
+                "truth": bool(self.truth),
+                "extra": [[c.name, c.dtype, list(c.shape), c.doc] for c in self.extra]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> FrameSchema:
+        return cls(tuple(d["curves"]), int(d["n_levels"]), bool(d["truth"]),
+                   tuple(Column(n, t, tuple(s), doc) for n, t, s, doc in d["extra"]))
+
+
 class FrameStore:
     """Per-frame columns appended block by block to raw files in ``folder``, read back in blocks.
 
-    Columns are fixed by the first :meth:`append` (name -> dtype and trailing shape); numeric and
-    bool only. :meth:`seal` closes the files and writes an index, so another process can
-    :meth:`open` the store.
+    With a :class:`FrameSchema`, every block must hold exactly its columns (dtypes and shapes
+    checked); without one, the columns are fixed by the first :meth:`append` (name -> dtype and
+    trailing shape). Numeric and bool only. :meth:`seal` closes the files and writes an index
+    (with the schema), so another process can :meth:`open` the store.
     """
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, schema: FrameSchema | None = None) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
+        self.schema = schema
         self.n = 0
         self._cols: dict[str, tuple[np.dtype, tuple]] = {}
         self._files: dict = {}
@@ -57,6 +167,8 @@ class FrameStore:
         return self.folder / f"{list(self._cols).index(name)}.bin"
 
     def append(self, columns: dict[str, np.ndarray]) -> None:
+        if self.schema is not None:
+            columns = self.schema.check(columns)
         if len({np.shape(a)[0] for a in columns.values()}) > 1:
             raise ValueError("columns of one block differ in length")
         k = None
@@ -83,14 +195,16 @@ class FrameStore:
 
     def seal(self) -> FrameStore:
         self.close()
-        index = {"n": self.n, "columns": [[k, v[0].str, list(v[1])] for k, v in self._cols.items()]}
+        index = {"n": self.n, "columns": [[k, v[0].str, list(v[1])] for k, v in self._cols.items()],
+                 "schema": None if self.schema is None else self.schema.to_json()}
         (self.folder / "index.json").write_text(json.dumps(index))
         return self
 
     @classmethod
     def open(cls, folder: Path) -> FrameStore:
         index = json.loads((Path(folder) / "index.json").read_text())
-        store = cls(folder)
+        schema = index.get("schema")
+        store = cls(folder, None if schema is None else FrameSchema.from_json(schema))
         store.n = int(index["n"])
         store._cols = {k: (np.dtype(d), tuple(s)) for k, d, s in index["columns"]}
         return store

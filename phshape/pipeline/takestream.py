@@ -1,18 +1,25 @@
-"""A take streamed through a use case's chunk loop, and its whole-take numbers from the store.
+"""A take pulled through a use case's loop over its pieces, and its whole-take numbers.
 
-:func:`read_stream` reads a take and hands its pieces (:class:`~phshape.pipeline.measures.ChunkFeeder`)
-to a chunk loop ``ts``: an object with ``process(take, start)``, ``reset()``, ``rows_hint`` and
-a :class:`~phshape.pipeline.streaming.FrameStore` ``store`` where the loop keeps its per-frame
-numbers. The rest makes from such stores what the whole-take code made from per-frame arrays:
-the reach check, the time rule and the truth check (:func:`whole_take_checks`), the summary and
-paired tables (:func:`summary_stats`), ``errors.parquet`` and ``truth_errors.parquet``.
-Store columns: ``frame``, ``valid``, ``tfile``, ``tip``, ``reach``, ``lmiss`` and per curve i
-``d{i}`` (level distances), ``s{i}`` (status code); with a truth ``has``, ``tbase``, ``ttip``,
-``tm{i}``, ``tx{i}``.
+The flow of one take: :class:`TakeSource` yields the take's poses block by block (the reader's
+blocks, :func:`phshape.io.iter_blocks`, each block's poses on its own,
+:func:`phshape.take.poses.iter_block_poses`); :func:`iter_pieces` re-cuts them to
+``--chunk-frames`` (:func:`phshape.pipeline.measures.recut`); a use case is a plain loop::
+
+    source = TakeSource(path, name, cfg)
+    for piece in iter_pieces(source, path, name, cfg, chunk_frames):
+        ...   # curves, distances; the per-frame numbers appended to a FrameStore
+
+Short and long takes take that path alike (a take read whole is one block). The per-frame
+numbers go to a :class:`~phshape.pipeline.streaming.FrameStore` whose columns a
+:class:`~phshape.pipeline.streaming.FrameSchema` names; the rest of this module makes from such
+stores what the whole-take code made from per-frame arrays: the reach check, the time rule and
+the truth check (:func:`whole_take_checks`), the summary and paired tables
+(:func:`summary_stats`), ``errors.parquet`` and ``truth_errors.parquet``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,104 +29,154 @@ from phshape.errors import InputError
 from phshape.io.outputs import table_writer
 from phshape.pipeline.common import (
     ReachCheck,
+    TakeData,
+    check_capture,
     check_reach,
     load_take,
     reach_check,
+    read_blocks,
     read_capture,
     read_lengths,
     scale_fix,
 )
-from phshape.pipeline.measures import WRITE_FRAMES, ChunkFeeder
-from phshape.pipeline.streaming import FrameStore, Moments, median, median_p95, wilcoxon_p
+from phshape.pipeline.measures import WRITE_FRAMES, poses_take, recut
+from phshape.pipeline.streaming import (
+    FrameSchema,
+    FrameStore,
+    Moments,
+    median,
+    median_p95,
+    wilcoxon_p,
+)
 from phshape.take.metrics import posture_means, win_shares
 from phshape.take.poses import (
-    PoseStream,
+    Poses,
+    PoseTally,
     compute_poses,
     config_entities,
+    header_setup,
+    iter_block_poses,
+    log_tally,
     rate_time_agrees,
     rate_time_offset,
     streams_poses,
 )
 
 
-def read_stream(path: Path, name: str, cfg, ts, chunk_frames, exact: bool = False) -> tuple:
-    """Read the take and run its pieces through ``ts``: ``(capture, streamed)``.
+@dataclass
+class Piece:
+    """A piece of a take: its poses as a :class:`~phshape.pipeline.common.TakeData` (no
+    capture) and the take row of its first frame."""
 
-    Configs whose poses depend on each frame alone are streamed from a Motive CSV (the poses of
-    each block of rows computed as they are read); other takes are read whole and then cut.
+    take: TakeData
+    start: int
+
+
+class TakeSource:
+    """The poses of one take, block by block: ``for poses in TakeSource(path, name, cfg)``.
+
+    Configs whose poses depend on each frame alone (:func:`~phshape.take.poses.streams_poses`)
+    read a Motive CSV block by block (:func:`~phshape.pipeline.common.read_blocks`), each
+    block's poses computed on its own (:func:`~phshape.take.poses.iter_block_poses`): only the
+    frames, times and the current block are in memory. Other takes (C3D, Parquet, poses that
+    need the whole take) are read whole and are one block. After the loop, ``capture`` is the
+    take's capture (without data columns when ``streamed``); ``rows_hint`` is the most rows the
+    take can have (the reader's line count) as soon as the first block is out.
+
+    A streamed take is stopped early whose first :data:`EARLY_REACH_FRAMES` frames with a pose
+    are more than :data:`EARLY_REACH_FACTOR` times too large or too small for the arm (a unit
+    mistake), instead of building every curve of a long take before the whole-take reach check
+    (:func:`whole_take_checks`, factor 4) says so; a take read whole has that check at once.
     """
-    feeder = ChunkFeeder(path, name, cfg, chunk_frames, ts.process, ts.reset, exact=exact)
-    hint = PoseHint(feeder, ts, path, float(np.sum(cfg.robot.section_lengths_mm)))
-    streamed = False
-    if streams_poses(cfg):
-        stream = PoseStream(cfg, consumer=hint, lengths=read_lengths(cfg))
-        capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
-        streamed = bool((getattr(capture, "extra", None) or {}).get("streamed"))
-        if streamed:
-            stream.finish(capture)
-        else:
-            poses = compute_poses(capture, cfg, read_lengths(cfg))
+
+    def __init__(self, path: Path, name: str, cfg) -> None:
+        self.path, self.name, self.cfg = Path(path), name, cfg
+        self.capture = None
+        self.streamed = False
+        self.rows_hint: int | None = None
+
+    def __iter__(self) -> Iterator[Poses]:
+        cfg, path = self.cfg, self.path
+        lengths = read_lengths(cfg)
+        if streams_poses(cfg):
+            entities = config_entities(cfg)
+            blocks = read_blocks(path, cfg, entities)
+            setup = header_setup(blocks.template, cfg) if blocks.streamed else None
+            if setup is not None:
+                self.streamed = True
+                yield from self._streamed(blocks, setup, lengths)
+                return
+            capture = read_capture(path, cfg, entities=entities)
+            poses = compute_poses(capture, cfg, lengths)
             check_reach(path, reach_check(poses, cfg, capture.length_units))
-    else:
-        take = load_take(path, cfg, name)
-        capture, poses = take.capture, take.poses
-    if not streamed:
-        hint.reserve(len(poses.frame))
-        hint.add(poses)
-        del poses
-    feeder.finish()
-    ts.store.seal()
-    return capture, streamed
+        else:
+            take = load_take(path, cfg, self.name)
+            capture, poses = take.capture, take.poses
+        self.capture, self.rows_hint = capture, len(poses.frame)
+        yield poses
+
+    def _streamed(self, blocks, setup, lengths) -> Iterator[Poses]:
+        tally = PoseTally()
+        early = EarlyReach(self.path, float(np.sum(self.cfg.robot.section_lengths_mm)))
+        rows = 0
+        for poses in iter_block_poses(blocks, self.cfg, setup, lengths, tally):
+            self.rows_hint = blocks.rows_hint
+            early.check(poses)
+            rows += len(poses.frame)
+            yield poses
+        capture = check_capture(self.path, self.cfg, blocks.capture)
+        if rows != capture.n_frames:
+            raise InputError(f"{capture.source}: {rows} rows streamed for {capture.n_frames} "
+                             "frames")
+        log_tally(capture.source, tally, lengths)
+        self.capture = capture
+
+
+def iter_pieces(pose_blocks: Iterable[Poses], path: Path, name: str, cfg,
+                chunk_frames: int | None, exact: bool = False) -> Iterator[Piece]:
+    """The pieces of a take from its pose blocks, re-cut to ``chunk_frames`` frames with a pose
+    (:func:`~phshape.pipeline.measures.recut`): what every use case loops over.
+
+    ``pose_blocks``: any iterable of consecutive :class:`~phshape.take.poses.Poses` blocks in
+    take order, of any sizes: a :class:`TakeSource` (a file), or a live stream's blocks as they
+    arrive (``time`` the source's time; the whole-take time rule and reach check are then the
+    caller's). The pieces hold whole curve batches, so the curves are the same bits whatever the
+    blocks were.
+    """
+    for start, poses in recut(pose_blocks, chunk_frames, exact):
+        yield Piece(poses_take(path, name, cfg, poses), start)
 
 
 @dataclass
-class PoseHint:
-    """The pose consumer: passes blocks to the feeder, the reader's row count to the take.
+class EarlyReach:
+    """The early unit check of a streamed take (:class:`TakeSource`)."""
 
-    It also stops a streamed take early whose first :data:`EARLY_REACH_FRAMES` frames with a
-    pose are more than :data:`EARLY_REACH_FACTOR` times too large or too small for the arm (a
-    unit mistake), instead of building every curve of a long take before the whole-take reach
-    check (which still decides every other take, with its factor 4) says so.
-    """
+    path: Path
+    arm_mm: float                  # sum(section_lengths_mm)
+    _seen: list = field(default_factory=list)
+    _n: int = 0
+    _done: bool = False
 
-    feeder: ChunkFeeder
-    ts: object             # the chunk loop (rows_hint)
-    path: Path | None = None
-    arm_mm: float = float("nan")   # sum(section_lengths_mm)
-    _early: list = field(default_factory=list)
-    _early_n: int = 0
-    _early_done: bool = False
-
-    def reserve(self, rows: int) -> None:
-        self.feeder.reserve(rows)
-        self.ts.rows_hint = int(rows)
-
-    def add(self, poses) -> None:
-        if not self._early_done:
-            self._early_reach(poses)
-        self.feeder.add(poses)
-
-    def _early_reach(self, poses) -> None:
+    def check(self, poses) -> None:
+        if self._done:
+            return
         valid = np.asarray(poses.valid, bool)
         d = np.linalg.norm(np.asarray(poses.tip)[valid] - np.asarray(poses.base)[valid], axis=1)
         d = d[np.isfinite(d)]
-        self._early.append(d)
-        self._early_n += d.size
-        if self._early_n < EARLY_REACH_FRAMES:
+        self._seen.append(d)
+        self._n += d.size
+        if self._n < EARLY_REACH_FRAMES:
             return
-        self._early_done = True
-        med = float(np.median(np.concatenate(self._early)))
-        self._early = []
+        self._done = True
+        med = float(np.median(np.concatenate(self._seen)))
+        self._seen = []
         r = med / self.arm_mm if self.arm_mm > 0 else float("nan")
         if np.isfinite(r) and not 1 / EARLY_REACH_FACTOR <= r <= EARLY_REACH_FACTOR:
             raise InputError(
-                f"{self.path}: the first {self._early_n} frames with a pose have a median "
+                f"{self.path}: the first {self._n} frames with a pose have a median "
                 f"base-to-tip distance of {med:.4g} mm, but the configured arm is "
                 f"{self.arm_mm:.4g} mm long (sum of section_lengths_mm): {scale_fix(r)}. "
                 "The take was not read further.")
-
-    def clear(self) -> None:
-        self.feeder.clear()
 
 
 #: A streamed take is checked for a unit mistake once this many frames with a pose are read ...
@@ -140,30 +197,31 @@ def whole_take_checks(path: Path, cfg, capture, store: FrameStore, truth, stream
     offset)``; else None (the blocks' time is the poses' time).
     """
     rule = None
+    sc = store.schema
     if streamed:
         n = store.n
-        reach = column_source(store, "reach")
+        reach = column_source(store, sc.REACH)
         med = median(reach, count_values(reach))
         check_reach(path, ReachCheck(med, float(np.sum(cfg.robot.section_lengths_mm)),
                                      capture.length_units, count_values(reach)))
         rate = capture.export_frame_rate
         if rate and rate > 0 and n:
             def lag():
-                for _, c in store.blocks(["frame", "tfile"]):
-                    yield c["tfile"] - c["frame"] / rate
+                for _, c in store.blocks([sc.FRAME, sc.TIME_FILE]):
+                    yield c[sc.TIME_FILE] - c[sc.FRAME] / rate
             offset = rate_time_offset(median(lag, n))
-            resid = max(float(np.max(np.abs(c["tfile"] - (c["frame"] / rate + offset))))
-                        for _, c in store.blocks(["frame", "tfile"]))
+            resid = max(float(np.max(np.abs(c[sc.TIME_FILE] - (c[sc.FRAME] / rate + offset))))
+                        for _, c in store.blocks([sc.FRAME, sc.TIME_FILE]))
             if rate_time_agrees(str(capture.source), resid):
                 rule = (float(rate), float(offset))
                 if anim is not None:
                     anim["time"] = anim["frame"] / rate + offset
     if truth is None:
         return rule
-    if not any(c["has"].any() for _, c in store.blocks(["has"])):
+    if not any(c[sc.HAS_TRUTH].any() for _, c in store.blocks([sc.HAS_TRUTH])):
         raise InputError(f"{truth.path}: none of its {truth.frames.size} frames is a frame of "
                          f"the take {path} (frame numbers are the take's Frame column).")
-    base, tip = column_source(store, "tbase"), column_source(store, "ttip")
+    base, tip = column_source(store, sc.TRUTH_BASE), column_source(store, sc.TRUTH_TIP)
     nv = count_values(base)
     if nv:
         d_base, d_tip = median(base, nv), median(tip, nv)
@@ -200,13 +258,15 @@ def mean_blocks(stores: list[FrameStore], k: int, truth: bool = False,
     ``only``: the curves (indices) whose means are read; the others are None.
     """
     use = list(range(k)) if only is None else only
-    names = [f"d{i}" for i in use] + ([f"tm{i}" for i in range(k)] +
-                                      [f"tx{i}" for i in range(k)] if truth else [])
     for st in stores:
+        sc = st.schema
+        names = [sc.distance(i) for i in use] + ([sc.truth_mean(i) for i in range(k)] +
+                                                 [sc.truth_max(i) for i in range(k)]
+                                                 if truth else [])
         for _, c in st.blocks(names):
-            yield ([posture_means(c[f"d{i}"]) if i in use else None for i in range(k)],
-                   [c[f"tm{i}"] for i in range(k)] if truth else None,
-                   [c[f"tx{i}"] for i in range(k)] if truth else None)
+            yield ([posture_means(c[sc.distance(i)]) if i in use else None for i in range(k)],
+                   [c[sc.truth_mean(i)] for i in range(k)] if truth else None,
+                   [c[sc.truth_max(i)] for i in range(k)] if truth else None)
 
 
 def series(stores, k, pick, only: list[int] | None = None):
@@ -331,16 +391,19 @@ def write_store_errors(out: Path, store: FrameStore, curves: list[str], words: l
     names = np.asarray(level_names)
     m = len(level_names)
     lut = np.asarray(words + [""], dtype=str)
+    sc = store.schema
     with table_writer(parquet=out / "errors.parquet", csv=out / "errors.csv") as tw:
-        for i, fam in enumerate(curves):
-            for _, c in store.blocks(["frame", "lmiss", f"d{i}", f"s{i}"], WRITE_FRAMES):
-                k = c["frame"].size
-                st = lut[c[f"s{i}"]]
+        for fam in curves:
+            for _, c in store.blocks([sc.FRAME, sc.LEVEL_MISSING, sc.distance(fam),
+                                      sc.status(fam)], WRITE_FRAMES):
+                k = c[sc.FRAME].size
+                st = lut[c[sc.status(fam)]]
                 status = np.where((st == "ok")[:, None],
-                                  np.where(c["lmiss"], "level-missing", "ok"),
+                                  np.where(c[sc.LEVEL_MISSING], "level-missing", "ok"),
                                   np.repeat(st[:, None], m, axis=1))
-                tw.write({"frame": np.repeat(c["frame"], m), "curve": np.full(k * m, fam),
-                          "level": np.tile(names, k), "distance_mm": c[f"d{i}"].ravel(),
+                tw.write({"frame": np.repeat(c[sc.FRAME], m), "curve": np.full(k * m, fam),
+                          "level": np.tile(names, k),
+                          "distance_mm": c[sc.distance(fam)].ravel(),
                           "status": status.astype(str).ravel()})
             if store.n == 0:
                 tw.write({"frame": np.zeros(0, np.int64), "curve": np.full(0, fam),
@@ -352,26 +415,29 @@ def write_store_truth_errors(out: Path, store: FrameStore, curves: list[str],
                         words: list[str]) -> None:
     """truth_errors.parquet (:func:`~phshape.pipeline.measures.write_truth_errors`'s rows)."""
     lut = np.asarray(words + [""], dtype=str)
+    sc = store.schema
     with table_writer(parquet=out / "truth_errors.parquet") as tw:
-        for i, fam in enumerate(curves):
+        for fam in curves:
             wrote = False
-            for _, c in store.blocks(["frame", "has", f"tm{i}", f"tx{i}", f"s{i}"],
-                                     WRITE_FRAMES):
-                h = c["has"]
+            for _, c in store.blocks([sc.FRAME, sc.HAS_TRUTH, sc.truth_mean(fam),
+                                      sc.truth_max(fam), sc.status(fam)], WRITE_FRAMES):
+                h = c[sc.HAS_TRUTH]
                 if not h.any() and wrote:
                     continue
-                tw.write({"frame": c["frame"][h], "curve": np.full(int(h.sum()), fam),
-                          "mean_mm": c[f"tm{i}"][h], "max_mm": c[f"tx{i}"][h],
-                          "status": lut[c[f"s{i}"][h]].astype(str)})
+                tw.write({"frame": c[sc.FRAME][h], "curve": np.full(int(h.sum()), fam),
+                          "mean_mm": c[sc.truth_mean(fam)][h],
+                          "max_mm": c[sc.truth_max(fam)][h],
+                          "status": lut[c[sc.status(fam)][h]].astype(str)})
                 wrote = True
 
 
 
 
-def truth_columns(truth, sub, tm, curves: list[str]) -> dict:
-    """A piece's store columns of the truth: ``has``, the distances the truth check takes
-    medians of (``tbase``: first true sample to the base point, ``ttip``: last one to the
-    tracked tip, on frames with a pose and a truth) and each curve's ``tm{i}`` / ``tx{i}``."""
+def truth_columns(sc: FrameSchema, truth, sub, tm) -> dict:
+    """A piece's store columns of the truth (schema ``sc``): whether a frame has one, the
+    distances the truth check takes medians of (first true sample to the base point, last one
+    to the tracked tip, on frames with a pose and a truth) and each curve's per-frame mean and
+    max distance to the truth."""
     p = sub.poses
     n = len(p.frame)
     pts, has = truth.aligned(p.frame)
@@ -382,7 +448,7 @@ def truth_columns(truth, sub, tm, curves: list[str]) -> dict:
         tbase[v] = np.linalg.norm(pts[v, 0], axis=1)
         last = pts[v][np.arange(int(v.sum())), last_idx]
         ttip[v] = np.linalg.norm(last - np.asarray(p.tip)[v], axis=1)
-    cols = {"has": np.asarray(tm.has, bool), "tbase": tbase, "ttip": ttip}
-    for i, fam in enumerate(curves):
-        cols[f"tm{i}"], cols[f"tx{i}"] = tm.mean[fam], tm.max[fam]
+    cols = {sc.HAS_TRUTH: np.asarray(tm.has, bool), sc.TRUTH_BASE: tbase, sc.TRUTH_TIP: ttip}
+    for fam in sc.curves:
+        cols[sc.truth_mean(fam)], cols[sc.truth_max(fam)] = tm.mean[fam], tm.max[fam]
     return cols

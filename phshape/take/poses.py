@@ -14,6 +14,7 @@ kept (NaN, ``valid`` False, a ``reason``), counted and reported; never dropped.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -659,32 +660,82 @@ def compute_poses(cap: Capture, cfg: Config, lengths: LengthsRows | None = None)
     return _assemble(cap, cfg, setup, _block_poses(cap, cfg, setup), lengths)
 
 
-class PoseStream:
-    """The poses of a take computed block by block while a reader hands its rows over.
+def join_short_blocks(blocks: Iterable[Capture], min_rows: int) -> Iterator[Capture]:
+    """Consecutive blocks of rows, each joined to its neighbour while either has fewer than
+    ``min_rows`` rows (numpy takes other loops for one-row arrays: ``einsum`` over a single
+    frame rounds differently, and the poses must not depend on where a reader's blocks end).
+    The last block is held until the next one comes, so the output never ends on a short block
+    that could have been joined."""
+    held = None
+    for block in blocks:
+        if held is None:
+            held = block
+        elif held.n_frames < min_rows or block.n_frames < min_rows:
+            held = replace(held, frame=np.concatenate([held.frame, block.frame]),
+                           time=np.concatenate([held.time, block.time]),
+                           data=np.concatenate([held.data, block.data]))
+        else:
+            yield held
+            held = block
+    if held is not None:
+        yield held
 
-    The sink of :func:`phshape.io.motive.read_motive_csv`: only the per-frame poses stay, never
-    the take's columns. For configs where :func:`streams_poses` holds; the result equals
-    :func:`compute_poses` on the whole take.
+
+def block_poses(block: Capture, cfg: Config, setup: PoseSetup,
+                lengths: LengthsRows | None = None) -> tuple[Poses, int]:
+    """The poses of a block of rows, each frame on its own (:func:`streams_poses`), and the
+    number of its frames without a lengths row.
+
+    ``time`` is the file's time (``time_recomputed`` False): the whole-take time rule is the
+    caller's (:func:`rate_time_offset`, :func:`rate_time_agrees`). A pure function of the block.
+    """
+    cap = prepare_capture(block, cfg)
+    part = _block_poses(cap, cfg, setup)
+    joined = _join_lengths(cap, cfg, lengths)
+    return _poses(cap, cfg, setup, part, joined, np.asarray(cap.time, float).copy(), False), \
+        joined[2]
+
+
+def header_setup(header: Capture, cfg: Config) -> PoseSetup | None:
+    """The pose setup of a take from its header (a capture without rows), or None when the
+    header leaves the length unit unknown (:func:`compute_poses` on the whole take says so)."""
+    try:
+        return pose_setup(prepare_capture(header, cfg), cfg)
+    except ConfigError:
+        return None
+
+
+def iter_block_poses(blocks: Iterable[Capture], cfg: Config, setup: PoseSetup,
+                     lengths: LengthsRows | None = None,
+                     tally: PoseTally | None = None) -> Iterator[Poses]:
+    """The poses of a take's blocks of rows, in order (:func:`block_poses` over
+    :func:`join_short_blocks`); ``tally`` sums what the take's pose log lines say
+    (:func:`log_tally` writes them once the take is read)."""
+    if not streams_poses(cfg):
+        raise ConfigError("these poses need the whole take ([reference] or a cluster "
+                          "without cluster_layout_mm); use compute_poses")
+    for block in join_short_blocks(blocks, PoseStream.MIN_ROWS):
+        poses, no_lengths = block_poses(block, cfg, setup, lengths)
+        if tally is not None:
+            tally.add(poses, no_lengths)
+        yield poses
+
+
+class PoseStream:
+    """The poses of a whole take gathered block by block (``for block in iter_blocks(...):
+    stream.add(block)``): only the per-frame poses stay, never the take's columns. For configs
+    where :func:`streams_poses` holds; the result equals :func:`compute_poses` on the whole take.
     """
 
-    #: Blocks of fewer rows are joined to a neighbour before their poses are computed: numpy
-    #: takes other loops for one-row arrays (``einsum`` over a single frame rounds differently),
-    #: and the poses must not depend on where the reader's blocks end.
+    #: Blocks of fewer rows are joined to a neighbour before their poses are computed
+    #: (:func:`join_short_blocks`).
     MIN_ROWS = 16
 
-    def __init__(self, cfg: Config, consumer=None, lengths: LengthsRows | None = None) -> None:
-        """``consumer``: an object with ``add(poses)`` and ``clear()``; when given, each block's
-        :class:`Poses` go to ``consumer.add`` in file order (``time`` is the file's time,
-        ``time_recomputed`` False: the whole-take time rule is the caller's, see
-        :func:`rate_time_offset`) and nothing of them is kept here; ``lengths`` are then joined
-        per block. :meth:`finish` writes the whole take's pose log lines."""
+    def __init__(self, cfg: Config) -> None:
         if not streams_poses(cfg):
             raise ConfigError("these poses need the whole take ([reference] or a cluster "
                               "without cluster_layout_mm); use compute_poses")
         self.cfg = cfg
-        self._consumer = consumer
-        self._lengths = lengths
-        self.tally = PoseTally()
         self._rows = 0                      # rows computed so far
         self._capacity = 0                  # rows the arrays are allocated for (reserve)
         self._arrays: dict = {}             # key -> per-frame array, rows [0, _rows) filled
@@ -695,24 +746,12 @@ class PoseStream:
     def reserve(self, rows: int) -> None:
         """At most ``rows`` rows will be added: the pose arrays are allocated once, filled in
         place (no per-block pieces beside the whole-take arrays)."""
-        self._capacity = max(int(rows), 0) if self._consumer is None else 0
-        if self._consumer is not None:
-            self._consumer.reserve(int(rows))
+        self._capacity = max(int(rows), 0)
 
     def accepts(self, header: Capture) -> bool:
         """False if the take's header leaves the length unit unknown (compute_poses says so)."""
-        try:
-            self._setup = pose_setup(prepare_capture(header, self.cfg), self.cfg)
-        except ConfigError:
-            return False
-        return True
-
-    def clear(self) -> None:
-        self._rows, self._arrays, self._reasons = 0, {}, []
-        self._pending = None
-        self.tally = PoseTally()
-        if self._consumer is not None:
-            self._consumer.clear()
+        self._setup = header_setup(header, self.cfg)
+        return self._setup is not None
 
     def add(self, block: Capture) -> None:
         """Rows following those added before (the last block waits for the next one)."""
@@ -732,15 +771,6 @@ class PoseStream:
         if self._setup is None:
             self._setup = pose_setup(cap, self.cfg)
         part = _block_poses(cap, self.cfg, self._setup)
-        if self._consumer is not None:
-            joined = _join_lengths(cap, self.cfg, self._lengths)
-            poses = _poses(cap, self.cfg, self._setup, part, joined,
-                           np.asarray(cap.time, float).copy(), False)
-            self.tally.add(poses, joined[2])
-            self._rows += cap.n_frames
-            self._reasons.append(np.zeros(0, str))
-            self._consumer.add(poses)
-            return
         self._reasons.append(part.pop("reason"))
         k = cap.n_frames
         lo, hi = self._rows, self._rows + k
@@ -757,10 +787,8 @@ class PoseStream:
             self._arrays[key][lo:hi] = value
         self._rows = hi
 
-    def finish(self, cap: Capture, lengths: LengthsRows | None = None) -> Poses | None:
-        """The Poses of the whole take; ``cap`` holds its frame, time and header (no columns).
-
-        With a consumer: None (every block went to it), after the take's pose log lines."""
+    def finish(self, cap: Capture, lengths: LengthsRows | None = None) -> Poses:
+        """The Poses of the whole take; ``cap`` holds its frame, time and header (no columns)."""
         cap = prepare_capture(cap, self.cfg)
         if self._pending is not None:
             self._compute(self._pending)
@@ -768,12 +796,6 @@ class PoseStream:
         if not self._reasons:
             raise InputError(f"{cap.source}: no rows were streamed")
         n = self._rows
-        if self._consumer is not None:
-            self._reasons, self._rows = [], 0
-            if n != cap.n_frames:
-                raise InputError(f"{cap.source}: {n} rows streamed for {cap.n_frames} frames")
-            log_tally(cap.source, self.tally, self._lengths)
-            return None
         # rows fewer than reserved (blank lines): views, or copies when much was reserved
         arrays = {key: arr if arr.shape[0] == n else arr[:n] if n >= 0.9 * arr.shape[0]
                   else arr[:n].copy() for key, arr in self._arrays.items()}

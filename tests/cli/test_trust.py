@@ -449,8 +449,12 @@ def test_a_streamed_take_with_a_unit_mistake_stops_after_its_first_frames(
     # a long take would otherwise build every curve before the whole-take reach check fails
     built = []
     monkeypatch.setattr(takestream, "EARLY_REACH_FRAMES", 10)
-    monkeypatch.setattr(takestream.ChunkFeeder, "add",
-                        lambda self, poses: built.append(len(poses.frame)))
+    real_recut = takestream.recut
+
+    def watched(blocks, *a, **k):       # the pose blocks that reach the pieces
+        return real_recut((built.append(len(b.frame)) or b for b in blocks), *a, **k)
+
+    monkeypatch.setattr(takestream, "recut", watched)
     lines = (take_copy / "take.csv").read_text().splitlines(keepends=True)
     lines[0] = lines[0].replace("Length Units,Meters", "Length Units,Millimeters")
     (take_copy / "take.csv").write_text("".join(lines))

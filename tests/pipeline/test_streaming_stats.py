@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from phshape.pipeline import measures
 from phshape.pipeline import streaming as st
-from phshape.pipeline.measures import ChunkFeeder, frame_chunks
+from phshape.pipeline.measures import frame_chunks, recut
 from phshape.take.poses import Poses
 
 
@@ -91,19 +92,19 @@ def _poses(valid: np.ndarray, first: int) -> Poses:
                  reason=np.where(valid, "", "no tip"), world_to_base=np.zeros((n, 4, 4)))
 
 
+def _blocks(valid: np.ndarray, block: int):
+    return (_poses(valid[lo:lo + block], lo) for lo in range(0, valid.size, block))
+
+
 @pytest.mark.parametrize("block", [1, 7, 500, 5000])
-def test_chunk_feeder_pieces_hold_whole_chunks_whatever_the_blocks(block, monkeypatch):
-    monkeypatch.setattr(ChunkFeeder, "FLUSH_ROWS", 300)
+def test_recut_pieces_hold_whole_chunks_whatever_the_blocks(block, monkeypatch):
+    monkeypatch.setattr(measures, "FLUSH_ROWS", 300)
     rng = np.random.default_rng(2)
     valid = rng.random(5000) > 0.3
     valid[:700] = False            # a leading run without a pose longer than FLUSH_ROWS
     valid[2000:2600] = False       # and one inside a chunk
-    pieces = []
-    feeder = ChunkFeeder("t.csv", "t", None, 1024, lambda take, start: pieces.append(
-        (start, take.poses.frame.copy(), take.poses.valid.copy())))
-    for lo in range(0, valid.size, block):
-        feeder.add(_poses(valid[lo:lo + block], lo))
-    assert feeder.finish() == valid.size
+    pieces = [(start, p.frame.copy(), p.valid.copy())
+              for start, p in recut(_blocks(valid, block), 1024)]
     assert np.array_equal(np.concatenate([f for _, f, _ in pieces]), np.arange(valid.size))
     assert all(start == f[0] for start, f, _ in pieces)
     counts = [int(v.sum()) for _, _, v in pieces]
@@ -115,14 +116,73 @@ def test_chunk_feeder_pieces_hold_whole_chunks_whatever_the_blocks(block, monkey
 
 
 @pytest.mark.parametrize("block", [1, 7, 500, 5000])
-def test_exact_chunk_feeder_pieces_are_frame_chunks(block):
+def test_exact_recut_pieces_are_frame_chunks(block):
     rng = np.random.default_rng(4)
     valid = rng.random(5000) > 0.3
     valid[2000:2600] = False
-    starts = []
-    feeder = ChunkFeeder("t.csv", "t", None, 1024, lambda take, start: starts.append(
-        (start, start + len(take.poses.frame))), exact=True)
-    for lo in range(0, valid.size, block):
-        feeder.add(_poses(valid[lo:lo + block], lo))
-    feeder.finish()
+    starts = [(start, start + len(p.frame)) for start, p in
+              recut(_blocks(valid, block), 1024, exact=True)]
     assert [slice(a, b) for a, b in starts] == frame_chunks(valid, 1024)
+
+
+def test_recut_is_pulled_piece_by_piece():
+    # a piece is out as soon as its blocks are in: the source is not read ahead
+    valid = np.ones(4096, bool)
+    read = []
+
+    def source():
+        for lo in range(0, valid.size, 512):
+            read.append(lo)
+            yield _poses(valid[lo:lo + 512], lo)
+
+    it = recut(source(), 1024)
+    start, first = next(it)
+    assert start == 0 and first.frame.size == 1024 and read == [0, 512]
+    assert [s for s, _ in it] == [1024, 2048, 3072]
+
+
+def test_an_empty_take_is_one_empty_piece():
+    got = list(recut(iter([_poses(np.zeros(0, bool), 0)]), 1024))
+    assert len(got) == 1 and got[0][0] == 0 and got[0][1].frame.size == 0
+
+
+def _block(sc: st.FrameSchema, n: int) -> dict:
+    rng = np.random.default_rng(5)
+    out = {}
+    for c in sc.columns:
+        shape = (n, *c.shape)
+        dt = np.dtype(c.dtype)
+        out[c.name] = (rng.random(shape) > 0.5 if dt.kind == "b" else
+                       rng.integers(0, 5, shape).astype(dt) if dt.kind == "i" else
+                       rng.normal(size=shape))
+    return out
+
+
+def test_a_frame_store_with_a_schema_takes_exactly_its_columns(tmp_path):
+    sc = st.FrameSchema(("hermite", "quintic-ph"), 3, truth=True)
+    assert sc.distance("quintic-ph") == sc.distance(1) != sc.distance(0)
+    names = [c.name for c in sc.columns]
+    assert len(set(names)) == len(names) and sc.truth_max("hermite") in names
+    store = st.FrameStore(tmp_path / "s", sc)
+    block = _block(sc, 7)
+    store.append(block)
+    bad = dict(block)
+    bad["d0"] = bad.pop(sc.distance(0))       # the old string-coded name
+    with pytest.raises(ValueError, match="not in the store's schema"):
+        store.append(bad)
+    short = {k: v for k, v in block.items() if k != sc.status("hermite")}
+    with pytest.raises(ValueError, match="missing"):
+        store.append(short)
+    wrong = dict(block, **{sc.distance(1): np.zeros((7, 2))})
+    with pytest.raises(ValueError, match="per-frame shape"):
+        store.append(wrong)
+    lossy = dict(block, **{sc.FRAME: np.zeros(7)})     # float frames are not int64
+    with pytest.raises(ValueError, match="is not"):
+        store.append(lossy)
+    with pytest.raises(KeyError):
+        sc.status("arc")
+    store.seal()
+    back = st.FrameStore.open(tmp_path / "s")
+    assert back.schema == sc and back.n == 7
+    np.testing.assert_array_equal(back.read(sc.distance("quintic-ph"), 0, 7),
+                                  block[sc.distance("quintic-ph")])
