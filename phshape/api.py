@@ -17,9 +17,9 @@ A worked example (docs/api.md runs it in the tests)::
     fk = phshape.fk("data/cbha_trajectory", methods="ph,arc")
 
 Arrays are batch first, millimetres and radians, in the robot's base frame, as everywhere in
-phshape. ``compare_curves``, ``ik`` and ``fk`` run the command's use case (into a temporary run
-folder, which is removed) and return the tables the command writes, read back: a notebook sees
-exactly what ``phshape compare-curves`` would have written.
+phshape. ``compare_curves`` computes the command's tables in memory and writes nothing; ``ik``
+and ``fk`` run the command's use case (into a temporary run folder, which is removed) and return
+the tables the command writes, read back.
 """
 
 from __future__ import annotations
@@ -44,6 +44,8 @@ from phshape.pipeline.common import (
     build_curves,
     read_capture,
     read_lengths,
+    resolve_takes,
+    take_names,
 )
 from phshape.pipeline.reconstruct import shape_columns
 from phshape.plot.api import backbones_figure
@@ -192,6 +194,8 @@ class Comparison:
     summary: pandas.DataFrame
     summary_levels: pandas.DataFrame
     paired: pandas.DataFrame | None
+    #: The whole computed comparison (counts, postures, per-frame store in memory).
+    result: object = None
 
 
 @dataclass(frozen=True)
@@ -218,19 +222,22 @@ def _one_take(take) -> list[str]:
 def compare_curves(take, *, config=None, curves: str | None = None,
                    selection: str | None = None, energy: str = "bending",
                    tangent_scale: str = "chord") -> Comparison:
-    """Compare curve families on one take (as ``phshape compare-curves TAKE``).
+    """Compare curve families on one take (what ``phshape compare-curves TAKE`` computes).
 
     ``take`` is a take file or a folder holding one (its config.toml is used unless
-    ``config`` is given). Returns the tables the command writes.
+    ``config`` is given). Returns the tables the command writes, computed in memory: nothing is
+    written (no run folder, no scratch files), so the take's per-frame numbers are held in
+    memory (about 100 bytes per frame and curve; the command keeps them on disk instead).
     """
-    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp:
-        out = Path(tmp) / "run"
-        res = _compare_use_case.compare_curves(
-            _one_take(take), config, curves, _curve_options(selection, energy, tangent_scale), out)
-        paired = out / "paired.csv"
-        return Comparison(res.headline, read_table(out / "errors.parquet"),
-                          read_table(out / "summary.csv"), read_table(out / "summary_levels.csv"),
-                          read_table(paired) if paired.exists() else None)
+    paths = resolve_takes(_one_take(take))
+    if len(paths) != 1:
+        raise InputError(f"compare_curves compares one take; {len(paths)} given "
+                         f"({', '.join(str(p) for p in paths[:3])}...): call it per take.")
+    names = _compare_use_case.parse_curves(curves)
+    res = _compare_use_case.compute_take(paths[0], take_names(paths)[0], config, names,
+                                         _curve_options(selection, energy, tangent_scale))
+    return Comparison(res.headline, res.errors_table(), res.summary_table(),
+                      res.levels_table(), res.paired_table(), res)
 
 
 def _kinematics(kind: str, take, config, methods, selection, energy, tangent_scale,

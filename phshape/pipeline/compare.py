@@ -10,21 +10,17 @@ from __future__ import annotations
 
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES, get_family, reference_family
+from phshape.curves import CURVE_FAMILIES, DERIVED_FAMILIES, reference_family
 from phshape.errors import InputError
-from phshape.io.outputs import (
-    atomic_write_text,
-    file_sha256,
-    write_json,
-    write_table,
-)
-from phshape.io.report import Report, command_line
+from phshape.io.outputs import frame_table
 from phshape.io.truth import read_truth, truth_path_for
+from phshape.pipeline import compare_report as report
 from phshape.pipeline.common import (
     DEFAULT_COMPARE,
     CurveOptions,
@@ -32,7 +28,6 @@ from phshape.pipeline.common import (
     RunResult,
     build_curves,
     load_config_for,
-    make_manifest,
     no_progress,
     resolve_takes,
     run_folder,
@@ -43,19 +38,15 @@ from phshape.pipeline.common import (
 from phshape.pipeline.measures import (
     FIGURE_FRAMES,
     LEVEL_COLUMNS,
-    MM,
     SUMMARY_COLUMNS,
+    TRUTH_SUMMARY_COLUMNS,
     chunk_size,
     headline,
     marker_distances,
     measure_truth,
     rows_in,
-    summary_sections,
-    write_latex,
-    write_summary,
 )
 from phshape.pipeline.streaming import (
-    READ_FRAMES,
     FrameSchema,
     FrameStore,
     Moments,
@@ -63,47 +54,23 @@ from phshape.pipeline.streaming import (
 )
 from phshape.pipeline.takestream import (
     TakeSource,
+    error_blocks,
     iter_pieces,
     summary_stats,
     truth_columns,
     whole_take_checks,
-    write_store_errors,
-    write_store_truth_errors,
 )
-from phshape.plot import FigureOptions, current_output, figure_output
-from phshape.plot import compare as pc
+from phshape.plot import FigureOptions, figure_output
+from phshape.plot import compare as pc  # noqa: F401 - the figures module (tests spy on it)
 from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
-from phshape.plot.animation import animate_take, decimate
-from phshape.take.metrics import PAIRED_COLUMNS, best_curves, posture_means
-from phshape.version import __version__
+from phshape.plot.animation import decimate
+from phshape.take.metrics import PAIRED_COLUMNS, best_curves
 
 __all__ = ["SUMMARY_COLUMNS", "LEVEL_COLUMNS", "SCRATCH", "compare_curves", "compare_take",
            "parse_curves"]
 
 #: The folder (in a take's output folder) of its frame store while the run lasts.
 SCRATCH = ".phshape-scratch"
-
-METHOD = (
-    "Each frame's base and tip poses (base frame: origin at the base backbone point, z along "
-    "the base tangent) give G1 Hermite data; every compared curve family interpolates them "
-    "(thesis ch. 3: cubic Hermite/Bezier, the PH cubic, the PH quintic with its free angles "
-    "chosen by `{selection}`, the circular arc). A tracked level's error is its distance to the "
-    "closest point of the curve (safeguarded Newton on a sampled bracket, not the nearest "
-    "sample); a posture's error is the mean over the levels tracked in it. The PH quintic "
-    "Hermite interpolants follow Farouki et al. (2008); lengths and energies of PH curves are "
-    "exact polynomial integrals.")
-
-
-def corrected_pairs(curves: list[str]) -> list[tuple[str, str]]:
-    """``(base family, calibrated family)`` for each compared family a calibration corrects
-    whose base family is compared too (the report's before/after table)."""
-    out = []
-    for nm in curves:
-        cls = get_family(nm)
-        if getattr(cls, "needs_calibration", False) and cls.base_family in curves:
-            out.append((cls.base_family, nm))
-    return out
-
 
 def parse_curves(spec: str | None, calibration=None) -> list[str]:
     """``hermite,bezier,...`` -> validated list (``quintic-ph-cal`` needs a calibration)."""
@@ -127,7 +94,8 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
                  out: Path, calibration=None, figures: FigureOptions | None = None,
                  animate: bool = False, chunk_frames: int | None = None,
                  progress: Progress = no_progress) -> dict:
-    """Compare the curves on one take, writing tables, figures and a report into ``out``.
+    """Compare the curves on one take (:func:`compute_take`) and render it into ``out``
+    (:func:`phshape.pipeline.compare_report.write_take`); the take's counts.
 
     Frames are processed in chunks of ``chunk_frames`` frames with a pose (default
     :data:`~phshape.pipeline.measures.DEFAULT_CHUNK_FRAMES`); a Motive CSV whose poses depend on
@@ -138,8 +106,13 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     equal a one-chunk run.
     """
     with figure_output(figures):
-        return _compare_take(path, name, config, curves, opts, out, calibration, animate,
-                             chunk_frames, progress)
+        res = compute_take(path, name, config, curves, opts, calibration, animate, chunk_frames,
+                           Path(out) / SCRATCH, progress)
+        report.write_take(res, Path(out), progress)
+    return {"name": name, "path": str(path), "total": res.n_frames, "ok": res.n_common,
+            "store": str(res.store.folder), "times": res.times, "level_names": res.level_names,
+            "headline": res.headline, "counts": res.counts,
+            "with_truth": res.truth_path is not None}
 
 
 def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[int]]:
@@ -187,7 +160,7 @@ class _TakeStream:
     the animation and the truth figure draw.
     """
 
-    def __init__(self, cfg, curves, opts, calibration, truth, animate, scratch: Path,
+    def __init__(self, cfg, curves, opts, calibration, truth, animate, scratch: Path | None,
                  progress) -> None:
         self.cfg, self.curves, self.opts = cfg, curves, opts
         self.calibration, self.truth, self.animate = calibration, truth, animate
@@ -198,7 +171,7 @@ class _TakeStream:
     def reset(self) -> None:
         if getattr(self, "store", None) is not None:
             self.store.close()
-        if self.scratch.exists():
+        if self.scratch is not None and self.scratch.exists():
             shutil.rmtree(self.scratch)
         self.store = FrameStore(self.scratch, FrameSchema(
             tuple(self.curves), len(self.cfg.levels), self.truth is not None))
@@ -333,8 +306,82 @@ def _status_counts(store: FrameStore, curves: list[str], words: list[str]) -> di
     return counts
 
 
-def _compare_take(path, name, config, curves, opts, out, calibration, animate, chunk_frames,
-                  progress) -> dict:
+@dataclass
+class TakeComparison:
+    """compare-curves on one take, computed: its tables and the numbers its report needs.
+
+    Made by :func:`compute_take` (no output written); :mod:`phshape.pipeline.compare_report`
+    renders it (tables, figures, manifest, report). ``store`` holds the per-frame numbers
+    (:class:`~phshape.pipeline.streaming.FrameStore`, schema
+    :class:`~phshape.pipeline.streaming.FrameSchema`): on disk in the run's scratch folder for
+    the CLI (memory bound), in memory for the Python API.
+    """
+
+    name: str
+    path: Path
+    cfg: object
+    curves: list
+    level_names: list
+    opts: CurveOptions
+    chunk_frames: int | None
+    animate: bool
+    store: FrameStore
+    words: list                  # status code -> status word
+    summary: list                # summary.csv rows
+    paired: list                 # paired.csv rows
+    levels: list                 # summary_levels.csv rows
+    groups: list                 # identical-curve groups
+    headline: str
+    counts: dict                 # per curve: ok / no_solution / no_pose frames
+    level_missing: dict          # level -> frames where it is missing
+    no_pose: dict                # reason -> frames without a pose
+    times: dict                  # curve -> µs per posture
+    timings: dict                # read, curves_and_distances (s)
+    started: float               # perf_counter at the start (the manifest's total time)
+    truth_path: Path | None
+    has_truth: int               # frames with a truth
+    picks: dict                  # the posture figure's postures (best, worst, lose)
+    truth_samples: dict          # evenly spread rows of the truth figure (h, per curve)
+    anim: dict | None            # the animation's frames
+    streamed: bool
+    pieces: int
+
+    @property
+    def n_frames(self) -> int:
+        return self.store.n
+
+    @property
+    def n_common(self) -> int:
+        return self.summary[0]["n_common"] if self.summary else 0
+
+    def summary_table(self) -> pd.DataFrame:
+        """summary.csv as a DataFrame."""
+        cols = SUMMARY_COLUMNS + [c for c in TRUTH_SUMMARY_COLUMNS
+                                  if self.summary and c in self.summary[0]]
+        return frame_table({k: [r[k] for r in self.summary] for k in cols})
+
+    def paired_table(self) -> pd.DataFrame:
+        return frame_table({k: [r[k] for r in self.paired] for k in PAIRED_COLUMNS})
+
+    def levels_table(self) -> pd.DataFrame:
+        return frame_table({k: [r[k] for r in self.levels] for k in LEVEL_COLUMNS})
+
+    def errors_table(self) -> pd.DataFrame:
+        """errors.parquet as a DataFrame (every frame x curve x level: memory grows with the
+        take; the CLI writes it block by block instead)."""
+        parts = list(error_blocks(self.store, self.curves, self.words, self.level_names))
+        return frame_table({k: np.concatenate([b[k] for b in parts]) for k in parts[0]})
+
+
+def compute_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
+                 calibration=None, animate: bool = False, chunk_frames: int | None = None,
+                 scratch: Path | None = None,
+                 progress: Progress = no_progress) -> TakeComparison:
+    """Compare the curves on one take: a :class:`TakeComparison`, no output written.
+
+    The take is pulled piece by piece (:func:`~phshape.pipeline.takestream.iter_pieces`); the
+    per-frame numbers go to a frame store in ``scratch`` (None: in memory).
+    """
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
     if not cfg.levels:
@@ -343,41 +390,21 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
     level_names = [lv.name for lv in cfg.levels]
     tpath = truth_path_for(Path(path))
     truth = read_truth(tpath) if tpath is not None else None
-    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, Path(out) / SCRATCH,
-                     progress)
+    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, scratch, progress)
     source = TakeSource(Path(path), name, cfg)
     for piece in iter_pieces(source, Path(path), name, cfg, chunk_frames):
         ts.rows_hint = source.rows_hint
         ts.process(piece.take, piece.start)
     store = ts.store.seal()
-    capture, streamed = source.capture, source.streamed
     n = store.n
     anim = _anim_arrays(ts) if animate else None
-    whole_take_checks(Path(path), cfg, capture, store, truth, streamed, anim)
+    whole_take_checks(Path(path), cfg, source.capture, store, truth, source.streamed, anim)
     progress("curves and distances", max(n, 1), max(n, 1))
     times = {fam: 1e6 * ts.seconds[fam] / max(ts.posed[fam], 1) for fam in curves}
     # the take is read while its curves are built: "read" is the rest of that pass
     t_curves = ts.busy
     t_read = time.perf_counter() - t0 - t_curves
-
-    write_store_errors(out, store, curves, ts.words, level_names)
     st = summary_stats([store], curves, times, truth is not None)
-    rows, prows = st.rows, st.prows
-    write_summary(out, rows)
-    lrows = _level_rows(store, curves, level_names)
-    write_table({k: [r[k] for r in lrows] for k in LEVEL_COLUMNS}, csv=out / "summary_levels.csv")
-    write_table({k: [r[k] for r in prows] for k in PAIRED_COLUMNS}, csv=out / "paired.csv")
-    if truth is not None:
-        write_store_truth_errors(out, store, curves, ts.words)
-    counts = _status_counts(store, curves, ts.words)
-    figs = _figures(out / "figures", store, ts, curves, level_names, lrows, rows, truth)
-    if animate:
-        progress("animation", 0, 1)
-        figs["animation"] = animate_take(out / "figures" / "animation.gif", anim["frame"],
-                                         anim["time"], anim["bbs"], anim["levels"], anim["tip"])
-        progress("animation", 1, 1)
-    t_total = time.perf_counter() - t0
-
     lm = dict.fromkeys(level_names, 0)
     has_truth = 0
     sc = store.schema
@@ -386,32 +413,17 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
             lm[lv] += int(c[sc.LEVEL_MISSING][:, j].sum())
         if truth is not None:
             has_truth += int(c[sc.HAS_TRUTH].sum())
-    no_pose = dict(sorted(ts.no_pose.items()))
-    n_common = rows[0]["n_common"] if rows else 0
-    inputs = [path] + ([truth.path] if truth is not None else [])
-    manifest = make_manifest("compare-curves", cfg, inputs,
-                             {"total": n, "with_pose": n - sum(no_pose.values()),
-                              "no_pose_reasons": no_pose, "per_curve": counts,
-                              "levels_missing": lm, "common_postures": n_common,
-                              "with_truth": has_truth},
-                             {"read": t_read, "curves_and_distances": t_curves, "total": t_total,
-                              "time_per_posture_us": times},
-                             {"curves": curves, **asdict(opts),
-                              "chunk_frames": chunk_size(chunk_frames),
-                              "figure_formats": list(current_output().formats),
-                              "dpi": current_output().dpi, "animate": animate})
-    manifest["command_line"] = command_line()
-    # the posture figure's frames; how the take was read (streamed: block by block, in pieces)
-    manifest["postures"] = {k: q.frame for k, q in ts.picks.items()} if n_common else {}
-    manifest["stream"] = {"streamed": streamed, "pieces": ts.pieces}
-    write_json(out / "manifest.json", manifest)
-    head = headline(rows, groups=st.groups)
-    tm_info = None if truth is None else (truth.path, has_truth)
-    _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, curves,
-            opts, manifest, tm_info)
-    return {"name": name, "path": str(path), "total": n, "ok": n_common,
-            "store": str(store.folder), "times": times, "level_names": level_names,
-            "headline": head, "counts": counts, "with_truth": truth is not None}
+    return TakeComparison(
+        name=name, path=Path(path), cfg=cfg, curves=list(curves), level_names=level_names,
+        opts=opts, chunk_frames=chunk_frames, animate=animate, store=store, words=ts.words,
+        summary=st.rows, paired=st.prows, levels=_level_rows(store, curves, level_names),
+        groups=st.groups, headline=headline(st.rows, groups=st.groups),
+        counts=_status_counts(store, curves, ts.words), level_missing=lm,
+        no_pose=dict(sorted(ts.no_pose.items())), times=times,
+        timings={"read": t_read, "curves_and_distances": t_curves}, started=t0,
+        truth_path=None if truth is None else truth.path, has_truth=has_truth,
+        picks=ts.picks, truth_samples=ts.tfig, anim=anim, streamed=source.streamed,
+        pieces=ts.pieces)
 
 
 def _anim_arrays(ts) -> dict:
@@ -419,103 +431,6 @@ def _anim_arrays(ts) -> dict:
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in a.items()}
     return {"frame": cat["frame"], "time": cat["time"], "levels": cat["levels"],
             "tip": cat["tip"], "bbs": {fam: cat[fam] for fam in ts.curves}}
-
-
-def _per_posture(path: Path, store: FrameStore, ts, curves: list[str],
-                 rows: list[dict]) -> Path:
-    """error_per_posture.png from the store: every posture up to LINE_POINTS, else each bin's
-    min / max / first gap (:func:`~phshape.plot.compare.minmax_decimate`) block by block."""
-    n = store.n
-    big = n > pc.LINE_POINTS
-    w = max(-(-n // pc.LINE_BINS), 1) if big else 1
-    size = w * max(READ_FRAMES // w, 1)
-    ns_code = ts.words.index("no-solution") if "no-solution" in ts.words else -1
-    xs = {c: [] for c in curves}
-    ys = {c: [] for c in curves}
-    cross = {c: [] for c in curves}
-    last_bin = dict.fromkeys(curves, -1)
-    sc = store.schema
-    names = [sc.VALID] + [sc.distance(c) for c in curves] + [sc.status(c) for c in curves]
-    for lo, cols in store.blocks(names, size):
-        for c in curves:
-            m = posture_means(cols[sc.distance(c)])
-            keep = pc.minmax_decimate(m, width=w) if big else np.arange(m.size)
-            xs[c].append(keep + lo)
-            ys[c].append(m[keep])
-            x = np.flatnonzero(cols[sc.VALID] & (cols[sc.status(c)] == ns_code)) + lo
-            if big and x.size:     # the first of each of LINE_BINS bins (plot._one_per_bin)
-                b = (x * pc.LINE_BINS) // max(n, 1)
-                first = np.r_[b[0] != last_bin[c], b[1:] != b[:-1]]
-                last_bin[c] = int(b[-1])
-                x = x[first]
-            cross[c].append(x)
-    lines = []
-    for r in rows:
-        c = r["curve"]
-        lab = (f"{c} (mean {r['mean_mm']:.3g} mm over {r['n_postures']})" if r["n_postures"]
-               else c)
-        cx = _cat(cross[c])
-        nsol = _count_no_solution(store, curves.index(c), ns_code)
-        if nsol:
-            lab += f"; × no solution: {nsol}"
-        lines.append(pc.PostureLine(c, _cat(xs[c]), _cat(ys[c]), cx if nsol else None, lab))
-    return pc.draw_error_per_posture(path, lines)
-
-
-def _cat(parts: list) -> np.ndarray:
-    return np.concatenate(parts) if parts else np.zeros(0)
-
-
-def _count_no_solution(store: FrameStore, i: int, code: int) -> int:
-    sc = store.schema
-    return sum(int(np.sum(c[sc.VALID] & (c[sc.status(i)] == code)))
-               for _, c in store.blocks([sc.VALID, sc.status(i)]))
-
-
-def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
-             rows, truth) -> dict:
-    n = store.n
-    figs = {"per_posture": _per_posture(figdir / "error_per_posture.png", store, ts, curves,
-                                        rows)}
-    n_common = rows[0]["n_common"] if rows else 0
-    figs["wins"] = pc.win_share(figdir / "best_share.png", curves,
-                                [r["best_count"] for r in rows], n_common)
-    # one row of per-level means: the figure's nanmean over postures is that mean
-    lmeans = {c: np.array([[r["mean_mm"] for r in lrows if r["curve"] == c]]).reshape(
-        1, len(level_names)) for c in curves}
-    figs["levels"] = pc.error_per_level(figdir / "error_per_level.png", level_names, lmeans)
-    if truth is not None:
-        h = np.concatenate(ts.tfig["h"])
-        figs["truth_h"] = pc.truth_error_vs_h(figdir / "truth_error_vs_h.png", h,
-                                              {fam: np.concatenate(ts.tfig[fam])
-                                               for fam in curves})
-    if n_common and "best" in ts.picks:
-        ref = reference_family(curves)
-        pk = [ts.picks["best"], ts.picks["worst"]] + (
-            [ts.picks["lose"]] if "lose" in ts.picks else [])
-        titles = [f"best {ref} posture: frame {pk[0].frame} ({pk[0].value:.3g} mm)",
-                  f"worst {ref} posture: frame {pk[1].frame} ({pk[1].value:.3g} mm)"]
-        if len(pk) == 3:
-            titles.append(f"{ref} not closest: frame {pk[2].frame} ({pk[2].rival})")
-        figs["postures"] = pc.best_worst_postures(
-            figdir / "best_worst_postures.png", [q.frame for q in pk], titles,
-            [q.samples for q in pk], [q.levels for q in pk], [q.tip for q in pk],
-            level_names=level_names, deviations=[q.deviation for q in pk],
-            suptitle=f"postures chosen among the {n_common} common postures (the main table's "
-                     f"set); below: distance to the {'truth' if truth is not None else 'tracked levels'}"
-                     " against h")
-        # the map draws the common postures among at most FIGURE_FRAMES evenly spread ones
-        drawn = decimate(n, FIGURE_FRAMES)
-        tips = store.read_rows(store.schema.TIP, drawn)
-        means = {c: posture_means(store.read_rows(store.schema.distance(c), drawn))
-                 for c in curves}
-        wins, common = best_curves(means)
-        winners = [tuple(c for c, w in zip(curves, wins[:, f]) if w) if common[f] else ()
-                   for f in range(drawn.size)]
-        figs["winner_map"] = pc.winner_map(figdir / "winner_map.png",
-                                           np.where(common[:, None], tips, np.nan),
-                                           winners, curves)
-    return figs
 
 
 def _closest_h(fc, take, pick: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -558,79 +473,23 @@ def _deviations(take, curves, built, tm, pick) -> list[dict]:
     return out
 
 
-CAPTIONS = {
-    "per_posture": ("error_per_posture", "Mean marker distance per posture (cf. Fig. 3.26); "
-                    "crosses on the axis: no solution"),
-    "wins": ("best_share", "Share of the common postures where each curve is closest (ties split)"),
-    "levels": ("error_per_level", "Mean distance per tracked level"),
-    "truth_h": ("truth_error_vs_h", "Distance of the true backbone to each curve against h"),
-    "postures": ("best_worst_postures", "Best and worst postures with every curve, with their "
-                 "deviation views (cf. Figs. 3.19, 3.27)"),
-    "winner_map": ("winner_map", "Where in the workspace each curve is closest (ties as ties)"),
-    "animation": ("animation", "The take animated: every curve and the tracked points"),
-}
+@dataclass(frozen=True)
+class PooledComparison:
+    """The takes of one run pooled: summary and paired rows over every posture of every take."""
+
+    summary: list
+    paired: list
+    groups: list
+    headline: str
 
 
-def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, curves, opts,
-            manifest, tm):
-    rep = Report(f"phshape compare-curves: {name}")
-    rep.paragraph(f"**{head}**")
-    n_common = rows[0]["n_common"] if rows else 0
-    rep.paragraph(
-        f"{n} frames; distances are from each tracked level to the closest point of the curve; a "
-        f"posture's error is the mean over the levels tracked in that frame. The main table and "
-        f"the best counts use the {n_common} postures where every compared curve exists. "
-        f"Tangents scaled by `{opts.tangent_scale}`.")
-    summary_sections(rep, rows, prows)
-    if tm is not None:
-        rep.paragraph(f"Ground truth: `{tm[0]}`, {tm[1]} of {n} frames "
-                      "(`truth_errors.parquet`).")
-    unsolved = {c: v["no_solution"] for c, v in counts.items() if v["no_solution"]}
-    if unsolved:
-        rep.paragraph("Frames where a curve has no solution: " + ", ".join(
-            f"`{c}` {v} of {n} ({100 * v / n:.1f} %)" for c, v in unsolved.items())
-            + ". The genuine PH cubic interpolates G1 data only when a quadratic has an admissible root.")
-    if no_pose:
-        rep.paragraph("Frames without a pose (not compared): " + "; ".join(
-            f"{r}: {c}" for r, c in no_pose.items()) + ".")
-    if any(lm.values()):
-        rep.paragraph("Levels missing (left out of that frame's mean): " + ", ".join(
-            f"{k} in {v} frames" for k, v in lm.items()) + ".")
-    rep.heading("Per tracked level")
-    rep.table(["curve", "level", "n", "mean (mm)", "max (mm)"],
-              [[r["curve"], r["level"], r["n"], r["mean_mm"], r["max_mm"]] for r in lrows],
-              digits=[0, 0, 0, MM, MM])
-    for base, cal in corrected_pairs(curves):
-        by = {(r["curve"], r["level"]): r["mean_mm"] for r in lrows}
-        levels = [r["level"] for r in lrows if r["curve"] == base]
-        rep.heading("Calibration before/after (cf. thesis Table 3.5)")
-        rep.table(["distance", "PH based shape (mm)", "corrected shape (mm)"],
-                  [[lv, by[base, lv], by[cal, lv]] for lv in levels],
-                  digits=[0, MM, MM])
-        rep.paragraph("Valid as a test only if this take was not used to train the calibration. "
-                      "The corrected curve is not PH (length and energy by quadrature).")
-    rep.heading("Figures")
-    for key, (_stem, cap) in CAPTIONS.items():
-        if key in figs:
-            rep.figure(figs[key], f"figures/{Path(figs[key]).name}", cap)
-    rep.heading("Files")
-    files = ["`errors.parquet`, `errors.csv`: frame, curve, level, distance_mm, status",
-             "`summary.csv`: per curve, Table 3.3 columns, win counts (ties split), time per "
-             "posture, n_common, mean_common_mm, median_mm, std_mm, p95_mm (and the *_common_mm "
-             "statistics)" + (", truth_mean_mm, truth_max_mm" if tm is not None else ""),
-             "`summary.tex`, `paired.tex`, `summary_levels.tex`: the tables as booktabs LaTeX",
-             "`paired.csv`: curve_a, curve_b, n, mean_diff_mm, median_diff_mm, wins_a, wins_b, "
-             "ties, wilcoxon_p",
-             "`summary_levels.csv`: per curve and level", "`manifest.json`: provenance and counts"]
-    if tm is not None:
-        files.append("`truth_errors.parquet`: frame, curve, mean_mm, max_mm (distance of the "
-                     "true backbone samples to the curve), status")
-    rep.bullets(files)
-    rep.method(METHOD.format(selection=opts.selection or "min-energy"))
-    rep.provenance(manifest)
-    write_latex(out, rep, rows, prows, lrows)
-    atomic_write_text(out / "report.md", rep.to_markdown())
-    atomic_write_text(out / "report.html", rep.to_html())
+def pool_takes(stores: list[FrameStore], results: list[dict], curves: list[str]
+               ) -> PooledComparison:
+    """The combined summary of several takes (their frame stores pooled)."""
+    times = {c: float(np.mean([r["times"][c] for r in results])) for c in curves}
+    with_truth = all(r["with_truth"] for r in results)
+    st = summary_stats(stores, curves, times, with_truth)
+    return PooledComparison(st.rows, st.prows, st.groups, headline(st.rows, groups=st.groups))
 
 
 def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: Path, *,
@@ -660,7 +519,9 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
             if single:
                 head = results[0]["headline"]
             else:
-                head = _combined(tmp, results, names_curves, paths, figures)
+                stores = [FrameStore.open(Path(r["store"])) for r in results]
+                pooled = pool_takes(stores, results, names_curves)
+                head = report.write_combined(tmp, pooled, results, paths)
         finally:   # the takes' frame stores are this run's scratch, never an output
             for a in args:
                 shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
@@ -670,35 +531,3 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
                      counts={"total": total}, headline=head)
 
 
-def _combined(tmp: Path, results: list[dict], curves: list[str], paths, figures) -> str:
-    """Combined summary.csv/.tex, paired.csv and index.html/report.md over several takes."""
-    times = {c: float(np.mean([r["times"][c] for r in results])) for c in curves}
-    with_truth = all(r["with_truth"] for r in results)
-    stores = [FrameStore.open(Path(r["store"])) for r in results]
-    st = summary_stats(stores, curves, times, with_truth)
-    rows, prows = st.rows, st.prows
-    write_summary(tmp, rows)
-    write_table({k: [r[k] for r in prows] for k in PAIRED_COLUMNS}, csv=tmp / "paired.csv")
-    head = headline(rows, groups=st.groups)
-    rep = Report("phshape compare-curves: all takes")
-    rep.paragraph(f"**{head}**")
-    rep.paragraph(f"{len(results)} takes, {sum(r['total'] for r in results)} frames; postures "
-                  "of all takes pooled.")
-    summary_sections(rep, rows, prows, " of all takes")
-    rep.heading("Takes")
-    rep.bullets([f"[{r['name']}]({r['name']}/report.html) ([md]({r['name']}/report.md)): "
-                 f"{r['headline']}" for r in results])
-    rep.method(METHOD.format(selection="see each take's report") + " Per-posture values of all "
-               "takes are pooled into one set before the statistics.")
-    manifest = {"phshape_version": __version__,
-                "command": "compare-curves", "command_line": command_line(),
-                "config": {"path": "per take (see each take's report)", "resolved": {}},
-                "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in paths]}
-    rep.provenance(manifest)
-    write_latex(tmp, rep, rows, prows)
-    md = rep.to_markdown()
-    html = rep.to_html()
-    atomic_write_text(tmp / "report.md", md)
-    atomic_write_text(tmp / "report.html", html)
-    atomic_write_text(tmp / "index.html", html)
-    return head

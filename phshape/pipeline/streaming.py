@@ -155,9 +155,12 @@ class FrameStore:
     (with the schema), so another process can :meth:`open` the store.
     """
 
-    def __init__(self, folder: Path, schema: FrameSchema | None = None) -> None:
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
+    def __init__(self, folder: Path | None, schema: FrameSchema | None = None) -> None:
+        """``folder`` None: the columns are kept in memory (the Python API: no file written)."""
+        self.folder = None if folder is None else Path(folder)
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        self._mem: dict[str, list | np.ndarray] | None = {} if folder is None else None
         self.schema = schema
         self.n = 0
         self._cols: dict[str, tuple[np.dtype, tuple]] = {}
@@ -178,13 +181,19 @@ class FrameStore:
                 if self.n:
                     raise ValueError(f"column {name!r} added after the first block")
                 self._cols[name] = (arr.dtype, tuple(arr.shape[1:]))
-                self._files[name] = open(self._path(name), "wb")  # noqa: SIM115
+                if self._mem is not None:
+                    self._mem[name] = []
+                else:
+                    self._files[name] = open(self._path(name), "wb")  # noqa: SIM115
             dtype, shape = self._cols[name]
             if arr.dtype != dtype or tuple(arr.shape[1:]) != shape:
                 raise ValueError(f"column {name!r}: {arr.dtype}{arr.shape[1:]}, was "
                                  f"{dtype}{shape}")
             k = arr.shape[0]
-            arr.tofile(self._files[name])
+            if self._mem is not None:
+                self._mem[name].append(arr.copy())
+            else:
+                arr.tofile(self._files[name])
         self.n += k or 0
 
     def close(self) -> None:
@@ -195,6 +204,12 @@ class FrameStore:
 
     def seal(self) -> FrameStore:
         self.close()
+        if self._mem is not None:
+            self._mem = {k: v if isinstance(v, np.ndarray) else
+                         np.concatenate(v) if v else np.zeros((0,) + self._cols[k][1],
+                                                              self._cols[k][0])
+                         for k, v in self._mem.items()}
+            return self
         index = {"n": self.n, "columns": [[k, v[0].str, list(v[1])] for k, v in self._cols.items()],
                  "schema": None if self.schema is None else self.schema.to_json()}
         (self.folder / "index.json").write_text(json.dumps(index))
@@ -216,6 +231,10 @@ class FrameStore:
     def read(self, name: str, lo: int, hi: int) -> np.ndarray:
         """Rows ``lo:hi`` of a column (the store must be sealed)."""
         dtype, shape = self._cols[name]
+        if self._mem is not None:
+            view = self._mem[name][lo:min(hi, self.n)]
+            view.flags.writeable = False
+            return view
         per = int(np.prod(shape)) if shape else 1
         hi = min(hi, self.n)
         k = max(hi - lo, 0)

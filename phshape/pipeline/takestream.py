@@ -384,31 +384,38 @@ def summary_stats(stores: list[FrameStore], curves: list[str], times: dict, trut
     return SummaryStats(rows, prows, groups)
 
 
-def write_store_errors(out: Path, store: FrameStore, curves: list[str], words: list[str],
-                  level_names: list[str]) -> None:
-    """errors.parquet / errors.csv (:func:`~phshape.pipeline.measures.write_errors`'s rows,
-    curve-major, in blocks of WRITE_FRAMES frames) read back from the store."""
+def error_blocks(store: FrameStore, curves: list[str], words: list[str],
+                 level_names: list[str], size: int = WRITE_FRAMES) -> Iterator[dict]:
+    """The rows of errors.parquet (frame, curve, level, distance_mm, status: every frame x
+    curve x level, with why one is missing), curve-major, in blocks of ``size`` frames, from
+    the store."""
     names = np.asarray(level_names)
     m = len(level_names)
     lut = np.asarray(words + [""], dtype=str)
     sc = store.schema
+    for fam in curves:
+        for _, c in store.blocks([sc.FRAME, sc.LEVEL_MISSING, sc.distance(fam),
+                                  sc.status(fam)], size):
+            k = c[sc.FRAME].size
+            st = lut[c[sc.status(fam)]]
+            status = np.where((st == "ok")[:, None],
+                              np.where(c[sc.LEVEL_MISSING], "level-missing", "ok"),
+                              np.repeat(st[:, None], m, axis=1))
+            yield {"frame": np.repeat(c[sc.FRAME], m), "curve": np.full(k * m, fam),
+                   "level": np.tile(names, k), "distance_mm": c[sc.distance(fam)].ravel(),
+                   "status": status.astype(str).ravel()}
+        if store.n == 0:
+            yield {"frame": np.zeros(0, np.int64), "curve": np.full(0, fam),
+                   "level": np.zeros(0, str), "distance_mm": np.zeros(0),
+                   "status": np.zeros(0, str)}
+
+
+def write_store_errors(out: Path, store: FrameStore, curves: list[str], words: list[str],
+                       level_names: list[str]) -> None:
+    """errors.parquet / errors.csv (:func:`error_blocks`, in blocks of WRITE_FRAMES frames)."""
     with table_writer(parquet=out / "errors.parquet", csv=out / "errors.csv") as tw:
-        for fam in curves:
-            for _, c in store.blocks([sc.FRAME, sc.LEVEL_MISSING, sc.distance(fam),
-                                      sc.status(fam)], WRITE_FRAMES):
-                k = c[sc.FRAME].size
-                st = lut[c[sc.status(fam)]]
-                status = np.where((st == "ok")[:, None],
-                                  np.where(c[sc.LEVEL_MISSING], "level-missing", "ok"),
-                                  np.repeat(st[:, None], m, axis=1))
-                tw.write({"frame": np.repeat(c[sc.FRAME], m), "curve": np.full(k * m, fam),
-                          "level": np.tile(names, k),
-                          "distance_mm": c[sc.distance(fam)].ravel(),
-                          "status": status.astype(str).ravel()})
-            if store.n == 0:
-                tw.write({"frame": np.zeros(0, np.int64), "curve": np.full(0, fam),
-                          "level": np.zeros(0, str), "distance_mm": np.zeros(0),
-                          "status": np.zeros(0, str)})
+        for block in error_blocks(store, curves, words, level_names):
+            tw.write(block)
 
 
 def write_store_truth_errors(out: Path, store: FrameStore, curves: list[str],

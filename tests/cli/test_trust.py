@@ -98,13 +98,13 @@ def test_os_refusal_is_one_line_exit_3(small_take, out):
 
 
 def test_full_disk_leaves_nothing_behind(small_take, tmp_path, monkeypatch):
-    import phshape.pipeline.compare as compare
+    import phshape.pipeline.compare_report as compare_report
 
     def full(*_a, **_k):
         raise OSError(errno.ENOSPC, "No space left on device", "errors.parquet")
 
-    # the table writer as compare-curves calls it (imported by name there)
-    monkeypatch.setattr(compare, "write_table", full)
+    # the table writer as compare-curves' renderer calls it (imported by name there)
+    monkeypatch.setattr(compare_report, "write_table", full)
     res = _compare(small_take, "--out", tmp_path / "o")
     assert res.exit_code == 3
     assert _one_line(res) == ["phshape: error: errors.parquet: No space left on device"]

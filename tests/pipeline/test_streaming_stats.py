@@ -186,3 +186,23 @@ def test_a_frame_store_with_a_schema_takes_exactly_its_columns(tmp_path):
     assert back.schema == sc and back.n == 7
     np.testing.assert_array_equal(back.read(sc.distance("quintic-ph"), 0, 7),
                                   block[sc.distance("quintic-ph")])
+
+
+def test_a_frame_store_in_memory_reads_back_as_one_on_disk(tmp_path):
+    sc = st.FrameSchema(("arc",), 2, truth=False)
+    disk, mem = st.FrameStore(tmp_path / "d", sc), st.FrameStore(None, sc)
+    before = sorted(tmp_path.rglob("*"))
+    for n in (5, 0, 9):
+        b = _block(sc, n)
+        disk.append(b)
+        mem.append(b)
+    assert sorted(tmp_path.rglob("*")) != before and mem.folder is None
+    disk.seal()
+    mem.seal()
+    assert mem.n == disk.n == 14
+    for name in (c.name for c in sc.columns):
+        for (lo_a, a), (lo_b, b) in zip(disk.blocks([name], 4), mem.blocks([name], 4), strict=True):
+            assert lo_a == lo_b
+            np.testing.assert_array_equal(a[name], b[name])
+        np.testing.assert_array_equal(disk.read_rows(name, np.array([0, 6, 13])),
+                                      mem.read_rows(name, np.array([0, 6, 13])))
