@@ -2,29 +2,22 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from phshape.curves import get_family
 from phshape.errors import InputError
-from phshape.io.atomic import atomic_path
 from phshape.io.outputs import (
     TableWriter,
-    atomic_write_text,
-    file_sha256,
-    read_parquet_rows,
-    write_json,
 )
-from phshape.io.report import Report, command_line, fmt_sig
+from phshape.io.report import fmt_sig
 from phshape.io.truth import read_truth, truth_path_for
+from phshape.pipeline import reconstruct_report as report
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -32,7 +25,6 @@ from phshape.pipeline.common import (
     build_curves,
     load_config_for,
     load_take,
-    make_manifest,
     no_progress,
     resolve_takes,
     run_folder,
@@ -40,17 +32,13 @@ from phshape.pipeline.common import (
     sample_backbones,
     take_names,
 )
-from phshape.pipeline.load_model import apply_load, load_outputs, load_report
+from phshape.pipeline.load_model import apply_load
 from phshape.pipeline.measures import (
     FIGURE_FRAMES,
     chunk_size,
     marker_distances,
     measure_truth,
     rows_in,
-    summary_sections,
-    truth_section,
-    write_latex,
-    write_summary,
 )
 from phshape.pipeline.streaming import (
     Column,
@@ -66,24 +54,10 @@ from phshape.pipeline.takestream import (
     summary_stats,
     truth_columns,
     whole_take_checks,
-    write_store_errors,
-    write_store_truth_errors,
 )
-from phshape.plot import FigureOptions, current_output, figure_output
-from phshape.plot import shapes as pshapes
+from phshape.plot import FigureOptions, figure_output
 from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
-from phshape.plot.animation import animate_take, decimate
-from phshape.plot.compare import truth_error_vs_h
-from phshape.version import __version__
-
-METHOD = (
-    "Each frame's base and tip poses (base frame: origin at the base backbone point, z along "
-    "the base tangent) give G1 Hermite data, and the backbone is the `{family}` curve "
-    "interpolating them (thesis ch. 3){sel}. Marker distances are from each tracked level to "
-    "the closest point of the curve (safeguarded Newton on a sampled bracket); a posture's error "
-    "is the mean over its tracked levels. The PH quintic Hermite interpolants and their free "
-    "angles follow Farouki et al. (2008); lengths and energies of PH curves are exact "
-    "polynomial integrals (the calibrated curve is not PH: Gauss-Legendre quadrature).")
+from phshape.plot.animation import decimate
 
 
 def shape_columns(fc, take, n: int) -> dict:
@@ -134,8 +108,12 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     the outputs equal a one-chunk run.
     """
     with figure_output(figures):
-        return _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
-                                 chunk_frames)
+        res = compute_take(path, name, config, family, opts, Path(out) / SCRATCH, calibration,
+                           load, animate, chunk_frames)
+        report.write_take(res, Path(out))
+    return {"name": name, "path": str(path), **res.counts, "_store": str(res.store.folder),
+            "_truth": res.truth_path is not None, "_time": res.time_us,
+            "_levels": bool(res.level_names)}
 
 
 #: The folder (in a take's output folder) of its scratch files while the run lasts.
@@ -147,8 +125,9 @@ class _ShapeStream:
     piece by piece, per-frame numbers to a frame store, a few running numbers in memory."""
 
     def __init__(self, cfg, family, opts, calibration, truth, animate, scratch: Path,
-                 keep_curve: bool = False) -> None:
+                 level_names: list, keep_curve: bool = False) -> None:
         self.cfg, self.family, self.opts = cfg, family, opts
+        self.n_levels = len(level_names)
         self.calibration, self.truth, self.animate = calibration, truth, animate
         self.scratch, self.keep_curve = scratch, keep_curve
         self.rows_hint: int | None = None
@@ -161,7 +140,7 @@ class _ShapeStream:
         if self.scratch.exists():
             shutil.rmtree(self.scratch)
         self.store = FrameStore(self.scratch / "store", shape_schema(
-            self.family, len(self.cfg.levels), self.truth is not None))
+            self.family, self.n_levels, self.truth is not None))
         self.ws = TableWriter(self.scratch / "shapes.parquet", None)
         self.wb = TableWriter(self.scratch / "backbone.parquet", None)
         self.words: list[str] = []
@@ -259,39 +238,6 @@ def shape_schema(family: str, n_levels: int, truth: bool) -> FrameSchema:
     return FrameSchema((family,), int(n_levels), truth, extra)
 
 
-def _publish_shapes(out: Path, scratch: Path, rule) -> None:
-    """shapes.parquet from its scratch copy: the same row groups, ``time`` by the take's time
-    rule (frame / rate + offset, as :func:`~phshape.take.poses.frame_time`) when it has one."""
-    src = scratch / "shapes.parquet"
-    if rule is None:
-        os.replace(src, out / "shapes.parquet")
-        return
-    rate, offset = rule
-    pf = pq.ParquetFile(src)
-    with atomic_path(out / "shapes.parquet") as tmp:
-        writer = pq.ParquetWriter(tmp, pf.schema_arrow)
-        try:
-            for g in range(pf.metadata.num_row_groups):
-                t = pf.read_row_group(g)
-                frame = t.column("frame").to_numpy()
-                i = t.schema.get_field_index("time")
-                t = t.set_column(i, t.schema.field(i), pa.array(frame / rate + offset))
-                writer.write_table(t)
-        finally:
-            writer.close()
-
-
-def _ok_rows_at(store: FrameStore, ranks: np.ndarray) -> np.ndarray:
-    """The take rows of the ``ranks``-th frames with a backbone (sorted ranks)."""
-    out, seen = [], 0
-    for lo, c in store.blocks(["has_backbone"]):
-        idx = np.flatnonzero(c["has_backbone"])
-        sel = ranks[(ranks >= seen) & (ranks < seen + idx.size)] - seen
-        out.append(idx[sel] + lo)
-        seen += idx.size
-    return np.concatenate(out) if out else np.zeros(0, np.int64)
-
-
 def _shape_stats(store: FrameStore, ok_code: int) -> list:
     """The report's shape statistics (min, mean, median, std, max over the frames with a curve)."""
     status = store.schema.status(0)
@@ -314,26 +260,74 @@ def _shape_stats(store: FrameStore, ok_code: int) -> list:
     return rows
 
 
-def _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
-                      chunk_frames) -> dict:
+@dataclass
+class TakeShapes:
+    """reconstruct on one take, computed (:func:`compute_take`): the per-frame numbers in a
+    frame store and the shapes / backbone tables as scratch files (``scratch``, both written
+    piece by piece, memory bound), and the numbers the report needs;
+    :mod:`phshape.pipeline.reconstruct_report` renders it."""
+
+    name: str
+    path: Path
+    cfg: object
+    family: str
+    opts: CurveOptions
+    chunk_frames: int | None
+    animate: bool
+    level_names: list
+    scratch: Path                 # shapes.parquet, backbone.parquet (scratch copies)
+    store: FrameStore
+    words: list
+    selection: str
+    is_ph: bool
+    time_us: float                # µs per posture for the curves
+    timings: dict
+    started: float
+    rule: tuple | None            # (rate, offset) of the take's time, or None
+    summary: list | None          # summary.csv rows (with levels or a truth)
+    shape_rows: list              # the report's shape statistics
+    counts: dict                  # total, ok, failed, reasons
+    level_missing: dict
+    truth_path: Path | None
+    has_truth: int
+    truth_samples: dict           # h, d of the truth figure's rows
+    anim: dict | None
+    streamed: bool
+    pieces: int
+    curves: object = None         # FrameCurves of the whole take (with a load model)
+    take: object = None           # the take (with a load model)
+    load: object = None           # LoadOptions
+    load_ctx: object = None
+
+    @property
+    def n_frames(self) -> int:
+        return self.store.n
+
+
+def compute_take(path: Path, name: str, config, family: str, opts: CurveOptions,
+                 scratch: Path, calibration=None, load=None, animate: bool = False,
+                 chunk_frames: int | None = None) -> TakeShapes:
+    """Reconstruct one take into the scratch folder ``scratch``: a :class:`TakeShapes` (no
+    output of the run written)."""
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
-    out = Path(out)
-    load_ctx = None
+    scratch = Path(scratch)
+    load_ctx = take = None
     if load is not None:   # the load model (thesis 4.3) predicts the tip pose: the whole take
         take, load_ctx = apply_load(load_take(path, cfg, name), cfg, load, config)
         truth = None
         level_names = list(take.level_names)
-        ts = _ShapeStream(cfg, family, opts, calibration, None, animate, out / SCRATCH, True)
+        ts = _ShapeStream(cfg, family, opts, calibration, None, animate, scratch, level_names,
+                          True)
         ts.rows_hint = len(take.poses.frame)
         ts.process(take, 0)
         capture, streamed = None, False
     else:
-        take = None
         level_names = [lv.name for lv in cfg.levels]
         tpath = truth_path_for(Path(path))
         truth = read_truth(tpath) if tpath is not None else None
-        ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, out / SCRATCH)
+        ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, scratch,
+                          level_names)
         source = TakeSource(Path(path), name, cfg)
         for piece in iter_pieces(source, Path(path), name, cfg, chunk_frames, exact=True):
             ts.rows_hint = source.rows_hint
@@ -350,35 +344,15 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
         anim = {"frame": cat["frame"], "time": cat["time"], "levels": cat["levels"],
                 "tip": cat["tip"], "bbs": cat["bbs"]}
     rule = whole_take_checks(Path(path), cfg, capture, store, truth, streamed, anim)
-    t_read = 0.0
     t_curves = time.perf_counter() - t0
     ok_code = ts.words.index("ok") if "ok" in ts.words else -1
     time_us = 1e6 * ts.seconds / max(ts.posed, 1)
-    _publish_shapes(out, out / SCRATCH, rule)
-    os.replace(out / SCRATCH / "backbone.parquet", out / "backbone.parquet")
-
-    # --- marker distances and ground truth of the chosen curve (as compare-curves) -----------
     rows = None
-    if level_names:
-        write_store_errors(out, store, [family], ts.words, level_names)
     if level_names or truth is not None:
         rows = summary_stats([store], [family], {family: time_us}, truth is not None).rows
-        write_summary(out, rows)
     has_truth = 0
     if truth is not None:
-        write_store_truth_errors(out, store, [family], ts.words)
         has_truth = sum(int(c[sc.HAS_TRUTH].sum()) for _, c in store.blocks([sc.HAS_TRUTH]))
-
-    fig_paths = _shape_figures(out / "figures", store, ts, family, level_names, cfg, rule,
-                               anim, opts.samples, out)
-    # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
-    load_info = None
-    if load_ctx is not None:
-
-        load_info = load_outputs(out, load_ctx, ts.fc, take, cfg, opts, family)
-    # --- end load model ------------------------------------------------------------------------
-    t_total = time.perf_counter() - t0
-
     status = sc.status(family)
     ok = sum(int(np.sum(c[status] == ok_code)) for _, c in store.blocks([status]))
     counts = {"total": n, "ok": ok, "failed": n - ok, "reasons": dict(ts.reasons.most_common())}
@@ -386,198 +360,15 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
     for _, c in store.blocks([sc.LEVEL_MISSING]):
         for j, lv in enumerate(level_names):
             level_missing[lv] += int(c[sc.LEVEL_MISSING][:, j].sum())
-    manifest = make_manifest(
-        "reconstruct", cfg, [path],
-        {**counts, "levels_missing": level_missing},
-        {"read": t_read, "curves": t_curves, "total": t_total,
-         "time_per_posture_us": time_us},
-        {"family": family, **asdict(opts), "chunk_frames": None if load_ctx is not None else chunk_size(chunk_frames),
-         "figure_formats": list(current_output().formats),
-         "dpi": current_output().dpi, "animate": animate},
-    )
-    manifest["stream"] = {"streamed": streamed, "pieces": ts.pieces}
-    if truth is not None:
-        manifest["inputs"].append({"path": str(truth.path), "sha256": file_sha256(truth.path)})
-    manifest["command_line"] = command_line()
-    # --- load model: provenance in the manifest -----------------------------------------------
-    if load_ctx is not None:
-        manifest["inputs"].append({"path": str(load.model_path),
-                                   "sha256": file_sha256(load.model_path)})
-        manifest["options"]["load_model"] = {
-            "path": str(load.model_path), "mass_g": load_ctx.mass_g,
-            "compare_take": None if load.compare_take is None else str(load.compare_take)}
-        if load.compare_take is not None:
-            manifest["inputs"] += [{"path": str(c), "sha256": file_sha256(c)}
-                                   for c in resolve_takes([load.compare_take])]
-        manifest["load_model"] = {k: v for k, v in load_info.items() if k != "figures"}
-    # --- end load model ------------------------------------------------------------------------
-    write_json(out / "manifest.json", manifest)
-    info = _TakeInfo(name, family, ts.selection, time_us, _shape_stats(store, ok_code),
-                     None if truth is None else (truth.path, has_truth), bool(level_names))
-    _write_report(out, info, counts, level_missing, fig_paths, opts, t_total,
-                  load_ctx, load_info, Measured(rows, info.truth, manifest, ts.is_ph))
-    return {"name": name, "path": str(path), **counts, "_store": str(store.folder),
-            "_truth": truth is not None, "_time": time_us, "_levels": bool(level_names)}
-
-
-@dataclass(frozen=True)
-class _TakeInfo:
-    """What the report says of the take and its curve."""
-
-    name: str
-    family: str
-    selection: str
-    time_per_posture_us: float
-    shape_rows: list       # the shape statistics table
-    truth: tuple | None    # (truth path, frames with truth)
-    levels: bool           # the take has tracked levels
-
-
-def _shape_figures(figs: Path, store: FrameStore, ts: _ShapeStream, family: str,
-                   level_names: list, cfg, rule, anim, samples: int, out: Path) -> dict:
-    """The figures from the store: the 12 shapes read back from backbone.parquet, the
-    workspace and length/energy plots over at most FIGURE_FRAMES evenly spread frames."""
-    n = store.n
-    n_ok = sum(int(c["has_backbone"].sum()) for _, c in store.blocks(["has_backbone"]))
-    ranks = pshapes.shape_picks(np.ones(n_ok, bool))
-    pick = _ok_rows_at(store, ranks)
-    frames_at = store.read_rows("frame", pick)
-    lv_pick = store.read_rows("levels", pick) if level_names else None
-    fig_paths = {"shapes": pshapes.shapes_along_take(
-        figs / "shapes_3d.png", _backbones_at(out, ranks, samples), frames_at, lv_pick,
-        store.read_rows("tip", pick), family)}
-    rows = decimate(n, FIGURE_FRAMES)
-    tm = store.read_rows("time", rows)
-    if rule is not None:
-        tm = store.read_rows("frame", rows) / rule[0] + rule[1]
-    valid = store.read_rows("valid", rows)
-    tips = store.read_rows("tip", rows)
-    levels = store.read_rows("levels", rows) if level_names else None
-    fig_paths["workspace"] = pshapes.workspace(figs / "workspace.png",
-                                               np.where(valid[:, None], tips, np.nan), levels,
-                                               level_names, tm)
-    measured = store.read_rows("measured", rows)
-    fig_paths["length_energy"] = pshapes.length_energy(
-        figs / "length_energy.png", tm, store.read_rows("length_mm", rows),
-        store.read_rows("bending_energy", rows), family,
-        measured if np.any(np.isfinite(measured)) else None,
-        float(np.sum(cfg.robot.section_lengths_mm)))
-    if ts.truth is not None:
-        fig_paths["truth_h"] = truth_error_vs_h(figs / "truth_error_vs_h.png",
-                                                np.concatenate(ts.tfig["h"]),
-                                                {family: np.concatenate(ts.tfig["d"])})
-    if anim is not None:
-        fig_paths["animation"] = animate_take(
-            figs / "animation.gif", anim["frame"], anim["time"], {family: anim["bbs"]},
-            anim["levels"] if level_names else None, anim["tip"])
-    return fig_paths
-
-
-@dataclass(frozen=True)
-class Measured:
-    """What the report needs beyond the shapes: summary rows, truth measure, manifest."""
-
-    rows: list | None
-    truth: object
-    manifest: dict
-    is_ph: bool = True     # the curve is PH (length and energy in closed form)
-
-
-def _backbones_at(out: Path, ranks: np.ndarray, samples: int) -> np.ndarray:
-    """(len(ranks), samples, 3) backbone samples of the ``ranks``-th frames with a backbone,
-    read back from the backbone.parquet this run wrote (``samples`` rows per frame, in order)."""
-    at = (np.asarray(ranks)[:, None] * samples + np.arange(samples)).ravel()
-    got = read_parquet_rows(out / "backbone.parquet", at, ["x", "y", "z"])
-    return np.stack([got["x"], got["y"], got["z"]], axis=-1).reshape(len(ranks), samples, 3)
-
-
-def _write_report(out, info: _TakeInfo, counts, level_missing, figs, opts, seconds,
-                  load_ctx=None, load_info=None, measured: Measured | None = None) -> None:
-    rep = Report(f"phshape reconstruct: {info.name}")
-    # --- load model ----------------------------------------------------------------------------
-    if load_ctx is not None:
-        rep.paragraph(f"**Loaded manipulation:** shapes from the load model's predicted tip pose "
-                      f"for {load_ctx.mass_g:g} g (see the section below), not from the tracked "
-                      f"tip pose of this take.")
-    # --- end load model ------------------------------------------------------------------------
-    n = counts["total"]
-    sel = (f", selection `{opts.selection or 'min-energy'}`"
-           if "selection" in get_family(info.family).OPTIONS else "")
-    rep.paragraph(
-        f"**{counts['ok']} of {n} frames reconstructed** with `{info.family}`{sel}, tangents scaled "
-        f"by `{opts.tangent_scale}`, in {seconds:.2f} s "
-        f"({info.time_per_posture_us:.1f} µs per posture for the curves)"
-        + _distance_sentence(measured) + "."
-    )
-    if counts["failed"]:
-        rep.heading("Frames not reconstructed")
-        rep.table(["reason", "frames"], [[r, c] for r, c in counts["reasons"].items()], digits=0)
-    if any(level_missing.values()):
-        rep.paragraph("Tracked levels missing (left out of those frames only): " + ", ".join(
-            f"{k}: {v} frames" for k, v in level_missing.items()))
-    rep.heading("Shape statistics")
-    rows = info.shape_rows
-    rep.table(["quantity", "min", "mean", "median", "std", "max"], rows, digits=0)
-    if measured is not None and measured.rows and info.levels:
-        summary_sections(rep, measured.rows, None)
-    elif measured is not None and measured.truth is not None:
-        truth_section(rep, measured.rows)
-    if measured is not None and measured.truth is not None:
-        rep.paragraph(f"Ground truth: `{measured.truth[0]}`, {measured.truth[1]} of {n} frames "
-                      "(`truth_errors.parquet`).")
-    elif load_ctx is not None:
-        rep.paragraph("A truth.parquet beside the take is not used with --load-model: it is the "
-                      "free-load shape, not the loaded one.")
-    if measured is not None and not measured.is_ph:
-        rep.paragraph("The calibrated curve is not PH: its length and energy are computed by "
-                      "Gauss-Legendre quadrature, not the PH closed form.")
-    rep.heading("Figures")
-    for key, cap in (("shapes", "Shapes along the take, with tracked levels"),
-                     ("workspace", "Workspace covered by the take"),
-                     ("length_energy", "Backbone length and energy over time"),
-                     ("truth_h", "Distance of the true backbone to the curve against h"),
-                     ("animation", "The take animated: the backbone and the tracked points")):
-        if key in figs:
-            rep.figure(figs[key], f"figures/{Path(figs[key]).name}", cap)
-    # --- load model ----------------------------------------------------------------------------
-    if load_ctx is not None:
-
-        load_report(rep, load_info, load_ctx)
-    # --- end load model ------------------------------------------------------------------------
-    rep.heading("Files")
-    files = ["`shapes.parquet`: one row per frame (status, length, energies, control points)",
-             f"`backbone.parquet`: {opts.samples} samples per frame (frame, h, x, y, z; mm, base frame)",
-             "`manifest.json`: version, resolved config, input hashes, counts, timings"]
-    # --- load model ----------------------------------------------------------------------------
-    if load_ctx is not None:
-        files.append("`load_pose.parquet`: per frame: free-load, predicted (and tracked) tip "
-                     "pose, errors and marker distances")
-    # --- end load model ------------------------------------------------------------------------
-    if measured is not None and measured.rows:
-        files += ["`errors.parquet`, `errors.csv`: frame, curve, level, distance_mm, status",
-                  "`summary.csv`, `summary.tex`: the compare-curves columns for this curve"]
-    if measured is not None and measured.truth is not None:
-        files.append("`truth_errors.parquet`: frame, curve, mean_mm, max_mm (distance of the "
-                     "true backbone samples to the curve), status")
-    rep.bullets(files)
-    rep.method(METHOD.format(family=info.family, sel=sel))
-    if measured is not None:
-        rep.provenance(measured.manifest)
-        if measured.rows:
-            write_latex(out, rep, measured.rows, None)
-    atomic_write_text(out / "report.md", rep.to_markdown())
-    atomic_write_text(out / "report.html", rep.to_html())
-
-
-def _distance_sentence(measured: Measured | None) -> str:
-    if measured is None or not measured.rows or not np.isfinite(measured.rows[0]["mean_mm"]):
-        return ""
-    r = measured.rows[0]
-    s = (f"; mean marker distance {fmt_sig(r['mean_mm'])} mm (median {fmt_sig(r['median_mm'])}, "
-         f"p95 {fmt_sig(r['p95_mm'])} mm) over {r['n_postures']} postures")
-    if "truth_mean_mm" in r:
-        s += f"; mean distance to the ground truth {fmt_sig(r['truth_mean_mm'])} mm"
-    return s
+    return TakeShapes(
+        name=name, path=Path(path), cfg=cfg, family=family, opts=opts,
+        chunk_frames=chunk_frames, animate=animate, level_names=level_names, scratch=scratch,
+        store=store, words=ts.words, selection=ts.selection, is_ph=ts.is_ph, time_us=time_us,
+        timings={"read": 0.0, "curves": t_curves}, started=t0, rule=rule, summary=rows,
+        shape_rows=_shape_stats(store, ok_code), counts=counts, level_missing=level_missing,
+        truth_path=None if truth is None else truth.path, has_truth=has_truth,
+        truth_samples=ts.tfig, anim=anim, streamed=streamed, pieces=ts.pieces,
+        curves=ts.fc, take=take, load=load, load_ctx=load_ctx)
 
 
 def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
@@ -616,7 +407,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
         try:
             results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
             if not single:
-                _combined(tmp, results, family, paths)
+                report.write_combined(tmp, results, family, paths)
         finally:   # the takes' scratch files (frame stores), never an output
             for a in jobs_args:
                 shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
@@ -634,36 +425,3 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
                      headline=headline)
 
 
-def _combined(tmp: Path, results: list[dict], family: str, paths) -> None:
-    """Several takes: a combined summary.csv/.tex and index.html/report.md linking each take."""
-    rep = Report(f"phshape reconstruct: {len(results)} takes with {family}")
-    total = sum(r["total"] for r in results)
-    ok = sum(r["ok"] for r in results)
-    rep.paragraph(f"**{ok} of {total} frames reconstructed with {family} over {len(results)} "
-                  "takes.**")
-    rows = None
-    if all(r["_levels"] for r in results):
-        stores = [FrameStore.open(Path(r["_store"])) for r in results]
-        rows = summary_stats(stores, [family],
-                             {family: float(np.mean([r["_time"] for r in results]))},
-                             all(r["_truth"] for r in results)).rows
-        write_summary(tmp, rows)
-        summary_sections(rep, rows, None, " of all takes (pooled)")
-    rep.heading("Takes")
-    rep.table(["take", "frames", "reconstructed", "report"],
-              [[r["name"], r["total"], r["ok"], f"{r['name']}/report.html"] for r in results],
-              digits=0)
-    rep.bullets([f"[{r['name']}]({r['name']}/report.md): {r['ok']} of {r['total']} frames"
-                 for r in results])
-    rep.method(METHOD.format(family=family, sel="") + " Per-posture values of all takes are "
-               "pooled before the statistics.")
-    rep.provenance({"phshape_version": __version__, "command": "reconstruct",
-                    "command_line": command_line(),
-                    "config": {"path": "per take (see each take's report)", "resolved": {}},
-                    "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in paths]})
-    if rows:
-        write_latex(tmp, rep, rows, None)
-    html = rep.to_html()
-    atomic_write_text(tmp / "report.md", rep.to_markdown())
-    atomic_write_text(tmp / "report.html", html)
-    atomic_write_text(tmp / "index.html", html)
