@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.curves import get_family
+from phshape.curves import get_family, hermite_family
 from phshape.errors import ConfigError, InputError, PhshapeError
-from phshape.io import read_take
+from phshape.io import iter_blocks, read_take
 from phshape.io.motive import export_warnings
 from phshape.io.outputs import (
     MANIFEST,
@@ -81,6 +81,12 @@ class CurveOptions:
     min_length: float | None = None
     max_length: float | None = None
     samples: int = 50                     # backbone samples per frame in backbone.parquet
+
+    def curve_options(self) -> dict:
+        """The options shared by the families (each takes those it declares:
+        :meth:`phshape.curves.CurveBase.hermite_options`)."""
+        return {"selection": self.selection, "energy": self.energy,
+                "min_length": self.min_length, "max_length": self.max_length}
 
 
 @dataclass
@@ -265,18 +271,36 @@ PLAUSIBLE_FACTOR = 4.0
 _UNIT_WORDS = {"m": "Meters", "cm": "Centimeters", "mm": "Millimeters"}
 
 
-def read_capture(path: Path, cfg, *, entities=None, sink=None):
-    """Read a take in the unit the file and the config agree on.
+def capture_units(cfg) -> str | None:
+    """The length unit the config asks for (None: the file's)."""
+    units = cfg.capture.length_units
+    return None if units in (None, "auto") else units
+
+
+def read_blocks(path: Path, cfg, entities=None):
+    """The take's rows block by block (:func:`phshape.io.iter_blocks`) in the config's unit;
+    once read, :func:`check_capture` its ``capture``."""
+    return iter_blocks(path, entities, length_units=capture_units(cfg))
+
+
+def read_capture(path: Path, cfg, *, entities=None):
+    """Read a take whole in the unit the file and the config agree on (:func:`check_capture`).
+
+    ``entities`` go to the Motive reader (:func:`phshape.io.read_take`): only those entities'
+    columns.
+    """
+    capture = read_take(path, length_units=capture_units(cfg), entities=entities)
+    return check_capture(path, cfg, capture)
+
+
+def check_capture(path: Path, cfg, capture):
+    """The unit check and the header's warnings of a take read (whole or block by block).
 
     The config's ``[capture] length_units`` supplies a unit the file does not state; when the
     file states another one it is an error naming both, unless ``force_length_units = true``.
     The header's frame counts and frame-number gaps become warnings (:func:`note_warning`).
-    ``entities`` and ``sink`` go to the Motive reader (:func:`phshape.io.read_take`): only
-    those entities' columns, the rows handed to ``sink`` block by block.
     """
-    units = cfg.capture.length_units
-    want = None if units in (None, "auto") else units
-    capture = read_take(path, length_units=want, entities=entities, sink=sink)
+    want = capture_units(cfg)
     extra = getattr(capture, "extra", None) or {}
     file_units = extra.get("file_length_units")
     if file_units is None and want is None:
@@ -426,12 +450,20 @@ def load_take(path: Path, cfg, name: str | None = None) -> TakeData:
     block by block during the read: ``TakeData.capture`` then has the take's frames, times and
     header but no data columns.
     """
-    stream = PoseStream(cfg) if streams_poses(cfg) else None
-    capture = read_capture(path, cfg, entities=config_entities(cfg), sink=stream)
-    lengths = read_lengths(cfg)
-    if (getattr(capture, "extra", None) or {}).get("streamed"):
+    entities = config_entities(cfg)
+    blocks = read_blocks(path, cfg, entities) if streams_poses(cfg) else None
+    stream = PoseStream(cfg) if blocks is not None and blocks.streamed else None
+    if stream is not None and stream.accepts(blocks.template):
+        for i, block in enumerate(blocks):
+            if i == 0:   # the reader counted the take's lines before its first block
+                stream.reserve(blocks.rows_hint or 0)
+            stream.add(block)
+        capture = check_capture(path, cfg, blocks.capture)
+        lengths = read_lengths(cfg)
         poses = stream.finish(capture, lengths)
     else:
+        capture = read_capture(path, cfg, entities=entities)
+        lengths = read_lengths(cfg)
         poses = compute_poses(capture, cfg, lengths)
     check_posed(path, len(poses.frame), poses.invalid_reasons())
     check_lengths_cover(path, lengths, poses.frame, poses.valid)
@@ -471,18 +503,6 @@ class FrameCurves:
         return out
 
 
-def family_options(family: str, opts: CurveOptions) -> dict:
-    """Keyword options of ``from_hermite`` for a family."""
-    if family.startswith("quintic-ph"):
-        kw = {"selection": opts.selection or "min-energy", "energy": opts.energy}
-        if opts.min_length is not None:
-            kw["min_length"] = opts.min_length
-        if opts.max_length is not None:
-            kw["max_length"] = opts.max_length
-        return kw
-    return {}
-
-
 def tangent_length(take: TakeData, cfg, opts: CurveOptions,
                    needed: bool = False) -> np.ndarray | None:
     """Per-frame backbone length for ``--tangent-scale length`` or a family that ``needed`` it
@@ -507,22 +527,20 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
     idx = np.flatnonzero(valid)
     status = np.full(n, "no-pose", dtype=object)
     reason = np.array([str(r) if not v else "" for r, v in zip(p.reason, valid)], dtype=object)
-    cls = get_family(family)
-    calibrated = getattr(cls, "needs_calibration", False) and calibration is not None
-    # a calibrated family corrects curves of its base family (without a calibration its
+    # a calibrated family corrects the curves of its base family (without a calibration its
     # from_hermite raises, naming --calibration)
-    base_family = cls.base_family if calibrated else family
-    if calibrated:
-        cls = get_family(base_family)
+    corrected = calibration is not None and getattr(get_family(family), "needs_calibration",
+                                                    False)
+    cls = hermite_family(family, corrected)
     length = tangent_length(take, cfg, opts, getattr(cls, "needs_length", False))
-    kw = family_options(base_family, opts)
+    kw = cls.hermite_options(opts.curve_options(), strict=False)
     t0 = time.perf_counter()
     if idx.size:
         lens = None if length is None else length[idx]
         curve = from_hermite_chunked(family, cls, (p.base[idx], p.base_tangent[idx], p.tip[idx],
                                                    p.tip_tangent[idx], lens),
                                      opts.tangent_scale, kw)
-        if calibrated:
+        if corrected:
             curve = calibration.apply_to_curve(curve, take, idx)
     else:
         curve = None
@@ -562,24 +580,8 @@ def _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_sca
 
 
 def concat_curves(parts: list):
-    """One curve object over the frames of ``parts`` (same family and options), in order.
-
-    Per-frame attributes are the arrays whose first axis is each part's ``n_frames``; the rest
-    (family, options) is taken from the first part.
-    """
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    sizes = [int(c.n_frames) for c in parts]
-    new = object.__new__(type(first))
-    for name, val in first.__dict__.items():
-        vals = [c.__dict__.get(name) for c in parts]
-        if all(isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == k
-               for v, k in zip(vals, sizes)):
-            val = np.concatenate(vals, axis=0)
-            val.setflags(write=False)
-        new.__dict__[name] = val
-    return new
+    """One curve batch over the frames of ``parts``: :meth:`phshape.curves.CurveBase.concat`."""
+    return type(parts[0]).concat(parts)
 
 
 def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: dict):
@@ -664,13 +666,6 @@ def config_dict(cfg) -> dict:
         return conv(cfg)
     except Exception:  # pragma: no cover - a config we cannot serialise is still recorded by path
         return {}
-
-
-def count_reasons(status: np.ndarray, reason: np.ndarray) -> dict:
-    ok = int(np.sum(status == "ok"))
-    bad = Counter(str(r) or str(s) for s, r in zip(status, reason) if s != "ok")
-    return {"total": int(status.size), "ok": ok, "failed": int(status.size - ok),
-            "reasons": dict(bad.most_common())}
 
 
 @dataclass

@@ -98,13 +98,13 @@ def test_os_refusal_is_one_line_exit_3(small_take, out):
 
 
 def test_full_disk_leaves_nothing_behind(small_take, tmp_path, monkeypatch):
-    import phshape.pipeline.compare as compare
+    import phshape.pipeline.compare_report as compare_report
 
     def full(*_a, **_k):
         raise OSError(errno.ENOSPC, "No space left on device", "errors.parquet")
 
-    # the table writer as compare-curves calls it (imported by name there)
-    monkeypatch.setattr(compare, "write_table", full)
+    # the table writer as compare-curves' renderer calls it (imported by name there)
+    monkeypatch.setattr(compare_report, "write_table", full)
     res = _compare(small_take, "--out", tmp_path / "o")
     assert res.exit_code == 3
     assert _one_line(res) == ["phshape: error: errors.parquet: No space left on device"]
@@ -449,8 +449,12 @@ def test_a_streamed_take_with_a_unit_mistake_stops_after_its_first_frames(
     # a long take would otherwise build every curve before the whole-take reach check fails
     built = []
     monkeypatch.setattr(takestream, "EARLY_REACH_FRAMES", 10)
-    monkeypatch.setattr(takestream.ChunkFeeder, "add",
-                        lambda self, poses: built.append(len(poses.frame)))
+    real_recut = takestream.recut
+
+    def watched(blocks, *a, **k):       # the pose blocks that reach the pieces
+        return real_recut((built.append(len(b.frame)) or b for b in blocks), *a, **k)
+
+    monkeypatch.setattr(takestream, "recut", watched)
     lines = (take_copy / "take.csv").read_text().splitlines(keepends=True)
     lines[0] = lines[0].replace("Length Units,Meters", "Length Units,Millimeters")
     (take_copy / "take.csv").write_text("".join(lines))
