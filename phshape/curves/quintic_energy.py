@@ -5,8 +5,9 @@ Energies (PH_MATH §5), as functions of the preimage ``A0, A1, A2`` (shape (...,
 ``bending_energy``  ERMF = int kappa^2 sigma dt = int rho / sigma^3 dt, Gauss-Legendre (the
                     integrand is smooth wherever the speed sigma stays away from zero).
 ``total_energy``    E = int (kappa^2 + tau^2) sigma dt. The torsion term N^2 / (sigma^3 rho^2),
-                    N = (r' x r'') . r''', has double poles at the four roots of
-                    rho = 4 |z|^2 (z = w_j + i w_k, a complex quadratic): they approach [0, 1]
+                    N = (r' x r'') . r''' = 4 (2 w_i |z|^2 + sigma Im(z' z*)), has double
+                    poles at the four roots of rho = 4 |z|^2 (z = w_j + i w_k, a complex
+                    quadratic), coefficient -1/(4 sigma) at each: they approach [0, 1]
                     where the curve nearly inflects, and there the integrand spikes between the
                     nodes of any fixed rule. The integrand is a proper rational function, so it
                     is the sum of its principal parts (double poles there, triple poles at the
@@ -32,7 +33,7 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -112,18 +113,14 @@ FD_CONVERGED = 1e-11  # predicted relative energy decrease of a step below which
 SEARCH_FD_TOL = 1e-8  # ... in the total-energy search (its winner then to FD_CONVERGED)
 CHUNK = 4096       # frames per block (the analytic search is overhead-bound below ~2000)
 FD_CHUNK = 512     # frames per block of the finite-difference search (total energy)
-NEAR_REAL = 0.01   # total energy: a root of z with |Im p| < NEAR_REAL * dist(p, [0, 1]) ...
-GRADED_FIRST = 1e-5  # ... sends the curve to the graded rule: first panel width (at most)
-GRADED_WIDTHS = (1e-1, 1e-2, 1e-3, 1e-4)  # ... or the widest of these within the root's reach
-GRADED_NODES = 6   # ... and nodes per panel
 TOTAL_BLOCK = 2048  # curves per block of the total-energy evaluation (cache-sized)
 SIGMA_NEWTON = 4   # Newton steps for the nearest root pair of the speed quartic (total energy)
 SIGMA_MORE = 5     # ... more steps for the frames not converged after those
 SIGMA_POLISH = 2   # ... then Newton steps on both roots (the deflated one is polished)
 SIGMA_STEP_TOL = 1e-9  # ... last relative correction of a converged root (node-free energy)
+REAL_TOL = 1e-14   # total energy: a root p of z with |Im p| <= REAL_TOL (1 + |p|) is real
+PLANAR_TOL = 1e-12  # ... a curve whose torsion numerator is below PLANAR_TOL |hodograph|^3 is plane
 CLOSED_COND = 1e3  # node-free total energy: sum of the parts' magnitudes <= this times |E|
-PAIR_TERMS = 4     # ... a nearly real root pair by its series in Im(p)^2 (terms b^0 .. b^6)
-PAIR_RATIO = 0.01  # ... when Im(p) is below this times its distance to the other poles
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
 BENDING_BLOCK = 65536   # node values per block of ``fast_bending`` (its arrays stay in cache)
@@ -185,37 +182,6 @@ def _total_rule(n):
     if n not in _TOTAL_RULES:
         _TOTAL_RULES[n] = _TotalRule(*gauss_legendre(n))
     return _TOTAL_RULES[n]
-
-
-def _graded_rule(ends=3, first=GRADED_FIRST):
-    """Composite Gauss-Legendre rule graded geometrically towards the ends ``ends`` of [0, 1]
-    (1: t = 0, 2: t = 1, 3: both).
-
-    Panels [0, h], [h, 2h], [2h, 4h], ... (h <= ``first``) up to 1/2, mirrored, with
-    ``GRADED_NODES`` nodes each: a pole at distance delta >= h outside an end is at least 1.5
-    panel widths from every panel, so each panel converges like rho^(-2 GRADED_NODES) with
-    rho >= 5.8 whatever delta is (6 nodes: 7e-10 per panel at worst; 2e-11 measured against
-    quad on 669 valley curves, the same as with 8). A half whose end is not graded gets the two panels
-    [1/2, 3/4], [3/4, 1] (mirrored), as wide as the widest graded panel: the near pole lies
-    outside the other end, at least two panel widths from them.
-    """
-    key = ("graded", ends, first)
-    if key not in _TOTAL_RULES:
-        k = int(np.ceil(np.log2(0.5 / first)))
-        tg, wg = gauss_legendre(GRADED_NODES)
-
-        def panels(edges):
-            t = (edges[:-1, None] + np.diff(edges)[:, None] * tg[None]).ravel()
-            return t, (np.diff(edges)[:, None] * wg[None]).ravel()
-
-        graded = panels(np.concatenate([[0.0], 0.5 * 2.0 ** -np.arange(k, -1, -1.0)]))
-        plain = panels(np.array([0.0, 0.25, 0.5]))
-        left_t, left_w = graded if ends & 1 else plain
-        right_t, right_w = graded if ends & 2 else plain
-        t = np.concatenate([left_t, 1.0 - right_t[::-1]])
-        w = np.concatenate([left_w, right_w[::-1]])
-        _TOTAL_RULES[key] = _TotalRule(t, w)
-    return _TOTAL_RULES[key]
 
 
 def _horner(coef, p):
@@ -339,31 +305,52 @@ def _sigma_roots_companion(sp) -> np.ndarray:
 class _Poles:
     """The poles of the total-energy integrand of a block of curves and their principal parts.
 
-    F = (rho^3 + N^2) / (sigma^3 rho^2) is a proper rational function (numerator degree 18,
-    denominator 20), so it equals the sum of its principal parts: at the roots ``p`` of z (and
-    their conjugates) ``hz / (t - p)^2 + hz1 / (t - p)``, at the roots ``s`` of sigma (upper half
-    plane, and their conjugates) ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N);
-    a part not used is zero (its pole moved to 2 + 2i). ``near`` (2, N): a root of z nearly real
-    beyond t = 0 (1) or t = 1 (2), else 0 (``NEAR_REAL``), ``reach`` (N,) the least distance of
-    such a root from [0, 1] (inf if none), ``zr`` (2, N) the roots of z (where the part is used
-    or not); ``inflection`` (N,): a real root of z
-    in [0, 1] with a nonzero part (E = inf); ``exact`` (N,): every pole found and every part
-    finite and used (no root of z at infinity, no skipped root), the sigma roots converged
-    (``SIGMA_STEP_TOL``): only then is the sum of the parts the whole integrand.
+    F = rho / sigma^3 + T, with the torsion term T = N^2 / (sigma^3 rho^2) written as
+    T = (2 w_i / sigma + theta')^2 / sigma, theta' = Im(z'/z) = sum_k Im(1 / (t - r_k)) (the
+    turning rate of the principal normal in the Euler-Rodrigues frame; N = 4 (2 w_i |z|^2 +
+    sigma Im(z' z*)), docs/energy.md). F is a proper rational function, so it equals the sum of
+    its principal parts. At a root ``p`` of z (``p`` (2, N), and at its conjugate) T has
+    ``hz / (t - p)^2 + hz1 / (t - p)`` with ``hz = -1/(4 sigma(p))`` and ``hz1`` its regular
+    part ``sigma'(p)/(4 sigma(p)^2) - 2i w_i(p)/sigma(p)^2`` plus interaction terms
+    ``-1/2 sum 1/(p - q) / sigma(p)`` over the other poles q of theta' (the other root of z and
+    the conjugates), which :meth:`integrals` and :meth:`values` sum pairwise as divided
+    differences (:func:`_divided_phi`, :func:`_divided_psi`): no 0/0 where two poles coincide
+    (a plane or nearly plane curve: r2 = conj(r1)) and no cancellation where a root is nearly
+    real. At the roots ``s`` of sigma (upper half plane, and their conjugates)
+    ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N); a part not used is zero
+    (its pole moved to 2 + 2i): a root of z at infinity, or real to rounding (``REAL_TOL``:
+    its term of theta' vanishes on the real line and T has no pole there). ``use`` (2, N): the
+    roots of z whose parts are used; ``sp`` (5, N): sigma's power coefficients; ``zr`` (2, N)
+    the roots of z (where the part is used or not); ``planar`` (N,): the torsion numerator N
+    is zero to rounding (``PLANAR_TOL``; a plane or straight curve: no torsion, no parts at the
+    roots of z); ``inflection`` (N,): a root of z real to
+    rounding in [0, 1] on a curve that is not plane to rounding (``PLANAR_TOL``; E = inf, the
+    limit of the energy as the root approaches the interval); ``exact`` (N,): every pole found
+    and every part finite, the sigma roots converged (``SIGMA_STEP_TOL``): only then is the sum
+    of the parts the whole integrand.
     """
 
     p: np.ndarray
     hz: np.ndarray
     hz1: np.ndarray
+    use: np.ndarray
+    sp: np.ndarray
     s: np.ndarray
     hs: np.ndarray
     hs1: np.ndarray
     hs2: np.ndarray
-    near: np.ndarray
-    reach: np.ndarray
     zr: np.ndarray
+    planar: np.ndarray
     inflection: np.ndarray
     exact: np.ndarray
+
+    def _pairs(self):
+        """The interaction pairs (u, v, weight, used) of theta'^2: (p_k, conj p_k) with weight
+        1/2 each, (p_0, p_1) with -1 and (p_0, conj p_1) with +1 (real parts taken)."""
+        p, use = self.p, self.use
+        both = use[0] & use[1]
+        return ((p[0], np.conj(p[0]), 0.5, use[0]), (p[1], np.conj(p[1]), 0.5, use[1]),
+                (p[0], p[1], -1.0, both), (p[0], np.conj(p[1]), 1.0, both))
 
     def integrals(self):
         """The integrals over [0, 1] of all the parts, (N,), and the sum of their magnitudes
@@ -379,6 +366,10 @@ class _Poles:
         terms = (self.hz * i2, self.hz1 * i1, self.hs * j3, self.hs1 * j2, self.hs2 * j1)
         total = 2.0 * sum(x.real for x in terms).sum(axis=0)
         size = 2.0 * sum(np.abs(x) for x in terms).sum(axis=0)
+        for u, v, weight, used in self._pairs():
+            d, mag = _divided_phi(u, v, self.sp)
+            total = total + np.where(used, weight * d.real, 0.0)
+            size = size + np.where(used, abs(weight) * mag, 0.0)
         return np.where(self.inflection, np.inf, total), size
 
     def take(self, idx):
@@ -391,12 +382,74 @@ class _Poles:
         out = ((self.hz * ix + self.hz1) * ix).real.sum(axis=1)
         ix = 1.0 / (t[:, None, None] - self.s)
         out = out + (((self.hs * ix + self.hs1) * ix + self.hs2) * ix).real.sum(axis=1)
-        return 2.0 * out
+        out = 2.0 * out
+        for u, v, weight, used in self._pairs():
+            out = out + np.where(used, weight * _divided_psi(t, u, v, self.sp).real, 0.0)
+        return out
+
+
+def _log1p_ratio(w):
+    """``log(1 + w) / w`` for complex ``w`` without cancellation (series for small |w|)."""
+    small = np.abs(w) < 0.05
+    ws = np.where(small, w, 0.0)
+    series = np.zeros_like(ws)
+    for n in range(12, -1, -1):
+        series = 1.0 / (n + 1) - ws * series
+    wl = np.where(small, 1.0, w)
+    return np.where(small, series, np.log(1.0 + wl) / wl)
+
+
+def _sigma_dd(u, v, sp):
+    """sigma(u), sigma(v) and the divided difference sigma[u, v] (no cancellation), for the
+    power coefficients ``sp`` (5, N) and points (N,)."""
+    su = sp[4] * u + sp[3]
+    sv = sp[4] * v + sp[3]
+    hm = np.ones_like(u)           # h_m = sum_{i <= m} u^i v^(m-i)
+    vm = np.ones_like(v)
+    dd = sp[1] * hm
+    for c in (sp[2], sp[3], sp[4]):
+        vm = vm * v
+        hm = u * hm + vm
+        dd = dd + c * hm
+    for c in (sp[2], sp[1], sp[0]):
+        su = su * u + c
+        sv = sv * v + c
+    return su, sv, dd
+
+
+def _divided_phi(u, v, sp):
+    """The divided difference phi[u, v] of phi(x) = L(x) / sigma(x), L(x) = int_0^1 dt/(t - x)
+    = log((x - 1)/x), and the size of its two terms, for points (N,) off [0, 1].
+
+    phi[u, v] = L[u, v] / sigma(u) - L(v) sigma[u, v] / (sigma(u) sigma(v)); L(u) - L(v) =
+    log(1 + w) + 2 pi i k with w = (u - v) / (u (v - 1)), k the branch the direct difference
+    lands on (nonzero only when u and v lie on either side of the cut [0, 1]: a nearly real
+    root inside the interval, the torsion spike), so that near-coincident points (a plane or
+    nearly plane curve, a root nearly real beyond an end) lose nothing to cancellation."""
+    w = (u - v) / (u * (v - 1.0))
+    lw = _log1p_ratio(w)
+    lu, lv = np.log((u - 1.0) / u), np.log((v - 1.0) / v)
+    k = np.round(((lu - lv).imag - (lw * w).imag) / TWO_PI)
+    jump = np.where(k != 0.0, 1j * TWO_PI * k / np.where(k != 0.0, u - v, 1.0), 0.0)
+    ldd = lw / (u * (v - 1.0)) + jump
+    su, sv, sdd = _sigma_dd(u, v, sp)
+    a = ldd / su
+    b = lv * sdd / (su * sv)
+    return a - b, np.abs(a) + np.abs(b)
+
+
+def _divided_psi(t, u, v, sp):
+    """The divided difference psi_t[u, v] of psi_t(x) = 1 / ((t - x) sigma(x)) at the nodes
+    ``t`` (nt,) for points (N,): (nt, N) (the pointwise form of :func:`_divided_phi`)."""
+    su, sv, sdd = _sigma_dd(u, v, sp)
+    tu, tv = t[:, None] - u, t[:, None] - v
+    return 1.0 / (tu * tv * su) - sdd / (tv * su * sv)
 
 
 def _hodograph_cf(a0, a1, a2):
-    """Hodograph Bernstein coefficients (5, 3, N), speed coefficients (5, N) and the power
-    coefficients z0, z1, z2 (N,) of z = w_j + i w_k (rho = 4 z z*) of preimages (4, N)."""
+    """Hodograph Bernstein coefficients (5, 3, N), speed coefficients (5, N), the power
+    coefficients z0, z1, z2 (N,) of z = w_j + i w_k (rho = 4 z z*) and those of w_i (3, N), of
+    preimages (4, N) (w = vect(A* A') = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12])."""
     half = 0.5
     hod = np.stack([half * cf_sym_sandwich(a0, a0), half * cf_sym_sandwich(a0, a1),
                     (cf_sym_sandwich(a0, a2) + 2.0 * cf_sym_sandwich(a1, a1)) / 6.0,
@@ -409,14 +462,16 @@ def _hodograph_cf(a0, a1, a2):
                    np.sum(a2 * a2, axis=0)])                                   # (5, N)
     # z = 2[(1-t)^2 M01 + t(1-t) M02 + t^2 M12] (j + i k parts of M_ij = vect(Ai* Aj))
     z01, z02, z12 = m01[2] + 1j * m01[3], m02[2] + 1j * m02[3], m12[2] + 1j * m12[3]
-    return hod, sc, (2.0 * z01, 2.0 * (z02 - 2.0 * z01), 2.0 * (z01 - z02 + z12))
+    wi = np.stack([2.0 * m01[1], 2.0 * (m02[1] - 2.0 * m01[1]),
+                   2.0 * (m01[1] - m02[1] + m12[1])])
+    return hod, sc, (2.0 * z01, 2.0 * (z02 - 2.0 * z01), 2.0 * (z01 - z02 + z12)), wi
 
 
-def _poles(hod, sc, z, t_min, skip=None):
+def _poles(hod, sc, z, wi, t_min):
     """The poles of the integrand and their principal parts (:class:`_Poles`).
 
-    hod, sc, z: from :func:`_hodograph_cf`; t_min (N,): a point of [0, 1] of low speed (start of
-    the sigma root search); ``skip`` (2, N): roots of z whose parts are not used (nonzero).
+    hod, sc, z, wi: from :func:`_hodograph_cf`; t_min (N,): a point of [0, 1] of low speed
+    (start of the sigma root search).
     """
     z0, z1, z2 = z
     disc = np.sqrt(z1 * z1 - 4.0 * z2 * z0)
@@ -426,56 +481,45 @@ def _poles(hod, sc, z, t_min, skip=None):
     roots = np.stack([r1, r2])                                                 # (2, N)
     fin = np.isfinite(roots)
     pr = np.where(fin, roots, 2.0 + 2.0j)
-    # N, N' and sigma, sigma' at the roots (power basis, Horner)
     hp = np.einsum("ij,jcn->icn", _B2P4, hod)                                  # (5, 3, N)
     nc = _torsion_numerator(_taylor_shift(hp, 0.5))                             # in t - 1/2
-    nn0, nn1, _ = _poly_jet(nc, pr - 0.5)
+    # plane to rounding: the torsion numerator's coefficients at the rounding of their terms
+    scale = np.sum(np.sqrt(np.sum(hod * hod, axis=1)), axis=0)
+    planar = np.max(np.abs(nc), axis=0) <= PLANAR_TOL * scale * scale * scale
     sp = _B2P4 @ sc
     s0, s1 = _horner(sp[:, None, :], pr)
     s0, s1 = s0[:, 0], s1[:, 0]
-    # H(t) = N^2 / (sigma^3 lead prod_{q != p} (t - q)^2), lead = 16 |z2|^4
-    c1, c2 = np.conj(r1), np.conj(r2)
-    others = ((r2, c1, c2), (r1, c1, c2))
-    lead = 16.0 * (z2 * np.conj(z2)) ** 2
+    wv = wi[0] + pr * (wi[1] + pr * wi[2])
     hz = np.empty((2, pr.shape[1]), dtype=complex)
     hz1 = np.empty_like(hz)
-    near = np.zeros(hz.shape, dtype=np.int8)
-    reach = np.full(pr.shape[1], np.inf)
+    use = np.zeros(hz.shape, dtype=bool)
     inflection = np.zeros(pr.shape[1], dtype=bool)
-    exact = fin[0] & fin[1]
+    exact = np.ones(pr.shape[1], dtype=bool)
     for k in range(2):
         p = pr[k]
-        prod = 1.0
-        dlog = 0.0
-        for o in others[k]:
-            r = 1.0 / (p - o)
-            prod = prod * (r * r)
-            dlog = dlog + r
-        kk = prod / (s0[k] * s0[k] * s0[k] * lead)
-        h = nn0[k] * nn0[k] * kk
-        h1 = kk * (2.0 * nn0[k] * nn1[k] - nn0[k] * nn0[k] * (3.0 * s1[k] / s0[k] + 2.0 * dlog))
-        # poles at infinity (z of lower degree) and vanishing parts (N = 0: plane curves)
-        # contribute nothing
+        inv = 1.0 / s0[k]
+        h = -0.25 * inv
+        h1 = (0.25 * s1[k] - 2.0j * wv[k]) * inv * inv
+        # a root real to rounding: its term of theta' is zero on the real line (no pole);
+        # a root at infinity (z of lower degree) contributes nothing either
+        real = np.abs(p.imag) <= REAL_TOL * (1.0 + np.abs(p))
+        inside = real & (p.real >= 0.0) & (p.real <= 1.0)
         part = np.isfinite(h) & np.isfinite(h1)
-        use = fin[k] & part & ((h != 0.0) | (h1 != 0.0))
-        exact &= part
-        dist = np.maximum(np.maximum(-p.real, p.real - 1.0), 0.0)
-        is_near = fin[k] & (dist > 0.0) & (np.abs(p.imag) < NEAR_REAL * dist)
-        near[k] = np.where(is_near, np.where(p.real < 0.0, 1, 2), 0)
-        reach = np.where(is_near, np.minimum(reach, dist), reach)
-        if skip is not None:
-            use &= skip[k] == 0
-            exact &= skip[k] == 0
-        hz[k], hz1[k] = np.where(use, h, 0.0), np.where(use, h1, 0.0)
-        # a genuine inflection inside [0, 1] with nonzero torsion numerator: E = inf
-        inflection |= use & (p.imag == 0.0) & (p.real >= 0.0) & (p.real <= 1.0)
-    pz = np.where((hz != 0.0) | (hz1 != 0.0), pr, 2.0 + 2.0j)
+        # a plane (or straight) curve has no torsion at all: no parts at the roots of z
+        u = fin[k] & ~real & part & ~planar
+        exact &= part | ~fin[k] | real | planar
+        use[k] = u
+        hz[k], hz1[k] = np.where(u, h, 0.0), np.where(u, h1, 0.0)
+        # an inflection inside [0, 1] of a curve that is not plane: E = inf (the limit as a
+        # root approaches the interval; a plane curve has no torsion at all)
+        inflection |= fin[k] & inside & ~planar
+    pz = np.where(use, pr, 2.0 + 2.0j)
     # the roots of sigma: triple poles of the whole integrand
     sr, step = _sigma_roots(sp, t_min)
-    hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, nc)
+    hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, np.where(planar, 0.0, nc))
     exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
     s = np.where(s_ok, sr, 2.0 + 2.0j)
-    return _Poles(pz, hz, hz1, s, hs, hs1, hs2, near, reach, roots, inflection, exact)
+    return _Poles(pz, hz, hz1, use, sp, s, hs, hs1, hs2, roots, planar, inflection, exact)
 
 
 def _taylor_shift(c, a):
@@ -487,84 +531,6 @@ def _taylor_shift(c, a):
         for j in range(deg - 1, i - 1, -1):
             c[j] = c[j] + a * c[j + 1]
     return c
-
-
-def _series_mul(x, y, order):
-    """Product of the power series ``x``, ``y`` (terms first) truncated after ``order``."""
-    out = np.zeros((order + 1,) + np.broadcast_shapes(x.shape[1:], y.shape[1:]))
-    for i in range(min(x.shape[0], order + 1)):
-        m = min(y.shape[0], order + 1 - i)
-        out[i:i + m] += x[i] * y[:m]
-    return out
-
-
-def _series_div(x, d, order):
-    """Quotient of the power series ``x`` / ``d`` truncated after ``order``."""
-    g = np.zeros((order + 1,) + np.broadcast_shapes(x.shape[1:], d.shape[1:]))
-    for k in range(order + 1):
-        acc = x[k] if k < x.shape[0] else 0.0
-        for i in range(1, min(k, d.shape[0] - 1) + 1):
-            acc = acc - d[i] * g[k - i]
-        g[k] = acc / d[0]
-    return g
-
-
-def _pair_series(hp, sp, lead, p, r_other):
-    """Integral over [0, 1] of the principal parts of the integrand at a nearly real root
-    ``p = a + ib`` of z and at its conjugate, without their cancellation.
-
-    hp (5, 3, N), sp (5, N): power coefficients of r' and sigma; lead (N,) = 16 |z2|^4; p (N,);
-    r_other (N,): the other root of z. Near the pair F = G(t) / ((t - a)^2 + b^2)^2 with
-    G = N^2 / (sigma^3 lead |t - r_other|^4) analytic around a. With u = t - a and G = sum_k
-    G_k u^k (Taylor at the real point a), the principal parts of u^k / (u^2 + b^2)^2 at +-ib
-    are the negative powers of its expansion at infinity, sum_m (-1)^m (m+1) b^2m u^(k-4-2m)
-    (converging on [0, 1] since |u| >= delta >> b), so the pair contributes
-
-        sum_{m < PAIR_TERMS} (-1)^m (m+1) b^2m sum_{k <= 2m+3} G_k J_{2m+4-k},
-        J_n = int_0^1 (t - a)^-n dt,
-
-    every term of the size of the result (no 1/b^3 parts that cancel). Truncation: the next
-    term is below (b / min(delta, R))^(2 PAIR_TERMS) relative (R: distance from a to the other
-    poles of G), which the caller keeps below rounding (``PAIR_RATIO``). Returns the integral
-    and the sum of the magnitudes of its terms (N,).
-    """
-    a, b = p.real, p.imag
-    order = 2 * PAIR_TERMS + 1
-    d1 = _taylor_shift(hp, a)                                   # r'(a + u), (5, 3, N)
-    d2 = d1[1:] * np.arange(1.0, 5.0)[:, None, None]            # r''
-    d3 = d2[1:] * np.arange(1.0, 4.0)[:, None, None]            # r'''
-    cx, cy, cz = _cross(d1[:, None], d2[None, :])                # (5, 4, N) each
-    cc = np.stack([cx, cy, cz], axis=2)                          # (5, 4, 3, N)
-    c = np.zeros((8,) + cc.shape[2:])
-    for i in range(5):
-        c[i:i + 4] += cc[i]                                      # r' x r'', degree 7
-    nn = np.zeros((10,) + a.shape)
-    for j in range(3):
-        nn[j:j + 8] += np.sum(c * d3[j][None], axis=1)           # N = (r' x r'') . r'''
-    num = _series_mul(nn, nn, order)
-    sg = _taylor_shift(sp, a)
-    den = _series_mul(sg, _series_mul(sg, sg, order), order)
-    w = a - r_other
-    q = np.stack([(w * np.conj(w)).real, 2.0 * w.real, np.ones_like(a)])  # |u + a - r|^2
-    den = lead * _series_mul(den, _series_mul(q, q, order), order)
-    g = _series_div(num, den, order)
-    # J_n, n = 1 .. 2 PAIR_TERMS + 3 (a outside [0, 1]: 1 - a and -a have the same sign)
-    jn = [np.log((1.0 - a) / -a)]
-    x0, x1 = 1.0 / -a, 1.0 / (1.0 - a)
-    p0, p1 = np.ones_like(a), np.ones_like(a)
-    for n in range(2, 2 * PAIR_TERMS + 4):
-        p0, p1 = p0 * x0, p1 * x1
-        jn.append((p1 - p0) / (1.0 - n))
-    total = np.zeros_like(a)
-    size = np.zeros_like(a)
-    b2m = np.ones_like(a)
-    for m in range(PAIR_TERMS):
-        for k in range(2 * m + 4):
-            term = ((-1.0) ** m * (m + 1)) * b2m * g[k] * jn[2 * m + 3 - k]
-            total = total + term
-            size = size + np.abs(term)
-        b2m = b2m * (b * b)
-    return total, size
 
 
 def _torsion_numerator(hp):
@@ -654,16 +620,14 @@ def _sigma_coefficients(sr, sp, z, nc):
     return out[0], out[1], out[2], ok
 
 
-def _total_cf(a0, a1, a2, rule, skip=None, poles=None):
+def _total_cf(a0, a1, a2, rule, poles=None):
     """:func:`total_energy` with the remainder rule ``rule`` for component-first preimages
     (4, N).
 
-    Returns the energies (N,) and the poles (:class:`_Poles`). ``skip`` (2, N): roots of z
-    whose principal parts are not subtracted (the caller integrates those points with the
-    graded rule instead). ``poles``: the poles of these curves when the caller has them
-    (without ``skip``; the skipped parts are then dropped here).
+    Returns the energies (N,) and the poles (:class:`_Poles`). ``poles``: the poles of these
+    curves when the caller has them.
     """
-    hod, sc, z = _hodograph_cf(a0, a1, a2)
+    hod, sc, z, wi = _hodograph_cf(a0, a1, a2)
     d1 = 4.0 * np.diff(hod, axis=0)
     d2 = 3.0 * np.diff(d1, axis=0)
     npt = a0.shape[1]
@@ -676,15 +640,13 @@ def _total_cf(a0, a1, a2, rule, skip=None, poles=None):
     nn = cx * r3[:, 0] + cy * r3[:, 1] + cz * r3[:, 2]
     sig = rule.b4 @ sc
     rpp2 = rpp[:, 0] * rpp[:, 0] + rpp[:, 1] * rpp[:, 1] + rpp[:, 2] * rpp[:, 2]
-    straight = cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2
+    if poles is None:
+        poles = _poles(hod, sc, z, wi, rule.t[np.argmin(sig, axis=0)])
+    # no torsion where the curve is locally straight, nor anywhere on a plane curve (there N
+    # is rounding and the torsion term 0/0)
+    straight = (cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2) | poles.planar
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
-    if poles is None:
-        poles = _poles(hod, sc, z, rule.t[np.argmin(sig, axis=0)], skip)
-    elif skip is not None:
-        drop = skip != 0
-        poles = replace(poles, p=np.where(drop, 2.0 + 2.0j, poles.p),
-                        hz=np.where(drop, 0.0, poles.hz), hz1=np.where(drop, 0.0, poles.hz1))
     exact, _ = poles.integrals()
     return rule.w @ (f - poles.values(rule.t)) + exact, poles
 
@@ -693,81 +655,46 @@ def _total_closed(a0, a1, a2):
     """The total energy as the sum of the integrals of the principal parts (no nodes), for
     component-first preimages (4, N).
 
-    Returns the energies (N,), whether each is accurate (N,) and the poles. A root of z nearly
-    real beyond an end (``near``: its part and its conjugate's cancel) is integrated with its
-    conjugate by :func:`_pair_series` where the other poles are far enough (:func:`_series_pairs`).
-    Accurate (``CLOSED_COND``): every pole found and every part used (:class:`_Poles`
-    ``exact``), no near-real root left, and the integrals summed with little cancellation: sum
-    of their magnitudes <= ``CLOSED_COND`` |E| (measured on 37,924 curves a search visits,
-    against the rule path: errors <= 2.4e-10 below 1e3, up to 1.5e-9 between 1e3 and 1e4, where
-    nearly real pairs of sigma roots cancel too); or a genuine inflection (E = inf).
+    Returns the energies (N,), whether each is accurate (N,) and the poles. Accurate
+    (``CLOSED_COND``): every pole found and every part finite (:class:`_Poles` ``exact``), and
+    the integrals summed with little cancellation: sum of their magnitudes <= ``CLOSED_COND``
+    |E|; or an inflection (E = inf).
     """
-    hod, sc, z = _hodograph_cf(a0, a1, a2)
+    hod, sc, z, wi = _hodograph_cf(a0, a1, a2)
     start = _total_rule(TOTAL_NODES)
     t_min = start.t[np.argmin(start.b4 @ sc, axis=0)]
-    poles = _poles(hod, sc, z, t_min)
-    near = poles.near != 0
-    idx, k, p, r_o = _series_pairs(poles)
-    parts = poles
-    if idx.size:
-        # the near-real pair by its series instead of its two cancelling parts
-        hz, hz1 = poles.hz.copy(), poles.hz1.copy()
-        hz[k, idx] = 0.0
-        hz1[k, idx] = 0.0
-        parts = replace(poles, hz=hz, hz1=hz1)
-    e, size = parts.integrals()
-    if idx.size:
-        hp = np.einsum("ij,jcn->icn", _B2P4, hod[:, :, idx])
-        lead = 16.0 * (z[2][idx] * np.conj(z[2][idx])).real ** 2
-        ser, ser_size = _pair_series(hp, _B2P4 @ sc[:, idx], lead, p, r_o)
-        e[idx] += ser
-        size[idx] += ser_size
-        near[:, idx] = False
-    ok = poles.exact & ~np.any(near, axis=0) & (size <= CLOSED_COND * np.abs(e))
+    poles = _poles(hod, sc, z, wi, t_min)
+    e, size = poles.integrals()
+    ok = poles.exact & (size <= CLOSED_COND * np.abs(e))
     return e, ok | poles.inflection, poles
-
-
-def _series_pairs(poles):
-    """Curves whose one nearly real root of z (``NEAR_REAL``) is integrated by
-    :func:`_pair_series`: its imaginary part is below ``PAIR_RATIO`` times its distance to the
-    other poles of G (the other root of z and the roots of sigma, and their conjugates).
-    Returns their indices, which root (0 or 1), that root and the other root."""
-    near = poles.near != 0
-    cand = np.nonzero(near[0] ^ near[1])[0]
-    k = np.where(near[1, cand], 1, 0)
-    p = poles.zr[k, cand]
-    r_o = poles.zr[1 - k, cand]
-    s = poles.s[:, cand]
-    others = np.concatenate([np.stack([r_o, np.conj(r_o)]), s, np.conj(s)])
-    sep = np.min(np.abs(p.real[None] - others), axis=0)
-    good = (np.abs(p.imag) <= PAIR_RATIO * sep) & np.isfinite(sep) & poles.exact[cand]
-    return cand[good], k[good], p[good], r_o[good]
 
 
 def total_energy(a0, a1, a2, n_nodes, closed=True):
     """``E = int (kappa^2 + tau^2) sigma dt`` (PH_MATH §5) for preimages of shape (..., 4).
 
     kappa^2 sigma = rho / sigma^3 and tau^2 sigma = N^2 / (sigma^3 rho^2) with
-    N = (r' x r'') . r''' (polynomials in t). rho = 4 z z* has the four roots r1, r2 (of the
-    complex quadratic z = w_j + i w_k) and their conjugates, so the torsion term has double
-    poles there; near an inflection one of them approaches [0, 1] and the integrand spikes.
-    The roots of sigma (two conjugate pairs) are triple poles of the whole integrand. The
-    integrand F = (rho^3 + N^2) / (sigma^3 rho^2) is a proper rational function (degree 18
-    over 20), so it is the sum of the principal parts at these poles (:class:`_Poles`), each
-    integrated in closed form (``-1/(1-p) - 1/p``, ``log(1-p) - log(-p)``, ...):
+    N = (r' x r'') . r''' (polynomials in t), rho = 4 z z* (z = w_j + i w_k, a complex
+    quadratic with roots r1, r2). As N = 4 (2 w_i |z|^2 + sigma Im(z' z*)), the torsion term is
+    (2 w_i / sigma + theta')^2 / sigma with theta' = Im(z'/z) = sum_k Im(1/(t - r_k)): double
+    poles at r1, r2 and their conjugates with the coefficient -1/(4 sigma(r_k)); near an
+    inflection a root approaches [0, 1] and the integrand spikes. The roots of sigma (two
+    conjugate pairs) are triple poles of the whole integrand. The integrand is a proper
+    rational function, so it is the sum of the principal parts at these poles
+    (:class:`_Poles`), each integrated in closed form (``-1/(1-p) - 1/p``, ``log((p-1)/p)``,
+    and the divided differences of ``log((x-1)/x) / sigma(x)`` for the pairs of poles, which
+    stay exact where two poles (nearly) coincide: plane and nearly plane curves, roots nearly
+    real beyond an end):
 
     ``closed`` (default): E is that sum, no nodes, wherever it is accurate
-    (:func:`_total_closed`: poles found, little cancellation among the parts; a root of z
-    nearly real beyond an end and its conjugate, whose parts cancel, by a series in
-    Im(p)^2 instead, :func:`_pair_series`); elsewhere, and for every curve with ``closed=False``, the parts are subtracted from
-    the integrand and the remainder (zero in exact arithmetic; it absorbs the rounding of the
-    parts) is integrated by the ``n_nodes``-point Gauss-Legendre rule. Where a root p of z is
-    nearly real outside [0, 1] (an inflection just beyond an end: the valleys of the
-    total-energy landscape), p and its conjugate almost coincide and their principal parts
-    cancel catastrophically (relative error ~ eps (delta/Im p)^2, delta the distance to
-    [0, 1]); such curves are integrated with that pair left in the integrand, on a rule graded
-    towards the end(s) of [0, 1] that such a root lies beyond (:func:`_graded_rule`). On the
-    rule path torsion is 0 where the curve is locally straight (``STRAIGHT_TOL``).
+    (:func:`_total_closed`: poles found, little cancellation among the parts); elsewhere, and
+    for every curve with ``closed=False``, the parts are subtracted from the integrand and the
+    remainder (zero in exact arithmetic; it absorbs the rounding of the parts) is integrated by
+    the ``n_nodes``-point Gauss-Legendre rule. On the rule path torsion is 0 where the curve is
+    locally straight (``STRAIGHT_TOL``). A root of z real to rounding (``REAL_TOL``) adds
+    nothing (its term of theta' vanishes on the real line); inside [0, 1] on a curve that is
+    not plane to rounding (``PLANAR_TOL``) it is an inflection: E = inf, the limit as the root
+    approaches the interval (the energy grows like pi / (2 |Im r| sigma)). A plane curve has no
+    torsion: its total energy is its bending energy, inflections or not.
     Returns shape (...); NaN where the data are NaN, inf on a genuine inflection.
     """
     shape, cf = _component_first(a0, a1, a2)
@@ -780,7 +707,7 @@ def total_energy(a0, a1, a2, n_nodes, closed=True):
                 eb, ok, poles = _total_closed(*blk)
                 redo = np.nonzero(~ok)[0]
                 if redo.size:
-                    # with the poles found here (near-real roots: straight to the graded rule)
+                    # with the poles found here
                     eb[redo] = _total_ruled(*(c[:, redo] for c in blk), n_nodes,
                                             poles.take(redo))
             else:
@@ -815,32 +742,9 @@ def _component_first(a0, a1, a2):
 def _total_ruled(a0, a1, a2, n_nodes, poles=None):
     """The rule path of :func:`total_energy` for component-first preimages (4, N).
 
-    Curves with a root of z nearly real beyond an end use a rule graded towards that end whose
-    first panel is no wider than the root's distance from it (:func:`_graded_rule`: the widest
-    of ``GRADED_WIDTHS`` within it, else ``GRADED_FIRST``). ``poles``: the curves' poles when
-    the caller has them (then they are not found again, and the plain rule is not evaluated on
-    the curves with a near-real root).
+    ``poles``: the curves' poles when the caller has them (then they are not found again).
     """
-    if poles is None:
-        e, poles = _total_cf(a0, a1, a2, _total_rule(n_nodes))
-    else:
-        e = np.empty(a0.shape[1])
-        plain = np.nonzero(~np.any(poles.near, axis=0))[0]
-        if plain.size:
-            e[plain] = _total_cf(a0[:, plain], a1[:, plain], a2[:, plain],
-                                 _total_rule(n_nodes), poles=poles.take(plain))[0]
-    ends = poles.near[0] | poles.near[1]       # the ends of [0, 1] a near-real root lies beyond
-    width = np.full(e.shape, GRADED_FIRST)
-    for w in GRADED_WIDTHS[::-1]:
-        width = np.where(poles.reach >= w, w, width)
-    for side in (1, 2, 3):
-        for w in (GRADED_FIRST,) + GRADED_WIDTHS:
-            redo = np.nonzero((ends == side) & (width == w))[0]
-            if redo.size:
-                e[redo] = _total_cf(a0[:, redo], a1[:, redo], a2[:, redo],
-                                    _graded_rule(side, w), poles.near[:, redo],
-                                    poles.take(redo))[0]
-    return e
+    return _total_cf(a0, a1, a2, _total_rule(n_nodes), poles=poles)[0]
 
 
 def fast_bending(q0, q2, c, phi0, phi2, rule):

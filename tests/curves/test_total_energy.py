@@ -139,40 +139,34 @@ def _z_roots(a0, a1, a2):
 
 
 @pytest.mark.slow
-def test_total_energy_is_right_on_the_valleys(monkeypatch):
-    """On the valleys a root of z is (nearly) real outside [0, 1]: the closed form's two
-    conjugate principal parts cancel there: the node-free energy takes that pair by a series
-    that does not cancel (else, and on the rule path, the graded rule). Teeth: the
-    closed form alone (the switch ``NEAR_REAL`` set to 0) with the search's ``TOTAL_NODES``
-    rule fails the same tolerance on some of the same curves (5e-7 relative on these; while
-    ``log(1-p) - log(-p)`` was two logs, their branch cuts on points where the root is real to
-    rounding, as Newton reaches them, made it 10-100 % off, even negative, at any rule)."""
-    for scatter in (1e-3, 1e-2):  # around the switch to the graded rule
+def test_total_energy_is_right_on_the_valleys():
+    """On the valleys a root of z is (nearly) real outside [0, 1]: the principal parts at it and
+    at its conjugate nearly cancel. They are summed as one divided difference of
+    log((x - 1)/x) / sigma(x) (no cancellation), so the node-free energy and the rule path
+    match quad to 1e-9 on and around the valleys (before: a series in Im(p)^2 and a graded
+    rule; while ``log(1-p) - log(-p)`` was two logs, their branch cuts on points where the root
+    is real to rounding, as Newton reaches them, made it 10-100 % off, even negative)."""
+    for scatter in (1e-6, 1e-3, 1e-2):
         b0, b1, b2 = _valley_curves(8, seed=22, scatter=scatter)
         ref = np.array([quad_total_energy(b0[i], b1[i], b2[i]) for i in range(b0.shape[0])])
         np.testing.assert_allclose(qe.total_energy(b0, b1, b2, qe.TOTAL_NODES), ref, rtol=1e-9)
+        e, ok = qe.closed_total_energy(b0, b1, b2)
+        assert np.mean(ok) >= 0.9
+        np.testing.assert_allclose(e[ok], ref[ok], rtol=1e-9)
     a0, a1, a2 = _valley_curves(12, seed=21)
     assert a0.shape[0] >= 20
-    # the sample has nearly real roots beyond each end (each end's one-sided graded rule)
+    # the sample has nearly real roots beyond each end
     r = _z_roots(a0, a1, a2)
     real = np.abs(r.imag) < 1e-3 * np.abs(r.real - 0.5)
     assert np.any(real & (r.real < 0)) and np.any(real & (r.real > 1))
     ref = np.array([quad_total_energy(a0[i], a1[i], a2[i]) for i in range(a0.shape[0])])
     for n_nodes in (qe.TOTAL_NODES, qe.FINAL_NODES):
         np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes), ref, rtol=1e-9)
-    # node-free: the near-real pair by its series in Im(p)^2 matches quad; without the series
-    # (PAIR_RATIO = 0) the sum of the two cancelling parts is off (up to 3e-3) and distrusted
+        np.testing.assert_allclose(qe.total_energy(a0, a1, a2, n_nodes, closed=False), ref,
+                                   rtol=1e-9)
     e, ok = qe.closed_total_energy(a0, a1, a2)
     assert np.mean(ok) >= 0.9
     np.testing.assert_allclose(e[ok], ref[ok], rtol=1e-9)
-    with monkeypatch.context() as m:
-        m.setattr(qe, "PAIR_RATIO", 0.0)
-        e, ok = qe.closed_total_energy(a0, a1, a2)
-    assert not np.any(ok)
-    assert np.max(np.abs(e / ref - 1)) > 1e-6
-    monkeypatch.setattr(qe, "NEAR_REAL", 0.0)
-    plain = qe.total_energy(a0, a1, a2, qe.TOTAL_NODES, closed=False)
-    assert np.max(np.abs(plain / ref - 1)) > 1e-8
 
 
 @pytest.mark.slow
