@@ -33,7 +33,7 @@ rejected, and a bound-active optimum is found on the boundary lines (``_boundary
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -120,6 +120,7 @@ SIGMA_POLISH = 2   # ... then Newton steps on both roots (the deflated one is po
 SIGMA_STEP_TOL = 1e-9  # ... last relative correction of a converged root (node-free energy)
 REAL_TOL = 1e-14   # total energy: a root p of z with |Im p| <= REAL_TOL (1 + |p|) is real
 PLANAR_TOL = 1e-12  # ... a curve whose torsion numerator is below PLANAR_TOL |hodograph|^3 is plane
+RULE_RESOLVES = 1e-20  # rule path: a sigma root pair with rho^(-2 nodes) below this is not subtracted
 CLOSED_COND = 1e3  # node-free total energy: sum of the parts' magnitudes <= this times |E|
 GRID_BLOCK = 512   # frames per block of the coarse grid (memory-bound: stay in cache)
 GRID_DTYPE = np.float32  # precision of the coarse grid of the bending search (ranking only)
@@ -647,8 +648,24 @@ def _total_cf(a0, a1, a2, rule, poles=None):
     straight = (cr2 <= (STRAIGHT_TOL * sig) ** 2 * rpp2) | poles.planar
     cr2s = np.where(straight, 1.0, cr2)
     f = cr2 / (sig * sig * sig * sig * sig) + np.where(straight, 0.0, nn * nn * sig / (cr2s * cr2s))
-    exact, _ = poles.integrals()
-    return rule.w @ (f - poles.values(rule.t)) + exact, poles
+    # a root pair of sigma the rule resolves by itself is not subtracted: nearly real beyond an
+    # end (a near-cusp) its parts are large and cancel (1e-8 relative); the rule's error there
+    # is below rho^(-2 n) (rho: the Bernstein ellipse through the root, n the nodes per panel)
+    parts = poles
+    far = _ellipse_rho(poles.s) ** (-2.0 * rule.w.shape[0]) < RULE_RESOLVES
+    if np.any(far):
+        parts = replace(poles, s=np.where(far, 2.0 + 2.0j, poles.s),
+                        hs=np.where(far, 0.0, poles.hs), hs1=np.where(far, 0.0, poles.hs1),
+                        hs2=np.where(far, 0.0, poles.hs2))
+    exact, _ = parts.integrals()
+    return rule.w @ (f - parts.values(rule.t)) + exact, poles
+
+
+def _ellipse_rho(s):
+    """The parameter rho >= 1 of the Bernstein ellipse of [0, 1] through the points ``s``."""
+    x = 2.0 * s - 1.0
+    r = np.sqrt(x - 1.0) * np.sqrt(x + 1.0)
+    return np.maximum(np.abs(x + r), np.abs(x - r))
 
 
 def _total_closed(a0, a1, a2):
