@@ -3,7 +3,7 @@
 Run: ``OPENBLAS_NUM_THREADS=1 python benchmarks/bending_stages.py [--n 10000] [--repeat 3]``.
 Builds ``QuinticPHCurve.from_hermite(..., selection="min-energy")`` on the poses of
 ``benchmarks/curves.py`` and times, in this process only, the stages of
-``phshape.curves.quintic_energy`` by wrapping its functions: the coarse grid, the CC angles, the
+``phshape.curves.quintic_search`` by wrapping its functions: the coarse grid, the CC angles, the
 Newton searches (per rule: calls, pairs, jet evaluations per pair), the polish, the energies at
 the final rule, and the rest of ``from_hermite`` (standard frame, curve). Prints a markdown
 table of the best of ``--repeat`` runs (CPU time, ``time.process_time``), and the page faults
@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import phshape.curves.quintic_energy as qe
+import phshape.curves.quintic_search as qs
 from phshape.curves import QuinticPHCurve
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -50,7 +51,7 @@ class Stages:
         setattr(owner, name, timed)
 
     def wrap_newton(self):
-        fn = qe._newton_jets
+        fn = qs.newton_jets
 
         def counted(pairs, phi0, phi2, n_nodes, *args, **kwargs):
             jets = pairs.jets
@@ -70,20 +71,21 @@ class Stages:
             rec[2] += evals[0]
             return out
 
-        qe._newton_jets = counted
+        qs.newton_jets = counted
 
 
 def run(pose, repeat):
     best = None
     for _ in range(repeat):
         st = Stages()
-        originals = {name: getattr(qe, name) for name in
-                     ("grid_bending", "_newton_jets", "_min_energy_bending", "_search_bending")}
+        # the search's module globals (quintic_search looks them up at call time)
+        originals = {name: getattr(qs, name) for name in
+                     ("grid_bending", "newton_jets", "_min_energy_bending", "_search_bending")}
         orig_call, orig_cc = qe.EnergyProblem.__call__, qe.EnergyProblem.cc_angles
         orig_jets = qe.Pairs.jets
-        st.wrap(qe, "grid_bending", "coarse grid (grid_bending)")
-        st.wrap(qe, "_search_bending", "search (grid, CC, Newton, repeat frames)")
-        st.wrap(qe, "_min_energy_bending", "min-energy search, total")
+        st.wrap(qs, "grid_bending", "coarse grid (grid_bending)")
+        st.wrap(qs, "_search_bending", "search (grid, CC, Newton, repeat frames)")
+        st.wrap(qs, "_min_energy_bending", "min-energy search, total")
         st.wrap(qe.EnergyProblem, "__call__", f"energies at the {qe.FINAL_NODES}-node rule")
         st.wrap(qe.EnergyProblem, "cc_angles", "CC angles")
         st.wrap(qe.Pairs, "jets", "jets (all rules)")
@@ -96,7 +98,7 @@ def run(pose, repeat):
             st.faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
         finally:
             for name, fn in originals.items():
-                setattr(qe, name, fn)
+                setattr(qs, name, fn)
             qe.EnergyProblem.__call__, qe.EnergyProblem.cc_angles = orig_call, orig_cc
             qe.Pairs.jets = orig_jets
         if best is None or st.time["from_hermite, total"] < best.time["from_hermite, total"]:

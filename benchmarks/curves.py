@@ -228,7 +228,7 @@ def total_breakdown(pose, m, repeat):
     for label, fn in (("as the search evaluates it (node-free where trusted)",
                        lambda: qe.total_energy(a0, a1, a2, qe.TOTAL_NODES)),
                       ("node-free sum alone", lambda: qe.closed_total_energy(a0, a1, a2)),
-                      (f"rule path ({qe.TOTAL_NODES} nodes, graded near valleys)",
+                      (f"rule path ({qe.TOTAL_NODES} nodes)",
                        lambda: qe.total_energy(a0, a1, a2, qe.TOTAL_NODES, closed=False))):
         cost[label] = 1e6 * _timeit(fn, repeat)[1] / a.shape[0]
     names = {"_newton": "Newton stencil and trial steps", "min_energy_total": "grid, valleys, "

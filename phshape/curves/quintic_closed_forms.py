@@ -5,7 +5,8 @@ quaternions, ``u = i``, shape (..., 4)) or of the Hermite data in the standard f
 construction from the free angles ([1] eqs. 46-51), hodograph and speed coefficients
 ([1] eqs. 22, 24), the closed-form arc length ([1] eq. 62), the standard frame (PH_MATH §3) and
 the CC choice of the angles ([1] eqs. 85-88 with the factor-2 correction of PH_MATH §2.4).
-The energies and the min-energy search live in :mod:`phshape.curves.quintic_energy`.
+The energies and the min-energy search live in :mod:`phshape.curves.quintic_energy` (and the
+modules it names).
 """
 
 from __future__ import annotations

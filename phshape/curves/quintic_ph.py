@@ -15,7 +15,7 @@ standard frame. The preimage (``A0, A1, A2``) is rotated back to the original fr
 there too). Selections:
 
 ``min-energy``  global minimum of the chosen energy over the torus
-                (:mod:`phshape.curves.quintic_energy`); never above CC.
+                (:mod:`phshape.curves.quintic_search`); never above CC.
 ``cc``          the closed-form near-optimal choice of [1] eqs. (87)-(88) with the factor-2
                 correction of ``w_h`` (PH_MATH §2.4), then the HC rule for ``alpha``
                 (:mod:`phshape.curves.quintic_closed_forms`).
@@ -25,7 +25,8 @@ Length bounds (thesis eq. 3.107) restrict ``beta = phi2 - phi0`` through the clo
 length [1] eq. (62); they apply to ``min-energy`` only.
 
 This module holds the class and its construction; the formulas live in
-``quintic_closed_forms``, the energies and the search in ``quintic_energy``.
+``quintic_closed_forms``, the energies in ``quintic_bending`` and ``quintic_total``, the search
+in ``quintic_search``, their tuning constants in ``quintic_tuning``.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import numpy as np
 
 from phshape.curves._hermite import prepare_hermite, status_from_reason
 from phshape.curves.base import BezierCurve, readonly
+from phshape.curves.quintic_bending import bending_energy
 from phshape.curves.quintic_closed_forms import (
     TWO_PI,
     hodograph_coefficients,
@@ -43,15 +45,9 @@ from phshape.curves.quintic_closed_forms import (
     sigma_coefficients,
     standard_rotation,
 )
-from phshape.curves.quintic_energy import (
-    CHUNK,
-    FD_CHUNK,
-    FINAL_NODES,
-    EnergyProblem,
-    bending_energy,
-    min_energy_angles,
-    total_energy,
-)
+from phshape.curves.quintic_search import EnergyProblem, min_energy_angles
+from phshape.curves.quintic_total import total_energy
+from phshape.curves.quintic_tuning import CHUNK, FD_CHUNK, FINAL_NODES
 from phshape.errors import InputError
 from phshape.geometry.bezier import bernstein
 from phshape.geometry.quaternion import hopf_preimage, qmul, quat_from_matrix
@@ -257,8 +253,8 @@ class QuinticPHCurve(BezierCurve):
         """``int (kappa^2 + tau^2) ds`` (thesis eq. 3.109), shape (n_frames,), 1/mm.
 
         The torsion spikes near inflections are integrated in closed form
-        (:func:`phshape.curves.quintic_energy.total_energy`), so a near-inflection is never
-        missed by the rule.
+        (:func:`phshape.curves.quintic_total.total_energy`), so a near-inflection is never
+        missed by the rule; a plane curve's total energy is its bending energy.
         """
         a = self.preimage
         return total_energy(a[:, 0], a[:, 1], a[:, 2], n_nodes)

@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 from phshape.cli import app
 from phshape.curves import BezierCurve, QuinticPHCurve
 from phshape.curves import quintic_energy as qe
+from phshape.curves import quintic_total as qt
 
 # the two poses of issue 25 (tangents scaled to the chord, as the CLI does)
 S_POSE = ((0, 0, 0), (0, 0, 1), (60, 0, 240), (1, 0, 1))     # the help example: an S-curve
@@ -192,13 +193,13 @@ def test_the_divided_differences_are_what_makes_nearly_plane_curves_right(monkey
     comes out off the oracle (3e-8) and below its bending energy (impossible)."""
     def plain(u, v, sp):
         lu, lv = np.log((u - 1.0) / u), np.log((v - 1.0) / v)
-        su, sv, _ = qe._sigma_dd(u, v, sp)
+        su, sv, _ = qt._sigma_dd(u, v, sp)
         return (lu / su - lv / sv) / (u - v), np.abs(lu / su / (u - v)) + np.abs(lv / sv / (u - v))
 
     curves = [_curve(_tilted(C_POSE, tilt), selection="cc") for tilt in (1e-10, 1e-8, 1e-6)]
     good = np.array([c.total_energy()[0] for c in curves])
     bending = np.array([c.bending_energy()[0] for c in curves])
-    monkeypatch.setattr(qe, "_divided_phi", plain)
+    monkeypatch.setattr(qt, "_divided_phi", plain)
     bad = np.array([c.total_energy()[0] for c in curves])
     refs = np.array([quad_total_energy(*c.preimage[0]) for c in curves])
     np.testing.assert_allclose(good, refs, rtol=1e-9)
