@@ -206,3 +206,78 @@ def test_the_divided_differences_are_what_makes_nearly_plane_curves_right(monkey
     assert np.all(good >= bending * (1 - 1e-12))
     assert np.max(np.abs(bad / refs - 1)) > 1e-8
     assert np.any(bad < bending * (1 - 1e-12))
+
+
+def _problem(pose):
+    """The one-frame ``EnergyProblem`` of a pose (chord-scaled tangents, standard frame)."""
+    from phshape.curves.quintic_closed_forms import standard_rotation
+
+    base, bt, tip, tt = (np.asarray(v, dtype=float)[None] for v in pose)
+    chord = np.linalg.norm(tip - base)
+    ds = bt / np.linalg.norm(bt) * chord
+    df = tt / np.linalg.norm(tt) * chord
+    rot = standard_rotation(ds, df, tip - base, np.array([True]))
+    tr = lambda v: np.einsum("nij,nj->ni", rot, v)  # noqa: E731
+    return qe.EnergyProblem(tr(ds), tr(df), tr(tip - base), "total", np.array([-np.inf]),
+                            np.array([np.inf]))
+
+
+@pytest.mark.slow
+def test_the_total_energy_search_finds_the_plane_minima():
+    """Plane poses (the two of the issue, an S-curve and an arc in random planes): the search's
+    curve is plane, its total energy (quad of its curvature term) is the minimum of the bending
+    energy (a lower bound of the total energy everywhere), and no point of a dense 48 x 48 grid
+    of the torus evaluated by the oracle (composite Gauss rule to rank, quad on the best 6) is
+    lower."""
+    from support.quintic_oracle import dense_total_energy
+
+    poses = [S_POSE, C_POSE] + _plane_poses(1, seed=8, kind="S") + _plane_poses(1, seed=9,
+                                                                                  kind="arc")
+    g = (np.arange(48) + 0.5) * (2 * np.pi / 48)
+    p0, p2 = (x.reshape(1, -1) for x in np.meshgrid(g, g, indexing="ij"))
+    for pose in poses:
+        ours = _curve(pose, energy="total")
+        bend = _curve(pose, energy="bending")
+        assert _planarity(ours)[0] < 1e-9
+        e_ours = _quad_bending(ours.control_points[0])
+        assert e_ours == pytest.approx(bend.bending_energy()[0], rel=1e-9)
+        prob = _problem(pose)
+        a0, a1, a2, _ = prob.preimage(p0, p2)
+        rank = dense_total_energy(a0[0], a1[0], a2[0])
+        best = min(quad_total_energy(a0[0, k], a1[0, k], a2[0, k], strict=False)
+                   for k in np.argsort(rank)[:6])
+        assert e_ours <= best * (1 + 1e-9)
+
+
+def test_the_torsion_numerator_identity():
+    """N = (r' x r'') . r''' (from the Bezier control points) = 4 (2 w_i |z|^2 + sigma
+    Im(z' conj z)) (from the preimage: w = vect(A* A'), z = w_j + i w_k), the identity the
+    closed form's principal parts rest on (docs/energy.md)."""
+    from phshape.geometry.quaternion import qmul
+
+    rng = np.random.default_rng(12)
+    t = np.linspace(0.0, 1.0, 9)
+    conj = np.array([1.0, -1.0, -1.0, -1.0])
+    for a in rng.normal(size=(20, 3, 4)):
+        # A(t), A'(t), A'' and w = vect(A* A'), w' = vect(A* A'') (A*' A' has no vector part)
+        at = np.outer((1 - t) ** 2, a[0]) + np.outer(2 * (1 - t) * t, a[1]) + np.outer(t * t, a[2])
+        dat = np.outer(-2 * (1 - t), a[0]) + np.outer(2 - 4 * t, a[1]) + np.outer(2 * t, a[2])
+        ddat = np.tile(2 * a[0] - 4 * a[1] + 2 * a[2], (t.size, 1))
+        w = np.array([qmul(x * conj, y) for x, y in zip(at, dat)])[:, 1:]
+        dw = np.array([qmul(x * conj, y) for x, y in zip(at, ddat)])[:, 1:]
+        sigma = np.sum(at * at, axis=1)
+        z, dz = w[:, 1] + 1j * w[:, 2], dw[:, 1] + 1j * dw[:, 2]
+        ident = 4 * (2 * w[:, 0] * np.abs(z) ** 2 + sigma * (dz * np.conj(z)).imag)
+        # N from the derivatives of the Bezier curve with the same hodograph
+        bez = BezierCurve(_cps_from_preimage(a)[None])
+        d1, d2, d3 = (bez.evaluate(t, k)[0] for k in (1, 2, 3))
+        n = np.einsum("ij,ij->i", np.cross(d1, d2), d3)
+        np.testing.assert_allclose(ident, n, rtol=1e-10, atol=1e-10 * np.max(np.abs(n)))
+
+
+def _cps_from_preimage(a):
+    """Control points (6, 3) of the PH quintic with preimage ``a`` (3, 4), r(0) = 0."""
+    from phshape.curves.quintic_closed_forms import hodograph_coefficients
+
+    hod = hodograph_coefficients(a[0], a[1], a[2])
+    return np.concatenate([np.zeros((1, 3)), np.cumsum(hod / 5.0, axis=0)])
