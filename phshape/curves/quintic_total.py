@@ -201,10 +201,10 @@ class _Poles:
     ``hs / (t - s)^3 + hs1 / (t - s)^2 + hs2 / (t - s)``. All (2, N); a part not used is zero
     (its pole moved to 2 + 2i): a root of z at infinity, or real to rounding (``REAL_TOL``:
     its term of theta' vanishes on the real line and T has no pole there). ``use`` (2, N): the
-    roots of z whose parts are used; ``sp`` (5, N): sigma's power coefficients; ``zr`` (2, N)
-    the roots of z (where the part is used or not); ``planar`` (N,): the torsion numerator N
-    is zero to rounding (``PLANAR_TOL``; a plane or straight curve: no torsion, no parts at the
-    roots of z); ``inflection`` (N,): a root of z real to
+    roots of z whose parts are used; ``sp`` (5, N): sigma's power coefficients, ``sz`` (2, N)
+    sigma at ``p``; ``zr`` (2, N) the roots of z (where the part is used or not); ``planar``
+    (N,): the torsion numerator N is zero to rounding (``PLANAR_TOL``; a plane or straight
+    curve: no torsion, no parts at the roots of z); ``inflection`` (N,): a root of z real to
     rounding in [0, 1] on a curve that is not plane to rounding (``PLANAR_TOL``; E = inf, the
     limit of the energy as the root approaches the interval); ``exact`` (N,): every pole found
     and every part finite, the sigma roots converged (``SIGMA_STEP_TOL``): only then is the sum
@@ -216,6 +216,7 @@ class _Poles:
     hz1: np.ndarray
     use: np.ndarray
     sp: np.ndarray
+    sz: np.ndarray
     s: np.ndarray
     hs: np.ndarray
     hs1: np.ndarray
@@ -225,13 +226,19 @@ class _Poles:
     inflection: np.ndarray
     exact: np.ndarray
 
-    def _pairs(self):
-        """The interaction pairs (u, v, weight, used) of theta'^2: (p_k, conj p_k) with weight
-        1/2 each, (p_0, p_1) with -1 and (p_0, conj p_1) with +1 (real parts taken)."""
-        p, use = self.p, self.use
+    def _pairs(self, *values):
+        """The interaction pairs of theta'^2: (p_k, conj p_k) with weight 1/2 each, (p_0, p_1)
+        with -1 and (p_0, conj p_1) with +1 (real parts taken). For each: the weight, where it
+        is used, and the two points' entries of each of ``values`` ((2, N) arrays at the roots
+        of z whose values at the conjugates are the conjugates: p, sigma(p), L(p))."""
+        use = self.use
         both = use[0] & use[1]
-        return ((p[0], np.conj(p[0]), 0.5, use[0]), (p[1], np.conj(p[1]), 0.5, use[1]),
-                (p[0], p[1], -1.0, both), (p[0], np.conj(p[1]), 1.0, both))
+
+        def at(k, c):
+            return tuple(np.conj(x[k]) if c else x[k] for x in values)
+
+        return ((0.5, use[0], at(0, False), at(0, True)), (0.5, use[1], at(1, False), at(1, True)),
+                (-1.0, both, at(0, False), at(1, False)), (1.0, both, at(0, False), at(1, True)))
 
     def integrals(self):
         """The integrals over [0, 1] of all the parts, (N,), and the sum of their magnitudes
@@ -247,8 +254,8 @@ class _Poles:
         terms = (self.hz * i2, self.hz1 * i1, self.hs * j3, self.hs1 * j2, self.hs2 * j1)
         total = 2.0 * sum(x.real for x in terms).sum(axis=0)
         size = 2.0 * sum(np.abs(x) for x in terms).sum(axis=0)
-        for u, v, weight, used in self._pairs():
-            d, mag = _divided_phi(u, v, self.sp)
+        for weight, used, (u, su, lu), (v, sv, lv) in self._pairs(p, self.sz, i1):
+            d, mag = _divided_phi(u, v, su, sv, lu, lv, self.sp)
             total = total + np.where(used, weight * d.real, 0.0)
             size = size + np.where(used, abs(weight) * mag, 0.0)
         return np.where(self.inflection, np.inf, total), size
@@ -264,27 +271,22 @@ class _Poles:
         ix = 1.0 / (t[:, None, None] - self.s)
         out = out + (((self.hs * ix + self.hs1) * ix + self.hs2) * ix).real.sum(axis=1)
         out = 2.0 * out
-        for u, v, weight, used in self._pairs():
-            out = out + np.where(used, weight * _divided_psi(t, u, v, self.sp).real, 0.0)
+        for weight, used, (u, su), (v, sv) in self._pairs(self.p, self.sz):
+            out = out + np.where(used, weight * _divided_psi(t, u, v, su, sv, self.sp).real, 0.0)
         return out
 
 
 def _log1p_ratio(w):
-    """``log(1 + w) / w`` for complex ``w`` without cancellation (series for small |w|)."""
-    small = np.abs(w) < 0.05
-    ws = np.where(small, w, 0.0)
-    series = np.zeros_like(ws)
+    """``log(1 + w) / w`` for complex ``w``, |w| < 0.05, by its series (no cancellation)."""
+    series = np.zeros_like(w)
     for n in range(12, -1, -1):
-        series = 1.0 / (n + 1) - ws * series
-    wl = np.where(small, 1.0, w)
-    return np.where(small, series, np.log(1.0 + wl) / wl)
+        series = 1.0 / (n + 1) - w * series
+    return series
 
 
 def _sigma_dd(u, v, sp):
-    """sigma(u), sigma(v) and the divided difference sigma[u, v] (no cancellation), for the
-    power coefficients ``sp`` (5, N) and points (N,)."""
-    su = sp[4] * u + sp[3]
-    sv = sp[4] * v + sp[3]
+    """The divided difference sigma[u, v] (no cancellation) of the quartics with power
+    coefficients ``sp`` (5, N) at points (N,)."""
     hm = np.ones_like(u)           # h_m = sum_{i <= m} u^i v^(m-i)
     vm = np.ones_like(v)
     dd = sp[1] * hm
@@ -292,39 +294,42 @@ def _sigma_dd(u, v, sp):
         vm = vm * v
         hm = u * hm + vm
         dd = dd + c * hm
-    for c in (sp[2], sp[1], sp[0]):
-        su = su * u + c
-        sv = sv * v + c
-    return su, sv, dd
+    return dd
 
 
-def _divided_phi(u, v, sp):
+def _divided_phi(u, v, su, sv, lu, lv, sp):
     """The divided difference phi[u, v] of phi(x) = L(x) / sigma(x), L(x) = int_0^1 dt/(t - x)
-    = log((x - 1)/x), and the size of its two terms, for points (N,) off [0, 1].
+    = log((x - 1)/x), and the size of its two terms, for points (N,) off [0, 1] with their
+    ``sigma`` and ``L`` values.
 
-    phi[u, v] = L[u, v] / sigma(u) - L(v) sigma[u, v] / (sigma(u) sigma(v)); L(u) - L(v) =
-    log(1 + w) + 2 pi i k with w = (u - v) / (u (v - 1)), k the branch the direct difference
-    lands on (nonzero only when u and v lie on either side of the cut [0, 1]: a nearly real
-    root inside the interval, the torsion spike), so that near-coincident points (a plane or
-    nearly plane curve, a root nearly real beyond an end) lose nothing to cancellation."""
+    phi[u, v] = L[u, v] / sigma(u) - L(v) sigma[u, v] / (sigma(u) sigma(v)). Where
+    w = (u - v) / (u (v - 1)) is small, L(u) - L(v) = log(1 + w) + 2 pi i k (``k`` the branch
+    the direct difference lands on: nonzero only when u and v lie on either side of the cut
+    [0, 1], a nearly real root inside the interval, the torsion spike) by the series of
+    log(1 + w) / w, so that near-coincident points (a plane or nearly plane curve, a root nearly
+    real beyond an end) lose nothing to cancellation; elsewhere the direct difference is exact
+    to rounding."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ldd = (lu - lv) / (u - v)
     w = (u - v) / (u * (v - 1.0))
-    lw = _log1p_ratio(w)
-    lu, lv = np.log((u - 1.0) / u), np.log((v - 1.0) / v)
-    k = np.round(((lu - lv).imag - (lw * w).imag) / TWO_PI)
-    jump = np.where(k != 0.0, 1j * TWO_PI * k / np.where(k != 0.0, u - v, 1.0), 0.0)
-    ldd = lw / (u * (v - 1.0)) + jump
-    su, sv, sdd = _sigma_dd(u, v, sp)
+    small = np.nonzero(np.abs(w) < 0.05)[0]
+    if small.size:
+        ws, us, vs = w[small], u[small], v[small]
+        lw = _log1p_ratio(ws)
+        k = np.round(((lu[small] - lv[small]).imag - (lw * ws).imag) / TWO_PI)
+        jump = np.where(k != 0.0, 1j * TWO_PI * k / np.where(k != 0.0, us - vs, 1.0), 0.0)
+        ldd[small] = lw / (us * (vs - 1.0)) + jump
     a = ldd / su
-    b = lv * sdd / (su * sv)
+    b = lv * _sigma_dd(u, v, sp) / (su * sv)
     return a - b, np.abs(a) + np.abs(b)
 
 
-def _divided_psi(t, u, v, sp):
+def _divided_psi(t, u, v, su, sv, sp):
     """The divided difference psi_t[u, v] of psi_t(x) = 1 / ((t - x) sigma(x)) at the nodes
-    ``t`` (nt,) for points (N,): (nt, N) (the pointwise form of :func:`_divided_phi`)."""
-    su, sv, sdd = _sigma_dd(u, v, sp)
+    ``t`` (nt,) for points (N,) with their ``sigma`` values: (nt, N) (the pointwise form of
+    :func:`_divided_phi`)."""
     tu, tv = t[:, None] - u, t[:, None] - v
-    return 1.0 / (tu * tv * su) - sdd / (tv * su * sv)
+    return 1.0 / (tu * tv * su) - _sigma_dd(u, v, sp) / (tv * su * sv)
 
 
 def _hodograph_cf(a0, a1, a2):
@@ -400,7 +405,8 @@ def _poles(hod, sc, z, wi, t_min):
     hs, hs1, hs2, s_ok = _sigma_coefficients(sr, sp, z, np.where(planar, 0.0, nc))
     exact &= np.all(s_ok & (step <= SIGMA_STEP_TOL), axis=0)
     s = np.where(s_ok, sr, 2.0 + 2.0j)
-    return _Poles(pz, hz, hz1, use, sp, s, hs, hs1, hs2, roots, planar, inflection, exact)
+    sz = _horner(sp[:, None, :], pz)[0][:, 0]
+    return _Poles(pz, hz, hz1, use, sp, sz, s, hs, hs1, hs2, roots, planar, inflection, exact)
 
 
 def _taylor_shift(c, a):

@@ -191,10 +191,9 @@ def test_the_divided_differences_are_what_makes_nearly_plane_curves_right(monkey
     """Teeth: with the pairs of poles summed as plain differences (phi(u) - phi(v)) / (u - v)
     instead of the cancellation-free divided differences, the C pose at tilts 1e-10 .. 1e-6
     comes out off the oracle (3e-8) and below its bending energy (impossible)."""
-    def plain(u, v, sp):
-        lu, lv = np.log((u - 1.0) / u), np.log((v - 1.0) / v)
-        su, sv, _ = qt._sigma_dd(u, v, sp)
-        return (lu / su - lv / sv) / (u - v), np.abs(lu / su / (u - v)) + np.abs(lv / sv / (u - v))
+    def plain(u, v, su, sv, lu, lv, sp):
+        d = (lu / su - lv / sv) / (u - v)
+        return d, np.abs(lu / su / (u - v)) + np.abs(lv / sv / (u - v))
 
     curves = [_curve(_tilted(C_POSE, tilt), selection="cc") for tilt in (1e-10, 1e-8, 1e-6)]
     good = np.array([c.total_energy()[0] for c in curves])
