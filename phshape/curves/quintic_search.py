@@ -169,6 +169,7 @@ class EnergyProblem:
 # finite-difference stencil of the total-energy Newton (in units of FD_STEP): the centre, the
 # four axis points and one diagonal point (the mixed derivative to first order in FD_STEP)
 _OFFSETS = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1]], dtype=float)
+_OFFSETS.setflags(write=False)
 
 
 def _newton_active(prob, x, n_nodes, n_iter, frame=None, fx=None, tol=None):

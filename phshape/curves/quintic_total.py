@@ -47,6 +47,7 @@ __all__ = ["closed_total_energy", "total_energy"]
 # Bernstein -> power basis: p = M @ b for the coefficients of a degree-4 polynomial
 _B2P4 = np.array([[1, 0, 0, 0, 0], [-4, 4, 0, 0, 0], [6, -12, 6, 0, 0], [-4, 12, -12, 4, 0],
                   [1, -4, 6, -4, 1]], dtype=float)
+_B2P4.setflags(write=False)
 
 
 class _TotalRule:
@@ -431,7 +432,7 @@ def _torsion_numerator(hp):
 
 
 def _n_weights():
-    triples = [t for t in itertools.combinations(range(5), 3)]
+    triples = tuple(itertools.combinations(range(5), 3))
     w = np.zeros((7, len(triples)))
     for col, t in enumerate(triples):
         for perm in itertools.permutations(range(3)):
