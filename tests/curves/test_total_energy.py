@@ -117,7 +117,7 @@ def test_total_min_energy_is_the_global_minimum_of_the_oracle():
 
 def _valley_curves(n, seed, scatter=0.0):
     """Preimages at the analytic valley points (an inflection just outside [0, 1]), moved by
-    normal noise of ``scatter`` rad (on both sides of the ``NEAR_REAL`` switch)."""
+    normal noise of ``scatter`` rad (roots of z from real to rounding to well off the axis)."""
     prob = _problem(*_poses(n, seed=seed))
     v0, v2 = qe.valley_points(prob)
     i, k = np.nonzero(np.isfinite(v0))
