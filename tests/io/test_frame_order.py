@@ -13,7 +13,7 @@ import pytest
 from support.motive_text import V124, write
 
 from phshape.errors import CaptureFormatError
-from phshape.io import motive, read_take, read_take_parquet, write_take_parquet
+from phshape.io import iter_blocks, motive, read_take, read_take_parquet, write_take_parquet
 from phshape.io.motive import export_warnings
 from phshape.take.capture import frame_order
 
@@ -83,37 +83,29 @@ def test_shuffled_rows_are_sorted_without_gaps(tmp_path, monkeypatch, block):
                      "frame order are sorted by frame number"]
 
 
-class _Sink:
-    """Records what the reader streams (the protocol of phshape.take.poses.PoseStream)."""
-
-    def __init__(self):
-        self.blocks, self.cleared = [], 0
-
-    def accepts(self, header):
-        return True
-
-    def reserve(self, rows):
-        pass
-
-    def add(self, block):
-        self.blocks.append(block)
-
-    def clear(self):
-        self.blocks, self.cleared = [], self.cleared + 1
-
-
 def test_a_streamed_take_out_of_order_is_read_whole_and_sorted(tmp_path, monkeypatch):
-    monkeypatch.setattr(motive, "_BLOCK", 1024)       # many blocks streamed before the disorder
+    """Blocks already handed on cannot be sorted: iter_blocks pre-scans the frame numbers and
+    yields such a take as one block, sorted, with the warning."""
+    monkeypatch.setattr(motive, "_BLOCK", 1024)       # many blocks, the disorder in a late one
     lines, values = _rows(400)
     lines[350], lines[360] = lines[360], lines[350]
-    sink = _Sink()
-    cap = read_take(write(tmp_path, _text(lines, 400)), entities=[("Marker", "A:m1")],
-                    sink=sink)
-    assert cap.extra["streamed"] and sink.cleared == 1 and len(sink.blocks) == 1
-    got = sink.blocks[0]
-    np.testing.assert_array_equal(got.frame, np.arange(400))
-    np.testing.assert_array_equal(got.data, values)
-    np.testing.assert_array_equal(cap.frame, np.arange(400))
+    blocks = iter_blocks(write(tmp_path, _text(lines, 400)), [("Marker", "A:m1")])
+    got = list(blocks)
+    assert len(got) == 1
+    np.testing.assert_array_equal(got[0].frame, np.arange(400))
+    np.testing.assert_array_equal(got[0].data, values)
+    np.testing.assert_array_equal(blocks.capture.frame, np.arange(400))
+    assert any("not strictly increasing" in w for w in blocks.capture.extra["reader_warnings"])
+
+
+def test_a_streamed_take_in_order_streams_in_blocks(tmp_path, monkeypatch):
+    monkeypatch.setattr(motive, "_BLOCK", 1024)
+    lines, values = _rows(400)
+    blocks = iter_blocks(write(tmp_path, _text(lines, 400)), [("Marker", "A:m1")])
+    got = list(blocks)
+    assert len(got) > 1 and blocks.streamed
+    np.testing.assert_array_equal(np.concatenate([b.frame for b in got]), np.arange(400))
+    np.testing.assert_array_equal(np.concatenate([b.data for b in got]), values)
 
 
 @pytest.mark.parametrize("text", ["9223372036854775808", "1e300", "-9007199254740993", "inf"])
