@@ -251,10 +251,9 @@ def write_simulated_take(take: SimulatedTake, out, *, overwrite: bool = False,
 
 
 def _write_manifest(folder: Path, metadata: dict) -> None:
-    """manifest.json: what phshape wrote here (so ``--overwrite`` may replace it later)."""
-    files = sorted(p.name for p in folder.iterdir() if p.is_file())
+    """manifest.json: what phshape wrote here (its ``files`` list is added on publishing)."""
     write_json(folder / "manifest.json", {"phshape_version": __version__, "command": "simulate",
-                                          "files": files, "simulation": metadata})
+                                          "simulation": metadata})
 
 
 def write_simulated_chain(take: SimulatedChain, out, *, overwrite: bool = False) -> Path:

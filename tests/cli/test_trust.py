@@ -76,9 +76,12 @@ def test_overwrite_replaces_only_a_phshape_run(small_take, tmp_path):
     assert (foreign / "notes.txt").read_text() == "keep"
     run = tmp_path / "run"
     assert _compare(small_take, "--out", run).exit_code == 0
-    (run / "summary.csv").write_text("old")
     assert _compare(small_take, "--out", run, "--overwrite").exit_code == 0
-    assert (run / "summary.csv").read_text() != "old"
+    # a file the user changed is no longer phshape's: refused, kept (issue 22 item 2)
+    (run / "summary.csv").write_text("old")
+    res = _compare(small_take, "--out", run, "--overwrite")
+    assert res.exit_code == 3 and "summary.csv (changed" in res.stderr
+    assert (run / "summary.csv").read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine", "run"]
 
 
