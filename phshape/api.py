@@ -24,15 +24,17 @@ exactly what ``phshape compare-curves`` would have written.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from phshape.errors import InputError
+from phshape.errors import DataWarning, InputError
 from phshape.io import read_take as _read
 from phshape.io.outputs import frame_table, read_table
 from phshape.pipeline import compare as _compare_use_case
@@ -46,6 +48,7 @@ from phshape.pipeline.common import (
     read_lengths,
 )
 from phshape.pipeline.reconstruct import shape_columns
+from phshape.pipeline.run import Run
 from phshape.plot.api import backbones_figure
 from phshape.take.capture import Capture
 from phshape.take.config import Config
@@ -215,6 +218,17 @@ def _one_take(take) -> list[str]:
     raise InputError(f"a take must be a path, a folder or a glob pattern, got {type(take).__name__}.")
 
 
+@contextlib.contextmanager
+def _api_run(command: str) -> Iterator[Run]:
+    """A run for one API call: its warnings come back to the caller as Python warnings
+    (:class:`~phshape.errors.DataWarning` and the library's), once each, after the call."""
+    run = Run(command=command)
+    with run.scope():
+        yield run
+    for w in run.warnings:
+        warnings.warn(w, DataWarning, stacklevel=3)
+
+
 def compare_curves(take, *, config=None, curves: str | None = None,
                    selection: str | None = None, energy: str = "bending",
                    tangent_scale: str = "chord") -> Comparison:
@@ -223,10 +237,11 @@ def compare_curves(take, *, config=None, curves: str | None = None,
     ``take`` is a take file or a folder holding one (its config.toml is used unless
     ``config`` is given). Returns the tables the command writes.
     """
-    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp, _api_run("compare-curves") as run:
         out = Path(tmp) / "run"
         res = _compare_use_case.compare_curves(
-            _one_take(take), config, curves, _curve_options(selection, energy, tangent_scale), out)
+            _one_take(take), config, curves, _curve_options(selection, energy, tangent_scale), out,
+            run=run)
         paired = out / "paired.csv"
         return Comparison(res.headline, read_table(out / "errors.parquet"),
                           read_table(out / "summary.csv"), read_table(out / "summary_levels.csv"),
@@ -237,10 +252,10 @@ def _kinematics(kind: str, take, config, methods, selection, energy, tangent_sca
                 **extra) -> Kinematics:
     run = _kinematics_use_case.ik if kind == "ik" else _kinematics_use_case.fk
     table = "lengths.parquet" if kind == "ik" else "tips.parquet"
-    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp, _api_run(kind) as api_run:
         out = Path(tmp) / "run"
         res = run(_one_take(take), config, methods,
-                  _curve_options(selection, energy, tangent_scale), out, **extra)
+                  _curve_options(selection, energy, tangent_scale), out, run=api_run, **extra)
         return Kinematics(res.headline, read_table(out / table),
                           read_table(out / "summary.csv"))
 

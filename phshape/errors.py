@@ -52,3 +52,8 @@ class ModelFileError(InputError):
 
 class ConvergenceWarning(UserWarning):
     """A solver did not converge for some frames (they are recorded, not dropped)."""
+
+
+class DataWarning(UserWarning):
+    """Something about the input a run reports (a cut export, frame gaps, frames without a
+    pose...): the run routes it to the manifest, the report, stderr and ``--strict``."""

@@ -24,7 +24,6 @@ import typer
 import typer.core
 
 from phshape.errors import PhshapeError
-from phshape.pipeline.common import run_log
 from phshape.version import __version__
 
 
@@ -111,40 +110,55 @@ def _command_name() -> str:
     return _command[0]
 
 
+def new_run(*, strict: bool = False, jobs: int = 1, progress=None, scheduler: str | None = None):
+    """The :class:`~phshape.pipeline.run.Run` of the command being run (its name, ``--strict``,
+    ``--jobs``, ``--scheduler``, the progress bar), to pass to :func:`run_command`."""
+    from phshape.pipeline.run import Run, no_progress
+
+    return Run(command=_command_name(), strict=strict, jobs=jobs, scheduler=scheduler,
+               progress=progress or no_progress)
+
+
 def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
-                strict: bool = False, quiet: bool = False, **kwargs: Any) -> Any:
+                strict: bool = False, quiet: bool = False, run: Any = None,
+                **kwargs: Any) -> Any:
     """Call a pipeline function and map every error class to one line and an exit code.
 
-    phshape errors and what the operating system refuses (permissions, missing folders, a full
-    disk) exit 3, anything else exits 1 ("internal error"); ``traceback`` shows the Python
-    traceback for all of them. Warnings collected by the run are printed once, on stderr; a run
-    where some takes failed prints them and exits 4 after the command's summary.
+    ``run`` (:func:`new_run`): the run the use case works in, passed to it as ``run=``; without
+    one the call still gets a run scope of its own (``strict``), for its warnings. phshape
+    errors and what the operating system refuses (permissions, missing folders, a full disk)
+    exit 3, anything else exits 1 ("internal error"); ``traceback`` shows the Python traceback
+    for all of them. Warnings collected by the run are printed once, on stderr; a run where some
+    takes failed prints them and exits 4 after the command's summary.
     """
-    with run_log(_command_name(), strict=strict) as rl:
-        try:
+    rl = run if run is not None else new_run(strict=strict)
+    if run is not None:
+        kwargs["run"] = run
+    try:
+        with rl.scope():
             result = func(*args, **kwargs)
-        except KeyboardInterrupt as exc:
-            if traceback:
-                raise
-            what = "terminated" if isinstance(exc, Terminated) else "interrupted"
-            typer.echo(f"phshape: {what}; partial outputs were not kept", err=True)
-            raise typer.Exit(143 if isinstance(exc, Terminated) else 130) from None
-        except (typer.Exit, typer.Abort, typer.TyperException):
+    except KeyboardInterrupt as exc:
+        if traceback:
             raise
-        except PhshapeError as exc:
-            if traceback:
-                raise
-            fail(str(exc), ExitStatus.BAD_INPUT)
-        except OSError as exc:
-            if traceback:
-                raise
-            fail(_os_message(exc), ExitStatus.BAD_INPUT)
-        except Exception as exc:  # noqa: BLE001 - the one place internal errors become a line
-            if traceback:
-                raise
-            last = tb.extract_tb(exc.__traceback__)[-1]
-            fail(f"internal error {type(exc).__name__}: {exc} (at {last.filename}:{last.lineno});"
-                 " rerun with --traceback and report it", ExitStatus.ERROR)
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        typer.echo(f"phshape: {what}; partial outputs were not kept", err=True)
+        raise typer.Exit(143 if isinstance(exc, Terminated) else 130) from None
+    except (typer.Exit, typer.Abort, typer.TyperException):
+        raise
+    except PhshapeError as exc:
+        if traceback:
+            raise
+        fail(str(exc), ExitStatus.BAD_INPUT)
+    except OSError as exc:
+        if traceback:
+            raise
+        fail(_os_message(exc), ExitStatus.BAD_INPUT)
+    except Exception as exc:  # noqa: BLE001 - the one place internal errors become a line
+        if traceback:
+            raise
+        last = tb.extract_tb(exc.__traceback__)[-1]
+        fail(f"internal error {type(exc).__name__}: {exc} (at {last.filename}:{last.lineno});"
+             " rerun with --traceback and report it", ExitStatus.ERROR)
     if not quiet:
         for note in rl.notes:
             typer.echo(f"phshape: note: {note}", err=True)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     AnimateOpt,
     ChunkFramesOpt,
@@ -70,9 +70,10 @@ def compare_curves(
     guard_out(out, takes, config, [calibration], overwrite=overwrite, traceback=traceback)
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "compare-curves") as prog:
-        res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
-                          overwrite=overwrite, calibration=cal, progress=prog,
-                          traceback=traceback, strict=strict, figures=figs, animate=animate,
+        res = run_command(run, takes, config, curves, opts, out,
+                          run=new_run(strict=strict, jobs=jobs, progress=prog),
+                          overwrite=overwrite, calibration=cal,
+                          traceback=traceback, figures=figs, animate=animate,
                           chunk_frames=chunk_frames)
     report_paths(out, quiet, res.headline)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     ChunkFramesOpt,
     ConfigOpt,
@@ -107,10 +107,11 @@ def ik(
            "use_junction": rod_junction}
     guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
     with drawing(figure_format, dpi), progress_bar(quiet, "ik") as prog:
-        res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
+        res = run_command(run, takes, config, methods, opts, out, overwrite=overwrite,
+                          run=new_run(strict=strict, jobs=jobs, progress=prog),
                           lengths_file=lengths, pcc_options=pcc, rod_options=rod,
-                          hybrid_model=hybrid_model, chunk_frames=chunk_frames, progress=prog,
-                          traceback=traceback, strict=strict)
+                          hybrid_model=hybrid_model, chunk_frames=chunk_frames,
+                          traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 
@@ -161,12 +162,12 @@ def fk(
     guard_out(out, takes, config, [lengths, hybrid_model, length_calibration], overwrite=overwrite,
               traceback=traceback)
     with drawing(figure_format, dpi), progress_bar(quiet, "fk") as prog:
-        res = run_command(run, takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
+        res = run_command(run, takes, config, methods, opts, out, overwrite=overwrite,
+                          run=new_run(strict=strict, jobs=jobs, progress=prog),
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                           hybrid_model=hybrid_model, length_calibration=length_calibration,
                           chunk_frames=chunk_frames, length_noise_mm=length_noise_mm,
-                          progress=prog, traceback=traceback,
-                          strict=strict)
+                          traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

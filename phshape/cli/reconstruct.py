@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     AnimateOpt,
     ChunkFramesOpt,
@@ -112,10 +112,11 @@ def reconstruct(
     guard_out(out, takes, config, [calibration, load_model, compare_take], overwrite=overwrite, traceback=traceback)
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "reconstruct") as prog:
-        res = run_command(run, takes, config, family, opts, out, jobs=jobs,
-                          overwrite=overwrite, calibration=cal, progress=prog,
+        res = run_command(run, takes, config, family, opts, out,
+                          run=new_run(strict=strict, jobs=jobs, progress=prog),
+                          overwrite=overwrite, calibration=cal,
                           traceback=traceback, load=load, figures=figs, animate=animate,
-                          chunk_frames=chunk_frames, strict=strict)
+                          chunk_frames=chunk_frames)
     report_paths(out, quiet, res.headline)
 
 

@@ -8,19 +8,14 @@ reconstructed is recorded with its reason and the rest of the batch goes on.
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import dataclasses
 import glob
-import inspect
-import json
 import logging
 import os
 import platform
-import shutil
 import time
-import warnings
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,16 +27,25 @@ from phshape.errors import InputError, PhshapeError
 from phshape.io import read_take
 from phshape.io.motive import export_warnings
 from phshape.io.outputs import (
-    MANIFEST,
-    atomic_dir,
     check_not_input,
     check_output_dir,
     file_sha256,
-    write_json,
 )
-from phshape.io.report import set_notes_provider
 from phshape.io.tables import read_lengths_table
 from phshape.kinematics import FK_METHODS, IK_METHODS
+from phshape.pipeline.run import (  # noqa: F401 - the use cases' run machinery, re-exported
+    _FRAME_JOBS,
+    _FRAME_PROGRESS,
+    CHUNK_FRAMES,
+    FailedTake,
+    Progress,
+    Run,
+    TakeJob,
+    current_run,
+    current_warnings,
+    no_progress,
+    note_warning,
+)
 from phshape.take import metrics
 from phshape.take.config import load_config
 from phshape.take.poses import (
@@ -55,17 +59,11 @@ from phshape.version import __version__
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[str, int, int], None]
-
 #: The IK and FK method registries (re-exported for the CLI's choice lists).
 KINEMATICS_REGISTRIES = {"ik": IK_METHODS, "fk": FK_METHODS}
 
 #: Families compared by default by ``compare-curves`` (the thesis's four plus the classical arc).
 DEFAULT_COMPARE = ("hermite", "bezier", "cubic-ph", "quintic-ph", "arc")
-
-
-def no_progress(stage: str, done: int, total: int) -> None:
-    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -424,18 +422,6 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
     return FrameCurves(family, idx, curve, status, reason, seconds, kw.get("selection", ""))
 
 
-#: Curves are built in chunks of this many frames, whatever ``--jobs`` is: some families' searches
-#: are vectorised over the batch (round-off depends on its size), so fixed chunks make ``--jobs N``
-#: give the same bits as ``--jobs 1``; the chunks are also the unit of progress. Large enough that
-#: the per-call cost of the quintic search is negligible (64 frames cost 3x) and that the bundled
-#: takes (<= 668 frames) are one batch, as before chunking.
-CHUNK_FRAMES = 1024
-
-_FRAME_JOBS: contextvars.ContextVar[int] = contextvars.ContextVar("phshape_frame_jobs", default=1)
-_FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
-    "phshape_frame_progress", default=None)
-
-
 def _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_scale, kw):
     return cls.from_hermite(base, base_tangent, tip, tip_tangent, tangent_scale=tangent_scale,
                             length=length, **kw)
@@ -563,138 +549,6 @@ class RunResult:
     warnings: list = field(default_factory=list)
 
 
-# ---------------------------------------------------------------------------------------------
-# The run log: warnings and failed takes of one command, whatever pipeline runs it
-# ---------------------------------------------------------------------------------------------
-@dataclass
-class FailedTake:
-    """A take that could not be processed: the path as given and the one-line message."""
-
-    path: str
-    message: str
-
-
-@dataclass
-class RunLog:
-    """Warnings and failures of one run (:func:`run_log`), read by manifests and reports.
-
-    ``strict``: a warning is an error (exit 3) instead of a line in the manifest and report.
-    """
-
-    command: str = ""
-    strict: bool = False
-    warnings: list = field(default_factory=list)       # "path: message", run-wide
-    failed: list = field(default_factory=list)         # FailedTake
-    n_takes: int = 0                                   # takes attempted in a batch
-    notes: list = field(default_factory=list)          # informational lines (not warnings)
-    tmp_root: Path | None = None                       # the run folder being written
-
-
-@dataclass
-class _TakeScope:
-    notes: list = field(default_factory=list)
-    caught: list = field(default_factory=list)        # warnings.WarningMessage
-
-    def messages(self) -> list[str]:
-        counts = Counter(f"{w.category.__name__}: {w.message}" for w in self.caught)
-        lib = [f"{text} ({c} time{'s' if c != 1 else ''})" for text, c in counts.items()]
-        return list(self.notes) + lib
-
-
-_RUN: contextvars.ContextVar[RunLog | None] = contextvars.ContextVar("phshape_run", default=None)
-_TAKE: contextvars.ContextVar[_TakeScope | None] = contextvars.ContextVar("phshape_take",
-                                                                          default=None)
-
-
-def current_run() -> RunLog:
-    """The active run log (a throw-away one outside :func:`run_log`)."""
-    log_ = _RUN.get()
-    return log_ if log_ is not None else RunLog()
-
-
-@contextlib.contextmanager
-def run_log(command: str = "", strict: bool = False) -> Iterator[RunLog]:
-    """Collect the warnings and failed takes of one command (the CLI opens one per command)."""
-    rl = RunLog(command=command, strict=strict)
-    token = _RUN.set(rl)
-    try:
-        with _capture_library_warnings(rl):
-            yield rl
-    finally:
-        _RUN.reset(token)
-
-
-@contextlib.contextmanager
-def _capture_library_warnings(rl: RunLog) -> Iterator[None]:
-    """Library warnings (scipy, numpy, ...) go to the run log, never raw to the terminal."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        yield
-    scope = _TakeScope(caught=list(caught))
-    for msg in scope.messages():
-        if msg not in rl.warnings:
-            rl.warnings.append(msg)
-
-
-def note_warning(message: str) -> None:
-    """Record a warning on the current take and run; under ``--strict`` raise it as an error."""
-    rl = current_run()
-    if rl.strict:
-        raise InputError(f"{message} (--strict makes warnings errors)")
-    scope = _TAKE.get()
-    if scope is not None:
-        scope.notes.append(message)
-    if message not in rl.warnings:
-        rl.warnings.append(message)
-
-
-def current_warnings() -> list[str]:
-    """Warnings of the current take (inside :func:`take_scope`), else of the whole run."""
-    scope = _TAKE.get()
-    if scope is not None:
-        return scope.messages()
-    return list(current_run().warnings)
-
-
-@contextlib.contextmanager
-def take_scope() -> Iterator[_TakeScope]:
-    """Warnings raised while one take is processed (library warnings counted, not printed)."""
-    scope = _TakeScope()
-    token = _TAKE.set(scope)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            scope.caught = caught
-            yield scope
-    finally:
-        _TAKE.reset(token)
-    rl = current_run()
-    lib = scope.messages()[len(scope.notes):]
-    if rl.strict and lib:
-        raise InputError(f"{lib[0]} (--strict makes warnings errors)")
-    for msg in lib:
-        if msg not in rl.warnings:
-            rl.warnings.append(msg)
-
-
-def report_notes() -> list[str]:
-    """Lines for the report's "Warnings" section: this take's, or the batch's in a combined report."""
-    scope = _TAKE.get()
-    if scope is not None:
-        return scope.messages()
-    rl = _RUN.get()
-    if rl is None:
-        return []
-    lines = []
-    if rl.n_takes > 1:
-        ok = rl.n_takes - len(rl.failed)
-        lines.append(f"{ok} of {rl.n_takes} takes processed"
-                     + (f"; failed: {len(rl.failed)}" if rl.failed else "") + ".")
-        lines += [f"failed: {f.message}" for f in rl.failed]
-    return lines + list(rl.warnings)
-
-
-set_notes_provider(report_notes)
 
 
 def output_inputs(takes: Sequence[str | Path], config: str | Path | None = None,
@@ -726,114 +580,6 @@ def guard_output(out: Path, takes: Sequence[str | Path] = (), config: str | Path
 
 @contextlib.contextmanager
 def run_folder(out: Path, overwrite: bool = False, inputs: Sequence[Path] = ()) -> Iterator[Path]:
-    """The run's output folder, written atomically (:func:`phshape.io.outputs.atomic_dir`).
-
-    Before publishing, the top-level ``manifest.json`` gets the run's ``warnings`` and
-    ``failed_takes`` (a multi-take run without one gets a short one listing the takes), so every
-    folder phshape writes says so and ``--overwrite`` may replace it later.
-    """
-    rl = current_run()
-    with atomic_dir(out, overwrite, inputs) as tmp:
-        rl.tmp_root = tmp
-        try:
-            yield tmp
-            _finish_manifest(tmp, rl)
-        finally:
-            rl.tmp_root = None
-
-
-def _finish_manifest(tmp: Path, rl: RunLog) -> None:
-    path = tmp / MANIFEST
-    data: dict = {}
-    if path.exists():
-        with contextlib.suppress(OSError, ValueError):
-            data = json.loads(path.read_text(encoding="utf-8"))
-    if not data:
-        data = {"phshape_version": __version__, "command": rl.command,
-                "created_unix": time.time(), "python": platform.python_version(),
-                "takes": sorted(p.name for p in tmp.iterdir() if (p / MANIFEST).exists())}
-    merged = list(data.get("warnings", []))
-    merged += [w for w in rl.warnings if w not in merged]
-    data["warnings"] = merged
-    data["failed_takes"] = [dataclasses.asdict(f) for f in rl.failed]
-    if rl.n_takes:
-        data["n_takes"] = rl.n_takes
-        data["n_takes_ok"] = rl.n_takes - len(rl.failed)
-    write_json(path, data)
-
-
-def _scoped_call(worker, args: tuple, kw: dict, strict: bool, in_process: bool):
-    """Run one take's worker inside a take scope; a bad take comes back as its message."""
-    ctx = contextlib.nullcontext(current_run()) if in_process else run_log(strict=strict)
-    with ctx:
-        try:
-            with take_scope() as scope:
-                result = worker(*args, **kw)
-            return True, result, scope.messages()
-        except PhshapeError as exc:
-            return False, str(exc), []
-
-
-def _drop_take_outputs(args: tuple, root: Path | None) -> None:
-    """Remove a failed take's folder (an argument inside the run folder, not the run folder)."""
-    if root is None:
-        return
-    for a in args:
-        if isinstance(a, Path) and a.is_dir() and a != root and root in a.parents:
-            shutil.rmtree(a, ignore_errors=True)
-
-
-FRAME_SPLIT_NOTE = ("--jobs {n} on one take: curve building is split into frame chunks of "
-                    f"{CHUNK_FRAMES} across processes (a shorter take stays in one); the other "
-                    "stages (tables, figures, IK/FK solvers) run in one process")
-
-
-def run_over_takes(worker, jobs: list[tuple], n_jobs: int, progress: Progress) -> list:
-    """Run ``worker(*args)`` for every take (``args[0]`` is its path), in processes if ``n_jobs > 1``.
-
-    A take whose worker raises a phshape error is recorded in the run log (``failed_takes``),
-    its folder removed, and the others go on; only when every take fails is it an error. The
-    results of the takes that worked are returned in order.
-    """
-    rl = current_run()
-    rl.n_takes = len(jobs)
-    outcomes = []
-    if n_jobs <= 1 or len(jobs) <= 1:
-        # in-process, a worker that takes `progress` reports its own stages (curves, figures);
-        # one take with --jobs N splits its curve building into frame chunks (the rest of the
-        # take's stages run in this process: see FRAME_SPLIT_NOTE)
-        kw = {"progress": progress} if "progress" in inspect.signature(worker).parameters else {}
-        t_jobs = _FRAME_JOBS.set(max(int(n_jobs), 1))
-        t_prog = _FRAME_PROGRESS.set(progress)
-        try:
-            if n_jobs > 1:
-                rl.notes.append(FRAME_SPLIT_NOTE.format(n=n_jobs))
-            for i, args in enumerate(jobs):
-                outcomes.append(_scoped_call(worker, args, kw, rl.strict, True))
-                progress("takes", i + 1, len(jobs))
-        finally:
-            _FRAME_JOBS.reset(t_jobs)
-            _FRAME_PROGRESS.reset(t_prog)
-    else:
-        n_jobs = min(n_jobs, len(jobs), os.cpu_count() or 1)
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            futures = [pool.submit(_scoped_call, worker, args, {}, rl.strict, False)
-                       for args in jobs]
-            for i, fut in enumerate(futures):
-                outcomes.append(fut.result())
-                progress("takes", i + 1, len(jobs))
-    results = []
-    for args, (ok, value, notes) in zip(jobs, outcomes):
-        if ok:
-            results.append(value)
-            rl.warnings += [w for w in notes if w not in rl.warnings]
-            continue
-        msg = value if str(args[0]) in value else f"{args[0]}: {value}"
-        rl.failed.append(FailedTake(str(args[0]), msg))
-        _drop_take_outputs(args, rl.tmp_root)
-    if not results:
-        if len(jobs) == 1:
-            raise InputError(rl.failed[0].message)
-        raise InputError(f"none of the {len(jobs)} takes could be processed; first: "
-                         f"{rl.failed[0].message}")
-    return results
+    """The current run's output folder (:meth:`phshape.pipeline.run.Run.folder`)."""
+    with current_run().folder(out, overwrite, inputs) as tmp:
+        yield tmp

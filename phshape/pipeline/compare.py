@@ -28,15 +28,14 @@ from phshape.io.truth import read_truth, truth_path_for
 from phshape.pipeline.common import (
     DEFAULT_COMPARE,
     CurveOptions,
-    Progress,
+    Run,
     RunResult,
+    TakeJob,
     build_curves,
     load_config_for,
     make_manifest,
     no_progress,
     resolve_takes,
-    run_folder,
-    run_over_takes,
     sample_backbones,
     take_names,
 )
@@ -113,7 +112,7 @@ def parse_curves(spec: str | None, calibration=None) -> list[str]:
 def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
                  out: Path, calibration=None, figures: FigureOptions | None = None,
                  animate: bool = False, chunk_frames: int | None = None,
-                 progress: Progress = no_progress) -> dict:
+                 run: Run | None = None) -> dict:
     """Compare the curves on one take, writing tables, figures and a report into ``out``.
 
     Frames are processed in chunks of ``chunk_frames`` frames with a pose (default
@@ -126,7 +125,7 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     """
     with figure_output(figures):
         return _compare_take(path, name, config, curves, opts, out, calibration, animate,
-                             chunk_frames, progress)
+                             chunk_frames, run.progress if run is not None else no_progress)
 
 
 def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[int]]:
@@ -610,36 +609,39 @@ def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, c
 
 
 def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: Path, *,
-                   jobs: int = 1, overwrite: bool = False, calibration=None,
-                   progress: Progress = no_progress, figures: FigureOptions | None = None,
+                   run: Run | None = None, overwrite: bool = False, calibration=None,
+                   figures: FigureOptions | None = None,
                    animate: bool = False, chunk_frames: int | None = None) -> RunResult:
     """Compare curve families on every take; a combined summary when several takes are given.
 
     ``chunk_frames``: frames with a pose per chunk (``--chunk-frames``; rounded up to a
     multiple of 1024, see :func:`phshape.pipeline.measures.chunk_size`).
     """
+    run = run if run is not None else Run("compare-curves")
     names_curves = parse_curves(curves, calibration)
     chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
     paths = resolve_takes(takes)
     names = take_names(paths)
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         single = len(paths) == 1
-        args = []
+        jobs = []
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            args.append((pth, nm, config, names_curves, opts, d, calibration, figures, animate,
-                         chunk_frames))
+            jobs.append(TakeJob(pth, d, dict(
+                path=pth, name=nm, config=config, curves=names_curves, opts=opts, out=d,
+                calibration=calibration, figures=figures, animate=animate,
+                chunk_frames=chunk_frames)))
         try:
-            results = run_over_takes(compare_take, args, jobs, progress)
+            results = run.over_takes(compare_take, jobs)
             if single:
                 head = results[0]["headline"]
             else:
                 head = _combined(tmp, results, names_curves, paths, figures)
         finally:   # the takes' frame stores are this run's scratch, never an output
-            for a in args:
-                shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
+            for job in jobs:
+                shutil.rmtree(job.out / SCRATCH, ignore_errors=True)
     total = sum(r["total"] for r in results)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "path", "total", "ok", "headline")}
                                      for r in results],

@@ -43,15 +43,15 @@ from phshape.kinematics.trajectory_prior import ACCEL_GRID
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
+    Run,
     RunResult,
+    TakeJob,
     load_config_for,
     load_take,
     make_manifest,
     no_progress,
     note_warning,
     resolve_takes,
-    run_folder,
-    run_over_takes,
     take_names,
 )
 from phshape.pipeline.fk_calibration import load_length_calibration
@@ -327,7 +327,7 @@ def _write_lengths(path: Path, frames, methods, est: dict, measured, times, chun
 def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
             hybrid_model=None, chunk_frames: int | None = None,
-            progress: Progress = no_progress) -> dict:
+            progress: Progress = no_progress, run: Run | None = None) -> dict:
     """IK on one take: lengths.parquet, summary.csv, figures, report.
 
     Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with a pose
@@ -337,6 +337,7 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     follows the trajectory).
     """
     t0 = time.perf_counter()
+    progress = run.progress if run is not None else progress
     if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
         return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
                                 pcc_options, progress, chunk_frames)
@@ -552,7 +553,8 @@ def _merge_fk_parts(parts, n: int) -> dict:
 def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
             length_calibration=None, chunk_frames: int | None = None,
-            length_noise_mm: float | None = None, progress: Progress = no_progress) -> dict:
+            length_noise_mm: float | None = None, progress: Progress = no_progress,
+            run: Run | None = None) -> dict:
     """FK on one take: tips.parquet, summary.csv, figures, report.
 
     Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with the
@@ -560,6 +562,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     whole trajectory) run on the whole take. tips.parquet is written a method at a time.
     """
     t0 = time.perf_counter()
+    progress = run.progress if run is not None else progress
     if arm_layout(_with_lengths_file(load_config_for(config, path), lengths_file)) is not None:
         return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress,
                                 chunk_frames)
@@ -864,9 +867,10 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
     atomic_write_text(out / "report.html", rep.to_html())
 
 
-def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengths_file,
-         progress, pcc_options=None, rod_options=None, hybrid_model=None,
+def _run(kind: str, takes, config, methods, opts, out, *, run: Run | None, overwrite, lengths_file,
+         pcc_options=None, rod_options=None, hybrid_model=None,
          length_calibration=None, chunk_frames=None, length_noise_mm=None) -> RunResult:
+    run = run if run is not None else Run(kind)
     names_m = parse_methods(methods, kind) if methods else None  # None: the robot's defaults
     chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
     cal = [m for m in (names_m or []) if m in CAL_FK]
@@ -877,43 +881,44 @@ def _run(kind: str, takes, config, methods, opts, out, *, jobs, overwrite, lengt
         raise InputError("--lengths FILE applies to one take; give one take, or put [lengths] in the config.")
     names = take_names(paths)
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
-        args = []
+    with run.folder(out, overwrite) as tmp:
+        jobs = []
         for pth, nm in zip(paths, names):
             d = tmp if len(paths) == 1 else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            a = (pth, nm, config, names_m, opts, d, lengths_file)
-            args.append(a + ((pcc_options,) if kind == "ik" else ()) + (rod_options, hybrid_model)
-                        + ((length_calibration,) if kind == "fk" else ()) + (chunk_frames,)
-                        + ((length_noise_mm,) if kind == "fk" else ()))
+            kw = dict(path=pth, name=nm, config=config, methods=names_m, opts=opts, out=d,
+                      lengths_file=lengths_file, rod_options=rod_options,
+                      hybrid_model=hybrid_model, chunk_frames=chunk_frames)
+            kw.update(dict(pcc_options=pcc_options) if kind == "ik" else
+                      dict(length_calibration=length_calibration, length_noise_mm=length_noise_mm))
+            jobs.append(TakeJob(pth, d, kw))
         worker = ik_take if kind == "ik" else fk_take
-        results = run_over_takes(worker, args, jobs, progress)
+        results = run.over_takes(worker, jobs)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "total", "headline")} for r in results],
                      headline=results[0]["headline"] if len(results) == 1 else
                      f"{len(results)} takes; see {out}/<take>/report.md")
 
 
-def ik(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
-       pcc_options=None, rod_options=None, hybrid_model=None, chunk_frames: int | None = None,
-       progress: Progress = no_progress) -> RunResult:
+def ik(takes, config, methods, opts, out, *, run: Run | None = None, overwrite=False, lengths_file=None,
+       pcc_options=None, rod_options=None, hybrid_model=None,
+       chunk_frames: int | None = None) -> RunResult:
     """IK use case; ``rod_options`` go to the rod IK, ``hybrid_model`` is the hybrid model file,
     ``chunk_frames`` the frames with a pose solved at a time (``--chunk-frames``)."""
-    return _run("ik", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                lengths_file=lengths_file, progress=progress, pcc_options=pcc_options,
+    return _run("ik", takes, config, methods, opts, out, run=run, overwrite=overwrite,
+                lengths_file=lengths_file, pcc_options=pcc_options,
                 rod_options=rod_options, hybrid_model=hybrid_model, chunk_frames=chunk_frames)
 
 
-def fk(takes, config, methods, opts, out, *, jobs=1, overwrite=False, lengths_file=None,
+def fk(takes, config, methods, opts, out, *, run: Run | None = None, overwrite=False, lengths_file=None,
        rod_options=None, hybrid_model=None, length_calibration=None,
-       chunk_frames: int | None = None, length_noise_mm: float | None = None,
-       progress: Progress = no_progress) -> RunResult:
+       chunk_frames: int | None = None, length_noise_mm: float | None = None) -> RunResult:
     """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file,
     ``length_calibration`` the ``length_bias.json`` of the ``*-cal`` methods,
     ``length_noise_mm`` the potentiometer noise of the ``-traj`` methods (:func:`length_noise`)."""
     if length_noise_mm is not None:  # a bad value is one line before any take is read
         length_noise(None, length_noise_mm)
-    return _run("fk", takes, config, methods, opts, out, jobs=jobs, overwrite=overwrite,
-                lengths_file=lengths_file, progress=progress, rod_options=rod_options,
+    return _run("fk", takes, config, methods, opts, out, run=run, overwrite=overwrite,
+                lengths_file=lengths_file, rod_options=rod_options,
                 hybrid_model=hybrid_model, length_calibration=length_calibration,
                 chunk_frames=chunk_frames, length_noise_mm=length_noise_mm)
 

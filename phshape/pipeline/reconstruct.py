@@ -27,16 +27,14 @@ from phshape.io.report import Report, command_line, fmt_sig
 from phshape.io.truth import read_truth, truth_path_for
 from phshape.pipeline.common import (
     CurveOptions,
-    Progress,
+    Run,
     RunResult,
+    TakeJob,
     build_curves,
     load_config_for,
     load_take,
     make_manifest,
-    no_progress,
     resolve_takes,
-    run_folder,
-    run_over_takes,
     sample_backbones,
     take_names,
 )
@@ -116,7 +114,8 @@ def shape_columns(fc, take, n: int) -> dict:
 
 def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOptions,
                      out: Path, calibration=None, load=None, figures: FigureOptions | None = None,
-                     animate: bool = False, chunk_frames: int | None = None) -> dict:
+                     animate: bool = False, chunk_frames: int | None = None,
+                     run: Run | None = None) -> dict:
     """Reconstruct one take into ``out`` (a folder that exists). Returns the take's counts.
 
     ``load``: a :class:`phshape.pipeline.load_model.LoadOptions`; the take's tip pose is then
@@ -548,9 +547,9 @@ def _distance_sentence(measured: Measured | None) -> str:
     return s
 
 
-def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
-                overwrite: bool = False, calibration=None,
-                progress: Progress = no_progress, load=None,
+def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *,
+                run: Run | None = None,
+                overwrite: bool = False, calibration=None, load=None,
                 figures: FigureOptions | None = None, animate: bool = False,
                 chunk_frames: int | None = None) -> RunResult:
     """Reconstruct every take; per-take folders when several takes are given.
@@ -559,6 +558,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     free-load takes and the shapes are built from the predicted loaded tip pose.
     """
 
+    run = run if run is not None else Run("reconstruct")
     get_family(family)  # unknown family -> InputError before any work
     chunk_size(chunk_frames)  # a bad --chunk-frames too
     paths = resolve_takes(takes)
@@ -573,21 +573,23 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
                              f"{len(paths)} takes given.")
     # --- end load model ------------------------------------------------------------------------
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         single = len(paths) == 1
-        jobs_args = []
+        jobs = []
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            jobs_args.append((pth, nm, config, family, opts, d, calibration, load, figures,
-                              animate, chunk_frames))
+            jobs.append(TakeJob(pth, d, dict(
+                path=pth, name=nm, config=config, family=family, opts=opts, out=d,
+                calibration=calibration, load=load, figures=figures, animate=animate,
+                chunk_frames=chunk_frames)))
         try:
-            results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
+            results = run.over_takes(reconstruct_take, jobs)
             if not single:
                 _combined(tmp, results, family, paths)
         finally:   # the takes' scratch files (frame stores), never an output
-            for a in jobs_args:
-                shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
+            for job in jobs:
+                shutil.rmtree(job.out / SCRATCH, ignore_errors=True)
     for r in results:
         for k in ("_store", "_truth", "_time", "_levels"):
             r.pop(k)
