@@ -14,6 +14,7 @@ from phshape.pipeline.common import (
     read_lengths,
     resolve_takes,
 )
+from phshape.pipeline.run import collect
 from phshape.take.config import load_config
 from phshape.take.poses import compute_poses
 
@@ -39,8 +40,10 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
                              f"{', ...' if len(found) > 5 else ''}); inspect one file.")
         path = found[0]
     cfg = None if config is None else load_config(config)
-    cap = read_take(path, length_units=length_units) if cfg is None else read_capture(path, cfg)
+    with collect() as caught:   # what the reader logs or raises is one of the take's warnings
+        cap = read_take(path, length_units=length_units) if cfg is None else read_capture(path, cfg)
     expected, warns = export_warnings(cap)
+    warns += [w for w in caught.messages() if w not in warns]
     info = cap.describe()
     info["format"] = detect_format(path)
     info["expected_frames"] = expected
@@ -52,7 +55,9 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
     info["analog_channels"] = int(cap.extra.get("analog_channels") or 0)
     info["analog_rate"] = cap.extra.get("analog_rate")
     if cfg is not None:
-        poses = compute_poses(cap, cfg, read_lengths(cfg))
+        with collect() as caught:
+            poses = compute_poses(cap, cfg, read_lengths(cfg))
+        warns += [w for w in caught.messages() if w not in warns]
         rc = reach_check(poses, cfg, cap.length_units)
         info["reach"] = {"median_base_tip_mm": rc.median_mm, "configured_length_mm": rc.configured_mm,
                          "length_units": rc.units, "frames_with_pose": rc.n_frames,

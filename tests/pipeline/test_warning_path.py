@@ -150,3 +150,17 @@ def test_a_warning_in_a_worker_process_comes_back_as_data(tmp_path):
                               "--curves", "hermite", "--out", str(tmp_path / "out2"), "--quiet",
                               "--jobs", "2", "--strict"])
     assert res.exit_code == 3 and "base/tip pose" in res.stderr
+
+
+def test_inspect_json_lists_the_readers_warnings(tmp_path):
+    take = _take(tmp_path / "take")
+    _repeated_frame(take)
+    _time_off(take)
+    res = runner.invoke(app, ["inspect", str(take / "take.csv"), "--json"])
+    assert res.exit_code == 0, res.output
+    found = json.loads(res.stdout)["warnings"]
+    assert any("frame numbers" in w for w in found), found
+    res = runner.invoke(app, ["inspect", str(take / "take.csv"), "--json", "--config",
+                              str(take / "config.toml")])
+    found = json.loads(res.stdout)["warnings"]
+    assert any("Time (Seconds) differs" in w for w in found), found
