@@ -53,3 +53,9 @@ def __getattr__(name: str):
 
         return getattr(api, name)
     raise AttributeError(f"module 'phshape' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """The API with the module's own names: ``dir(phshape)`` shows what a notebook can call,
+    without importing it."""
+    return sorted(set(globals()) | _API)

@@ -20,8 +20,10 @@ import traceback as tb
 from collections.abc import Callable
 from typing import Any
 
+import click
 import typer
 import typer.core
+import typer.main
 
 from phshape.errors import PhshapeError
 from phshape.version import __version__
@@ -36,6 +38,111 @@ class ExitStatus(enum.IntEnum):
     BAD_INPUT = 3
     PARTIAL = 4
 
+
+
+#: Every command, in the order of ``--help``: its module ``phshape/cli/<module>.py`` and the first
+#: paragraph of its help (``tests/cli/test_startup.py`` checks both against the module). The
+#: modules are imported only when their command runs (or shows its help): ``phshape --help`` and
+#: ``--version`` import none of them, nor the pipeline (issue 22 item 9: 2.4 s -> about 0.3 s).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "curve": ("curve", "Fit one curve family to a pose (Hermite data) and print its shape "
+              "measures."),
+    "inspect": ("inspect", "Show what is in a take: format, version, frames, gaps, rates, units, "
+                "rigid bodies, markers."),
+    "convert": ("convert", "Convert a take to the phshape Parquet schema (lossless; see "
+                "docs/parquet.md)."),
+    "simulate": ("simulate", "Simulate a take of the config's arm (a CBHA, or N sections of M "
+                 "tubes or tendons)."),
+    "reconstruct": ("reconstruct", "Reconstruct the backbone of every frame of one or more takes "
+                    "with one curve family."),
+    "compare-curves": ("compare", "Compare curve families by the distance of the tracked levels "
+                       "to each curve."),
+    "calibrate": ("calibrate", "Fit the junction-point calibration of the quintic PH shape "
+                  "(thesis section 3.8)."),
+    "ik": ("kinematics", "Inverse kinematics: tube lengths from each frame's tip pose, against "
+           "the potentiometers."),
+    "fk": ("kinematics", "Forward kinematics: tip positions from the measured tube lengths, "
+           "against the tracked tip."),
+    "calibrate-fk": ("calibrate_fk", "Fit the length-bias calibration of PH-FKM on takes with "
+                     "tracked tips and potentiometers."),
+    "load-model": ("load_model", "Fit the loaded-manipulation model of thesis section 4.3 "
+                   "(eq. 4.7, Fig. 4.10)."),
+    "chain": ("chain", "Reconstruct a chain of soft links, one quintic PH curve per link (C1 or "
+              "C0 joints)."),
+    "train-hybrid": ("hybrid", "Train the hybrid model of Lakhal 2016 (thesis §2.4.3) on "
+                     "simulated takes."),
+}
+
+
+def load_commands(module: str) -> dict[str, click.Command]:
+    """The click commands a command module registers (importing it: a module that fails to
+    import is an error, never a command skipped)."""
+    sub = typer.Typer()
+    importlib.import_module(f"{__name__}.{module}").register(sub)
+    out = {}
+    for info in sub.registered_commands:
+        if info.cls in (None, typer.core.TyperCommand):
+            info.cls = PlainHelpCommand
+        out[info.name] = typer.main.get_command_from_info(
+            info, pretty_exceptions_short=True, rich_markup_mode=None)
+    return out
+
+
+def _short_help(text: str, limit: int) -> str:
+    """The first sentence of ``text``, cut at a word with "..." to fit ``limit`` characters."""
+    words = text.split()
+    out: list[str] = []
+    length = 0
+    for i, w in enumerate(words):
+        extra = len(w) + (1 if out else 0)
+        last = i == len(words) - 1 or w.endswith(".")
+        if length + extra > limit - (0 if last else 3):
+            return " ".join(out) + "..."
+        out.append(w)
+        length += extra
+        if w.endswith("."):
+            break
+    return " ".join(out)
+
+
+class LazyGroup(typer.core.TyperGroup):
+    """The root command: lists :data:`COMMANDS` from the table, imports a command's module when
+    the command is looked up."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.commands and cmd_name in COMMANDS:
+            self.commands.update(load_commands(COMMANDS[cmd_name][0]))
+        return self.commands.get(cmd_name)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        width = formatter.width - 6 - max(len(n) for n in COMMANDS)
+        rows = [(name, _short_help(text, width)) for name, (_m, text) in COMMANDS.items()]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+class PlainHelpCommand(typer.core.TyperCommand):
+    """Classic help: ``TAKE...`` in the usage line (no ``{take}``), ``--out DIR`` (no ``<path>``).
+
+    An option without a metavar shows its name in capitals (``--curves CURVES``); a flag shows
+    nothing after its name.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if isinstance(p, typer.core.TyperArgument):
+                label = (p.metavar or p.name.upper()).rstrip(".")
+                usage = label + ("..." if p.nargs != 1 else "")
+                usage = usage if p.required else f"[{usage}]"
+                p.display_type_rich = lambda ctx, **_k: ""
+                p.get_usage_pieces = lambda ctx, _u=usage: [_u]
+            elif isinstance(p, typer.core.TyperOption) and not p.is_flag:
+                label = p.metavar or (p.name or "value").upper()
+                p.display_type_rich = lambda ctx, _l=label, **_k: _l
 
 
 def _exit_partial(*_args: Any, **_kwargs: Any) -> None:
@@ -59,6 +166,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
+    cls=LazyGroup,
     result_callback=_exit_partial,
     context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
 )
@@ -174,51 +282,6 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
                    "the failed ones are listed in manifest.json (failed_takes)", err=True)
         _pending_exit.append(int(ExitStatus.PARTIAL))
     return result
-
-
-# Command modules, in the order they appear in --help.
-_COMMAND_MODULES = [
-    "curve",
-    "inspect",
-    "convert",
-    "simulate",
-    "reconstruct",
-    "compare",
-    "calibrate",
-    "kinematics",
-    "calibrate_fk",
-    "load_model",
-    "chain",
-    "hybrid",
-]
-
-class PlainHelpCommand(typer.core.TyperCommand):
-    """Classic help: ``TAKE...`` in the usage line (no ``{take}``), ``--out DIR`` (no ``<path>``).
-
-    An option without a metavar shows its name in capitals (``--curves CURVES``); a flag shows
-    nothing after its name.
-    """
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        for p in self.params:
-            if isinstance(p, typer.core.TyperArgument):
-                label = (p.metavar or p.name.upper()).rstrip(".")
-                usage = label + ("..." if p.nargs != 1 else "")
-                usage = usage if p.required else f"[{usage}]"
-                p.display_type_rich = lambda ctx, **_k: ""
-                p.get_usage_pieces = lambda ctx, _u=usage: [_u]
-            elif isinstance(p, typer.core.TyperOption) and not p.is_flag:
-                label = p.metavar or (p.name or "value").upper()
-                p.display_type_rich = lambda ctx, _l=label, **_k: _l
-
-
-for _name in _COMMAND_MODULES:
-    # Every listed module must import: a broken command module is an error, never skipped.
-    importlib.import_module(f"{__name__}.{_name}").register(app)
-for _info in app.registered_commands:
-    if _info.cls in (None, typer.core.TyperCommand):
-        _info.cls = PlainHelpCommand
 
 
 class Terminated(KeyboardInterrupt):

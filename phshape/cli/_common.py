@@ -42,8 +42,11 @@ ConfigOpt = typer.Option(None, "--config", "-c", metavar="FILE", help=(
 OutOpt = typer.Option(..., "--out", "-o", metavar="DIR", help=(
     "Output folder. Refused when it is an input or holds one, and when not empty unless "
     "--overwrite and phshape wrote it."))
-JobsOpt = typer.Option(1, "--jobs", "-j", min=1, metavar="N",
-                       help="Worker processes (one take per process).")
+JobsOpt = typer.Option(1, "--jobs", "-j", min=1, metavar="N", help=(
+    "Worker processes: one take per process, or one take's curve chunks over N processes."))
+SchedulerOpt = typer.Option(None, "--scheduler", metavar="ADDRESS", help=(
+    "Run the takes (or one take's curve chunks) on a Dask cluster, e.g. tcp://host:8786 (pip "
+    "install 'phshape[cluster]'; docs/cluster.md); the outputs equal --jobs 1."))
 ChunkFramesOpt = typer.Option(None, "--chunk-frames", min=1, metavar="N", help=(
     "Frames with a pose processed at a time (default 8192, rounded up to a multiple of 1024): "
     "memory stays bounded on takes of any length; the outputs are the same for every N."))

@@ -19,6 +19,7 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SamplesOpt,
+    SchedulerOpt,
     SelectionOpt,
     StrictOpt,
     TakesArg,
@@ -48,6 +49,7 @@ def compare_curves(
     calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
                                      help="calibration.json: adds the curve quintic-ph-cal."),
     jobs: int = JobsOpt,
+    scheduler: str = SchedulerOpt,
     chunk_frames: int = ChunkFramesOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -71,7 +73,7 @@ def compare_curves(
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "compare-curves") as prog:
         res = run_command(run, takes, config, curves, opts, out,
-                          run=new_run(strict=strict, jobs=jobs, progress=prog),
+                          run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
                           overwrite=overwrite, calibration=cal,
                           traceback=traceback, figures=figs, animate=animate,
                           chunk_frames=chunk_frames)

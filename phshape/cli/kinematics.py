@@ -17,6 +17,7 @@ from phshape.cli._common import (
     OutOpt,
     OverwriteOpt,
     QuietOpt,
+    SchedulerOpt,
     SelectionOpt,
     StrictOpt,
     TakesArg,
@@ -79,6 +80,7 @@ def ik(
     hybrid_model: Path = HybridModelOpt,
     chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
+    scheduler: str = SchedulerOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
     strict: bool = StrictOpt,
@@ -108,7 +110,7 @@ def ik(
     guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
     with drawing(figure_format, dpi), progress_bar(quiet, "ik") as prog:
         res = run_command(run, takes, config, methods, opts, out, overwrite=overwrite,
-                          run=new_run(strict=strict, jobs=jobs, progress=prog),
+                          run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
                           lengths_file=lengths, pcc_options=pcc, rod_options=rod,
                           hybrid_model=hybrid_model, chunk_frames=chunk_frames,
                           traceback=traceback)
@@ -137,6 +139,7 @@ def fk(
             "(the CBHA's potentiometers). The report says which was used.")),
     chunk_frames: int = ChunkFramesOpt,
     jobs: int = JobsOpt,
+    scheduler: str = SchedulerOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
     strict: bool = StrictOpt,
@@ -163,7 +166,7 @@ def fk(
               traceback=traceback)
     with drawing(figure_format, dpi), progress_bar(quiet, "fk") as prog:
         res = run_command(run, takes, config, methods, opts, out, overwrite=overwrite,
-                          run=new_run(strict=strict, jobs=jobs, progress=prog),
+                          run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                           hybrid_model=hybrid_model, length_calibration=length_calibration,
                           chunk_frames=chunk_frames, length_noise_mm=length_noise_mm,

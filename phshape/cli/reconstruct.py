@@ -19,6 +19,7 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SamplesOpt,
+    SchedulerOpt,
     SelectionOpt,
     StrictOpt,
     TakesArg,
@@ -67,6 +68,7 @@ def reconstruct(
              "of both to its tracked levels."),
     # --- end load model -----------------------------------------------------------------
     jobs: int = JobsOpt,
+    scheduler: str = SchedulerOpt,
     chunk_frames: int = ChunkFramesOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -113,7 +115,7 @@ def reconstruct(
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "reconstruct") as prog:
         res = run_command(run, takes, config, family, opts, out,
-                          run=new_run(strict=strict, jobs=jobs, progress=prog),
+                          run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
                           overwrite=overwrite, calibration=cal,
                           traceback=traceback, load=load, figures=figs, animate=animate,
                           chunk_frames=chunk_frames)

@@ -16,7 +16,6 @@ import platform
 import time
 from collections import Counter
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,13 +33,12 @@ from phshape.io.outputs import (
 from phshape.io.tables import read_lengths_table
 from phshape.kinematics import FK_METHODS, IK_METHODS
 from phshape.pipeline.run import (  # noqa: F401 - the use cases' run machinery, re-exported
-    _FRAME_JOBS,
-    _FRAME_PROGRESS,
     CHUNK_FRAMES,
     FailedTake,
     Progress,
     Run,
     TakeJob,
+    collect,
     current_run,
     current_warnings,
     no_progress,
@@ -383,8 +381,11 @@ def tangent_length(take: TakeData, cfg, opts: CurveOptions) -> np.ndarray | None
 
 
 def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
-                 calibration=None) -> FrameCurves:
-    """Build ``family`` on every frame with a pose; others get status ``no-pose``."""
+                 calibration=None, *, run: Run | None = None) -> FrameCurves:
+    """Build ``family`` on every frame with a pose; others get status ``no-pose``.
+
+    ``run``: one take in this process with ``--jobs N`` splits the curve building into frame
+    chunks over ``run.jobs`` processes (:func:`from_hermite_chunked`); without it, serially."""
     p = take.poses
     n = len(p.frame)
     valid = np.asarray(p.valid, dtype=bool)
@@ -405,7 +406,7 @@ def build_curves(family: str, take: TakeData, cfg, opts: CurveOptions,
         lens = None if length is None else length[idx]
         curve = from_hermite_chunked(family, cls, (p.base[idx], p.base_tangent[idx], p.tip[idx],
                                                    p.tip_tangent[idx], lens),
-                                     opts.tangent_scale, kw)
+                                     opts.tangent_scale, kw, run)
         if calibrated:
             curve = calibration.apply_to_curve(curve, take, idx)
     else:
@@ -448,7 +449,8 @@ def concat_curves(parts: list):
     return new
 
 
-def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: dict):
+def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: dict,
+                         run: Run | None = None):
     """``cls.from_hermite`` over fixed chunks of :data:`CHUNK_FRAMES` frames, in processes when
     a single take runs with ``--jobs N``; the result is the same either way, frame by frame.
 
@@ -459,21 +461,31 @@ def from_hermite_chunked(family: str, cls, data: tuple, tangent_scale: str, kw: 
     chunks = [tuple(None if a is None else a[b] for a in data) for b in bounds]
     if len(chunks) == 1:
         return _from_hermite(cls, *chunks[0], tangent_scale, kw)
-    jobs = min(_FRAME_JOBS.get(), os.cpu_count() or 1, len(chunks))
-    progress = _FRAME_PROGRESS.get() or no_progress
+    progress = run.progress if run is not None else no_progress
     stage = f"curves: {family}"
     parts = []
-    if jobs <= 1:
+    executor = run.executor() if run is not None else None
+    if executor is None:
         for i, c in enumerate(chunks):
             parts.append(_from_hermite(cls, *c, tangent_scale, kw))
             progress(stage, i + 1, len(chunks))
         return concat_curves(parts)
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(_from_hermite, cls, *c, tangent_scale, kw) for c in chunks]
-        for i, fut in enumerate(futures):
-            parts.append(fut.result())
-            progress(stage, i + 1, len(futures))
+    tasks = [(cls, *c, tangent_scale, kw) for c in chunks]
+    for i, (part, caught) in enumerate(executor.map(chunk_task, tasks)):
+        parts.append(part)
+        for m in caught:   # a chunk's warnings come back as data, through the one path
+            run.warn(m)
+        progress(stage, i + 1, len(chunks))
     return concat_curves(parts)
+
+
+def chunk_task(cls, base, base_tangent, tip, tip_tangent, length, tangent_scale, kw):
+    """One chunk of a take's curves as a plain task (another process, a cluster worker):
+    the curve object and the warnings it raised or logged."""
+    with collect() as caught:
+        curve = _from_hermite(cls, base, base_tangent, tip, tip_tangent, length, tangent_scale,
+                              kw)
+    return curve, caught.messages()
 
 
 def sample_backbones(fc: FrameCurves, n: int, samples: int) -> tuple[np.ndarray, np.ndarray]:

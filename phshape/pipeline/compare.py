@@ -34,7 +34,6 @@ from phshape.pipeline.common import (
     build_curves,
     load_config_for,
     make_manifest,
-    no_progress,
     resolve_takes,
     sample_backbones,
     take_names,
@@ -125,7 +124,7 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     """
     with figure_output(figures):
         return _compare_take(path, name, config, curves, opts, out, calibration, animate,
-                             chunk_frames, run.progress if run is not None else no_progress)
+                             chunk_frames, run if run is not None else Run())
 
 
 def _posture_picks(curves, means, wins, common) -> tuple[str, np.ndarray, list[int]]:
@@ -174,10 +173,10 @@ class _TakeStream:
     """
 
     def __init__(self, cfg, curves, opts, calibration, truth, animate, scratch: Path,
-                 progress) -> None:
+                 run: Run) -> None:
         self.cfg, self.curves, self.opts = cfg, curves, opts
         self.calibration, self.truth, self.animate = calibration, truth, animate
-        self.scratch, self.progress = scratch, progress
+        self.scratch, self.run, self.progress = scratch, run, run.progress
         self.rows_hint: int | None = None
         self.reset()
 
@@ -212,7 +211,7 @@ class _TakeStream:
         total = max(self.rows_hint or 0, start + n)
         for i, fam in enumerate(self.curves):
             self.progress("curves and distances", start + n * i // len(self.curves), total)
-            built[fam] = build_curves(fam, sub, self.cfg, self.opts, self.calibration)
+            built[fam] = build_curves(fam, sub, self.cfg, self.opts, self.calibration, run=self.run)
         md = marker_distances(built, sub)
         tm = measure_truth(built, sub, self.truth) if self.truth is not None else None
         valid = np.asarray(p.valid, bool)
@@ -316,8 +315,9 @@ def _status_counts(store: FrameStore, curves: list[str], words: list[str]) -> di
 
 
 def _compare_take(path, name, config, curves, opts, out, calibration, animate, chunk_frames,
-                  progress) -> dict:
+                  run: Run) -> dict:
     t0 = time.perf_counter()
+    progress = run.progress
     cfg = load_config_for(config, path)
     if not cfg.levels:
         raise InputError(f"{path}: the config has no [[levels]]; compare-curves needs tracked "
@@ -325,8 +325,7 @@ def _compare_take(path, name, config, curves, opts, out, calibration, animate, c
     level_names = [lv.name for lv in cfg.levels]
     tpath = truth_path_for(Path(path))
     truth = read_truth(tpath) if tpath is not None else None
-    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, Path(out) / SCRATCH,
-                     progress)
+    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, Path(out) / SCRATCH, run)
     capture, streamed = read_stream(Path(path), name, cfg, ts, chunk_frames)
     store = ts.store
     n = store.n

@@ -126,7 +126,7 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     """
     with figure_output(figures):
         return _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
-                                 chunk_frames)
+                                 chunk_frames, run)
 
 
 #: The folder (in a take's output folder) of its scratch files while the run lasts.
@@ -138,8 +138,8 @@ class _ShapeStream:
     piece by piece, per-frame numbers to a frame store, a few running numbers in memory."""
 
     def __init__(self, cfg, family, opts, calibration, truth, animate, scratch: Path,
-                 keep_curve: bool = False) -> None:
-        self.cfg, self.family, self.opts = cfg, family, opts
+                 keep_curve: bool = False, run: Run | None = None) -> None:
+        self.cfg, self.family, self.opts, self.run = cfg, family, opts, run
         self.calibration, self.truth, self.animate = calibration, truth, animate
         self.scratch, self.keep_curve = scratch, keep_curve
         self.rows_hint: int | None = None
@@ -172,7 +172,7 @@ class _ShapeStream:
     def process(self, sub, start: int) -> None:
         p = sub.poses
         k = len(p.frame)
-        fc = build_curves(self.family, sub, self.cfg, self.opts, self.calibration)
+        fc = build_curves(self.family, sub, self.cfg, self.opts, self.calibration, run=self.run)
         self.is_ph = self.is_ph and getattr(fc.curve, "is_ph", True)
         self.seconds += fc.seconds
         self.posed += len(fc.index)
@@ -289,7 +289,7 @@ def _shape_stats(store: FrameStore, ok_code: int) -> list:
 
 
 def _reconstruct_take(path, name, config, family, opts, out, calibration, load, animate,
-                      chunk_frames) -> dict:
+                      chunk_frames, run=None) -> dict:
     t0 = time.perf_counter()
     cfg = load_config_for(config, path)
     out = Path(out)
@@ -298,7 +298,7 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
         take, load_ctx = apply_load(load_take(path, cfg, name), cfg, load, config)
         truth = None
         level_names = list(take.level_names)
-        ts = _ShapeStream(cfg, family, opts, calibration, None, animate, out / SCRATCH, True)
+        ts = _ShapeStream(cfg, family, opts, calibration, None, animate, out / SCRATCH, True, run)
         ts.rows_hint = len(take.poses.frame)
         ts.process(take, 0)
         capture, streamed = None, False
@@ -307,7 +307,7 @@ def _reconstruct_take(path, name, config, family, opts, out, calibration, load, 
         level_names = [lv.name for lv in cfg.levels]
         tpath = truth_path_for(Path(path))
         truth = read_truth(tpath) if tpath is not None else None
-        ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, out / SCRATCH)
+        ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, out / SCRATCH, run=run)
         capture, streamed = read_stream(Path(path), name, cfg, ts, chunk_frames, exact=True)
     ts.close()
     ts.store.seal()

@@ -181,6 +181,7 @@ class Run:
     notes: list = field(default_factory=list)          # informational lines (not warnings)
     tmp_root: Path | None = None                       # the run folder being written
     take_scope: _TakeScope | None = field(default=None, repr=False)
+    _executor: object = field(default=None, repr=False)
 
     # ---- the one warning path ----------------------------------------------------------
     def warn(self, message: str) -> None:
@@ -213,7 +214,8 @@ class Run:
 
     @contextlib.contextmanager
     def scope(self) -> Iterator[Run]:
-        """The whole command: what the library raises or logs outside a take goes to :meth:`warn`."""
+        """The whole command: what the library raises or logs outside a take goes to
+        :meth:`warn`; the executor is shut down at the end."""
         token = _RUN.set(self)
         try:
             with collect() as caught:
@@ -222,6 +224,24 @@ class Run:
                 self.warn(m)
         finally:
             _RUN.reset(token)
+            self.close()
+
+    def executor(self) -> LocalExecutor | DaskExecutor | None:
+        """The run's executor (``--jobs N`` processes, or the ``--scheduler`` cluster), opened on
+        first use and kept until :meth:`close`; None when everything runs in this process."""
+        if self.scheduler is None and self.jobs <= 1:
+            return None
+        if self._executor is None:
+            ex = (DaskExecutor(self.scheduler) if self.scheduler is not None else
+                  LocalExecutor(min(int(self.jobs), os.cpu_count() or 1)))
+            self._executor = ex.__enter__()
+        return self._executor
+
+    def close(self) -> None:
+        """Shut the executor down (a new one opens if the run needs one again)."""
+        if self._executor is not None:
+            ex, self._executor = self._executor, None
+            ex.__exit__(None, None, None)
 
     @contextlib.contextmanager
     def take(self) -> Iterator[_TakeScope]:
@@ -229,7 +249,6 @@ class Run:
         prev = self.take_scope
         scope = _TakeScope()
         self.take_scope = scope
-        token = _TAKE.set(scope)
         try:
             with collect() as caught:
                 scope.caught = caught
@@ -237,7 +256,6 @@ class Run:
             for m in caught.messages():
                 self.warn(m)
         finally:
-            _TAKE.reset(token)
             self.take_scope = prev
 
     # ---- the output folder ----------------------------------------------------------------
@@ -288,26 +306,24 @@ class Run:
         """
         self.n_takes = len(jobs)
         outcomes = []
-        executor = None if self.scheduler is None and (self.jobs <= 1 or len(jobs) <= 1) else \
-            task_executor(self.jobs, self.scheduler, len(jobs))
+        if self.scheduler is not None:
+            self.executor()   # connect first: a missing Dask or a bad address fails here
+        executor = self.executor() if len(jobs) > 1 else None
         if executor is None:
-            token = _FRAME_JOBS.set(max(int(self.jobs), 1))
-            t_prog = _FRAME_PROGRESS.set(self.progress)
-            try:
-                if self.jobs > 1:
-                    self.notes.append(FRAME_SPLIT_NOTE.format(n=self.jobs))
-                for i, job in enumerate(jobs):
-                    outcomes.append(self._call_here(worker, job))
-                    self.progress("takes", i + 1, len(jobs))
-            finally:
-                _FRAME_JOBS.reset(token)
-                _FRAME_PROGRESS.reset(t_prog)
+            # one take with --jobs N or --scheduler: it runs here, and build_curves(run=...)
+            # sends its curve chunks to the executor
+            if self.scheduler is not None:
+                self.notes.append(SCHEDULER_SPLIT_NOTE)
+            elif self.jobs > 1:
+                self.notes.append(FRAME_SPLIT_NOTE.format(n=self.jobs))
+            for i, job in enumerate(jobs):
+                outcomes.append(self._call_here(worker, job))
+                self.progress("takes", i + 1, len(jobs))
         else:
-            with executor:
-                tasks = [(worker, job, self.strict) for job in jobs]
-                for i, out in enumerate(executor.map(take_task, tasks)):
-                    outcomes.append(out)
-                    self.progress("takes", i + 1, len(jobs))
+            tasks = [(worker, job, self.strict) for job in jobs]
+            for i, out in enumerate(executor.map(take_task, tasks)):
+                outcomes.append(out)
+                self.progress("takes", i + 1, len(jobs))
         results = []
         for job, out in zip(jobs, outcomes):
             if out.ok:
@@ -367,6 +383,9 @@ def _drop_take_outputs(job: TakeJob, root: Path | None) -> None:
 FRAME_SPLIT_NOTE = ("--jobs {n} on one take: curve building is split into frame chunks of "
                     f"{CHUNK_FRAMES} across processes (a shorter take stays in one); the other "
                     "stages (tables, figures, IK/FK solvers) run in one process")
+SCHEDULER_SPLIT_NOTE = ("--scheduler on one take: curve building is split into frame chunks of "
+                        f"{CHUNK_FRAMES} across the cluster's workers (a shorter take stays in "
+                        "one); the other stages run in this process")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -430,20 +449,8 @@ class DaskExecutor:
             yield fut.result()
 
 
-def task_executor(jobs: int, scheduler: str | None, n_tasks: int):
-    """The executor of ``--jobs N`` / ``--scheduler ADDRESS`` for ``n_tasks`` tasks."""
-    if scheduler is not None:
-        return DaskExecutor(scheduler)
-    return LocalExecutor(min(int(jobs), n_tasks, os.cpu_count() or 1))
-
-
-# Transitional state (issue 23): the take scope and the curve-chunk executor of the current run.
+# Transitional state (issue 23): the run and take in scope, for make_manifest and the report.
 _RUN: contextvars.ContextVar[Run | None] = contextvars.ContextVar("phshape_run", default=None)
-_TAKE: contextvars.ContextVar[_TakeScope | None] = contextvars.ContextVar("phshape_take",
-                                                                          default=None)
-_FRAME_JOBS: contextvars.ContextVar[int] = contextvars.ContextVar("phshape_frame_jobs", default=1)
-_FRAME_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
-    "phshape_frame_progress", default=None)
 
 
 def current_run() -> Run:

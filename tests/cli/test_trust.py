@@ -379,8 +379,9 @@ def test_a_command_module_that_fails_to_import_fails_loudly():
     import subprocess
     import sys
 
+    # command modules load when their command runs (start-up, issue 22 item 9)
     code = ("import sys; sys.modules['phshape.cli.chain'] = None\n"
-            "import phshape.cli\n")
+            "from phshape.cli import app; app(['chain', '--help'])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode != 0
     assert "phshape.cli.chain" in res.stderr and "Error" in res.stderr
