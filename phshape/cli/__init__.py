@@ -11,6 +11,7 @@ be done (also what the operating system refuses), 4 partial (some takes failed; 
 from __future__ import annotations
 
 import enum
+import functools
 import importlib
 import logging
 import os
@@ -145,11 +146,16 @@ class PlainHelpCommand(typer.core.TyperCommand):
                 p.display_type_rich = lambda ctx, _l=label, **_k: _l
 
 
+#: Key of the invocation's click context (``ctx.meta``, shared by the root and the command):
+#: the exit code the command asks for once it has printed its summary (4 = partial).
+_EXIT_META = "phshape.exit_code"
+
+
 def _exit_partial(*_args: Any, **_kwargs: Any) -> None:
     """After a command returned: exit 4 when some of its takes failed (see run_command)."""
-    if _pending_exit:
-        code = max(_pending_exit)
-        _pending_exit.clear()
+    ctx = click.get_current_context(silent=True)
+    code = ctx.meta.get(_EXIT_META) if ctx is not None else None
+    if code:
         raise typer.Exit(code)
 
 
@@ -171,10 +177,6 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
 )
 
-#: Exit code the command run last asks for once it has printed its summary (4 = partial).
-_pending_exit: list[int] = []
-
-
 def _version_callback(value: bool) -> None:
     if value:
         typer.echo(f"phshape {__version__}")
@@ -190,8 +192,6 @@ def _root(
     ),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress details to stderr."),
 ) -> None:
-    _pending_exit.clear()
-    _command[0] = ctx.invoked_subcommand or ""
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING,
         format="phshape: %(levelname)s: %(message)s",
@@ -210,12 +210,10 @@ def _os_message(exc: OSError) -> str:
     return f"{where}: {what}" if where else what
 
 
-#: The command being run (set by the root callback; recorded in run manifests).
-_command: list[str] = [""]
-
-
 def _command_name() -> str:
-    return _command[0]
+    """The command being run (recorded in run manifests): the click context's name."""
+    ctx = click.get_current_context(silent=True)
+    return (ctx.info_name or "") if ctx is not None and ctx.parent is not None else ""
 
 
 def new_run(*, strict: bool = False, jobs: int = 1, progress=None, scheduler: str | None = None):
@@ -280,7 +278,9 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
     if rl.failed:
         typer.echo(f"phshape: {rl.n_takes - len(rl.failed)} of {rl.n_takes} takes written; "
                    "the failed ones are listed in manifest.json (failed_takes)", err=True)
-        _pending_exit.append(int(ExitStatus.PARTIAL))
+        ctx = click.get_current_context(silent=True)
+        if ctx is not None:
+            ctx.meta[_EXIT_META] = max(ctx.meta.get(_EXIT_META, 0), int(ExitStatus.PARTIAL))
     return result
 
 
@@ -289,21 +289,17 @@ class Terminated(KeyboardInterrupt):
     temporary output folder is removed instead of left beside ``--out``."""
 
 
-def _on_sigterm(signum, frame) -> None:
-    if os.getpid() != _MAIN_PID[0]:   # a worker process: die as the signal says
+def _on_sigterm(main_pid: int, signum, frame) -> None:
+    if os.getpid() != main_pid:   # a worker process: die as the signal says
         signal.signal(signum, signal.SIG_DFL)
         os.kill(os.getpid(), signum)
         return
     raise Terminated
 
 
-_MAIN_PID = [0]
-
-
 def main() -> None:
     """Console-script entry point."""
-    _MAIN_PID[0] = os.getpid()
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGTERM, functools.partial(_on_sigterm, os.getpid()))
     try:
         app()
     except PhshapeError as exc:  # pragma: no cover - commands normally map errors themselves

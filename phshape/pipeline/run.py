@@ -182,6 +182,7 @@ class Run:
     tmp_root: Path | None = None                       # the run folder being written
     take_scope: _TakeScope | None = field(default=None, repr=False)
     _executor: object = field(default=None, repr=False)
+    _caught: Caught | None = field(default=None, repr=False)     # the run scope's, live
 
     # ---- the one warning path ----------------------------------------------------------
     def warn(self, message: str) -> None:
@@ -198,7 +199,8 @@ class Run:
         s = self.take_scope
         if s is not None:
             return s.notes + [m for m in s.caught.messages() if m not in s.notes]
-        return list(self.warnings)
+        live = self._caught.messages() if self._caught is not None else []
+        return self.warnings + [m for m in live if m not in self.warnings]
 
     def report_notes(self) -> list[str]:
         """Lines of a report's "Warnings" section: this take's, or the batch's."""
@@ -210,7 +212,7 @@ class Run:
             lines.append(f"{ok} of {self.n_takes} takes processed"
                          + (f"; failed: {len(self.failed)}" if self.failed else "") + ".")
             lines += [f"failed: {f.message}" for f in self.failed]
-        return lines + list(self.warnings)
+        return lines + self.current_warnings()
 
     @contextlib.contextmanager
     def scope(self) -> Iterator[Run]:
@@ -219,10 +221,13 @@ class Run:
         token = _RUN.set(self)
         try:
             with collect() as caught:
+                self._caught = caught
                 yield self
+            self._caught = None
             for m in caught.messages():
                 self.warn(m)
         finally:
+            self._caught = None
             _RUN.reset(token)
             self.close()
 
@@ -286,7 +291,7 @@ class Run:
                     "created_unix": time.time(), "python": platform.python_version(),
                     "takes": sorted(p.name for p in tmp.iterdir() if (p / MANIFEST).exists())}
         merged = list(data.get("warnings", []))
-        merged += [w for w in self.warnings if w not in merged]
+        merged += [w for w in self.current_warnings() if w not in merged]
         data["warnings"] = merged
         data["failed_takes"] = [dataclasses.asdict(f) for f in self.failed]
         if self.n_takes:
