@@ -168,10 +168,9 @@ def test_inspect_json_lists_the_readers_warnings(tmp_path):
 
 def test_a_run_wide_warning_is_in_the_manifest_written_before_the_run_ends(tmp_path):
     run = Run(command="test")
-    with run.scope():
-        with run.folder(tmp_path / "out"):
-            note_warning("a run-wide note")
-            logging.getLogger("phshape.pipeline").warning("a run-wide log line")
+    with run.scope(), run.folder(tmp_path / "out"):
+        note_warning("a run-wide note")
+        logging.getLogger("phshape.pipeline").warning("a run-wide log line")
     data = json.loads((tmp_path / "out" / "manifest.json").read_text())
     assert data["warnings"] == ["a run-wide log line", "a run-wide note"]
     assert run.warnings == ["a run-wide log line", "a run-wide note"]
