@@ -304,6 +304,11 @@ def remove_stale(parent: Path, name: str) -> list[Path]:
         shutil.rmtree(d, ignore_errors=True)
         log.info("removed %s: the temporary folder of a dead run (pid %s)", d, owner.get("pid"))
         removed.append(d)
+        # killed between moving the earlier run aside and publishing: put the earlier run back
+        old = d.with_name(f".{name}.old-{d.name.rsplit('-', 1)[-1]}")
+        target = Path(parent) / name
+        if old.is_dir() and _ident(target) is None and rename_noreplace(old, target):
+            log.info("%s: put back the earlier run a dead run had moved aside", target)
     return removed
 
 

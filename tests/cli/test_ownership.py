@@ -300,3 +300,22 @@ def test_an_error_inside_the_run_keeps_nothing_and_the_old_run(tmp_path):
         raise InputError("boom")
     assert (out / "result.txt").read_text() == "first"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_an_earlier_run_moved_aside_by_a_killed_overwrite_is_put_back(tmp_path):
+    out = tmp_path / "out"
+    with atomic_dir(out) as tmp:
+        atomic_write_text(tmp / "result.txt", "first")
+    # the state a run killed between "move aside" and "publish" leaves behind
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    import socket
+
+    stale = tmp_path / ".out.tmp-abcd1234"
+    stale.mkdir()
+    (stale / OWNER).write_text(json.dumps({"host": socket.gethostname(),
+                                           "pid": int(dead.stdout), "start": None}))
+    os.rename(out, tmp_path / ".out.old-abcd1234")
+    assert remove_stale(tmp_path, "out") == [stale]
+    assert (out / "result.txt").read_text() == "first" and foreign_files(out) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
