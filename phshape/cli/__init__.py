@@ -21,7 +21,6 @@ import traceback as tb
 from collections.abc import Callable
 from typing import Any
 
-import click
 import typer
 import typer.core
 import typer.main
@@ -75,7 +74,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def load_commands(module: str) -> dict[str, click.Command]:
+def load_commands(module: str) -> dict:
     """The click commands a command module registers (importing it: a module that fails to
     import is an error, never a command skipped)."""
     sub = typer.Typer()
@@ -110,15 +109,15 @@ class LazyGroup(typer.core.TyperGroup):
     """The root command: lists :data:`COMMANDS` from the table, imports a command's module when
     the command is looked up."""
 
-    def list_commands(self, ctx: click.Context) -> list[str]:
+    def list_commands(self, ctx: typer.Context) -> list[str]:
         return list(COMMANDS)
 
-    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+    def get_command(self, ctx: typer.Context, cmd_name: str):
         if cmd_name not in self.commands and cmd_name in COMMANDS:
             self.commands.update(load_commands(COMMANDS[cmd_name][0]))
         return self.commands.get(cmd_name)
 
-    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_commands(self, ctx: typer.Context, formatter) -> None:
         width = formatter.width - 6 - max(len(n) for n in COMMANDS)
         rows = [(name, _short_help(text, width)) for name, (_m, text) in COMMANDS.items()]
         with formatter.section("Commands"):
@@ -151,9 +150,19 @@ class PlainHelpCommand(typer.core.TyperCommand):
 _EXIT_META = "phshape.exit_code"
 
 
+def _current_context():
+    """The click context being invoked (typer >= 0.20 vendors click as ``typer._click``), None
+    outside a command. Per-invocation state lives in its ``meta``, never in this module."""
+    try:
+        from typer._click.globals import get_current_context
+    except ImportError:  # pragma: no cover - a typer that uses the click package
+        from click import get_current_context
+    return get_current_context(silent=True)
+
+
 def _exit_partial(*_args: Any, **_kwargs: Any) -> None:
     """After a command returned: exit 4 when some of its takes failed (see run_command)."""
-    ctx = click.get_current_context(silent=True)
+    ctx = _current_context()
     code = ctx.meta.get(_EXIT_META) if ctx is not None else None
     if code:
         raise typer.Exit(code)
@@ -212,7 +221,7 @@ def _os_message(exc: OSError) -> str:
 
 def _command_name() -> str:
     """The command being run (recorded in run manifests): the click context's name."""
-    ctx = click.get_current_context(silent=True)
+    ctx = _current_context()
     return (ctx.info_name or "") if ctx is not None and ctx.parent is not None else ""
 
 
@@ -278,7 +287,7 @@ def run_command(func: Callable[..., Any], *args: Any, traceback: bool = False,
     if rl.failed:
         typer.echo(f"phshape: {rl.n_takes - len(rl.failed)} of {rl.n_takes} takes written; "
                    "the failed ones are listed in manifest.json (failed_takes)", err=True)
-        ctx = click.get_current_context(silent=True)
+        ctx = _current_context()
         if ctx is not None:
             ctx.meta[_EXIT_META] = max(ctx.meta.get(_EXIT_META, 0), int(ExitStatus.PARTIAL))
     return result
