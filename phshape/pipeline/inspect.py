@@ -14,7 +14,7 @@ from phshape.pipeline.common import (
     read_lengths,
     resolve_takes,
 )
-from phshape.pipeline.run import collect
+from phshape.pipeline.run import collect, note_warning
 from phshape.take.config import load_config
 from phshape.take.poses import compute_poses
 
@@ -62,4 +62,6 @@ def inspect_take(path: Path, length_units: str | None = None, config: Path | Non
         info["reach"] = {"median_base_tip_mm": rc.median_mm, "configured_length_mm": rc.configured_mm,
                          "length_units": rc.units, "frames_with_pose": rc.n_frames,
                          "allowed_factor": PLAUSIBLE_FACTOR, "plausible": rc.plausible}
+    for w in warns:   # the run's one warning path: manifest-less, but stderr and --strict
+        note_warning(w)
     return info

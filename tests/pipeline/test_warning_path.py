@@ -174,3 +174,11 @@ def test_a_run_wide_warning_is_in_the_manifest_written_before_the_run_ends(tmp_p
     data = json.loads((tmp_path / "out" / "manifest.json").read_text())
     assert data["warnings"] == ["a run-wide log line", "a run-wide note"]
     assert run.warnings == ["a run-wide log line", "a run-wide note"]
+
+
+def test_inspect_strict_fails_on_the_readers_warnings(tmp_path):
+    take = _take(tmp_path / "take")
+    _repeated_frame(take)
+    assert runner.invoke(app, ["inspect", str(take / "take.csv"), "--json"]).exit_code == 0
+    res = runner.invoke(app, ["inspect", str(take / "take.csv"), "--json", "--strict"])
+    assert res.exit_code == 3 and "frame numbers" in res.stderr
