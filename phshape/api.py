@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
-import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +33,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from phshape.errors import DataWarning, InputError
+from phshape.errors import InputError
 from phshape.io import read_take as _read
 from phshape.io.outputs import frame_table, read_table
 from phshape.pipeline import compare as _compare_use_case
@@ -195,6 +194,7 @@ class Comparison:
     summary: pandas.DataFrame
     summary_levels: pandas.DataFrame
     paired: pandas.DataFrame | None
+    warnings: list = field(default_factory=list)   # the run's warnings (manifest.json's)
 
 
 @dataclass(frozen=True)
@@ -204,6 +204,7 @@ class Kinematics:
     headline: str
     table: pandas.DataFrame
     summary: pandas.DataFrame
+    warnings: list = field(default_factory=list)   # the run's warnings (manifest.json's)
 
 
 def _curve_options(selection, energy, tangent_scale) -> CurveOptions:
@@ -220,13 +221,11 @@ def _one_take(take) -> list[str]:
 
 @contextlib.contextmanager
 def _api_run(command: str) -> Iterator[Run]:
-    """A run for one API call: its warnings come back to the caller as Python warnings
-    (:class:`~phshape.errors.DataWarning` and the library's), once each, after the call."""
+    """A run for one API call: what the command would warn about (the library's warnings and
+    logged warnings included) is collected, never printed; the result's ``warnings`` lists it."""
     run = Run(command=command)
     with run.scope():
         yield run
-    for w in run.warnings:
-        warnings.warn(w, DataWarning, stacklevel=3)
 
 
 def compare_curves(take, *, config=None, curves: str | None = None,
@@ -245,7 +244,8 @@ def compare_curves(take, *, config=None, curves: str | None = None,
         paired = out / "paired.csv"
         return Comparison(res.headline, read_table(out / "errors.parquet"),
                           read_table(out / "summary.csv"), read_table(out / "summary_levels.csv"),
-                          read_table(paired) if paired.exists() else None)
+                          read_table(paired) if paired.exists() else None,
+                          run.current_warnings())
 
 
 def _kinematics(kind: str, take, config, methods, selection, energy, tangent_scale,
@@ -257,7 +257,7 @@ def _kinematics(kind: str, take, config, methods, selection, energy, tangent_sca
         res = run(_one_take(take), config, methods,
                   _curve_options(selection, energy, tangent_scale), out, run=api_run, **extra)
         return Kinematics(res.headline, read_table(out / table),
-                          read_table(out / "summary.csv"))
+                          read_table(out / "summary.csv"), api_run.current_warnings())
 
 
 def ik(take, *, config=None, methods: str | None = None, selection: str | None = None,

@@ -182,3 +182,12 @@ def test_inspect_strict_fails_on_the_readers_warnings(tmp_path):
     assert runner.invoke(app, ["inspect", str(take / "take.csv"), "--json"]).exit_code == 0
     res = runner.invoke(app, ["inspect", str(take / "take.csv"), "--json", "--strict"])
     assert res.exit_code == 3 and "frame numbers" in res.stderr
+
+
+def test_the_api_returns_the_runs_warnings_and_prints_nothing(tmp_path, capsys):
+    import phshape
+
+    take = _take(tmp_path / "take", blank_tip_rows=(3,))
+    cmp = phshape.compare_curves(take, curves="hermite")
+    assert any("1 of 24 frames have no base/tip pose" in w for w in cmp.warnings), cmp.warnings
+    assert capsys.readouterr().err == ""
