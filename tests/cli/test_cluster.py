@@ -52,7 +52,9 @@ def cluster():
         yield lc.scheduler_address
 
 
-def test_a_bad_scheduler_address_is_one_line(small_take, tmp_path, cluster):
+@pytest.mark.slow
+def test_a_bad_scheduler_address_is_one_line(small_take, tmp_path):
+    pytest.importorskip("dask.distributed", reason="the cluster extra")
     res = _compare([small_take], tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9")
     assert res.exit_code == 3 and "cannot connect to the Dask scheduler" in res.stderr
 

@@ -137,6 +137,7 @@ def test_collect_takes_warnings_from_the_innermost_block_only():
     assert outer.messages() == ["outer"]
 
 
+@pytest.mark.slow
 def test_a_warning_in_a_worker_process_comes_back_as_data(tmp_path):
     src = _take(tmp_path / "a", blank_tip_rows=(2,))
     shutil.copytree(src, tmp_path / "b")
