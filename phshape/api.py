@@ -24,8 +24,9 @@ the tables the command writes, read back.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -48,6 +49,7 @@ from phshape.pipeline.common import (
     take_names,
 )
 from phshape.pipeline.reconstruct import shape_columns
+from phshape.pipeline.run import Run
 from phshape.plot.api import backbones_figure
 from phshape.take.capture import Capture
 from phshape.take.config import Config
@@ -196,6 +198,7 @@ class Comparison:
     paired: pandas.DataFrame | None
     #: The whole computed comparison (counts, postures, per-frame store in memory).
     result: object = None
+    warnings: list = field(default_factory=list)   # the run's warnings (manifest.json's)
 
 
 @dataclass(frozen=True)
@@ -205,6 +208,7 @@ class Kinematics:
     headline: str
     table: pandas.DataFrame
     summary: pandas.DataFrame
+    warnings: list = field(default_factory=list)   # the run's warnings (manifest.json's)
 
 
 def _curve_options(selection, energy, tangent_scale) -> CurveOptions:
@@ -219,6 +223,15 @@ def _one_take(take) -> list[str]:
     raise InputError(f"a take must be a path, a folder or a glob pattern, got {type(take).__name__}.")
 
 
+@contextlib.contextmanager
+def _api_run(command: str) -> Iterator[Run]:
+    """A run for one API call: what the command would warn about (the library's warnings and
+    logged warnings included) is collected, never printed; the result's ``warnings`` lists it."""
+    run = Run(command=command)
+    with run.scope():
+        yield run
+
+
 def compare_curves(take, *, config=None, curves: str | None = None,
                    selection: str | None = None, energy: str = "bending",
                    tangent_scale: str = "chord") -> Comparison:
@@ -229,27 +242,29 @@ def compare_curves(take, *, config=None, curves: str | None = None,
     written (no run folder, no scratch files), so the take's per-frame numbers are held in
     memory (about 100 bytes per frame and curve; the command keeps them on disk instead).
     """
-    paths = resolve_takes(_one_take(take))
-    if len(paths) != 1:
-        raise InputError(f"compare_curves compares one take; {len(paths)} given "
-                         f"({', '.join(str(p) for p in paths[:3])}...): call it per take.")
-    names = _compare_use_case.parse_curves(curves)
-    res = _compare_use_case.compute_take(paths[0], take_names(paths)[0], config, names,
-                                         _curve_options(selection, energy, tangent_scale))
-    return Comparison(res.headline, res.errors_table(), res.summary_table(),
-                      res.levels_table(), res.paired_table(), res)
+    with _api_run("compare-curves") as run:
+        paths = resolve_takes(_one_take(take))
+        if len(paths) != 1:
+            raise InputError(f"compare_curves compares one take; {len(paths)} given "
+                             f"({', '.join(str(p) for p in paths[:3])}...): call it per take.")
+        names = _compare_use_case.parse_curves(curves)
+        with run.take():
+            res = _compare_use_case.compute_take(paths[0], take_names(paths)[0], config, names,
+                                                 _curve_options(selection, energy, tangent_scale))
+        return Comparison(res.headline, res.errors_table(), res.summary_table(),
+                          res.levels_table(), res.paired_table(), res, run.current_warnings())
 
 
 def _kinematics(kind: str, take, config, methods, selection, energy, tangent_scale,
                 **extra) -> Kinematics:
     run = _kinematics_use_case.ik if kind == "ik" else _kinematics_use_case.fk
     table = "lengths.parquet" if kind == "ik" else "tips.parquet"
-    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="phshape-api-") as tmp, _api_run(kind) as api_run:
         out = Path(tmp) / "run"
         res = run(_one_take(take), config, methods,
-                  _curve_options(selection, energy, tangent_scale), out, **extra)
+                  _curve_options(selection, energy, tangent_scale), out, run=api_run, **extra)
         return Kinematics(res.headline, read_table(out / table),
-                          read_table(out / "summary.csv"))
+                          read_table(out / "summary.csv"), api_run.current_warnings())
 
 
 def ik(take, *, config=None, methods: str | None = None, selection: str | None = None,

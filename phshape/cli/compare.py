@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     AnimateOpt,
     ChunkFramesOpt,
@@ -19,6 +19,7 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SamplesOpt,
+    SchedulerOpt,
     SelectionOpt,
     StrictOpt,
     TakesArg,
@@ -48,6 +49,7 @@ def compare_curves(
     calibration: Path = typer.Option(None, "--calibration", exists=True, dir_okay=False,
                                      help="calibration.json: adds the curve quintic-ph-cal."),
     jobs: int = JobsOpt,
+    scheduler: str = SchedulerOpt,
     chunk_frames: int = ChunkFramesOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -70,9 +72,10 @@ def compare_curves(
     guard_out(out, takes, config, [calibration], overwrite=overwrite, traceback=traceback)
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "compare-curves") as prog:
-        res = run_command(run, takes, config, curves, opts, out, jobs=jobs,
-                          overwrite=overwrite, calibration=cal, progress=prog,
-                          traceback=traceback, strict=strict, figures=figs, animate=animate,
+        res = run_command(run, takes, config, curves, opts, out,
+                          run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
+                          overwrite=overwrite, calibration=cal,
+                          traceback=traceback, figures=figs, animate=animate,
                           chunk_frames=chunk_frames)
     report_paths(out, quiet, res.headline)
 

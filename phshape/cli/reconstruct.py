@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     AnimateOpt,
     ChunkFramesOpt,
@@ -19,6 +19,7 @@ from phshape.cli._common import (
     OverwriteOpt,
     QuietOpt,
     SamplesOpt,
+    SchedulerOpt,
     SelectionOpt,
     StrictOpt,
     TakesArg,
@@ -67,6 +68,7 @@ def reconstruct(
              "of both to its tracked levels."),
     # --- end load model -----------------------------------------------------------------
     jobs: int = JobsOpt,
+    scheduler: str = SchedulerOpt,
     chunk_frames: int = ChunkFramesOpt,
     overwrite: bool = OverwriteOpt,
     quiet: bool = QuietOpt,
@@ -112,10 +114,11 @@ def reconstruct(
     guard_out(out, takes, config, [calibration, load_model, compare_take], overwrite=overwrite, traceback=traceback)
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "reconstruct") as prog:
-        res = run_command(run, takes, config, family, opts, out, jobs=jobs,
-                          overwrite=overwrite, calibration=cal, progress=prog,
+        res = run_command(run, takes, config, family, opts, out,
+                          run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
+                          overwrite=overwrite, calibration=cal,
                           traceback=traceback, load=load, figures=figs, animate=animate,
-                          chunk_frames=chunk_frames, strict=strict)
+                          chunk_frames=chunk_frames)
     report_paths(out, quiet, res.headline)
 
 

@@ -24,14 +24,13 @@ from phshape.pipeline import compare_report as report
 from phshape.pipeline.common import (
     DEFAULT_COMPARE,
     CurveOptions,
-    Progress,
+    Run,
     RunResult,
+    TakeJob,
     build_curves,
     load_config_for,
     no_progress,
     resolve_takes,
-    run_folder,
-    run_over_takes,
     sample_backbones,
     take_names,
 )
@@ -93,7 +92,7 @@ def parse_curves(spec: str | None, calibration=None) -> list[str]:
 def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
                  out: Path, calibration=None, figures: FigureOptions | None = None,
                  animate: bool = False, chunk_frames: int | None = None,
-                 progress: Progress = no_progress) -> dict:
+                 run: Run | None = None) -> dict:
     """Compare the curves on one take (:func:`compute_take`) and render it into ``out``
     (:func:`phshape.pipeline.compare_report.write_take`); the take's counts.
 
@@ -107,8 +106,8 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     """
     with figure_output(figures):
         res = compute_take(path, name, config, curves, opts, calibration, animate, chunk_frames,
-                           Path(out) / SCRATCH, progress)
-        report.write_take(res, Path(out), progress)
+                           Path(out) / SCRATCH, run)
+        report.write_take(res, Path(out), run.progress if run is not None else no_progress)
     return {"name": name, "path": str(path), "total": res.n_frames, "ok": res.n_common,
             "store": str(res.store.folder), "times": res.times, "level_names": res.level_names,
             "headline": res.headline, "counts": res.counts,
@@ -161,10 +160,11 @@ class _TakeStream:
     """
 
     def __init__(self, cfg, curves, opts, calibration, truth, animate, scratch: Path | None,
-                 progress) -> None:
+                 run: Run | None) -> None:
         self.cfg, self.curves, self.opts = cfg, curves, opts
         self.calibration, self.truth, self.animate = calibration, truth, animate
-        self.scratch, self.progress = scratch, progress
+        self.scratch, self.run = scratch, run
+        self.progress = run.progress if run is not None else no_progress
         self.rows_hint: int | None = None
         self.reset()
 
@@ -200,7 +200,7 @@ class _TakeStream:
         total = max(self.rows_hint or 0, start + n)
         for i, fam in enumerate(self.curves):
             self.progress("curves and distances", start + n * i // len(self.curves), total)
-            built[fam] = build_curves(fam, sub, self.cfg, self.opts, self.calibration)
+            built[fam] = build_curves(fam, sub, self.cfg, self.opts, self.calibration, run=self.run)
         md = marker_distances(built, sub)
         tm = measure_truth(built, sub, self.truth) if self.truth is not None else None
         valid = np.asarray(p.valid, bool)
@@ -376,13 +376,14 @@ class TakeComparison:
 def compute_take(path: Path, name: str, config, curves: list[str], opts: CurveOptions,
                  calibration=None, animate: bool = False, chunk_frames: int | None = None,
                  scratch: Path | None = None,
-                 progress: Progress = no_progress) -> TakeComparison:
+                 run: Run | None = None) -> TakeComparison:
     """Compare the curves on one take: a :class:`TakeComparison`, no output written.
 
     The take is pulled piece by piece (:func:`~phshape.pipeline.takestream.iter_pieces`); the
     per-frame numbers go to a frame store in ``scratch`` (None: in memory).
     """
     t0 = time.perf_counter()
+    progress = run.progress if run is not None else no_progress
     cfg = load_config_for(config, path)
     if not cfg.levels:
         raise InputError(f"{path}: the config has no [[levels]]; compare-curves needs tracked "
@@ -390,7 +391,7 @@ def compute_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     level_names = [lv.name for lv in cfg.levels]
     tpath = truth_path_for(Path(path))
     truth = read_truth(tpath) if tpath is not None else None
-    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, scratch, progress)
+    ts = _TakeStream(cfg, curves, opts, calibration, truth, animate, scratch, run)
     source = TakeSource(Path(path), name, cfg)
     for piece in iter_pieces(source, Path(path), name, cfg, chunk_frames):
         ts.rows_hint = source.rows_hint
@@ -493,29 +494,32 @@ def pool_takes(stores: list[FrameStore], results: list[dict], curves: list[str]
 
 
 def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: Path, *,
-                   jobs: int = 1, overwrite: bool = False, calibration=None,
-                   progress: Progress = no_progress, figures: FigureOptions | None = None,
+                   run: Run | None = None, overwrite: bool = False, calibration=None,
+                   figures: FigureOptions | None = None,
                    animate: bool = False, chunk_frames: int | None = None) -> RunResult:
     """Compare curve families on every take; a combined summary when several takes are given.
 
     ``chunk_frames``: frames with a pose per chunk (``--chunk-frames``; rounded up to a
     multiple of 1024, see :func:`phshape.pipeline.measures.chunk_size`).
     """
+    run = run if run is not None else Run("compare-curves")
     names_curves = parse_curves(curves, calibration)
     chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
     paths = resolve_takes(takes)
     names = take_names(paths)
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         single = len(paths) == 1
-        args = []
+        jobs = []
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            args.append((pth, nm, config, names_curves, opts, d, calibration, figures, animate,
-                         chunk_frames))
+            jobs.append(TakeJob(pth, d, dict(
+                path=pth, name=nm, config=config, curves=names_curves, opts=opts, out=d,
+                calibration=calibration, figures=figures, animate=animate,
+                chunk_frames=chunk_frames)))
         try:
-            results = run_over_takes(compare_take, args, jobs, progress)
+            results = run.over_takes(compare_take, jobs)
             if single:
                 head = results[0]["headline"]
             else:
@@ -523,8 +527,8 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
                 pooled = pool_takes(stores, results, names_curves)
                 head = report.write_combined(tmp, pooled, results, paths)
         finally:   # the takes' frame stores are this run's scratch, never an output
-            for a in args:
-                shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
+            for job in jobs:
+                shutil.rmtree(job.out / SCRATCH, ignore_errors=True)
     total = sum(r["total"] for r in results)
     return RunResult(out=out, takes=[{k: r[k] for k in ("name", "path", "total", "ok", "headline")}
                                      for r in results],

@@ -20,15 +20,14 @@ from phshape.io.truth import read_truth, truth_path_for
 from phshape.pipeline import reconstruct_report as report
 from phshape.pipeline.common import (
     CurveOptions,
-    Progress,
+    Run,
     RunResult,
+    TakeJob,
     build_curves,
     load_config_for,
     load_take,
     no_progress,
     resolve_takes,
-    run_folder,
-    run_over_takes,
     sample_backbones,
     take_names,
 )
@@ -98,7 +97,8 @@ def shape_columns(fc, take, n: int) -> dict:
 
 def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOptions,
                      out: Path, calibration=None, load=None, figures: FigureOptions | None = None,
-                     animate: bool = False, chunk_frames: int | None = None) -> dict:
+                     animate: bool = False, chunk_frames: int | None = None,
+                     run: Run | None = None) -> dict:
     """Reconstruct one take into ``out`` (a folder that exists). Returns the take's counts.
 
     ``load``: a :class:`phshape.pipeline.load_model.LoadOptions`; the take's tip pose is then
@@ -109,8 +109,8 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     """
     with figure_output(figures):
         res = compute_take(path, name, config, family, opts, Path(out) / SCRATCH, calibration,
-                           load, animate, chunk_frames)
-        report.write_take(res, Path(out))
+                           load, animate, chunk_frames, run)
+        report.write_take(res, Path(out), run.progress if run is not None else no_progress)
     return {"name": name, "path": str(path), **res.counts, "_store": str(res.store.folder),
             "_truth": res.truth_path is not None, "_time": res.time_us,
             "_levels": bool(res.level_names)}
@@ -125,8 +125,8 @@ class _ShapeStream:
     piece by piece, per-frame numbers to a frame store, a few running numbers in memory."""
 
     def __init__(self, cfg, family, opts, calibration, truth, animate, scratch: Path,
-                 level_names: list, keep_curve: bool = False) -> None:
-        self.cfg, self.family, self.opts = cfg, family, opts
+                 level_names: list, keep_curve: bool = False, run: Run | None = None) -> None:
+        self.cfg, self.family, self.opts, self.run = cfg, family, opts, run
         self.n_levels = len(level_names)
         self.calibration, self.truth, self.animate = calibration, truth, animate
         self.scratch, self.keep_curve = scratch, keep_curve
@@ -161,7 +161,7 @@ class _ShapeStream:
     def process(self, sub, start: int) -> None:
         p = sub.poses
         k = len(p.frame)
-        fc = build_curves(self.family, sub, self.cfg, self.opts, self.calibration)
+        fc = build_curves(self.family, sub, self.cfg, self.opts, self.calibration, run=self.run)
         self.is_ph = self.is_ph and getattr(fc.curve, "is_ph", True)
         self.seconds += fc.seconds
         self.posed += len(fc.index)
@@ -306,7 +306,7 @@ class TakeShapes:
 
 def compute_take(path: Path, name: str, config, family: str, opts: CurveOptions,
                  scratch: Path, calibration=None, load=None, animate: bool = False,
-                 chunk_frames: int | None = None) -> TakeShapes:
+                 chunk_frames: int | None = None, run: Run | None = None) -> TakeShapes:
     """Reconstruct one take into the scratch folder ``scratch``: a :class:`TakeShapes` (no
     output of the run written)."""
     t0 = time.perf_counter()
@@ -318,7 +318,7 @@ def compute_take(path: Path, name: str, config, family: str, opts: CurveOptions,
         truth = None
         level_names = list(take.level_names)
         ts = _ShapeStream(cfg, family, opts, calibration, None, animate, scratch, level_names,
-                          True)
+                          True, run)
         ts.rows_hint = len(take.poses.frame)
         ts.process(take, 0)
         capture, streamed = None, False
@@ -327,7 +327,7 @@ def compute_take(path: Path, name: str, config, family: str, opts: CurveOptions,
         tpath = truth_path_for(Path(path))
         truth = read_truth(tpath) if tpath is not None else None
         ts = _ShapeStream(cfg, family, opts, calibration, truth, animate, scratch,
-                          level_names)
+                          level_names, run=run)
         source = TakeSource(Path(path), name, cfg)
         for piece in iter_pieces(source, Path(path), name, cfg, chunk_frames, exact=True):
             ts.rows_hint = source.rows_hint
@@ -371,9 +371,9 @@ def compute_take(path: Path, name: str, config, family: str, opts: CurveOptions,
         curves=ts.fc, take=take, load=load, load_ctx=load_ctx)
 
 
-def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jobs: int = 1,
-                overwrite: bool = False, calibration=None,
-                progress: Progress = no_progress, load=None,
+def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *,
+                run: Run | None = None,
+                overwrite: bool = False, calibration=None, load=None,
                 figures: FigureOptions | None = None, animate: bool = False,
                 chunk_frames: int | None = None) -> RunResult:
     """Reconstruct every take; per-take folders when several takes are given.
@@ -382,6 +382,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
     free-load takes and the shapes are built from the predicted loaded tip pose.
     """
 
+    run = run if run is not None else Run("reconstruct")
     get_family(family)  # unknown family -> InputError before any work
     chunk_size(chunk_frames)  # a bad --chunk-frames too
     paths = resolve_takes(takes)
@@ -396,21 +397,23 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *, jo
                              f"{len(paths)} takes given.")
     # --- end load model ------------------------------------------------------------------------
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         single = len(paths) == 1
-        jobs_args = []
+        jobs = []
         for pth, nm in zip(paths, names):
             d = tmp if single else tmp / nm
             d.mkdir(parents=True, exist_ok=True)
-            jobs_args.append((pth, nm, config, family, opts, d, calibration, load, figures,
-                              animate, chunk_frames))
+            jobs.append(TakeJob(pth, d, dict(
+                path=pth, name=nm, config=config, family=family, opts=opts, out=d,
+                calibration=calibration, load=load, figures=figures, animate=animate,
+                chunk_frames=chunk_frames)))
         try:
-            results = run_over_takes(reconstruct_take, jobs_args, jobs, progress)
+            results = run.over_takes(reconstruct_take, jobs)
             if not single:
                 report.write_combined(tmp, results, family, paths)
         finally:   # the takes' scratch files (frame stores), never an output
-            for a in jobs_args:
-                shutil.rmtree(Path(a[5]) / SCRATCH, ignore_errors=True)
+            for job in jobs:
+                shutil.rmtree(job.out / SCRATCH, ignore_errors=True)
     for r in results:
         for k in ("_store", "_truth", "_time", "_levels"):
             r.pop(k)

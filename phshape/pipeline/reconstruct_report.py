@@ -23,7 +23,7 @@ from phshape.curves import get_family
 from phshape.io.atomic import atomic_path
 from phshape.io.outputs import atomic_write_text, file_sha256, read_parquet_rows, write_json
 from phshape.io.report import Report, command_line, fmt_sig
-from phshape.pipeline.common import frame_progress, make_manifest, resolve_takes
+from phshape.pipeline.common import Progress, make_manifest, no_progress, resolve_takes
 from phshape.pipeline.load_model import load_outputs, load_report
 from phshape.pipeline.measures import (
     FIGURE_FRAMES,
@@ -107,7 +107,8 @@ class _TakeInfo:
 
 
 def _shape_figures(figs: Path, store: FrameStore, ts: TakeShapes, family: str,
-                   level_names: list, cfg, rule, anim, samples: int, out: Path) -> dict:
+                   level_names: list, cfg, rule, anim, samples: int, out: Path,
+                   progress: Progress = no_progress) -> dict:
     """The figures from the store: the 12 shapes read back from backbone.parquet, the
     workspace and length/energy plots over at most FIGURE_FRAMES evenly spread frames."""
     n = store.n
@@ -142,7 +143,7 @@ def _shape_figures(figs: Path, store: FrameStore, ts: TakeShapes, family: str,
     if anim is not None:
         fig_paths["animation"] = animate_take(
             figs / "animation.gif", anim["frame"], anim["time"], {family: anim["bbs"]},
-            anim["levels"] if level_names else None, anim["tip"], progress=frame_progress())
+            anim["levels"] if level_names else None, anim["tip"], progress=progress)
     return fig_paths
 
 
@@ -253,7 +254,7 @@ def _distance_sentence(measured: Measured | None) -> str:
     return s
 
 
-def write_take(res: TakeShapes, out: Path) -> None:
+def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress) -> None:
     """The take's outputs in ``out`` (the figure options of the enclosing
     :func:`phshape.plot.figure_output`)."""
     store, family, level_names, cfg, opts = res.store, res.family, res.level_names, res.cfg, \
@@ -268,7 +269,7 @@ def write_take(res: TakeShapes, out: Path) -> None:
     if res.truth_path is not None:
         write_store_truth_errors(out, store, [family], res.words)
     fig_paths = _shape_figures(out / "figures", store, res, family, level_names, cfg, res.rule,
-                               res.anim, opts.samples, out)
+                               res.anim, opts.samples, out, progress)
     # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
     load, load_ctx, load_info = res.load, res.load_ctx, None
     if load_ctx is not None:

@@ -34,26 +34,13 @@ TIME_TOLERANCE_S = 1.5e-3
 #: mistake of 10^4 or more): the sample is missing, with a warning (docs/config.md).
 POSITION_BOUND_FACTOR = 1e4
 
-_warning_sink: list = []
-
-
-def set_warning_sink(sink) -> None:
-    """Send the poses' warnings to ``sink(message)`` instead of the log (None: the log again).
-
-    The warnings: frames without a base/tip pose, frames without a lengths row, Time differing
-    from Frame / Export Frame Rate, samples beyond the position bound or not finite. The
-    pipeline passes its run log's ``note_warning``, so they reach ``--strict``, manifests and
-    reports like the readers' warnings.
-    """
-    _warning_sink[:] = [] if sink is None else [sink]
-
-
 def take_warning(message: str) -> None:
-    """One warning about a take: to the sink (:func:`set_warning_sink`) or the log."""
-    if _warning_sink:
-        _warning_sink[0](message)
-    else:
-        log.warning("%s", message)
+    """One warning about a take, logged: the run that reads the take catches phshape's logged
+    warnings (:func:`phshape.pipeline.run.collect`) and routes them through its one warning path
+    (``--strict``, manifests, reports, ``inspect --json``). The warnings: frames without a
+    base/tip pose, frames without a lengths row, Time differing from Frame / Export Frame Rate,
+    samples beyond the position bound or not finite."""
+    log.warning("%s", message)
 
 
 def sanitize_capture(cap: Capture, cfg: Config) -> tuple[Capture, int, float]:

@@ -171,13 +171,7 @@ def test_shuffled_rows_have_no_frame_gaps(tmp_path):
                                 "increasing: rows out of frame order are sorted by frame number"]
 
 
-# ---- the poses' warnings (phshape.take.poses.take_warning) ---------------------------------
-# They need one line of pipeline plumbing the io branch may not write (the lead's merge):
-# ``set_warning_sink(note_warning)`` in phshape/pipeline/common.py, and inspect_take adding the
-# run's warnings to ``info["warnings"]``. Strict xfail: once plumbed, these pass and the marker
-# must go (an unexpected pass fails the suite).
-NEEDS_PLUMBING = pytest.mark.xfail(strict=True, reason="needs set_warning_sink(note_warning) in "
-                                   "pipeline/common.py and inspect_take merging current_warnings()")
+# ---- the poses' warnings (phshape.take.poses.take_warning, caught by the run) -------------
 
 
 @pytest.fixture()
@@ -191,14 +185,12 @@ def gappy(tmp_path) -> Path:
 NO_POSE = "3 of 30 frames have no base/tip pose"
 
 
-@NEEDS_PLUMBING
 def test_frames_without_a_pose_fail_strict(gappy, tmp_path):
     res = runner.invoke(app, ["compare-curves", str(gappy), "--out", str(tmp_path / "s"),
                               "--strict", *FAST])
     assert res.exit_code == 3 and NO_POSE in res.stderr
 
 
-@NEEDS_PLUMBING
 @pytest.mark.slow
 def test_frames_without_a_pose_are_in_the_manifest(gappy, tmp_path):
     res = runner.invoke(app, ["compare-curves", str(gappy), "--out", str(tmp_path / "o"), *FAST])
@@ -207,7 +199,6 @@ def test_frames_without_a_pose_are_in_the_manifest(gappy, tmp_path):
     assert any(NO_POSE in w for w in manifest["warnings"])
 
 
-@NEEDS_PLUMBING
 def test_frames_without_a_pose_are_in_inspect_json(gappy):
     res = runner.invoke(app, ["inspect", str(gappy / "take.csv"), "--json", "--config",
                               str(gappy / "config.toml")])
@@ -224,7 +215,6 @@ def _time_off(folder: Path) -> None:
     _write(folder, head, rows, len(rows))
 
 
-@NEEDS_PLUMBING
 def test_time_that_differs_from_frame_over_rate_fails_strict(tmp_path):
     folder = cut_take(DATA / "cbha_trajectory", tmp_path / "t", 30)
     _time_off(folder)

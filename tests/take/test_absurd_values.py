@@ -19,19 +19,28 @@ from phshape.errors import ConfigError
 from phshape.io import motive, read_take
 from phshape.pipeline.common import load_take, read_lengths
 from phshape.take.config import config_from_dict, load_config
-from phshape.take.poses import (
-    POSITION_BOUND_FACTOR,
-    compute_poses,
-    set_warning_sink,
-)
+from phshape.pipeline.run import collect
+from phshape.take.poses import POSITION_BOUND_FACTOR, compute_poses
+
+
+class _Seen:
+    """The warnings logged since the fixture began (or the last ``clear``), caught as a run
+    catches them (:func:`phshape.pipeline.run.collect`)."""
+
+    def __init__(self, caught) -> None:
+        self.caught, self.skip = caught, 0
+
+    def __iter__(self):
+        return iter(self.caught.messages()[self.skip:])
+
+    def clear(self) -> None:
+        self.skip = len(self.caught.messages())
 
 
 @pytest.fixture()
 def sink():
-    got: list[str] = []
-    set_warning_sink(got.append)
-    yield got
-    set_warning_sink(None)
+    with collect() as caught:
+        yield _Seen(caught)
 
 
 @pytest.fixture(scope="module")
