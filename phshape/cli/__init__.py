@@ -176,6 +176,7 @@ _COMMAND_MODULES = [
     "load_model",
     "chain",
     "hybrid",
+    "live",
 ]
 
 class PlainHelpCommand(typer.core.TyperCommand):
