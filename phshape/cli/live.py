@@ -62,6 +62,10 @@ def live(
         "manifest.json), flushed every second: a killed run keeps every flushed frame.")),
     assemble: Path = typer.Option(None, "--assemble", metavar="DIR", help=(
         "Only join the flushed parts of a killed --record DIR into its tables, and exit.")),
+    flush_frames: int = typer.Option(360, "--flush-frames", min=1, metavar="N", help=(
+        "--record: flush a part every N frames ...")),
+    flush_seconds: float = typer.Option(1.0, "--flush-seconds", min=0.0, metavar="S", help=(
+        "... or every S seconds, whichever comes first.")),
     publish: str = typer.Option(None, "--publish", metavar="URL", help=(
         "udp://HOST:PORT: one JSON datagram per frame (schema phshape.live 1, docs/live.md).")),
     publish_points: int = typer.Option(20, "--publish-points", min=2, metavar="N", help=(
@@ -122,7 +126,8 @@ def live(
         run_live, src, config, family, opts=opts, calibration=cal, load=load, speed=speed,
         record=record, publish=publish, overwrite=overwrite, publish_points=publish_points,
         max_age_s=max_age_ms / 1e3, on_status=show, view=view_port if view else None,
-        duration_s=duration, max_frames=max_frames, traceback=traceback, strict=strict)
+        duration_s=duration, max_frames=max_frames, flush_frames=flush_frames,
+        flush_seconds=flush_seconds, traceback=traceback, strict=strict)
     if show is not None:
         sys.stderr.write("\n")
     if quiet:

@@ -40,6 +40,7 @@ Positions are metres (Motive's streaming unit), quaternions ``(x, y, z, w)``.
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import logging
 import select
@@ -475,7 +476,7 @@ class NatNetSource:
             cmd.settimeout(left)
             try:
                 data, _ = cmd.recvfrom(65536)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 return None
             except OSError:          # ICMP port unreachable: the server is not there (yet)
                 time.sleep(min(left, 0.05))
@@ -513,9 +514,8 @@ class NatNetSource:
         except Malformed:
             self.counters.malformed += 1
             return False
-        if self.model.rigid_bodies or self.model.marker_sets:
-            if md.key() != self.model.key():
-                self.counters.model_changes += 1
+        if (self.model.rigid_bodies or self.model.marker_sets) and md.key() != self.model.key():
+            self.counters.model_changes += 1
         self.model = md
         self._want_model = False
         return True
@@ -558,8 +558,6 @@ class NatNetSource:
             first = True
             while not self._stop.is_set():
                 if not self._handshake(cmd):
-                    if not first:
-                        pass
                     self._stop.wait(backoff)
                     backoff = min(2 * backoff, self.max_backoff_s)
                     continue
@@ -599,10 +597,8 @@ class NatNetSource:
                 cmd.sendto(packet(NAT_REQUEST_MODELDEF), server)
             if now - last_keep >= self.keepalive_s:
                 last_keep = now
-                try:
+                with contextlib.suppress(OSError):
                     cmd.sendto(packet(NAT_KEEPALIVE), server)
-                except OSError:
-                    pass
             if now - self._last_frame > self.silence_s:
                 return
 

@@ -159,8 +159,14 @@ def _concat_captures(caps: list[Capture]) -> Capture:
 
 
 def _concat_cols(blocks: list[dict]) -> dict:
-    keys = list(blocks[0])
-    return {k: np.concatenate([np.asarray(b[k]) for b in blocks]) for k in keys}
+    """One table of blocks; a block without a curve (no frame with a pose) lacks the control
+    point columns: NaN there, the columns in the order of the widest block."""
+    keys = list(max(blocks, key=len))
+    out = {}
+    for k in keys:
+        parts = [np.asarray(b[k]) if k in b else np.full(len(b["frame"]), np.nan) for b in blocks]
+        out[k] = np.concatenate(parts)
+    return out
 
 
 def complete_parts(folder: Path) -> list[str]:
@@ -193,9 +199,11 @@ def assemble(folder, extra: dict | None = None) -> dict:
         caps = [read_take_parquet(pdir / f"{s}.take.parquet") for s in stems]
         write_take_parquet(_concat_captures(caps), folder / "take.parquet")
         for kind in ("shapes", "backbone"):
+            tables = [read_table(pdir / f"{s}.{kind}.parquet") for s in stems]
+            cols = list(max(tables, key=lambda t: len(t.columns)).columns)
             with table_writer(parquet=folder / f"{kind}.parquet") as tw:
-                for s in stems:
-                    tw.write(read_table(pdir / f"{s}.{kind}.parquet"))
+                for t in tables:
+                    tw.write(t.reindex(columns=cols))
         frames = int(sum(c.n_frames for c in caps))
     else:
         frames = 0

@@ -223,7 +223,7 @@ class LiveRun:
 
 
 def _build(source, config, family, opts, calibration, load, speed, record, publish, overwrite,
-           publish_points, max_age_s, on_status, viewer, natnet_kw):
+           publish_points, max_age_s, on_status, viewer, natnet_kw, flush=(360, 1.0)):
     cfg = resolve_config(source, config)
     if is_natnet(source):   # Motive streams metres, whatever unit the take exports used
         cfg = replace(cfg, capture=replace(cfg.capture, length_units="m",
@@ -243,7 +243,8 @@ def _build(source, config, family, opts, calibration, load, speed, record, publi
                 "config": {"path": str(getattr(cfg, "path", "")), "resolved": config_dict(cfg)},
                 "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs
                            if Path(p).is_file()]}
-        rec = Recorder(record, cfg, inputs=inputs, overwrite=overwrite, info=info)
+        rec = Recorder(record, cfg, inputs=inputs, overwrite=overwrite, info=info,
+                       flush_frames=flush[0], flush_seconds=flush[1])
     pub = UdpPublisher(publish, publish_points) if publish is not None else None
     return LiveRun(src, proc, rec, pub, viewer, max_age_s, on_status)
 
@@ -251,6 +252,7 @@ def _build(source, config, family, opts, calibration, load, speed, record, publi
 def stream(source, config=None, family: str = "quintic-ph", *, opts: CurveOptions | None = None,
            calibration=None, load=None, speed: float | str = 1.0, record=None, publish=None,
            overwrite: bool = False, publish_points: int = 20, max_age_s: float = 0.05,
+           flush_frames: int = 360, flush_seconds: float = 1.0,
            **natnet_kw) -> Iterator[LiveShape]:
     """The arm's shape frame by frame from a running capture or a replayed take.
 
@@ -259,11 +261,14 @@ def stream(source, config=None, family: str = "quintic-ph", *, opts: CurveOption
     ``config``: a config path or :class:`~phshape.take.config.Config` (default for a replay:
     the take's config.toml). ``family``, ``opts`` (:class:`~phshape.pipeline.common.CurveOptions`),
     ``calibration`` and ``load`` as in ``phshape reconstruct``. ``record``: a folder
-    (``--record``); ``publish``: ``"udp://HOST:PORT"``. Yields :class:`LiveShape`; the values
+    (``--record``, flushed every ``flush_frames`` frames or ``flush_seconds`` s); ``publish``:
+    ``"udp://HOST:PORT"``; other keywords go to the NatNet source
+    (:class:`phshape.live.natnet.NatNetSource`: ``ring``, ``silence_s``, ``idle_end_s``...). Yields :class:`LiveShape`; the values
     equal ``phshape reconstruct``'s on the same take. Stop by leaving the loop.
     """
     run = _build(source, config, family, opts, calibration, load, speed, record, publish,
-                 overwrite, publish_points, max_age_s, None, None, natnet_kw)
+                 overwrite, publish_points, max_age_s, None, None, natnet_kw,
+                 (flush_frames, flush_seconds))
     try:
         for bs, lat in run.blocks():
             yield from frames_of(bs, lat)
@@ -286,7 +291,7 @@ def _close(run: LiveRun) -> dict:
 def run_live(source, config=None, family: str = "quintic-ph", *, opts=None, calibration=None,
              load=None, speed=1.0, record=None, publish=None, overwrite=False,
              publish_points=20, max_age_s=0.05, on_status=None, view=None, duration_s=None,
-             max_frames=None, natnet_kw=None) -> dict:
+             max_frames=None, natnet_kw=None, flush_frames=360, flush_seconds=1.0) -> dict:
     """``phshape live``: run until the source ends, ``duration_s``, ``max_frames`` or Ctrl-C /
     SIGTERM (both end the run normally: the recording is finished). Returns the run summary."""
     viewer = None
@@ -295,7 +300,8 @@ def run_live(source, config=None, family: str = "quintic-ph", *, opts=None, cali
 
         viewer = LiveView(port=int(view))
     run = _build(source, config, family, opts, calibration, load, speed, record, publish,
-                 overwrite, publish_points, max_age_s, on_status, viewer, natnet_kw)
+                 overwrite, publish_points, max_age_s, on_status, viewer, natnet_kw,
+                 (flush_frames, flush_seconds))
     t0 = time.monotonic()
     try:
         for _bs, _lat in run.blocks():

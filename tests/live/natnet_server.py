@@ -128,7 +128,7 @@ def frame_payload(tf: TakeFrames, i: int, version, stamp: int, clock_hz: int,
     lm = b""
     nl = 0
     if labeled:
-        for k, (name, pts) in enumerate(tf.markers.items()):
+        for k, (_name, pts) in enumerate(tf.markers.items()):
             p = pts[i]
             occ = not np.all(np.isfinite(p))
             p = np.where(np.isfinite(p), p, 0.0)
@@ -225,7 +225,7 @@ class FakeNatNet:
             try:
                 data, addr = self.sock.recvfrom(65536)
                 self._handle(data, addr)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 pass
             except OSError:
                 pass
