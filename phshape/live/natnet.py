@@ -165,7 +165,8 @@ class _Reader:
 
     def floats(self, n: int) -> np.ndarray:
         p = self.take(4 * n)
-        return np.frombuffer(self.buf, "<f4", n, p).astype(float)
+        with np.errstate(invalid="ignore"):     # a signalling NaN on the wire stays a NaN
+            return np.frombuffer(self.buf, "<f4", n, p).astype(float)
 
 
 def _v41(version) -> bool:

@@ -20,6 +20,12 @@ def gappy40(tmp_path_factory) -> Path:
                     blank_tip_rows=(3, 4, 10))
 
 
+@pytest.fixture(scope="session")
+def batch40(gappy40, tmp_path_factory) -> Path:
+    """reconstruct's outputs on gappy40 with quintic-ph (min-energy): the oracle of the live tests."""
+    return reconstruct_dir(gappy40, tmp_path_factory.mktemp("batch") / "q")
+
+
 def reconstruct_dir(take: Path, out: Path, family: str = "quintic-ph", **opts) -> Path:
     """`phshape reconstruct` (the batch command's use case) on ``take`` into ``out``."""
     from phshape.pipeline.common import CurveOptions, run_log

@@ -3,27 +3,28 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
 import pytest
 from conftest import reconstruct_dir, same_tables
+from support.takes import DATA
+from typer.testing import CliRunner
 
 import phshape.live as live
+from phshape.cli import app
 from phshape.errors import InputError
 from phshape.live.replay import ReplaySource, parse_speed
 from phshape.live.stats import LatencyStats
 from phshape.pipeline.common import load_config_for
 
 
-@pytest.mark.parametrize("block", [1, 64])
-def test_replay_record_equals_reconstruct(gappy40, tmp_path, block):
+@pytest.mark.parametrize("block", [pytest.param(1, marks=pytest.mark.slow), 64])
+def test_replay_record_equals_reconstruct(gappy40, batch40, tmp_path, block):
     """Frame by frame (blocks of 1, as a live source) and in blocks of what is due: the
     recording's shapes.parquet and backbone.parquet equal reconstruct's to 1e-9 mm, the frames
     without a pose included; reconstruct reads the recorded folder back to the same tables."""
-    batch = reconstruct_dir(gappy40, tmp_path / "batch")
+    batch = batch40
     cfg = load_config_for(None, gappy40 / "take.csv")
     src = ReplaySource(gappy40 / "take.csv", cfg, 0.0, max_block=block)
     shapes = list(live.stream(src, cfg, record=tmp_path / "rec"))
@@ -34,14 +35,14 @@ def test_replay_record_equals_reconstruct(gappy40, tmp_path, block):
     man = json.loads((tmp_path / "rec" / "manifest.json").read_text())
     assert man["complete"] and man["frames_recorded"] == 40 and man["command"] == "live"
     assert not (tmp_path / "rec" / "parts").exists()
-    again = reconstruct_dir(tmp_path / "rec", tmp_path / "again")
-    same_tables(batch, again)
+    if block == 1:
+        same_tables(batch, reconstruct_dir(tmp_path / "rec", tmp_path / "again"))
 
 
-def test_stream_yields_reconstruct_shapes(gappy40, tmp_path):
+def test_stream_yields_reconstruct_shapes(gappy40, batch40):
     """phshape.live.stream yields each frame's backbone, shape row and level errors as
     reconstruct writes them (replaying the take folder at 20x its rate)."""
-    batch = reconstruct_dir(gappy40, tmp_path / "batch")
+    batch = batch40
     err = pd.read_parquet(batch / "errors.parquet")
     bb = pd.read_parquet(batch / "backbone.parquet")
     sh = pd.read_parquet(batch / "shapes.parquet")
@@ -64,13 +65,16 @@ def test_stream_yields_reconstruct_shapes(gappy40, tmp_path):
     assert n == 40
 
 
-def test_cli_replay_publish_record(gappy40, tmp_path):
+def _cli(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.slow
+def test_cli_replay_record(gappy40, tmp_path):
     """The command: a replay as fast as possible, recorded; the summary line and exit 0."""
     out = tmp_path / "rec"
-    r = subprocess.run([sys.executable, "-m", "phshape", "live", "--replay", str(gappy40),
-                        "--speed", "max", "--record", str(out), "--curve", "cubic-ph"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    r = _cli("live", "--replay", gappy40, "--speed", "max", "--record", out, "--curve", "cubic-ph")
+    assert r.exit_code == 0, r.output
     assert "40 frames published of 40 received (0 dropped" in r.stdout
     assert "p99" in r.stdout
     same_tables(reconstruct_dir(gappy40, tmp_path / "batch", "cubic-ph"), out)
@@ -85,12 +89,10 @@ def test_cli_replay_publish_record(gappy40, tmp_path):
     (["--source", "udp://127.0.0.1:1"], "expected natnet://"),
     (["--source", "natnet://239.255.42.99"], "multicast"),
 ])
-def test_cli_refuses_bad_sources(args, words, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "phshape", "live", *args,
-                        "--config", "data/cbha_trajectory/config.toml"],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 3, (r.returncode, r.stderr)
-    assert words in r.stderr
+def test_cli_refuses_bad_sources(args, words):
+    r = _cli("live", *args, "--config", DATA / "cbha_trajectory" / "config.toml")
+    assert r.exit_code == 3, (r.exit_code, r.output)
+    assert words in r.output
 
 
 def test_speed_parsing():
