@@ -10,7 +10,8 @@ The schema (docs/live.md has the full table)::
      "levels": {"mid1": {"point_mm": [x, y, z], "error_mm": d}, ...},
      "latency_ms": 0.41, "system_latency_ms": 3.1}
 
-Numbers that do not exist (no pose, an untracked level) are ``null``. A datagram is at most
+Numbers that do not exist (no pose, an untracked level) are ``null``; numbers are rounded to
+:data:`DECIMALS` decimals (1e-6 mm). A datagram is at most
 :data:`MAX_DATAGRAM` bytes: ``--publish-points`` (default 20) keeps it well under a
 1500-byte Ethernet frame for the CBHA's 3 levels and a quintic.
 """
@@ -39,16 +40,20 @@ def parse_udp(url: str) -> tuple[str, int]:
     return u.hostname, int(u.port)
 
 
+#: Decimals of the numbers in a datagram (mm, rad, s): 1e-6 mm keeps a datagram small.
+DECIMALS = 6
+
+
 def _num(x) -> float | None:
     x = float(x)
-    return x if math.isfinite(x) else None
+    return round(x, DECIMALS) if math.isfinite(x) else None
 
 
 def _vec(v) -> list | None:
     v = np.asarray(v, float)
     if not np.all(np.isfinite(v)):
         return None
-    return [float(a) for a in v.ravel()]
+    return [round(float(a), DECIMALS) for a in v.ravel()]
 
 
 def frame_message(shapes, i: int, family: str, points: int, latency_s: float) -> dict:
@@ -60,7 +65,7 @@ def frame_message(shapes, i: int, family: str, points: int, latency_s: float) ->
         bb = bb[pick]
     ok = bool(np.all(np.isfinite(bb)))
     cps = sorted({int(k[1:].split("_")[0]) for k in cols if k[:1] == "p" and k[1:2].isdigit()})
-    control = [[float(cols[f"p{j}_{a}"][i]) for a in "xyz"] for j in cps]
+    control = [[_num(cols[f"p{j}_{a}"][i]) for a in "xyz"] for j in cps]
     curve = {"control_points_mm": control if ok else None,
              "length_mm": _num(cols["length_mm"][i]),
              "bending_energy": _num(cols["bending_energy"][i])}
@@ -76,7 +81,7 @@ def frame_message(shapes, i: int, family: str, points: int, latency_s: float) ->
             "time": _num(shapes.time[i]), "status": str(shapes.status[i]),
             "reason": str(shapes.reason[i]), "family": family,
             "tip": {"position_mm": _vec(shapes.tip[i]), "tangent": _vec(shapes.tip_tangent[i])},
-            "backbone_mm": [[float(a) for a in p] for p in bb] if ok else None,
+            "backbone_mm": [_vec(p) for p in bb] if ok else None,
             "curve": curve, "levels": levels, "latency_ms": _num(1e3 * latency_s),
             "system_latency_ms": _num(1e3 * sl)}
 
