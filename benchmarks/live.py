@@ -120,8 +120,8 @@ def main() -> None:
     rates = [float(r) for r in a.rates.split(",")]
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
           f"({os.cpu_count()} cores); family {a.family}; {a.seconds:g} s per rate\n")
-    print("| rate (Hz) | frames | datagrams received | late (> %g ms) | p50 (ms) | p99 (ms) | "
-          "max (ms) | CPU (%% of one core) | CPU per frame (ms) |" % a.max_age_ms)
+    print(f"| rate (Hz) | frames | datagrams received | late (> {a.max_age_ms:g} ms) | p50 (ms) | p99 (ms) | "
+          "max (ms) | CPU (% of one core) | CPU per frame (ms) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rates:
         x = run(cfg, a.family, r, a.seconds, a.max_age_ms / 1e3)
