@@ -121,11 +121,17 @@ def live(
                                              strict=strict),
                            model_path=model_path, mass_g=mass_g, compare_take=None)
     show = None if quiet or not sys.stderr.isatty() else _status_line
+    viewer = None
+    if view:
+        from phshape.live.view import LiveView
+
+        viewer = run_command(LiveView, view_port, traceback=traceback)
+        typer.echo(f"live view: {viewer.url}", err=True)
     src = source if source is not None else str(replay)
     summary = run_command(
         run_live, src, config, family, opts=opts, calibration=cal, load=load, speed=speed,
         record=record, publish=publish, overwrite=overwrite, publish_points=publish_points,
-        max_age_s=max_age_ms / 1e3, on_status=show, view=view_port if view else None,
+        max_age_s=max_age_ms / 1e3, on_status=show, view=viewer,
         duration_s=duration, max_frames=max_frames, flush_frames=flush_frames,
         flush_seconds=flush_seconds, traceback=traceback, strict=strict)
     if show is not None:

@@ -293,15 +293,23 @@ def run_live(source, config=None, family: str = "quintic-ph", *, opts=None, cali
              publish_points=20, max_age_s=0.05, on_status=None, view=None, duration_s=None,
              max_frames=None, natnet_kw=None, flush_frames=360, flush_seconds=1.0) -> dict:
     """``phshape live``: run until the source ends, ``duration_s``, ``max_frames`` or Ctrl-C /
-    SIGTERM (both end the run normally: the recording is finished). Returns the run summary."""
-    viewer = None
-    if view is not None:
+    SIGTERM (both end the run normally: the recording is finished). ``view``: a port or a
+    :class:`~phshape.live.view.LiveView` (closed at the end). Returns the run summary."""
+    viewer = view
+    if isinstance(view, int):
         from phshape.live.view import LiveView
 
-        viewer = LiveView(port=int(view))
-    run = _build(source, config, family, opts, calibration, load, speed, record, publish,
-                 overwrite, publish_points, max_age_s, on_status, viewer, natnet_kw,
-                 (flush_frames, flush_seconds))
+        viewer = LiveView(port=view)
+    try:
+        run = _build(source, config, family, opts, calibration, load, speed, record, publish,
+                     overwrite, publish_points, max_age_s, on_status, viewer, natnet_kw,
+                     (flush_frames, flush_seconds))
+    except BaseException:
+        if viewer is not None:
+            viewer.close()
+        raise
+    if viewer is not None:
+        viewer.scale_mm = float(np.sum(run.processor.cfg.robot.section_lengths_mm))
     t0 = time.monotonic()
     try:
         for _bs, _lat in run.blocks():
