@@ -19,8 +19,19 @@ import numpy as np
 
 #: Events per second sent to each page (the page redraws on each).
 RATE_HZ = 40
-#: An events stream ends after this long (the page reconnects by itself: EventSource).
-STREAM_MAX_S = 600.0
+#: An events stream ends after this long (the page reconnects by itself: EventSource, 0.1 s
+#: later); ``/events?s=SECONDS`` (the page passes its own ``?s=``) sets it, 0.2 .. 600 s.
+STREAM_MAX_S = 60.0
+
+
+def _seconds(path: str) -> float:
+    from urllib.parse import parse_qs, urlsplit
+
+    try:
+        s = float(parse_qs(urlsplit(path).query).get("s", [STREAM_MAX_S])[0])
+    except ValueError:
+        s = STREAM_MAX_S
+    return min(max(s, 0.2), 600.0) if math.isfinite(s) else STREAM_MAX_S
 
 
 def _r(v) -> list | None:
@@ -89,8 +100,7 @@ function draw(){
     g.fillStyle = "#222"; g.beginPath(); g.arc(q[0], q[1], 5, 0, 2 * Math.PI); g.fill(); }
 }
 function fmt(v, d){ return v === null || v === undefined ? "-" : Number(v).toFixed(d); }
-const es = new EventSource("events");
-es.onmessage = ev => {
+function onEvent(ev){
   last = JSON.parse(ev.data); updates += 1;
   document.getElementById("frame").textContent = last.frame;
   document.getElementById("status").textContent = last.status;
@@ -102,7 +112,11 @@ es.onmessage = ev => {
   document.getElementById("levels").innerHTML = last.levels.map(l =>
     "<div>" + l.name + ": <b>" + fmt(l.error, 2) + "</b> mm</div>").join("");
   draw();
-};
+}
+// opened once the page has loaded: a browser's load does not wait on the endless stream
+// (?s=SECONDS in the page's address: each events stream lasts that long, then reconnects)
+window.addEventListener("load", () => {
+  new EventSource("events" + location.search).onmessage = onEvent; });
 size();
 </script></body></html>
 """
@@ -127,15 +141,16 @@ class LiveView:
                 return None
 
             def do_GET(self) -> None:   # noqa: N802 - http.server's name
-                if self.path in ("/", "/index.html"):
+                route = self.path.split("?", 1)[0]
+                if route in ("/", "/index.html"):
                     body = PAGE.encode("utf-8")
                     self.send_response(200)
                     self.send_header("Content-Type", "text/html; charset=utf-8")
                     self.send_header("Content-Length", str(len(body)))
                     self.end_headers()
                     self.wfile.write(body)
-                elif self.path.startswith("/events"):
-                    view._events(self)
+                elif route == "/events":
+                    view._events(self, _seconds(self.path))
                 else:
                     self.send_error(404)
 
@@ -176,15 +191,15 @@ class LiveView:
             self._json_seq = self._seq
             return self._json
 
-    def _events(self, handler) -> None:
+    def _events(self, handler, seconds: float) -> None:
         handler.send_response(200)
         handler.send_header("Content-Type", "text/event-stream")
         handler.send_header("Cache-Control", "no-cache")
         handler.end_headers()
-        t_end = time.monotonic() + STREAM_MAX_S
+        t_end = time.monotonic() + seconds
         sent = -1
         try:
-            handler.wfile.write(b"retry: 500\n\n")
+            handler.wfile.write(b"retry: 100\n\n")
             while not self._stop.is_set() and time.monotonic() < t_end:
                 if self._json_seq != self._seq or sent != self._seq:
                     msg = self._message()
