@@ -420,11 +420,9 @@ class NatNetSource:
         for kind, name, start in self._slots:
             if kind == "rb":
                 b = rb_by_name.get(name)
-                if b is None:
+                if b is None:      # (untracked: the poses' reason says "... not tracked")
                     missing.append(f"rigid body {name!r} not in the frame")
-                elif not b[4]:
-                    missing.append(f"rigid body {name!r} not tracked")
-                else:
+                elif b[4]:
                     row[start:start + 4] = b[2]
                     row[start + 4:start + 7] = b[1]
                     row[start + 7] = b[3]
@@ -438,10 +436,8 @@ class NatNetSource:
                         j = -1
                     if 0 <= j < len(fd.marker_sets[ms]):
                         pos = fd.marker_sets[ms][j]
-                if pos is None or not np.all(np.isfinite(pos)) or not np.any(pos):
-                    missing.append(f"marker {name!r} not tracked")
-                else:
-                    row[start:start + 3] = pos
+                if pos is not None and np.all(np.isfinite(pos)) and np.any(pos):
+                    row[start:start + 3] = pos     # (0, 0, 0): an untracked marker-set marker
         return row, "; ".join(missing)
 
     # ---- receiver thread ---------------------------------------------------------------------

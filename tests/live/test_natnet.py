@@ -59,10 +59,10 @@ def test_natnet_record_equals_reconstruct_of_the_recording(tf, cfg, version, tmp
     """Frames from the fake server (frames to the client's command socket) recorded: the
     recording is a take that reconstruct reads to the live run's own tables (1e-9 mm), the
     positions are the server's float32 metres, capture-to-publish includes Motive's 3 ms."""
-    with FakeNatNet(tf, version=version, rate_hz=240, frames=120) as srv:
-        shapes = list(live.stream(_url(srv), cfg, record=tmp_path / "rec", idle_end_s=1.0,
-                                  max_age_s=0))
-    assert len(shapes) >= 20                     # a loaded machine may drop some (counted)
+    with FakeNatNet(tf, version=version, rate_hz=240, frames=40) as srv:
+        shapes = list(live.stream(_url(srv), cfg, record=tmp_path / "rec", idle_end_s=1.5,
+                                  max_age_s=0, ring=500))      # a ring that never overflows
+    assert [s.frame for s in shapes] == list(tf.frame[:40])
     assert sum(s.ok for s in shapes) >= 0.8 * len(shapes)
     assert {s.system_latency_s for s in shapes} == {0.003}
     batch = reconstruct_dir(tmp_path / "rec", tmp_path / "batch")
@@ -76,6 +76,7 @@ def test_natnet_record_equals_reconstruct_of_the_recording(tf, cfg, version, tmp
     assert man["latency"]["capture_to_publish"]["p50_ms"] > 3.0
 
 
+@pytest.mark.slow
 def test_data_port_and_faults(tf, cfg):
     """Frames to a data port; the server goes silent (reconnected), renames the tip body mid-
     stream (the model re-read: that frame's status names it), leaves the tip out of a few
@@ -86,7 +87,7 @@ def test_data_port_and_faults(tf, cfg):
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    src_kw = {"silence_s": 0.3, "idle_end_s": 1.5, "backoff_s": 0.05}
+    src_kw = {"silence_s": 0.3, "idle_end_s": 1.5, "backoff_s": 0.05, "ring": 1000}
     with FakeNatNet(tf, version=(4, 1, 0, 0), rate_hz=200, send_to=port, frames=200,
                     pause_after=40, pause_s=0.8, rename_after=150, garbage_every=10,
                     drop_body_at=(60, 61, 62)) as srv:
