@@ -53,8 +53,8 @@ def test_decode_what_the_server_encodes(tf, version):
     assert (fd.transmit - fd.mid_exposure) == 30_000
 
 
-@pytest.mark.parametrize("version", [pytest.param(VERSIONS[0], marks=pytest.mark.slow),
-                                     VERSIONS[1]], ids=["3.1", "4.1"])
+@pytest.mark.slow
+@pytest.mark.parametrize("version", VERSIONS, ids=["3.1", "4.1"])
 def test_natnet_record_equals_reconstruct_of_the_recording(tf, cfg, version, tmp_path):
     """Frames from the fake server (frames to the client's command socket) recorded: the
     recording is a take that reconstruct reads to the live run's own tables (1e-9 mm), the
