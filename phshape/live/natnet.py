@@ -552,9 +552,13 @@ class NatNetSource:
         cmd, data = self._sockets()
         try:
             backoff = self.backoff_s
-            first = True
+            first, warned = True, False
             while not self._stop.is_set():
                 if not self._handshake(cmd):
+                    if not warned:
+                        warned = True
+                        log.warning("%s: no reply from the NatNet server (is Motive streaming, "
+                                    "unicast, to this computer?); retrying", self.url)
                     self._stop.wait(backoff)
                     backoff = min(2 * backoff, self.max_backoff_s)
                     continue
@@ -610,8 +614,11 @@ class NatNetSource:
         self.model = md
 
     # ---- consumer ----------------------------------------------------------------------------
-    def blocks(self) -> Iterator[Block]:
+    def blocks(self) -> Iterator[Block | None]:
+        """One-frame blocks; ``None`` every half second while no frame comes (the run's status
+        line goes on)."""
         idle_since = time.monotonic()
+        beat = idle_since
         while not self._stop.is_set():
             with self._cv:
                 if not self._ring:
@@ -623,8 +630,12 @@ class NatNetSource:
                     raise err
                 if not self._thread.is_alive():
                     return
-                if self.idle_end_s is not None and time.monotonic() - idle_since > self.idle_end_s:
+                now = time.monotonic()
+                if self.idle_end_s is not None and now - idle_since > self.idle_end_s:
                     return
+                if now - beat >= 0.5:
+                    beat = now
+                    yield None
                 continue
             idle_since = time.monotonic()
             frame, ts, rec, sl, row, missing = item

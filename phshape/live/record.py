@@ -5,7 +5,8 @@ Layout of ``DIR`` (see docs/live.md):
 - ``config.toml`` (a copy of the run's config; its ``[lengths]`` file copied beside it);
 - ``parts/NNNNNN.take.parquet``, ``parts/NNNNNN.shapes.parquet``,
   ``parts/NNNNNN.backbone.parquet``: one flush each (every ``flush_frames`` frames or
-  ``flush_seconds`` seconds), each file written whole and renamed into place, so a killed run
+  ``flush_seconds`` seconds; written by a thread, so the run never waits on the disk), each
+  file written whole and renamed into place, so a killed run
   (Ctrl-C, SIGTERM, SIGKILL) leaves only complete parts, every frame computed before the last
   flush in them;
 - ``manifest.json``: rewritten (atomically) after every flush: the parts, frames, counters and
@@ -21,8 +22,10 @@ from __future__ import annotations
 
 import os
 import platform
+import queue
 import re
 import shutil
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -82,6 +85,9 @@ class Recorder:
         self._bb: list[dict] = []
         self._pending = 0
         self._last = clock()
+        self._thread: threading.Thread | None = None
+        self._jobs: queue.Queue | None = None
+        self._error: BaseException | None = None
         self._copy_config()
         self.manifest({}, complete=False)
 
@@ -111,20 +117,56 @@ class Recorder:
             self.flush(counters, latency)
 
     def flush(self, counters=None, latency=None) -> None:
+        """Hand the frames since the last flush to the writer thread (never waits on the disk)."""
         self._last = self.clock()
         if not self._pending:
             return
-        k = len(self.parts) + 1
-        stem = f"{k:06d}"
-        parts = self.out / PARTS
-        cap = _concat_captures(self._caps)
-        write_take_parquet(cap, parts / f"{stem}.take.parquet")
-        write_table(_concat_cols(self._shapes), parquet=parts / f"{stem}.shapes.parquet")
-        write_table(_concat_cols(self._bb), parquet=parts / f"{stem}.backbone.parquet")
-        self.parts.append(stem)
-        self.frames += self._pending
+        self._check_writer()
+        job = (self._caps, self._shapes, self._bb, self._pending,
+               self._extra(counters, latency))
         self._caps, self._shapes, self._bb, self._pending = [], [], [], 0
-        self.manifest(self._extra(counters, latency), complete=False)
+        self._jobs.put(job)
+
+    def _check_writer(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+        if self._thread is None:
+            self._jobs = queue.Queue()
+            self._thread = threading.Thread(target=self._writer, name="phshape-record",
+                                            daemon=True)
+            self._thread.start()
+
+    def _writer(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            try:
+                self._write(*job)
+            except BaseException as exc:   # noqa: BLE001 - raised in the run's thread
+                self._error = exc
+                return
+
+    def _write(self, caps, shapes, bb, pending, extra) -> None:
+        stem = f"{len(self.parts) + 1:06d}"
+        parts = self.out / PARTS
+        write_take_parquet(_concat_captures(caps), parts / f"{stem}.take.parquet")
+        write_table(_concat_cols(shapes), parquet=parts / f"{stem}.shapes.parquet")
+        write_table(_concat_cols(bb), parquet=parts / f"{stem}.backbone.parquet")
+        self.parts.append(stem)
+        self.frames += pending
+        self.manifest(extra, complete=False)
+
+    def drain(self) -> None:
+        """Wait until every flushed part is on disk (raises the writer's error, if any)."""
+        if self._thread is not None:
+            self._jobs.put(None)
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
 
     def _extra(self, counters, latency) -> dict:
         extra = {}
@@ -143,6 +185,7 @@ class Recorder:
     def finish(self, counters=None, latency=None) -> dict:
         """The last flush, then the parts joined into take/shapes/backbone.parquet."""
         self.flush(counters, latency)
+        self.drain()
         return assemble(self.out, extra=self._extra(counters, latency))
 
 

@@ -146,6 +146,9 @@ class LiveRun:
         with quiet_pose_log():
             try:
                 for block in self.source.blocks():
+                    if block is None:         # a source waiting for frames: the status goes on
+                        self._status(self.clock())
+                        continue
                     block = self._drop_stale(block)
                     if block is None:
                         continue
@@ -236,7 +239,8 @@ def _build(source, config, family, opts, calibration, load, speed, record, publi
     rec = None
     if record is not None:
         inputs = [p for p in (getattr(src, "path", None), getattr(cfg, "path", None)) if p]
-        info = {"source": str(source), "family": family,
+        info = {"source": str(getattr(src, "url", None) or getattr(src, "path", None) or source),
+                "family": family,
                 "options": {"curve": family, **{k: v for k, v in
                                                 vars(opts or CurveOptions()).items()},
                             "speed": speed if not is_natnet(source) else None},
