@@ -25,6 +25,10 @@ from phshape.cli._common import (
 from phshape.pipeline.curve import FAMILIES
 
 
+def _ms(v) -> str:
+    return "-" if v is None else f"{v:.3g} ms"
+
+
 def _status_line(st: dict) -> None:
     def ms(v):
         return "-" if v is None else f"{v:.2f}"
@@ -141,12 +145,12 @@ def live(
     lat = summary["latency"]["receipt_to_publish"]
     typer.echo(f"{summary['frames_out']} frames published of {summary['frames_in']} received "
                f"({summary['dropped']} dropped, {summary['malformed_packets']} malformed packets) "
-               f"with {family} in {summary['seconds']:.2f} s; latency p50 {lat['p50_ms']} ms, "
-               f"p99 {lat['p99_ms']} ms, max {lat['max_ms']} ms")
+               f"with {family} in {summary['seconds']:.2f} s; latency p50 {_ms(lat['p50_ms'])}, "
+               f"p99 {_ms(lat['p99_ms'])}, max {_ms(lat['max_ms'])}")
     cap = summary["latency"].get("capture_to_publish")
     if cap:
-        typer.echo(f"capture-to-publish: p50 {cap['p50_ms']} ms, p99 {cap['p99_ms']} ms, "
-                   f"max {cap['max_ms']} ms")
+        typer.echo(f"capture-to-publish: p50 {_ms(cap['p50_ms'])}, p99 {_ms(cap['p99_ms'])}, "
+                   f"max {_ms(cap['max_ms'])}")
     if record is not None:
         typer.echo(f"recorded: {record} (take.parquet, shapes.parquet, backbone.parquet)")
 
