@@ -58,7 +58,7 @@ import numpy as np
 from phshape.errors import InputError
 from phshape.live.blocks import Block
 from phshape.live.stats import Counters
-from phshape.take.capture import Capture, ColumnKey
+from phshape.take.capture import MM_PER_UNIT, Capture, ColumnKey
 from phshape.take.poses import config_entities
 
 log = logging.getLogger(__name__)
@@ -347,6 +347,8 @@ def parse_natnet(url: str) -> NatNetAddress:
     return NatNetAddress(u.hostname, port, data, local)
 
 
+_UNIT_NAMES = {"m": "Meters", "cm": "Centimeters", "mm": "Millimeters"}
+
 _RB_COLS = (("Rotation", "X"), ("Rotation", "Y"), ("Rotation", "Z"), ("Rotation", "W"),
             ("Position", "X"), ("Position", "Y"), ("Position", "Z"), ("Mean Marker Error", ""))
 
@@ -383,9 +385,14 @@ class NatNetSource:
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._columns, self._slots, self._missing_names = self._layout(cfg)
+        # NatNet streams metres; the rows are in the config's unit when it names one (so a
+        # recording reads back with the same config), else in metres
+        units = cfg.capture.length_units
+        self.units = units if units in MM_PER_UNIT else "m"
+        self._scale = 1000.0 / MM_PER_UNIT[self.units]
         self._meta = {"Format Version": "1.23", "Take Name": "phshape live",
                       "Capture Frame Rate": "", "Export Frame Rate": "",
-                      "Rotation Type": "Quaternion", "Length Units": "Meters",
+                      "Rotation Type": "Quaternion", "Length Units": _UNIT_NAMES[self.units],
                       "Coordinate Space": "Global"}
         self.path = None
         self._thread = threading.Thread(target=self._run, name="phshape-natnet", daemon=True)
@@ -424,8 +431,8 @@ class NatNetSource:
                     missing.append(f"rigid body {name!r} not in the frame")
                 elif b[4]:
                     row[start:start + 4] = b[2]
-                    row[start + 4:start + 7] = b[1]
-                    row[start + 7] = b[3]
+                    row[start + 4:start + 7] = b[1] * self._scale
+                    row[start + 7] = b[3] * self._scale
             else:
                 ms, _, mk = name.partition(":")
                 pos = None
@@ -437,7 +444,7 @@ class NatNetSource:
                     if 0 <= j < len(fd.marker_sets[ms]):
                         pos = fd.marker_sets[ms][j]
                 if pos is not None and np.all(np.isfinite(pos)) and np.any(pos):
-                    row[start:start + 3] = pos     # (0, 0, 0): an untracked marker-set marker
+                    row[start:start + 3] = pos * self._scale     # (0, 0, 0): an untracked marker-set marker
         return row, "; ".join(missing)
 
     # ---- receiver thread ---------------------------------------------------------------------
@@ -640,7 +647,7 @@ class NatNetSource:
             idle_since = time.monotonic()
             frame, ts, rec, sl, row, missing = item
             cap = Capture(self.url, self._meta, np.array([frame], np.int64),
-                          np.array([ts]), self._columns, row[None, :], "m")
+                          np.array([ts]), self._columns, row[None, :], self.units)
             yield Block(cap, np.array([ts]), np.array([rec]), np.array([sl]),
                         np.array([missing], dtype=object))
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -228,9 +228,6 @@ class LiveRun:
 def _build(source, config, family, opts, calibration, load, speed, record, publish, overwrite,
            publish_points, max_age_s, on_status, viewer, natnet_kw, flush=(360, 1.0)):
     cfg = resolve_config(source, config)
-    if is_natnet(source):   # Motive streams metres, whatever unit the take exports used
-        cfg = replace(cfg, capture=replace(cfg.capture, length_units="m",
-                                           force_length_units=False))
     src = open_source(source, cfg, speed=speed, **(natnet_kw or {}))
     lengths = getattr(src, "lengths", None)
     cfg_path = config if isinstance(config, (str, Path)) else getattr(cfg, "path", None)

@@ -155,3 +155,23 @@ def test_keep_latest_receiver_never_waits(tf, cfg):
     assert summary["frames_in"] == srv.sent == 150
     assert summary["frames_out"] == n < 60
     assert summary["dropped_overflow"] == 150 - n
+
+
+def test_natnet_rows_in_the_configs_unit(tf, cfg, tmp_path):
+    """NatNet streams metres; a config that says mm gets rows in mm (the recording is a take in
+    mm that reads back with that config) and the same shapes as an "auto" config."""
+    from dataclasses import replace
+
+    from phshape.io import read_take_parquet
+
+    cfg_mm = replace(cfg, capture=replace(cfg.capture, length_units="mm"))
+    got = {}
+    for name, c in (("auto", cfg), ("mm", cfg_mm)):
+        with FakeNatNet(tf, version=(4, 1, 0, 0), rate_hz=400, frames=20) as srv:
+            got[name] = list(live.stream(_url(srv), c, record=tmp_path / name, idle_end_s=1.0,
+                                         max_age_s=0, ring=100, family="cubic-ph"))
+    assert [s.frame for s in got["mm"]] == [s.frame for s in got["auto"]] == list(tf.frame[:20])
+    for a, b in zip(got["auto"], got["mm"]):
+        np.testing.assert_allclose(b.backbone, a.backbone, rtol=0, atol=1e-9)
+    assert read_take_parquet(tmp_path / "mm" / "take.parquet").length_units == "mm"
+    assert read_take_parquet(tmp_path / "auto" / "take.parquet").length_units == "m"
