@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.live.blocks import BlockProcessor
+from phshape.live.blocks import BlockProcessor, quiet_pose_log
 from phshape.live.publish import UdpPublisher
 from phshape.live.replay import ReplaySource
 from phshape.live.session import LiveRun
@@ -85,6 +85,10 @@ def run(cfg, family: str, rate: float, seconds: float, max_age_s: float, rss_eve
     drain.start()
     pub = UdpPublisher(f"udp://127.0.0.1:{drain.port}")
     proc = BlockProcessor(replace(cfg, lengths=None), family, CurveOptions())
+    warm = ReplaySource(TAKE, cfg, 0.0, max_block=1).blocks()
+    with quiet_pose_log():
+        for _ in range(5):                  # first calls (lazy imports, caches) not timed
+            proc.process(next(warm))
     lr = LiveRun(src, proc, publisher=pub)
     late = 0
     rss = [rss_mb()]
