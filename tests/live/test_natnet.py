@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import re
 
 import numpy as np
 import pytest
@@ -175,3 +176,20 @@ def test_natnet_rows_in_the_configs_unit(tf, cfg, tmp_path):
         np.testing.assert_allclose(b.backbone, a.backbone, rtol=0, atol=1e-9)
     assert read_take_parquet(tmp_path / "mm" / "take.parquet").length_units == "mm"
     assert read_take_parquet(tmp_path / "auto" / "take.parquet").length_units == "m"
+
+
+def test_cli_natnet_source(tf, tmp_path):
+    """`phshape live --source natnet://...` (the command, in process) against the fake server:
+    frames received and published, the summary with capture-to-publish latency, exit 0."""
+    from typer.testing import CliRunner
+
+    from phshape.cli import app
+
+    with FakeNatNet(tf, version=(3, 1, 0, 0), rate_hz=120, frames=60) as srv:
+        res = CliRunner().invoke(app, ["live", "--source", _url(srv), "--config",
+                                       str(DATA / "cbha_trajectory" / "config.toml"),
+                                       "--curve", "arc", "--max-frames", "10",
+                                       "--max-age-ms", "0"])
+    assert res.exit_code == 0, res.output
+    assert re.search(r"^10 frames published of \d+ received", res.stdout, re.M), res.stdout
+    assert "capture-to-publish: p50" in res.stdout
