@@ -37,6 +37,9 @@ def test_replay_record_equals_reconstruct(gappy40, batch40, tmp_path, block):
     assert not (tmp_path / "rec" / "parts").exists()
     if block == 1:
         same_tables(batch, reconstruct_dir(tmp_path / "rec", tmp_path / "again"))
+    else:   # the recording is a Parquet take folder: replayed, the same tables again
+        list(live.stream(str(tmp_path / "rec"), speed=0, record=tmp_path / "rec2"))
+        same_tables(batch, tmp_path / "rec2")
 
 
 def test_stream_yields_reconstruct_shapes(gappy40, batch40):
