@@ -229,6 +229,18 @@ def _build(source, config, family, opts, calibration, load, speed, record, publi
            publish_points, max_age_s, on_status, viewer, natnet_kw, flush=(360, 1.0)):
     cfg = resolve_config(source, config)
     src = open_source(source, cfg, speed=speed, **(natnet_kw or {}))
+    try:
+        return _assemble_run(src, source, config, cfg, family, opts, calibration, load, speed,
+                             record, publish, overwrite, publish_points, max_age_s, on_status,
+                             viewer, flush)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            src.close()
+        raise
+
+
+def _assemble_run(src, source, config, cfg, family, opts, calibration, load, speed, record,
+                  publish, overwrite, publish_points, max_age_s, on_status, viewer, flush):
     lengths = getattr(src, "lengths", None)
     cfg_path = config if isinstance(config, (str, Path)) else getattr(cfg, "path", None)
     proc = BlockProcessor(cfg, family, opts or CurveOptions(), calibration, lengths, load,
