@@ -23,7 +23,14 @@ import numpy as np
 
 from phshape.errors import InputError
 from phshape.io.outputs import file_sha256
-from phshape.live.blocks import Block, BlockProcessor, BlockShapes, quiet_pose_log, rows_of
+from phshape.live.blocks import (
+    Block,
+    BlockProcessor,
+    BlockShapes,
+    check_streamable,
+    quiet_pose_log,
+    rows_of,
+)
 from phshape.live.publish import UdpPublisher, encode, frame_message
 from phshape.live.record import Recorder
 from phshape.live.replay import ReplaySource, parse_speed
@@ -228,6 +235,7 @@ class LiveRun:
 def _build(source, config, family, opts, calibration, load, speed, record, publish, overwrite,
            publish_points, max_age_s, on_status, viewer, natnet_kw, flush=(360, 1.0)):
     cfg = resolve_config(source, config)
+    check_streamable(cfg)            # before a take is read or a server contacted
     src = open_source(source, cfg, speed=speed, **(natnet_kw or {}))
     try:
         return _assemble_run(src, source, config, cfg, family, opts, calibration, load, speed,

@@ -116,3 +116,14 @@ def test_latency_quantiles_match_exact_order_statistics():
     for q in (0.5, 0.99):
         exact = np.quantile(v, q, method="inverted_cdf")
         assert st.quantile(q) == pytest.approx(exact, rel=0.005)
+
+
+def test_a_config_that_needs_the_whole_take_is_refused(gappy40, tmp_path):
+    """[reference] offsets are estimated over a whole take: a stream has none, so live says
+    what to put in the config instead (exit 3), before any frame."""
+    text = (gappy40 / "config.toml").read_text()
+    (tmp_path / "ref.toml").write_text(text + "\n[reference]\nframes = [0, 5]\n")
+    (tmp_path / "lengths.csv").write_bytes((gappy40 / "lengths.csv").read_bytes())
+    r = _cli("live", "--replay", gappy40, "--config", tmp_path / "ref.toml", "--speed", "0")
+    assert r.exit_code == 3, r.output
+    assert "[reference]" in r.output and "offset_mm" in r.output
