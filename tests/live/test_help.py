@@ -30,3 +30,15 @@ def test_live_help_reads_well():
     assert any(ln.strip() == "Example:" for ln in tail[-8:])
     assert "Exit codes:" in text.rsplit("Example:", 1)[1]
     assert text.rsplit("Example:", 1)[1].strip().splitlines()[0].startswith("phshape live ")
+
+
+def test_status_line(capsys):
+    """The terminal's status line: rates, frames, drops, latency quantiles, on one line."""
+    from phshape.cli.live import _status_line
+
+    _status_line({"in_per_s": 359.7, "out_per_s": 359.7, "frames_out": 1234, "dropped": 2,
+                  "malformed": 1, "p50_ms": 0.412, "p99_ms": None})
+    err = capsys.readouterr().err
+    assert err.startswith("\r") and "\n" not in err
+    assert "in  359.7/s" in err and "frames 1234" in err and "dropped 2" in err
+    assert "p50 0.41 ms p99 - ms" in err
