@@ -78,3 +78,11 @@ def test_sigterm_ends_the_run_normally(tmp_path):
     man = json.loads((out / "manifest.json").read_text())
     assert man["complete"] and man["frames_recorded"] >= 25 and not (out / "parts").exists()
     assert man["counters"]["frames_out"] == man["frames_recorded"]
+    from typer.testing import CliRunner
+
+    from phshape.cli import app
+
+    res = CliRunner().invoke(app, ["compare-curves", str(out), "--curves", "cubic-ph,arc",
+                                   "--out", str(tmp_path / "cmp"), "--quiet"])
+    assert res.exit_code == 0, res.output           # compare-curves reads a recording too
+    assert (tmp_path / "cmp" / "summary.csv").exists()
