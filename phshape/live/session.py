@@ -298,6 +298,8 @@ def stream(source, config=None, family: str = "quintic-ph", *, opts: CurveOption
 
 
 def _close(run: LiveRun) -> dict:
+    with contextlib.suppress(Exception):     # a loop left early: the receiver stops now
+        run.source.close()
     summary = run.summary()
     if run.publisher is not None:
         run.publisher.close()
