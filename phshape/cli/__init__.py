@@ -71,6 +71,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                    "(eq. 4.7, Fig. 4.10)."),
     "chain": ("chain", "Reconstruct a chain of soft links, one quintic PH curve per link (C1 or "
               "C0 joints)."),
+    "live": ("live", "The arm's shape at the mocap rate from a running capture (NatNet) or a "
+             "replayed take: publish, record, view."),
     "train-hybrid": ("hybrid", "Train the hybrid model of Lakhal 2016 (thesis §2.4.3) on "
                      "simulated takes."),
 }
