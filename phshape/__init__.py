@@ -9,6 +9,8 @@ reconstruct(poses, cfg, family=)    a Shapes object: .sample(n), .length(), .to_
 compare_curves(take)                the tables of ``phshape compare-curves`` as DataFrames
 ik(take, methods=), fk(take, ...)   the tables of ``phshape ik`` / ``phshape fk``
 plot_backbones(shapes, poses)       a matplotlib Figure of some frames' backbones
+stream(source, cfg, family=)        per-frame shapes from a live capture or a replayed take
+                                    (docs/live.md)
 
 Package map (docs/architecture.md: the parts, the arrows, the rules)
 --------------------------------------------------------------------
@@ -21,6 +23,7 @@ phshape.sim           the rod-mechanics simulator (in memory)
 phshape.io            readers and writers (Motive CSV, C3D, Parquet, JSON models), reports
 phshape.plot          figures
 phshape.pipeline      the use cases behind the commands
+phshape.live          live shapes: NatNet and replay sources, publish, record, view
 phshape.cli           the commands
 
 Conventions: lengths in millimetres, angles in radians inside the library; arrays are batch
@@ -39,6 +42,7 @@ __all__ = [
     "plot_backbones",
     "read_take",
     "reconstruct",
+    "stream",
 ]
 
 _API = set(__all__) - {"__version__"}
