@@ -35,8 +35,8 @@ import numpy as np
 
 from phshape.errors import InputError
 from phshape.io import read_take as _read
-from phshape.live import stream
 from phshape.io.outputs import frame_table, read_table
+from phshape.live import stream
 from phshape.pipeline import compare as _compare_use_case
 from phshape.pipeline import kinematics as _kinematics_use_case
 from phshape.pipeline.common import (

@@ -18,8 +18,8 @@ from support.takes import DATA, cut_take
 from phshape.errors import ConfigError
 from phshape.io import motive, read_take
 from phshape.pipeline.common import load_take, read_lengths
-from phshape.take.config import config_from_dict, load_config
 from phshape.pipeline.run import collect
+from phshape.take.config import config_from_dict, load_config
 from phshape.take.poses import POSITION_BOUND_FACTOR, compute_poses
 
 
