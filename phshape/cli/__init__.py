@@ -49,8 +49,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "measures."),
     "inspect": ("inspect", "Show what is in a take: format, version, frames, gaps, rates, units, "
                 "rigid bodies, markers."),
-    "init": ("init", "Draft a config.toml for a new robot from one of its takes (base, tip, "
-             "levels, axes, lengths, units)."),
+    "init": ("init", "Draft a config.toml for a new robot from one of its takes."),
     "convert": ("convert", "Convert a take to the phshape Parquet schema (lossless; see "
                 "docs/parquet.md)."),
     "simulate": ("simulate", "Simulate a take of the config's arm (a CBHA, or N sections of M "
@@ -71,8 +70,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                    "(eq. 4.7, Fig. 4.10)."),
     "chain": ("chain", "Reconstruct a chain of soft links, one quintic PH curve per link (C1 or "
               "C0 joints)."),
-    "live": ("live", "The arm's shape at the mocap rate from a running capture (NatNet) or a "
-             "replayed take: publish, record, view."),
+    "live": ("live", "The arm's shape at the mocap rate, from Motive (NatNet) or a replayed "
+             "take."),
     "train-hybrid": ("hybrid", "Train the hybrid model of Lakhal 2016 (thesis §2.4.3) on "
                      "simulated takes."),
 }

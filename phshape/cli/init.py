@@ -64,7 +64,9 @@ def init_cmd(
     strict: bool = StrictOpt,
     traceback: bool = TracebackOpt,
 ) -> None:
-    """Draft a config from a take: ends, levels, axes, section lengths, units, each guess
+    """Draft a config.toml for a new robot from one of its takes.
+
+    The ends, levels, axes, section lengths and units, each guess
     commented with how it was made and how sure. Writes config.toml beside the take (what every
     command reads without --config), runs the plausibility check of inspect --config and lists
     what to confirm. See docs/init.md."""

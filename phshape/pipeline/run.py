@@ -323,7 +323,8 @@ class Run:
                 self.notes.append(FRAME_SPLIT_NOTE.format(n=self.jobs))
             for i, job in enumerate(jobs):
                 outcomes.append(self._call_here(worker, job))
-                self.progress("takes", i + 1, len(jobs))
+                if len(jobs) > 1:   # one take: its own stages count its frames
+                    self.progress("takes", i + 1, len(jobs))
         else:
             tasks = [(worker, job, self.strict) for job in jobs]
             for i, out in enumerate(executor.map(take_task, tasks)):

@@ -12,6 +12,7 @@ from phshape.pipeline.common import CurveOptions
 from phshape.pipeline.compare import compare_curves
 from phshape.pipeline.kinematics import FK_STAGE, IK_STAGE, fk, ik
 from phshape.pipeline.reconstruct import reconstruct
+from phshape.pipeline.run import Run
 from phshape.plot.animation import PROGRESS_STAGE
 
 N = 12
@@ -39,7 +40,7 @@ class Recorder:
 
 def test_a_one_take_fk_run_counts_its_frames(take, tmp_path):
     rec = Recorder()
-    fk([take], None, "arc", CurveOptions(), tmp_path / "out", progress=rec)
+    fk([take], None, "arc", CurveOptions(), tmp_path / "out", run=Run("fk", progress=rec))
     rec.counts_frames(FK_STAGE, N)
     assert "takes" not in rec.calls              # no "takes 0/1" bar on a one-take run
 
@@ -48,9 +49,10 @@ def test_a_one_take_fk_run_counts_its_frames(take, tmp_path):
 @pytest.mark.parametrize("kind", ["ik", "fk"])
 def test_a_one_take_ik_fk_run_counts_the_frames_of_every_method(take, tmp_path, kind):
     rec = Recorder()
-    run, stage = (ik, IK_STAGE) if kind == "ik" else (fk, FK_STAGE)
+    use_case, stage = (ik, IK_STAGE) if kind == "ik" else (fk, FK_STAGE)
     methods = "ph,pcc-nr" if kind == "ik" else "ph,arc"
-    run([take], None, methods, CurveOptions(), tmp_path / "out", progress=rec)
+    use_case([take], None, methods, CurveOptions(), tmp_path / "out",
+             run=Run(kind, progress=rec))
     rec.counts_frames(stage, 2 * N)
     assert [d for d, _ in rec.calls[stage]] == [0, N, 2 * N]   # after each method
     assert "takes" not in rec.calls
@@ -60,8 +62,8 @@ def test_a_one_take_ik_fk_run_counts_the_frames_of_every_method(take, tmp_path, 
 def test_curves_and_the_animation_count_frames(take, tmp_path, monkeypatch):
     monkeypatch.setattr(common, "CHUNK_FRAMES", 5)
     rec = Recorder()
-    compare_curves([take], None, "hermite", CurveOptions(), tmp_path / "out", progress=rec,
-                   animate=True)
+    compare_curves([take], None, "hermite", CurveOptions(), tmp_path / "out",
+                   run=Run("compare-curves", progress=rec), animate=True)
     rec.counts_frames("curves: hermite (frames)", N)
     assert [d for d, _ in rec.calls["curves: hermite (frames)"]] == [0, 5, 10, 12]
     assert rec.calls[PROGRESS_STAGE] == [(i, N) for i in range(1, N + 1)]
@@ -71,8 +73,8 @@ def test_curves_and_the_animation_count_frames(take, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_reconstruct_animation_counts_gif_frames(take, tmp_path):
     rec = Recorder()
-    reconstruct([take], None, "hermite", CurveOptions(), tmp_path / "out", progress=rec,
-                animate=True)
+    reconstruct([take], None, "hermite", CurveOptions(), tmp_path / "out",
+                run=Run("reconstruct", progress=rec), animate=True)
     assert rec.calls[PROGRESS_STAGE] == [(i, N) for i in range(1, N + 1)]
     assert "takes" not in rec.calls
 
@@ -81,6 +83,6 @@ def test_reconstruct_animation_counts_gif_frames(take, tmp_path):
 def test_a_batch_still_counts_its_takes(take, tmp_path):
     rec = Recorder()
     other = cut_take(DATA / "cbha_trajectory", tmp_path / "u", 6)
-    ik([take, other], None, "ph", CurveOptions(), tmp_path / "out", progress=rec)
+    ik([take, other], None, "ph", CurveOptions(), tmp_path / "out", run=Run("ik", progress=rec))
     assert rec.calls["takes"][-1] == (2, 2)
     assert rec.calls[IK_STAGE][-1] == (6, 6)

@@ -7,8 +7,8 @@ import re
 
 import numpy as np
 import pytest
-from conftest import reconstruct_dir, same_tables
 from natnet_server import FakeNatNet, frame_payload, model_def, take_frames
+from support.live import reconstruct_dir, same_tables
 from support.takes import DATA
 
 import phshape.live as live

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import same_tables
+from support.live import same_tables
 from support.takes import DATA, cut_take
 from typer.testing import CliRunner
 

@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from conftest import reconstruct_dir, same_tables
+from support.live import reconstruct_dir, same_tables
 from support.takes import DATA
 
 import phshape.live as live

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import reconstruct_dir, same_tables
+from support.live import reconstruct_dir, same_tables
 from support.takes import DATA
 from typer.testing import CliRunner
 
