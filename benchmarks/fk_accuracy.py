@@ -55,10 +55,8 @@ from phshape.geometry.frames import double_reflection
 from phshape.kinematics import RobotGeometry, get_fk_method, ph_fk, ph_ik
 from phshape.kinematics.length_bias import LengthBias, fit_length_bias
 from phshape.kinematics.ph import h_at_arc_fraction
-from phshape.kinematics.ph_forward import (
-    _Model,  # the length model and its analytic Jacobian
-    length_model_error,
-)
+from phshape.kinematics.ph_forward import length_model_error
+from phshape.kinematics.ph_forward_model import LengthModel  # the length model, its Jacobian
 from phshape.kinematics.tubes import tube_lengths_many
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,9 +87,9 @@ def model_error(d, total):
     ik = ph_ik(np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)), d["tip"], d["tangent"],
                d["robot"], with_section1=False)
     e = ik.total - total
-    model = _Model(d["robot"], np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)),
-                   np.tile([1.0, 0.0, 0.0], (n, 1)), d["tangent"], None, None, "min-energy",
-                   "bending", "chord", 32)
+    model = LengthModel(d["robot"], np.zeros((n, 3)), np.tile([0.0, 0.0, 1.0], (n, 1)),
+                        np.tile([1.0, 0.0, 0.0], (n, 1)), d["tangent"], None, None, "min-energy",
+                        "bending", "chord", 32)
     idx = np.arange(n)
     phi = np.stack([ik.curve.phi0, ik.curve.phi2], axis=1)
     jac, _ = model.jacobian(idx, d["tip"], phi, ik.total)

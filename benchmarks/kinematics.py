@@ -141,9 +141,10 @@ STAGES = {"descend": "start (descent from the CC angles)", "angles": "trial tips
 def stage_times(fn, n_frames: int, repeat: int):
     """CPU time (us per sample) and evaluations per sample of each stage of ``fn()``, and the
     total; the best of ``repeat`` runs (by total)."""
-    from phshape.kinematics import ph_forward  # noqa: PLC0415 (instrumentation, --stages only)
+    # instrumentation, --stages only
+    from phshape.kinematics import ph_forward_model  # noqa: PLC0415
 
-    model = ph_forward._Model
+    model = ph_forward_model.LengthModel
     acc: dict[str, list[float]] = {}
     # an older revision may not have every stage (then it is part of "rest")
     originals = {name: getattr(model, name) for name in STAGES if hasattr(model, name)}

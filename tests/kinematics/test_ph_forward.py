@@ -17,12 +17,12 @@ from phshape.kinematics import (
     get_fk_method,
     pcc_fk,
     ph_fk,
-    ph_forward,
+    ph_forward_model,
     ph_ik,
     straight_q,
 )
 from phshape.kinematics.ph import h_at_arc_fraction
-from phshape.kinematics.ph_forward import _junction_h, _Model, _modified_newton
+from phshape.kinematics.ph_forward_model import LengthModel, junction_h, modified_newton
 from phshape.kinematics.ph_jacobian import energy_jets, tube_length_derivatives
 from phshape.kinematics.tubes import tube_lengths_many
 
@@ -86,8 +86,8 @@ def test_analytic_jacobian_matches_central_differences_of_the_full_model():
     base, bt, tip, tangent = _poses(6, 5)
     n0 = np.tile([1.0, 0.0, 0.0], (6, 1))
     for frac in (None, np.full(6, 0.54)):
-        model = _Model(ROBOT, base, bt, n0, tangent, None, frac, "min-energy", "bending",
-                       "chord", 32)
+        model = LengthModel(ROBOT, base, bt, n0, tangent, None, frac, "min-energy", "bending",
+                            "chord", 32)
         idx = np.arange(6)
         f0, phi = model.evaluate(idx, tip)
         jac, _ = model.jacobian(idx, tip, phi, f0)
@@ -106,7 +106,8 @@ def test_energy_jets_match_differences_of_the_curve_energy():
     # polish) of explicit-angle curves, by central differences; the jets share no code with it.
     base, bt, tip, tangent = _poses(5, 8)
     n0 = np.tile([1.0, 0.0, 0.0], (5, 1))
-    model = _Model(ROBOT, base, bt, n0, tangent, None, None, "min-energy", "bending", "chord", 32)
+    model = LengthModel(ROBOT, base, bt, n0, tangent, None, None, "min-energy", "bending", "chord",
+                        32)
     idx = np.arange(5)
     _, phi = model.evaluate(idx, tip)
     phi = phi + 0.1  # off the minimum: a nonzero gradient is checked too
@@ -162,8 +163,8 @@ def test_newton_converges_in_few_iterations_and_reports_conditioning():
     np.testing.assert_allclose(fk.tip, tip, atol=1e-6)
     assert np.max(fk.iterations) <= 8
     # cond_sv_min = smallest singular value of the FD Jacobian of the full model at the tip
-    model = _Model(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (20, 1)), tangent, None, None,
-                   "min-energy", "bending", "chord", 32)
+    model = LengthModel(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (20, 1)), tangent, None, None,
+                        "min-energy", "bending", "chord", 32)
     fd = _fd_full_model(model, np.arange(20), tip, 1e-3)
     sv = np.linalg.svd(fd, compute_uv=False)[:, -1]
     np.testing.assert_allclose(fk.cond_sv_min, sv, rtol=2e-2)
@@ -250,13 +251,13 @@ def test_junction_parameter_matches_quadrature_of_the_speed():
     rng = np.random.default_rng(3)
     sig = rng.uniform(150.0, 400.0, (12, 5))
     frac = rng.uniform(0.3, 0.8, 12)
-    h = _junction_h(sig, frac)
+    h = junction_h(sig, frac)
     for k in range(12):
         assert abs(h[k] - _quad_junction(sig[k], frac[k])) < 1e-12
 
 
 def _eigh_modified_newton(jet, radius):
-    """Oracle of _modified_newton: LAPACK's eigen-decomposition (numpy.linalg.eigh)."""
+    """Oracle of modified_newton: LAPACK's eigen-decomposition (numpy.linalg.eigh)."""
     g = np.stack([jet[1], jet[2]], axis=1)
     h = np.stack([np.stack([jet[3], jet[4]], -1), np.stack([jet[4], jet[5]], -1)], -2)
     good = np.all(np.isfinite(h), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
@@ -284,7 +285,7 @@ def test_closed_form_modified_newton_step_matches_an_eigendecomposition():
     jet[3, 60] = np.nan
     jet[1, 61] = np.inf
     radius = rng.uniform(0.0, 3.0, k)
-    step, newton = _modified_newton(jet, radius)
+    step, newton = modified_newton(jet, radius)
     ref, ref_newton = _eigh_modified_newton(jet, radius)
     scale = np.maximum(np.abs(ref).max(axis=1, keepdims=True), 1e-300)
     assert np.max(np.abs(step - ref) / scale) < 1e-12
@@ -304,13 +305,13 @@ def test_descent_from_the_cc_angles_ends_at_the_global_minimum_in_few_iterations
     tip, rot, _ = pcc_fk(q, ROBOT)
     sel = np.linspace(0, n - 1, 300).astype(int)
     m = sel.size
-    model = _Model(ROBOT, np.zeros((m, 3)), np.tile([0.0, 0.0, 1.0], (m, 1)),
-                   np.tile([1.0, 0.0, 0.0], (m, 1)), rot[sel, :, 2], None, None, "min-energy",
-                   "bending", "chord", 32)
+    model = LengthModel(ROBOT, np.zeros((m, 3)), np.tile([0.0, 0.0, 1.0], (m, 1)),
+                        np.tile([1.0, 0.0, 0.0], (m, 1)), rot[sel, :, 2], None, None, "min-energy",
+                        "bending", "chord", 32)
     p0 = tip[sel] + np.random.default_rng(0).normal(0.0, 2.0, (m, 3))
     calls = []
-    original = ph_forward._modified_newton
-    monkeypatch.setattr(ph_forward, "_modified_newton",
+    original = ph_forward_model.modified_newton
+    monkeypatch.setattr(ph_forward_model, "modified_newton",
                         lambda jet, radius: calls.append(1) or original(jet, radius))
     _, phi, ok = model.descend(np.arange(m), p0)
     assert ok.all()
@@ -328,7 +329,8 @@ def test_standard_frame_lengths_match_the_curve_tube_lengths():
     base, bt, tip, tangent = _poses(10, 12)
     n0 = np.tile([1.0, 0.0, 0.0], (10, 1))
     frac = np.full(10, 0.55)
-    model = _Model(ROBOT, base, bt, n0, tangent, None, frac, "min-energy", "bending", "chord", 32)
+    model = LengthModel(ROBOT, base, bt, n0, tangent, None, frac, "min-energy", "bending", "chord",
+                        32)
     idx = np.arange(10)
     _, phi = model.evaluate(idx, tip)
     std, prob = model.problem(idx, tip)
@@ -359,8 +361,8 @@ def test_ph6_on_noisy_lengths_is_the_least_squares_optimum_of_the_fine_jacobian(
     sec1 = ik.section1 + rng.normal(0.0, 0.2, (n, 3))
     fk = ph_fk(total, tangent, ROBOT, section1=sec1, lengths="six")
     frac = np.mean(sec1, axis=1) / np.mean(total, axis=1)
-    model = _Model(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (n, 1)), tangent, None, frac,
-                   "min-energy", "bending", "chord", 32)
+    model = LengthModel(ROBOT, base, bt, np.tile([1.0, 0.0, 0.0], (n, 1)), tangent, None, frac,
+                        "min-energy", "bending", "chord", 32)
     idx = np.arange(n)
     f, phi = model.evaluate(idx, fk.tip)
     jac, _ = model.jacobian(idx, fk.tip, phi, f)
