@@ -44,8 +44,11 @@ Every method object has ``name``, ``description`` and ``solve(...)`` with one si
   normal0=None, **options) -> FKSolution`` (``tip`` (n_frames, 3) mm, ``status``, ``result``).
 
 Poses may be given in any frame: the base frame is (``normal0`` = base x, default (1, 0, 0);
-``base_tangent`` = base z). Modules: :mod:`.cc` (constant curvature), :mod:`.tubes` (robot layout,
-tube lengths on an RMF), :mod:`.ph` (PH-IKM), :mod:`.ph_forward` (PH-FKM).
+``base_tangent`` = base z). Modules: :mod:`.cc` (constant-curvature geometry and FK),
+:mod:`.pcc_nr` (PCC-NR: its Newton inversion), :mod:`.pcc_fit` (PCC-NR as a least-squares fit of
+the tracked pose), :mod:`.tubes` (robot layout, tube lengths on an RMF), :mod:`.ph` (PH-IKM),
+:mod:`.ph_forward` (PH-FKM; its length model :mod:`.ph_forward_model`, its iteration
+:mod:`.ph_forward_solve`).
 """
 
 from __future__ import annotations
@@ -59,8 +62,6 @@ from phshape.arrays import as_points
 from phshape.errors import InputError
 from phshape.kinematics.cc import (
     ArcFKResult,
-    PCCIKResult,
-    PCCSectionsIKResult,
     arc_fk_sections,
     arc_length_matrix,
     arc_transform,
@@ -70,15 +71,14 @@ from phshape.kinematics.cc import (
     lengths_from_q,
     pcc_fk,
     pcc_fk_sections,
-    pcc_ik_fit,
-    pcc_ik_nr,
-    pcc_ik_sections,
     q_from_lengths,
     section_arc_from_lengths,
     straight_arcs,
     straight_q,
 )
 from phshape.kinematics.hybrid import hybrid_fk, hybrid_ik
+from phshape.kinematics.pcc_fit import pcc_ik_fit
+from phshape.kinematics.pcc_nr import PCCIKResult, PCCSectionsIKResult, pcc_ik_nr, pcc_ik_sections
 from phshape.kinematics.ph import (
     PHIKResult,
     PHSectionsIKResult,

@@ -67,7 +67,7 @@ import numpy as np
 from phshape.arrays import as_points
 from phshape.errors import ConfigError, InputError
 from phshape.kinematics.actuation import SIMULATOR_KEYS, TENDON_KEYS, SimulatorSettings
-from phshape.kinematics.cc import pcc_ik_nr
+from phshape.kinematics.pcc_nr import pcc_ik_nr
 from phshape.kinematics.rod_sensitivity import (
     EquilibriumJet,
     equilibrium_jet,
