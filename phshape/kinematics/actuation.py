@@ -3,12 +3,12 @@
 Inputs are **pressures in bar**, ``(n_frames, 6)``: tubes 1..3 of section 1, then tubes 1..3 of
 section 2, with tube ``i`` at angle ``psi_i`` (``[robot] tube_angles_deg``, by default 90, 210,
 330 deg) around the backbone in the material frame (section 2 tubes at the same angles: the tubes
-are glued to the body, KINEMATICS.md section 2.4).
+are glued to the body, docs/kinematics_math.md section 2.4).
 
 A pressurised tube lengthens. Tube ``i`` of section ``k`` has the free (unloaded) strain
 ``e_i = strain_per_bar * p_i``. The natural shape of the section is the one in which every tube
 has its free length: with the tube curve ``p + r(s)(cos psi d1 + sin psi d2)`` its stretch per
-unit rest length is ``lam + r(s)(u1 sin psi - u2 cos psi)`` (KINEMATICS.md eq. 1 in differential
+unit rest length is ``lam + r(s)(u1 sin psi - u2 cos psi)`` (docs/kinematics_math.md eq. 1 in differential
 form), so for ``N >= 3`` equally spaced tubes::
 
     lam_k      = 1 + mean_i(e_i)                                  (section extension)

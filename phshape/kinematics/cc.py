@@ -2,7 +2,7 @@
 N chained sections: the geometry and the forward maps.
 
 This is the thesis's arc-geometry FKM (eqs. 2.1-2.3, after Escande 2015) written in the
-convention-free vector form of KINEMATICS.md §2.2-2.4. Its Newton inversion (the thesis's
+convention-free vector form of docs/kinematics_math.md §2.2-2.4. Its Newton inversion (the thesis's
 "Newton-Raphson" IKM comparator, Singh 2017) is :mod:`phshape.kinematics.pcc_nr`
 (:func:`~phshape.kinematics.pcc_nr.pcc_ik_nr`, :func:`~phshape.kinematics.pcc_nr.pcc_ik_sections`),
 the least-squares fit of the whole tracked pose :mod:`phshape.kinematics.pcc_fit`
@@ -16,10 +16,10 @@ Conventions
 * Section base frame: z = backbone tangent at the section's base; tube ``i`` runs parallel to the
   backbone at radius ``d`` and angle ``psi_i`` in the base x-y plane, from x toward y
   (``tube_angles_deg`` of the config; the CBHA's 90°, 210°, 330° is the Webster-Jones row of the
-  KINEMATICS.md table). Arc parameters: centre-line length ``ell``, curvature ``kappa >= 0``,
+  docs/kinematics_math.md table). Arc parameters: centre-line length ``ell``, curvature ``kappa >= 0``,
   bending angle ``theta = kappa ell``, bending-plane angle ``phi`` = the direction in the base
   x-y plane **toward which** the section bends (its centre of curvature). ``phi = 0`` when straight.
-* Tube lengths (KINEMATICS.md eq. 1): ``l_i = ell - theta d cos(psi_i - phi)``. With the bending
+* Tube lengths (docs/kinematics_math.md eq. 1): ``l_i = ell - theta d cos(psi_i - phi)``. With the bending
   vector ``u = theta (cos phi, sin phi)`` this is linear, ``l = M (ell, u_x, u_y)`` with rows
   ``M_i = (1, -d cos psi_i, -d sin psi_i)``; the inverse is ``M⁻¹`` for any non-degenerate
   layout (for three tubes 120° apart it is the vector form of §2.2,
@@ -98,7 +98,7 @@ def _angles(angles) -> np.ndarray:
 
 
 def _ell_u(lengths: np.ndarray, radius: float, angles: np.ndarray):
-    """Invert KINEMATICS.md eq. (1) linearly: ``(ell, u)`` from the three tube lengths."""
+    """Invert docs/kinematics_math.md eq. (1) linearly: ``(ell, u)`` from the three tube lengths."""
     sol = lengths @ np.linalg.inv(layout_matrix(float(radius), angles)).T
     return sol[..., 0], sol[..., 1:]
 
@@ -106,7 +106,7 @@ def _ell_u(lengths: np.ndarray, radius: float, angles: np.ndarray):
 def section_arc_from_lengths(lengths, radius, angles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Arc parameters of one constant-curvature section from its three tube lengths.
 
-    Inverse of KINEMATICS.md eq. (1) (§2.2; thesis eq. 2.1 up to its layout): ``ell`` and the
+    Inverse of docs/kinematics_math.md eq. (1) (§2.2; thesis eq. 2.1 up to its layout): ``ell`` and the
     bending vector ``u = theta (cos phi, sin phi)`` solve ``l = M (ell, u)`` exactly.
 
     Parameters
@@ -136,7 +136,7 @@ def section_arc_from_lengths(lengths, radius, angles) -> tuple[np.ndarray, np.nd
 
 
 def lengths_from_arc(ell, kappa, phi, radius, angles) -> np.ndarray:
-    """Tube lengths of one constant-curvature section, KINEMATICS.md eq. (1) (§2.3).
+    """Tube lengths of one constant-curvature section, docs/kinematics_math.md eq. (1) (§2.3).
 
     Parameters
     ----------
@@ -181,7 +181,7 @@ def _series(theta2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _transform_u(ell: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Section tip position and rotation (KINEMATICS.md §2.4, form (ii)) from ``ell`` and ``u``."""
+    """Section tip position and rotation (docs/kinematics_math.md §2.4, form (ii)) from ``ell`` and ``u``."""
     ux, uy = u[..., 0], u[..., 1]
     a, b = _series(ux * ux + uy * uy)
     p = np.stack([ell * b * ux, ell * b * uy, ell * a], axis=-1)
@@ -201,7 +201,7 @@ def _transform_u(ell: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def arc_transform(ell, kappa, phi) -> tuple[np.ndarray, np.ndarray]:
-    """Robot-independent map of one constant-curvature arc (KINEMATICS.md §2.4; thesis eq. 2.2).
+    """Robot-independent map of one constant-curvature arc (docs/kinematics_math.md §2.4; thesis eq. 2.2).
 
     Parameters
     ----------
@@ -297,7 +297,7 @@ def pcc_fk(q, robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Arc-geometry FKM of the two-section arm (thesis eqs. 2.1-2.3, Escande 2015).
 
     ``T = T1(q[:, :3]) T2(q[:, 3:])`` with each section's transform from its lengths
-    (module docstring; KINEMATICS.md §2.2-2.4).
+    (module docstring; docs/kinematics_math.md §2.2-2.4).
 
     Parameters
     ----------

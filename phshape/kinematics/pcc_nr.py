@@ -1,5 +1,5 @@
 """PCC-NR: the constant-curvature model's Newton inversion (the thesis's "Newton-Raphson" IKM
-comparator, Singh 2017; thesis §2.4.2, KINEMATICS.md §2.5), for the CBHA's six tube lengths
+comparator, Singh 2017; thesis §2.4.2, docs/kinematics_math.md §2.5), for the CBHA's six tube lengths
 (:func:`pcc_ik_nr`) and for N sections (:func:`pcc_ik_sections`).
 
 Both solve, for all frames at once, ``min |q - q_ref|`` subject to the tip equations by the
@@ -268,7 +268,7 @@ def pcc_ik_nr(
 ) -> PCCIKResult:
     """Six tube lengths reaching a tip position (optionally + tip direction), PCC model.
 
-    The PCC-NR comparator (thesis §2.4.2: Newton inversion of eqs. 2.1-2.3; KINEMATICS.md §2.5),
+    The PCC-NR comparator (thesis §2.4.2: Newton inversion of eqs. 2.1-2.3; docs/kinematics_math.md §2.5),
     solved over all frames at once by a damped Gauss-Newton / null-space SQP iteration with
     central-difference Jacobians (see ``_solve_batch``).
 

@@ -21,7 +21,7 @@ Conventions
   - ``"six"`` (``ph6``): all six potentiometers, ``L1..L3`` base -> tip and ``l1..l3`` base ->
     junction, by Gauss-Newton least squares; the section-1 lengths end where the backbone's arc
     length is the fraction ``mean(l) / mean(L)`` of its length (for tubes 120 degrees apart the
-    mean tube length is the centre-line length to first order in ``d kappa``, KINEMATICS.md
+    mean tube length is the centre-line length to first order in ``d kappa``, docs/kinematics_math.md
     eq. 1, so the measured lengths give the junction's arc-length fraction). The six residuals
     are reported per frame.
 
@@ -162,7 +162,7 @@ class PHFKResult:
 def _cc_guess(lengths, tip_tangent, base, frame) -> np.ndarray:
     """Tip of one constant-curvature arc with the mean tube length and the imposed tangent.
 
-    For tubes 120° apart the mean tube length is the centre-line length (KINEMATICS.md eq. 1);
+    For tubes 120° apart the mean tube length is the centre-line length (docs/kinematics_math.md eq. 1);
     the tangent gives ``theta = acos(t_z)``, ``phi = atan2(t_y, t_x)`` in the base frame (§2.4).
     """
     t = np.einsum("nji,nj->ni", frame, tip_tangent)  # base-frame components

@@ -13,7 +13,7 @@ Conventions
   ``stretch[k] * rest_lengths[k]``.
 - Batch first: every per-frame input has a leading ``n_frames`` axis; outputs never squeeze it.
 
-Equations (Rucker & Webster 2011; KINEMATICS.md section 5), with ``'`` = d/ds::
+Equations (Rucker & Webster 2011; docs/kinematics_math.md section 5), with ``'`` = d/ds::
 
     p' = lam R e3,   R' = R hat(u),   m' = -p' x n,
     u  = K^-1 R^T m + u*(s),          K = diag(EI, EI, GJ)(s),

@@ -7,7 +7,7 @@ Conventions
 * Base frame: z along the backbone tangent at the base, x the base frame's x axis, y = z × x.
 * Tube ``i`` sits at angle ``psi_i`` in the base x-y plane, measured from base x toward base y
   (the ``tube_angles_deg`` of the config, e.g. the CBHA's 90°, 210°, 330°: tube 1 on +y,
-  counter-clockwise; the Webster-Jones layout of KINEMATICS.md §2.2).
+  counter-clockwise; the Webster-Jones layout of docs/kinematics_math.md §2.2).
 * Along the backbone ``r(h)`` a tube is the offset curve (thesis §4.2, Fig. 4.2)
 
       T_i(h) = r(h) + rho(h) (cos psi_i n1(h) + sin psi_i n2(h)),
@@ -24,7 +24,7 @@ Conventions
       |T'| = sqrt( (sigma - rho (r''·m) / sigma)² + rho'² ),   sigma = |r'|,
       rho' = (R2 - R1) sigma / S   (arc-length profile),
 
-  which on a circular arc of curvature kappa with constant radius reduces to KINEMATICS.md eq. (1),
+  which on a circular arc of curvature kappa with constant radius reduces to docs/kinematics_math.md eq. (1),
   ``l_i = ell (1 - kappa d cos(psi_i - phi))``.
 * Lengths are integrated with composite Gauss-Legendre quadrature on ``[0, 1]``; lengths up to a
   per-frame ``h_end`` integrate the Legendre interpolant of the integrand on the last panel, so the
@@ -104,7 +104,7 @@ class RobotGeometry:
     tube_angles : tuple of 3 floats
         Tube angles ``psi_i`` (rad) in the base x-y plane from base x (see module docstring).
     section_radius : {"mean", "base"}
-        Radius ``d`` each constant-curvature section uses (KINEMATICS.md eq. 1): ``"mean"`` (default)
+        Radius ``d`` each constant-curvature section uses (docs/kinematics_math.md eq. 1): ``"mean"`` (default)
         is the taper's mean over the section's nominal arc-length span, which is exact for
         ``∫(1 - kappa d(s) cos) ds`` on an arc (eq. 1 is linear in ``d``); it neglects only the
         taper's slope, a relative ``(dR/ds)²/2`` ≈ 7e-4 (≈0.1 mm per CBHA section). ``"base"`` uses
@@ -251,7 +251,7 @@ class ArmGeometry:
     actuator : {"tube", "tendon"}
         What the actuators are (documentation; the geometry is the same).
     section_radius : {"mean", "base"}
-        Radius ``d`` each constant-curvature section uses in KINEMATICS.md eq. (1): the mean of
+        Radius ``d`` each constant-curvature section uses in docs/kinematics_math.md eq. (1): the mean of
         the section's taper (default, as :class:`RobotGeometry`) or its base radius.
     """
 
@@ -499,7 +499,7 @@ def base_pose_frame(n: int, base=None, base_tangent=None, normal0=None):
 
 
 def layout_matrix(radius, angles: np.ndarray) -> np.ndarray:
-    """Matrix ``M`` with ``l = M @ (ell, u_x, u_y)``: KINEMATICS.md eq. (1) with u = theta(cos, sin)(phi).
+    """Matrix ``M`` with ``l = M @ (ell, u_x, u_y)``: docs/kinematics_math.md eq. (1) with u = theta(cos, sin)(phi).
 
     ``l_i = ell - d (u_x cos psi_i + u_y sin psi_i)``; shape (3, 3).
     """
