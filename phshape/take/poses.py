@@ -43,6 +43,16 @@ def take_warning(message: str) -> None:
     log.warning("%s", message)
 
 
+def arm_length_mm(cfg) -> float:
+    """The configured length the position bound scales: an arm's nominal length, a chain's
+    links' lengths summed (inf, no bound, when a chain states none of them)."""
+    robot = getattr(cfg, "robot", None)
+    if robot is not None:
+        return float(robot.nominal_length_mm)
+    known = [float(lk.length_mm) for lk in getattr(cfg, "links", ()) if lk.length_mm]
+    return float(sum(known)) if known else float("inf")
+
+
 def sanitize_capture(cap: Capture, cfg: Config) -> tuple[Capture, int, float]:
     """``cap`` with the samples no arm can have made missing; ``(capture, samples, bound_mm)``.
 
@@ -51,7 +61,7 @@ def sanitize_capture(cap: Capture, cfg: Config) -> tuple[Capture, int, float]:
     times the arm's configured length (in mm) in magnitude. NaN cells are ordinary missing
     samples and are not counted. Needs the capture's length unit.
     """
-    bound_mm = POSITION_BOUND_FACTOR * float(cfg.robot.nominal_length_mm)
+    bound_mm = POSITION_BOUND_FACTOR * arm_length_mm(cfg)
     data = np.asarray(cap.data)
     if data.size == 0:
         return cap, 0, bound_mm

@@ -176,11 +176,12 @@ def test_reconstruct_writes_shapes_and_backbones(small_take, tmp_path):
 @pytest.mark.slow
 def test_an_interrupted_run_leaves_no_output(small_take, tmp_path, monkeypatch):
     import phshape.pipeline.reconstruct as rec
+    import phshape.pipeline.reconstruct_report as rec_report
 
     def boom(*a, **k):
         raise RuntimeError("simulated crash while writing")
 
-    monkeypatch.setattr(rec, "_write_report", boom)
+    monkeypatch.setattr(rec_report, "_write_report", boom)
     out = tmp_path / "crash"
     with pytest.raises(RuntimeError):
         rec.reconstruct([small_take], small_take / "config.toml", "quintic-ph",
