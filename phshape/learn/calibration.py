@@ -72,7 +72,7 @@ from phshape.learn.features import (
 )
 from phshape.learn.least_squares import LeastSquaresCorrection, least_squares_correction
 from phshape.learn.mlp import MLP, expect_keys
-from phshape.learn.sizing import CALIBRATION_CANDIDATES, fit_sized
+from phshape.learn.sizing import CALIBRATION_CANDIDATES, OnStep, StepTally, fit_sized, planned_fits
 
 __all__ = [
     "CALIBRATION_SCHEMA",
@@ -700,7 +700,17 @@ class _NetworkFitter:
         self.searches: dict = {}
         self.samples: dict = {}
 
-    def __call__(self, name: str, x: np.ndarray, y: np.ndarray) -> MLP | None:
+    def planned(self, x: np.ndarray, y: np.ndarray) -> int:
+        """Networks :meth:`__call__` will train for these samples (before any size growth)."""
+        o = self.opts
+        n_ok = int(np.sum(np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(y), axis=1)))
+        if n_ok < o.min_samples:
+            return 0
+        return planned_fits(n_ok, x.shape[1], y.shape[1], o.hidden, candidates=o.candidates,
+                            seed=o.seed, fractions=o.fractions)
+
+    def __call__(self, name: str, x: np.ndarray, y: np.ndarray,
+                 on_step: OnStep | None = None) -> MLP | None:
         o = self.opts
         ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(y), axis=1)
         if ok.sum() < o.min_samples:
@@ -708,7 +718,7 @@ class _NetworkFitter:
             return None
         res, search = fit_sized(x[ok], y[ok], o.hidden, candidates=o.candidates, seed=o.seed,
                                 fractions=o.fractions, n_init=o.n_init, max_epochs=o.max_epochs,
-                                metadata={"network": name})
+                                metadata={"network": name}, on_step=on_step)
         self.fits[name] = res
         self.samples[name] = (x[ok], y[ok])
         if search is not None:
@@ -773,7 +783,7 @@ def _thesis_rule(cp, h, p_mid, junctions, opts: CalibrationOptions, closest_h):
 def fit_calibration(data: CalibrationData, config: dict, *,
                     options: CalibrationOptions = CalibrationOptions(), training_takes=(),
                     closest_h: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-                    ) -> CalibrationFit:
+                    on_step: OnStep | None = None) -> CalibrationFit:
     """Compute the corrections of the training frames and fit every network of a calibration.
 
     Parameters
@@ -786,6 +796,10 @@ def fit_calibration(data: CalibrationData, config: dict, *,
         ``{"name": ..., "sha256": ...}`` per training take.
     closest_h : callable, optional
         Closest-point routine (default :func:`phshape.learn.correction.closest_parameters`).
+    on_step : callable, optional
+        ``on_step(done, total)``: networks trained so far (every candidate of a size search
+        counts) out of those expected for all of the calibration's networks; the total grows
+        only when a size search extends. It only observes: the fit is the same without it.
 
     Returns
     -------
@@ -806,18 +820,16 @@ def fit_calibration(data: CalibrationData, config: dict, *,
                                                closest_h)
     corrected, moved, status = jres.control_points, jres.moved_index, jres.status
     fit_net = _NetworkFitter(o, info)
-    nets = {
-        "nn1": fit_net("nn1", feats[2].inputs, feats[2].targets),
-        "nn2": fit_net("nn2", feats[3].inputs, feats[3].targets),
-    }
+    # every network's samples first, so that the count of networks to train is known up front
+    sets = {"nn1": (feats[2].inputs, feats[2].targets),
+            "nn2": (feats[3].inputs, feats[3].targets)}
     x_rt = runtime_features(data.tip, data.tip_tangent, l1, n_lengths=n_length_inputs(config))
     if x_rt.shape[0] != n:
         raise InputError(f"`tip` must have shape ({n}, 3), got {x_rt.shape}.")
     y_rt = junction_targets(cp, h, p_mid)
     y_rt[status != STATUS_OK] = np.nan
-    nets["runtime"] = fit_net("runtime", x_rt, y_rt)
+    sets["runtime"] = (x_rt, y_rt)
     ls = None
-    nets["runtime_least_squares"] = None
     if data.level_points is not None:
         ls = least_squares_correction(cp, data.level_points, iterations=o.ls_iterations,
                                       regularization=o.ls_regularization, closest_h=closest_h)
@@ -825,7 +837,15 @@ def fit_calibration(data: CalibrationData, config: dict, *,
                                  "regularization": float(o.ls_regularization)}
         y_ls = runtime_targets(cp, ls.control_points)
         y_ls[ls.status != STATUS_OK] = np.nan
-        nets["runtime_least_squares"] = fit_net("runtime_least_squares", x_rt, y_ls)
+        sets["runtime_least_squares"] = (x_rt, y_ls)
+    tally = StepTally(on_step)
+    plan = {name: fit_net.planned(x, y) for name, (x, y) in sets.items()} if on_step else {}
+    if on_step is not None:
+        tally.total = sum(plan.values())
+        on_step(0, tally.total)
+    nets = {name: fit_net(name, x, y, tally.sub(plan.get(name, 0)))
+            for name, (x, y) in sets.items()}
+    nets.setdefault("runtime_least_squares", None)
     _check_fitted(o.method, nets, info)
     fits = fit_net.fits
     info["stop_reasons"] = {k: r.stop_reason for k, r in fits.items()}

@@ -21,6 +21,7 @@ validation error still falls at the full training set, recording more pays off.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,10 +37,47 @@ __all__ = [
     "LearningCurve",
     "SizeSearch",
     "SizeTrial",
+    "StepTally",
     "choose_size",
     "fit_sized",
     "learning_curve",
+    "planned_fits",
 ]
+
+#: ``on_step(done, total)``: networks trained so far out of those expected (observes only).
+OnStep = Callable[[int, int], None]
+
+
+class StepTally:
+    """One count of trained networks over successive sub-tasks, for a single ``on_step``.
+
+    :meth:`sub` gives the ``on_step`` of the next sub-task (a size search, a learning curve):
+    its ``(done, total)`` are added after the steps of the sub-tasks before it. The total grows
+    when a sub-task announces more steps than counted for it; ``done`` never decreases and never
+    exceeds the total. Each sub-task must end before the next one's :meth:`sub` is called.
+    """
+
+    def __init__(self, on_step: OnStep | None) -> None:
+        self.on_step = on_step
+        self.done = 0
+        self.total = 0
+
+    def sub(self, planned: int = 0) -> OnStep | None:
+        """The ``on_step`` of the next sub-task (None when nobody observes); ``planned``: the
+        steps already counted for it in :attr:`total`."""
+        if self.on_step is None:
+            return None
+        base, counted = self.done, [int(planned)]
+
+        def step(done: int, total: int) -> None:
+            if total > counted[0]:
+                self.total += total - counted[0]
+                counted[0] = total
+            self.done = base + min(done, counted[0])
+            self.on_step(self.done, self.total)
+
+        return step
+
 
 #: Hidden sizes tried for the calibration networks (one hidden layer; the thesis's is 10).
 CALIBRATION_CANDIDATES = ((5,), (10,), (20,), (40,))
@@ -103,10 +141,30 @@ def choose_size(trials: list[SizeTrial], tolerance: float = SIZE_TOLERANCE) -> S
     return trials[int(np.nanargmin(scores))]
 
 
+def _first_candidates(cands, n_in: int, n_out: int, n_train: int) -> list:
+    """The candidates a search tries before any growth (see :func:`fit_sized`)."""
+    ok = [c for c in cands if n_params((n_in, *c, n_out)) <= n_train * n_out]
+    return ok or [min(cands, key=sum)]
+
+
+def planned_fits(n_samples: int, n_in: int, n_out: int, hidden, *,
+                 candidates=CALIBRATION_CANDIDATES, seed: int = 0,
+                 fractions=(0.70, 0.15, 0.15), split=None) -> int:
+    """How many networks :func:`fit_sized` trains with these arguments before any growth."""
+    if hidden is not None:
+        return 1
+    cands = [tuple(int(h) for h in np.atleast_1d(c)) for c in candidates]
+    if not cands:
+        return 0
+    n_train = len(split[0]) if split is not None else len(
+        split_indices(int(n_samples), fractions, seed)[0])
+    return len(_first_candidates(cands, int(n_in), int(n_out), n_train))
+
+
 def fit_sized(X, Y, hidden, *, candidates=CALIBRATION_CANDIDATES, seed: int = 0,
               fractions=(0.70, 0.15, 0.15), split=None, metadata: dict | None = None,
               tolerance: float = SIZE_TOLERANCE, grow: int = 1,
-              **fit_options) -> tuple[FitResult, SizeSearch | None]:
+              on_step: OnStep | None = None, **fit_options) -> tuple[FitResult, SizeSearch | None]:
     """Fit with a fixed hidden size, or choose it among ``candidates`` by validation error.
 
     Parameters
@@ -121,6 +179,10 @@ def fit_sized(X, Y, hidden, *, candidates=CALIBRATION_CANDIDATES, seed: int = 0,
     grow : int
         If the largest candidate wins, double it and try again, at most ``grow`` times (the
         search does not stop at its own edge while the validation error still falls).
+    on_step : callable, optional
+        ``on_step(done, total)``: called before the first network and after each one, with the
+        networks trained so far and the number expected (:func:`planned_fits`, plus one per
+        growth step). It only observes: the fit is the same with or without it.
 
     Returns
     -------
@@ -130,8 +192,13 @@ def fit_sized(X, Y, hidden, *, candidates=CALIBRATION_CANDIDATES, seed: int = 0,
         None when ``hidden`` was fixed.
     """
     if hidden is not None:
-        return fit(X, Y, hidden, seed=seed, fractions=fractions, split=split,
-                   metadata=metadata, **fit_options), None
+        if on_step is not None:
+            on_step(0, 1)
+        res = fit(X, Y, hidden, seed=seed, fractions=fractions, split=split,
+                  metadata=metadata, **fit_options)
+        if on_step is not None:
+            on_step(1, 1)
+        return res, None
     cands = [tuple(int(h) for h in np.atleast_1d(c)) for c in candidates]
     if not cands:
         raise InputError("the size search needs at least one candidate hidden size.")
@@ -147,6 +214,8 @@ def fit_sized(X, Y, hidden, *, candidates=CALIBRATION_CANDIDATES, seed: int = 0,
                                 best_epoch=res.best_epoch, stop_reason=res.stop_reason,
                                 seconds=time.perf_counter() - t0))
         fits[c] = res
+        if on_step is not None:
+            on_step(len(trials), len(tried))
 
     n_in, n_out = np.shape(X)[1], np.shape(Y)[1]
     n_res = len(split[0]) * n_out
@@ -154,7 +223,9 @@ def fit_sized(X, Y, hidden, *, candidates=CALIBRATION_CANDIDATES, seed: int = 0,
     def admissible(c):
         return n_params((n_in, *c, n_out)) <= n_res
 
-    tried = [c for c in cands if admissible(c)] or [min(cands, key=sum)]
+    tried = _first_candidates(cands, n_in, n_out, len(split[0]))
+    if on_step is not None:
+        on_step(0, len(tried))
     for c in tried:
         trial(c)
     chosen = choose_size(trials, tolerance)
@@ -197,19 +268,23 @@ class LearningCurve:
 
 def learning_curve(X, Y, hidden, *, seed: int = 0, fractions=(0.70, 0.15, 0.15),
                    shares=(0.25, 0.5, 1.0), full: FitResult | None = None,
-                   **fit_options) -> LearningCurve:
+                   on_step: OnStep | None = None, **fit_options) -> LearningCurve:
     """Refit ``hidden`` on growing shares of the training postures, same validation set.
 
     The split is :func:`~phshape.learn.training.split_indices` ``(n, fractions, seed)``, the one
     :func:`fit_sized` uses; the subsets are nested (prefixes of a seeded permutation of the
     training indices), each fit seeded by ``seed``. ``full``: the fit of ``hidden`` on the whole
     training set with that split and seed (e.g. from :attr:`SizeSearch.fits`), reused for the
-    share 1 instead of fitting it again (it is the same fit).
+    share 1 instead of fitting it again (it is the same fit). ``on_step(done, total)``: called
+    before the first share and after each one, networks trained (or reused) out of the shares; it
+    only observes.
     """
     X = np.asarray(X, dtype=float)
     tr, va, te = split_indices(X.shape[0], fractions, seed)
     order = np.random.default_rng(seed + 1).permutation(tr)
     n_tr, m_tr, m_va = [], [], []
+    if on_step is not None:
+        on_step(0, len(shares))
     for s in shares:
         k = max(2, int(round(float(s) * len(tr))))
         sub = np.sort(order[:k])
@@ -220,5 +295,7 @@ def learning_curve(X, Y, hidden, *, seed: int = 0, fractions=(0.70, 0.15, 0.15),
         n_tr.append(k)
         m_tr.append(res.mse["train"])
         m_va.append(res.mse["val"])
+        if on_step is not None:
+            on_step(len(n_tr), len(shares))
     return LearningCurve(tuple(int(h) for h in np.atleast_1d(hidden)), np.array(n_tr),
                          np.array(m_tr), np.array(m_va), int(len(va)))

@@ -30,7 +30,7 @@ from phshape.learn.calibration import (
     fit_calibration,
 )
 from phshape.learn.correction import junctions_correction
-from phshape.learn.sizing import learning_curve
+from phshape.learn.sizing import StepTally, learning_curve
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
@@ -45,7 +45,7 @@ from phshape.pipeline.common import (
     run_folder,
     take_names,
 )
-from phshape.pipeline.sizing import sizing_report, write_sizing
+from phshape.pipeline.sizing import FIT_STAGE, sizing_report, write_sizing
 from phshape.plot import calibration as pcal
 from phshape.take import metrics
 from phshape.take.poses import LengthsRows
@@ -301,20 +301,19 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
         raise InputError(f"only {n} training frames have a pose and a tracked junction; the "
                          "calibration needs at least 30 (70/15/15 split).")
     summary = _summary_for(cfg0, take0, bool(use_lengths))
-    progress("fit", 0, 1)
+    tally = StepTally(lambda done, total: progress(FIT_STAGE, done, total))
     result = fit_calibration(
         CalibrationData(data["cp"], data["tip"], data["tip_tangent"], data["p_mid"],
                         level_points=data["levels"], section1_lengths=data["l1"]),
         summary, options=CalibrationOptions(
             method=method, hidden=None if hidden is None else (int(hidden),), seed=seed,
             max_epochs=int(max_epochs)),
-        training_takes=hashes)
+        training_takes=hashes, on_step=tally.sub())
     cal, fits = result.calibration, result.fits
     corrections = {"junction": result.junction, "least_squares": result.least_squares,
                    "junctions": result.junctions}
-    progress("fit", 1, 1)
     t_fit = time.perf_counter() - t0
-    curves = _learning_curves(result, method, seed, max_epochs) if learning else None
+    curves = _learning_curves(result, method, seed, max_epochs, tally) if learning else None
     out = Path(out)
     with run_folder(out, overwrite) as tmp:
         write_calibration(tmp / "calibration.json", cal)
@@ -408,8 +407,11 @@ def _default_network(method: str) -> str:
     return "runtime_least_squares" if method == "least-squares" else "runtime"
 
 
-def _learning_curves(result, method: str, seed: int, max_epochs: int = 1000) -> list:
-    """Learning curves of the default run-time network: its size, and the thesis's if other."""
+def _learning_curves(result, method: str, seed: int, max_epochs: int = 1000,
+                     tally: StepTally | None = None) -> list:
+    """Learning curves of the default run-time network: its size, and the thesis's if other
+    (their refits counted by ``tally``)."""
+    tally = tally or StepTally(None)
     name = _default_network(method)
     if name not in result.fits:
         return []
@@ -420,8 +422,8 @@ def _learning_curves(result, method: str, seed: int, max_epochs: int = 1000) -> 
     sizes = [tuple(fitted.model.hidden)]
     if THESIS_HIDDEN not in sizes:
         sizes.append(THESIS_HIDDEN)
-    return [learning_curve(x, y, h, seed=seed, full=known.get(h), max_epochs=max_epochs)
-            for h in sizes]
+    return [learning_curve(x, y, h, seed=seed, full=known.get(h), max_epochs=max_epochs,
+                           on_step=tally.sub()) for h in sizes]
 
 
 def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:

@@ -53,6 +53,7 @@ from phshape.pipeline.common import (
     run_folder,
     take_names,
 )
+from phshape.pipeline.sizing import FIT_STAGE
 
 MODEL_FILE = "hybrid_model.json"
 #: Hidden-layer sizes searched per network when ``hidden`` is None: the one with the lowest
@@ -200,11 +201,13 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
     }
     nets, fits, search = {}, {}, []
     sizes = [tuple(hidden)] if hidden is not None else [(h,) for h in HIDDEN_SEARCH]
-    for i, (key, (x, y)) in enumerate(sets.items()):
+    progress(FIT_STAGE, 0, len(sets) * len(sizes))
+    for key, (x, y) in sets.items():
         best = None
         split = None if groups is None else group_split_indices(groups[key], seed=seed)
         for size in sizes:
             r = fit(x, y, hidden=size, seed=seed, max_epochs=max_epochs, split=split)
+            progress(FIT_STAGE, len(search) + 1, len(sets) * len(sizes))
             val = r.mse["val"]
             search.append({"network": key, "hidden": ",".join(map(str, size)),
                            "mse_train": r.mse["train"], "mse_val": val, "mse_test": r.mse["test"]})
@@ -213,7 +216,6 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
         nets[key], fits[key] = best.model, best.summary()
         for row in search[-len(sizes):]:
             row["chosen"] = row["hidden"] == ",".join(map(str, best.model.hidden))
-        progress("train", i + 1, len(sets))
     chain_err_l = np.abs(np.concatenate([chain_total - data["total"],
                                          chain_sec1 - data["section1"]], axis=1))
     training = {

@@ -46,7 +46,13 @@ from phshape.learn.load_model import (
     pose_errors,
 )
 from phshape.learn.nn import FitResult
-from phshape.learn.sizing import LOAD_MODEL_CANDIDATES, SizeSearch, fit_sized, learning_curve
+from phshape.learn.sizing import (
+    LOAD_MODEL_CANDIDATES,
+    SizeSearch,
+    StepTally,
+    fit_sized,
+    learning_curve,
+)
 from phshape.pipeline.common import (
     Progress,
     RunResult,
@@ -64,7 +70,7 @@ from phshape.pipeline.common import (
     sample_backbones,
     take_names,
 )
-from phshape.pipeline.sizing import sizing_report, write_sizing
+from phshape.pipeline.sizing import FIT_STAGE, sizing_report, write_sizing
 from phshape.plot import load as pload
 from phshape.take.metrics import posture_means
 
@@ -242,8 +248,10 @@ class LoadFit:
     ev_holdout: dict | None
 
 
-def fit_load_model(mt: MassTakes, opts: LoadModelOptions) -> LoadFit:
-    """Pair the takes by frame, fit the network (size fixed or chosen), evaluate every set."""
+def fit_load_model(mt: MassTakes, opts: LoadModelOptions, on_step=None) -> LoadFit:
+    """Pair the takes by frame, fit the network (size fixed or chosen), evaluate every set.
+
+    ``on_step(done, total)``: networks trained out of the size search's (observes only)."""
     pairs = pair_by_frame(mt.free, mt.ordered)
     is_hold = np.isin(pairs.mass_g, mt.holdout)
     fitp, holdp = pairs.subset(~is_hold), pairs.subset(is_hold)
@@ -254,7 +262,8 @@ def fit_load_model(mt: MassTakes, opts: LoadModelOptions) -> LoadFit:
     res, search = fit_sized(
         fitp.X, fitp.Y, opts.hidden, candidates=LOAD_MODEL_CANDIDATES, grow=0, seed=opts.seed,
         max_epochs=opts.max_epochs, n_init=opts.n_init,
-        metadata={"inputs": list(INPUT_NAMES), "thesis": "section 4.3, Fig. 4.10"})
+        metadata={"inputs": list(INPUT_NAMES), "thesis": "section 4.3, Fig. 4.10"},
+        on_step=on_step)
     set_of = np.empty(len(fitp), dtype=object)
     for name, idx in zip(SETS, res.split, strict=True):
         set_of[idx] = name
@@ -312,15 +321,18 @@ def fit_warnings(fit_masses, rows) -> list[str]:
     return out
 
 
-def _learning_curves(lf: LoadFit, opts: LoadModelOptions) -> list:
-    """Learning curves of the fitted size, and of the thesis's 11-11 if that is other."""
+def _learning_curves(lf: LoadFit, opts: LoadModelOptions, tally: StepTally | None = None) -> list:
+    """Learning curves of the fitted size, and of the thesis's 11-11 if that is other (their
+    refits counted by ``tally``)."""
+    tally = tally or StepTally(None)
     known = dict(lf.search.fits) if lf.search is not None else {}
     known[tuple(lf.model.network.hidden)] = lf.result
     sizes = [tuple(lf.model.network.hidden)]
     if THESIS_HIDDEN not in sizes:
         sizes.append(THESIS_HIDDEN)
     return [learning_curve(lf.fit_pairs.X, lf.fit_pairs.Y, h, seed=opts.seed, full=known.get(h),
-                           max_epochs=opts.max_epochs, n_init=opts.n_init) for h in sizes]
+                           max_epochs=opts.max_epochs, n_init=opts.n_init,
+                           on_step=tally.sub()) for h in sizes]
 
 
 def write_load_model(path, model: LoadModel) -> None:
@@ -386,10 +398,10 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     t0 = time.perf_counter()
     mt = read_mass_takes(takes, config, opts, progress)
     t_read = time.perf_counter() - t0
-    lf = fit_load_model(mt, opts)
-    progress("fit", 1, 1)
+    tally = StepTally(lambda done, total: progress(FIT_STAGE, done, total))
+    lf = fit_load_model(mt, opts, tally.sub())
     t_fit = time.perf_counter() - t0 - t_read
-    curves = _learning_curves(lf, opts) if opts.learning else []
+    curves = _learning_curves(lf, opts, tally) if opts.learning else []
     for w in fit_warnings(lf.fit_masses, lf.rows):
         note_warning(w)
 

@@ -15,6 +15,9 @@ from phshape.plot import learning as plearning
 SEARCH_COLUMNS = ("network", "hidden", "n_params", "mse_train", "mse_val", "best_epoch",
                   "seconds", "chosen")
 CURVE_COLUMNS = ("network", "hidden", "n_train", "mse_train", "mse_val")
+#: The progress stage of the network trainings of ``calibrate``, ``train-hybrid`` and
+#: ``load-model``, in networks (every size-search candidate and learning-curve refit counts).
+FIT_STAGE = "fit: networks"
 
 
 def _size(hidden) -> str:

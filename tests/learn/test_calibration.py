@@ -484,3 +484,24 @@ def test_apply_curve_gives_a_registered_calibrated_quintic(trained, quintics):
     assert list(out.status) == ["ok"] * 6
     with pytest.raises(InputError, match="--calibration FILE"):
         CalibratedQuinticCurve.from_hermite(base, base, base, base)
+
+
+def test_on_step_counts_the_networks_and_changes_nothing():
+    cp, tip, tan, ab = synthetic_arm(120, seed=3)
+    levels = _levels(cp, ab)
+    data = cal.CalibrationData(cp, tip, tan, levels[:, 1], level_points=levels)
+    opts = cal.CalibrationOptions(hidden=None, candidates=((2,), (4,)), max_epochs=15,
+                                  ls_iterations=5)
+    calls = []
+    a = cal.fit_calibration(data, CONFIG, options=opts, on_step=lambda d, t: calls.append((d, t)))
+    b = cal.fit_calibration(data, CONFIG, options=opts)
+    for name in ("nn1", "nn2", "runtime", "runtime_least_squares"):
+        pa, pb = getattr(a.calibration, name).params(), getattr(b.calibration, name).params()
+        assert np.array_equal(pa, pb), name     # bit for bit: the callback only observes
+    assert a.calibration.mse == b.calibration.mse
+    # four networks, two candidates each, plus one per size search that grew past its edge
+    grown = sum(len(s.trials) - 2 for s in a.size_searches.values())
+    assert calls[0] == (0, 8) and calls[-1] == (8 + grown, 8 + grown), calls
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and all(d <= t for d, t in calls)
+    assert sorted(set(done)) == list(range(8 + grown + 1))

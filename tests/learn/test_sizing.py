@@ -51,10 +51,38 @@ def test_search_follows_the_stated_rule_and_prefers_capacity_when_needed(searche
 
 def test_a_winning_edge_is_doubled_once():
     X, Y = _wavy(400, seed=7)
-    _, search = sizing.fit_sized(X, Y, None, candidates=((1,), (3,)), seed=0, max_epochs=60)
+    calls = []
+    _, search = sizing.fit_sized(X, Y, None, candidates=((1,), (3,)), seed=0, max_epochs=60,
+                                 on_step=lambda d, t: calls.append((d, t)))
     sizes = [t.hidden for t in search.trials]
     assert sizes == [(1,), (3,), (6,)]  # 3 beats 1 on these bumps, so 6 is tried as well
     assert search.chosen == sizing.choose_size(list(search.trials)).hidden
+    # networks trained out of those expected; the total grows by the one growth step
+    assert calls == [(0, 2), (1, 2), (2, 2), (3, 3)]
+    assert sizing.planned_fits(len(X), 2, 1, None, candidates=((1,), (3,))) == 2
+
+
+def test_step_tally_adds_sub_tasks_into_one_monotone_count():
+    calls = []
+    tally = sizing.StepTally(lambda d, t: calls.append((d, t)))
+    tally.total = 3
+    first = tally.sub(3)              # counted in the total already
+    for d in range(4):
+        first(d, 3)
+    second = tally.sub()              # announces its own steps, growing the total
+    second(0, 2)
+    second(1, 2)
+    second(2, 3)                      # it extended by one
+    second(3, 3)
+    assert calls == [(0, 3), (1, 3), (2, 3), (3, 3), (3, 5), (4, 5), (5, 6), (6, 6)]
+    assert sizing.StepTally(None).sub() is None
+
+
+def test_learning_curve_reports_its_shares():
+    X, Y = _wavy(80, seed=4)
+    calls = []
+    sizing.learning_curve(X, Y, (3,), max_epochs=5, on_step=lambda d, t: calls.append((d, t)))
+    assert calls == [(0, 3), (1, 3), (2, 3), (3, 3)]
 
 
 def test_near_ties_go_to_the_smaller_network():
