@@ -43,6 +43,16 @@ def take_warning(message: str) -> None:
     log.warning("%s", message)
 
 
+def _nominal_length_mm(cfg) -> float:
+    """The arm's configured length (mm); for a chain config (no ``robot``), the sum of its
+    links' ``length_mm``, infinite (only non-finite samples are dropped) if a link has none."""
+    robot = getattr(cfg, "robot", None)
+    if robot is not None:
+        return float(robot.nominal_length_mm)
+    lengths = [link.length_mm for link in getattr(cfg, "links", ())]
+    return float(sum(lengths)) if lengths and None not in lengths else float("inf")
+
+
 def sanitize_capture(cap: Capture, cfg: Config) -> tuple[Capture, int, float]:
     """``cap`` with the samples no arm can have made missing; ``(capture, samples, bound_mm)``.
 
@@ -51,7 +61,7 @@ def sanitize_capture(cap: Capture, cfg: Config) -> tuple[Capture, int, float]:
     times the arm's configured length (in mm) in magnitude. NaN cells are ordinary missing
     samples and are not counted. Needs the capture's length unit.
     """
-    bound_mm = POSITION_BOUND_FACTOR * float(cfg.robot.nominal_length_mm)
+    bound_mm = POSITION_BOUND_FACTOR * _nominal_length_mm(cfg)
     data = np.asarray(cap.data)
     if data.size == 0:
         return cap, 0, bound_mm
