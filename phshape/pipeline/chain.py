@@ -146,6 +146,26 @@ def link_tangent_scales(cfg: ChainConfig, opts: ChainOptions) -> list[str]:
     return scales
 
 
+#: Progress stages of ``chain``, in frames summed over the links.
+CURVES_STAGE = "curves (frames)"
+MEASURES_STAGE = "measures (frames)"
+
+
+def _build_links(herm, scales, lengths, opts: ChainOptions, progress: Progress) -> list:
+    """:func:`build_chain` one link at a time (the same curves: each link is built on its own),
+    with progress in frames summed over the links. Not cut into frame chunks: a batch's size
+    changes the last bits of the quintic solution."""
+    n = int(herm[0].base.shape[0]) if herm else 0
+    total = n * len(herm)
+    progress(CURVES_STAGE, 0, total)
+    curves = []
+    for i, h in enumerate(herm):
+        curves += build_chain([h], tangent_scale=[scales[i]], lengths=[lengths[i]],
+                              selection=opts.selection, energy=opts.energy)
+        progress(CURVES_STAGE, (i + 1) * n, total)
+    return curves
+
+
 def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
                progress: Progress = no_progress) -> dict:
     """Reconstruct one chain take into ``out`` (an existing folder); returns its summary."""
@@ -155,19 +175,17 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
     data = measure_chain(capture, cfg)
     n = data.frame.size
     t_read = time.perf_counter() - t0
-    progress("measure", 1, 3)
     herm = resolve_joints(data.ends, cfg.joints)
     t1 = time.perf_counter()
     scales = link_tangent_scales(cfg, opts)
-    curves = build_chain(herm, tangent_scale=scales, lengths=[lk.length_mm for lk in cfg.links],
-                         selection=opts.selection, energy=opts.energy)
+    curves = _build_links(herm, scales, [lk.length_mm for lk in cfg.links], opts, progress)
     t_curves = time.perf_counter() - t1
-    progress("curves", 2, 3)
 
     names = list(cfg.link_names)
     h = np.linspace(0.0, 1.0, opts.samples)
     backbones, dists, status = [], [], []
     shape_cols: dict[str, list] = {}
+    progress(MEASURES_STAGE, 0, n * len(curves))
     for i, (link, c) in enumerate(zip(cfg.links, curves, strict=True)):
         st = np.asarray(c.status).astype(str)
         ok = st == "ok"
@@ -189,6 +207,7 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
                 cols[f"p{k}_{axis}"] = np.where(ok, cp[:, k, a], np.nan)
         for k, v in cols.items():
             shape_cols.setdefault(k, []).append(np.asarray(v))
+        progress(MEASURES_STAGE, (i + 1) * n, n * len(curves))
     gap, angle = joint_continuity(curves)
 
     write_table({k: np.concatenate(v) for k, v in shape_cols.items()},
@@ -230,7 +249,6 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
                                      [np.asarray(c.control_points, float) for c in curves]),
         "errors": pchain.link_errors(figs / "errors.png", names, dists, data.time),
     }
-    progress("figures", 3, 3)
     t_total = time.perf_counter() - t0
 
     ok_all = np.all(np.stack(status) == "ok", axis=0)
