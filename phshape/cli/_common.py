@@ -130,15 +130,6 @@ def figure_options(figure_format: str, dpi: int):
         fail(str(exc), ExitStatus.BAD_INPUT)
 
 
-@contextlib.contextmanager
-def drawing(figure_format: str, dpi: int) -> Iterator:
-    """Every figure saved inside the block uses --figure-format and --dpi."""
-    from phshape.pipeline.figures import figure_output
-
-    with figure_output(figure_options(figure_format, dpi)) as opts:
-        yield opts
-
-
 def guard_out(out: Path, takes, config=None, files=(), *, overwrite: bool,
               traceback: bool = False) -> None:
     """Before anything is written: refuse an --out that is (or holds) an input, or is not ours."""

@@ -21,8 +21,8 @@ from phshape.cli._common import (
     TracebackOpt,
     check_choice,
     curve_options,
-    drawing,
     epilog,
+    figure_options,
     guard_out,
     progress_bar,
     report_paths,
@@ -77,11 +77,13 @@ def calibrate(
     check_choice(method, "--method", ["thesis", "least-squares"])
     opts = curve_options(selection, energy, tangent_scale, 50)
     guard_out(out, [*takes, *holdout], config, overwrite=overwrite, traceback=traceback)
-    with drawing(figure_format, dpi), progress_bar(quiet, "calibrate") as prog:
+    figs = figure_options(figure_format, dpi)
+    with progress_bar(quiet, "calibrate") as prog:
         res = run_command(run, takes, config, out, method=method, holdout=holdout,
                           hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
                           max_epochs=max_epochs,
-                          overwrite=overwrite, progress=prog, traceback=traceback, strict=strict)
+                          overwrite=overwrite, progress=prog, figures=figs,
+                          traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
 

@@ -18,8 +18,8 @@ from phshape.cli._common import (
     StrictOpt,
     TracebackOpt,
     check_choice,
-    drawing,
     epilog,
+    figure_options,
     guard_out,
     progress_bar,
     report_paths,
@@ -61,9 +61,10 @@ def chain(
     opts = ChainOptions(tangent_scale=tangent_scale, selection=selection, energy=energy,
                         samples=samples)
     guard_out(out, [take], None, [config], overwrite=overwrite, traceback=traceback)
-    with drawing(figure_format, dpi), progress_bar(quiet, "chain") as prog:
+    figs = figure_options(figure_format, dpi)
+    with progress_bar(quiet, "chain") as prog:
         res = run_command(run, take, config, out, opts, overwrite=overwrite, progress=prog,
-                          traceback=traceback, strict=strict)
+                          figures=figs, traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
 

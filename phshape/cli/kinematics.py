@@ -25,8 +25,8 @@ from phshape.cli._common import (
     TracebackOpt,
     check_choice,
     curve_options,
-    drawing,
     epilog,
+    figure_options,
     guard_out,
     progress_bar,
     report_paths,
@@ -108,12 +108,13 @@ def ik(
     rod = {"target": rod_target, "warm_start": rod_start, "max_iter": rod_max_iter,
            "use_junction": rod_junction}
     guard_out(out, takes, config, [lengths, hybrid_model], overwrite=overwrite, traceback=traceback)
-    with drawing(figure_format, dpi), progress_bar(quiet, "ik") as prog:
+    figs = figure_options(figure_format, dpi)
+    with progress_bar(quiet, "ik") as prog:
         res = run_command(run, takes, config, methods, opts, out, overwrite=overwrite,
                           run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
                           lengths_file=lengths, pcc_options=pcc, rod_options=rod,
                           hybrid_model=hybrid_model, chunk_frames=chunk_frames,
-                          traceback=traceback)
+                          figures=figs, traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 
@@ -164,13 +165,14 @@ def fk(
     opts = curve_options(selection, energy, tangent_scale, 50)
     guard_out(out, takes, config, [lengths, hybrid_model, length_calibration], overwrite=overwrite,
               traceback=traceback)
-    with drawing(figure_format, dpi), progress_bar(quiet, "fk") as prog:
+    figs = figure_options(figure_format, dpi)
+    with progress_bar(quiet, "fk") as prog:
         res = run_command(run, takes, config, methods, opts, out, overwrite=overwrite,
                           run=new_run(strict=strict, jobs=jobs, progress=prog, scheduler=scheduler),
                           lengths_file=lengths, rod_options={"max_iter": rod_max_iter},
                           hybrid_model=hybrid_model, length_calibration=length_calibration,
                           chunk_frames=chunk_frames, length_noise_mm=length_noise_mm,
-                          traceback=traceback)
+                          figures=figs, traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

@@ -17,8 +17,8 @@ from phshape.cli._common import (
     QuietOpt,
     StrictOpt,
     TracebackOpt,
-    drawing,
     epilog,
+    figure_options,
     guard_out,
     progress_bar,
     report_paths,
@@ -90,9 +90,10 @@ def load_model(
                             masses=_numbers(masses, "--masses"), max_epochs=max_epochs,
                             n_init=restarts)
     guard_out(out, takes, config, overwrite=overwrite, traceback=traceback)
-    with drawing(figure_format, dpi), progress_bar(quiet, "load-model") as prog:
+    figs = figure_options(figure_format, dpi)
+    with progress_bar(quiet, "load-model") as prog:
         res = run_command(train_load_model, takes, config, out, opts, overwrite=overwrite,
-                          progress=prog, traceback=traceback, strict=strict)
+                          progress=prog, figures=figs, traceback=traceback, strict=strict)
     report_paths(out, quiet, res.headline)
 
 

@@ -46,6 +46,7 @@ from phshape.pipeline.common import (
     take_names,
 )
 from phshape.pipeline.sizing import sizing_report, write_sizing
+from phshape.plot import FigureOptions
 from phshape.plot import calibration as pcal
 from phshape.take import metrics
 from phshape.take.poses import LengthsRows
@@ -263,7 +264,8 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               hidden: int | None = None, seed: int = 0, use_lengths: bool | None = None,
               opts: CurveOptions | None = None, overwrite: bool = False,
               learning: bool = True, max_epochs: int = 1000,
-              progress: Progress = no_progress) -> RunResult:
+              progress: Progress = no_progress,
+              figures: FigureOptions | None = None) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``.
 
     ``hidden``: neurons of every network's hidden layer (10 is the thesis's); None chooses each
@@ -271,6 +273,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     also refit the default run-time network on growing shares of the training postures
     (``learning_curve.csv``, ``figures/learning_vs_postures.png``). ``max_epochs``: the
     Levenberg-Marquardt epoch limit of every network (early stopping usually ends sooner).
+    ``figures``: formats and dpi of the figures (default PNG at 200 dpi).
     """
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
@@ -326,10 +329,12 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             evals.append((nm, evaluate_on_take(applied, take, cfg, opts)))
         train_eval = evaluate_on_take(applied, take0, cfg0, opts)
         write_evaluation(tmp / "evaluation.csv", evals, (take0.name, train_eval))
-        figs = _figures(tmp / "figures", fits, corrections, data)
+        figures = figures or FigureOptions()
+        figs = _figures(tmp / "figures", fits, corrections, data, figures)
         name = _default_network(method)
         sizing = write_sizing(tmp, name, result.size_searches, curves,
-                              f"{name}: held-out (validation) error vs training postures")
+                              f"{name}: held-out (validation) error vs training postures",
+                              figures=figures)
         write_json(tmp / "manifest.json", make_manifest(
             "calibrate", cfg0, paths + hold_paths,
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
@@ -424,11 +429,14 @@ def _learning_curves(result, method: str, seed: int, max_epochs: int = 1000) -> 
             for h in sizes]
 
 
-def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:
-    figs = {"learning": pcal.learning_curves(figdir / "learning_curves.png", fits)}
+def _figures(figdir: Path, fits: dict, corrections: dict, data: dict,
+             figures: FigureOptions) -> dict:
+    figs = {"learning": pcal.learning_curves(figdir / "learning_curves.png", fits,
+                                             options=figures)}
     corrected, moved, status = corrections["junction"]
     figs["moves"] = pcal.correction_sizes(figdir / "corrections.png", data["cp"], corrected,
-                                          moved, corrections.get("least_squares"))
+                                          moved, corrections.get("least_squares"),
+                                          options=figures)
     return figs
 
 

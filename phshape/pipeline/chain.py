@@ -33,6 +33,7 @@ from phshape.pipeline.common import (
     resolve_takes,
     run_folder,
 )
+from phshape.plot import FigureOptions
 from phshape.plot import chain as pchain
 from phshape.take.chain import (
     ChainConfig,
@@ -147,8 +148,10 @@ def link_tangent_scales(cfg: ChainConfig, opts: ChainOptions) -> list[str]:
 
 
 def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
-               progress: Progress = no_progress) -> dict:
-    """Reconstruct one chain take into ``out`` (an existing folder); returns its summary."""
+               progress: Progress = no_progress, *,
+               figures: FigureOptions = FigureOptions()) -> dict:
+    """Reconstruct one chain take into ``out`` (an existing folder); returns its summary.
+    ``figures``: formats and dpi of the figures."""
 
     t0 = time.perf_counter()
     capture = read_capture(path, cfg)
@@ -227,8 +230,10 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
     fig_paths = {
         "chain": pchain.chain_frames(figs / "chain_3d.png", names, backbones, data.levels,
                                      data.frame, data.up_axis,
-                                     [np.asarray(c.control_points, float) for c in curves]),
-        "errors": pchain.link_errors(figs / "errors.png", names, dists, data.time),
+                                     [np.asarray(c.control_points, float) for c in curves],
+                                     options=figures),
+        "errors": pchain.link_errors(figs / "errors.png", names, dists, data.time,
+                                     options=figures),
     }
     progress("figures", 3, 3)
     t_total = time.perf_counter() - t0
@@ -307,8 +312,10 @@ def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle
 
 
 def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
-          overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
-    """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder."""
+          overwrite: bool = False, progress: Progress = no_progress,
+          figures: FigureOptions | None = None) -> RunResult:
+    """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder
+    (``figures``: formats and dpi of the figures, default PNG at 200 dpi)."""
 
     if opts.selection not in SELECTIONS:
         raise UsageError(f"--selection must be one of {', '.join(SELECTIONS)}, got "
@@ -323,7 +330,7 @@ def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
     link_tangent_scales(cfg, opts)
     out = Path(out)
     with run_folder(out, overwrite) as tmp:
-        res = chain_take(path, cfg, opts, tmp, progress)
+        res = chain_take(path, cfg, opts, tmp, progress, figures=figures or FigureOptions())
     per = ", ".join(f"{r['link']} {r['mean_mm']:.2f} mm" for r in res["summary"])
     return RunResult(out=out, takes=[res], counts={"total": res["total"], "ok": res["ok"]},
                      headline=f"{res['ok']} of {res['total']} frames: chain of "

@@ -59,7 +59,7 @@ from phshape.pipeline.takestream import (
     truth_columns,
     whole_take_checks,
 )
-from phshape.plot import FigureOptions, figure_output
+from phshape.plot import FigureOptions
 from phshape.plot import compare as pc  # noqa: F401 - the figures module (tests spy on it)
 from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
 from phshape.plot.animation import decimate
@@ -104,10 +104,10 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     summaries are made from it block by block (exact medians and percentiles), the outputs
     equal a one-chunk run.
     """
-    with figure_output(figures):
-        res = compute_take(path, name, config, curves, opts, calibration, animate, chunk_frames,
-                           Path(out) / SCRATCH, run)
-        report.write_take(res, Path(out), run.progress if run is not None else no_progress)
+    res = compute_take(path, name, config, curves, opts, calibration, animate, chunk_frames,
+                       Path(out) / SCRATCH, run)
+    report.write_take(res, Path(out), run.progress if run is not None else no_progress,
+                      figures=figures or FigureOptions())
     return {"name": name, "path": str(path), "total": res.n_frames, "ok": res.n_common,
             "store": str(res.store.folder), "times": res.times, "level_names": res.level_names,
             "headline": res.headline, "counts": res.counts,

@@ -29,8 +29,8 @@ from phshape.pipeline.measures import (
 )
 from phshape.pipeline.streaming import READ_FRAMES, FrameStore
 from phshape.pipeline.takestream import write_store_errors, write_store_truth_errors
+from phshape.plot import FigureOptions
 from phshape.plot import compare as pc
-from phshape.plot import current_output
 from phshape.plot.animation import animate_take, decimate
 from phshape.take.metrics import PAIRED_COLUMNS, best_curves, posture_means
 from phshape.version import __version__
@@ -63,7 +63,7 @@ def corrected_pairs(curves: list[str]) -> list[tuple[str, str]]:
 
 
 def _per_posture(path: Path, store: FrameStore, ts, curves: list[str],
-                 rows: list[dict]) -> Path:
+                 rows: list[dict], figures: FigureOptions) -> Path:
     """error_per_posture.png from the store: every posture up to LINE_POINTS, else each bin's
     min / max / first gap (:func:`~phshape.plot.compare.minmax_decimate`) block by block."""
     n = store.n
@@ -100,7 +100,7 @@ def _per_posture(path: Path, store: FrameStore, ts, curves: list[str],
         if nsol:
             lab += f"; × no solution: {nsol}"
         lines.append(pc.PostureLine(c, _cat(xs[c]), _cat(ys[c]), cx if nsol else None, lab))
-    return pc.draw_error_per_posture(path, lines)
+    return pc.draw_error_per_posture(path, lines, options=figures)
 
 
 def _cat(parts: list) -> np.ndarray:
@@ -114,22 +114,23 @@ def _count_no_solution(store: FrameStore, i: int, code: int) -> int:
 
 
 def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
-             rows, truth) -> dict:
+             rows, truth, figures: FigureOptions) -> dict:
     n = store.n
     figs = {"per_posture": _per_posture(figdir / "error_per_posture.png", store, ts, curves,
-                                        rows)}
+                                        rows, figures)}
     n_common = rows[0]["n_common"] if rows else 0
     figs["wins"] = pc.win_share(figdir / "best_share.png", curves,
-                                [r["best_count"] for r in rows], n_common)
+                                [r["best_count"] for r in rows], n_common, options=figures)
     # one row of per-level means: the figure's nanmean over postures is that mean
     lmeans = {c: np.array([[r["mean_mm"] for r in lrows if r["curve"] == c]]).reshape(
         1, len(level_names)) for c in curves}
-    figs["levels"] = pc.error_per_level(figdir / "error_per_level.png", level_names, lmeans)
+    figs["levels"] = pc.error_per_level(figdir / "error_per_level.png", level_names, lmeans,
+                                        options=figures)
     if truth is not None:
         h = np.concatenate(ts.truth_samples["h"])
         figs["truth_h"] = pc.truth_error_vs_h(figdir / "truth_error_vs_h.png", h,
                                               {fam: np.concatenate(ts.truth_samples[fam])
-                                               for fam in curves})
+                                               for fam in curves}, options=figures)
     if n_common and "best" in ts.picks:
         ref = reference_family(curves)
         pk = [ts.picks["best"], ts.picks["worst"]] + (
@@ -144,7 +145,7 @@ def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
             level_names=level_names, deviations=[q.deviation for q in pk],
             suptitle=f"postures chosen among the {n_common} common postures (the main table's "
                      f"set); below: distance to the {'truth' if truth is not None else 'tracked levels'}"
-                     " against h")
+                     " against h", options=figures)
         # the map draws the common postures among at most FIGURE_FRAMES evenly spread ones
         drawn = decimate(n, FIGURE_FRAMES)
         tips = store.read_rows(store.schema.TIP, drawn)
@@ -155,7 +156,7 @@ def _figures(figdir: Path, store: FrameStore, ts, curves, level_names, lrows,
                    for f in range(drawn.size)]
         figs["winner_map"] = pc.winner_map(figdir / "winner_map.png",
                                            np.where(common[:, None], tips, np.nan),
-                                           winners, curves)
+                                           winners, curves, options=figures)
     return figs
 
 
@@ -234,9 +235,10 @@ def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, c
     atomic_write_text(out / "report.html", rep.to_html())
 
 
-def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress) -> None:
-    """The take's tables, figures, manifest and report in ``out`` (the figure options of the
-    enclosing :func:`phshape.plot.figure_output`)."""
+def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress, *,
+               figures: FigureOptions = FigureOptions()) -> None:
+    """The take's tables, figures (in the formats and dpi of ``figures``), manifest and report
+    in ``out``."""
     store, curves, level_names = res.store, res.curves, res.level_names
     rows, prows, lrows = res.summary, res.paired, res.levels
     truth = res.truth_path
@@ -246,7 +248,8 @@ def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress)
     write_table({k: [r[k] for r in prows] for k in PAIRED_COLUMNS}, csv=out / "paired.csv")
     if truth is not None:
         write_store_truth_errors(out, store, curves, res.words)
-    figs = _figures(out / "figures", store, res, curves, level_names, lrows, rows, truth)
+    figs = _figures(out / "figures", store, res, curves, level_names, lrows, rows, truth,
+                    figures)
     if res.animate:
         anim = res.anim
         figs["animation"] = animate_take(out / "figures" / "animation.gif", anim["frame"],
@@ -265,8 +268,8 @@ def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress)
                               "time_per_posture_us": res.times},
                              {"curves": curves, **asdict(res.opts),
                               "chunk_frames": chunk_size(res.chunk_frames),
-                              "figure_formats": list(current_output().formats),
-                              "dpi": current_output().dpi, "animate": res.animate})
+                              "figure_formats": list(figures.formats),
+                              "dpi": figures.dpi, "animate": res.animate})
     manifest["command_line"] = command_line()
     # the posture figure's frames; how the take was read (streamed: block by block, in pieces)
     manifest["postures"] = {k: q.frame for k, q in res.picks.items()} if n_common else {}

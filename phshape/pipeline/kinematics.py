@@ -57,6 +57,7 @@ from phshape.pipeline.common import (
 from phshape.pipeline.fk_calibration import load_length_calibration
 from phshape.pipeline.hybrid import load_hybrid
 from phshape.pipeline.measures import FIGURE_FRAMES, chunk_size, frame_chunks
+from phshape.plot import FigureOptions
 from phshape.plot import kinematics as pk
 from phshape.plot.animation import decimate
 from phshape.take.config import LengthsConfig
@@ -353,8 +354,10 @@ def _write_lengths(path: Path, frames, methods, est: dict, measured, times, chun
 def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOptions, out: Path,
             lengths_file=None, pcc_options: dict | None = None, rod_options: dict | None = None,
             hybrid_model=None, chunk_frames: int | None = None,
-            progress: Progress = no_progress, run: Run | None = None) -> dict:
-    """IK on one take: lengths.parquet, summary.csv, figures, report.
+            progress: Progress = no_progress, run: Run | None = None,
+            figures: FigureOptions | None = None) -> dict:
+    """IK on one take: lengths.parquet, summary.csv, figures (formats and dpi of ``figures``),
+    report.
 
     Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with a pose
     (``--chunk-frames``; :func:`phshape.pipeline.measures.frame_chunks`): only the six lengths,
@@ -364,9 +367,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     """
     t0 = time.perf_counter()
     progress = run.progress if run is not None else progress
+    figures = figures or FigureOptions()
     if arm_layout(config_with_lengths(config, path, lengths_file)) is not None:
         return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
-                                pcc_options, progress, chunk_frames)
+                                pcc_options, progress, chunk_frames, figures=figures)
     methods = methods or DEFAULT_METHODS["ik"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -410,10 +414,13 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         truth_noise = float(np.sqrt(np.mean(d**2))) if d.size else None
     time_s = np.asarray(p.time, dtype=float)
     figs = {"total": pk.lengths_over_take(out / "figures" / "lengths_L.png", time_s, est, measured,
-                                          [0, 1, 2], "total tube lengths (base to tip)"),
+                                          [0, 1, 2], "total tube lengths (base to tip)",
+                                          options=figures),
             "section1": pk.lengths_over_take(out / "figures" / "lengths_l.png", time_s, est, measured,
-                                             [3, 4, 5], "section-1 tube lengths (base to junction)"),
-            "errors": pk.ik_errors(out / "figures" / "ik_errors.png", est, measured)}
+                                             [3, 4, 5], "section-1 tube lengths (base to junction)",
+                                             options=figures),
+            "errors": pk.ik_errors(out / "figures" / "ik_errors.png", est, measured,
+                                   options=figures)}
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
     js = extra.get("ph", {}).get("junction_source")
@@ -579,8 +586,9 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
             lengths_file=None, rod_options: dict | None = None, hybrid_model=None,
             length_calibration=None, chunk_frames: int | None = None,
             length_noise_mm: float | None = None, progress: Progress = no_progress,
-            run: Run | None = None) -> dict:
-    """FK on one take: tips.parquet, summary.csv, figures, report.
+            run: Run | None = None, figures: FigureOptions | None = None) -> dict:
+    """FK on one take: tips.parquet, summary.csv, figures (formats and dpi of ``figures``),
+    report.
 
     Methods that solve each frame on its own run on chunks of ``chunk_frames`` frames with the
     lengths and a pose (``--chunk-frames``); ``rod`` and the ``*-traj*`` methods (they need the
@@ -588,9 +596,10 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     """
     t0 = time.perf_counter()
     progress = run.progress if run is not None else progress
+    figures = figures or FigureOptions()
     if arm_layout(config_with_lengths(config, path, lengths_file)) is not None:
         return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress,
-                                chunk_frames)
+                                chunk_frames, figures=figures)
     methods = methods or DEFAULT_METHODS["fk"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -647,7 +656,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     rows = _write_tips(out / "tips.parquet", frames, methods, tips, status, times, diag, applied,
                        ref)
     write_table({k: [r[k] for r in rows] for k in FK_SUMMARY}, csv=out / "summary.csv")
-    figs = _fk_figures(out / "figures", np.asarray(p.time, float), ref, tips)
+    figs = _fk_figures(out / "figures", np.asarray(p.time, float), ref, tips, figures)
     best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
     others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows if r is not best)
     headline = (f"{best['method']} reproduces the tracked tip best: mean error "
@@ -684,13 +693,16 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
-def _fk_figures(folder: Path, time_s: np.ndarray, ref: np.ndarray, tips: dict) -> dict:
+def _fk_figures(folder: Path, time_s: np.ndarray, ref: np.ndarray, tips: dict,
+                figures: FigureOptions) -> dict:
     """The trajectory and error figures, drawn from at most FIGURE_FRAMES evenly spread frames
     (every frame of a shorter take): Matplotlib holds about 10 KB per drawn frame."""
     rows = decimate(time_s.size, FIGURE_FRAMES)
     ref_d, tips_d = ref[rows], {m: t[rows] for m, t in tips.items()}
-    return {"trajectory": pk.fk_trajectory(folder / "fk_trajectory.png", ref_d, tips_d),
-            "errors": pk.fk_errors(folder / "fk_errors.png", time_s[rows], ref_d, tips_d)}
+    return {"trajectory": pk.fk_trajectory(folder / "fk_trajectory.png", ref_d, tips_d,
+                                           options=figures),
+            "errors": pk.fk_errors(folder / "fk_errors.png", time_s[rows], ref_d, tips_d,
+                                   options=figures)}
 
 
 def _write_tips(path: Path, frames, methods, tips, status, times, diag, applied, ref) -> list:
@@ -895,7 +907,8 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
 
 def _run(kind: str, takes, config, methods, opts, out, *, run: Run | None, overwrite, lengths_file,
          pcc_options=None, rod_options=None, hybrid_model=None,
-         length_calibration=None, chunk_frames=None, length_noise_mm=None) -> RunResult:
+         length_calibration=None, chunk_frames=None, length_noise_mm=None,
+         figures: FigureOptions | None = None) -> RunResult:
     run = run if run is not None else Run(kind)
     names_m = parse_methods(methods, kind) if methods else None  # None: the robot's defaults
     chunk_size(chunk_frames)  # a bad --chunk-frames is an error before any work
@@ -914,7 +927,7 @@ def _run(kind: str, takes, config, methods, opts, out, *, run: Run | None, overw
             d.mkdir(parents=True, exist_ok=True)
             kw = dict(path=pth, name=nm, config=config, methods=names_m, opts=opts, out=d,
                       lengths_file=lengths_file, rod_options=rod_options,
-                      hybrid_model=hybrid_model, chunk_frames=chunk_frames)
+                      hybrid_model=hybrid_model, chunk_frames=chunk_frames, figures=figures)
             kw.update(dict(pcc_options=pcc_options) if kind == "ik" else
                       dict(length_calibration=length_calibration, length_noise_mm=length_noise_mm))
             jobs.append(TakeJob(pth, d, kw))
@@ -927,26 +940,30 @@ def _run(kind: str, takes, config, methods, opts, out, *, run: Run | None, overw
 
 def ik(takes, config, methods, opts, out, *, run: Run | None = None, overwrite=False, lengths_file=None,
        pcc_options=None, rod_options=None, hybrid_model=None,
-       chunk_frames: int | None = None) -> RunResult:
+       chunk_frames: int | None = None, figures: FigureOptions | None = None) -> RunResult:
     """IK use case; ``rod_options`` go to the rod IK, ``hybrid_model`` is the hybrid model file,
-    ``chunk_frames`` the frames with a pose solved at a time (``--chunk-frames``)."""
+    ``chunk_frames`` the frames with a pose solved at a time (``--chunk-frames``), ``figures``
+    the figures' formats and dpi."""
     return _run("ik", takes, config, methods, opts, out, run=run, overwrite=overwrite,
                 lengths_file=lengths_file, pcc_options=pcc_options,
-                rod_options=rod_options, hybrid_model=hybrid_model, chunk_frames=chunk_frames)
+                rod_options=rod_options, hybrid_model=hybrid_model, chunk_frames=chunk_frames,
+                figures=figures)
 
 
 def fk(takes, config, methods, opts, out, *, run: Run | None = None, overwrite=False, lengths_file=None,
        rod_options=None, hybrid_model=None, length_calibration=None,
-       chunk_frames: int | None = None, length_noise_mm: float | None = None) -> RunResult:
+       chunk_frames: int | None = None, length_noise_mm: float | None = None,
+       figures: FigureOptions | None = None) -> RunResult:
     """FK use case; ``rod_options`` go to the rod FK, ``hybrid_model`` is the hybrid model file,
     ``length_calibration`` the ``length_bias.json`` of the ``*-cal`` methods,
-    ``length_noise_mm`` the potentiometer noise of the ``-traj`` methods (:func:`length_noise`)."""
+    ``length_noise_mm`` the potentiometer noise of the ``-traj`` methods (:func:`length_noise`),
+    ``figures`` the figures' formats and dpi."""
     if length_noise_mm is not None:  # a bad value is one line before any take is read
         length_noise(None, length_noise_mm)
     return _run("fk", takes, config, methods, opts, out, run=run, overwrite=overwrite,
                 lengths_file=lengths_file, rod_options=rod_options,
                 hybrid_model=hybrid_model, length_calibration=length_calibration,
-                chunk_frames=chunk_frames, length_noise_mm=length_noise_mm)
+                chunk_frames=chunk_frames, length_noise_mm=length_noise_mm, figures=figures)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1071,7 +1088,8 @@ def _write_section_lengths(path: Path, frames, methods, names, est, measured, st
 
 def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
                      lengths_file=None, pcc_options: dict | None = None,
-                     progress: Progress = no_progress, chunk_frames: int | None = None) -> dict:
+                     progress: Progress = no_progress, chunk_frames: int | None = None, *,
+                     figures: FigureOptions = FigureOptions()) -> dict:
     """IK of an N-section arm on one take: every ``L{k}_{a}`` per method, against the table.
 
     Chunk by chunk of ``chunk_frames`` frames with a pose, as the CBHA path (``pcc-nr --pcc-start
@@ -1130,9 +1148,10 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     figs = {f"section{k + 1}": pk.lengths_over_take(
         out / "figures" / f"lengths_section{k + 1}.png", time_s, est, measured,
         list(np.flatnonzero(sec == k)), f"actuator lengths, base to the end of section {k + 1}",
-        names=list(names)) for k in range(arm.n_sections)}
+        names=list(names), options=figures) for k in range(arm.n_sections)}
     figs["errors"] = pk.ik_errors(out / "figures" / "ik_errors.png", est, measured,
-                                  names=list(names), actuator=cfg.robot.actuator)
+                                  names=list(names), actuator=cfg.robot.actuator,
+                                  options=figures)
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
     means = {m: _mean_all(rows, m) for m in methods}
@@ -1257,7 +1276,8 @@ def _write_section_tips(path: Path, frames, methods, tips, status, times, resid,
 
 def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
                      lengths_file=None, progress: Progress = no_progress,
-                     chunk_frames: int | None = None) -> dict:
+                     chunk_frames: int | None = None, *,
+                     figures: FigureOptions = FigureOptions()) -> dict:
     """Arc FK of an N-section arm on one take: tips from the ``L{k}_{a}`` table.
 
     Chunk by chunk of ``chunk_frames`` frames with the lengths and a pose (each frame on its own).
@@ -1305,7 +1325,7 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
                       for m in methods]
         write_table({k: [r[k] for r in truth_rows] for k in FK_SUMMARY},
                     csv=out / "summary_truth.csv")
-    figs = _fk_figures(out / "figures", np.asarray(p.time, float), ref, tips)
+    figs = _fk_figures(out / "figures", np.asarray(p.time, float), ref, tips, figures)
     best = min(rows, key=lambda r: (np.inf if np.isnan(r["mean_err_mm"]) else r["mean_err_mm"]))
     others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows
                        if r is not best)

@@ -65,6 +65,7 @@ from phshape.pipeline.common import (
     take_names,
 )
 from phshape.pipeline.sizing import sizing_report, write_sizing
+from phshape.plot import FigureOptions
 from phshape.plot import load as pload
 from phshape.take.metrics import posture_means
 
@@ -328,22 +329,23 @@ def write_load_model(path, model: LoadModel) -> None:
     write_json_atomic(path, model.to_dict())
 
 
-def _figures(figs: Path, lf: LoadFit) -> dict:
+def _figures(figs: Path, lf: LoadFit, figures: FigureOptions) -> dict:
     res, fitp, holdp, ev = lf.result, lf.fit_pairs, lf.holdout_pairs, lf.ev
     te = lf.set_of == "test"
     fig_paths = {
         "learning": pload.learning_curve(figs / "learning_curve.png", res.learning_curve,
-                                         res.best_epoch, res.stop_reason),
+                                         res.best_epoch, res.stop_reason, options=figures),
         "pvt": pload.predicted_vs_tracked(
             figs / "predicted_vs_tracked.png", fitp.X[te, :3], fitp.Y[te, :3],
-            ev["pred_tip"][te], fitp.mass_g[te], "test set"),
-        "by_mass": pload.error_by_mass(figs / "error_by_mass.png", lf.rows),
+            ev["pred_tip"][te], fitp.mass_g[te], "test set", options=figures),
+        "by_mass": pload.error_by_mass(figs / "error_by_mass.png", lf.rows, options=figures),
     }
     if lf.ev_holdout is not None:
         fig_paths["pvt_hold"] = pload.predicted_vs_tracked(
             figs / "predicted_vs_tracked_holdout.png", holdp.X[:, :3], holdp.Y[:, :3],
             lf.ev_holdout["pred_tip"], holdp.mass_g,
-            "held-out mass " + ", ".join(f"{m:g} g" for m in lf.model.holdout_masses_g))
+            "held-out mass " + ", ".join(f"{m:g} g" for m in lf.model.holdout_masses_g),
+            options=figures)
     return fig_paths
 
 
@@ -363,7 +365,8 @@ def _headline(opts: LoadModelOptions, lf: LoadFit) -> str:
 
 
 def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadModelOptions(), *,
-                     overwrite: bool = False, progress: Progress = no_progress) -> RunResult:
+                     overwrite: bool = False, progress: Progress = no_progress,
+                     figures: FigureOptions | None = None) -> RunResult:
     """Fit the load model of thesis Fig. 4.10 on takes of the same inputs at several masses.
 
     Parameters
@@ -377,6 +380,8 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
         Model folder: ``load_model.json``, ``pairs.parquet``, ``errors.csv``,
         ``learning_curve.csv``, ``figures/``, ``report.md``, ``report.html``, ``manifest.json``.
     opts : LoadModelOptions
+    figures : FigureOptions, optional
+        Formats and dpi of the figures (``--figure-format``, ``--dpi``; default PNG at 200 dpi).
 
     Returns
     -------
@@ -402,10 +407,12 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
         lc = lf.result.learning_curve
         write_table({"epoch": np.arange(len(lc)), "train_mse": lc[:, 0], "val_mse": lc[:, 1]},
                     csv=tmp / "learning_curve.csv")
-        fig_paths = _figures(tmp / "figures", lf)
+        figures = figures or FigureOptions()
+        fig_paths = _figures(tmp / "figures", lf, figures)
         sizing = write_sizing(tmp, "load model", {} if lf.search is None
                               else {"load model": lf.search}, curves,
-                              "load model: held-out (validation) error vs training pairs")
+                              "load model: held-out (validation) error vs training pairs",
+                              figures=figures)
         t_total = time.perf_counter() - t0
         counts = {"pairs": len(lf.pairs), "fit_pairs": len(lf.fit_pairs),
                   "holdout_pairs": len(lf.holdout_pairs), "dropped_frames": lf.pairs.dropped,
@@ -750,7 +757,7 @@ def apply_load(take: TakeData, cfg, load: LoadOptions, config) -> tuple[TakeData
 
 
 def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts,
-                 family: str) -> dict:
+                 family: str, *, figures: FigureOptions = FigureOptions()) -> dict:
     """Write ``load_pose.parquet`` (+ the comparison figures); return the report's numbers."""
     n = ctx.frame.size
     cols: dict = {"frame": ctx.frame, "mass_g": np.full(n, ctx.mass_g)}
@@ -807,9 +814,9 @@ def load_outputs(out: Path, ctx: LoadContext, fc, take_pred: TakeData, cfg, opts
         })
         info["figures"]["shapes"] = pload.loaded_shapes(
             figs / "loaded_shapes.png", pred_bb, trk_bb, free_bb, ctx.tracked.level_points,
-            ctx.frame, ctx.mass_g)
+            ctx.frame, ctx.mass_g, options=figures)
         info["figures"]["tip_error"] = pload.tip_error_over_frames(
-            figs / "tip_error.png", ctx.frame, e_mm, b_mm, mp, mt, mf)
+            figs / "tip_error.png", ctx.frame, e_mm, b_mm, mp, mt, mf, options=figures)
     write_table(cols, parquet=out / "load_pose.parquet")
     return info
 

@@ -54,7 +54,7 @@ from phshape.pipeline.takestream import (
     truth_columns,
     whole_take_checks,
 )
-from phshape.plot import FigureOptions, figure_output
+from phshape.plot import FigureOptions
 from phshape.plot.animation import MAX_FRAMES as ANIMATION_FRAMES
 from phshape.plot.animation import decimate
 
@@ -107,10 +107,10 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     ``chunk_frames``: frames with a pose per chunk (see :func:`phshape.pipeline.measures.chunk_size`);
     the outputs equal a one-chunk run.
     """
-    with figure_output(figures):
-        res = compute_take(path, name, config, family, opts, Path(out) / SCRATCH, calibration,
-                           load, animate, chunk_frames, run)
-        report.write_take(res, Path(out), run.progress if run is not None else no_progress)
+    res = compute_take(path, name, config, family, opts, Path(out) / SCRATCH, calibration,
+                       load, animate, chunk_frames, run)
+    report.write_take(res, Path(out), run.progress if run is not None else no_progress,
+                      figures=figures or FigureOptions())
     return {"name": name, "path": str(path), **res.counts, "_store": str(res.store.folder),
             "_truth": res.truth_path is not None, "_time": res.time_us,
             "_levels": bool(res.level_names)}

@@ -39,7 +39,7 @@ from phshape.pipeline.takestream import (
     write_store_errors,
     write_store_truth_errors,
 )
-from phshape.plot import current_output
+from phshape.plot import FigureOptions
 from phshape.plot import shapes as pshapes
 from phshape.plot.animation import animate_take, decimate
 from phshape.plot.compare import truth_error_vs_h
@@ -108,7 +108,8 @@ class _TakeInfo:
 
 def _shape_figures(figs: Path, store: FrameStore, ts: TakeShapes, family: str,
                    level_names: list, cfg, rule, anim, samples: int, out: Path,
-                   progress: Progress = no_progress) -> dict:
+                   progress: Progress = no_progress, *,
+                   figures: FigureOptions = FigureOptions()) -> dict:
     """The figures from the store: the 12 shapes read back from backbone.parquet, the
     workspace and length/energy plots over at most FIGURE_FRAMES evenly spread frames."""
     n = store.n
@@ -119,7 +120,7 @@ def _shape_figures(figs: Path, store: FrameStore, ts: TakeShapes, family: str,
     lv_pick = store.read_rows("levels", pick) if level_names else None
     fig_paths = {"shapes": pshapes.shapes_along_take(
         figs / "shapes_3d.png", _backbones_at(out, ranks, samples), frames_at, lv_pick,
-        store.read_rows("tip", pick), family)}
+        store.read_rows("tip", pick), family, options=figures)}
     rows = decimate(n, FIGURE_FRAMES)
     tm = store.read_rows("time", rows)
     if rule is not None:
@@ -129,17 +130,18 @@ def _shape_figures(figs: Path, store: FrameStore, ts: TakeShapes, family: str,
     levels = store.read_rows("levels", rows) if level_names else None
     fig_paths["workspace"] = pshapes.workspace(figs / "workspace.png",
                                                np.where(valid[:, None], tips, np.nan), levels,
-                                               level_names, tm)
+                                               level_names, tm, options=figures)
     measured = store.read_rows("measured", rows)
     fig_paths["length_energy"] = pshapes.length_energy(
         figs / "length_energy.png", tm, store.read_rows("length_mm", rows),
         store.read_rows("bending_energy", rows), family,
         measured if np.any(np.isfinite(measured)) else None,
-        float(np.sum(cfg.robot.section_lengths_mm)))
+        float(np.sum(cfg.robot.section_lengths_mm)), options=figures)
     if ts.truth_path is not None:
         fig_paths["truth_h"] = truth_error_vs_h(figs / "truth_error_vs_h.png",
                                                 np.concatenate(ts.truth_samples["h"]),
-                                                {family: np.concatenate(ts.truth_samples["d"])})
+                                                {family: np.concatenate(ts.truth_samples["d"])},
+                                                options=figures)
     if anim is not None:
         fig_paths["animation"] = animate_take(
             figs / "animation.gif", anim["frame"], anim["time"], {family: anim["bbs"]},
@@ -254,9 +256,9 @@ def _distance_sentence(measured: Measured | None) -> str:
     return s
 
 
-def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress) -> None:
-    """The take's outputs in ``out`` (the figure options of the enclosing
-    :func:`phshape.plot.figure_output`)."""
+def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress, *,
+               figures: FigureOptions = FigureOptions()) -> None:
+    """The take's outputs in ``out`` (figures in the formats and dpi of ``figures``)."""
     store, family, level_names, cfg, opts = res.store, res.family, res.level_names, res.cfg, \
         res.opts
     _publish_shapes(out, res.scratch, res.rule)
@@ -269,11 +271,12 @@ def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress) -> 
     if res.truth_path is not None:
         write_store_truth_errors(out, store, [family], res.words)
     fig_paths = _shape_figures(out / "figures", store, res, family, level_names, cfg, res.rule,
-                               res.anim, opts.samples, out, progress)
+                               res.anim, opts.samples, out, progress, figures=figures)
     # --- load model: load_pose.parquet and the comparison with a tracked loaded take ---------
     load, load_ctx, load_info = res.load, res.load_ctx, None
     if load_ctx is not None:
-        load_info = load_outputs(out, load_ctx, res.curves, res.take, cfg, opts, family)
+        load_info = load_outputs(out, load_ctx, res.curves, res.take, cfg, opts, family,
+                                 figures=figures)
     # --- end load model ------------------------------------------------------------------------
     t_total = time.perf_counter() - res.started
     counts = res.counts
@@ -283,8 +286,8 @@ def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress) -> 
         {**res.timings, "total": t_total, "time_per_posture_us": res.time_us},
         {"family": family, **asdict(opts),
          "chunk_frames": None if load_ctx is not None else chunk_size(res.chunk_frames),
-         "figure_formats": list(current_output().formats),
-         "dpi": current_output().dpi, "animate": res.animate},
+         "figure_formats": list(figures.formats),
+         "dpi": figures.dpi, "animate": res.animate},
     )
     manifest["stream"] = {"streamed": res.streamed, "pieces": res.pieces}
     if res.truth_path is not None:

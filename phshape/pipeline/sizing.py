@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from phshape.io.outputs import write_table
+from phshape.plot import FigureOptions
 from phshape.plot import learning as plearning
 
 SEARCH_COLUMNS = ("network", "hidden", "n_params", "mse_train", "mse_val", "best_epoch",
@@ -21,8 +22,10 @@ def _size(hidden) -> str:
     return "-".join(str(int(h)) for h in hidden)
 
 
-def write_sizing(out: Path, network: str, searches: dict, curves, title: str) -> dict:
-    """Write the sizing tables and figure into ``out``; return what :func:`sizing_report` needs.
+def write_sizing(out: Path, network: str, searches: dict, curves, title: str, *,
+                 figures: FigureOptions = FigureOptions()) -> dict:
+    """Write the sizing tables and figure (formats and dpi of ``figures``) into ``out``; return
+    what :func:`sizing_report` needs.
 
     ``searches``: network name -> :class:`phshape.learn.sizing.SizeSearch` (may be empty);
     ``curves``: :class:`phshape.learn.sizing.LearningCurve` of ``network`` (may be empty).
@@ -48,7 +51,8 @@ def write_sizing(out: Path, network: str, searches: dict, curves, title: str) ->
                     cols[k].append(v)
         write_table(cols, csv=out / "learning_vs_postures.csv")
         fig = plearning.learning_vs_postures(out / "figures" / "learning_vs_postures.png",
-                                             curves, searches.get(network), title=title)
+                                             curves, searches.get(network), title=title,
+                                             options=figures)
     return {"network": network, "searches": searches, "curves": list(curves or []),
             "figure": fig}
 

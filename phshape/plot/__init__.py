@@ -1,8 +1,8 @@
 """Figures (matplotlib, object-oriented API, Agg canvas; no pyplot global state).
 
 Every function takes numpy arrays (mm, base frame) and writes one figure, in every format of the
-current :class:`FigureOptions` (PNG by default; SVG and PDF are real vector files with the text
-kept as text). One style for the whole tool: each curve family and each IK/FK method has a fixed
+:class:`FigureOptions` it is given (keyword ``options``; PNG at 200 dpi by default; SVG and PDF
+are real vector files with the text kept as text). One style for the whole tool: each curve family and each IK/FK method has a fixed
 colour and line style (:data:`STYLES`, colour-blind safe: Okabe-Ito and Paul Tol colours), the
 same in every figure and every command, no two sharing a colour; references (tracked, measured,
 truth) are black, dashed or with markers, drawn on top of the estimates.
@@ -10,9 +10,6 @@ truth) are black, dashed or with markers, drawn on top of the estimates.
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,25 +72,6 @@ def parse_formats(spec: str | None) -> tuple[str, ...]:
     return out
 
 
-_OUTPUT: contextvars.ContextVar[FigureOptions | None] = contextvars.ContextVar(
-    "phshape_figure_output", default=None)
-
-
-@contextlib.contextmanager
-def figure_output(options: FigureOptions | None) -> Iterator[FigureOptions]:
-    """Figures saved inside this block use ``options`` (formats and dpi)."""
-    token = _OUTPUT.set(options or FigureOptions())
-    try:
-        yield current_output()
-    finally:
-        _OUTPUT.reset(token)
-
-
-def current_output() -> FigureOptions:
-    """The figure options in effect (PNG at 200 dpi outside any :func:`figure_output` block)."""
-    return _OUTPUT.get() or FigureOptions()
-
-
 def style(name: str, i: int = 0) -> dict:
     """Keyword arguments (color, ls) of a family / method / reference for ``ax.plot``."""
     if name in REFERENCE_NAMES:
@@ -116,14 +94,14 @@ _VECTOR_RC = {"svg.fonttype": "none", "pdf.fonttype": 42, "ps.fonttype": 42,
               "svg.hashsalt": "phshape", "pdf.compression": 6}
 
 
-def save(fig: Figure, path: Path) -> Path:
-    """Write ``fig`` as ``path`` with each suffix of the current formats (atomic per file).
+def save(fig: Figure, path: Path, options: FigureOptions = FigureOptions()) -> Path:
+    """Write ``fig`` as ``path`` with each suffix of ``options.formats`` (atomic per file).
 
     Returns the file a report embeds: the PNG if one is written, else the SVG, else the PDF.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    opts = current_output()
+    opts = options
     written = {}
     with matplotlib.rc_context(_VECTOR_RC):
         for fmt in opts.formats:

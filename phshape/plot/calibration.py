@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.plot import new_figure, save, style_axes
+from phshape.plot import FigureOptions, new_figure, save, style_axes
 
 
-def learning_curves(path: Path, fits: dict) -> Path:
+def learning_curves(path: Path, fits: dict, *, options: FigureOptions = FigureOptions()) -> Path:
     """Train/validation MSE per epoch of every fitted network (log scale)."""
     k = max(len(fits), 1)
     fig = new_figure(4.2 * k, 3.6)
@@ -27,11 +27,11 @@ def learning_curves(path: Path, fits: dict) -> Path:
             ax.set_ylabel("MSE (output units²)")
         ax.legend(fontsize=7, frameon=False)  # every panel readable on its own
         style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def correction_sizes(path: Path, cp: np.ndarray, corrected: np.ndarray, moved: np.ndarray,
-                     least_squares=None) -> Path:
+                     least_squares=None, *, options: FigureOptions = FigureOptions()) -> Path:
     """Histogram of how far the calibration moves P2/P3 (thesis rule and least squares)."""
     fig = new_figure(7, 3.8)
     ax = fig.add_subplot(1, 1, 1)
@@ -49,4 +49,4 @@ def correction_sizes(path: Path, cp: np.ndarray, corrected: np.ndarray, moved: n
     ax.legend(fontsize=8, frameon=False)
     ax.set_title("how far the calibration moves the free control points")
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)

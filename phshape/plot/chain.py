@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.plot import equal_3d, new_figure, save, style_axes
+from phshape.plot import FigureOptions, equal_3d, new_figure, save, style_axes
 
 #: Link colours (Okabe-Ito): arms blue / vermillion, the rope (any middle link) green, ...
 LINK_COLORS = ["#0072B2", "#009E73", "#D55E00", "#CC79A7", "#E69F00", "#56B4E9"]
@@ -37,7 +37,7 @@ def _pick_frames(ok: np.ndarray, k: int) -> np.ndarray:
 
 def chain_frames(path: Path, names: list[str], backbones: list[np.ndarray],
                  levels: list[np.ndarray], frames: np.ndarray, up_axis: str = "y",
-                 control_points: list[np.ndarray] | None = None, n_frames: int = 4) -> Path:
+                 control_points: list[np.ndarray] | None = None, n_frames: int = 4, *, options: FigureOptions = FigureOptions()) -> Path:
     """The whole chain in a few frames: one 3-D panel each, plus a front view of all of them.
 
     Parameters
@@ -114,10 +114,10 @@ def chain_frames(path: Path, names: list[str], backbones: list[np.ndarray],
     views[0][0].legend(fontsize=8, frameon=False, loc="lower center", ncol=len(names))
     fig.suptitle("chain reconstructed with one quintic PH curve per link "
                  "(dotted: control polygons)", fontsize=11)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def link_errors(path: Path, names: list[str], dists: list[np.ndarray], time: np.ndarray) -> Path:
+def link_errors(path: Path, names: list[str], dists: list[np.ndarray], time: np.ndarray, *, options: FigureOptions = FigureOptions()) -> Path:
     """Marker-distance error per link: distribution (box) and per-frame mean over time."""
     fig = new_figure(11, 4.2)
     ax1, ax2 = fig.subplots(1, 2, width_ratios=[1, 2.2])
@@ -151,4 +151,4 @@ def link_errors(path: Path, names: list[str], dists: list[np.ndarray], time: np.
     for ax in (ax1, ax2):
         style_axes(ax)
         ax.set_ylim(bottom=0)
-    return save(fig, path)
+    return save(fig, path, options)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.plot import REFERENCE, equal_3d, new_figure, save, style, style_axes
+from phshape.plot import REFERENCE, FigureOptions, equal_3d, new_figure, save, style, style_axes
 
 #: Marker colours of tie groups in the winner map (greys: no curve family uses them).
 TIE_COLORS = ["#BBBBBB", "#777777", "#DDDDDD", "#444444"]
@@ -59,7 +59,7 @@ def _line_kw(name: str, i: int) -> dict:
 
 
 def error_per_posture(path: Path, frames: np.ndarray, means: dict[str, np.ndarray],
-                      no_solution: dict[str, np.ndarray] | None = None) -> Path:
+                      no_solution: dict[str, np.ndarray] | None = None, *, options: FigureOptions = FigureOptions()) -> Path:
     """Per-posture mean marker distance for each curve (thesis Fig. 3.26).
 
     ``no_solution[c]`` (n,) bool: postures with a pose where curve c has no solution; they are
@@ -77,7 +77,7 @@ def error_per_posture(path: Path, frames: np.ndarray, means: dict[str, np.ndarra
             xs = x[ns] if x.size <= LINE_POINTS else _one_per_bin(x[ns], x.size)
         keep = x if x.size <= LINE_POINTS else minmax_decimate(m)
         lines.append(PostureLine(name, x[keep], m[keep], xs, lab))
-    return draw_error_per_posture(path, lines)
+    return draw_error_per_posture(path, lines, options=options)
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,7 @@ class PostureLine:
     label: str
 
 
-def draw_error_per_posture(path: Path, lines: list[PostureLine]) -> Path:
+def draw_error_per_posture(path: Path, lines: list[PostureLine], *, options: FigureOptions = FigureOptions()) -> Path:
     """The figure of :func:`error_per_posture` from the points to draw (a streamed take's)."""
     fig = new_figure(11, 4.6)
     ax = fig.add_subplot(1, 1, 1)
@@ -107,10 +107,10 @@ def draw_error_per_posture(path: Path, lines: list[PostureLine]) -> Path:
     ax.set_title("marker distance per posture")
     ax.legend(fontsize=8, frameon=False, ncol=2)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def win_share(path: Path, names: list[str], counts: list[float], n_common: int) -> Path:
+def win_share(path: Path, names: list[str], counts: list[float], n_common: int, *, options: FigureOptions = FigureOptions()) -> Path:
     """Share of postures each curve is closest (a tie between k curves gives each 1/k)."""
     fig = new_figure(7.5, 4.2)
     ax = fig.add_subplot(1, 1, 1)
@@ -126,10 +126,10 @@ def win_share(path: Path, names: list[str], counts: list[float], n_common: int) 
     ax.set_title(f"best curve per posture ({n_common} postures where every curve exists;\n"
                  "ties split equally)", fontsize=10)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndarray]) -> Path:
+def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndarray], *, options: FigureOptions = FigureOptions()) -> Path:
     """Mean distance per tracked level and curve (grouped bars)."""
     fig = new_figure(8, 4.4)
     ax = fig.add_subplot(1, 1, 1)
@@ -147,13 +147,13 @@ def error_per_level(path: Path, level_names: list[str], dists: dict[str, np.ndar
     ax.set_title("marker distance per tracked level")
     ax.legend(fontsize=8, frameon=False)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def best_worst_postures(path: Path, frame_ids: list[int], titles: list[str],
                         curves: list[dict[str, np.ndarray]], levels: list[np.ndarray],
                         tips: list[np.ndarray], level_names: list[str] | None = None,
-                        deviations: list[dict] | None = None, suptitle: str = "") -> Path:
+                        deviations: list[dict] | None = None, suptitle: str = "", *, options: FigureOptions = FigureOptions()) -> Path:
     """Selected postures in 3-D with tracked points and every curve (thesis Figs. 3.19, 3.27).
 
     Below each 3-D view a deviation view: each curve's distance to the reference against h
@@ -185,7 +185,7 @@ def best_worst_postures(path: Path, frame_ids: list[int], titles: list[str],
             _deviation(fig.add_subplot(gs[1, j]), deviations[j], j == 0)
     if suptitle:
         fig.suptitle(suptitle, fontsize=10)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def _deviation(ax, dev: dict, legend: bool) -> None:
@@ -207,7 +207,7 @@ def _deviation(ax, dev: dict, legend: bool) -> None:
 
 
 def winner_map(path: Path, tips: np.ndarray, winners: list[tuple[str, ...]],
-               names: list[str]) -> Path:
+               names: list[str], *, options: FigureOptions = FigureOptions()) -> Path:
     """Tip positions coloured by the closest curve; postures where curves tie are shown as ties.
 
     ``winners[f]``: the tuple of curves tied for closest in posture f (empty: not compared).
@@ -233,10 +233,10 @@ def winner_map(path: Path, tips: np.ndarray, winners: list[tuple[str, ...]],
         style_axes(ax)
     axs[0].legend(fontsize=8, frameon=False)
     fig.suptitle("where in the workspace each curve is closest (common postures; ties shown as ties)")
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def truth_error_vs_h(path: Path, h: np.ndarray, dists: dict[str, np.ndarray]) -> Path:
+def truth_error_vs_h(path: Path, h: np.ndarray, dists: dict[str, np.ndarray], *, options: FigureOptions = FigureOptions()) -> Path:
     """Distance of the true backbone to each curve against h: median and 90 % band over postures.
 
     ``h`` (n, k) and ``dists[c]`` (n, k), NaN for padding / frames without truth or solution.
@@ -263,4 +263,4 @@ def truth_error_vs_h(path: Path, h: np.ndarray, dists: dict[str, np.ndarray]) ->
     ax.set_title("error against the ground truth along the backbone (band: 5-95 % of postures)")
     ax.legend(fontsize=8, frameon=False)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)

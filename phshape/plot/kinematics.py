@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.patches import Patch
 
-from phshape.plot import REFERENCE, equal_3d, new_figure, save, style, style_axes
+from phshape.plot import REFERENCE, FigureOptions, equal_3d, new_figure, save, style, style_axes
 from phshape.plot.compare import LINE_POINTS, minmax_decimate
 
 #: Tube names as mathtext: total lengths L_i and section-1 lengths ell_i (``l1`` reads as ``I1``).
@@ -15,7 +15,7 @@ _NAMES = ("$L_1$", "$L_2$", "$L_3$", r"$\ell_1$", r"$\ell_2$", r"$\ell_3$")
 
 
 def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndarray,
-                      tubes: list[int], title: str, names: list[str] | None = None) -> Path:
+                      tubes: list[int], title: str, names: list[str] | None = None, *, options: FigureOptions = FigureOptions()) -> Path:
     """One panel per tube: each method's length and the measurement over the take.
 
     ``names`` labels every column of ``measured`` (default the CBHA's L1..L3, l1..l3). Takes of
@@ -38,7 +38,7 @@ def lengths_over_take(path: Path, time: np.ndarray, est: dict, measured: np.ndar
     np.atleast_1d(axs)[0].legend(fontsize=8, frameon=False, ncol=len(est) + 1, loc="upper right")
     np.atleast_1d(axs)[0].set_title(title)
     np.atleast_1d(axs)[-1].set_xlabel("time (s)")
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def _line_points(y: np.ndarray) -> np.ndarray | slice:
@@ -54,7 +54,7 @@ def _mathtext(name: str) -> str:
 
 
 def ik_errors(path: Path, est: dict, measured: np.ndarray, names: list[str] | None = None,
-              actuator: str = "tube") -> Path:
+              actuator: str = "tube", *, options: FigureOptions = FigureOptions()) -> Path:
     """Box plots of |error| per actuator and method (``names``: as :func:`lengths_over_take`;
     ``actuator``: "tube" or "tendon", for the title)."""
     labels = _NAMES if names is None else [_mathtext(nm) for nm in names]
@@ -84,10 +84,10 @@ def ik_errors(path: Path, est: dict, measured: np.ndarray, names: list[str] | No
     ax.set_title(f"{actuator}-length errors (boxes: quartiles, whiskers: 1.5 IQR)")
     ax.legend(handles=handles, fontsize=8, frameon=False)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def fk_trajectory(path: Path, ref: np.ndarray, tips: dict) -> Path:
+def fk_trajectory(path: Path, ref: np.ndarray, tips: dict, *, options: FigureOptions = FigureOptions()) -> Path:
     """Tracked tip trajectory and each FKM's (3-D and x-z view)."""
     fig = new_figure(11, 5)
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
@@ -108,10 +108,10 @@ def fk_trajectory(path: Path, ref: np.ndarray, tips: dict) -> Path:
     style_axes(ax2)
     ax3.set_title("tip trajectory (base frame)")
     ax2.set_title("side view (x-z)")
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def fk_errors(path: Path, time: np.ndarray, ref: np.ndarray, tips: dict) -> Path:
+def fk_errors(path: Path, time: np.ndarray, ref: np.ndarray, tips: dict, *, options: FigureOptions = FigureOptions()) -> Path:
     fig = new_figure(10, 3.6)
     ax = fig.add_subplot(1, 1, 1)
     for i, (m, t) in enumerate(tips.items()):
@@ -122,4 +122,4 @@ def fk_errors(path: Path, time: np.ndarray, ref: np.ndarray, tips: dict) -> Path
     ax.set_yscale("log")
     ax.legend(fontsize=8, frameon=False)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phshape.plot import new_figure, save, style_axes
+from phshape.plot import FigureOptions, new_figure, save, style_axes
 
 #: Colour-blind-safe (Okabe-Ito): (validation, training) pairs for up to two learning curves,
 #: then the size search's pair; every series of a figure has its own colour.
@@ -25,7 +25,7 @@ def _label(hidden) -> str:
 
 
 def learning_vs_postures(path: Path, curves, search=None, *, title: str = "",
-                         unit: str = "output units²") -> Path:
+                         unit: str = "output units²", options: FigureOptions = FigureOptions()) -> Path:
     """Validation (solid) and training (dashed) MSE against training postures, per hidden size;
     with a size search, a second panel of MSE against hidden size (the chosen one marked)."""
     k = 2 if search is not None else 1
@@ -58,4 +58,4 @@ def learning_vs_postures(path: Path, curves, search=None, *, title: str = "",
         ax2.set_title("Size search (same split)", fontsize=10)
         ax2.legend(fontsize=7, frameon=False)
         style_axes(ax2)
-    return save(fig, path)
+    return save(fig, path, options)

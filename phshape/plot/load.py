@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 from matplotlib import cm
 
-from phshape.plot import color, equal_3d, new_figure, save, style_axes
+from phshape.plot import FigureOptions, color, equal_3d, new_figure, save, style_axes
 
 _PRED = color("quintic-ph")
 _TRACKED = color("measured")
 _FREE = "#999999"
 
 
-def learning_curve(path: Path, curve: np.ndarray, best_epoch: int, stop_reason: str) -> Path:
+def learning_curve(path: Path, curve: np.ndarray, best_epoch: int, stop_reason: str, *, options: FigureOptions = FigureOptions()) -> Path:
     """Train and validation MSE per epoch (log scale), the kept epoch marked.
 
     curve : (n_epochs + 1, 2) train, validation MSE in output units.
@@ -37,11 +37,11 @@ def learning_curve(path: Path, curve: np.ndarray, best_epoch: int, stop_reason: 
     ax.set_title("load model: learning curves")
     ax.legend(frameon=False, fontsize=8)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def predicted_vs_tracked(path: Path, free: np.ndarray, tracked: np.ndarray, pred: np.ndarray,
-                         mass: np.ndarray, label: str) -> Path:
+                         mass: np.ndarray, label: str, *, options: FigureOptions = FigureOptions()) -> Path:
     """Free-load, tracked loaded and predicted loaded tips; error histogram.
 
     free, tracked, pred : (n, 3) mm; mass : (n,) g.
@@ -86,10 +86,10 @@ def predicted_vs_tracked(path: Path, free: np.ndarray, tracked: np.ndarray, pred
     ax.set_title("tip error")
     ax.legend(fontsize=8, frameon=False)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
-def error_by_mass(path: Path, rows: list[dict]) -> Path:
+def error_by_mass(path: Path, rows: list[dict], *, options: FigureOptions = FigureOptions()) -> Path:
     """Mean tip error per mass (test set and held-out masses): model vs. the free-load pose."""
     fig = new_figure(7.5, 4.2)
     ax = fig.add_subplot(1, 1, 1)
@@ -113,12 +113,12 @@ def error_by_mass(path: Path, rows: list[dict]) -> Path:
     ax.set_title("tip error per mass (test pairs; held-out masses: all pairs)")
     ax.legend(frameon=False, fontsize=8)
     style_axes(ax)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def loaded_shapes(path: Path, pred_bb: np.ndarray, trk_bb: np.ndarray, free_bb: np.ndarray,
                   levels: np.ndarray, frames: np.ndarray, mass_g: float,
-                  max_shapes: int = 6) -> Path:
+                  max_shapes: int = 6, *, options: FigureOptions = FigureOptions()) -> Path:
     """Thesis Fig. 4.13: shapes from the predicted and the tracked loaded pose.
 
     pred_bb, trk_bb, free_bb : (n, n_h, 3) sampled backbones (NaN rows where no curve);
@@ -161,12 +161,12 @@ def loaded_shapes(path: Path, pred_bb: np.ndarray, trk_bb: np.ndarray, free_bb: 
     ax2.set_xlabel("x (mm)")
     ax2.set_ylabel("z (mm)")
     style_axes(ax2)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def tip_error_over_frames(path: Path, frames: np.ndarray, err_mm: np.ndarray,
                           free_err_mm: np.ndarray, dist_pred: np.ndarray,
-                          dist_trk: np.ndarray, dist_free: np.ndarray | None = None) -> Path:
+                          dist_trk: np.ndarray, dist_free: np.ndarray | None = None, *, options: FigureOptions = FigureOptions()) -> Path:
     """Tip error (model vs. free-load pose) and the marker distances of the shapes per frame."""
     fig = new_figure(10, 5.5)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
@@ -187,4 +187,4 @@ def tip_error_over_frames(path: Path, frames: np.ndarray, err_mm: np.ndarray,
     for ax in (ax1, ax2):
         style_axes(ax)
     ax1.set_title("loaded take: tip error and marker distances")
-    return save(fig, path)
+    return save(fig, path, options)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib import cm
 
-from phshape.plot import REFERENCE, color, equal_3d, new_figure, save, style_axes
+from phshape.plot import REFERENCE, FigureOptions, color, equal_3d, new_figure, save, style_axes
 
 #: Tracked levels (Paul Tol colours not used by any curve family or method; no red/green pair).
 LEVEL_COLORS = ["#AA4499", "#44AA99", "#DDAA33", "#661100", "#88CCEE"]
@@ -27,7 +27,7 @@ def shape_picks(ok: np.ndarray, max_shapes: int = 12) -> np.ndarray:
 
 def shapes_along_take(path: Path, backbones: np.ndarray, frames: np.ndarray,
                       levels: np.ndarray | None, tips: np.ndarray, family: str,
-                      max_shapes: int = 12) -> Path:
+                      max_shapes: int = 12, *, options: FigureOptions = FigureOptions()) -> Path:
     """Several shapes spread along the take, coloured by time, with their tracked points.
 
     backbones : (n, n_h, 3); levels : (n, m, 3) or None; tips : (n, 3).
@@ -57,11 +57,11 @@ def shapes_along_take(path: Path, backbones: np.ndarray, frames: np.ndarray,
     ax2.set_xlabel("x (mm)")
     ax2.set_ylabel("z (mm, base tangent)")
     style_axes(ax2)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def workspace(path: Path, tips: np.ndarray, levels: np.ndarray | None,
-              level_names: list[str] | None, time: np.ndarray) -> Path:
+              level_names: list[str] | None, time: np.ndarray, *, options: FigureOptions = FigureOptions()) -> Path:
     """Tip and tracked-level positions over the take: 3-D and two projections."""
     fig = new_figure(12, 4.4)
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
@@ -90,12 +90,12 @@ def workspace(path: Path, tips: np.ndarray, levels: np.ndarray | None,
     equal_3d(ax3, np.concatenate(pts))
     ax3.set_title("workspace: tip (colour = time), levels", fontsize=10)
     fig.colorbar(sc, ax=axs[1], label="time (s)", shrink=0.8)
-    return save(fig, path)
+    return save(fig, path, options)
 
 
 def length_energy(path: Path, time: np.ndarray, length: np.ndarray, energy: np.ndarray,
                   family: str, measured_length: np.ndarray | None = None,
-                  nominal_length: float | None = None) -> Path:
+                  nominal_length: float | None = None, *, options: FigureOptions = FigureOptions()) -> Path:
     """Backbone length and bending energy over the take."""
     fig = new_figure(10, 5.5)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
@@ -114,4 +114,4 @@ def length_energy(path: Path, time: np.ndarray, length: np.ndarray, energy: np.n
     for ax in (ax1, ax2):
         style_axes(ax)
     ax1.set_title("backbone length and bending energy over the take")
-    return save(fig, path)
+    return save(fig, path, options)

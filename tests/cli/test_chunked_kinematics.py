@@ -146,7 +146,7 @@ def test_bad_chunk_frames_is_a_usage_error(long_take, tmp_path):
 def test_long_length_lines_are_drawn_from_their_envelope(monkeypatch, tmp_path):
     """Above LINE_POINTS frames each line keeps every bin's min and max, from a few points."""
     figs = []
-    monkeypatch.setattr(pk, "save", lambda fig, path: figs.append(fig) or path)
+    monkeypatch.setattr(pk, "save", lambda fig, path, options=None: figs.append(fig) or path)
     rng = np.random.default_rng(3)
     n = pc.LINE_POINTS + 5_001
     t = np.arange(n) / 120.0
@@ -174,8 +174,8 @@ def test_fk_figures_of_a_long_take_draw_evenly_spread_frames(long_take, tmp_path
     drawn = {}
     monkeypatch.setattr(kinematics, "FIGURE_FRAMES", 50)
     real = pk.fk_errors
-    monkeypatch.setattr(pk, "fk_errors", lambda path, t, ref, tips: drawn.update(
-        t=t, ref=ref, tips=tips) or real(path, t, ref, tips))
+    monkeypatch.setattr(pk, "fk_errors", lambda path, t, ref, tips, **kw: drawn.update(
+        t=t, ref=ref, tips=tips) or real(path, t, ref, tips, **kw))
     run_quiet("fk", long_take, "--methods", "arc", "--out", tmp_path / "o")
     tips = pd.read_parquet(tmp_path / "o" / "tips.parquet").query("method == 'arc'")
     n = len(tips)

@@ -20,7 +20,7 @@ def figures(monkeypatch):
     """Record every Figure the plot functions save (instead of writing it)."""
     seen = []
 
-    def record(fig, path):
+    def record(fig, path, options=None):
         seen.append(fig)
         return path
 
@@ -150,8 +150,7 @@ def test_save_writes_every_format_with_text_as_text(tmp_path):
     ax = fig.add_subplot(1, 1, 1)
     ax.plot([0, 1], [0, 1], label="quintic-ph")
     ax.set_title("a searchable title")
-    with pp.figure_output(pp.FigureOptions(("svg", "pdf", "png"), dpi=50)):
-        main = pp.save(fig, tmp_path / "f.png")
+    main = pp.save(fig, tmp_path / "f.png", pp.FigureOptions(("svg", "pdf", "png"), dpi=50))
     assert main == tmp_path / "f.png"
     assert "a searchable title" in (tmp_path / "f.svg").read_text()
     pdf = (tmp_path / "f.pdf").read_bytes()
@@ -175,7 +174,7 @@ def test_load_and_chain_figures_follow_the_palette_rule(monkeypatch):
 
     seen = []
     for mod in (pl, pch):
-        monkeypatch.setattr(mod, "save", lambda fig, path: seen.append(fig) or path)
+        monkeypatch.setattr(mod, "save", lambda fig, path, options=None: seen.append(fig) or path)
     rng = np.random.default_rng(0)
     n = 60
     mass = np.repeat([0.0, 100.0, 200.0], n // 3)
@@ -203,7 +202,7 @@ def test_learning_figure_gives_every_series_its_own_colour(monkeypatch):
     from phshape.plot import learning as plg
 
     seen = []
-    monkeypatch.setattr(plg, "save", lambda fig, path: seen.append(fig) or path)
+    monkeypatch.setattr(plg, "save", lambda fig, path, options=None: seen.append(fig) or path)
     curves = [NS(hidden=(h,), n_train=[100, 200, 400], mse_train=[0.1, 0.09, 0.08],
                  mse_val=[0.3, 0.2, 0.15]) for h in (80, 10)]
     trials = [NS(hidden=(h,), n_params=14 * h + 4, mse_train=1 / h, mse_val=2 / h)
