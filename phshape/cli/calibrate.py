@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
@@ -83,7 +83,7 @@ def calibrate(
                           hidden=hidden, seed=seed, use_lengths=use_lengths, opts=opts,
                           max_epochs=max_epochs,
                           overwrite=overwrite, progress=prog, figures=figs,
-                          traceback=traceback, strict=strict)
+                          run=new_run(strict=strict), traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
@@ -50,7 +50,7 @@ def calibrate_fk(
     guard_out(out, takes, config, overwrite=overwrite, traceback=traceback)
     with progress_bar(quiet, "calibrate-fk") as prog:
         res = run_command(run, takes, config, out, overwrite=overwrite, progress=prog,
-                          traceback=traceback, strict=strict)
+                          run=new_run(strict=strict), traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

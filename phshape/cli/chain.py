@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     DpiOpt,
     EnergyOpt,
@@ -64,7 +64,7 @@ def chain(
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "chain") as prog:
         res = run_command(run, take, config, out, opts, overwrite=overwrite, progress=prog,
-                          figures=figs, traceback=traceback, strict=strict)
+                          figures=figs, run=new_run(strict=strict), traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import run_command
+from phshape.cli import new_run, run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
@@ -64,7 +64,7 @@ def train_hybrid(
         res = run_command(run, takes, config, out, modules=mods,
                           hidden=None if hidden is None else (hidden,), seed=seed,
                           max_epochs=max_epochs, overwrite=overwrite, progress=prog,
-                          traceback=traceback, strict=strict)
+                          run=new_run(strict=strict), traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from phshape.cli import ExitStatus, fail, run_command
+from phshape.cli import ExitStatus, fail, new_run, run_command
 from phshape.cli._common import (
     TAKES_HELP,
     ConfigOpt,
@@ -93,7 +93,8 @@ def load_model(
     figs = figure_options(figure_format, dpi)
     with progress_bar(quiet, "load-model") as prog:
         res = run_command(train_load_model, takes, config, out, opts, overwrite=overwrite,
-                          progress=prog, figures=figs, traceback=traceback, strict=strict)
+                          progress=prog, figures=figs, run=new_run(strict=strict),
+                          traceback=traceback)
     report_paths(out, quiet, res.headline)
 
 

@@ -15,25 +15,11 @@ import math
 import platform
 import shlex
 import sys
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
 from phshape.io.latex import booktabs_table
-
-#: Returns the run's warning lines for the report being rendered (set by phshape.pipeline.common).
-_notes_provider: list[Callable[[], list[str]]] = []
-
-
-def set_notes_provider(provider: Callable[[], list[str]]) -> None:
-    """Install the function whose lines every report shows under "Warnings" (after the headline)."""
-    _notes_provider[:] = [provider]
-
-
-def _notes() -> list[str]:
-    return list(_notes_provider[0]()) if _notes_provider else []
-
 
 #: References named in every report's method paragraph.
 THESIS = ("I. Singh, *Curve based approach for shape reconstruction of continuum manipulators*, "
@@ -119,10 +105,20 @@ class _Block:
 
 @dataclass
 class Report:
-    """An ordered list of report blocks rendered to Markdown and HTML."""
+    """An ordered list of report blocks rendered to Markdown and HTML.
+
+    ``notes``: the lines of the "Warnings" section shown after the headline (none: no section);
+    the caller sets them with :meth:`warnings` just before rendering (a use case passes its
+    run's report notes: the take's or the batch's warnings).
+    """
 
     title: str
     blocks: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+    def warnings(self, lines) -> None:
+        """The lines of the "Warnings" section (replacing any set before)."""
+        self.notes = list(lines)
 
     def heading(self, text: str, level: int = 2) -> None:
         self.blocks.append(_Block("heading", (level, text)))
@@ -186,8 +182,8 @@ class Report:
 
     # ---- rendering ------------------------------------------------------------------
     def _rendered_blocks(self) -> list:
-        """The blocks, with the run's warnings (if any) after the first paragraph (the headline)."""
-        notes = _notes()
+        """The blocks, with the :attr:`notes` (if any) after the first paragraph (the headline)."""
+        notes = list(self.notes)
         if not notes:
             return list(self.blocks)
         extra = [_Block("heading", (2, "Warnings")), _Block("bullets", notes)]

@@ -34,6 +34,7 @@ from phshape.learn.sizing import learning_curve
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
+    Run,
     RunResult,
     build_curves,
     load_config_for,
@@ -42,7 +43,6 @@ from phshape.pipeline.common import (
     no_progress,
     note_warning,
     resolve_takes,
-    run_folder,
     take_names,
 )
 from phshape.pipeline.sizing import sizing_report, write_sizing
@@ -265,7 +265,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               opts: CurveOptions | None = None, overwrite: bool = False,
               learning: bool = True, max_epochs: int = 1000,
               progress: Progress = no_progress,
-              figures: FigureOptions | None = None) -> RunResult:
+              figures: FigureOptions | None = None, run: Run | None = None) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``.
 
     ``hidden``: neurons of every network's hidden layer (10 is the thesis's); None chooses each
@@ -273,8 +273,10 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     also refit the default run-time network on growing shares of the training postures
     (``learning_curve.csv``, ``figures/learning_vs_postures.png``). ``max_epochs``: the
     Levenberg-Marquardt epoch limit of every network (early stopping usually ends sooner).
-    ``figures``: formats and dpi of the figures (default PNG at 200 dpi).
+    ``figures``: formats and dpi of the figures (default PNG at 200 dpi). ``run``: the command's
+    run (its output folder and warnings; a new one by default).
     """
+    run = run if run is not None else Run("calibrate")
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
     opts = opts or CurveOptions()
@@ -319,7 +321,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     t_fit = time.perf_counter() - t0
     curves = _learning_curves(result, method, seed, max_epochs) if learning else None
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         write_calibration(tmp / "calibration.json", cal)
         applied = AppliedCalibration(tmp / "calibration.json", cal)
         evals = []
@@ -340,9 +342,10 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
             {"fit": t_fit, "total": time.perf_counter() - t0},
             {"method": method, "hidden": "validation" if hidden is None else hidden, "seed": seed, "use_lengths": bool(use_lengths),
-             **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)}))
+             **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)},
+            warnings=run.current_warnings()))
         _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method,
-                sizing)
+                sizing, run)
     return RunResult(out=out, headline=calibrate_headline(n, method, out, evals))
 
 
@@ -482,7 +485,7 @@ def _junctions_paragraph(cal, n: int) -> str:
 
 
 def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, figs, method,
-            sizing):
+            sizing, run: Run):
     rep = Report("phshape calibrate: junction-point calibration of the quintic PH shape")
     n = data["cp"].shape[0]
     corrected, moved, status = corrections["junction"]
@@ -533,6 +536,7 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
     rep.code("phshape reconstruct TAKE --config C --calibration calibration.json --out DIR\n"
              "phshape compare-curves TAKE --config C --calibration calibration.json --out DIR")
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 

@@ -26,12 +26,12 @@ from phshape.io.outputs import atomic_write_text, write_json, write_table
 from phshape.io.report import Report
 from phshape.pipeline.common import (
     Progress,
+    Run,
     RunResult,
     make_manifest,
     no_progress,
     read_capture,
     resolve_takes,
-    run_folder,
 )
 from phshape.plot import FigureOptions
 from phshape.plot import chain as pchain
@@ -149,9 +149,11 @@ def link_tangent_scales(cfg: ChainConfig, opts: ChainOptions) -> list[str]:
 
 def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
                progress: Progress = no_progress, *,
-               figures: FigureOptions = FigureOptions()) -> dict:
+               figures: FigureOptions = FigureOptions(), run: Run | None = None) -> dict:
     """Reconstruct one chain take into ``out`` (an existing folder); returns its summary.
-    ``figures``: formats and dpi of the figures."""
+    ``figures``: formats and dpi of the figures; ``run``: whose warnings the manifest and the
+    report list."""
+    run = run if run is not None else Run("chain")
 
     t0 = time.perf_counter()
     capture = read_capture(path, cfg)
@@ -247,15 +249,16 @@ def chain_take(path: Path, cfg: ChainConfig, opts: ChainOptions, out: Path,
         {"read": t_read, "curves": t_curves, "total": t_total},
         {**opts.__dict__, "tangent_scales": dict(zip(names, scales, strict=True)),
          "calibration_not_applied": not_applied},
+        warnings=run.current_warnings(),
     )
     write_json(out / "manifest.json", manifest)
     _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle, status,
-                  fig_paths, not_applied, t_total)
+                  fig_paths, not_applied, t_total, run)
     return {"name": path.stem, "path": str(path), **counts, "summary": summary_rows}
 
 
 def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle, status, figs,
-                  not_applied, seconds) -> None:
+                  not_applied, seconds, run: Run) -> None:
 
     rep = Report(f"phshape chain: {cfg.name}")
     rep.paragraph(
@@ -307,15 +310,18 @@ def _write_report(out, path, cfg, opts, scales, counts, summary_rows, gap, angle
         "`manifest.json`: version, resolved config, input hash, counts, timings",
     ])
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
 
 def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
           overwrite: bool = False, progress: Progress = no_progress,
-          figures: FigureOptions | None = None) -> RunResult:
+          figures: FigureOptions | None = None, run: Run | None = None) -> RunResult:
     """``phshape chain TAKE --config chain.toml --out DIR``: one take, one run folder
-    (``figures``: formats and dpi of the figures, default PNG at 200 dpi)."""
+    (``figures``: formats and dpi of the figures, default PNG at 200 dpi; ``run``: the command's
+    run, its output folder and warnings, a new one by default)."""
+    run = run if run is not None else Run("chain")
 
     if opts.selection not in SELECTIONS:
         raise UsageError(f"--selection must be one of {', '.join(SELECTIONS)}, got "
@@ -329,8 +335,9 @@ def chain(take, config, out: Path, opts: ChainOptions = ChainOptions(), *,
     cfg = _chain_config_for(config, path)
     link_tangent_scales(cfg, opts)
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
-        res = chain_take(path, cfg, opts, tmp, progress, figures=figures or FigureOptions())
+    with run.folder(out, overwrite) as tmp:
+        res = chain_take(path, cfg, opts, tmp, progress, figures=figures or FigureOptions(),
+                         run=run)
     per = ", ".join(f"{r['link']} {r['mean_mm']:.2f} mm" for r in res["summary"])
     return RunResult(out=out, takes=[res], counts={"total": res["total"], "ok": res["ok"]},
                      headline=f"{res['ok']} of {res['total']} frames: chain of "

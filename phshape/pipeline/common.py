@@ -15,7 +15,7 @@ import os
 import platform
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,8 +39,6 @@ from phshape.pipeline.run import (  # noqa: F401 - the use cases' run machinery,
     Run,
     TakeJob,
     collect,
-    current_run,
-    current_warnings,
     no_progress,
     note_warning,
 )
@@ -625,7 +623,9 @@ def level_distances(fc: FrameCurves, take: TakeData) -> np.ndarray:
 
 
 def make_manifest(command: str, cfg, inputs: list[Path], counts: dict, timings: dict,
-              options: dict) -> dict:
+                  options: dict, *, warnings: Sequence[str]) -> dict:
+    """A run's ``manifest.json`` content; ``warnings``: the run's (or the take's) warning
+    lines, :meth:`Run.current_warnings <phshape.pipeline.run.Run.current_warnings>`."""
     return {
         "phshape_version": __version__,
         "command": command,
@@ -636,7 +636,7 @@ def make_manifest(command: str, cfg, inputs: list[Path], counts: dict, timings: 
         "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in inputs],
         "frames": counts,
         "timings_s": timings,
-        "warnings": current_warnings(),
+        "warnings": list(warnings),
     }
 
 
@@ -698,10 +698,3 @@ def guard_output(out: Path, takes: Sequence[str | Path] = (), config: str | Path
     """Refuse ``out`` before anything is written: an input, a folder holding one, or not ours."""
     check_not_input(out, output_inputs(takes, config, files))
     check_output_dir(out, overwrite)
-
-
-@contextlib.contextmanager
-def run_folder(out: Path, overwrite: bool = False, inputs: Sequence[Path] = ()) -> Iterator[Path]:
-    """The current run's output folder (:meth:`phshape.pipeline.run.Run.folder`)."""
-    with current_run().folder(out, overwrite, inputs) as tmp:
-        yield tmp

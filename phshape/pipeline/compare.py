@@ -107,7 +107,7 @@ def compare_take(path: Path, name: str, config, curves: list[str], opts: CurveOp
     res = compute_take(path, name, config, curves, opts, calibration, animate, chunk_frames,
                        Path(out) / SCRATCH, run)
     report.write_take(res, Path(out), run.progress if run is not None else no_progress,
-                      figures=figures or FigureOptions())
+                      figures=figures or FigureOptions(), run=run)
     return {"name": name, "path": str(path), "total": res.n_frames, "ok": res.n_common,
             "store": str(res.store.folder), "times": res.times, "level_names": res.level_names,
             "headline": res.headline, "counts": res.counts,
@@ -525,7 +525,7 @@ def compare_curves(takes, config, curves: str | None, opts: CurveOptions, out: P
             else:
                 stores = [FrameStore.open(Path(r["store"])) for r in results]
                 pooled = pool_takes(stores, results, names_curves)
-                head = report.write_combined(tmp, pooled, results, paths)
+                head = report.write_combined(tmp, pooled, results, paths, run)
         finally:   # the takes' frame stores are this run's scratch, never an output
             for job in jobs:
                 shutil.rmtree(job.out / SCRATCH, ignore_errors=True)

@@ -27,6 +27,7 @@ from phshape.pipeline.measures import (
     write_latex,
     write_summary,
 )
+from phshape.pipeline.run import Run
 from phshape.pipeline.streaming import READ_FRAMES, FrameStore
 from phshape.pipeline.takestream import write_store_errors, write_store_truth_errors
 from phshape.plot import FigureOptions
@@ -174,7 +175,7 @@ CAPTIONS = {
 
 
 def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, curves, opts,
-            manifest, tm):
+            manifest, tm, run: Run):
     rep = Report(f"phshape compare-curves: {name}")
     rep.paragraph(f"**{head}**")
     n_common = rows[0]["n_common"] if rows else 0
@@ -231,14 +232,16 @@ def _report(out, name, head, rows, prows, lrows, counts, lm, no_pose, n, figs, c
     rep.method(METHOD.format(selection=opts.selection or "min-energy"))
     rep.provenance(manifest)
     write_latex(out, rep, rows, prows, lrows)
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
 
 def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress, *,
-               figures: FigureOptions = FigureOptions()) -> None:
+               figures: FigureOptions = FigureOptions(), run: Run | None = None) -> None:
     """The take's tables, figures (in the formats and dpi of ``figures``), manifest and report
-    in ``out``."""
+    in ``out``; the manifest and the report list ``run``'s warnings (of the take being written)."""
+    run = run if run is not None else Run("compare-curves")
     store, curves, level_names = res.store, res.curves, res.level_names
     rows, prows, lrows = res.summary, res.paired, res.levels
     truth = res.truth_path
@@ -269,7 +272,8 @@ def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress,
                              {"curves": curves, **asdict(res.opts),
                               "chunk_frames": chunk_size(res.chunk_frames),
                               "figure_formats": list(figures.formats),
-                              "dpi": figures.dpi, "animate": res.animate})
+                              "dpi": figures.dpi, "animate": res.animate},
+                             warnings=run.current_warnings())
     manifest["command_line"] = command_line()
     # the posture figure's frames; how the take was read (streamed: block by block, in pieces)
     manifest["postures"] = {k: q.frame for k, q in res.picks.items()} if n_common else {}
@@ -277,12 +281,13 @@ def write_take(res: TakeComparison, out: Path, progress: Progress = no_progress,
     write_json(out / "manifest.json", manifest)
     tm_info = None if truth is None else (truth, res.has_truth)
     _report(out, res.name, res.headline, rows, prows, lrows, counts, lm, no_pose, n, figs,
-            curves, res.opts, manifest, tm_info)
+            curves, res.opts, manifest, tm_info, run)
 
 
-def write_combined(tmp: Path, pooled, results: list[dict], paths) -> str:
+def write_combined(tmp: Path, pooled, results: list[dict], paths, run: Run) -> str:
     """Combined summary.csv/.tex, paired.csv and index.html/report.md over several takes
-    (``pooled``: :func:`phshape.pipeline.compare.pool_takes`); the headline."""
+    (``pooled``: :func:`phshape.pipeline.compare.pool_takes`; ``run``: the batch's run, whose
+    report notes the index shows); the headline."""
     rows, prows, head = pooled.summary, pooled.paired, pooled.headline
     write_summary(tmp, rows)
     write_table({k: [r[k] for r in prows] for k in PAIRED_COLUMNS}, csv=tmp / "paired.csv")
@@ -302,6 +307,7 @@ def write_combined(tmp: Path, pooled, results: list[dict], paths) -> str:
                 "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in paths]}
     rep.provenance(manifest)
     write_latex(tmp, rep, rows, prows)
+    rep.warnings(run.report_notes())
     md = rep.to_markdown()
     html = rep.to_html()
     atomic_write_text(tmp / "report.md", md)

@@ -37,13 +37,13 @@ from phshape.kinematics.ph_forward import length_model_error
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
+    Run,
     RunResult,
     load_config_for,
     load_take,
     make_manifest,
     no_progress,
     resolve_takes,
-    run_folder,
     take_names,
 )
 
@@ -241,9 +241,11 @@ def _cat(rows: list[_TakeRows], key: str) -> np.ndarray:
 
 
 def calibrate_fk(takes, config, out: Path, *, overwrite: bool = False,
-                 progress: Progress = no_progress) -> RunResult:
+                 progress: Progress = no_progress, run: Run | None = None) -> RunResult:
     """Fit the length bias on ``takes`` (tracked tip + six potentiometers); write ``out``:
-    length_bias.json, lambda_search.csv, report.md/.html, manifest.json."""
+    length_bias.json, lambda_search.csv, report.md/.html, manifest.json. ``run``: the
+    command's run (its output folder and warnings; a new one by default)."""
+    run = run if run is not None else Run("calibrate-fk")
     t0 = time.perf_counter()
     paths = resolve_takes(takes)
     names = take_names(paths)
@@ -278,7 +280,7 @@ def calibrate_fk(takes, config, out: Path, *, overwrite: bool = False,
         before_after.append([r.name, r.total.shape[0], float(np.abs(r.error).mean()),
                              float(np.abs(r.error - e_hat).mean()), float(inside.mean())])
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         write_length_calibration(tmp / "length_bias.json", cal.to_dict())
         # what was written must read back as the same model
         back = load_length_calibration(tmp / "length_bias.json", cfg0)
@@ -290,8 +292,9 @@ def calibrate_fk(takes, config, out: Path, *, overwrite: bool = False,
             "calibrate-fk", cfg0, paths, {"postures": bias.n_postures,
                                           "per_take": {t["name"]: t["postures"] for t in take_info}},
             {"fit": t_fit, "total": time.perf_counter() - t0},
-            {"lambdas": list(LAMBDAS), "folds": 5, **MODEL_CURVE_OPTIONS}))
-        _report(tmp, cal, before_after)
+            {"lambdas": list(LAMBDAS), "folds": 5, **MODEL_CURVE_OPTIONS},
+            warnings=run.current_warnings()))
+        _report(tmp, cal, before_after, run)
     head = (f"length calibration fitted on {bias.n_postures} postures: model error "
             f"{bias.raw_error_mm:.2f} mm -> {bias.cv_error_mm:.2f} mm held out (5-fold CV, ridge "
             f"{bias.ridge:g}); wrote {out / 'length_bias.json'}")
@@ -308,7 +311,7 @@ CALIBRATION_RANGE_WARNING = (
     "phshape/kinematics/length_bias.py).")
 
 
-def _report(out: Path, cal: FKCalibration, before_after: list) -> None:
+def _report(out: Path, cal: FKCalibration, before_after: list, run: Run) -> None:
     b = cal.bias
     rep = Report("phshape calibrate-fk: PH-FKM length-bias calibration")
     rep.paragraph(
@@ -348,5 +351,6 @@ def _report(out: Path, cal: FKCalibration, before_after: list) -> None:
                 else f"{t['mass_g']:g}", t["sha256"][:16]] for t in cal.takes],
               digits=[0, 0, 0, 0])
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())

@@ -45,12 +45,12 @@ from phshape.learn.nn import fit
 from phshape.learn.training import group_split_indices
 from phshape.pipeline.common import (
     Progress,
+    Run,
     RunResult,
     load_config_for,
     make_manifest,
     no_progress,
     resolve_takes,
-    run_folder,
     take_names,
 )
 
@@ -132,7 +132,7 @@ def _blocks(params):
 
 def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int = 0,
                  max_epochs: int = 300, overwrite: bool = False,
-                 progress: Progress = no_progress) -> RunResult:
+                 progress: Progress = no_progress, run: Run | None = None) -> RunResult:
     """Fit the module parameters to the true backbones and train the five networks.
 
     Parameters
@@ -152,11 +152,14 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
         ``hidden_search.csv``).
     seed, max_epochs : int
         Split / initial-weight seed and LM epoch limit of :func:`phshape.learn.nn.fit`.
+    run : Run, optional
+        The command's run (its output folder and warnings; a new one by default).
 
     Returns
     -------
     RunResult
     """
+    run = run if run is not None else Run("train-hybrid")
     t0 = time.perf_counter()
     paths = resolve_takes(takes)
     names = take_names(paths)
@@ -244,7 +247,7 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
                              "fk_mean_tip_error_mm": float(fk_err.mean()),
                              "fk_max_tip_error_mm": float(fk_err.max())}
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         save_hybrid(model, tmp / MODEL_FILE)
         rows = [{"network": k, "inputs": v[0].shape[1], "outputs": v[1].shape[1],
                  "mse_train": fits[k]["mse"]["train"], "mse_val": fits[k]["mse"]["val"],
@@ -290,8 +293,9 @@ def train_hybrid(takes, config, out, *, modules=(8, 8), hidden=None, seed: int =
             "train-hybrid", cfg, paths, {"total": int(n)}, {"total": time.perf_counter() - t0},
             {"modules": [m1, m2], "hidden": None if hidden is None else list(hidden),
              "hidden_search": list(HIDDEN_SEARCH) if hidden is None else None, "seed": seed,
-             "max_epochs": max_epochs}))
+             "max_epochs": max_epochs}, warnings=run.current_warnings()))
         rep.provenance_file(tmp / "manifest.json")
+        rep.warnings(run.report_notes())
         atomic_write_text(tmp / "report.md", rep.to_markdown())
         atomic_write_text(tmp / "report.html", rep.to_html())
     return RunResult(out=out, takes=[{"name": nm, "total": None, "headline": headline}

@@ -367,10 +367,11 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     """
     t0 = time.perf_counter()
     progress = run.progress if run is not None else progress
+    run = run if run is not None else Run("ik")
     figures = figures or FigureOptions()
     if arm_layout(config_with_lengths(config, path, lengths_file)) is not None:
         return ik_take_sections(path, name, config, methods, opts, out, lengths_file,
-                                pcc_options, progress, chunk_frames, figures=figures)
+                                pcc_options, progress, chunk_frames, figures=figures, run=run)
     methods = methods or DEFAULT_METHODS["ik"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -438,9 +439,10 @@ def ik_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
         params["hybrid_model"] = str(hybrid_model)
     write_json(out / "manifest.json", make_manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
-        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params,
+        warnings=run.current_warnings()))
     _ik_report(out, take.name, headline, rows, truth_rows, counts, junction_note, figs, methods, n,
-               truth_noise)
+               truth_noise, run=run)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
             "rows": rows}
 
@@ -465,7 +467,7 @@ def _rod_caveat(best: str) -> str:
 
 
 def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, figs, methods, n,
-               truth_noise=None):
+               truth_noise=None, *, run: Run):
 
     rep = Report(f"phshape ik: {name}")
     rep.paragraph(f"**{headline}**")
@@ -520,6 +522,7 @@ def _ik_report(out, name, headline, rows, truth_rows, counts, junction_note, fig
           "(the thesis's variant; the tip does not determine the junction, so this network "
           "dominates its error)."] if "hybrid-lj" in methods else []))
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
@@ -596,10 +599,11 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     """
     t0 = time.perf_counter()
     progress = run.progress if run is not None else progress
+    run = run if run is not None else Run("fk")
     figures = figures or FigureOptions()
     if arm_layout(config_with_lengths(config, path, lengths_file)) is not None:
         return fk_take_sections(path, name, config, methods, opts, out, lengths_file, progress,
-                                chunk_frames, figures=figures)
+                                chunk_frames, figures=figures, run=run)
     methods = methods or DEFAULT_METHODS["fk"]
     cfg, take = _load_with_lengths(path, name, config, lengths_file)
     p = take.poses
@@ -687,9 +691,10 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
                              "keep their raw lengths.")
     write_json(out / "manifest.json", make_manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
-        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params,
+        warnings=run.current_warnings()))
     _fk_report(out, take.name, headline, rows, counts, figs, n, int(idx.size), methods, cond_rows,
-               cal_rows, length_calibration, accels, noise)
+               cal_rows, length_calibration, accels, noise, run=run)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}
 
 
@@ -835,7 +840,7 @@ def _grid_edge(accel: float) -> str:
 
 
 def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), cond_rows=(),
-               cal_rows=(), length_calibration=None, accels=None, noise=None):
+               cal_rows=(), length_calibration=None, accels=None, noise=None, *, run: Run):
 
     rep = Report(f"phshape fk: {name}")
     rep.paragraph(f"**{headline}**")
@@ -901,6 +906,7 @@ def _fk_report(out, name, headline, rows, counts, figs, n, n_in, methods=(), con
     rep.figure(figs["trajectory"], "figures/fk_trajectory.png", "Tip trajectory: tracked and each FKM (cf. Fig. 4.14)")
     rep.figure(figs["errors"], "figures/fk_errors.png", "Tip error over the take")
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
@@ -1089,13 +1095,14 @@ def _write_section_lengths(path: Path, frames, methods, names, est, measured, st
 def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
                      lengths_file=None, pcc_options: dict | None = None,
                      progress: Progress = no_progress, chunk_frames: int | None = None, *,
-                     figures: FigureOptions = FigureOptions()) -> dict:
+                     figures: FigureOptions = FigureOptions(), run: Run | None = None) -> dict:
     """IK of an N-section arm on one take: every ``L{k}_{a}`` per method, against the table.
 
     Chunk by chunk of ``chunk_frames`` frames with a pose, as the CBHA path (``pcc-nr --pcc-start
     sequential`` on the whole take: it follows the trajectory).
     """
     t0 = time.perf_counter()
+    run = run if run is not None else Run("ik")
     cfg, take, arm, names, measured = _load_sections(path, name, config, lengths_file)
     methods = methods or DEFAULT_METHODS_SECTIONS["ik"]
     _check_methods("ik", methods, arm)
@@ -1165,15 +1172,16 @@ def ik_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
               "chunk_frames": chunk_size(chunk_frames)}
     write_json(out / "manifest.json", make_manifest(
         "ik", cfg, [path], {"total": n, "with_pose": int(idx.size), "per_method": counts},
-        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params,
+        warnings=run.current_warnings()))
     _ik_sections_report(out, take.name, arm, names, headline, rows, truth_rows, counts, extra,
-                        figs, methods, n)
+                        figs, methods, n, run=run)
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline,
             "rows": rows}
 
 
 def _ik_sections_report(out, name, arm, names, headline, rows, truth_rows, counts, extra, figs,
-                        methods, n):
+                        methods, n, *, run: Run):
     rep = Report(f"phshape ik: {name}")
     rep.paragraph(f"**{headline}**")
     lay = (f"{arm.n_sections} sections, actuators per section {list(arm.n_actuators)} "
@@ -1227,6 +1235,7 @@ def _ik_sections_report(out, name, arm, names, headline, rows, truth_rows, count
                    "the sections each actuator passes."),
     ) if m in methods])
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
@@ -1277,12 +1286,13 @@ def _write_section_tips(path: Path, frames, methods, tips, status, times, resid,
 def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions, out: Path,
                      lengths_file=None, progress: Progress = no_progress,
                      chunk_frames: int | None = None, *,
-                     figures: FigureOptions = FigureOptions()) -> dict:
+                     figures: FigureOptions = FigureOptions(), run: Run | None = None) -> dict:
     """Arc FK of an N-section arm on one take: tips from the ``L{k}_{a}`` table.
 
     Chunk by chunk of ``chunk_frames`` frames with the lengths and a pose (each frame on its own).
     """
     t0 = time.perf_counter()
+    run = run if run is not None else Run("fk")
     cfg, take, arm, names, measured = _load_sections(path, name, config, lengths_file)
     methods = methods or DEFAULT_METHODS_SECTIONS["fk"]
     _check_methods("fk", methods, arm)
@@ -1337,7 +1347,8 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
               "columns": list(names), "chunk_frames": chunk_size(chunk_frames)}
     write_json(out / "manifest.json", make_manifest(
         "fk", cfg, [path], {"total": n, "with_input": int(idx.size), "per_method": counts},
-        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params))
+        {"total": time.perf_counter() - t0, "time_per_sample_us": times}, params,
+        warnings=run.current_warnings()))
     rep = Report(f"phshape fk: {take.name}")
     rep.paragraph(f"**{headline}**")
     rep.paragraph(
@@ -1362,6 +1373,7 @@ def fk_take_sections(path: Path, name: str, config, methods, opts: CurveOptions,
     rep.figure(figs["trajectory"], "figures/fk_trajectory.png", "Tip trajectory: tracked and each FKM")
     rep.figure(figs["errors"], "figures/fk_errors.png", "Tip error over the take")
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
     return {"name": name, "path": str(path), "total": n, "ok": int(idx.size), "headline": headline}

@@ -49,6 +49,7 @@ from phshape.learn.nn import FitResult
 from phshape.learn.sizing import LOAD_MODEL_CANDIDATES, SizeSearch, fit_sized, learning_curve
 from phshape.pipeline.common import (
     Progress,
+    Run,
     RunResult,
     TakeData,
     build_curves,
@@ -60,7 +61,6 @@ from phshape.pipeline.common import (
     no_progress,
     note_warning,
     resolve_takes,
-    run_folder,
     sample_backbones,
     take_names,
 )
@@ -366,7 +366,7 @@ def _headline(opts: LoadModelOptions, lf: LoadFit) -> str:
 
 def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadModelOptions(), *,
                      overwrite: bool = False, progress: Progress = no_progress,
-                     figures: FigureOptions | None = None) -> RunResult:
+                     figures: FigureOptions | None = None, run: Run | None = None) -> RunResult:
     """Fit the load model of thesis Fig. 4.10 on takes of the same inputs at several masses.
 
     Parameters
@@ -382,12 +382,15 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
     opts : LoadModelOptions
     figures : FigureOptions, optional
         Formats and dpi of the figures (``--figure-format``, ``--dpi``; default PNG at 200 dpi).
+    run : Run, optional
+        The command's run (its output folder and warnings; a new one by default).
 
     Returns
     -------
     RunResult
         ``counts`` holds the pair counts and the headline errors.
     """
+    run = run if run is not None else Run("load-model")
     t0 = time.perf_counter()
     mt = read_mass_takes(takes, config, opts, progress)
     t_read = time.perf_counter() - t0
@@ -399,7 +402,7 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
         note_warning(w)
 
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         write_load_model(tmp / "load_model.json", lf.model)
         _write_pairs(tmp / "pairs.parquet", lf.fit_pairs, lf.set_of, lf.ev, lf.holdout_pairs,
                      lf.ev_holdout, mt.ordered)
@@ -424,10 +427,11 @@ def train_load_model(takes, config, out: Path, opts: LoadModelOptions = LoadMode
                                   "seed": opts.seed,
                                   "holdout_masses_g": list(mt.holdout),
                                   "max_epochs": opts.max_epochs, "n_init": opts.n_init,
-                                  "masses_g": {t.name: t.mass_g for t in mt.takes}})
+                                  "masses_g": {t.name: t.mass_g for t in mt.takes}},
+                                 warnings=run.current_warnings())
         write_json(tmp / "manifest.json", manifest)
         _write_fit_report(tmp, lf.model, lf.result, lf.rows, fig_paths, counts, mt.free,
-                          mt.ordered, t_total, sizing)
+                          mt.ordered, t_total, sizing, run)
     return RunResult(out=out, counts={"rows": lf.rows, **counts}, headline=_headline(opts, lf))
 
 
@@ -495,7 +499,7 @@ def noise_note(takes) -> str:
 
 
 def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, seconds,
-                      sizing) -> None:
+                      sizing, run: Run) -> None:
     rep = Report("phshape load-model: loaded tip pose from the free-load pose and the mass")
     hidden = ", ".join(str(h) for h in model.network.hidden)
     rep.paragraph(
@@ -572,6 +576,7 @@ def _write_fit_report(out, model, res, rows, figs, counts, free, ordered, second
         "Use: `phshape reconstruct FREE_TAKE --load-model load_model.json --mass-g M --out DIR`",
     ])
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 

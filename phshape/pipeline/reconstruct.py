@@ -110,7 +110,7 @@ def reconstruct_take(path: Path, name: str, config, family: str, opts: CurveOpti
     res = compute_take(path, name, config, family, opts, Path(out) / SCRATCH, calibration,
                        load, animate, chunk_frames, run)
     report.write_take(res, Path(out), run.progress if run is not None else no_progress,
-                      figures=figures or FigureOptions())
+                      figures=figures or FigureOptions(), run=run)
     return {"name": name, "path": str(path), **res.counts, "_store": str(res.store.folder),
             "_truth": res.truth_path is not None, "_time": res.time_us,
             "_levels": bool(res.level_names)}
@@ -410,7 +410,7 @@ def reconstruct(takes, config, family: str, opts: CurveOptions, out: Path, *,
         try:
             results = run.over_takes(reconstruct_take, jobs)
             if not single:
-                report.write_combined(tmp, results, family, paths)
+                report.write_combined(tmp, results, family, paths, run)
         finally:   # the takes' scratch files (frame stores), never an output
             for job in jobs:
                 shutil.rmtree(job.out / SCRATCH, ignore_errors=True)

@@ -33,6 +33,7 @@ from phshape.pipeline.measures import (
     write_latex,
     write_summary,
 )
+from phshape.pipeline.run import Run
 from phshape.pipeline.streaming import FrameStore
 from phshape.pipeline.takestream import (
     summary_stats,
@@ -168,7 +169,8 @@ def _backbones_at(out: Path, ranks: np.ndarray, samples: int) -> np.ndarray:
 
 
 def _write_report(out, info: _TakeInfo, counts, level_missing, figs, opts, seconds,
-                  load_ctx=None, load_info=None, measured: Measured | None = None) -> None:
+                  load_ctx=None, load_info=None, measured: Measured | None = None, *,
+                  run: Run) -> None:
     rep = Report(f"phshape reconstruct: {info.name}")
     # --- load model ----------------------------------------------------------------------------
     if load_ctx is not None:
@@ -241,6 +243,7 @@ def _write_report(out, info: _TakeInfo, counts, level_missing, figs, opts, secon
         rep.provenance(measured.manifest)
         if measured.rows:
             write_latex(out, rep, measured.rows, None)
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
@@ -257,8 +260,10 @@ def _distance_sentence(measured: Measured | None) -> str:
 
 
 def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress, *,
-               figures: FigureOptions = FigureOptions()) -> None:
-    """The take's outputs in ``out`` (figures in the formats and dpi of ``figures``)."""
+               figures: FigureOptions = FigureOptions(), run: Run | None = None) -> None:
+    """The take's outputs in ``out`` (figures in the formats and dpi of ``figures``); the
+    manifest and the report list ``run``'s warnings (of the take being written)."""
+    run = run if run is not None else Run("reconstruct")
     store, family, level_names, cfg, opts = res.store, res.family, res.level_names, res.cfg, \
         res.opts
     _publish_shapes(out, res.scratch, res.rule)
@@ -288,6 +293,7 @@ def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress, *,
          "chunk_frames": None if load_ctx is not None else chunk_size(res.chunk_frames),
          "figure_formats": list(figures.formats),
          "dpi": figures.dpi, "animate": res.animate},
+        warnings=run.current_warnings(),
     )
     manifest["stream"] = {"streamed": res.streamed, "pieces": res.pieces}
     if res.truth_path is not None:
@@ -311,11 +317,13 @@ def write_take(res: TakeShapes, out: Path, progress: Progress = no_progress, *,
                      None if res.truth_path is None else (res.truth_path, res.has_truth),
                      bool(level_names))
     _write_report(out, info, counts, res.level_missing, fig_paths, opts, t_total,
-                  load_ctx, load_info, Measured(res.summary, info.truth, manifest, res.is_ph))
+                  load_ctx, load_info, Measured(res.summary, info.truth, manifest, res.is_ph),
+                  run=run)
 
 
-def write_combined(tmp: Path, results: list[dict], family: str, paths) -> None:
-    """Several takes: a combined summary.csv/.tex and index.html/report.md linking each take."""
+def write_combined(tmp: Path, results: list[dict], family: str, paths, run: Run) -> None:
+    """Several takes: a combined summary.csv/.tex and index.html/report.md linking each take
+    (with ``run``'s report notes: takes processed and failed, the batch's warnings)."""
     rep = Report(f"phshape reconstruct: {len(results)} takes with {family}")
     total = sum(r["total"] for r in results)
     ok = sum(r["ok"] for r in results)
@@ -343,6 +351,7 @@ def write_combined(tmp: Path, results: list[dict], family: str, paths) -> None:
                     "inputs": [{"path": str(p), "sha256": file_sha256(p)} for p in paths]})
     if rows:
         write_latex(tmp, rep, rows, None)
+    rep.warnings(run.report_notes())
     html = rep.to_html()
     atomic_write_text(tmp / "report.md", rep.to_markdown())
     atomic_write_text(tmp / "report.html", html)

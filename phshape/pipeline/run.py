@@ -4,8 +4,11 @@ Shared machinery of the use cases (docs/architecture.md). The CLI (and the API) 
 :class:`Run` and the use cases work inside it:
 
 - **One warning path.** :meth:`Run.warn` is the only way a warning is recorded: it feeds the
-  manifest's ``warnings``, the report's "Warnings" section, the CLI's stderr (printed once, at the
-  end) and ``--strict`` (a warning is an error, exit 3). Warnings raised deep in the library with
+  manifest's ``warnings`` (the use case passes :meth:`Run.current_warnings` to
+  ``make_manifest``), the report's "Warnings" section (``Report.warnings(run.report_notes())``
+  just before the report is rendered), the CLI's stderr (printed once, at the end) and
+  ``--strict`` (a warning is an error, exit 3). The run is passed explicitly: there is no
+  "current run" to look up. Warnings raised deep in the library with
   :func:`warnings.warn` (numpy, scipy, phshape's own :class:`~phshape.errors.DataWarning` from
   :func:`note_warning`) and WARNING records of the ``phshape`` loggers (the readers' "frame
   numbers are not strictly increasing", the poses' "N frames have no base/tip pose", ...) are
@@ -20,7 +23,6 @@ Shared machinery of the use cases (docs/architecture.md). The CLI (and the API) 
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import dataclasses
 import json
 import logging
@@ -37,7 +39,6 @@ from pathlib import Path
 
 from phshape.errors import ConfigError, DataWarning, InputError, PhshapeError
 from phshape.io.outputs import MANIFEST, atomic_dir, write_json
-from phshape.io.report import set_notes_provider
 from phshape.version import __version__
 
 log = logging.getLogger(__name__)
@@ -218,7 +219,6 @@ class Run:
     def scope(self) -> Iterator[Run]:
         """The whole command: what the library raises or logs outside a take goes to
         :meth:`warn`; the executor is shut down at the end."""
-        token = _RUN.set(self)
         try:
             with collect() as caught:
                 self._caught = caught
@@ -228,7 +228,6 @@ class Run:
                 self.warn(m)
         finally:
             self._caught = None
-            _RUN.reset(token)
             self.close()
 
     def executor(self) -> LocalExecutor | DaskExecutor | None:
@@ -454,25 +453,3 @@ class DaskExecutor:
         futures = [self._client.submit(fn, *args, pure=False) for args in tasks]
         for fut in futures:
             yield fut.result()
-
-
-# Transitional state (issue 23): the run and take in scope, for make_manifest and the report.
-_RUN: contextvars.ContextVar[Run | None] = contextvars.ContextVar("phshape_run", default=None)
-
-
-def current_run() -> Run:
-    """The run in whose :meth:`Run.scope` this is (a throw-away one outside any)."""
-    run = _RUN.get()
-    return run if run is not None else Run()
-
-
-def current_warnings() -> list[str]:
-    """Warnings of the current take, else of the current run."""
-    return current_run().current_warnings()
-
-
-def report_notes() -> list[str]:
-    return current_run().report_notes()
-
-
-set_notes_provider(report_notes)
