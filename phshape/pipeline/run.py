@@ -268,13 +268,18 @@ class Run:
                inputs: Sequence[Path] = ()) -> Iterator[Path]:
         """The run's output folder, written atomically and owned (:func:`~phshape.io.outputs.atomic_dir`).
 
-        Before publishing, the top-level ``manifest.json`` gets the run's ``warnings`` and
-        ``failed_takes`` (a multi-take run without one gets a short one listing the takes).
+        Before publishing, what the run's scope caught so far goes through :meth:`warn` (under
+        ``--strict`` the first one is the error and nothing is published) and the top-level
+        ``manifest.json`` gets the run's ``warnings`` and ``failed_takes`` (a multi-take run
+        without one gets a short one listing the takes).
         """
         with atomic_dir(out, overwrite, inputs, command=self.command) as tmp:
             self.tmp_root = tmp
             try:
                 yield tmp
+                if self._caught is not None:
+                    for m in self._caught.messages():
+                        self.warn(m)
                 self._finish_manifest(tmp)
             finally:
                 self.tmp_root = None

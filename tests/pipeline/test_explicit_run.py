@@ -7,7 +7,9 @@ import json
 
 import pytest
 from support.takes import DATA, cut_take
+from typer.testing import CliRunner
 
+from phshape.cli import app
 from phshape.io.report import Report
 from phshape.pipeline.common import make_manifest
 from phshape.pipeline.fk_calibration import calibrate_fk
@@ -65,3 +67,18 @@ def test_a_use_case_writes_the_warnings_of_the_run_it_is_given(take, tmp_path):
     assert outer.warnings == ["a warning of the outer run"]
     assert manifest["warnings"] == inner.warnings
 
+
+def test_strict_refuses_a_warning_of_a_run_without_takes_before_publishing(take, tmp_path):
+    """calibrate-fk reads its takes outside any take scope: under --strict the take's warning is
+    the error (exit 3) and the run folder is not published (it was, with exit 3, before)."""
+    res = CliRunner().invoke(app, ["calibrate-fk", str(take), "--out", str(tmp_path / "o"),
+                                   "--strict", "--quiet"])
+    assert res.exit_code == 3, res.output
+    assert "no base/tip pose" in res.output and "--strict" in res.output
+    assert not (tmp_path / "o").exists()
+    # without --strict the same run is written, the warning in its manifest
+    res = CliRunner().invoke(app, ["calibrate-fk", str(take), "--out", str(tmp_path / "p"),
+                                   "--quiet"])
+    assert res.exit_code == 0, res.output
+    manifest = json.loads((tmp_path / "p" / "manifest.json").read_text())
+    assert any("no base/tip pose" in w for w in manifest["warnings"])
