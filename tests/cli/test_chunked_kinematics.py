@@ -24,7 +24,8 @@ from support.takes import DATA, ROOT, cut_take
 from typer.testing import CliRunner
 
 from phshape.cli import app
-from phshape.pipeline import common, kinematics, measures
+from phshape.pipeline import common, measures
+from phshape.pipeline import fk as fk_use_case
 from phshape.plot import compare as pc
 from phshape.plot import kinematics as pk
 
@@ -172,7 +173,7 @@ def test_long_length_lines_are_drawn_from_their_envelope(monkeypatch, tmp_path):
 def test_fk_figures_of_a_long_take_draw_evenly_spread_frames(long_take, tmp_path, monkeypatch):
     """Above FIGURE_FRAMES frames the fk figures get that many frames, first and last kept."""
     drawn = {}
-    monkeypatch.setattr(kinematics, "FIGURE_FRAMES", 50)
+    monkeypatch.setattr(fk_use_case, "FIGURE_FRAMES", 50)
     real = pk.fk_errors
     monkeypatch.setattr(pk, "fk_errors", lambda path, t, ref, tips, **kw: drawn.update(
         t=t, ref=ref, tips=tips) or real(path, t, ref, tips, **kw))
