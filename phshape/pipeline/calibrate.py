@@ -34,6 +34,7 @@ from phshape.learn.sizing import StepTally, learning_curve
 from phshape.pipeline.common import (
     CurveOptions,
     Progress,
+    Run,
     RunResult,
     build_curves,
     load_config_for,
@@ -42,10 +43,10 @@ from phshape.pipeline.common import (
     no_progress,
     note_warning,
     resolve_takes,
-    run_folder,
     take_names,
 )
 from phshape.pipeline.sizing import FIT_STAGE, sizing_report, write_sizing
+from phshape.plot import FigureOptions
 from phshape.plot import calibration as pcal
 from phshape.take import metrics
 from phshape.take.poses import LengthsRows
@@ -263,7 +264,8 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
               hidden: int | None = None, seed: int = 0, use_lengths: bool | None = None,
               opts: CurveOptions | None = None, overwrite: bool = False,
               learning: bool = True, max_epochs: int = 1000,
-              progress: Progress = no_progress) -> RunResult:
+              progress: Progress = no_progress,
+              figures: FigureOptions | None = None, run: Run | None = None) -> RunResult:
     """Fit a calibration on ``takes``; evaluate it on ``holdout`` takes; write ``out``.
 
     ``hidden``: neurons of every network's hidden layer (10 is the thesis's); None chooses each
@@ -271,7 +273,10 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     also refit the default run-time network on growing shares of the training postures
     (``learning_curve.csv``, ``figures/learning_vs_postures.png``). ``max_epochs``: the
     Levenberg-Marquardt epoch limit of every network (early stopping usually ends sooner).
+    ``figures``: formats and dpi of the figures (default PNG at 200 dpi). ``run``: the command's
+    run (its output folder and warnings; a new one by default).
     """
+    run = run if run is not None else Run("calibrate")
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}; got {method!r}.")
     opts = opts or CurveOptions()
@@ -315,7 +320,7 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
     t_fit = time.perf_counter() - t0
     curves = _learning_curves(result, method, seed, max_epochs, tally) if learning else None
     out = Path(out)
-    with run_folder(out, overwrite) as tmp:
+    with run.folder(out, overwrite) as tmp:
         write_calibration(tmp / "calibration.json", cal)
         applied = AppliedCalibration(tmp / "calibration.json", cal)
         evals = []
@@ -325,18 +330,21 @@ def calibrate(takes, config, out: Path, *, method: str = "thesis", holdout=(),
             evals.append((nm, evaluate_on_take(applied, take, cfg, opts)))
         train_eval = evaluate_on_take(applied, take0, cfg0, opts)
         write_evaluation(tmp / "evaluation.csv", evals, (take0.name, train_eval))
-        figs = _figures(tmp / "figures", fits, corrections, data)
+        figures = figures or FigureOptions()
+        figs = _figures(tmp / "figures", fits, corrections, data, figures)
         name = _default_network(method)
         sizing = write_sizing(tmp, name, result.size_searches, curves,
-                              f"{name}: held-out (validation) error vs training postures")
+                              f"{name}: held-out (validation) error vs training postures",
+                              figures=figures)
         write_json(tmp / "manifest.json", make_manifest(
             "calibrate", cfg0, paths + hold_paths,
             {"training_frames": n, "holdout_takes": [e[0] for e in evals]},
             {"fit": t_fit, "total": time.perf_counter() - t0},
             {"method": method, "hidden": "validation" if hidden is None else hidden, "seed": seed, "use_lengths": bool(use_lengths),
-             **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)}))
+             **({} if max_epochs == 1000 else {"max_epochs": int(max_epochs)}), **asdict(opts)},
+            warnings=run.current_warnings()))
         _report(tmp, cal, fits, corrections, data, evals, train_eval, take0.name, figs, method,
-                sizing)
+                sizing, run)
     return RunResult(out=out, headline=calibrate_headline(n, method, out, evals))
 
 
@@ -426,11 +434,14 @@ def _learning_curves(result, method: str, seed: int, max_epochs: int = 1000,
                            on_step=tally.sub()) for h in sizes]
 
 
-def _figures(figdir: Path, fits: dict, corrections: dict, data: dict) -> dict:
-    figs = {"learning": pcal.learning_curves(figdir / "learning_curves.png", fits)}
+def _figures(figdir: Path, fits: dict, corrections: dict, data: dict,
+             figures: FigureOptions) -> dict:
+    figs = {"learning": pcal.learning_curves(figdir / "learning_curves.png", fits,
+                                             options=figures)}
     corrected, moved, status = corrections["junction"]
     figs["moves"] = pcal.correction_sizes(figdir / "corrections.png", data["cp"], corrected,
-                                          moved, corrections.get("least_squares"))
+                                          moved, corrections.get("least_squares"),
+                                          options=figures)
     return figs
 
 
@@ -476,7 +487,7 @@ def _junctions_paragraph(cal, n: int) -> str:
 
 
 def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, figs, method,
-            sizing):
+            sizing, run: Run):
     rep = Report("phshape calibrate: junction-point calibration of the quintic PH shape")
     n = data["cp"].shape[0]
     corrected, moved, status = corrections["junction"]
@@ -527,6 +538,7 @@ def _report(out, cal, fits, corrections, data, evals, train_eval, train_name, fi
     rep.code("phshape reconstruct TAKE --config C --calibration calibration.json --out DIR\n"
              "phshape compare-curves TAKE --config C --calibration calibration.json --out DIR")
     rep.provenance_file(out / "manifest.json")
+    rep.warnings(run.report_notes())
     atomic_write_text(out / "report.md", rep.to_markdown())
     atomic_write_text(out / "report.html", rep.to_html())
 
