@@ -201,7 +201,7 @@ def fk_take(path: Path, name: str, config, methods: list[str], opts: CurveOption
     others = ", ".join(f"{r['mean_err_mm']:.2f} mm for {r['method']}" for r in rows if r is not best)
     headline = (f"{best['method']} reproduces the tracked tip best: mean error "
                 f"{best['mean_err_mm']:.2f} mm" + (f" vs {others}" if others else "") + "."
-                + rod_caveat(best["method"]))
+                + rod_caveat(best["method"]) + method_advice(rows))
     counts = {m: {"ok": int(np.sum(status[m] == "ok")), "failed": int(np.sum(status[m] != "ok"))}
               for m in methods}
     cond_rows = _conditioning_rows(methods, diag, tips, ref)
@@ -316,6 +316,24 @@ def _conditioning_rows(methods, diag, tips, ref) -> list[list]:
                      else np.nan,
                      float(np.nanmedian(diag[m]["residual_mm"][ok]))])
     return rows
+
+
+#: The PH-FKM methods that use no length calibration.
+UNCALIBRATED_PH = ("ph", "ph6", "ph-traj", "ph6-traj")
+
+
+def method_advice(rows) -> str:
+    """A sentence steering to the method right for the data, when an uncalibrated PH-FKM method
+    lost to the arc FKM on this take (issue 25: its error is the PH backbone's model error)."""
+    err = {r["method"]: r["mean_err_mm"] for r in rows if np.isfinite(r["mean_err_mm"])}
+    ph = {m: e for m, e in err.items() if m in UNCALIBRATED_PH}
+    if "arc" not in err or not ph or min(ph.values()) <= err["arc"]:
+        return ""
+    m = min(ph, key=ph.get)
+    return (f" Without a calibration take use `arc` here ({err['arc']:.2f} mm vs {ph[m]:.2f} mm "
+            f"for `{m}`): uncalibrated PH-FKM carries the PH backbone's model error (one "
+            "min-energy curve is shorter than the arm and places the section junction by energy; "
+            "docs/kinematics.md); with a calibration take, `phshape calibrate-fk` and `ph6-cal`.")
 
 
 #: A PH-FKM method's median residual above this many times the stated length noise is reported
