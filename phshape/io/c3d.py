@@ -323,7 +323,7 @@ def scan_c3d(path, buf: bytes, size: int) -> C3DLayout:
     CaptureFormatError
         Naming the file and, for the parameter section, the byte offset of what is wrong.
     """
-    name = Path(path).name
+    name = str(path)
     rd = _Bytes(name, buf, size)
     if size < 512 or len(buf) < 512:
         raise CaptureFormatError(f"truncated C3D file: {size} bytes, shorter than its 512-byte "
@@ -413,7 +413,7 @@ def scan_c3d(path, buf: bytes, size: int) -> C3DLayout:
 
 def _read_layout(path: Path) -> C3DLayout:
     """:func:`scan_c3d` of the file's header, parameter section and any blocks up to the data."""
-    name = path.name
+    name = str(path)
     try:
         size = path.stat().st_size
         with open(path, "rb") as fh:
@@ -493,7 +493,7 @@ def read_c3d(path, length_units: str | None = None) -> Capture:
         If the file cannot be parsed, or a unit is unknown (naming the file).
     """
     path = Path(path)
-    name = path.name
+    name = str(path)
     layout = _read_layout(path)
     xyz, _ = read_points(path, layout)
     n_points, n_frames = layout.n_points, layout.n_frames

@@ -90,7 +90,7 @@ def ndi_take(c3d_take, tmp_path_factory) -> Path:
     return folder
 
 
-QUIRK = ("take.c3d: the header's first/last frame words say 1149 frames, POINT:FRAMES says 60; "
+QUIRK = ("{path}: the header's first/last frame words say 1149 frames, POINT:FRAMES says 60; "
          "reading POINT:FRAMES")
 
 
@@ -99,7 +99,7 @@ def test_inspect_reads_the_ndi_quirk_and_lists_its_warning(ndi_take):
     assert res.exit_code == 0, res.output
     info = json.loads(res.stdout)
     assert info["n_frames"] == 60 and info["last_frame"] == 60
-    assert info["warnings"] == [QUIRK]
+    assert info["warnings"] == [QUIRK.format(path=ndi_take / "take.c3d")]
 
 
 @pytest.mark.slow
@@ -108,10 +108,10 @@ def test_the_ndi_quirk_warning_reaches_strict_and_the_manifest(ndi_take, tmp_pat
                               *FAST])
     assert res.exit_code == 0, res.output
     manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
-    assert QUIRK in manifest["warnings"]
+    assert QUIRK.format(path=ndi_take / "take.c3d") in manifest["warnings"]
     res = runner.invoke(app, ["compare-curves", str(ndi_take), "--out", str(tmp_path / "s"),
                               "--strict", *FAST])
-    assert res.exit_code == 3 and QUIRK in res.stderr and "--strict" in res.stderr
+    assert res.exit_code == 3 and QUIRK.format(path=ndi_take / "take.c3d") in res.stderr and "--strict" in res.stderr
     assert not (tmp_path / "s").exists()
 
 

@@ -11,6 +11,7 @@ corrupt copies in child processes (``support.c3d_fuzz``), so a segfault is a fai
 from __future__ import annotations
 
 import json
+import re
 import struct
 from collections import Counter
 from pathlib import Path
@@ -61,7 +62,7 @@ def test_a_corrupt_parameter_record_is_an_error_naming_the_byte(tmp_path, what, 
     rec = _record(data, b"CORNERS")
     at = where(data, rec)
     bad = _corrupt(path, at, value)
-    with pytest.raises(CaptureFormatError, match=r"^bad\.c3d: parameter section, byte \d+: "
+    with pytest.raises(CaptureFormatError, match=rf"^{re.escape(str(bad))}: parameter section, byte \d+: "
                        + message) as err:
         read_c3d(bad)
     shown = int(str(err.value).split("byte ")[1].split(":")[0])
@@ -122,7 +123,7 @@ def test_the_ndi_quirk_header_word_loses_to_point_frames(tmp_path):
     assert cap.frame.tolist() == list(range(1, 30))
     np.testing.assert_allclose(cap.data.reshape(29, 54, 3), pts, rtol=0, atol=1e-4)  # float32
     assert cap.extra["reader_warnings"] == [
-        "ndi.c3d: the header's first/last frame words say 1149 frames, POINT:FRAMES says 29; "
+        f"{path}: the header's first/last frame words say 1149 frames, POINT:FRAMES says 29; "
         "reading POINT:FRAMES"]
     assert path.read_bytes()[8:10] == struct.pack("<H", 1149)           # the file is untouched
 
@@ -158,7 +159,7 @@ def _fuzz(paths: list[Path]) -> Counter:
     assert not bad, "\n".join(f"{p}: {s}\n{w}" for p, (s, w) in list(bad.items())[:5])
     for status, what in results.values():
         if status == "error":
-            assert what.startswith(Path(what.split(":")[0]).name)  # the file named first
+            assert what.split(":")[0] in results  # the file named first, as given
     return Counter(s for s, _ in results.values())
 
 
@@ -221,7 +222,7 @@ def test_a_repeated_label_is_renamed_with_a_warning(tmp_path):
     path = write_c3d(tmp_path / "rep.c3d", ["a", "b", "a"], np.ones((2, 3, 3)), frame_rate=50.0)
     cap = read_c3d(path)
     assert cap.names("Marker") == ["a", "b", "a#2"]
-    assert export_warnings(cap)[1] == ["rep.c3d: POINT 3 repeats the label 'a'; it is named 'a#2'"]
+    assert export_warnings(cap)[1] == [f"{path}: POINT 3 repeats the label 'a'; it is named 'a#2'"]
 
 
 def test_a_short_parameter_block_count_reads_up_to_the_data(tmp_path):
